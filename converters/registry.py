@@ -1,0 +1,123 @@
+"""The converter registry: every input format, its content sniffing and its conversion.
+
+A converter module defines one :class:`Converter` and registers it with :func:`register`.
+``gyrofree convert --format auto`` asks each converter's :meth:`Converter.sniff` about each input file
+(content first; the extension is only a hint) and hands all files of one format to its
+:meth:`Converter.convert`, which returns a :class:`~toolkit.model.Recording` whose blocks stream.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from toolkit.errors import UserError
+from toolkit.model import Recording, SourceFile
+
+
+@dataclass
+class ConvertOptions:
+    """What the user said on the command line (``gyrofree convert``)."""
+
+    subject: str | None = None
+    start_ns: int | None = None
+    """``--start`` as ns since the epoch: absolute time when the file carries none."""
+    rate_hz: float | None = None
+    """``--rate``: sample rate when neither header nor counters give it."""
+    global_frame: str | None = None
+    """``--global-frame ENU|NWU|NED``: override the detected/assumed export frame."""
+    placement: Path | None = None
+    """Placement mapping (OpenSense ``myIMUMappings.xml`` or TOML ``[placement] <sensor> = "<segment>"``)."""
+    mapping: Path | None = None
+    """Column mapping (TOML) for the generic CSV converter."""
+    keep_personal_metadata: bool = False
+    attach_source: bool = False
+    block_s: float = 1.0
+    """Seconds of samples per archive block."""
+    extra: dict = field(default_factory=dict)
+
+
+class Converter(Protocol):
+    name: str
+    """``--format`` value."""
+    description: str
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        """True when ``head`` (the first 64 KiB of ``path``) is this format."""
+        ...
+
+    def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
+        """Convert the files of one recording (one sensor per file, or one file of many sensors)."""
+        ...
+
+
+_REGISTRY: dict[str, Converter] = {}
+SNIFF_BYTES = 65536
+
+
+def register(conv: Converter) -> Converter:
+    _REGISTRY[conv.name] = conv
+    return conv
+
+
+def _load_all() -> None:
+    # Import for the side effect of registering; one line per converter module.
+    import converters.xsens_mt  # noqa: F401
+
+    for mod in ("xsens_dot", "mvnx", "opportunity", "apdm", "generic_csv", "broad"):
+        try:
+            __import__(f"converters.{mod}")
+        except ModuleNotFoundError as e:
+            if e.name != f"converters.{mod}":
+                raise
+
+
+def converters() -> dict[str, Converter]:
+    if not _REGISTRY:
+        _load_all()
+    return dict(_REGISTRY)
+
+
+def read_head(path: Path) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(SNIFF_BYTES)
+    except IsADirectoryError:
+        raise UserError(f"{path}: is a folder; give the files (or a glob) to convert") from None
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file") from None
+    except OSError as e:
+        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def detect(path: Path) -> Converter:
+    """The converter whose sniffing accepts ``path``, or a UserError saying what was expected."""
+    head = read_head(path)
+    if not head:
+        raise UserError(f"{path}: file is empty; expected one of: {', '.join(sorted(converters()))}")
+    for conv in converters().values():
+        if conv.sniff(path, head):
+            return conv
+    kinds = "; ".join(f"{c.name} ({c.description})" for c in converters().values())
+    raise UserError(f"{path}: not a recording format gyrofree knows. Expected one of: {kinds}. "
+                    "Use --format NAME to force one, or --format generic-csv with --mapping for other CSV files")
+
+
+def get(name: str) -> Converter:
+    convs = converters()
+    if name not in convs:
+        raise UserError(f"--format {name!r} is unknown; expected auto or one of {', '.join(sorted(convs))}")
+    return convs[name]
+
+
+def source_file(path: Path) -> SourceFile:
+    """Name, sha256 and size of an input file (streamed, 1 MiB at a time)."""
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return SourceFile(name=path.name, sha256=h.hexdigest(), size=size)

@@ -1,0 +1,350 @@
+"""Reading gyrofree archives: one file, or several (a day-split recording) as one recording.
+
+Blocks decode straight into numpy arrays (:mod:`toolkit.archive.wire`); time-window reads go through the
+MCAP chunk index (``start_ns``/``end_ns``), then samples are trimmed to the window exactly.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader, make_reader
+
+from toolkit.archive import blocks as codec
+from toolkit.archive import metadata as md
+from toolkit.archive.topics import parse_topic
+from toolkit.errors import UserError
+from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
+
+
+@dataclass
+class ChannelInfo:
+    """One topic of an archive."""
+
+    topic: str
+    schema: str
+    kind: str
+    """``imu``, ``orientation``, ``transform``, ``events`` or ``other``."""
+    sensor: str = ""
+    source: str = ""
+    messages: int = 0
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def resolve_inputs(inputs: str | Path | Iterable[str | Path]) -> list[Path]:
+    """Files, folders (every ``*.mcap`` inside) and globs -> a list of existing ``.mcap`` files."""
+    if isinstance(inputs, (str, Path)):
+        inputs = [inputs]
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                raise UserError(f"{p}: folder holds no .mcap file")
+            out += found
+        elif p.exists():
+            out.append(p)
+        elif any(c in str(item) for c in "*?["):
+            found = sorted(Path(x) for x in glob.glob(str(item)))
+            if not found:
+                raise UserError(f"{item}: no file matches")
+            out += found
+        else:
+            raise UserError(f"{p}: no such file")
+    return out
+
+
+class _File:
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            self.fh = open(path, "rb")  # noqa: SIM115 - closed in Archive.close
+        except OSError as e:
+            raise UserError(f"{path}: cannot open ({e.strerror})") from None
+        try:
+            self.reader: SeekingReader = make_reader(self.fh)  # type: ignore[assignment]
+            self.summary = self.reader.get_summary()
+            if self.summary is None:
+                raise UserError(
+                    f"{path}: MCAP file has no summary (truncated or still being written); "
+                    "`gyrofree doctor` can recover its complete chunks"
+                )
+            self.metadata = list(self.reader.iter_metadata())
+        except UserError:
+            self.fh.close()
+            raise
+        except (McapError, ValueError, EOFError, OSError, KeyError) as e:
+            self.fh.close()
+            raise UserError(
+                f"{path}: not a readable MCAP archive ({type(e).__name__}: {e}); "
+                "`gyrofree doctor` reports what it holds"
+            ) from None
+        st = self.summary.statistics
+        self.start = int(st.message_start_time) if st and st.message_count else 0
+        self.end = int(st.message_end_time) if st and st.message_count else 0
+        self.counts = dict(st.channel_message_counts) if st else {}
+
+
+class Archive:
+    """An archive of one or several MCAP files read as one recording (in time order).
+
+    >>> with Archive("trial.mcap") as a:
+    ...     imu = a.read_imu("00B421AF")          # ImuBlock of all samples
+    ...     q = a.read_orientation("00B421AF", "reference")
+    """
+
+    def __init__(self, inputs: str | Path | Iterable[str | Path]):
+        self.paths = resolve_inputs(inputs)
+        self._files: list[_File] = []
+        try:
+            for p in self.paths:
+                self._files.append(_File(p))
+        except Exception:
+            self.close()
+            raise
+        self._files.sort(key=lambda f: f.start)
+        self.paths = [f.path for f in self._files]
+        recs = [m for f in self._files for m in f.metadata if m.name == md.RECORDING]
+        if not recs:
+            raise UserError(f"{self.paths[0]}: MCAP file is not a gyrofree archive (no {md.RECORDING} metadata)")
+        self.info: RecordingInfo = md.recording_from_record(dict(recs[0].metadata))
+        self.sensors: list[SensorInfo] = []
+        self.sensor_stats: dict[str, dict[str, Any]] = {}
+        for f in self._files:
+            for m in f.metadata:
+                if m.name != md.SENSOR:
+                    continue
+                s, stats = md.sensor_from_record(dict(m.metadata))
+                if s.name not in self.sensor_stats:
+                    self.sensors.append(s)
+                    self.sensor_stats[s.name] = stats
+                else:
+                    self.sensor_stats[s.name] = _merge_stats(self.sensor_stats[s.name], stats)
+        self.channel_records: list[dict[str, Any]] = []
+        seen = set()
+        for f in self._files:
+            for m in f.metadata:
+                if m.name == md.CHANNEL:
+                    key = json.dumps(dict(m.metadata), sort_keys=True)
+                    if key not in seen:
+                        seen.add(key)
+                        self.channel_records.append({k: md._dec(v, None) for k, v in m.metadata.items()})
+        self._max_block_ns = max([int(s.get("max_block_ns") or 0) for s in self.sensor_stats.values()] + [0])
+
+    # -- lifecycle ------------------------------------------------------------------------------------------
+    def __enter__(self) -> Archive:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for f in self._files:
+            f.fh.close()
+
+    # -- description ----------------------------------------------------------------------------------------
+    @property
+    def subject(self) -> str:
+        return self.info.subject
+
+    @property
+    def start_ns(self) -> int:
+        return min(f.start for f in self._files)
+
+    @property
+    def end_ns(self) -> int:
+        return max(f.end for f in self._files)
+
+    def sensor(self, name: str) -> SensorInfo:
+        for s in self.sensors:
+            if s.name == name:
+                return s
+        raise UserError(f"{self.paths[0]}: no sensor {name!r}; the archive has {', '.join(self.sensor_names)}")
+
+    @property
+    def sensor_names(self) -> list[str]:
+        return [s.name for s in self.sensors]
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every topic of the archive, with its kind, sensor, source and message count."""
+        out: dict[str, ChannelInfo] = {}
+        for f in self._files:
+            for cid, ch in f.summary.channels.items():
+                schema = f.summary.schemas.get(ch.schema_id)
+                parts = parse_topic(ch.topic)
+                info = out.get(ch.topic)
+                if info is None:
+                    info = ChannelInfo(
+                        ch.topic,
+                        schema.name if schema else "",
+                        parts.kind if parts else "other",
+                        parts.sensor if parts else "",
+                        parts.source if parts else "",
+                        0,
+                        dict(ch.metadata),
+                    )
+                    out[ch.topic] = info
+                info.messages += int(f.counts.get(cid, 0))
+        return sorted(out.values(), key=lambda c: c.topic)
+
+    def orientation_sources(self, sensor: str | None = None) -> list[str]:
+        """Sources with an ``orientation/<source>`` channel (of one sensor, or of any)."""
+        return sorted({c.source for c in self.channels()
+                       if c.kind == "orientation" and (sensor is None or c.sensor == sensor)})
+
+    def has_channel(self, topic: str) -> bool:
+        return any(topic in {c.topic for c in f.summary.channels.values()} for f in self._files)
+
+    def attachments(self) -> Iterator[tuple[str, str, bytes]]:
+        """``(name, media_type, data)`` of every attachment."""
+        for f in self._files:
+            for a in f.reader.iter_attachments():
+                yield a.name, a.media_type, a.data
+
+    # -- raw messages ---------------------------------------------------------------------------------------
+    def iter_raw(self, topics: list[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+        """``(topic, schema name, log time, data)`` of every message, in log-time order, file by file.
+
+        ``start_ns`` is widened by the longest block so that a block which began earlier but reaches into
+        the window is included.
+        """
+        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
+        for f in self._files:
+            if end_ns is not None and f.start >= end_ns:
+                continue
+            if start_ns is not None and f.end < lo:
+                continue
+            for schema, channel, msg in f.reader.iter_messages(topics=topics, start_time=lo, end_time=end_ns):
+                yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
+
+    # -- typed blocks ---------------------------------------------------------------------------------------
+    def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ImuBlock]:
+        """ImuBlocks of one sensor, in time order, trimmed to ``[start_ns, end_ns)``."""
+        topic = f"/{self.subject}/{sensor}/imu"
+        for _, _, _, data in self.iter_raw([topic], start_ns, end_ns):
+            b = _trim_imu(codec.decode_imu(data), start_ns, end_ns)
+            if b is not None:
+                yield b
+
+    def iter_orientation(self, sensor: str, source: str, start_ns: int | None = None,
+                         end_ns: int | None = None) -> Iterator[OrientationBlock]:
+        topic = f"/{self.subject}/{sensor}/orientation/{source}"
+        for _, _, _, data in self.iter_raw([topic], start_ns, end_ns):
+            b = codec.decode_orientation(data)
+            sel = _window(b.t_ns, start_ns, end_ns)
+            if sel is not None:
+                yield OrientationBlock(b.sensor, b.source, b.t_ns[sel], b.q[sel])
+
+    def iter_events(self, track: str | None = None) -> Iterator[EventBlock]:
+        topics = [c.topic for c in self.channels() if c.kind == "events" and (track is None or c.source == track)]
+        if not topics:
+            return
+        for _, _, _, data in self.iter_raw(topics):
+            yield codec.decode_events(data)
+
+    def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[
+            ImuBlock | OrientationBlock | EventBlock]:
+        """Every imu, orientation and event block in log-time order (transform previews are derived data
+        and left out: a writer regenerates them)."""
+        for _, schema, _, data in self.iter_raw(None, start_ns, end_ns):
+            if schema == codec.IMU_SCHEMA:
+                b = _trim_imu(codec.decode_imu(data), start_ns, end_ns)
+                if b is not None:
+                    yield b
+            elif schema == codec.ORIENTATION_SCHEMA:
+                o = codec.decode_orientation(data)
+                sel = _window(o.t_ns, start_ns, end_ns)
+                if sel is not None:
+                    yield OrientationBlock(o.sensor, o.source, o.t_ns[sel], o.q[sel])
+            elif schema == codec.EVENT_SCHEMA:
+                yield codec.decode_events(data)
+
+    # -- whole channels as arrays ---------------------------------------------------------------------------
+    def read_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> ImuBlock:
+        """All samples of one sensor in the window, as one ImuBlock (arrays preallocated from the count)."""
+        self.sensor(sensor)
+        total = int(self.sensor_stats.get(sensor, {}).get("samples") or 0)
+        it = self.iter_imu(sensor, start_ns, end_ns)
+        return _gather_imu(sensor, it, total)
+
+    def read_orientation(self, sensor: str, source: str, start_ns: int | None = None,
+                         end_ns: int | None = None) -> OrientationBlock:
+        parts = list(self.iter_orientation(sensor, source, start_ns, end_ns))
+        if not parts:
+            topic = f"/{self.subject}/{sensor}/orientation/{source}"
+            if not self.has_channel(topic):
+                raise UserError(f"{self.paths[0]}: no channel {topic}")
+            return OrientationBlock(sensor, source, np.empty(0, np.int64), np.empty((0, 4)))
+        return OrientationBlock(sensor, source, np.concatenate([p.t_ns for p in parts]),
+                                np.concatenate([p.q for p in parts]))
+
+
+def _merge_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    out["samples"] = int(a.get("samples") or 0) + int(b.get("samples") or 0)
+    firsts = [x for x in (a.get("first_ns"), b.get("first_ns")) if x is not None]
+    lasts = [x for x in (a.get("last_ns"), b.get("last_ns")) if x is not None]
+    out["first_ns"] = min(firsts) if firsts else None
+    out["last_ns"] = max(lasts) if lasts else None
+    out["gaps"] = int(a.get("gaps") or 0) + int(b.get("gaps") or 0)
+    out["gap_total_s"] = float(a.get("gap_total_s") or 0) + float(b.get("gap_total_s") or 0)
+    out["max_block_ns"] = max(int(a.get("max_block_ns") or 0), int(b.get("max_block_ns") or 0))
+    return out
+
+
+def _window(t: np.ndarray, start_ns: int | None, end_ns: int | None) -> slice | None:
+    if t.size == 0:
+        return None
+    i0 = 0 if start_ns is None else int(np.searchsorted(t, start_ns, "left"))
+    i1 = t.size if end_ns is None else int(np.searchsorted(t, end_ns, "left"))
+    return slice(i0, i1) if i1 > i0 else None
+
+
+def _trim_imu(b: ImuBlock, start_ns: int | None, end_ns: int | None) -> ImuBlock | None:
+    if start_ns is None and end_ns is None:
+        return b if len(b) else None
+    sel = _window(b.t_ns, start_ns, end_ns)
+    if sel is None:
+        return None
+    if sel.start == 0 and sel.stop == len(b):
+        return b
+    return ImuBlock(b.sensor, b.t_ns[sel], *(None if a is None else a[sel] for a in (b.acc, b.gyr, b.mag)))
+
+
+def _gather_imu(sensor: str, blocks: Iterator[ImuBlock], capacity: int) -> ImuBlock:
+    cap = max(capacity, 1)
+    t = np.empty(cap, np.int64)
+    cols: dict[str, np.ndarray | None] = {"acc": None, "gyr": None, "mag": None}
+    n = 0
+    for b in blocks:
+        k = len(b)
+        if n + k > t.size:
+            new = max(2 * t.size, n + k)
+            t = np.resize(t, new)
+            for ch, arr in cols.items():
+                if arr is not None:
+                    grown = np.full((new, 3), np.nan)
+                    grown[:n] = arr[:n]
+                    cols[ch] = grown
+        t[n : n + k] = b.t_ns
+        for ch in cols:
+            src = getattr(b, ch)
+            if src is None:
+                if cols[ch] is not None:
+                    cols[ch][n : n + k] = np.nan
+                continue
+            if cols[ch] is None:
+                cols[ch] = np.full((t.size, 3), np.nan)
+            cols[ch][n : n + k] = src
+        n += k
+    return ImuBlock(sensor, t[:n].copy() if n < t.size else t,
+                    *(None if cols[c] is None else cols[c][:n] for c in ("acc", "gyr", "mag")))

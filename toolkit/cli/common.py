@@ -1,0 +1,76 @@
+"""What every command shares: the error boundary (exit 2, no traceback) and console output."""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+
+from toolkit.errors import UserError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+console = Console(stderr=True, highlight=False)
+"""Messages and progress go to stderr; stdout is for data (tables, JSON)."""
+out = Console(highlight=False, soft_wrap=True)
+
+
+def debug_enabled() -> bool:
+    return os.environ.get("GYROFREE_DEBUG", "") not in ("", "0") or "--debug" in sys.argv
+
+
+def fail(message: str, code: int = 2) -> None:
+    console.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def user_errors(fn: F) -> F:
+    """Turn bad input into one clear message and exit status 2 (a traceback only with ``--debug``)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except UserError as e:
+            if debug_enabled():
+                raise
+            fail(str(e), e.exit_code)
+        except (ValueError, OSError) as e:
+            if debug_enabled():
+                raise
+            fail(f"{e}")
+        except KeyboardInterrupt:
+            fail("interrupted; no output was left behind", 130)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def parse_time(text: str | None, what: str = "--start") -> int | None:
+    """ISO 8601 (``2024-01-31T08:00:00Z``, a naive time is UTC) or ns since the epoch -> int ns."""
+    import datetime as dt
+
+    from toolkit.conventions import check_log_time
+
+    if text is None or text == "":
+        return None
+    s = text.strip()
+    if s.lstrip("-").isdigit():
+        return check_log_time(int(s), what)
+    try:
+        d = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
+    except ValueError:
+        raise UserError(f"{what} {text!r}: expected ISO 8601 such as 2024-01-31T08:00:00Z, "
+                        "or ns since the epoch") from None
+    if d.tzinfo is None:
+        d = d.replace(tzinfo=dt.UTC)
+    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    delta = d - epoch
+    ns = (delta.days * 86400 + delta.seconds) * 10**9 + delta.microseconds * 1000
+    return check_log_time(ns, what)

@@ -1,0 +1,63 @@
+"""The ``gyrofree`` console script."""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+from toolkit import __version__
+
+app = typer.Typer(
+    name="gyrofree",
+    help="Long-term motion capture with accelerometers and magnetometers: convert recordings to MCAP, "
+    "estimate orientation without a gyroscope, evaluate it, and view it in Rerun.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# One module per command; each defines register(app).
+COMMAND_MODULES = [
+    "convert",
+    "info",
+    "export",
+    "simulate",
+    "process",
+    "evaluate",
+    "view",
+    "doctor",
+    "demo",
+]
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"gyrofree {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks instead of one-line errors."),
+) -> None:
+    """gyrofree command line."""
+
+
+for _name in COMMAND_MODULES:
+    try:
+        _mod = importlib.import_module(f"toolkit.cli.{_name}")
+    except ModuleNotFoundError as _e:
+        if _e.name != f"toolkit.cli.{_name}":
+            raise
+        continue
+    _mod.register(app)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,272 @@
+"""The one place that owns gyrofree's conventions.
+
+Everything inside gyrofree uses these conventions; converters and exporters convert at the boundary.
+
+* **Quaternion**: unit quaternion, scalar first ``(w, x, y, z)``, mapping **sensor -> global**:
+  ``v_global = q ⊗ v_sensor ⊗ q*``. Arrays have shape ``(..., 4)``, dtype float64.
+* **Rotation matrix**: ``R_GS`` maps sensor -> global, ``v_global = R_GS @ v_sensor``; shape ``(..., 3, 3)``.
+* **Euler angles**: Xsens/aerospace ZYX: ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``, stored as
+  ``(roll, pitch, yaw)`` in **degrees** at the boundary, radians inside (see :func:`euler_zyx_to_matrix`).
+* **Global frame**: ENU with **y toward magnetic north**, z up.  Vendor frames (NWU, NED) are mapped
+  with :func:`frame_to_enu`.
+* **Units**: acceleration m/s² including gravity (+9.81 on the up axis at rest); angular rate rad/s;
+  magnetic field normalised to a local magnitude of about 1 (see :func:`robust_field_scale`).
+* **Time**: int64 nanoseconds since the Unix epoch (UTC).  Never before :data:`EARLIEST_NS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+GRAVITY = 9.81
+"""Nominal gravity magnitude in m/s², as used by the seed paper (γ = | ‖a‖ − 9.81 |)."""
+
+EARLIEST_NS = 946_684_800_000_000_000
+"""2000-01-01T00:00:00Z in ns since the epoch: no log time may be earlier."""
+
+NS_PER_S = 1_000_000_000
+
+GLOBAL_FRAMES = ("ENU", "NWU", "NED")
+
+# Rows are the source frame's axes expressed in ENU, so v_enu = M @ v_src.
+_TO_ENU: dict[str, NDArray[np.float64]] = {
+    "ENU": np.eye(3),
+    # NWU: x = north, y = west, z = up  ->  east = -y, north = x, up = z
+    "NWU": np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    # NED: x = north, y = east, z = down ->  east = y, north = x, up = -z
+    "NED": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# quaternions
+# ---------------------------------------------------------------------------------------------------------
+
+
+def quat_normalize(q: ArrayLike) -> NDArray[np.float64]:
+    """Return ``q / ‖q‖`` along the last axis (NaN rows stay NaN)."""
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_conj(q: ArrayLike) -> NDArray[np.float64]:
+    """Conjugate ``(w, -x, -y, -z)``: the inverse rotation of a unit quaternion."""
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_mul(p: ArrayLike, q: ArrayLike) -> NDArray[np.float64]:
+    """Hamilton product ``p ⊗ q`` (scalar first), broadcasting over leading axes."""
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_rotate(q: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:
+    """Rotate vectors: ``q ⊗ v ⊗ q*`` (sensor -> global for our quaternions)."""
+    return np.einsum("...ij,...j->...i", quat_to_matrix(q), np.asarray(v, dtype=np.float64))
+
+
+def quat_canonical(q: ArrayLike) -> NDArray[np.float64]:
+    """Pick the hemisphere with ``w >= 0`` (q and -q are the same rotation)."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def quat_to_matrix(q: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrix ``R_GS`` of unit quaternion(s) ``q`` (sensor -> global)."""
+    q = quat_normalize(q)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def matrix_to_quat(r: ArrayLike) -> NDArray[np.float64]:
+    """Unit quaternion(s) ``(w, x, y, z)`` with ``w >= 0`` of rotation matrices ``R_GS``.
+
+    Uses Shepperd's method (the largest of the four diagonal combinations), which stays accurate for
+    every rotation, and renormalises the result.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    shape = r.shape[:-2]
+    m = r.reshape(-1, 3, 3)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
+    k = np.argmax(np.where(np.isnan(cand), -np.inf, cand), axis=1)
+    q = np.empty((m.shape[0], 4))
+    for case in range(4):
+        sel = k == case
+        if not np.any(sel):
+            continue
+        a = m[sel]
+        if case == 0:
+            s = np.sqrt(1.0 + tr[sel]) * 2.0
+            q[sel] = np.stack(
+                [0.25 * s, (a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s,
+                 (a[:, 1, 0] - a[:, 0, 1]) / s], axis=1)
+        elif case == 1:
+            s = np.sqrt(1.0 + a[:, 0, 0] - a[:, 1, 1] - a[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                [(a[:, 2, 1] - a[:, 1, 2]) / s, 0.25 * s, (a[:, 0, 1] + a[:, 1, 0]) / s,
+                 (a[:, 0, 2] + a[:, 2, 0]) / s], axis=1)
+        elif case == 2:
+            s = np.sqrt(1.0 + a[:, 1, 1] - a[:, 0, 0] - a[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                [(a[:, 0, 2] - a[:, 2, 0]) / s, (a[:, 0, 1] + a[:, 1, 0]) / s, 0.25 * s,
+                 (a[:, 1, 2] + a[:, 2, 1]) / s], axis=1)
+        else:
+            s = np.sqrt(1.0 + a[:, 2, 2] - a[:, 0, 0] - a[:, 1, 1]) * 2.0
+            q[sel] = np.stack(
+                [(a[:, 1, 0] - a[:, 0, 1]) / s, (a[:, 0, 2] + a[:, 2, 0]) / s,
+                 (a[:, 1, 2] + a[:, 2, 1]) / s, 0.25 * s], axis=1)
+    return quat_canonical(quat_normalize(q)).reshape(shape + (4,))
+
+
+def euler_zyx_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> NDArray[np.float64]:
+    """``R = Rz(yaw) · Ry(pitch) · Rx(roll)`` from angles in **radians** (Xsens/aerospace order)."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    cr = np.asarray(cr, dtype=np.float64)
+    r = np.empty(cr.shape + (3, 3))
+    r[..., 0, 0] = cy * cp
+    r[..., 0, 1] = cy * sp * sr - sy * cr
+    r[..., 0, 2] = cy * sp * cr + sy * sr
+    r[..., 1, 0] = sy * cp
+    r[..., 1, 1] = sy * sp * sr + cy * cr
+    r[..., 1, 2] = sy * sp * cr - cy * sr
+    r[..., 2, 0] = -sp
+    r[..., 2, 1] = cp * sr
+    r[..., 2, 2] = cp * cr
+    return r
+
+
+def matrix_to_euler_zyx(r: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of :func:`euler_zyx_to_matrix`: ``(..., 3)`` array of (roll, pitch, yaw) in radians."""
+    r = np.asarray(r, dtype=np.float64)
+    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    pitch = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quat_angle(q: ArrayLike) -> NDArray[np.float64]:
+    """Rotation angle of unit quaternion(s) in radians, in ``[0, π]``: ``2·acos|w|``."""
+    q = quat_normalize(q)
+    return 2.0 * np.arccos(np.clip(np.abs(q[..., 0]), 0.0, 1.0))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# frames
+# ---------------------------------------------------------------------------------------------------------
+
+
+def frame_matrix_to_enu(frame: str) -> NDArray[np.float64]:
+    """Matrix ``M`` with ``v_enu = M @ v_frame`` for a global frame named ENU, NWU or NED."""
+    try:
+        return _TO_ENU[frame.upper()].copy()
+    except KeyError:
+        raise ValueError(f"unknown global frame {frame!r}; expected one of {', '.join(GLOBAL_FRAMES)}") from None
+
+
+def frame_to_enu(q: ArrayLike, frame: str) -> NDArray[np.float64]:
+    """Re-express sensor -> ``frame`` orientations as sensor -> ENU (y = magnetic north)."""
+    q_frame = matrix_to_quat(frame_matrix_to_enu(frame))
+    return quat_mul(q_frame, np.asarray(q, dtype=np.float64))
+
+
+def detect_heading_frame(q_sensor_to_global: ArrayLike, mag: ArrayLike) -> tuple[str, float]:
+    """Detect which horizontal axis of an export's global frame points to magnetic north.
+
+    Rotates the magnetometer samples into the export's global frame with its own orientations and looks
+    at the mean horizontal direction of the field.
+
+    Returns ``(frame, heading_deg)``: ``"ENU"`` when the field points along +y, ``"NWU"`` along +x,
+    ``"NED"`` is not distinguished here (z up is assumed by both of the Xsens conventions we meet), and the
+    angle in degrees of the horizontal field from the axis named (a quality figure: small is good).
+    """
+    q = np.asarray(q_sensor_to_global, dtype=np.float64)
+    m = np.asarray(mag, dtype=np.float64)
+    ok = np.all(np.isfinite(q), axis=-1) & np.all(np.isfinite(m), axis=-1)
+    if not np.any(ok):
+        raise ValueError("no sample with both an orientation and a magnetic field to detect the heading from")
+    mg = quat_rotate(q[ok], m[ok])
+    h = np.nanmean(mg[:, :2] / np.linalg.norm(mg[:, :2], axis=1, keepdims=True), axis=0)
+    az = np.degrees(np.arctan2(h[0], h[1]))  # angle of the field from +y, positive toward +x
+    if abs(az) <= 45.0:
+        return "ENU", float(abs(az))
+    if 45.0 < az <= 135.0:
+        return "NWU", float(abs(az - 90.0))
+    # Neither +y nor +x: report the nearest and let the caller decide.
+    return ("ENU", float(abs(az))) if abs(az) < 90 else ("NWU", float(abs(az - 90.0)))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# units and time
+# ---------------------------------------------------------------------------------------------------------
+
+
+def robust_field_scale(mag: ArrayLike) -> float:
+    """Robust magnitude of a magnetometer recording (median of ‖m‖ over finite samples).
+
+    Dividing by it normalises the field to a local magnitude of about 1 (µT data; Xsens a.u. are ≈ 1).
+    """
+    m = np.asarray(mag, dtype=np.float64)
+    n = np.linalg.norm(m, axis=-1)
+    n = n[np.isfinite(n) & (n > 0)]
+    if n.size == 0:
+        raise ValueError("magnetometer has no finite, non-zero sample to scale by")
+    return float(np.median(n))
+
+
+def unwrap_counter(counter: ArrayLike, bits: int) -> NDArray[np.int64]:
+    """Unwrap an unsigned ``bits``-bit counter that wraps to 0 into a monotone int64 sequence.
+
+    Every backward step is taken as one wrap (the counter went past its maximum); steps forward are kept.
+    The first value is kept as is, so ``unwrap_counter([65534, 65535, 0, 1], 16) == [65534, 65535, 65536,
+    65537]``.
+    """
+    c = np.asarray(counter, dtype=np.int64)
+    if c.size == 0:
+        return c.copy()
+    modulus = np.int64(1) << bits
+    d = np.diff(c)
+    wraps = np.concatenate([[0], np.cumsum(d < 0)]).astype(np.int64)
+    return c + wraps * modulus
+
+
+def seconds_to_ns(t_s: ArrayLike) -> NDArray[np.int64]:
+    """Seconds (float) -> int64 ns, rounded to the nearest ns."""
+    return np.rint(np.asarray(t_s, dtype=np.float64) * NS_PER_S).astype(np.int64)
+
+
+def ns_to_seconds(t_ns: ArrayLike, t0_ns: int = 0) -> NDArray[np.float64]:
+    """int64 ns -> float seconds relative to ``t0_ns`` (subtracting first keeps ns precision)."""
+    return (np.asarray(t_ns, dtype=np.int64) - np.int64(t0_ns)).astype(np.float64) / NS_PER_S
+
+
+def check_log_time(t_ns: int, what: str = "time") -> int:
+    """Refuse log times before the year 2000 (a missing start time must not end up as 1970)."""
+    if int(t_ns) < EARLIEST_NS:
+        raise ValueError(f"{what} {int(t_ns)} ns is before 2000-01-01: give an absolute start time (--start)")
+    return int(t_ns)

@@ -1,0 +1,1 @@
+"""Orientation estimators (one module each) and their registry (:mod:`toolkit.estimators.registry`)."""

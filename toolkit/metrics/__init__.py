@@ -1,0 +1,1 @@
+"""Accuracy metrics of orientation estimates against a reference."""

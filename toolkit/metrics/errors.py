@@ -1,0 +1,35 @@
+"""Per-sample orientation errors, as defined by the BROAD benchmark (Laidig et al., 2021).
+
+``q_err = q_est ⊗ q_ref*`` (both sensor -> ENU), so ``q_err`` is a rotation of the global frame; its
+heading part is the rotation about the global vertical z and its inclination part the rest:
+
+* total       = 2·acos|w|
+* heading     = 2·atan(|z| / |w|)
+* inclination = 2·acos(√(w² + z²))
+
+All angles in radians; NaN where either quaternion is NaN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolkit.conventions import quat_conj, quat_mul, quat_normalize
+
+
+def error_quaternion(q_est: ArrayLike, q_ref: ArrayLike) -> NDArray[np.float64]:
+    """``q_est ⊗ q_ref*`` for (N, 4) arrays."""
+    return quat_mul(quat_normalize(q_est), quat_conj(quat_normalize(q_ref)))
+
+
+def error_angles(q_est: ArrayLike, q_ref: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                               NDArray[np.float64]]:
+    """(total, heading, inclination) error angles in radians, each (N,)."""
+    e = error_quaternion(q_est, q_ref)
+    w = np.abs(e[..., 0])
+    z = np.abs(e[..., 3])
+    total = 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
+    heading = 2.0 * np.arctan2(z, w)
+    inclination = 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0))
+    return total, heading, inclination
