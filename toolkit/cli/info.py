@@ -1,0 +1,122 @@
+"""``gyrofree info``: what a recording holds (subject, sensors, span, rates, gaps, channels, sizes)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.table import Table
+
+from toolkit.archive.metadata import iso_from_ns
+from toolkit.archive.reader import Archive
+from toolkit.cli.common import out, user_errors
+
+
+def summarize(archive: Archive) -> dict[str, Any]:
+    """A JSON-ready summary of an archive (one or several files read as one recording)."""
+    info = archive.info
+    sensors = []
+    for s in archive.sensors:
+        st = archive.sensor_stats.get(s.name, {})
+        first, last = st.get("first_ns"), st.get("last_ns")
+        sensors.append({
+            "name": s.name,
+            "device_id": s.device_id,
+            "product": s.product,
+            "firmware": s.firmware,
+            "placement": s.placement,
+            "channels": list(s.channels),
+            "nominal_rate_hz": s.nominal_rate_hz,
+            "observed_rate_hz": st.get("observed_rate_hz"),
+            "samples": st.get("samples", 0),
+            "start": iso_from_ns(first),
+            "end": iso_from_ns(last),
+            "duration_s": (last - first) / 1e9 if first is not None and last is not None else 0.0,
+            "gaps": st.get("gaps", 0),
+            "gap_total_s": st.get("gap_total_s", 0.0),
+        })
+    return {
+        "files": [{"path": str(p), "bytes": p.stat().st_size} for p in archive.paths],
+        "subject": info.subject,
+        "session": info.session,
+        "start": iso_from_ns(info.start_ns),
+        "clock_source": info.clock_source,
+        "frame": info.frame,
+        "source_frame": info.source_frame,
+        "converter": f"{info.converter} {info.converter_version}".strip(),
+        "sources": [s.__dict__ for s in info.sources],
+        "warnings": info.warnings,
+        "span": {"start": iso_from_ns(archive.start_ns), "end": iso_from_ns(archive.end_ns),
+                 "duration_s": (archive.end_ns - archive.start_ns) / 1e9},
+        "sensors": sensors,
+        "channels": [{"topic": c.topic, "schema": c.schema, "kind": c.kind, "messages": c.messages}
+                     for c in archive.channels()],
+        "derived_channels": archive.channel_records,
+    }
+
+
+def _print(summary: dict[str, Any]) -> None:
+    size = sum(f["bytes"] for f in summary["files"])
+    out.print(f"[bold]{', '.join(f['path'] for f in summary['files'])}[/]  ({size / 1e6:.2f} MB)")
+    out.print(f"subject [bold]{summary['subject']}[/]" + (f", session {summary['session']}" if summary['session']
+                                                          else ""))
+    out.print(f"start {summary['start']} (clock: {summary['clock_source'] or 'unknown'}), "
+              f"span {summary['span']['duration_s']:.3f} s until {summary['span']['end']}")
+    sf = summary["source_frame"]
+    out.print(f"frame {summary['frame']} (y = magnetic north)"
+              + (f"; source frame: {json.dumps(sf, sort_keys=True)}" if sf else ""))
+    out.print(f"converter {summary['converter']}; sources: "
+              + ", ".join(f"{s['name']} ({s['size']} B, sha256 {s['sha256'][:12]}…)" for s in summary["sources"]))
+    t = Table(title="sensors", show_lines=False)
+    for col in ("sensor", "placement", "product", "channels", "rate (nominal/observed Hz)", "samples",
+                "duration s", "gaps", "gap s"):
+        t.add_column(col)
+    for s in summary["sensors"]:
+        nominal = f"{s['nominal_rate_hz']:g}" if s["nominal_rate_hz"] else "?"
+        observed = f"{s['observed_rate_hz']:.3f}" if s["observed_rate_hz"] else "?"
+        t.add_row(s["name"], s["placement"] or "-", s["product"] or "-", " ".join(s["channels"]),
+                  f"{nominal} / {observed}", str(s["samples"]), f"{s['duration_s']:.3f}", str(s["gaps"]),
+                  f"{s['gap_total_s']:.3f}")
+    out.print(t)
+    c = Table(title="channels")
+    for col in ("topic", "schema", "messages"):
+        c.add_column(col)
+    for ch in summary["channels"]:
+        c.add_row(ch["topic"], ch["schema"], str(ch["messages"]))
+    out.print(c)
+    for rec in summary["derived_channels"]:
+        out.print(f"derived {rec.get('topic', '?')}: {rec.get('estimator', '')} {rec.get('parameters', '')}")
+    for w in summary["warnings"]:
+        out.print(f"[yellow]warning:[/] {w}")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("info")
+    @user_errors
+    def info(
+        inputs: list[Path] = typer.Argument(..., help="Archive file(s), a folder or a glob (one recording)."),
+        as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        verify: bool = typer.Option(False, "--verify", help="Check chunk CRCs and source checksums."),
+    ) -> None:
+        """Summary of a recording: subject, sensors, time span, rates, gaps, channels, sizes."""
+        with Archive(inputs) as a:
+            summary = summarize(a)
+        code = 0
+        if verify:
+            from toolkit.archive.verify import verify as run_verify
+
+            report = run_verify([Path(p["path"]) for p in summary["files"]])
+            summary["verify"] = report.as_dict() if hasattr(report, "as_dict") else report
+            ok = report.ok if hasattr(report, "ok") else bool(report.get("ok"))
+            code = 0 if ok else 1
+        if as_json:
+            out.print_json(json.dumps(summary, default=str))
+        else:
+            _print(summary)
+            if verify:
+                out.print(f"verify: {'OK' if code == 0 else 'FAILED'}")
+                out.print_json(json.dumps(summary["verify"], default=str))
+        if code:
+            raise typer.Exit(code)

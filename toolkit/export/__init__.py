@@ -1,0 +1,1 @@
+"""Exports of archives to flat tables."""

@@ -1,0 +1,126 @@
+"""Flat Parquet export: one row per sample, one file per topic (DESIGN §5).
+
+Columns: ``timestamp_ns`` (int64, ns since the Unix epoch, UTC) and, as present, ``acc_x acc_y acc_z``
+(m/s², sensor frame, with gravity), ``gyr_x gyr_y gyr_z`` (rad/s), ``mag_x mag_y mag_z`` (normalised,
+≈ 1), or ``qw qx qy qz`` (unit quaternion, sensor -> ENU with y = magnetic north).  Blocks stream into a
+``pyarrow.parquet.ParquetWriter``: memory does not grow with the recording.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from toolkit.archive.reader import Archive, ChannelInfo
+from toolkit.errors import UserError
+from toolkit.model import ImuBlock, OrientationBlock
+
+EXPORTABLE = ("imu", "orientation")
+ROWS_PER_GROUP = 1_000_000
+
+
+def topic_file_name(topic: str) -> str:
+    """``/s1/00B421AF/imu`` -> ``s1.00B421AF.imu.parquet``."""
+    return topic.lstrip("/").replace("/", ".") + ".parquet"
+
+
+def _imu_schema(chans: list[str]) -> pa.Schema:
+    cols = [pa.field("timestamp_ns", pa.int64())]
+    for ch in chans:
+        cols += [pa.field(f"{ch}_{a}", pa.float64()) for a in "xyz"]
+    return pa.schema(cols)
+
+
+_Q_SCHEMA = pa.schema([pa.field("timestamp_ns", pa.int64())] + [pa.field(c, pa.float64())
+                                                                 for c in ("qw", "qx", "qy", "qz")])
+
+
+def _imu_table(b: ImuBlock, chans: list[str]) -> pa.Table:
+    cols = {"timestamp_ns": b.t_ns}
+    for ch in chans:
+        arr = getattr(b, ch)
+        if arr is None:
+            arr = np.full((len(b), 3), np.nan)
+        for k, a in enumerate("xyz"):
+            cols[f"{ch}_{a}"] = np.ascontiguousarray(arr[:, k])
+    return pa.table(cols, schema=_imu_schema(chans))
+
+
+def _q_table(b: OrientationBlock) -> pa.Table:
+    cols = {"timestamp_ns": b.t_ns}
+    for k, c in enumerate(("qw", "qx", "qy", "qz")):
+        cols[c] = np.ascontiguousarray(b.q[:, k])
+    return pa.table(cols, schema=_Q_SCHEMA)
+
+
+def export_topic(archive: Archive, channel: ChannelInfo, path: Path,
+                 start_ns: int | None = None, end_ns: int | None = None) -> int:
+    """Write one topic to ``path`` (via a temporary name); returns the number of rows."""
+    tmp = path.with_name(path.name + ".incomplete")
+    rows = 0
+    try:
+        if channel.kind == "imu":
+            s = archive.sensor(channel.sensor)
+            chans = [c for c in ("acc", "gyr", "mag") if c in s.channels] or ["acc", "gyr", "mag"]
+            writer = pq.ParquetWriter(tmp, _imu_schema(chans), compression="zstd")
+            tables = (_imu_table(b, chans) for b in archive.iter_imu(channel.sensor, start_ns, end_ns))
+        else:
+            writer = pq.ParquetWriter(tmp, _Q_SCHEMA, compression="zstd")
+            tables = (_q_table(b) for b in archive.iter_orientation(channel.sensor, channel.source, start_ns,
+                                                                    end_ns))
+        with writer:
+            pending: list[pa.Table] = []
+            n_pending = 0
+            for t in tables:
+                pending.append(t)
+                n_pending += t.num_rows
+                if n_pending >= ROWS_PER_GROUP:
+                    writer.write_table(pa.concat_tables(pending))
+                    rows += n_pending
+                    pending, n_pending = [], 0
+            if pending:
+                writer.write_table(pa.concat_tables(pending))
+                rows += n_pending
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return rows
+
+
+def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *, force: bool = False,
+           start_ns: int | None = None, end_ns: int | None = None) -> dict[str, int]:
+    """Export topics of an archive; ``output`` is a ``.parquet`` file (one topic) or a folder (one file per
+    topic).  Returns ``{path: rows}``."""
+    with Archive(inputs) as a:
+        avail = {c.topic: c for c in a.channels() if c.kind in EXPORTABLE}
+        if topics:
+            missing = [t for t in topics if t not in avail]
+            if missing:
+                raise UserError(f"{a.paths[0]}: no exportable topic {', '.join(missing)}; it has "
+                                f"{', '.join(sorted(avail))}")
+            chosen = [avail[t] for t in topics]
+        else:
+            chosen = [avail[t] for t in sorted(avail)]
+        if not chosen:
+            raise UserError(f"{a.paths[0]}: holds no imu or orientation topic to export")
+        if output.suffix == ".parquet":
+            if len(chosen) > 1:
+                raise UserError(f"{output}: one .parquet file holds one topic; pass --topic T, or give a folder "
+                                f"for all {len(chosen)} topics")
+            targets = [(chosen[0], output)]
+        else:
+            if output.exists() and not output.is_dir():
+                raise UserError(f"{output}: exists and is not a folder")
+            output.mkdir(parents=True, exist_ok=True)
+            targets = [(c, output / topic_file_name(c.topic)) for c in chosen]
+        for _, p in targets:
+            if p.exists() and not force:
+                raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
+            if not os.access(p.parent, os.W_OK):
+                raise UserError(f"{p}: the folder {p.parent} is not writable")
+        return {str(p): export_topic(a, c, p, start_ns, end_ns) for c, p in targets}
