@@ -144,10 +144,10 @@ def matrix_to_quat(r: ArrayLike) -> NDArray[np.float64]:
 
 def euler_zyx_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> NDArray[np.float64]:
     """``R = Rz(yaw) · Ry(pitch) · Rx(roll)`` from angles in **radians** (Xsens/aerospace order)."""
+    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw)))
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
-    cr = np.asarray(cr, dtype=np.float64)
     r = np.empty(cr.shape + (3, 3))
     r[..., 0, 0] = cy * cp
     r[..., 0, 1] = cy * sp * sr - sy * cr
