@@ -223,7 +223,7 @@ class Archive:
                 continue
             if start_ns is not None and f.end < lo:
                 continue
-            for schema, channel, msg in f.reader.iter_messages(topics=topics, start_time=lo, end_time=end_ns):
+            for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo, ending_before=end_ns):
                 yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
 
     # -- typed blocks ---------------------------------------------------------------------------------------

@@ -1,0 +1,239 @@
+"""Archive v1: schemas, lossless round trip, windows, metadata, temporary names and --force."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from toolkit.archive import metadata as md
+from toolkit.archive.reader import Archive
+from toolkit.archive.writer import ArchiveWriter, SplitArchiveWriter, incomplete_path
+from toolkit.errors import UserError
+from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo, SourceFile
+
+T0 = 1_600_000_000_123_456_789  # 2020-09-13, odd ns on purpose
+
+
+def _recording(tmp_path: Path, n: int = 1000, rate: float = 100.0, drop: slice | None = slice(300, 305)):
+    t = T0 + np.arange(n, dtype=np.int64) * int(1e9 / rate)
+    if drop is not None:
+        t = np.delete(t, np.arange(n)[drop])
+    rng = np.random.default_rng(1)
+    acc = np.round(rng.normal(0, 5, (t.size, 3)), 6)
+    mag = np.round(rng.normal(0, 0.5, (t.size, 3)), 6)
+    q = rng.normal(size=(t.size, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[10:20] = np.nan
+    info = RecordingInfo(subject="P01", session="walk", start_ns=int(t[0]), clock_source="test",
+                         converter="test", converter_version="0",
+                         sources=[SourceFile("a.txt", "ab" * 32, 12)], warnings=["w1"],
+                         source_frame={"header": "ENU", "detected": "NWU"})
+    sensors = [SensorInfo(name="S1", device_id="00B421AF", nominal_rate_hz=rate, placement="pelvis",
+                          channels=("acc", "mag"), orientation_sources=("reference",),
+                          extra={"filter_profile": "human (46.1)"})]
+    return info, sensors, t, acc, mag, q
+
+
+def _write(path: Path, info, sensors, t, acc, mag, q, per: int = 100) -> Path:
+    with ArchiveWriter(path, info, sensors) as w:
+        for i in range(0, t.size, per):
+            w.write(ImuBlock("S1", t[i:i + per], acc[i:i + per], None, mag[i:i + per]))
+            w.write(OrientationBlock("S1", "reference", t[i:i + per], q[i:i + per]))
+        w.write(EventBlock("gaps", t[:1] + 1, t[:1] + 2, ["dropped 5"], "S1"))
+        w.add_channel_metadata({"topic": "/P01/S1/orientation/reference", "parameters": {"a": 1}})
+    return path
+
+
+def test_round_trip_is_exact(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path)
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    with Archive(p) as a:
+        imu = a.read_imu("S1")
+        assert imu.t_ns.dtype == np.int64
+        np.testing.assert_array_equal(imu.t_ns, t)
+        np.testing.assert_array_equal(imu.acc, acc)
+        np.testing.assert_array_equal(imu.mag, mag)
+        assert imu.gyr is None
+        o = a.read_orientation("S1", "reference")
+        np.testing.assert_array_equal(o.q, q)  # NaN rows survive (assert_array_equal treats NaN == NaN)
+        assert a.info.subject == "P01" and a.info.session == "walk" and a.info.start_ns == int(t[0])
+        assert a.info.sources[0].sha256 == "ab" * 32
+        assert a.info.source_frame == {"header": "ENU", "detected": "NWU"}
+        s = a.sensor("S1")
+        assert s.placement == "pelvis" and s.channels == ("acc", "mag") and s.extra["filter_profile"] == "human (46.1)"
+        stats = a.sensor_stats["S1"]
+        assert stats["samples"] == t.size and stats["gaps"] == 1
+        assert stats["gap_total_s"] == pytest.approx(0.05)
+        assert stats["observed_rate_hz"] == pytest.approx(100.0)
+        ev = list(a.iter_events("gaps"))
+        assert ev[0].label == ["dropped 5"] and ev[0].sensor == "S1"
+        assert a.channel_records[0]["parameters"] == {"a": 1}
+
+
+def test_printed_precision_survives(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=10, drop=None)
+    acc[0] = [9.645108, 0.128211, -1.834658]
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    with Archive(p) as a:
+        assert f"{a.read_imu('S1').acc[0, 0]:.6f}" == "9.645108"
+        assert repr(float(a.read_imu("S1").acc[0, 0])) == "9.645108"
+
+
+def test_embedded_schemas_decode_with_mcaps_own_protobuf_decoder(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=250)
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    seen = {}
+    with open(p, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            seen.setdefault(schema.name, (channel.topic, message, decoded))
+    assert set(seen) == {"gyrofree.v1.ImuBlock", "gyrofree.v1.OrientationBlock", "gyrofree.v1.EventBlock",
+                         "foxglove.FrameTransform"}
+    _, msg, imu = seen["gyrofree.v1.ImuBlock"]
+    assert imu.sensor == "S1"
+    assert list(imu.timestamp_ns) == [int(x) for x in t[:100]]
+    assert list(imu.acc_x) == [float(x) for x in acc[:100, 0]]
+    assert len(imu.gyr_x) == 0
+    assert msg.log_time == int(t[0])
+    _, _, tf = seen["foxglove.FrameTransform"]
+    assert tf.parent_frame_id == "world" and tf.child_frame_id == "P01/S1/reference"
+    assert abs(tf.rotation.w ** 2 + tf.rotation.x ** 2 + tf.rotation.y ** 2 + tf.rotation.z ** 2 - 1) < 1e-12
+
+
+def test_summary_statistics_and_chunk_options(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path)
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    with open(p, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count > 0
+        assert s.chunk_indexes and all(c.compression == "zstd" for c in s.chunk_indexes)
+        assert all(c.message_index_length > 0 for c in s.chunk_indexes)
+        names = [m.name for m in r.iter_metadata()]
+    assert names.count(md.RECORDING) == 1 and names.count(md.SENSOR) == 1
+
+
+def test_time_window_reads_trim_exactly(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path)
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    lo, hi = int(t[150]) + 1, int(t[612])
+    with Archive(p) as a:
+        w = a.read_imu("S1", lo, hi)
+        sel = (t >= lo) & (t < hi)
+        np.testing.assert_array_equal(w.t_ns, t[sel])
+        np.testing.assert_array_equal(w.acc, acc[sel])
+        o = a.read_orientation("S1", "reference", lo, hi)
+        np.testing.assert_array_equal(o.t_ns, t[sel])
+
+
+def test_existing_output_is_kept_without_force(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=50)
+    target = tmp_path / "a.mcap"
+    target.write_bytes(b"precious")
+    with pytest.raises(UserError, match="--force"):
+        ArchiveWriter(target, info, sensors)
+    assert target.read_bytes() == b"precious"
+    _write_forced = ArchiveWriter(target, info, sensors, force=True)
+    _write_forced.write(ImuBlock("S1", t, acc, None, mag))
+    assert target.read_bytes() == b"precious"  # replaced only when complete
+    _write_forced.close()
+    with Archive(target) as a:
+        assert len(a.read_imu("S1")) == t.size
+
+
+def test_failure_leaves_no_partial_file(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=50)
+    target = tmp_path / "a.mcap"
+    with pytest.raises(RuntimeError), ArchiveWriter(target, info, sensors) as w:
+        w.write(ImuBlock("S1", t, acc, None, mag))
+        assert incomplete_path(target).exists()
+        raise RuntimeError("converter failed")
+    assert not target.exists() and not incomplete_path(target).exists()
+
+
+def test_unknown_sensor_and_unsorted_times_are_refused(tmp_path: Path) -> None:
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=50)
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        with pytest.raises(ValueError, match="does not describe"):
+            w.write(ImuBlock("S2", t, acc, None, mag))
+        with pytest.raises(ValueError, match="increase"):
+            w.write(ImuBlock("S1", t[::-1].copy(), acc, None, mag))
+
+
+def test_day_split_has_no_gap_or_duplicate_at_the_seam(tmp_path: Path) -> None:
+    info, sensors, _, _, _, _ = _recording(tmp_path, n=10)
+    day = 86_400 * 10**9
+    start = (T0 // day + 1) * day - 3 * 10**9  # 3 s before midnight UTC
+    t = start + np.arange(1000, dtype=np.int64) * 10_000_000
+    acc = np.arange(3000, dtype=np.float64).reshape(-1, 3)
+    with SplitArchiveWriter(tmp_path / "s.mcap", info, sensors, split="day") as w:
+        for i in range(0, t.size, 128):  # blocks that straddle midnight
+            w.write(ImuBlock("S1", t[i:i + 128], acc[i:i + 128], None, None))
+    assert len(w.paths) == 2
+    with Archive(tmp_path) as a:
+        imu = a.read_imu("S1")
+        np.testing.assert_array_equal(imu.t_ns, t)
+        np.testing.assert_array_equal(imu.acc, acc)
+        assert a.sensor_stats["S1"]["samples"] == t.size
+    with Archive(w.paths[1]) as b:
+        assert int(b.read_imu("S1").t_ns[0]) == (T0 // day + 1) * day
+
+
+def test_not_an_archive_is_a_clear_error(tmp_path: Path) -> None:
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"")
+    with pytest.raises(UserError, match="x.mcap"):
+        Archive(p)
+    p.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 40)
+    with pytest.raises(UserError, match="x.mcap"):
+        Archive(p)
+    with pytest.raises(UserError, match="no such file"):
+        Archive(tmp_path / "missing.mcap")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(1, 400),
+    per=st.integers(1, 150),
+    values=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=3, max_size=3),
+)
+def test_round_trip_property(tmp_path_factory, n: int, per: int, values: list[float]) -> None:
+    tmp = tmp_path_factory.mktemp("rt")
+    t = T0 + np.cumsum(np.random.default_rng(n).integers(1, 10**8, n)).astype(np.int64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        acc = np.tile(values, (n, 1)) * np.arange(n)[:, None]
+    info = RecordingInfo(subject="s", start_ns=int(t[0]))
+    sensors = [SensorInfo(name="S1", channels=("acc",))]
+    with ArchiveWriter(tmp / "p.mcap", info, sensors) as w:
+        for i in range(0, n, per):
+            w.write(ImuBlock("S1", t[i:i + per], acc[i:i + per]))
+    with Archive(tmp / "p.mcap") as a:
+        b = a.read_imu("S1")
+    np.testing.assert_array_equal(b.t_ns, t)
+    np.testing.assert_array_equal(b.acc, acc)
+
+
+def test_generated_protobuf_modules_match_the_proto_files(tmp_path: Path) -> None:
+    """The .proto files are the source of truth: regenerating must reproduce the checked-in modules."""
+    pytest.importorskip("grpc_tools")
+    root = Path(__file__).resolve().parents[1]
+    protos = sorted(str(p.relative_to(root / "schemas")) for p in (root / "schemas").rglob("*.proto"))
+    subprocess.run([sys.executable, "-m", "grpc_tools.protoc", f"-I{root / 'schemas'}",
+                    f"--python_out={tmp_path}", *protos], check=True, cwd=root / "schemas")
+    for rel in protos:
+        gen = rel.replace(".proto", "_pb2.py")
+        fresh = (tmp_path / gen).read_text()
+        kept = (root / "toolkit" / "archive" / "pb" / gen).read_text()
+        strip = [ln for ln in fresh.splitlines() if "Protobuf Python Version" not in ln]
+        strip_kept = [ln for ln in kept.splitlines() if "Protobuf Python Version" not in ln]
+        # The serialized descriptor line carries the schema: it must be identical.
+        assert [ln for ln in strip if "AddSerializedFile" in ln] == \
+               [ln for ln in strip_kept if "AddSerializedFile" in ln], f"{gen} is stale: run make proto"
