@@ -1,0 +1,186 @@
+"""The seed estimator (DESIGN §3) against filterpy's KalmanFilter, hand-derived poses and its own streaming."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from estimators_data import xsens_trial
+from filterpy.kalman import KalmanFilter
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from toolkit.conventions import quat_to_matrix
+from toolkit.estimators import registry
+from toolkit.estimators.seed import Seed, SeedFilter, seed_orientation, window_samples
+
+
+def trailing_mean(raw: np.ndarray, w: int) -> np.ndarray:
+    """Independent low-pass: trailing mean of the finite rows among the last w (fewer at the start)."""
+    out = np.empty_like(raw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows -> NaN, as intended
+        for k in range(raw.shape[0]):
+            win = raw[max(0, k - w + 1) : k + 1]
+            for v in (slice(0, 3), slice(3, 6)):
+                ok = np.all(np.isfinite(win[:, v]), axis=1)
+                out[k, v] = win[ok, v].mean(axis=0) if ok.any() else np.nan
+    return out
+
+
+def filterpy_seed(z: np.ndarray, q: float = 0.2, p0: float = 1.0) -> np.ndarray:
+    """The seed's KF with filterpy's KalmanFilter, step by step (predict, then update unless z is missing).
+
+    Runs the mag and acc halves as one 6-state filter when both are present from the start.
+    """
+    kf = KalmanFilter(dim_x=6, dim_z=6)
+    kf.F = np.eye(6)
+    kf.H = np.eye(6)
+    kf.Q = q * np.eye(6)
+    kf.P = p0 * np.eye(6)
+    kf.x = z[0].reshape(6, 1).copy()
+    out = np.empty_like(z)
+    for k in range(z.shape[0]):
+        kf.predict()
+        if np.all(np.isfinite(z[k])):
+            delta = abs(np.linalg.norm(z[k, :3]) - 1.0)
+            gamma = abs(np.linalg.norm(z[k, 3:]) - 9.81)
+            kf.R = np.diag([delta] * 3 + [gamma] * 3)
+            kf.update(z[k].reshape(6, 1))
+        out[k] = kf.x[:, 0]
+    return out
+
+
+@pytest.fixture(scope="module")
+def trial() -> dict[str, np.ndarray]:
+    return xsens_trial()
+
+
+def test_registered() -> None:
+    cls = registry.get("seed")
+    assert cls is Seed
+    assert cls.inputs == ("acc", "mag")
+    assert cls.defaults["window_s"] == 0.1
+
+
+@pytest.mark.parametrize("window_s", [0.0, 0.1, 0.25])
+def test_equals_filterpy_on_real_data(trial: dict[str, np.ndarray], window_s: float) -> None:
+    w = window_samples(window_s, trial["fs"])
+    assert w == max(1, round(window_s * 100))
+    z, x = SeedFilter(w).step(trial["acc"], trial["mag"])
+    z_ref = trailing_mean(np.c_[trial["mag"], trial["acc"]], w)
+    np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-12)
+    x_ref = filterpy_seed(z_ref)
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9)
+    # The orientation is the frame of the filtered state.
+    q = Seed(trial["fs"], window_s=window_s).update(np.arange(len(z)), trial["acc"], trial["mag"], None)
+    np.testing.assert_allclose(np.abs(np.sum(q * seed_orientation(x_ref), axis=1)), 1.0, atol=1e-9)
+
+
+def test_close_to_xsens_filter(trial: dict[str, np.ndarray]) -> None:
+    """Sanity of the frame conventions: the seed is within a few degrees of Xsens's own (gyro-aided) filter
+    on this slow trial (measured: mean 3.1°), after the export's NWU -> ENU mapping."""
+    from toolkit.metrics.errors import error_angles
+
+    q = Seed(trial["fs"]).update(np.arange(len(trial["acc"])), trial["acc"], trial["mag"], None)
+    total, _, _ = error_angles(q, trial["q_ref"])
+    assert np.degrees(np.mean(total)) < 5.0
+
+
+def test_det_plus_one_for_every_output(trial: dict[str, np.ndarray]) -> None:
+    q = Seed(trial["fs"]).update(np.arange(len(trial["acc"])), trial["acc"], trial["mag"], None)
+    assert np.all(np.isfinite(q))
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(quat_to_matrix(q)), 1.0, atol=1e-12)
+
+
+DIP = np.radians(64.0)
+
+
+@pytest.mark.parametrize(
+    ("acc", "mag", "q_expected"),
+    [
+        # Level, x toward magnetic north, y west, z up: R_GS columns are the sensor axes in ENU,
+        # x_s = (0,1,0), y_s = (-1,0,0), z_s = (0,0,1): +90° about up -> (cos 45°, 0, 0, sin 45°).
+        ([0.0, 0.0, 9.81], [np.cos(DIP), 0.0, -np.sin(DIP)], [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]),
+        # Upside down, x east, y south, z down: 180° about east -> (0, 1, 0, 0).
+        ([0.0, 0.0, -9.81], [0.0, -np.cos(DIP), np.sin(DIP)], [0.0, 1.0, 0.0, 0.0]),
+        # Aligned with ENU but the magnitudes are off (a scaled, not rotated): still the identity.
+        ([0.0, 0.0, 9.3], [0.0, 1.1 * np.cos(DIP), -1.1 * np.sin(DIP)], [1.0, 0.0, 0.0, 0.0]),
+    ],
+)
+def test_exact_orientation_on_static_pose(acc: list[float], mag: list[float], q_expected: list[float]) -> None:
+    n = 50
+    a = np.tile(acc, (n, 1))
+    m = np.tile(mag, (n, 1))
+    q = Seed(100.0).update(np.arange(n), a, m, None)
+    dots = np.abs(q @ np.asarray(q_expected))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-12)
+
+
+def test_zero_measurement_noise() -> None:
+    """γ = 0 exactly (|a| = 9.81): K = 1, the acc state follows the measurement, P = 0 after each update;
+    filterpy (which inverts P⁻ + R, fine since P⁻ > 0) agrees."""
+    n = 30
+    rng = np.random.default_rng(3)
+    a = np.tile([0.0, 0.0, 9.81], (n, 1))
+    m = np.tile([0.0, 0.6, -0.8], (n, 1)) + 0.01 * rng.standard_normal((n, 3))
+    f = SeedFilter(1)
+    z, x = f.step(a, m)
+    np.testing.assert_array_equal(x[:, 3:], a)
+    np.testing.assert_array_equal(f.p[3:], 0.0)
+    np.testing.assert_allclose(x, filterpy_seed(z), atol=1e-12)
+
+
+def test_missing_samples(trial: dict[str, np.ndarray]) -> None:
+    """NaN rows: left out of the average; an empty window -> predict only; own-row NaN -> NaN estimate."""
+    n = 800
+    acc = trial["acc"][:n].copy()
+    mag = trial["mag"][:n].copy()
+    acc[[100, 130, 131, 400]] = np.nan
+    mag[[250, 600]] = np.nan
+    acc[500:520] = np.nan  # longer than the 10-sample window: the acc measurement is missing for 11 samples
+    mag[500:520] = np.nan
+    f = SeedFilter(10)
+    z, x = f.step(acc, mag)
+    z_ref = trailing_mean(np.c_[mag, acc], 10)
+    np.testing.assert_allclose(z, z_ref, atol=1e-12)
+    assert np.isnan(z[509:520]).all() and np.isfinite(z[508]).all()
+    np.testing.assert_allclose(x, filterpy_seed(z_ref), atol=1e-9)
+    q = seed_orientation(x, acc, mag)
+    missing = ~(np.isfinite(acc).all(1) & np.isfinite(mag).all(1))
+    assert np.isnan(q[missing]).all()
+    assert np.isfinite(q[~missing]).all()
+
+
+def test_starts_after_leading_nan() -> None:
+    acc = np.tile([0.0, 0.0, 9.81], (20, 1))
+    mag = np.tile([0.0, 0.5, -0.8], (20, 1))
+    acc[:5] = np.nan
+    q = Seed(100.0, window_s=0.03).update(np.arange(20), acc, mag, None)
+    assert np.isnan(q[:5]).all()
+    np.testing.assert_allclose(np.abs(q[5:, 0]), 1.0, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(cuts=st.lists(st.integers(min_value=0, max_value=3369), max_size=8), window_s=st.sampled_from([0.05, 0.1, 0.37]))
+def test_streaming_equals_one_shot(cuts: list[int], window_s: float) -> None:
+    trial = xsens_trial()
+    acc, mag = trial["acc"], trial["mag"]
+    t = np.arange(len(acc))
+    one = Seed(100.0, window_s=window_s).update(t, acc, mag, None)
+    est = Seed(100.0, window_s=window_s)
+    edges = [0, *sorted(cuts), len(acc)]
+    parts = [est.update(t[a:b], acc[a:b], mag[a:b], None) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    np.testing.assert_array_equal(np.concatenate(parts), one)
+    assert est.finish().shape == (0, 4)
+
+
+def test_bad_parameters() -> None:
+    with pytest.raises(ValueError, match="unknown parameter"):
+        Seed(100.0, windw_s=0.1)
+    with pytest.raises(ValueError, match="window_s"):
+        Seed(100.0, window_s=-1)
+    with pytest.raises(ValueError, match="sample rate"):
+        Seed(0.0)
