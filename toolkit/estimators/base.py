@@ -25,6 +25,8 @@ class Estimator(ABC):
     """Registry name, also the channel name: ``/<subject>/<sensor>/orientation/<name>``."""
     inputs: ClassVar[tuple[str, ...]]
     """Channels it needs, of ``acc``, ``gyr``, ``mag``."""
+    optional_inputs: ClassVar[tuple[str, ...]] = ()
+    """Channels it uses when the sensor has them (``vqf`` uses ``mag`` for heading when present)."""
     defaults: ClassVar[dict[str, Any]]
     """Parameters and their defaults (``--estimator NAME:key=value``)."""
     description: ClassVar[str] = ""
