@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 
@@ -70,7 +71,8 @@ class _File:
         except OSError as e:
             raise UserError(f"{path}: cannot open ({e.strerror})") from None
         try:
-            self.reader: SeekingReader = make_reader(self.fh)  # type: ignore[assignment]
+            # Chunk CRCs are checked on every read: a flipped bit fails loudly instead of changing samples.
+            self.reader: SeekingReader = make_reader(self.fh, validate_crcs=True)  # type: ignore[assignment]
             self.summary = self.reader.get_summary()
             if self.summary is None:
                 raise UserError(
@@ -223,8 +225,16 @@ class Archive:
                 continue
             if start_ns is not None and f.end < lo:
                 continue
-            for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo, ending_before=end_ns):
-                yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
+            try:
+                for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo,
+                                                                   ending_before=end_ns):
+                    yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
+            except (McapError, ValueError, EOFError, zstandard.ZstdError) as e:
+                # CRCValidationError is a ValueError; a damaged chunk may also fail to decompress or parse.
+                raise UserError(
+                    f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
+                    "`gyrofree doctor` reports what it holds and `--recover` rescues the sound chunks"
+                ) from None
 
     # -- typed blocks ---------------------------------------------------------------------------------------
     def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ImuBlock]:
