@@ -1,0 +1,254 @@
+"""Streaming delimited text (CSV/TSV) in fixed-size row blocks with pyarrow, for the CSV-like converters.
+
+:func:`stream_columns` reads the data rows of a text file whose header the converter has already parsed, a
+block of rows at a time (memory does not grow with the file), converting only the requested columns, and
+turns pyarrow's terse errors into an :class:`~toolkit.errors.InputFormatError` naming the file, the line,
+the column and what was expected.  :class:`CounterUnwrapper` and :class:`RobustMagnitude` are the stateful,
+block-by-block versions of counter unwrapping and of the robust field magnitude.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+from numpy.typing import NDArray
+
+from toolkit.errors import InputFormatError
+
+FLOAT = "float64"
+INT = "int64"
+_PA_TYPES = {FLOAT: pa.float64(), INT: pa.int64()}
+_NULLS = ["", "NaN", "nan", "NAN", "-nan", "NA", "N/A", "null", "NULL"]
+_FLOAT_RE = {
+    ".": r"^\s*[-+]?(\d+\.?\d*([eE][-+]?\d+)?|\.\d+([eE][-+]?\d+)?|inf|Inf|INF|infinity)\s*$",
+    ",": r"^\s*[-+]?(\d+,?\d*([eE][-+]?\d+)?|,\d+([eE][-+]?\d+)?|inf|Inf|INF|infinity)\s*$",
+}
+_INT_RE = r"^\s*[-+]?\d+\s*$"
+DECIMAL_COMMA_RE = re.compile(r"^\s*[-+]?\d+,\d+\s*$")
+"""A cell such as ``-0,981``: a number written with a decimal comma."""
+
+
+@dataclass
+class CsvLayout:
+    """Where the data rows of a delimited text file are and how they are written.
+
+    ``data_line`` is the 1-based line number of the first data row; every earlier line is header and is
+    skipped.  ``columns`` names every column of a data row, in order (the converter decides the names).
+    """
+
+    path: Path
+    data_line: int
+    columns: list[str]
+    delimiter: str = ","
+    decimal: str = "."
+    what: str = "a number"
+    """How the converter describes a valid cell in error messages."""
+    null_values: list[str] = field(default_factory=lambda: list(_NULLS))
+
+
+def _options(layout: CsvLayout, types: dict[str, str], as_strings: bool = False, bad_rows: list | None = None):
+    read = pacsv.ReadOptions(skip_rows=layout.data_line - 1, column_names=layout.columns, block_size=1 << 20)
+
+    def handler(row):  # pyarrow calls this for a row with the wrong number of cells
+        if bad_rows is not None:
+            bad_rows.append(row)
+        return "error"
+
+    parse = pacsv.ParseOptions(delimiter=layout.delimiter, invalid_row_handler=handler)
+    if as_strings:
+        conv = pacsv.ConvertOptions(column_types={c: pa.string() for c in types}, include_columns=list(types),
+                                    strings_can_be_null=False, quoted_strings_can_be_null=False)
+    else:
+        conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
+                                    include_columns=list(types), null_values=layout.null_values,
+                                    decimal_point=layout.decimal)
+    return read, parse, conv
+
+
+def _line_of_text(path: Path, text: str, after_line: int) -> int | None:
+    """1-based number of the first line after ``after_line`` whose content is ``text`` (chunked byte scan)."""
+    needle = text.encode("utf-8", "replace").rstrip(b"\r\n")
+    line = 1
+    carry = b""
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            buf = carry + chunk
+            lines = buf.split(b"\n")
+            carry = lines.pop()
+            for i, ln in enumerate(lines):
+                if line + i > after_line and ln.rstrip(b"\r") == needle:
+                    return line + i
+            line += len(lines)
+    if carry.rstrip(b"\r") == needle:
+        return line
+    return None
+
+
+def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str, str] | None:
+    """Re-read as text and find the first cell that does not parse: (line, column, cell)."""
+    read, parse, conv = _options(layout, types, as_strings=True)
+    rows = 0
+    nulls = set(layout.null_values)
+    try:
+        reader = pacsv.open_csv(layout.path, read_options=read, parse_options=parse, convert_options=conv)
+        for batch in reader:
+            for name in types:
+                col = batch.column(name)
+                pattern = _INT_RE if types[name] == INT else _FLOAT_RE[layout.decimal]
+                ok = pc.match_substring_regex(col, pattern)
+                ok = pc.or_(ok, pc.is_in(col, value_set=pa.array(sorted(nulls)))) if types[name] == FLOAT else ok
+                bad = np.flatnonzero(~np.asarray(ok.to_numpy(zero_copy_only=False), dtype=bool))
+                if bad.size:
+                    i = int(bad[0])
+                    return layout.data_line + rows + i, name, str(col[i].as_py())
+            rows += batch.num_rows
+    except pa.ArrowInvalid:
+        return None
+    return None
+
+
+def _raise_located(layout: CsvLayout, types: dict[str, str], err: Exception, bad_rows: list) -> None:
+    msg = str(err)
+    if bad_rows:
+        row = bad_rows[0]
+        line = _line_of_text(layout.path, row.text, layout.data_line - 1)
+        raise InputFormatError(
+            layout.path,
+            f"expected {row.expected_columns} cells separated by {layout.delimiter!r}, found {row.actual_columns}",
+            line=line) from None
+    found = _locate_bad_cell(layout, types)
+    if found is not None:
+        line, col, cell = found
+        kind = "an integer" if types[col] == INT else layout.what
+        hint = ""
+        if types[col] == FLOAT and layout.decimal == "." and DECIMAL_COMMA_RE.match(cell):
+            hint = " (this looks like a decimal comma; say decimal = \",\" in the mapping)"
+        raise InputFormatError(layout.path, f"expected {kind}, found {cell!r}{hint}", line=line, column=col) from None
+    raise InputFormatError(layout.path, f"cannot read the data rows: {msg}", line=layout.data_line) from None
+
+
+def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
+                   ) -> Iterator[tuple[int, dict[str, NDArray]]]:
+    """Yield ``(first_line, {column: array})`` blocks of ``rows_per_block`` data rows (the last may be shorter).
+
+    ``types`` maps the wanted column names to ``"float64"`` (empty/NaN cells become NaN) or ``"int64"``
+    (every cell must hold an integer).  ``first_line`` is the 1-based file line of the block's first row
+    (exact when the data rows contain no blank lines).
+    """
+    unknown = [c for c in types if c not in layout.columns]
+    if unknown:
+        raise ValueError(f"columns {unknown} are not among {layout.columns}")
+    bad_rows: list = []
+    read, parse, conv = _options(layout, types, bad_rows=bad_rows)
+    rows_per_block = max(1, int(rows_per_block))
+    pending: dict[str, list[NDArray]] = {c: [] for c in types}
+    n_pending = 0
+    emitted = 0
+    try:
+        reader = pacsv.open_csv(layout.path, read_options=read, parse_options=parse, convert_options=conv)
+        batches = iter(reader)
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                break
+            if batch.num_rows == 0:
+                continue
+            for c, t in types.items():
+                col = batch.column(c)
+                if t == INT:
+                    if col.null_count:
+                        i = int(np.flatnonzero(np.asarray(col.is_null().to_numpy(zero_copy_only=False)))[0])
+                        raise InputFormatError(layout.path, "expected an integer, found an empty cell",
+                                               line=layout.data_line + emitted + n_pending + i, column=c)
+                    pending[c].append(col.to_numpy(zero_copy_only=False).astype(np.int64, copy=False))
+                else:
+                    pending[c].append(col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False))
+            n_pending += batch.num_rows
+            while n_pending >= rows_per_block:
+                out = {}
+                for c in types:
+                    arr = np.concatenate(pending[c]) if len(pending[c]) > 1 else pending[c][0]
+                    out[c] = arr[:rows_per_block]
+                    pending[c] = [arr[rows_per_block:]]
+                yield layout.data_line + emitted, out
+                emitted += rows_per_block
+                n_pending -= rows_per_block
+    except pa.ArrowInvalid as e:
+        _raise_located(layout, types, e, bad_rows)
+    if n_pending:
+        yield layout.data_line + emitted, {c: np.concatenate(pending[c]) for c in types}
+
+
+def read_head_lines(path: Path, max_lines: int, max_bytes: int = 1 << 20) -> list[str]:
+    """The first ``max_lines`` lines of a text file (decoded as UTF-8, BOM and line ends removed)."""
+    with open(path, "rb") as f:
+        data = f.read(max_bytes)
+    text = data.decode("utf-8-sig", errors="replace")
+    lines = text.splitlines()
+    return lines[:max_lines]
+
+
+class CounterUnwrapper:
+    """Unwrap an unsigned ``bits``-bit counter block after block (state carries across blocks).
+
+    A step backward by more than half the counter's range is a wrap; a smaller step backward is not a wrap
+    (a repeated or late packet) and is left as a backward step for the caller to deal with.
+    """
+
+    def __init__(self, bits: int):
+        self.modulus = np.int64(1) << bits
+        self.offset = np.int64(0)
+        self.last: np.int64 | None = None
+
+    def __call__(self, raw: NDArray[np.int64]) -> NDArray[np.int64]:
+        raw = np.asarray(raw, dtype=np.int64)
+        if raw.size == 0:
+            return raw.copy()
+        prev = raw[0] if self.last is None else self.last
+        d = np.diff(np.concatenate([[prev], raw]))
+        wraps = np.cumsum(d < -(self.modulus // 2)).astype(np.int64)
+        out = raw + (self.offset + wraps * self.modulus)
+        self.offset = self.offset + wraps[-1] * self.modulus
+        self.last = raw[-1]
+        return out
+
+
+class RobustMagnitude:
+    """Median of ‖v‖ over a stream of (n, 3) blocks in constant memory.
+
+    Norms are binned on a log scale with a relative bin width of 1e-4 between 1e-6 and 1e6, so the median is
+    exact to 1e-4 (relative) whatever the recording's length.
+    """
+
+    LO, HI, STEP = np.log(1e-6), np.log(1e6), 1e-4
+
+    def __init__(self) -> None:
+        self.nbins = int(np.ceil((self.HI - self.LO) / self.STEP))
+        self.counts = np.zeros(self.nbins, dtype=np.int64)
+
+    def add(self, v: NDArray[np.float64]) -> None:
+        n = np.linalg.norm(np.asarray(v, dtype=np.float64), axis=-1)
+        n = n[np.isfinite(n) & (n > 0)]
+        if n.size:
+            idx = np.clip(((np.log(n) - self.LO) / self.STEP).astype(np.int64), 0, self.nbins - 1)
+            self.counts += np.bincount(idx, minlength=self.nbins)
+
+    @property
+    def samples(self) -> int:
+        return int(self.counts.sum())
+
+    def value(self) -> float:
+        """The median magnitude (``ValueError`` when no finite, non-zero vector was added)."""
+        total = self.samples
+        if total == 0:
+            raise ValueError("no finite, non-zero magnetometer sample to normalise by")
+        k = int(np.searchsorted(np.cumsum(self.counts), (total + 1) / 2.0))
+        return float(np.exp(self.LO + (k + 0.5) * self.STEP))

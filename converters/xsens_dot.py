@@ -1,0 +1,430 @@
+"""Xsens DOT app CSV exports (one file per sensor) -> one recording.
+
+Layout: a ``sep=,`` line, ``Key:,Value`` header lines (DeviceTag, FirmwareVersion, AppVersion, SyncStatus,
+OutputRate, FilterProfile, Measurement Mode, StartTime ``2021-08-20_20:21:13_835 GMT+8``), a ``©`` line, a
+blank line, then the column names and the data rows.  Columns depend on the measurement mode:
+``PacketCounter, SampleTimeFine`` then any of ``Quat_W..Z``, ``Euler_X..Z`` (roll, pitch, yaw in degrees,
+ZYX), ``FreeAcc_X..Z``, ``Acc_X..Z``, ``Gyr_X..Z``, ``Mag_X..Z``, ``Status``.
+
+Conventions (Xsens DOT user manual, XD0502P): the orientation is sensor -> local earth frame L = ENU with
+y = magnetic north, i.e. already ours; free acceleration is expressed in L with gravity removed (m/s²);
+calibrated acceleration m/s² and magnetic field (a.u., ≈ 1) are in the sensor frame; angular velocity is in
+**deg/s** (converted to rad/s; a ``(rad/s)`` unit in the column name is honoured).  SampleTimeFine counts µs in
+32 bits and wraps every 2³² µs ≈ 71.6 min; PacketCounter is 32-bit too.
+
+Time: ``t = StartTime (GMT offset applied) + (SampleTimeFine - SampleTimeFine of the first row)``, unwrapped.
+When every file says ``SyncStatus: Synced`` the sensors share one SampleTimeFine clock, so one session offset
+(the median over the files of ``StartTime - SampleTimeFine₀``) is used for all of them and their relative
+timing stays exactly as recorded.  Dropped packets stay gaps (counted per sensor).  A first row of zeros
+(some app versions write one) is dropped and noted.  Without raw acceleration the sensor-frame specific force
+is rebuilt as ``acc = R_GSᵀ (free_acc + g·up)`` with g = 9.81 m/s² and the metadata says so.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from converters.csv_stream import FLOAT, INT, CounterUnwrapper, CsvLayout, read_head_lines, stream_columns
+from converters.placement import read_placement
+from converters.registry import ConvertOptions, register, source_file
+from toolkit import __version__
+from toolkit.conventions import (
+    GRAVITY,
+    check_log_time,
+    detect_heading_frame,
+    euler_zyx_to_matrix,
+    frame_matrix_to_enu,
+    frame_to_enu,
+    matrix_to_quat,
+    quat_normalize,
+    quat_to_matrix,
+)
+from toolkit.errors import InputFormatError, UserError
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+
+NAME = "xsens-dot"
+TIME_BITS = 32
+COUNTER_BITS = 32
+MAX_HEADER_LINES = 40
+_START_RE = re.compile(
+    r"(\d{4})-(\d{2})-(\d{2})[_ T](\d{2}):(\d{2}):(\d{2})(?:[_.](\d{1,6}))?"
+    r"\s*(?:(?:GMT|UTC)\s*([+-]\d{1,2})(?::?(\d{2}))?)?")
+_FILE_RE = re.compile(r"^(?P<prefix>.+?)_(?P<date>\d{8})_(?P<time>\d{6})(?:_(?P<ms>\d+))?$")
+_GROUPS = {
+    "quat": ("Quat_W", "Quat_X", "Quat_Y", "Quat_Z"),
+    "euler": ("Euler_X", "Euler_Y", "Euler_Z"),
+    "free_acc": ("FreeAcc_X", "FreeAcc_Y", "FreeAcc_Z"),
+    "acc": ("Acc_X", "Acc_Y", "Acc_Z"),
+    "gyr": ("Gyr_X", "Gyr_Y", "Gyr_Z"),
+    "mag": ("Mag_X", "Mag_Y", "Mag_Z"),
+}
+_UNIT_RE = re.compile(r"^\s*(?P<name>[^\s(\[]+)\s*(?:[(\[](?P<unit>[^)\]]*)[)\]])?\s*$")
+
+
+def parse_start_time(text: str) -> int:
+    """``2021-08-20_20:21:13_835 GMT+8`` -> ns since the epoch (UTC); ValueError if it does not match."""
+    m = _START_RE.search(text)
+    if not m:
+        raise ValueError(f"expected a time like 2021-08-20_20:21:13_835 GMT+8, found {text!r}")
+    y, mo, d, h, mi, s = (int(m.group(i)) for i in range(1, 7))
+    frac = m.group(7) or "0"
+    us = int(frac.ljust(6, "0"))
+    sign = -1 if (m.group(8) or "+").startswith("-") else 1
+    off = sign * dt.timedelta(hours=abs(int(m.group(8) or 0)), minutes=int(m.group(9) or 0))
+    t = dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off))
+    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    delta = t - epoch
+    return (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+
+
+@dataclass
+class DotFile:
+    """What the header of one DOT export says."""
+
+    path: Path
+    header: dict[str, str]
+    names: list[str]
+    """Column names without unit suffixes."""
+    units: dict[str, str]
+    data_line: int
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    start_ns: int | None = None
+    first_stf: int = 0
+    first_row_zero: bool = False
+    rate_hz: float | None = None
+
+
+def _is_dot_head(text: str) -> bool:
+    lines = [ln.strip() for ln in text.splitlines()[:MAX_HEADER_LINES]]
+    has_cols = any(ln.startswith("PacketCounter") and "SampleTimeFine" in ln for ln in lines)
+    has_hdr = any(ln.lower().startswith("sep=") for ln in lines[:2]) or any(ln.startswith("DeviceTag:") for ln in lines)
+    return has_cols and has_hdr
+
+
+def parse_header(path: Path) -> DotFile:
+    """Read the ``Key:,Value`` header and the column names of a DOT export."""
+    lines = read_head_lines(path, MAX_HEADER_LINES)
+    delimiter = ","
+    header: dict[str, str] = {}
+    for i, raw in enumerate(lines):
+        ln = raw.strip()
+        if ln.lower().startswith("sep="):
+            delimiter = ln[4:5] or ","
+            continue
+        if ln.startswith("PacketCounter") or ("SampleTimeFine" in ln and delimiter in ln):
+            cells = [c.strip() for c in ln.split(delimiter)]
+            names, units = [], {}
+            for c in cells:
+                m = _UNIT_RE.match(c)
+                name = m.group("name") if m else c
+                names.append(name)
+                if m and m.group("unit"):
+                    units[name] = m.group("unit").strip()
+            if "SampleTimeFine" not in names:
+                raise InputFormatError(path, "expected a SampleTimeFine column (µs timestamps)", line=i + 1)
+            if delimiter != ",":
+                raise InputFormatError(path, f"expected comma-separated rows (sep={delimiter} is not supported)",
+                                       line=1)
+            f = DotFile(path=path, header=header, names=names, units=units, data_line=i + 2)
+            for g, cols in _GROUPS.items():
+                present = [c in names for c in cols]
+                if all(present):
+                    f.groups[g] = cols
+                elif any(present):
+                    missing = [c for c, p in zip(cols, present, strict=True) if not p]
+                    raise InputFormatError(path, f"expected columns {', '.join(cols)}; missing {', '.join(missing)}",
+                                           line=i + 1)
+            if "StartTime" in header:
+                try:
+                    f.start_ns = parse_start_time(header["StartTime"])
+                except ValueError as e:
+                    raise InputFormatError(path, str(e), line=header.get("_StartTime_line")) from None
+            rate = header.get("OutputRate", "")
+            m = re.match(r"\s*([\d.]+)\s*Hz", rate, re.IGNORECASE)
+            f.rate_hz = float(m.group(1)) if m else None
+            return f
+        if ":" in ln and delimiter in ln:
+            key, _, value = ln.partition(delimiter)
+            key = key.strip().rstrip(":").strip()
+            header[key] = value.strip()
+            if key == "StartTime":
+                header["_StartTime_line"] = i + 1  # type: ignore[assignment]
+    raise InputFormatError(path, "expected an Xsens DOT export: a 'PacketCounter,SampleTimeFine,...' column line "
+                           f"within the first {MAX_HEADER_LINES} lines", line=1)
+
+
+def _layout(f: DotFile) -> CsvLayout:
+    return CsvLayout(path=f.path, data_line=f.data_line, columns=f.names, what="a number")
+
+
+def _value_columns(f: DotFile) -> list[str]:
+    return [c for cols in f.groups.values() for c in cols]
+
+
+def _peek_first_rows(f: DotFile) -> None:
+    """First SampleTimeFine of the recording and whether the first row is all zeros."""
+    types = {"SampleTimeFine": INT, **{c: FLOAT for c in _value_columns(f)}}
+    for _, cols in stream_columns(_layout(f), types, rows_per_block=2):
+        vals = np.stack([cols[c].astype(np.float64) for c in types], axis=1)
+        f.first_row_zero = bool(vals.shape[0] > 1 and np.all(vals[0] == 0.0))
+        f.first_stf = int(cols["SampleTimeFine"][1 if f.first_row_zero else 0])
+        return
+    raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
+
+
+def _sensor_name(f: DotFile, used: set[str]) -> tuple[str, str]:
+    """(sensor name, placement) from the file name prefix (``LFemur_20210820_...``) or the DeviceTag."""
+    m = _FILE_RE.match(f.path.stem)
+    prefix = m.group("prefix") if m else ""
+    tag = f.header.get("DeviceTag", "")
+    placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
+    base = prefix or tag or f.path.stem
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", base).strip("_") or "dot"
+    cand, k = name, 2
+    while cand in used:
+        extra = re.sub(r"[^A-Za-z0-9_.-]+", "_", tag)
+        cand = f"{name}_{extra}" if extra and f"{name}_{extra}" not in used else f"{name}_{k}"
+        k += 1
+    used.add(cand)
+    return cand, placement
+
+
+def _gyro_scale(f: DotFile) -> tuple[float, str]:
+    unit = f.units.get("Gyr_X", "").lower().replace(" ", "")
+    if unit in ("rad/s", "rads", "rad/sec"):
+        return 1.0, "rad/s"
+    return float(np.pi / 180.0), "deg/s"
+
+
+class _FileState:
+    def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int, stf_base: int):
+        self.f = f
+        self.sensor = sensor
+        self.offset_ns = offset_ns
+        self.time = CounterUnwrapper(TIME_BITS)
+        self.time.offset = np.int64(stf_base)
+        self.stf_base = np.int64(stf_base)
+        self.counter = CounterUnwrapper(COUNTER_BITS)
+        self.last_t: int | None = None
+        self.last_pc: int | None = None
+        self.gaps = 0
+        self.missing = 0
+        self.dropped_backward = 0
+        self.first = True
+
+
+def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
+    if "quat" in f.groups:
+        q = np.stack([cols[c] for c in f.groups["quat"]], axis=1)
+        zero = np.all(q == 0.0, axis=1)
+        q = quat_normalize(np.where(zero[:, None], np.nan, q))
+        return q
+    if "euler" in f.groups:
+        e = np.radians(np.stack([cols[c] for c in f.groups["euler"]], axis=1))
+        return matrix_to_quat(euler_zyx_to_matrix(e[:, 0], e[:, 1], e[:, 2]))
+    return None
+
+
+def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Block]:
+    m_enu = frame_matrix_to_enu(frame)
+    up_src = m_enu.T @ np.array([0.0, 0.0, 1.0])  # the up direction expressed in the export's global frame
+    for st in states:
+        f = st.f
+        types = {"SampleTimeFine": INT, **{c: FLOAT for c in _value_columns(f)}}
+        if "PacketCounter" in f.names:
+            types["PacketCounter"] = INT
+        gscale, _ = _gyro_scale(f)
+        for _line, cols in stream_columns(_layout(f), types, per_block):
+            keep = np.ones(cols["SampleTimeFine"].shape[0], dtype=bool)
+            if st.first and f.first_row_zero:
+                keep[0] = False
+            st.first = False
+            stf = st.time(cols["SampleTimeFine"])
+            t = st.offset_ns + stf * 1000
+            # Time must increase strictly: a repeated or late packet is dropped (and counted), never reordered.
+            prev = st.last_t if st.last_t is not None else np.iinfo(np.int64).min
+            run_max = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
+            backward = keep & (t <= run_max)
+            st.dropped_backward += int(np.count_nonzero(backward))
+            keep &= ~backward
+            if not np.any(keep):
+                continue
+            t = t[keep]
+            if "PacketCounter" in types:
+                pc = st.counter(cols["PacketCounter"])[keep]
+                full = np.concatenate([[st.last_pc], pc]) if st.last_pc is not None else pc
+                d = np.diff(full)
+                st.gaps += int(np.count_nonzero(d > 1))
+                st.missing += int(np.sum(d[d > 1] - 1))
+                st.last_pc = int(pc[-1])
+            st.last_t = int(t[-1])
+            sel = {c: v[keep] for c, v in cols.items()}
+            q_src = _orientation(f, sel)
+            acc = gyr = mag = None
+            if "acc" in f.groups:
+                acc = np.stack([sel[c] for c in f.groups["acc"]], axis=1)
+            elif "free_acc" in f.groups and q_src is not None:
+                free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
+                r = quat_to_matrix(q_src)
+                acc = np.einsum("nji,nj->ni", r, free + GRAVITY * up_src)
+            if "gyr" in f.groups:
+                gyr = np.stack([sel[c] for c in f.groups["gyr"]], axis=1) * gscale
+            if "mag" in f.groups:
+                mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
+            if acc is not None or gyr is not None or mag is not None:
+                yield ImuBlock(sensor=st.sensor.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
+            if q_src is not None:
+                yield OrientationBlock(sensor=st.sensor.name, source="reference", t_ns=t, q=frame_to_enu(q_src, frame))
+        ex = st.sensor.extra
+        ex["packet_gaps"] = st.gaps
+        ex["missing_packets"] = st.missing
+        ex["dropped_non_increasing_time_rows"] = st.dropped_backward
+        ex["sample_time_fine_wraps"] = int((st.time.offset - st.stf_base) // (np.int64(1) << TIME_BITS))
+
+
+def _detect_frame(f: DotFile) -> tuple[str, float] | None:
+    if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
+        return None
+    types = {c: FLOAT for c in _value_columns(f)}
+    for _, cols in stream_columns(_layout(f), types, rows_per_block=600):
+        q = _orientation(f, cols)
+        m = np.stack([cols[c] for c in f.groups["mag"]], axis=1)
+        try:
+            return detect_heading_frame(q, m)
+        except ValueError:
+            return None
+    return None
+
+
+class XsensDotConverter:
+    name = NAME
+    description = "Xsens DOT app CSV export (sep=, line, Key:,Value header, PacketCounter,SampleTimeFine,...)"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        return _is_dot_head(head.decode("utf-8-sig", errors="replace"))
+
+    def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
+        files = [parse_header(Path(p)) for p in paths]
+        if not files:
+            raise UserError("xsens-dot: no input files")
+        for f in files:
+            _peek_first_rows(f)
+        warnings: list[str] = []
+        synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
+        # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
+        ref = files[0].first_stf
+        half, mod = 1 << (TIME_BITS - 1), 1 << TIME_BITS
+        bases = []
+        for f in files:
+            d = f.first_stf - ref
+            bases.append(-mod if synced and d > half else (mod if synced and d < -half else 0))
+        if options.start_ns is not None:
+            clock = "--start + SampleTimeFine (µs)"
+            first = min(f.first_stf + b for f, b in zip(files, bases, strict=True))
+            offsets = [options.start_ns - (first if synced else f.first_stf) * 1000 for f in files]
+        else:
+            missing = [f.path.name for f in files if f.start_ns is None]
+            if missing:
+                raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
+                                       "expected a 'StartTime:' header line for the absolute time; "
+                                       "give --start ISO8601 instead")
+            own = [f.start_ns - (f.first_stf + b) * 1000 for f, b in zip(files, bases, strict=True)]
+            if synced:
+                session = int(np.median(own))
+                offsets = [session] * len(files)
+                clock = "header StartTime (GMT offset applied) + shared SampleTimeFine (µs), synced sensors"
+                spread = (max(own) - min(own)) / 1e6
+                if spread > 0:
+                    warnings.append(f"StartTime and SampleTimeFine disagree by up to {spread:.1f} ms across the "
+                                    "synced sensors; one session offset (their median) is used")
+            else:
+                offsets = own
+                clock = "header StartTime (GMT offset applied) + SampleTimeFine (µs), per sensor"
+        for f, off, b in zip(files, offsets, bases, strict=True):
+            check_log_time(off + (f.first_stf + b) * 1000, f"{f.path.name}: start time")
+
+        frame = (options.global_frame or "ENU").upper()
+        detected = {f.path.name: _detect_frame(f) for f in files}
+        used: set[str] = set()
+        sensors, states = [], []
+        for f, off, b in zip(files, offsets, bases, strict=True):
+            name, placement = _sensor_name(f, used)
+            has_q = "quat" in f.groups or "euler" in f.groups
+            ch = []
+            if "acc" in f.groups or ("free_acc" in f.groups and has_q):
+                ch.append("acc")
+            if "gyr" in f.groups:
+                ch.append("gyr")
+            if "mag" in f.groups:
+                ch.append("mag")
+            extra: dict = {
+                "file": f.path.name,
+                "device_tag": f.header.get("DeviceTag", ""),
+                "app_version": f.header.get("AppVersion", ""),
+                "sync_status": f.header.get("SyncStatus", ""),
+                "filter_profile": f.header.get("FilterProfile", ""),
+                "measurement_mode": f.header.get("Measurement Mode", ""),
+                "start_time_header": f.header.get("StartTime", ""),
+                "columns": f.names,
+                "gyr_unit_in_file": _gyro_scale(f)[1] if "gyr" in f.groups else "",
+                "acc_source": ("Acc columns (sensor frame)" if "acc" in f.groups else
+                               "rebuilt from FreeAcc and the orientation: acc = R_GS^T (free_acc + 9.81 up)"
+                               if "acc" in ch else ""),
+                "mag_unit_in_file": "a.u. (Xsens: ~1 = field at calibration; kept, scale 1)" if "mag" in ch else "",
+            }
+            if f.first_row_zero:
+                extra["dropped_first_row"] = {"line": f.data_line, "reason": "all values zero"}
+                warnings.append(f"{f.path.name}: first data row (line {f.data_line}) is all zeros; dropped")
+            det = detected[f.path.name]
+            if det is not None:
+                extra["heading_detected"] = {"frame": det[0], "deviation_deg": round(det[1], 3)}
+            sensors.append(SensorInfo(
+                name=name, device_id=f.header.get("DeviceTag", ""), product="Xsens DOT",
+                firmware=f.header.get("FirmwareVersion", ""), nominal_rate_hz=f.rate_hz, placement=placement,
+                channels=tuple(ch), orientation_sources=("reference",) if has_q else (), extra=extra))
+            states.append(_FileState(f, sensors[-1], off, b))
+
+        det_frames = {d[0] for d in detected.values() if d is not None}
+        source_frame = {
+            "header": None,
+            "documented": "ENU, y = magnetic north (Xsens DOT user manual: local earth frame L)",
+            "detected": sorted(det_frames)[0] if len(det_frames) == 1 else (sorted(det_frames) or None),
+            "assumed": None if options.global_frame or det_frames else "ENU (no magnetometer to detect from)",
+            "override": options.global_frame,
+            "used": frame,
+        }
+        if det_frames and not options.global_frame and det_frames != {"ENU"}:
+            warnings.append(f"heading detected from the magnetometer suggests {sorted(det_frames)}, not the "
+                            "documented ENU; pass --global-frame to use it")
+        rate = max((f.rate_hz or 0.0) for f in files) or 60.0
+        per_block = max(1, int(round(rate * options.block_s)))
+        first_start = min(off + (f.first_stf + b) * 1000 for f, off, b in zip(files, offsets, bases, strict=True))
+        session = files[0].header.get("StartTime", "").split(" ")[0]
+        info = RecordingInfo(
+            subject=options.subject or "subject",
+            session=session,
+            start_ns=int(first_start),
+            clock_source=clock,
+            source_frame=source_frame,
+            converter=NAME,
+            converter_version=__version__,
+            sources=[source_file(f.path) for f in files],
+            warnings=warnings,
+            extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": GRAVITY},
+        )
+        if options.placement:
+            mapping = read_placement(options.placement)
+            for s in sensors:
+                s.placement = mapping.segment_for(s.name, s.device_id) or s.placement
+            info.extra["placement_file"] = mapping.source
+        return Recording(info=info, sensors=sensors, blocks=_blocks(states, frame, per_block))
+
+
+register(XsensDotConverter())

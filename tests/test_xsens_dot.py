@@ -1,0 +1,241 @@
+"""Xsens DOT CSV converter: real app exports (5 synced sensors) and a synthetic Euler/Acc/Gyr export.
+
+Expected values are read from the files by hand here (plain ``csv``), times from ``datetime`` and the
+orientations of the Euler variant from scipy's rotation code, independently of the converter.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from converters.csv_stream import CounterUnwrapper
+from converters.registry import ConvertOptions, detect
+from converters.xsens_dot import XsensDotConverter, parse_start_time
+from toolkit.archive.reader import Archive
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.conventions import quat_canonical
+from toolkit.errors import InputFormatError
+from toolkit.model import ImuBlock, OrientationBlock
+
+DATA = Path(__file__).parent / "data" / "xsens-dot"
+REAL = sorted(DATA.glob("*.csv"))
+SYNTH = DATA / "synthetic" / "Wrist_20240131_080000_250.csv"
+CONV = XsensDotConverter()
+
+
+def _rows(path: Path) -> tuple[list[str], list[list[str]]]:
+    with open(path, encoding="utf-8") as f:
+        lines = list(csv.reader(f))
+    k = next(i for i, r in enumerate(lines) if r and r[0] == "PacketCounter")
+    return lines[k], [r for r in lines[k + 1:] if r]
+
+
+def _collect(rec):
+    imu: dict[str, list[ImuBlock]] = {}
+    ori: dict[str, list[OrientationBlock]] = {}
+    for b in rec.blocks:
+        (imu if isinstance(b, ImuBlock) else ori).setdefault(b.sensor, []).append(b)
+    cat = {}
+    for s, bl in imu.items():
+        cat[s] = {"t": np.concatenate([b.t_ns for b in bl]), "acc": np.concatenate([b.acc for b in bl]),
+                  "gyr": None if bl[0].gyr is None else np.concatenate([b.gyr for b in bl]),
+                  "q": np.concatenate([b.q for b in ori[s]]), "tq": np.concatenate([b.t_ns for b in ori[s]])}
+    return cat
+
+
+def _utc_ns(*args, offset_h: float = 0.0) -> int:
+    t = dt.datetime(*args, tzinfo=dt.timezone(dt.timedelta(hours=offset_h)))
+    d = t - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    return (d.days * 86400 + d.seconds) * 10**9 + d.microseconds * 1000
+
+
+def test_sniff_accepts_dot_exports_by_content_only():
+    for p in REAL + [SYNTH]:
+        assert CONV.sniff(p, p.read_bytes()[:65536])
+        assert detect(p).name == "xsens-dot"
+    apdm = Path(__file__).parent / "data" / "apdm" / "imuData01.csv"
+    if apdm.exists():
+        assert not CONV.sniff(apdm, apdm.read_bytes()[:65536])
+    assert not CONV.sniff(Path("x.csv"), b"PacketCounter,SampleTimeFine,Acc_X\n1,2,3\n")
+
+
+def test_single_real_file_times_counts_and_gaps():
+    path = DATA / "LFemur_20210820_202113_831.csv"
+    names, rows = _rows(path)
+    pc = [int(r[0]) for r in rows]
+    stf = [int(r[1]) for r in rows]
+    missing = sum(b - a - 1 for a, b in zip(pc, pc[1:], strict=False) if b - a > 1)
+    gaps = sum(1 for a, b in zip(pc, pc[1:], strict=False) if b - a > 1)
+    assert (len(rows), gaps) == (195, 138)  # the data README's fact, counted by hand
+    rec = CONV.convert([path], ConvertOptions())
+    got = _collect(rec)["LFemur"]
+    # StartTime 2021-08-20_20:21:13_829 GMT+8 is the first sample (one file: its own offset).
+    t0 = _utc_ns(2021, 8, 20, 20, 21, 13, 829000, offset_h=8)
+    assert t0 == 1629462073829000000
+    expected_t = t0 + (np.array(stf, dtype=np.int64) - stf[0]) * 1000
+    np.testing.assert_array_equal(got["t"], expected_t)
+    np.testing.assert_array_equal(got["tq"], expected_t)
+    s = rec.sensors[0]
+    assert (s.name, s.placement, s.device_id, s.nominal_rate_hz) == ("LFemur", "LFemur", "zdt", 60.0)
+    assert s.extra["packet_gaps"] == gaps and s.extra["missing_packets"] == missing == 157
+    assert rec.info.start_ns == t0
+
+
+def test_real_quaternions_and_rebuilt_specific_force():
+    path = DATA / "Pelvis_20210820_202113_836.csv"
+    names, rows = _rows(path)
+    vals = np.array([[float(x) for x in r] for r in rows])
+    q_file = vals[:, names.index("Quat_W"):names.index("Quat_Z") + 1]
+    free = vals[:, names.index("FreeAcc_X"):names.index("FreeAcc_Z") + 1]
+    got = _collect(CONV.convert([path], ConvertOptions()))["Pelvis"]
+    q_unit = q_file / np.linalg.norm(q_file, axis=1)[:, None]
+    np.testing.assert_allclose(quat_canonical(got["q"]), quat_canonical(q_unit), atol=1e-12)
+    # Second method: scipy rotates the sensor-frame specific force back into ENU; minus gravity = FreeAcc.
+    r = Rotation.from_quat(q_file[:, [1, 2, 3, 0]])
+    np.testing.assert_allclose(r.apply(got["acc"]) - [0.0, 0.0, 9.81], free, atol=1e-9)
+    assert abs(np.median(np.linalg.norm(got["acc"], axis=1)) - 9.81) < 0.3
+
+
+def test_five_synced_files_share_one_clock():
+    rec = CONV.convert(REAL, ConvertOptions())
+    got = _collect(rec)
+    assert sorted(got) == ["LFemur", "LTibia", "Pelvis", "RFemur", "RTibia"]
+    firsts = {}
+    starts = []
+    for p in REAL:
+        names, rows = _rows(p)
+        firsts[p.name.split("_")[0]] = int(rows[0][1])
+        with open(p, encoding="utf-8") as f:
+            st_line = next(ln for ln in f if ln.startswith("StartTime"))
+        starts.append(parse_start_time(st_line) - int(rows[0][1]) * 1000)
+    session = int(np.median(starts))
+    for name, stf0 in firsts.items():
+        assert got[name]["t"][0] == session + stf0 * 1000
+    # Same SampleTimeFine -> same log time across sensors (they are synced).
+    assert got["LTibia"]["t"][0] == got["Pelvis"]["t"][0]
+    assert rec.info.extra["synced"] is True
+    assert rec.info.source_frame["used"] == "ENU" and rec.info.source_frame["assumed"]
+
+
+def test_synthetic_euler_variant_wrap_zero_row_and_deg_per_s():
+    names, rows = _rows(SYNTH)
+    assert all(float(x) == 0 for x in rows[0])
+    data = rows[1:]
+    rec = CONV.convert([SYNTH], ConvertOptions())
+    got = _collect(rec)["Wrist"]
+    assert got["t"].size == 10
+    # 08:00:00.250 at GMT-5 = 13:00:00.250 UTC; SampleTimeFine wraps after 4294967196 -> 16567 (+2^32).
+    t0 = _utc_ns(2024, 1, 31, 8, 0, 0, 250000, offset_h=-5)
+    assert t0 == 1706706000250000000
+    stf = np.array([int(r[1]) for r in data], dtype=np.int64)
+    stf[4:] += 2**32
+    np.testing.assert_array_equal(got["t"], t0 + (stf - stf[0]) * 1000)
+    assert np.all(np.diff(got["t"]) > 0)
+    assert got["t"][6] - got["t"][5] == 2 * 16_667_000  # packet 7 dropped: the gap stays
+    gyr = np.array([[float(x) for x in r[8:11]] for r in data])
+    np.testing.assert_allclose(got["gyr"], np.radians(gyr), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(got["gyr"][0], [np.pi / 10, -np.pi / 2, np.pi], atol=1e-15)
+    acc = np.array([[float(x) for x in r[5:8]] for r in data])
+    np.testing.assert_array_equal(got["acc"], acc)
+    eul = np.array([[float(x) for x in r[2:5]] for r in data])
+    ref = Rotation.from_euler("ZYX", eul[:, ::-1], degrees=True).as_quat()[:, [3, 0, 1, 2]]
+    np.testing.assert_allclose(quat_canonical(got["q"]), quat_canonical(ref), atol=1e-12)
+    s = rec.sensors[0]
+    assert s.extra["dropped_first_row"]["line"] == 13
+    assert s.extra["packet_gaps"] == 1 and s.extra["missing_packets"] == 1
+    assert s.extra["sample_time_fine_wraps"] == 1
+    assert s.extra["gyr_unit_in_file"] == "deg/s"
+    assert any("all zeros" in w for w in rec.info.warnings)
+
+
+def test_start_override_and_archive_round_trip(tmp_path):
+    start = 1_700_000_000_000_000_000
+    rec = CONV.convert([SYNTH], ConvertOptions(start_ns=start, global_frame="NWU"))
+    out = tmp_path / "dot.mcap"
+    with ArchiveWriter(out, rec.info, rec.sensors) as w:
+        w.write_all(rec.blocks)
+    a = Archive([out])
+    imu = a.read_imu("Wrist")
+    assert imu.t_ns[0] == start and imu.t_ns.size == 10
+    ori = a.read_orientation("Wrist", "reference")
+    # NWU -> ENU: a sensor whose x axis points north in NWU (yaw 0) points to +y in ENU.
+    names, rows = _rows(SYNTH)
+    e = [float(x) for x in rows[1][2:5]]
+    r_nwu = Rotation.from_euler("ZYX", e[::-1], degrees=True).as_matrix()
+    m = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    ref = Rotation.from_matrix(m @ r_nwu).as_quat()[[3, 0, 1, 2]]
+    np.testing.assert_allclose(quat_canonical(ori.q[0]), quat_canonical(ref), atol=1e-12)
+    assert a.info.source_frame["used"] == "NWU"
+
+
+def test_bad_cell_names_line_and_column(tmp_path):
+    lines = SYNTH.read_text(encoding="utf-8").splitlines()
+    lines[16] = lines[16].replace("0.400000", "0.4x", 1)
+    bad = tmp_path / "Wrist_20240131_080000_250.csv"
+    bad.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError) as e:  # found while peeking at the first rows or while streaming
+        list(CONV.convert([bad], ConvertOptions()).blocks)
+    assert e.value.line == 17 and e.value.column == "Acc_X"
+    assert "0.4x" in str(e.value)
+
+
+def test_missing_columns_and_short_rows(tmp_path):
+    text = SYNTH.read_text(encoding="utf-8").replace("Acc_Y,", "", 1)
+    p = tmp_path / "a.csv"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(InputFormatError, match="Acc_Y") as e:
+        CONV.convert([p], ConvertOptions())
+    assert e.value.line == 12
+    lines = SYNTH.read_text(encoding="utf-8").splitlines()
+    lines[18] = lines[18].rsplit(",", 3)[0]
+    p2 = tmp_path / "b.csv"
+    p2.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError, match="expected 12 cells") as e:
+        list(CONV.convert([p2], ConvertOptions()).blocks)
+    assert e.value.line == 19
+
+
+def test_without_start_time_asks_for_start(tmp_path):
+    text = "\n".join(ln for ln in SYNTH.read_text(encoding="utf-8").splitlines() if not ln.startswith("StartTime"))
+    p = tmp_path / "c.csv"
+    p.write_text(text + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError, match="--start"):
+        CONV.convert([p], ConvertOptions())
+    rec = CONV.convert([p], ConvertOptions(start_ns=1_800_000_000_000_000_000))
+    assert rec.info.clock_source.startswith("--start")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.datetimes(min_value=dt.datetime(2001, 1, 1), max_value=dt.datetime(2090, 1, 1)),
+       st.integers(-11, 14), st.sampled_from([0, 30, 45]))
+def test_start_time_property(t, off_h, off_m):
+    t = t.replace(microsecond=(t.microsecond // 1000) * 1000)
+    sign = "-" if off_h < 0 else "+"
+    text = f"{t:%Y-%m-%d_%H:%M:%S}_{t.microsecond // 1000:03d} GMT{sign}{abs(off_h)}"
+    text += f":{off_m:02d}" if off_m else ""
+    tz = dt.timezone((-1 if off_h < 0 else 1) * dt.timedelta(hours=abs(off_h), minutes=off_m))
+    expected = round((t.replace(tzinfo=tz) - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)) / dt.timedelta(microseconds=1))
+    assert parse_start_time(text) == expected * 1000
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(1, 2**30), min_size=1, max_size=60),
+       st.lists(st.integers(1, 7), min_size=1, max_size=10))
+def test_counter_unwrapper_blockwise_property(start, steps, cuts):
+    true = start + np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
+    raw = true % 2**32
+    u = CounterUnwrapper(32)
+    out, i, k = [], 0, 0
+    while i < raw.size:
+        n = cuts[k % len(cuts)]
+        out.append(u(raw[i:i + n]))
+        i, k = i + n, k + 1
+    np.testing.assert_array_equal(np.concatenate(out), true)
