@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import glob
 import json
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,7 +84,8 @@ class _File:
         except UserError:
             self.fh.close()
             raise
-        except (McapError, ValueError, EOFError, OSError, KeyError) as e:
+        except (McapError, ValueError, EOFError, OSError, KeyError, IndexError, struct.error,
+                zstandard.ZstdError) as e:
             self.fh.close()
             raise UserError(
                 f"{path}: not a readable MCAP archive ({type(e).__name__}: {e}); "
@@ -229,7 +231,7 @@ class Archive:
                 for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo,
                                                                    ending_before=end_ns):
                     yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
-            except (McapError, ValueError, EOFError, zstandard.ZstdError) as e:
+            except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
                 # CRCValidationError is a ValueError; a damaged chunk may also fail to decompress or parse.
                 raise UserError(
                     f"{f.path}: damaged archive ({type(e).__name__}: {e}); "

@@ -1,0 +1,310 @@
+"""Crashes and damage: SIGKILL a writer at random points, flip bytes, cut files; doctor, --recover, verify.
+
+A killed writer must leave nothing at the final path (an existing file there stays byte for byte as it
+was) and a ``.incomplete`` file that is readable up to its last complete chunk; ``gyrofree doctor
+--recover`` turns that into a valid archive whose samples are exactly the ones written, in order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from toolkit.archive.reader import Archive
+from toolkit.archive.recover import recover
+from toolkit.archive.verify import scan, verify_archive
+from toolkit.archive.writer import ArchiveWriter, incomplete_path
+from toolkit.cli.main import app
+from toolkit.errors import UserError
+from toolkit.model import ImuBlock, RecordingInfo, SensorInfo
+
+T0 = 1_700_000_000 * 10**9
+RATE = 100
+BLOCK = 100
+CHUNK = 48 * 1024
+
+# The child writes block k of sensor s from a generator seeded by (s, k): the test regenerates any block.
+WRITER = rf"""
+import sys
+import numpy as np
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.model import ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
+
+out, n_blocks, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+T0, RATE, BLOCK = {T0}, {RATE}, {BLOCK}
+info = RecordingInfo(subject="crash", start_ns=T0, converter="crash-test")
+sensors = [SensorInfo("S0", channels=("acc", "gyr", "mag"), nominal_rate_hz=RATE, orientation_sources=("reference",)),
+           SensorInfo("S1", channels=("acc", "mag"), nominal_rate_hz=RATE)]
+with ArchiveWriter(out, info, sensors, force=True, chunk_size=chunk) as w:
+    for k in range(n_blocks):
+        t = T0 + (np.arange(BLOCK, dtype=np.int64) + k * BLOCK) * (10**9 // RATE)
+        for s in (0, 1):
+            rng = np.random.default_rng([s, k])
+            acc, gyr, mag = rng.normal(size=(3, BLOCK, 3))
+            w.write(ImuBlock(f"S{{s}}", t, acc, gyr if s == 0 else None, mag))
+        q = np.random.default_rng([9, k]).normal(size=(BLOCK, 4))
+        w.write(OrientationBlock("S0", "reference", t, q / np.linalg.norm(q, axis=1, keepdims=True)))
+        if k == 0:
+            print("started", flush=True)
+"""
+
+
+def expected_block(sensor: int, k: int) -> ImuBlock:
+    t = T0 + (np.arange(BLOCK, dtype=np.int64) + k * BLOCK) * (10**9 // RATE)
+    rng = np.random.default_rng([sensor, k])
+    acc, gyr, mag = rng.normal(size=(3, BLOCK, 3))
+    return ImuBlock(f"S{sensor}", t, acc, gyr if sensor == 0 else None, mag)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _kill_when(proc: subprocess.Popen, path: Path, min_bytes: int, limit_s: float = 120.0) -> None:
+    """SIGKILL ``proc`` once ``path`` holds at least ``min_bytes`` (polling; no timing is asserted)."""
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            break
+        if path.exists() and path.stat().st_size >= min_bytes:
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(5))
+def test_sigkill_at_a_random_point_leaves_a_recoverable_prefix(tmp_path, seed):
+    out = tmp_path / "run.mcap"
+    out.write_bytes(b"an older archive the user still has")  # --force must not touch it before completion
+    before = out.read_bytes()
+    kill_at = random.Random(seed).randint(CHUNK // 2, 12 * CHUNK)
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(out), "3000", str(CHUNK)], env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _kill_when(proc, incomplete_path(out), kill_at)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    assert out.read_bytes() == before, "the final path changed although the writer never finished"
+
+    partial = incomplete_path(out)
+    rep = scan(partial)
+    assert rep.mcap and not rep.complete
+    assert not rep.bad_chunks, rep.problems
+    assert all("truncated" in p or "without a footer" in p or "record header" in p for p in rep.problems)
+    # Readable up to the last complete chunk: what follows is at most one partial chunk (+ its index).
+    assert rep.size - rep.readable_until <= CHUNK + 16 * 1024
+    assert rep.chunks, "the kill point is past the first chunk, so at least one chunk is complete"
+
+    fixed = tmp_path / "fixed.mcap"
+    res = recover(partial, fixed)
+    assert res.rebuilt_metadata
+    assert verify_archive(fixed).ok, verify_archive(fixed).text()
+    with Archive(fixed) as a:
+        assert a.info.subject == "crash"
+        assert any("recovered by gyrofree doctor" in w for w in a.info.warnings)
+        for s in (0, 1):
+            got = a.read_imu(f"S{s}")
+            n_blocks = len(got) // BLOCK
+            assert len(got) == n_blocks * BLOCK and n_blocks >= 1
+            assert a.sensor_stats[f"S{s}"]["samples"] == len(got)
+            want = [expected_block(s, k) for k in range(n_blocks)]
+            np.testing.assert_array_equal(got.t_ns, np.concatenate([b.t_ns for b in want]))
+            np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in want]))
+            np.testing.assert_array_equal(got.mag, np.concatenate([b.mag for b in want]))
+            if s == 0:
+                np.testing.assert_array_equal(got.gyr, np.concatenate([b.gyr for b in want]))
+            else:
+                assert got.gyr is None
+        q = a.read_orientation("S0", "reference")
+        assert len(q) % BLOCK == 0 and len(q) >= BLOCK
+    # every message in a complete chunk was recovered, none invented
+    assert res.messages == rep.messages
+
+
+def test_a_writer_killed_before_its_first_chunk_leaves_nothing_to_recover(tmp_path):
+    out = tmp_path / "early.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(out), "3000", str(64 * 1024 * 1024)], env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == b"started"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()
+    partial = incomplete_path(out)
+    rep = scan(partial)
+    assert not rep.chunks
+    with pytest.raises(UserError, match="nothing to recover"):
+        recover(partial, tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists() and not incomplete_path(tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.slow
+def test_sigkill_of_gyrofree_simulate(tmp_path):
+    """The real command: a long simulation killed mid-way; doctor reports it, --recover rescues it."""
+    exe = Path(sys.executable).with_name("gyrofree")
+    if not exe.exists():
+        pytest.skip("console script not installed")
+    out = tmp_path / "sim.mcap"
+    proc = subprocess.Popen([str(exe), "simulate", "--duration", "6h", "--sensors", "2", "--rate", "50", "-q",
+                             "-o", str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _kill_when(proc, incomplete_path(out), random.Random(7).randint(5, 9) * 1024 * 1024, limit_s=300)
+    if proc.returncode == 0:
+        pytest.skip("the simulation finished before the kill point")
+    assert not out.exists()
+    partial = incomplete_path(out)
+    runner = CliRunner()
+    r = runner.invoke(app, ["doctor", str(partial), "--json"])
+    assert r.exit_code == 1, r.output
+    report = json.loads(r.stdout)
+    assert report["mcap"] and not report["complete"] and report["chunks"]["damaged"] == 0
+    assert report["chunks"]["usable"] >= 1
+    fixed = tmp_path / "fixed.mcap"
+    r = runner.invoke(app, ["doctor", str(partial), "--recover", str(fixed)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["doctor", str(fixed)])
+    assert r.exit_code == 0, r.output
+    with Archive(fixed) as a:
+        assert a.info.subject == "sim"
+        for s in a.sensor_names:
+            imu = a.read_imu(s)
+            assert len(imu) > 0 and np.all(np.diff(imu.t_ns) > 0)
+            np.testing.assert_allclose(np.median(np.linalg.norm(imu.acc, axis=1)), 9.81, rtol=0.2)
+
+
+# -- damage other than a crash ------------------------------------------------------------------------------
+
+
+def _archive(path: Path, blocks: int = 40, attach: bytes | None = None, sources: list | None = None) -> Path:
+    from toolkit.model import SourceFile
+
+    info = RecordingInfo(subject="dmg", start_ns=T0, converter="test",
+                         sources=[SourceFile(**s) for s in (sources or [])])
+    sensors = [SensorInfo("S0", channels=("acc", "gyr", "mag"), nominal_rate_hz=RATE)]
+    with ArchiveWriter(path, info, sensors, chunk_size=CHUNK) as w:
+        if attach is not None:
+            w.attach("source.txt", attach, "text/plain")
+        for k in range(blocks):
+            w.write(expected_block(0, k))
+    return path
+
+
+def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path):
+    good = _archive(tmp_path / "good.mcap")
+    rep = scan(good)
+    assert len(rep.chunks) >= 4 and all(c.crc == "ok" for c in rep.chunks)
+    data = bytearray(good.read_bytes())
+    victim = rep.chunks[2]
+    data[victim.offset + victim.length - 100] ^= 0x40
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+
+    v = verify_archive(bad)
+    assert not v.ok
+    assert any("chunk 3" in p and "damaged" in p for p in v.problems)
+    # reading it fails loudly instead of returning altered samples
+    with Archive(bad) as a, pytest.raises(UserError, match="damaged archive.*gyrofree doctor"):
+        a.read_imu("S0")
+
+    r = CliRunner().invoke(app, ["doctor", str(bad)])
+    assert r.exit_code == 1 and "1 damaged" in r.output
+    fixed = tmp_path / "fixed.mcap"
+    res = recover(bad, fixed)
+    assert not res.rebuilt_metadata  # the metadata survived; only the sensor statistics are recomputed
+    with Archive(fixed) as a:
+        got = a.read_imu("S0")
+        lost = victim.messages
+        assert len(got) == (40 - lost) * BLOCK
+        assert a.sensor_stats["S0"]["samples"] == len(got)
+        kept = [k for k in range(40) if not (rep.chunks[2].start_ns <= expected_block(0, k).t_ns[0]
+                                             <= rep.chunks[2].end_ns)]
+        np.testing.assert_array_equal(got.acc, np.concatenate([expected_block(0, k).acc for k in kept]))
+        assert a.sensor_stats["S0"]["gaps"] == 1  # the lost chunk is a gap, not compressed time
+    assert verify_archive(fixed).ok
+
+
+@pytest.mark.parametrize("cut", [0, 5, 8, 20, 0.5, -30, -1])
+def test_truncated_archives_are_reported_not_crashed_on(tmp_path, cut):
+    good = _archive(tmp_path / "good.mcap")
+    data = good.read_bytes()
+    n = int(len(data) * cut) if isinstance(cut, float) else (cut if cut >= 0 else len(data) + cut)
+    f = tmp_path / "cut.mcap"
+    f.write_bytes(data[:n])
+    rep = scan(f)
+    assert rep.problems
+    assert not rep.complete
+    r = CliRunner().invoke(app, ["doctor", str(f)])
+    assert r.exit_code in (1, 2), r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    r = CliRunner().invoke(app, ["info", str(f)])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+
+
+def test_verify_checks_attached_source_sha256(tmp_path):
+    import hashlib
+
+    src = b"PacketCounter\tAcc_X\n00001\t9.81\n"
+    rec = {"name": "source.txt", "sha256": hashlib.sha256(src).hexdigest(), "size": len(src)}
+    ok = _archive(tmp_path / "ok.mcap", 5, attach=src, sources=[rec])
+    v = verify_archive(ok)
+    assert v.ok, v.text()
+    assert any("source source.txt: attached copy matches" in c for c in v.checks)
+
+    wrong = _archive(tmp_path / "wrong.mcap", 5, attach=src + b"tampered", sources=[rec])
+    v = verify_archive(wrong)
+    assert not v.ok and any("source source.txt" in p and "sha256" in p for p in v.problems)
+
+    absent = _archive(tmp_path / "absent.mcap", 5, sources=[rec])
+    v = verify_archive(absent)
+    assert v.ok and any("not attached" in n for n in v.notes)
+
+
+def test_verify_and_doctor_on_files_that_are_not_gyrofree_archives(tmp_path):
+    from mcap.writer import Writer
+
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="someone else")
+        sid = w.register_schema("std_msgs/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        for i in range(10):
+            w.add_message(cid, log_time=T0 + i, data=b"\x00\x01\x00\x00hi", publish_time=T0 + i)
+        w.finish()
+    v = verify_archive(other)
+    assert not v.ok and any("not a gyrofree archive" in p and "someone else" in p for p in v.problems)
+    r = CliRunner().invoke(app, ["doctor", str(other)])
+    assert r.exit_code == 0 and "not a gyrofree archive" in r.output  # sound, just not ours
+
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    r = CliRunner().invoke(app, ["doctor", str(empty)])
+    assert r.exit_code == 2 and "empty file" in r.output
+    text = tmp_path / "text.mcap"
+    text.write_text("PacketCounter\tAcc_X\n")
+    r = CliRunner().invoke(app, ["doctor", str(text), "--recover", str(tmp_path / "r.mcap")])
+    assert r.exit_code == 2 and "not an MCAP file" in r.output
+    assert not (tmp_path / "r.mcap").exists()
+    r = CliRunner().invoke(app, ["doctor", str(tmp_path / "missing.mcap")])
+    assert r.exit_code == 2 and "no such file" in r.output
+
+
+def test_recover_refuses_to_overwrite(tmp_path):
+    good = _archive(tmp_path / "good.mcap", 3)
+    with pytest.raises(UserError, match="must not overwrite"):
+        recover(good, good)
+    existing = tmp_path / "existing.mcap"
+    existing.write_bytes(b"keep me")
+    r = CliRunner().invoke(app, ["doctor", str(good), "--recover", str(existing)])
+    assert r.exit_code == 2 and "exists" in r.output
+    assert existing.read_bytes() == b"keep me"
