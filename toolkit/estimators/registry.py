@@ -20,7 +20,16 @@ def register(cls: type[Estimator]) -> type[Estimator]:
     return cls
 
 
+_loaded = False
+
+
 def _load() -> None:
+    # Always import every module once: an estimator module imported directly registers itself early, and
+    # an empty-registry test would then never load the others.
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
     for mod in _MODULES:
         try:
             importlib.import_module(f"toolkit.estimators.{mod}")
@@ -30,14 +39,12 @@ def _load() -> None:
 
 
 def names() -> list[str]:
-    if not _REGISTRY:
-        _load()
+    _load()
     return sorted(_REGISTRY)
 
 
 def get(name: str) -> type[Estimator]:
-    if not _REGISTRY:
-        _load()
+    _load()
     if name not in _REGISTRY:
         raise UserError(f"unknown estimator {name!r}; available: {', '.join(names())}")
     return _REGISTRY[name]
