@@ -1,0 +1,148 @@
+"""``gyrofree process`` / :func:`toolkit.processing.process` on a small archive built from real data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from estimators_data import xsens_trial
+from typer.testing import CliRunner
+
+from toolkit.archive.reader import Archive
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.cli.main import app
+from toolkit.estimators.seed import Seed
+from toolkit.estimators.vqf_ref import Vqf
+from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo, split_rows
+from toolkit.processing import process
+
+T0 = 1_700_000_000_000_000_000
+N = 1500  # 15 s of the 100 Hz trial
+
+
+def build(path: Path) -> dict[str, np.ndarray]:
+    """Sensor ``A`` (acc, gyr, mag + Xsens reference), sensor ``B`` (acc, gyr only), an event, an attachment."""
+    d = xsens_trial()
+    t = T0 + np.arange(N, dtype=np.int64) * 10_000_000
+    t[800:] += 50_000_000  # a 50 ms gap: kept as a gap
+    acc, gyr, mag, q_ref = d["acc"][:N].copy(), d["gyr"][:N], d["mag"][:N], d["q_ref"][:N]
+    acc[300:305] = np.nan
+    info = RecordingInfo(subject="s1", start_ns=int(t[0]), converter="test")
+    sensors = [SensorInfo("A", nominal_rate_hz=100.0, channels=("acc", "gyr", "mag"),
+                          orientation_sources=("reference",)),
+               SensorInfo("B", nominal_rate_hz=100.0, channels=("acc", "gyr"))]
+    with ArchiveWriter(path, info, sensors) as w:
+        for sl in split_rows(N, t, 1.0):
+            w.write(ImuBlock("A", t[sl], acc=acc[sl], gyr=gyr[sl], mag=mag[sl]))
+            w.write(OrientationBlock("A", "reference", t[sl], q_ref[sl]))
+            w.write(ImuBlock("B", t[sl], acc=acc[sl], gyr=gyr[sl]))
+        w.write(EventBlock("labels", np.array([t[100]]), np.array([t[900]]), ["walk"]))
+        w.attach("notes.txt", b"hello")
+        w.add_channel_metadata({"topic": "/s1/A/orientation/reference", "source": "reference", "note": "xsens"})
+    return {"t": t, "acc": acc, "gyr": gyr, "mag": mag, "q_ref": q_ref}
+
+
+@pytest.fixture()
+def archive(tmp_path: Path) -> tuple[Path, dict[str, np.ndarray]]:
+    p = tmp_path / "in.mcap"
+    return p, build(p)
+
+
+def test_defaults_add_seed_and_vqf_and_copy_everything(archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = archive
+    out = tmp_path / "out.mcap"
+    rep = process(src, out)
+    made = {(c.sensor, c.estimator) for c in rep.channels}
+    assert {("A", "seed"), ("A", "vqf"), ("B", "vqf")} <= made
+    assert ("B", "seed") not in made and any(s.startswith("seed on B") for s in rep.skipped)
+    with Archive(out) as a, Archive(src) as b:
+        # superset: every input block is there, unchanged
+        for s in ("A", "B"):
+            x, y = a.read_imu(s), b.read_imu(s)
+            np.testing.assert_array_equal(x.t_ns, y.t_ns)
+            np.testing.assert_array_equal(x.acc, y.acc)
+        np.testing.assert_array_equal(a.read_orientation("A", "reference").q, d["q_ref"])
+        assert [e.label for e in a.iter_events()] == [["walk"]]
+        assert [(n, data) for n, _, data in a.attachments()] == [("notes.txt", b"hello")]
+        # the estimate equals the estimator run on the arrays, aligned with the input timestamps
+        seed = a.read_orientation("A", "seed")
+        np.testing.assert_array_equal(seed.t_ns, d["t"])
+        expect = Seed(100.0).update(d["t"], d["acc"], d["mag"], None)
+        np.testing.assert_array_equal(seed.q, expect)
+        assert np.isnan(seed.q[300:305]).all()
+        vqf_b = a.read_orientation("B", "vqf")
+        np.testing.assert_array_equal(vqf_b.q, Vqf(100.0).update(d["t"], d["acc"], None, d["gyr"]))
+        recs = {r["topic"]: r for r in a.channel_records}
+        assert recs["/s1/A/orientation/seed"]["estimator"] == "seed"
+        assert recs["/s1/A/orientation/seed"]["parameters"]["window_s"] == 0.1
+        assert recs["/s1/A/orientation/seed"]["inputs"] == ["acc", "mag"]
+        assert recs["/s1/A/orientation/vqf"]["inputs"] == ["gyr", "acc", "mag"]
+        assert recs["/s1/B/orientation/vqf"]["inputs"] == ["gyr", "acc"]
+        assert recs["/s1/A/orientation/reference"]["note"] == "xsens"
+        assert "/s1/A/transform/seed" in {c.topic for c in a.channels()}
+
+
+def test_rerun_replaces_channel(archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = archive
+    first = tmp_path / "p1.mcap"
+    process(src, first, [("seed", {})], sensors=["A"])
+    second = tmp_path / "p2.mcap"
+    rep = process(first, second, [("seed", {"window_s": 0.3})], sensors=["A"])
+    assert rep.replaced == ["/s1/A/orientation/seed"]
+    with Archive(second) as a:
+        seed = a.read_orientation("A", "seed")
+        assert seed.t_ns.size == N  # not duplicated
+        np.testing.assert_array_equal(seed.q, Seed(100.0, window_s=0.3).update(d["t"], d["acc"], d["mag"], None))
+        recs = [r for r in a.channel_records if r.get("topic") == "/s1/A/orientation/seed"]
+        assert len(recs) == 1 and recs[0]["parameters"]["window_s"] == 0.3
+
+
+def test_workers_give_identical_output(archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, _ = archive
+    outs = []
+    for k in (1, 2):
+        out = tmp_path / f"w{k}.mcap"
+        process(src, out, [("vqf", {}), ("triad", {})], sensors=["A"], workers=k)
+        outs.append(out)
+    with Archive(outs[0]) as a, Archive(outs[1]) as b:
+        for src_name in ("vqf", "triad"):
+            np.testing.assert_array_equal(a.read_orientation("A", src_name).q, b.read_orientation("A", src_name).q)
+
+
+def test_cli_process(archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = archive
+    out = tmp_path / "cli.mcap"
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "--estimator", "seed:window_s=0.2",
+                                 "--sensor", "A", "--quiet"])
+    assert r.exit_code == 0, r.output
+    with Archive(out) as a:
+        assert a.orientation_sources("A") == ["reference", "seed"]
+        np.testing.assert_array_equal(a.read_orientation("A", "seed").q,
+                                      Seed(100.0, window_s=0.2).update(d["t"], d["acc"], d["mag"], None))
+    # the output exists now: refused without --force, accepted with it
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A"])
+    assert r.exit_code == 2 and "--force" in r.output
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A", "--force"])
+    assert r.exit_code == 0, r.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["-e", "seed"], "sensor B has no mag"),  # explicit estimator, input absent
+        (["-e", "vqf", "--sensor", "A", "-e", "vqf"], "twice"),
+        (["-e", "nosuch"], "unknown estimator"),
+        (["-e", "seed:windw=1"], "unknown parameter"),
+        (["-e", "seed:window_s=-1", "--sensor", "A"], "window_s"),
+        (["--sensor", "C"], "no sensor 'C'"),
+    ],
+)
+def test_cli_refuses_clearly(archive: tuple[Path, dict], tmp_path: Path, args: list[str], message: str) -> None:
+    src, _ = archive
+    out = tmp_path / "bad.mcap"
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), *args])
+    assert r.exit_code == 2, r.output
+    assert message in r.output
+    assert "Traceback" not in r.output
+    assert not out.exists() and not list(tmp_path.glob("bad.mcap*"))

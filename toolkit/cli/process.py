@@ -1,0 +1,70 @@
+"""``gyrofree process``: add estimated-orientation channels to an archive (DESIGN §5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from toolkit.cli.common import console, user_errors
+from toolkit.cli.progress import progress
+from toolkit.estimators import registry
+from toolkit.processing import DEFAULT_ESTIMATORS, process
+
+ESTIMATOR_HELP = ("Estimator to run, NAME[:key=value,...] (repeatable), e.g. seed:window_s=0.2. "
+                  f"Default: {', '.join(DEFAULT_ESTIMATORS)}, each on every sensor that has its inputs "
+                  "(vqf needs a gyroscope). `gyrofree process --list` shows estimators and parameters.")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("process")
+    @user_errors
+    def process_cmd(
+        inputs: list[Path] = typer.Argument(None, help="Input archive(s): .mcap files, a folder or a glob "
+                                            "(a day-split recording is read as one)."),
+        output: Path = typer.Option(None, "-o", "--output", help="Output archive (.mcap): the input plus the "
+                                    "estimate channels /<subject>/<sensor>/orientation/<NAME>."),
+        estimator: list[str] = typer.Option(None, "--estimator", "-e", help=ESTIMATOR_HELP),
+        sensor: list[str] = typer.Option(None, "--sensor", help="Only these sensors (repeatable); default all."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing output (also the input itself)."),
+        workers: int = typer.Option(0, "--workers", "-j", min=0, help="Threads estimating sensors in parallel "
+                                    "(0: one per CPU core, at most one per sensor)."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary on stderr."),
+        list_: bool = typer.Option(False, "--list", help="List the estimators, their inputs and parameters."),
+    ) -> None:
+        """Estimate orientation from the archive's sensor data and write it as new channels.
+
+        Everything in the input (imu, reference orientations, events, metadata, attachments) is copied;
+        rerunning an estimator replaces its channel.  Each channel's metadata records the estimator, its
+        parameters and its inputs.
+        """
+        if list_:
+            for name in registry.names():
+                cls = registry.get(name)
+                opt = f" (+{', '.join(cls.optional_inputs)} if present)" if cls.optional_inputs else ""
+                params = ", ".join(f"{k}={v}" for k, v in cls.defaults.items()) or "no parameters"
+                print(f"{name}: {cls.description}\n  inputs: {', '.join(cls.inputs)}{opt}\n  {params}")
+            return
+        if not inputs:
+            raise typer.BadParameter("give at least one input archive", param_hint="INPUTS")
+        if output is None:
+            raise typer.BadParameter("give the output archive with -o OUT.mcap", param_hint="-o")
+        specs = [registry.parse_spec(s) for s in estimator] if estimator else None
+        from toolkit.archive.reader import Archive
+
+        with Archive(inputs) as a:
+            total = sum(int(a.sensor_stats.get(s, {}).get("samples") or 0) for s in a.sensor_names)
+        with progress("processing", total=total or None, unit="samples", quiet=quiet) as bar:
+            rep = process(inputs, output, specs, sensors=sensor or None, force=force, workers=workers,
+                          on_samples=bar.advance)
+        if quiet:
+            return
+        for c in rep.channels:
+            rate = c.samples / c.seconds if c.seconds > 0 else float("inf")
+            console.print(f"{c.topic}: {c.estimated}/{c.samples} samples estimated "
+                          f"({c.estimator} {c.parameters}; {rate:,.0f} samples/s)", markup=False)
+        for s in rep.skipped:
+            console.print(f"skipped {s}", markup=False)
+        for t in rep.replaced:
+            console.print(f"replaced {t}", markup=False)
+        console.print(f"wrote {rep.output} in {rep.seconds:.2f} s", markup=False)

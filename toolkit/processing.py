@@ -1,0 +1,283 @@
+"""Streaming an archive through orientation estimators (``gyrofree process``).
+
+One pass over the input in log-time order: every imu, orientation and event block, metadata record and
+attachment is copied to the output, and each sensor's imu blocks are also fed, in time order, to that
+sensor's estimators, whose quaternions are written as ``/<subject>/<sensor>/orientation/<name>`` blocks
+aligned with the input timestamps (one orientation block per input block).  The output is therefore a
+superset of the input; an estimate channel the input already has is *replaced* (its old blocks and its
+``gyrofree.channel`` record are dropped), never duplicated.
+
+Memory does not grow with the recording: blocks are handled in batches of a fixed number of blocks (the
+estimators carry their own state).  Sensors are independent, so a batch's sensors run on ``workers``
+threads (the numba kernels release the GIL).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolkit.archive.reader import Archive
+from toolkit.archive.topics import orientation_topic
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.errors import UserError
+from toolkit.estimators import registry
+from toolkit.estimators.base import Estimator
+from toolkit.model import ImuBlock, OrientationBlock, SensorInfo
+
+BATCH_BLOCKS = 64
+"""Imu blocks gathered before a round of estimation (bounds memory, gives threads work)."""
+
+DEFAULT_ESTIMATORS = ("seed", "gyrofree", "vqf")
+"""What ``process`` runs without ``--estimator``: each on every sensor that has its inputs (``gyrofree`` only
+once it is registered; ``vqf`` only where a gyroscope exists)."""
+
+
+@dataclass
+class ChannelReport:
+    """What one estimate channel received and produced."""
+
+    topic: str
+    sensor: str
+    estimator: str
+    parameters: dict[str, Any]
+    inputs: list[str]
+    samples: int = 0
+    estimated: int = 0
+    """Samples with a finite quaternion."""
+    seconds: float = 0.0
+    """Time spent in the estimator (thread time, summed over blocks)."""
+
+
+@dataclass
+class ProcessReport:
+    output: Path
+    channels: list[ChannelReport] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    """Default estimators not run on a sensor, and why."""
+    replaced: list[str] = field(default_factory=list)
+    """Topics of the input that were recomputed."""
+    copied_blocks: int = 0
+    seconds: float = 0.0
+
+
+def sensor_rate(archive: Archive, sensor: SensorInfo) -> float:
+    """The sample rate (Hz) estimators get: the nominal rate, else the rate the writer observed."""
+    rate = sensor.nominal_rate_hz or archive.sensor_stats.get(sensor.name, {}).get("observed_rate_hz")
+    if not rate or not np.isfinite(rate) or rate <= 0:
+        raise UserError(f"{archive.paths[0]}: sensor {sensor.name} has neither a nominal nor an observed sample "
+                        "rate; estimators need one")
+    return float(rate)
+
+
+def missing_inputs(cls: type[Estimator], sensor: SensorInfo) -> list[str]:
+    """Required inputs of ``cls`` that ``sensor`` does not carry."""
+    return [c for c in cls.inputs if c not in sensor.channels]
+
+
+class _Channel:
+    """One estimator on one sensor, pairing its (possibly delayed) output rows with input timestamps."""
+
+    def __init__(self, est: Estimator, sensor: str, report: ChannelReport):
+        self.est = est
+        self.sensor = sensor
+        self.report = report
+        self.use = set(est.inputs) | set(getattr(est, "optional_inputs", ()))
+        self._pending: deque[NDArray[np.int64]] = deque()
+        self._offset = 0
+
+    def feed(self, block: ImuBlock) -> list[OrientationBlock]:
+        t0 = time.thread_time()
+        q = self.est.update(block.t_ns, *(getattr(block, c) if c in self.use else None
+                                          for c in ("acc", "mag", "gyr")))
+        self.report.seconds += time.thread_time() - t0
+        self._pending.append(block.t_ns)
+        self.report.samples += len(block)
+        return self._pair(q)
+
+    def finish(self) -> list[OrientationBlock]:
+        out = self._pair(self.est.finish())
+        left = sum(t.size for t in self._pending) - self._offset
+        if left:
+            raise RuntimeError(f"estimator {self.est.name} on {self.sensor}: {left} samples without an estimate")
+        return out
+
+    def _pair(self, q: NDArray[np.float64]) -> list[OrientationBlock]:
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+        out: list[OrientationBlock] = []
+        i = 0
+        while i < q.shape[0]:
+            if not self._pending:
+                raise RuntimeError(f"estimator {self.est.name} on {self.sensor}: more estimates than samples")
+            t = self._pending[0]
+            k = min(t.size - self._offset, q.shape[0] - i)
+            out.append(OrientationBlock(self.sensor, self.est.name, t[self._offset : self._offset + k], q[i : i + k]))
+            i += k
+            self._offset += k
+            if self._offset == t.size:
+                self._pending.popleft()
+                self._offset = 0
+        self.report.estimated += int(np.count_nonzero(np.all(np.isfinite(q), axis=1)))
+        return out
+
+
+def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
+         sensors: Sequence[str] | None = None) -> tuple[dict[str, list[tuple[type[Estimator], dict[str, Any]]]],
+                                                         list[str]]:
+    """Which estimator runs on which sensor.
+
+    Explicit ``specs`` run on every selected sensor and refuse (UserError) a sensor without their inputs;
+    without specs the :data:`DEFAULT_ESTIMATORS` run wherever their inputs exist.  Returns the plan and the
+    list of skipped (default) combinations with the reason.
+    """
+    chosen = [archive.sensor(s) for s in sensors] if sensors else list(archive.sensors)
+    if not chosen:
+        raise UserError(f"{archive.paths[0]}: the archive has no sensor")
+    out: dict[str, list[tuple[type[Estimator], dict[str, Any]]]] = {s.name: [] for s in chosen}
+    skipped: list[str] = []
+    if specs:
+        seen = set()
+        for name, params in specs:
+            cls = registry.get(name)
+            if cls.name in seen:
+                raise UserError(f"--estimator {cls.name} given twice; each estimator makes one channel")
+            seen.add(cls.name)
+            for s in chosen:
+                miss = missing_inputs(cls, s)
+                if miss:
+                    have = ", ".join(s.channels) or "nothing"
+                    raise UserError(f"{archive.paths[0]}: estimator {cls.name} needs {', '.join(cls.inputs)} but "
+                                    f"sensor {s.name} has no {', '.join(miss)} (it has {have}); "
+                                    "choose sensors with --sensor or another estimator")
+                out[s.name].append((cls, dict(params)))
+    else:
+        available = set(registry.names())
+        for name in DEFAULT_ESTIMATORS:
+            if name not in available:
+                continue
+            cls = registry.get(name)
+            for s in chosen:
+                miss = missing_inputs(cls, s)
+                if miss:
+                    skipped.append(f"{name} on {s.name}: no {', '.join(miss)}")
+                else:
+                    out[s.name].append((cls, {}))
+        if not any(out.values()):
+            raise UserError(f"{archive.paths[0]}: no sensor has the inputs of any default estimator "
+                            f"({'; '.join(skipped)})")
+    return out, skipped
+
+
+def process(inputs: str | Path | Iterable[str | Path], output: str | Path,
+            specs: Sequence[tuple[str, dict[str, Any]]] | None = None, *, sensors: Sequence[str] | None = None,
+            force: bool = False, workers: int = 0,
+            on_samples: Callable[[int], None] | None = None) -> ProcessReport:
+    """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
+
+    ``specs`` are ``(name, parameters)`` pairs (see :func:`toolkit.estimators.registry.parse_spec`); None runs
+    the defaults.  ``workers`` threads estimate different sensors at once (0: one per core, at most one per
+    sensor).  ``on_samples(n)`` is called as input samples are consumed (progress).
+    """
+    started = time.perf_counter()
+    archive = Archive(inputs)
+    try:
+        return _process(archive, Path(output), specs, sensors, force, workers, on_samples, started)
+    finally:
+        archive.close()
+
+
+def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str, Any]]] | None,
+             sensors: Sequence[str] | None, force: bool, workers: int,
+             on_samples: Callable[[int], None] | None, started: float) -> ProcessReport:
+    if output.resolve() in {p.resolve() for p in archive.paths} and not force:
+        raise UserError(f"{output}: is an input; pass --force to replace it with the processed archive")
+    todo, skipped = plan(archive, specs, sensors)
+    report = ProcessReport(output=output, skipped=skipped)
+    subject = archive.subject
+    channels: dict[str, list[_Channel]] = {}
+    for sensor in archive.sensors:
+        if not todo.get(sensor.name):
+            continue
+        fs = sensor_rate(archive, sensor)
+        for cls, params in todo[sensor.name]:
+            try:
+                est = cls(fs, **params)
+            except ValueError as e:
+                raise UserError(f"--estimator {cls.name}: {e}") from None
+            used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor.channels]
+            topic = orientation_topic(subject, sensor.name, cls.name)
+            rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used)
+            report.channels.append(rep)
+            channels.setdefault(sensor.name, []).append(_Channel(est, sensor.name, rep))
+    new_topics = {c.topic for c in report.channels}
+    replaced = {(c.sensor, c.estimator) for c in report.channels}
+    report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
+
+    n_workers = workers if workers > 0 else (os.cpu_count() or 1)
+    n_workers = max(1, min(n_workers, len(channels)))
+    pool = ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else None
+
+    def run_sensor(sensor: str, blocks: list[ImuBlock]) -> list[OrientationBlock]:
+        out: list[OrientationBlock] = []
+        for ch in channels[sensor]:
+            for b in blocks:
+                out += ch.feed(b)
+        return out
+
+    def flush(batch: dict[str, list[ImuBlock]], writer: ArchiveWriter) -> None:
+        items = [(s, bl) for s, bl in batch.items() if bl]
+        if pool is not None and len(items) > 1:
+            results = list(pool.map(lambda it: run_sensor(*it), items))
+        else:
+            results = [run_sensor(s, bl) for s, bl in items]
+        for res in results:
+            for ob in res:
+                writer.write(ob)
+        batch.clear()
+
+    try:
+        with ArchiveWriter(output, archive.info, archive.sensors, force=force) as writer:
+            for rec in archive.channel_records:
+                if rec.get("topic") not in new_topics:
+                    writer.add_channel_metadata(rec)
+            for rep in report.channels:
+                writer.add_channel_metadata(dict(topic=rep.topic, sensor=rep.sensor, source=rep.estimator,
+                                                 estimator=rep.estimator, parameters=rep.parameters,
+                                                 inputs=rep.inputs, kind="estimate"))
+            for name, media_type, data in archive.attachments():
+                writer.attach(name, data, media_type)
+            batch: dict[str, list[ImuBlock]] = {}
+            held = 0
+            for block in archive.iter_blocks():
+                if isinstance(block, OrientationBlock) and (block.sensor, block.source) in replaced:
+                    continue
+                writer.write(block)
+                report.copied_blocks += 1
+                if isinstance(block, ImuBlock):
+                    if on_samples is not None:
+                        on_samples(len(block))
+                    if block.sensor in channels:
+                        batch.setdefault(block.sensor, []).append(block)
+                        held += 1
+                        if held >= BATCH_BLOCKS:
+                            flush(batch, writer)
+                            held = 0
+            flush(batch, writer)
+            for chs in channels.values():
+                for ch in chs:
+                    for ob in ch.finish():
+                        writer.write(ob)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    report.seconds = time.perf_counter() - started
+    return report
