@@ -1,0 +1,254 @@
+"""The header of an Xsens MT Manager text export: ``//`` lines, the column line and the delimiter.
+
+Three header dialects occur:
+
+* MT Manager 4.x (*short*): ``// Start Time: Unknown``, ``// Update Rate: 100.0Hz``, ``// Filter Profile:``,
+  ``// Option Flags: AHS Disabled ICC Disabled``, ``// Firmware Version: 4.0.2``;
+* MT Manager 2019–2022 (*long*): ``// General information:`` / ``//  MT Manager version:`` /
+  ``//  XDA version:`` / ``// Device information:`` / ``//  DeviceId:`` / ``//  ProductCode:`` / ... /
+  ``// Coordinate system: ENU`` — and no update-rate line;
+* no header at all: the file starts with the column line.
+
+The column line that follows names the columns (``PacketCounter``, ``Acc_X``, ``Mat[1][1]``, ...), separated by
+tab, comma, semicolon or spaces.  A UTF-8 byte-order mark and CRLF line endings are accepted.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from toolkit.errors import InputFormatError
+
+BOM = b"\xef\xbb\xbf"
+
+# Columns whose meaning the converter knows; any other column is kept out of the archive and reported.
+TIME_COLUMNS = ("PacketCounter", "SampleTimeFine")
+DATE_COLUMNS = ("Year", "Month", "Day", "Second")
+UTC_COLUMNS = ("UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid")
+ACC_COLUMNS = ("Acc_X", "Acc_Y", "Acc_Z")
+GYR_COLUMNS = ("Gyr_X", "Gyr_Y", "Gyr_Z")
+MAG_COLUMNS = ("Mag_X", "Mag_Y", "Mag_Z")
+QUAT_COLUMNS = ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3")
+EULER_COLUMNS = ("Roll", "Pitch", "Yaw")
+# Column order of the export: Mat[1][1] Mat[2][1] Mat[3][1] Mat[1][2] ...; Mat[i][j] is row i, column j of R_GS.
+MAT_COLUMNS = tuple(f"Mat[{i}][{j}]" for j in (1, 2, 3) for i in (1, 2, 3))
+
+KNOWN_GROUPS: dict[str, tuple[str, ...]] = {
+    "counter": ("PacketCounter",),
+    "sample_time_fine": ("SampleTimeFine",),
+    "date": DATE_COLUMNS,
+    "utc": UTC_COLUMNS,
+    "acc": ACC_COLUMNS,
+    "gyr": GYR_COLUMNS,
+    "mag": MAG_COLUMNS,
+    "quat": QUAT_COLUMNS,
+    "euler": EULER_COLUMNS,
+    "mat": MAT_COLUMNS,
+}
+"""Column groups an export writes together (a group is present or absent as a whole)."""
+
+KNOWN_COLUMNS = frozenset(c for g in KNOWN_GROUPS.values() for c in g)
+# Names that mark a column line as MT Manager's (sniffing): the data columns, not the generic counters
+# (Xsens DOT CSV also starts with PacketCounter,SampleTimeFine but has Quat_W / FreeAcc_X).
+_MARKER_COLUMNS = frozenset(ACC_COLUMNS + GYR_COLUMNS + MAG_COLUMNS + QUAT_COLUMNS + MAT_COLUMNS + EULER_COLUMNS)
+
+DELIMITERS = {"\t": "tab", ",": "comma", ";": "semicolon", " ": "space"}
+
+_KEY_VALUE = re.compile(r"^//\s*(?P<key>[^:]+?)\s*:\s*(?P<value>.*?)\s*$")
+_FLAG = re.compile(r"\s*([^,]+?)\s+(Enabled|Disabled)\b", re.IGNORECASE)
+_RATE = re.compile(r"([0-9]+(?:\.[0-9]*)?)\s*Hz", re.IGNORECASE)
+
+
+@dataclass
+class MtHeader:
+    """What the header lines and the column line of one export say.
+
+    ``columns`` are the column names in file order; ``data_line`` is the 1-based line number of the first
+    data row; ``data_offset`` its byte offset in the file.
+    """
+
+    path: Path
+    columns: list[str]
+    delimiter: str
+    data_line: int
+    data_offset: int
+    style: str
+    """``short`` (MT Manager 4.x), ``long`` (2019–2022) or ``none`` (headerless)."""
+    fields: dict[str, str] = field(default_factory=dict)
+    """Every ``// key: value`` line, as written (keys stripped)."""
+    bom: bool = False
+    crlf: bool = False
+
+    # -- typed views ---------------------------------------------------------------------------------------
+    @property
+    def device_id(self) -> str:
+        return self.fields.get("DeviceId", "")
+
+    @property
+    def product(self) -> str:
+        return self.fields.get("ProductCode", "")
+
+    @property
+    def firmware(self) -> str:
+        return self.fields.get("Firmware Version", "")
+
+    @property
+    def hardware(self) -> str:
+        return self.fields.get("Hardware Version", "")
+
+    @property
+    def filter_profile(self) -> str:
+        return self.fields.get("Filter Profile", "")
+
+    @property
+    def mt_manager_version(self) -> str:
+        return self.fields.get("MT Manager version", "")
+
+    @property
+    def xda_version(self) -> str:
+        return self.fields.get("XDA version", "")
+
+    @property
+    def coordinate_system(self) -> str:
+        """``ENU``/``NED``/``NWU`` as the header says, '' when it says nothing."""
+        return self.fields.get("Coordinate system", "").upper()
+
+    @property
+    def start_time_text(self) -> str:
+        return self.fields.get("Start Time", "")
+
+    @property
+    def update_rate_hz(self) -> float | None:
+        """``// Update Rate: 100.0Hz`` in Hz, None when absent."""
+        text = self.fields.get("Update Rate", "")
+        m = _RATE.search(text)
+        if not text:
+            return None
+        if not m or float(m.group(1)) <= 0:
+            raise InputFormatError(self.path, f"update rate {text!r}: expected a positive number of Hz such "
+                                   "as '100.0Hz'")
+        return float(m.group(1))
+
+    @property
+    def option_flags(self) -> dict[str, bool]:
+        """``Option Flags`` as ``{flag: enabled}`` (4.x writes them space separated, 2022 comma separated)."""
+        return {name.strip(): state.lower() == "enabled" for name, state in _FLAG.findall(self.fields.get(
+            "Option Flags", ""))}
+
+    def groups(self) -> dict[str, bool]:
+        """Which known column groups are present (a group counts when all its columns are)."""
+        cols = set(self.columns)
+        return {g: all(c in cols for c in names) for g, names in KNOWN_GROUPS.items()}
+
+    def unknown_columns(self) -> list[str]:
+        return [c for c in self.columns if c not in KNOWN_COLUMNS]
+
+    def metadata(self) -> dict[str, Any]:
+        """Header facts for ``SensorInfo.extra`` (typed where the meaning is known)."""
+        out: dict[str, Any] = {"header_style": self.style, "delimiter": DELIMITERS[self.delimiter],
+                               "columns": list(self.columns)}
+        for key, value in (("filter_profile", self.filter_profile), ("hardware_version", self.hardware),
+                           ("mt_manager_version", self.mt_manager_version), ("xda_version", self.xda_version),
+                           ("coordinate_system", self.coordinate_system), ("start_time", self.start_time_text)):
+            if value:
+                out[key] = value
+        if "Option Flags" in self.fields:
+            out["option_flags"] = self.option_flags
+        rate = self.update_rate_hz
+        if rate is not None:
+            out["update_rate_hz"] = rate
+        if self.unknown_columns():
+            out["ignored_columns"] = self.unknown_columns()
+        out["header"] = dict(self.fields)
+        return out
+
+
+def split_column_line(line: str) -> tuple[list[str], str]:
+    """Column names and delimiter of a column line (tab, then semicolon, comma, runs of spaces)."""
+    for d in ("\t", ";", ","):
+        if d in line:
+            return [c.strip() for c in line.split(d)], d
+    return line.split(), " "
+
+
+def looks_like_column_line(line: str) -> bool:
+    """True for an MT Manager column line: it names at least one of MT Manager's data columns."""
+    names, _ = split_column_line(line)
+    return any(n in _MARKER_COLUMNS for n in names)
+
+
+def _text_lines(head: bytes) -> list[tuple[str, int]]:
+    """Lines of ``head`` decoded, each with the byte offset of the line after it."""
+    out = []
+    pos = 0
+    while True:
+        nl = head.find(b"\n", pos)
+        if nl < 0:
+            break
+        out.append((head[pos:nl].rstrip(b"\r").decode("utf-8", errors="replace"), nl + 1))
+        pos = nl + 1
+    if pos < len(head):
+        out.append((head[pos:].rstrip(b"\r").decode("utf-8", errors="replace"), len(head)))
+    return out
+
+
+def sniff(head: bytes) -> bool:
+    """True when ``head`` starts like an MT Manager export (``//`` lines and/or its column line)."""
+    if head.startswith(BOM):
+        head = head[len(BOM):]
+    for line, _ in _text_lines(head[:16384]):
+        if not line.strip():
+            continue
+        if line.startswith("//"):
+            continue
+        return looks_like_column_line(line)
+    return False
+
+
+def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
+    """Parse the ``//`` lines and the column line of ``path``; raise InputFormatError when they are wrong."""
+    with open(path, "rb") as f:
+        head = f.read(max_bytes)
+    bom = head.startswith(BOM)
+    skip = len(BOM) if bom else 0
+    fields: dict[str, str] = {}
+    long_style = False
+    offset = skip
+    for lineno, (line, end) in enumerate(_text_lines(head[skip:]), start=1):
+        end += skip
+        if line.startswith("//"):
+            m = _KEY_VALUE.match(line)
+            if m:
+                key, value = m.group("key").strip(), m.group("value").strip()
+                if value == "" and key.lower().endswith(("information", "settings")):
+                    long_style = True  # a section title such as "General information:"
+                else:
+                    fields[key] = value
+            offset = end
+            continue
+        if not line.strip():
+            offset = end
+            continue
+        if not looks_like_column_line(line):
+            raise InputFormatError(path, "expected the column header line of an MT Manager export "
+                                   "(PacketCounter, Acc_X, ..., Quat_q0 or Mat[1][1]) after the '//' lines, "
+                                   f"found {line[:60]!r}", line=lineno)
+        columns, delim = split_column_line(line)
+        if delim == " " and len(columns) < 2:
+            raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, "
+                                   "semicolon or spaces between column names)", line=lineno)
+        if "" in columns:
+            raise InputFormatError(path, f"column line has an empty column name (column {columns.index('') + 1})",
+                                   line=lineno)
+        dup = sorted({c for c in columns if columns.count(c) > 1})
+        if dup:
+            raise InputFormatError(path, f"column line names {', '.join(dup)} more than once", line=lineno)
+        style = "long" if long_style else ("short" if fields else "none")
+        crlf = head[offset:end].endswith(b"\r\n")
+        return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
+                        style=style, fields=fields, bom=bom, crlf=crlf)
+    raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, ... "
+                           "after the '//' header lines)")

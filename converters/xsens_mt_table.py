@@ -1,0 +1,285 @@
+"""Streaming, vectorised parser of the data rows of an MT Manager text export.
+
+The file is read in chunks of whole lines (``chunk_bytes`` at a time, so memory does not grow with the file)
+and each chunk is parsed by pyarrow's CSV reader into float64 columns; empty cells and ``NaN`` become NaN.
+
+Space-delimited exports collapse empty cells into runs of spaces, so a row has fewer values than the column
+line has names.  Export columns come in groups that are present or empty as a whole (``SampleTimeFine``; the
+date ``Year Month Day Second``; the eight ``UTC_*``; ``Acc_*``, ...); :func:`recover_columns` finds the one
+set of whole groups whose absence explains the count, preferring the time/date groups that MT Manager
+leaves empty.  When no set or more than one set explains it, the row is refused with its line number
+rather than misaligned.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+from numpy.typing import NDArray
+
+from converters.xsens_mt_header import KNOWN_GROUPS, MtHeader
+from toolkit.errors import InputFormatError
+
+DEFAULT_CHUNK_BYTES = 1 << 20
+_OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
+"""Groups MT Manager writes as empty cells when the device did not supply them."""
+
+_RUNS = re.compile(rb"[ \t]+")
+_EDGES = re.compile(rb"^ | $", re.MULTILINE)
+_COLUMN_NO = re.compile(r"CSV column #(\d+)")
+
+
+@dataclass
+class TableChunk:
+    """Rows of one chunk: ``columns[name]`` float64 (n,), ``first_line`` the 1-based file line of row 0."""
+
+    first_line: int
+    n: int
+    columns: dict[str, NDArray[np.float64]]
+    line_of_row: NDArray[np.int64] | None = None
+    """File line of every row when blank lines were skipped inside the chunk (else rows are consecutive)."""
+
+    def line(self, row: int) -> int:
+        if self.line_of_row is not None:
+            return int(self.line_of_row[row])
+        return self.first_line + int(row)
+
+
+def column_groups(columns: tuple[str, ...]) -> list[tuple[str, tuple[int, ...]]]:
+    """Column positions grouped as the export writes them: ``[(group name, (indices...)), ...]``.
+
+    Known groups collect their columns wherever they are; an unknown column is a group of its own.
+    """
+    where = {c: i for i, c in enumerate(columns)}
+    groups: list[tuple[str, tuple[int, ...]]] = []
+    used: set[int] = set()
+    for g, names in KNOWN_GROUPS.items():
+        idx = tuple(where[c] for c in names if c in where)
+        if idx:
+            groups.append((g, idx))
+            used.update(idx)
+    groups.extend((columns[i], (i,)) for i in range(len(columns)) if i not in used)
+    return groups
+
+
+@lru_cache(maxsize=64)
+def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] | None:
+    """Names of the columns a collapsed space-delimited row of ``n_values`` values holds, in file order.
+
+    Returns None when it cannot be told unambiguously (no set, or several sets, of whole column groups
+    whose absence leaves exactly ``n_values`` columns).
+    """
+    n = len(columns)
+    if n_values == n:
+        return columns
+    if n_values > n or n_values <= 0:
+        return None
+    missing = n - n_values
+    groups = column_groups(columns)
+
+    def solutions(pool: list[tuple[str, tuple[int, ...]]]) -> list[set[int]]:
+        found = []
+        for r in range(1, len(pool) + 1):
+            for combo in itertools.combinations(pool, r):
+                if sum(len(ix) for _, ix in combo) == missing:
+                    found.append({i for _, ix in combo for i in ix})
+        return found
+
+    optional = [g for g in groups if g[0] in _OPTIONAL_GROUPS]
+    sols = solutions(optional)
+    if not sols:
+        sols = solutions(groups)
+    if len(sols) != 1:
+        return None
+    gone = sols[0]
+    return tuple(c for i, c in enumerate(columns) if i not in gone)
+
+
+class MtTableReader:
+    """Iterate the data rows of an export as :class:`TableChunk` objects of float64 columns.
+
+    ``include`` limits the columns converted (the others are still checked for count); names not in the
+    file are left out of ``TableChunk.columns``.
+    """
+
+    def __init__(self, header: MtHeader, include: list[str] | None = None,
+                 chunk_bytes: int = DEFAULT_CHUNK_BYTES):
+        self.header = header
+        self.columns = tuple(header.columns)
+        want = self.columns if include is None else tuple(c for c in include if c in self.columns)
+        self.include = want
+        self.chunk_bytes = max(int(chunk_bytes), 1024)
+
+    # -- chunking ------------------------------------------------------------------------------------------
+    def _raw_chunks(self) -> Iterator[tuple[int, bytes]]:
+        """(first line number, bytes of whole lines) pieces of the data section."""
+        line = self.header.data_line
+        carry = b""
+        with open(self.header.path, "rb") as f:
+            f.seek(self.header.data_offset)
+            while True:
+                buf = f.read(self.chunk_bytes)
+                if not buf:
+                    break
+                data = carry + buf
+                cut = data.rfind(b"\n")
+                if cut < 0:
+                    carry = data
+                    continue
+                piece, carry = data[:cut + 1], data[cut + 1:]
+                yield line, piece
+                line += piece.count(b"\n")
+            if carry.strip():
+                yield line, carry + b"\n"
+
+    def __iter__(self) -> Iterator[TableChunk]:
+        for first_line, piece in self._raw_chunks():
+            chunk = self._parse(first_line, piece)
+            if chunk is not None and chunk.n:
+                yield chunk
+
+    # -- parsing -------------------------------------------------------------------------------------------
+    def _read(self, data: bytes, names: tuple[str, ...], delimiter: str, first_line: int,
+              raw: bytes) -> pa.Table:
+        include = [c for c in self.include if c in names]
+        try:
+            return pacsv.read_csv(
+                pa.py_buffer(data),
+                read_options=pacsv.ReadOptions(column_names=list(names), use_threads=False,
+                                               block_size=max(len(data) + 1, 1 << 16)),
+                parse_options=pacsv.ParseOptions(delimiter=delimiter, quote_char=False, double_quote=False,
+                                                 escape_char=False, newlines_in_values=False,
+                                                 ignore_empty_lines=True),
+                convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names},
+                                                     include_columns=include, strings_can_be_null=True),
+            )
+        except pa.ArrowInvalid as e:
+            raise self._explain(str(e), raw, first_line) from None
+
+    def _parse(self, first_line: int, raw: bytes) -> TableChunk | None:
+        if self.header.delimiter == " ":
+            return self._parse_space(first_line, raw)
+        table = self._read(raw, self.columns, self.header.delimiter, first_line, raw)
+        line_of_row = None
+        if table.num_rows != raw.count(b"\n"):  # blank lines were skipped: keep the true line numbers
+            line_of_row = self._row_lines(raw, first_line)
+        return self._chunk(first_line, table, line_of_row)
+
+    def _chunk(self, first_line: int, table: pa.Table, line_of_row: NDArray[np.int64] | None) -> TableChunk:
+        cols = {name: np.asarray(table.column(name).to_numpy(), dtype=np.float64) for name in table.column_names}
+        return TableChunk(first_line, table.num_rows, cols, line_of_row)
+
+    @staticmethod
+    def _row_lines(raw: bytes, first_line: int) -> NDArray[np.int64]:
+        starts, ends = _line_bounds(raw)
+        return first_line + np.flatnonzero(ends > starts).astype(np.int64)
+
+    def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
+        data = _EDGES.sub(b"", _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")))
+        buf = np.frombuffer(data, dtype=np.uint8)
+        starts, ends = _line_bounds(data)
+        spaces = np.concatenate([[0], np.cumsum(buf == 32)])
+        counts = spaces[ends] - spaces[starts] + 1
+        rows = np.flatnonzero(ends > starts)
+        if rows.size == 0:
+            return None
+        lines_no = first_line + rows.astype(np.int64)
+        counts = counts[rows]
+        out = {c: np.full(rows.size, np.nan) for c in self.include}
+        # line index of every byte (a newline belongs to the line it ends)
+        byte_line = np.concatenate([[0], np.cumsum(buf == 10)[:-1]]) if buf.size else np.zeros(0, np.int64)
+        for k in np.unique(counts):
+            sel = np.flatnonzero(counts == k)
+            names = recover_columns(self.columns, int(k))
+            if names is None:
+                raise InputFormatError(
+                    self.header.path,
+                    f"space-delimited row has {int(k)} values for {len(self.columns)} columns and it cannot be "
+                    "told which cells are empty (space exports collapse empty cells); re-export with a tab, "
+                    "comma or semicolon delimiter, or with empty cells written as NaN",
+                    line=int(lines_no[sel[0]]))
+            if sel.size == rows.size:
+                part = data
+            else:
+                keep_line = np.zeros(starts.size, dtype=bool)
+                keep_line[rows[sel]] = True
+                part = buf[keep_line[byte_line]].tobytes()
+            table = self._read(part, names, " ", first_line, part)
+            if table.num_rows != sel.size:
+                raise InputFormatError(self.header.path, "space-delimited rows could not be split into values",
+                                       line=int(lines_no[sel[0]]))
+            for name in table.column_names:
+                out[name][sel] = np.asarray(table.column(name).to_numpy(), dtype=np.float64)
+            if names != self.columns:
+                self._check_recovered(names, table, lines_no[sel])
+        return TableChunk(int(lines_no[0]), int(rows.size), out, lines_no)
+
+    def _check_recovered(self, names: tuple[str, ...], table: pa.Table, lines_no: NDArray[np.int64]) -> None:
+        """A recovered layout must make sense: the counter, when present, holds whole numbers."""
+        if "PacketCounter" in names and "PacketCounter" in table.column_names:
+            c = np.asarray(table.column("PacketCounter").to_numpy(), dtype=np.float64)
+            bad = np.flatnonzero(~np.isfinite(c) | (c != np.round(c)))
+            if bad.size:
+                raise InputFormatError(self.header.path, "space-delimited row: after recovering the collapsed "
+                                       "empty cells, PacketCounter is not a whole number; the columns cannot "
+                                       "be told apart", line=int(lines_no[bad[0]]))
+
+    # -- errors --------------------------------------------------------------------------------------------
+    def _explain(self, message: str, raw: bytes, first_line: int) -> InputFormatError:
+        """Turn a pyarrow error into the file line and column it is about (scans the failing chunk only)."""
+        path = self.header.path
+        delim = self.header.delimiter
+        text_lines = raw.decode("utf-8", errors="replace").split("\n")
+        if "Expected" in message and "columns" in message:
+            n = len(self.columns)
+            for i, ln in enumerate(text_lines):
+                s = ln.rstrip("\r")
+                if not s.strip():
+                    continue
+                k = len(s.split()) if delim == " " else s.count(delim) + 1
+                if k != n and delim != " ":
+                    return InputFormatError(path, f"expected {n} {_delim_name(delim)}-separated values as in "
+                                            f"the column line, found {k}", line=first_line + i)
+            return InputFormatError(path, f"wrong number of values in a row ({message})", line=first_line)
+        m = _COLUMN_NO.search(message)
+        if m:
+            col = int(m.group(1))
+            for i, ln in enumerate(text_lines):
+                s = ln.rstrip("\r")
+                if not s.strip():
+                    continue
+                cells = s.split() if delim == " " else s.split(delim)
+                if col >= len(cells):
+                    continue
+                cell = cells[col].strip()
+                if cell == "" or cell.lower() in ("nan", "-nan"):
+                    continue
+                try:
+                    float(cell)
+                except ValueError:
+                    name = self.columns[col] if delim != " " else f"#{col + 1}"
+                    return InputFormatError(path, f"expected a number, found {cell[:40]!r}", line=first_line + i,
+                                            column=name)
+        return InputFormatError(path, f"cannot parse the data rows ({message})", line=first_line)
+
+
+def _line_bounds(data: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Start and end (exclusive, without ``\\r``) byte offsets of every ``\\n``-terminated line of ``data``."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    nl = np.flatnonzero(buf == 10)
+    starts = np.concatenate([[0], nl[:-1] + 1]).astype(np.int64) if nl.size else np.zeros(0, np.int64)
+    ends = nl.astype(np.int64)
+    cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
+    ends = ends - cr
+    return starts, ends
+
+
+def _delim_name(d: str) -> str:
+    return {"\t": "tab", ",": "comma", ";": "semicolon", " ": "space"}[d]
