@@ -1,0 +1,84 @@
+"""``gyrofree view``: archives -> a Rerun recording (``.rrd``), optionally opened in the native or web viewer."""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import typer
+
+from toolkit.cli.common import console, parse_time, user_errors
+from toolkit.errors import UserError
+
+
+def _split_list(values: list[str] | None) -> list[str] | None:
+    if not values:
+        return None
+    out = [x.strip() for v in values for x in v.split(",") if x.strip()]
+    return out or None
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("view")
+    @user_errors
+    def view(
+        inputs: list[Path] = typer.Argument(..., help="Archive files, folders of .mcap or globs (one recording)."),
+        rrd: Path | None = typer.Option(None, "--rrd", help="Output .rrd (default: <first input>.rrd here; a "
+                                        "temporary file with --spawn/--serve-web)."),
+        spawn: bool = typer.Option(False, "--spawn", help="Open the written .rrd in Rerun's native viewer."),
+        serve_web: bool = typer.Option(False, "--serve-web", help="Serve the .rrd to Rerun's web viewer (runs until "
+                                       "Ctrl-C)."),
+        bind: str = typer.Option("127.0.0.1", "--bind", help="Address the web viewer listens on (--serve-web)."),
+        web_port: int = typer.Option(9090, "--web-port", help="HTTP port of the web viewer."),
+        grpc_port: int = typer.Option(9876, "--grpc-port", help="gRPC port the web viewer reads from."),
+        sensors: list[str] | None = typer.Option(None, "--sensors", help="Sensors to show (repeat or comma list)."),
+        start: str | None = typer.Option(None, "--start", help="Full-rate window start (ISO 8601, UTC if naive)."),
+        end: str | None = typer.Option(None, "--end", help="Full-rate window end (default: start + --window)."),
+        window: float = typer.Option(3600.0, "--window", help="Default full-rate window length in seconds."),
+        split_rrd: str = typer.Option("none", "--split-rrd", help="none | day: one .rrd per UTC day, each with the "
+                                      "whole overview."),
+        reference: str = typer.Option("reference", "--reference", help="Orientation source estimates are compared "
+                                      "with."),
+        estimate: list[str] | None = typer.Option(None, "--estimate", help="Estimates to compare (default: all)."),
+        overview_interval: float | None = typer.Option(None, "--overview-interval", help="Overview bin width in s "
+                                                       "(default: automatic, 60 s for long recordings)."),
+        no_overview: bool = typer.Option(False, "--no-overview", help="Skip the overview of the whole span."),
+        force: bool = typer.Option(False, "--force", help="Replace an existing .rrd."),
+    ) -> None:
+        """Write a Rerun recording of signals, orientations, body, error timelines, gaps and an overview."""
+        from toolkit.view import ViewOptions, write_rrds
+        from toolkit.view.serve import spawn_viewer, web_command, web_url
+
+        if split_rrd not in ("none", "day"):
+            raise UserError(f"--split-rrd must be none or day, not {split_rrd!r}")
+        if window <= 0:
+            raise UserError("--window must be positive")
+        if rrd is None:
+            if spawn or serve_web:
+                rrd = Path(tempfile.mkdtemp(prefix="gyrofree-view-")) / f"{inputs[0].stem}.rrd"
+            else:
+                rrd = Path(f"{inputs[0].stem or 'recording'}.rrd")
+        opts = ViewOptions(
+            sensors=_split_list(sensors), start_ns=parse_time(start, "--start"), end_ns=parse_time(end, "--end"),
+            window_s=window, split=split_rrd, reference=reference, estimates=_split_list(estimate),
+            overview=not no_overview, overview_interval_s=overview_interval, force=force,
+        )
+        t0 = time.perf_counter()
+        paths = write_rrds(inputs, rrd, opts)
+        size = sum(p.stat().st_size for p in paths)
+        console.print(f"wrote {', '.join(str(p) for p in paths)} ({size / 1e6:.1f} MB) in "
+                      f"{time.perf_counter() - t0:.1f} s")
+        if spawn:
+            spawn_viewer(paths)
+            console.print("opened the native viewer")
+        if serve_web:
+            cmd = web_command(paths, bind, web_port, grpc_port)
+            console.print(f"serving the web viewer at {web_url(bind, web_port, grpc_port)} (Ctrl-C stops it)")
+            try:
+                subprocess.run(cmd, check=False)
+            except KeyboardInterrupt:
+                pass
+        if not spawn and not serve_web:
+            console.print(f"open it with: rerun {' '.join(str(p) for p in paths)}")

@@ -1,0 +1,68 @@
+"""The blueprint attached to every ``.rrd``: where each view sits.
+
+Tabs, left to right: **Trial** (3-D boxes and body, the event log, and one tab per sensor stacking acc, gyr,
+mag and its error timelines), **Errors** (every sensor's error timelines together), and **Overview** (the
+whole span: coverage, signal magnitudes and error envelopes, plus the gap log).  Views name their origin
+entities from :mod:`toolkit.view.signals`, :mod:`~toolkit.view.errors` and :mod:`~toolkit.view.overview`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import rerun.blueprint as rrb
+
+from toolkit.view.errors import error_path
+from toolkit.view.signals import signal_path
+
+
+@dataclass
+class Layout:
+    """What the recording holds, known before any sample is logged."""
+
+    sensors: list[str]
+    channels: dict[str, list[str]]
+    """Sensor -> the IMU channels it carries (``acc``, ``gyr``, ``mag``)."""
+    estimates: list[str] = field(default_factory=list)
+    has_reference: bool = False
+    has_orientation: bool = False
+    has_body: bool = False
+    has_overview: bool = True
+
+
+def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
+    views: list[rrb.View] = [
+        rrb.TimeSeriesView(origin=signal_path(sensor, ch), name=f"{sensor} {ch}") for ch in layout.channels[sensor]
+    ]
+    if layout.has_reference:
+        views += [rrb.TimeSeriesView(origin=error_path(sensor, e), name=f"{sensor} {e} error")
+                  for e in layout.estimates]
+    return rrb.Vertical(*views, name=sensor)
+
+
+def build_blueprint(layout: Layout) -> rrb.Blueprint:
+    """A blueprint for ``layout`` (views only for entities the recording will hold)."""
+    spatial: list[rrb.View] = []
+    if layout.has_orientation:
+        spatial.append(rrb.Spatial3DView(origin="/world", name="Sensor orientations"))
+    if layout.has_body:
+        spatial.append(rrb.Spatial3DView(origin="/body", name="Body"))
+    left = rrb.Vertical(*spatial, rrb.TextLogView(origin="/events", name="Events"),
+                        row_shares=[3] * len(spatial) + [1])
+    sensors = rrb.Tabs(*[_sensor_tab(layout, s) for s in layout.sensors], name="Sensors")
+    tabs: list[rrb.Container] = [rrb.Horizontal(left, sensors, column_shares=[2, 3], name="Trial")]
+    if layout.has_reference and layout.estimates:
+        tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"/errors/{s}", name=f"{s} errors") for s in layout.sensors],
+                             name="Errors"))
+    if layout.has_overview:
+        over: list[rrb.View] = [rrb.TimeSeriesView(origin="/overview/coverage", name="Coverage (gaps at 0)")]
+        for ch in ("acc", "gyr", "mag"):
+            if any(ch in layout.channels[s] for s in layout.sensors):
+                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=f"/overview/signals/*/{ch}_norm",
+                                               name=f"|{ch}| envelopes"))
+        if layout.has_reference and layout.estimates:
+            over.append(rrb.TimeSeriesView(origin="/overview/errors", contents="/overview/errors/*/*/total",
+                                           name="Total error envelopes [deg]"))
+        over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
+        tabs.append(rrb.Vertical(*over, name="Overview"))
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(state="expanded"), collapse_panels=False)

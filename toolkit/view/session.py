@@ -1,0 +1,385 @@
+"""Turning archives into Rerun recordings (``.rrd``): the whole ``gyrofree view`` job, streamed.
+
+One pass over the whole span builds the overview (:mod:`toolkit.view.overview`); a second pass over the
+full-rate window — ``--start/--end``, by default the first hour — logs signals, orientations, the body and
+error timelines at full rate (3-D views decimated).  Everything is read from the archive block by block and
+sent in bounded pieces, so memory does not grow with the recording's length.  With ``split="day"`` each UTC
+day becomes one ``.rrd`` holding that day at full rate plus the overview of the whole recording.
+
+The ``.rrd`` is written as ``<name>.incomplete`` and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from toolkit import __version__
+from toolkit.archive.metadata import iso_from_ns
+from toolkit.archive.reader import Archive
+from toolkit.errors import UserError
+from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.view.blueprint import Layout, build_blueprint
+from toolkit.view.body import BodyStream, body_mapping
+from toolkit.view.errors import ErrorStream, log_error_styles
+from toolkit.view.events import log_event_blocks, log_gaps
+from toolkit.view.gaps import GapTracker, period_ns
+from toolkit.view.orientation import OrientationStream, log_box_styles, source_color
+from toolkit.view.overview import Overview
+from toolkit.view.signals import QUANTITIES, log_signal_styles, log_signals
+from toolkit.view.timeline import ROWS_PER_SEND
+
+APPLICATION_ID = "gyrofree"
+DAY_NS = 86_400 * 10**9
+HOUR_NS = 3_600 * 10**9
+
+
+@dataclass
+class ViewOptions:
+    """What ``gyrofree view`` shows.  Times are ns since the epoch (UTC)."""
+
+    sensors: list[str] | None = None
+    """Sensors to show (default: all)."""
+    start_ns: int | None = None
+    end_ns: int | None = None
+    """Full-rate window; default ``[start, start + window_s)`` of the recording."""
+    window_s: float = 3600.0
+    """Length of the default full-rate window (s) when ``end_ns`` is not given."""
+    split: str = "none"
+    """``none`` or ``day``: one ``.rrd`` per UTC day, each the day at full rate plus the whole overview."""
+    reference: str = "reference"
+    estimates: list[str] | None = None
+    """Orientation sources compared with the reference (default: every other source)."""
+    overview: bool = True
+    overview_interval_s: float | None = None
+    """Overview bin width (default: automatic, one minute for anything longer than ~33 h)."""
+    orientation_rate_hz: float = 25.0
+    body_rate_hz: float = 20.0
+    min_gap_event_s: float = 1.0
+    """Overview gap log lists gaps at least this long (every gap in the full-rate window is listed)."""
+    rows_per_send: int = ROWS_PER_SEND
+    chunk_s: float = 600.0
+    """Time windows the archive is read in (s): bounds the memory of a pass."""
+    force: bool = False
+
+    def replace(self, **kw: Any) -> ViewOptions:
+        return dataclasses.replace(self, **kw)
+
+
+def _options(options: ViewOptions | None, kw: dict[str, Any]) -> ViewOptions:
+    opts = options or ViewOptions()
+    unknown = set(kw) - {f.name for f in dataclasses.fields(ViewOptions)}
+    if unknown:
+        raise TypeError(f"unknown view option(s): {', '.join(sorted(unknown))}")
+    return opts.replace(**kw) if kw else opts
+
+
+def write_rrd(archive_paths: str | Path | Iterable[str | Path], rrd_path: str | Path,
+              options: ViewOptions | None = None, **kw: Any) -> Path:
+    """Write the Rerun recording of an archive; returns the ``.rrd`` path (the first day's with ``split="day"``).
+
+    ``kw`` are :class:`ViewOptions` fields (``sensors=``, ``start_ns=``, ``end_ns=``, ``split=``, ...).
+    """
+    return write_rrds(archive_paths, rrd_path, options, **kw)[0]
+
+
+def write_rrds(archive_paths: str | Path | Iterable[str | Path], rrd_path: str | Path,
+               options: ViewOptions | None = None, **kw: Any) -> list[Path]:
+    """Like :func:`write_rrd`, returning every file written (one per day with ``split="day"``)."""
+    opts = _options(options, kw)
+    with Archive(archive_paths) as archive:
+        return ViewSession(archive, opts).write(Path(rrd_path))
+
+
+def recording_span(archive: Archive, sensors: list[str]) -> tuple[int, int]:
+    """``[first sample, last sample + 1)`` of the sensors, from the writer's statistics (MCAP log times are
+    block starts, so the file's end time would cut the last block off)."""
+    firsts = [archive.sensor_stats.get(s, {}).get("first_ns") for s in sensors]
+    lasts = [archive.sensor_stats.get(s, {}).get("last_ns") for s in sensors]
+    firsts = [int(x) for x in firsts if x is not None]
+    lasts = [int(x) for x in lasts if x is not None]
+    lo = min(firsts) if firsts else archive.start_ns
+    hi = max(lasts) if lasts else archive.end_ns + archive._max_block_ns
+    return lo, hi + 1
+
+
+def day_rrd_name(path: Path, day_start_ns: int) -> Path:
+    """``OUT.rrd`` -> ``OUT.20240131.rrd`` (UTC day)."""
+    iso = iso_from_ns(day_start_ns)
+    return path.with_name(f"{path.stem}.{iso[0:4]}{iso[5:7]}{iso[8:10]}{path.suffix}")
+
+
+class ViewSession:
+    """One archive, the chosen sensors and window: writes one or several ``.rrd`` files."""
+
+    def __init__(self, archive: Archive, options: ViewOptions):
+        self.a, self.o = archive, options
+        names = archive.sensor_names
+        if options.sensors:
+            missing = [s for s in options.sensors if s not in names]
+            if missing:
+                raise UserError(f"{archive.paths[0]}: no sensor {', '.join(missing)}; the archive has "
+                                f"{', '.join(names)}")
+            names = [s for s in names if s in options.sensors]
+        self.sensors = names
+        self.info = {s.name: s for s in archive.sensors}
+        self.span = recording_span(archive, self.sensors)
+        if options.split not in ("none", "day"):
+            raise UserError(f"--split-rrd must be none or day, not {options.split!r}")
+        channels = archive.channels()
+        self.imu_channels = {s: [] for s in self.sensors}
+        self.sources: dict[str, list[str]] = {s: [] for s in self.sensors}
+        for c in channels:
+            if c.sensor in self.sources and c.kind == "orientation":
+                self.sources[c.sensor].append(c.source)
+        all_sources = sorted({x for v in self.sources.values() for x in v})
+        ref = options.reference
+        self.source_order = ([ref] if ref in all_sources else []) + [x for x in all_sources if x != ref]
+        if options.estimates is not None:
+            unknown = [e for e in options.estimates if e not in all_sources]
+            if unknown:
+                raise UserError(f"{archive.paths[0]}: no orientation source {', '.join(unknown)}; the archive has "
+                                f"{', '.join(all_sources) or 'none'}")
+            self.estimates = list(options.estimates)
+        else:
+            self.estimates = [x for x in all_sources if x != ref]
+        self.has_reference = ref in all_sources
+        self.periods = {s: self._period(s) for s in self.sensors}
+        self.mapping = body_mapping({s: self.info[s].placement for s in self.sensors})
+        self.stats: dict[str, Any] = {}
+
+    # -- description ---------------------------------------------------------------------------------------
+    def _period(self, sensor: str) -> int:
+        s = self.info[sensor]
+        rate = s.nominal_rate_hz or self.a.sensor_stats.get(sensor, {}).get("observed_rate_hz")
+        if rate:
+            return period_ns(np.empty(0, np.int64), float(rate))
+        first = next(self.a.iter_imu(sensor), None)
+        return period_ns(first.t_ns) if first is not None else 0
+
+    def _channels_of(self, sensor: str) -> list[str]:
+        if not self.imu_channels[sensor]:
+            declared = [c for c in self.info[sensor].channels if c in QUANTITIES]
+            if not declared:
+                b = next(self.a.iter_imu(sensor), None)
+                declared = [c for c in QUANTITIES if b is not None and getattr(b, c) is not None]
+            self.imu_channels[sensor] = declared
+        return self.imu_channels[sensor]
+
+    def layout(self) -> Layout:
+        return Layout(
+            sensors=self.sensors,
+            channels={s: self._channels_of(s) for s in self.sensors},
+            estimates=self.estimates,
+            has_reference=self.has_reference,
+            has_orientation=bool(self.source_order),
+            has_body=bool(self.mapping) and bool(self.source_order),
+            has_overview=self.o.overview,
+        )
+
+    def windows(self) -> list[tuple[int, int]]:
+        """Full-rate windows, one per output file."""
+        lo, hi = self.span
+        if self.o.split == "day":
+            s0 = (self.o.start_ns or lo) // DAY_NS * DAY_NS
+            end = self.o.end_ns or hi
+            return [(max(d, self.o.start_ns or lo), min(d + DAY_NS, end)) for d in range(s0, end, DAY_NS)]
+        start = self.o.start_ns if self.o.start_ns is not None else lo
+        end = self.o.end_ns if self.o.end_ns is not None else start + int(self.o.window_s * 1e9)
+        if end <= start:
+            raise UserError("--end must be after --start")
+        if start >= hi or end <= lo:
+            raise UserError(f"the window {iso_from_ns(start)} .. {iso_from_ns(end)} holds no data; the recording "
+                            f"spans {iso_from_ns(lo)} .. {iso_from_ns(hi)}")
+        return [(max(start, lo), min(end, hi))]
+
+    # -- writing -------------------------------------------------------------------------------------------
+    def write(self, rrd_path: Path) -> list[Path]:
+        windows = self.windows()
+        paths = [rrd_path] if self.o.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
+        for p in paths:
+            if p.exists() and not self.o.force:
+                raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
+            if not p.parent.is_dir():
+                raise UserError(f"{p}: the folder {p.parent} does not exist")
+        overview = self.build_overview() if self.o.overview else None
+        for p, w in zip(paths, windows, strict=True):
+            self._write_one(p, w, overview)
+        return paths
+
+    def _write_one(self, path: Path, window: tuple[int, int], overview: tuple[Overview, dict] | None) -> None:
+        tmp = path.with_name(path.name + ".incomplete")
+        rid = f"{self.a.info.subject}-{self.a.info.session or 'session'}-{self.a.info.start_ns or self.span[0]}"
+        if self.o.split == "day":
+            rid += f"-{iso_from_ns(window[0])[:10]}"
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid)
+        try:
+            rec.save(tmp, default_blueprint=build_blueprint(self.layout()))
+            self._log_description(rec, window, overview)
+            if overview is not None:
+                ov, gaps = overview
+                ov.log(rec, self.o.rows_per_send)
+                log_gaps(rec, "/overview/gaps", gaps, self.o.rows_per_send)
+            self._log_window(rec, window)
+            log_event_blocks(rec, self.a.iter_events(), self.o.rows_per_send)
+            rec.flush()
+        finally:
+            rec.disconnect()
+        os.replace(tmp, path)
+
+    def _log_description(self, rec: rr.RecordingStream, window: tuple[int, int],
+                         overview: tuple[Overview, dict] | None) -> None:
+        info = self.a.info
+        start = info.start_ns or self.span[0]
+        rec.send_recording_name(" ".join(x for x in (info.subject, info.session) if x) or "gyrofree")
+        rec.send_recording_start_time_nanos(int(start))
+        props: dict[str, Any] = {
+            "subject": info.subject, "session": info.session, "start_time": iso_from_ns(start),
+            "end_time": iso_from_ns(self.span[1]), "clock_source": info.clock_source, "frame": info.frame,
+            "converter": f"{info.converter} {info.converter_version}".strip(),
+            "sources": [s.name for s in info.sources], "archives": [p.name for p in self.a.paths],
+            "window_start": iso_from_ns(window[0]), "window_end": iso_from_ns(window[1]),
+            "reference": self.o.reference if self.has_reference else "", "estimates": self.estimates,
+            "viewer": f"gyrofree {__version__}",
+        }
+        if overview is not None:
+            props["overview_interval_s"] = overview[0].interval / 1e9
+        rec.send_property("recording", rr.AnyValues(**_clean(props)))
+        for s in self.sensors:
+            si, st = self.info[s], self.a.sensor_stats.get(s, {})
+            seg = next((k for k, v in self.mapping.items() if v == s), "")
+            props = {
+                "device_id": si.device_id, "product": si.product, "firmware": si.firmware,
+                "nominal_rate_hz": si.nominal_rate_hz, "observed_rate_hz": st.get("observed_rate_hz"),
+                "placement": si.placement, "body_segment": seg, "channels": list(si.channels),
+                "orientation_sources": self.sources[s], "samples": st.get("samples"), "gaps": st.get("gaps"),
+                "gap_total_s": st.get("gap_total_s"),
+            }
+            rec.send_property(f"sensor.{s}", rr.AnyValues(**_clean(props)))
+
+    def build_overview(self) -> tuple[Overview, dict[str, tuple[np.ndarray, np.ndarray, int]]]:
+        """Stream the whole span once into envelopes; returns it with the gaps of every sensor."""
+        ov = Overview(self.span[0], self.span[1],
+                      int(self.o.overview_interval_s * 1e9) if self.o.overview_interval_s else None)
+        gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        self.stats["overview_gaps"] = {}
+        for s in self.sensors:
+            per = self.periods[s]
+            tracker = GapTracker(per, int(self.o.min_gap_event_s * 1e9))
+            for b in self.a.iter_imu(s):
+                tracker.push(b.t_ns)
+                if per:
+                    ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
+                for ch in QUANTITIES:
+                    v = getattr(b, ch)
+                    if v is not None:
+                        ov.add(f"/overview/signals/{s}/{ch}_norm", b.t_ns, np.linalg.norm(v, axis=1))
+            before, after = tracker.gaps()
+            gaps[s] = (before, after, per)
+            self.stats["overview_gaps"][s] = tracker.count
+            if self.has_reference and self.estimates:
+                for c0, c1 in self._chunks(*self.span):
+                    ref = self._read_orientation(s, self.o.reference, c0, c1)
+                    if ref is None:
+                        continue
+                    for e in self.estimates:
+                        est = self._read_orientation(s, e, c0, c1)
+                        if est is None:
+                            continue
+                        from toolkit.view.errors import aligned_errors
+
+                        t, ang = aligned_errors(est, ref)
+                        for k, part in enumerate(("total", "heading", "inclination")):
+                            ov.add(f"/overview/errors/{s}/{e}/{part}", t, ang[:, k])
+        return ov, gaps
+
+    def _chunks(self, start: int, end: int) -> Iterable[tuple[int, int]]:
+        step = max(int(self.o.chunk_s * 1e9), 1)
+        for c0 in range(int(start), int(end), step):
+            yield c0, min(c0 + step, int(end))
+
+    def _read_orientation(self, sensor: str, source: str, start: int, end: int) -> OrientationBlock | None:
+        if source not in self.sources[sensor]:
+            return None
+        parts = list(self.a.iter_orientation(sensor, source, start, end))
+        if not parts:
+            return None
+        return OrientationBlock(sensor, source, np.concatenate([p.t_ns for p in parts]),
+                                np.concatenate([p.q for p in parts]))
+
+    def _log_window(self, rec: rr.RecordingStream, window: tuple[int, int]) -> None:
+        w0, w1 = window
+        rows = self.o.rows_per_send
+        counts: dict[str, Any] = {}
+        gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        for s in self.sensors:
+            chans = self._channels_of(s)
+            log_signal_styles(rec, s, chans)
+            tracker = GapTracker(self.periods[s])
+
+            def tracked(blocks: Iterable[ImuBlock], tracker: GapTracker = tracker) -> Iterable[ImuBlock]:
+                for b in blocks:
+                    tracker.push(b.t_ns)
+                    yield b
+
+            counts[s] = log_signals(rec, s, tracked(self.a.iter_imu(s, w0, w1)), self.periods[s], rows)
+            gaps[s] = (*tracker.gaps(), self.periods[s])
+        log_gaps(rec, "/events/gaps", gaps, rows)
+
+        boxes: dict[tuple[str, str], OrientationStream] = {}
+        errs: dict[tuple[str, str], ErrorStream] = {}
+        for i, s in enumerate(self.sensors):
+            for j, src in enumerate(self.source_order):
+                if src in self.sources[s]:
+                    label = f"{s} ({self.info[s].placement})" if self.info[s].placement else s
+                    log_box_styles(rec, src, j, s, i, label)
+                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.o.orientation_rate_hz, rows)
+            if self.has_reference and self.o.reference in self.sources[s]:
+                for e in self.estimates:
+                    if e in self.sources[s]:
+                        log_error_styles(rec, s, e)
+                        errs[(s, e)] = ErrorStream(rec, s, e, self.periods[s], rows)
+        bodies = {}
+        if self.mapping:
+            for j, src in enumerate(self.source_order):
+                bodies[src] = BodyStream(rec, src, j, self.mapping, source_color(j), self.o.body_rate_hz, rows)
+        for c0, c1 in self._chunks(w0, w1):
+            got: dict[tuple[str, str], OrientationBlock] = {}
+            for s in self.sensors:
+                for src in self.source_order:
+                    b = self._read_orientation(s, src, c0, c1)
+                    if b is not None:
+                        got[(s, src)] = b
+                        boxes[(s, src)].push(b)
+            for (s, e), stream in errs.items():
+                if (s, e) in got and (s, self.o.reference) in got:
+                    stream.push(got[(s, e)], got[(s, self.o.reference)])
+            for src, body in bodies.items():
+                body.push(c0, c1, {s: (got[(s, src)].t_ns, got[(s, src)].q, self.periods[s])
+                                   for s in self.mapping.values() if (s, src) in got})
+        for st in boxes.values():
+            st.flush()
+        self.stats["window_rows"] = {
+            "signals": counts,
+            "orientation": {f"{s}/{src}": st.rows_sent for (s, src), st in boxes.items()},
+            "errors": {f"{s}/{e}": st.close() for (s, e), st in errs.items()},
+            "body": {src: b.rows_sent for src, b in bodies.items()},
+            "gaps": {s: int(g[0].size) for s, g in gaps.items()},
+        }
+
+
+def _clean(d: dict[str, Any]) -> dict[str, Any]:
+    """Drop empty values (AnyValues cannot hold None) and make lists of strings."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if v is None or v == "" or v == []:
+            continue
+        out[k] = [str(x) for x in v] if isinstance(v, (list, tuple)) else v
+    return out

@@ -1,0 +1,79 @@
+"""The one timeline of gyrofree's Rerun recordings and columnar sending in bounded pieces.
+
+Every entity is logged on the timestamp timeline :data:`TIMELINE` (ns since the Unix epoch, UTC, sent as
+``datetime64[ns]``).  Data go through ``send_columns`` in pieces of at most :data:`ROWS_PER_SEND` rows: never
+one ``log`` call per sample, and never a whole recording in one Arrow batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+TIMELINE = "time"
+ROWS_PER_SEND = 100_000
+
+
+def time_column(t_ns: NDArray[np.int64]) -> rr.TimeColumn:
+    """A timestamp column from int64 ns since the epoch."""
+    return rr.TimeColumn(TIMELINE, timestamp=np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]"))
+
+
+def send_scalars(rec: rr.RecordingStream, path: str, t_ns: NDArray[np.int64], values: NDArray[np.float64],
+                 rows: int = ROWS_PER_SEND) -> int:
+    """Send ``values`` (n,) or (n, k) as :class:`rr.Scalars` rows at ``t_ns`` (n,); returns rows sent."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 1:
+        values = values[:, None]
+    return send_pieces(rec, path, t_ns, lambda sl: rr.Scalars.columns(scalars=values[sl]), rows)
+
+
+def send_pieces(rec: rr.RecordingStream, path: str, t_ns: NDArray[np.int64],
+                make_columns: Callable[[slice], object], rows: int = ROWS_PER_SEND) -> int:
+    """Send rows ``[0, n)`` in slices of at most ``rows``; ``make_columns(slice)`` builds the components."""
+    n = int(np.asarray(t_ns).shape[0])
+    for i in range(0, n, rows):
+        sl = slice(i, min(i + rows, n))
+        rec.send_columns(path, indexes=[time_column(t_ns[sl])], columns=make_columns(sl))  # type: ignore[arg-type]
+    return n
+
+
+class ScalarStream:
+    """Buffer a time-ordered scalar series arriving in small blocks; send it in pieces of ``rows`` rows.
+
+    Lines break at gaps (see :func:`toolkit.view.gaps.break_lines`), also across block and piece boundaries.
+    Memory is bounded by ``rows`` whatever the length of the series.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, path: str, period_ns: int, rows: int = ROWS_PER_SEND):
+        self.rec, self.path, self.period, self.rows = rec, path, int(period_ns), rows
+        self._t: list[NDArray[np.int64]] = []
+        self._v: list[NDArray[np.float64]] = []
+        self._n = 0
+        self._prev: int | None = None
+        self.rows_sent = 0
+
+    def push(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
+        """Add samples (time-ordered, after every sample pushed before)."""
+        from toolkit.view.gaps import break_lines
+
+        if len(t_ns) == 0:
+            return
+        t, v = break_lines(t_ns, values, self.period, self._prev)
+        self._prev = int(t_ns[-1])
+        self._t.append(t)
+        self._v.append(v)
+        self._n += t.size
+        if self._n >= self.rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._n:
+            return
+        t = np.concatenate(self._t)
+        v = np.concatenate(self._v)
+        self._t, self._v, self._n = [], [], 0
+        self.rows_sent += send_scalars(self.rec, self.path, t, v, self.rows)
