@@ -222,33 +222,71 @@ class CounterUnwrapper:
 
 
 class RobustMagnitude:
-    """Median of ‖v‖ over a stream of (n, 3) blocks in constant memory.
+    """Median of ‖v‖ over a stream of (n, 3) blocks in bounded memory.
 
-    Norms are binned on a log scale with a relative bin width of 1e-4 between 1e-6 and 1e6, so the median is
-    exact to 1e-4 (relative) whatever the recording's length.
+    Up to ``exact_limit`` norms are kept, and the median is exact (equal to
+    :func:`toolkit.conventions.robust_field_scale` on the whole recording).  Beyond that the norms are binned on
+    a log scale with a relative bin width of 1e-4 between 1e-6 and 1e6, so the median stays within 1e-4
+    (relative) whatever the recording's length, in constant memory.
     """
 
     LO, HI, STEP = np.log(1e-6), np.log(1e6), 1e-4
 
-    def __init__(self) -> None:
-        self.nbins = int(np.ceil((self.HI - self.LO) / self.STEP))
-        self.counts = np.zeros(self.nbins, dtype=np.int64)
+    def __init__(self, exact_limit: int = 2_000_000) -> None:
+        self.exact_limit = exact_limit
+        self.kept: list[NDArray[np.float64]] = []
+        self.n_kept = 0
+        self.counts: NDArray[np.int64] | None = None
+
+    def _bin(self, n: NDArray[np.float64]) -> None:
+        nbins = int(np.ceil((self.HI - self.LO) / self.STEP))
+        if self.counts is None:
+            self.counts = np.zeros(nbins, dtype=np.int64)
+        idx = np.clip(((np.log(n) - self.LO) / self.STEP).astype(np.int64), 0, nbins - 1)
+        self.counts += np.bincount(idx, minlength=nbins)
 
     def add(self, v: NDArray[np.float64]) -> None:
         n = np.linalg.norm(np.asarray(v, dtype=np.float64), axis=-1)
         n = n[np.isfinite(n) & (n > 0)]
-        if n.size:
-            idx = np.clip(((np.log(n) - self.LO) / self.STEP).astype(np.int64), 0, self.nbins - 1)
-            self.counts += np.bincount(idx, minlength=self.nbins)
+        if n.size == 0:
+            return
+        if self.counts is None and self.n_kept + n.size <= self.exact_limit:
+            self.kept.append(n)
+            self.n_kept += n.size
+            return
+        for k in self.kept:
+            self._bin(k)
+        self.kept, self.n_kept = [], 0
+        self._bin(n)
 
     @property
     def samples(self) -> int:
-        return int(self.counts.sum())
+        return self.n_kept if self.counts is None else int(self.counts.sum())
+
+    @property
+    def exact(self) -> bool:
+        return self.counts is None
 
     def value(self) -> float:
         """The median magnitude (``ValueError`` when no finite, non-zero vector was added)."""
-        total = self.samples
-        if total == 0:
-            raise ValueError("no finite, non-zero magnetometer sample to normalise by")
+        if self.counts is None:
+            if not self.kept:
+                raise ValueError("no finite, non-zero magnetometer sample to normalise by")
+            return float(np.median(np.concatenate(self.kept)))
+        total = int(self.counts.sum())
         k = int(np.searchsorted(np.cumsum(self.counts), (total + 1) / 2.0))
         return float(np.exp(self.LO + (k + 0.5) * self.STEP))
+
+
+def increasing_mask(t_ns: NDArray[np.int64], last_ns: int | None,
+                    keep: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    """Rows to keep so that time increases strictly, continuing after ``last_ns`` (the previous block's end).
+
+    A row at or before the latest kept time (a repeated or late sample) is dropped, never reordered.
+    ``keep`` pre-selects rows (False rows are dropped and do not advance the time).
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    keep = np.ones(t.shape[0], dtype=bool) if keep is None else keep.copy()
+    prev = np.iinfo(np.int64).min if last_ns is None else np.int64(last_ns)
+    before = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
+    return keep & (t > before)

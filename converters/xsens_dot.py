@@ -31,7 +31,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.csv_stream import FLOAT, INT, CounterUnwrapper, CsvLayout, read_head_lines, stream_columns
+from converters.csv_stream import (
+    FLOAT,
+    INT,
+    CounterUnwrapper,
+    CsvLayout,
+    increasing_mask,
+    read_head_lines,
+    stream_columns,
+)
 from converters.placement import read_placement
 from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
@@ -249,11 +257,9 @@ def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Bl
             stf = st.time(cols["SampleTimeFine"])
             t = st.offset_ns + stf * 1000
             # Time must increase strictly: a repeated or late packet is dropped (and counted), never reordered.
-            prev = st.last_t if st.last_t is not None else np.iinfo(np.int64).min
-            run_max = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
-            backward = keep & (t <= run_max)
-            st.dropped_backward += int(np.count_nonzero(backward))
-            keep &= ~backward
+            inc = increasing_mask(t, st.last_t, keep)
+            st.dropped_backward += int(np.count_nonzero(keep & ~inc))
+            keep = inc
             if not np.any(keep):
                 continue
             t = t[keep]

@@ -1,0 +1,392 @@
+"""APDM Opal CSV exports (several sensors in one file) -> one recording.
+
+Two dialects:
+
+* **Test export** (Motion Studio/Mobility Lab)::
+
+      Test Name:,Pendulum Test 01,...
+      Sample Rate:,128,Hz,...
+      Time,<Sensor>/Acceleration/X,...,<Sensor>/Magnetic Field/Z,<Sensor>/Orientation/Scalar,.../Z,...
+      s,m/s^2,...,uT,...
+
+  ``Time`` in seconds from the start of the test (no absolute time in the file).
+* **Format=7** (three header lines; layout as documented by OpenSim's APDMDataReader)::
+
+      Format=7,<id>,,,<label>,,,,,,,,,,[<id>,,,<label>,,,,,,,,,,]...
+      Time,Accelerometer,,,Gyroscope,,,Magnetometer,,,Barometer,Orientation,,,...
+      ,X,Y,Z,X,Y,Z,X,Y,Z,,S,X,Y,Z,...
+
+  ``Time`` in µs since the Unix epoch; acc m/s², gyr rad/s, mag µT, orientation scalar first (APDM's units;
+  this dialect has no units row).
+
+Columns are found by name (sensor, quantity, axis), never by position.  The sample rate comes from the time
+column (the header's rate is kept for the record).  Orientation ``(w, x, y, z)`` is sensor -> global with
+global x = magnetic north, z up (NWU; *checked* on the shared recording); the heading convention is detected
+from the magnetometer and the orientation mapped to ENU as the ``reference`` source.  The magnetic field (µT)
+is divided per sensor by its robust magnitude (median ‖m‖ over the whole file, a first streaming pass).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from converters import units
+from converters.csv_stream import FLOAT, CsvLayout, RobustMagnitude, increasing_mask, read_head_lines, stream_columns
+from converters.placement import read_placement
+from converters.registry import ConvertOptions, register, source_file
+from toolkit import __version__
+from toolkit.conventions import EARLIEST_NS, check_log_time, detect_heading_frame, frame_to_enu, quat_normalize
+from toolkit.errors import InputFormatError, UserError
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+
+NAME = "apdm"
+DOCUMENTED_FRAME = "NWU"
+_QUANTITY = {
+    "acceleration": "acc", "accelerometer": "acc",
+    "angular velocity": "gyr", "gyroscope": "gyr",
+    "magnetic field": "mag", "magnetometer": "mag",
+    "orientation": "quat",
+    "temperature": "temperature", "pressure": "pressure", "barometer": "pressure",
+}
+_AXES = {"acc": ("X", "Y", "Z"), "gyr": ("X", "Y", "Z"), "mag": ("X", "Y", "Z"), "quat": ("S", "X", "Y", "Z")}
+_DEFAULT_UNITS = {"acc": "m/s^2", "gyr": "rad/s", "mag": "uT"}
+
+
+@dataclass
+class ApdmSensor:
+    label: str
+    device_id: str = ""
+    columns: dict[str, list[int]] = field(default_factory=dict)
+    """``acc``/``gyr``/``mag`` -> 3 column indices (x, y, z); ``quat`` -> 4 (w, x, y, z)."""
+    units: dict[str, str] = field(default_factory=dict)
+    other: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ApdmFile:
+    path: Path
+    dialect: str
+    """``test-export`` or ``format-7``."""
+    data_line: int
+    ncols: int
+    sensors: list[ApdmSensor]
+    header_rate_hz: float | None = None
+    test_name: str = ""
+
+
+def _split(line: str) -> list[str]:
+    return [c.strip() for c in line.split(",")]
+
+
+def _axis_name(a: str) -> str:
+    a = a.strip().upper()
+    return {"SCALAR": "S", "W": "S"}.get(a, a)
+
+
+def _add(sensors: dict[str, ApdmSensor], path: Path, line: int, label: str, qty: str, axis: str, col: int) -> None:
+    kind = _QUANTITY.get(qty.strip().lower())
+    s = sensors.setdefault(label, ApdmSensor(label=label))
+    if kind in _AXES:
+        ax = _axis_name(axis)
+        axes = _AXES[kind]
+        if ax not in axes:
+            raise InputFormatError(path, f"expected axis {'/'.join(axes)} for {label}/{qty}, found {axis!r}",
+                                   line=line, column=col + 1)
+        cols = s.columns.setdefault(kind, [-1] * len(axes))
+        cols[axes.index(ax)] = col
+    else:
+        s.other.append(f"{qty}/{axis}".strip("/"))
+
+
+def _finish(path: Path, line: int, sensors: dict[str, ApdmSensor]) -> list[ApdmSensor]:
+    out = []
+    for s in sensors.values():
+        for kind, cols in s.columns.items():
+            if -1 in cols:
+                miss = [a for a, c in zip(_AXES[kind], cols, strict=True) if c == -1]
+                raise InputFormatError(path, f"sensor {s.label}: expected {kind} axes {'/'.join(_AXES[kind])}; "
+                                       f"missing {'/'.join(miss)}", line=line)
+        if s.columns:
+            out.append(s)
+    if not out:
+        raise InputFormatError(path, "expected <Sensor>/Acceleration|Angular Velocity|Magnetic Field|Orientation "
+                               "columns, found none", line=line)
+    return out
+
+
+def parse_header(path: Path) -> ApdmFile:
+    """Recognise the dialect and find every sensor's columns."""
+    lines = read_head_lines(path, 4)
+    if not lines:
+        raise InputFormatError(path, "file is empty; expected an APDM CSV export", line=1)
+    first = _split(lines[0])
+    if first[0] == "Format=7":
+        if len(lines) < 3:
+            raise InputFormatError(path, "expected three header lines after Format=7", line=len(lines))
+        ids, qty, axes = first, _split(lines[1]), _split(lines[2])
+        if qty[0] != "Time":
+            raise InputFormatError(path, f"expected 'Time' as the first cell, found {qty[0]!r}", line=2, column=1)
+        n = len(qty)
+        starts = [i for i, q in enumerate(qty) if q.lower() == "accelerometer"] + [n]
+        if len(starts) == 1:
+            raise InputFormatError(path, "expected an 'Accelerometer' column group per sensor", line=2)
+        sensors: dict[str, ApdmSensor] = {}
+        for a, b in zip(starts, starts[1:], strict=False):
+            toks = [ids[i] for i in range(a, min(b, len(ids))) if ids[i]]
+            if not toks:
+                raise InputFormatError(path, "expected a sensor label above each Accelerometer group", line=1,
+                                       column=a + 1)
+            label = toks[-1]
+            current = ""
+            for i in range(a, b):
+                current = qty[i] or current
+                _add(sensors, path, 3, label, current, axes[i] if i < len(axes) else "", i)
+            sensors[label].device_id = toks[0] if len(toks) > 1 else ""
+        return ApdmFile(path=path, dialect="format-7", data_line=4, ncols=n, sensors=_finish(path, 2, sensors))
+    if first[0] == "Test Name:":
+        if len(lines) < 4:
+            raise InputFormatError(path, "expected Test Name:, Sample Rate:, column and unit lines", line=len(lines))
+        rate_cells = _split(lines[1])
+        if rate_cells[0] != "Sample Rate:":
+            raise InputFormatError(path, f"expected 'Sample Rate:', found {rate_cells[0]!r}", line=2, column=1)
+        try:
+            rate = float(rate_cells[1])
+        except (IndexError, ValueError):
+            raise InputFormatError(path, "expected a number of Hz after 'Sample Rate:'", line=2, column=2) from None
+        names, unit_row = _split(lines[2]), _split(lines[3])
+        if names[0] != "Time":
+            raise InputFormatError(path, f"expected 'Time' as the first column, found {names[0]!r}", line=3, column=1)
+        sensors = {}
+        for i, nm in enumerate(names[1:], start=1):
+            parts = nm.split("/")
+            if len(parts) != 3:
+                if nm:
+                    raise InputFormatError(path, f"expected <Sensor>/<Quantity>/<Axis>, found {nm!r}", line=3,
+                                           column=i + 1)
+                continue
+            _add(sensors, path, 3, parts[0], parts[1], parts[2], i)
+            kind = _QUANTITY.get(parts[1].strip().lower())
+            if kind in ("acc", "gyr", "mag") and i < len(unit_row) and unit_row[i]:
+                sensors[parts[0]].units.setdefault(kind, unit_row[i])
+        f = ApdmFile(path=path, dialect="test-export", data_line=5, ncols=len(names),
+                     sensors=_finish(path, 3, sensors), header_rate_hz=rate, test_name=first[1] if len(first) > 1
+                     else "")
+        if unit_row and unit_row[0] not in ("s", ""):
+            raise InputFormatError(path, f"expected the Time unit 's', found {unit_row[0]!r}", line=4, column=1)
+        return f
+    raise InputFormatError(path, "expected an APDM export: first line 'Test Name:,...' or 'Format=7,...'", line=1)
+
+
+def _is_apdm_head(text: str) -> bool:
+    lines = text.splitlines()[:4]
+    if not lines:
+        return False
+    if lines[0].startswith("Format=7,") and len(lines) > 2:
+        return lines[1].startswith("Time,") and "Accelerometer" in lines[1]
+    return (len(lines) >= 3 and lines[0].startswith("Test Name:,") and lines[1].startswith("Sample Rate:,")
+            and lines[2].startswith("Time,") and bool(re.search(r"/(Acceleration|Orientation)/", lines[2])))
+
+
+def _layout(f: ApdmFile) -> CsvLayout:
+    return CsvLayout(path=f.path, data_line=f.data_line, columns=[f"c{i}" for i in range(f.ncols)])
+
+
+def _vec(cols: dict[str, NDArray], idx: list[int]) -> NDArray[np.float64]:
+    return np.stack([cols[f"c{i}"] for i in idx], axis=1)
+
+
+def _factors(f: ApdmFile, s: ApdmSensor) -> dict[str, float]:
+    out = {}
+    for kind, fn in (("acc", units.acc_factor), ("gyr", units.gyr_factor), ("mag", units.mag_factor)):
+        if kind not in s.columns:
+            continue
+        unit = s.units.get(kind, _DEFAULT_UNITS[kind])
+        try:
+            k = fn(unit)
+        except KeyError:
+            raise InputFormatError(f.path, f"sensor {s.label}: unknown {kind} unit {unit!r}", line=4) from None
+        out[kind] = 1.0 if k is None else k
+    return out
+
+
+def _time_ns(f: ApdmFile, t: NDArray[np.float64]) -> NDArray[np.int64]:
+    """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
+    if f.dialect == "format-7":
+        return np.rint(t).astype(np.int64) * 1000
+    return np.rint(t * 1e9).astype(np.int64)
+
+
+class ApdmConverter:
+    name = NAME
+    description = "APDM Opal CSV export ('Test Name:'/'Sample Rate:' header, or 'Format=7' with µs epoch time)"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        return _is_apdm_head(head.decode("utf-8-sig", errors="replace"))
+
+    def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
+        if len(paths) != 1:
+            raise UserError(f"apdm: one file per recording (it holds every sensor); got {len(paths)} files")
+        f = parse_header(Path(paths[0]))
+        time_col = {"c0": FLOAT}
+        value_cols = {f"c{i}": FLOAT for s in f.sensors for cols in s.columns.values() for i in cols}
+        warnings: list[str] = []
+
+        # Pass 1: robust field magnitude per sensor and the sample period from the time column.
+        mags = {s.label: RobustMagnitude() for s in f.sensors if "mag" in s.columns}
+        mag_cols = {f"c{i}": FLOAT for s in f.sensors if "mag" in s.columns for i in s.columns["mag"]}
+        dts: list[NDArray] = []
+        first_t: float | None = None
+        for _, cols in stream_columns(_layout(f), {**time_col, **mag_cols}, 4096):
+            t = cols["c0"]
+            if first_t is None:
+                first_t = float(t[0])
+            if sum(d.size for d in dts) < 100_000:
+                dts.append(np.diff(t))
+            for s in f.sensors:
+                if s.label in mags:
+                    mags[s.label].add(_vec(cols, s.columns["mag"]))
+        if first_t is None:
+            raise InputFormatError(f.path, "expected data rows after the header, found none", line=f.data_line)
+        head_cols = next(iter(stream_columns(_layout(f), {**time_col, **value_cols}, 1024)))[1]
+        dt_all = np.concatenate(dts) if dts else np.array([])
+        dt_all = dt_all[np.isfinite(dt_all) & (dt_all > 0)]
+        observed = float(1e9 / (np.median(dt_all) * (1e3 if f.dialect == "format-7" else 1e9))) if dt_all.size else None
+        if f.header_rate_hz and observed and abs(observed - f.header_rate_hz) > 0.01 * f.header_rate_hz:
+            warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
+                            "the time column is used")
+
+        first_raw = int(_time_ns(f, np.array([first_t]))[0])
+        if f.dialect == "format-7":
+            clock = "Time column (µs since the Unix epoch)"
+            offset_ns = 0
+            if options.start_ns is not None:
+                offset_ns = options.start_ns - first_raw
+                clock = "--start (the file's µs epoch time shifted to it)"
+        elif options.start_ns is not None:
+            offset_ns = options.start_ns - first_raw
+            clock = "--start + Time column (s)"
+        else:
+            offset_ns = EARLIEST_NS - first_raw
+            clock = ("assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; "
+                     "pass --start to set it")
+            warnings.append("no absolute time in the file: the first sample is placed at 2000-01-01T00:00:00Z; "
+                            "pass --start ISO8601 for the real time")
+        start_ns = check_log_time(first_raw + offset_ns, f"{f.path.name}: start time")
+
+        # Heading convention from the first rows of every sensor with both orientation and field.
+        detected: dict[str, tuple[str, float]] = {}
+        for s in f.sensors:
+            if "quat" in s.columns and "mag" in s.columns:
+                try:
+                    detected[s.label] = detect_heading_frame(_vec(head_cols, s.columns["quat"]),
+                                                             _vec(head_cols, s.columns["mag"]))
+                except ValueError:
+                    pass
+        det = {d[0] for d in detected.values()}
+        if options.global_frame:
+            frame = options.global_frame.upper()
+        elif len(det) == 1:
+            frame = det.pop()
+        else:
+            frame = DOCUMENTED_FRAME
+            if det:
+                warnings.append(f"sensors disagree on the heading convention ({sorted(det)}); using the documented "
+                                f"{DOCUMENTED_FRAME}")
+        sensors: list[SensorInfo] = []
+        scales: dict[str, float] = {}
+        facs: dict[str, dict[str, float]] = {}
+        for s in f.sensors:
+            facs[s.label] = _factors(f, s)
+            extra: dict = {"columns_found": sorted(s.columns), "ignored_quantities": s.other,
+                           "units_in_file": {k: s.units.get(k, _DEFAULT_UNITS[k] + " (documented default)")
+                                             for k in ("acc", "gyr", "mag") if k in s.columns}}
+            if s.label in mags:
+                try:
+                    raw = mags[s.label].value() * facs[s.label]["mag"]
+                except ValueError:
+                    raise InputFormatError(f.path, f"sensor {s.label}: magnetometer has no finite, non-zero sample",
+                                           line=f.data_line) from None
+                if units.mag_factor(s.units.get("mag", "uT")) is None:
+                    scales[s.label] = 1.0
+                    extra["mag_normalisation"] = {"unit": s.units.get("mag"), "scale": 1.0}
+                else:
+                    scales[s.label] = raw
+                    extra["mag_normalisation"] = {"unit": "uT", "robust_magnitude_uT": round(raw, 6),
+                                                  "method": "median |m| over the file" + ("" if mags[s.label].exact else
+                                                  " (log-binned, 1e-4 relative)") + "; mag = m_uT / magnitude"}
+            if s.label in detected:
+                extra["heading_detected"] = {"frame": detected[s.label][0],
+                                             "deviation_deg": round(detected[s.label][1], 3)}
+            sensors.append(SensorInfo(
+                name=re.sub(r"[^A-Za-z0-9_.-]+", "_", s.label).strip("_") or "sensor",
+                device_id=s.device_id, product="APDM Opal", nominal_rate_hz=round(observed, 6) if observed else None,
+                placement=s.label, channels=tuple(k for k in ("acc", "gyr", "mag") if k in s.columns),
+                orientation_sources=("reference",) if "quat" in s.columns else (), extra=extra))
+        if len({s.name for s in sensors}) != len(sensors):
+            raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
+        if options.placement:
+            mapping = read_placement(options.placement)
+            for si in sensors:
+                si.placement = mapping.segment_for(si.name, si.device_id) or si.placement
+
+        info = RecordingInfo(
+            subject=options.subject or "subject",
+            session=f.test_name,
+            start_ns=int(start_ns),
+            clock_source=clock,
+            source_frame={"header": None, "documented": "x = magnetic north, z up (NWU)",
+                          "detected": {k: v[0] for k, v in detected.items()} or None,
+                          "assumed": None if detected or options.global_frame else DOCUMENTED_FRAME,
+                          "override": options.global_frame, "used": frame},
+            converter=NAME,
+            converter_version=__version__,
+            sources=[source_file(f.path)],
+            warnings=warnings,
+            extra={"dialect": f.dialect, "header_rate_hz": f.header_rate_hz,
+                   "rate_from_time_column_hz": round(observed, 6) if observed else None},
+        )
+        per = max(1, int(round((observed or 128.0) * options.block_s)))
+        blocks = self._blocks(f, sensors, facs, scales, frame, offset_ns, per)
+        return Recording(info=info, sensors=sensors, blocks=blocks)
+
+    @staticmethod
+    def _blocks(f: ApdmFile, sensors: list[SensorInfo], facs: dict, scales: dict, frame: str, offset_ns: int,
+                per: int) -> Iterator[Block]:
+        types = {"c0": FLOAT, **{f"c{i}": FLOAT for s in f.sensors for cols in s.columns.values() for i in cols}}
+        last: int | None = None
+        dropped = 0
+        for line, cols in stream_columns(_layout(f), types, per):
+            tt = cols["c0"]
+            if np.any(~np.isfinite(tt)):
+                i = int(np.flatnonzero(~np.isfinite(tt))[0])
+                raise InputFormatError(f.path, "expected a time value, found an empty cell", line=line + i, column=1)
+            t = _time_ns(f, tt) + np.int64(offset_ns)
+            keep = increasing_mask(t, last)
+            dropped += int(np.count_nonzero(~keep))
+            if not np.any(keep):
+                continue
+            t = t[keep]
+            last = int(t[-1])
+            for s, si in zip(f.sensors, sensors, strict=True):
+                k = facs[s.label]
+                acc = _vec(cols, s.columns["acc"])[keep] * k["acc"] if "acc" in s.columns else None
+                gyr = _vec(cols, s.columns["gyr"])[keep] * k["gyr"] if "gyr" in s.columns else None
+                mag = None
+                if "mag" in s.columns:
+                    mag = _vec(cols, s.columns["mag"])[keep] * (k["mag"] / scales[s.label])
+                if acc is not None or gyr is not None or mag is not None:
+                    yield ImuBlock(sensor=si.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
+                if "quat" in s.columns:
+                    q = quat_normalize(_vec(cols, s.columns["quat"])[keep])
+                    yield OrientationBlock(sensor=si.name, source="reference", t_ns=t, q=frame_to_enu(q, frame))
+        for si in sensors:
+            si.extra["dropped_non_increasing_time_rows"] = dropped
+
+
+register(ApdmConverter())

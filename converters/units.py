@@ -1,0 +1,57 @@
+"""Unit names met in CSV exports and their factors to gyrofree's units (DESIGN §2).
+
+Acceleration -> m/s², angular rate -> rad/s, magnetic field -> µT (then normalised by the recording's robust
+magnitude, see :class:`converters.csv_stream.RobustMagnitude`) or a.u. (kept: Xsens a.u. are ≈ 1), time -> ns.
+Names are matched case-insensitively after removing spaces; ``µ``/``u`` and ``^2``/``²``/``2`` spellings are
+equivalent.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from toolkit.conventions import GRAVITY
+
+STANDARD_GRAVITY = 9.80665
+"""m/s² per g (the CGPM's standard gravity: what accelerometer datasheets mean by 1 g)."""
+
+ACC = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "ms^-2": 1.0, "g": STANDARD_GRAVITY, "mg": STANDARD_GRAVITY / 1000}
+GYR = {"rad/s": 1.0, "deg/s": float(np.pi / 180), "dps": float(np.pi / 180), "°/s": float(np.pi / 180)}
+MAG_TO_UT = {"ut": 1.0, "mt": 1000.0, "nt": 0.001, "gauss": 100.0, "g": 100.0, "mgauss": 0.1, "mg": 0.1}
+MAG_ARBITRARY = ("a.u.", "au", "arbitrary", "normalised", "normalized")
+TIME_TO_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "µs": 1e3, "ns": 1.0}
+
+__all__ = ["ACC", "GYR", "GRAVITY", "MAG_TO_UT", "TIME_TO_NS", "acc_factor", "gyr_factor", "mag_factor", "norm_unit"]
+
+
+def norm_unit(unit: str) -> str:
+    """Canonical spelling for table look-ups: lower case, no spaces, ``u`` for µ, ``^2`` for ²."""
+    u = unit.strip().lower().replace(" ", "").replace("µ", "u").replace("μ", "u").replace("²", "^2")
+    return u.replace("sec", "s").replace("m/s/s", "m/s^2")
+
+
+def acc_factor(unit: str) -> float:
+    """Multiplier from ``unit`` to m/s²; KeyError for an unknown unit."""
+    u = norm_unit(unit)
+    table = {norm_unit(k): v for k, v in ACC.items()}
+    return table[u]
+
+
+def gyr_factor(unit: str) -> float:
+    """Multiplier from ``unit`` to rad/s; KeyError for an unknown unit."""
+    u = norm_unit(unit).replace("degrees", "deg").replace("degree", "deg")
+    table = {norm_unit(k): v for k, v in GYR.items()}
+    return table[u]
+
+
+def mag_factor(unit: str) -> float | None:
+    """Multiplier from ``unit`` to µT, or None for arbitrary units (kept as they are); KeyError if unknown."""
+    u = norm_unit(unit)
+    if u in MAG_ARBITRARY:
+        return None
+    return MAG_TO_UT[u]
+
+
+def time_factor(unit: str) -> float:
+    """Multiplier from ``unit`` (s, ms, us, ns) to ns; KeyError for an unknown unit."""
+    return TIME_TO_NS[norm_unit(unit)]
