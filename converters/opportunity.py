@@ -1,0 +1,468 @@
+"""OPPORTUNITY activity-recognition dataset (Roggen et al., INSS 2010): the ``.dat`` files of the full dataset.
+
+Layout (``column_names.txt`` of the dataset): 250 space-separated numeric columns per row, 30 Hz, one row
+per sample, ``NaN`` where a sample was lost.  Column 1 is the time in **ms** since the start of the run;
+columns 2-243 are the body-worn, object and ambient sensors; 244-250 are the label tracks.  gyrofree takes
+the five Xsens MTx IMUs of the jacket and the labels:
+
+* ``BACK``, ``RUA``, ``RLA``, ``LUA``, ``LLA`` (columns 38-102, 13 per IMU): acc x/y/z stored as
+  ``round(v / 9.8 · 1000)`` (milli-g) -> ``stored · 9.8 / 1000`` m/s²; gyro x/y/z and magnetic x/y/z
+  stored as ``round(v · 1000)`` with unit "unknown" -> ``stored / 1000``, taken as the MTx's native rad/s and
+  arbitrary units (a.u., ≈ 1 for the earth field).  The magnetometer is checked on the first rows: when its
+  robust magnitude is not ≈ 1 (0.5-2) it is divided by that magnitude and the scale is recorded.
+  ``Quaternion1..4`` stored as ``round(q · 1000)`` -> ``stored / 1000``, renormalised, taken as Xsens's
+  ``(q0, q1, q2, q3) = (w, x, y, z)``, sensor -> global.
+* The labels (``Locomotion``, ``HL_Activity``, ``LL_Left_Arm``, ``LL_Left_Arm_Object``, ``LL_Right_Arm``,
+  ``LL_Right_Arm_Object``, ``ML_Both_Arms``) become event tracks ``labels.<column>`` with the names of
+  ``label_legend.txt``; 0 (no label) is not an event.  An interval runs from the first row carrying a label to
+  the first row that does not (the last one ends one period after its last row).
+
+Conventions and what is checked rather than assumed (on the first :data:`CHECK_ROWS` rows of each IMU):
+
+* **Quaternion direction**: gravity must point up when the accelerometer is rotated by ``q`` (sensor ->
+  global); if it points up with ``q*`` instead, the quaternions are conjugated and a warning says so.
+* **Global frame**: Xsens MTx default is x = magnetic north, y = west, z = up (NWU).  The heading convention
+  is detected from the magnetometer rotated into the export frame (:func:`toolkit.conventions.
+  detect_heading_frame`); without usable samples NWU is assumed.  ``--global-frame`` overrides both.
+* Sample time: ``start + (ms - ms_first) · 1e6`` ns.  The files carry no date: ``start`` is ``--start``
+  (clock source ``--start``) or the documented fallback :data:`FALLBACK_START_NS` = 2012-06-01T00:00:00Z,
+  the month the dataset was published (clock source ``fallback:opportunity-publication``).
+* Lost samples: rows where an IMU's columns are NaN stay NaN rows at their recorded time (no interpolation);
+  runs of them are also written as events on that sensor's ``missing`` track, and each sensor's metadata
+  says how many samples were missing and when its first and last complete samples were.
+
+The file is read in chunks of :data:`CHUNK_ROWS` rows, so memory does not depend on the recording length.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from converters.registry import SNIFF_BYTES, ConvertOptions, register, source_file
+from toolkit import __version__
+from toolkit.archive.topics import sanitize_name
+from toolkit.conventions import (
+    GLOBAL_FRAMES,
+    check_log_time,
+    detect_heading_frame,
+    frame_to_enu,
+    quat_conj,
+    quat_rotate,
+    robust_field_scale,
+)
+from toolkit.errors import InputFormatError, UserError
+from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+
+N_COLUMNS = 250
+RATE_HZ = 30.0
+G_OPPORTUNITY = 9.8
+"""The gravity constant of OPPORTUNITY's own unit conversion (``round(v / 9.8 · 1000)``)."""
+IMUS: dict[str, int] = {"BACK": 37, "RUA": 50, "RLA": 63, "LUA": 76, "LLA": 89}
+"""IMU -> 0-based index of its first column (accX); 13 columns each: acc, gyro, magnetic, Quaternion1..4."""
+LABEL_TRACKS: dict[str, int] = {
+    "Locomotion": 243, "HL_Activity": 244, "LL_Left_Arm": 245, "LL_Left_Arm_Object": 246,
+    "LL_Right_Arm": 247, "LL_Right_Arm_Object": 248, "ML_Both_Arms": 249,
+}
+"""Label track -> 0-based column index."""
+FALLBACK_START_NS = 1_338_508_800_000_000_000
+"""2012-06-01T00:00:00Z: the start time used when ``--start`` is not given (the files carry no date)."""
+CHUNK_ROWS = 8192
+CHECK_ROWS = 8192
+"""Rows at the start of the file used to check quaternion direction, heading frame and magnetometer scale."""
+PLACEMENT = {"BACK": "back", "RUA": "right upper arm", "RLA": "right lower arm", "LUA": "left upper arm",
+             "LLA": "left lower arm"}
+
+_VERBS = ("unlock", "stir", "lock", "close", "reach", "open", "sip", "clean", "bite", "cut", "spread", "release",
+          "move")
+_OBJECTS = ("Bottle", "Salami", "Bread", "Sugar", "Dishwasher", "Switch", "Milk", "Drawer3 (lower)", "Spoon",
+            "Knife cheese", "Drawer2 (middle)", "Table", "Glass", "Cheese", "Chair", "Door1", "Door2", "Plate",
+            "Drawer1 (top)", "Fridge", "Cup", "Knife salami", "Lazychair")
+_BOTH = {406516: "Open Door 1", 406517: "Open Door 2", 404516: "Close Door 1", 404517: "Close Door 2",
+         406520: "Open Fridge", 404520: "Close Fridge", 406505: "Open Dishwasher", 404505: "Close Dishwasher",
+         406519: "Open Drawer 1", 404519: "Close Drawer 1", 406511: "Open Drawer 2", 404511: "Close Drawer 2",
+         406508: "Open Drawer 3", 404508: "Close Drawer 3", 408512: "Clean Table", 407521: "Drink from Cup",
+         405506: "Toggle Switch"}
+
+
+def builtin_legend() -> dict[str, dict[int, str]]:
+    """The label names of the dataset's ``label_legend.txt`` (used when the file is not beside the data)."""
+    return {
+        "Locomotion": {1: "Stand", 2: "Walk", 4: "Sit", 5: "Lie"},
+        "HL_Activity": {101: "Relaxing", 102: "Coffee time", 103: "Early morning", 104: "Cleanup",
+                        105: "Sandwich time"},
+        "LL_Left_Arm": {201 + i: v for i, v in enumerate(_VERBS)},
+        "LL_Left_Arm_Object": {301 + i: v for i, v in enumerate(_OBJECTS)},
+        "LL_Right_Arm": {401 + i: v for i, v in enumerate(_VERBS)},
+        "LL_Right_Arm_Object": {501 + i: v for i, v in enumerate(_OBJECTS)},
+        "ML_Both_Arms": dict(_BOTH),
+    }
+
+
+_LEGEND_LINE = re.compile(r"^\s*(\d+)\s+-\s+(\S+)\s+-\s+(.+?)\s*$")
+
+
+def read_legend(path: Path) -> dict[str, dict[int, str]]:
+    """Parse ``label_legend.txt`` (``<code>   -   <track>   -   <name>`` lines; others are headings)."""
+    legend: dict[str, dict[int, str]] = {}
+    for line in path.read_text(encoding="latin-1").splitlines():
+        m = _LEGEND_LINE.match(line)
+        if m:
+            legend.setdefault(m.group(2), {})[int(m.group(1))] = m.group(3)
+    return legend
+
+
+_COLUMN_LINE = re.compile(r"^\s*Column:\s*(\d+)\s+(.*?)\s*(?:;.*)?$")
+
+
+def check_column_names(path: Path) -> None:
+    """Verify that a ``column_names.txt`` describes the layout this converter reads (IMU and label columns)."""
+    names: dict[int, tuple[str, int]] = {}
+    for lineno, line in enumerate(path.read_text(encoding="latin-1").splitlines(), 1):
+        m = _COLUMN_LINE.match(line)
+        if m:
+            names[int(m.group(1)) - 1] = (m.group(2), lineno)
+    expect: dict[int, str] = {0: "MILLISEC"}
+    quantities = ("accX", "accY", "accZ", "gyroX", "gyroY", "gyroZ", "magneticX", "magneticY", "magneticZ",
+                  "Quaternion1", "Quaternion2", "Quaternion3", "Quaternion4")
+    for imu, c0 in IMUS.items():
+        for k, q in enumerate(quantities):
+            expect[c0 + k] = f"InertialMeasurementUnit {imu} {q}"
+    for track, c in LABEL_TRACKS.items():
+        expect[c] = track
+    for col, want in expect.items():
+        got, lineno = names.get(col, ("", None))
+        if got != want:
+            raise InputFormatError(path, f"column {col + 1} is {got or 'not described'!r}; expected {want!r} "
+                                   "(gyrofree reads the 250-column layout of the full OPPORTUNITY dataset)",
+                                   line=lineno)
+
+
+def _is_number(tok: bytes) -> bool:
+    try:
+        float(tok)
+    except ValueError:
+        return False
+    return True
+
+
+class OpportunityConverter:
+    name = "opportunity"
+    description = "OPPORTUNITY dataset .dat (250 space-separated numeric columns, 30 Hz, ms time, labels)"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        """Numeric space-separated rows of exactly 250 columns whose first column is a time in ms."""
+        lines = head.split(b"\n")
+        if len(head) >= SNIFF_BYTES:
+            lines = lines[:-1]  # the last one may be cut
+        lines = [ln for ln in lines if ln.strip()][:3]
+        if not lines:
+            return False
+        for ln in lines:
+            toks = ln.split()
+            if len(toks) != N_COLUMNS or not all(_is_number(t) for t in toks):
+                return False
+            t0 = float(toks[0])
+            if not (np.isfinite(t0) and t0 >= 0 and t0 == int(t0)):
+                return False
+        return True
+
+    def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
+        if len(paths) != 1:
+            raise UserError(f"opportunity: one .dat file (one run of one subject) per archive; got {len(paths)}: "
+                            f"{', '.join(p.name for p in paths)}. Convert each run on its own")
+        path = Path(paths[0])
+        names_file = path.parent / "column_names.txt"
+        if names_file.is_file():
+            check_column_names(names_file)
+        legend_file = path.parent / "label_legend.txt"
+        legend = read_legend(legend_file) if legend_file.is_file() else builtin_legend()
+
+        if options.start_ns is not None:
+            start_ns, clock = check_log_time(options.start_ns, "--start"), "--start"
+        else:
+            start_ns, clock = FALLBACK_START_NS, "fallback:opportunity-publication"
+
+        first = next(_read_chunks(path, CHECK_ROWS), None)
+        if first is None:
+            raise InputFormatError(path, f"no data rows; expected rows of {N_COLUMNS} space-separated numbers")
+        _, rows = first
+        checks = {imu: _check_imu(rows, c0) for imu, c0 in IMUS.items()}
+
+        detected = [c["frame"] for c in checks.values() if c["frame"]]
+        if options.global_frame:
+            if options.global_frame.upper() not in GLOBAL_FRAMES:
+                raise UserError(f"--global-frame {options.global_frame!r}: expected one of {', '.join(GLOBAL_FRAMES)}")
+            frame, how = options.global_frame.upper(), "--global-frame"
+        elif detected:
+            frame = max(set(detected), key=detected.count)
+            how = "detected"
+        else:
+            frame, how = "NWU", "assumed (Xsens MTx default: x = magnetic north)"
+        info = RecordingInfo(
+            subject=sanitize_name(options.subject or "opportunity"),
+            session=path.stem,
+            start_ns=start_ns,
+            clock_source=clock,
+            frame="ENU",
+            source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",
+                          "detected": sorted(set(detected)) if detected else None, "used": frame, "how": how,
+                          "assumed": how.startswith("assumed")},
+            units={"acc": "m/s^2", "gyr": "rad/s", "mag": "normalised (|m| ~ 1)"},
+            converter=self.name,
+            converter_version=__version__,
+            sources=[source_file(path)],
+            extra={
+                "dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
+                "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
+                "unit_restoration": {"acc": "stored * 9.8 / 1000 (milli-g)", "gyr": "stored / 1000 (assumed rad/s)",
+                                     "mag": "stored / 1000 (assumed Xsens a.u.)",
+                                     "quat": "stored / 1000, renormalised"},
+                "converted_columns": "1 (time), 38-102 (Xsens IMUs BACK RUA RLA LUA LLA), 244-250 (labels)",
+                "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in",
+            },
+        )
+        if len(set(detected)) > 1:
+            info.warnings.append(f"IMUs disagree about the heading frame ({', '.join(sorted(set(detected)))}); "
+                                 f"using {frame} for all")
+        if clock.startswith("fallback"):
+            info.warnings.append("OPPORTUNITY files carry no date: times start at the fallback 2012-06-01T00:00Z; "
+                                 "pass --start for the real start")
+        sensors = []
+        for imu, c in checks.items():
+            if c["conjugate"]:
+                info.warnings.append(f"{imu}: quaternions fit global -> sensor better than sensor -> global; "
+                                     "conjugated them")
+            extra = {k: v for k, v in c.items() if k not in ("frame",)}
+            extra["heading_frame_detected"] = c["frame"]
+            extra["mag_unit"] = "unknown (documented round(v * 1000)); assumed Xsens a.u."
+            extra["gyr_unit"] = "unknown (documented round(v * 1000)); assumed rad/s"
+            sensors.append(SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
+                                      channels=("acc", "gyr", "mag"), orientation_sources=("reference",),
+                                      extra=extra))
+        blocks = _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend, options.block_s)
+        return Recording(info, sensors, blocks)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _read_chunks(path: Path, rows: int) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    """``(first line number, array (n, 250))`` for consecutive chunks of non-blank lines."""
+    try:
+        f = open(path, encoding="latin-1", newline=None)  # noqa: SIM115 - closed below
+    except OSError as e:
+        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+    with f:
+        lineno = 1
+        while True:
+            raw = list(itertools.islice(f, rows))
+            if not raw:
+                return
+            first = lineno
+            lineno += len(raw)
+            keep = [ln for ln in raw if ln.strip()]
+            if not keep:
+                continue
+            try:
+                arr = np.loadtxt(keep, dtype=np.float64, ndmin=2)
+            except ValueError:
+                arr = None
+            if arr is None or arr.shape[1] != N_COLUMNS or len(keep) != len(raw):
+                _raise_bad_line(path, raw, first)
+            yield first, arr
+
+
+def _raise_bad_line(path: Path, raw: list[str], first: int) -> None:
+    """Find the first malformed line of a chunk (error path only) and say what was expected there."""
+    for k, ln in enumerate(raw):
+        toks = ln.split()
+        if not toks:
+            raise InputFormatError(path, f"blank line; expected {N_COLUMNS} space-separated numbers", line=first + k)
+        if len(toks) != N_COLUMNS:
+            raise InputFormatError(path, f"{len(toks)} columns; expected {N_COLUMNS} space-separated numbers "
+                                   "(OPPORTUNITY .dat layout)", line=first + k)
+        for j, tok in enumerate(toks):
+            try:
+                float(tok)
+            except ValueError:
+                raise InputFormatError(path, f"{tok[:30]!r} is not a number (or NaN)", line=first + k,
+                                       column=j + 1) from None
+    raise InputFormatError(path, f"unreadable rows; expected {N_COLUMNS} space-separated numbers", line=first)
+
+
+def _imu_columns(rows: NDArray[np.float64], c0: int) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Units restored: acc m/s², gyr rad/s, mag a.u., quaternion (w, x, y, z) renormalised (NaN if unusable)."""
+    acc = rows[:, c0:c0 + 3] * (G_OPPORTUNITY / 1000.0)
+    gyr = rows[:, c0 + 3:c0 + 6] / 1000.0
+    mag = rows[:, c0 + 6:c0 + 9] / 1000.0
+    q = rows[:, c0 + 9:c0 + 13] / 1000.0
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = np.where(norm > 0.5, q / norm, np.nan)
+    return acc, gyr, mag, q
+
+
+def _consistency(q: NDArray, acc: NDArray, mag: NDArray) -> float:
+    """How constant gravity (pointing up) and the magnetic field are once rotated by ``q`` into the global frame.
+
+    Sum of the mean resultant lengths of the rotated unit vectors (each 1 when perfectly constant), the
+    gravity term signed by its up component; 2 is a perfect fit.  Only the right quaternion direction keeps
+    both vectors fixed while the sensor turns.
+    """
+    a = quat_rotate(q, acc / np.linalg.norm(acc, axis=1, keepdims=True))
+    score = float(np.mean(a[:, 2]))
+    okm = np.all(np.isfinite(mag), axis=1)
+    if np.count_nonzero(okm) >= 10:
+        m = quat_rotate(q[okm], mag[okm] / np.linalg.norm(mag[okm], axis=1, keepdims=True))
+        score += float(np.linalg.norm(np.mean(m, axis=0)))
+    return score
+
+
+def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
+    """Quaternion direction, heading frame and magnetometer scale of one IMU from the first rows."""
+    acc, _, mag, q = _imu_columns(rows, c0)
+    ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(q), axis=1)
+    out: dict = {"check_rows": int(rows.shape[0]), "conjugate": False, "frame": None, "heading_error_deg": None,
+                 "mag_scale": 1000.0, "mag_magnitude_au": None}
+    if np.count_nonzero(ok) >= 10:
+        fwd = _consistency(q[ok], acc[ok], mag[ok])
+        inv = _consistency(quat_conj(q[ok]), acc[ok], mag[ok])
+        out["conjugate"] = inv > fwd + 0.02  # a sensor that does not turn cannot tell: keep the default
+        out["consistency"] = {"sensor_to_global": round(fwd, 4), "global_to_sensor": round(inv, 4)}
+        out["quaternion_direction"] = "global -> sensor (conjugated)" if out["conjugate"] else "sensor -> global"
+    okm = np.all(np.isfinite(mag), axis=1)
+    okm &= np.linalg.norm(np.where(okm[:, None], mag, 0.0), axis=1) > 0
+    if np.count_nonzero(okm) >= 10:
+        scale = robust_field_scale(mag[okm])
+        out["mag_magnitude_au"] = round(scale, 4)
+        if not 0.5 <= scale <= 2.0:
+            out["mag_scale"] = 1000.0 * scale
+        both = okm & ok
+        if np.count_nonzero(both) >= 10:
+            qq = quat_conj(q[both]) if out["conjugate"] else q[both]
+            try:
+                frame, err = detect_heading_frame(qq, mag[both])
+                out["frame"], out["heading_error_deg"] = frame, round(err, 2)
+            except ValueError:
+                pass
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# streaming
+# ---------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RunTracker:
+    """Runs of equal integer values across chunks -> half-open intervals ``[first row, first row after)``.
+
+    ``null`` values (no label / not missing) make no interval.  The run still open at the end of the data
+    ends one ``period_ns`` after its last row (:meth:`finish`).
+    """
+
+    null: int = 0
+    period_ns: int = 0
+    value: int | None = None
+    start: int = 0
+    last_t: int = 0
+
+    def feed(self, v: NDArray[np.int64], t: NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray]:
+        """Intervals closed within this chunk: ``(starts, ends, values)``."""
+        if v.size == 0:
+            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
+        if self.value is None:
+            self.value, self.start = int(v[0]), int(t[0])
+        ext = np.concatenate([[self.value], v])
+        ch = np.flatnonzero(ext[1:] != ext[:-1])
+        self.last_t = int(t[-1])
+        if ch.size == 0:
+            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
+        vals = np.concatenate([[self.value], v[ch[:-1]]]).astype(np.int64)
+        starts = np.concatenate([[self.start], t[ch[:-1]]]).astype(np.int64)
+        ends = t[ch].astype(np.int64)
+        self.value, self.start = int(v[ch[-1]]), int(t[ch[-1]])
+        keep = vals != self.null
+        return starts[keep], ends[keep], vals[keep]
+
+    def finish(self) -> tuple[NDArray, NDArray, NDArray]:
+        if self.value is None or self.value == self.null:
+            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
+        return (np.array([self.start], np.int64), np.array([self.last_t + self.period_ns], np.int64),
+                np.array([self.value], np.int64))
+
+
+def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo],
+            legend: dict[str, dict[int, str]], block_s: float) -> Iterator[Block]:
+    period_ns = int(round(1e9 / RATE_HZ))
+    per = max(1, int(round(block_s * RATE_HZ)))
+    labels = {track: RunTracker(0, period_ns) for track in LABEL_TRACKS}
+    missing = {imu: RunTracker(0, period_ns) for imu in IMUS}
+    for s in sensors.values():
+        s.extra.update(missing_samples=0, first_complete_ns=None, last_complete_ns=None)
+    ms_first: float | None = None
+    last_ms = -np.inf
+
+    def label_block(track: str, starts: NDArray, ends: NDArray, vals: NDArray) -> EventBlock:
+        names = legend.get(track, {})
+        return EventBlock(f"labels.{track}", starts, ends, [names.get(int(v), str(int(v))) for v in vals])
+
+    for first_line, rows in _read_chunks(path, CHUNK_ROWS):
+        ms = rows[:, 0]
+        back = np.flatnonzero(~(np.diff(np.concatenate([[last_ms], ms])) > 0))
+        if back.size:
+            k = int(back[0])
+            prev = float(ms[k - 1]) if k else last_ms
+            raise InputFormatError(path, f"time {float(ms[k]):g} ms does not increase (previous {prev:g} ms); "
+                                   "expected column 1 to be increasing ms", line=first_line + k, column=1)
+        if ms_first is None:
+            ms_first = float(ms[0])
+        last_ms = float(ms[-1])
+        t = start_ns + np.rint((ms - ms_first) * 1e6).astype(np.int64)
+        for imu, c0 in IMUS.items():
+            s = sensors[imu]
+            acc, gyr, mag, q = _imu_columns(rows, c0)
+            mag = mag * (1000.0 / s.extra["mag_scale"])
+            if s.extra["conjugate"]:
+                q = quat_conj(q)
+            q = frame_to_enu(q, frame)
+            lost = ~(np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyr), axis=1)
+                     & np.all(np.isfinite(mag), axis=1) & np.all(np.isfinite(q), axis=1))
+            s.extra["missing_samples"] += int(np.count_nonzero(lost))
+            good = np.flatnonzero(~lost)
+            if good.size:
+                if s.extra["first_complete_ns"] is None:
+                    s.extra["first_complete_ns"] = int(t[good[0]])
+                s.extra["last_complete_ns"] = int(t[good[-1]])
+            for i in range(0, t.size, per):
+                sl = slice(i, i + per)
+                yield ImuBlock(imu, t[sl], acc[sl], gyr[sl], mag[sl])
+                yield OrientationBlock(imu, "reference", t[sl], q[sl])
+            st, en, _ = missing[imu].feed(lost.astype(np.int64), t)
+            if st.size:
+                yield EventBlock("missing", st, en, ["missing"] * st.size, imu)
+        for track, col in LABEL_TRACKS.items():
+            v = np.nan_to_num(rows[:, col], nan=0.0).astype(np.int64)
+            st, en, vals = labels[track].feed(v, t)
+            if st.size:
+                yield label_block(track, st, en, vals)
+    for imu, tr in missing.items():
+        st, en, _ = tr.finish()
+        if st.size:
+            yield EventBlock("missing", st, en, ["missing"] * st.size, imu)
+    for track, tr in labels.items():
+        st, en, vals = tr.finish()
+        if st.size:
+            yield label_block(track, st, en, vals)
+
+
+register(OpportunityConverter())
