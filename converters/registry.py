@@ -80,10 +80,26 @@ def converters() -> dict[str, Converter]:
     return dict(_REGISTRY)
 
 
+_UTF16_BOMS = {b"\xff\xfe": "UTF-16 LE", b"\xfe\xff": "UTF-16 BE"}
+
+
+def check_text_encoding(path: Path, head: bytes) -> None:
+    """Refuse UTF-16 text (Windows "Unicode" exports) with a clear message instead of a parse error."""
+    kind = _UTF16_BOMS.get(head[:2])
+    if kind is None and len(head) >= 4 and head[1:4:2] == b"\0\0" and head[0:4:2] != b"\0\0":
+        kind = "UTF-16 LE (no byte order mark)"
+    if kind is not None:
+        raise UserError(f"{path}: the file is {kind} text; gyrofree reads UTF-8/ASCII exports. Save it again as "
+                        f"UTF-8 (e.g. iconv -f UTF-16 -t UTF-8 {path.name} > {path.stem}-utf8{path.suffix})")
+
+
 def read_head(path: Path) -> bytes:
+    """The first :data:`SNIFF_BYTES` of ``path``; refuses folders, missing files and UTF-16 text."""
     try:
         with open(path, "rb") as f:
-            return f.read(SNIFF_BYTES)
+            head = f.read(SNIFF_BYTES)
+        check_text_encoding(path, head)
+        return head
     except IsADirectoryError:
         raise UserError(f"{path}: is a folder; give the files (or a glob) to convert") from None
     except FileNotFoundError:

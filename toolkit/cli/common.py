@@ -20,8 +20,18 @@ console = Console(stderr=True, highlight=False)
 out = Console(highlight=False, soft_wrap=True)
 
 
+_debug = False
+
+
+def set_debug(flag: bool) -> None:
+    """Called by the root command for ``gyrofree --debug``: tracebacks instead of one-line errors."""
+    global _debug
+    _debug = bool(flag)
+
+
 def debug_enabled() -> bool:
-    return os.environ.get("GYROFREE_DEBUG", "") not in ("", "0") or "--debug" in sys.argv
+    """``gyrofree --debug ...`` (also when invoked in-process) or the environment variable GYROFREE_DEBUG=1."""
+    return _debug or os.environ.get("GYROFREE_DEBUG", "") not in ("", "0") or "--debug" in sys.argv
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -42,7 +52,12 @@ def user_errors(fn: F) -> F:
             if debug_enabled():
                 raise
             fail(str(e), e.exit_code)
-        except (ValueError, OSError) as e:
+        except OSError as e:
+            if debug_enabled():
+                raise
+            where = e.filename if e.filename else "error"
+            fail(f"{where}: {e.strerror or e}; nothing was written there")
+        except ValueError as e:
             if debug_enabled():
                 raise
             fail(f"{e}")

@@ -7,6 +7,7 @@ import importlib
 import typer
 
 from toolkit import __version__
+from toolkit.cli.common import set_debug
 
 app = typer.Typer(
     name="gyrofree",
@@ -43,6 +44,7 @@ def _root(
     debug: bool = typer.Option(False, "--debug", help="Show tracebacks instead of one-line errors."),
 ) -> None:
     """gyrofree command line."""
+    set_debug(debug)
 
 
 for _name in COMMAND_MODULES:
