@@ -369,7 +369,7 @@ def build_axis(scans: list[FileScan], options: registry.ConvertOptions, warnings
         missing = [s.path.name for s in scans if rates[s.name] is None]
         if missing:
             raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and no "
-                            "SampleTimeFine column to derive the sample rate from; give it with --rate HZ")
+                            "SampleTimeFine values to derive the sample rate from; give it with --rate HZ")
         distinct = sorted({rates[s.name] for s in scans})
         if len(distinct) > 1:
             raise UserError("the files have different update rates (" + ", ".join(

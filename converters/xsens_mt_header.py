@@ -233,6 +233,10 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
             offset = end
             continue
         if not looks_like_column_line(line):
+            if any(name in line for name in _MARKER_COLUMNS):
+                raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, "
+                                       f"semicolon or spaces between column names), found {line[:60]!r}",
+                                       line=lineno)
             raise InputFormatError(path, "expected the column header line of an MT Manager export "
                                    "(PacketCounter, Acc_X, ..., Quat_q0 or Mat[1][1]) after the '//' lines, "
                                    f"found {line[:60]!r}", line=lineno)

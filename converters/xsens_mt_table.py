@@ -94,8 +94,8 @@ def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] 
 
     optional = [g for g in groups if g[0] in _OPTIONAL_GROUPS]
     sols = solutions(optional)
-    if not sols:
-        sols = solutions(groups)
+    if not sols:  # a data group left empty as a whole (the counter is never empty)
+        sols = solutions([g for g in groups if g[0] != "counter"])
     if len(sols) != 1:
         return None
     gone = sols[0]
