@@ -188,7 +188,7 @@ class QualityMonitor:
             c.run = 0
         with np.errstate(invalid="ignore"):
             mag = np.linalg.norm(v, axis=1)
-            over = np.flatnonzero(mag > c.limit)
+            over = np.flatnonzero(np.isfinite(mag) & (mag > c.limit))  # non-finite rows are counted above
         if over.size:
             if c.over_first < 0:
                 c.over_first = self.n + int(over[0])

@@ -1,0 +1,296 @@
+"""Bad input through the command line: the corpus in tests/data/bad (see its corpus.json and make_corpus.py).
+
+For input that cannot be converted: exit status 2, one paragraph naming the file (and the line/column
+where one applies), no traceback unless --debug, no output file (nor ``.incomplete``) left behind, existing
+files untouched.  For usable-but-doubtful data: converted, a warning printed and stored in the archive's
+metadata, and the time axis not corrupted.  The shared checks of converters/quality.py are tested here too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from typer.testing import CliRunner
+
+from converters import quality
+from toolkit.archive.reader import Archive
+from toolkit.archive.writer import incomplete_path
+from toolkit.cli.main import app
+
+BAD = Path(__file__).parent / "data" / "bad"
+CORPUS: dict[str, dict] = json.loads((BAD / "corpus.json").read_text())
+START = "2024-01-31T08:00:00Z"
+
+# Converter defects found by this corpus; the fix belongs to the converter's owner (see the report).
+KNOWN = {
+    "counter-reboot_00B421AF.txt": "xsens-mt takes a PacketCounter jumping backwards for a wrap: 60 samples span "
+                                   "620 s, no warning (use converters.quality.unwrap_with_reboots)",
+    "counter-out-of-order_00B421AF.txt": "xsens-mt takes two swapped rows for a counter wrap: 60 samples span 656 s "
+                                         "with 3 invented gaps, no warning",
+    "absurd-acc_00B421AF.txt": "xsens-mt converts |acc| = 1e6 m/s² without a warning (converters.quality)",
+    "nan-run_00B421AF.txt": "xsens-mt converts a 10-row NaN run without a warning (converters.quality)",
+    "inf-run_00B421AF.txt": "xsens-mt converts inf values without a warning or refusal (converters.quality)",
+}
+
+
+def _params(kinds: set[str]) -> list:
+    out = []
+    for name, facts in sorted(CORPUS.items()):
+        if facts["expect"] not in kinds or not name.endswith(".txt"):
+            continue
+        marks = [pytest.mark.xfail(reason=KNOWN[name], strict=False)] if name in KNOWN else []
+        out.append(pytest.param(name, facts, marks=marks, id=name.split("_")[0]))
+    return out
+
+
+def convert(tmp_path: Path, name: str, *extra: str) -> tuple[object, Path]:
+    out = tmp_path / "out.mcap"
+    r = CliRunner().invoke(app, ["convert", str(BAD / name), "-o", str(out), "--start", START, *extra])
+    return r, out
+
+
+def flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def assert_refused(r, out: Path | None, name: str, facts: dict) -> str:
+    """Exit 2, one 'error:' paragraph naming the file and line/column, no traceback, nothing written."""
+    assert r.exit_code == 2, f"exit {r.exit_code}: {r.output}"
+    assert isinstance(r.exception, SystemExit), repr(r.exception)
+    text = r.output
+    assert "Traceback" not in text
+    errors = [ln for ln in text.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1, text
+    msg = errors[0]
+    assert "\n\n" not in text.strip()
+    assert name in msg
+    if "line" in facts:
+        assert f"line {facts['line']}" in msg, msg
+    if "column" in facts:
+        assert facts["column"] in msg, msg
+    if out is not None:
+        assert not out.exists()
+        assert not incomplete_path(out).exists()
+    return msg
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    """The clean crop converted: the reference every 'same' file must reproduce."""
+    d = tmp_path_factory.mktemp("clean")
+    r, out = convert(d, "clean_00B421AF.txt")
+    assert r.exit_code == 0, r.output
+    with Archive(out) as a:
+        (s,) = a.sensor_names
+        imu = a.read_imu(s)
+        q = a.read_orientation(s, "reference")
+    assert len(imu) == 60
+    return imu, q
+
+
+def same_as_clean(out: Path, clean) -> None:
+    imu0, q0 = clean
+    with Archive(out) as a:
+        (s,) = a.sensor_names
+        imu = a.read_imu(s)
+        q = a.read_orientation(s, "reference")
+    np.testing.assert_array_equal(imu.t_ns, imu0.t_ns)
+    for ch in ("acc", "gyr", "mag"):
+        np.testing.assert_array_equal(getattr(imu, ch), getattr(imu0, ch))
+    np.testing.assert_array_equal(q.q, q0.q)
+
+
+@pytest.mark.parametrize(("name", "facts"), _params({"refuse"}))
+def test_refused_inputs(tmp_path, name, facts):
+    r, out = convert(tmp_path, name)
+    assert_refused(r, out, name, facts)
+
+
+@pytest.mark.parametrize(("name", "facts"), _params({"same"}))
+def test_inputs_that_convert_to_the_same_samples(tmp_path, name, facts, clean):
+    r, out = convert(tmp_path, name)
+    assert r.exit_code == 0, r.output
+    same_as_clean(out, clean)
+
+
+@pytest.mark.parametrize(("name", "facts"), _params({"same-or-refuse"}))
+def test_inputs_read_exactly_or_refused_clearly(tmp_path, name, facts, clean):
+    r, out = convert(tmp_path, name)
+    if r.exit_code == 0:
+        same_as_clean(out, clean)
+    else:
+        msg = assert_refused(r, out, name, {k: v for k, v in facts.items() if k != "line" or "UTF" not in
+                                            facts.get("warning", "")})
+        if "warning" in facts:
+            assert facts["warning"] in msg
+
+
+@pytest.mark.parametrize(("name", "facts"), _params({"warn", "warn-or-refuse"}))
+def test_doubtful_data_is_converted_with_a_warning(tmp_path, name, facts):
+    r, out = convert(tmp_path, name)
+    if r.exit_code == 2 and facts["expect"] == "warn-or-refuse":
+        assert_refused(r, out, name, facts)
+        return
+    assert r.exit_code == 0, r.output
+    key = facts["warning"].lower()
+    assert key in flat(r.output).lower(), r.output
+    with Archive(out) as a:
+        assert any(key in w.lower() for w in a.info.warnings), a.info.warnings
+        (s,) = a.sensor_names
+        t = a.read_imu(s).t_ns
+    assert np.all(np.diff(t) > 0)
+    # 60-62 rows at 100 Hz: no invented minutes of time
+    assert (t[-1] - t[0]) / 1e9 < 1.0
+
+
+def test_existing_output_is_untouched(tmp_path):
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"precious")
+    # no --force: refused before anything is read
+    r = CliRunner().invoke(app, ["convert", str(BAD / "clean_00B421AF.txt"), "-o", str(out), "--start", START])
+    assert r.exit_code == 2 and "exists" in r.output and "--force" in r.output
+    # --force with bad input: the error comes before the old file is replaced
+    for bad in ("text-in-numeric_00B421AF.txt", "truncated-last-line_00B421AF.txt", "empty_00B421AF.txt"):
+        r = CliRunner().invoke(app, ["convert", str(BAD / bad), "-o", str(out), "--start", START, "--force"])
+        assert r.exit_code == 2, r.output
+        assert out.read_bytes() == b"precious"
+        assert not incomplete_path(out).exists()
+    # the input files themselves are never modified
+    assert (BAD / "clean_00B421AF.txt").read_bytes().count(b"\n") == 66
+
+
+def test_missing_input_and_unwritable_output(tmp_path):
+    r = CliRunner().invoke(app, ["convert", str(tmp_path / "nope.txt"), "-o", str(tmp_path / "o.mcap")])
+    assert_refused(r, tmp_path / "o.mcap", "nope.txt", {})
+    assert "no such file" in r.output
+    r = CliRunner().invoke(app, ["convert", str(BAD / "clean_00B421AF.txt"), "-o",
+                                 str(tmp_path / "no-folder" / "o.mcap"), "--start", START])
+    assert_refused(r, None, "o.mcap", {})
+    assert "does not exist" in r.output
+    if os.geteuid() == 0:
+        target = Path("/proc/gyrofree-test.mcap")  # root may write anywhere else
+    else:
+        ro = tmp_path / "read-only"
+        ro.mkdir()
+        ro.chmod(0o500)
+        target = ro / "o.mcap"
+    r = CliRunner().invoke(app, ["convert", str(BAD / "clean_00B421AF.txt"), "-o", str(target), "--start", START])
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output and str(target.parent) in r.output
+    assert not target.exists()
+
+
+@pytest.mark.parametrize("name", ["empty.mcap", "truncated.mcap", "foreign.mcap"])
+@pytest.mark.parametrize("command", ["info", "export", "process", "evaluate"])
+def test_bad_archives_are_refused_by_every_reading_command(tmp_path, name, command):
+    args = {"info": [], "export": ["-o", str(tmp_path / "o.parquet")], "process": ["-o", str(tmp_path / "o.mcap")],
+            "evaluate": []}[command]
+    r = CliRunner().invoke(app, [command, str(BAD / name), *args])
+    if r.exit_code == 2 and "No such command" in r.output:
+        pytest.skip(f"gyrofree {command} is not there yet")
+    msg = assert_refused(r, None, name, {})
+    assert {"empty.mcap": "empty", "truncated.mcap": "doctor", "foreign.mcap": "not a gyrofree archive"}[name] in msg
+    assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "o.parquet").exists()
+    assert not incomplete_path(tmp_path / "o.mcap").exists()
+
+
+def test_an_archive_given_to_convert_is_refused(tmp_path):
+    r, out = convert(tmp_path, "foreign.mcap")
+    assert_refused(r, out, "foreign.mcap", {})
+
+
+def test_debug_shows_the_traceback_and_the_real_command_exits_2(tmp_path):
+    r = CliRunner().invoke(app, ["--debug", "convert", str(BAD / "text-in-numeric_00B421AF.txt"), "-o",
+                                 str(tmp_path / "o.mcap"), "--start", START])
+    assert r.exit_code != 0 and type(r.exception).__name__ == "InputFormatError"
+    exe = Path(sys.executable).with_name("gyrofree")
+    if not exe.exists():
+        pytest.skip("console script not installed")
+    p = subprocess.run([str(exe), "convert", str(BAD / "text-in-numeric_00B421AF.txt"), "-o", str(tmp_path / "o.mcap"),
+                        "--start", START], capture_output=True, text=True)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and p.stdout == ""
+    assert p.stderr.startswith("error:") and "line 23" in p.stderr and "Acc_Y" in p.stderr
+    p = subprocess.run([str(exe), "--debug", "convert", str(BAD / "text-in-numeric_00B421AF.txt"), "-o",
+                        str(tmp_path / "o.mcap"), "--start", START], capture_output=True, text=True)
+    assert p.returncode != 0 and "Traceback" in p.stderr
+    assert not (tmp_path / "o.mcap").exists()
+
+
+# -- converters/quality.py ---------------------------------------------------------------------------------
+
+
+def test_unwrap_with_reboots_tells_a_wrap_from_a_reboot():
+    c = [65533, 65534, 65535, 0, 1, 2, 20000, 20001, 5, 6, 6, 7]
+    r = quality.unwrap_with_reboots(c, 16, sensor="S")
+    # by hand: wrap after 65535 -> 65536..; 2 -> 20000 is a forward jump (a gap) kept; 20001 -> 5 would be a
+    # wrap only across 45540 counts (> half the range), so it is a reboot and the count goes on by one
+    want = [65533, 65534, 65535, 65536, 65537, 65538, 85536, 85537, 85538, 85539, 85539, 85540]
+    np.testing.assert_array_equal(r.unwrapped, want)
+    assert r.wraps == 1
+    np.testing.assert_array_equal(r.reboots, [8])
+    np.testing.assert_array_equal(r.repeats, [10])
+    assert any("reboot" in w and "20001 -> 5" in w for w in r.warnings)
+    assert any("repeat" in w for w in r.warnings)
+
+
+@given(st.integers(4, 24), st.lists(st.integers(1, 7), max_size=100), st.integers(0, 2**20))
+def test_unwrap_with_reboots_equals_unwrap_counter_when_nothing_rebooted(bits, steps, start):
+    from toolkit.conventions import unwrap_counter
+
+    seq = np.cumsum([start] + steps) % (1 << bits)
+    r = quality.unwrap_with_reboots(seq, bits)
+    np.testing.assert_array_equal(r.unwrapped, unwrap_counter(seq, bits))
+    assert r.reboots.size == 0 and not r.warnings
+
+
+def test_strictly_increasing_across_blocks():
+    t = np.array([0, 10, 10, 5, 20, 30, 25, 40])
+    np.testing.assert_array_equal(quality.strictly_increasing(t), [1, 1, 0, 0, 1, 1, 0, 1])
+    np.testing.assert_array_equal(quality.strictly_increasing([35, 45, 40], previous_ns=40), [0, 1, 0])
+
+
+def test_check_samples_finds_each_kind_of_doubt():
+    n = 50
+    t = np.arange(n, dtype=np.int64) * 10_000_000
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
+    mag = np.tile([0.0, 0.5, -0.8], (n, 1))
+    assert quality.check_samples("S", t, acc=acc, mag=mag) == []
+    acc[7] = [1e6, 0, 0]
+    acc[20:26] = np.nan
+    acc[40, 2] = np.inf
+    t2 = t.copy()
+    t2[30] = t2[29]
+    mag[30] = mag[29]
+    acc[30] = acc[29]
+    w = " | ".join(quality.check_samples("S", t2, acc=acc, mag=mag))
+    assert "1 duplicated row(s)" in w and "first at sample 30" in w
+    assert "7 acc sample(s) are NaN or infinite (longest run 6 samples from sample 20)" in w
+    assert "exceed |acc|" in w and "max 1e+06" in w and "first at sample 7" in w
+    t3 = t.copy()
+    t3[10], t3[11] = t3[11], t3[10]
+    assert any("backwards 1 time(s) (first at sample 11)" in x for x in quality.check_samples("S", t3, acc=acc))
+
+
+@given(hnp.arrays(np.float64, (40, 3), elements=st.sampled_from([0.0, 1.0, 9.81, np.nan, np.inf, 1e6])),
+       st.lists(st.integers(1, 39), max_size=5, unique=True),
+       hnp.arrays(np.int64, 40, elements=st.integers(0, 3)))
+@settings(max_examples=80)
+def test_monitor_gives_the_same_warnings_whatever_the_blocks(acc, cuts, dt):
+    """Streaming block by block equals the one-shot check (run lengths and first indices included)."""
+    t = np.cumsum(dt) * 1_000_000
+    once = quality.check_samples("S", t, acc=acc, mag=acc / 10)
+    m = quality.QualityMonitor("S")
+    edges = [0, *sorted(cuts), 40]
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        m.update(t[a:b], acc[a:b], None, acc[a:b] / 10)
+    assert m.warnings() == once
