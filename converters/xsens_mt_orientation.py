@@ -54,7 +54,8 @@ def to_quaternion(columns: Mapping[str, NDArray[np.float64]], kind: str) -> NDAr
     """
     if kind == "quat":
         q = np.stack([columns[c] for c in QUAT_COLUMNS], axis=1)
-        return cv.quat_normalize(q)
+        with np.errstate(invalid="ignore", divide="ignore"):  # an all-zero row becomes NaN
+            return cv.quat_normalize(q)
     if kind == "mat":
         n = len(columns["Mat[1][1]"])
         r = np.empty((n, 3, 3))
@@ -71,9 +72,11 @@ def to_quaternion(columns: Mapping[str, NDArray[np.float64]], kind: str) -> NDAr
 def _matrix_to_quat_nan(r: NDArray[np.float64]) -> NDArray[np.float64]:
     """:func:`conventions.matrix_to_quat` with NaN rows passed through as NaN quaternions.
 
-    The printed matrices are orthonormal to about 1e-6; the quaternion is renormalised.
+    The printed matrices are orthonormal to about 1e-6; the quaternion is renormalised.  A matrix whose
+    determinant is not 1 (within 0.05) is not a rotation and gives NaN.
     """
     ok = np.all(np.isfinite(r), axis=(1, 2))
+    ok[ok] = np.abs(np.linalg.det(r[ok]) - 1.0) < 0.05  # not a rotation (e.g. all zeros): NaN, not a guess
     q = np.full((r.shape[0], 4), np.nan)
     if np.any(ok):
         q[ok] = cv.matrix_to_quat(r[ok])
