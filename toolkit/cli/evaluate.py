@@ -1,0 +1,92 @@
+"""``gyrofree evaluate``: measure orientation estimates against the reference (DESIGN §5)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from toolkit.archive.reader import Archive
+from toolkit.cli.common import console, out, user_errors
+from toolkit.errors import UserError
+from toolkit.metrics.evaluate import Evaluation, evaluate_archive
+
+
+def _fmt(v: Any, spec: str = ".2f") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+def table(ev: Evaluation) -> Table:
+    """The rich table of an evaluation: one row per sensor and estimate, then the pooled rows."""
+    t = Table(title=f"estimates vs {ev.reference}" + (" (movement phase only)" if ev.movement_mask else ""),
+              caption="dev.: deviation angle mean ± std; corr.: mean Pearson r of the R elements; RMSE: total, "
+              "head.: heading, incl.: inclination RMSE; delay > 0: the estimate lags")
+    for col, just in (("sensor", "left"), ("estimate", "left"), ("scored", "right"), ("dev. °", "right"),
+                      ("corr.", "right"), ("RMSE °", "right"), ("head. °", "right"), ("incl. °", "right"),
+                      ("delay ms", "right")):
+        t.add_column(col, justify=just)  # type: ignore[arg-type]
+
+    def row(sensor: str, name: str, r: dict[str, Any], style: str | None = None) -> None:
+        dev = "–" if r.get("deviation_mean_deg") is None else \
+            f"{r['deviation_mean_deg']:.2f} ± {r['deviation_std_deg']:.2f}"
+        t.add_row(sensor, name, f"{r.get('scored', 0):,}", dev, _fmt(r.get("correlation"), ".4f"),
+                  _fmt(r.get("total_rmse_deg")), _fmt(r.get("heading_rmse_deg")),
+                  _fmt(r.get("inclination_rmse_deg")), _fmt(r.get("delay_ms"), ".1f"), style=style)
+
+    for s, per in ev.sensors.items():
+        for name in ev.estimates:
+            if name in per:
+                row(s, name, per[name])
+    if len(ev.sensors) > 1:
+        for name in ev.estimates:
+            row("all", name, ev.overall[name], style="bold")
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("evaluate")
+    @user_errors
+    def evaluate_cmd(
+        inputs: list[Path] = typer.Argument(..., help="Archive(s) with estimate channels (after `gyrofree "
+                                            "process`): .mcap files, a folder or a glob, read as one recording."),
+        reference: str = typer.Option("reference", "--reference", help="Orientation source to compare against."),
+        estimate: list[str] = typer.Option(None, "--estimate", "-e", help="Estimate channel(s) to score "
+                                           "(repeatable); default every orientation source except the reference."),
+        json_out: Path = typer.Option(None, "--json", help="Write the full results (per sensor, pooled, "
+                                      "timelines) as JSON to this file ('-' for stdout)."),
+        plot: Path = typer.Option(None, "--plot", help="Write a PNG: per-sensor bars of deviation and correlation "
+                                  "and the error over time."),
+        max_lag_s: float = typer.Option(0.5, "--max-lag", min=0.0, help="Delay search range, ± seconds."),
+    ) -> None:
+        """Score estimated orientations against the reference, per sensor and overall.
+
+        Measures (degrees unless noted; definitions in docs/accuracy.md): deviation angle mean ± std, mean
+        Pearson correlation of the rotation-matrix elements, total / heading / inclination RMSE of
+        q_err = q_est ⊗ q_ref*, and the delay of the estimate (ms, positive = the estimate lags).  Only samples
+        where the reference is finite and, if the recording has a movement mask, inside it are scored.
+        """
+        if plot is not None and plot.suffix.lower() != ".png":
+            raise UserError(f"--plot {plot}: expected a .png file name")
+        with Archive(inputs) as a:
+            ev = evaluate_archive(a, reference=reference, estimates=estimate or None, max_lag_s=max_lag_s)
+            title = f"{a.info.subject} {a.info.session}".strip()
+        if json_out is not None:
+            text = json.dumps(ev.as_dict(), indent=2)
+            if str(json_out) == "-":
+                print(text)
+            else:
+                json_out.write_text(text + "\n", encoding="utf-8")
+                console.print(f"wrote {json_out}", markup=False)
+        if str(json_out) != "-":
+            # Piped output has no terminal width: use one wide enough for the table instead of 80 columns.
+            con = out if out.is_terminal else Console(highlight=False, soft_wrap=True, width=120)
+            con.print(table(ev))
+        if plot is not None:
+            from toolkit.metrics.plot import plot_evaluation
+
+            plot_evaluation(ev, plot, title=f"{title}: estimates vs {reference}")
+            console.print(f"wrote {plot}", markup=False)

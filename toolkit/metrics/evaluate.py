@@ -1,0 +1,196 @@
+"""Evaluate the orientation estimates of an archive against its reference, streaming through it.
+
+For each sensor with a ``orientation/<reference>`` channel and each estimate channel of that sensor, the
+estimate and the reference are paired on **equal timestamps** (an estimator writes one quaternion per IMU
+sample and converters put the reference on the same clock; samples present in only one of the two are not
+scored), the movement mask (event track ``movement``, of the sensor or recording-wide) selects the
+scored samples when the archive has one, and :class:`~toolkit.metrics.summary.OrientationStats`
+accumulates the measures.  Pairs are handed on in chunks of ``chunk_s`` seconds, so memory stays bounded
+by a chunk whatever the recording's length.
+
+The result also holds a coarse timeline of the error per sensor and estimate (RMS total error per bin of
+the recording's span / ``timeline_bins``) for plots.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolkit.archive.reader import Archive
+from toolkit.errors import UserError
+from toolkit.metrics.errors import error_angles
+from toolkit.metrics.summary import OrientationStats, combine, in_intervals
+from toolkit.model import OrientationBlock
+
+MOVEMENT_TRACK = "movement"
+
+
+@dataclass
+class Timeline:
+    """RMS total error (degrees) per time bin; NaN where a bin has no scored sample."""
+
+    bin_s: float
+    t0_ns: int
+    sq: NDArray[np.float64]
+    n: NDArray[np.float64]
+
+    def add(self, t_ns: NDArray[np.int64], err_rad: NDArray[np.float64]) -> None:
+        i = ((t_ns - self.t0_ns) // int(self.bin_s * 1e9)).astype(np.int64)
+        i = np.clip(i, 0, self.sq.size - 1)
+        self.sq += np.bincount(i, weights=err_rad ** 2, minlength=self.sq.size)
+        self.n += np.bincount(i, minlength=self.sq.size)
+
+    def as_dict(self) -> dict[str, Any]:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.degrees(np.sqrt(self.sq / self.n))
+        t = (np.arange(self.sq.size) + 0.5) * self.bin_s
+        return {"bin_s": self.bin_s, "t_s": t.tolist(),
+                "total_deg": [None if not np.isfinite(v) else float(v) for v in rms]}
+
+
+@dataclass
+class Evaluation:
+    """Measures per sensor and estimate, pooled per estimate, and error timelines."""
+
+    reference: str
+    estimates: list[str]
+    movement_mask: bool
+    sensors: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    overall: dict[str, dict[str, Any]] = field(default_factory=dict)
+    timelines: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    source: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"reference": self.reference, "estimates": self.estimates, "movement_mask": self.movement_mask,
+                "inputs": self.source, "sensors": self.sensors, "overall": self.overall,
+                "timelines": self.timelines}
+
+
+def paired(est: Iterable[OrientationBlock], ref: Iterable[OrientationBlock]) -> Iterator[
+        tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]:
+    """Join two time-ordered orientation streams on equal timestamps: yields ``(t, q_est, q_ref)`` pieces.
+
+    A sample is matched once both streams have reached its time (later blocks of a stream only hold later
+    times), so at most about one block of each stream is buffered.
+    """
+    ia, ib = iter(est), iter(ref)
+    ta, qa = np.empty(0, np.int64), np.empty((0, 4))
+    tb, qb = np.empty(0, np.int64), np.empty((0, 4))
+    done_a = done_b = False
+    end = np.iinfo(np.int64).max
+    while not (done_a and done_b):
+        if not done_a and (done_b or ta.size == 0 or (tb.size > 0 and ta[-1] <= tb[-1])):
+            blk = next(ia, None)
+            if blk is None:
+                done_a = True
+            else:
+                ta, qa = np.concatenate([ta, blk.t_ns]), np.concatenate([qa, blk.q])
+        else:
+            blk = next(ib, None)
+            if blk is None:
+                done_b = True
+            else:
+                tb, qb = np.concatenate([tb, blk.t_ns]), np.concatenate([qb, blk.q])
+        if (not done_a and ta.size == 0) or (not done_b and tb.size == 0):
+            continue
+        cut = min(end if done_a else int(ta[-1]), end if done_b else int(tb[-1]))
+        sa = int(np.searchsorted(ta, cut, "right"))
+        sb = int(np.searchsorted(tb, cut, "right"))
+        t, i, j = np.intersect1d(ta[:sa], tb[:sb], assume_unique=True, return_indices=True)
+        if t.size:
+            yield t, qa[i], qb[j]
+        ta, qa, tb, qb = ta[sa:], qa[sa:], tb[sb:], qb[sb:]
+
+
+def _chunks(pairs: Iterator[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]],
+            min_len: int) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]:
+    """Regroup paired pieces into chunks of at least ``min_len`` samples (the last may be shorter)."""
+    buf: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
+    n = 0
+    for p in pairs:
+        buf.append(p)
+        n += p[0].size
+        if n >= min_len:
+            yield (np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
+                   np.concatenate([b[2] for b in buf]))
+            buf, n = [], 0
+    if buf:
+        yield (np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
+               np.concatenate([b[2] for b in buf]))
+
+
+def movement_intervals(archive: Archive) -> dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]]:
+    """Movement intervals per sensor name ('' for recording-wide ones)."""
+    out: dict[str, tuple[list[NDArray[np.int64]], list[NDArray[np.int64]]]] = {}
+    for ev in archive.iter_events(MOVEMENT_TRACK):
+        s, e = out.setdefault(ev.sensor, ([], []))
+        s.append(ev.start_ns)
+        e.append(ev.end_ns)
+    return {k: (np.concatenate(s), np.concatenate(e)) for k, (s, e) in out.items()}
+
+
+def _rate(archive: Archive, sensor: str) -> float | None:
+    s = archive.sensor(sensor)
+    if s.nominal_rate_hz:
+        return float(s.nominal_rate_hz)
+    obs = archive.sensor_stats.get(sensor, {}).get("observed_rate_hz")
+    return float(obs) if obs else None
+
+
+def evaluate_archive(archive: Archive, reference: str = "reference", estimates: list[str] | None = None,
+                     max_lag_s: float = 0.5, chunk_s: float = 60.0, timeline_bins: int = 600) -> Evaluation:
+    """Score every estimate of every sensor that has ``orientation/<reference>`` (see the module doc).
+
+    ``estimates`` None means every orientation source of the sensor except the reference.  Raises
+    :class:`UserError` when nothing can be scored or a named estimate is absent everywhere.
+    """
+    sensors = [s.name for s in archive.sensors if reference in archive.orientation_sources(s.name)]
+    if not sensors:
+        have = ", ".join(archive.orientation_sources()) or "none"
+        raise UserError(f"{archive.paths[0]}: no orientation/{reference} channel to evaluate against "
+                        f"(orientation sources: {have}); use --reference NAME")
+    wanted = list(estimates) if estimates else sorted({src for s in sensors for src in archive.orientation_sources(s)}
+                                                       - {reference})
+    if not wanted:
+        raise UserError(f"{archive.paths[0]}: no estimate to evaluate (only orientation/{reference}); "
+                        "run `gyrofree process` first")
+    for name in wanted:
+        if name == reference:
+            raise UserError(f"--estimate {name}: that is the reference itself")
+        if not any(name in archive.orientation_sources(s) for s in sensors):
+            have = ", ".join(sorted({x for s in sensors for x in archive.orientation_sources(s)} - {reference}))
+            raise UserError(f"{archive.paths[0]}: no orientation/{name} channel for a sensor with a reference; "
+                            f"estimates present: {have or 'none'}")
+    moves = movement_intervals(archive)
+    ev = Evaluation(reference, wanted, bool(moves), source=[str(p) for p in archive.paths])
+    span_s = max((archive.end_ns - archive.start_ns) / 1e9, 1e-3)
+    bin_s = max(span_s / timeline_bins, 1e-3)
+    for sensor in sensors:
+        rate = _rate(archive, sensor) or 100.0
+        max_lag = int(round(max_lag_s * rate))
+        iv = [moves[k] for k in (sensor, "") if k in moves]
+        starts = np.concatenate([a for a, _ in iv]) if iv else None
+        ends = np.concatenate([b for _, b in iv]) if iv else None
+        for name in wanted:
+            if name not in archive.orientation_sources(sensor):
+                continue
+            stats = OrientationStats(max_lag=max_lag, period_s=1.0 / rate)
+            tl = Timeline(bin_s, archive.start_ns, np.zeros(timeline_bins + 1), np.zeros(timeline_bins + 1))
+            pairs = paired(archive.iter_orientation(sensor, name), archive.iter_orientation(sensor, reference))
+            for t, qe, qr in _chunks(pairs, max(int(chunk_s * rate), 1)):
+                scored = in_intervals(t, starts, ends) if starts is not None else np.ones(t.size, dtype=bool)
+                stats.add(qe, qr, scored, t)
+                ok = scored & np.all(np.isfinite(qe), axis=1) & np.all(np.isfinite(qr), axis=1)
+                if ok.any():
+                    total, _, _ = error_angles(qe[ok], qr[ok])
+                    tl.add(t[ok], total)
+            ev.sensors.setdefault(sensor, {})[name] = stats.result()
+            ev.timelines.setdefault(sensor, {})[name] = tl.as_dict()
+    for name in wanted:
+        ev.overall[name] = combine([ev.sensors[s][name] for s in ev.sensors if name in ev.sensors[s]])
+    return ev
