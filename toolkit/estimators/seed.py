@@ -14,9 +14,11 @@ Per sample ``k`` (acc ``a`` in m/s² with gravity, mag ``m`` normalised to ≈ 1
    updates at every sample, the first included (so at k = 0 the state stays ``z_0`` and P shrinks).
    All matrices are diagonal, so it is six independent scalar recursions::
 
-       P⁻ = P + q;   K = P⁻ / (P⁻ + R);   x ← x + K (z − x);   P = (1 − K)² P⁻ + K² R
+       P⁻ = P + q;   K = P⁻ / (P⁻ + R);   x ← x + K (z − x);   P = K · R
 
-   (the covariance update is the Joseph form, as filterpy's ``KalmanFilter.update`` computes it).
+   (``P = K·R`` equals the Joseph form ``(1 − K)² P⁻ + K² R`` that filterpy's ``KalmanFilter.update``
+   computes, for this optimal K; it agrees with filterpy to ~1e-15 and shortens the recursion's chain).
+   The three components of a vector share R and P0, so they share P: two P recursions per sample.
 3. **Frame** from the filtered ``s_m = x[0:3]``, ``s_a = x[3:6]``: the paper writes ``r_y = s_m × s_a``,
    ``r_z = s_a``, ``r_x = r_z × r_y``, ``T = [r_x r_y r_z]``, which is a *reflection* (det −1).  We use the
    right-handed frame with the same axes, ``east = norm(s_m × s_a)``, ``up = norm(s_a)``,
@@ -53,87 +55,118 @@ from toolkit.estimators.registry import register
 from toolkit.estimators.triad import acc_mag_quaternion
 
 
-@numba.njit(cache=True, nogil=True)
-def _seed_kernel(raw: np.ndarray, ring: np.ndarray, ring_ok: np.ndarray, sums: np.ndarray, counts: np.ndarray,
-                 ipos: np.ndarray, x: np.ndarray, p: np.ndarray, have: np.ndarray, q: float, g: float,
-                 field: float, z_out: np.ndarray, x_out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Advance the seed filter over ``raw`` (n, 6) = [mag | acc] rows; write z (n, 6) and x (n, 6).
+@numba.njit(cache=True, nogil=True, inline="always")
+def _average(vec: np.ndarray, k: int, ring: np.ndarray, ring_ok: np.ndarray, pos: int, full: bool, v: int,
+             s0: float, s1: float, s2: float, c: float) -> tuple:  # pragma: no cover - compiled
+    """One sliding-average step of vector ``v`` (0 mag, 1 acc): drop the oldest ring row, add ``vec[k]``."""
+    o = 3 * v
+    if full and ring_ok[pos, v] != 0.0:
+        c -= 1.0
+        s0 -= ring[pos, o]
+        s1 -= ring[pos, o + 1]
+        s2 -= ring[pos, o + 2]
+    a0, a1, a2 = vec[k, 0], vec[k, 1], vec[k, 2]
+    if np.isfinite(a0) and np.isfinite(a1) and np.isfinite(a2):
+        ring_ok[pos, v] = 1.0
+        ring[pos, o], ring[pos, o + 1], ring[pos, o + 2] = a0, a1, a2
+        c += 1.0
+        s0 += a0
+        s1 += a1
+        s2 += a2
+    else:
+        ring_ok[pos, v] = 0.0
+        ring[pos, o], ring[pos, o + 1], ring[pos, o + 2] = 0.0, 0.0, 0.0
+    return s0, s1, s2, c
 
-    State (updated in place): ``ring`` (W, 6) last raw rows (0 where missing), ``ring_ok`` (W, 2) 1.0 where
-    the mag / acc part was finite, ``sums`` (6,) and ``counts`` (2,) over the ring, ``ipos[0]`` next ring
-    slot, ``ipos[1]`` rows seen (capped at W); ``x``, ``p`` (6,) the filter; ``have`` (2,) 1 once the mag /
-    acc state exists.
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _kalman(z0: float, z1: float, z2: float, nominal: float, x0: float, x1: float, x2: float, p: float,
+            have: float, q: float) -> tuple:  # pragma: no cover - compiled
+    """One predict + update of a 3-vector whose components share P and R (diagonal, scalar form)."""
+    if have == 0.0:
+        x0, x1, x2, have = z0, z1, z2, 1.0
+    r = abs(np.sqrt(z0 * z0 + z1 * z1 + z2 * z2) - nominal)
+    pp = p + q
+    s = pp + r
+    kg = pp / s if s > 0.0 else 0.0
+    x0 += kg * (z0 - x0)
+    x1 += kg * (z1 - x1)
+    x2 += kg * (z2 - x2)
+    p = kg * r  # = (1 − K)² P⁻ + K² R (filterpy's Joseph form) for the optimal K, with a shorter chain
+    return x0, x1, x2, p, have
+
+
+@numba.njit(cache=True, nogil=True)
+def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.ndarray, st: np.ndarray,
+                 ipos: np.ndarray, q: float, g: float, field: float, z_out: np.ndarray,
+                 x_out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Advance the seed filter over the rows of ``mag``, ``acc`` (n, 3); write x (n, 6) = [m | a] and, if
+    ``z_out`` has n rows, the low-passed measurements z (n, 6).
+
+    State, updated in place: ``ring`` (W, 6) last raw rows (0 where missing), ``ring_ok`` (W, 2) 1.0 where
+    the mag / acc part was finite, ``ipos`` = [next ring slot, rows in the ring (≤ W)] and ``st`` (16,) =
+    [window sums (6), finite counts (2), x (6), P of mag, P of acc] plus ``st[16:18]`` = 1 once the mag /
+    acc state exists.  (The three components of a vector share R and P0, hence one P per vector.)
     """
     w = ring.shape[0]
-    n = raw.shape[0]
+    n = mag.shape[0]
+    want_z = z_out.shape[0] == n
+    sm0, sm1, sm2, sa0, sa1, sa2, cm, ca = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
+    xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
+    hm, ha = st[16], st[17]
+    pos, filled = ipos[0], ipos[1]
+    nan = np.nan
     for k in range(n):
-        pos = ipos[0]
-        # -- sliding average: drop the oldest row (once the ring is full), add the new one -----------------
-        if ipos[1] == w:
-            for v in range(2):
-                if ring_ok[pos, v] != 0.0:
-                    counts[v] -= 1.0
-                    for j in range(3):
-                        sums[3 * v + j] -= ring[pos, 3 * v + j]
-        else:
-            ipos[1] += 1
-        for v in range(2):
-            ok = True
-            for j in range(3):
-                if not np.isfinite(raw[k, 3 * v + j]):
-                    ok = False
-            if ok:
-                ring_ok[pos, v] = 1.0
-                counts[v] += 1.0
-                for j in range(3):
-                    ring[pos, 3 * v + j] = raw[k, 3 * v + j]
-                    sums[3 * v + j] += raw[k, 3 * v + j]
-            else:
-                ring_ok[pos, v] = 0.0
-                for j in range(3):
-                    ring[pos, 3 * v + j] = 0.0
+        full = filled == w
+        if not full:
+            filled += 1
+        sm0, sm1, sm2, cm = _average(mag, k, ring, ring_ok, pos, full, 0, sm0, sm1, sm2, cm)
+        sa0, sa1, sa2, ca = _average(acc, k, ring, ring_ok, pos, full, 1, sa0, sa1, sa2, ca)
         pos += 1
         if pos == w:
             pos = 0
-            # re-sum from the ring: running sums must not drift over long recordings
-            for c in range(6):
-                s = 0.0
-                for i in range(w):
-                    s += ring[i, c]
-                sums[c] = s
-            for v in range(2):
-                s = 0.0
-                for i in range(w):
-                    s += ring_ok[i, v]
-                counts[v] = s
-        ipos[0] = pos
-        # -- adaptive Kalman filter, per vector (v = 0: mag, v = 1: acc) ---------------------------------------
-        for v in range(2):
-            if counts[v] > 0.0:
-                nz = 0.0
-                for j in range(3):
-                    zj = sums[3 * v + j] / counts[v]
-                    z_out[k, 3 * v + j] = zj
-                    nz += zj * zj
-                r = abs(np.sqrt(nz) - (field if v == 0 else g))
-                if have[v] == 0.0:
-                    have[v] = 1.0
-                    for j in range(3):
-                        x[3 * v + j] = z_out[k, 3 * v + j]
-                for j in range(3):
-                    c = 3 * v + j
-                    pp = p[c] + q
-                    s = pp + r
-                    kg = pp / s if s > 0.0 else 0.0
-                    x[c] += kg * (z_out[k, c] - x[c])
-                    p[c] = (1.0 - kg) * (1.0 - kg) * pp + kg * kg * r
-            else:
-                for j in range(3):
-                    z_out[k, 3 * v + j] = np.nan
-                    if have[v] != 0.0:
-                        p[3 * v + j] += q
-            for j in range(3):
-                x_out[k, 3 * v + j] = x[3 * v + j] if have[v] != 0.0 else np.nan
+            # re-sum from the ring so that the running sums cannot drift over long recordings
+            sm0 = sm1 = sm2 = sa0 = sa1 = sa2 = cm = ca = 0.0
+            for i in range(w):
+                sm0 += ring[i, 0]
+                sm1 += ring[i, 1]
+                sm2 += ring[i, 2]
+                sa0 += ring[i, 3]
+                sa1 += ring[i, 4]
+                sa2 += ring[i, 5]
+                cm += ring_ok[i, 0]
+                ca += ring_ok[i, 1]
+        if cm > 0.0:
+            inv = 1.0 / cm
+            zm0, zm1, zm2 = sm0 * inv, sm1 * inv, sm2 * inv
+            xm0, xm1, xm2, pm, hm = _kalman(zm0, zm1, zm2, field, xm0, xm1, xm2, pm, hm, q)
+        else:
+            zm0 = zm1 = zm2 = nan
+            if hm != 0.0:
+                pm += q
+        if ca > 0.0:
+            inv = 1.0 / ca
+            za0, za1, za2 = sa0 * inv, sa1 * inv, sa2 * inv
+            xa0, xa1, xa2, pa, ha = _kalman(za0, za1, za2, g, xa0, xa1, xa2, pa, ha, q)
+        else:
+            za0 = za1 = za2 = nan
+            if ha != 0.0:
+                pa += q
+        if want_z:
+            z_out[k, 0], z_out[k, 1], z_out[k, 2] = zm0, zm1, zm2
+            z_out[k, 3], z_out[k, 4], z_out[k, 5] = za0, za1, za2
+        if hm != 0.0:
+            x_out[k, 0], x_out[k, 1], x_out[k, 2] = xm0, xm1, xm2
+        else:
+            x_out[k, 0] = x_out[k, 1] = x_out[k, 2] = nan
+        if ha != 0.0:
+            x_out[k, 3], x_out[k, 4], x_out[k, 5] = xa0, xa1, xa2
+        else:
+            x_out[k, 3] = x_out[k, 4] = x_out[k, 5] = nan
+    st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = sm0, sm1, sm2, sa0, sa1, sa2, cm, ca
+    st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15] = xm0, xm1, xm2, xa0, xa1, xa2, pm, pa
+    st[16], st[17] = hm, ha
+    ipos[0], ipos[1] = pos, filled
 
 
 def window_samples(window_s: float, fs: float) -> int:
@@ -161,32 +194,38 @@ class SeedFilter:
         self.q, self.g, self.field = float(q), float(g), float(field)
         self._ring = np.zeros((self.window, 6))
         self._ring_ok = np.zeros((self.window, 2))
-        self._sums = np.zeros(6)
-        self._counts = np.zeros(2)
         self._ipos = np.zeros(2, np.int64)
-        self.x = np.full(6, np.nan)
-        """Filter state ``[m; a]`` (NaN until the first measurement of each vector)."""
-        self.p = np.full(6, float(p0))
-        """Diagonal of the covariance P."""
-        self._have = np.zeros(2)
+        self._st = np.zeros(18)
+        self._st[8:14] = np.nan
+        self._st[14:16] = float(p0)
 
-    def step(self, acc: ArrayLike, mag: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """Filter state ``[m; a]`` (NaN until the first measurement of each vector)."""
+        return self._st[8:14].copy()
+
+    @property
+    def p(self) -> NDArray[np.float64]:
+        """Diagonal of the covariance P (six entries; the components of one vector share theirs)."""
+        return np.repeat(self._st[14:16], 3)
+
+    def step(self, acc: ArrayLike, mag: ArrayLike, *,
+             want_z: bool = True) -> tuple[NDArray[np.float64] | None, NDArray[np.float64]]:
         """Filter one block: acc (n, 3) m/s², mag (n, 3) normalised -> (z, x), each (n, 6) ``[m | a]``.
 
-        ``z`` is the low-passed measurement fed to the Kalman filter, ``x`` the state after its update.
+        ``z`` is the low-passed measurement fed to the Kalman filter (None unless ``want_z``), ``x`` the
+        state after its update.
         """
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
         m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
         if a.shape != m.shape:
             raise ValueError(f"seed: acc {a.shape} and mag {m.shape} must have the same number of rows")
-        raw = np.ascontiguousarray(np.concatenate([m, a], axis=1))
-        n = raw.shape[0]
-        z = np.empty((n, 6))
+        n = a.shape[0]
+        z = np.empty((n if want_z else 0, 6))
         x = np.empty((n, 6))
         if n:
-            _seed_kernel(raw, self._ring, self._ring_ok, self._sums, self._counts, self._ipos, self.x, self.p,
-                         self._have, self.q, self.g, self.field, z, x)
-        return z, x
+            _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field, z, x)
+        return (z if want_z else None), x
 
 
 def seed_orientation(x: ArrayLike, acc: ArrayLike | None = None, mag: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -223,5 +262,5 @@ class Seed(Estimator):
         """Quaternions (n, 4) for the n samples of the block (causal: nothing is held back)."""
         if acc is None or mag is None:
             raise ValueError("seed needs acc and mag")
-        _, x = self.filter.step(acc, mag)
+        _, x = self.filter.step(acc, mag, want_z=False)
         return seed_orientation(x, acc, mag)

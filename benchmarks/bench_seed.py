@@ -1,0 +1,151 @@
+"""Throughput of the ``seed`` kernel against filterpy's ``KalmanFilter`` loop, side by side in one process.
+
+Data: the OpenSim Xsens MTw trial (tests/data/xsens-mtmanager, 100 Hz, 3,369 samples of real acc + mag),
+tiled to the lengths below.  Measured, each best of ``repeats`` after a warm-up (numba compiles once):
+
+* ``seed kernel`` — :class:`toolkit.estimators.seed.SeedFilter` (sliding average + adaptive KF, 6 states,
+  the filtered states as output);
+* ``seed estimator`` — the same plus the acc/mag frame and quaternion (what ``gyrofree process`` runs);
+* ``filterpy KalmanFilter`` — the same KF (F = H = I6, Q = 0.2·I6, R = diag(δ, γ) per sample) run step by
+  step with ``predict()``/``update()``, fed the *already low-passed* measurements (so the sliding average is
+  not even charged to it: the ratio is conservative);
+* ``ahrs FQA`` — the ahrs package's factored-quaternion algorithm (instantaneous acc + mag);
+* ``VQF offline`` — ``vqf.offlineVQF`` (C++, gyro-aided, 9D), as the cost of the gyro-aided reference.
+
+``run()`` returns the results as a dict; ``python -m benchmarks.bench_seed`` prints them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+TRIAL = "MT_012005D6_031-000_00B421AF.txt"
+CANDIDATES = (ROOT / "tests" / "data" / "xsens-mtmanager" / TRIAL, ROOT / "toolkit" / "data" / "sample" / TRIAL)
+
+
+def load_trial() -> dict[str, np.ndarray]:
+    """acc (m/s²), gyr (rad/s), mag (a.u. ≈ 1) of the Xsens trial, (n, 3) each."""
+    for path in CANDIDATES:
+        if path.exists():
+            d = np.genfromtxt(path, delimiter="\t", skip_header=5, names=True)
+            return {k: np.c_[d[f"{k}_X"], d[f"{k}_Y"], d[f"{k}_Z"]] for k in ("Acc", "Gyr", "Mag")}
+    raise FileNotFoundError(f"benchmark data {TRIAL} not found in {', '.join(map(str, CANDIDATES))}")
+
+
+def tile(x: np.ndarray, n: int) -> np.ndarray:
+    return np.ascontiguousarray(np.resize(x, (n, 3)))
+
+
+def best_time(fn: Callable[[], object], repeats: int) -> float:
+    """Best wall time of ``repeats`` calls (the least disturbed by other processes)."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def filterpy_loop(z: np.ndarray) -> np.ndarray:
+    """The seed's KF with filterpy, one predict/update per sample (the oracle of the tests)."""
+    from filterpy.kalman import KalmanFilter
+
+    kf = KalmanFilter(dim_x=6, dim_z=6)
+    kf.F = np.eye(6)
+    kf.H = np.eye(6)
+    kf.Q = 0.2 * np.eye(6)
+    kf.P = np.eye(6)
+    kf.x = z[0].reshape(6, 1).copy()
+    out = np.empty_like(z)
+    for k in range(z.shape[0]):
+        kf.predict()
+        d = abs(np.linalg.norm(z[k, :3]) - 1.0)
+        g = abs(np.linalg.norm(z[k, 3:]) - 9.81)
+        kf.R = np.diag([d, d, d, g, g, g])
+        kf.update(z[k].reshape(6, 1))
+        out[k] = kf.x[:, 0]
+    return out
+
+
+def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: int = 100_000) -> dict[str, Any]:
+    """Measure every method; rates in samples/s and ratios to the filterpy loop."""
+    from toolkit.estimators.seed import Seed, SeedFilter
+
+    d = load_trial()
+    acc, mag, gyr = tile(d["Acc"], n_fast), tile(d["Mag"], n_fast), tile(d["Gyr"], n_fast)
+    fs = 100.0
+    window = 10
+    t = np.arange(n_fast, dtype=np.int64) * 10_000_000
+    SeedFilter(window).step(acc[:100], mag[:100])  # compile outside the timing
+
+    z_slow, x_kernel = SeedFilter(window).step(acc[:n_slow], mag[:n_slow])
+    def kernel() -> None:  # streamed in blocks, as `process` feeds it
+        f = SeedFilter(window)
+        for i in range(0, n_fast, block):
+            f.step(acc[i : i + block], mag[i : i + block], want_z=False)
+
+    def estimator() -> None:
+        e = Seed(fs)
+        for i in range(0, n_fast, block):
+            e.update(t[i : i + block], acc[i : i + block], mag[i : i + block], None)
+
+    # Interleaved runs of similar length (~0.1 s), so that both sides see the same share of a busy machine;
+    # best of `repeats` each.
+    t_kernel = t_estimator = t_filterpy = float("inf")
+    for _ in range(repeats):
+        t_kernel = min(t_kernel, best_time(kernel, 1))
+        t_filterpy = min(t_filterpy, best_time(lambda: filterpy_loop(z_slow), 1))
+        t_estimator = min(t_estimator, best_time(estimator, 1))
+    agree = float(np.max(np.abs(filterpy_loop(z_slow) - x_kernel)))
+
+    results: dict[str, Any] = {
+        "data": f"{TRIAL} (Xsens MTw, real acc + mag) tiled",
+        "samples": {"fast": n_fast, "filterpy": n_slow, "block": block},
+        "rate": {
+            "seed kernel": n_fast / t_kernel,
+            "seed estimator": n_fast / t_estimator,
+            "filterpy KalmanFilter": n_slow / t_filterpy,
+        },
+        "max_abs_difference_kernel_vs_filterpy": agree,
+    }
+    try:
+        from ahrs.filters import FQA
+
+        n_fqa = 2_000
+        t_fqa = best_time(lambda: FQA(acc=acc[:n_fqa], mag=mag[:n_fqa]), 3)
+        results["rate"]["ahrs FQA"] = n_fqa / t_fqa
+    except ImportError:  # dev-only dependency
+        pass
+    try:
+        from vqf import offlineVQF
+
+        n_vqf = min(n_fast, 100_000)
+        t_vqf = best_time(lambda: offlineVQF(gyr[:n_vqf], acc[:n_vqf], mag[:n_vqf], 1.0 / fs), repeats)
+        results["rate"]["VQF offline"] = n_vqf / t_vqf
+    except ImportError:
+        pass
+    base = results["rate"]["filterpy KalmanFilter"]
+    results["ratio_to_filterpy"] = {k: v / base for k, v in results["rate"].items()}
+    results["goal"] = "seed kernel >= 1000x filterpy KalmanFilter"
+    results["goal_met"] = results["ratio_to_filterpy"]["seed kernel"] >= 1000.0
+    return results
+
+
+def main() -> None:
+    r = run()
+    print(f"seed benchmark on {r['data']}")
+    width = max(map(len, r["rate"]))
+    for name, rate in r["rate"].items():
+        print(f"  {name:<{width}}  {rate:14,.0f} samples/s  {r['ratio_to_filterpy'][name]:10,.1f}x filterpy")
+    print(f"  kernel vs filterpy max |difference|: {r['max_abs_difference_kernel_vs_filterpy']:.2e}")
+    print(f"  goal ({r['goal']}): {'met' if r['goal_met'] else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
