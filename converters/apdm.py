@@ -37,7 +37,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import units
-from converters.csv_stream import FLOAT, CsvLayout, RobustMagnitude, increasing_mask, read_head_lines, stream_columns
+from converters.csv_stream import (
+    FLOAT,
+    CsvLayout,
+    RobustMagnitude,
+    increasing_mask,
+    rate_from_steps,
+    read_head_lines,
+    stream_columns,
+)
 from converters.placement import read_placement
 from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
@@ -254,9 +262,8 @@ class ApdmConverter:
         if first_t is None:
             raise InputFormatError(f.path, "expected data rows after the header, found none", line=f.data_line)
         head_cols = next(iter(stream_columns(_layout(f), {**time_col, **value_cols}, 1024)))[1]
-        dt_all = np.concatenate(dts) if dts else np.array([])
-        dt_all = dt_all[np.isfinite(dt_all) & (dt_all > 0)]
-        observed = float(1e9 / (np.median(dt_all) * (1e3 if f.dialect == "format-7" else 1e9))) if dt_all.size else None
+        observed = rate_from_steps(np.concatenate(dts) if dts else np.array([]),
+                                   1e6 if f.dialect == "format-7" else 1.0)
         if f.header_rate_hz and observed and abs(observed - f.header_rate_hz) > 0.01 * f.header_rate_hz:
             warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
                             "the time column is used")

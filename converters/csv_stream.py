@@ -290,3 +290,18 @@ def increasing_mask(t_ns: NDArray[np.int64], last_ns: int | None,
     prev = np.iinfo(np.int64).min if last_ns is None else np.int64(last_ns)
     before = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
     return keep & (t > before)
+
+
+def rate_from_steps(steps: NDArray[np.float64], unit_per_s: float) -> float | None:
+    """Sample rate (Hz) from time steps in a unit with ``unit_per_s`` units per second.
+
+    The mean of the regular steps (within 0.5–1.5 × the median: gaps and jitter spikes excluded), so clocks
+    that round the period (7812/7813 µs for 128 Hz) give the true rate.  None without a positive step.
+    """
+    d = np.asarray(steps, dtype=np.float64)
+    d = d[np.isfinite(d) & (d > 0)]
+    if d.size == 0:
+        return None
+    med = float(np.median(d))
+    regular = d[(d > 0.5 * med) & (d < 1.5 * med)]
+    return float(unit_per_s / np.mean(regular))

@@ -1,0 +1,556 @@
+"""Generic CSV/TSV recordings described by a TOML column mapping (``--format generic-csv --mapping M.toml``).
+
+The mapping says where everything is and in which unit; nothing is guessed.  Keys (see docs/formats.md for
+two worked examples)::
+
+    [file]
+    delimiter = ","        # one character; "\\t" for TSV, ";" ...           (default ",")
+    decimal = "."          # "." or ","  (a decimal comma needs another delimiter) (default ".")
+    skip_rows = 0          # lines before the column-name line (or before the data when header = false)
+    header = true          # a line of column names follows the skipped lines  (default true)
+
+    [time]                 # either a time column ...
+    column = "t"           # column name, or 0-based column index
+    unit = "s"             # s | ms | us | ns
+    origin = "relative"    # "relative": t = start + value;  "epoch": value counts from 1970-01-01T00:00Z
+    start = "2024-01-31T08:00:00Z"   # absolute time of value 0 when relative (else --start)
+    # ... or a fixed rate:  rate_hz = 100.0  (sample i at start + i / rate)
+
+    [[sensor]]             # one table per sensor in the file
+    name = "wrist"         # topic name; "{file}" is replaced by the file's stem
+    placement = "forearm_r"
+    acc = ["ax", "ay", "az"]          # names or 0-based indices
+    acc_unit = "m/s^2"                # m/s^2 | g | mg
+    gyr = [4, 5, 6]
+    gyr_unit = "rad/s"                # rad/s | deg/s
+    mag = ["mx", "my", "mz"]
+    mag_unit = "uT"                   # uT | mT | nT | gauss | a.u. (a.u. are kept, others normalised)
+    quat = ["qw", "qx", "qy", "qz"]   # a reference orientation
+    quat_order = "wxyz"               # wxyz | xyzw
+    quat_direction = "sensor->global" # sensor->global | global->sensor
+    quat_frame = "ENU"                # global frame of the quaternion: ENU | NWU | NED
+
+Refusals instead of guesses: cells that look like decimal commas (``-0,981``) while the mapping says
+``decimal = "."`` (or nothing) stop the conversion with a message; so do relative times that look like epoch
+times, and every missing unit.  Magnetic fields in physical units are divided per sensor by their robust
+magnitude (median ‖m‖ over the file, a first streaming pass) and the scale is kept in metadata.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from converters import units
+from converters.csv_stream import (
+    DECIMAL_COMMA_RE,
+    FLOAT,
+    INT,
+    CsvLayout,
+    RobustMagnitude,
+    increasing_mask,
+    rate_from_steps,
+    read_head_lines,
+    stream_columns,
+)
+from converters.placement import read_placement
+from converters.registry import ConvertOptions, register, source_file
+from toolkit import __version__
+from toolkit.cli.common import parse_time
+from toolkit.conventions import (
+    EARLIEST_NS,
+    GLOBAL_FRAMES,
+    check_log_time,
+    frame_to_enu,
+    quat_conj,
+    quat_normalize,
+)
+from toolkit.errors import InputFormatError, UserError
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+
+NAME = "generic-csv"
+SIDECAR_SUFFIX = ".toml"
+FOLDER_MAPPING = "gyrofree-mapping.toml"
+_KNOWN = {
+    "file": {"delimiter", "decimal", "skip_rows", "header"},
+    "time": {"column", "unit", "origin", "start", "rate_hz"},
+    "sensor": {"name", "placement", "device_id", "product", "acc", "acc_unit", "gyr", "gyr_unit", "mag", "mag_unit",
+               "quat", "quat_order", "quat_direction", "quat_frame"},
+}
+
+
+@dataclass
+class SensorMap:
+    name: str
+    placement: str = ""
+    device_id: str = ""
+    product: str = ""
+    cols: dict[str, list[str | int]] = field(default_factory=dict)
+    """``acc``/``gyr``/``mag`` -> 3 column refs; ``quat`` -> 4 in file order."""
+    acc_factor: float = 1.0
+    gyr_factor: float = 1.0
+    mag_factor: float | None = None
+    """µT per file unit, or None for arbitrary units (kept as they are)."""
+    mag_unit: str = ""
+    quat_order: str = "wxyz"
+    quat_direction: str = "sensor->global"
+    quat_frame: str = "ENU"
+
+
+@dataclass
+class Mapping:
+    path: Path
+    delimiter: str = ","
+    decimal: str = "."
+    decimal_stated: bool = False
+    skip_rows: int = 0
+    header: bool = True
+    time_column: str | int | None = None
+    time_unit: str = "s"
+    origin: str | None = None
+    start_ns: int | None = None
+    rate_hz: float | None = None
+    sensors: list[SensorMap] = field(default_factory=list)
+
+
+def _err(path: Path, msg: str) -> InputFormatError:
+    return InputFormatError(path, msg)
+
+
+def _ref(path: Path, where: str, v: Any) -> str | int:
+    if isinstance(v, bool) or not isinstance(v, (str, int)):
+        raise _err(path, f"{where}: expected a column name (string) or a 0-based column index, found {v!r}")
+    if isinstance(v, int) and v < 0:
+        raise _err(path, f"{where}: a column index counts from 0, found {v}")
+    return v
+
+
+def read_mapping(path: str | Path) -> Mapping:
+    """Parse and check a TOML mapping; every problem is an InputFormatError naming the mapping file and key."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such mapping file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise _err(path, f"not valid TOML ({e})") from None
+    for top in doc:
+        if top not in _KNOWN:
+            raise _err(path, f"unknown table [{top}]; expected [file], [time] and [[sensor]] tables")
+    fl, tm, sens = doc.get("file", {}), doc.get("time", {}), doc.get("sensor", [])
+    for tname, table in (("file", fl), ("time", tm)):
+        if not isinstance(table, dict):
+            raise _err(path, f"[{tname}] must be a table")
+        for k in table:
+            if k not in _KNOWN[tname]:
+                raise _err(path, f"[{tname}] has unknown key {k!r}; expected one of {', '.join(sorted(_KNOWN[tname]))}")
+    m = Mapping(path=path)
+    m.delimiter = fl.get("delimiter", ",")
+    if not isinstance(m.delimiter, str) or len(m.delimiter) != 1 or m.delimiter in "\r\n\"":
+        raise _err(path, f"[file] delimiter: expected one character such as ',', ';' or '\\t', found {m.delimiter!r}")
+    m.decimal_stated = "decimal" in fl
+    m.decimal = fl.get("decimal", ".")
+    if m.decimal not in (".", ","):
+        raise _err(path, f"[file] decimal: expected \".\" or \",\", found {m.decimal!r}")
+    if m.decimal == m.delimiter:
+        raise _err(path, f"[file] decimal {m.decimal!r} cannot also be the delimiter; a file with decimal commas "
+                   "separates its cells with ';' or tabs")
+    m.skip_rows = fl.get("skip_rows", 0)
+    if not isinstance(m.skip_rows, int) or isinstance(m.skip_rows, bool) or m.skip_rows < 0:
+        raise _err(path, f"[file] skip_rows: expected a whole number >= 0, found {m.skip_rows!r}")
+    m.header = fl.get("header", True)
+    if not isinstance(m.header, bool):
+        raise _err(path, f"[file] header: expected true or false, found {m.header!r}")
+
+    if "column" in tm and "rate_hz" in tm:
+        raise _err(path, "[time]: give either column (with unit) or rate_hz, not both")
+    if "column" in tm:
+        m.time_column = _ref(path, "[time] column", tm["column"])
+        if "unit" not in tm:
+            raise _err(path, "[time] unit: missing; expected s, ms, us or ns")
+        m.time_unit = str(tm["unit"])
+        try:
+            units.time_factor(m.time_unit)
+        except KeyError:
+            raise _err(path, f"[time] unit: expected s, ms, us or ns, found {m.time_unit!r}") from None
+        m.origin = tm.get("origin")
+        if m.origin not in (None, "relative", "epoch"):
+            raise _err(path, f"[time] origin: expected \"relative\" or \"epoch\", found {m.origin!r}")
+    elif "rate_hz" in tm:
+        m.rate_hz = tm["rate_hz"]
+        if not isinstance(m.rate_hz, (int, float)) or isinstance(m.rate_hz, bool) or not m.rate_hz > 0:
+            raise _err(path, f"[time] rate_hz: expected a positive number, found {m.rate_hz!r}")
+        m.rate_hz = float(m.rate_hz)
+    if "start" in tm:
+        try:
+            m.start_ns = parse_time(str(tm["start"]), f"{path}: [time] start")
+        except UserError as e:
+            raise _err(path, str(e)) from None
+
+    if not isinstance(sens, list) or not sens:
+        raise _err(path, "expected at least one [[sensor]] table")
+    for i, s in enumerate(sens, start=1):
+        where = f"[[sensor]] #{i}"
+        if not isinstance(s, dict):
+            raise _err(path, f"{where}: expected a table")
+        for k in s:
+            if k not in _KNOWN["sensor"]:
+                known = ", ".join(sorted(_KNOWN["sensor"]))
+                raise _err(path, f"{where} has unknown key {k!r}; expected one of {known}")
+        name = s.get("name", "{file}" if len(sens) == 1 else f"sensor{i}")
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.{}-]+", name):
+            raise _err(path, f"{where} name: expected letters, digits, '_', '.', '-' (and {{file}}), found {name!r}")
+        sm = SensorMap(name=name, placement=str(s.get("placement", "")), device_id=str(s.get("device_id", "")),
+                       product=str(s.get("product", "")))
+        for kind, n in (("acc", 3), ("gyr", 3), ("mag", 3), ("quat", 4)):
+            if kind not in s:
+                continue
+            refs = s[kind]
+            if not isinstance(refs, list) or len(refs) != n:
+                raise _err(path, f"{where} {kind}: expected a list of {n} columns, found {refs!r}")
+            sm.cols[kind] = [_ref(path, f"{where} {kind}", r) for r in refs]
+        if not sm.cols:
+            raise _err(path, f"{where}: expected at least one of acc, gyr, mag, quat")
+        for kind, fn in (("acc", units.acc_factor), ("gyr", units.gyr_factor), ("mag", units.mag_factor)):
+            if kind not in sm.cols:
+                continue
+            key = f"{kind}_unit"
+            if key not in s:
+                choices = {"acc": "m/s^2, g or mg", "gyr": "rad/s or deg/s", "mag": "uT, mT, nT, gauss or a.u."}
+                raise _err(path, f"{where} {key}: missing; expected {choices[kind]}")
+            try:
+                k = fn(str(s[key]))
+            except KeyError:
+                raise _err(path, f"{where} {key}: unknown unit {s[key]!r}") from None
+            if kind == "acc":
+                sm.acc_factor = k
+            elif kind == "gyr":
+                sm.gyr_factor = k
+            else:
+                sm.mag_factor, sm.mag_unit = k, str(s[key])
+        if "quat" in sm.cols:
+            for key, allowed in (("quat_order", ("wxyz", "xyzw")),
+                                 ("quat_direction", ("sensor->global", "global->sensor")),
+                                 ("quat_frame", GLOBAL_FRAMES)):
+                if key not in s:
+                    raise _err(path, f"{where} {key}: missing; expected {' or '.join(allowed)} (it is never guessed)")
+                v = str(s[key])
+                v = v.upper() if key == "quat_frame" else v.lower().replace(" ", "")
+                if v not in allowed:
+                    raise _err(path, f"{where} {key}: expected {' or '.join(allowed)}, found {s[key]!r}")
+                setattr(sm, key, v)
+        m.sensors.append(sm)
+    return m
+
+
+def find_mapping(path: Path) -> Path | None:
+    """A mapping that travels with a data file: ``<file>.toml`` beside it, or ``gyrofree-mapping.toml``."""
+    for cand in (path.with_name(path.name + SIDECAR_SUFFIX), path.with_name(FOLDER_MAPPING)):
+        if cand.is_file():
+            return cand
+    return None
+
+
+@dataclass
+class _FilePlan:
+    path: Path
+    layout: CsvLayout
+    names: list[str]
+    sensors: list[tuple[SensorMap, SensorInfo]]
+    time_col: str | None
+    offset_ns: int = 0
+    """ns added to the time column (or to i / rate)."""
+    mag_scale: dict[str, float] = field(default_factory=dict)
+    """Per sensor: factor from the file's field unit to the normalised field."""
+
+
+def _split_cells(line: str, delim: str) -> list[str]:
+    return [c.strip().strip('"').strip() for c in line.split(delim)]
+
+
+def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
+    lines = read_head_lines(path, m.skip_rows + 60)
+    if len(lines) <= m.skip_rows:
+        raise InputFormatError(path, f"expected data after the {m.skip_rows} skipped line(s), found none",
+                               line=len(lines) + 1)
+    first = m.skip_rows + (1 if m.header else 0)  # 0-based index of the first data line
+    if m.header:
+        names = _split_cells(lines[m.skip_rows], m.delimiter)
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise InputFormatError(path, f"column names must be unique; repeated: {', '.join(dup)}", line=first)
+    else:
+        if len(lines) <= first:
+            raise InputFormatError(path, "expected data rows, found none", line=first + 1)
+        names = [f"column {i}" for i in range(len(_split_cells(lines[first], m.delimiter)))]
+    data = [ln for ln in lines[first:] if ln.strip()]
+    if not data:
+        raise InputFormatError(path, "expected data rows after the column names, found none", line=first + 1)
+    # Refuse to guess the decimal separator: mapped cells that look like decimal commas need decimal = ",".
+    if m.decimal == ".":
+        for k, ln in enumerate(lines[first:first + 50]):
+            cells = _split_cells(ln, m.delimiter)
+            hit = next((c for c in cells if DECIMAL_COMMA_RE.match(c)), None)
+            if hit is not None:
+                said = "says decimal = \".\"" if m.decimal_stated else "does not say decimal = \",\""
+                raise InputFormatError(
+                    path, f"cell {hit!r} looks like a number with a decimal comma, but the mapping {m.path.name} "
+                    f"{said}; add decimal = \",\" under [file] if it is one (nothing is guessed)", line=first + k + 1)
+        if m.delimiter == ",":
+            counts = {len(_split_cells(ln, ",")) for ln in data[:50]}
+            if counts != {len(names)}:
+                raise InputFormatError(
+                    path, f"expected {len(names)} cells per row as in the column line, found {sorted(counts)}; "
+                    "decimal commas in a comma-separated file cannot be read (export with ';' or tabs)",
+                    line=first + 1)
+    return CsvLayout(path=path, data_line=first + 1, columns=names, delimiter=m.delimiter, decimal=m.decimal,
+                     what="a number" + (" with a decimal comma" if m.decimal == "," else "")), names
+
+
+def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str) -> str:
+    if isinstance(ref, int):
+        if ref >= len(names):
+            raise InputFormatError(m.path, f"{what}: column index {ref} but {path.name} has {len(names)} columns "
+                                   "(indices count from 0)")
+        return names[ref]
+    if ref not in names:
+        near = [n for n in names if n.lower() == ref.lower()]
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise InputFormatError(m.path, f"{what}: no column {ref!r} in {path.name}{hint}; its columns are "
+                               f"{', '.join(names[:40])}")
+    return ref
+
+
+def _columns(cols: dict[str, NDArray], keep: NDArray[np.bool_], sm: SensorMap, kind: str) -> NDArray[np.float64]:
+    return np.stack([cols[c] for c in sm.cols[kind]], axis=1)[keep]
+
+
+def _to_ns(v: NDArray[np.float64], factor: float) -> NDArray[np.int64]:
+    """Time values -> int64 ns, splitting whole and fractional parts so large epoch values stay exact."""
+    whole = np.floor(v)
+    return whole.astype(np.int64) * np.int64(round(factor)) + np.rint((v - whole) * factor).astype(np.int64)
+
+
+class GenericCsvConverter:
+    name = NAME
+    description = "any CSV/TSV described by a TOML column mapping (--mapping M.toml, or <file>.toml beside it)"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        if b"\x00" in head[:4096]:
+            return False
+        return find_mapping(path) is not None
+
+    def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
+        paths = [Path(p) for p in paths]
+        if not paths:
+            raise UserError("generic-csv: no input files")
+        mpath = options.mapping or find_mapping(paths[0])
+        if mpath is None:
+            raise UserError(f"{paths[0]}: generic-csv needs a column mapping: pass --mapping M.toml "
+                            f"(or put {paths[0].name}{SIDECAR_SUFFIX} beside the file); see docs/formats.md")
+        m = read_mapping(mpath)
+        if m.time_column is None and m.rate_hz is None:
+            if options.rate_hz:
+                m.rate_hz = float(options.rate_hz)
+            else:
+                raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or --rate)")
+        warnings: list[str] = []
+        plans: list[_FilePlan] = []
+        used: set[str] = set()
+        infos: list[SensorInfo] = []
+        for p in paths:
+            layout, names = _plan(m, p)
+            time_col = _resolve(m, p, names, m.time_column, "[time] column") if m.time_column is not None else None
+            pairs = []
+            for sm in m.sensors:
+                name = sm.name.replace("{file}", re.sub(r"[^A-Za-z0-9_.-]+", "_", p.stem)).strip("_") or "sensor"
+                if name in used:
+                    raise InputFormatError(m.path, f"sensor name {name!r} is used twice; with several files put "
+                                           "{file} in the name")
+                used.add(name)
+                resolved = {k: [_resolve(m, p, names, r, f"sensor {name} {k}") for r in refs]
+                            for k, refs in sm.cols.items()}
+                si = SensorInfo(name=name, device_id=sm.device_id, product=sm.product, placement=sm.placement,
+                                nominal_rate_hz=m.rate_hz,
+                                channels=tuple(k for k in ("acc", "gyr", "mag") if k in sm.cols),
+                                orientation_sources=("reference",) if "quat" in sm.cols else (),
+                                extra={"file": p.name, "columns": resolved})
+                sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
+                pairs.append((sm_resolved, si))
+                infos.append(si)
+            plans.append(_FilePlan(path=p, layout=layout, names=names, sensors=pairs, time_col=time_col))
+
+        # Pass 1 per file: first time value, median period and robust field magnitudes.
+        starts: list[int] = []
+        clock = ""
+        for plan in plans:
+            types: dict[str, str] = {}
+            if plan.time_col:
+                types[plan.time_col] = INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
+            mags = {si.name: RobustMagnitude() for sm, si in plan.sensors if "mag" in sm.cols and sm.mag_factor}
+            for sm, si in plan.sensors:
+                if si.name in mags:
+                    types.update({c: FLOAT for c in sm.cols["mag"]})
+            first_v: float | int | None = None
+            dts: list[NDArray] = []
+            for _, cols in (stream_columns(plan.layout, types, 8192) if types else []):
+                if plan.time_col:
+                    v = cols[plan.time_col]
+                    if first_v is None:
+                        first_v = v[0]
+                    if sum(d.size for d in dts) < 100_000:
+                        dts.append(np.diff(v.astype(np.float64)))
+                for sm, si in plan.sensors:
+                    if si.name in mags:
+                        mags[si.name].add(np.stack([cols[c] for c in sm.cols["mag"]], axis=1))
+            for sm, si in plan.sensors:
+                if si.name in mags:
+                    try:
+                        scale = mags[si.name].value() * sm.mag_factor
+                    except ValueError:
+                        raise InputFormatError(plan.path, f"sensor {si.name}: magnetometer has no finite, non-zero "
+                                               "sample to normalise by", line=plan.layout.data_line) from None
+                    si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "robust_magnitude_uT": round(scale, 6),
+                                                     "method": "median |m| over the file; mag = m_uT / magnitude"}
+                    plan.mag_scale[si.name] = sm.mag_factor / scale
+                elif "mag" in sm.cols:
+                    si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
+                                                     "method": "arbitrary units kept as they are"}
+                    plan.mag_scale[si.name] = 1.0
+            factor = units.time_factor(m.time_unit)
+            if plan.time_col:
+                if first_v is None:
+                    raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
+                first_ns = int(_to_ns(np.array([first_v], dtype=np.float64), factor)[0]) \
+                    if not isinstance(first_v, np.integer) else int(first_v)
+                rate = rate_from_steps(np.concatenate(dts) if dts else np.array([]), 1e9 / factor)
+                if rate:
+                    for _, si in plan.sensors:
+                        si.nominal_rate_hz = round(rate, 6)
+                origin = m.origin
+                if origin is None:
+                    if first_ns >= EARLIEST_NS:
+                        raise InputFormatError(
+                            m.path, f"[time] origin: the first time value of {plan.path.name} ({first_v} "
+                            f"{m.time_unit}) looks like a time since 1970; say origin = \"epoch\" (or \"relative\" "
+                            "with a start) under [time]")
+                    origin = "relative"
+                if origin == "epoch":
+                    offset = 0 if options.start_ns is None else options.start_ns - first_ns
+                    clock = "time column (since the Unix epoch)" + (" shifted by --start" if offset else "")
+                else:
+                    base = options.start_ns if options.start_ns is not None else m.start_ns
+                    if base is None:
+                        base = EARLIEST_NS
+                        warnings.append(f"{plan.path.name}: relative time and no start ([time] start or --start); "
+                                        "time 0 is placed at 2000-01-01T00:00:00Z")
+                        clock = "assumed 2000-01-01T00:00:00Z + relative time column"
+                    else:
+                        clock = ("--start" if options.start_ns is not None else "mapping [time] start") + \
+                            " + relative time column"
+                    offset = base
+                start = first_ns + offset
+            else:
+                base = options.start_ns if options.start_ns is not None else m.start_ns
+                if base is None:
+                    base = EARLIEST_NS
+                    warnings.append(f"{plan.path.name}: fixed rate and no start ([time] start or --start); the first "
+                                    "sample is placed at 2000-01-01T00:00:00Z")
+                    clock = f"assumed 2000-01-01T00:00:00Z + fixed rate {m.rate_hz} Hz"
+                else:
+                    clock = ("--start" if options.start_ns is not None else "mapping [time] start") + \
+                        f" + fixed rate {m.rate_hz} Hz"
+                offset = base
+                start = base
+            check_log_time(start, f"{plan.path.name}: start time")
+            starts.append(start)
+            plan.offset_ns = int(offset)
+
+        frame_override = options.global_frame.upper() if options.global_frame else None
+        if options.placement:
+            pl = read_placement(options.placement)
+            for si in infos:
+                si.placement = pl.segment_for(si.name, si.device_id) or si.placement
+        frames = sorted({sm.quat_frame for plan in plans for sm, _ in plan.sensors if "quat" in sm.cols})
+        info = RecordingInfo(
+            subject=options.subject or "subject",
+            session=paths[0].stem,
+            start_ns=min(starts),
+            clock_source=clock,
+            source_frame={"header": None, "mapping": frames or None, "override": frame_override,
+                          "used": frame_override or (frames[0] if len(frames) == 1 else frames or None)},
+            converter=NAME,
+            converter_version=__version__,
+            sources=[source_file(p) for p in paths] + [source_file(m.path)],
+            warnings=warnings,
+            extra={"mapping": m.path.name, "delimiter": m.delimiter, "decimal": m.decimal, "skip_rows": m.skip_rows,
+                   "time": {"column": m.time_column, "unit": m.time_unit if m.time_column is not None else None,
+                            "origin": m.origin, "rate_hz": m.rate_hz}},
+        )
+        per_rate = max([si.nominal_rate_hz or 0 for si in infos] + [1.0])
+        per = max(1, int(round(per_rate * options.block_s)))
+        return Recording(info=info, sensors=infos, blocks=self._blocks(m, plans, frame_override, per))
+
+    @staticmethod
+    def _blocks(m: Mapping, plans: list[_FilePlan], frame_override: str | None, per: int) -> Iterator[Block]:
+        for plan in plans:
+            types: dict[str, str] = {}
+            if plan.time_col:
+                types[plan.time_col] = INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
+            for sm, _ in plan.sensors:
+                for cols in sm.cols.values():
+                    types.update({c: FLOAT for c in cols if c != plan.time_col})
+            offset = plan.offset_ns
+            factor = units.time_factor(m.time_unit)
+            last: int | None = None
+            row0 = 0
+            dropped = 0
+            for line, cols in stream_columns(plan.layout, types, per):
+                n = len(next(iter(cols.values())))
+                if plan.time_col:
+                    v = cols[plan.time_col]
+                    if v.dtype.kind == "f" and np.any(~np.isfinite(v)):
+                        i = int(np.flatnonzero(~np.isfinite(v))[0])
+                        raise InputFormatError(plan.path, "expected a time value, found an empty cell",
+                                               line=line + i, column=plan.time_col)
+                    t = (v.astype(np.int64) if v.dtype.kind == "i" else _to_ns(v, factor)) + np.int64(offset)
+                else:
+                    i = np.arange(row0, row0 + n, dtype=np.int64)
+                    t = np.int64(offset) + np.rint(i * (1e9 / m.rate_hz)).astype(np.int64)
+                row0 += n
+                keep = increasing_mask(t, last)
+                dropped += int(np.count_nonzero(~keep))
+                if not np.any(keep):
+                    continue
+                t = t[keep]
+                last = int(t[-1])
+                for sm, si in plan.sensors:
+                    vec = functools.partial(_columns, cols, keep, sm)
+                    acc = vec("acc") * sm.acc_factor if "acc" in sm.cols else None
+                    gyr = vec("gyr") * sm.gyr_factor if "gyr" in sm.cols else None
+                    mag = vec("mag") * plan.mag_scale[si.name] if "mag" in sm.cols else None
+                    if acc is not None or gyr is not None or mag is not None:
+                        yield ImuBlock(sensor=si.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
+                    if "quat" in sm.cols:
+                        q = vec("quat")
+                        if sm.quat_order == "xyzw":
+                            q = q[:, [3, 0, 1, 2]]
+                        q = quat_normalize(q)
+                        if sm.quat_direction == "global->sensor":
+                            q = quat_conj(q)
+                        q = frame_to_enu(q, frame_override or sm.quat_frame)
+                        yield OrientationBlock(sensor=si.name, source="reference", t_ns=t, q=q)
+            for _, si in plan.sensors:
+                si.extra["dropped_non_increasing_time_rows"] = dropped
+
+
+register(GenericCsvConverter())
