@@ -14,8 +14,9 @@ Time (DESIGN §2):
 * dropped packets are gaps in time (never interpolated); repeated packets are dropped; both are counted in
   ``SensorInfo.extra``;
 * the update rate comes from ``// Update Rate``, else from SampleTimeFine steps per packet, else ``--rate``;
-* absolute time comes from valid ``UTC_*`` columns, else ``--start``, else the documented fallback
-  2000-01-01T00:00:00Z (``clock_source = "fallback-epoch-2000"``, with a warning).
+* absolute time comes from ``--start`` when given, else the first row with valid ``UTC_*`` columns, else an
+  ISO 8601 ``// Start Time``, else the documented fallback 2000-01-01T00:00:00Z
+  (``clock_source = "fallback-epoch-2000"``, with a warning).
 
 Frames: orientations (quaternion > matrix > Euler) are re-expressed sensor -> ENU.  The export's heading
 convention is detected from the magnetometer (:func:`toolkit.conventions.detect_heading_frame`); without one
@@ -139,6 +140,9 @@ class FileScan:
     orientation: str | None = None
     channels: tuple[str, ...] = ()
     heading: dict[str, Any] = field(default_factory=dict)
+    """Result of :func:`detect_heading`."""
+    notes: dict[str, Any] = field(default_factory=dict)
+    """Facts for the metadata found on the way (``rate_from``, ``device_id_note``)."""
 
 
 def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
@@ -178,7 +182,7 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
                     channels=tuple(c for c in ("acc", "gyr", "mag") if groups[c]))
     scan.stf_complete = scan.has_stf
     if name_id and header.device_id and name_id != header.device_id.upper():
-        scan.heading["device_id_note"] = f"file name says {name_id}, header says {header.device_id}"
+        scan.notes["device_id_note"] = f"file name says {name_id}, header says {header.device_id}"
     include = list(hdr.TIME_COLUMNS) + list(hdr.UTC_COLUMNS)
     cnt = StreamUnwrapper(COUNTER_BITS)
     stf = StreamUnwrapper(STF_BITS)
@@ -321,15 +325,15 @@ def _rate_of(scan: FileScan, options: registry.ConvertOptions, warnings: list[st
     rate = scan.header.update_rate_hz
     if rate is None and scan.stf_ticks_per_packet:
         rate = round(1e9 / (scan.stf_ticks_per_packet * STF_TICK_NS), 6)
-        scan.heading["rate_from"] = "SampleTimeFine"
+        scan.notes["rate_from"] = "SampleTimeFine"
     elif rate is not None:
-        scan.heading["rate_from"] = "header"
+        scan.notes["rate_from"] = "header"
     if rate is None and options.rate_hz:
         rate = float(options.rate_hz)
-        scan.heading["rate_from"] = "--rate"
+        scan.notes["rate_from"] = "--rate"
     elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
         warnings.append(f"{scan.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
-                        f"({scan.heading['rate_from']})")
+                        f"({scan.notes['rate_from']})")
     return rate
 
 
@@ -545,7 +549,7 @@ def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
     extra.update({
         "rows": scan.rows,
         "time_base": axis.base,
-        "rate_from": scan.heading.get("rate_from", ""),
+        "rate_from": scan.notes.get("rate_from", ""),
         "start_offset_s": round(axis.offsets[scan.name] * axis.tick_ns / 1e9, 9),
         "frame": frame,
         "orientation_columns": scan.orientation or "",
@@ -562,8 +566,8 @@ def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
         extra["sample_time_fine_ticks_per_packet"] = scan.stf_ticks_per_packet
     if "mag" in scan.channels:
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
-    if "device_id_note" in scan.heading:
-        extra["device_id_note"] = scan.heading["device_id_note"]
+    if "device_id_note" in scan.notes:
+        extra["device_id_note"] = scan.notes["device_id_note"]
     segment = ""
     if mapping is not None:
         segment = mapping.segment_for(scan.device_id, scan.name)
@@ -610,6 +614,8 @@ class XsensMtConverter:
             seen[s.name] = s.path
             if not s.device_id:
                 warnings.append(f"{s.path.name}: no DeviceId in the header or the file name; sensor named {s.name}")
+            if "device_id_note" in s.notes:
+                warnings.append(f"{s.path.name}: {s.notes['device_id_note']}; the header's id is used")
             if s.repeated_packets:
                 warnings.append(f"{s.path.name}: {s.repeated_packets} repeated packets dropped")
         axis = build_axis(scans, options, warnings)
