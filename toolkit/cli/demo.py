@@ -30,10 +30,13 @@ def sample_paths() -> list[Path]:
 
 def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
     from converters.registry import ConvertOptions
+    from toolkit.archive.reader import Archive
     from toolkit.cli.common import parse_time
     from toolkit.cli.convert import run_convert
-    from toolkit.metrics.evaluate import evaluate_archive, write_plot
-    from toolkit.processing import process_archive
+    from toolkit.cli.evaluate import table
+    from toolkit.metrics.evaluate import evaluate_archive
+    from toolkit.metrics.plot import plot_evaluation
+    from toolkit.processing import process
     from toolkit.view import write_rrd
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -50,11 +53,18 @@ def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
     opts = ConvertOptions(subject="demo", start_ns=parse_time(DEMO_START))
     run_convert([str(p) for p in sample_paths()], raw, options=opts, force=True, quiet=True)
     say(f"1/4 converted the bundled Xsens trial -> {raw}")
-    process_archive([raw], est, force=True, quiet=True)
-    say(f"2/4 added orientation estimates -> {est}")
-    report = evaluate_archive([est])
-    report_json.write_text(json.dumps(report, indent=2, default=str))
-    write_plot(report, [est], plot)
+    report = process([raw], est, force=True)
+    names = ", ".join(sorted({c.estimator for c in report.channels}))
+    say(f"2/4 added orientation estimates ({names}) -> {est}")
+    with Archive([est]) as a:
+        ev = evaluate_archive(a)
+    report_json.write_text(json.dumps(ev.as_dict(), indent=2) + "\n", encoding="utf-8")
+    plot_evaluation(ev, plot, title="demo: estimates vs the Xsens filter")
+    if not quiet:
+        from rich.console import Console
+
+        con = console if console.is_terminal else Console(stderr=True, highlight=False, width=120)
+        con.print(table(ev))
     say(f"3/4 evaluated against the Xsens filter -> {report_json}, {plot}")
     write_rrd([est], rrd)
     say(f"4/4 wrote the Rerun recording -> {rrd}")
