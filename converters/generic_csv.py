@@ -297,9 +297,12 @@ def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
         raise InputFormatError(path, "expected data rows after the column names, found none", line=first + 1)
     # Refuse to guess the decimal separator: mapped cells that look like decimal commas need decimal = ",".
     if m.decimal == ".":
+        refs = [r for sm in m.sensors for rs in sm.cols.values() for r in rs]
+        refs += [m.time_column] if m.time_column is not None else []
+        mapped = sorted({r if isinstance(r, int) else names.index(r) for r in refs if isinstance(r, int) or r in names})
         for k, ln in enumerate(lines[first:first + 50]):
             cells = _split_cells(ln, m.delimiter)
-            hit = next((c for c in cells if DECIMAL_COMMA_RE.match(c)), None)
+            hit = next((cells[i] for i in mapped if i < len(cells) and DECIMAL_COMMA_RE.match(cells[i])), None)
             if hit is not None:
                 said = "says decimal = \".\"" if m.decimal_stated else "does not say decimal = \",\""
                 raise InputFormatError(

@@ -255,3 +255,16 @@ def test_read_mapping_defaults():
     assert (m.delimiter, m.decimal, m.skip_rows, m.header, m.time_unit, m.origin) == ("\t", ".", 0, True, "us", "epoch")
     assert [s.name for s in m.sensors] == ["Upper", "Lower"]
     assert m.sensors[1].acc_factor == pytest.approx(G / 1000)
+
+
+def test_only_mapped_columns_are_checked_for_decimal_commas(tmp_path):
+    p = tmp_path / "n.csv"
+    p.write_text("t;note;ax;ay;az\n0;3,5;0.1;0.2;9.8\n1;4,5;0.1;0.2;9.8\n", encoding="utf-8")
+    mp = _write_map(tmp_path, '[file]\ndelimiter = ";"\n[time]\ncolumn = "t"\nunit = "s"\n'
+                    'start = "2024-01-01T00:00:00Z"\n[[sensor]]\nacc = ["ax","ay","az"]\nacc_unit = "m/s^2"\n')
+    got = _collect(CONV.convert([p], ConvertOptions(mapping=mp)))["n"]
+    np.testing.assert_array_equal(got["acc"][1], [0.1, 0.2, 9.8])
+    mp2 = _write_map(tmp_path, mp.read_text().replace('acc = ["ax","ay","az"]', 'acc = ["note","ay","az"]'), "m2.toml")
+    with pytest.raises(InputFormatError, match="'3,5' looks like a number with a decimal comma") as e:
+        CONV.convert([p], ConvertOptions(mapping=mp2))
+    assert e.value.line == 2
