@@ -652,9 +652,8 @@ class XsensMtConverter:
             extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
                    "mag_scale": 1.0},
         )
-        attachments = [(p.name, p.read_bytes()) for p in paths] if options.attach_source else []
-        return Recording(info=info, sensors=sensors, blocks=self._blocks(scans, axis, frames, options.block_s),
-                         attachments=attachments)
+        # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
+        return Recording(info=info, sensors=sensors, blocks=self._blocks(scans, axis, frames, options.block_s))
 
     def _blocks(self, scans: list[FileScan], axis: TimeAxis, frames: dict[str, dict[str, Any]],
                 block_s: float) -> Iterator[Block]:
