@@ -169,7 +169,8 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
                         yield dict(el.attrib), texts
                     else:
                         header.calibration[typ or "(no type)"] += 1
-                    frames_el.clear()
+                    el.clear()
+                    frames_el.clear()  # drop it from its parent too: the tree stays one frame deep
                 elif name == "segment" and depth_segments:
                     header.segments.append((el.get("label", ""), el.get("id", "")))
                     el.clear()
