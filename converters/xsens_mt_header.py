@@ -81,6 +81,8 @@ class MtHeader:
     """Every ``// key: value`` line, as written (keys stripped)."""
     bom: bool = False
     crlf: bool = False
+    trailing_delimiter: bool = False
+    """Lines end with a delimiter (an empty last cell that is not a column)."""
 
     # -- typed views ---------------------------------------------------------------------------------------
     @property
@@ -244,6 +246,9 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
         if delim == " " and len(columns) < 2:
             raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, "
                                    "semicolon or spaces between column names)", line=lineno)
+        trailing = delim != " " and len(columns) > 1 and columns[-1] == ""
+        if trailing:  # every line ends with a delimiter: an empty last cell that is no column
+            columns = columns[:-1]
         if "" in columns:
             raise InputFormatError(path, f"column line has an empty column name (column {columns.index('') + 1})",
                                    line=lineno)
@@ -253,6 +258,6 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
         style = "long" if long_style else ("short" if fields else "none")
         crlf = head[offset:end].endswith(b"\r\n")
         return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
-                        style=style, fields=fields, bom=bom, crlf=crlf)
+                        style=style, fields=fields, bom=bom, crlf=crlf, trailing_delimiter=trailing)
     raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, ... "
                            "after the '//' header lines)")

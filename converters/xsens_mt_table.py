@@ -34,6 +34,8 @@ _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 _RUNS = re.compile(rb"[ \t]+")
 _EDGES = re.compile(rb"^ | $", re.MULTILINE)
 _COLUMN_NO = re.compile(r"CSV column #(\d+)")
+_TRAILING = "\x00trailing"
+"""Name of the empty cell after a trailing delimiter (never converted)."""
 
 
 @dataclass
@@ -157,7 +159,7 @@ class MtTableReader:
                 parse_options=pacsv.ParseOptions(delimiter=delimiter, quote_char=False, double_quote=False,
                                                  escape_char=False, newlines_in_values=False,
                                                  ignore_empty_lines=True),
-                convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names},
+                convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names if c != _TRAILING},
                                                      include_columns=include, strings_can_be_null=True),
             )
         except pa.ArrowInvalid as e:
@@ -166,7 +168,8 @@ class MtTableReader:
     def _parse(self, first_line: int, raw: bytes) -> TableChunk | None:
         if self.header.delimiter == " ":
             return self._parse_space(first_line, raw)
-        table = self._read(raw, self.columns, self.header.delimiter, first_line, raw)
+        names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
+        table = self._read(raw, names, self.header.delimiter, first_line, raw)
         line_of_row = None
         if table.num_rows != raw.count(b"\n"):  # blank lines were skipped: keep the true line numbers
             line_of_row = self._row_lines(raw, first_line)
@@ -243,7 +246,7 @@ class MtTableReader:
                 s = ln.rstrip("\r")
                 if not s.strip():
                     continue
-                k = len(s.split()) if delim == " " else s.count(delim) + 1
+                k = len(s.split()) if delim == " " else s.count(delim) + 1 - self.header.trailing_delimiter
                 if k != n and delim != " ":
                     return InputFormatError(path, f"expected {n} {_delim_name(delim)}-separated values as in "
                                             f"the column line, found {k}", line=first_line + i)

@@ -696,3 +696,65 @@ def test_mapping_for_another_trial_is_not_applied(tmp_path: Path) -> None:
     rec = convert(f)
     assert rec.sensors[0].placement == ""
     assert any("not applied" in w for w in rec.info.warnings)
+
+
+# -------------------------------------------------------------------------------------------------------
+# streaming: memory does not grow with the file
+# -------------------------------------------------------------------------------------------------------
+
+
+def _long_export(path: Path, n_rows: int) -> None:
+    """The 3-sensor trial's 00B4227B rows repeated to ``n_rows``, counter continuing (and wrapping)."""
+    src = DATA / "MT_012005D6_031-000_00B4227B.txt"
+    lines = src.read_bytes().split(b"\n")
+    head = [ln for ln in lines if ln.startswith(b"//")] + [lines[5]]
+    rows = [ln.split(b"\t", 1)[1] for ln in lines[6:] if ln]
+    with open(path, "wb") as f:
+        f.write(b"\n".join(head) + b"\n")
+        for i0 in range(0, n_rows, len(rows)):
+            part = rows[: min(len(rows), n_rows - i0)]
+            f.write(b"".join(b"%05d\t%s\n" % ((i0 + k) % 65536, r) for k, r in enumerate(part)))
+
+
+def _peak_bytes(path: Path) -> tuple[int, int]:
+    import tracemalloc
+
+    from converters.xsens_mt import XsensMtConverter
+
+    tracemalloc.start()
+    try:
+        rec = XsensMtConverter(chunk_bytes=64 * 1024).convert([path], ConvertOptions())
+        n = sum(len(b) for b in rec.blocks if isinstance(b, ImuBlock))
+        return tracemalloc.get_traced_memory()[1], n
+    finally:
+        tracemalloc.stop()
+
+
+@pytest.mark.slow
+def test_memory_does_not_grow_with_file_length(tmp_path: Path) -> None:
+    short, long_ = tmp_path / "short_00B4227B.txt", tmp_path / "long_00B4227B.txt"
+    _long_export(short, 35_000)  # beyond the 30,000 samples the heading is detected from
+    _long_export(long_, 105_000)  # 3x the rows, counter wraps once
+    peak_short, n_short = _peak_bytes(short)
+    peak_long, n_long = _peak_bytes(long_)
+    assert (n_short, n_long) == (35_000, 105_000)
+    # a whole-file parse would need ~3x; streaming needs the same few chunks either way
+    assert peak_long < 1.2 * peak_short + 256 * 1024
+    assert peak_long < long_.stat().st_size / 2
+
+
+def test_trailing_delimiter_on_every_line(tmp_path: Path) -> None:
+    src = DATA / "MT46_01-000_00B42D4D.txt"
+    lines = src.read_text().splitlines()
+    p = tmp_path / "TRAIL_00B42D4D.txt"
+    p.write_text("\n".join(ln if ln.startswith("//") else ln + "\t" for ln in lines) + "\n")
+    a, b = collect(convert(p)), collect(convert(src))
+    for key in b:
+        for k in b[key]:
+            np.testing.assert_array_equal(a[key][k], b[key][k])
+    bad = tmp_path / "TRAIL_BAD_00B42D4D.txt"
+    lines = p.read_text().splitlines()
+    lines[7] = lines[7].rstrip("\t").rsplit("\t", 1)[0] + "\t"  # one value short
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputFormatError, match=r"line 8: expected 16 tab-separated values .* found 15"):
+        collect(convert(bad))
