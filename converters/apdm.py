@@ -41,7 +41,9 @@ from converters.csv_stream import (
     FLOAT,
     CsvLayout,
     RobustMagnitude,
+    cut_blocks,
     increasing_mask,
+    process_rows,
     rate_from_steps,
     read_head_lines,
     stream_columns,
@@ -51,7 +53,7 @@ from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
 from toolkit.conventions import EARLIEST_NS, check_log_time, detect_heading_frame, frame_to_enu, quat_normalize
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
 
 NAME = "apdm"
 DOCUMENTED_FRAME = "NWU"
@@ -368,7 +370,7 @@ class ApdmConverter:
         types = {"c0": FLOAT, **{f"c{i}": FLOAT for s in f.sensors for cols in s.columns.values() for i in cols}}
         last: int | None = None
         dropped = 0
-        for line, cols in stream_columns(_layout(f), types, per):
+        for line, cols in stream_columns(_layout(f), types, process_rows(per)):
             tt = cols["c0"]
             if np.any(~np.isfinite(tt)):
                 i = int(np.flatnonzero(~np.isfinite(tt))[0])
@@ -380,6 +382,7 @@ class ApdmConverter:
                 continue
             t = t[keep]
             last = int(t[-1])
+            chunk = []
             for s, si in zip(f.sensors, sensors, strict=True):
                 k = facs[s.label]
                 acc = _vec(cols, s.columns["acc"])[keep] * k["acc"] if "acc" in s.columns else None
@@ -387,11 +390,11 @@ class ApdmConverter:
                 mag = None
                 if "mag" in s.columns:
                     mag = _vec(cols, s.columns["mag"])[keep] * (k["mag"] / scales[s.label])
-                if acc is not None or gyr is not None or mag is not None:
-                    yield ImuBlock(sensor=si.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
+                q = None
                 if "quat" in s.columns:
-                    q = quat_normalize(_vec(cols, s.columns["quat"])[keep])
-                    yield OrientationBlock(sensor=si.name, source="reference", t_ns=t, q=frame_to_enu(q, frame))
+                    q = frame_to_enu(quat_normalize(_vec(cols, s.columns["quat"])[keep]), frame)
+                chunk.append((si.name, acc, gyr, mag, q))
+            yield from cut_blocks(t, per, chunk)
         for si in sensors:
             si.extra["dropped_non_increasing_time_rows"] = dropped
 

@@ -21,6 +21,7 @@ import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
 from toolkit.errors import InputFormatError
+from toolkit.model import Block, ImuBlock, OrientationBlock
 
 FLOAT = "float64"
 INT = "int64"
@@ -305,3 +306,37 @@ def rate_from_steps(steps: NDArray[np.float64], unit_per_s: float) -> float | No
     med = float(np.median(d))
     regular = d[(d > 0.5 * med) & (d < 1.5 * med)]
     return float(unit_per_s / np.mean(regular))
+
+
+PROCESS_ROWS = 65536
+"""Rows converted at once (numpy work per call amortised), then cut into archive blocks."""
+
+
+def process_rows(rows_per_block: int) -> int:
+    """A multiple of ``rows_per_block`` near :data:`PROCESS_ROWS`: the chunk size converters compute on."""
+    per = max(1, int(rows_per_block))
+    return per * max(1, PROCESS_ROWS // per)
+
+
+def block_slices(n: int, rows_per_block: int) -> list[slice]:
+    """``n`` rows cut into consecutive slices of ``rows_per_block`` rows (the last may be shorter)."""
+    per = max(1, int(rows_per_block))
+    return [slice(i, min(i + per, n)) for i in range(0, n, per)]
+
+
+def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
+               sensors: list[tuple[str, NDArray | None, NDArray | None, NDArray | None, NDArray | None]],
+               source: str = "reference") -> Iterator[Block]:
+    """Archive blocks of ``rows_per_block`` samples from converted chunks sharing the time axis ``t_ns``.
+
+    ``sensors`` holds ``(name, acc, gyr, mag, q)`` per sensor (None where absent); blocks come in time order,
+    each sensor's IMU block then its orientation block (``source``).
+    """
+    for sl in block_slices(t_ns.shape[0], rows_per_block):
+        t = t_ns[sl]
+        for name, acc, gyr, mag, q in sensors:
+            if acc is not None or gyr is not None or mag is not None:
+                yield ImuBlock(sensor=name, t_ns=t, acc=None if acc is None else acc[sl],
+                               gyr=None if gyr is None else gyr[sl], mag=None if mag is None else mag[sl])
+            if q is not None:
+                yield OrientationBlock(sensor=name, source=source, t_ns=t, q=q[sl])

@@ -56,7 +56,9 @@ from converters.csv_stream import (
     INT,
     CsvLayout,
     RobustMagnitude,
+    cut_blocks,
     increasing_mask,
+    process_rows,
     rate_from_steps,
     read_head_lines,
     stream_columns,
@@ -74,7 +76,7 @@ from toolkit.conventions import (
     quat_normalize,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
 
 NAME = "generic-csv"
 SIDECAR_SUFFIX = ".toml"
@@ -517,7 +519,7 @@ class GenericCsvConverter:
             last: int | None = None
             row0 = 0
             dropped = 0
-            for line, cols in stream_columns(plan.layout, types, per):
+            for line, cols in stream_columns(plan.layout, types, process_rows(per)):
                 n = len(next(iter(cols.values())))
                 if plan.time_col:
                     v = cols[plan.time_col]
@@ -536,13 +538,13 @@ class GenericCsvConverter:
                     continue
                 t = t[keep]
                 last = int(t[-1])
+                chunk = []
                 for sm, si in plan.sensors:
                     vec = functools.partial(_columns, cols, keep, sm)
                     acc = vec("acc") * sm.acc_factor if "acc" in sm.cols else None
                     gyr = vec("gyr") * sm.gyr_factor if "gyr" in sm.cols else None
                     mag = vec("mag") * plan.mag_scale[si.name] if "mag" in sm.cols else None
-                    if acc is not None or gyr is not None or mag is not None:
-                        yield ImuBlock(sensor=si.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
+                    q = None
                     if "quat" in sm.cols:
                         q = vec("quat")
                         if sm.quat_order == "xyzw":
@@ -551,7 +553,8 @@ class GenericCsvConverter:
                         if sm.quat_direction == "global->sensor":
                             q = quat_conj(q)
                         q = frame_to_enu(q, frame_override or sm.quat_frame)
-                        yield OrientationBlock(sensor=si.name, source="reference", t_ns=t, q=q)
+                    chunk.append((si.name, acc, gyr, mag, q))
+                yield from cut_blocks(t, per, chunk)
             for _, si in plan.sensors:
                 si.extra["dropped_non_increasing_time_rows"] = dropped
 

@@ -36,7 +36,9 @@ from converters.csv_stream import (
     INT,
     CounterUnwrapper,
     CsvLayout,
+    cut_blocks,
     increasing_mask,
+    process_rows,
     read_head_lines,
     stream_columns,
 )
@@ -55,7 +57,7 @@ from toolkit.conventions import (
     quat_to_matrix,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
 
 NAME = "xsens-dot"
 TIME_BITS = 32
@@ -249,7 +251,7 @@ def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Bl
         if "PacketCounter" in f.names:
             types["PacketCounter"] = INT
         gscale, _ = _gyro_scale(f)
-        for _line, cols in stream_columns(_layout(f), types, per_block):
+        for _line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
             keep = np.ones(cols["SampleTimeFine"].shape[0], dtype=bool)
             if st.first and f.first_row_zero:
                 keep[0] = False
@@ -284,10 +286,8 @@ def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Bl
                 gyr = np.stack([sel[c] for c in f.groups["gyr"]], axis=1) * gscale
             if "mag" in f.groups:
                 mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
-            if acc is not None or gyr is not None or mag is not None:
-                yield ImuBlock(sensor=st.sensor.name, t_ns=t, acc=acc, gyr=gyr, mag=mag)
-            if q_src is not None:
-                yield OrientationBlock(sensor=st.sensor.name, source="reference", t_ns=t, q=frame_to_enu(q_src, frame))
+            q = None if q_src is None else frame_to_enu(q_src, frame)
+            yield from cut_blocks(t, per_block, [(st.sensor.name, acc, gyr, mag, q)])
         ex = st.sensor.extra
         ex["packet_gaps"] = st.gaps
         ex["missing_packets"] = st.missing

@@ -239,3 +239,22 @@ def test_counter_unwrapper_blockwise_property(start, steps, cuts):
         out.append(u(raw[i:i + n]))
         i, k = i + n, k + 1
     np.testing.assert_array_equal(np.concatenate(out), true)
+
+
+def test_cli_converts_the_session_and_refuses_a_broken_export(tmp_path):
+    from typer.testing import CliRunner
+
+    from toolkit.cli.main import app
+
+    out = tmp_path / "dot.mcap"
+    r = CliRunner().invoke(app, ["convert", *map(str, REAL), "-o", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    a = Archive([out])
+    assert sorted(s.name for s in a.sensors) == ["LFemur", "LTibia", "Pelvis", "RFemur", "RTibia"]
+    assert a.read_imu("LFemur").t_ns.size == 195
+    broken = tmp_path / "Broken_20240131_080000_250.csv"
+    broken.write_text(SYNTH.read_text(encoding="utf-8").replace("9.810000", "9.81.0", 1), encoding="utf-8")
+    r = CliRunner().invoke(app, ["convert", str(broken), "-o", str(tmp_path / "b.mcap")])
+    assert r.exit_code == 2
+    assert "line 14" in r.output and "Acc_Z" in r.output
+    assert not (tmp_path / "b.mcap").exists()
