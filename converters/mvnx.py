@@ -68,6 +68,7 @@ from toolkit.conventions import (
     detect_heading_frame,
     frame_to_enu,
     quat_conj,
+    quat_mul,
     quat_normalize,
     quat_rotate,
     robust_field_scale,
@@ -135,10 +136,34 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
         raise UserError(f"{path}: cannot read ({e.strerror})") from None
     depth_sensors = depth_segments = False
     frames_el = None
-    seen_root = False
+    seen_root = in_frames = False
+    frames_tag = frame_tag = ""
+    local: dict[str, str] = {}
     with f:
         try:
             for ev, el in ET.iterparse(f, events=("start", "end")):
+                if in_frames:  # fast path: only the end of a <frame> (or of <frames>) matters here
+                    if ev == "start":
+                        continue
+                    tag = el.tag
+                    if tag == frame_tag:
+                        typ = el.get("type", "")
+                        if typ == "normal":
+                            texts = {}
+                            for ch in el:
+                                cname = local.get(ch.tag) or local.setdefault(ch.tag, _local(ch.tag))
+                                if wanted is None or cname in wanted:
+                                    texts[cname] = ch.text or ""
+                            if not header.elements:
+                                header.elements = [_local(ch.tag) for ch in el]
+                            yield dict(el.attrib), texts
+                        else:
+                            header.calibration[typ or "(no type)"] += 1
+                        el.clear()
+                        frames_el.clear()  # drop it from its parent too: the tree stays one frame deep
+                    elif tag == frames_tag:
+                        in_frames = False
+                    continue
                 name = _local(el.tag)
                 if ev == "start":
                     if not seen_root:
@@ -152,26 +177,14 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
                         depth_segments = True
                     elif name == "sensors":
                         depth_sensors = True
-                    elif name == "frames":
+                    elif name == "frames" and frames_el is None:
                         frames_el = el
                         header.frames = dict(el.attrib)
+                        in_frames = True
+                        frames_tag = el.tag
+                        frame_tag = el.tag[:-1]  # same namespace, "frames" -> "frame"
                     continue
-                if name == "frame" and frames_el is not None:
-                    typ = el.get("type", "")
-                    if typ == "normal":
-                        texts = {}
-                        for ch in el:
-                            cname = _local(ch.tag)
-                            if wanted is None or cname in wanted:
-                                texts[cname] = ch.text or ""
-                        if not header.elements:
-                            header.elements = [_local(ch.tag) for ch in el]
-                        yield dict(el.attrib), texts
-                    else:
-                        header.calibration[typ or "(no type)"] += 1
-                    el.clear()
-                    frames_el.clear()  # drop it from its parent too: the tree stays one frame deep
-                elif name == "segment" and depth_segments:
+                if name == "segment" and depth_segments:
                     header.segments.append((el.get("label", ""), el.get("id", "")))
                     el.clear()
                 elif name == "segments":
@@ -292,27 +305,26 @@ def _decode(path: Path, fr: _Frames, layout: _Layout, h: MvnxHeader) -> dict[str
         if None in texts:
             _bad_frame(path, fr, texts.index(None), f"has no <{name}> element; expected it in every normal frame "
                        "like the first")
-        try:
-            flat = np.array(" ".join(texts).split(), dtype=np.float64)
-        except ValueError:
-            for i, tx in enumerate(texts):
-                try:
-                    np.array(tx.split(), dtype=np.float64)
-                except ValueError:
-                    bad = next(tok for tok in tx.split() if not _is_float(tok))
-                    _bad_frame(path, fr, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
-            raise
         if not labels:
             count = len(texts[0].split()) // width
             labels.extend(f"{'sensor' if name in SENSOR_ELEMENTS else 'segment'}{i + 1}" for i in range(count))
         want = len(labels) * width
-        if flat.size != n * want:
+        try:  # one C-level parse per element and block: one row per frame
+            flat = np.loadtxt([tx.replace("\n", " ").replace("\r", " ") for tx in texts], dtype=np.float64,
+                              ndmin=2, comments=None)
+        except ValueError:
+            flat = None
+        if flat is None or flat.shape != (n, want):
             for i, tx in enumerate(texts):
+                bad = next((tok for tok in tx.split() if not _is_float(tok)), None)
+                if bad is not None:
+                    _bad_frame(path, fr, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
                 got = len(tx.split())
                 if got != want:
                     what = "sensor" if name in SENSOR_ELEMENTS else "segment"
                     _bad_frame(path, fr, i, f"<{name}> holds {got} numbers; expected {want} ({width} per {what} "
                                f"× {len(labels)} {what}s)")
+            raise InputFormatError(path, f"<{name}>: unreadable numbers in frames index={fr.index[0]}..{fr.index[-1]}")
         out[name] = flat.reshape(n, len(labels), width)
     return out
 
@@ -564,6 +576,7 @@ def _emit(path: Path, fr: _Frames, layout: _Layout, plan: _Plan, info: Recording
           last_t: int | None) -> Iterator[Block]:
     arrays = _decode(path, fr, layout, MvnxHeader())
     t = _times(path, fr, plan, info)
+    q_frame = frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
     if last_t is not None and t[0] <= last_t:
         _bad_frame(path, fr, 0, "time does not increase from the previous frame; expected increasing frame times")
     if layout.sensor_elements:
@@ -583,12 +596,11 @@ def _emit(path: Path, fr: _Frames, layout: _Layout, plan: _Plan, info: Recording
             if acc is not None or gyr is not None or mag is not None:
                 yield ImuBlock(name, t, acc, gyr, mag)
             if q_src is not None:
-                yield OrientationBlock(name, "reference", t, frame_to_enu(q_src[:, k], plan.frame))
+                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_src[:, k]))
     if "orientation" in arrays:
         q_seg = quat_normalize(arrays["orientation"])
         for k, lab in enumerate(layout.segments):
-            yield OrientationBlock(plan.names[SEGMENT_PREFIX + lab], "reference", t,
-                                   frame_to_enu(q_seg[:, k], plan.frame))
+            yield OrientationBlock(plan.names[SEGMENT_PREFIX + lab], "reference", t, quat_mul(q_frame, q_seg[:, k]))
     return int(t[-1])
 
 

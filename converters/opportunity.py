@@ -71,6 +71,8 @@ LABEL_TRACKS: dict[str, int] = {
     "LL_Right_Arm": 247, "LL_Right_Arm_Object": 248, "ML_Both_Arms": 249,
 }
 """Label track -> 0-based column index."""
+USED_COLUMNS = [0, *range(min(IMUS.values()), max(IMUS.values()) + 13), *LABEL_TRACKS.values()]
+"""The columns converted (0-based); the others are not validated beyond their count."""
 FALLBACK_START_NS = 1_338_508_800_000_000_000
 """2012-06-01T00:00:00Z: the start time used when ``--start`` is not given (the files carry no date)."""
 CHUNK_ROWS = 8192
@@ -272,10 +274,20 @@ def _read_chunks(path: Path, rows: int) -> Iterator[tuple[int, NDArray[np.float6
             keep = [ln for ln in raw if ln.strip()]
             if not keep:
                 continue
-            try:
-                arr = np.loadtxt(keep, dtype=np.float64, ndmin=2)
-            except ValueError:
-                arr = None
+            arr = None
+            if "".join(keep).count(" ") == (N_COLUMNS - 1) * len(keep):
+                # canonical single-spaced rows: parse only the columns converted (3x faster); a row with too few
+                # columns fails here and is diagnosed below, one with too many would unbalance the count
+                try:
+                    arr = np.full((len(keep), N_COLUMNS), np.nan)
+                    arr[:, USED_COLUMNS] = np.loadtxt(keep, dtype=np.float64, ndmin=2, usecols=USED_COLUMNS)
+                except ValueError:
+                    arr = None
+            if arr is None:
+                try:
+                    arr = np.loadtxt(keep, dtype=np.float64, ndmin=2)
+                except ValueError:
+                    arr = None
             if arr is None or arr.shape[1] != N_COLUMNS or len(keep) != len(raw):
                 _raise_bad_line(path, raw, first)
             yield first, arr

@@ -324,6 +324,17 @@ def test_structure_errors(tmp_path):
         CONV.convert([V3, V4], ConvertOptions())
 
 
+def test_registry_detects_the_format_and_one_file_per_archive(tmp_path):
+    from typer.testing import CliRunner
+
+    from converters import registry
+    from toolkit.cli.main import app
+
+    assert registry.detect(V3).name == registry.detect(V4).name == "mvnx"
+    r = CliRunner().invoke(app, ["convert", str(DATA / "walk_v*.mvnx"), "-o", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 2 and "one .mvnx file" in r.output
+
+
 def test_time_going_back(tmp_path):
     p = tmp_path / "bad.mvnx"
     p.write_text(V4.read_text().replace('time="1000" index="60"', 'time="900" index="54"'))

@@ -309,9 +309,22 @@ def test_wrong_column_count_names_the_line(tmp_path):
 
 def test_non_number_names_line_and_column(tmp_path):
     p = tmp_path / "bad.dat"
-    p.write_text(_row({}, 0) + _row({5: "x1"}, 33))  # type: ignore[dict-item]
-    with pytest.raises(InputFormatError, match=r"line 2, column 6: 'x1' is not a number"):
+    p.write_text(_row({}, 0) + _row({50: "x1"}, 33))  # type: ignore[dict-item]  # RUA accX
+    with pytest.raises(InputFormatError, match=r"line 2, column 51: 'x1' is not a number"):
         _blocks_of(p)
+
+
+def test_columns_not_converted_are_not_validated(tmp_path):
+    """Only the time, IMU and label columns are parsed (documented); junk in another column is ignored."""
+    p = tmp_path / "junk.dat"
+    p.write_text(_row({}, 0) + _row({5: "x1"}, 33))  # type: ignore[dict-item]  # a Bluetooth accelerometer column
+    assert len(_collect(CONV.convert([p], ConvertOptions(start_ns=START)))[0]["RUA"]["t"]) == 2
+
+
+def test_registry_detects_the_format():
+    from converters import registry
+
+    assert registry.detect(FIXTURE).name == "opportunity"
 
 
 def test_time_going_back_names_the_line(tmp_path):
