@@ -114,9 +114,11 @@ class ScanReport:
 
     @property
     def gyrofree(self) -> bool:
-        """Written by gyrofree: a ``gyrofree.recording`` record, or gyrofree schemas when metadata is lost."""
-        return any(n == md.RECORDING for n, _ in self.metadata) or any(
-            s.name.startswith("gyrofree.") for s in self.schemas.values())
+        """Written by gyrofree: a ``gyrofree.recording`` record, gyrofree schemas, or gyrofree's library name
+        in the MCAP header (when metadata and chunks are lost)."""
+        return (any(n == md.RECORDING for n, _ in self.metadata)
+                or any(s.name.startswith("gyrofree.") for s in self.schemas.values())
+                or self.library.startswith("gyrofree "))
 
     def recording_record(self) -> dict[str, str] | None:
         for name, rec in self.metadata:
