@@ -7,8 +7,8 @@ aligned with the input timestamps (one orientation block per input block).  The 
 superset of the input; an estimate channel the input already has is *replaced* (its old blocks and its
 ``gyrofree.channel`` record are dropped), never duplicated.
 
-Memory does not grow with the recording: blocks are handled in batches of a fixed number of blocks (the
-estimators carry their own state).  Sensors are independent, so a batch's sensors run on ``workers``
+Memory does not grow with the recording: blocks are handled in batches of a bounded number of samples
+(the estimators carry their own state).  Sensors are independent, so a batch's sensors run on ``workers``
 threads (the numba kernels release the GIL).
 """
 
@@ -34,8 +34,12 @@ from toolkit.estimators import registry
 from toolkit.estimators.base import Estimator
 from toolkit.model import ImuBlock, OrientationBlock, SensorInfo
 
-BATCH_BLOCKS = 64
-"""Imu blocks gathered before a round of estimation (bounds memory, gives threads work)."""
+BATCH_SAMPLES = 65_536
+"""Imu samples (over all sensors) gathered before a round of estimation: bounds memory, and lets each
+estimator see a few thousand samples per call instead of one block (numpy's per-call cost dominates at
+~100 samples)."""
+BATCH_BLOCKS = 1024
+"""...and at most this many blocks."""
 
 DEFAULT_ESTIMATORS = ("seed", "gyrofree", "vqf")
 """What ``process`` runs without ``--estimator``: each on every sensor that has its inputs (``gyrofree`` only
@@ -95,13 +99,25 @@ class _Channel:
         self._pending: deque[NDArray[np.int64]] = deque()
         self._offset = 0
 
-    def feed(self, block: ImuBlock) -> list[OrientationBlock]:
+    def feed(self, blocks: list[ImuBlock]) -> list[OrientationBlock]:
+        """Estimate consecutive blocks of the sensor in one call; one output block per input block."""
+        t = np.concatenate([b.t_ns for b in blocks]) if len(blocks) > 1 else blocks[0].t_ns
+        cols = []
+        for c in ("acc", "mag", "gyr"):
+            parts = [getattr(b, c) for b in blocks]
+            if c not in self.use or all(p is None for p in parts):
+                cols.append(None)
+            elif len(parts) == 1:
+                cols.append(parts[0])
+            else:
+                cols.append(np.concatenate([np.full((len(b), 3), np.nan) if p is None else p
+                                            for b, p in zip(blocks, parts, strict=True)]))
         t0 = time.thread_time()
-        q = self.est.update(block.t_ns, *(getattr(block, c) if c in self.use else None
-                                          for c in ("acc", "mag", "gyr")))
+        q = self.est.update(t, *cols)
         self.report.seconds += time.thread_time() - t0
-        self._pending.append(block.t_ns)
-        self.report.samples += len(block)
+        for b in blocks:
+            self._pending.append(b.t_ns)
+        self.report.samples += int(t.size)
         return self._pair(q)
 
     def finish(self) -> list[OrientationBlock]:
@@ -229,8 +245,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
     def run_sensor(sensor: str, blocks: list[ImuBlock]) -> list[OrientationBlock]:
         out: list[OrientationBlock] = []
         for ch in channels[sensor]:
-            for b in blocks:
-                out += ch.feed(b)
+            out += ch.feed(blocks)
         return out
 
     def flush(batch: dict[str, list[ImuBlock]], writer: ArchiveWriter) -> None:
@@ -256,7 +271,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
             for name, media_type, data in archive.attachments():
                 writer.attach(name, data, media_type)
             batch: dict[str, list[ImuBlock]] = {}
-            held = 0
+            held = blocks_held = 0
             for block in archive.iter_blocks():
                 if isinstance(block, OrientationBlock) and (block.sensor, block.source) in replaced:
                     continue
@@ -267,10 +282,11 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
                         on_samples(len(block))
                     if block.sensor in channels:
                         batch.setdefault(block.sensor, []).append(block)
-                        held += 1
-                        if held >= BATCH_BLOCKS:
+                        held += len(block)
+                        blocks_held += 1
+                        if held >= BATCH_SAMPLES or blocks_held >= BATCH_BLOCKS:
                             flush(batch, writer)
-                            held = 0
+                            held = blocks_held = 0
             flush(batch, writer)
             for chs in channels.values():
                 for ch in chs:
