@@ -19,8 +19,12 @@ the five Xsens MTx IMUs of the jacket and the labels:
 
 Conventions and what is checked rather than assumed (on the first :data:`CHECK_ROWS` rows of each IMU):
 
-* **Quaternion direction**: gravity must point up when the accelerometer is rotated by ``q`` (sensor ->
-  global); if it points up with ``q*`` instead, the quaternions are conjugated and a warning says so.
+* **Quaternion layout and direction**: rotated into the global frame by the right quaternion, gravity points
+  up and stays put, and so does the magnetic field.  The four readings (w first or last, ``q`` or ``q*``) are
+  scored on that; the Xsens default (w, x, y, z, sensor -> global) is kept unless another fits clearly
+  better, which is then used with a warning.
+* **Gyro unit**: |gyro| is compared with the rate of turn between consecutive quaternions
+  (``gyr_rate_ratio``, 1 for rad/s); a ratio outside 0.7-1.4 gives a warning (values are not rescaled).
 * **Global frame**: Xsens MTx default is x = magnetic north, y = west, z = up (NWU).  The heading convention
   is detected from the magnetometer rotated into the export frame (:func:`toolkit.conventions.
   detect_heading_frame`); without usable samples NWU is assumed.  ``--global-frame`` overrides both.
@@ -32,6 +36,8 @@ Conventions and what is checked rather than assumed (on the first :data:`CHECK_R
   says how many samples were missing and when its first and last complete samples were.
 
 The file is read in chunks of :data:`CHUNK_ROWS` rows, so memory does not depend on the recording length.
+Only the converted columns are parsed when rows are single-spaced (the dataset's own format); the others are
+then checked for their count, not their content.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from toolkit.conventions import (
     detect_heading_frame,
     frame_to_enu,
     quat_conj,
+    quat_mul,
     quat_rotate,
     robust_field_scale,
 )
@@ -238,9 +245,14 @@ class OpportunityConverter:
                                  "pass --start for the real start")
         sensors = []
         for imu, c in checks.items():
-            if c["conjugate"]:
-                info.warnings.append(f"{imu}: quaternions fit global -> sensor better than sensor -> global; "
-                                     "conjugated them")
+            if c["conjugate"] or c["scalar_last"]:
+                info.warnings.append(f"{imu}: quaternions fit {c['quaternion_layout']}, "
+                                     f"{c['quaternion_direction']} better than the Xsens default (w, x, y, z, "
+                                     "sensor -> global); read them so")
+            r = c["gyr_rate_ratio"]
+            if r is not None and not 0.7 <= r <= 1.4:
+                info.warnings.append(f"{imu}: |gyro| is {r:g} x the rate of turn of the quaternions; its unit may not "
+                                     "be rad/s" + (" (looks like deg/s)" if 40 <= r <= 80 else ""))
             extra = {k: v for k, v in c.items() if k not in ("frame",)}
             extra["heading_frame_detected"] = c["frame"]
             extra["mag_unit"] = "unknown (documented round(v * 1000)); assumed Xsens a.u."
@@ -339,18 +351,47 @@ def _consistency(q: NDArray, acc: NDArray, mag: NDArray) -> float:
     return score
 
 
+def _orient(q: NDArray, scalar_last: bool, conjugate: bool) -> NDArray:
+    """Stored quaternion columns -> (w, x, y, z) sensor -> global, for the layout the check found."""
+    if scalar_last:
+        q = np.roll(q, 1, axis=-1)
+    return quat_conj(q) if conjugate else q
+
+
+def _gyro_ratio(q: NDArray, gyr: NDArray, ms: NDArray) -> float | None:
+    """Median of |gyro| over the rate of turn between consecutive quaternions (1 when gyro is in rad/s)."""
+    ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(gyr), axis=1)
+    dt = np.diff(ms) / 1000.0
+    k = np.flatnonzero(ok[:-1] & ok[1:] & (dt > 0) & (dt < 1.5 / RATE_HZ))
+    if k.size < 10:
+        return None
+    dq = quat_mul(quat_conj(q[k]), q[k + 1])
+    rate = 2.0 * np.arctan2(np.linalg.norm(dq[:, 1:], axis=1), np.abs(dq[:, 0])) / dt[k]
+    g = 0.5 * (np.linalg.norm(gyr[k], axis=1) + np.linalg.norm(gyr[k + 1], axis=1))
+    sel = rate > 0.2  # quaternions stored to 1e-3 cannot resolve slow turns
+    if np.count_nonzero(sel) < 10:
+        return None
+    return float(np.median(g[sel] / rate[sel]))
+
+
 def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
-    """Quaternion direction, heading frame and magnetometer scale of one IMU from the first rows."""
-    acc, _, mag, q = _imu_columns(rows, c0)
+    """Quaternion layout and direction, heading frame, magnetometer scale and gyro unit of one IMU."""
+    acc, gyr, mag, q = _imu_columns(rows, c0)
     ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(q), axis=1)
-    out: dict = {"check_rows": int(rows.shape[0]), "conjugate": False, "frame": None, "heading_error_deg": None,
-                 "mag_scale": 1000.0, "mag_magnitude_au": None}
+    out: dict = {"check_rows": int(rows.shape[0]), "scalar_last": False, "conjugate": False, "frame": None,
+                 "heading_error_deg": None, "mag_scale": 1000.0, "mag_magnitude_au": None, "gyr_rate_ratio": None}
     if np.count_nonzero(ok) >= 10:
-        fwd = _consistency(q[ok], acc[ok], mag[ok])
-        inv = _consistency(quat_conj(q[ok]), acc[ok], mag[ok])
-        out["conjugate"] = inv > fwd + 0.02  # a sensor that does not turn cannot tell: keep the default
-        out["consistency"] = {"sensor_to_global": round(fwd, 4), "global_to_sensor": round(inv, 4)}
+        scores = {(last, conj): _consistency(_orient(q[ok], last, conj), acc[ok], mag[ok])
+                  for last in (False, True) for conj in (False, True)}
+        best = max(scores, key=scores.__getitem__)
+        if scores[best] > scores[(False, False)] + 0.02:  # a sensor that does not turn cannot tell: keep the default
+            out["scalar_last"], out["conjugate"] = best
+        out["consistency"] = {f"{'xyzw' if last else 'wxyz'} {'global->sensor' if conj else 'sensor->global'}":
+                              round(v, 4) for (last, conj), v in scores.items()}
         out["quaternion_direction"] = "global -> sensor (conjugated)" if out["conjugate"] else "sensor -> global"
+        out["quaternion_layout"] = f"Quaternion1..4 = {'x, y, z, w' if out['scalar_last'] else 'w, x, y, z'}"
+        ratio = _gyro_ratio(_orient(q, out["scalar_last"], out["conjugate"]), gyr, rows[:, 0])
+        out["gyr_rate_ratio"] = None if ratio is None else round(ratio, 3)
     okm = np.all(np.isfinite(mag), axis=1)
     okm &= np.linalg.norm(np.where(okm[:, None], mag, 0.0), axis=1) > 0
     if np.count_nonzero(okm) >= 10:
@@ -360,7 +401,7 @@ def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
             out["mag_scale"] = 1000.0 * scale
         both = okm & ok
         if np.count_nonzero(both) >= 10:
-            qq = quat_conj(q[both]) if out["conjugate"] else q[both]
+            qq = _orient(q[both], out["scalar_last"], out["conjugate"])
             try:
                 frame, err = detect_heading_frame(qq, mag[both])
                 out["frame"], out["heading_error_deg"] = frame, round(err, 2)
@@ -444,9 +485,7 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
             s = sensors[imu]
             acc, gyr, mag, q = _imu_columns(rows, c0)
             mag = mag * (1000.0 / s.extra["mag_scale"])
-            if s.extra["conjugate"]:
-                q = quat_conj(q)
-            q = frame_to_enu(q, frame)
+            q = frame_to_enu(_orient(q, s.extra["scalar_last"], s.extra["conjugate"]), frame)
             lost = ~(np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyr), axis=1)
                      & np.all(np.isfinite(mag), axis=1) & np.all(np.isfinite(q), axis=1))
             s.extra["missing_samples"] += int(np.count_nonzero(lost))

@@ -242,6 +242,27 @@ def test_global_frame_override_and_conjugated_quaternions(tmp_path):
     np.testing.assert_allclose(cat2["LUA"]["q"][ok], ref["LUA"]["q"][ok], atol=1e-12)
 
 
+def test_scalar_last_quaternions_and_gyro_in_degrees_are_noticed(tmp_path):
+    rows = GEN.table()
+    c0 = opp.IMUS["RLA"]
+    rows[:, c0 + 9:c0 + 13] = np.roll(rows[:, c0 + 9:c0 + 13], -1, axis=1)  # stored as x, y, z, w
+    c1 = opp.IMUS["BACK"]
+    rows[:, c1 + 3:c1 + 6] = np.rint(rows[:, c1 + 3:c1 + 6] * 180 / np.pi)  # gyro written in deg/s
+    p = tmp_path / "odd.dat"
+    p.write_text(GEN.render(rows))
+    rec = CONV.convert([p], ConvertOptions(start_ns=START))
+    ref, _ = _collect(CONV.convert([FIXTURE], ConvertOptions(start_ns=START)))
+    got, _ = _collect(rec)
+    assert rec.sensor("RLA").extra["scalar_last"] and not rec.sensor("RLA").extra["conjugate"]
+    ok = np.all(np.isfinite(ref["RLA"]["q"]), axis=1)
+    np.testing.assert_allclose(got["RLA"]["q"][ok], ref["RLA"]["q"][ok], atol=1e-12)
+    assert any(w.startswith("RLA: quaternions fit Quaternion1..4 = x, y, z, w") for w in rec.info.warnings)
+    # the gyro check compares |gyro| with the rate of turn of consecutive quaternions: 1 for rad/s, 57 for deg/s
+    assert 0.95 < rec.sensor("LUA").extra["gyr_rate_ratio"] < 1.05
+    assert 54 < rec.sensor("BACK").extra["gyr_rate_ratio"] < 60
+    assert any(w.startswith("BACK: |gyro| is") and "deg/s" in w for w in rec.info.warnings)
+
+
 # -- properties -----------------------------------------------------------------------------------------------
 
 stored = st.one_of(st.integers(-40000, 40000), st.just(float("nan")))
