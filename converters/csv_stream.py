@@ -32,6 +32,8 @@ _FLOAT_RE = {
     ",": r"^\s*[-+]?(\d+,?\d*([eE][-+]?\d+)?|,\d+([eE][-+]?\d+)?|inf|Inf|INF|infinity)\s*$",
 }
 _INT_RE = r"^\s*[-+]?\d+\s*$"
+READ_BLOCK_BYTES = 1 << 20
+"""Bytes of text pyarrow parses at a time (memory per open file is a small multiple of it)."""
 DECIMAL_COMMA_RE = re.compile(r"^\s*[-+]?\d+,\d+\s*$")
 """A cell such as ``-0,981``: a number written with a decimal comma."""
 
@@ -55,7 +57,7 @@ class CsvLayout:
 
 
 def _options(layout: CsvLayout, types: dict[str, str], as_strings: bool = False, bad_rows: list | None = None):
-    read = pacsv.ReadOptions(skip_rows=layout.data_line - 1, column_names=layout.columns, block_size=1 << 20)
+    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES)
 
     def handler(row):  # pyarrow calls this for a row with the wrong number of cells
         if bad_rows is not None:
@@ -71,6 +73,32 @@ def _options(layout: CsvLayout, types: dict[str, str], as_strings: bool = False,
                                     include_columns=list(types), null_values=layout.null_values,
                                     decimal_point=layout.decimal)
     return read, parse, conv
+
+
+def data_offset(path: Path, data_line: int) -> int:
+    """Byte offset of the start of 1-based line ``data_line`` (lines end with ``\\n``), by a chunked scan."""
+    need = data_line - 1
+    if need <= 0:
+        return 0
+    pos = 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            k = chunk.count(b"\n")
+            if k >= need:
+                i = -1
+                for _ in range(need):
+                    i = chunk.index(b"\n", i + 1)
+                return pos + i + 1
+            need -= k
+            pos += len(chunk)
+    return pos
+
+
+def _open_data(layout: CsvLayout) -> pa.NativeFile:
+    """The file opened at its first data row (header lines of any length are skipped by offset)."""
+    f = pa.OSFile(str(layout.path), "r")
+    f.seek(data_offset(layout.path, layout.data_line))
+    return f
 
 
 def _line_of_text(path: Path, text: str, after_line: int) -> int | None:
@@ -98,7 +126,7 @@ def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str
     rows = 0
     nulls = set(layout.null_values)
     try:
-        reader = pacsv.open_csv(layout.path, read_options=read, parse_options=parse, convert_options=conv)
+        reader = pacsv.open_csv(_open_data(layout), read_options=read, parse_options=parse, convert_options=conv)
         for batch in reader:
             for name in types:
                 col = batch.column(name)
@@ -153,7 +181,7 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
     n_pending = 0
     emitted = 0
     try:
-        reader = pacsv.open_csv(layout.path, read_options=read, parse_options=parse, convert_options=conv)
+        reader = pacsv.open_csv(_open_data(layout), read_options=read, parse_options=parse, convert_options=conv)
         batches = iter(reader)
         while True:
             try:
@@ -193,7 +221,9 @@ def read_head_lines(path: Path, max_lines: int, max_bytes: int = 1 << 20) -> lis
     with open(path, "rb") as f:
         data = f.read(max_bytes)
     text = data.decode("utf-8-sig", errors="replace")
-    lines = text.splitlines()
+    lines = [ln.rstrip("\r") for ln in text.split("\n")]
+    if lines and lines[-1] == "":
+        lines.pop()
     return lines[:max_lines]
 
 

@@ -268,3 +268,27 @@ def test_only_mapped_columns_are_checked_for_decimal_commas(tmp_path):
     with pytest.raises(InputFormatError, match="'3,5' looks like a number with a decimal comma") as e:
         CONV.convert([p], ConvertOptions(mapping=mp2))
     assert e.value.line == 2
+
+
+def test_small_read_blocks_long_preamble_and_error_lines(tmp_path, monkeypatch):
+    from converters import csv_stream
+
+    monkeypatch.setattr(csv_stream, "READ_BLOCK_BYTES", 4096)
+    lines = TSV.read_text(encoding="utf-8").splitlines()
+    preamble = [f"# comment line {i} " + "x" * 200 for i in range(40)]  # 8 kB of header, longer than a block
+    p = tmp_path / "long.tsv"
+    p.write_text("\n".join(preamble + lines) + "\n", encoding="utf-8")
+    mp = _write_map(tmp_path, TSV_MAP.read_text(encoding="utf-8").replace('delimiter = "\\t"',
+                                                                          'delimiter = "\\t"\nskip_rows = 40'))
+    got = _collect(CONV.convert([p], ConvertOptions(mapping=mp)))
+    ref = _collect(CONV.convert([TSV], ConvertOptions(mapping=TSV_MAP)))
+    for s in ("Upper", "Lower"):
+        np.testing.assert_array_equal(got[s]["t"], ref[s]["t"])
+        np.testing.assert_array_equal(got[s]["acc"], ref[s]["acc"])
+    cells = lines[200].split("\t")
+    cells[16] = "1.2.3"
+    lines[200] = "\t".join(cells)
+    p.write_text("\n".join(preamble + lines) + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError) as e:
+        list(CONV.convert([p], ConvertOptions(mapping=mp)).blocks)
+    assert e.value.line == 40 + 201 and e.value.column == "lo_az"

@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from converters import csv_stream
 from converters.csv_stream import CounterUnwrapper
 from converters.registry import ConvertOptions, detect
 from converters.xsens_dot import XsensDotConverter, parse_start_time
@@ -258,3 +259,39 @@ def test_cli_converts_the_session_and_refuses_a_broken_export(tmp_path):
     assert r.exit_code == 2
     assert "line 14" in r.output and "Acc_Z" in r.output
     assert not (tmp_path / "b.mcap").exists()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(2, 300), seed=st.integers(0, 2**31), read_bytes=st.sampled_from([300, 1000, 4096, 1 << 20]),
+       process=st.sampled_from([1, 7, 64, 65536]), block_s=st.sampled_from([0.05, 1.0, 3.0]),
+       zero_row=st.booleans())
+def test_streamed_times_and_gaps_property(tmp_path, monkeypatch, n, seed, read_bytes, process, block_s, zero_row):
+    """Whatever the read and compute chunk sizes, times are the unwrapped SampleTimeFine and gaps are counted
+    (pyarrow needs a read block longer than the longest row: 300 bytes here, 1 MiB in use)."""
+    monkeypatch.setattr(csv_stream, "READ_BLOCK_BYTES", read_bytes)
+    monkeypatch.setattr(csv_stream, "PROCESS_ROWS", process)
+    rng = np.random.default_rng(seed)
+    step = rng.integers(1, 4, size=n)  # 1 = consecutive packets, 2-3 = dropped ones
+    pc = 1 + np.concatenate([[0], np.cumsum(step[1:])])
+    stf0 = int(rng.integers(0, 2**32))
+    stf_true = stf0 + (pc - 1) * 16667
+    gyr = rng.normal(size=(n, 3)) * 100
+    lines = ["sep=,", "DeviceTag:,p", "SyncStatus:,Unsynced", "OutputRate:,60Hz",
+             "StartTime: ,2025-03-01_12:00:00_000 GMT+0", "", "PacketCounter,SampleTimeFine,Gyr_X,Gyr_Y,Gyr_Z"]
+    if zero_row:
+        lines.append("0,0,0,0,0")
+    lines += [f"{pc[i]},{stf_true[i] % 2**32}," + ",".join(repr(float(x)) for x in gyr[i]) for i in range(n)]
+    p = tmp_path / f"P_20250301_120000_{seed % 1000:03d}.csv"
+    p.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rec = CONV.convert([p], ConvertOptions(block_s=block_s))
+    blocks = [b for b in rec.blocks if isinstance(b, ImuBlock)]
+    t = np.concatenate([b.t_ns for b in blocks])
+    t0 = _utc_ns(2025, 3, 1, 12, 0, 0, 0)
+    np.testing.assert_array_equal(t, t0 + (stf_true - stf_true[0]) * 1000)
+    np.testing.assert_allclose(np.concatenate([b.gyr for b in blocks]), np.radians(gyr), rtol=1e-15)
+    assert rec.sensors[0].extra["packet_gaps"] == int(np.count_nonzero(step[1:] > 1))
+    assert rec.sensors[0].extra["missing_packets"] == int(np.sum(step[1:] - 1))
+    assert rec.sensors[0].extra["sample_time_fine_wraps"] == int(stf_true[-1] // 2**32 - stf_true[0] // 2**32)
+    per = max(1, round(60 * block_s))
+    assert max(len(b) for b in blocks) <= per
+    assert ("dropped_first_row" in rec.sensors[0].extra) == zero_row
