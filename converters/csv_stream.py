@@ -102,22 +102,28 @@ def _open_data(layout: CsvLayout) -> pa.NativeFile:
 
 
 def _line_of_text(path: Path, text: str, after_line: int) -> int | None:
-    """1-based number of the first line after ``after_line`` whose content is ``text`` (chunked byte scan)."""
+    """1-based number of the first line after ``after_line`` whose content is ``text`` (chunked byte search)."""
     needle = text.encode("utf-8", "replace").rstrip(b"\r\n")
-    line = 1
-    carry = b""
+    line = 1  # line number of the first byte of buf
+    buf = b""
     with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            buf = carry + chunk
-            lines = buf.split(b"\n")
-            carry = lines.pop()
-            for i, ln in enumerate(lines):
-                if line + i > after_line and ln.rstrip(b"\r") == needle:
-                    return line + i
-            line += len(lines)
-    if carry.rstrip(b"\r") == needle:
-        return line
-    return None
+        while True:
+            chunk = f.read(1 << 20)
+            buf += chunk
+            start = 0
+            while (i := buf.find(needle, start)) >= 0:
+                end = i + len(needle)
+                at_start = i == 0 or buf[i - 1:i] == b"\n"  # buf always starts at a line start
+                at_end = buf[end:end + 1] in (b"\n", b"\r") or (not chunk and end == len(buf))
+                n = line + buf.count(b"\n", 0, i)
+                if at_start and at_end and n > after_line:
+                    return n
+                start = i + 1
+            if not chunk:
+                return None
+            cut = buf.rfind(b"\n") + 1  # keep the unfinished last line for the next round
+            line += buf.count(b"\n", 0, cut)
+            buf = buf[cut:]
 
 
 def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str, str] | None:
