@@ -61,8 +61,12 @@ def register(app: typer.Typer) -> None:
             return
         for c in rep.channels:
             rate = c.samples / c.seconds if c.seconds > 0 else float("inf")
-            console.print(f"{c.topic}: {c.estimated}/{c.samples} samples estimated "
-                          f"({c.estimator} {c.parameters}; {rate:,.0f} samples/s)", markup=False)
+            defaults = registry.get(c.estimator).defaults
+            changed = {k: v for k, v in c.parameters.items() if k in defaults and v != defaults[k]
+                       and not (isinstance(v, float) and v != v)}
+            params = ", ".join(f"{k}={v}" for k, v in changed.items())
+            console.print(f"{c.topic}: {c.estimated}/{c.samples} samples estimated"
+                          f"{f' ({params})' if params else ''}, {rate:,.0f} samples/s", markup=False)
         for s in rep.skipped:
             console.print(f"skipped {s}", markup=False)
         for t in rep.replaced:
