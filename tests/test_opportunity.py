@@ -263,6 +263,29 @@ def test_scalar_last_quaternions_and_gyro_in_degrees_are_noticed(tmp_path):
     assert any(w.startswith("BACK: |gyro| is") and "deg/s" in w for w in rec.info.warnings)
 
 
+def _triad_enu(acc: np.ndarray, mag: np.ndarray) -> Rotation:
+    """Orientation sensor -> ENU from acc and mag alone (rows of R_GS: east = m × a, up = a, north = up × east)."""
+    up = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    east = np.cross(mag, acc)
+    east /= np.linalg.norm(east, axis=1, keepdims=True)
+    north = np.cross(up, east)
+    return Rotation.from_matrix(np.stack([east, north, up], axis=1))
+
+
+def test_reference_agrees_with_acc_and_mag():
+    """The converted reference (mapped to ENU) and the converted acc/mag (sensor frame) tell the same
+    orientation: TRIAD from acc + mag agrees within the tilt the small linear acceleration causes."""
+    cat, _ = _collect(CONV.convert([FIXTURE], ConvertOptions(start_ns=START)))
+    for imu in opp.IMUS:
+        r = cat[imu]
+        ok = np.all(np.isfinite(r["q"]), axis=1) & np.all(np.isfinite(r["acc"]), axis=1)
+        ref = Rotation.from_quat(np.concatenate([r["q"][ok, 1:], r["q"][ok, :1]], axis=1))
+        err = np.degrees((_triad_enu(r["acc"][ok], r["mag"][ok]) * ref.inv()).magnitude())
+        # |a_lin| <= 0.3·√2 m/s² tilts "up" by <= atan(0.42 / (9.81 - 0.42)) = 2.6°, which TRIAD turns into
+        # <= 2.6° / cos(64° dip) = 5.9° in total; a wrong frame or quaternion convention would be off by >= 90°
+        assert err.max() < 5.9
+
+
 # -- properties -----------------------------------------------------------------------------------------------
 
 stored = st.one_of(st.integers(-40000, 40000), st.just(float("nan")))
@@ -394,16 +417,25 @@ def test_archive_round_trip(tmp_path):
 
 
 def test_cli_convert_and_broken_input(tmp_path):
-    pytest.importorskip("converters.xsens_mt")  # the registry imports every converter
     from typer.testing import CliRunner
 
+    from toolkit.archive.reader import Archive
     from toolkit.cli.main import app
 
     out = tmp_path / "o.mcap"
     r = CliRunner().invoke(app, ["convert", str(FIXTURE), "-o", str(out), "--start", "2010-10-25T09:46:40Z",
                                  "--quiet"])
     assert r.exit_code == 0, r.output
-    assert out.is_file()
+    # one shared timeline; the late, early and dropping sensors exactly as recorded
+    expect_t = START + GEN.times_ms().astype(np.int64) * 1_000_000
+    with Archive(out) as a:
+        for imu in opp.IMUS:
+            b = a.read_imu(imu)
+            assert b.t_ns.tolist() == expect_t.tolist()
+            lost = np.zeros(GEN.N_ROWS, bool)
+            if imu in GEN.LOST:
+                lost[GEN.LOST[imu]] = True
+            assert np.array_equal(np.isnan(b.acc).any(axis=1), lost)
     bad = tmp_path / "bad.dat"
     bad.write_text(_row({}, 0) + " ".join(["1"] * 250).replace("1", "z", 1) + "\n")
     r = CliRunner().invoke(app, ["convert", str(bad), "-o", str(tmp_path / "b.mcap"), "--format", "opportunity"])
