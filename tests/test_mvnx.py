@@ -170,6 +170,18 @@ def test_values_are_read_exactly_as_written():
         assert np.array_equal(got[lab]["mag"], mag[:, k])
 
 
+def test_frames_without_index_use_the_time_attribute(tmp_path):
+    """Some exports leave ``index`` empty: times then come from ``time`` (ms) alone."""
+    frames = "".join(f'<frame time="{t}" index="" type="normal"><sensorMagneticField>1 0 0</sensorMagneticField>'
+                     "</frame>" for t in (0, 17, 33, 67))  # 50 ms missing: a dropped frame
+    p = tmp_path / "noindex.mvnx"
+    p.write_text('<mvnx version="3"><subject frameRate="60" recDate="Thu Jun 09 12:02:17.583 2016"><sensors>'
+                 f'<sensor label="A"/></sensors><frames>{frames}</frames></subject></mvnx>')
+    got = _collect(CONV.convert([p], ConvertOptions()))
+    t0 = 1_465_473_737_583_000_000
+    assert got["A"]["t"].tolist() == [t0, t0 + 17_000_000, t0 + 33_000_000, t0 + 67_000_000]
+
+
 # -- privacy ----------------------------------------------------------------------------------------------------
 
 def _archive_bytes(tmp_path: Path, rec) -> bytes:
