@@ -82,8 +82,9 @@ class SimConfig:
     subject: str = "sim"
     start_ns: int = DEFAULT_START_NS
     dip_deg: float = 65.0
-    block_s: float = 1.0
-    """Length of one archive block message (does not change any value)."""
+    block_s: float = 0.0
+    """Length of the blocks yielded in seconds, 0 = one block per window (does not change any value; the
+    archive writer cuts blocks into messages of about a second)."""
     window_samples: int = 8192
     """Samples computed per step (memory/speed only; does not change any value)."""
     acc_noise: float = 0.02
@@ -274,8 +275,8 @@ class Simulator:
         self.models = [_SensorModel.make(cfg, i, name) for i, name in enumerate(placement_names(cfg.sensors))]
         dip = math.radians(cfg.dip_deg)
         self.field = np.array([0.0, math.cos(dip), -math.sin(dip)])
-        self.block_len = max(1, int(round(cfg.block_s * cfg.rate_hz)))
-        self.window = self.block_len * max(1, cfg.window_samples // self.block_len)
+        self.window = max(1, int(cfg.window_samples))
+        self.block_len = max(1, int(round(cfg.block_s * cfg.rate_hz))) if cfg.block_s > 0 else self.window
 
     # -- description ---------------------------------------------------------------------------------------
     def info(self) -> RecordingInfo:
@@ -365,7 +366,7 @@ class Simulator:
     # -- streaming -----------------------------------------------------------------------------------------
     def blocks(self) -> Iterator[Block]:
         """Window by window: for each sensor its ``imu`` and ``orientation/reference`` blocks (about
-        ``block_s`` each) and the disturbance events that start in the window."""
+        ``block_s`` each, or the whole window) and the disturbance events that start in the window."""
         n_total = self.cfg.n_samples
         rate = self.cfg.rate_hz
         for i0 in range(0, n_total, self.window):

@@ -17,18 +17,17 @@ _F8 = np.dtype("<f8")
 _I8 = np.dtype("<i8")
 
 # field numbers of ImuBlock: channel -> (x, y, z)
-_IMU_FIELDS = {"acc": (3, 4, 5), "gyr": (6, 7, 8), "mag": (9, 10, 11)}
+IMU_FIELDS = {"acc": (3, 4, 5), "gyr": (6, 7, 8), "mag": (9, 10, 11)}
 
 
 def encode_imu(block: ImuBlock) -> bytes:
-    parts = [wire.encode_string(1, block.sensor), wire.encode_packed(2, block.t_ns, _I8)]
-    for ch, nums in _IMU_FIELDS.items():
+    """Serialise an ImuBlock as ``gyrofree.v1.ImuBlock`` (packed columns, absent channels omitted)."""
+    cols: list[tuple[int, np.ndarray]] = [(2, block.t_ns)]
+    for ch, nums in IMU_FIELDS.items():
         arr = getattr(block, ch)
-        if arr is None:
-            continue
-        for k, num in enumerate(nums):
-            parts.append(wire.encode_packed(num, arr[:, k], _F8))
-    return b"".join(parts)
+        if arr is not None:
+            cols += [(num, arr[:, k]) for k, num in enumerate(nums)]
+    return wire.encode_string(1, block.sensor) + wire.encode_columns(cols, len(block))
 
 
 def decode_imu(data: bytes) -> ImuBlock:
@@ -37,7 +36,7 @@ def decode_imu(data: bytes) -> ImuBlock:
         return _decode_imu_slow(data)
     t = wire.as_i8(f.get(2))
     chans = {}
-    for ch, nums in _IMU_FIELDS.items():
+    for ch, nums in IMU_FIELDS.items():
         cols = [wire.as_f8(f.get(n)) for n in nums]
         chans[ch] = np.stack(cols, axis=1) if cols[0].size else None
     return ImuBlock(wire.as_str(f.get(1)), t, chans["acc"], chans["gyr"], chans["mag"])
@@ -46,20 +45,17 @@ def decode_imu(data: bytes) -> ImuBlock:
 def _decode_imu_slow(data: bytes) -> ImuBlock:
     m = imu_pb2.ImuBlock.FromString(data)
     chans = {}
-    for ch in _IMU_FIELDS:
+    for ch in IMU_FIELDS:
         cols = [np.asarray(getattr(m, f"{ch}_{a}"), dtype=np.float64) for a in "xyz"]
         chans[ch] = np.stack(cols, axis=1) if cols[0].size else None
     return ImuBlock(m.sensor, np.asarray(m.timestamp_ns, dtype=np.int64), chans["acc"], chans["gyr"], chans["mag"])
 
 
 def encode_orientation(block: OrientationBlock) -> bytes:
-    parts = [
-        wire.encode_string(1, block.sensor),
-        wire.encode_string(2, block.source),
-        wire.encode_packed(3, block.t_ns, _I8),
-    ]
-    parts += [wire.encode_packed(4 + k, block.q[:, k], _F8) for k in range(4)]
-    return b"".join(parts)
+    """Serialise an OrientationBlock as ``gyrofree.v1.OrientationBlock``."""
+    cols: list[tuple[int, np.ndarray]] = [(3, block.t_ns)] + [(4 + k, block.q[:, k]) for k in range(4)]
+    return wire.encode_string(1, block.sensor) + wire.encode_string(2, block.source) + wire.encode_columns(
+        cols, len(block))
 
 
 def decode_orientation(data: bytes) -> OrientationBlock:

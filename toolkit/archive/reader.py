@@ -20,6 +20,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 
 from toolkit.archive import blocks as codec
+from toolkit.archive import chunk_reader
 from toolkit.archive import metadata as md
 from toolkit.archive.topics import parse_topic
 from toolkit.errors import UserError
@@ -64,6 +65,13 @@ def resolve_inputs(inputs: str | Path | Iterable[str | Path]) -> list[Path]:
     return out
 
 
+class _NoSchema:
+    name = ""
+
+
+_NO_SCHEMA = _NoSchema()
+
+
 class _File:
     def __init__(self, path: Path):
         self.path = path
@@ -91,6 +99,8 @@ class _File:
                 f"{path}: not a readable MCAP archive ({type(e).__name__}: {e}); "
                 "`gyrofree doctor` reports what it holds"
             ) from None
+        self.decoder = chunk_reader.ChunkDecoder(self.fh, self.summary, path)
+        self.topic_ids = {ch.topic: cid for cid, ch in self.summary.channels.items()}
         st = self.summary.statistics
         self.start = int(st.message_start_time) if st and st.message_count else 0
         self.end = int(st.message_end_time) if st and st.message_count else 0
@@ -227,34 +237,79 @@ class Archive:
                 continue
             if start_ns is not None and f.end < lo:
                 continue
-            try:
-                for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo,
-                                                                   ending_before=end_ns):
-                    yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
-            except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
-                # CRCValidationError is a ValueError; a damaged chunk may also fail to decompress or parse.
-                raise UserError(
-                    f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
-                    "`gyrofree doctor` reports what it holds and `--recover` rescues the sound chunks"
-                ) from None
+            yield from self._iter_raw_file(f, topics, lo, end_ns)
+
+    @staticmethod
+    def _iter_raw_file(f: _File, topics: list[str] | None, lo: int | None, end_ns: int | None) -> Iterator[
+            tuple[str, str, int, bytes]]:
+        try:
+            for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo, ending_before=end_ns):
+                yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
+        except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
+            # CRCValidationError is a ValueError; a damaged chunk may also fail to decompress or parse.
+            raise UserError(
+                f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
+                "`gyrofree doctor` reports what it holds and `--recover` rescues the sound chunks"
+            ) from None
 
     # -- typed blocks ---------------------------------------------------------------------------------------
+    def _chunks_of(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None) -> Iterator[
+            tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
+        """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
+        not yet trimmed to the window.  The compiled chunk decoder is used where it applies; a file it cannot
+        handle (lz4, unpacked fields) is read message by message from where the fast path stopped."""
+        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
+        for f in self._files:
+            if end_ns is not None and f.start >= end_ns:
+                continue
+            if lo is not None and f.end < lo:
+                continue
+            cid = f.topic_ids.get(topic)
+            if cid is None:
+                continue
+            last: int | None = None
+            try:
+                for part in chunk_reader.iter_channel(f.decoder, cid, kind, lo, end_ns):
+                    last = int(part[0][-1])
+                    yield part
+            except chunk_reader.NotFast:
+                yield from self._slow_chunks(f, topic, kind, lo, end_ns, last)
+
+    def _slow_chunks(self, f: _File, topic: str, kind: str, lo: int | None, end_ns: int | None,
+                     after: int | None) -> Iterator[tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
+        decode = codec.decode_imu if kind == "imu" else codec.decode_orientation
+        try:
+            for _, _, msg in f.reader.iter_messages(topics=[topic], starting_at=lo, ending_before=end_ns):
+                b = decode(msg.data)
+                arrays = [b.acc, b.gyr, b.mag] if kind == "imu" else [b.q]
+                t = b.t_ns
+                if after is not None:
+                    keep = t > after
+                    if not keep.any():
+                        continue
+                    t, arrays = t[keep], [None if a is None else a[keep] for a in arrays]
+                if t.size:
+                    yield t, arrays, np.array([0, t.size], dtype=np.int64)
+        except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
+            raise UserError(f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
+                            "`gyrofree doctor` reports what it holds") from None
+
     def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ImuBlock]:
-        """ImuBlocks of one sensor, in time order, trimmed to ``[start_ns, end_ns)``."""
+        """ImuBlocks of one sensor (one per stored message, about a second each), in time order, trimmed to
+        ``[start_ns, end_ns)``."""
         topic = f"/{self.subject}/{sensor}/imu"
-        for _, _, _, data in self.iter_raw([topic], start_ns, end_ns):
-            b = _trim_imu(codec.decode_imu(data), start_ns, end_ns)
-            if b is not None:
-                yield b
+        for t, arrays, bounds in self._chunks_of(topic, "imu", start_ns, end_ns):
+            for a, b in _message_slices(t, bounds, start_ns, end_ns):
+                yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
 
     def iter_orientation(self, sensor: str, source: str, start_ns: int | None = None,
                          end_ns: int | None = None) -> Iterator[OrientationBlock]:
+        """OrientationBlocks of one sensor and source (one per stored message), trimmed to the window."""
         topic = f"/{self.subject}/{sensor}/orientation/{source}"
-        for _, _, _, data in self.iter_raw([topic], start_ns, end_ns):
-            b = codec.decode_orientation(data)
-            sel = _window(b.t_ns, start_ns, end_ns)
-            if sel is not None:
-                yield OrientationBlock(b.sensor, b.source, b.t_ns[sel], b.q[sel])
+        for t, arrays, bounds in self._chunks_of(topic, "orientation", start_ns, end_ns):
+            q = arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan)
+            for a, b in _message_slices(t, bounds, start_ns, end_ns):
+                yield OrientationBlock(sensor, source, t[a:b], q[a:b])
 
     def iter_events(self, track: str | None = None) -> Iterator[EventBlock]:
         topics = [c.topic for c in self.channels() if c.kind == "events" and (track is None or c.source == track)]
@@ -265,9 +320,67 @@ class Archive:
 
     def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[
             ImuBlock | OrientationBlock | EventBlock]:
-        """Every imu, orientation and event block in log-time order (transform previews are derived data
-        and left out: a writer regenerates them)."""
-        for _, schema, _, data in self.iter_raw(None, start_ns, end_ns):
+        """Every imu, orientation and event block (transform previews are derived data and left out: a writer
+        regenerates them).  Each channel's blocks come in time order; channels interleave chunk by chunk
+        (file by file, each file's events first), which is the order they were written in."""
+        for f in self._files:
+            if end_ns is not None and f.start >= end_ns:
+                continue
+            if start_ns is not None and f.end < int(start_ns) - self._max_block_ns:
+                continue
+            event_topics = [ch.topic for ch in f.summary.channels.values()
+                            if (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name == codec.EVENT_SCHEMA]
+            if event_topics:
+                for _, _, _, data in self._iter_raw_file(f, event_topics, None, None):
+                    yield codec.decode_events(data)
+            kinds = {}
+            for cid, ch in f.summary.channels.items():
+                name = (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name
+                parts = parse_topic(ch.topic)
+                if parts is None:
+                    continue
+                if name == codec.IMU_SCHEMA:
+                    kinds[cid] = ("imu", parts.sensor, "")
+                elif name == codec.ORIENTATION_SCHEMA:
+                    kinds[cid] = ("orientation", parts.sensor, parts.source)
+            if not kinds:
+                continue
+            try:
+                yield from self._file_blocks(f, kinds, start_ns, end_ns)
+            except chunk_reader.NotFast:
+                yield from self._slow_file_blocks(f, start_ns, end_ns)
+
+    def _file_blocks(self, f: _File, kinds: dict[int, tuple[str, str, str]], start_ns: int | None,
+                     end_ns: int | None) -> Iterator[ImuBlock | OrientationBlock]:
+        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
+        chunks = [ci for ci in f.decoder.chunks_any(lo, end_ns)]
+        first = True
+        for ci in chunks:
+            buf = f.decoder.load(ci)
+            parts = []
+            for cid in ci.message_index_offsets:
+                if cid not in kinds:
+                    continue
+                kind, sensor, source = kinds[cid]
+                try:
+                    t, arrays, bounds = chunk_reader.decode_chunk(buf, cid, kind)
+                except chunk_reader.NotFast:
+                    if first:
+                        raise
+                    raise UserError(f"{f.path}: mixes message encodings gyrofree cannot stream") from None
+                parts.append((kind, sensor, source, t, arrays, bounds))
+            first = False
+            for kind, sensor, source, t, arrays, bounds in parts:
+                for a, b in _message_slices(t, bounds, start_ns, end_ns):
+                    if kind == "imu":
+                        yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
+                    else:
+                        yield OrientationBlock(sensor, source, t[a:b], arrays[0][a:b])
+
+    def _slow_file_blocks(self, f: _File, start_ns: int | None, end_ns: int | None) -> Iterator[
+            ImuBlock | OrientationBlock]:
+        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
+        for _, schema, _, data in self._iter_raw_file(f, None, lo, end_ns):
             if schema == codec.IMU_SCHEMA:
                 b = _trim_imu(codec.decode_imu(data), start_ns, end_ns)
                 if b is not None:
@@ -277,20 +390,26 @@ class Archive:
                 sel = _window(o.t_ns, start_ns, end_ns)
                 if sel is not None:
                     yield OrientationBlock(o.sensor, o.source, o.t_ns[sel], o.q[sel])
-            elif schema == codec.EVENT_SCHEMA:
-                yield codec.decode_events(data)
 
     # -- whole channels as arrays ---------------------------------------------------------------------------
     def read_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> ImuBlock:
         """All samples of one sensor in the window, as one ImuBlock (arrays preallocated from the count)."""
         self.sensor(sensor)
-        total = int(self.sensor_stats.get(sensor, {}).get("samples") or 0)
-        it = self.iter_imu(sensor, start_ns, end_ns)
+        total = int(self.sensor_stats.get(sensor, {}).get("samples") or 0) if start_ns is None and end_ns is None \
+            else 0
+        topic = f"/{self.subject}/{sensor}/imu"
+        it = (ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
+              for t, arrays, bounds in self._chunks_of(topic, "imu", start_ns, end_ns)
+              for a, b in _chunk_slice(t, start_ns, end_ns))
         return _gather_imu(sensor, it, total)
 
     def read_orientation(self, sensor: str, source: str, start_ns: int | None = None,
                          end_ns: int | None = None) -> OrientationBlock:
-        parts = list(self.iter_orientation(sensor, source, start_ns, end_ns))
+        topic = f"/{self.subject}/{sensor}/orientation/{source}"
+        parts = [OrientationBlock(sensor, source, t[a:b], (arrays[0] if arrays[0] is not None
+                                                            else np.full((t.size, 4), np.nan))[a:b])
+                 for t, arrays, bounds in self._chunks_of(topic, "orientation", start_ns, end_ns)
+                 for a, b in _chunk_slice(t, start_ns, end_ns)]
         if not parts:
             topic = f"/{self.subject}/{sensor}/orientation/{source}"
             if not self.has_channel(topic):
@@ -311,6 +430,24 @@ def _merge_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     out["gap_total_s"] = float(a.get("gap_total_s") or 0) + float(b.get("gap_total_s") or 0)
     out["max_block_ns"] = max(int(a.get("max_block_ns") or 0), int(b.get("max_block_ns") or 0))
     return out
+
+
+def _chunk_slice(t: np.ndarray, start_ns: int | None, end_ns: int | None) -> list[tuple[int, int]]:
+    """The rows of a chunk's samples inside the window, as at most one ``(a, b)``."""
+    sel = _window(t, start_ns, end_ns)
+    return [] if sel is None else [(sel.start, sel.stop)]
+
+
+def _message_slices(t: np.ndarray, bounds: np.ndarray, start_ns: int | None,
+                    end_ns: int | None) -> Iterator[tuple[int, int]]:
+    """Row ranges of the messages of a chunk, clipped to the window, empty ones dropped."""
+    sel = _window(t, start_ns, end_ns)
+    if sel is None:
+        return
+    for k in range(bounds.size - 1):
+        a, b = max(int(bounds[k]), sel.start), min(int(bounds[k + 1]), sel.stop)
+        if b > a:
+            yield a, b
 
 
 def _window(t: np.ndarray, start_ns: int | None, end_ns: int | None) -> slice | None:

@@ -41,6 +41,31 @@ def encode_packed(number: int, values: NDArray, dtype: np.dtype) -> bytes:
     return encode_bytes_field(number, np.ascontiguousarray(values, dtype=dtype).tobytes())
 
 
+def encode_columns(columns: list[tuple[int, NDArray]], n: int) -> bytes:
+    """Packed fixed-width fields of ``n`` 8-byte values each (double or sfixed64, by the array's dtype),
+    in the order given: one buffer of ``[tag, length, values]`` rows filled with a few numpy copies."""
+    if n == 0 or not columns:
+        return b""
+    k = len(columns)
+    vals = np.empty((k, n), dtype=_LE_F8)
+    ints = vals.view(_LE_I8)
+    for j, (number, values) in enumerate(columns):
+        if number > 15:
+            raise ValueError("encode_columns handles field numbers up to 15 (one-byte tags)")
+        v = np.asarray(values)
+        if v.dtype.kind in "iu":
+            ints[j] = v
+        else:
+            vals[j] = v
+    length = _varint(8 * n)
+    h = 1 + len(length)
+    rows = np.empty((k, h + 8 * n), dtype=np.uint8)
+    rows[:, 0] = [(number << 3) | 2 for number, _ in columns]
+    rows[:, 1:h] = np.frombuffer(length, dtype=np.uint8)
+    rows[:, h:] = vals.view(np.uint8)
+    return rows.tobytes()
+
+
 def encode_string(number: int, text: str) -> bytes:
     return encode_bytes_field(number, text.encode("utf-8")) if text else b""
 

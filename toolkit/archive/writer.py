@@ -15,24 +15,32 @@ chunk before the last.  An existing final file is never replaced unless ``force=
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from mcap.writer import CompressionType, IndexType, Writer
 
 from toolkit import __version__
 from toolkit.archive import blocks as codec
+from toolkit.archive import fastcodec, topics, wire
 from toolkit.archive import metadata as md
-from toolkit.archive import topics
+from toolkit.archive.mcap_writer import McapWriter
 from toolkit.archive.schemas import TRANSFORM_SCHEMA, file_descriptor_set
+from toolkit.archive.transforms import channel_prefix, encode_previews
 from toolkit.errors import UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 INCOMPLETE_SUFFIX = ".incomplete"
+MESSAGE_S = 1.0
+"""Target span of one block message in seconds (DESIGN §4: about one second of samples per message)."""
+BATCH_SAMPLES = 16384
+"""Samples encoded per kernel call: bounds the memory of one call for arbitrarily long blocks."""
+FSYNC_EVERY_S = 5.0
+"""Chunks are flushed to the OS as soon as they are written (a killed process loses only the chunk being
+built) and fsynced at most this often (a power cut loses at most this many seconds of chunks)."""
 
 
 def incomplete_path(path: Path) -> Path:
@@ -65,24 +73,37 @@ class _SensorStats:
         self.dt_n = 0
         self.max_block_ns = 0
 
-    def add(self, t: np.ndarray) -> None:
+    def add(self, t: np.ndarray, d: np.ndarray | None = None) -> None:
+        """Account for the block with times ``t`` (``d = np.diff(t)`` if the caller has it)."""
         if t.size == 0:
             return
-        full = np.concatenate([[self.last], t]) if self.last is not None else t
-        d = np.diff(full)
+        if d is None:
+            d = np.diff(t)
+        edge = int(t[0]) - self.last if self.last is not None else None
+        n_d = d.size + (edge is not None)
         if self.nominal:
             period = 1e9 / self.nominal
         elif self.dt_n:
             period = self.dt_sum / self.dt_n
+        elif n_d:
+            period = float(np.median(d if edge is None else np.append(d, edge)))
         else:
-            period = float(np.median(d)) if d.size else 0.0
-        if d.size and period > 0:
-            big = d > 1.5 * period
-            self.gaps += int(np.count_nonzero(big))
-            self.gap_ns += int(np.sum(d[big] - int(round(period))))
-            normal = d[~big]
-            self.dt_sum += int(normal.sum())
-            self.dt_n += int(normal.size)
+            period = 0.0
+        if n_d and period > 0:
+            thr = 1.5 * period
+            big = d > thr
+            n_big = int(np.count_nonzero(big))
+            total = int(t[-1] - t[0])
+            big_sum = int(d[big].sum()) if n_big else 0
+            if edge is not None:
+                if edge > thr:
+                    n_big += 1
+                    big_sum += edge
+                total += edge
+            self.gaps += n_big
+            self.gap_ns += big_sum - n_big * int(round(period))
+            self.dt_sum += total - big_sum
+            self.dt_n += n_d - n_big
         self.first = int(t[0]) if self.first is None else self.first
         self.last = int(t[-1])
         self.samples += int(t.size)
@@ -135,17 +156,7 @@ class ArchiveWriter:
             topics.check_name(s.name, "sensor")
         self.tmp = incomplete_path(self.path)
         self._f = open(self.tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
-        self._w = Writer(
-            self._f,
-            chunk_size=chunk_size,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.ALL,
-            use_chunking=True,
-            use_statistics=True,
-            use_summary_offsets=True,
-            enable_crcs=True,
-            enable_data_crcs=True,
-        )
+        self._w = McapWriter(self._f, chunk_size=chunk_size, on_chunk=self._chunk_written)
         self._w.start(profile="", library=f"gyrofree {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -156,7 +167,8 @@ class ArchiveWriter:
         self._tf_next: dict[tuple[str, str], int] = {}
         self._layout: dict[str, int] = {}
         self._src_layout: dict[str, int] = {}
-        self._flushed_at = 0
+        self._tf_prefix: dict[str, bytes] = {}
+        self._synced_at = time.monotonic()
         self._closed = False
 
     # -- context manager ---------------------------------------------------------------------------------
@@ -177,7 +189,7 @@ class ArchiveWriter:
 
     def _channel(self, topic: str, schema: str, meta: dict[str, str]) -> int:
         if topic not in self._channels:
-            cid = self._w.register_channel(topic, "protobuf", self._schema(schema), meta)
+            cid = self._w.register_channel(topic, "protobuf", self._schema(schema), meta, group=meta.get("sensor", ""))
             self._channels[topic] = cid
             self._seq[cid] = 0
         return self._channels[topic]
@@ -185,12 +197,37 @@ class ArchiveWriter:
     def _emit(self, cid: int, t_ns: int, data: bytes) -> None:
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
-        self._w.add_message(cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
-        pos = self._f.tell()
-        if pos != self._flushed_at:  # a chunk was written: make it durable
-            self._f.flush()
+        self._w.add_message(cid, t_ns, data, t_ns, seq)
+
+    def _emit_columns(self, cid: int, head: bytes, t: np.ndarray, cols: list[tuple[int, np.ndarray]],
+                      time_field: int) -> None:
+        """Write a block as messages of about :data:`MESSAGE_S` each (a long block is cut by sample count),
+        encoded by the compiled kernel in batches of at most :data:`BATCH_SAMPLES` samples."""
+        n = int(t.size)
+        span = int(t[-1] - t[0]) if n > 1 else 0
+        if span <= 1.5 * MESSAGE_S * 1e9:
+            starts = np.array([0, n], dtype=np.int64)
+        else:
+            per = max(1, int(round(MESSAGE_S * 1e9 * (n - 1) / span)))
+            starts = np.append(np.arange(0, n, per, dtype=np.int64), n)
+        i = 0
+        while i < starts.size - 1:
+            j = int(np.searchsorted(starts, starts[i] + BATCH_SAMPLES, side="right")) - 1
+            j = max(j, i + 1)
+            a, z = int(starts[i]), int(starts[j])
+            records, offsets, times = fastcodec.encode_messages(
+                head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field, starts[i : j + 1] - a, cid, self._seq[cid])
+            self._seq[cid] += len(offsets)
+            self._w.add_records(cid, records, offsets, times)
+            i = j
+
+    def _chunk_written(self) -> None:
+        """A chunk is complete: hand it to the OS now, make it durable every few seconds."""
+        self._f.flush()
+        now = time.monotonic()
+        if now - self._synced_at >= FSYNC_EVERY_S:
             os.fsync(self._f.fileno())
-            self._flushed_at = pos
+            self._synced_at = now
 
     def _sensor(self, name: str) -> SensorInfo:
         if name not in self.sensors:
@@ -218,12 +255,18 @@ class ArchiveWriter:
     def _write_imu(self, b: ImuBlock) -> None:
         self._sensor(b.sensor)
         t = np.asarray(b.t_ns, dtype=np.int64)
-        if t.size > 1 and np.any(np.diff(t) <= 0):
+        d = np.diff(t)
+        if d.size and d.min() <= 0:
             raise ValueError(f"sensor {b.sensor}: sample times must increase strictly within a block")
-        self._stats[b.sensor].add(t)
+        self._stats[b.sensor].add(t, d)
         topic = topics.imu_topic(self.subject, b.sensor)
         cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu"})
-        self._emit(cid, int(t[0]), codec.encode_imu(b))
+        cols = []
+        for ch, nums in codec.IMU_FIELDS.items():
+            arr = getattr(b, ch)
+            if arr is not None:
+                cols += [(num, arr[:, k]) for k, num in enumerate(nums)]
+        self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, fastcodec.IMU_TIME_FIELD)
 
     def _write_orientation(self, b: OrientationBlock) -> None:
         self._sensor(b.sensor)
@@ -232,37 +275,35 @@ class ArchiveWriter:
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
         cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
                                                                "source": b.source})
-        self._emit(cid, int(t[0]), codec.encode_orientation(b))
+        head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
+        self._emit_columns(cid, head, t, [(4 + k, b.q[:, k]) for k in range(4)], fastcodec.ORIENTATION_TIME_FIELD)
         if self._tf_period:
             self._write_transforms(b, t)
 
     def _write_transforms(self, b: OrientationBlock, t: np.ndarray) -> None:
         key = (b.sensor, b.source)
         nxt = self._tf_next.get(key, int(t[0]))
-        ix = self._layout.setdefault(b.sensor, len(self._layout))
-        iy = self._src_layout.setdefault(b.source, len(self._src_layout))
         topic = topics.transform_topic(self.subject, b.sensor, b.source)
-        cid = None
-        finite = np.all(np.isfinite(b.q), axis=1)
-        for i in range(t.size):
-            if t[i] < nxt:
-                continue
-            if not finite[i]:
-                continue
-            nxt = int(t[i]) + self._tf_period
-            if cid is None:
-                cid = self._channel(topic, TRANSFORM_SCHEMA,
-                                    {"sensor": b.sensor, "kind": "transform", "source": b.source})
-            msg = FrameTransform()
-            msg.timestamp.FromNanoseconds(int(t[i]))
-            msg.parent_frame_id = "world"
-            msg.child_frame_id = f"{self.subject}/{b.sensor}/{b.source}"
-            msg.translation.x = 0.5 * ix
-            msg.translation.y = 0.5 * iy
-            w, x, y, z = b.q[i]
-            msg.rotation.w, msg.rotation.x, msg.rotation.y, msg.rotation.z = float(w), float(x), float(y), float(z)
-            self._emit(cid, int(t[i]), msg.SerializeToString(deterministic=True))
+        cid = self._channels.get(topic)
+        seq0 = self._seq[cid] if cid is not None else 0
+        prefix = self._tf_prefix.get(topic)
+        if prefix is None:
+            ix = self._layout.setdefault(b.sensor, len(self._layout))
+            iy = self._src_layout.setdefault(b.source, len(self._src_layout))
+            prefix = self._tf_prefix[topic] = channel_prefix("world", f"{self.subject}/{b.sensor}/{b.source}",
+                                                             (0.5 * ix, 0.5 * iy, 0.0))
+        if cid is None:
+            # The channel id goes into the records: register it once a block has a finite orientation.
+            if not np.any(np.all(np.isfinite(b.q), axis=1)):
+                self._tf_next[key] = nxt
+                return
+            cid = self._channel(topic, TRANSFORM_SCHEMA, {"sensor": b.sensor, "kind": "transform",
+                                                          "source": b.source})
+        records, offsets, times, nxt = encode_previews(t, b.q, nxt, self._tf_period, prefix, cid, seq0)
         self._tf_next[key] = nxt
+        if len(offsets):
+            self._seq[cid] = seq0 + len(offsets)
+            self._w.add_records(cid, records, offsets, times)
 
     def _write_events(self, b: EventBlock) -> None:
         topics.check_name(b.track, "event track")
@@ -293,6 +334,7 @@ class ArchiveWriter:
         for rec in self._channel_meta:
             self._w.add_metadata(md.CHANNEL, rec)
         self._w.finish()
+        self._w = None
         self._f.flush()
         os.fsync(self._f.fileno())
         self._f.close()
@@ -306,6 +348,8 @@ class ArchiveWriter:
             return
         self._closed = True
         try:
+            if self._w is not None:
+                self._w.abort()
             self._f.close()
         finally:
             self.tmp.unlink(missing_ok=True)
