@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import placement as placement_mod
-from converters import registry
+from converters import quality, registry
 from converters import xsens_mt_header as hdr
 from converters import xsens_mt_orientation as ori
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
@@ -70,23 +70,90 @@ UTC_VALID_BIT = 0x04
 # -------------------------------------------------------------------------------------------------------
 
 
-class StreamUnwrapper:
-    """:func:`toolkit.conventions.unwrap_counter` across consecutive chunks of one counter."""
+class CounterUnwrapper:
+    """Unwrap a ``bits``-bit sample counter chunk by chunk, telling wraps from reboots and late packets.
 
-    def __init__(self, bits: int):
+    For a step ``d`` from one row's counter to the next:
+
+    * ``d > 0`` is a step forward (``d - 1`` packets dropped when ``d > 1``), unless it is within
+      ``late_window`` of a whole turn (a late packet from just before a wrap): then it is a step back;
+    * ``d == 0`` repeats the previous packet;
+    * ``-late_window <= d < 0`` is a late (swapped) packet;
+    * a larger step back is a **wrap** when the way forward across the maximum, ``d mod 2**bits``, is at most
+      half the range (as :func:`toolkit.conventions.unwrap_counter` would take it), else a **reboot** (the
+      counter restarted; the time in between is unknown, so the next row continues one step later), as
+      :func:`converters.quality.unwrap_with_reboots` decides.
+
+    Each call returns the unwrapped counter ``u``, the rows to ``keep`` (those above every earlier row: late
+    and repeated packets are dropped, never reordered) and each row's ``step`` from the last kept row
+    (1 for the very first row).  Counts of wraps, reboots, late and repeated packets accumulate.
+    """
+
+    def __init__(self, bits: int, late_window: int):
         self.bits = bits
+        self.late_window = late_window
         self.last_raw: int | None = None
         self.last: int | None = None
+        """Unwrapped value of the previous row."""
+        self.top: int | None = None
+        """Largest unwrapped value kept so far."""
+        self.reboots = self.late = self.repeats = 0
+        self.chunk_reboots = np.zeros(0, np.int64)
+        """Row indices (in the last chunk) where a reboot was taken."""
+        self.chunk_late = np.zeros(0, np.int64)
+        """Row indices (in the last chunk) of late packets."""
+        self.before_first_row: int | None = None
+        """Raw counter of the row before the last chunk's first row."""
 
-    def __call__(self, raw: NDArray[np.int64]) -> NDArray[np.int64]:
-        if raw.size == 0:
-            return raw.astype(np.int64)
-        if self.last_raw is None:
-            u = cv.unwrap_counter(raw, self.bits)
-        else:
-            u = cv.unwrap_counter(np.concatenate([[self.last_raw], raw]), self.bits)[1:] - self.last_raw + self.last
-        self.last_raw, self.last = int(raw[-1]), int(u[-1])
-        return u
+    @property
+    def wraps(self) -> int:
+        """How often the kept counter passed its maximum (a late packet across a wrap does not count twice)."""
+        return 0 if self.top is None else int(self.top >> self.bits)
+
+    def __call__(self, raw: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+        c = np.asarray(raw, dtype=np.int64)
+        if c.size == 0:
+            z = np.zeros(0, np.int64)
+            return z, np.zeros(0, bool), z
+        m = np.int64(1) << self.bits
+        first_call = self.last_raw is None
+        self.before_first_row = self.last_raw
+        d = np.diff(c) if first_call else np.diff(c, prepend=self.last_raw)
+        back = d < 0
+        late = (back & (d >= -self.late_window)) | (d >= m - self.late_window)
+        across = np.mod(d, m)
+        wrap = back & ~late & (across <= m // 2)
+        reboot = back & ~late & ~wrap
+        step = d.copy()
+        step[d >= m - self.late_window] -= m
+        step[wrap] = across[wrap]
+        step[reboot] = 1
+        start = int(c[0]) if first_call else int(self.last)  # type: ignore[arg-type]
+        u = start + np.cumsum(step)
+        if first_call:
+            u = np.concatenate([[start], u])
+        low = np.iinfo(np.int64).min if self.top is None else self.top
+        before = np.maximum.accumulate(np.concatenate([[low], u[:-1]]))
+        keep = u > before
+        stepped = u - before
+        if first_call:
+            keep[0] = True
+            stepped[0] = 1
+        shift = 1 if first_call else 0
+        self.chunk_reboots = np.flatnonzero(reboot) + shift
+        self.chunk_late = np.flatnonzero(late) + shift
+        self.reboots += int(np.count_nonzero(reboot))
+        self.late += int(np.count_nonzero(late))
+        self.repeats += int(np.count_nonzero(d == 0))
+        self.last_raw, self.last = int(c[-1]), int(u[-1])
+        self.top = int(max(before[-1], u[-1]))
+        return u.astype(np.int64), keep, stepped.astype(np.int64)
+
+
+LATE_PACKETS = 64
+"""A PacketCounter step back by at most this many packets is a late (swapped) packet, not a wrap or reboot."""
+LATE_TICKS = 10_000
+"""The same for SampleTimeFine, in 10 kHz ticks (1 s)."""
 
 
 def _signed_mod(d: int, bits: int) -> int:
@@ -134,6 +201,11 @@ class FileScan:
     gaps: int = 0
     dropped_packets: int = 0
     repeated_packets: int = 0
+    late_packets: int = 0
+    wraps: int = 0
+    reboots: int = 0
+    first_event: dict[str, tuple[int, int | None, int]] = field(default_factory=dict)
+    """First ``reboot`` / ``late`` packet: (file line, counter before, counter there)."""
     stf_ticks_per_packet: float | None = None
     utc: tuple[int, int, int] | None = None
     """(counter ticks since the file's first packet, SampleTimeFine ticks since the first, absolute ns)."""
@@ -184,8 +256,8 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
     if name_id and header.device_id and name_id != header.device_id.upper():
         scan.notes["device_id_note"] = f"file name says {name_id}, header says {header.device_id}"
     include = list(hdr.TIME_COLUMNS) + list(hdr.UTC_COLUMNS)
-    cnt = StreamUnwrapper(COUNTER_BITS)
-    stf = StreamUnwrapper(STF_BITS)
+    cnt = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+    stf = CounterUnwrapper(STF_BITS, LATE_TICKS)
     ratios: list[NDArray[np.float64]] = []
     n_ratios = 0
     for chunk in MtTableReader(header, include=include, chunk_bytes=chunk_bytes):
@@ -198,14 +270,18 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
                 raise InputFormatError(path, f"PacketCounter {raw[big[0]]} does not fit in 16 bits",
                                        line=chunk.line(big[0]), column="PacketCounter")
             prev = cnt.last
-            u = cnt(raw)
+            u, keep, step = cnt(raw)
             if scan.counter_first is None:
                 scan.counter_first = int(raw[0])
-            dc = _steps(u, prev)
-            scan.gaps += int(np.count_nonzero(dc > 1))
-            scan.dropped_packets += int(np.sum(dc[dc > 1] - 1))
-            scan.repeated_packets += int(np.count_nonzero(dc == 0))
-            scan.counter_last_unwrapped = int(u[-1])
+            kept = step[keep]
+            scan.gaps += int(np.count_nonzero(kept > 1))
+            scan.dropped_packets += int(np.sum(kept[kept > 1] - 1))
+            scan.counter_last_unwrapped = int(cnt.top)  # type: ignore[arg-type]
+            for what, rows in (("reboot", cnt.chunk_reboots), ("late", cnt.chunk_late)):
+                if rows.size and what not in scan.first_event:
+                    i = int(rows[0])
+                    before = int(raw[i - 1]) if i > 0 else cnt.before_first_row
+                    scan.first_event[what] = (chunk.line(i), before, int(raw[i]))
         if scan.has_stf and scan.stf_complete:
             v = chunk.columns["SampleTimeFine"]
             if not np.all(np.isfinite(v)):
@@ -213,27 +289,29 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
             else:
                 raw_s = _integral(path, chunk, "SampleTimeFine", v)
                 prev_s = stf.last
-                us = stf(raw_s)
+                us, _, _ = stf(raw_s)
                 if scan.stf_first is None:
                     scan.stf_first = int(raw_s[0])
-                scan.stf_last_unwrapped = int(us[-1])
+                scan.stf_last_unwrapped = int(stf.top)  # type: ignore[arg-type]
                 if n_ratios < 100_000:
                     ds = _steps(us, prev_s)
                     if u is not None:
                         dcu = _steps(u, prev)
-                        step = dcu > 0
-                        r = ds[step] / dcu[step]
+                        ok = (dcu > 0) & (ds > 0)
+                        r = ds[ok] / dcu[ok]
                     else:
                         r = ds[ds > 0].astype(np.float64)
                     ratios.append(r)
                     n_ratios += r.size
         if scan.utc is None and any(c in chunk.columns for c in hdr.UTC_COLUMNS):
-            ok, t = _utc_ns(chunk.columns)
-            if np.any(ok):
-                i = int(np.flatnonzero(ok)[0])
+            ok_utc, t = _utc_ns(chunk.columns)
+            if np.any(ok_utc):
+                i = int(np.flatnonzero(ok_utc)[0])
                 ct = int(u[i] - scan.counter_first) if u is not None else 0
                 st = int(us[i] - scan.stf_first) if us is not None and scan.stf_first is not None else 0
                 scan.utc = (ct, st, int(t[i]))
+    scan.wraps, scan.reboots = cnt.wraps, cnt.reboots
+    scan.late_packets, scan.repeated_packets = cnt.late, cnt.repeats
     if scan.rows == 0:
         raise InputFormatError(path, "no data rows after the column header line", line=header.data_line - 1)
     if ratios:
@@ -430,12 +508,14 @@ class _Pending:
                         None if self.q is None else self.q[sl])
 
 
-def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s: float = 1.0,
+def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings: list[str], block_s: float = 1.0,
                 chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Iterator[tuple[int, int, Block]]:
     """Blocks of one export as ``(block index on the common axis, order, block)``, in time order.
 
     Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
     sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
+    Late and repeated packets are dropped.  When the stream ends, the doubts of
+    :class:`converters.quality.QualityMonitor` (NaN/inf runs, values out of range) are added to ``warnings``.
     """
     block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
     chan_cols = {c: cols for c, cols in (("acc", hdr.ACC_COLUMNS), ("gyr", hdr.GYR_COLUMNS),
@@ -449,8 +529,11 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
     if scan.has_counter and base_col != "PacketCounter":
         include.append("PacketCounter")
     to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))
-    unwrap = StreamUnwrapper(STF_BITS if axis.base == "SampleTimeFine" else COUNTER_BITS)
-    counter = StreamUnwrapper(COUNTER_BITS)
+    base = (CounterUnwrapper(STF_BITS, LATE_TICKS) if axis.base == "SampleTimeFine"
+            else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS))
+    counter = base if axis.base == "PacketCounter" else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+    monitor = quality.QualityMonitor(scan.name)
+    last_counter_t: int | None = None
     first: int | None = None
     rows_seen = 0
     pending = _Pending(np.zeros(0, np.int64), {c: np.zeros((0, 3)) for c in chan_cols},
@@ -481,10 +564,7 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
     for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
         cols = chunk.columns
         if base_col:
-            prev = unwrap.last
-            u = unwrap(_integral(scan.path, chunk, base_col, cols[base_col]))
-            steps = _steps(u, prev)
-            keep = np.concatenate([[True], steps > 0]) if prev is None else steps > 0
+            u, keep, _ = base(_integral(scan.path, chunk, base_col, cols[base_col]))
         else:
             u = rows_seen + np.arange(chunk.n, dtype=np.int64)
             keep = np.ones(chunk.n, dtype=bool)
@@ -494,26 +574,38 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
         t = axis.times(scan.name, u - first)
         gap_events = None
         if scan.has_counter:
-            cprev = counter.last
-            cu = counter(cols["PacketCounter"].astype(np.int64))
-            cst = _steps(cu, cprev)
-            if cprev is None:
-                cst = np.concatenate([[1], cst])
-            gi = np.flatnonzero(cst > 1)
+            if counter is base:
+                ckeep, cstep = keep, _
+            else:
+                _, ckeep, cstep = counter(cols["PacketCounter"].astype(np.int64))
+            kept_t, kept_step = t[ckeep], cstep[ckeep]
+            prev_t = np.concatenate([[kept_t[0] if last_counter_t is None else last_counter_t], kept_t[:-1]])
+            gi = np.flatnonzero(kept_step > 1)
             if gi.size:
-                t_prev = np.concatenate([[pending.t[-1] if pending.t.size else t[0]], t])
-                gap_events = EventBlock("gaps", t_prev[gi], t[gi],
-                                        [f"{int(n) - 1} packets dropped" for n in cst[gi]], sensor=scan.name)
+                gap_events = EventBlock("gaps", prev_t[gi], kept_t[gi],
+                                        [f"{int(n) - 1} packets dropped" for n in kept_step[gi]], sensor=scan.name)
+            if kept_t.size:
+                last_counter_t = int(kept_t[-1])
         chans = {c: np.stack([cols[n] for n in names], axis=1)[keep] for c, names in chan_cols.items()}
         q = None
         if scan.orientation:
             q = cv.quat_mul(to_enu, ori.to_quaternion(cols, scan.orientation)[keep])
         pending = pending.extend(_Pending(t[keep], chans, q))
-        if gap_events is not None:  # keyed by the first block still to come, so keys never decrease
+        if gap_events is not None and pending.t.size:  # keyed by the first block to come: keys never decrease
             yield int((pending.t[0] - axis.start_ns) // block_ns), order, gap_events
-        yield from emit(pending, final=False)
+        for item in emit(pending, final=False):
+            _watch(monitor, item[2])
+            yield item
         pending = rest(pending)
-    yield from emit(pending, final=True)
+    for item in emit(pending, final=True):
+        _watch(monitor, item[2])
+        yield item
+    warnings.extend(monitor.warnings())
+
+
+def _watch(monitor: quality.QualityMonitor, block: Block) -> None:
+    if isinstance(block, ImuBlock):
+        monitor.update(block.t_ns, block.acc, block.gyr, block.mag)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -542,6 +634,26 @@ def _load_placement(paths: list[Path], options: registry.ConvertOptions,
     return mapping
 
 
+def _counter_warnings(scan: FileScan) -> list[str]:
+    """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
+    out = []
+    name = scan.path.name
+    if scan.reboots:
+        line, before, after = scan.first_event["reboot"]
+        out.append(f"{name}: PacketCounter jumps backwards {scan.reboots} time(s) (first at line {line}: "
+                   f"{before} -> {after}), which looks like a sensor reboot; the time in between is unknown, so "
+                   "the samples after it continue one packet later (check the recording there)")
+    if scan.late_packets:
+        line, before, after = scan.first_event["late"]
+        out.append(f"{name}: PacketCounter goes backwards {scan.late_packets} time(s) by at most {LATE_PACKETS} "
+                   f"packets (first at line {line}: {before} -> {after}): late or swapped packets, dropped "
+                   "(never reordered)")
+    if scan.repeated_packets:
+        out.append(f"{name}: {scan.repeated_packets} duplicated packet(s) (the PacketCounter of the row before "
+                   "repeated) dropped")
+    return out
+
+
 def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
                  mapping: placement_mod.Placement | None) -> SensorInfo:
     h = scan.header
@@ -557,11 +669,11 @@ def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
     if scan.has_counter:
         extra.update({"packet_counter_first": scan.counter_first,
                       "packet_counter_last": (scan.counter_last_unwrapped or 0) % (1 << COUNTER_BITS),
-                      "packet_counter_wraps": ((scan.counter_last_unwrapped or 0) >> COUNTER_BITS)
-                      - ((scan.counter_first or 0) >> COUNTER_BITS),
+                      "packet_counter_wraps": scan.wraps,
                       "packets_expected": (scan.counter_last_unwrapped or 0) - (scan.counter_first or 0) + 1,
                       "gaps": scan.gaps, "dropped_packets": scan.dropped_packets,
-                      "repeated_packets": scan.repeated_packets})
+                      "repeated_packets": scan.repeated_packets, "late_packets": scan.late_packets,
+                      "counter_reboots": scan.reboots})
     if scan.stf_ticks_per_packet:
         extra["sample_time_fine_ticks_per_packet"] = scan.stf_ticks_per_packet
     if "mag" in scan.channels:
@@ -616,8 +728,7 @@ class XsensMtConverter:
                 warnings.append(f"{s.path.name}: no DeviceId in the header or the file name; sensor named {s.name}")
             if "device_id_note" in s.notes:
                 warnings.append(f"{s.path.name}: {s.notes['device_id_note']}; the header's id is used")
-            if s.repeated_packets:
-                warnings.append(f"{s.path.name}: {s.repeated_packets} repeated packets dropped")
+            warnings.extend(_counter_warnings(s))
         axis = build_axis(scans, options, warnings)
         frames = {}
         for s in scans:
@@ -653,11 +764,12 @@ class XsensMtConverter:
                    "mag_scale": 1.0},
         )
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
-        return Recording(info=info, sensors=sensors, blocks=self._blocks(scans, axis, frames, options.block_s))
+        return Recording(info=info, sensors=sensors, blocks=self._blocks(scans, axis, frames, options.block_s,
+                                                                           info.warnings))
 
     def _blocks(self, scans: list[FileScan], axis: TimeAxis, frames: dict[str, dict[str, Any]],
-                block_s: float) -> Iterator[Block]:
-        streams = [stream_file(s, axis, frames[s.name]["used"], i, block_s, self.chunk_bytes)
+                block_s: float, warnings: list[str]) -> Iterator[Block]:
+        streams = [stream_file(s, axis, frames[s.name]["used"], i, warnings, block_s, self.chunk_bytes)
                    for i, s in enumerate(scans)]
         for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
             yield block

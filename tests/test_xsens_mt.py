@@ -16,7 +16,7 @@ import pytest
 
 from converters import registry
 from converters.registry import ConvertOptions
-from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK, StreamUnwrapper
+from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK, CounterUnwrapper
 from converters.xsens_mt_header import read_header, sniff
 from converters.xsens_mt_orientation import to_quaternion
 from converters.xsens_mt_table import recover_columns
@@ -419,12 +419,37 @@ def test_repeated_packets_are_dropped_and_counted(tmp_path: Path) -> None:
     assert len(collect(rec)[("imu", "00B42D4D")]["t"]) == 5
 
 
-def test_stream_unwrapper_matches_unwrap_counter() -> None:
-    c = np.array([65533, 65534, 65535, 0, 1, 2, 65535, 3, 4])
-    whole = cv.unwrap_counter(c, 16)
-    u = StreamUnwrapper(16)
-    parts = np.concatenate([u(c[:2]), u(c[2:4]), u(c[4:5]), u(c[5:])])
-    np.testing.assert_array_equal(parts, whole)
+def _in_chunks(c: np.ndarray, cuts: list[int], late: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray, object]:
+    un = CounterUnwrapper(16, late)
+    parts = [un(c[a:b]) for a, b in zip([0, *cuts], [*cuts, len(c)], strict=True)]
+    return tuple(np.concatenate([p[k] for p in parts]) for k in range(3)) + (un,)
+
+
+def test_counter_unwrapper_matches_unwrap_counter_across_chunks() -> None:
+    c = np.array([65533, 65534, 65535, 0, 1, 2, 65535, 3, 4])  # two wraps (the 2nd: 2 -> 65535 -> 3)
+    whole = cv.unwrap_counter(np.array([65533, 65534, 65535, 0, 1, 2, 3, 4]), 16)
+    for cuts in ([], [2], [2, 4], [1, 5, 6, 8]):
+        u, keep, step, un = _in_chunks(c, cuts)
+        # 2 -> 65535 is a late packet from before the wrap (3 steps back across it): dropped, not a wrap
+        np.testing.assert_array_equal(u[keep], whole)
+        assert keep.tolist() == [True] * 6 + [False, True, True]
+        assert un.wraps == 1 and un.late == 1 and un.reboots == 0
+
+
+def test_counter_unwrapper_reboot_late_and_repeat() -> None:
+    from converters.quality import unwrap_with_reboots
+
+    # reboot 3612 -> 10 (forward across the maximum would be 61934 > 32768)
+    c = np.array([3610, 3611, 3612, 10, 11, 12])
+    u, keep, step, un = _in_chunks(c, [3])
+    np.testing.assert_array_equal(u, unwrap_with_reboots(c, 16).unwrapped)
+    assert u.tolist() == [3610, 3611, 3612, 3613, 3614, 3615] and un.reboots == 1 and keep.all()
+    # swapped rows 3604, 3603: the late one is dropped, one packet counts as missing
+    c = np.array([3602, 3604, 3603, 3605, 3605, 3606])
+    u, keep, step, un = _in_chunks(c, [2])
+    assert keep.tolist() == [True, True, False, True, False, True]
+    assert step[keep].tolist() == [1, 2, 1, 1]
+    assert (un.late, un.repeats, un.wraps, un.reboots) == (1, 1, 0, 0)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -758,3 +783,43 @@ def test_trailing_delimiter_on_every_line(tmp_path: Path) -> None:
     bad.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputFormatError, match=r"line 8: expected 16 tab-separated values .* found 15"):
         collect(convert(bad))
+
+
+def _renumbered(tmp_path: Path, counters: list[int], name: str = "RENUM_00B4227B.txt") -> Path:
+    """The first rows of the real 00B4227B export with their PacketCounter replaced."""
+    src = DATA / "MT_012005D6_031-000_00B4227B.txt"
+    lines = src.read_text().splitlines()
+    head, rows = lines[:6], lines[6:6 + len(counters)]
+    out = [f"{c:05d}\t" + r.split("\t", 1)[1] for c, r in zip(counters, rows, strict=True)]
+    p = tmp_path / name
+    p.write_text("\n".join(head + out) + "\n")
+    return p
+
+
+def test_counter_reboot_is_not_taken_for_a_wrap(tmp_path: Path) -> None:
+    counters = list(range(3600, 3630)) + list(range(10, 40))  # reboot after 30 rows
+    rec = convert(_renumbered(tmp_path, counters))
+    t = collect(rec)[("imu", "00B4227B")]["t"]
+    assert len(t) == 60 and np.all(np.diff(t) == 10_000_000)  # 0.59 s, not 620 s
+    s = rec.sensors[0]
+    assert s.extra["counter_reboots"] == 1 and s.extra["packet_counter_wraps"] == 0 and s.extra["gaps"] == 0
+    (w,) = [w for w in rec.info.warnings if "reboot" in w]
+    assert "line 37: 3629 -> 10" in w
+
+
+def test_swapped_rows_are_dropped_not_taken_for_wraps(tmp_path: Path) -> None:
+    counters = list(range(3583, 3643))
+    counters[20], counters[21] = counters[21], counters[20]  # 3604, 3603
+    rec = convert(_renumbered(tmp_path, counters))
+    t = collect(rec)[("imu", "00B4227B")]["t"]
+    assert len(t) == 59 and t[-1] - t[0] == 590_000_000  # the late 3603 dropped, span unchanged
+    s = rec.sensors[0]
+    assert s.extra["late_packets"] == 1 and s.extra["gaps"] == 1 and s.extra["dropped_packets"] == 1
+    assert any("backwards 1 time(s)" in w and "line 28: 3604 -> 3603" in w for w in rec.info.warnings)
+
+
+def test_nan_and_out_of_range_samples_are_warned_about() -> None:
+    rec = convert(DATA / "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt", rate_hz=100.0)
+    assert not any("NaN" in w for w in rec.info.warnings)  # warnings arrive while the blocks stream
+    collect(rec)
+    assert any("1 acc sample(s) are NaN" in w for w in rec.info.warnings)
