@@ -62,6 +62,7 @@ from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import (
+    EARLIEST_NS,
     GLOBAL_FRAMES,
     GRAVITY,
     check_log_time,
@@ -387,29 +388,34 @@ def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDAr
     time0 = _num(path, first, 0, "time", first.time[0])
     index0 = int(_num(path, first, 0, "index", first.index[0])) if first.index[0] not in (None, "") else None
     subj = h.subject
+    t0_rel = int(round(time0 * 1e6))
+    candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
     if first.ms[0] not in (None, ""):
-        epoch0 = int(round((_num(path, first, 0, "ms", first.ms[0]) - time0) * 1e6))
-        clock = "mvnx:frame-ms"
-        if options.start_ns is not None:
-            warnings.append("--start ignored: the frames carry their own epoch time (ms attribute)")
-    elif options.start_ns is not None:
-        epoch0, clock = check_log_time(options.start_ns, "--start") - int(round(time0 * 1e6)), "--start"
-    elif subj.get("recDateMSecsSinceEpoch"):
+        candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms", first.ms[0]) - time0) * 1e6))))
+    if options.start_ns is not None:
+        candidates.append(("--start", check_log_time(options.start_ns, "--start") - t0_rel))
+    if subj.get("recDateMSecsSinceEpoch"):
         try:
-            epoch0 = int(subj["recDateMSecsSinceEpoch"]) * 1_000_000
+            candidates.append(("mvnx:recDateMSecsSinceEpoch", int(subj["recDateMSecsSinceEpoch"]) * 1_000_000))
         except ValueError:
             raise InputFormatError(path, f"recDateMSecsSinceEpoch={subj['recDateMSecsSinceEpoch']!r}; expected "
                                    "integer ms since the epoch") from None
-        clock = "mvnx:recDateMSecsSinceEpoch"
-    elif subj.get("recDate") and _parse_rec_date(subj["recDate"]) is not None:
-        epoch0 = _parse_rec_date(subj["recDate"])  # type: ignore[assignment]
-        clock = "mvnx:recDate (local time of the recording PC, read as UTC)"
+    rec_date = _parse_rec_date(subj.get("recDate", ""))
+    if rec_date is not None:
+        candidates.append(("mvnx:recDate (local time of the recording PC, read as UTC)", rec_date))
+    usable = [(c, e) for c, e in candidates if e + t0_rel >= EARLIEST_NS]
+    for c, _ in candidates:
+        if (c, _) not in usable:
+            warnings.append(f"{c} gives a start before 2000; not used")
+    if not usable:
+        raise UserError(f"{path}: no absolute time (no usable ms attribute on frames, recDateMSecsSinceEpoch or "
+                        "recDate); pass --start ISO8601")
+    clock, epoch0 = usable[0]
+    if options.start_ns is not None and clock != "--start":
+        warnings.append(f"--start ignored: the frames carry their own epoch time ({clock})")
+    if clock.startswith("mvnx:recDate "):
         warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
                         "time zone, read as UTC; pass --start for the exact time")
-    else:
-        raise UserError(f"{path}: no absolute time (no ms attribute on frames, no recDateMSecsSinceEpoch, no "
-                        "readable recDate); pass --start ISO8601")
-    check_log_time(epoch0 + int(round(time0 * 1e6)), "MVNX start time")
 
     # heading frame from the magnetometer rotated into MVN's global frame
     detected = err = None

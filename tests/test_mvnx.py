@@ -182,6 +182,16 @@ def test_frames_without_index_use_the_time_attribute(tmp_path):
     assert got["A"]["t"].tolist() == [t0, t0 + 17_000_000, t0 + 33_000_000, t0 + 67_000_000]
 
 
+def test_frame_ms_before_2000_is_not_taken_as_absolute(tmp_path):
+    p = tmp_path / "rel.mvnx"
+    p.write_text('<mvnx version="4"><subject frameRate="100" recDateMSecsSinceEpoch="1700000000000"><sensors>'
+                 '<sensor label="A"/></sensors><frames><frame type="normal" index="0" time="0" ms="5">'
+                 "<sensorMagneticField>1 0 0</sensorMagneticField></frame></frames></subject></mvnx>")
+    rec = CONV.convert([p], ConvertOptions())
+    assert rec.info.clock_source == "mvnx:recDateMSecsSinceEpoch" and rec.info.start_ns == 1_700_000_000_000_000_000
+    assert any("mvnx:frame-ms gives a start before 2000" in w for w in rec.info.warnings)
+
+
 # -- privacy ----------------------------------------------------------------------------------------------------
 
 def _archive_bytes(tmp_path: Path, rec) -> bytes:
