@@ -328,38 +328,67 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
 
 def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
                    chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> dict[str, Any]:
-    """Detect the export's heading convention from its first ``limit`` samples with orientation and field.
+    """Detect the export's global frame from its first ``limit`` samples with an orientation.
 
-    Returns ``{"detected": "NWU"|"ENU"|None, "heading_deviation_deg": float, "samples": int, "reason": str}``.
+    The vertical: gravity's reaction (acc, rotated into the export frame) points along +z (ENU, NWU) or
+    -z (NED).  The heading: the magnetic field rotated into the export frame points along +x (NWU, NED) or
+    +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`, with the vertical flipped for a z-down frame).
+
+    Returns ``{"detected": "NWU"|"ENU"|"NED"|None, "up": "+z"|"-z"|None, "heading_deviation_deg": float,
+    "samples": int, "reason": str}``.
     """
     if scan.orientation is None:
-        return {"detected": None, "reason": "no orientation columns"}
-    if "mag" not in scan.channels:
-        return {"detected": None, "reason": "no magnetometer columns"}
-    include = ori.needed_columns(scan.orientation) + list(hdr.MAG_COLUMNS)
-    qs, ms, n = [], [], 0
+        return {"detected": None, "up": None, "reason": "no orientation columns"}
+    vectors = [c for c in ("mag", "acc") if c in scan.channels]
+    if not vectors:
+        return {"detected": None, "up": None, "reason": "no magnetometer or accelerometer columns"}
+    names = {"mag": hdr.MAG_COLUMNS, "acc": hdr.ACC_COLUMNS}
+    include = ori.needed_columns(scan.orientation) + [c for v in vectors for c in names[v]]
+    rotated: dict[str, list[NDArray[np.float64]]] = {v: [] for v in vectors}
+    qs: list[NDArray[np.float64]] = []
+    ms: list[NDArray[np.float64]] = []
+    n = 0
     for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
         q = ori.to_quaternion(chunk.columns, scan.orientation)
-        m = np.stack([chunk.columns[c] for c in hdr.MAG_COLUMNS], axis=1)
-        ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(m), axis=1)
-        qs.append(q[ok])
-        ms.append(m[ok])
+        vec = {v: np.stack([chunk.columns[c] for c in names[v]], axis=1) for v in vectors}
+        ok = np.all(np.isfinite(q), axis=1)
+        for v in vectors:
+            ok &= np.all(np.isfinite(vec[v]), axis=1)
+        if "acc" in vec:
+            rotated["acc"].append(cv.quat_rotate(q[ok], vec["acc"][ok]))
+        if "mag" in vec:
+            qs.append(q[ok])
+            ms.append(vec["mag"][ok])
         n += int(ok.sum())
         if n >= limit:
             break
     if n == 0:
-        return {"detected": None, "reason": "no sample with both an orientation and a magnetic field"}
+        return {"detected": None, "up": None, "reason": "no sample with an orientation and a field"}
+    up = None
+    if rotated["acc"]:
+        up = "+z" if float(np.mean(np.concatenate(rotated["acc"])[:limit, 2])) >= 0 else "-z"
+    if "mag" not in vectors:
+        return {"detected": None, "up": up, "samples": min(n, limit),
+                "reason": "no magnetometer columns (vertical from the accelerometer only)"}
     q, m = np.concatenate(qs)[:limit], np.concatenate(ms)[:limit]
+    if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
+        q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
     frame, dev = cv.detect_heading_frame(q, m)
-    return {"detected": frame, "heading_deviation_deg": round(dev, 3), "samples": int(q.shape[0]),
-            "reason": "magnetic field rotated into the export's global frame"}
+    out = {"detected": frame, "up": up, "heading_deviation_deg": round(dev, 3), "samples": int(q.shape[0]),
+           "reason": "magnetic field and gravity rotated into the export's global frame"}
+    if up == "-z":
+        if frame == "NWU":  # x north with z down: NED
+            out["detected"] = "NED"
+        else:
+            out.update(detected=None, reason="z points down but magnetic north is not along x: not ENU/NWU/NED")
+    return out
 
 
 def choose_frame(scan: FileScan, override: str | None) -> dict[str, Any]:
     """The export frame to map from, with what the header said, what was detected and how it was chosen."""
     said = scan.header.coordinate_system
     out: dict[str, Any] = {"header": said, "detected": scan.heading.get("detected") or "",
-                           "detection": scan.heading.get("reason", "")}
+                           "up": scan.heading.get("up") or "", "detection": scan.heading.get("reason", "")}
     if "heading_deviation_deg" in scan.heading:
         out["heading_deviation_deg"] = scan.heading["heading_deviation_deg"]
         out["detection_samples"] = scan.heading["samples"]
@@ -369,6 +398,8 @@ def choose_frame(scan: FileScan, override: str | None) -> dict[str, Any]:
         out.update(used=frame, how="--global-frame", assumed=False)
     elif out["detected"]:
         out.update(used=out["detected"], how="detected", assumed=False)
+    elif scan.heading.get("up") == "-z":
+        out.update(used="NED", how="assumed (z points down, so NED: x = magnetic north)", assumed=True)
     else:
         out.update(used=DEFAULT_FRAME, how="assumed (MTw/Awinda default: x = magnetic north)", assumed=True)
     return out

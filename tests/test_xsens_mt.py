@@ -823,3 +823,33 @@ def test_nan_and_out_of_range_samples_are_warned_about() -> None:
     assert not any("NaN" in w for w in rec.info.warnings)  # warnings arrive while the blocks stream
     collect(rec)
     assert any("1 acc sample(s) are NaN" in w for w in rec.info.warnings)
+
+
+def _as_ned(src: Path, dst: Path) -> Path:
+    """``src`` with its printed matrices re-expressed NWU -> NED ((x, y, z) -> (x, -y, -z): rows 2, 3 negated)."""
+    cols, rows = plain_table(src)
+    for r in rows:
+        for i in (2, 3):
+            for j in (1, 2, 3):
+                k = cols.index(f"Mat[{i}][{j}]")
+                r[k] = f"{-float(r[k]):.6f}"
+    head = [ln for ln in src.read_text().splitlines() if ln.startswith("//")]
+    dst.write_text("\n".join(head + ["\t".join(cols)] + ["\t".join(r) for r in rows]) + "\n")
+    return dst
+
+
+def test_ned_export_is_detected_from_gravity_and_field(tmp_path: Path) -> None:
+    src = DATA / "MT_012005D6_031-000_00B4227B.txt"
+    rec = convert(_as_ned(src, tmp_path / "NED_00B4227B.txt"))
+    f = rec.sensors[0].extra["frame"]
+    assert (f["detected"], f["up"], f["used"], f["assumed"]) == ("NED", "-z", "NED", False)
+    q_ned = collect(rec)[("ori", "00B4227B")]["q"]
+    q_nwu = collect(convert(src))[("ori", "00B4227B")]["q"]
+    assert np.max(rot_angle(quat_matrix_textbook(q_ned), quat_matrix_textbook(q_nwu))) < 1e-5
+
+
+def test_ned_without_magnetometer_is_assumed_from_gravity(tmp_path: Path) -> None:
+    rec = convert(_as_ned(DATA / "MT_01200312-002-000_00B474BA.txt", tmp_path / "NED_00B474BA.txt"), rate_hz=100.0)
+    f = rec.sensors[0].extra["frame"]
+    assert (f["detected"], f["up"], f["used"], f["assumed"]) == ("", "-z", "NED", True)
+    assert convert(DATA / "MT_01200312-002-000_00B474BA.txt", rate_hz=100.0).sensors[0].extra["frame"]["up"] == "+z"
