@@ -12,7 +12,9 @@ from typer.testing import CliRunner
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.cli.main import app
+from toolkit.estimators.base import Estimator
 from toolkit.estimators.seed import Seed
+from toolkit.estimators.triad import acc_mag_quaternion
 from toolkit.estimators.vqf_ref import Vqf
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo, split_rows
 from toolkit.processing import process
@@ -146,3 +148,42 @@ def test_cli_refuses_clearly(archive: tuple[Path, dict], tmp_path: Path, args: l
     assert message in r.output
     assert "Traceback" not in r.output
     assert not out.exists() and not list(tmp_path.glob("bad.mcap*"))
+
+
+class _Delayed(Estimator):
+    """Test estimator that returns triad's answer 37 samples late (as an offline smoother holds back)."""
+
+    name = "delayed_test"
+    inputs = ("acc", "mag")
+    defaults = {"lag": 37}
+
+    def __init__(self, fs: float, **params: object):
+        super().__init__(fs, **params)
+        self._held = np.empty((0, 4))
+
+    def update(self, t_ns, acc, mag, gyr):  # noqa: ANN001, ANN201
+        q = np.concatenate([self._held, acc_mag_quaternion(acc, mag)])
+        k = max(0, q.shape[0] - int(self.params["lag"]))
+        self._held = q[k:]
+        return q[:k]
+
+    def finish(self):  # noqa: ANN201
+        out, self._held = self._held, np.empty((0, 4))
+        return out
+
+
+def test_delayed_outputs_are_paired_with_their_timestamps(archive: tuple[Path, dict], tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from toolkit.estimators import registry
+
+    monkeypatch.setitem(registry._REGISTRY, _Delayed.name, _Delayed)
+    src, d = archive
+    out = tmp_path / "delayed.mcap"
+    process(src, out, [("delayed_test", {"lag": 250}), ("triad", {})], sensors=["A"])
+    with Archive(out) as a:
+        got = a.read_orientation("A", "delayed_test")
+        np.testing.assert_array_equal(got.t_ns, d["t"])
+        np.testing.assert_array_equal(got.q, a.read_orientation("A", "triad").q)
+        # one orientation block per input block, at the same times
+        starts = [int(b.t_ns[0]) for b in a.iter_orientation("A", "delayed_test")]
+        assert starts == [int(b.t_ns[0]) for b in a.iter_imu("A")]

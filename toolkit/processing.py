@@ -8,8 +8,8 @@ superset of the input; an estimate channel the input already has is *replaced* (
 ``gyrofree.channel`` record are dropped), never duplicated.
 
 Memory does not grow with the recording: blocks are handled in batches of a bounded number of samples
-(the estimators carry their own state).  Sensors are independent, so a batch's sensors run on ``workers``
-threads (the numba kernels release the GIL).
+(the estimators carry their own state).  Sensors are independent, so with ``workers > 1`` a batch's sensors
+run on threads (the numba kernels release the GIL) while the main thread reads and writes the next batch.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import os
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,6 +98,7 @@ class _Channel:
         self.use = set(est.inputs) | set(getattr(est, "optional_inputs", ()))
         self._pending: deque[NDArray[np.int64]] = deque()
         self._offset = 0
+        self._partial: list[NDArray[np.float64]] = []
 
     def feed(self, blocks: list[ImuBlock]) -> list[OrientationBlock]:
         """Estimate consecutive blocks of the sensor in one call; one output block per input block."""
@@ -128,6 +129,8 @@ class _Channel:
         return out
 
     def _pair(self, q: NDArray[np.float64]) -> list[OrientationBlock]:
+        """Pair estimate rows with the oldest unanswered timestamps; emit one block per complete input block
+        (rows of a block answered only in part are held until the rest arrive)."""
         q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
         out: list[OrientationBlock] = []
         i = 0
@@ -136,12 +139,15 @@ class _Channel:
                 raise RuntimeError(f"estimator {self.est.name} on {self.sensor}: more estimates than samples")
             t = self._pending[0]
             k = min(t.size - self._offset, q.shape[0] - i)
-            out.append(OrientationBlock(self.sensor, self.est.name, t[self._offset : self._offset + k], q[i : i + k]))
+            self._partial.append(q[i : i + k])
             i += k
             self._offset += k
             if self._offset == t.size:
+                rows = self._partial[0] if len(self._partial) == 1 else np.concatenate(self._partial)
+                out.append(OrientationBlock(self.sensor, self.est.name, t, rows))
                 self._pending.popleft()
                 self._offset = 0
+                self._partial = []
         self.report.estimated += int(np.count_nonzero(np.all(np.isfinite(q), axis=1)))
         return out
 
@@ -238,9 +244,12 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
     replaced = {(c.sensor, c.estimator) for c in report.channels}
     report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
 
+    # With more than one worker the estimation of a batch runs on threads (one task per sensor) while the
+    # main thread reads and writes the next batch: a pipeline two batches deep, which uses a second core
+    # even for a one-sensor archive.  Results are written in the same order either way.
     n_workers = workers if workers > 0 else (os.cpu_count() or 1)
-    n_workers = max(1, min(n_workers, len(channels)))
-    pool = ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else None
+    pool = ThreadPoolExecutor(max_workers=max(1, min(n_workers, len(channels)))) if n_workers > 1 else None
+    inflight: list[Future[list[OrientationBlock]]] = []
 
     def run_sensor(sensor: str, blocks: list[ImuBlock]) -> list[OrientationBlock]:
         out: list[OrientationBlock] = []
@@ -248,16 +257,22 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
             out += ch.feed(blocks)
         return out
 
+    def collect(writer: ArchiveWriter) -> None:
+        for fut in inflight:
+            for ob in fut.result():
+                writer.write(ob)
+        inflight.clear()
+
     def flush(batch: dict[str, list[ImuBlock]], writer: ArchiveWriter) -> None:
         items = [(s, bl) for s, bl in batch.items() if bl]
-        if pool is not None and len(items) > 1:
-            results = list(pool.map(lambda it: run_sensor(*it), items))
-        else:
-            results = [run_sensor(s, bl) for s, bl in items]
-        for res in results:
-            for ob in res:
-                writer.write(ob)
         batch.clear()
+        if pool is None:
+            for s, bl in items:
+                for ob in run_sensor(s, bl):
+                    writer.write(ob)
+            return
+        collect(writer)  # the previous batch first: one task per sensor at a time, output order kept
+        inflight.extend(pool.submit(run_sensor, s, bl) for s, bl in items)
 
     try:
         with ArchiveWriter(output, archive.info, archive.sensors, force=force) as writer:
@@ -288,12 +303,13 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
                             flush(batch, writer)
                             held = blocks_held = 0
             flush(batch, writer)
+            collect(writer)
             for chs in channels.values():
                 for ch in chs:
                     for ob in ch.finish():
                         writer.write(ob)
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(cancel_futures=True)
     report.seconds = time.perf_counter() - started
     return report
