@@ -82,8 +82,9 @@ USED_COLUMNS = [0, *range(min(IMUS.values()), max(IMUS.values()) + 13), *LABEL_T
 """The columns converted (0-based); the others are not validated beyond their count."""
 FALLBACK_START_NS = 1_338_508_800_000_000_000
 """2012-06-01T00:00:00Z: the start time used when ``--start`` is not given (the files carry no date)."""
-CHUNK_ROWS = 8192
-CHECK_ROWS = 8192
+CHUNK_ROWS = 9000
+"""Rows read at a time: 5 minutes at 30 Hz, a whole number of 1-second blocks."""
+CHECK_ROWS = 9000
 """Rows at the start of the file used to check quaternion direction, heading frame and magnetometer scale."""
 PLACEMENT = {"BACK": "back", "RUA": "right upper arm", "RLA": "right lower arm", "LUA": "left upper arm",
              "LLA": "left lower arm"}
