@@ -133,3 +133,28 @@ def test_random_exports_parse_back_exactly(ex: dict) -> None:
             for k, name in enumerate(DATA_GROUPS[ch]):
                 j = ex["data_cols"].index(name)
                 np.testing.assert_array_equal(arr[:, k], [cell(r[j]) for r in ex["values"]])
+
+
+@settings(max_examples=200, deadline=None)
+@given(start=st.integers(0, 65535), steps=st.lists(st.integers(1, 3000), min_size=1, max_size=80),
+       cuts=st.lists(st.integers(1, 79), max_size=5, unique=True))
+def test_counter_unwrapper_in_chunks_equals_unwrap_counter(start, steps, cuts):
+    """Forward-only counters (gaps < half the range): same as conventions.unwrap_counter, however chunked."""
+    from converters.quality import unwrap_with_reboots
+    from converters.xsens_mt import CounterUnwrapper
+    from toolkit.conventions import unwrap_counter
+
+    true = np.concatenate([[start], start + np.cumsum(steps)])
+    raw = true % 65536
+    cuts = sorted(c for c in cuts if c < raw.size)
+    un = CounterUnwrapper(16, 64)
+    parts = [un(raw[a:b]) for a, b in zip([0, *cuts], [*cuts, raw.size], strict=True)]
+    u = np.concatenate([p[0] for p in parts])
+    keep = np.concatenate([p[1] for p in parts])
+    step = np.concatenate([p[2] for p in parts])
+    # steps of 1..3000 packets are neither late packets (a step back) nor reboots (more than half the range)
+    np.testing.assert_array_equal(u, true)
+    np.testing.assert_array_equal(u, unwrap_counter(raw, 16))
+    np.testing.assert_array_equal(u, unwrap_with_reboots(raw, 16).unwrapped)
+    assert keep.all() and step.tolist() == [1, *steps]
+    assert un.wraps == int(true[-1] >> 16) and un.reboots == 0 and un.late == 0
