@@ -187,3 +187,17 @@ def test_delayed_outputs_are_paired_with_their_timestamps(archive: tuple[Path, d
         # one orientation block per input block, at the same times
         starts = [int(b.t_ns[0]) for b in a.iter_orientation("A", "delayed_test")]
         assert starts == [int(b.t_ns[0]) for b in a.iter_imu("A")]
+
+
+def test_channels_inferred_when_metadata_is_empty(tmp_path: Path) -> None:
+    d = xsens_trial()
+    t = T0 + np.arange(300, dtype=np.int64) * 10_000_000
+    src = tmp_path / "bare.mcap"
+    info = RecordingInfo(subject="s", start_ns=int(t[0]))
+    with ArchiveWriter(src, info, [SensorInfo("X", nominal_rate_hz=100)]) as w:
+        for sl in split_rows(300, t, 1.0):
+            w.write(ImuBlock("X", t[sl], acc=d["acc"][sl], gyr=d["gyr"][sl]))
+    rep = process(src, tmp_path / "bare_out.mcap")
+    assert [(c.sensor, c.estimator, c.inputs) for c in rep.channels] == [("X", "vqf", ["gyr", "acc"])]
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(tmp_path / "no.mcap"), "-e", "triad"])
+    assert r.exit_code == 2 and "sensor X has no mag (it has acc, gyr)" in r.output

@@ -83,9 +83,19 @@ def sensor_rate(archive: Archive, sensor: SensorInfo) -> float:
     return float(rate)
 
 
-def missing_inputs(cls: type[Estimator], sensor: SensorInfo) -> list[str]:
-    """Required inputs of ``cls`` that ``sensor`` does not carry."""
-    return [c for c in cls.inputs if c not in sensor.channels]
+def sensor_channels(archive: Archive, sensor: SensorInfo) -> tuple[str, ...]:
+    """What ``sensor`` carries: its ``channels`` metadata, or (when a writer left that empty) the channels of
+    its first imu block."""
+    if sensor.channels:
+        return tuple(sensor.channels)
+    for block in archive.iter_imu(sensor.name):
+        return tuple(c for c in ("acc", "gyr", "mag") if getattr(block, c) is not None)
+    return ()
+
+
+def missing_inputs(cls: type[Estimator], channels: Sequence[str]) -> list[str]:
+    """Required inputs of ``cls`` that are not among ``channels``."""
+    return [c for c in cls.inputs if c not in channels]
 
 
 class _Channel:
@@ -165,6 +175,7 @@ def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
     if not chosen:
         raise UserError(f"{archive.paths[0]}: the archive has no sensor")
     out: dict[str, list[tuple[type[Estimator], dict[str, Any]]]] = {s.name: [] for s in chosen}
+    carried = {s.name: sensor_channels(archive, s) for s in chosen}
     skipped: list[str] = []
     if specs:
         seen = set()
@@ -174,9 +185,9 @@ def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
                 raise UserError(f"--estimator {cls.name} given twice; each estimator makes one channel")
             seen.add(cls.name)
             for s in chosen:
-                miss = missing_inputs(cls, s)
+                miss = missing_inputs(cls, carried[s.name])
                 if miss:
-                    have = ", ".join(s.channels) or "nothing"
+                    have = ", ".join(carried[s.name]) or "nothing"
                     raise UserError(f"{archive.paths[0]}: estimator {cls.name} needs {', '.join(cls.inputs)} but "
                                     f"sensor {s.name} has no {', '.join(miss)} (it has {have}); "
                                     "choose sensors with --sensor or another estimator")
@@ -188,7 +199,7 @@ def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
                 continue
             cls = registry.get(name)
             for s in chosen:
-                miss = missing_inputs(cls, s)
+                miss = missing_inputs(cls, carried[s.name])
                 if miss:
                     skipped.append(f"{name} on {s.name}: no {', '.join(miss)}")
                 else:
@@ -235,7 +246,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
                 est = cls(fs, **params)
             except ValueError as e:
                 raise UserError(f"--estimator {cls.name}: {e}") from None
-            used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor.channels]
+            used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor_channels(archive, sensor)]
             topic = orientation_topic(subject, sensor.name, cls.name)
             rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used)
             report.channels.append(rep)
