@@ -595,7 +595,7 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings
     for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
         cols = chunk.columns
         if base_col:
-            u, keep, _ = base(_integral(scan.path, chunk, base_col, cols[base_col]))
+            u, keep, step = base(_integral(scan.path, chunk, base_col, cols[base_col]))
         else:
             u = rows_seen + np.arange(chunk.n, dtype=np.int64)
             keep = np.ones(chunk.n, dtype=bool)
@@ -606,7 +606,7 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings
         gap_events = None
         if scan.has_counter:
             if counter is base:
-                ckeep, cstep = keep, _
+                ckeep, cstep = keep, step
             else:
                 _, ckeep, cstep = counter(cols["PacketCounter"].astype(np.int64))
             kept_t, kept_step = t[ckeep], cstep[ckeep]

@@ -201,12 +201,21 @@ def sniff(head: bytes) -> bool:
     """True when ``head`` starts like an MT Manager export (``//`` lines and/or its column line)."""
     if head.startswith(BOM):
         head = head[len(BOM):]
+    comments = False
     for line, _ in _text_lines(head[:16384]):
         if not line.strip():
             continue
         if line.startswith("//"):
+            comments = True
             continue
-        return looks_like_column_line(line)
+        if not looks_like_column_line(line):
+            return False
+        if comments:
+            return True
+        # headerless: the column line alone must read as MT Manager's (mostly its own column names)
+        names, _ = split_column_line(line)
+        known = sum(n in KNOWN_COLUMNS for n in names)
+        return names[0] in KNOWN_COLUMNS and 3 * known >= 2 * len(names)
     return False
 
 

@@ -558,6 +558,10 @@ def test_sniff_accepts_mt_exports_only(tmp_path: Path) -> None:
     assert not sniff(b"\x89HDF\r\n\x1a\n\x00\x00")
     assert not sniff(b"<?xml version='1.0'?><mvnx></mvnx>")
     assert sniff(b"PacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n1\t2\t3\t4\n")
+    # a generic CSV that happens to name a column Acc_X is not an MT export
+    assert not sniff(b"time,Acc_X,Acc_Y,Acc_Z\n0,1,2,3\n")
+    assert not sniff(b"PacketCounter,Acc_X,temp_a,temp_b,temp_c,temp_d\n0,1,2,3,4,5\n")
+    assert sniff(b"// Update Rate: 100.0Hz\ntime,Acc_X,Acc_Y,Acc_Z\n0,1,2,3\n")
 
 
 def test_registry_detects_xsens_mt() -> None:
