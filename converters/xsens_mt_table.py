@@ -28,6 +28,8 @@ from converters.xsens_mt_header import KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
 DEFAULT_CHUNK_BYTES = 1 << 20
+MAX_LINE_BYTES = 4 << 20
+"""A data row longer than this is refused (binary data with no line breaks would otherwise be held whole)."""
 _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 """Groups MT Manager writes as empty cells when the device did not supply them."""
 
@@ -133,6 +135,9 @@ class MtTableReader:
                 data = carry + buf
                 cut = data.rfind(b"\n")
                 if cut < 0:
+                    if len(data) > MAX_LINE_BYTES:
+                        raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
+                                               "not an MT Manager text export", line=line)
                     carry = data
                     continue
                 piece, carry = data[:cut + 1], data[cut + 1:]

@@ -857,3 +857,10 @@ def test_ned_without_magnetometer_is_assumed_from_gravity(tmp_path: Path) -> Non
     f = rec.sensors[0].extra["frame"]
     assert (f["detected"], f["up"], f["used"], f["assumed"]) == ("", "-z", "NED", True)
     assert convert(DATA / "MT_01200312-002-000_00B474BA.txt", rate_hz=100.0).sensors[0].extra["frame"]["up"] == "+z"
+
+
+def test_a_line_without_end_is_refused_without_reading_it_whole(tmp_path: Path) -> None:
+    p = tmp_path / "LONG_00B42D4D.txt"
+    p.write_bytes(HEAD.encode() + b"1\t2\t3\t" + b"4" * (5 << 20))
+    with pytest.raises(InputFormatError, match="line 3: a line longer than 4 MiB"):
+        convert(p)
