@@ -143,7 +143,7 @@ def _rate(archive: Archive, sensor: str) -> float | None:
 
 
 def evaluate_archive(archive: Archive, reference: str = "reference", estimates: list[str] | None = None,
-                     max_lag_s: float = 0.5, chunk_s: float = 60.0, timeline_bins: int = 600) -> Evaluation:
+                     max_lag_s: float = 0.5, chunk_s: float = 300.0, timeline_bins: int = 600) -> Evaluation:
     """Score every estimate of every sensor that has ``orientation/<reference>`` (see the module doc).
 
     ``estimates`` None means every orientation source of the sensor except the reference.  Raises

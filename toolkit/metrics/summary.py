@@ -95,7 +95,9 @@ class LagCorrelator:
 
     For each lag ``k`` it sums, over every pair of valid samples ``(x[s], y[s − k])``, the counts, sums,
     squares and products needed for Pearson's r of the pairs, so each lag is normalised on its own pairs.
-    Memory: the last ``max_lag`` samples of both sequences.
+    Each pair is counted once, when its later member arrives (invalid samples are zeroed and weighted 0, so
+    every lag is a few matrix-vector products over contiguous slices).  Memory: the last ``max_lag``
+    samples of both sequences.
     """
 
     def __init__(self, channels: int, max_lag: int):
@@ -109,36 +111,37 @@ class LagCorrelator:
         self._sxy = np.zeros((nl, self.c))
         self._hx = np.zeros((0, self.c))
         self._hy = np.zeros((0, self.c))
-        self._hv = np.zeros(0, dtype=bool)
+        self._hv = np.zeros(0)
 
     def add(self, x: NDArray[np.float64], y: NDArray[np.float64], valid: NDArray[np.bool_]) -> None:
         """Append samples ``x``, ``y`` (n, c) of which ``valid`` (n,) are scored."""
-        hn = self._hx.shape[0]
-        vx = np.concatenate([self._hx, np.where(valid[:, None], x, 0.0)])
-        vy = np.concatenate([self._hy, np.where(valid[:, None], y, 0.0)])
-        vv = np.concatenate([self._hv, valid])
-        total = vv.shape[0]
+        if x.shape[0] == 0:
+            return
+        hn = self._hv.shape[0]
+        v = np.asarray(valid, dtype=bool)
+        bx = np.vstack([self._hx, np.where(v[:, None], x, 0.0)])
+        by = np.vstack([self._hy, np.where(v[:, None], y, 0.0)])
+        bv = np.concatenate([self._hv, v.astype(np.float64)])
+        bx2, by2 = bx * bx, by * by
+        total = bv.shape[0]
         for li, k in enumerate(range(-self.max_lag, self.max_lag + 1)):
-            # pairs (x[s], y[s-k]) whose later member is new (index >= hn), each pair counted once
-            first = max(hn, abs(k))  # index of the later member of the first new pair
+            first = max(hn, abs(k))  # index of the later member of the first new pair (x[s], y[s - k])
             if first >= total:
                 continue
             if k >= 0:
                 xs, ys = slice(first, total), slice(first - k, total - k)
             else:
                 xs, ys = slice(first + k, total + k), slice(first, total)
-            m = vv[xs] & vv[ys]
-            if not m.any():
-                continue
-            a, b = vx[xs][m], vy[ys][m]
-            self._n[li] += a.shape[0]
-            self._sx[li] += a.sum(axis=0)
-            self._sy[li] += b.sum(axis=0)
-            self._sxx[li] += np.einsum("ij,ij->j", a, a)
-            self._syy[li] += np.einsum("ij,ij->j", b, b)
-            self._sxy[li] += np.einsum("ij,ij->j", a, b)
+            va, vb = bv[xs], bv[ys]
+            # einsum, not @: BLAS threads cost more than they give on these small products
+            self._n[li] += np.einsum("i,i->", va, vb)
+            self._sx[li] += np.einsum("i,ij->j", vb, bx[xs])
+            self._sy[li] += np.einsum("i,ij->j", va, by[ys])
+            self._sxx[li] += np.einsum("i,ij->j", vb, bx2[xs])
+            self._syy[li] += np.einsum("i,ij->j", va, by2[ys])
+            self._sxy[li] += np.einsum("ij,ij->j", bx[xs], by[ys])
         keep = min(self.max_lag, total)
-        self._hx, self._hy, self._hv = vx[total - keep:], vy[total - keep:], vv[total - keep:]
+        self._hx, self._hy, self._hv = bx[total - keep:], by[total - keep:], bv[total - keep:]
 
     def correlation(self) -> NDArray[np.float64]:
         """Correlation per lag (2·max_lag + 1,): the summed covariance over the summed standard deviations
@@ -148,7 +151,8 @@ class LagCorrelator:
             cov = self._sxy - self._sx * self._sy / n
             vx = np.maximum(self._sxx - self._sx ** 2 / n, 0.0)
             vy = np.maximum(self._syy - self._sy ** 2 / n, 0.0)
-            return cov.sum(axis=1) / np.sqrt(vx.sum(axis=1) * vy.sum(axis=1))
+            r = cov.sum(axis=1) / np.sqrt(vx.sum(axis=1) * vy.sum(axis=1))
+        return np.where(self._n > 1, r, np.nan)
 
     def best_lag(self) -> int | None:
         """The lag (samples) with the largest correlation; the smallest |lag| wins a tie; None if no data."""
@@ -157,7 +161,7 @@ class LagCorrelator:
             return None
         lags = np.arange(-self.max_lag, self.max_lag + 1)
         c = np.where(np.isfinite(c), c, -np.inf)
-        best = np.flatnonzero(c == c.max())
+        best = np.flatnonzero(c >= c.max() - 1e-12)
         return int(lags[best[np.argmin(np.abs(lags[best]))]])
 
 
