@@ -32,12 +32,12 @@ def yaw_quat(angle: np.ndarray) -> np.ndarray:
 
 
 def write_trial(path: Path, seconds: float = 60.0, with_estimate: bool = True, sensors: int = 3,
-                rate_hz: float = RATE_HZ) -> Path:
+                rate_hz: float = RATE_HZ, placements: tuple[str, ...] = PLACEMENTS, block_s: float = 1.0) -> Path:
     """Write the synthetic trial; returns ``path``."""
     n = int(seconds * rate_hz)
     period = int(round(1e9 / rate_hz))
     infos = [SensorInfo(name=f"S{i}", device_id=f"00B4000{i}", product="synthetic", nominal_rate_hz=rate_hz,
-                        placement=PLACEMENTS[i], channels=("acc", "gyr", "mag"), orientation_sources=("reference",))
+                        placement=placements[i], channels=("acc", "gyr", "mag"), orientation_sources=("reference",))
              for i in range(sensors)]
     info = RecordingInfo(subject="synth", session="trial1", start_ns=START_NS, clock_source="synthetic")
     err = np.radians(ERR_DEG)
@@ -54,7 +54,7 @@ def write_trial(path: Path, seconds: float = 60.0, with_estimate: bool = True, s
             mag = quat_rotate(quat_conj(q), MAG_GLOBAL)
             gyr = np.tile([0.0, 0.0, OMEGA[i]], (idx.size, 1))
             qe = quat_mul(q_err, q)
-            step = int(rate_hz)
+            step = max(1, int(rate_hz * block_s))
             for b in range(0, idx.size, step):
                 sl = slice(b, b + step)
                 w.write(ImuBlock(f"S{i}", t[sl], acc[sl], gyr[sl], mag[sl]))

@@ -7,7 +7,8 @@ first displayed instant ``t0``; a segment's orientation at ``t`` is the nominal 
 sensor's rotation since then, ``D(t) = R_GS(t) · R_GS(t0)ᵀ`` (global frame, ENU).  Segments without a sensor
 turn with their parent; the pelvis is the root, fixed at ``ROOT`` (it turns, it does not translate).
 
-Entity ``/body/<source>``: :class:`rr.LineStrips3D`, one two-point strip per bone, at ``rate_hz``.
+Entity ``/body/<source>``: :class:`rr.LineStrips3D`, one two-point strip per bone, at ``rate_hz`` (or the
+slowest driving sensor's rate, if lower).
 """
 
 from __future__ import annotations
@@ -164,8 +165,10 @@ class BodyStream:
         Instants where any driving sensor has no sample within 1.5 periods are left out (the body shows the
         gap instead of a made-up pose).
         """
-        first = -(-start_ns // self.period) * self.period
-        grid = np.arange(first, end_ns, self.period, dtype=np.int64)
+        # Never more instants than the slowest driving sensor has samples.
+        period = max([self.period] + [per for _, _, per in orientations.values()])
+        first = -(-start_ns // period) * period
+        grid = np.arange(first, end_ns, period, dtype=np.int64)
         if grid.size == 0 or not self.mapping:
             return
         ok = np.ones(grid.size, bool)

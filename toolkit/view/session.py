@@ -25,7 +25,9 @@ from toolkit import __version__
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
+from toolkit.metrics.errors import error_angles
 from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.view.batches import OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
 from toolkit.view.body import BodyStream, body_mapping
 from toolkit.view.errors import ErrorStream, log_error_styles
@@ -219,7 +221,7 @@ class ViewSession:
         rid = f"{self.a.info.subject}-{self.a.info.session or 'session'}-{self.a.info.start_ns or self.span[0]}"
         if self.o.split == "day":
             rid += f"-{iso_from_ns(window[0])[:10]}"
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid)
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
         try:
             rec.save(tmp, default_blueprint=build_blueprint(self.layout()))
             self._log_description(rec, window, overview)
@@ -273,7 +275,7 @@ class ViewSession:
         for s in self.sensors:
             per = self.periods[s]
             tracker = GapTracker(per, int(self.o.min_gap_event_s * 1e9))
-            for b in self.a.iter_imu(s):
+            for b in batch_imu(self.a.iter_imu(s)):
                 tracker.push(b.t_ns)
                 if per:
                     ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
@@ -284,35 +286,22 @@ class ViewSession:
             before, after = tracker.gaps()
             gaps[s] = (before, after, per)
             self.stats["overview_gaps"][s] = tracker.count
-            if self.has_reference and self.estimates:
-                for c0, c1 in self._chunks(*self.span):
-                    ref = self._read_orientation(s, self.o.reference, c0, c1)
-                    if ref is None:
-                        continue
-                    for e in self.estimates:
-                        est = self._read_orientation(s, e, c0, c1)
-                        if est is None:
-                            continue
-                        from toolkit.view.errors import aligned_errors
-
-                        t, ang = aligned_errors(est, ref)
-                        for k, part in enumerate(("total", "heading", "inclination")):
-                            ov.add(f"/overview/errors/{s}/{e}/{part}", t, ang[:, k])
+            if not (self.has_reference and self.o.reference in self.sources[s]):
+                continue
+            for e in self.estimates:
+                if e not in self.sources[s]:
+                    continue
+                pairs = paired_orientations(self.a.iter_orientation(s, e), self.a.iter_orientation(s, self.o.reference))
+                for t, q_est, q_ref in pairs:
+                    tot, head, inc = error_angles(q_est, q_ref)
+                    for part, ang in (("total", tot), ("heading", head), ("inclination", inc)):
+                        ov.add(f"/overview/errors/{s}/{e}/{part}", t, np.degrees(ang))
         return ov, gaps
 
     def _chunks(self, start: int, end: int) -> Iterable[tuple[int, int]]:
         step = max(int(self.o.chunk_s * 1e9), 1)
         for c0 in range(int(start), int(end), step):
             yield c0, min(c0 + step, int(end))
-
-    def _read_orientation(self, sensor: str, source: str, start: int, end: int) -> OrientationBlock | None:
-        if source not in self.sources[sensor]:
-            return None
-        parts = list(self.a.iter_orientation(sensor, source, start, end))
-        if not parts:
-            return None
-        return OrientationBlock(sensor, source, np.concatenate([p.t_ns for p in parts]),
-                                np.concatenate([p.q for p in parts]))
 
     def _log_window(self, rec: rr.RecordingStream, window: tuple[int, int]) -> None:
         w0, w1 = window
@@ -329,7 +318,7 @@ class ViewSession:
                     tracker.push(b.t_ns)
                     yield b
 
-            counts[s] = log_signals(rec, s, tracked(self.a.iter_imu(s, w0, w1)), self.periods[s], rows)
+            counts[s] = log_signals(rec, s, tracked(batch_imu(self.a.iter_imu(s, w0, w1))), self.periods[s], rows)
             gaps[s] = (*tracker.gaps(), self.periods[s])
         log_gaps(rec, "/events/gaps", gaps, rows)
 
@@ -350,14 +339,15 @@ class ViewSession:
         if self.mapping:
             for j, src in enumerate(self.source_order):
                 bodies[src] = BodyStream(rec, src, j, self.mapping, source_color(j), self.o.body_rate_hz, rows)
+        cursors = {(s, src): OrientationCursor(self.a.iter_orientation(s, src, w0, w1), s, src)
+                   for s in self.sensors for src in self.source_order if src in self.sources[s]}
         for c0, c1 in self._chunks(w0, w1):
             got: dict[tuple[str, str], OrientationBlock] = {}
-            for s in self.sensors:
-                for src in self.source_order:
-                    b = self._read_orientation(s, src, c0, c1)
-                    if b is not None:
-                        got[(s, src)] = b
-                        boxes[(s, src)].push(b)
+            for key, cursor in cursors.items():
+                b = cursor.take_until(c1)
+                if b is not None:
+                    got[key] = b
+                    boxes[key].push(b)
             for (s, e), stream in errs.items():
                 if (s, e) in got and (s, self.o.reference) in got:
                     stream.push(got[(s, e)], got[(s, self.o.reference)])

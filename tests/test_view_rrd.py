@@ -1,0 +1,215 @@
+"""``write_rrd`` on a synthetic trial whose every logged value is known in closed form; the .rrd is read back."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from view_archives import ERR_DEG, GAP, OMEGA, PERIOD_NS, START_NS, write_trial
+from view_rrd import Rrd
+
+from toolkit.view import ViewOptions, write_rrd, write_rrds
+from toolkit.view.body import SEGMENTS
+from toolkit.view.serve import rerun_executable
+
+S = 10**9
+
+
+@pytest.fixture(autouse=True)
+def _strict() -> None:
+    rr.set_strict_mode(True)
+
+
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_trial(tmp_path_factory.mktemp("view") / "trial.mcap")
+
+
+@pytest.fixture(scope="module")
+def rrd(trial: Path) -> Rrd:
+    rr.set_strict_mode(True)
+    out = write_rrd([trial], trial.with_suffix(".rrd"))
+    return Rrd(out)
+
+
+def test_entities(rrd: Rrd) -> None:
+    expected = {f"/signals/S{i}/{ch}" for i in range(3) for ch in ("acc", "gyr", "mag")}
+    expected |= {f"/world/{src}/S{i}" for i in range(3) for src in ("reference", "seed")}
+    expected |= {f"/world/{src}/S{i}/box" for i in range(3) for src in ("reference", "seed")}
+    expected |= {f"/errors/S{i}/seed" for i in range(3)}
+    expected |= {"/body/reference", "/body/seed", "/events/gaps", "/events/labels", "/overview/gaps"}
+    expected |= {f"/overview/coverage/S{i}" for i in range(3)}
+    expected |= {f"/overview/signals/S{i}/{ch}_norm" for i in range(3) for ch in ("acc", "gyr", "mag")}
+    expected |= {f"/overview/errors/S{i}/seed/{p}" for i in range(3) for p in ("total", "heading", "inclination")}
+    assert expected <= rrd.entities
+    assert all("error" in e for e in rrd.entities if e.startswith("/errors") or "/errors/" in e)
+
+
+def test_row_counts(rrd: Rrd) -> None:
+    # 6000 samples; S1 misses 300 of them and gets one NaN row to break its lines.
+    assert rrd.rows("/signals/S0/acc") == 6000
+    assert rrd.rows("/signals/S1/gyr") == 6000 - 300 + 1
+    assert rrd.rows("/errors/S1/seed") == 6000 - 300 + 1
+    # 3-D boxes at 25 Hz: the first sample of every 40-ms bin; S1's gap [20 s, 23 s) empties 75 bins.
+    assert rrd.rows("/world/reference/S0") == 1500
+    assert rrd.rows("/world/seed/S1") == 1500 - 75
+    # Body at 20 Hz (1200 instants); instants 20.05 ... 22.95 s have no S1 (femur_r) sample within 15 ms.
+    assert rrd.rows("/body/reference") == 1200 - 59
+
+
+def test_signal_values(rrd: Rrd) -> None:
+    t, mag = rrd.scalars("/signals/S2/mag")
+    k = 1234
+    assert t[k] == START_NS + k * PERIOD_NS
+    th = OMEGA[2] * k / 100.0
+    # A yaw by th turns the global field (0, 0.5, -sqrt(.75)) into the sensor frame by Rz(th)^T.
+    np.testing.assert_allclose(mag[k], [0.5 * np.sin(th), 0.5 * np.cos(th), -np.sqrt(0.75)], atol=1e-12)
+    t, gyr = rrd.scalars("/signals/S0/gyr")
+    np.testing.assert_array_equal(gyr[:, 2], np.full(6000, OMEGA[0]))
+    names = rrd.static_value("/signals/S0/acc", "SeriesLines:names")
+    assert names == ["acc x [m/s²]", "acc y [m/s²]", "acc z [m/s²]"]
+    assert len(set(rrd.static_value("/signals/S0/acc", "SeriesLines:colors"))) == 3
+
+
+def test_gap_breaks_lines_and_is_an_event(rrd: Rrd) -> None:
+    t, acc = rrd.scalars("/signals/S1/acc")
+    last_before = START_NS + (GAP[0] - 1) * PERIOD_NS
+    nan_rows = np.flatnonzero(np.isnan(acc).all(axis=1))
+    assert nan_rows.size == 1
+    assert t[nan_rows[0]] == last_before + PERIOD_NS
+    assert t[nan_rows[0] + 1] == START_NS + GAP[1] * PERIOD_NS
+    te, text = rrd.column("/events/gaps", "TextLog:text")
+    assert te.tolist() == [last_before]
+    assert text == [["S1: gap of 3.010 s (300 samples missing)"]]
+    _, et = rrd.column("/errors/S1/seed", "Scalars:scalars")
+    assert sum(1 for row in et if all(x is None or x != x for x in row)) == 1
+
+
+def test_error_values(rrd: Rrd) -> None:
+    # The estimate is the reference turned 5 deg about the global x axis: all inclination, no heading.
+    for i in range(3):
+        _, e = rrd.scalars(f"/errors/S{i}/seed")
+        e = e[np.isfinite(e).all(axis=1)]
+        np.testing.assert_allclose(e[:, 0], ERR_DEG, atol=1e-6)
+        np.testing.assert_allclose(e[:, 1], 0.0, atol=1e-6)
+        np.testing.assert_allclose(e[:, 2], ERR_DEG, atol=1e-6)
+    assert rrd.static_value("/errors/S0/seed", "SeriesLines:names")[0] == "seed total error [deg]"
+
+
+def test_orientation_transforms(rrd: Rrd) -> None:
+    t, q = rrd.column("/world/reference/S2", "Transform3D:quaternion")
+    k = int(np.searchsorted(t, START_NS + 10 * S))
+    assert t[k] == START_NS + 10 * S
+    half = OMEGA[2] * 10 / 2
+    np.testing.assert_allclose(q[k][0], [0.0, 0.0, np.sin(half), np.cos(half)], atol=1e-7)  # Rerun: x, y, z, w
+    _, tr = rrd.column("/world/seed/S2", "Transform3D:translation")
+    np.testing.assert_allclose(tr[0][0], [0.6, 0.3, 0.0], atol=1e-7)  # sensor 2 along x, source 1 along y
+    assert rrd.static_value("/world/reference/S1/box", "Boxes3D:labels") == ["S1 (femur_r)"]
+    assert rrd.static_value("/world/reference/S0/box", "Boxes3D:colors") != \
+        rrd.static_value("/world/seed/S0/box", "Boxes3D:colors")
+
+
+def test_body_follows_the_torso_sensor(rrd: Rrd) -> None:
+    t, strips = rrd.column("/body/reference", "LineStrips3D:strips")
+    k = int(np.searchsorted(t, START_NS + 2 * S))
+    bones = np.array(strips[k])  # (bones, 2, 3)
+    # Bone 5 is the torso's neck -> right shoulder; the torso sensor (S2) has turned 0.5 rad/s * 2 s about z.
+    th = OMEGA[2] * 2.0
+    np.testing.assert_allclose(bones[5, 0], [0.0, 0.0, 1.55], atol=1e-6)
+    np.testing.assert_allclose(bones[5, 1], [0.18 * np.cos(th), 0.18 * np.sin(th), 1.52], atol=1e-6)
+    # The hip turns with the pelvis (S0, 0.2 rad/s); the femur (S1) turns about its own long axis, so the
+    # knee stays straight under the hip.
+    femur = [seg.name for seg in SEGMENTS for _ in seg.bones].index("femur_r")
+    hip = [0.09 * np.cos(OMEGA[0] * 2.0), 0.09 * np.sin(OMEGA[0] * 2.0)]
+    np.testing.assert_allclose(bones[femur], [[*hip, 0.95], [*hip, 0.95 - 0.43]], atol=1e-6)
+
+
+def test_overview(rrd: Rrd) -> None:
+    t, cov = rrd.scalars("/overview/coverage/S1")
+    assert t.size == 60 and t[0] == START_NS and np.all(np.diff(t) == S)  # 1-s bins for a 1-minute trial
+    np.testing.assert_allclose(cov[[19, 20, 21, 22, 23], 0], [1, 0, 0, 0, 1])
+    t, m = rrd.scalars("/overview/signals/S1/mag_norm")
+    assert np.isnan(m[20:23]).all()
+    np.testing.assert_allclose(m[np.isfinite(m).all(axis=1)], 1.0, atol=1e-12)
+    _, e = rrd.scalars("/overview/errors/S0/seed/total")
+    np.testing.assert_allclose(e, ERR_DEG, atol=1e-6)
+
+
+def test_events(rrd: Rrd) -> None:
+    t, text = rrd.column("/events/labels", "TextLog:text")
+    assert t.tolist() == [START_NS + 5 * S, START_NS + 30 * S]
+    assert text == [["labels: walk (5.000 s)"], ["labels: sit (10.000 s)"]]
+
+
+def test_properties_and_start_time(rrd: Rrd) -> None:
+    assert rrd.static_value("/__properties", "RecordingInfo:start_time") == [START_NS]
+    assert rrd.static_value("/__properties", "RecordingInfo:name") == ["synth trial1"]
+    assert rrd.static_value("/__properties/recording", "subject") == ["synth"]
+    assert rrd.static_value("/__properties/recording", "session") == ["trial1"]
+    assert rrd.static_value("/__properties/sensor.S1", "placement") == ["femur_r"]
+    assert rrd.static_value("/__properties/sensor.S1", "gaps") == [1]
+    assert rrd.static_value("/__properties/sensor.S0", "device_id") == ["00B40000"]
+
+
+def test_blueprint(rrd: Rrd) -> None:
+    assert rrd.blueprints, "no blueprint store in the .rrd"
+    origins = set(rrd.blueprint_values("ViewBlueprint:space_origin"))
+    assert {"/world", "/body", "/events", "/overview/coverage", "/overview/gaps", "/signals/S0/acc",
+            "/errors/S2/seed"} <= origins
+    names = set(rrd.blueprint_values("ContainerBlueprint:display_name"))
+    assert {"Trial", "Overview", "Errors", "S0", "S1", "S2"} <= names
+
+
+def test_rerun_verify(rrd: Rrd, trial: Path) -> None:
+    out = subprocess.run([rerun_executable(), "rrd", "verify", str(trial.with_suffix(".rrd"))],
+                         capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+
+
+def test_window_and_sensors(trial: Path, tmp_path: Path) -> None:
+    out = write_rrd(trial, tmp_path / "w.rrd", sensors=["S1"], start_ns=START_NS + 10 * S, end_ns=START_NS + 25 * S)
+    r = Rrd(out)
+    assert not any(e.startswith("/signals/S0") or e.startswith("/signals/S2") for e in r.entities)
+    assert r.rows("/signals/S1/acc") == 1500 - 300 + 1
+    t, _ = r.scalars("/signals/S1/acc")
+    assert t[0] == START_NS + 10 * S and t[-1] == START_NS + 25 * S - PERIOD_NS
+    t, _ = r.scalars("/overview/coverage/S1")
+    assert t[0] == START_NS and t.size == 60  # the overview still covers the whole span
+
+
+def test_no_estimate_no_error_views(tmp_path: Path) -> None:
+    arch = write_trial(tmp_path / "ref.mcap", seconds=5, with_estimate=False)
+    r = Rrd(write_rrd(arch, tmp_path / "ref.rrd"))
+    assert not any("error" in e for e in r.entities)
+    assert "/errors/S0/seed" not in set(r.blueprint_values("ViewBlueprint:space_origin"))
+
+
+def test_existing_output_needs_force(trial: Path, tmp_path: Path) -> None:
+    from toolkit.errors import UserError
+
+    out = tmp_path / "x.rrd"
+    out.write_bytes(b"keep")
+    with pytest.raises(UserError, match="exists"):
+        write_rrd(trial, out)
+    assert out.read_bytes() == b"keep"
+    write_rrd(trial, out, ViewOptions(force=True, overview=False))
+    assert "/overview/gaps" not in Rrd(out).entities
+
+
+def test_split_by_day(tmp_path: Path) -> None:
+    # 30 h at 0.1 Hz from 2023-11-14T22:13:20Z: three UTC days.
+    arch = write_trial(tmp_path / "long.mcap", seconds=30 * 3600, rate_hz=0.1, sensors=2, block_s=600)
+    paths = write_rrds(arch, tmp_path / "long.rrd", split="day")
+    assert [p.name for p in paths] == ["long.20231114.rrd", "long.20231115.rrd", "long.20231116.rrd"]
+    day15 = 1_700_006_400 * S  # 2023-11-15T00:00:00Z
+    r = Rrd(paths[1])
+    t, _ = r.scalars("/signals/S0/acc")
+    assert t.size == 8640 and t[0] == day15 and t[-1] == day15 + 86_400 * S - 10 * S
+    # S1's gap (samples 2000..2299, 20 000 s after the start) falls on the 15th.
+    assert r.rows("/signals/S1/acc") == 8640 - 300 + 1
+    for p in paths:
+        t, _ = Rrd(p).scalars("/overview/coverage/S0")
+        assert t[0] == START_NS and t.size == 30 * 60  # every file: the whole span in 1-minute bins
