@@ -149,3 +149,17 @@ def test_intervals_streamed_in_blocks_equal_runs(mask: list[bool], per: int) -> 
         starts.append(open_start)
         ends.append(last + 10)
     assert list(zip(starts, ends, strict=True)) == [(int(t[a]), int(t[b]) + 10) for a, b in _runs(mask)]
+
+
+def test_convert_cli_recognises_broad_without_format(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from toolkit.cli.main import app
+
+    out = tmp_path / "t.mcap"
+    res = CliRunner().invoke(app, ["convert", str(TRIAL), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    with Archive(out) as a:
+        assert a.info.converter == "broad"
+        assert a.orientation_sources("imu") == ["reference"]
+        assert len(list(a.iter_events("movement"))) >= 1
