@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -23,7 +23,9 @@ from toolkit.archive.writer import incomplete_path
 from toolkit.cli.main import app
 
 DATA = Path(__file__).parent / "data"
-FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None,
+# No shrinking (each example runs the whole CLI): a failure prints the mutation as generated.
+NO_SHRINK = [Phase.explicit, Phase.generate]
+FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None, phases=NO_SHRINK,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 TOKENS = ["", "NaN", "nan", "inf", "-inf", "1e309", "-1e309", "abc", "0x1F", "١٢٣", "\x00", "9" * 40, "-0", ",",
@@ -138,7 +140,7 @@ def test_mutated_recordings_never_crash_the_converter(fmt, ops):
 
 
 @pytest.mark.slow
-@settings(max_examples=15, deadline=None, derandomize=True, database=None,
+@settings(max_examples=15, deadline=None, derandomize=True, database=None, phases=NO_SHRINK,
           suppress_health_check=[HealthCheck.too_slow])
 @given(pos=st.floats(0.0, 1.0), blob=st.binary(min_size=1, max_size=16), cut=st.booleans())
 def test_mutated_hdf5_never_crashes_the_broad_converter(pos, blob, cut):
@@ -163,7 +165,7 @@ def small_archive(tmp_path_factory) -> bytes:
 
 
 @pytest.mark.slow
-@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+@settings(max_examples=60, deadline=None, derandomize=True, database=None, phases=NO_SHRINK,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(ops=st.lists(st.tuples(st.floats(0, 1), st.binary(min_size=1, max_size=4)), min_size=1, max_size=3),
        cut=st.one_of(st.none(), st.floats(0, 1)))
