@@ -42,12 +42,13 @@ def _sensor_readings(q: np.ndarray, field_enu: np.ndarray) -> tuple[np.ndarray, 
     return acc, mag
 
 
-def _run_blocks(acc: np.ndarray, mag: np.ndarray, fs: float, sizes: list[int], **params) -> np.ndarray:
+def _run_blocks(acc: np.ndarray, mag: np.ndarray, fs: float, sizes: list[int], t: np.ndarray | None = None,
+                **params) -> np.ndarray:
     est = GyroFree(fs, **params)
     out, i, j = [], 0, 0
     while i < acc.shape[0]:
         n = sizes[j % len(sizes)]
-        out.append(est.update(np.zeros(min(n, acc.shape[0] - i), np.int64), acc[i:i + n], mag[i:i + n], None))
+        out.append(est.update(None if t is None else t[i:i + n], acc[i:i + n], mag[i:i + n], None))
         i += n
         j += 1
     out.append(est.finish())
@@ -172,7 +173,27 @@ def test_streaming_in_any_blocks_equals_all_at_once(sizes: list[int]) -> None:
     acc, mag = acc[:6000].copy(), mag[:6000].copy()
     acc[2500:2600] *= 1.6  # a stretch of rejected acc samples, and a missing row, inside the streamed part
     mag[4000] = np.nan
-    whole = estimate_array(acc, mag, fs, dip_init_s=5.0)
-    streamed = _run_blocks(acc, mag, fs, sizes, dip_init_s=5.0)
+    t = np.arange(6000, dtype=np.int64) * 3_500_000
+    t[4500:] += 2 * 10**9  # and a 2 s outage: a segment break
+    whole = estimate_array(acc, mag, fs, t_ns=t, dip_init_s=5.0)
+    streamed = _run_blocks(acc, mag, fs, sizes, t=t, dip_init_s=5.0)
     assert streamed.shape == whole.shape == (6000, 4)
     np.testing.assert_allclose(quat_to_matrix(streamed), quat_to_matrix(whole), atol=1e-12, rtol=0)
+
+
+def test_a_time_gap_ends_the_segment() -> None:
+    # Pose A for 10 s, a 5 s outage, then pose B: nothing is smoothed across the outage, so every sample
+    # is exact; treating the samples as contiguous (max_gap_s = inf) blends the two poses at the seam.
+    fs, n = 100.0, 1000
+    qa = np.array([1.0, 0.0, 0.0, 0.0])
+    qb = np.array([np.cos(0.5), 0.0, 0.0, np.sin(0.5)])  # 57° about the vertical
+    q_true = np.vstack([np.tile(qa, (n, 1)), np.tile(qb, (n, 1))])
+    acc, mag = _sensor_readings(q_true, _field(66.0))
+    t = np.arange(2 * n, dtype=np.int64) * 10_000_000
+    t[n:] += 5 * 10**9
+    total, _, _ = error_angles(estimate_array(acc, mag, fs, t_ns=t), q_true)
+    assert np.max(total) < 1e-7
+    blended, _, _ = error_angles(estimate_array(acc, mag, fs, t_ns=t, max_gap_s=np.inf), q_true)
+    assert np.degrees(blended[n - 1]) > 20.0
+    with pytest.raises(ValueError, match="max_gap_s must be > 0"):
+        GyroFree(fs, max_gap_s=0.0)

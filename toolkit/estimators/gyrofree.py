@@ -28,8 +28,10 @@ than the averaging saves.  An archive is offline, so the smoothing can look ahea
    (:func:`toolkit.estimators.triad.acc_mag_matrix`, the seed's corrected frame), as a quaternion
    sensor -> ENU (y = magnetic north).
 
-Kernels count samples, not time: the recording's nominal rate ``fs`` converts σ to samples, and a time gap
-(dropped packets) is smoothed across as if the samples were adjacent.
+Kernels count samples, not time: the recording's nominal rate ``fs`` converts σ to samples.  A time gap
+longer than ``max_gap_s`` (0.5 s; from ``t_ns``) ends a segment: nothing is smoothed or held across it, as
+if the recording ended and restarted there; shorter gaps (dropped packets) are smoothed over as if the
+samples were adjacent.
 
 **Streaming**: the estimator keeps the last ``2H`` samples (``H`` = the kernel half-width) and returns a
 sample once ``H`` later samples have arrived; :meth:`GyroFree.finish` flushes the last ``H``.  Each output
@@ -140,13 +142,16 @@ class GyroFreeSmoother:
         return self._emit()
 
     def flush(self) -> NDArray[np.float64]:
-        """Return the last H rows (the recording's end: zero-weight rows after it)."""
+        """Return the rows still held back, as at the end of a segment (zero-weight rows after it), and
+        start a new segment: fresh zero-weight history and no held direction."""
         z3, z1 = np.zeros((self.h, 3)), np.zeros(self.h)
         self._acc, self._mag = np.concatenate([self._acc, z3]), np.concatenate([self._mag, z3])
         self._wa, self._wm = np.concatenate([self._wa, z1]), np.concatenate([self._wm, z1])
         q = self._emit()
-        self._acc, self._mag = self._acc[:0], self._mag[:0]
-        self._wa, self._wm = self._wa[:0], self._wm[:0]
+        self._acc, self._mag = z3.copy(), z3.copy()
+        self._wa, self._wm = z1.copy(), z1.copy()
+        self._last_a = np.full(3, np.nan)
+        self._last_m = np.full(3, np.nan)
         return q
 
     def _emit(self) -> NDArray[np.float64]:
@@ -188,6 +193,7 @@ class GyroFree(Estimator):
         "dip_deg": float("nan"),
         "dip_init_s": 10.0,
         "min_weight": 0.05,
+        "max_gap_s": 0.5,
         "g": GRAVITY,
         "field": float("nan"),
     }
@@ -197,6 +203,8 @@ class GyroFree(Estimator):
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
         p = self.params
+        if not float(p["max_gap_s"]) > 0.0:
+            raise ValueError(f"gyrofree: max_gap_s must be > 0 seconds, not {p['max_gap_s']!r}")
         for key in ("sigma_acc_s", "sigma_mag_s", "acc_tol", "mag_tol", "dip_tol_deg", "dip_init_s", "min_weight"):
             v = float(p[key])
             if not (v >= 0.0):
@@ -206,7 +214,10 @@ class GyroFree(Estimator):
         self._core: GyroFreeSmoother | None = None
         self._pre_acc: list[NDArray[np.float64]] = []
         self._pre_mag: list[NDArray[np.float64]] = []
+        self._pre_t: list[NDArray[np.int64] | None] = []
         self._pre_n = 0
+        self._last_t: int | None = None
+        self._max_gap_ns = float(p["max_gap_s"]) * 1e9
         self._init_n = max(1, int(round(float(p["dip_init_s"]) * self.fs)))
         if math.isfinite(float(p["dip_deg"])) and math.isfinite(float(p["field"])):
             self._start(float(p["field"]), float(p["dip_deg"]))
@@ -246,28 +257,55 @@ class GyroFree(Estimator):
             dip0 = float(np.median(dip)) if dip.size else float("nan")
         return field, dip0
 
+    def _feed(self, t: NDArray[np.int64] | None, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> NDArray[
+            np.float64]:
+        """Push rows to the smoother, ending the segment at every time gap longer than ``max_gap_s``."""
+        assert self._core is not None
+        if t is None or acc.shape[0] == 0:
+            return self._core.push(acc, mag)
+        t = np.asarray(t, dtype=np.int64)
+        prev = np.concatenate([[t[0] if self._last_t is None else self._last_t], t[:-1]])
+        cuts = np.flatnonzero((t - prev).astype(np.float64) > self._max_gap_ns)
+        self._last_t = int(t[-1])
+        out = []
+        edges = [0, *cuts.tolist(), t.size]
+        for i0, i1 in zip(edges[:-1], edges[1:], strict=True):
+            if i0 in cuts:
+                out.append(self._core.flush())
+            if i1 > i0:
+                out.append(self._core.push(acc[i0:i1], mag[i0:i1]))
+        return np.concatenate(out) if out else np.empty((0, 4))
+
     def _flush_pre(self) -> NDArray[np.float64]:
         acc = np.concatenate(self._pre_acc) if self._pre_acc else np.empty((0, 3))
         mag = np.concatenate(self._pre_mag) if self._pre_mag else np.empty((0, 3))
-        self._pre_acc, self._pre_mag, self._pre_n = [], [], 0
+        have_t = bool(self._pre_t) and all(x is not None for x in self._pre_t)
+        t = np.concatenate(self._pre_t) if have_t else None  # type: ignore[arg-type]
+        self._pre_acc, self._pre_mag, self._pre_t, self._pre_n = [], [], [], 0
         field, dip0 = self._local_field(acc[: self._init_n], mag[: self._init_n])
         self._start(field, dip0)
-        assert self._core is not None
-        return self._core.push(acc, mag)
+        return self._feed(t, acc, mag)
 
-    def update(self, t_ns: NDArray[np.int64], acc: NDArray[np.float64] | None,
+    def update(self, t_ns: NDArray[np.int64] | None, acc: NDArray[np.float64] | None,
                mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Consume a block; return quaternions (k, 4) for the oldest k samples now final (k may be 0)."""
+        """Consume a block; return quaternions (k, 4) for the oldest k samples now final (k may be 0).
+
+        ``t_ns`` (ns) is used only to find time gaps (None: no gap detection).
+        """
         if acc is None or mag is None:
             raise ValueError("gyrofree needs acc and mag")
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
         m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
         if a.shape != m.shape:
             raise ValueError(f"gyrofree: acc {a.shape} and mag {m.shape} must have the same number of rows")
+        t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        if t is not None and t.shape[0] != a.shape[0]:
+            raise ValueError(f"gyrofree: {t.shape[0]} timestamps for {a.shape[0]} samples")
         if self._core is not None:
-            return self._core.push(a, m)
+            return self._feed(t, a, m)
         self._pre_acc.append(a)
         self._pre_mag.append(m)
+        self._pre_t.append(t)
         self._pre_n += a.shape[0]
         if self._pre_n >= self._init_n:
             return self._flush_pre()
@@ -280,9 +318,12 @@ class GyroFree(Estimator):
         return np.concatenate([head, self._core.flush()])
 
 
-def estimate_array(acc: ArrayLike, mag: ArrayLike, fs: float, **params: Any) -> NDArray[np.float64]:
-    """All-at-once convenience: quaternions (n, 4) for acc (n, 3) m/s² and mag (n, 3) normalised."""
+def estimate_array(acc: ArrayLike, mag: ArrayLike, fs: float, t_ns: ArrayLike | None = None,
+                   **params: Any) -> NDArray[np.float64]:
+    """All-at-once convenience: quaternions (n, 4) for acc (n, 3) m/s² and mag (n, 3) normalised; ``t_ns``
+    (n,) only to find time gaps (None: the samples are taken as contiguous)."""
     est = GyroFree(fs, **params)
     a = np.asarray(acc, dtype=np.float64)
-    q = est.update(np.zeros(a.shape[0], np.int64), a, np.asarray(mag, dtype=np.float64), None)
+    t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64)
+    q = est.update(t, a, np.asarray(mag, dtype=np.float64), None)
     return np.concatenate([q, est.finish()])
