@@ -30,16 +30,9 @@ BAD = Path(__file__).parent / "data" / "bad"
 CORPUS: dict[str, dict] = json.loads((BAD / "corpus.json").read_text())
 START = "2024-01-31T08:00:00Z"
 
-# Converter defects found by this corpus; the fix belongs to the converter's owner (see the report).
-KNOWN = {
-    "counter-reboot_00B421AF.txt": "xsens-mt takes a PacketCounter jumping backwards for a wrap: 60 samples span "
-                                   "620 s, no warning (use converters.quality.unwrap_with_reboots)",
-    "counter-out-of-order_00B421AF.txt": "xsens-mt takes two swapped rows for a counter wrap: 60 samples span 656 s "
-                                         "with 3 invented gaps, no warning",
-    "absurd-acc_00B421AF.txt": "xsens-mt converts |acc| = 1e6 m/s² without a warning (converters.quality)",
-    "nan-run_00B421AF.txt": "xsens-mt converts a 10-row NaN run without a warning (converters.quality)",
-    "inf-run_00B421AF.txt": "xsens-mt converts inf values without a warning or refusal (converters.quality)",
-}
+# Converter defects found by this corpus, xfail until fixed by the converter's owner: {file name: reason}.
+# (The five xsens-mt defects it found first were fixed in 25aad41.)
+KNOWN: dict[str, str] = {}
 
 
 def _params(kinds: set[str]) -> list:

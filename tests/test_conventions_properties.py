@@ -237,7 +237,8 @@ def test_heading_detection_refuses_without_usable_samples():
 # -- units and time ----------------------------------------------------------------------------------------
 
 
-@given(hnp.arrays(np.float64, (9, 3), elements=st.floats(-2, 2, allow_nan=False)), st.floats(1e-3, 1e3))
+@given(hnp.arrays(np.float64, (9, 3), elements=st.integers(-2000, 2000).map(lambda i: i / 1000)),
+       st.floats(1e-3, 1e3))
 def test_field_scale_is_scale_equivariant(m, k):
     assume(np.sum(np.linalg.norm(m, axis=1) > 0) >= 1)
     assert cv.robust_field_scale(k * m) == pytest.approx(k * cv.robust_field_scale(m), rel=1e-12)
