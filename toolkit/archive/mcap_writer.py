@@ -73,15 +73,19 @@ class McapWriter:
     chunks, so reading one sensor decompresses only that sensor's chunks.  Chunks of different groups may
     overlap in time, which MCAP allows (readers merge them by log time through the chunk index).
 
-    ``on_chunk`` is called after each chunk is written (the archive writer flushes the file there).
+    ``on_chunk`` is called after each chunk is written (the archive writer flushes the file there);
+    ``before_round`` before the chunks are closed (the archive writer encodes the blocks it holds).
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 4 * 1024 * 1024, zstd_level: int = ZSTD_LEVEL,
-                 on_chunk: Callable[[], None] | None = None, threads: bool = True):
+                 on_chunk: Callable[[], None] | None = None, before_round: Callable[[], None] | None = None,
+                 threads: bool = True):
         self._out = stream
         self._chunk_size = chunk_size
         self._level = zstd_level
         self._on_chunk = on_chunk
+        self._before_round = before_round
+        self._in_round = False
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd") if threads else None
         self._pending: Future | None = None
         self._pending_meta: tuple | None = None
@@ -195,7 +199,7 @@ class McapWriter:
 
     def _after_add(self, group: str, c: _Chunk) -> None:
         if len(c.buf) >= self._chunk_size:
-            self._flush_group(group)
+            self._round()
         elif self._pending is not None and self._pending.done():
             self._drain()  # a compressed chunk is ready: put it on disk now, not when the next one is
 
@@ -215,40 +219,58 @@ class McapWriter:
                                                         media_type=media_type))
 
     # -- chunks --------------------------------------------------------------------------------------------
+    def _round(self) -> None:
+        """One group's chunk is full: close the chunks of *every* group together (after ``before_round``
+        has pushed data held upstream into them), so that everything written before this point reaches the
+        disk at once — a crash never leaves one sensor's data only in a chunk that was still being built."""
+        if self._in_round:
+            return
+        self._in_round = True
+        try:
+            if self._before_round is not None:
+                self._before_round()
+            self._close_chunks()
+        finally:
+            self._in_round = False
+
     def flush_chunk(self) -> None:
         """Close every chunk being built (those holding messages) and write them."""
-        for group in list(self._chunks):
-            self._flush_group(group)
+        self._close_chunks()
         self._drain()
 
-    def _flush_group(self, group: str) -> None:
-        c = self._chunks.get(group)
-        if c is None or not c.index:
+    def _close_chunks(self) -> None:
+        jobs = []
+        for group in list(self._chunks):
+            c = self._chunks[group]
+            if not c.index:
+                continue
+            del self._chunks[group]
+            jobs.append((bytes(c.buf), (c.t_min, c.t_max, c.index)))
+            self._n_messages += sum(len(v) // 2 for v in c.index.values())
+            self._t_min = c.t_min if self._t_min is None else min(self._t_min, c.t_min)
+            self._t_max = max(self._t_max, c.t_max)
+        if not jobs:
             return
-        del self._chunks[group]
-        data = bytes(c.buf)
-        meta = (c.t_min, c.t_max, c.index)
-        self._n_messages += sum(len(v) // 2 for v in c.index.values())
-        self._t_min = c.t_min if self._t_min is None else min(self._t_min, c.t_min)
-        self._t_max = max(self._t_max, c.t_max)
         self._drain()
         if self._pool is None:
-            self._write_chunk(data, self._compress(data), meta)
+            for data, meta in jobs:
+                self._write_chunk(data, self._compress(data), meta)
             return
-        self._pending = self._pool.submit(self._compress, data)
-        self._pending_meta = (data, meta)
+        self._pending = self._pool.submit(lambda: [self._compress(d) for d, _ in jobs])
+        self._pending_meta = jobs
 
     def _compress(self, data: bytes) -> tuple[bytes, int]:
         return zstandard.ZstdCompressor(level=self._level).compress(data), zlib.crc32(data)
 
     def _drain(self) -> None:
-        """Write the chunk being compressed, if any."""
+        """Write the chunks being compressed, if any."""
         if self._pending is None:
             return
-        result = self._pending.result()
-        data, meta = self._pending_meta
+        results = self._pending.result()
+        jobs = self._pending_meta
         self._pending = self._pending_meta = None
-        self._write_chunk(data, result, meta)
+        for (data, meta), result in zip(jobs, results, strict=True):
+            self._write_chunk(data, result, meta)
 
     def _write_chunk(self, data: bytes, compressed: tuple[bytes, int], meta: tuple) -> None:
         comp, crc = compressed

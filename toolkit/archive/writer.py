@@ -156,7 +156,9 @@ class ArchiveWriter:
             topics.check_name(s.name, "sensor")
         self.tmp = incomplete_path(self.path)
         self._f = open(self.tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
-        self._w = McapWriter(self._f, chunk_size=chunk_size, on_chunk=self._chunk_written)
+        self._w = McapWriter(self._f, chunk_size=chunk_size, on_chunk=self._chunk_written, before_round=self.flush)
+        # Blocks wait in memory for a batch of at most this many samples (about a quarter chunk of IMU data).
+        self._batch = max(64, min(BATCH_SAMPLES, chunk_size // 352))
         self._w.start(profile="", library=f"gyrofree {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -168,6 +170,7 @@ class ArchiveWriter:
         self._layout: dict[str, int] = {}
         self._src_layout: dict[str, int] = {}
         self._tf_prefix: dict[str, bytes] = {}
+        self._pending: dict[int, list] = {}
         self._synced_at = time.monotonic()
         self._closed = False
 
@@ -200,16 +203,9 @@ class ArchiveWriter:
         self._w.add_message(cid, t_ns, data, t_ns, seq)
 
     def _emit_columns(self, cid: int, head: bytes, t: np.ndarray, cols: list[tuple[int, np.ndarray]],
-                      time_field: int) -> None:
-        """Write a block as messages of about :data:`MESSAGE_S` each (a long block is cut by sample count),
-        encoded by the compiled kernel in batches of at most :data:`BATCH_SAMPLES` samples."""
-        n = int(t.size)
-        span = int(t[-1] - t[0]) if n > 1 else 0
-        if span <= 1.5 * MESSAGE_S * 1e9:
-            starts = np.array([0, n], dtype=np.int64)
-        else:
-            per = max(1, int(round(MESSAGE_S * 1e9 * (n - 1) / span)))
-            starts = np.append(np.arange(0, n, per, dtype=np.int64), n)
+                      time_field: int, starts: np.ndarray) -> None:
+        """Write samples as the messages ``starts[i]:starts[i+1]``, encoded by the compiled kernel in
+        batches of at most :data:`BATCH_SAMPLES` samples."""
         i = 0
         while i < starts.size - 1:
             j = int(np.searchsorted(starts, starts[i] + BATCH_SAMPLES, side="right")) - 1
@@ -220,6 +216,55 @@ class ArchiveWriter:
             self._seq[cid] += len(offsets)
             self._w.add_records(cid, records, offsets, times)
             i = j
+
+    def _queue(self, cid: int, block: ImuBlock | OrientationBlock) -> None:
+        """Hold a block until its channel has :data:`BATCH_SAMPLES` samples waiting (one kernel call for many
+        small blocks; each block stays one message, a long one is cut into messages of about
+        :data:`MESSAGE_S`)."""
+        layout = _layout(block)
+        q = self._pending.get(cid)
+        if q is not None and q[0] != layout:
+            self._flush_channel(cid)
+            q = None
+        if q is None:
+            q = self._pending[cid] = [layout, [], 0]
+        if len(block) < self._batch:  # held past this call: copy, the caller may reuse its buffers
+            block = _copy_block(block)
+        q[1].append(block)
+        q[2] += len(block)
+        if q[2] >= self._batch:
+            self._flush_channel(cid)
+
+    def _flush_channel(self, cid: int) -> None:
+        q = self._pending.pop(cid, None)
+        if q is None or not q[1]:
+            return
+        blocks: list = q[1]
+        b0 = blocks[0]
+        t = np.concatenate([b.t_ns for b in blocks]) if len(blocks) > 1 else np.asarray(b0.t_ns)
+        starts = [0]
+        for b in blocks:
+            starts += _pieces(b.t_ns, starts[-1])
+        st = np.asarray(starts, dtype=np.int64)
+        if isinstance(b0, ImuBlock):
+            cols = []
+            for ch, nums in codec.IMU_FIELDS.items():
+                if getattr(b0, ch) is None:
+                    continue
+                arr = np.concatenate([getattr(b, ch) for b in blocks]) if len(blocks) > 1 else getattr(b0, ch)
+                cols += [(num, arr[:, k]) for k, num in enumerate(nums)]
+            self._emit_columns(cid, wire.encode_string(1, b0.sensor), t, cols, fastcodec.IMU_TIME_FIELD, st)
+            return
+        qa = np.concatenate([b.q for b in blocks]) if len(blocks) > 1 else np.asarray(b0.q)
+        head = wire.encode_string(1, b0.sensor) + wire.encode_string(2, b0.source)
+        self._emit_columns(cid, head, t, [(4 + k, qa[:, k]) for k in range(4)], fastcodec.ORIENTATION_TIME_FIELD, st)
+        if self._tf_period:
+            self._write_transforms(OrientationBlock(b0.sensor, b0.source, t, qa), t)
+
+    def flush(self) -> None:
+        """Encode every block still waiting in memory (done by :meth:`close`)."""
+        for cid in list(self._pending):
+            self._flush_channel(cid)
 
     def _chunk_written(self) -> None:
         """A chunk is complete: hand it to the OS now, make it durable every few seconds."""
@@ -261,24 +306,15 @@ class ArchiveWriter:
         self._stats[b.sensor].add(t, d)
         topic = topics.imu_topic(self.subject, b.sensor)
         cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu"})
-        cols = []
-        for ch, nums in codec.IMU_FIELDS.items():
-            arr = getattr(b, ch)
-            if arr is not None:
-                cols += [(num, arr[:, k]) for k, num in enumerate(nums)]
-        self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, fastcodec.IMU_TIME_FIELD)
+        self._queue(cid, b)
 
     def _write_orientation(self, b: OrientationBlock) -> None:
         self._sensor(b.sensor)
         topics.check_name(b.source, "orientation source")
-        t = np.asarray(b.t_ns, dtype=np.int64)
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
         cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
                                                                "source": b.source})
-        head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
-        self._emit_columns(cid, head, t, [(4 + k, b.q[:, k]) for k in range(4)], fastcodec.ORIENTATION_TIME_FIELD)
-        if self._tf_period:
-            self._write_transforms(b, t)
+        self._queue(cid, b)
 
     def _write_transforms(self, b: OrientationBlock, t: np.ndarray) -> None:
         key = (b.sensor, b.source)
@@ -328,6 +364,7 @@ class ArchiveWriter:
         """Write metadata and the summary, make the file durable and give it its final name."""
         if self._closed:
             return self.path
+        self.flush()
         self._w.add_metadata(md.RECORDING, md.recording_record(self.info))
         for name, s in self.sensors.items():
             self._w.add_metadata(md.SENSOR, md.sensor_record(s, self._stats[name].as_dict()))
@@ -353,6 +390,32 @@ class ArchiveWriter:
             self._f.close()
         finally:
             self.tmp.unlink(missing_ok=True)
+
+
+def _layout(b: ImuBlock | OrientationBlock) -> tuple:
+    """What a block's message looks like: blocks are batched only with blocks of the same layout."""
+    if isinstance(b, ImuBlock):
+        return ("imu", b.acc is None, b.gyr is None, b.mag is None)
+    return ("orientation", b.source)
+
+
+def _copy_block(b: ImuBlock | OrientationBlock) -> ImuBlock | OrientationBlock:
+    t = np.array(b.t_ns, dtype=np.int64)
+    if isinstance(b, ImuBlock):
+        return ImuBlock(b.sensor, t, *(None if a is None else np.array(a, dtype=np.float64)
+                                       for a in (b.acc, b.gyr, b.mag)))
+    return OrientationBlock(b.sensor, b.source, t, np.array(b.q, dtype=np.float64))
+
+
+def _pieces(t: np.ndarray, offset: int) -> list[int]:
+    """Message ends (offset by ``offset``) of one block: the whole block, or pieces of about
+    :data:`MESSAGE_S` when it spans more than 1.5 of them."""
+    n = int(len(t))
+    span = int(t[-1] - t[0]) if n > 1 else 0
+    if span <= 1.5 * MESSAGE_S * 1e9:
+        return [offset + n]
+    per = max(1, int(round(MESSAGE_S * 1e9 * (n - 1) / span)))
+    return [offset + e for e in range(per, n, per)] + [offset + n]
 
 
 SPLITS = ("none", "day", "hour")
