@@ -340,8 +340,8 @@ def rate_from_steps(steps: NDArray[np.float64], unit_per_s: float) -> float | No
     if d.size == 0:
         return None
     med = float(np.median(d))
-    regular = d[(d > 0.5 * med) & (d < 1.5 * med)]
-    return float(unit_per_s / np.mean(regular))
+    regular = d[(d >= 0.5 * med) & (d <= 1.5 * med)]
+    return float(unit_per_s / (np.mean(regular) if regular.size else med))
 
 
 PROCESS_ROWS = 65536

@@ -74,9 +74,14 @@ def _load_all() -> None:
                 raise
 
 
+_LOADED: list[bool] = []
+
+
 def converters() -> dict[str, Converter]:
-    if not _REGISTRY:
+    # A converter module imported directly (tests, plugins) registers itself early: load the rest anyway.
+    if not _LOADED:
         _load_all()
+        _LOADED.append(True)
     return dict(_REGISTRY)
 
 

@@ -292,3 +292,11 @@ def test_small_read_blocks_long_preamble_and_error_lines(tmp_path, monkeypatch):
     with pytest.raises(InputFormatError) as e:
         list(CONV.convert([p], ConvertOptions(mapping=mp)).blocks)
     assert e.value.line == 40 + 201 and e.value.column == "lo_az"
+
+
+def test_rate_from_steps_by_hand():
+    from converters.csv_stream import rate_from_steps
+
+    assert rate_from_steps(np.array([7812.0, 7813.0, 7813.0, 7812.0, 15625.0]), 1e6) == pytest.approx(128.0)
+    assert rate_from_steps(np.array([1.0, 1000.0]), 1000.0) == pytest.approx(1000.0 / 500.5)  # no regular step
+    assert rate_from_steps(np.array([0.0, -1.0, np.nan]), 1.0) is None
