@@ -69,6 +69,8 @@ def run_convert(inputs: list[str], output: Path, *, fmt: str = "auto", options: 
     """Convert ``inputs`` into ``output``; returns a summary (paths, sensors, samples, warnings)."""
     options = options or ConvertOptions()
     paths = expand_inputs(inputs)
+    if fmt == "auto" and options.mapping is not None:
+        fmt = "generic-csv"  # a column mapping only means something to the generic converter
     conv, paths = group_by_format(paths, fmt)
     rec = conv.convert(paths, options)
     if options.subject:
