@@ -65,4 +65,6 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
                                            name="Total error envelopes [deg]"))
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
-    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(state="expanded"), collapse_panels=False)
+    # Side panels start collapsed so the views get the room; the time panel keeps its time bar.
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed"))
