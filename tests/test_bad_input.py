@@ -32,13 +32,20 @@ START = "2024-01-31T08:00:00Z"
 
 # Converter defects found by this corpus, xfail until fixed by the converter's owner: {file name: reason}.
 # (The five xsens-mt defects it found first were fixed in 25aad41.)
-KNOWN: dict[str, str] = {}
+KNOWN: dict[str, str] = {
+    "dot-reboot_20210820_202113_836.csv": "xsens-dot takes SampleTimeFine restarting (reboot) for a 32-bit wrap: 60 "
+                                          "samples span 952 s, no warning (converters.quality.unwrap_with_reboots)",
+    "dot-duplicated-rows_20210820_202113_836.csv": "xsens-dot drops repeated rows without a warning",
+    "dot-out-of-order_20210820_202113_836.csv": "xsens-dot drops a swapped row and counts a gap, without a warning",
+    "dot-absurd-acc_20210820_202113_836.csv": "xsens-dot converts FreeAcc = 1e6 m/s² without a warning "
+                                              "(converters.quality.QualityMonitor)",
+}
 
 
 def _params(kinds: set[str]) -> list:
     out = []
     for name, facts in sorted(CORPUS.items()):
-        if facts["expect"] not in kinds or not name.endswith(".txt"):
+        if facts["expect"] not in kinds or name.endswith(".mcap"):
             continue
         marks = [pytest.mark.xfail(reason=KNOWN[name], strict=False)] if name in KNOWN else []
         out.append(pytest.param(name, facts, marks=marks, id=name.split("_")[0]))
@@ -134,10 +141,10 @@ def test_doubtful_data_is_converted_with_a_warning(tmp_path, name, facts):
         assert_refused(r, out, name, facts)
         return
     assert r.exit_code == 0, r.output
-    key = facts["warning"].lower()
-    assert key in flat(r.output).lower(), r.output
+    keys = facts["warning"].lower().split("|")  # any of these words
+    assert any(k in flat(r.output).lower() for k in keys), r.output
     with Archive(out) as a:
-        assert any(key in w.lower() for w in a.info.warnings), a.info.warnings
+        assert any(k in w.lower() for w in a.info.warnings for k in keys), a.info.warnings
         (s,) = a.sensor_names
         t = a.read_imu(s).t_ns
     assert np.all(np.diff(t) > 0)

@@ -4,9 +4,11 @@
 
 Every text file is derived from the first 60 data rows of
 ``tests/data/xsens-mtmanager/MT_012005D6_031-000_00B421AF.txt`` (OpenSim, Apache-2.0) with one defect each;
-``corpus.json`` says what each file is and what gyrofree must do with it (``refuse``: exit 2 with a message
-naming the file and, where given, the line; ``warn``: convert and record a warning; ``same``: convert to
-exactly the samples of the clean crop; ``same-or-refuse``: either of those).  The output is deterministic.
+``dot-*.csv`` are derived the same way from the first 60 data rows of
+``tests/data/xsens-dot/Pelvis_20210820_202113_836.csv`` (MIT).  ``corpus.json`` says what each file is and
+what gyrofree must do with it (``refuse``: exit 2 with a message naming the file and, where given, the line;
+``warn``: convert and record a warning; ``same``: convert to exactly the samples of the clean crop;
+``same-or-refuse`` / ``warn-or-refuse``: either of those).  The output is deterministic.
 """
 
 from __future__ import annotations
@@ -103,6 +105,7 @@ def main() -> None:
     add("utf16", b"\xff\xfe" + clean.encode("utf-16-le"), "same-or-refuse", warning="UTF-16",
         what="the clean crop saved as UTF-16 LE with a BOM (Windows 'Unicode')")
 
+    _dot_files(files)
     files["empty.mcap"] = (b"", {"expect": "refuse", "what": "0-byte .mcap"})
     full = _small_archive()
     files["truncated.mcap"] = (full[: len(full) * 3 // 5], {"expect": "refuse", "what": (
@@ -114,6 +117,42 @@ def main() -> None:
         (HERE / name).write_bytes(data)
     (HERE / "corpus.json").write_text(json.dumps({k: v for k, (_, v) in files.items()}, indent=1, sort_keys=True)
                                       + "\n")
+
+
+DOT_SOURCE = HERE.parent / "xsens-dot" / "Pelvis_20210820_202113_836.csv"
+
+
+def _dot_files(files: dict[str, tuple[bytes, dict]]) -> None:
+    """Xsens DOT variants: the first 60 data rows of the real Pelvis export (MIT) with one defect each."""
+    lines = DOT_SOURCE.read_bytes().decode("utf-8").split("\n")
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter")) + 1
+    head, rows = lines[:start], [ln.split(",") for ln in lines[start : start + ROWS]]
+    cols = lines[start - 1].split(",")
+    ix = {c: i for i, c in enumerate(cols)}
+
+    def add(defect: str, body: list[list[str]], expect: str, **facts) -> None:
+        text = "\n".join(head + [",".join(r) for r in body]) + "\n"
+        files[f"dot-{defect}_20210820_202113_836.csv"] = (text.encode("utf-8"), {"expect": expect, **facts})
+
+    reboot = [list(r) for r in rows]
+    for k, r in enumerate(reboot[30:]):
+        r[ix["PacketCounter"]] = str(1 + k)
+        r[ix["SampleTimeFine"]] = str(1000 + 16667 * k)
+    add("reboot", reboot, "warn", warning="reboot",
+        what="PacketCounter and SampleTimeFine restart at data row 31 (sensor reboot)")
+    add("duplicated-rows", rows[:10] + [rows[9], rows[9]] + rows[10:], "warn", warning="duplicat|repeat",
+        what="data row 10 repeated twice more")
+    swapped = [list(r) for r in rows]
+    swapped[20], swapped[21] = swapped[21], swapped[20]
+    add("out-of-order", swapped, "warn-or-refuse", warning="backwards|out of order", line=start + 22,
+        what="data rows 21 and 22 swapped")
+    absurd = [list(r) for r in rows]
+    absurd[25][ix["FreeAcc_X"]] = "1000000.000000"
+    add("absurd-acc", absurd, "warn", warning="acc", what="FreeAcc_X = 1e6 m/s² in data row 26")
+    bad = [list(r) for r in rows]
+    bad[16][ix["Quat_Y"]] = "abc"
+    add("text-in-numeric", bad, "refuse", line=start + 17, column="Quat_Y", what="'abc' in Quat_Y of data row 17")
+    add("header-only", [], "refuse", what="the header and column line, no data row")
 
 
 def _small_archive() -> bytes:
