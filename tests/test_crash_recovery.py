@@ -218,6 +218,11 @@ def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path)
 
     r = CliRunner().invoke(app, ["doctor", str(bad)])
     assert r.exit_code == 1 and "1 damaged" in r.output
+    r = CliRunner().invoke(app, ["info", str(bad), "--verify", "--json"])
+    assert r.exit_code == 1, r.output
+    assert json.loads(r.stdout)["verify"]["ok"] is False and "chunk 3" in r.stdout
+    r = CliRunner().invoke(app, ["info", str(good), "--verify", "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["verify"]["ok"] is True
     fixed = tmp_path / "fixed.mcap"
     res = recover(bad, fixed)
     assert not res.rebuilt_metadata  # the metadata survived; only the sensor statistics are recomputed

@@ -493,3 +493,27 @@ def _verify_sources(v: VerifyReport, rec: dict[str, str], attached: list[tuple[s
             v.problems.append(f"source {name}: attached copy has {len(data)} bytes, the metadata records {s['size']}")
         else:
             v.checks.append(f"source {name}: attached copy matches the recorded sha256 and size")
+
+
+@dataclass
+class RecordingVerifyReport:
+    """:func:`verify` of every file of a recording (a day-split recording has several)."""
+
+    reports: list[VerifyReport]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.reports)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"ok": self.ok, "files": [r.as_dict() for r in self.reports]}
+
+    def text(self) -> str:
+        return "\n".join(r.text() for r in self.reports)
+
+
+def verify(paths: str | Path | list[str | Path] | tuple[str | Path, ...]) -> RecordingVerifyReport:
+    """:func:`verify_archive` on each file (``gyrofree info --verify``); ``.ok`` is True when all pass."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    return RecordingVerifyReport([verify_archive(p) for p in paths])
