@@ -1,4 +1,5 @@
-"""Property tests (hypothesis) for the text parsers: generated valid exports convert to exactly what they say.
+"""Property tests (hypothesis) for the text parsers (xsens-mt, xsens-dot, generic-csv): generated valid exports
+convert to exactly what they say.
 
 Each example writes a random but valid export (random values, counters that start anywhere, wrap and drop
 packets, any supported delimiter and line ending), converts it through ``gyrofree convert`` and compares the
@@ -144,3 +145,63 @@ def test_generated_xsens_dot_exports_round_trip(export):
     np.testing.assert_allclose(imu.gyr, np.radians(gyr), rtol=1e-12, atol=1e-15)  # deg/s -> rad/s
     assert len(q) == len(pc)
     np.testing.assert_allclose(np.linalg.norm(q.q, axis=1), 1.0, atol=1e-9)
+
+
+@st.composite
+def generic_exports(draw):
+    n = draw(st.integers(2, 80))
+    delim, decimal = draw(st.sampled_from([(",", "."), (";", "."), (";", ","), ("\t", "."), ("\t", ",")]))
+    steps = draw(st.lists(st.integers(1, 50_000), min_size=n - 1, max_size=n - 1))  # µs
+    t_us = np.cumsum([draw(st.integers(0, 10**6))] + steps)
+    acc = draw(st.lists(st.tuples(*[st.integers(-16000, 16000).map(lambda i: i / 1000)] * 3), min_size=n, max_size=n))
+    gyr = draw(st.lists(st.tuples(*[st.integers(-2_000_000, 2_000_000).map(lambda i: i / 1000)] * 3), min_size=n,
+                        max_size=n))
+    mag = draw(st.lists(st.tuples(*[st.integers(5_000, 60_000).map(lambda i: i / 1000)] * 3), min_size=n,
+                        max_size=n))
+    eol = draw(st.sampled_from(["\n", "\r\n"]))
+    return t_us, np.array(acc), np.array(gyr), np.array(mag), delim, decimal, eol
+
+
+@PROPS
+@given(generic_exports())
+def test_generated_generic_csv_round_trips_with_units(export):
+    t_us, acc, gyr, mag, delim, decimal, eol = export
+    head = delim.join(["t_ms", "ax", "ay", "az", "gx", "gy", "gz", "mx", "my", "mz"])
+
+    def cell(v: float, fmt: str) -> str:
+        return (fmt % v).replace(".", decimal)
+
+    rows = [delim.join([cell(t / 1000, "%.3f")] + [cell(v, "%.3f") for v in (*acc[i], *gyr[i], *mag[i])])
+            for i, t in enumerate(t_us)]
+    toml_delim = "\\t" if delim == "\t" else delim
+    mapping = f"""[file]
+delimiter = "{toml_delim}"
+decimal = "{decimal}"
+
+[time]
+column = "t_ms"
+unit = "ms"
+origin = "relative"
+start = "2024-01-31T08:00:00Z"
+
+[[sensor]]
+name = "wrist"
+acc = ["ax", "ay", "az"]
+acc_unit = "g"
+gyr = ["gx", "gy", "gz"]
+gyr_unit = "deg/s"
+mag = ["mx", "my", "mz"]
+mag_unit = "uT"
+"""
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "rec.csv"
+        src.write_bytes((eol.join([head] + rows) + eol).encode("utf-8"))
+        (Path(d) / "map.toml").write_text(mapping)
+        out = _convert(src, "--format", "generic-csv", "--mapping", str(Path(d) / "map.toml"))
+        with Archive(out) as a:
+            imu = a.read_imu("wrist")
+    np.testing.assert_array_equal(imu.t_ns, START_NS + t_us * 1000)
+    np.testing.assert_allclose(imu.acc, acc * 9.80665, rtol=1e-12, atol=1e-12)  # standard gravity per g
+    np.testing.assert_allclose(imu.gyr, np.radians(gyr), rtol=1e-12, atol=1e-12)
+    scale = np.median(np.linalg.norm(mag, axis=1))  # µT normalised by the robust field magnitude
+    np.testing.assert_allclose(imu.mag, mag / scale, rtol=1e-9)
