@@ -1,4 +1,4 @@
-"""Property tests (hypothesis) for the text parsers (xsens-mt, xsens-dot, generic-csv): generated valid exports
+"""Property tests (hypothesis) for the text parsers (xsens-mt, xsens-dot, generic-csv, apdm): generated valid exports
 convert to exactly what they say.
 
 Each example writes a random but valid export (random values, counters that start anywhere, wrap and drop
@@ -205,3 +205,62 @@ mag_unit = "uT"
     np.testing.assert_allclose(imu.gyr, np.radians(gyr), rtol=1e-12, atol=1e-12)
     scale = np.median(np.linalg.norm(mag, axis=1))  # µT normalised by the robust field magnitude
     np.testing.assert_allclose(imu.mag, mag / scale, rtol=1e-9)
+
+
+@st.composite
+def apdm_exports(draw):
+    names = draw(st.lists(st.sampled_from(["Static", "Upper", "Lower", "Wrist", "Chest"]), min_size=1, max_size=3,
+                          unique=True))
+    n = draw(st.integers(2, 60))
+    rate = draw(st.sampled_from([64, 128, 200]))
+    per = {}
+    for s in names:
+        acc = np.array(draw(st.lists(st.tuples(VALUE, VALUE, VALUE), min_size=n, max_size=n)))
+        gyr = np.array(draw(st.lists(st.tuples(VALUE, VALUE, VALUE), min_size=n, max_size=n)))
+        mag = np.array(draw(st.lists(st.tuples(*[st.integers(5_000, 60_000).map(lambda i: i / 1000)] * 3),
+                                     min_size=n, max_size=n)))
+        q = np.array(draw(st.lists(st.tuples(*[st.floats(-1, 1)] * 4).filter(
+            lambda t: sum(v * v for v in t) > 0.01), min_size=n, max_size=n)))
+        q = np.round(q / np.linalg.norm(q, axis=1, keepdims=True), 6)
+        per[s] = (acc, gyr, mag, q)
+    return names, n, rate, per
+
+
+@PROPS
+@given(apdm_exports())
+def test_generated_apdm_exports_round_trip(export):
+    names, n, rate, per = export
+    quantities = [("Acceleration", "XYZ", "m/s^2"), ("Angular Velocity", "XYZ", "rad/s"),
+                  ("Magnetic Field", "XYZ", "uT"), ("Orientation", ["Scalar", "X", "Y", "Z"], "")]
+    cols, unit_row = ["Time"], ["s"]
+    for s in names:
+        for q, axes, unit in quantities:
+            for ax in axes:
+                cols.append(f"{s}/{q}/{ax}")
+                unit_row.append(unit)
+    width = len(cols)
+    lines = ["Test Name:,Property Test" + "," * (width - 2), f"Sample Rate:,{rate},Hz" + "," * (width - 3),
+             ",".join(cols), ",".join(unit_row)]
+    for i in range(n):
+        cells = [f"{i / rate:.6f}"]
+        for s in names:
+            acc, gyr, mag, q = per[s]
+            cells += [f"{v:.6f}" for v in (*acc[i], *gyr[i], *mag[i], *q[i])]
+        lines.append(",".join(cells))
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "imuData.csv"
+        src.write_text("\n".join(lines) + "\n")
+        out = _convert(src, "--start", "2024-01-31T08:00:00Z")
+        with Archive(out) as a:
+            assert sorted(a.sensor_names) == sorted(names)
+            got = {s: (a.read_imu(s), a.read_orientation(s, "reference")) for s in names}
+    want_t = START_NS + np.rint(np.round(np.arange(n) / rate, 6) * 1e9).astype(np.int64)
+    for s in names:
+        imu, q = got[s]
+        acc, gyr, mag, _ = per[s]
+        np.testing.assert_allclose(imu.t_ns - START_NS, want_t - START_NS, atol=1000)  # µs-rounded column
+        np.testing.assert_array_equal(imu.acc, acc)
+        np.testing.assert_array_equal(imu.gyr, gyr)
+        np.testing.assert_allclose(imu.mag, mag / np.median(np.linalg.norm(mag, axis=1)), rtol=1e-9)
+        assert len(q) == n
+        np.testing.assert_allclose(np.linalg.norm(q.q, axis=1), 1.0, atol=1e-6)
