@@ -127,13 +127,14 @@ def test_a_magnet_and_an_impact_are_rejected_and_the_direction_held() -> None:
     qs = np.tile(q_true, (n, 1))
     acc, mag = _sensor_readings(qs, _field(66.0))
     mag[1500:1800] += np.array([0.5, 0.2, 0.0])  # a magnet for 3 s: longer than the kernel
-    acc[1000:1003] *= 3.0  # an impact along gravity: 3 g
+    acc[1000:1003] += np.array([40.0, 0.0, 0.0])  # a sideways impact: |a| >= 30 m/s², beyond the 2 g tolerance
     q = estimate_array(acc, mag, fs)
     total, _, _ = error_angles(q, qs)
     assert np.max(total) < 1e-7
     q_plain = estimate_array(acc, mag, fs, mag_tol=np.inf, dip_tol_deg=np.inf, acc_tol=np.inf)
     total_plain, _, _ = error_angles(q_plain, qs)
     assert np.degrees(np.max(total_plain[1500:1800])) > 10.0
+    assert np.degrees(np.max(total_plain[990:1010])) > 1.0  # the impact tilts the unguarded estimate
 
 
 def test_missing_rows_are_filled_from_their_neighbours() -> None:

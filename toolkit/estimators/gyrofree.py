@@ -5,8 +5,10 @@ than the averaging saves.  An archive is offline, so the smoothing can look ahea
 
 1. **Trust** — each sample gets a weight per vector (1 trusted, 0 rejected):
 
-   * acc: finite and ``| ‖a‖ − g | ≤ acc_tol`` (m/s²): an impact or a strong linear acceleration is not a
-     gravity direction;
+   * acc: finite and ``| ‖a‖ − g | ≤ acc_tol`` (m/s², default 2 g, i.e. readings above 3 g): an impact is
+     not a gravity direction.  Tighter tolerances were worse on every recording we have (the centripetal
+     accelerations of a rotating sensor average out over the kernel; rejecting them leaves one-sided
+     windows), so only hard impacts are rejected;
    * mag: finite, ``| ‖m‖ − field | ≤ mag_tol`` (normalised field units) and the dip angle
      ``asin(a·m / (‖a‖‖m‖))`` within ``dip_tol_deg`` of the local dip: a magnet or iron nearby changes the
      field's size or its angle to gravity.  The local field is ``field`` / ``dip_deg`` when given, otherwise
@@ -187,7 +189,7 @@ class GyroFree(Estimator):
     defaults: ClassVar[dict[str, Any]] = {
         "sigma_acc_s": 0.08,
         "sigma_mag_s": 0.06,
-        "acc_tol": 9.81,
+        "acc_tol": 2.0 * GRAVITY,
         "mag_tol": 0.1,
         "dip_tol_deg": 20.0,
         "dip_deg": float("nan"),

@@ -50,7 +50,7 @@ def plot_evaluation(ev: Evaluation, path: str | Path, title: str = "") -> Path:
               if n in ev.sensors[s] and ev.sensors[s][n].get("correlation") is not None]
     if finite:
         lo = min(finite)
-        ax_cor.set_ylim(max(0.0, lo - 0.1 * (1 - lo) - 0.01), 1.0)
+        ax_cor.set_ylim(max(0.0, lo - 0.1 * (1 - lo) - 0.01), 1.0 + 0.08 * (1 - lo) + 0.002)
     ax_dev.legend(fontsize=8)
     styles = ["-", "--", ":", "-."]
     for i, s in enumerate(sensors):
