@@ -74,12 +74,12 @@ class Envelope:
 
 
 class Overview:
-    """Every envelope of a recording, keyed by entity path."""
+    """Every envelope of a recording, keyed by entity path; bins cover ``[start_ns, end_ns)``."""
 
     def __init__(self, start_ns: int, end_ns: int, interval_ns: int | None = None):
         self.start = int(start_ns)
         self.interval = int(interval_ns or auto_interval_ns(max(int(end_ns) - int(start_ns), 1)))
-        self.n_bins = max(1, -(-(int(end_ns) + 1 - self.start) // self.interval))
+        self.n_bins = max(1, -(-(int(end_ns) - self.start) // self.interval))
         self.envelopes: dict[str, Envelope] = {}
         self.counts: dict[str, tuple[Envelope, float]] = {}
 
