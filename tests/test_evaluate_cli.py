@@ -120,3 +120,18 @@ def test_pairing_streams_equals_intersection(ta: set[int], tb: set[int], ca: lis
     if got:
         np.testing.assert_array_equal(np.concatenate([g[1] for g in got])[:, 0], t)
         np.testing.assert_array_equal(np.concatenate([g[2] for g in got])[:, 0], -t)
+
+
+def test_estimate_on_other_timestamps_is_refused(tmp_path: Path) -> None:
+    from toolkit.errors import UserError
+    from toolkit.model import RecordingInfo, SensorInfo
+
+    t = 1_700_000_000 * 10**9 + np.arange(200, dtype=np.int64) * 10_000_000
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (200, 1))
+    path = tmp_path / "shifted.mcap"
+    with ArchiveWriter(path, RecordingInfo(start_ns=int(t[0])), [SensorInfo("s", orientation_sources=("reference",))],
+                       transform_rate_hz=0) as w:
+        w.write(OrientationBlock("s", "reference", t, q))
+        w.write(OrientationBlock("s", "est", t + 5_000_000, q))  # half a period later: never the same time
+    with Archive(path) as a, pytest.raises(UserError, match="no estimate sample has a reference sample"):
+        evaluate_archive(a)

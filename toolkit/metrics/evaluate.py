@@ -191,6 +191,9 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
                     tl.add(t[ok], total)
             ev.sensors.setdefault(sensor, {})[name] = stats.result()
             ev.timelines.setdefault(sensor, {})[name] = tl.as_dict()
+    if not any(r["samples"] for per in ev.sensors.values() for r in per.values()):
+        raise UserError(f"{archive.paths[0]}: no estimate sample has a {reference} sample at the same time "
+                        "(estimates and reference are paired on equal timestamps)")
     for name in wanted:
         ev.overall[name] = combine([ev.sensors[s][name] for s in ev.sensors if name in ev.sensors[s]])
     return ev
