@@ -365,6 +365,18 @@ def test_columns_not_converted_are_not_validated(tmp_path):
     assert len(_collect(CONV.convert([p], ConvertOptions(start_ns=START)))[0]["RUA"]["t"]) == 2
 
 
+def test_other_whitespace_gives_the_same_recording(tmp_path):
+    """Tabs, runs of spaces and CRLF line ends take the full-parse path and give the same values."""
+    p = tmp_path / "ws.dat"
+    p.write_bytes(FIXTURE.read_text().replace(" ", " \t  ").replace("\n", "\r\n").encode())
+    ref, ref_ev = _collect(CONV.convert([FIXTURE], ConvertOptions(start_ns=START)))
+    got, ev = _collect(CONV.convert([p], ConvertOptions(start_ns=START)))
+    for s in ref:
+        for k in ref[s]:
+            np.testing.assert_array_equal(got[s][k], ref[s][k])
+    assert _intervals(ev, "labels.Locomotion") == _intervals(ref_ev, "labels.Locomotion")
+
+
 def test_registry_detects_the_format():
     from converters import registry
 
