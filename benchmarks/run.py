@@ -119,6 +119,8 @@ def render_result(name: str, result: dict[str, Any]) -> str:
     for key, value in result.items():
         if key == "title":
             continue
+        if lines[-1] != "" and (isinstance(value, dict) or not lines[-1].startswith("- ")):
+            lines.append("")
         if isinstance(value, dict) and value and all(isinstance(v, dict) for v in value.values()):
             lines += [f"**{key}**", ""] + _table(value) + [""]
         elif isinstance(value, dict):
