@@ -127,3 +127,20 @@ def test_demo_runs_the_whole_pipeline(tmp_path: Path) -> None:
     assert report  # scored something
     with Archive(tmp_path / "demo" / "demo.processed.mcap") as a:
         assert {"reference", "seed", "gyrofree"} <= set(a.orientation_sources("00B421AF"))
+
+
+def test_convert_a_folder_skips_side_files_but_not_named_ones(tmp_path: Path) -> None:
+    folder = tmp_path / "trial"
+    folder.mkdir()
+    for p in sample_paths():
+        (folder / p.name).write_bytes(p.read_bytes())
+    (folder / "notes.txt").write_text("subject wore the pelvis sensor upside down\n")
+    (folder / "make_plots.py").write_text("print('hi')\n")
+    r = _run("convert", folder, "-o", tmp_path / "f.mcap", "--start", START, "--json")
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert [Path(p).name for p in summary["skipped"]] == ["notes.txt"]
+    assert len(summary["sensors"]) == 3
+    # The same side file named on the command line is an error: the user asked for it.
+    r = _run("convert", *sample_paths(), folder / "notes.txt", "-o", tmp_path / "g.mcap", "--start", START)
+    assert r.exit_code == 2 and "notes.txt" in r.output and not (tmp_path / "g.mcap").exists()

@@ -14,54 +14,73 @@ from toolkit.archive.writer import SplitArchiveWriter
 from toolkit.cli.common import console, out, parse_time, user_errors
 from toolkit.errors import UserError
 
-# Files in a folder that are descriptions of the recording, not recordings.
-_SIDE_FILES = {".xml", ".toml", ".json", ".md", ".license", ".txt~"}
+# Files in a folder that describe the recording (or the study) rather than hold it.
+_SIDE_SUFFIXES = {".xml", ".toml", ".json", ".md", ".py", ".license", ".pdf", ".png", ".jpg"}
 
 
-def expand_inputs(inputs: list[str]) -> list[Path]:
-    """Files, folders (their regular, non-hidden files) and globs -> sorted unique paths."""
-    paths: list[Path] = []
+def expand_inputs(inputs: list[str]) -> list[tuple[Path, bool]]:
+    """Files, folders (their regular, non-hidden files) and globs -> unique ``(path, named)`` pairs.
+
+    ``named`` is True for a file the user named (or a glob matched) and False for one found in a folder:
+    a named file that is no known format is an error, a folder's side file (notes, scripts, legends) is
+    skipped.
+    """
+    found: list[tuple[Path, bool]] = []
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = sorted(x for x in p.iterdir() if x.is_file() and not x.name.startswith(".")
-                           and x.suffix.lower() not in _SIDE_FILES
-                           and not x.name.upper().startswith(("LICENSE", "README", "NOTICE")))
-            if not found:
+            inside = sorted(x for x in p.iterdir() if x.is_file() and not x.name.startswith(".")
+                            and x.suffix.lower() not in _SIDE_SUFFIXES
+                            and not x.name.upper().startswith(("LICENSE", "README", "NOTICE")))
+            if not inside:
                 raise UserError(f"{p}: folder holds no recording file")
-            paths += found
+            found += [(x, False) for x in inside]
         elif p.exists():
-            paths.append(p)
+            found.append((p, True))
         elif any(c in item for c in "*?["):
-            found = sorted(Path(x) for x in glob.glob(item) if Path(x).is_file())
-            if not found:
+            matched = sorted(Path(x) for x in glob.glob(item) if Path(x).is_file())
+            if not matched:
                 raise UserError(f"{item}: no file matches")
-            paths += found
+            found += [(x, True) for x in matched]
         else:
             raise UserError(f"{p}: no such file or folder")
-    seen: dict[Path, None] = {}
-    for p in paths:
-        seen.setdefault(p.resolve(), None)
-    return list(seen)
+    unique: dict[Path, tuple[Path, bool]] = {}
+    for path, named in found:
+        key = path.resolve()
+        prev = unique.get(key)
+        unique[key] = (path, named or (prev[1] if prev else False))
+    return list(unique.values())
 
 
-def group_by_format(paths: list[Path], fmt: str) -> tuple[registry.Converter, list[Path]]:
+def group_by_format(inputs: list[tuple[Path, bool]], fmt: str) -> tuple[registry.Converter, list[Path],
+                                                                         list[Path]]:
+    """The converter for the inputs, the files it gets, and the folder files skipped as no known format."""
     if fmt != "auto":
         conv = registry.get(fmt)
-        for p in paths:
+        for p, _ in inputs:
             registry.read_head(p)  # readable?
-        return conv, paths
+        return conv, [p for p, _ in inputs], []
     kinds: dict[str, list[Path]] = {}
     convs = {}
-    for p in paths:
-        c = registry.detect(p)
+    skipped: list[Path] = []
+    for p, named in inputs:
+        try:
+            c = registry.detect(p)
+        except UserError:
+            if named:
+                raise
+            skipped.append(p)
+            continue
         kinds.setdefault(c.name, []).append(p)
         convs[c.name] = c
+    if not kinds:
+        raise UserError(f"no recording gyrofree knows among {', '.join(str(p) for p in skipped)}; "
+                        "name a file to see what was expected")
     if len(kinds) > 1:
         listing = "; ".join(f"{k}: {', '.join(x.name for x in v)}" for k, v in kinds.items())
         raise UserError(f"inputs are of several formats ({listing}); convert each recording separately")
     name = next(iter(kinds))
-    return convs[name], kinds[name]
+    return convs[name], kinds[name], skipped
 
 
 def run_convert(inputs: list[str], output: Path, *, fmt: str = "auto", options: ConvertOptions | None = None,
@@ -71,7 +90,7 @@ def run_convert(inputs: list[str], output: Path, *, fmt: str = "auto", options: 
     paths = expand_inputs(inputs)
     if fmt == "auto" and options.mapping is not None:
         fmt = "generic-csv"  # a column mapping only means something to the generic converter
-    conv, paths = group_by_format(paths, fmt)
+    conv, paths, skipped = group_by_format(paths, fmt)
     rec = conv.convert(paths, options)
     if options.subject:
         rec.info.subject = options.subject
@@ -94,6 +113,7 @@ def run_convert(inputs: list[str], output: Path, *, fmt: str = "auto", options: 
         "subject": rec.info.subject,
         "sensors": [s.name for s in rec.sensors],
         "warnings": list(rec.info.warnings),
+        "skipped": [str(p) for p in skipped],
     }
     return summary
 
@@ -142,6 +162,8 @@ def register(app: typer.Typer) -> None:
         summary = run_convert(inputs, output, fmt=fmt, options=opts, split=split, force=force, quiet=quiet)
         for w in summary["warnings"] if not quiet else []:
             console.print(f"[yellow]warning:[/] {w}")
+        if summary["skipped"] and not quiet:
+            console.print(f"skipped (no recording format): {', '.join(summary['skipped'])}")
         if as_json:
             out.print_json(json.dumps(summary))
         elif not quiet:
