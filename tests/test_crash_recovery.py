@@ -313,3 +313,29 @@ def test_recover_refuses_to_overwrite(tmp_path):
     r = CliRunner().invoke(app, ["doctor", str(good), "--recover", str(existing)])
     assert r.exit_code == 2 and "exists" in r.output
     assert existing.read_bytes() == b"keep me"
+
+
+FULL_DISK = r"""
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # writes past the limit fail with EFBIG, like a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1])))
+sys.argv = ["gyrofree", *sys.argv[2:]]
+from toolkit.cli.main import main
+main()
+"""
+
+
+@pytest.mark.parametrize("limit", [2_000, 60_000, 150_000])
+def test_a_full_disk_fails_cleanly_and_keeps_the_old_file(tmp_path, limit):
+    """Writes that fail mid-way (EFBIG here, ENOSPC on a full disk): exit 2 naming the output, no partial file,
+    and the file that --force would have replaced is still there, byte for byte."""
+    src = Path(__file__).parent / "data" / "xsens-mtmanager" / "MT_012005D6_031-000_00B421AF.txt"
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"yesterday's archive")
+    p = subprocess.run([sys.executable, "-c", FULL_DISK, str(limit), "convert", str(src), "-o", str(out), "--force"],
+                       env=_env(), capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    assert p.stderr.startswith("error:") and str(out) in p.stderr and "File too large" in p.stderr
+    assert out.read_bytes() == b"yesterday's archive"
+    assert not incomplete_path(out).exists()

@@ -284,14 +284,23 @@ class ArchiveWriter:
         """Write one block (any :data:`~toolkit.model.Block`); empty blocks are skipped."""
         if len(block) == 0:
             return
-        if isinstance(block, ImuBlock):
-            self._write_imu(block)
-        elif isinstance(block, OrientationBlock):
-            self._write_orientation(block)
-        elif isinstance(block, EventBlock):
-            self._write_events(block)
-        else:
-            raise TypeError(f"not a block: {type(block).__name__}")
+        try:
+            if isinstance(block, ImuBlock):
+                self._write_imu(block)
+            elif isinstance(block, OrientationBlock):
+                self._write_orientation(block)
+            elif isinstance(block, EventBlock):
+                self._write_events(block)
+            else:
+                raise TypeError(f"not a block: {type(block).__name__}")
+        except OSError as e:
+            raise self._io_failed(e) from None
+
+    def _io_failed(self, e: OSError) -> UserError:
+        """A write failed (disk full, file too large, device gone): drop the partial file, say so."""
+        self.abort()
+        return UserError(f"{self.path}: writing failed ({e.strerror or e}); nothing was written there and an "
+                         "existing file at that path is untouched")
 
     def write_all(self, blocks: Iterable[Block]) -> None:
         for b in blocks:
@@ -364,18 +373,24 @@ class ArchiveWriter:
         """Write metadata and the summary, make the file durable and give it its final name."""
         if self._closed:
             return self.path
-        self.flush()
-        self._w.add_metadata(md.RECORDING, md.recording_record(self.info))
-        for name, s in self.sensors.items():
-            self._w.add_metadata(md.SENSOR, md.sensor_record(s, self._stats[name].as_dict()))
-        for rec in self._channel_meta:
-            self._w.add_metadata(md.CHANNEL, rec)
-        self._w.finish()
-        self._w = None
-        self._f.flush()
-        os.fsync(self._f.fileno())
-        self._f.close()
-        os.replace(self.tmp, self.path)
+        try:
+            self.flush()
+            self._w.add_metadata(md.RECORDING, md.recording_record(self.info))
+            for name, s in self.sensors.items():
+                self._w.add_metadata(md.SENSOR, md.sensor_record(s, self._stats[name].as_dict()))
+            for rec in self._channel_meta:
+                self._w.add_metadata(md.CHANNEL, rec)
+            self._w.finish()
+            self._w = None
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._f.close()
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            raise self._io_failed(e) from None
+        except BaseException:
+            self.abort()
+            raise
         self._closed = True
         return self.path
 
@@ -500,7 +515,11 @@ class SplitArchiveWriter:
     def close(self) -> list[Path]:
         if not self._writers:
             self._writer(0 if not self.period_ns else (self.info.start_ns or 0) // self.period_ns * self.period_ns)
-        self.paths = [w.close() for _, w in sorted(self._writers.items())]
+        try:
+            self.paths = [w.close() for _, w in sorted(self._writers.items())]
+        except BaseException:
+            self.abort()  # the files not yet closed; those already complete stay
+            raise
         return self.paths
 
     def abort(self) -> None:

@@ -55,8 +55,9 @@ def user_errors(fn: F) -> F:
         except OSError as e:
             if debug_enabled():
                 raise
-            where = e.filename if e.filename else "error"
-            fail(f"{where}: {e.strerror or e}; nothing was written there")
+            if e.filename:
+                fail(f"{e.filename}: {e.strerror or e}")
+            fail(f"{e.strerror or e}")
         except ValueError as e:
             if debug_enabled():
                 raise
