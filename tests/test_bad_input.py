@@ -294,3 +294,32 @@ def test_monitor_gives_the_same_warnings_whatever_the_blocks(acc, cuts, dt):
     for a, b in zip(edges[:-1], edges[1:], strict=True):
         m.update(t[a:b], acc[a:b], None, acc[a:b] / 10)
     assert m.warnings() == once
+
+
+_FULL_DISK = r"""
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # writes past the limit fail with EFBIG, like a full disk
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), int(sys.argv[1])))
+sys.argv = ["gyrofree", *sys.argv[2:]]
+from toolkit.cli.main import main
+main()
+"""
+
+
+@pytest.mark.parametrize("command", [
+    "process",
+    pytest.param("export", marks=pytest.mark.xfail(strict=False, reason=(
+        "export on a full disk: the message is pyarrow's 'Error writing bytes to file' without the output path, "
+        "and the output folder it created is left behind"))),
+])
+def test_a_full_disk_while_writing_derived_outputs(tmp_path, command):
+    r = CliRunner().invoke(app, ["convert", str(BAD / "clean_00B421AF.txt"), "-o", str(tmp_path / "in.mcap"),
+                                 "--start", START])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / ("out.mcap" if command == "process" else "out")
+    p = subprocess.run([sys.executable, "-c", _FULL_DISK, "3000", command, str(tmp_path / "in.mcap"), "-o", str(out)],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.startswith("error:") and "Traceback" not in p.stderr
+    assert out.name in p.stderr
+    assert not out.exists() and not incomplete_path(out).exists()
