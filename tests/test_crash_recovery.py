@@ -339,3 +339,27 @@ def test_a_full_disk_fails_cleanly_and_keeps_the_old_file(tmp_path, limit):
     assert p.stderr.startswith("error:") and str(out) in p.stderr and "File too large" in p.stderr
     assert out.read_bytes() == b"yesterday's archive"
     assert not incomplete_path(out).exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_removes_the_partial_file(tmp_path):
+    """SIGINT (Ctrl-C) is not a crash: the writer aborts, nothing is left, exit status 130 with one message."""
+    exe = Path(sys.executable).with_name("gyrofree")
+    if not exe.exists():
+        pytest.skip("console script not installed")
+    out = tmp_path / "sim.mcap"
+    out.write_bytes(b"keep")
+    proc = subprocess.Popen([str(exe), "simulate", "--duration", "6h", "--sensors", "2", "-q", "--force", "-o",
+                             str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None and not (
+            incomplete_path(out).exists() and incomplete_path(out).stat().st_size > 2 * 1024 * 1024):
+        time.sleep(0.01)
+    if proc.poll() is not None:
+        pytest.skip("the simulation finished before the interrupt")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    assert out.read_bytes() == b"keep"
+    assert not incomplete_path(out).exists()
