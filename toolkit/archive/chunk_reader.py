@@ -120,3 +120,36 @@ def iter_channel(dec: ChunkDecoder, channel_id: int, kind: str, lo: int | None, 
         t, arrays, bounds = decode_chunk(dec.load(ci), channel_id, kind)
         if t.size:
             yield t, arrays, bounds
+
+
+def read_channel(parts: list[tuple[ChunkDecoder, int]], kind: str, lo: int | None, hi: int | None,
+                 capacity: int) -> tuple[NDArray[np.int64], list[NDArray[np.float64] | None]]:
+    """All samples of one channel over several files (``(decoder, channel id)`` in time order), decoded
+    straight into arrays preallocated for ``capacity`` samples (grown if needed); not yet trimmed to the
+    window.  Raises :class:`NotFast` if a chunk needs the message-by-message path."""
+    if kind == "imu":
+        tf, fmap, widths = fastcodec.IMU_TIME_FIELD, fastcodec.IMU_FIELDS, (3, 3, 3)
+    else:
+        tf, fmap, widths = fastcodec.ORIENTATION_TIME_FIELD, fastcodec.ORIENTATION_FIELDS, (4,)
+    cap = max(int(capacity), 1)
+    t = np.empty(cap, dtype=np.int64)
+    arrays = [np.empty((cap, w), dtype=np.float64) for w in widths]
+    seen = np.zeros(len(widths), dtype=np.bool_)
+    pos = 0
+    for dec, cid in parts:
+        for ci in dec.chunks(cid, lo, hi):
+            buf = dec.load(ci)
+            n, msgs = fastcodec.count_samples(buf, cid, tf)
+            if n < 0:
+                raise NotFast("not length-delimited")
+            if pos + n > t.size:
+                new = max(2 * t.size, pos + n)
+                t = np.resize(t, new)
+                arrays = [np.resize(a, (new, a.shape[1])) for a in arrays]
+            end = fastcodec.decode_samples(buf, cid, tf, fmap, t.view(np.uint64),
+                                           tuple(a.view(np.uint64) for a in arrays), pos, seen,
+                                           np.zeros(msgs + 1, dtype=np.int64))
+            if end != pos + n:
+                raise NotFast("columns of unequal length")
+            pos = end
+    return t[:pos], [a[:pos] if seen[k] else None for k, a in enumerate(arrays)]

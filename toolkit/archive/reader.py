@@ -275,6 +275,34 @@ class Archive:
             except chunk_reader.NotFast:
                 yield from self._slow_chunks(f, topic, kind, lo, end_ns, last)
 
+    def _read_fast(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None,
+                   capacity: int) -> tuple[np.ndarray, list[np.ndarray | None]] | None:
+        """A whole channel in the window through the compiled path, or None where it does not apply."""
+        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
+        parts = []
+        for f in self._files:
+            if end_ns is not None and f.start >= end_ns:
+                continue
+            if lo is not None and f.end < lo:
+                continue
+            cid = f.topic_ids.get(topic)
+            if cid is not None:
+                parts.append((f.decoder, cid))
+        if not parts:
+            return None
+        try:
+            t, arrays = chunk_reader.read_channel(parts, kind, lo, end_ns, capacity or 1 << 16)
+        except chunk_reader.NotFast:
+            return None
+        sel = _window(t, start_ns, end_ns) if t.size else None
+        if sel is None:
+            return np.empty(0, np.int64), [None if a is None else a[:0] for a in arrays]
+        if sel.start == 0 and sel.stop == t.size:
+            return t, arrays
+        keep = (sel.stop - sel.start) * 2 < t.size  # a small window of a big read: do not pin the rest
+        cut = (lambda x: x[sel].copy()) if keep else (lambda x: x[sel])
+        return cut(t), [None if a is None else cut(a) for a in arrays]
+
     def _slow_chunks(self, f: _File, topic: str, kind: str, lo: int | None, end_ns: int | None,
                      after: int | None) -> Iterator[tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
         decode = codec.decode_imu if kind == "imu" else codec.decode_orientation
@@ -398,6 +426,10 @@ class Archive:
         total = int(self.sensor_stats.get(sensor, {}).get("samples") or 0) if start_ns is None and end_ns is None \
             else 0
         topic = f"/{self.subject}/{sensor}/imu"
+        fast = self._read_fast(topic, "imu", start_ns, end_ns, total)
+        if fast is not None:
+            t, arrays = fast
+            return ImuBlock(sensor, t, *arrays)
         it = (ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
               for t, arrays, bounds in self._chunks_of(topic, "imu", start_ns, end_ns)
               for a, b in _chunk_slice(t, start_ns, end_ns))
@@ -406,6 +438,11 @@ class Archive:
     def read_orientation(self, sensor: str, source: str, start_ns: int | None = None,
                          end_ns: int | None = None) -> OrientationBlock:
         topic = f"/{self.subject}/{sensor}/orientation/{source}"
+        fast = self._read_fast(topic, "orientation", start_ns, end_ns, 0)
+        if fast is not None and fast[0].size:
+            t, arrays = fast
+            return OrientationBlock(sensor, source, t, arrays[0] if arrays[0] is not None
+                                    else np.full((t.size, 4), np.nan))
         parts = [OrientationBlock(sensor, source, t[a:b], (arrays[0] if arrays[0] is not None
                                                             else np.full((t.size, 4), np.nan))[a:b])
                  for t, arrays, bounds in self._chunks_of(topic, "orientation", start_ns, end_ns)
