@@ -104,22 +104,18 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
         t_estimator = min(t_estimator, best_time(estimator, 1))
     agree = float(np.max(np.abs(filterpy_loop(z_slow) - x_kernel)))
 
-    results: dict[str, Any] = {
-        "data": f"{TRIAL} (Xsens MTw, real acc + mag) tiled",
-        "samples": {"fast": n_fast, "filterpy": n_slow, "block": block},
-        "rate": {
-            "seed kernel": n_fast / t_kernel,
-            "seed estimator": n_fast / t_estimator,
-            "filterpy KalmanFilter": n_slow / t_filterpy,
-        },
-        "max_abs_difference_kernel_vs_filterpy": agree,
+    rate: dict[str, float] = {
+        "seed kernel": n_fast / t_kernel,
+        "seed estimator": n_fast / t_estimator,
+        "filterpy KalmanFilter": n_slow / t_filterpy,
     }
+    counted = {"seed kernel": n_fast, "seed estimator": n_fast, "filterpy KalmanFilter": n_slow}
     try:
         from ahrs.filters import FQA
 
         n_fqa = 2_000
         t_fqa = best_time(lambda: FQA(acc=acc[:n_fqa], mag=mag[:n_fqa]), 3)
-        results["rate"]["ahrs FQA"] = n_fqa / t_fqa
+        rate["ahrs FQA"], counted["ahrs FQA"] = n_fqa / t_fqa, n_fqa
     except ImportError:  # dev-only dependency
         pass
     try:
@@ -127,24 +123,31 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
 
         n_vqf = min(n_fast, 100_000)
         t_vqf = best_time(lambda: offlineVQF(gyr[:n_vqf], acc[:n_vqf], mag[:n_vqf], 1.0 / fs), repeats)
-        results["rate"]["VQF offline"] = n_vqf / t_vqf
+        rate["VQF offline"], counted["VQF offline"] = n_vqf / t_vqf, n_vqf
     except ImportError:
         pass
-    base = results["rate"]["filterpy KalmanFilter"]
-    results["ratio_to_filterpy"] = {k: v / base for k, v in results["rate"].items()}
-    results["goal"] = "seed kernel >= 1000x filterpy KalmanFilter"
-    results["goal_met"] = results["ratio_to_filterpy"]["seed kernel"] >= 1000.0
-    return results
+    base = rate["filterpy KalmanFilter"]
+    ratio = rate["seed kernel"] / base
+    return {
+        "title": "seed kernel vs filterpy's KalmanFilter (side by side)",
+        "data": f"{TRIAL} (Xsens MTw, real acc + mag, 100 Hz) tiled; seed streamed in blocks of {block:,}",
+        "methods": {name: {"samples": counted[name], "samples/s": r, "x filterpy": r / base}
+                    for name, r in rate.items()},
+        "seed kernel / filterpy": ratio,
+        "goal": "seed kernel >= 1000x filterpy KalmanFilter",
+        "goal met": ratio >= 1000.0,
+        "max |kernel - filterpy| (state)": agree,
+    }
 
 
 def main() -> None:
     r = run()
-    print(f"seed benchmark on {r['data']}")
-    width = max(map(len, r["rate"]))
-    for name, rate in r["rate"].items():
-        print(f"  {name:<{width}}  {rate:14,.0f} samples/s  {r['ratio_to_filterpy'][name]:10,.1f}x filterpy")
-    print(f"  kernel vs filterpy max |difference|: {r['max_abs_difference_kernel_vs_filterpy']:.2e}")
-    print(f"  goal ({r['goal']}): {'met' if r['goal_met'] else 'NOT met'}")
+    print(f"{r['title']}: {r['data']}")
+    width = max(map(len, r["methods"]))
+    for name, m in r["methods"].items():
+        print(f"  {name:<{width}}  {m['samples/s']:14,.0f} samples/s  {m['x filterpy']:10,.1f}x filterpy")
+    print(f"  kernel vs filterpy max |difference|: {r['max |kernel - filterpy| (state)']:.2e}")
+    print(f"  goal ({r['goal']}): {'met' if r['goal met'] else 'NOT met'}")
 
 
 if __name__ == "__main__":
