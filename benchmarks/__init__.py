@@ -1,0 +1,1 @@
+"""Benchmarks: each bench_*.py exposes run() -> dict (see benchmarks/run.py)."""
