@@ -25,7 +25,7 @@ from toolkit import __version__
 from toolkit.archive import blocks as codec
 from toolkit.archive import metadata as md
 from toolkit.archive.topics import parse_topic
-from toolkit.archive.verify import ChunkReport, ScanReport, scan
+from toolkit.archive.verify import AttachmentReport, ChunkReport, ScanReport, scan
 from toolkit.archive.writer import DEFAULT_CHUNK_SIZE, _SensorStats, check_output, incomplete_path
 from toolkit.errors import UserError
 from toolkit.model import RecordingInfo, SensorInfo
@@ -61,6 +61,13 @@ class _Copier:
         self.imu_channels: dict[str, set[str]] = {}
         self.orientation_sources: dict[str, set[str]] = {}
         self.first_ns: int | None = None
+        self.attachments = 0
+
+    def attachment(self, a: AttachmentReport, data: bytes) -> None:
+        """Copy a sound attachment as soon as it is read (none is held in memory)."""
+        self.w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name,
+                              media_type=a.media_type, data=data)
+        self.attachments += 1
 
     def _channel_id(self, old: int) -> int | None:
         if old in self.new_channel:
@@ -130,19 +137,15 @@ def recover(path: str | Path, output: str | Path, *, force: bool = False,
                    enable_data_crcs=True)
         w.start(profile="", library=f"gyrofree {__version__} (doctor --recover)")
         copier = _Copier(w)
-        rep = scan(path, on_chunk=copier, keep_attachments=True)
+        rep = scan(path, on_chunk=copier, on_attachment=copier.attachment)
         if not rep.mcap:
             raise UserError(f"{path}: {rep.problems[0] if rep.problems else 'not an MCAP file'}; nothing to recover")
-        if copier.messages == 0 and not rep.metadata and not any(a.data is not None for a in rep.attachments):
+        if copier.messages == 0 and not rep.metadata and not copier.attachments:
             raise UserError(f"{path}: no complete chunk, metadata or attachment survives; nothing to recover")
         result = RecoveryResult(output=output, scan=rep, messages=copier.messages,
                                 dropped_unknown_channel=copier.unknown,
                                 per_topic=dict(sorted(copier.per_topic.items())))
         _write_metadata(w, rep, copier, result, path)
-        for a in rep.attachments:
-            if a.data is not None:
-                w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name,
-                                 media_type=a.media_type, data=a.data)
         w.finish()
         fh.flush()
         os.fsync(fh.fileno())

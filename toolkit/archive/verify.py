@@ -68,8 +68,6 @@ class AttachmentReport:
     sha256: str = ""
     log_time: int = 0
     create_time: int = 0
-    data: bytes | None = field(default=None, repr=False)
-    """The attachment's bytes, kept only by ``scan(..., keep_attachments=True)`` and only when sound."""
 
 
 @dataclass
@@ -202,12 +200,12 @@ def iter_chunk_records(data: bytes) -> Iterator[Schema | Channel | Message]:
 
 
 def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channel | Message]], None] | None = None,
-         keep_attachments: bool = False) -> ScanReport:
+         on_attachment: Callable[[AttachmentReport, bytes], None] | None = None) -> ScanReport:
     """Walk ``path`` record by record and report what it holds.
 
     ``on_chunk`` is called with each usable chunk and its records (in file order), so a caller can copy
-    them (``gyrofree doctor --recover``) without a second pass.  With ``keep_attachments`` the data of each
-    attachment whose CRC holds is kept (:attr:`AttachmentReport.data`).  Damage is reported in
+    them (``gyrofree doctor --recover``) without a second pass; ``on_attachment`` likewise with each sound
+    attachment and its bytes (nothing is kept, so memory stays bounded by the largest record).  Damage is reported in
     :attr:`ScanReport.problems`, never raised; only a file that cannot be opened raises
     :class:`~toolkit.errors.UserError`.
     """
@@ -288,7 +286,7 @@ def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channe
                                     f"({len(body)} of {length} bytes present): truncated")
                 break
             try:
-                _record(rep, op, body, start, crc_before, on_chunk, keep_attachments)
+                _record(rep, op, body, start, crc_before, on_chunk, on_attachment)
             except _Damage as e:
                 rep.problems.append(str(e))
                 if e.fatal:
@@ -306,7 +304,8 @@ class _Damage(Exception):
 
 
 def _record(rep: ScanReport, op: int, body: bytes, start: int, crc_before: int,
-            on_chunk: Callable[[ChunkReport, list[Any]], None] | None, keep_attachments: bool) -> None:
+            on_chunk: Callable[[ChunkReport, list[Any]], None] | None,
+            on_attachment: Callable[[AttachmentReport, bytes], None] | None) -> None:
     try:
         if op == Opcode.HEADER:
             h = _parse(body, Header.read)
@@ -330,9 +329,10 @@ def _record(rep: ScanReport, op: int, body: bytes, start: int, crc_before: int,
             (stored,) = struct.unpack_from("<I", body, len(body) - 4)
             crc = "none" if stored == 0 else ("ok" if zlib.crc32(body[:-4]) == stored else "bad")
             digest = hashlib.sha256(a.data).hexdigest() if crc != "bad" else ""
-            keep = a.data if keep_attachments and crc != "bad" else None
-            rep.attachments.append(AttachmentReport(start, a.name, a.media_type, len(a.data), crc, digest,
-                                                    a.log_time, a.create_time, keep))
+            ar = AttachmentReport(start, a.name, a.media_type, len(a.data), crc, digest, a.log_time, a.create_time)
+            rep.attachments.append(ar)
+            if on_attachment is not None and crc != "bad":
+                on_attachment(ar, a.data)
             if crc == "bad":
                 rep.problems.append(f"attachment {a.name!r} at byte {start}: CRC does not match")
         elif op == Opcode.DATA_END:
@@ -423,7 +423,7 @@ def verify_archive(path: str | Path) -> VerifyReport:
     Raises :class:`~toolkit.errors.UserError` only when the file cannot be opened; damage is reported in
     the returned :class:`VerifyReport` (``ok`` False), never raised.
     """
-    rep = scan(path, keep_attachments=True)
+    rep = scan(path)
     v = VerifyReport(path=Path(path), scan=rep)
     v.problems += rep.problems
     if not rep.mcap:
@@ -465,32 +465,30 @@ def verify_archive(path: str | Path) -> VerifyReport:
                               f"(written by {rep.library or 'an unknown library'})")
         return v
     v.checks.append(f"{md.RECORDING} metadata present (archive version {rec.get('archive_version', '?')})")
-    _verify_sources(v, rec, [(a.name, a.data) for a in rep.attachments if a.data is not None])
+    _verify_sources(v, rec, [a for a in rep.attachments if a.crc != "bad"])
     return v
 
 
-def _verify_sources(v: VerifyReport, rec: dict[str, str], attached: list[tuple[str, bytes]]) -> None:
+def _verify_sources(v: VerifyReport, rec: dict[str, str], attached: list[AttachmentReport]) -> None:
     try:
         sources = json.loads(rec.get("sources", "[]"))
     except ValueError:
         v.problems.append(f"{md.RECORDING}: the sources field is not valid JSON")
         return
-    by_name: dict[str, bytes] = {}
-    for name, data in attached:
-        by_name.setdefault(name, data)
-        by_name.setdefault(Path(name).name, data)
+    by_name: dict[str, AttachmentReport] = {}
+    for a in attached:
+        by_name.setdefault(a.name, a)
+        by_name.setdefault(Path(a.name).name, a)
     for s in sources:
         name = str(s.get("name", ""))
-        data = by_name.get(name)
-        if data is None:
+        a = by_name.get(name)
+        if a is None:
             v.notes.append(f"source {name}: not attached, sha256 {str(s.get('sha256', ''))[:12]}… not checked")
-            continue
-        digest = hashlib.sha256(data).hexdigest()
-        if digest != s.get("sha256"):
-            v.problems.append(f"source {name}: attached copy has sha256 {digest[:12]}…, the metadata records "
+        elif a.sha256 != s.get("sha256"):
+            v.problems.append(f"source {name}: attached copy has sha256 {a.sha256[:12]}…, the metadata records "
                               f"{str(s.get('sha256'))[:12]}…")
-        elif s.get("size") is not None and int(s["size"]) != len(data):
-            v.problems.append(f"source {name}: attached copy has {len(data)} bytes, the metadata records {s['size']}")
+        elif s.get("size") is not None and int(s["size"]) != a.size:
+            v.problems.append(f"source {name}: attached copy has {a.size} bytes, the metadata records {s['size']}")
         else:
             v.checks.append(f"source {name}: attached copy matches the recorded sha256 and size")
 
