@@ -42,8 +42,8 @@ def long_export(path: Path, n_rows: int) -> int:
 def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> dict[str, Any]:
     import pyarrow.csv as pacsv
 
-    from converters.registry import ConvertOptions
-    from toolkit.cli.convert import group_by_format, run_convert
+    from converters.registry import ConvertOptions, converters
+    from toolkit.cli.convert import run_convert
 
     if hours is not None:  # --hours scales the file like the recordings: 100 Hz rows
         rows = max(10_000, int(hours * 3600 * 100))
@@ -57,8 +57,7 @@ def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> 
         run_convert([str(src)], out, options=opts, force=True, quiet=True)
 
     def converter_only() -> None:
-        conv, paths = group_by_format([src], "auto")
-        rec = conv.convert(paths, opts)
+        rec = converters()["xsens-mt"].convert([src], opts)
         for _ in rec.blocks:
             pass
 

@@ -10,6 +10,7 @@ Usage::
     python -m benchmarks.run --hours 1         # smaller data for a quick look (passed to run(hours=...))
     python -m benchmarks.run --no-docs         # print only
     python -m benchmarks.run --json out.json   # and/or every number as JSON
+    python -m benchmarks.run --from-json a.json b.json   # rewrite the page from saved runs (later wins)
 
 The result dicts are free-form; the renderer understands ``title``, a dict of dicts (a table: one row per
 key), a dict of scalars (a two-column table) and scalars.
@@ -178,7 +179,21 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--hours", type=float, help="length of the simulated recording (default: each benchmark's)")
     ap.add_argument("--no-docs", action="store_true", help="do not rewrite docs/performance.md")
     ap.add_argument("--json", type=Path, help="write every number as JSON")
+    ap.add_argument("--from-json", type=Path, nargs="+", help="render saved --json runs (merged, later wins) "
+                    "into docs/performance.md instead of running")
     a = ap.parse_args(argv)
+    if a.from_json:
+        info, results = {}, {}
+        for path in a.from_json:
+            saved = json.loads(path.read_text())
+            info = info or saved["machine"]
+            results.update(saved["results"])
+        text = render(results, info)
+        print(text)
+        if not a.no_docs:
+            update_doc(text)
+            print(f"wrote {DOC}", file=sys.stderr)
+        return
     info = machine()
     results = run_all(a.only, a.hours)
     if hasattr(os, "getloadavg"):
