@@ -237,3 +237,25 @@ def test_generated_protobuf_modules_match_the_proto_files(tmp_path: Path) -> Non
         # The serialized descriptor line carries the schema: it must be identical.
         assert [ln for ln in strip if "AddSerializedFile" in ln] == \
                [ln for ln in strip_kept if "AddSerializedFile" in ln], f"{gen} is stale: run make proto"
+
+
+def test_metadata_is_standard_json(tmp_path: Path) -> None:
+    """NaN parameters (an estimator default) are stored as null, never as a bare NaN token."""
+    import json
+
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=20, drop=None)
+    sensors[0].extra["field_dip_deg"] = float("nan")
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        w.write(ImuBlock("S1", t, acc, None, mag))
+        w.add_channel_metadata({"topic": "/P01/S1/orientation/x", "parameters": {"dip": float("nan"), "k": 2.0}})
+    with open(tmp_path / "a.mcap", "rb") as f:
+        def refuse(token: str) -> None:
+            pytest.fail(f"non-standard JSON token {token}")
+
+        for m in make_reader(f).iter_metadata():
+            for v in m.metadata.values():
+                if v.startswith(("[", "{")):
+                    json.loads(v, parse_constant=refuse)
+    with Archive(tmp_path / "a.mcap") as a:
+        assert a.channel_records[0]["parameters"] == {"dip": None, "k": 2.0}
+        assert a.sensor("S1").extra["field_dip_deg"] is None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 from dataclasses import asdict, fields
 from typing import Any
 
@@ -32,10 +33,21 @@ def iso_from_ns(t_ns: int | None) -> str:
     return f"{base}.{ns:09d}Z"
 
 
+def _finite(value: Any) -> Any:
+    """Standard JSON has no NaN or infinity: they are written as null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def _enc(value: Any) -> str:
     if isinstance(value, str):
         return value
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+    return json.dumps(_finite(value), sort_keys=True, separators=(",", ":"), default=str, allow_nan=False)
 
 
 def recording_record(info: RecordingInfo) -> dict[str, str]:
