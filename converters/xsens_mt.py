@@ -344,7 +344,7 @@ def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
         return {"detected": None, "up": None, "reason": "no magnetometer or accelerometer columns"}
     names = {"mag": hdr.MAG_COLUMNS, "acc": hdr.ACC_COLUMNS}
     include = ori.needed_columns(scan.orientation) + [c for v in vectors for c in names[v]]
-    rotated: dict[str, list[NDArray[np.float64]]] = {v: [] for v in vectors}
+    up_sum, up_n = 0.0, 0
     qs: list[NDArray[np.float64]] = []
     ms: list[NDArray[np.float64]] = []
     n = 0
@@ -354,19 +354,21 @@ def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
         ok = np.all(np.isfinite(q), axis=1)
         for v in vectors:
             ok &= np.all(np.isfinite(vec[v]), axis=1)
-        if "acc" in vec:
-            rotated["acc"].append(cv.quat_rotate(q[ok], vec["acc"][ok]))
+        if "acc" in vec:  # vertical component of gravity's reaction in the export frame: R[2, :] · a
+            r = cv.quat_to_matrix(q[ok][: limit - n])
+            up_sum += float(np.sum(np.einsum("nj,nj->n", r[:, 2, :], vec["acc"][ok][: limit - n])))
+            up_n += r.shape[0]
         if "mag" in vec:
-            qs.append(q[ok])
-            ms.append(vec["mag"][ok])
+            qs.append(q[ok][: limit - n])
+            ms.append(vec["mag"][ok][: limit - n])
         n += int(ok.sum())
         if n >= limit:
             break
     if n == 0:
         return {"detected": None, "up": None, "reason": "no sample with an orientation and a field"}
     up = None
-    if rotated["acc"]:
-        up = "+z" if float(np.mean(np.concatenate(rotated["acc"])[:limit, 2])) >= 0 else "-z"
+    if up_n:
+        up = "+z" if up_sum >= 0 else "-z"
     if "mag" not in vectors:
         return {"detected": None, "up": up, "samples": min(n, limit),
                 "reason": "no magnetometer columns (vertical from the accelerometer only)"}
