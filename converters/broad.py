@@ -20,7 +20,9 @@ with ``start`` = ``--start`` when given (clock source ``--start``), else the doc
 :data:`FALLBACK_START_NS` = 2021-07-01T00:00:00Z, the month BROAD was published (clock source
 ``fallback:broad-publication``): the relative time is exact, the absolute date is not.
 
-Samples are read from the file one block at a time (h5py slices), so memory does not grow with the trial.
+Samples are read from the file one block at a time (h5py slices), so memory does not grow with the trial;
+only the magnetometer scale (the median of ‖m‖) reads ``imu_mag`` whole first (n × 3 floats: 1.3 MB for a
+3-minute trial; BROAD trials last at most 6 minutes).
 """
 
 from __future__ import annotations
