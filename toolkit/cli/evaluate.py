@@ -48,7 +48,12 @@ def table(ev: Evaluation) -> Table:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("evaluate")
+    @app.command("evaluate", help=(
+        "Score estimated orientations against the reference, per sensor and overall.\n\n"
+        "Measures (definitions in docs/accuracy.md): deviation angle (mean ± std), correlation (mean Pearson r "
+        "of the rotation-matrix elements), total / heading / inclination RMSE of q_est ⊗ q_ref*, and the delay "
+        "of the estimate in ms (positive: the estimate lags).\n\n"
+        "Scored: samples where the reference is finite and, if the recording has a movement mask, inside it."))
     @user_errors
     def evaluate_cmd(
         inputs: list[Path] = typer.Argument(..., help="Archive(s) with estimate channels (after `gyrofree "
@@ -64,10 +69,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Score estimated orientations against the reference, per sensor and overall.
 
-        Measures (degrees unless noted; definitions in docs/accuracy.md): deviation angle mean ± std, mean
-        Pearson correlation of the rotation-matrix elements, total / heading / inclination RMSE of
-        q_err = q_est ⊗ q_ref*, and the delay of the estimate (ms, positive = the estimate lags).  Only samples
-        where the reference is finite and, if the recording has a movement mask, inside it are scored.
+        Measures (definitions in docs/accuracy.md): deviation angle (mean ± std), correlation (mean Pearson r
+        of the rotation-matrix elements), total / heading / inclination RMSE of q_est ⊗ q_ref*, and the delay
+        of the estimate in ms (positive: the estimate lags).
+
+        Scored: samples where the reference is finite and, if the recording has a movement mask, inside it.
         """
         if plot is not None and plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: expected a .png file name")
