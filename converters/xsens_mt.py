@@ -29,6 +29,7 @@ import datetime as dt
 import heapq
 import os
 import re
+import warnings as warnings_mod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -314,8 +315,9 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
     scan.late_packets, scan.repeated_packets = cnt.late, cnt.repeats
     if scan.rows == 0:
         raise InputFormatError(path, "no data rows after the column header line", line=header.data_line - 1)
-    if ratios:
-        scan.stf_ticks_per_packet = float(np.median(np.concatenate(ratios)))
+    all_ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    if all_ratios.size:  # one row (or no step forward) says nothing about the rate
+        scan.stf_ticks_per_packet = float(np.median(all_ratios))
     if not scan.stf_complete:
         scan.stf_first = scan.stf_last_unwrapped = None
     return scan
@@ -375,7 +377,12 @@ def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
     q, m = np.concatenate(qs)[:limit], np.concatenate(ms)[:limit]
     if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
         q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
-    frame, dev = cv.detect_heading_frame(q, m)
+    with warnings_mod.catch_warnings():  # a field with no horizontal part gives NaN, handled below
+        warnings_mod.simplefilter("ignore", RuntimeWarning)
+        frame, dev = cv.detect_heading_frame(q, m)
+    if not np.isfinite(dev):
+        return {"detected": None, "up": up, "samples": int(q.shape[0]),
+                "reason": "the magnetic field has no horizontal direction to detect the heading from"}
     out = {"detected": frame, "up": up, "heading_deviation_deg": round(dev, 3), "samples": int(q.shape[0]),
            "reason": "magnetic field and gravity rotated into the export's global frame"}
     if up == "-z":
@@ -480,11 +487,11 @@ def build_axis(scans: list[FileScan], options: registry.ConvertOptions, warnings
         lacking = [s.path.name for s in scans if not s.has_counter]
         raise UserError(f"{', '.join(lacking)}: no PacketCounter column while the other files of the trial have "
                         "one; the files cannot be put on one time axis (convert them separately)")
-    if base != "SampleTimeFine":
-        missing = [s.path.name for s in scans if rates[s.name] is None]
-        if missing:
-            raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and no "
-                            "SampleTimeFine values to derive the sample rate from; give it with --rate HZ")
+    missing = [s.path.name for s in scans if rates[s.name] is None]
+    if missing:
+        raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and not enough "
+                        "SampleTimeFine values to derive the sample rate from; give it with --rate HZ")
+    if base != "SampleTimeFine":  # SampleTimeFine times each sample itself; the counter needs one rate
         distinct = sorted({rates[s.name] for s in scans})
         if len(distinct) > 1:
             raise UserError("the files have different update rates (" + ", ".join(

@@ -864,3 +864,11 @@ def test_a_line_without_end_is_refused_without_reading_it_whole(tmp_path: Path) 
     p.write_bytes(HEAD.encode() + b"1\t2\t3\t" + b"4" * (5 << 20))
     with pytest.raises(InputFormatError, match="line 3: a line longer than 4 MiB"):
         convert(p)
+
+
+def test_one_row_with_sample_time_fine_does_not_invent_a_rate(tmp_path: Path) -> None:
+    p = _bad(tmp_path, "//  DeviceId: 00B42D4B\nPacketCounter\tSampleTimeFine\tAcc_X\tAcc_Y\tAcc_Z\n7\t123\t1\t2\t3\n")
+    with pytest.raises(UserError, match="--rate"):
+        convert(p)
+    rec = convert(p, rate_hz=60.0)
+    assert rec.sensors[0].nominal_rate_hz == 60.0 and rec.sensors[0].extra["rate_from"] == "--rate"

@@ -44,6 +44,7 @@ def exports(draw):
     groups = draw(st.lists(st.sampled_from(sorted(DATA_GROUPS)), min_size=1, max_size=6, unique=True))
     groups = [g for g in DATA_GROUPS if g in groups]  # MT Manager's column order
     with_stf = draw(st.booleans())
+    stf0 = draw(st.one_of(st.none(), st.integers(0, 2**32 - 1))) if with_stf else None  # None: empty cells
     with_date = draw(st.booleans())
     with_utc = draw(st.booleans())
     n = draw(st.integers(min_value=1, max_value=60))
@@ -66,7 +67,7 @@ def exports(draw):
         st.floats(min_value=-100, max_value=100, allow_nan=False).map(lambda v: f"{v:.6f}"),
         st.just("NaN")), min_size=len(data_cols), max_size=len(data_cols)), min_size=n, max_size=n))
     return dict(delim=delim, style=style, groups=groups, columns=columns, data_cols=data_cols, counters=counters,
-                values=values, pad=pad, crlf=crlf, bom=bom, nan_word=nan_word,
+                values=values, pad=pad, crlf=crlf, bom=bom, nan_word=nan_word, stf0=stf0,
                 chunk=draw(st.sampled_from([1024, 1 << 20])),
                 block_s=draw(st.sampled_from([0.05, 1.0])))
 
@@ -82,9 +83,12 @@ def write_export(path: Path, ex: dict) -> None:
     d = ex["delim"]
     lines.append(d.join(ex["columns"]))
     n_time = len(ex["columns"]) - len(ex["data_cols"]) - 1
+    c0 = ex["counters"][0]
     for c, vals in zip(ex["counters"], ex["values"], strict=True):
         raw = c % 65536
         cells = [f"{raw:05d}" if ex["pad"] else str(raw)] + [""] * n_time  # device left time cells empty
+        if ex["stf0"] is not None:  # SampleTimeFine: 100 ticks of 10 kHz a packet at 100 Hz, 32-bit wrap
+            cells[1] = str((ex["stf0"] + 100 * (c - c0)) % 2**32)
         cells += [v if v != "NaN" else ex["nan_word"] for v in vals]
         lines.append(d.join(cells))
     eol = "\r\n" if ex["crlf"] else "\n"
@@ -110,13 +114,20 @@ def test_random_exports_parse_back_exactly(ex: dict) -> None:
         got = {c: np.concatenate([ch.columns[c] for ch in chunks]) for c in ex["columns"]}
         raw = [c % 65536 for c in ex["counters"]]
         np.testing.assert_array_equal(got["PacketCounter"], raw)
+        if ex["stf0"] is not None:
+            c0 = ex["counters"][0]
+            np.testing.assert_array_equal(got["SampleTimeFine"],
+                                          [(ex["stf0"] + 100 * (c - c0)) % 2**32 for c in ex["counters"]])
         for j, name in enumerate(ex["data_cols"]):
             np.testing.assert_array_equal(got[name], [cell(r[j]) for r in ex["values"]])
         # the converter: time axis from the unwrapped counter, gaps counted
-        rate = None if ex["style"] == "short" else 100.0
+        stf_rate = ex["stf0"] is not None and len(ex["counters"]) > 1  # the rate follows from SampleTimeFine
+        rate = None if ex["style"] == "short" or stf_rate else 100.0
         rec = XsensMtConverter(chunk_bytes=ex["chunk"]).convert(
             [path], ConvertOptions(rate_hz=rate, block_s=ex["block_s"]))
         s = rec.sensors[0]
+        assert s.nominal_rate_hz == 100.0
+        assert s.extra["time_base"] == ("SampleTimeFine" if ex["stf0"] is not None else "PacketCounter")
         steps = np.diff(ex["counters"])
         assert s.extra["gaps"] == int(np.count_nonzero(steps > 1))
         assert s.extra["dropped_packets"] == int(np.sum(steps[steps > 1] - 1))
