@@ -1,9 +1,9 @@
 """The whole pipeline on a simulated 5-sensor day at 50 Hz (21.6 M samples): wall time and peak memory.
 
-Each step runs as its own ``gyrofree`` process, as a user runs it; its CPU time and peak resident set size
-come from the kernel (``wait4``).  The recording comes from ``gyrofree simulate`` (standing in for
-``convert``: a day of five sensors as MT Manager text would be ~4 GB of text; the text parser's own speed
-is in ``bench_convert``):
+Each step runs as its own ``gyrofree`` process, as a user runs it; its CPU time comes from the kernel
+(``wait4``), its peak resident set size from its own ``VmHWM`` (see :mod:`benchmarks.timing`).  The
+recording comes from ``gyrofree simulate`` (standing in for ``convert``: a day of five sensors as MT
+Manager text would be ~4 GB of text; the text parser's own speed is in ``bench_convert``):
 
 1. ``gyrofree simulate -o day.mcap --sensors 5 --duration 24h --gaps --disturbance``
 2. ``gyrofree process day.mcap -o day-seed.mcap -e seed --workers 2``
@@ -16,14 +16,11 @@ Goals (issue 6): process → view of the day in < 60 s on 2 cores, peak RSS < 2 
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from benchmarks.timing import run_child
-
-GYROFREE = [sys.executable, "-c", "from toolkit.cli.main import main; main()"]
+from benchmarks.timing import GYROFREE, run_child
 
 
 def run(hours: float = 24.0, sensors: int = 5) -> dict[str, Any]:

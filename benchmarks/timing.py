@@ -10,10 +10,12 @@ from __future__ import annotations
 import os
 import resource
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 
@@ -45,6 +47,21 @@ def interleaved(candidates: dict[str, Callable[[], Any]], repeats: int = 3) -> d
     return out
 
 
+# Peak memory of a child: ``ru_maxrss`` from wait4 is not it on Linux — at exec the kernel keeps the
+# high-water mark of the memory the child was forked from (the parent's, hundreds of MB for a benchmark
+# runner).  So the child reports its own VmHWM (high-water RSS of its address space since exec) itself.
+HWM_ENV = "GYROFREE_HWM_FILE"
+GYROFREE = [sys.executable, "-c", (
+    "import os\n"
+    "from toolkit.cli.main import main\n"
+    "try:\n"
+    "    main()\n"
+    "finally:\n"
+    "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+    "    open(os.environ['" + HWM_ENV + "'], 'w').write(hwm[0] if hwm else '')\n")]
+"""``gyrofree`` as a child process that writes its peak RSS (KiB) to the file named by $GYROFREE_HWM_FILE."""
+
+
 @dataclass
 class ChildRun:
     """A finished child process: exit status, wall seconds, CPU seconds, peak resident set size in bytes."""
@@ -58,7 +75,13 @@ class ChildRun:
 
 
 def run_child(argv: Sequence[str], env: dict[str, str] | None = None, cwd: str | None = None) -> ChildRun:
-    """Run ``argv`` and measure it with ``wait4``: its own peak RSS and CPU time (not this process's)."""
+    """Run ``argv``; its CPU time comes from ``wait4``, its peak RSS from the child's own VmHWM report when
+    it is started with :data:`GYROFREE` (else ``ru_maxrss``, which may include the parent's memory)."""
+    env = dict(os.environ if env is None else env)
+    env.setdefault("PYTHONPATH", str(Path(__file__).resolve().parent.parent))
+    fd, hwm_file = tempfile.mkstemp(prefix="gyrofree-hwm-")
+    os.close(fd)
+    env[HWM_ENV] = hwm_file
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         t0 = time.perf_counter()
         p = subprocess.Popen(list(argv), stdout=fo, stderr=fe, env=env, cwd=cwd, text=True)
@@ -68,8 +91,10 @@ def run_child(argv: Sequence[str], env: dict[str, str] | None = None, cwd: str |
         fo.seek(0)
         fe.seek(0)
         out, err = fo.read(), fe.read()
-    # ru_maxrss is in KiB on Linux
-    return ChildRun(p.returncode, wall, ru.ru_utime + ru.ru_stime, int(ru.ru_maxrss) * 1024, out, err)
+    text = Path(hwm_file).read_text().strip()
+    os.unlink(hwm_file)
+    peak_kib = int(text) if text.isdigit() else int(ru.ru_maxrss)  # both KiB on Linux
+    return ChildRun(p.returncode, wall, ru.ru_utime + ru.ru_stime, peak_kib * 1024, out, err)
 
 
 def rusage_self_maxrss() -> int:

@@ -1,9 +1,10 @@
 """Streaming end to end: peak memory of each command is flat from a 1-hour to a 1-day recording.
 
-Each command runs as its own process (the console script, as a user runs it); its peak resident set size
-comes from the kernel (``wait4`` rusage of that child).  A day holds 24x the samples of an hour, so a
-command that kept its input or output in memory would need far more than the 10 % (+ a small allowance for
-allocator noise) the test tolerates.  No time is measured.
+Each command runs as its own process (the CLI, as a user runs it) and reports its own peak resident set
+size, ``VmHWM`` of ``/proc/self/status`` (``wait4``'s ``ru_maxrss`` would not do: at exec Linux keeps the
+high-water mark of the memory the child was forked from, i.e. this test process's).  A day holds 24x the
+samples of an hour, so a command that kept its input or output in memory would need far more than the
+10 % (+ a small allowance for allocator noise) the test tolerates.  No time is measured.
 """
 
 from __future__ import annotations
@@ -17,7 +18,16 @@ from pathlib import Path
 
 import pytest
 
-GYROFREE = [sys.executable, "-c", "from toolkit.cli.main import main; main()"]
+pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="peak RSS is read from /proc")
+
+GYROFREE = [sys.executable, "-c", (
+    "import os\n"
+    "from toolkit.cli.main import main\n"
+    "try:\n"
+    "    main()\n"
+    "finally:\n"
+    "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+    "    open(os.environ['GYROFREE_HWM_FILE'], 'w').write(hwm[0])\n")]
 SLACK = 24 * 2**20  # bytes: allocator and import noise between two runs of the same command
 
 
@@ -25,15 +35,11 @@ def _run(args: list[str]) -> tuple[int, str]:
     """Run ``gyrofree ARGS``; return its peak RSS in bytes and its stdout (fails on a non-zero exit)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        p = subprocess.Popen(GYROFREE + args, stdout=out, stderr=err, env=env, text=True)
-        _, status, usage = os.wait4(p.pid, 0)
-        p.returncode = os.waitstatus_to_exitcode(status)
-        out.seek(0)
-        err.seek(0)
-        stdout, stderr = out.read(), err.read()
-    assert p.returncode == 0, f"gyrofree {' '.join(args)} failed:\n{stderr[-3000:]}"
-    return int(usage.ru_maxrss) * 1024, stdout  # Linux: KiB
+    with tempfile.TemporaryDirectory() as d:
+        env["GYROFREE_HWM_FILE"] = hwm = os.path.join(d, "hwm")
+        r = subprocess.run(GYROFREE + args, capture_output=True, text=True, env=env)
+        assert r.returncode == 0, f"gyrofree {' '.join(args)} failed:\n{r.stderr[-3000:]}"
+        return int(Path(hwm).read_text()) * 1024, r.stdout  # VmHWM is in kB
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +59,7 @@ def peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, int]]
         result[label] = rss | {"samples": samples}
         for p in (arch, tmp / f"{label}-seed.mcap"):
             p.unlink(missing_ok=True)
+    print("peak RSS MiB:", {k: {c: v >> 20 for c, v in r.items() if c != "samples"} for k, r in result.items()})
     return result
 
 
