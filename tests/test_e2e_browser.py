@@ -5,7 +5,8 @@ its series — not a blank, black or still-loading page.
 Run with ``make e2e``.  Chromium must not reach beyond loopback: every host name but 127.0.0.1 resolves to
 nothing and every other address goes to a dead local proxy.  The screenshot is kept in tests/artifacts/.
 
-``python tests/test_e2e_browser.py IN.rrd OUT.png`` takes the same screenshot of any .rrd (docs/img).
+``python tests/test_e2e_browser.py IN.rrd OUT.png [X,Y ...]`` takes the same screenshot of any .rrd, after
+clicking at the given points (docs/img).
 """
 
 from __future__ import annotations
@@ -121,8 +122,10 @@ def drew_plots(stats: dict[str, float]) -> bool:
             and stats["brightness"] > 8)
 
 
-def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0) -> dict[str, float]:
-    """Serve ``rrd`` with Rerun's web viewer, screenshot it in headless Chromium once the plots drew."""
+def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0,
+                   clicks: list[tuple[int, int]] | None = None) -> dict[str, float]:
+    """Serve ``rrd`` with Rerun's web viewer, screenshot it in headless Chromium once the plots drew
+    (after clicking at each ``(x, y)`` of ``clicks``, e.g. on a tab)."""
     from toolkit.view.serve import rerun_executable, web_command, web_url
 
     exe = chromium()
@@ -166,7 +169,11 @@ def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0) -> dict[s
                     png = base64.b64decode(cdp.call("Page.captureScreenshot", format="png")["data"])
                     stats = image_stats(png)
                     if drew_plots(stats):
-                        time.sleep(3.0)  # let the last views finish drawing, then keep that frame
+                        for x, y in clicks or []:
+                            for kind in ("mousePressed", "mouseReleased"):
+                                cdp.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+                            time.sleep(1.0)
+                        time.sleep(3.0 if not clicks else 8.0)  # let the views finish drawing, keep that frame
                         png = base64.b64decode(cdp.call("Page.captureScreenshot", format="png")["data"])
                         stats = image_stats(png)
                         break
@@ -201,4 +208,6 @@ def test_web_viewer_draws_the_plots(tmp_path: Path) -> None:
 
 
 if __name__ == "__main__":
-    print(json.dumps(screenshot_rrd(Path(sys.argv[1]), Path(sys.argv[2])), indent=2))
+    # python tests/test_e2e_browser.py IN.rrd OUT.png [X,Y ...]   (clicks, e.g. 175,50 = the "Overview" tab)
+    where = [tuple(int(v) for v in a.split(",")) for a in sys.argv[3:]]
+    print(json.dumps(screenshot_rrd(Path(sys.argv[1]), Path(sys.argv[2]), clicks=where), indent=2))

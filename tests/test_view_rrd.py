@@ -159,6 +159,9 @@ def test_blueprint(rrd: Rrd) -> None:
     origins = set(rrd.blueprint_values("ViewBlueprint:space_origin"))
     assert {"/world", "/body", "/events", "/overview/coverage", "/overview/gaps", "/signals/S0/acc",
             "/errors/S2/seed"} <= origins
+    queries = set(rrd.blueprint_values("ViewContents:query"))
+    assert {"/overview/signals/S2/mag_norm", "/overview/errors/S1/seed/heading"} <= queries
+    assert not any("*" in q.replace("/**", "") for q in queries)  # Rerun supports no other wildcard
     names = set(rrd.blueprint_values("ContainerBlueprint:display_name"))
     assert {"Trial", "Overview", "Errors", "S0", "S1", "S2"} <= names
 

@@ -58,11 +58,14 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
         over: list[rrb.View] = [rrb.TimeSeriesView(origin="/overview/coverage", name="Coverage (gaps at 0)")]
         for ch in ("acc", "gyr", "mag"):
             if any(ch in layout.channels[s] for s in layout.sensors):
-                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=f"/overview/signals/*/{ch}_norm",
-                                               name=f"|{ch}| envelopes"))
+                # Query expressions know no mid-path wildcard: every sensor's entity is listed.
+                contents = [f"/overview/signals/{s}/{ch}_norm" for s in layout.sensors]
+                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=contents, name=f"|{ch}| envelopes"))
         if layout.has_reference and layout.estimates:
-            over.append(rrb.TimeSeriesView(origin="/overview/errors", contents="/overview/errors/*/*/total",
-                                           name="Total error envelopes [deg]"))
+            for part in ("total", "heading", "inclination"):
+                contents = [f"/overview/errors/{s}/{e}/{part}" for s in layout.sensors for e in layout.estimates]
+                over.append(rrb.TimeSeriesView(origin="/overview/errors", contents=contents,
+                                               name=f"{part.capitalize()} error envelopes [deg]"))
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
     # Side panels start collapsed so the views get the room; the time panel keeps its time bar.

@@ -36,14 +36,12 @@ def to_rerun_xyzw(q_wxyz: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(q_wxyz, dtype=np.float64)[:, [1, 2, 3, 0]]
 
 
-def log_box_styles(rec: rr.RecordingStream, source: str, source_index: int, sensor: str, sensor_index: int,
-                   label: str) -> None:
+def log_box_styles(rec: rr.RecordingStream, source: str, source_index: int, sensor: str, label: str) -> None:
     """Static box, label and axes of one sensor in one source's row."""
     path = world_path(source, sensor)
     rec.log(path, rr.TransformAxes3D(0.08), static=True)
     rec.log(f"{path}/box", rr.Boxes3D(half_sizes=[BOX_HALF_SIZES], colors=[source_color(source_index)],
                                       labels=[label], fill_mode="solid"), static=True)
-    del sensor_index
 
 
 def grid_translation(source_index: int, sensor_index: int) -> NDArray[np.float64]:

@@ -21,7 +21,20 @@ from numpy.typing import NDArray
 from toolkit.view.timeline import ROWS_PER_SEND, send_scalars
 
 ENVELOPE = ("min", "mean", "max")
-ENVELOPE_COLORS = [[120, 160, 220], [30, 60, 160], [220, 90, 60]]
+SENSOR_PALETTE = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
+                  [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]]
+
+
+def envelope_colors(base: list[int]) -> list[list[int]]:
+    """min (pale), mean (the colour), max (dark) of one series."""
+    b = np.asarray(base, dtype=float)
+    return [[int(v) for v in c] for c in (b + (255 - b) * 0.55, b, b * 0.55)]
+
+
+def series_label(path: str) -> tuple[str, str]:
+    """``(sensor, label)`` of an overview entity: ``/overview/errors/S0/seed/total`` -> ``("S0", "S0 seed total")``."""
+    parts = path.strip("/").split("/")[2:]
+    return (parts[0] if parts else ""), " ".join(parts)
 NICE_INTERVALS_S = (1, 2, 5, 10, 15, 30, 60)
 MAX_BINS_BEFORE_MINUTES = 2000
 
@@ -104,15 +117,18 @@ class Overview:
     def log(self, rec: rr.RecordingStream, rows: int = ROWS_PER_SEND) -> dict[str, int]:
         """Log every envelope and coverage series (styles static); returns rows per entity."""
         sent: dict[str, int] = {}
+        sensors: dict[str, int] = {}
         for path, env in self.envelopes.items():
-            label = path.rsplit("/", 1)[-1]
-            rec.log(path, rr.SeriesLines(names=[f"{label} {e}" for e in ENVELOPE], colors=ENVELOPE_COLORS,
+            sensor, label = series_label(path)
+            color = SENSOR_PALETTE[sensors.setdefault(sensor, len(sensors)) % len(SENSOR_PALETTE)]
+            rec.log(path, rr.SeriesLines(names=[f"{label} {e}" for e in ENVELOPE], colors=envelope_colors(color),
                                          widths=[1.0, 1.5, 1.0]), static=True)
             sent[path] = send_scalars(rec, path, env.bin_times(), env.table(), rows)
         for path, (env, rate) in self.counts.items():
             expected = rate * self.interval / 1e9
             cov = env.count / expected if expected > 0 else env.count.astype(float)
-            rec.log(path, rr.SeriesLines(names=["coverage [fraction of expected samples]"], colors=[[90, 90, 90]]),
-                    static=True)
+            sensor, _ = series_label(path)
+            color = SENSOR_PALETTE[sensors.setdefault(sensor, len(sensors)) % len(SENSOR_PALETTE)]
+            rec.log(path, rr.SeriesLines(names=[f"{sensor} coverage [fraction]"], colors=[color]), static=True)
             sent[path] = send_scalars(rec, path, env.bin_times(), np.minimum(cov, 1.0), rows)
         return sent

@@ -328,7 +328,7 @@ class ViewSession:
             for j, src in enumerate(self.source_order):
                 if src in self.sources[s]:
                     label = f"{s} ({self.info[s].placement})" if self.info[s].placement else s
-                    log_box_styles(rec, src, j, s, i, label)
+                    log_box_styles(rec, src, j, s, label)
                     boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.o.orientation_rate_hz, rows)
             if self.has_reference and self.o.reference in self.sources[s]:
                 for e in self.estimates:
