@@ -216,3 +216,15 @@ def test_split_by_day(tmp_path: Path) -> None:
     for p in paths:
         t, _ = Rrd(p).scalars("/overview/coverage/S0")
         assert t[0] == START_NS and t.size == 30 * 60  # every file: the whole span in 1-minute bins
+
+
+def test_failure_leaves_no_partial_file(trial: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from toolkit.view import session
+
+    def boom(*a: object, **k: object) -> None:
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(session.ViewSession, "_log_window", boom)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        write_rrd(trial, tmp_path / "broken.rrd")
+    assert list(tmp_path.iterdir()) == []

@@ -232,8 +232,11 @@ class ViewSession:
             self._log_window(rec, window)
             log_event_blocks(rec, self.a.iter_events(), self.o.rows_per_send)
             rec.flush()
-        finally:
+        except BaseException:
             rec.disconnect()
+            tmp.unlink(missing_ok=True)  # no partial output is left behind
+            raise
+        rec.disconnect()
         os.replace(tmp, path)
 
     def _log_description(self, rec: rr.RecordingStream, window: tuple[int, int],
