@@ -323,3 +323,30 @@ def test_a_full_disk_while_writing_derived_outputs(tmp_path, command):
     assert p.stderr.startswith("error:") and "Traceback" not in p.stderr
     assert out.name in p.stderr
     assert not out.exists() and not incomplete_path(out).exists()
+
+
+@pytest.mark.parametrize("version", ["2", "x1", ""])
+def test_an_archive_of_a_newer_or_unknown_format_is_refused_not_misread(tmp_path, monkeypatch, version):
+    from toolkit.archive import metadata as md
+    from toolkit.archive.verify import verify_archive
+    from toolkit.archive.writer import ArchiveWriter
+    from toolkit.model import ImuBlock, RecordingInfo, SensorInfo
+
+    f = tmp_path / "future.mcap"
+    real = md.recording_record
+
+    def record(info):
+        rec = real(info)
+        rec["archive_version"] = version
+        if not version:
+            del rec["archive_version"]
+        return rec
+
+    monkeypatch.setattr(md, "recording_record", record)
+    with ArchiveWriter(f, RecordingInfo(subject="s", start_ns=1_706_688_000 * 10**9), [SensorInfo("S")]) as w:
+        w.write(ImuBlock("S", 1_706_688_000 * 10**9 + np.arange(5), np.zeros((5, 3))))
+    monkeypatch.setattr(md, "recording_record", real)
+    r = CliRunner().invoke(app, ["info", str(f)])
+    msg = assert_refused(r, None, "future.mcap", {})
+    assert {"2": "newer gyrofree", "x1": "not a version", "": "no archive_version"}[version] in msg
+    assert not verify_archive(f).ok

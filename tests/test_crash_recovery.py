@@ -200,11 +200,27 @@ def _archive(path: Path, blocks: int = 40, attach: bytes | None = None, sources:
 
 
 def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path):
+    from toolkit.archive import blocks as codec
+
     good = _archive(tmp_path / "good.mcap")
-    rep = scan(good)
+    # which samples each chunk holds (however the writer batches blocks into messages and chunks)
+    channels: dict[int, str] = {}
+    chunk_times: list[np.ndarray] = []
+
+    def collect(_chunk, records) -> None:
+        times = []
+        for rec in records:
+            if hasattr(rec, "topic"):
+                channels[rec.id] = rec.topic
+            elif hasattr(rec, "channel_id") and channels.get(rec.channel_id, "").endswith("/imu"):
+                times.append(codec.decode_imu(rec.data).t_ns)
+        chunk_times.append(np.concatenate(times) if times else np.empty(0, np.int64))
+
+    rep = scan(good, on_chunk=collect)
     assert len(rep.chunks) >= 4 and all(c.crc == "ok" for c in rep.chunks)
     data = bytearray(good.read_bytes())
     victim = rep.chunks[2]
+    assert chunk_times[2].size > 0
     data[victim.offset + victim.length - 100] ^= 0x40
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -226,14 +242,14 @@ def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path)
     fixed = tmp_path / "fixed.mcap"
     res = recover(bad, fixed)
     assert not res.rebuilt_metadata  # the metadata survived; only the sensor statistics are recomputed
+    every = [expected_block(0, k) for k in range(40)]
+    t_all = np.concatenate([b.t_ns for b in every])
+    keep = ~np.isin(t_all, chunk_times[2])
     with Archive(fixed) as a:
         got = a.read_imu("S0")
-        lost = victim.messages
-        assert len(got) == (40 - lost) * BLOCK
-        assert a.sensor_stats["S0"]["samples"] == len(got)
-        kept = [k for k in range(40) if not (rep.chunks[2].start_ns <= expected_block(0, k).t_ns[0]
-                                             <= rep.chunks[2].end_ns)]
-        np.testing.assert_array_equal(got.acc, np.concatenate([expected_block(0, k).acc for k in kept]))
+        assert a.sensor_stats["S0"]["samples"] == len(got) == int(keep.sum())
+        np.testing.assert_array_equal(got.t_ns, t_all[keep])
+        np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in every])[keep])
         assert a.sensor_stats["S0"]["gaps"] == 1  # the lost chunk is a gap, not compressed time
     assert verify_archive(fixed).ok
 

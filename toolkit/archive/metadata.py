@@ -24,6 +24,18 @@ SENSOR = "gyrofree.sensor"
 CHANNEL = "gyrofree.channel"
 
 
+def check_archive_version(version: str) -> str:
+    """'' when this gyrofree reads archives of ``version``, else why not (a newer or unknown format)."""
+    if version == "":
+        return f"{RECORDING} has no archive_version; expected {ARCHIVE_VERSION}"
+    if not version.isdigit():
+        return f"archive_version {version!r} is not a version gyrofree knows (expected {ARCHIVE_VERSION})"
+    if int(version) > int(ARCHIVE_VERSION):
+        return (f"written in archive format {version} by a newer gyrofree; this gyrofree reads format "
+                f"{ARCHIVE_VERSION} and older: upgrade gyrofree to read it")
+    return ""
+
+
 def iso_from_ns(t_ns: int | None) -> str:
     """ISO 8601 UTC with ns precision (``2021-08-20T12:21:13.835000000Z``), '' for None."""
     if t_ns is None:

@@ -126,10 +126,16 @@ class Archive:
             raise
         self._files.sort(key=lambda f: f.start)
         self.paths = [f.path for f in self._files]
-        recs = [m for f in self._files for m in f.metadata if m.name == md.RECORDING]
+        recs = [(f, m) for f in self._files for m in f.metadata if m.name == md.RECORDING]
         if not recs:
+            self.close()
             raise UserError(f"{self.paths[0]}: MCAP file is not a gyrofree archive (no {md.RECORDING} metadata)")
-        self.info: RecordingInfo = md.recording_from_record(dict(recs[0].metadata))
+        for f, m in recs:
+            problem = md.check_archive_version(m.metadata.get("archive_version", ""))
+            if problem:
+                self.close()
+                raise UserError(f"{f.path}: {problem}")
+        self.info: RecordingInfo = md.recording_from_record(dict(recs[0][1].metadata))
         self.sensors: list[SensorInfo] = []
         self.sensor_stats: dict[str, dict[str, Any]] = {}
         for f in self._files:

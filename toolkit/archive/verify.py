@@ -464,7 +464,11 @@ def verify_archive(path: str | Path) -> VerifyReport:
             v.problems.append(f"not a gyrofree archive: no {md.RECORDING} metadata "
                               f"(written by {rep.library or 'an unknown library'})")
         return v
-    v.checks.append(f"{md.RECORDING} metadata present (archive version {rec.get('archive_version', '?')})")
+    problem = md.check_archive_version(rec.get("archive_version", ""))
+    if problem:
+        v.problems.append(problem)
+    else:
+        v.checks.append(f"{md.RECORDING} metadata present (archive version {rec['archive_version']})")
     _verify_sources(v, rec, [a for a in rep.attachments if a.crc != "bad"])
     return v
 
