@@ -116,19 +116,19 @@ def test_sigkill_at_a_random_point_leaves_a_recoverable_prefix(tmp_path, seed):
         assert any("recovered by gyrofree doctor" in w for w in a.info.warnings)
         for s in (0, 1):
             got = a.read_imu(f"S{s}")
-            n_blocks = len(got) // BLOCK
-            assert len(got) == n_blocks * BLOCK and n_blocks >= 1
-            assert a.sensor_stats[f"S{s}"]["samples"] == len(got)
-            want = [expected_block(s, k) for k in range(n_blocks)]
-            np.testing.assert_array_equal(got.t_ns, np.concatenate([b.t_ns for b in want]))
-            np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in want]))
-            np.testing.assert_array_equal(got.mag, np.concatenate([b.mag for b in want]))
+            n = len(got)  # a prefix of what was written, however the writer grouped samples into messages
+            assert n >= 1
+            assert a.sensor_stats[f"S{s}"]["samples"] == n
+            want = [expected_block(s, k) for k in range(-(-n // BLOCK))]
+            np.testing.assert_array_equal(got.t_ns, np.concatenate([b.t_ns for b in want])[:n])
+            np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in want])[:n])
+            np.testing.assert_array_equal(got.mag, np.concatenate([b.mag for b in want])[:n])
             if s == 0:
-                np.testing.assert_array_equal(got.gyr, np.concatenate([b.gyr for b in want]))
+                np.testing.assert_array_equal(got.gyr, np.concatenate([b.gyr for b in want])[:n])
             else:
                 assert got.gyr is None
         q = a.read_orientation("S0", "reference")
-        assert len(q) % BLOCK == 0 and len(q) >= BLOCK
+        assert len(q) >= 1 and np.all(np.diff(q.t_ns) > 0)
     # every message in a complete chunk was recovered, none invented
     assert res.messages == rep.messages
 
