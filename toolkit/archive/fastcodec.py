@@ -249,3 +249,30 @@ def decode_samples(buf, channel_id, time_field, fmap, t_out, outs, pos, seen, bo
         nm += 1
         bounds[nm] = pos
     return pos
+
+
+@njit(cache=True)
+def time_steps(t, last, has_last, threshold):  # noqa: ANN001, ANN201
+    """Steps of a block of sample times (and from the previous block's last time, when ``has_last``):
+    ``(smallest step inside the block, steps > threshold, their sum, sum of all steps, number of steps)``;
+    the smallest step is ``1`` for a block of one sample."""
+    min_step = np.int64(1)
+    n_big = 0
+    big_sum = np.int64(0)
+    for i in range(1, t.size):
+        d = t[i] - t[i - 1]
+        if i == 1 or d < min_step:
+            min_step = d
+        if d > threshold:
+            n_big += 1
+            big_sum += d
+    total = t[t.size - 1] - t[0]
+    n_d = t.size - 1
+    if has_last:
+        d = t[0] - last
+        total += d
+        n_d += 1
+        if d > threshold:
+            n_big += 1
+            big_sum += d
+    return min_step, n_big, big_sum, total, n_d

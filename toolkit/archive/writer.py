@@ -73,37 +73,27 @@ class _SensorStats:
         self.dt_n = 0
         self.max_block_ns = 0
 
-    def add(self, t: np.ndarray, d: np.ndarray | None = None) -> None:
-        """Account for the block with times ``t`` (``d = np.diff(t)`` if the caller has it)."""
+    def add(self, t: np.ndarray, sensor: str = "") -> None:
+        """Account for the block with times ``t``; refuses times that do not increase strictly."""
         if t.size == 0:
             return
-        if d is None:
-            d = np.diff(t)
-        edge = int(t[0]) - self.last if self.last is not None else None
-        n_d = d.size + (edge is not None)
         if self.nominal:
             period = 1e9 / self.nominal
         elif self.dt_n:
             period = self.dt_sum / self.dt_n
-        elif n_d:
-            period = float(np.median(d if edge is None else np.append(d, edge)))
-        else:
-            period = 0.0
+        else:  # first block without a nominal rate: the median step of what we have
+            d = np.diff(t) if self.last is None else np.diff(np.append(self.last, t))
+            period = float(np.median(d)) if d.size else 0.0
+        thr = 1.5 * period if period > 0 else float(2**62)
+        min_step, n_big, big_sum, total, n_d = fastcodec.time_steps(
+            t, np.int64(self.last if self.last is not None else 0), self.last is not None, np.float64(thr))
+        if t.size > 1 and min_step <= 0:
+            raise ValueError(f"sensor {sensor}: sample times must increase strictly within a block")
         if n_d and period > 0:
-            thr = 1.5 * period
-            big = d > thr
-            n_big = int(np.count_nonzero(big))
-            total = int(t[-1] - t[0])
-            big_sum = int(d[big].sum()) if n_big else 0
-            if edge is not None:
-                if edge > thr:
-                    n_big += 1
-                    big_sum += edge
-                total += edge
-            self.gaps += n_big
-            self.gap_ns += big_sum - n_big * int(round(period))
-            self.dt_sum += total - big_sum
-            self.dt_n += n_d - n_big
+            self.gaps += int(n_big)
+            self.gap_ns += int(big_sum) - int(n_big) * int(round(period))
+            self.dt_sum += int(total) - int(big_sum)
+            self.dt_n += int(n_d) - int(n_big)
         self.first = int(t[0]) if self.first is None else self.first
         self.last = int(t[-1])
         self.samples += int(t.size)
@@ -170,7 +160,7 @@ class ArchiveWriter:
         self._layout: dict[str, int] = {}
         self._src_layout: dict[str, int] = {}
         self._tf_prefix: dict[str, bytes] = {}
-        self._pending: dict[int, list] = {}
+        self._stage: dict[int, _Stage | None] = {}
         self._synced_at = time.monotonic()
         self._closed = False
 
@@ -218,52 +208,52 @@ class ArchiveWriter:
             i = j
 
     def _queue(self, cid: int, block: ImuBlock | OrientationBlock) -> None:
-        """Hold a block until its channel has :data:`BATCH_SAMPLES` samples waiting (one kernel call for many
-        small blocks; each block stays one message, a long one is cut into messages of about
-        :data:`MESSAGE_S`)."""
+        """Stage a small block in its channel's buffer until a batch of samples is waiting (one kernel call
+        for many small blocks; each stays one message); a long block is written at once, cut into messages
+        of about :data:`MESSAGE_S`.  Staging copies, so callers may reuse their arrays."""
         layout = _layout(block)
-        q = self._pending.get(cid)
-        if q is not None and q[0] != layout:
+        st = self._stage.get(cid)
+        if st is not None and st.layout != layout:
             self._flush_channel(cid)
-            q = None
-        if q is None:
-            q = self._pending[cid] = [layout, [], 0]
-        if len(block) < self._batch:  # held past this call: copy, the caller may reuse its buffers
-            block = _copy_block(block)
-        q[1].append(block)
-        q[2] += len(block)
-        if q[2] >= self._batch:
+            st = self._stage[cid] = None
+        n = len(block)
+        if n >= self._batch:
             self._flush_channel(cid)
+            self._emit_block(cid, _Stage.columns_of(block), block)
+            return
+        if st is None:
+            st = self._stage[cid] = _Stage(layout, block, self._batch)
+        elif st.n + n > st.cap:
+            self._flush_channel(cid)
+        st.add(block)
 
     def _flush_channel(self, cid: int) -> None:
-        q = self._pending.pop(cid, None)
-        if q is None or not q[1]:
+        st = self._stage.get(cid)
+        if st is None or st.n == 0:
             return
-        blocks: list = q[1]
-        b0 = blocks[0]
-        t = np.concatenate([b.t_ns for b in blocks]) if len(blocks) > 1 else np.asarray(b0.t_ns)
-        starts = [0]
-        for b in blocks:
-            starts += _pieces(b.t_ns, starts[-1])
-        st = np.asarray(starts, dtype=np.int64)
-        if isinstance(b0, ImuBlock):
-            cols = []
-            for ch, nums in codec.IMU_FIELDS.items():
-                if getattr(b0, ch) is None:
-                    continue
-                arr = np.concatenate([getattr(b, ch) for b in blocks]) if len(blocks) > 1 else getattr(b0, ch)
-                cols += [(num, arr[:, k]) for k, num in enumerate(nums)]
-            self._emit_columns(cid, wire.encode_string(1, b0.sensor), t, cols, fastcodec.IMU_TIME_FIELD, st)
+        n, ends = st.n, np.asarray(st.ends, dtype=np.int64)
+        # Empty the stage first: emitting may close a chunk round, whose flush must not see these samples again.
+        # Nothing is added to the stage until this returns, so the views below stay valid.
+        st.reset()
+        self._emit_columns(cid, st.head, st.t[:n], [(f, st.cols[:n, j]) for j, f in enumerate(st.fields)],
+                           st.time_field, ends)
+        if st.kind == "orientation" and self._tf_period:
+            self._write_transforms(OrientationBlock(st.sensor, st.source, st.t[:n], st.cols[:n]), st.t[:n])
+
+    def _emit_block(self, cid: int, cols: list[tuple[int, np.ndarray]], b: ImuBlock | OrientationBlock) -> None:
+        t = np.asarray(b.t_ns, dtype=np.int64)
+        starts = np.asarray([0] + _pieces(t, 0), dtype=np.int64)
+        if isinstance(b, ImuBlock):
+            self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, fastcodec.IMU_TIME_FIELD, starts)
             return
-        qa = np.concatenate([b.q for b in blocks]) if len(blocks) > 1 else np.asarray(b0.q)
-        head = wire.encode_string(1, b0.sensor) + wire.encode_string(2, b0.source)
-        self._emit_columns(cid, head, t, [(4 + k, qa[:, k]) for k in range(4)], fastcodec.ORIENTATION_TIME_FIELD, st)
+        head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
+        self._emit_columns(cid, head, t, cols, fastcodec.ORIENTATION_TIME_FIELD, starts)
         if self._tf_period:
-            self._write_transforms(OrientationBlock(b0.sensor, b0.source, t, qa), t)
+            self._write_transforms(b, t)
 
     def flush(self) -> None:
         """Encode every block still waiting in memory (done by :meth:`close`)."""
-        for cid in list(self._pending):
+        for cid in list(self._stage):
             self._flush_channel(cid)
 
     def _chunk_written(self) -> None:
@@ -308,11 +298,9 @@ class ArchiveWriter:
 
     def _write_imu(self, b: ImuBlock) -> None:
         self._sensor(b.sensor)
-        t = np.asarray(b.t_ns, dtype=np.int64)
-        d = np.diff(t)
-        if d.size and d.min() <= 0:
-            raise ValueError(f"sensor {b.sensor}: sample times must increase strictly within a block")
-        self._stats[b.sensor].add(t, d)
+        t = b.t_ns if isinstance(b.t_ns, np.ndarray) and b.t_ns.dtype == np.int64 else \
+            np.asarray(b.t_ns, dtype=np.int64)
+        self._stats[b.sensor].add(t, b.sensor)
         topic = topics.imu_topic(self.subject, b.sensor)
         cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu"})
         self._queue(cid, b)
@@ -414,12 +402,54 @@ def _layout(b: ImuBlock | OrientationBlock) -> tuple:
     return ("orientation", b.source)
 
 
-def _copy_block(b: ImuBlock | OrientationBlock) -> ImuBlock | OrientationBlock:
-    t = np.array(b.t_ns, dtype=np.int64)
-    if isinstance(b, ImuBlock):
-        return ImuBlock(b.sensor, t, *(None if a is None else np.array(a, dtype=np.float64)
-                                       for a in (b.acc, b.gyr, b.mag)))
-    return OrientationBlock(b.sensor, b.source, t, np.array(b.q, dtype=np.float64))
+class _Stage:
+    """A channel's staging buffer: small blocks copied in until a batch is full."""
+
+    __slots__ = ("layout", "kind", "sensor", "source", "head", "time_field", "fields", "t", "cols", "n", "ends",
+                 "cap")
+
+    def __init__(self, layout: tuple, b: ImuBlock | OrientationBlock, cap: int):
+        self.layout, self.cap = layout, cap
+        self.sensor = b.sensor
+        if isinstance(b, ImuBlock):
+            self.kind, self.source = "imu", ""
+            self.head = wire.encode_string(1, b.sensor)
+            self.time_field = fastcodec.IMU_TIME_FIELD
+            self.fields = [f for ch, nums in codec.IMU_FIELDS.items() if getattr(b, ch) is not None for f in nums]
+        else:
+            self.kind, self.source = "orientation", b.source
+            self.head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
+            self.time_field = fastcodec.ORIENTATION_TIME_FIELD
+            self.fields = [4, 5, 6, 7]
+        self.t = np.empty(cap, dtype=np.int64)
+        self.cols = np.empty((cap, len(self.fields)), dtype=np.float64)
+        self.n = 0
+        self.ends: list[int] = [0]
+
+    @staticmethod
+    def columns_of(b: ImuBlock | OrientationBlock) -> list[tuple[int, np.ndarray]]:
+        if isinstance(b, OrientationBlock):
+            return [(4 + k, b.q[:, k]) for k in range(4)]
+        return [(num, arr[:, k]) for ch, nums in codec.IMU_FIELDS.items() if (arr := getattr(b, ch)) is not None
+                for k, num in enumerate(nums)]
+
+    def add(self, b: ImuBlock | OrientationBlock) -> None:
+        a, n = self.n, len(b)
+        self.t[a : a + n] = b.t_ns
+        if self.kind == "orientation":
+            self.cols[a : a + n] = b.q
+        else:
+            j = 0
+            for arr in (b.acc, b.gyr, b.mag):
+                if arr is not None:
+                    self.cols[a : a + n, j : j + 3] = arr
+                    j += 3
+        self.ends += _pieces(self.t[a : a + n], a)
+        self.n = a + n
+
+    def reset(self) -> None:
+        self.n = 0
+        self.ends = [0]
 
 
 def _pieces(t: np.ndarray, offset: int) -> list[int]:
