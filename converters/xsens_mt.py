@@ -42,6 +42,7 @@ from converters import placement as placement_mod
 from converters import quality, registry
 from converters import xsens_mt_header as hdr
 from converters import xsens_mt_orientation as ori
+from converters.quality import CounterUnwrapper
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import __version__
 from toolkit import conventions as cv
@@ -67,88 +68,8 @@ UTC_VALID_BIT = 0x04
 
 
 # -------------------------------------------------------------------------------------------------------
-# streaming counter unwrapping
+# streaming counter unwrapping (converters.quality.CounterUnwrapper): the late windows of this format
 # -------------------------------------------------------------------------------------------------------
-
-
-class CounterUnwrapper:
-    """Unwrap a ``bits``-bit sample counter chunk by chunk, telling wraps from reboots and late packets.
-
-    For a step ``d`` from one row's counter to the next:
-
-    * ``d > 0`` is a step forward (``d - 1`` packets dropped when ``d > 1``), unless it is within
-      ``late_window`` of a whole turn (a late packet from just before a wrap): then it is a step back;
-    * ``d == 0`` repeats the previous packet;
-    * ``-late_window <= d < 0`` is a late (swapped) packet;
-    * a larger step back is a **wrap** when the way forward across the maximum, ``d mod 2**bits``, is at most
-      half the range (as :func:`toolkit.conventions.unwrap_counter` would take it), else a **reboot** (the
-      counter restarted; the time in between is unknown, so the next row continues one step later), as
-      :func:`converters.quality.unwrap_with_reboots` decides.
-
-    Each call returns the unwrapped counter ``u``, the rows to ``keep`` (those above every earlier row: late
-    and repeated packets are dropped, never reordered) and each row's ``step`` from the last kept row
-    (1 for the very first row).  Counts of wraps, reboots, late and repeated packets accumulate.
-    """
-
-    def __init__(self, bits: int, late_window: int):
-        self.bits = bits
-        self.late_window = late_window
-        self.last_raw: int | None = None
-        self.last: int | None = None
-        """Unwrapped value of the previous row."""
-        self.top: int | None = None
-        """Largest unwrapped value kept so far."""
-        self.reboots = self.late = self.repeats = 0
-        self.chunk_reboots = np.zeros(0, np.int64)
-        """Row indices (in the last chunk) where a reboot was taken."""
-        self.chunk_late = np.zeros(0, np.int64)
-        """Row indices (in the last chunk) of late packets."""
-        self.before_first_row: int | None = None
-        """Raw counter of the row before the last chunk's first row."""
-
-    @property
-    def wraps(self) -> int:
-        """How often the kept counter passed its maximum (a late packet across a wrap does not count twice)."""
-        return 0 if self.top is None else int(self.top >> self.bits)
-
-    def __call__(self, raw: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
-        c = np.asarray(raw, dtype=np.int64)
-        if c.size == 0:
-            z = np.zeros(0, np.int64)
-            return z, np.zeros(0, bool), z
-        m = np.int64(1) << self.bits
-        first_call = self.last_raw is None
-        self.before_first_row = self.last_raw
-        d = np.diff(c) if first_call else np.diff(c, prepend=self.last_raw)
-        back = d < 0
-        late = (back & (d >= -self.late_window)) | (d >= m - self.late_window)
-        across = np.mod(d, m)
-        wrap = back & ~late & (across <= m // 2)
-        reboot = back & ~late & ~wrap
-        step = d.copy()
-        step[d >= m - self.late_window] -= m
-        step[wrap] = across[wrap]
-        step[reboot] = 1
-        start = int(c[0]) if first_call else int(self.last)  # type: ignore[arg-type]
-        u = start + np.cumsum(step)
-        if first_call:
-            u = np.concatenate([[start], u])
-        low = np.iinfo(np.int64).min if self.top is None else self.top
-        before = np.maximum.accumulate(np.concatenate([[low], u[:-1]]))
-        keep = u > before
-        stepped = u - before
-        if first_call:
-            keep[0] = True
-            stepped[0] = 1
-        shift = 1 if first_call else 0
-        self.chunk_reboots = np.flatnonzero(reboot) + shift
-        self.chunk_late = np.flatnonzero(late) + shift
-        self.reboots += int(np.count_nonzero(reboot))
-        self.late += int(np.count_nonzero(late))
-        self.repeats += int(np.count_nonzero(d == 0))
-        self.last_raw, self.last = int(c[-1]), int(u[-1])
-        self.top = int(max(before[-1], u[-1]))
-        return u.astype(np.int64), keep, stepped.astype(np.int64)
 
 
 LATE_PACKETS = 64
