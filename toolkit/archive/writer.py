@@ -62,8 +62,10 @@ def check_output(path: Path, force: bool) -> None:
 class _SensorStats:
     """Per-sensor statistics measured while writing: samples, span, observed rate, gaps."""
 
-    def __init__(self, nominal_rate_hz: float | None):
+    def __init__(self, nominal_rate_hz: float | None, message_spans: bool = False):
         self.nominal = nominal_rate_hz
+        self.message_spans = message_spans
+        """True: ``max_block_ns`` is the longest stored *message* (the writer reports it), not input block."""
         self.samples = 0
         self.first: int | None = None
         self.last: int | None = None
@@ -97,7 +99,8 @@ class _SensorStats:
         self.first = int(t[0]) if self.first is None else self.first
         self.last = int(t[-1])
         self.samples += int(t.size)
-        self.max_block_ns = max(self.max_block_ns, int(t[-1] - t[0]))
+        if not self.message_spans:
+            self.max_block_ns = max(self.max_block_ns, int(t[-1] - t[0]))
 
     def as_dict(self) -> dict[str, Any]:
         rate = 1e9 * self.dt_n / self.dt_sum if self.dt_sum > 0 else None
@@ -152,8 +155,9 @@ class ArchiveWriter:
         self._w.start(profile="", library=f"gyrofree {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._channel_sensor: dict[int, str] = {}
         self._seq: dict[int, int] = {}
-        self._stats = {name: _SensorStats(s.nominal_rate_hz) for name, s in self.sensors.items()}
+        self._stats = {name: _SensorStats(s.nominal_rate_hz, message_spans=True) for name, s in self.sensors.items()}
         self._channel_meta: list[dict[str, str]] = []
         self._tf_period = int(1e9 / transform_rate_hz) if transform_rate_hz > 0 else 0
         self._tf_next: dict[tuple[str, str], int] = {}
@@ -183,6 +187,7 @@ class ArchiveWriter:
     def _channel(self, topic: str, schema: str, meta: dict[str, str]) -> int:
         if topic not in self._channels:
             cid = self._w.register_channel(topic, "protobuf", self._schema(schema), meta, group=meta.get("sensor", ""))
+            self._channel_sensor[cid] = meta.get("sensor", "")
             self._channels[topic] = cid
             self._seq[cid] = 0
         return self._channels[topic]
@@ -201,8 +206,13 @@ class ArchiveWriter:
             j = int(np.searchsorted(starts, starts[i] + BATCH_SAMPLES, side="right")) - 1
             j = max(j, i + 1)
             a, z = int(starts[i]), int(starts[j])
+            st = starts[i : j + 1]
+            span = int(np.max(t[st[1:] - 1] - t[st[:-1]]))
+            stats = self._stats.get(self._channel_sensor[cid])
+            if stats is not None and span > stats.max_block_ns:
+                stats.max_block_ns = span  # readers widen time windows by the longest message
             records, offsets, times = fastcodec.encode_messages(
-                head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field, starts[i : j + 1] - a, cid, self._seq[cid])
+                head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field, st - a, cid, self._seq[cid])
             self._seq[cid] += len(offsets)
             self._w.add_records(cid, records, offsets, times)
             i = j
