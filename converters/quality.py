@@ -99,18 +99,23 @@ class CounterUnwrapper:
     * ``d == 0`` repeats the previous packet;
     * ``-late_window <= d < 0`` is a late (swapped) packet;
     * a larger step back is a **wrap** when the way forward across the maximum, ``d mod 2**bits``, is at most
-      half the range (as :func:`toolkit.conventions.unwrap_counter` would take it), else a **reboot** (the
-      counter restarted; the time in between is unknown, so the next row continues one step later), as
-      :func:`converters.quality.unwrap_with_reboots` decides.
+      ``max_forward`` (default half the range, as :func:`toolkit.conventions.unwrap_counter` would take it), else
+      a **reboot** (the counter restarted; the time in between is unknown, so the next row continues
+      ``reboot_step`` later), as :func:`converters.quality.unwrap_with_reboots` decides.
 
     Each call returns the unwrapped counter ``u``, the rows to ``keep`` (those above every earlier row: late
     and repeated packets are dropped, never reordered) and each row's ``step`` from the last kept row
     (1 for the very first row).  Counts of wraps, reboots, late and repeated packets accumulate.
     """
 
-    def __init__(self, bits: int, late_window: int):
+    def __init__(self, bits: int, late_window: int, reboot_step: int = 1, max_forward: int | None = None):
         self.bits = bits
         self.late_window = late_window
+        self.max_forward = (1 << (bits - 1)) if max_forward is None else int(max_forward)
+        """Longest way forward across the maximum still taken for a wrap (default half the range)."""
+        self.reboot_step = int(reboot_step)
+        """Counter steps the row after a reboot is placed after the row before it (one sample period in counts
+        for a time counter keeps the axis regular; 1 for a packet counter)."""
         self.last_raw: int | None = None
         self.last: int | None = None
         """Unwrapped value of the previous row."""
@@ -141,12 +146,12 @@ class CounterUnwrapper:
         back = d < 0
         late = (back & (d >= -self.late_window)) | (d >= m - self.late_window)
         across = np.mod(d, m)
-        wrap = back & ~late & (across <= m // 2)
+        wrap = back & ~late & (across <= self.max_forward)
         reboot = back & ~late & ~wrap
         step = d.copy()
         step[d >= m - self.late_window] -= m
         step[wrap] = across[wrap]
-        step[reboot] = 1
+        step[reboot] = self.reboot_step
         start = int(c[0]) if first_call else int(self.last)  # type: ignore[arg-type]
         u = start + np.cumsum(step)
         if first_call:

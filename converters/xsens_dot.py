@@ -15,7 +15,10 @@ calibrated acceleration m/s² and magnetic field (a.u., ≈ 1) are in the sensor
 Time: ``t = StartTime (GMT offset applied) + (SampleTimeFine - SampleTimeFine of the first row)``, unwrapped.
 When every file says ``SyncStatus: Synced`` the sensors share one SampleTimeFine clock, so one session offset
 (the median over the files of ``StartTime - SampleTimeFine₀``) is used for all of them and their relative
-timing stays exactly as recorded.  Dropped packets stay gaps (counted per sensor).  A first row of zeros
+timing stays exactly as recorded.  Dropped packets stay gaps (counted per sensor).  SampleTimeFine jumping
+back is told apart (:class:`converters.quality.CounterUnwrapper`): a 32-bit wrap, a reboot (the axis goes on one
+sample period later), or a late/repeated row (dropped, never reordered); each is counted in ``SensorInfo.extra``
+and warned about, as are the doubts of :class:`converters.quality.QualityMonitor`.  A first row of zeros
 (some app versions write one) is dropped and noted.  Without raw acceleration the sensor-frame specific force
 is rebuilt as ``acc = R_GSᵀ (free_acc + g·up)`` with g = 9.81 m/s² and the metadata says so.
 """
@@ -31,17 +34,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.csv_stream import (
-    FLOAT,
-    INT,
-    CounterUnwrapper,
-    CsvLayout,
-    cut_blocks,
-    increasing_mask,
-    process_rows,
-    read_head_lines,
-    stream_columns,
-)
+from converters import quality
+from converters.csv_stream import FLOAT, INT, CsvLayout, cut_blocks, process_rows, read_head_lines, stream_columns
 from converters.placement import read_placement
 from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
@@ -63,6 +57,14 @@ NAME = "xsens-dot"
 TIME_BITS = 32
 COUNTER_BITS = 32
 MAX_HEADER_LINES = 40
+LATE_US = 1_000_000
+"""A SampleTimeFine step back by at most this (µs) is a late or swapped row, not a wrap or a reboot."""
+LATE_PACKETS = 64
+"""The same for PacketCounter, in packets."""
+MAX_WRAP_GAP_US = 60_000_000
+"""SampleTimeFine going back is a 32-bit wrap only when the way forward across 2³² µs is at most this (60 s): a
+DOT records to its own flash, so longer gaps are not dropped packets, and a counter that restarted after a
+reboot lands far beyond it (half the range, the generic rule, would take a reboot up to 35.8 min in for a wrap)."""
 _START_RE = re.compile(
     r"(\d{4})-(\d{2})-(\d{2})[_ T](\d{2}):(\d{2}):(\d{2})(?:[_.](\d{1,6}))?"
     r"\s*(?:(?:GMT|UTC)\s*([+-]\d{1,2})(?::?(\d{2}))?)?")
@@ -214,20 +216,55 @@ def _gyro_scale(f: DotFile) -> tuple[float, str]:
 
 
 class _FileState:
+    """Streaming state of one export: counters, gap and doubt counts, the first row of each kind of doubt."""
+
     def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int, stf_base: int):
         self.f = f
         self.sensor = sensor
         self.offset_ns = offset_ns
-        self.time = CounterUnwrapper(TIME_BITS)
-        self.time.offset = np.int64(stf_base)
         self.stf_base = np.int64(stf_base)
-        self.counter = CounterUnwrapper(COUNTER_BITS)
-        self.last_t: int | None = None
+        period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
+        self.time = quality.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
+        self.counter = quality.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+        self.monitor = quality.QualityMonitor(sensor.name)
         self.last_pc: int | None = None
         self.gaps = 0
         self.missing = 0
-        self.dropped_backward = 0
+        self.dropped = 0
         self.first = True
+        self.first_event: dict[str, tuple[int, int, int]] = {}
+        """First ``reboot`` / ``late`` / ``repeat`` of SampleTimeFine: (file line, value before, value there)."""
+
+    def note_events(self, raw: NDArray[np.int64], line: int) -> None:
+        """Remember the first reboot, late and repeated row of this chunk (``line``: file line of ``raw[0]``)."""
+        before = self.time.before_first_row
+        prev = np.concatenate([[raw[0] if before is None else before], raw[:-1]])
+        repeats = np.flatnonzero(raw == prev)
+        if before is None:
+            repeats = repeats[repeats > 0]
+        for what, rows in (("reboot", self.time.chunk_reboots), ("late", self.time.chunk_late),
+                           ("repeat", repeats)):
+            if rows.size and what not in self.first_event:
+                i = int(rows[0])
+                self.first_event[what] = (line + i, int(prev[i]), int(raw[i]))
+
+    def warnings(self) -> list[str]:
+        """The doubts about this export's time axis, then :class:`converters.quality.QualityMonitor`'s."""
+        name, t, out = self.f.path.name, self.time, []
+        if t.reboots:
+            line, a, b = self.first_event["reboot"]
+            out.append(f"{name}: SampleTimeFine jumps backwards {t.reboots} time(s) (first at line {line}: {a} -> "
+                       f"{b}), which looks like a sensor reboot; the time in between is unknown, so the samples "
+                       f"after it continue one sample period ({t.reboot_step} µs) later (check the recording there)")
+        if t.late:
+            line, a, b = self.first_event["late"]
+            out.append(f"{name}: SampleTimeFine goes backwards {t.late} time(s) by at most {LATE_US / 1e6:g} s "
+                       f"(first at line {line}: {a} -> {b}): late or swapped rows, dropped (never reordered)")
+        if t.repeats:
+            line, _, b = self.first_event["repeat"]
+            out.append(f"{name}: {t.repeats} duplicated row(s) (SampleTimeFine {b} of the row before repeated, "
+                       f"first at line {line}) dropped")
+        return out + self.monitor.warnings()
 
 
 def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
@@ -242,7 +279,8 @@ def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | 
     return None
 
 
-def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Block]:
+def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list[str]) -> Iterator[Block]:
+    """Each export's blocks in turn; when an export ends, its doubts are added to ``warnings``."""
     m_enu = frame_matrix_to_enu(frame)
     up_src = m_enu.T @ np.array([0.0, 0.0, 1.0])  # the up direction expressed in the export's global frame
     for st in states:
@@ -251,28 +289,35 @@ def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Bl
         if "PacketCounter" in f.names:
             types["PacketCounter"] = INT
         gscale, _ = _gyro_scale(f)
-        for _line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
-            keep = np.ones(cols["SampleTimeFine"].shape[0], dtype=bool)
+        for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
             if st.first and f.first_row_zero:
-                keep[0] = False
+                cols = {c: v[1:] for c, v in cols.items()}
+                line += 1
             st.first = False
-            stf = st.time(cols["SampleTimeFine"])
-            t = st.offset_ns + stf * 1000
-            # Time must increase strictly: a repeated or late packet is dropped (and counted), never reordered.
-            inc = increasing_mask(t, st.last_t, keep)
-            st.dropped_backward += int(np.count_nonzero(keep & ~inc))
-            keep = inc
+            raw = cols["SampleTimeFine"]
+            if raw.size == 0:
+                continue
+            bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
+            if bad.size:
+                raise InputFormatError(f.path, f"SampleTimeFine {int(raw[bad[0]])} is not a 32-bit µs count",
+                                       line=line + int(bad[0]), column="SampleTimeFine")
+            # Wraps, reboots, late and repeated rows told apart; late and repeated rows are dropped (counted,
+            # warned about), never reordered.
+            u, keep, _ = st.time(raw)
+            st.note_events(raw, line)
+            st.dropped += int(np.count_nonzero(~keep))
+            if "PacketCounter" in types:
+                pc, _, _ = st.counter(cols["PacketCounter"])
             if not np.any(keep):
                 continue
-            t = t[keep]
+            t = st.offset_ns + (u[keep] + st.stf_base) * 1000
             if "PacketCounter" in types:
-                pc = st.counter(cols["PacketCounter"])[keep]
+                pc = pc[keep]
                 full = np.concatenate([[st.last_pc], pc]) if st.last_pc is not None else pc
                 d = np.diff(full)
                 st.gaps += int(np.count_nonzero(d > 1))
                 st.missing += int(np.sum(d[d > 1] - 1))
                 st.last_pc = int(pc[-1])
-            st.last_t = int(t[-1])
             sel = {c: v[keep] for c, v in cols.items()}
             q_src = _orientation(f, sel)
             acc = gyr = mag = None
@@ -286,13 +331,19 @@ def _blocks(states: list[_FileState], frame: str, per_block: int) -> Iterator[Bl
                 gyr = np.stack([sel[c] for c in f.groups["gyr"]], axis=1) * gscale
             if "mag" in f.groups:
                 mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
+            if acc is not None or gyr is not None or mag is not None:
+                st.monitor.update(t, acc, gyr, mag)
             q = None if q_src is None else frame_to_enu(q_src, frame)
             yield from cut_blocks(t, per_block, [(st.sensor.name, acc, gyr, mag, q)])
         ex = st.sensor.extra
         ex["packet_gaps"] = st.gaps
         ex["missing_packets"] = st.missing
-        ex["dropped_non_increasing_time_rows"] = st.dropped_backward
-        ex["sample_time_fine_wraps"] = int((st.time.offset - st.stf_base) // (np.int64(1) << TIME_BITS))
+        ex["dropped_non_increasing_time_rows"] = st.dropped
+        ex["sample_time_fine_wraps"] = st.time.wraps
+        ex["sample_time_fine_reboots"] = st.time.reboots
+        ex["late_rows"] = st.time.late
+        ex["repeated_rows"] = st.time.repeats
+        warnings.extend(st.warnings())
 
 
 def _detect_frame(f: DotFile) -> tuple[str, float] | None:
@@ -430,7 +481,7 @@ class XsensDotConverter:
             for s in sensors:
                 s.placement = mapping.segment_for(s.name, s.device_id) or s.placement
             info.extra["placement_file"] = mapping.source
-        return Recording(info=info, sensors=sensors, blocks=_blocks(states, frame, per_block))
+        return Recording(info=info, sensors=sensors, blocks=_blocks(states, frame, per_block, info.warnings))
 
 
 register(XsensDotConverter())

@@ -31,15 +31,9 @@ CORPUS: dict[str, dict] = json.loads((BAD / "corpus.json").read_text())
 START = "2024-01-31T08:00:00Z"
 
 # Converter defects found by this corpus, xfail until fixed by the converter's owner: {file name: reason}.
-# (The five xsens-mt defects it found first were fixed in 25aad41.)
-KNOWN: dict[str, str] = {
-    "dot-reboot_20210820_202113_836.csv": "xsens-dot takes SampleTimeFine restarting (reboot) for a 32-bit wrap: 60 "
-                                          "samples span 952 s, no warning (converters.quality.unwrap_with_reboots)",
-    "dot-duplicated-rows_20210820_202113_836.csv": "xsens-dot drops repeated rows without a warning",
-    "dot-out-of-order_20210820_202113_836.csv": "xsens-dot drops a swapped row and counts a gap, without a warning",
-    "dot-absurd-acc_20210820_202113_836.csv": "xsens-dot converts FreeAcc = 1e6 m/s² without a warning "
-                                              "(converters.quality.QualityMonitor)",
-}
+# (The five xsens-mt defects it found first were fixed in 25aad41, the four xsens-dot ones (reboot, duplicated
+# rows, swapped rows, absurd FreeAcc) by converters/quality.py's CounterUnwrapper and QualityMonitor.)
+KNOWN: dict[str, str] = {}
 
 
 def _params(kinds: set[str]) -> list:

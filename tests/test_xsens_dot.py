@@ -295,3 +295,39 @@ def test_streamed_times_and_gaps_property(tmp_path, monkeypatch, n, seed, read_b
     per = max(1, round(60 * block_s))
     assert max(len(b) for b in blocks) <= per
     assert ("dropped_first_row" in rec.sensors[0].extra) == zero_row
+
+
+@pytest.mark.parametrize("process", [1, 3, 65536])
+def test_wrap_reboot_swapped_and_repeated_rows_whatever_the_chunks(tmp_path, monkeypatch, process):
+    """SampleTimeFine: a 32-bit wrap (kept), a restart after a reboot (axis goes on one period later), a
+    swapped pair (the late row dropped) and a repeated row (dropped); counts and warnings name the lines."""
+    monkeypatch.setattr(csv_stream, "PROCESS_ROWS", process)
+    m = 2**32
+    # (PacketCounter, SampleTimeFine) per data row; data row k is file line 8 + k
+    rows = [(1, m - 20_000), (2, m - 3_333), (3, 13_334),  # wrap: 2^32 - 3333 -> 13334 is 16667 µs forward
+            (4, 30_001), (4, 30_001),                     # repeated row (line 12)
+            (5, 46_668), (7, 80_002), (6, 63_335),        # swapped pair: the late row at line 15 is dropped
+            (8, 96_669), (129, 2_113_376),                # 120 packets dropped (a gap of 121 periods)
+            (1, 500), (2, 17_167)]                        # reboot at line 18: 2113376 -> 500
+    lines = ["sep=,", "DeviceTag:,r", "SyncStatus:,Unsynced", "OutputRate:,60Hz",
+             "StartTime: ,2025-03-01_12:00:00_000 GMT+0", "", "PacketCounter,SampleTimeFine,Gyr_X,Gyr_Y,Gyr_Z"]
+    lines += [f"{pc},{stf},{i}.0,0,0" for i, (pc, stf) in enumerate(rows)]
+    p = tmp_path / "R_20250301_120000_000.csv"
+    p.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rec = CONV.convert([p], ConvertOptions())
+    blocks = [b for b in rec.blocks if isinstance(b, ImuBlock)]
+    t = np.concatenate([b.t_ns for b in blocks])
+    gyr_x = np.degrees(np.concatenate([b.gyr for b in blocks])[:, 0])
+    # by hand, in µs after the first row: wrap +16667 steps; rows 4 and 7 dropped; 116669 + 121 * 16667; after
+    # the reboot the row at 500 comes one period (round(1e6 / 60) = 16667 µs) later and 17167 another 16667 on
+    u = np.array([0, 16_667, 33_334, 50_001, 66_668, 100_002, 116_669, 2_133_376, 2_150_043, 2_166_710])
+    np.testing.assert_array_equal(t, _utc_ns(2025, 3, 1, 12, 0, 0, 0) + u * 1000)
+    np.testing.assert_allclose(gyr_x, [0, 1, 2, 3, 5, 6, 8, 9, 10, 11], atol=1e-12)
+    ex = rec.sensors[0].extra
+    assert (ex["sample_time_fine_wraps"], ex["sample_time_fine_reboots"], ex["late_rows"], ex["repeated_rows"],
+            ex["dropped_non_increasing_time_rows"]) == (1, 1, 1, 1, 2)
+    assert ex["packet_gaps"] == 2 and ex["missing_packets"] == 121  # packet 6's sample is not in the archive
+    w = " | ".join(rec.info.warnings)
+    assert "reboot" in w and "line 18: 2113376 -> 500" in w
+    assert "late or swapped" in w and "line 15: 80002 -> 63335" in w
+    assert "1 duplicated row(s)" in w and "first at line 12" in w
