@@ -300,12 +300,7 @@ main()
 """
 
 
-@pytest.mark.parametrize("command", [
-    "process",
-    pytest.param("export", marks=pytest.mark.xfail(strict=False, reason=(
-        "export on a full disk: the message is pyarrow's 'Error writing bytes to file' without the output path, "
-        "and the output folder it created is left behind"))),
-])
+@pytest.mark.parametrize("command", ["process", "export"])
 def test_a_full_disk_while_writing_derived_outputs(tmp_path, command):
     r = CliRunner().invoke(app, ["convert", str(BAD / "clean_00B421AF.txt"), "-o", str(tmp_path / "in.mcap"),
                                  "--start", START])

@@ -20,7 +20,8 @@ from toolkit.errors import UserError
 from toolkit.model import ImuBlock, OrientationBlock
 
 EXPORTABLE = ("imu", "orientation")
-ROWS_PER_GROUP = 1_000_000
+ROWS_PER_GROUP = 100_000
+"""Rows gathered before a row group is written (~8 MB of IMU columns: peak memory stays flat with length)."""
 
 
 def topic_file_name(topic: str) -> str:
@@ -57,45 +58,97 @@ def _q_table(b: OrientationBlock) -> pa.Table:
     return pa.table(cols, schema=_Q_SCHEMA)
 
 
-def export_topic(archive: Archive, channel: ChannelInfo, path: Path,
-                 start_ns: int | None = None, end_ns: int | None = None) -> int:
-    """Write one topic to ``path`` (via a temporary name); returns the number of rows."""
-    tmp = path.with_name(path.name + ".incomplete")
+def _cannot_write(path: Path, err: OSError) -> UserError:
+    reason = " ".join((err.strerror or str(err) or type(err).__name__).split())
+    return UserError(f"{path}: cannot write the Parquet file ({reason}); nothing was exported")
+
+
+def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
+                 start_ns: int | None, end_ns: int | None) -> int:
+    """Write one topic to ``tmp``; returns the number of rows.  An OSError while writing (a full disk, a quota)
+    becomes a :class:`UserError` naming ``path``; ``tmp`` is removed on any failure."""
     rows = 0
     try:
         if channel.kind == "imu":
             s = archive.sensor(channel.sensor)
             chans = [c for c in ("acc", "gyr", "mag") if c in s.channels] or ["acc", "gyr", "mag"]
-            writer = pq.ParquetWriter(tmp, _imu_schema(chans), compression="zstd")
+            schema = _imu_schema(chans)
             tables = (_imu_table(b, chans) for b in archive.iter_imu(channel.sensor, start_ns, end_ns))
         else:
-            writer = pq.ParquetWriter(tmp, _Q_SCHEMA, compression="zstd")
+            schema = _Q_SCHEMA
             tables = (_q_table(b) for b in archive.iter_orientation(channel.sensor, channel.source, start_ns,
                                                                     end_ns))
-        with writer:
+        try:
+            writer = pq.ParquetWriter(tmp, schema, compression="zstd")
+        except OSError as e:
+            raise _cannot_write(path, e) from e
+        try:
             pending: list[pa.Table] = []
             n_pending = 0
-            for t in tables:
+            for t in tables:  # reading errors of the archive pass through as they are
                 pending.append(t)
                 n_pending += t.num_rows
                 if n_pending >= ROWS_PER_GROUP:
-                    writer.write_table(pa.concat_tables(pending))
+                    try:
+                        writer.write_table(pa.concat_tables(pending))
+                    except OSError as e:
+                        raise _cannot_write(path, e) from e
                     rows += n_pending
                     pending, n_pending = [], 0
-            if pending:
-                writer.write_table(pa.concat_tables(pending))
-                rows += n_pending
-        os.replace(tmp, path)
+            try:
+                if pending:
+                    writer.write_table(pa.concat_tables(pending))
+                    rows += n_pending
+                writer.close()
+            except OSError as e:
+                raise _cannot_write(path, e) from e
+        finally:
+            if writer.is_open:
+                try:
+                    writer.close()
+                except OSError:
+                    pass  # already failing; the file is removed below
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return rows
 
 
+def _incomplete(path: Path) -> Path:
+    return path.with_name(path.name + ".incomplete")
+
+
+def export_topic(archive: Archive, channel: ChannelInfo, path: Path,
+                 start_ns: int | None = None, end_ns: int | None = None) -> int:
+    """Write one topic to ``path`` (via a temporary name); returns the number of rows."""
+    tmp = _incomplete(path)
+    rows = _write_topic(archive, channel, tmp, path, start_ns, end_ns)
+    try:
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise _cannot_write(path, e) from e
+    return rows
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """``folder`` and those of its parents that do not exist yet, innermost first."""
+    out = []
+    p = folder.absolute()
+    while not p.exists() and p != p.parent:
+        out.append(p)
+        p = p.parent
+    return out
+
+
 def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *, force: bool = False,
            start_ns: int | None = None, end_ns: int | None = None) -> dict[str, int]:
     """Export topics of an archive; ``output`` is a ``.parquet`` file (one topic) or a folder (one file per
-    topic).  Returns ``{path: rows}``."""
+    topic).  Returns ``{path: rows}``.
+
+    All or nothing: every topic is written under a temporary name first and only renamed when all are
+    complete, so a failure (a full disk: :class:`UserError` naming the file) leaves no partial file, existing
+    files untouched and no folder that the export created itself."""
     with Archive(inputs) as a:
         avail = {c.topic: c for c in a.channels() if c.kind in EXPORTABLE}
         if topics:
@@ -108,6 +161,7 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
             chosen = [avail[t] for t in sorted(avail)]
         if not chosen:
             raise UserError(f"{a.paths[0]}: holds no imu or orientation topic to export")
+        created: list[Path] = []
         if output.suffix == ".parquet":
             if len(chosen) > 1:
                 raise UserError(f"{output}: one .parquet file holds one topic; pass --topic T, or give a folder "
@@ -116,11 +170,35 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
         else:
             if output.exists() and not output.is_dir():
                 raise UserError(f"{output}: exists and is not a folder")
-            output.mkdir(parents=True, exist_ok=True)
+            created = _missing_folders(output)
+            try:
+                output.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise UserError(f"{output}: cannot create the folder ({e.strerror or e})") from e
             targets = [(c, output / topic_file_name(c.topic)) for c in chosen]
-        for _, p in targets:
-            if p.exists() and not force:
-                raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
-            if not os.access(p.parent, os.W_OK):
-                raise UserError(f"{p}: the folder {p.parent} is not writable")
-        return {str(p): export_topic(a, c, p, start_ns, end_ns) for c, p in targets}
+        written: dict[str, int] = {}
+        tmps: list[Path] = []
+        try:
+            for _, p in targets:
+                if p.exists() and not force:
+                    raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
+                if not os.access(p.parent, os.W_OK):
+                    raise UserError(f"{p}: the folder {p.parent} is not writable")
+            for c, p in targets:
+                tmps.append(_incomplete(p))
+                written[str(p)] = _write_topic(a, c, tmps[-1], p, start_ns, end_ns)
+            for (_, p), tmp in zip(targets, tmps, strict=True):
+                try:
+                    os.replace(tmp, p)
+                except OSError as e:
+                    raise _cannot_write(p, e) from e
+        except BaseException:
+            for tmp in tmps:
+                tmp.unlink(missing_ok=True)
+            for d in created:  # innermost first; a folder something else wrote into stays
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+            raise
+        return written
