@@ -56,17 +56,13 @@ class CsvLayout:
     null_values: list[str] = field(default_factory=lambda: list(_NULLS))
 
 
-def _options(layout: CsvLayout, types: dict[str, str], as_strings: bool = False, bad_rows: list | None = None):
+def _options(layout: CsvLayout, types: dict[str, str], as_bytes: bool = False):
+    # No invalid_row_handler: pyarrow decodes the row as strict UTF-8 before calling one, which fails (an
+    # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is found from the bytes.
     read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES)
-
-    def handler(row):  # pyarrow calls this for a row with the wrong number of cells
-        if bad_rows is not None:
-            bad_rows.append(row)
-        return "error"
-
-    parse = pacsv.ParseOptions(delimiter=layout.delimiter, invalid_row_handler=handler)
-    if as_strings:
-        conv = pacsv.ConvertOptions(column_types={c: pa.string() for c in types}, include_columns=list(types),
+    parse = pacsv.ParseOptions(delimiter=layout.delimiter)
+    if as_bytes:
+        conv = pacsv.ConvertOptions(column_types={c: pa.binary() for c in types}, include_columns=list(types),
                                     strings_can_be_null=False, quoted_strings_can_be_null=False)
     else:
         conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
@@ -101,34 +97,43 @@ def _open_data(layout: CsvLayout) -> pa.NativeFile:
     return f
 
 
-def _line_of_text(path: Path, text: str, after_line: int) -> int | None:
-    """1-based number of the first line after ``after_line`` whose content is ``text`` (chunked byte search)."""
-    needle = text.encode("utf-8", "replace").rstrip(b"\r\n")
-    line = 1  # line number of the first byte of buf
+def _row_of_wrong_width(layout: CsvLayout) -> tuple[int, int] | None:
+    """(1-based line, cells found) of the first non-empty data row whose number of cells is not the number of
+    columns, by a chunked byte scan (no decoding: any bytes are fine; quoting is not considered)."""
+    delim = layout.delimiter.encode("utf-8")
+    if len(delim) != 1:
+        return None
+    want = len(layout.columns)
+    line = layout.data_line  # line number of the first byte of buf
     buf = b""
-    with open(path, "rb") as f:
+    with open(layout.path, "rb") as f:
+        f.seek(data_offset(layout.path, layout.data_line))
         while True:
             chunk = f.read(1 << 20)
             buf += chunk
-            start = 0
-            while (i := buf.find(needle, start)) >= 0:
-                end = i + len(needle)
-                at_start = i == 0 or buf[i - 1:i] == b"\n"  # buf always starts at a line start
-                at_end = buf[end:end + 1] in (b"\n", b"\r") or (not chunk and end == len(buf))
-                n = line + buf.count(b"\n", 0, i)
-                if at_start and at_end and n > after_line:
-                    return n
-                start = i + 1
+            last = len(buf) if not chunk else buf.rfind(b"\n") + 1  # whole lines only, unless at the end
+            if last > 0:
+                a = np.frombuffer(buf, dtype=np.uint8, count=last)
+                ends = np.flatnonzero(a == 10)
+                if not chunk and (ends.size == 0 or ends[-1] != last - 1):
+                    ends = np.append(ends, last)  # a last line without a newline
+                starts = np.concatenate([[0], ends[:-1] + 1])
+                cum = np.concatenate([[0], np.cumsum(a == delim[0])])
+                cells = cum[ends] - cum[starts] + 1
+                length = ends - starts - (a[np.maximum(ends - 1, 0)] == 13) * (ends > starts)
+                bad = np.flatnonzero((length > 0) & (cells != want))
+                if bad.size:
+                    return line + int(bad[0]), int(cells[bad[0]])
+                line += int(ends.size)
             if not chunk:
                 return None
-            cut = buf.rfind(b"\n") + 1  # keep the unfinished last line for the next round
-            line += buf.count(b"\n", 0, cut)
-            buf = buf[cut:]
+            buf = buf[last:]
 
 
 def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str, str] | None:
-    """Re-read as text and find the first cell that does not parse: (line, column, cell)."""
-    read, parse, conv = _options(layout, types, as_strings=True)
+    """Re-read the cells as bytes and find the first one that does not parse: (line, column, cell text, with
+    bytes that are not UTF-8 shown as U+FFFD)."""
+    read, parse, conv = _options(layout, types, as_bytes=True)
     rows = 0
     nulls = set(layout.null_values)
     try:
@@ -138,29 +143,30 @@ def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str
                 col = batch.column(name)
                 pattern = _INT_RE if types[name] == INT else _FLOAT_RE[layout.decimal]
                 ok = pc.match_substring_regex(col, pattern)
-                ok = pc.or_(ok, pc.is_in(col, value_set=pa.array(sorted(nulls)))) if types[name] == FLOAT else ok
+                if types[name] == FLOAT:
+                    ok = pc.or_(ok, pc.is_in(col, value_set=pa.array([n.encode() for n in sorted(nulls)],
+                                                                     pa.binary())))
                 bad = np.flatnonzero(~np.asarray(ok.to_numpy(zero_copy_only=False), dtype=bool))
                 if bad.size:
                     i = int(bad[0])
-                    return layout.data_line + rows + i, name, str(col[i].as_py())
+                    return layout.data_line + rows + i, name, col[i].as_py().decode("utf-8", errors="replace")
             rows += batch.num_rows
     except pa.ArrowInvalid:
         return None
     return None
 
 
-def _raise_located(layout: CsvLayout, types: dict[str, str], err: Exception, bad_rows: list) -> None:
+def _raise_located(layout: CsvLayout, types: dict[str, str], err: Exception) -> None:
     msg = str(err)
-    if bad_rows:
-        row = bad_rows[0]
-        line = _line_of_text(layout.path, row.text, layout.data_line - 1)
+    wrong = _row_of_wrong_width(layout)
+    found_cell = _locate_bad_cell(layout, types)
+    if wrong is not None and (found_cell is None or wrong[0] <= found_cell[0]):
+        line, found = wrong
         raise InputFormatError(
-            layout.path,
-            f"expected {row.expected_columns} cells separated by {layout.delimiter!r}, found {row.actual_columns}",
+            layout.path, f"expected {len(layout.columns)} cells separated by {layout.delimiter!r}, found {found}",
             line=line) from None
-    found = _locate_bad_cell(layout, types)
-    if found is not None:
-        line, col, cell = found
+    if found_cell is not None:
+        line, col, cell = found_cell
         kind = "an integer" if types[col] == INT else layout.what
         hint = ""
         if types[col] == FLOAT and layout.decimal == "." and DECIMAL_COMMA_RE.match(cell):
@@ -180,8 +186,7 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
     unknown = [c for c in types if c not in layout.columns]
     if unknown:
         raise ValueError(f"columns {unknown} are not among {layout.columns}")
-    bad_rows: list = []
-    read, parse, conv = _options(layout, types, bad_rows=bad_rows)
+    read, parse, conv = _options(layout, types)
     rows_per_block = max(1, int(rows_per_block))
     pending: dict[str, list[NDArray]] = {c: [] for c in types}
     n_pending = 0
@@ -217,7 +222,7 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
                 emitted += rows_per_block
                 n_pending -= rows_per_block
     except pa.ArrowInvalid as e:
-        _raise_located(layout, types, e, bad_rows)
+        _raise_located(layout, types, e)
     if n_pending:
         yield layout.data_line + emitted, {c: np.concatenate(pending[c]) for c in types}
 
