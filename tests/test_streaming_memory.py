@@ -64,13 +64,7 @@ def peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, int]]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("command", [
-    "simulate", "info", "process",
-    pytest.param("export", marks=pytest.mark.xfail(
-        reason="toolkit/export/parquet.py gathers ROWS_PER_GROUP = 1,000,000 rows (~80 MB of tables, copied "
-        "again by concat_tables) before writing a row group: an hour (180,000 rows) never reaches it, a day "
-        "does (measured 316 -> 558 MiB); a row group of ~100,000 rows would keep both flat", strict=False)),
-])
+@pytest.mark.parametrize("command", ["simulate", "info", "process", "export"])
 def test_peak_rss_is_flat_from_an_hour_to_a_day(peaks: dict[str, dict[str, int]], command: str) -> None:
     hour, day = peaks["hour"], peaks["day"]
     assert day["samples"] > 20 * hour["samples"]  # the day really is ~24x the data (gaps aside)
