@@ -23,6 +23,8 @@ from toolkit.archive.writer import incomplete_path
 from toolkit.cli.main import app
 
 DATA = Path(__file__).parent / "data"
+# An exception Python can only print (e.g. raised inside a pyarrow callback) is a defect too.
+pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
 # No shrinking (each example runs the whole CLI): a failure prints the mutation as generated.
 NO_SHRINK = [Phase.explicit, Phase.generate]
 FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None, phases=NO_SHRINK,
