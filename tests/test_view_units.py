@@ -224,3 +224,25 @@ def test_nearest_with_tolerance() -> None:
     idx, ok = nearest(src, np.array([-3, 4, 6, 35, 49, 80], dtype=np.int64), 5)
     assert idx.tolist() == [0, 0, 1, 2, 3, 3]
     assert ok.tolist() == [True, True, True, False, True, False]
+
+
+def test_advancing_drops_samples_that_go_back() -> None:
+    from toolkit.view.batches import advancing
+
+    t = np.array([5, 6, 7, 3, 4, 8, 8, 9], dtype=np.int64)
+    assert advancing(t, None).tolist() == [True, True, True, False, False, True, False, True]
+    assert advancing(t, 6).tolist() == [False, False, True, False, False, True, False, True]
+
+
+def test_duplicated_blocks_are_dropped_and_pairing_finishes() -> None:
+    from toolkit.view.batches import Dropped, batch_orientation
+
+    t = np.arange(100, dtype=np.int64)
+    blocks = [OrientationBlock("s", "x", t[i:i + 10], np.ones((10, 4))) for i in range(0, 100, 10)]
+    dup = blocks[:5] + blocks[2:4] + blocks[5:]  # a writer that wrote two blocks twice
+    dropped = Dropped()
+    out = np.concatenate([b.t_ns for b in batch_orientation(dup, rows=15, dropped=dropped)])
+    np.testing.assert_array_equal(out, t)
+    assert dropped.samples == 20
+    got = list(paired_orientations(dup, blocks, rows=15))
+    np.testing.assert_array_equal(np.concatenate([g[0] for g in got]), t)

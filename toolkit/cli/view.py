@@ -48,7 +48,7 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Replace an existing .rrd."),
     ) -> None:
         """Write a Rerun recording of signals, orientations, body, error timelines, gaps and an overview."""
-        from toolkit.view import ViewOptions, write_rrds
+        from toolkit.view import ViewOptions
         from toolkit.view.serve import spawn_viewer, web_command, web_url
 
         if split_rrd not in ("none", "day"):
@@ -66,7 +66,16 @@ def register(app: typer.Typer) -> None:
             overview=not no_overview, overview_interval_s=overview_interval, force=force,
         )
         t0 = time.perf_counter()
-        paths = write_rrds(inputs, rrd, opts)
+        from toolkit.archive.reader import Archive
+        from toolkit.view import ViewSession
+
+        with Archive(inputs) as archive:
+            session = ViewSession(archive, opts)
+            paths = session.write(rrd)
+        dropped = {s: n for s, n in session.stats.get("dropped_samples", {}).items() if n}
+        if dropped:
+            console.print("warning: samples that go back in time (duplicated or out-of-order blocks in the archive) "
+                          "were left out: " + ", ".join(f"{s} {n}" for s, n in dropped.items()))
         size = sum(p.stat().st_size for p in paths)
         console.print(f"wrote {', '.join(str(p) for p in paths)} ({size / 1e6:.1f} MB) in "
                       f"{time.perf_counter() - t0:.1f} s")

@@ -16,19 +16,56 @@ from toolkit.model import ImuBlock, OrientationBlock
 BATCH_ROWS = 50_000
 
 
-def batch_imu(blocks: Iterable[ImuBlock], rows: int = BATCH_ROWS) -> Iterator[ImuBlock]:
+def advancing(t_ns: NDArray[np.int64], last_ns: int | None) -> NDArray[np.bool_]:
+    """Mask of the samples that move time forward: later than ``last_ns`` and than every sample before them.
+
+    A damaged or duplicated block (time going back) would otherwise draw lines backwards, double-count the
+    overview and stall the pairing of two streams; its samples are dropped (and counted by the caller).
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    if t.size == 0:
+        return np.ones(0, bool)
+    first = np.iinfo(np.int64).min if last_ns is None else int(last_ns)
+    prev_max = np.maximum.accumulate(np.concatenate([[first], t[:-1]]))
+    return t > prev_max
+
+
+class Dropped:
+    """Counts the samples :func:`batch_imu` / :func:`batch_orientation` dropped for not advancing in time."""
+
+    def __init__(self) -> None:
+        self.samples = 0
+
+
+def batch_imu(blocks: Iterable[ImuBlock], rows: int = BATCH_ROWS, dropped: Dropped | None = None) -> Iterator[
+        ImuBlock]:
     """Concatenate consecutive blocks of one sensor into blocks of at least ``rows`` samples (the last may be
-    shorter).  A channel missing from some blocks is NaN there."""
+    shorter), strictly increasing in time (see :func:`advancing`).  A channel missing from some blocks is NaN
+    there."""
     pending: list[ImuBlock] = []
     n = 0
+    last: int | None = None
     for b in blocks:
         pending.append(b)
         n += len(b)
         if n >= rows:
-            yield _join_imu(pending)
+            out, last = _forward_imu(_join_imu(pending), last, dropped)
+            if len(out):
+                yield out
             pending, n = [], 0
     if pending:
-        yield _join_imu(pending)
+        out, last = _forward_imu(_join_imu(pending), last, dropped)
+        if len(out):
+            yield out
+
+
+def _forward_imu(b: ImuBlock, last: int | None, dropped: Dropped | None) -> tuple[ImuBlock, int | None]:
+    keep = advancing(b.t_ns, last)
+    if not keep.all():
+        if dropped is not None:
+            dropped.samples += int((~keep).sum())
+        b = ImuBlock(b.sensor, b.t_ns[keep], *(None if a is None else a[keep] for a in (b.acc, b.gyr, b.mag)))
+    return b, (int(b.t_ns[-1]) if len(b) else last)
 
 
 def _join_imu(parts: list[ImuBlock]) -> ImuBlock:
@@ -44,6 +81,53 @@ def _join_imu(parts: list[ImuBlock]) -> ImuBlock:
     return ImuBlock(parts[0].sensor, np.concatenate([p.t_ns for p in parts]), *cols)
 
 
+def batch_orientation(blocks: Iterable[OrientationBlock], rows: int = BATCH_ROWS,
+                      dropped: Dropped | None = None) -> Iterator[OrientationBlock]:
+    """Concatenate consecutive orientation blocks into blocks of at least ``rows`` samples, strictly
+    increasing in time (see :func:`advancing`)."""
+    pending: list[OrientationBlock] = []
+    n = 0
+    last: int | None = None
+    for b in blocks:
+        pending.append(b)
+        n += len(b)
+        if n >= rows:
+            out, last = _forward_orientation(_join_orientation(pending), last, dropped)
+            if len(out):
+                yield out
+            pending, n = [], 0
+    if pending:
+        out, last = _forward_orientation(_join_orientation(pending), last, dropped)
+        if len(out):
+            yield out
+
+
+def _forward_orientation(b: OrientationBlock, last: int | None, dropped: Dropped | None) -> tuple[
+        OrientationBlock, int | None]:
+    keep = advancing(b.t_ns, last)
+    if not keep.all():
+        if dropped is not None:
+            dropped.samples += int((~keep).sum())
+        b = OrientationBlock(b.sensor, b.source, b.t_ns[keep], b.q[keep])
+    return b, (int(b.t_ns[-1]) if len(b) else last)
+
+
+def _join_orientation(parts: list[OrientationBlock]) -> OrientationBlock:
+    if len(parts) == 1:
+        return parts[0]
+    return OrientationBlock(parts[0].sensor, parts[0].source, np.concatenate([p.t_ns for p in parts]),
+                            np.concatenate([p.q for p in parts]))
+
+
+def _common(ta: NDArray[np.int64], tb: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.intp],
+                                                                    NDArray[np.intp]]:
+    if ta.size == tb.size and np.array_equal(ta, tb):  # the usual case: an estimate at every IMU sample time
+        idx = np.arange(ta.size)
+        return ta, idx, idx
+    t, ia, ib = np.intersect1d(ta, tb, assume_unique=True, return_indices=True)
+    return t.astype(np.int64), ia, ib
+
+
 def paired_orientations(est: Iterable[OrientationBlock], ref: Iterable[OrientationBlock],
                         rows: int = BATCH_ROWS) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64],
                                                                    NDArray[np.float64]]]:
@@ -52,7 +136,7 @@ def paired_orientations(est: Iterable[OrientationBlock], ref: Iterable[Orientati
     Both inputs are time-ordered block streams of one sensor; they are read in lockstep, so memory holds at
     most one block beyond the batch on each side.
     """
-    it_e, it_r = iter(est), iter(ref)
+    it_e, it_r = iter(batch_orientation(est, rows)), iter(batch_orientation(ref, rows))
     te = tr = np.empty(0, np.int64)
     qe = qr = np.empty((0, 4))
     done_e = done_r = False
@@ -80,9 +164,9 @@ def paired_orientations(est: Iterable[OrientationBlock], ref: Iterable[Orientati
         cut = min(int(te[-1]), int(tr[-1]))
         ke = int(np.searchsorted(te, cut, "right"))
         kr = int(np.searchsorted(tr, cut, "right"))
-        t, ie, ir = np.intersect1d(te[:ke], tr[:kr], assume_unique=True, return_indices=True)
+        t, ie, ir = _common(te[:ke], tr[:kr])
         if t.size:
-            out_t.append(t.astype(np.int64))
+            out_t.append(t)
             out_e.append(qe[ie])
             out_r.append(qr[ir])
             n += t.size
@@ -98,8 +182,8 @@ class OrientationCursor:
     """Read one orientation stream in consecutive time windows: ``take_until(end)`` returns every sample
     before ``end`` not returned yet.  One streaming pass, no seeking; holds at most one block beyond."""
 
-    def __init__(self, blocks: Iterable[OrientationBlock], sensor: str, source: str):
-        self._it = iter(blocks)
+    def __init__(self, blocks: Iterable[OrientationBlock], sensor: str, source: str, rows: int = BATCH_ROWS):
+        self._it = iter(batch_orientation(blocks, rows))
         self.sensor, self.source = sensor, source
         self._t = np.empty(0, np.int64)
         self._q = np.empty((0, 4))

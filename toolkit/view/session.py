@@ -27,7 +27,7 @@ from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
 from toolkit.metrics.errors import error_angles
 from toolkit.model import ImuBlock, OrientationBlock
-from toolkit.view.batches import OrientationCursor, batch_imu, paired_orientations
+from toolkit.view.batches import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
 from toolkit.view.body import BodyStream, body_mapping
 from toolkit.view.errors import ErrorStream, log_error_styles
@@ -266,6 +266,7 @@ class ViewSession:
                 "placement": si.placement, "body_segment": seg, "channels": list(si.channels),
                 "orientation_sources": self.sources[s], "samples": st.get("samples"), "gaps": st.get("gaps"),
                 "gap_total_s": st.get("gap_total_s"),
+                "samples_not_advancing": self.stats.get("dropped_samples", {}).get(s),
             }
             rec.send_property(f"sensor.{s}", rr.AnyValues(**_clean(props)))
 
@@ -278,7 +279,8 @@ class ViewSession:
         for s in self.sensors:
             per = self.periods[s]
             tracker = GapTracker(per, int(self.o.min_gap_event_s * 1e9))
-            for b in batch_imu(self.a.iter_imu(s)):
+            dropped = Dropped()
+            for b in batch_imu(self.a.iter_imu(s), dropped=dropped):
                 tracker.push(b.t_ns)
                 if per:
                     ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
@@ -289,6 +291,7 @@ class ViewSession:
             before, after = tracker.gaps()
             gaps[s] = (before, after, per)
             self.stats["overview_gaps"][s] = tracker.count
+            self.stats.setdefault("dropped_samples", {})[s] = dropped.samples
             if not (self.has_reference and self.o.reference in self.sources[s]):
                 continue
             for e in self.estimates:
