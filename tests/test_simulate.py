@@ -148,7 +148,7 @@ def test_deterministic_and_independent_of_block_and_window_size() -> None:
     cfg = SimConfig(sensors=2, duration_s=200.0, rate_hz=50.0, seed=11, gaps=True, disturbance=True,
                     drop_probability=0.05, outage_every_s=60.0, disturbance_every_s=60.0)
     a = _collect(Simulator(cfg))
-    b = _collect(Simulator(replace(cfg, block_s=2.7, window_samples=333)))
+    b = _collect(Simulator(replace(cfg, block_s=2.7, window_samples=333, workers=2)))
     c = _collect(Simulator(cfg))
     d = _collect(Simulator(replace(cfg, seed=12)))
     for s in a:

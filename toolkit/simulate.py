@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -87,6 +88,8 @@ class SimConfig:
     archive writer cuts blocks into messages of about a second)."""
     window_samples: int = 8192
     """Samples computed per step (memory/speed only; does not change any value)."""
+    workers: int = 1
+    """Threads computing sensors in parallel (the compiled kernel releases the GIL; no value changes)."""
     acc_noise: float = 0.02
     gyr_noise: float = 0.005
     mag_noise: float = 0.005
@@ -290,7 +293,7 @@ class Simulator:
             source_frame={"header": "ENU", "detected": "ENU", "note": "simulated in ENU, y = magnetic north"},
             converter="simulate",
             converter_version=__version__,
-            extra={"simulation": {k: v for k, v in asdict(cfg).items() if k not in ("window_samples",)},
+            extra={"simulation": {k: v for k, v in asdict(cfg).items() if k not in ("window_samples", "workers")},
                    "field_enu": self.field.tolist(), "gravity_m_s2": GRAVITY},
         )
 
@@ -369,25 +372,35 @@ class Simulator:
         ``block_s`` each, or the whole window) and the disturbance events that start in the window."""
         n_total = self.cfg.n_samples
         rate = self.cfg.rate_hz
-        for i0 in range(0, n_total, self.window):
-            n = min(self.window, n_total - i0)
-            t_lo, t_hi = i0 / rate, (i0 + n) / rate
-            for m in self.models:
-                c = self.compute(m, i0, n)
-                for b0 in range(0, n, self.block_len):
-                    sl = slice(b0, min(b0 + self.block_len, n))
-                    keep = c["keep"][sl]
-                    if not np.any(keep):
-                        continue
-                    t_ns = c["t_ns"][sl][keep]
-                    yield ImuBlock(m.name, t_ns, c["acc"][sl][keep], c["gyr"][sl][keep], c["mag"][sl][keep])
-                    yield OrientationBlock(m.name, "reference", t_ns, c["q"][sl][keep])
-                if m.dist_start.size:
-                    sel = (m.dist_start >= t_lo) & (m.dist_start < t_hi)
-                    if np.any(sel):
-                        yield EventBlock("disturbance", self.sample_times_ns_f(m.dist_start[sel]),
-                                         self.sample_times_ns_f(m.dist_end[sel]),
-                                         ["disturbance"] * int(np.count_nonzero(sel)), sensor=m.name)
+        pool = ThreadPoolExecutor(self.cfg.workers) if self.cfg.workers > 1 and len(self.models) > 1 else None
+        try:
+            for i0 in range(0, n_total, self.window):
+                yield from self._window_blocks(i0, min(self.window, n_total - i0), rate, pool)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+
+    def _window_blocks(self, i0: int, n: int, rate: float, pool: ThreadPoolExecutor | None) -> Iterator[Block]:
+        t_lo, t_hi = i0 / rate, (i0 + n) / rate
+        if pool is not None:
+            computed = list(pool.map(lambda m: self.compute(m, i0, n), self.models))
+        else:
+            computed = [self.compute(m, i0, n) for m in self.models]
+        for m, c in zip(self.models, computed, strict=True):
+            for b0 in range(0, n, self.block_len):
+                sl = slice(b0, min(b0 + self.block_len, n))
+                keep = c["keep"][sl]
+                if not np.any(keep):
+                    continue
+                t_ns = c["t_ns"][sl][keep]
+                yield ImuBlock(m.name, t_ns, c["acc"][sl][keep], c["gyr"][sl][keep], c["mag"][sl][keep])
+                yield OrientationBlock(m.name, "reference", t_ns, c["q"][sl][keep])
+            if m.dist_start.size:
+                sel = (m.dist_start >= t_lo) & (m.dist_start < t_hi)
+                if np.any(sel):
+                    yield EventBlock("disturbance", self.sample_times_ns_f(m.dist_start[sel]),
+                                     self.sample_times_ns_f(m.dist_end[sel]),
+                                     ["disturbance"] * int(np.count_nonzero(sel)), sensor=m.name)
 
     def sample_times_ns_f(self, t_s: NDArray[np.float64]) -> NDArray[np.int64]:
         """Times in s since the start -> int64 ns since the epoch."""

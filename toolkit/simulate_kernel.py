@@ -108,7 +108,7 @@ def _rotate_inverse(q, v0, v1, v2):  # noqa: ANN001, ANN202 - Rᵀ v for R = R_G
     return (r00 * v0 + r10 * v1 + r20 * v2, r01 * v0 + r11 * v1 + r21 * v2, r02 * v0 + r12 * v1 + r22 * v2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def simulate_truth(t, edges, yaw, posture, postures, freq, amp, phase, acc_freq, acc_amp, acc_phase, mount,
                    field, dist_start, dist_end, dist_vec, h, gravity, out_q, out_gyr, out_acc,
                    out_mag):  # noqa: ANN001, ANN201

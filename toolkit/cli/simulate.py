@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -31,6 +32,8 @@ def register(app: typer.Typer) -> None:
         subject: str = typer.Option("sim", "--subject", help="Subject name (a topic segment)."),
         start: str = typer.Option("2024-01-01T00:00:00Z", "--start", help="Absolute start time (ISO 8601)."),
         force: bool = typer.Option(False, "--force", help="Replace existing output files."),
+        workers: int = typer.Option(min(2, os.cpu_count() or 1), "--workers", "-j", min=1,
+                                    help="Threads computing sensors in parallel (same result for any number)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress and no summary on stderr."),
         json_out: bool = typer.Option(False, "--json", help="Print a machine-readable summary on stdout."),
     ) -> None:
@@ -41,7 +44,8 @@ def register(app: typer.Typer) -> None:
         from toolkit.simulate import SimConfig, Simulator, parse_duration
 
         cfg = SimConfig(sensors=sensors, duration_s=parse_duration(duration), rate_hz=rate, seed=seed, gaps=gaps,
-                        disturbance=disturbance, subject=subject, start_ns=parse_time(start) or 0, dip_deg=dip)
+                        disturbance=disturbance, subject=subject, start_ns=parse_time(start) or 0, dip_deg=dip,
+                        workers=workers)
         sim = Simulator(cfg)
         rec = sim.recording()
         t0 = time.perf_counter()
