@@ -162,6 +162,11 @@ def test_blueprint(rrd: Rrd) -> None:
     queries = set(rrd.blueprint_values("ViewContents:query"))
     assert {"/overview/signals/S2/mag_norm", "/overview/errors/S1/seed/heading"} <= queries
     assert not any("*" in q.replace("/**", "") for q in queries)  # Rerun supports no other wildcard
+    # The Trial plots show the full-rate window (here the whole minute) and the time panel selects it.
+    end = START_NS + 5999 * PERIOD_NS + 1
+    assert rrd.blueprint_values("TimePanelBlueprint:time_selection") == [{"min": START_NS, "max": end}]
+    ranges = rrd.blueprint_values("VisibleTimeRanges:ranges")
+    assert ranges and all(r == {"timeline": "time", "range": {"start": START_NS, "end": end}} for r in ranges)
     names = set(rrd.blueprint_values("ContainerBlueprint:display_name"))
     assert {"Trial", "Overview", "Errors", "S0", "S1", "S2"} <= names
 

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import rerun as rr
 import rerun.blueprint as rrb
+from rerun.encodings import AbsoluteTimeRange
 
 from toolkit.view.errors import error_path
 from toolkit.view.signals import signal_path
+from toolkit.view.timeline import TIMELINE
 
 
 @dataclass
@@ -28,14 +31,26 @@ class Layout:
     has_orientation: bool = False
     has_body: bool = False
     has_overview: bool = True
+    window: tuple[int, int] | None = None
+    """The full-rate window ``[start, end)`` (ns): the time panel selects it and the Trial plots show it."""
+
+
+def _window_range(layout: Layout) -> rr.VisibleTimeRange | None:
+    if layout.window is None:
+        return None
+    w0, w1 = layout.window
+    return rr.VisibleTimeRange(TIMELINE, start=rr.TimeRangeBoundary.absolute(nanos=int(w0)),
+                               end=rr.TimeRangeBoundary.absolute(nanos=int(w1)))
 
 
 def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
+    rng = _window_range(layout)
     views: list[rrb.View] = [
-        rrb.TimeSeriesView(origin=signal_path(sensor, ch), name=f"{sensor} {ch}") for ch in layout.channels[sensor]
+        rrb.TimeSeriesView(origin=signal_path(sensor, ch), name=f"{sensor} {ch}", time_ranges=rng)
+        for ch in layout.channels[sensor]
     ]
     if layout.has_reference:
-        views += [rrb.TimeSeriesView(origin=error_path(sensor, e), name=f"{sensor} {e} error")
+        views += [rrb.TimeSeriesView(origin=error_path(sensor, e), name=f"{sensor} {e} error", time_ranges=rng)
                   for e in layout.estimates]
     return rrb.Vertical(*views, name=sensor)
 
@@ -68,6 +83,11 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
                                                name=f"{part.capitalize()} error envelopes [deg]"))
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
-    # Side panels start collapsed so the views get the room; the time panel keeps its time bar.
+    # Side panels start collapsed so the views get the room; the time panel keeps its time bar with the
+    # full-rate window selected (the Trial plots show that window wherever the time cursor is; 3-D views show
+    # the latest pose at the cursor).
+    selection = None if layout.window is None else AbsoluteTimeRange(min=int(layout.window[0]),
+                                                                      max=int(layout.window[1]))
+    time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, time_selection=selection)
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(state="collapsed"))
+                         time_panel)

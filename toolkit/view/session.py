@@ -175,7 +175,7 @@ class ViewSession:
             self.imu_channels[sensor] = declared
         return self.imu_channels[sensor]
 
-    def layout(self) -> Layout:
+    def layout(self, window: tuple[int, int] | None = None) -> Layout:
         return Layout(
             sensors=self.sensors,
             channels={s: self._channels_of(s) for s in self.sensors},
@@ -184,6 +184,7 @@ class ViewSession:
             has_orientation=bool(self.source_order),
             has_body=bool(self.mapping) and bool(self.source_order),
             has_overview=self.o.overview,
+            window=window,
         )
 
     def windows(self) -> list[tuple[int, int]]:
@@ -223,7 +224,7 @@ class ViewSession:
             rid += f"-{iso_from_ns(window[0])[:10]}"
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
         try:
-            rec.save(tmp, default_blueprint=build_blueprint(self.layout()))
+            rec.save(tmp, default_blueprint=build_blueprint(self.layout(window)))
             self._log_description(rec, window, overview)
             if overview is not None:
                 ov, gaps = overview
