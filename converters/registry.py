@@ -9,6 +9,7 @@ A converter module defines one :class:`Converter` and registers it with :func:`r
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -62,16 +63,14 @@ def register(conv: Converter) -> Converter:
     return conv
 
 
-def _load_all() -> None:
-    # Import for the side effect of registering; one line per converter module.
-    import converters.xsens_mt  # noqa: F401
+# Converter modules, in the order their sniffing is asked (the most specific first; generic-csv last).
+CONVERTER_MODULES = ("xsens_mt", "xsens_dot", "mvnx", "opportunity", "apdm", "broad", "generic_csv")
 
-    for mod in ("xsens_dot", "mvnx", "opportunity", "apdm", "generic_csv", "broad"):
-        try:
-            __import__(f"converters.{mod}")
-        except ModuleNotFoundError as e:
-            if e.name != f"converters.{mod}":
-                raise
+
+def _load_all() -> None:
+    # Imported for the side effect of registering.
+    for mod in CONVERTER_MODULES:
+        importlib.import_module(f"converters.{mod}")
 
 
 _LOADED: list[bool] = []

@@ -48,13 +48,7 @@ def _root(
 
 
 for _name in COMMAND_MODULES:
-    try:
-        _mod = importlib.import_module(f"toolkit.cli.{_name}")
-    except ModuleNotFoundError as _e:
-        if _e.name != f"toolkit.cli.{_name}":
-            raise
-        continue
-    _mod.register(app)
+    importlib.import_module(f"toolkit.cli.{_name}").register(app)
 
 
 def main() -> None:

@@ -31,11 +31,7 @@ def _load() -> None:
         return
     _loaded = True
     for mod in _MODULES:
-        try:
-            importlib.import_module(f"toolkit.estimators.{mod}")
-        except ModuleNotFoundError as e:
-            if e.name != f"toolkit.estimators.{mod}":
-                raise
+        importlib.import_module(f"toolkit.estimators.{mod}")
 
 
 def names() -> list[str]:
