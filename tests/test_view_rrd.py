@@ -166,6 +166,7 @@ def test_blueprint(rrd: Rrd) -> None:
     end = START_NS + 5999 * PERIOD_NS + 1
     assert rrd.blueprint_values("TimePanelBlueprint:time_selection") == [{"min": START_NS, "max": end}]
     ranges = rrd.blueprint_values("VisibleTimeRanges:ranges")
+    # (window and span coincide for this one-minute trial; the overview plots get the whole span)
     assert ranges and all(r == {"timeline": "time", "range": {"start": START_NS, "end": end}} for r in ranges)
     names = set(rrd.blueprint_values("ContainerBlueprint:display_name"))
     assert {"Trial", "Overview", "Errors", "S0", "S1", "S2"} <= names
@@ -186,6 +187,9 @@ def test_window_and_sensors(trial: Path, tmp_path: Path) -> None:
     assert t[0] == START_NS + 10 * S and t[-1] == START_NS + 25 * S - PERIOD_NS
     t, _ = r.scalars("/overview/coverage/S1")
     assert t[0] == START_NS and t.size == 60  # the overview still covers the whole span
+    ranges = [v["range"] for v in r.blueprint_values("VisibleTimeRanges:ranges")]
+    assert {"start": START_NS + 10 * S, "end": START_NS + 25 * S} in ranges  # Trial plots: the window
+    assert {"start": START_NS, "end": START_NS + 5999 * PERIOD_NS + 1} in ranges  # Overview plots: the span
 
 
 def test_no_estimate_no_error_views(tmp_path: Path) -> None:

@@ -33,14 +33,20 @@ class Layout:
     has_overview: bool = True
     window: tuple[int, int] | None = None
     """The full-rate window ``[start, end)`` (ns): the time panel selects it and the Trial plots show it."""
+    span: tuple[int, int] | None = None
+    """The whole recording ``[start, end)`` (ns): the Overview plots show it."""
+
+
+def _absolute_range(window: tuple[int, int] | None) -> rr.VisibleTimeRange | None:
+    if window is None:
+        return None
+    w0, w1 = window
+    return rr.VisibleTimeRange(TIMELINE, start=rr.TimeRangeBoundary.absolute(nanos=int(w0)),
+                               end=rr.TimeRangeBoundary.absolute(nanos=int(w1)))
 
 
 def _window_range(layout: Layout) -> rr.VisibleTimeRange | None:
-    if layout.window is None:
-        return None
-    w0, w1 = layout.window
-    return rr.VisibleTimeRange(TIMELINE, start=rr.TimeRangeBoundary.absolute(nanos=int(w0)),
-                               end=rr.TimeRangeBoundary.absolute(nanos=int(w1)))
+    return _absolute_range(layout.window)
 
 
 def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
@@ -70,17 +76,20 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
         tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"/errors/{s}", name=f"{s} errors") for s in layout.sensors],
                              name="Errors"))
     if layout.has_overview:
-        over: list[rrb.View] = [rrb.TimeSeriesView(origin="/overview/coverage", name="Coverage (gaps at 0)")]
+        whole = _absolute_range(layout.span)
+        over: list[rrb.View] = [rrb.TimeSeriesView(origin="/overview/coverage", name="Coverage (gaps at 0)",
+                                                   time_ranges=whole)]
         for ch in ("acc", "gyr", "mag"):
             if any(ch in layout.channels[s] for s in layout.sensors):
                 # Query expressions know no mid-path wildcard: every sensor's entity is listed.
                 contents = [f"/overview/signals/{s}/{ch}_norm" for s in layout.sensors]
-                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=contents, name=f"|{ch}| envelopes"))
+                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=contents, name=f"|{ch}| envelopes",
+                                               time_ranges=whole))
         if layout.has_reference and layout.estimates:
             for part in ("total", "heading", "inclination"):
                 contents = [f"/overview/errors/{s}/{e}/{part}" for s in layout.sensors for e in layout.estimates]
                 over.append(rrb.TimeSeriesView(origin="/overview/errors", contents=contents,
-                                               name=f"{part.capitalize()} error envelopes [deg]"))
+                                               name=f"{part.capitalize()} error envelopes [deg]", time_ranges=whole))
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
     # Side panels start collapsed so the views get the room; the time panel keeps its time bar with the

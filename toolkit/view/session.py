@@ -185,6 +185,7 @@ class ViewSession:
             has_body=bool(self.mapping) and bool(self.source_order),
             has_overview=self.o.overview,
             window=window,
+            span=self.span,
         )
 
     def windows(self) -> list[tuple[int, int]]:
