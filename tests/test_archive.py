@@ -259,3 +259,18 @@ def test_metadata_is_standard_json(tmp_path: Path) -> None:
     with Archive(tmp_path / "a.mcap") as a:
         assert a.channel_records[0]["parameters"] == {"dip": None, "k": 2.0}
         assert a.sensor("S1").extra["field_dip_deg"] is None
+
+
+def test_a_sensor_with_orientations_only_has_statistics(tmp_path: Path) -> None:
+    """MVN body segments carry only orientation/reference: their samples, span and gaps are still measured."""
+    t = T0 + np.delete(np.arange(200, dtype=np.int64), [50, 51]) * 10_000_000
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1))
+    info = RecordingInfo(subject="s", start_ns=int(t[0]))
+    sensors = [SensorInfo(name="segment.Pelvis", nominal_rate_hz=100.0, orientation_sources=("reference",))]
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        w.write(OrientationBlock("segment.Pelvis", "reference", t, q))
+        w.write(OrientationBlock("segment.Pelvis", "seed", t, q))  # a second source is not counted twice
+    with Archive(tmp_path / "a.mcap") as a:
+        st = a.sensor_stats["segment.Pelvis"]
+    assert st["samples"] == 198 and st["gaps"] == 1 and st["first_ns"] == int(t[0]) and st["last_ns"] == int(t[-1])
+    assert st["gap_total_s"] == pytest.approx(0.02)

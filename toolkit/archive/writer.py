@@ -316,8 +316,11 @@ class ArchiveWriter:
         self._queue(cid, b)
 
     def _write_orientation(self, b: OrientationBlock) -> None:
-        self._sensor(b.sensor)
+        s = self._sensor(b.sensor)
         topics.check_name(b.source, "orientation source")
+        if not s.channels and b.source == (s.orientation_sources[0] if s.orientation_sources else "reference"):
+            # A sensor without imu channels (an MVN body segment): its statistics describe its orientations.
+            self._stats[b.sensor].add(np.asarray(b.t_ns, dtype=np.int64), b.sensor)
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
         cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
                                                                "source": b.source})
