@@ -17,6 +17,8 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from numba import njit
 from numpy.typing import NDArray
 
+from toolkit.archive.fastcodec import _put_u64, _put_varint, _varint_len  # the MCAP record primitives
+
 MAX_PREFIX = 256
 
 
@@ -27,32 +29,6 @@ def channel_prefix(parent: str, child: str, translation: tuple[float, float, flo
     msg.child_frame_id = child
     msg.translation.x, msg.translation.y, msg.translation.z = translation
     return msg.SerializeToString(deterministic=True)
-
-
-@njit(cache=True, inline="always")
-def _put_u64(out, p, v):  # noqa: ANN001, ANN202 - little-endian uint64 at out[p:p+8]
-    for k in range(8):
-        out[p + k] = (v >> (8 * k)) & 0xFF
-    return p + 8
-
-
-@njit(cache=True, inline="always")
-def _varint_len(v):  # noqa: ANN001, ANN202
-    n = 1
-    while v >= 0x80:
-        v >>= 7
-        n += 1
-    return n
-
-
-@njit(cache=True, inline="always")
-def _put_varint(out, p, v):  # noqa: ANN001, ANN202
-    while v >= 0x80:
-        out[p] = (v & 0x7F) | 0x80
-        v >>= 7
-        p += 1
-    out[p] = v
-    return p + 1
 
 
 @njit(cache=True)
