@@ -165,6 +165,8 @@ def test_blueprint(rrd: Rrd) -> None:
     # The Trial plots show the full-rate window (here the whole minute) and the time panel selects it.
     end = START_NS + 5999 * PERIOD_NS + 1
     assert rrd.blueprint_values("TimePanelBlueprint:time_selection") == [{"min": START_NS, "max": end}]
+    assert rrd.blueprint_values("TimePanelBlueprint:timeline") == ["time"]
+    assert len(rrd.blueprint_values("TimePanelBlueprint:play_state")) == 1
     ranges = rrd.blueprint_values("VisibleTimeRanges:ranges")
     # (window and span coincide for this one-minute trial; the overview plots get the whole span)
     assert ranges and all(r == {"timeline": "time", "range": {"start": START_NS, "end": end}} for r in ranges)

@@ -93,10 +93,12 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
     # Side panels start collapsed so the views get the room; the time panel keeps its time bar with the
-    # full-rate window selected (the Trial plots show that window wherever the time cursor is; 3-D views show
-    # the latest pose at the cursor).
+    # full-rate window selected.  Paused: a following cursor would drag the plots to the newest data (the
+    # overview's last minute of a long recording); paused, the Trial plots show the window and the Overview
+    # plots the whole span.
     selection = None if layout.window is None else AbsoluteTimeRange(min=int(layout.window[0]),
                                                                       max=int(layout.window[1]))
-    time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, time_selection=selection)
+    time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused",
+                               time_selection=selection)
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                          time_panel)
