@@ -45,19 +45,25 @@ def _absolute_range(window: tuple[int, int] | None) -> rr.VisibleTimeRange | Non
                                end=rr.TimeRangeBoundary.absolute(nanos=int(w1)))
 
 
-def _window_range(layout: Layout) -> rr.VisibleTimeRange | None:
-    return _absolute_range(layout.window)
+def _axis(window: tuple[int, int] | None) -> rrb.TimeAxis | None:
+    """The plot's x axis shows ``window`` (the visible time range only limits what is queried)."""
+    if window is None:
+        return None
+    return rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.absolute(nanos=int(window[0])),
+                                                end=rr.TimeRangeBoundary.absolute(nanos=int(window[1]))))
+
+
+def _plot(origin: str, name: str, window: tuple[int, int] | None, contents: str | list[str] = "$origin/**"
+          ) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(origin=origin, contents=contents, name=name, time_ranges=_absolute_range(window),
+                              axis_x=_axis(window))
 
 
 def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
-    rng = _window_range(layout)
-    views: list[rrb.View] = [
-        rrb.TimeSeriesView(origin=signal_path(sensor, ch), name=f"{sensor} {ch}", time_ranges=rng)
-        for ch in layout.channels[sensor]
-    ]
+    views: list[rrb.View] = [_plot(signal_path(sensor, ch), f"{sensor} {ch}", layout.window)
+                             for ch in layout.channels[sensor]]
     if layout.has_reference:
-        views += [rrb.TimeSeriesView(origin=error_path(sensor, e), name=f"{sensor} {e} error", time_ranges=rng)
-                  for e in layout.estimates]
+        views += [_plot(error_path(sensor, e), f"{sensor} {e} error", layout.window) for e in layout.estimates]
     return rrb.Vertical(*views, name=sensor)
 
 
@@ -73,23 +79,20 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
     sensors = rrb.Tabs(*[_sensor_tab(layout, s) for s in layout.sensors], name="Sensors")
     tabs: list[rrb.Container] = [rrb.Horizontal(left, sensors, column_shares=[2, 3], name="Trial")]
     if layout.has_reference and layout.estimates:
-        tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"/errors/{s}", name=f"{s} errors") for s in layout.sensors],
+        tabs.append(rrb.Grid(*[_plot(f"/errors/{s}", f"{s} errors", layout.window) for s in layout.sensors],
                              name="Errors"))
     if layout.has_overview:
-        whole = _absolute_range(layout.span)
-        over: list[rrb.View] = [rrb.TimeSeriesView(origin="/overview/coverage", name="Coverage (gaps at 0)",
-                                                   time_ranges=whole)]
+        over: list[rrb.View] = [_plot("/overview/coverage", "Coverage (gaps at 0)", layout.span)]
         for ch in ("acc", "gyr", "mag"):
             if any(ch in layout.channels[s] for s in layout.sensors):
                 # Query expressions know no mid-path wildcard: every sensor's entity is listed.
                 contents = [f"/overview/signals/{s}/{ch}_norm" for s in layout.sensors]
-                over.append(rrb.TimeSeriesView(origin="/overview/signals", contents=contents, name=f"|{ch}| envelopes",
-                                               time_ranges=whole))
+                over.append(_plot("/overview/signals", f"|{ch}| envelopes", layout.span, contents))
         if layout.has_reference and layout.estimates:
             for part in ("total", "heading", "inclination"):
                 contents = [f"/overview/errors/{s}/{e}/{part}" for s in layout.sensors for e in layout.estimates]
-                over.append(rrb.TimeSeriesView(origin="/overview/errors", contents=contents,
-                                               name=f"{part.capitalize()} error envelopes [deg]", time_ranges=whole))
+                over.append(_plot("/overview/errors", f"{part.capitalize()} error envelopes [deg]", layout.span,
+                                  contents))
         over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
         tabs.append(rrb.Vertical(*over, name="Overview"))
     # Side panels start collapsed so the views get the room; the time panel keeps its time bar with the
