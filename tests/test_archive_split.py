@@ -129,3 +129,23 @@ def test_split_writer_cuts_a_block_that_straddles_midnight(tmp_path: Path) -> No
     midnight = parse_time("2024-03-10T00:00:00Z")
     assert ta[-1] < midnight <= tb[0] and len(ta) == len(tb) == 3000
     assert tb[0] - ta[-1] == 20_000_000
+
+
+def test_iter_blocks_per_chunk_gives_the_same_samples_in_fewer_blocks(archives: dict[str, list[Path]]) -> None:
+    with Archive(archives["none"]) as a:
+        per_message = list(a.iter_blocks())
+        per_chunk = list(a.iter_blocks(per_chunk=True))
+    assert len(per_chunk) < len(per_message)
+
+    def gather(blocks: list) -> dict[tuple[str, str], np.ndarray]:
+        out: dict[tuple[str, str], list[np.ndarray]] = {}
+        for b in blocks:
+            key = (type(b).__name__, b.sensor, getattr(b, "source", ""))
+            if hasattr(b, "t_ns"):
+                out.setdefault(key, []).append(b.t_ns)
+        return {k: np.concatenate(v) for k, v in out.items()}
+
+    x, y = gather(per_message), gather(per_chunk)
+    assert x.keys() == y.keys()
+    for k in x:
+        np.testing.assert_array_equal(x[k], y[k])

@@ -298,7 +298,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
                 writer.attach(name, data, media_type)
             batch: dict[str, list[ImuBlock]] = {}
             held = blocks_held = 0
-            for block in archive.iter_blocks():
+            for block in archive.iter_blocks(per_chunk=True):
                 if isinstance(block, OrientationBlock) and (block.sensor, block.source) in replaced:
                     continue
                 writer.write(block)

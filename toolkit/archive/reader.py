@@ -352,11 +352,15 @@ class Archive:
         for _, _, _, data in self.iter_raw(topics):
             yield codec.decode_events(data)
 
-    def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[
-            ImuBlock | OrientationBlock | EventBlock]:
+    def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None, *,
+                    per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock | EventBlock]:
         """Every imu, orientation and event block (transform previews are derived data and left out: a writer
         regenerates them).  Each channel's blocks come in time order; channels interleave chunk by chunk
-        (file by file, each file's events first), which is the order they were written in."""
+        (file by file, each file's events first), which is the order they were written in.
+
+        One block per stored message (about a second), or with ``per_chunk`` one block per channel and chunk
+        (thousands of samples): the same samples in the same order, with far fewer Python objects for a
+        consumer that does not care where messages begin (copying, estimating)."""
         for f in self._files:
             if end_ns is not None and f.start >= end_ns:
                 continue
@@ -380,12 +384,12 @@ class Archive:
             if not kinds:
                 continue
             try:
-                yield from self._file_blocks(f, kinds, start_ns, end_ns)
+                yield from self._file_blocks(f, kinds, start_ns, end_ns, per_chunk)
             except chunk_reader.NotFast:
                 yield from self._slow_file_blocks(f, start_ns, end_ns)
 
     def _file_blocks(self, f: _File, kinds: dict[int, tuple[str, str, str]], start_ns: int | None,
-                     end_ns: int | None) -> Iterator[ImuBlock | OrientationBlock]:
+                     end_ns: int | None, per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock]:
         lo = None if start_ns is None else int(start_ns) - self._max_block_ns
         chunks = [ci for ci in f.decoder.chunks_any(lo, end_ns)]
         first = True
@@ -405,7 +409,9 @@ class Archive:
                 parts.append((kind, sensor, source, t, arrays, bounds))
             first = False
             for kind, sensor, source, t, arrays, bounds in parts:
-                for a, b in _message_slices(t, bounds, start_ns, end_ns):
+                slices = _chunk_slice(t, start_ns, end_ns) if per_chunk else _message_slices(t, bounds, start_ns,
+                                                                                              end_ns)
+                for a, b in slices:
                     if kind == "imu":
                         yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
                     else:
