@@ -274,3 +274,23 @@ def test_a_sensor_with_orientations_only_has_statistics(tmp_path: Path) -> None:
         st = a.sensor_stats["segment.Pelvis"]
     assert st["samples"] == 198 and st["gaps"] == 1 and st["first_ns"] == int(t[0]) and st["last_ns"] == int(t[-1])
     assert st["gap_total_s"] == pytest.approx(0.02)
+
+
+def test_events_are_read_without_parsing_the_other_channels(tmp_path: Path) -> None:
+    """iter_events walks only the chunks holding event channels and finds exactly what was written."""
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=3000, drop=None)
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors, chunk_size=64 * 1024) as w:
+        for i in range(0, t.size, 100):
+            w.write(ImuBlock("S1", t[i:i + 100], acc[i:i + 100], None, mag[i:i + 100]))
+            if i % 1000 == 0:
+                w.write(EventBlock("gaps", t[i:i + 1], t[i:i + 1] + 5, [f"g{i}"], "S1"))
+                w.write(EventBlock("labels", t[i:i + 1], t[i:i + 1] + 7, [f"walk{i}"]))
+    with Archive(tmp_path / "a.mcap") as a:
+        gaps = list(a.iter_events("gaps"))
+        everything = list(a.iter_events())
+        in_blocks = [b for b in a.iter_blocks() if isinstance(b, EventBlock)]
+    assert [b.label[0] for b in gaps] == ["g0", "g1000", "g2000"]
+    assert [int(b.start_ns[0]) for b in gaps] == [int(t[0]), int(t[1000]), int(t[2000])]
+    assert sorted(b.label[0] for b in everything) == sorted(["g0", "g1000", "g2000", "walk0", "walk1000", "walk2000"])
+    assert sorted(b.label[0] for b in in_blocks) == sorted(b.label[0] for b in everything)
+    assert {b.sensor for b in everything if b.track == "labels"} == {""}

@@ -153,3 +153,30 @@ def read_channel(parts: list[tuple[ChunkDecoder, int]], kind: str, lo: int | Non
                 raise NotFast("columns of unequal length")
             pos = end
     return t[:pos], [a[:pos] if seen[k] else None for k, a in enumerate(arrays)]
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def iter_messages(dec: ChunkDecoder, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """``(channel id, log time, data)`` of the messages of a few channels (events), chunk by chunk and in
+    log-time order within a chunk.  Only the chunks that hold those channels are loaded (CRC checked), and
+    their records are walked by offset: no record object per message of the other channels."""
+    for ci in dec._by_offset:
+        if not channel_ids.intersection(ci.message_index_offsets):
+            continue
+        buf = dec.load(ci).tobytes()
+        found = []
+        p, n = 0, len(buf)
+        while p + 9 <= n:
+            op = buf[p]
+            (length,) = struct.unpack_from("<Q", buf, p + 1)
+            if op == 0x05:
+                cid, _, log_time, _ = _MESSAGE_HEAD.unpack_from(buf, p + 9)
+                if cid in channel_ids:
+                    found.append((log_time, cid, buf[p + 9 + _MESSAGE_HEAD.size : p + 9 + length]))
+            p += 9 + length
+        found.sort(key=lambda m: m[0])
+        for log_time, cid, data in found:
+            yield cid, log_time, data
+

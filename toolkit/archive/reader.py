@@ -346,11 +346,20 @@ class Archive:
                 yield OrientationBlock(sensor, source, t[a:b], q[a:b])
 
     def iter_events(self, track: str | None = None) -> Iterator[EventBlock]:
-        topics = [c.topic for c in self.channels() if c.kind == "events" and (track is None or c.source == track)]
-        if not topics:
+        """EventBlocks (of one track, or all), file by file; each channel's in time order."""
+        for f in self._files:
+            yield from self._file_events(f, _event_channels(f, track))
+
+    def _file_events(self, f: _File, cids: set[int]) -> Iterator[EventBlock]:
+        if not cids:
             return
-        for _, _, _, data in self.iter_raw(topics):
-            yield codec.decode_events(data)
+        try:
+            for _, _, data in chunk_reader.iter_messages(f.decoder, cids):
+                yield codec.decode_events(data)
+        except chunk_reader.NotFast:
+            topics = [f.summary.channels[c].topic for c in cids]
+            for _, _, _, data in self._iter_raw_file(f, topics, None, None):
+                yield codec.decode_events(data)
 
     def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None, *,
                     per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock | EventBlock]:
@@ -366,11 +375,7 @@ class Archive:
                 continue
             if start_ns is not None and f.end < int(start_ns) - self._max_block_ns:
                 continue
-            event_topics = [ch.topic for ch in f.summary.channels.values()
-                            if (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name == codec.EVENT_SCHEMA]
-            if event_topics:
-                for _, _, _, data in self._iter_raw_file(f, event_topics, None, None):
-                    yield codec.decode_events(data)
+            yield from self._file_events(f, _event_channels(f, None))
             kinds = {}
             for cid, ch in f.summary.channels.items():
                 name = (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name
@@ -466,6 +471,18 @@ class Archive:
             return OrientationBlock(sensor, source, np.empty(0, np.int64), np.empty((0, 4)))
         return OrientationBlock(sensor, source, np.concatenate([p.t_ns for p in parts]),
                                 np.concatenate([p.q for p in parts]))
+
+
+def _event_channels(f: _File, track: str | None) -> set[int]:
+    """Channel ids of a file's event channels (of one track, or all)."""
+    out = set()
+    for cid, ch in f.summary.channels.items():
+        if (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name != codec.EVENT_SCHEMA:
+            continue
+        parts = parse_topic(ch.topic)
+        if track is None or (parts is not None and parts.source == track):
+            out.add(cid)
+    return out
 
 
 def _merge_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
