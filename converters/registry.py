@@ -35,8 +35,10 @@ class ConvertOptions:
     """Column mapping (TOML) for the generic CSV converter."""
     keep_personal_metadata: bool = False
     attach_source: bool = False
-    block_s: float = 1.0
-    """Seconds of samples per archive block."""
+    block_s: float = 10.0
+    """Seconds of samples per block a converter yields.  The archive writer stores messages of about one
+    second whatever this is; larger blocks only mean fewer Python objects per recording (10 s: a tenth of
+    the per-block work of 1 s, and still kilobytes per sensor)."""
     extra: dict = field(default_factory=dict)
 
 
