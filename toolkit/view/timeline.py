@@ -15,6 +15,11 @@ from numpy.typing import NDArray
 
 TIMELINE = "time"
 ROWS_PER_SEND = 100_000
+FLUSH_ROWS = 500_000
+"""Wait for the recording's writer after this many rows: back-pressure, so data cannot pile up in memory
+when the file sink is slower than the archive reader (a loaded machine)."""
+
+_unflushed: dict[int, int] = {}
 
 
 def time_column(t_ns: NDArray[np.int64]) -> rr.TimeColumn:
@@ -38,6 +43,11 @@ def send_pieces(rec: rr.RecordingStream, path: str, t_ns: NDArray[np.int64],
     for i in range(0, n, rows):
         sl = slice(i, min(i + rows, n))
         rec.send_columns(path, indexes=[time_column(t_ns[sl])], columns=make_columns(sl))  # type: ignore[arg-type]
+        key = id(rec)
+        _unflushed[key] = _unflushed.get(key, 0) + (sl.stop - sl.start)
+        if _unflushed[key] >= FLUSH_ROWS:
+            rec.flush()
+            _unflushed[key] = 0
     return n
 
 
