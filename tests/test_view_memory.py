@@ -2,8 +2,9 @@
 
 Both runs show the same full-rate window (the first hour) plus the overview of the whole span, so a view that
 kept the recording (or its overview input) in memory would need far more for the day, which holds 24x the
-samples.  Each command runs as its own process; peak RSS comes from the kernel (``wait4``).  No time is
-measured.
+samples.  Each command runs as its own process; its peak RSS is its own ``VmHWM`` from /proc, read as it
+exits (``wait4``'s ``ru_maxrss`` would carry the test runner's high-water mark across ``fork``/``exec``).
+No time is measured.
 """
 
 from __future__ import annotations
@@ -17,7 +18,14 @@ from pathlib import Path
 import pytest
 from view_rrd import Rrd
 
-GYROFREE = [sys.executable, "-c", "from toolkit.cli.main import main; main()"]
+GYROFREE = [sys.executable, "-c", (
+    "import os\n"
+    "from toolkit.cli.main import main\n"
+    "try:\n"
+    "    main()\n"
+    "finally:\n"
+    "    peak = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]\n"
+    "    open(os.environ['VIEW_TEST_HWM'], 'w').write(peak)\n")]
 SLACK = 32 * 2**20  # bytes: allocator and import noise between two runs
 
 
@@ -25,15 +33,16 @@ def _run(args: list[str]) -> int:
     """Run ``gyrofree ARGS`` as a child process; return its peak RSS in bytes."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
-    with tempfile.TemporaryFile("w+") as err:
-        p = subprocess.Popen(GYROFREE + args, stdout=subprocess.DEVNULL, stderr=err, env=env, text=True)
-        _, status, usage = os.wait4(p.pid, 0)
-        err.seek(0)
-        assert os.waitstatus_to_exitcode(status) == 0, f"gyrofree {' '.join(args)} failed:\n{err.read()[-3000:]}"
-    return int(usage.ru_maxrss) * 1024  # Linux: KiB
+    with tempfile.TemporaryDirectory() as d:
+        env["VIEW_TEST_HWM"] = hwm = os.path.join(d, "hwm")
+        r = subprocess.run(GYROFREE + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, text=True,
+                           check=False)
+        assert r.returncode == 0, f"gyrofree {' '.join(args)} failed:\n{r.stderr[-3000:]}"
+        return int(Path(hwm).read_text()) * 1024  # VmHWM is in kB
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="peak RSS is read from /proc")
 def test_view_memory_is_flat_from_an_hour_to_a_day(tmp_path: Path) -> None:
     peaks: dict[str, int] = {}
     for label, duration in (("hour", "1h"), ("day", "24h")):
