@@ -66,7 +66,7 @@ def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
         con = console if console.is_terminal else Console(stderr=True, highlight=False, width=120)
         con.print(table(ev))
     say(f"3/4 evaluated against the Xsens filter -> {report_json}, {plot}")
-    write_rrd([est], rrd)
+    write_rrd([est], rrd, force=True)
     say(f"4/4 wrote the Rerun recording -> {rrd}")
     return {"archive": str(raw), "processed": str(est), "report": str(report_json), "plot": str(plot),
             "rrd": str(rrd)}
