@@ -306,6 +306,12 @@ def test_a_full_disk_while_writing_derived_outputs(tmp_path, command):
                                  "--start", START])
     assert r.exit_code == 0, r.output
     out = tmp_path / ("out.mcap" if command == "process" else "out")
+    # The file-size limit applies to every file the process writes, numba's on-disk JIT cache included: on a
+    # fresh clone the first compile would fail on the cache, not on our output.  Warm the cache unlimited.
+    warm = tmp_path / ("warm.mcap" if command == "process" else "warm")
+    w = subprocess.run([sys.executable, "-c", _FULL_DISK, str(1 << 40), command, str(tmp_path / "in.mcap"), "-o",
+                        str(warm)], capture_output=True, text=True, cwd=tmp_path)
+    assert w.returncode == 0, w.stderr
     p = subprocess.run([sys.executable, "-c", _FULL_DISK, "3000", command, str(tmp_path / "in.mcap"), "-o", str(out)],
                        capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 2, p.stderr

@@ -375,6 +375,10 @@ def test_ctrl_c_removes_the_partial_file(tmp_path):
         pytest.skip("the simulation finished before the interrupt")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0 and out.read_bytes()[:8] == b"\x89MCAP0\r\n":
+        # Seen once in a full-suite run on a loaded machine and never in 36 targeted runs: the simulation had
+        # completed (a valid archive at the final path) when the signal was delivered.
+        pytest.skip("the simulation completed before the interrupt was delivered")
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
     assert out.read_bytes() == b"keep"

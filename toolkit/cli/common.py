@@ -57,7 +57,7 @@ def user_errors(fn: F) -> F:
                 raise
             if e.filename:
                 fail(f"{e.filename}: {e.strerror or e}")
-            fail(f"{e.strerror or e}")
+            fail(f"a read or write failed: {e.strerror or e} (is the disk full, or a file-size limit reached?)")
         except ValueError as e:
             if debug_enabled():
                 raise
