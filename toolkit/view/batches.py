@@ -6,12 +6,15 @@ channel.  Batches of ``rows`` samples keep that overhead negligible while memory
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from toolkit.model import ImuBlock, OrientationBlock
+
+B = TypeVar("B", ImuBlock, OrientationBlock)
 
 BATCH_ROWS = 50_000
 
@@ -42,19 +45,25 @@ def batch_imu(blocks: Iterable[ImuBlock], rows: int = BATCH_ROWS, dropped: Dropp
     """Concatenate consecutive blocks of one sensor into blocks of at least ``rows`` samples (the last may be
     shorter), strictly increasing in time (see :func:`advancing`).  A channel missing from some blocks is NaN
     there."""
-    pending: list[ImuBlock] = []
+    return _batched(blocks, rows, dropped, _join_imu, _forward_imu)
+
+
+def _batched(blocks: Iterable[B], rows: int, dropped: Dropped | None, join: Callable[[list[B]], B],
+             forward: Callable[[B, int | None, Dropped | None], tuple[B, int | None]]) -> Iterator[B]:
+    """Join consecutive blocks into batches of at least ``rows`` samples, then keep what moves forward."""
+    pending: list[B] = []
     n = 0
     last: int | None = None
     for b in blocks:
         pending.append(b)
         n += len(b)
         if n >= rows:
-            out, last = _forward_imu(_join_imu(pending), last, dropped)
+            out, last = forward(join(pending), last, dropped)
             if len(out):
                 yield out
             pending, n = [], 0
     if pending:
-        out, last = _forward_imu(_join_imu(pending), last, dropped)
+        out, last = forward(join(pending), last, dropped)
         if len(out):
             yield out
 
@@ -85,21 +94,7 @@ def batch_orientation(blocks: Iterable[OrientationBlock], rows: int = BATCH_ROWS
                       dropped: Dropped | None = None) -> Iterator[OrientationBlock]:
     """Concatenate consecutive orientation blocks into blocks of at least ``rows`` samples, strictly
     increasing in time (see :func:`advancing`)."""
-    pending: list[OrientationBlock] = []
-    n = 0
-    last: int | None = None
-    for b in blocks:
-        pending.append(b)
-        n += len(b)
-        if n >= rows:
-            out, last = _forward_orientation(_join_orientation(pending), last, dropped)
-            if len(out):
-                yield out
-            pending, n = [], 0
-    if pending:
-        out, last = _forward_orientation(_join_orientation(pending), last, dropped)
-        if len(out):
-            yield out
+    return _batched(blocks, rows, dropped, _join_orientation, _forward_orientation)
 
 
 def _forward_orientation(b: OrientationBlock, last: int | None, dropped: Dropped | None) -> tuple[
