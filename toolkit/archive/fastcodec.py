@@ -55,6 +55,19 @@ def _varint_len(v):  # noqa: ANN001, ANN202
     return n
 
 
+@njit(cache=True, inline="always")
+def put_message_head(out, p, channel_id, seq, data_len):  # noqa: ANN001, ANN201
+    """An MCAP Message record's opcode, length, channel id and sequence at ``out[p:]``; returns the position
+    of its channel id, so that the log time goes at +6, the publish time at +14 and the data at +22."""
+    out[p] = 5
+    p = _put_u64(out, p + 1, np.uint64(22 + data_len))
+    out[p] = channel_id & 0xFF
+    out[p + 1] = (channel_id >> 8) & 0xFF
+    for k in range(4):
+        out[p + 2 + k] = (seq >> (8 * k)) & 0xFF
+    return p
+
+
 @njit(cache=True)
 def _encode(t_u8, cols_u8, fields, head, starts, channel_id, seq0, out, rec_offsets, rec_times):  # noqa: ANN001, ANN202
     p = 0
@@ -64,13 +77,7 @@ def _encode(t_u8, cols_u8, fields, head, starts, channel_id, seq0, out, rec_offs
         col_len = 1 + _varint_len(8 * n) + 8 * n
         data_len = head.size + col_len * (1 + cols_u8.shape[0])
         rec_offsets[m] = p
-        out[p] = 5
-        p = _put_u64(out, p + 1, np.uint64(22 + data_len))
-        out[p] = channel_id & 0xFF
-        out[p + 1] = (channel_id >> 8) & 0xFF
-        s = seq0 + m
-        for k in range(4):
-            out[p + 2 + k] = (s >> (8 * k)) & 0xFF
+        p = put_message_head(out, p, channel_id, seq0 + m, data_len)
         out[p + 6 : p + 14] = t_u8[8 * a : 8 * a + 8]  # log time = first sample's time
         out[p + 14 : p + 22] = t_u8[8 * a : 8 * a + 8]  # publish time
         t0 = np.uint64(0)

@@ -17,7 +17,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from numba import njit
 from numpy.typing import NDArray
 
-from toolkit.archive.fastcodec import _put_u64, _put_varint, _varint_len  # the MCAP record primitives
+from toolkit.archive.fastcodec import _put_u64, _put_varint, _varint_len, put_message_head
 
 MAX_PREFIX = 256
 
@@ -64,13 +64,7 @@ def encode_transform_records(t_ns, qbits, nxt, period, prefix, channel_id, seq0,
         data_len = 2 + ts_len + prefix.size + 2 + rot_len
         rec_offsets[m] = p
         rec_times[m] = t
-        out[p] = 5
-        p = _put_u64(out, p + 1, np.uint64(22 + data_len))
-        out[p] = channel_id & 0xFF
-        out[p + 1] = (channel_id >> 8) & 0xFF
-        s = seq0 + m
-        for k in range(4):
-            out[p + 2 + k] = (s >> (8 * k)) & 0xFF
+        p = put_message_head(out, p, channel_id, seq0 + m, data_len)
         p = _put_u64(out, p + 6, np.uint64(t))
         p = _put_u64(out, p, np.uint64(t))
         # field 1: timestamp {1: seconds, 2: nanos}
