@@ -83,10 +83,10 @@ def test_export_parquet_folder_and_file(converted: Path, tmp_path: Path) -> None
     r = _run("export", converted, "-o", tmp_path / "pq")
     assert r.exit_code == 0, r.output
     imu = pq.read_table(tmp_path / "pq" / "P01.00B421AF.imu.parquet")
-    assert imu.column_names == ["timestamp_ns", "acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z",
-                                "mag_x", "mag_y", "mag_z"]
+    assert imu.column_names == ["timestamp_ns", "timestamp", "sensor", "source", "acc_x", "acc_y", "acc_z",
+                                "gyr_x", "gyr_y", "gyr_z", "mag_x", "mag_y", "mag_z"]
     q = pq.read_table(tmp_path / "pq" / "P01.00B421AF.orientation.reference.parquet")
-    assert q.column_names == ["timestamp_ns", "qw", "qx", "qy", "qz"]
+    assert q.column_names == ["timestamp_ns", "timestamp", "sensor", "source", "qw", "qx", "qy", "qz"]
     with Archive(converted) as a:
         ref = a.read_imu("00B421AF")
         np.testing.assert_array_equal(imu.column("timestamp_ns").to_numpy(), ref.t_ns)

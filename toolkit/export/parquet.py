@@ -1,20 +1,32 @@
 """Flat Parquet export: one row per sample, one file per topic (DESIGN §5).
 
-Columns: ``timestamp_ns`` (int64, ns since the Unix epoch, UTC) and, as present, ``acc_x acc_y acc_z``
-(m/s², sensor frame, with gravity), ``gyr_x gyr_y gyr_z`` (rad/s), ``mag_x mag_y mag_z`` (normalised,
-≈ 1), or ``qw qx qy qz`` (unit quaternion, sensor -> ENU with y = magnetic north).  Blocks stream into a
-``pyarrow.parquet.ParquetWriter``: memory does not grow with the recording.
+Columns: ``timestamp_ns`` (int64, ns since the Unix epoch, UTC), ``timestamp`` (the same instant typed
+``timestamp[ns, tz=UTC]``), ``sensor`` and ``source`` (the topic's sensor and orientation source; ``source``
+is null for IMU topics), and, as present, ``acc_x acc_y acc_z`` (m/s², sensor frame, with gravity),
+``gyr_x gyr_y gyr_z`` (rad/s), ``mag_x mag_y mag_z`` (normalised, ≈ 1), or ``qw qx qy qz`` (unit quaternion,
+sensor -> ENU with y = magnetic north).  With the ``sensor``/``source`` columns a folder of exports reads as
+one table (``duckdb: read_parquet('out/*.parquet', union_by_name=true)``, ``polars.read_parquet('out/*.parquet',
+allow_missing_columns=True)``).
+
+The schema carries key-value metadata (:data:`METADATA_KEYS`): units, frame, quaternion convention, sensor,
+source, topic, subject, the estimator and its parameters (orientation topics of estimates) and the sha256 of
+every archive file read.  Blocks stream into a ``pyarrow.parquet.ParquetWriter``: memory does not grow with
+the recording.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from toolkit import __version__
 from toolkit.archive.reader import Archive, ChannelInfo
 from toolkit.errors import UserError
 from toolkit.model import ImuBlock, OrientationBlock
@@ -29,33 +41,98 @@ def topic_file_name(topic: str) -> str:
     return topic.lstrip("/").replace("/", ".") + ".parquet"
 
 
+TIMESTAMP_TYPE = pa.timestamp("ns", tz="UTC")
+METADATA_KEYS = ("gyrofree.units", "gyrofree.frame", "gyrofree.quaternion", "gyrofree.sensor", "gyrofree.source",
+                 "gyrofree.topic", "gyrofree.subject", "gyrofree.estimator", "gyrofree.archive_sha256",
+                 "gyrofree.version")
+"""Schema metadata keys; values are UTF-8 strings, JSON where structured (units, estimator, archive_sha256)."""
+UNITS = {"timestamp_ns": "ns since 1970-01-01T00:00:00Z (UTC)", "timestamp": "UTC", "acc": "m/s^2 (with gravity)",
+         "gyr": "rad/s", "mag": "normalised (|m| ~ 1)", "q": "unit quaternion (dimensionless)"}
+FRAME = ("vectors (acc, gyr, mag) in the sensor frame; orientations map the sensor frame to the global frame ENU: "
+         "x east, y magnetic north, z up")
+QUATERNION = "scalar first (qw, qx, qy, qz), Hamilton, sensor -> global: v_global = q * v_sensor * conj(q)"
+HASH_BLOCK = 1 << 20
+
+
+def _head_fields() -> list[pa.Field]:
+    return [pa.field("timestamp_ns", pa.int64()), pa.field("timestamp", TIMESTAMP_TYPE),
+            pa.field("sensor", pa.string()), pa.field("source", pa.string())]
+
+
 def _imu_schema(chans: list[str]) -> pa.Schema:
-    cols = [pa.field("timestamp_ns", pa.int64())]
+    cols = _head_fields()
     for ch in chans:
         cols += [pa.field(f"{ch}_{a}", pa.float64()) for a in "xyz"]
     return pa.schema(cols)
 
 
-_Q_SCHEMA = pa.schema([pa.field("timestamp_ns", pa.int64())] + [pa.field(c, pa.float64())
-                                                                 for c in ("qw", "qx", "qy", "qz")])
+Q_COLUMNS = ("qw", "qx", "qy", "qz")
+_Q_SCHEMA = pa.schema(_head_fields() + [pa.field(c, pa.float64()) for c in Q_COLUMNS])
 
 
-def _imu_table(b: ImuBlock, chans: list[str]) -> pa.Table:
-    cols = {"timestamp_ns": b.t_ns}
+def _head_columns(t_ns: np.ndarray, sensor: str, source: str | None) -> dict[str, pa.Array]:
+    t = np.asarray(t_ns, dtype=np.int64)
+    n = t.size
+    return {"timestamp_ns": pa.array(t, pa.int64()), "timestamp": pa.array(t, pa.int64()).cast(TIMESTAMP_TYPE),
+            "sensor": pa.repeat(pa.scalar(sensor, pa.string()), n),
+            "source": pa.repeat(pa.scalar(source, pa.string()), n)}
+
+
+def _imu_table(b: ImuBlock, chans: list[str], schema: pa.Schema | None = None) -> pa.Table:
+    cols: dict[str, Any] = _head_columns(b.t_ns, b.sensor, None)
     for ch in chans:
         arr = getattr(b, ch)
         if arr is None:
             arr = np.full((len(b), 3), np.nan)
         for k, a in enumerate("xyz"):
             cols[f"{ch}_{a}"] = np.ascontiguousarray(arr[:, k])
-    return pa.table(cols, schema=_imu_schema(chans))
+    return pa.table(cols, schema=schema or _imu_schema(chans))
 
 
-def _q_table(b: OrientationBlock) -> pa.Table:
-    cols = {"timestamp_ns": b.t_ns}
-    for k, c in enumerate(("qw", "qx", "qy", "qz")):
+def _q_table(b: OrientationBlock, schema: pa.Schema | None = None) -> pa.Table:
+    cols: dict[str, Any] = _head_columns(b.t_ns, b.sensor, b.source)
+    for k, c in enumerate(Q_COLUMNS):
         cols[c] = np.ascontiguousarray(b.q[:, k])
-    return pa.table(cols, schema=_Q_SCHEMA)
+    return pa.table(cols, schema=schema or _Q_SCHEMA)
+
+
+def archive_sha256(paths: list[Path]) -> dict[str, str]:
+    """``{file name: sha256 hex}`` of every archive file (read in 1-MiB blocks)."""
+    out = {}
+    for p in paths:
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            while block := f.read(HASH_BLOCK):
+                h.update(block)
+        out[p.name] = h.hexdigest()
+    return out
+
+
+def topic_metadata(archive: Archive, channel: ChannelInfo, sha256: dict[str, str]) -> dict[str, str]:
+    """The schema key-value metadata of one exported topic (keys :data:`METADATA_KEYS`)."""
+    if channel.kind == "imu":
+        s = archive.sensor(channel.sensor)
+        units = {"timestamp_ns": UNITS["timestamp_ns"], "timestamp": UNITS["timestamp"]}
+        units.update({f"{ch}_{a}": UNITS[ch] for ch in ("acc", "gyr", "mag") if ch in s.channels for a in "xyz"})
+    else:
+        units = {"timestamp_ns": UNITS["timestamp_ns"], "timestamp": UNITS["timestamp"]}
+        units.update({c: UNITS["q"] for c in Q_COLUMNS})
+    estimator: dict[str, Any] = {}
+    for rec in archive.channel_records:
+        if rec.get("topic") == channel.topic:
+            estimator = {k: rec[k] for k in ("estimator", "parameters", "inputs", "kind") if k in rec}
+    return {
+        "gyrofree.units": json.dumps(units, ensure_ascii=False),
+        "gyrofree.frame": FRAME if channel.kind == "orientation" else FRAME.split(";")[0],
+        "gyrofree.quaternion": QUATERNION if channel.kind == "orientation" else "",
+        "gyrofree.sensor": channel.sensor,
+        "gyrofree.source": channel.source if channel.kind == "orientation" else "",
+        "gyrofree.topic": channel.topic,
+        "gyrofree.subject": archive.info.subject,
+        "gyrofree.estimator": json.dumps(estimator, sort_keys=True),
+        "gyrofree.archive_sha256": json.dumps(sha256, sort_keys=True),
+        "gyrofree.version": __version__,
+    }
 
 
 def _cannot_write(path: Path, err: OSError) -> UserError:
@@ -64,7 +141,7 @@ def _cannot_write(path: Path, err: OSError) -> UserError:
 
 
 def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
-                 start_ns: int | None, end_ns: int | None) -> int:
+                 start_ns: int | None, end_ns: int | None, sha256: dict[str, str] | None = None) -> int:
     """Write one topic to ``tmp``; returns the number of rows.  An OSError while writing (a full disk, a quota)
     becomes a :class:`UserError` naming ``path``; ``tmp`` is removed on any failure."""
     rows = 0
@@ -72,12 +149,14 @@ def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
         if channel.kind == "imu":
             s = archive.sensor(channel.sensor)
             chans = [c for c in ("acc", "gyr", "mag") if c in s.channels] or ["acc", "gyr", "mag"]
-            schema = _imu_schema(chans)
-            tables = (_imu_table(b, chans) for b in archive.iter_imu(channel.sensor, start_ns, end_ns))
+            meta = topic_metadata(archive, channel, archive_sha256(archive.paths) if sha256 is None else sha256)
+            schema = _imu_schema(chans).with_metadata(meta)
+            tables = (_imu_table(b, chans, schema) for b in archive.iter_imu(channel.sensor, start_ns, end_ns))
         else:
-            schema = _Q_SCHEMA
-            tables = (_q_table(b) for b in archive.iter_orientation(channel.sensor, channel.source, start_ns,
-                                                                    end_ns))
+            meta = topic_metadata(archive, channel, archive_sha256(archive.paths) if sha256 is None else sha256)
+            schema = _Q_SCHEMA.with_metadata(meta)
+            tables = (_q_table(b, schema) for b in archive.iter_orientation(channel.sensor, channel.source,
+                                                                            start_ns, end_ns))
         try:
             writer = pq.ParquetWriter(tmp, schema, compression="zstd")
         except OSError as e:
@@ -184,9 +263,10 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
                     raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
                 if not os.access(p.parent, os.W_OK):
                     raise UserError(f"{p}: the folder {p.parent} is not writable")
+            sha256 = archive_sha256(a.paths)
             for c, p in targets:
                 tmps.append(_incomplete(p))
-                written[str(p)] = _write_topic(a, c, tmps[-1], p, start_ns, end_ns)
+                written[str(p)] = _write_topic(a, c, tmps[-1], p, start_ns, end_ns, sha256)
             for (_, p), tmp in zip(targets, tmps, strict=True):
                 try:
                     os.replace(tmp, p)
