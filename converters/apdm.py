@@ -42,7 +42,6 @@ from converters.csv_stream import (
     CsvLayout,
     RobustMagnitude,
     cut_blocks,
-    increasing_mask,
     process_rows,
     rate_from_steps,
     read_head_lines,
@@ -51,7 +50,14 @@ from converters.csv_stream import (
 from converters.placement import read_placement
 from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
-from toolkit.conventions import EARLIEST_NS, check_log_time, detect_heading_frame, frame_to_enu, quat_normalize
+from toolkit.conventions import (
+    EARLIEST_NS,
+    check_log_time,
+    detect_heading_frame,
+    frame_to_enu,
+    increasing_mask,
+    quat_normalize,
+)
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
 

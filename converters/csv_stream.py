@@ -3,8 +3,7 @@
 :func:`stream_columns` reads the data rows of a text file whose header the converter has already parsed, a
 block of rows at a time (memory does not grow with the file), converting only the requested columns, and
 turns pyarrow's terse errors into an :class:`~toolkit.errors.InputFormatError` naming the file, the line,
-the column and what was expected.  :class:`CounterUnwrapper` and :class:`RobustMagnitude` are the stateful,
-block-by-block versions of counter unwrapping and of the robust field magnitude.
+the column and what was expected.  :class:`RobustMagnitude` is the block-by-block robust field magnitude.
 """
 
 from __future__ import annotations
@@ -238,31 +237,6 @@ def read_head_lines(path: Path, max_lines: int, max_bytes: int = 1 << 20) -> lis
     return lines[:max_lines]
 
 
-class CounterUnwrapper:
-    """Unwrap an unsigned ``bits``-bit counter block after block (state carries across blocks).
-
-    A step backward by more than half the counter's range is a wrap; a smaller step backward is not a wrap
-    (a repeated or late packet) and is left as a backward step for the caller to deal with.
-    """
-
-    def __init__(self, bits: int):
-        self.modulus = np.int64(1) << bits
-        self.offset = np.int64(0)
-        self.last: np.int64 | None = None
-
-    def __call__(self, raw: NDArray[np.int64]) -> NDArray[np.int64]:
-        raw = np.asarray(raw, dtype=np.int64)
-        if raw.size == 0:
-            return raw.copy()
-        prev = raw[0] if self.last is None else self.last
-        d = np.diff(np.concatenate([[prev], raw]))
-        wraps = np.cumsum(d < -(self.modulus // 2)).astype(np.int64)
-        out = raw + (self.offset + wraps * self.modulus)
-        self.offset = self.offset + wraps[-1] * self.modulus
-        self.last = raw[-1]
-        return out
-
-
 class RobustMagnitude:
     """Median of ‖v‖ over a stream of (n, 3) blocks in bounded memory.
 
@@ -318,20 +292,6 @@ class RobustMagnitude:
         total = int(self.counts.sum())
         k = int(np.searchsorted(np.cumsum(self.counts), (total + 1) / 2.0))
         return float(np.exp(self.LO + (k + 0.5) * self.STEP))
-
-
-def increasing_mask(t_ns: NDArray[np.int64], last_ns: int | None,
-                    keep: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
-    """Rows to keep so that time increases strictly, continuing after ``last_ns`` (the previous block's end).
-
-    A row at or before the latest kept time (a repeated or late sample) is dropped, never reordered.
-    ``keep`` pre-selects rows (False rows are dropped and do not advance the time).
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    keep = np.ones(t.shape[0], dtype=bool) if keep is None else keep.copy()
-    prev = np.iinfo(np.int64).min if last_ns is None else np.int64(last_ns)
-    before = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
-    return keep & (t > before)
 
 
 def rate_from_steps(steps: NDArray[np.float64], unit_per_s: float) -> float | None:

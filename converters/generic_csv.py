@@ -57,7 +57,6 @@ from converters.csv_stream import (
     CsvLayout,
     RobustMagnitude,
     cut_blocks,
-    increasing_mask,
     process_rows,
     rate_from_steps,
     read_head_lines,
@@ -66,12 +65,13 @@ from converters.csv_stream import (
 from converters.placement import read_placement
 from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
-from toolkit.cli.common import parse_time
 from toolkit.conventions import (
     EARLIEST_NS,
     GLOBAL_FRAMES,
     check_log_time,
     frame_to_enu,
+    increasing_mask,
+    parse_time,
     quat_conj,
     quat_normalize,
 )

@@ -16,7 +16,7 @@ Time: ``t = StartTime (GMT offset applied) + (SampleTimeFine - SampleTimeFine of
 When every file says ``SyncStatus: Synced`` the sensors share one SampleTimeFine clock, so one session offset
 (the median over the files of ``StartTime - SampleTimeFine₀``) is used for all of them and their relative
 timing stays exactly as recorded.  Dropped packets stay gaps (counted per sensor).  SampleTimeFine jumping
-back is told apart (:class:`converters.quality.CounterUnwrapper`): a 32-bit wrap, a reboot (the axis goes on one
+back is told apart (:class:`toolkit.conventions.CounterUnwrapper`): a 32-bit wrap, a reboot (the axis goes on one
 sample period later), or a late/repeated row (dropped, never reordered); each is counted in ``SensorInfo.extra``
 and warned about, as are the doubts of :class:`converters.quality.QualityMonitor`.  A first row of zeros
 (some app versions write one) is dropped and noted.  Without raw acceleration the sensor-frame specific force
@@ -41,6 +41,7 @@ from converters.registry import ConvertOptions, register, source_file
 from toolkit import __version__
 from toolkit.conventions import (
     GRAVITY,
+    CounterUnwrapper,
     check_log_time,
     detect_heading_frame,
     euler_zyx_to_matrix,
@@ -224,8 +225,8 @@ class _FileState:
         self.offset_ns = offset_ns
         self.stf_base = np.int64(stf_base)
         period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
-        self.time = quality.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
-        self.counter = quality.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+        self.time = CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
+        self.counter = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
         self.monitor = quality.QualityMonitor(sensor.name)
         self.last_pc: int | None = None
         self.gaps = 0

@@ -42,11 +42,11 @@ from converters import placement as placement_mod
 from converters import quality, registry
 from converters import xsens_mt_header as hdr
 from converters import xsens_mt_orientation as ori
-from converters.quality import CounterUnwrapper
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import __version__
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
+from toolkit.conventions import CounterUnwrapper
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
@@ -68,7 +68,7 @@ UTC_VALID_BIT = 0x04
 
 
 # -------------------------------------------------------------------------------------------------------
-# streaming counter unwrapping (converters.quality.CounterUnwrapper): the late windows of this format
+# streaming counter unwrapping (toolkit.conventions.CounterUnwrapper): the late windows of this format
 # -------------------------------------------------------------------------------------------------------
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from counter_oracles import increasing_by_loop, unwrap_counter, unwrap_with_reboots
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -25,6 +26,7 @@ from converters import quality
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import incomplete_path
 from toolkit.cli.main import app
+from toolkit.conventions import CounterUnwrapper, increasing_mask
 
 BAD = Path(__file__).parent / "data" / "bad"
 CORPUS: dict[str, dict] = json.loads((BAD / "corpus.json").read_text())
@@ -32,7 +34,8 @@ START = "2024-01-31T08:00:00Z"
 
 # Converter defects found by this corpus, xfail until fixed by the converter's owner: {file name: reason}.
 # (The five xsens-mt defects it found first were fixed in 25aad41, the four xsens-dot ones (reboot, duplicated
-# rows, swapped rows, absurd FreeAcc) by converters/quality.py's CounterUnwrapper and QualityMonitor.)
+# rows, swapped rows, absurd FreeAcc) by toolkit.conventions' CounterUnwrapper and converters/quality.py's
+# QualityMonitor.)
 KNOWN: dict[str, str] = {}
 
 
@@ -225,7 +228,7 @@ def test_debug_shows_the_traceback_and_the_real_command_exits_2(tmp_path):
 
 def test_unwrap_with_reboots_tells_a_wrap_from_a_reboot():
     c = [65533, 65534, 65535, 0, 1, 2, 20000, 20001, 5, 6, 6, 7]
-    r = quality.unwrap_with_reboots(c, 16, sensor="S")
+    r = unwrap_with_reboots(c, 16)
     # by hand: wrap after 65535 -> 65536..; 2 -> 20000 is a forward jump (a gap) kept; 20001 -> 5 would be a
     # wrap only across 45540 counts (> half the range), so it is a reboot and the count goes on by one
     want = [65533, 65534, 65535, 65536, 65537, 65538, 85536, 85537, 85538, 85539, 85539, 85540]
@@ -233,24 +236,45 @@ def test_unwrap_with_reboots_tells_a_wrap_from_a_reboot():
     assert r.wraps == 1
     np.testing.assert_array_equal(r.reboots, [8])
     np.testing.assert_array_equal(r.repeats, [10])
-    assert any("reboot" in w and "20001 -> 5" in w for w in r.warnings)
-    assert any("repeat" in w for w in r.warnings)
+    # the converters' streaming unwrapper takes the same decisions, however the counter is cut into chunks
+    un = CounterUnwrapper(16, late_window=0)
+    u = np.concatenate([un(np.array(c[:5]))[0], un(np.array(c[5:]))[0]])
+    np.testing.assert_array_equal(u, want)
+    assert un.wraps == 1 and un.reboots == 1 and un.repeats == 1
 
 
 @given(st.integers(4, 24), st.lists(st.integers(1, 7), max_size=100), st.integers(0, 2**20))
 def test_unwrap_with_reboots_equals_unwrap_counter_when_nothing_rebooted(bits, steps, start):
-    from toolkit.conventions import unwrap_counter
-
     seq = np.cumsum([start] + steps) % (1 << bits)
-    r = quality.unwrap_with_reboots(seq, bits)
+    r = unwrap_with_reboots(seq, bits)
     np.testing.assert_array_equal(r.unwrapped, unwrap_counter(seq, bits))
-    assert r.reboots.size == 0 and not r.warnings
+    assert r.reboots.size == 0
+    u, keep, _ = CounterUnwrapper(bits, late_window=0)(seq)
+    np.testing.assert_array_equal(u, r.unwrapped)
+    assert keep.all()
 
 
-def test_strictly_increasing_across_blocks():
+def test_increasing_mask_across_blocks():
     t = np.array([0, 10, 10, 5, 20, 30, 25, 40])
-    np.testing.assert_array_equal(quality.strictly_increasing(t), [1, 1, 0, 0, 1, 1, 0, 1])
-    np.testing.assert_array_equal(quality.strictly_increasing([35, 45, 40], previous_ns=40), [0, 1, 0])
+    np.testing.assert_array_equal(increasing_mask(t), [1, 1, 0, 0, 1, 1, 0, 1])
+    np.testing.assert_array_equal(increasing_mask([35, 45, 40], 40), [0, 1, 0])
+
+
+@given(hnp.arrays(np.int64, st.integers(0, 60), elements=st.integers(-50, 50)), st.integers(0, 60),
+       st.one_of(st.none(), st.integers(-60, 60)))
+def test_increasing_mask_equals_a_plain_loop_however_cut(t, cut, last):
+    whole = increasing_mask(t, last)
+    np.testing.assert_array_equal(whole, increasing_by_loop(t, last))
+    a = increasing_mask(t[:cut], last)
+    kept = t[:cut][a]
+    b = increasing_mask(t[cut:], int(kept.max()) if kept.size else last)
+    np.testing.assert_array_equal(np.concatenate([a, b]), whole)
+
+
+def check_samples(sensor, t, acc=None, gyr=None, mag=None):
+    m = quality.QualityMonitor(sensor)
+    m.update(t, acc, gyr, mag)
+    return m.warnings()
 
 
 def test_check_samples_finds_each_kind_of_doubt():
@@ -258,7 +282,7 @@ def test_check_samples_finds_each_kind_of_doubt():
     t = np.arange(n, dtype=np.int64) * 10_000_000
     acc = np.tile([0.0, 0.0, 9.81], (n, 1))
     mag = np.tile([0.0, 0.5, -0.8], (n, 1))
-    assert quality.check_samples("S", t, acc=acc, mag=mag) == []
+    assert check_samples("S", t, acc=acc, mag=mag) == []
     acc[7] = [1e6, 0, 0]
     acc[20:26] = np.nan
     acc[40, 2] = np.inf
@@ -266,13 +290,13 @@ def test_check_samples_finds_each_kind_of_doubt():
     t2[30] = t2[29]
     mag[30] = mag[29]
     acc[30] = acc[29]
-    w = " | ".join(quality.check_samples("S", t2, acc=acc, mag=mag))
+    w = " | ".join(check_samples("S", t2, acc=acc, mag=mag))
     assert "1 duplicated row(s)" in w and "first at sample 30" in w
     assert "7 acc sample(s) are NaN or infinite (longest run 6 samples from sample 20)" in w
     assert "exceed |acc|" in w and "max 1e+06" in w and "first at sample 7" in w
     t3 = t.copy()
     t3[10], t3[11] = t3[11], t3[10]
-    assert any("backwards 1 time(s) (first at sample 11)" in x for x in quality.check_samples("S", t3, acc=acc))
+    assert any("backwards 1 time(s) (first at sample 11)" in x for x in check_samples("S", t3, acc=acc))
 
 
 @given(hnp.arrays(np.float64, (40, 3), elements=st.sampled_from([0.0, 1.0, 9.81, np.nan, np.inf, 1e6])),
@@ -282,7 +306,7 @@ def test_check_samples_finds_each_kind_of_doubt():
 def test_monitor_gives_the_same_warnings_whatever_the_blocks(acc, cuts, dt):
     """Streaming block by block equals the one-shot check (run lengths and first indices included)."""
     t = np.cumsum(dt) * 1_000_000
-    once = quality.check_samples("S", t, acc=acc, mag=acc / 10)
+    once = check_samples("S", t, acc=acc, mag=acc / 10)
     m = quality.QualityMonitor("S")
     edges = [0, *sorted(cuts), 40]
     for a, b in zip(edges[:-1], edges[1:], strict=True):

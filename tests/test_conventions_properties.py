@@ -7,15 +7,18 @@ produced by ``%`` from a known monotone sequence, and so on.
 
 from __future__ import annotations
 
+import datetime as dt
 import math
 
 import numpy as np
 import pytest
+from counter_oracles import unwrap_counter
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from toolkit import conventions as cv
+from toolkit.errors import UserError
 
 FINITE = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False, allow_infinity=False)
 ANGLE = st.floats(min_value=-math.pi, max_value=math.pi, allow_nan=False)
@@ -252,24 +255,30 @@ def test_field_scale_ignores_nan_and_zero_rows_and_refuses_none():
 
 
 @given(st.integers(4, 32), st.integers(0, 2**40),
-       st.lists(st.integers(0, 2**32), min_size=0, max_size=200), st.data())
-def test_unwrap_counter_recovers_a_monotone_sequence(bits, start, raw_steps, data):
+       st.lists(st.integers(0, 2**32), min_size=0, max_size=200), st.lists(st.integers(1, 199), max_size=4))
+def test_counter_unwrapper_recovers_a_monotone_sequence_however_chunked(bits, start, raw_steps, cuts):
     mod = 1 << bits
-    steps = [s % mod for s in raw_steps]  # every step shorter than one wrap (repeats allowed)
+    steps = [s % (mod // 2) for s in raw_steps]  # every step shorter than half a wrap (repeats allowed)
     seq = np.cumsum([start] + steps, dtype=np.int64)
     wrapped = seq % mod
-    got = cv.unwrap_counter(wrapped, bits)
+    un = cv.CounterUnwrapper(bits, late_window=0)
+    edges = [0, *sorted(c for c in cuts if c < wrapped.size), wrapped.size]
+    parts = [un(wrapped[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    got = np.concatenate([p[0] for p in parts])
+    keep = np.concatenate([p[1] for p in parts])
     assert got.dtype == np.int64
     assert got[0] == wrapped[0]
     np.testing.assert_array_equal(got - got[0], seq - seq[0])
-    assert np.all(np.diff(got) >= 0)
+    np.testing.assert_array_equal(got, unwrap_counter(wrapped, bits))  # the plain oracle agrees
+    np.testing.assert_array_equal(keep[1:], np.diff(seq) > 0)  # repeats dropped, nothing else
+    assert un.repeats == steps.count(0) and un.reboots == 0
 
 
-def test_unwrap_counter_documented_example_and_16_bit_packet_counter():
-    np.testing.assert_array_equal(cv.unwrap_counter([65534, 65535, 0, 1], 16), [65534, 65535, 65536, 65537])
+def test_counter_unwrapper_documented_example_and_16_bit_packet_counter():
+    np.testing.assert_array_equal(cv.CounterUnwrapper(16, 0)([65534, 65535, 0, 1])[0], [65534, 65535, 65536, 65537])
     c = np.arange(60000, 60000 + 3 * 65536, 7) % 65536
-    np.testing.assert_array_equal(cv.unwrap_counter(c, 16), np.arange(60000, 60000 + 3 * 65536, 7))
-    assert cv.unwrap_counter(np.array([], dtype=np.int64), 16).size == 0
+    np.testing.assert_array_equal(cv.CounterUnwrapper(16, 64)(c)[0], np.arange(60000, 60000 + 3 * 65536, 7))
+    assert cv.CounterUnwrapper(16, 64)(np.array([], dtype=np.int64))[0].size == 0
 
 
 @given(st.integers(-(10**15), 10**15))
@@ -279,10 +288,31 @@ def test_ns_seconds_round_trip(t_ns):
     assert abs(int(back[0]) - (t0 + t_ns)) <= 1
 
 
-@given(st.integers(-(2**62), 2**62))
-def test_log_times_before_2000_are_refused(t):
+@given(st.integers(-(2**70), 2**70))
+def test_log_times_outside_int64_ns_from_2000_are_refused_with_the_range(t):
     if t < cv.EARLIEST_NS:
-        with pytest.raises(ValueError, match="before 2000"):
+        with pytest.raises(UserError, match="before 2000.*2262-04-11"):
+            cv.check_log_time(t)
+    elif t > 2**63 - 1:
+        with pytest.raises(UserError, match="after 2262-04-11.*2000-01-01T00:00:00Z to 2262"):
             cv.check_log_time(t)
     else:
         assert cv.check_log_time(t) == t
+
+
+@given(st.datetimes(timezones=st.just(dt.UTC)))
+def test_parse_time_of_any_date_is_exact_or_refused_with_the_range(d):
+    text = d.isoformat()
+    ns = (d - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)) // dt.timedelta(microseconds=1) * 1000
+    if cv.EARLIEST_NS <= ns <= 2**63 - 1:
+        assert cv.parse_time(text) == ns
+    else:
+        with pytest.raises(UserError, match="2000-01-01T00:00:00Z to 2262-04-11"):
+            cv.parse_time(text)
+
+
+@pytest.mark.parametrize("text", ["inf", "1e300", "9999-12-31T23:59:59Z", "2262-04-12T00:00:00Z", "fast", "-1",
+                                  "99999999999999999999999"])
+def test_parse_time_refuses_nonsense_with_a_message(text):
+    with pytest.raises(UserError, match="--start"):
+        cv.parse_time(text)

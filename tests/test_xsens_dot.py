@@ -17,12 +17,11 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from converters import csv_stream
-from converters.csv_stream import CounterUnwrapper
 from converters.registry import ConvertOptions, detect
 from converters.xsens_dot import XsensDotConverter, parse_start_time
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
-from toolkit.conventions import quat_canonical
+from toolkit.conventions import CounterUnwrapper, quat_canonical
 from toolkit.errors import InputFormatError
 from toolkit.model import ImuBlock, OrientationBlock
 
@@ -233,11 +232,11 @@ def test_start_time_property(t, off_h, off_m):
 def test_counter_unwrapper_blockwise_property(start, steps, cuts):
     true = start + np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
     raw = true % 2**32
-    u = CounterUnwrapper(32)
+    u = CounterUnwrapper(32, late_window=0)
     out, i, k = [], 0, 0
     while i < raw.size:
         n = cuts[k % len(cuts)]
-        out.append(u(raw[i:i + n]))
+        out.append(u(raw[i:i + n])[0])
         i, k = i + n, k + 1
     np.testing.assert_array_equal(np.concatenate(out), true)
 

@@ -13,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from counter_oracles import unwrap_counter, unwrap_with_reboots
 
 from converters import registry
 from converters.registry import ConvertOptions
-from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK, CounterUnwrapper
+from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK
 from converters.xsens_mt_header import read_header, sniff
 from converters.xsens_mt_orientation import to_quaternion
 from converters.xsens_mt_table import recover_columns
@@ -420,14 +421,14 @@ def test_repeated_packets_are_dropped_and_counted(tmp_path: Path) -> None:
 
 
 def _in_chunks(c: np.ndarray, cuts: list[int], late: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray, object]:
-    un = CounterUnwrapper(16, late)
+    un = cv.CounterUnwrapper(16, late)
     parts = [un(c[a:b]) for a, b in zip([0, *cuts], [*cuts, len(c)], strict=True)]
     return tuple(np.concatenate([p[k] for p in parts]) for k in range(3)) + (un,)
 
 
 def test_counter_unwrapper_matches_unwrap_counter_across_chunks() -> None:
     c = np.array([65533, 65534, 65535, 0, 1, 2, 65535, 3, 4])  # two wraps (the 2nd: 2 -> 65535 -> 3)
-    whole = cv.unwrap_counter(np.array([65533, 65534, 65535, 0, 1, 2, 3, 4]), 16)
+    whole = unwrap_counter(np.array([65533, 65534, 65535, 0, 1, 2, 3, 4]), 16)
     for cuts in ([], [2], [2, 4], [1, 5, 6, 8]):
         u, keep, step, un = _in_chunks(c, cuts)
         # 2 -> 65535 is a late packet from before the wrap (3 steps back across it): dropped, not a wrap
@@ -437,8 +438,6 @@ def test_counter_unwrapper_matches_unwrap_counter_across_chunks() -> None:
 
 
 def test_counter_unwrapper_reboot_late_and_repeat() -> None:
-    from converters.quality import unwrap_with_reboots
-
     # reboot 3612 -> 10 (forward across the maximum would be 61934 > 32768)
     c = np.array([3610, 3611, 3612, 10, 11, 12])
     u, keep, step, un = _in_chunks(c, [3])

@@ -150,10 +150,10 @@ def test_random_exports_parse_back_exactly(ex: dict) -> None:
 @given(start=st.integers(0, 65535), steps=st.lists(st.integers(1, 3000), min_size=1, max_size=80),
        cuts=st.lists(st.integers(1, 79), max_size=5, unique=True))
 def test_counter_unwrapper_in_chunks_equals_unwrap_counter(start, steps, cuts):
-    """Forward-only counters (gaps < half the range): same as conventions.unwrap_counter, however chunked."""
-    from converters.quality import unwrap_with_reboots
-    from converters.xsens_mt import CounterUnwrapper
-    from toolkit.conventions import unwrap_counter
+    """Forward-only counters (gaps < half the range): same as the whole-array oracles, however chunked."""
+    from counter_oracles import unwrap_counter, unwrap_with_reboots
+
+    from toolkit.conventions import CounterUnwrapper
 
     true = np.concatenate([[start], start + np.cumsum(steps)])
     raw = true % 65536

@@ -16,14 +16,24 @@ Everything inside gyrofree uses these conventions; converters and exporters conv
 
 from __future__ import annotations
 
+import datetime
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from toolkit.errors import UserError
 
 GRAVITY = 9.81
 """Nominal gravity magnitude in m/s², as used by the seed paper (γ = | ‖a‖ − 9.81 |)."""
 
 EARLIEST_NS = 946_684_800_000_000_000
 """2000-01-01T00:00:00Z in ns since the epoch: no log time may be earlier."""
+
+LATEST_NS = (1 << 63) - 1
+"""2262-04-11T23:47:16.854775807Z: the last time int64 nanoseconds can hold."""
+
+TIME_RANGE_TEXT = "2000-01-01T00:00:00Z to 2262-04-11T23:47:16Z"
+"""The accepted range of log times, as messages state it."""
 
 NS_PER_S = 1_000_000_000
 
@@ -239,22 +249,6 @@ def robust_field_scale(mag: ArrayLike) -> float:
     return float(np.median(n))
 
 
-def unwrap_counter(counter: ArrayLike, bits: int) -> NDArray[np.int64]:
-    """Unwrap an unsigned ``bits``-bit counter that wraps to 0 into a monotone int64 sequence.
-
-    Every backward step is taken as one wrap (the counter went past its maximum); steps forward are kept.
-    The first value is kept as is, so ``unwrap_counter([65534, 65535, 0, 1], 16) == [65534, 65535, 65536,
-    65537]``.
-    """
-    c = np.asarray(counter, dtype=np.int64)
-    if c.size == 0:
-        return c.copy()
-    modulus = np.int64(1) << bits
-    d = np.diff(c)
-    wraps = np.concatenate([[0], np.cumsum(d < 0)]).astype(np.int64)
-    return c + wraps * modulus
-
-
 def seconds_to_ns(t_s: ArrayLike) -> NDArray[np.int64]:
     """Seconds (float) -> int64 ns, rounded to the nearest ns."""
     return np.rint(np.asarray(t_s, dtype=np.float64) * NS_PER_S).astype(np.int64)
@@ -266,7 +260,140 @@ def ns_to_seconds(t_ns: ArrayLike, t0_ns: int = 0) -> NDArray[np.float64]:
 
 
 def check_log_time(t_ns: int, what: str = "time") -> int:
-    """Refuse log times before the year 2000 (a missing start time must not end up as 1970)."""
-    if int(t_ns) < EARLIEST_NS:
-        raise ValueError(f"{what} {int(t_ns)} ns is before 2000-01-01: give an absolute start time (--start)")
-    return int(t_ns)
+    """Refuse log times outside :data:`EARLIEST_NS` .. :data:`LATEST_NS` (a missing start time must not end up
+    as 1970, and a time past 2262 does not fit int64 ns)."""
+    t = int(t_ns)
+    if t < EARLIEST_NS:
+        raise UserError(f"{what} {t} ns is before 2000-01-01: give an absolute start time (--start); accepted "
+                        f"are {TIME_RANGE_TEXT}")
+    if t > LATEST_NS:
+        raise UserError(f"{what} {t} ns is after 2262-04-11, past what int64 nanoseconds hold; accepted are "
+                        f"{TIME_RANGE_TEXT}")
+    return t
+
+
+def parse_time(text: str | None, what: str = "--start") -> int | None:
+    """ISO 8601 (``2024-01-31T08:00:00Z``, a naive time is UTC) or ns since the epoch -> int ns (None for
+    no text); a :class:`~toolkit.errors.UserError` naming ``what`` for text that is neither, or a time
+    outside :data:`TIME_RANGE_TEXT`."""
+    import datetime as dt
+
+    if text is None or text == "":
+        return None
+    s = text.strip()
+    if s.lstrip("-").isdigit():
+        return check_log_time(int(s), what)
+    try:
+        d = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
+    except ValueError:
+        raise UserError(f"{what} {text!r}: expected ISO 8601 such as 2024-01-31T08:00:00Z, "
+                        "or ns since the epoch") from None
+    if d.tzinfo is None:
+        d = d.replace(tzinfo=dt.UTC)
+    return check_log_time(datetime_ns(d), what)
+
+
+def datetime_ns(d: datetime.datetime) -> int:
+    """An aware :class:`datetime.datetime` -> ns since the epoch (exact to the µs; no float rounding)."""
+    import datetime as dt
+
+    delta = d - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    return (delta.days * 86400 + delta.seconds) * NS_PER_S + delta.microseconds * 1000
+
+
+def increasing_mask(t_ns: ArrayLike, last_ns: int | None = None,
+                    keep: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    """Rows to keep so that time increases strictly, continuing after ``last_ns`` (the previous block's end).
+
+    A row at or before the latest kept time (a repeated or late sample) is dropped, never reordered.
+    ``keep`` pre-selects rows (False rows are dropped and do not advance the time).
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    keep = np.ones(t.shape[0], dtype=bool) if keep is None else keep.copy()
+    prev = np.iinfo(np.int64).min if last_ns is None else np.int64(last_ns)
+    before = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
+    return keep & (t > before)
+
+
+class CounterUnwrapper:
+    """Unwrap a ``bits``-bit sample counter chunk by chunk, telling wraps from reboots and late packets.
+
+    For a step ``d`` from one row's counter to the next:
+
+    * ``d > 0`` is a step forward (``d - 1`` packets dropped when ``d > 1``), unless it is within
+      ``late_window`` of a whole turn (a late packet from just before a wrap): then it is a step back;
+    * ``d == 0`` repeats the previous packet;
+    * ``-late_window <= d < 0`` is a late (swapped) packet;
+    * a larger step back is a **wrap** when the way forward across the maximum, ``d mod 2**bits``, is at most
+      ``max_forward`` (default half the range), else a **reboot** (the counter restarted; the time in between
+      is unknown, so the next row continues ``reboot_step`` later).
+
+    Each call returns the unwrapped counter ``u``, the rows to ``keep`` (those above every earlier row: late
+    and repeated packets are dropped, never reordered) and each row's ``step`` from the last kept row
+    (1 for the very first row).  Counts of wraps, reboots, late and repeated packets accumulate.
+    """
+
+    def __init__(self, bits: int, late_window: int, reboot_step: int = 1, max_forward: int | None = None):
+        self.bits = bits
+        self.late_window = late_window
+        self.max_forward = (1 << (bits - 1)) if max_forward is None else int(max_forward)
+        """Longest way forward across the maximum still taken for a wrap (default half the range)."""
+        self.reboot_step = int(reboot_step)
+        """Counter steps the row after a reboot is placed after the row before it (one sample period in counts
+        for a time counter keeps the axis regular; 1 for a packet counter)."""
+        self.last_raw: int | None = None
+        self.last: int | None = None
+        """Unwrapped value of the previous row."""
+        self.top: int | None = None
+        """Largest unwrapped value kept so far."""
+        self.reboots = self.late = self.repeats = 0
+        self.chunk_reboots = np.zeros(0, np.int64)
+        """Row indices (in the last chunk) where a reboot was taken."""
+        self.chunk_late = np.zeros(0, np.int64)
+        """Row indices (in the last chunk) of late packets."""
+        self.before_first_row: int | None = None
+        """Raw counter of the row before the last chunk's first row."""
+
+    @property
+    def wraps(self) -> int:
+        """How often the kept counter passed its maximum (a late packet across a wrap does not count twice)."""
+        return 0 if self.top is None else int(self.top >> self.bits)
+
+    def __call__(self, raw: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+        c = np.asarray(raw, dtype=np.int64)
+        if c.size == 0:
+            z = np.zeros(0, np.int64)
+            return z, np.zeros(0, bool), z
+        m = np.int64(1) << self.bits
+        first_call = self.last_raw is None
+        self.before_first_row = self.last_raw
+        d = np.diff(c) if first_call else np.diff(c, prepend=self.last_raw)
+        back = d < 0
+        late = (back & (d >= -self.late_window)) | (d >= m - self.late_window)
+        across = np.mod(d, m)
+        wrap = back & ~late & (across <= self.max_forward)
+        reboot = back & ~late & ~wrap
+        step = d.copy()
+        step[d >= m - self.late_window] -= m
+        step[wrap] = across[wrap]
+        step[reboot] = self.reboot_step
+        start = int(c[0]) if first_call else int(self.last)  # type: ignore[arg-type]
+        u = start + np.cumsum(step)
+        if first_call:
+            u = np.concatenate([[start], u])
+        low = np.iinfo(np.int64).min if self.top is None else self.top
+        before = np.maximum.accumulate(np.concatenate([[low], u[:-1]]))
+        keep = u > before
+        stepped = u - before
+        if first_call:
+            keep[0] = True
+            stepped[0] = 1
+        shift = 1 if first_call else 0
+        self.chunk_reboots = np.flatnonzero(reboot) + shift
+        self.chunk_late = np.flatnonzero(late) + shift
+        self.reboots += int(np.count_nonzero(reboot))
+        self.late += int(np.count_nonzero(late))
+        self.repeats += int(np.count_nonzero(d == 0))
+        self.last_raw, self.last = int(c[-1]), int(u[-1])
+        self.top = int(max(before[-1], u[-1]))
+        return u.astype(np.int64), keep, stepped.astype(np.int64)

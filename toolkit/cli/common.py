@@ -11,7 +11,10 @@ from typing import Any, TypeVar
 import typer
 from rich.console import Console
 
+from toolkit.conventions import parse_time
 from toolkit.errors import UserError
+
+__all__ = ["parse_time"]  # time parsing lives in toolkit.conventions; commands import it from here too
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -66,27 +69,3 @@ def user_errors(fn: F) -> F:
             fail("interrupted; no output was left behind", 130)
 
     return wrapper  # type: ignore[return-value]
-
-
-def parse_time(text: str | None, what: str = "--start") -> int | None:
-    """ISO 8601 (``2024-01-31T08:00:00Z``, a naive time is UTC) or ns since the epoch -> int ns."""
-    import datetime as dt
-
-    from toolkit.conventions import check_log_time
-
-    if text is None or text == "":
-        return None
-    s = text.strip()
-    if s.lstrip("-").isdigit():
-        return check_log_time(int(s), what)
-    try:
-        d = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
-    except ValueError:
-        raise UserError(f"{what} {text!r}: expected ISO 8601 such as 2024-01-31T08:00:00Z, "
-                        "or ns since the epoch") from None
-    if d.tzinfo is None:
-        d = d.replace(tzinfo=dt.UTC)
-    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
-    delta = d - epoch
-    ns = (delta.days * 86400 + delta.seconds) * 10**9 + delta.microseconds * 1000
-    return check_log_time(ns, what)
