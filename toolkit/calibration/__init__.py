@@ -1,0 +1,1 @@
+"""Sensor calibration fitted from a recording itself (:mod:`toolkit.calibration.mag`: magnetometer)."""
