@@ -13,8 +13,8 @@ normalised field (:mod:`toolkit.conventions`).  Without enough orientation cover
 parameters of ``b`` and ``W`` only the hard-iron offset and one scale are fitted (``W = I / r``).
 
 **What is fitted on.**  The recording is streamed (:class:`MagCalibrationFitter`): every finite mag sample
-falls into a cube ("cell") of a fixed grid over the raw field space (edge :data:`CELL_EDGE`), and only the per-cell count and sums are kept, so memory is bounded by the number of cells the
-field visits (at most :data:`MAX_CELLS`; beyond that the grid is coarsened), never by the recording's
+falls into a cube ("cell") of a fixed grid over the raw field space (edge :data:`CELL_EDGE`), and only
+the per-cell count and sums are kept, so memory is bounded by the number of cells the field visits (at most :data:`MAX_CELLS`; beyond that the grid is coarsened), never by the recording's
 length.  Every cell is one point of the fit, weighted by √count: each direction of the field counts about
 equally however long the sensor rested there.  Quasi-static samples (``| ‖a‖ − g | <`` :data:`STATIC_ACC_TOL`)
 also add their mean acc direction to their cell, for the dip check.
