@@ -12,12 +12,13 @@ rotates the field least) and scaled so that ``‖m_corrected‖ = 1`` on the fit
 normalised field (:mod:`toolkit.conventions`).  Without enough orientation coverage for the nine
 parameters of ``b`` and ``W`` only the hard-iron offset and one scale are fitted (``W = I / r``).
 
-**What is fitted on.**  The recording is streamed (:class:`MagCalibrationFitter`): every finite mag sample
-falls into a cube ("cell") of a fixed grid over the raw field space (edge :data:`CELL_EDGE`), and only
-the per-cell count and sums are kept, so memory is bounded by the number of cells the field visits (at most :data:`MAX_CELLS`; beyond that the grid is coarsened), never by the recording's
-length.  Every cell is one point of the fit, weighted by √count: each direction of the field counts about
-equally however long the sensor rested there.  Quasi-static samples (``| ‖a‖ − g | <`` :data:`STATIC_ACC_TOL`)
-also add their mean acc direction to their cell, for the dip check.
+**What is fitted on.** The recording is streamed (:class:`MagCalibrationFitter`): every finite mag sample
+falls into a cube ("cell") of a fixed grid over the raw field space (edge :data:`CELL_EDGE`), and only the
+per-cell count and sums are kept, so memory is bounded by the number of cells the field visits (at most
+:data:`MAX_CELLS`; beyond that the grid is coarsened), never by the recording's length. Every cell is one
+point of the fit, weighted by √count: each direction of the field counts about equally however long the
+sensor rested there. Quasi-static samples (``| ‖a‖ − g | <`` :data:`STATIC_ACC_TOL`) also add their mean acc
+direction to their cell, for the dip check.
 
 **The fit** is a robust (Cauchy loss) least-squares fit of ``‖W (p − b)‖ = 1`` over the cell means ``p``,
 started from a linear sphere fit; cells of a transient disturbance are outliers of it.
