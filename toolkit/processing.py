@@ -33,6 +33,7 @@ from toolkit.errors import UserError
 from toolkit.estimators import registry
 from toolkit.estimators.base import Estimator
 from toolkit.model import ImuBlock, OrientationBlock, SensorInfo
+from toolkit.safe_output import check_output
 
 BATCH_SAMPLES = 65_536
 """Imu samples (over all sensors) gathered before a round of estimation: bounds memory, and lets each
@@ -231,8 +232,7 @@ def process(inputs: str | Path | Iterable[str | Path], output: str | Path,
 def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str, Any]]] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
              on_samples: Callable[[int], None] | None, started: float) -> ProcessReport:
-    if output.resolve() in {p.resolve() for p in archive.paths} and not force:
-        raise UserError(f"{output}: is an input; pass --force to replace it with the processed archive")
+    check_output(output, force, inputs=archive.paths, replace_inputs=True)
     todo, skipped = plan(archive, specs, sensors)
     report = ProcessReport(output=output, skipped=skipped)
     subject = archive.subject
@@ -286,7 +286,8 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
         inflight.extend(pool.submit(run_sensor, s, bl) for s, bl in items)
 
     try:
-        with ArchiveWriter(output, archive.info, archive.sensors, force=force) as writer:
+        with ArchiveWriter(output, archive.info, archive.sensors, force=force, inputs=archive.paths,
+                           replace_inputs=True) as writer:
             for rec in archive.channel_records:
                 if rec.get("topic") not in new_topics:
                     writer.add_channel_metadata(rec)

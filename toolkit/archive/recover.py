@@ -26,9 +26,10 @@ from toolkit.archive import blocks as codec
 from toolkit.archive import metadata as md
 from toolkit.archive.topics import parse_topic
 from toolkit.archive.verify import AttachmentReport, ChunkReport, ScanReport, scan
-from toolkit.archive.writer import DEFAULT_CHUNK_SIZE, _SensorStats, check_output, incomplete_path
+from toolkit.archive.writer import DEFAULT_CHUNK_SIZE, _SensorStats
 from toolkit.errors import UserError
 from toolkit.model import RecordingInfo, SensorInfo
+from toolkit.safe_output import Outputs
 
 
 @dataclass
@@ -122,15 +123,15 @@ def recover(path: str | Path, output: str | Path, *, force: bool = False,
     """Copy every usable chunk, metadata record and attachment of ``path`` into a new archive ``output``.
 
     Refuses (``UserError``) when ``path`` is not an MCAP file at all, when nothing is recoverable, or when
-    ``output`` exists (without ``force``) or is ``path`` itself.  ``output`` is written as
-    ``<output>.incomplete`` and renamed when complete; on any failure nothing is left at either path.
+    ``output`` exists (without ``force``) or is ``path`` itself.  ``output`` is written under a temporary
+    name (never ``path``'s: ``doctor RUN.mcap.incomplete --recover RUN.mcap`` keeps the leftover) and renamed
+    when complete; on any failure nothing is left at ``output`` and ``path`` is untouched.
     """
     path, output = Path(path), Path(output)
     if output.resolve() == path.resolve():
         raise UserError(f"{output}: the recovered archive must not overwrite the damaged file")
-    check_output(output, force)
-    tmp = incomplete_path(output)
-    fh = open(tmp, "wb")  # noqa: SIM115 - closed below
+    outputs = Outputs(force=force, inputs=[path])
+    fh = outputs.open(output)
     try:
         w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                    use_chunking=True, use_statistics=True, use_summary_offsets=True, enable_crcs=True,
@@ -150,10 +151,10 @@ def recover(path: str | Path, output: str | Path, *, force: bool = False,
         fh.flush()
         os.fsync(fh.fileno())
         fh.close()
-        os.replace(tmp, output)
+        outputs.commit()
     except BaseException:
         fh.close()
-        tmp.unlink(missing_ok=True)
+        outputs.discard()
         raise
     return result
 

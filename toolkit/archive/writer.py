@@ -7,7 +7,8 @@ optional attachments.  zstd chunks, message indexes, summary, statistics and CRC
 
 The file is written as ``<name>.incomplete`` and renamed to its final name by :meth:`ArchiveWriter.close`;
 each finished chunk is flushed to disk, so a killed run leaves a readable ``.incomplete`` file of every
-chunk before the last.  An existing final file is never replaced unless ``force=True``.
+chunk before the last.  The checks and the temporary file are :mod:`toolkit.safe_output`'s: an existing
+final file is never replaced unless ``force=True``, a crash leftover or an input never.
 
 :class:`SplitArchiveWriter` cuts a recording into one file per day or hour (``--split``).
 """
@@ -31,9 +32,11 @@ from toolkit.archive.schemas import TRANSFORM_SCHEMA, file_descriptor_set
 from toolkit.archive.transforms import channel_prefix, encode_previews
 from toolkit.errors import UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
+from toolkit.safe_output import INCOMPLETE_SUFFIX, Outputs, check_folder, check_output, incomplete_path
+
+__all__ = ["INCOMPLETE_SUFFIX", "ArchiveWriter", "SplitArchiveWriter", "check_output", "incomplete_path"]
 
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
-INCOMPLETE_SUFFIX = ".incomplete"
 MESSAGE_S = 1.0
 """Target span of one block message in seconds (DESIGN §4: about one second of samples per message)."""
 BATCH_SAMPLES = 16384
@@ -41,22 +44,6 @@ BATCH_SAMPLES = 16384
 FSYNC_EVERY_S = 5.0
 """Chunks are flushed to the OS as soon as they are written (a killed process loses only the chunk being
 built) and fsynced at most this often (a power cut loses at most this many seconds of chunks)."""
-
-
-def incomplete_path(path: Path) -> Path:
-    """Where the file being written lives until it is complete."""
-    return path.with_name(path.name + INCOMPLETE_SUFFIX)
-
-
-def check_output(path: Path, force: bool) -> None:
-    """Refuse an output that exists (without ``force``) or whose folder cannot be written."""
-    if path.exists() and not force:
-        raise UserError(f"{path}: exists; pass --force to replace it (nothing was written)")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UserError(f"{path}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UserError(f"{path}: the folder {parent} is not writable")
 
 
 class _SensorStats:
@@ -128,6 +115,11 @@ class ArchiveWriter:
         Replace an existing final file (only once the new one is complete).
     transform_rate_hz:
         Rate of the ``foxglove.FrameTransform`` previews of orientation channels (0 disables them).
+    inputs, replace_inputs:
+        The command's input files: ``path`` must not be one of them (unless ``replace_inputs`` and ``force``).
+    outputs:
+        The command's :class:`~toolkit.safe_output.Outputs` when it writes several files: :meth:`close`
+        then only completes the file and the set renames all files together.
     """
 
     def __init__(
@@ -139,16 +131,22 @@ class ArchiveWriter:
         force: bool = False,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         transform_rate_hz: float = 10.0,
+        inputs: Iterable[str | Path] = (),
+        replace_inputs: bool = False,
+        outputs: Outputs | None = None,
     ):
         self.path = Path(path)
-        check_output(self.path, force)
+        self._own_outputs = outputs is None
+        self._outputs = outputs if outputs is not None else Outputs(force=force, inputs=inputs,
+                                                                    replace_inputs=replace_inputs)
+        self._outputs.check(self.path)
         self.info = info
         self.sensors = {s.name: s for s in sensors}
         self.subject = topics.check_name(info.subject, "subject")
         for s in sensors:
             topics.check_name(s.name, "sensor")
-        self.tmp = incomplete_path(self.path)
-        self._f = open(self.tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
+        self._f = self._outputs.open(self.path)  # closed in close()/abort()
+        self.tmp = self._outputs.temporary(self.path)
         self._w = McapWriter(self._f, chunk_size=chunk_size, on_chunk=self._chunk_written, before_round=self.flush)
         # Blocks wait in memory for a batch of at most this many samples (about a quarter chunk of IMU data).
         self._batch = max(64, min(BATCH_SAMPLES, chunk_size // 352))
@@ -386,7 +384,8 @@ class ArchiveWriter:
             self._f.flush()
             os.fsync(self._f.fileno())
             self._f.close()
-            os.replace(self.tmp, self.path)
+            if self._own_outputs:
+                self._outputs.commit()
         except OSError as e:
             raise self._io_failed(e) from None
         except BaseException:
@@ -405,7 +404,10 @@ class ArchiveWriter:
                 self._w.abort()
             self._f.close()
         finally:
-            self.tmp.unlink(missing_ok=True)
+            if self._own_outputs:
+                self._outputs.discard()
+            else:
+                self._outputs.forget(self.path)
 
 
 def _layout(b: ImuBlock | OrientationBlock) -> tuple:
@@ -493,7 +495,7 @@ class SplitArchiveWriter:
     so the files together hold every sample exactly once.  With ``split='none'`` it is one plain file."""
 
     def __init__(self, path: str | Path, info: RecordingInfo, sensors: list[SensorInfo], *, split: str = "none",
-                 force: bool = False, **kw: Any):
+                 force: bool = False, inputs: Iterable[str | Path] = (), **kw: Any):
         if split not in SPLITS:
             raise UserError(f"--split must be one of {', '.join(SPLITS)}, not {split!r}")
         self.path = Path(path)
@@ -503,7 +505,12 @@ class SplitArchiveWriter:
         self._channel_meta: list[dict[str, Any]] = []
         self._attachments: list[tuple[str, bytes, str]] = []
         self.paths: list[Path] = []
-        check_output(self.path, force=force or split != "none")
+        # One set for all files: they appear together when every one is complete, or not at all.
+        self.outputs = Outputs(force=force, inputs=inputs)
+        if split == "none":
+            self.outputs.check(self.path)
+        else:
+            check_folder(self.path)
 
     def __enter__(self) -> SplitArchiveWriter:
         return self
@@ -517,7 +524,7 @@ class SplitArchiveWriter:
     def _writer(self, key: int) -> ArchiveWriter:
         if key not in self._writers:
             path = self.path if self.split == "none" else split_name(self.path, key, self.split)
-            self._writers[key] = ArchiveWriter(path, self.info, self.sensors, force=self.force, **self.kw)
+            self._writers[key] = ArchiveWriter(path, self.info, self.sensors, outputs=self.outputs, **self.kw)
             for rec in self._channel_meta:
                 self._writers[key].add_channel_metadata(rec)
             for a in self._attachments:
@@ -559,15 +566,20 @@ class SplitArchiveWriter:
         if not self._writers:
             self._writer(0 if not self.period_ns else (self.info.start_ns or 0) // self.period_ns * self.period_ns)
         try:
-            self.paths = [w.close() for _, w in sorted(self._writers.items())]
+            paths = [w.close() for _, w in sorted(self._writers.items())]
+            self.outputs.commit()
         except BaseException:
-            self.abort()  # the files not yet closed; those already complete stay
+            self.abort()  # every file, the complete ones too: all or nothing
             raise
+        self.paths = paths
         return self.paths
 
     def abort(self) -> None:
-        for w in self._writers.values():
-            w.abort()
+        try:
+            for w in self._writers.values():
+                w.abort()
+        finally:
+            self.outputs.discard()
 
 
 def _slice_block(block: Block, sl: slice) -> Block:

@@ -97,7 +97,8 @@ def run_convert(inputs: list[str], output: Path, *, fmt: str = "auto", options: 
     from toolkit.archive.topics import sanitize_name
 
     rec.info.subject = sanitize_name(rec.info.subject)
-    with SplitArchiveWriter(output, rec.info, rec.sensors, split=split, force=force) as w:
+    with SplitArchiveWriter(output, rec.info, rec.sensors, split=split, force=force,
+                            inputs=[*paths, *skipped, *(p for p in (options.mapping, options.placement) if p)]) as w:
         if options.attach_source:
             for p in paths:
                 w.attach(p.name, p.read_bytes(), "text/plain" if p.suffix.lower() in (".txt", ".csv") else

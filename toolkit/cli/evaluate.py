@@ -14,6 +14,7 @@ from toolkit.archive.reader import Archive
 from toolkit.cli.common import console, out, user_errors
 from toolkit.errors import UserError
 from toolkit.metrics.evaluate import Evaluation, evaluate_archive
+from toolkit.safe_output import Outputs
 
 
 def _fmt(v: Any, spec: str = ".2f") -> str:
@@ -78,21 +79,26 @@ def register(app: typer.Typer) -> None:
         if plot is not None and plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: expected a .png file name")
         with Archive(inputs) as a:
+            # The JSON and the PNG appear together or not at all; both are checked before the evaluation.
+            outputs = Outputs(force=True, inputs=a.paths)
+            files = [p for p in (json_out, plot) if p is not None and str(p) != "-"]
+            for p in files:
+                outputs.check(p)
             ev = evaluate_archive(a, reference=reference, estimates=estimate or None, max_lag_s=max_lag_s)
             title = f"{a.info.subject} {a.info.session}".strip()
-        if json_out is not None:
-            text = json.dumps(ev.as_dict(), indent=2)
-            if str(json_out) == "-":
-                print(text)
-            else:
-                json_out.write_text(text + "\n", encoding="utf-8")
-                console.print(f"wrote {json_out}", markup=False)
-        if str(json_out) != "-":
+        with outputs:
+            if json_out is not None and str(json_out) != "-":
+                with outputs.open(json_out) as fh:
+                    fh.write((json.dumps(ev.as_dict(), indent=2) + "\n").encode("utf-8"))
+            if plot is not None:
+                from toolkit.metrics.plot import plot_evaluation
+
+                plot_evaluation(ev, outputs.reserve(plot), title=f"{title}: estimates vs {reference}")
+        if str(json_out) == "-":
+            print(json.dumps(ev.as_dict(), indent=2))
+        else:
             # Piped output has no terminal width: use one wide enough for the table instead of 80 columns.
             con = out if out.is_terminal else Console(highlight=False, soft_wrap=True, width=120)
             con.print(table(ev))
-        if plot is not None:
-            from toolkit.metrics.plot import plot_evaluation
-
-            plot_evaluation(ev, plot, title=f"{title}: estimates vs {reference}")
-            console.print(f"wrote {plot}", markup=False)
+        for p in files:
+            console.print(f"wrote {p}", markup=False)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +29,7 @@ from toolkit import __version__
 from toolkit.archive.reader import Archive, ChannelInfo
 from toolkit.errors import UserError
 from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.safe_output import Outputs
 
 EXPORTABLE = ("imu", "orientation")
 ROWS_PER_GROUP = 100_000
@@ -193,21 +193,11 @@ def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
     return rows
 
 
-def _incomplete(path: Path) -> Path:
-    return path.with_name(path.name + ".incomplete")
-
-
 def export_topic(archive: Archive, channel: ChannelInfo, path: Path,
-                 start_ns: int | None = None, end_ns: int | None = None) -> int:
+                 start_ns: int | None = None, end_ns: int | None = None, *, force: bool = False) -> int:
     """Write one topic to ``path`` (via a temporary name); returns the number of rows."""
-    tmp = _incomplete(path)
-    rows = _write_topic(archive, channel, tmp, path, start_ns, end_ns)
-    try:
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise _cannot_write(path, e) from e
-    return rows
+    with Outputs(force=force, inputs=archive.paths) as outputs:
+        return _write_topic(archive, channel, outputs.reserve(path), path, start_ns, end_ns)
 
 
 def _missing_folders(folder: Path) -> list[Path]:
@@ -256,25 +246,19 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
                 raise UserError(f"{output}: cannot create the folder ({e.strerror or e})") from e
             targets = [(c, output / topic_file_name(c.topic)) for c in chosen]
         written: dict[str, int] = {}
-        tmps: list[Path] = []
+        outputs = Outputs(force=force, inputs=a.paths)
         try:
             for _, p in targets:
-                if p.exists() and not force:
-                    raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
-                if not os.access(p.parent, os.W_OK):
-                    raise UserError(f"{p}: the folder {p.parent} is not writable")
+                outputs.check(p)
             sha256 = archive_sha256(a.paths)
             for c, p in targets:
-                tmps.append(_incomplete(p))
-                written[str(p)] = _write_topic(a, c, tmps[-1], p, start_ns, end_ns, sha256)
-            for (_, p), tmp in zip(targets, tmps, strict=True):
-                try:
-                    os.replace(tmp, p)
-                except OSError as e:
-                    raise _cannot_write(p, e) from e
+                written[str(p)] = _write_topic(a, c, outputs.reserve(p), p, start_ns, end_ns, sha256)
+            try:
+                outputs.commit()
+            except OSError as e:
+                raise _cannot_write(Path(e.filename or output), e) from e
         except BaseException:
-            for tmp in tmps:
-                tmp.unlink(missing_ok=True)
+            outputs.discard()
             for d in created:  # innermost first; a folder something else wrote into stays
                 try:
                     d.rmdir()

@@ -71,8 +71,10 @@ def plot_evaluation(ev: Evaluation, path: str | Path, title: str = "") -> Path:
     fig.suptitle(title or f"Orientation estimates vs {ev.reference}")
     fig.tight_layout()
     out = Path(path)
-    fig.savefig(out)
-    plt.close(fig)
+    try:
+        fig.savefig(out, format="png")  # by content, not by name: the caller may write to a temporary name
+    finally:
+        plt.close(fig)
     return out
 
 

@@ -6,13 +6,13 @@ error timelines at full rate (3-D views decimated).  Everything is read from the
 sent in bounded pieces, so memory does not grow with the recording's length.  With ``split="day"`` each UTC
 day becomes one ``.rrd`` holding that day at full rate plus the overview of the whole recording.
 
-The ``.rrd`` is written as ``<name>.incomplete`` and renamed when complete.
+Each ``.rrd`` is written under a temporary name (:mod:`toolkit.safe_output`) and all are renamed together
+once every one is complete: a failure leaves none of them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +27,7 @@ from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
 from toolkit.metrics.errors import error_angles
 from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.safe_output import Outputs
 from toolkit.view.batches import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
 from toolkit.view.body import BodyStream, body_mapping
@@ -208,18 +209,17 @@ class ViewSession:
     def write(self, rrd_path: Path) -> list[Path]:
         windows = self.windows()
         paths = [rrd_path] if self.o.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
+        outputs = Outputs(force=self.o.force, inputs=self.a.paths)
         for p in paths:
-            if p.exists() and not self.o.force:
-                raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
-            if not p.parent.is_dir():
-                raise UserError(f"{p}: the folder {p.parent} does not exist")
+            outputs.check(p)
         overview = self.build_overview() if self.o.overview else None
-        for p, w in zip(paths, windows, strict=True):
-            self._write_one(p, w, overview)
+        with outputs:
+            for p, w in zip(paths, windows, strict=True):
+                self._write_one(p, outputs.reserve(p), w, overview)
         return paths
 
-    def _write_one(self, path: Path, window: tuple[int, int], overview: tuple[Overview, dict] | None) -> None:
-        tmp = path.with_name(path.name + ".incomplete")
+    def _write_one(self, path: Path, tmp: Path, window: tuple[int, int],
+                   overview: tuple[Overview, dict] | None) -> None:
         rid = f"{self.a.info.subject}-{self.a.info.session or 'session'}-{self.a.info.start_ns or self.span[0]}"
         if self.o.split == "day":
             rid += f"-{iso_from_ns(window[0])[:10]}"
@@ -234,12 +234,19 @@ class ViewSession:
             self._log_window(rec, window)
             log_event_blocks(rec, self.a.iter_events(), self.o.rows_per_send)
             rec.flush()
-        except BaseException:
             rec.disconnect()
-            tmp.unlink(missing_ok=True)  # no partial output is left behind
+        except RuntimeError as e:
+            # Rerun's file writer runs on its own thread; a failed write (a full disk, a file-size limit)
+            # surfaces here as "File-writer thread shut down prematurely".
+            _disconnect(rec)
+            if "writ" not in str(e).lower():
+                raise
+            raise UserError(f"{path}: writing the recording failed ({e}); is the disk full? Nothing was "
+                            "written there and an existing file is untouched") from None
+        except BaseException:
+            _disconnect(rec)
             raise
-        rec.disconnect()
-        os.replace(tmp, path)
+
 
     def _log_description(self, rec: rr.RecordingStream, window: tuple[int, int],
                          overview: tuple[Overview, dict] | None) -> None:
@@ -381,3 +388,10 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
             continue
         out[k] = [str(x) for x in v] if isinstance(v, (list, tuple)) else v
     return out
+
+
+def _disconnect(rec: rr.RecordingStream) -> None:
+    try:
+        rec.disconnect()
+    except RuntimeError:
+        pass  # already failing: the temporary is removed by the caller
