@@ -1,4 +1,4 @@
-"""``gyrofree export``: archive topics -> Parquet (one row per sample)."""
+"""``gyrofree export``: archive topics -> Parquet (one row per sample) or OpenSim ``.sto`` (quaternions)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ from pathlib import Path
 import typer
 
 from toolkit.cli.common import console, out, parse_time, user_errors
-from toolkit.export.parquet import export
+from toolkit.errors import UserError
+
+FORMATS = ("parquet", "sto")
 
 
 def register(app: typer.Typer) -> None:
@@ -16,18 +18,37 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def export_cmd(
         inputs: list[Path] = typer.Argument(..., help="Archive file(s), a folder or a glob (one recording)."),
-        output: Path = typer.Option(..., "-o", "--output", help="OUT.parquet for one topic, or a folder."),
-        topic: list[str] = typer.Option(None, "--topic", help="Topic(s) to export (default: every imu and "
-                                        "orientation topic)."),
+        output: Path = typer.Option(..., "-o", "--output", help="OUT.parquet / OUT.sto for one topic or source, "
+                                    "or a folder."),
+        fmt: str = typer.Option("parquet", "--format", help="parquet (flat table per topic) or sto (OpenSim/"
+                                "OpenSense quaternion table per orientation source)."),
+        topic: list[str] = typer.Option(None, "--topic", help="Parquet: topic(s) to export (default: every imu "
+                                        "and orientation topic)."),
+        source: list[str] = typer.Option(None, "--source", help="sto: orientation source(s) to export (default: "
+                                         "all, one file each)."),
+        opensim_ground: bool = typer.Option(False, "--opensim-ground", help="sto: rotate into OpenSim's y-up "
+                                            "ground (then sensor_to_opensim_rotations = 0 0 0; default: ENU z up, "
+                                            "sensor_to_opensim_rotations = -1.5707963 0 0)."),
         start: str = typer.Option(None, "--start", help="Window start (ISO 8601 or ns)."),
         end: str = typer.Option(None, "--end", help="Window end (ISO 8601 or ns)."),
         force: bool = typer.Option(False, "--force", help="Replace existing files."),
         quiet: bool = typer.Option(False, "--quiet", "-q"),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
     ) -> None:
-        """Write a flat Parquet table per topic: timestamp_ns, acc_*, gyr_*, mag_* or qw qx qy qz."""
-        written = export(inputs, output, topic or None, force=force, start_ns=parse_time(start, "--start"),
-                         end_ns=parse_time(end, "--end"))
+        """Write a flat Parquet table per topic (timestamp_ns, timestamp, sensor, source, acc_*, gyr_*, mag_* or
+        qw qx qy qz), or an OpenSim .sto of quaternions per orientation source (--format sto)."""
+        if fmt not in FORMATS:
+            raise UserError(f"--format must be one of {', '.join(FORMATS)}, not {fmt!r}")
+        start_ns, end_ns = parse_time(start, "--start"), parse_time(end, "--end")
+        if fmt == "sto":
+            from toolkit.export.opensim import export_sto
+
+            written = export_sto(inputs, output, source or None, ground="opensim" if opensim_ground else "enu",
+                                 force=force, start_ns=start_ns, end_ns=end_ns)
+        else:
+            from toolkit.export.parquet import export
+
+            written = export(inputs, output, topic or None, force=force, start_ns=start_ns, end_ns=end_ns)
         if as_json:
             out.print_json(json.dumps({"outputs": written}))
         elif not quiet:
