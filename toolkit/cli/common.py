@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 from toolkit.conventions import parse_time
 from toolkit.errors import UserError
@@ -18,9 +19,34 @@ __all__ = ["parse_time"]  # time parsing lives in toolkit.conventions; commands 
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-console = Console(stderr=True, highlight=False)
+# Every string gyrofree prints may hold user text (file names, topics, cells, option values): none is ever
+# read as rich markup.  Styles are given as (text, style) parts to ``styled``, never as ``[tags]`` in a string.
+console = Console(stderr=True, highlight=False, markup=False, emoji=False)
 """Messages and progress go to stderr; stdout is for data (tables, JSON)."""
-out = Console(highlight=False, soft_wrap=True)
+out = Console(highlight=False, soft_wrap=True, markup=False, emoji=False)
+
+
+def wide_console(stderr: bool = False, width: int = 120) -> Console:
+    """A console for tables when output is piped (no terminal width): as literal as :data:`console`."""
+    base = console if stderr else out
+    if base.is_terminal:
+        return base
+    return Console(stderr=stderr, highlight=False, soft_wrap=True, markup=False, emoji=False, width=width)
+
+
+def styled(*parts: str | tuple[str, str]) -> Text:
+    """Literal text with styled pieces: ``styled(("warning:", "yellow"), " ", message)``."""
+    return Text.assemble(*parts)
+
+
+def say(message: str, con: Console | None = None) -> None:
+    """Print one message literally (stderr by default)."""
+    (con or console).print(Text(message), soft_wrap=True)
+
+
+def warn(message: str, con: Console | None = None) -> None:
+    """``warning: <message>``, the message printed literally."""
+    (con or console).print(styled(("warning:", "yellow"), " ", message), soft_wrap=True)
 
 
 _debug = False
@@ -38,7 +64,7 @@ def debug_enabled() -> bool:
 
 
 def fail(message: str, code: int = 2) -> None:
-    console.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    console.print(styled(("error:", "bold red"), " ", message), soft_wrap=True)
     raise typer.Exit(code)
 
 

@@ -11,7 +11,7 @@ import typer
 from converters import registry
 from converters.registry import ConvertOptions
 from toolkit.archive.writer import SplitArchiveWriter
-from toolkit.cli.common import console, out, parse_time, user_errors
+from toolkit.cli.common import console, out, parse_time, user_errors, warn
 from toolkit.errors import UserError
 
 # Files in a folder that describe the recording (or the study) rather than hold it.
@@ -162,7 +162,7 @@ def register(app: typer.Typer) -> None:
         )
         summary = run_convert(inputs, output, fmt=fmt, options=opts, split=split, force=force, quiet=quiet)
         for w in summary["warnings"] if not quiet else []:
-            console.print(f"[yellow]warning:[/] {w}")
+            warn(w)
         if summary["skipped"] and not quiet:
             console.print(f"skipped (no recording format): {', '.join(summary['skipped'])}")
         if as_json:

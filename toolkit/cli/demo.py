@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from toolkit.cli.common import console, user_errors
+from toolkit.cli.common import console, user_errors, wide_console
 
 SAMPLE_FILES = (
     "MT_012005D6_031-000_00B421AF.txt",
@@ -61,10 +61,7 @@ def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
     report_json.write_text(json.dumps(ev.as_dict(), indent=2) + "\n", encoding="utf-8")
     plot_evaluation(ev, plot, title="demo: estimates vs the Xsens filter")
     if not quiet:
-        from rich.console import Console
-
-        con = console if console.is_terminal else Console(stderr=True, highlight=False, width=120)
-        con.print(table(ev))
+        wide_console(stderr=True).print(table(ev))
     say(f"3/4 evaluated against the Xsens filter -> {report_json}, {plot}")
     write_rrd([est], rrd, force=True)
     say(f"4/4 wrote the Rerun recording -> {rrd}")

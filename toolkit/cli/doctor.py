@@ -15,7 +15,7 @@ import typer
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.recover import recover
 from toolkit.archive.verify import ScanReport, scan
-from toolkit.cli.common import console, out, user_errors
+from toolkit.cli.common import console, out, styled, user_errors, warn
 from toolkit.errors import UserError
 
 
@@ -49,7 +49,8 @@ def report(rep: ScanReport) -> dict[str, Any]:
 
 
 def _print(r: dict[str, Any]) -> None:
-    out.print(f"[bold]{r['path']}[/]: {r['bytes']} bytes" + (f", written by {r['library']}" if r["library"] else ""))
+    out.print(styled((r["path"], "bold"), f": {r['bytes']} bytes" + (f", written by {r['library']}" if r["library"]
+                                                                     else "")))
     if not r["mcap"]:
         out.print(f"  state: {r['problems'][0]}")
         return
@@ -78,7 +79,7 @@ def _print(r: dict[str, Any]) -> None:
     for a in r["attachments"]:
         out.print(f"  attachment {a['name']} ({a['bytes']} bytes, CRC {a['crc']})")
     for p in r["problems"]:
-        out.print(f"  [yellow]problem:[/] {p}")
+        out.print(styled("  ", ("problem:", "yellow"), " ", p))
 
 
 def register(app: typer.Typer) -> None:
@@ -109,7 +110,7 @@ def register(app: typer.Typer) -> None:
                 console.print(f"recovered {res.messages} message(s) into {res.output}"
                               + (" (recording metadata rebuilt from the data)" if res.rebuilt_metadata else ""))
                 for w in res.warnings:
-                    console.print(f"[yellow]warning:[/] {w}")
+                    warn(w)
             return
         rep = scan(file)
         r = report(rep)

@@ -7,11 +7,10 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from toolkit.archive.reader import Archive
-from toolkit.cli.common import console, out, user_errors
+from toolkit.cli.common import console, user_errors, wide_console
 from toolkit.errors import UserError
 from toolkit.metrics.evaluate import Evaluation, evaluate_archive
 from toolkit.safe_output import Outputs
@@ -98,7 +97,6 @@ def register(app: typer.Typer) -> None:
             print(json.dumps(ev.as_dict(), indent=2))
         else:
             # Piped output has no terminal width: use one wide enough for the table instead of 80 columns.
-            con = out if out.is_terminal else Console(highlight=False, soft_wrap=True, width=120)
-            con.print(table(ev))
+            wide_console().print(table(ev))
         for p in files:
             console.print(f"wrote {p}", markup=False)

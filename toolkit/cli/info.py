@@ -11,7 +11,7 @@ from rich.table import Table
 
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
-from toolkit.cli.common import out, user_errors
+from toolkit.cli.common import out, styled, user_errors, warn
 
 
 def summarize(archive: Archive) -> dict[str, Any]:
@@ -59,9 +59,9 @@ def summarize(archive: Archive) -> dict[str, Any]:
 
 def _print(summary: dict[str, Any]) -> None:
     size = sum(f["bytes"] for f in summary["files"])
-    out.print(f"[bold]{', '.join(f['path'] for f in summary['files'])}[/]  ({size / 1e6:.2f} MB)")
-    out.print(f"subject [bold]{summary['subject']}[/]" + (f", session {summary['session']}" if summary['session']
-                                                          else ""))
+    out.print(styled((", ".join(f["path"] for f in summary["files"]), "bold"), f"  ({size / 1e6:.2f} MB)"))
+    out.print(styled("subject ", (summary["subject"], "bold"),
+                     f", session {summary['session']}" if summary["session"] else ""))
     out.print(f"start {summary['start']} (clock: {summary['clock_source'] or 'unknown'}), "
               f"span {summary['span']['duration_s']:.3f} s until {summary['span']['end']}")
     sf = summary["source_frame"]
@@ -89,7 +89,7 @@ def _print(summary: dict[str, Any]) -> None:
     for rec in summary["derived_channels"]:
         out.print(f"derived {rec.get('topic', '?')}: {rec.get('estimator', '')} {rec.get('parameters', '')}")
     for w in summary["warnings"]:
-        out.print(f"[yellow]warning:[/] {w}")
+        warn(w, out)
 
 
 def register(app: typer.Typer) -> None:

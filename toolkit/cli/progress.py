@@ -72,9 +72,11 @@ def progress(description: str, total: float | None = None, *, unit: str = "", qu
     if not progress_enabled(quiet):
         yield Bar(None, None, quiet)
         return
-    columns = [TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn()]
+    # Descriptions hold file and sensor names: formatted literally, never read as markup.
+    columns = [TextColumn("{task.description}", style="progress.description", markup=False), BarColumn(),
+               MofNCompleteColumn()]
     if unit:
-        columns.append(TextColumn(unit))
+        columns.append(TextColumn(unit.replace("{", "{{").replace("}", "}}"), markup=False))
     columns += [TimeElapsedColumn(), TimeRemainingColumn()]
     with Progress(*columns, console=console, transient=transient) as p:
         task = p.add_task(description, total=total)
