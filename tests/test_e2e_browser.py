@@ -95,7 +95,7 @@ def image_stats(png: bytes) -> dict[str, float]:
     """Background share, non-background share, distinct colours and pixels near gyrofree's series colours."""
     from PIL import Image
 
-    from toolkit.view.errors import ERROR_COLORS
+    from toolkit.view.error_timelines import ERROR_COLORS
     from toolkit.view.signals import AXIS_COLORS
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)

@@ -20,9 +20,10 @@ from toolkit.cli.main import app
 from toolkit.estimators.gyrofree import estimate_array
 from toolkit.estimators.seed import Seed
 from toolkit.metrics.errors import error_angles
-from toolkit.metrics.evaluate import evaluate_archive, paired
+from toolkit.metrics.evaluate import evaluate_archive
 from toolkit.model import OrientationBlock
 from toolkit.processing import process
+from toolkit.streams import paired_orientations
 
 TRIAL = Path(__file__).parent / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 
@@ -114,7 +115,7 @@ def test_pairing_streams_equals_intersection(ta: set[int], tb: set[int], ca: lis
     b = np.array(sorted(tb), dtype=np.int64)
     qa = np.stack([a, a + 1, a + 2, a + 3], axis=1).astype(float)
     qb = -np.stack([b, b + 1, b + 2, b + 3], axis=1).astype(float)
-    got = list(paired(_blocks(a, qa, ca, "e"), _blocks(b, qb, cb, "r")))
+    got = list(paired_orientations(_blocks(a, qa, ca, "e"), _blocks(b, qb, cb, "r"), rows=7))
     t = np.concatenate([g[0] for g in got]) if got else np.empty(0, np.int64)
     np.testing.assert_array_equal(t, np.intersect1d(a, b))
     if got:

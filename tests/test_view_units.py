@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit.model import ImuBlock, OrientationBlock
-from toolkit.view.batches import OrientationCursor, batch_imu, paired_orientations
+from toolkit.streams import OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.body import SEGMENTS, body_mapping, bone_count, nearest, pose_strips, segment_for
 from toolkit.view.gaps import GapTracker, break_lines, find_gaps
 from toolkit.view.orientation import Decimator, to_rerun_xyzw
@@ -227,7 +227,7 @@ def test_nearest_with_tolerance() -> None:
 
 
 def test_advancing_drops_samples_that_go_back() -> None:
-    from toolkit.view.batches import advancing
+    from toolkit.streams import advancing
 
     t = np.array([5, 6, 7, 3, 4, 8, 8, 9], dtype=np.int64)
     assert advancing(t, None).tolist() == [True, True, True, False, False, True, False, True]
@@ -235,7 +235,7 @@ def test_advancing_drops_samples_that_go_back() -> None:
 
 
 def test_duplicated_blocks_are_dropped_and_pairing_finishes() -> None:
-    from toolkit.view.batches import Dropped, batch_orientation
+    from toolkit.streams import Dropped, batch_orientation
 
     t = np.arange(100, dtype=np.int64)
     blocks = [OrientationBlock("s", "x", t[i:i + 10], np.ones((10, 4))) for i in range(0, 100, 10)]

@@ -14,7 +14,6 @@ the recording's span / ``timeline_bins``) for plots.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,7 +24,7 @@ from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
 from toolkit.metrics.errors import error_angles
 from toolkit.metrics.summary import OrientationStats, combine, in_intervals
-from toolkit.model import OrientationBlock
+from toolkit.streams import paired_orientations
 
 MOVEMENT_TRACK = "movement"
 
@@ -69,59 +68,6 @@ class Evaluation:
         return {"reference": self.reference, "estimates": self.estimates, "movement_mask": self.movement_mask,
                 "inputs": self.source, "sensors": self.sensors, "overall": self.overall,
                 "timelines": self.timelines}
-
-
-def paired(est: Iterable[OrientationBlock], ref: Iterable[OrientationBlock]) -> Iterator[
-        tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]:
-    """Join two time-ordered orientation streams on equal timestamps: yields ``(t, q_est, q_ref)`` pieces.
-
-    A sample is matched once both streams have reached its time (later blocks of a stream only hold later
-    times), so at most about one block of each stream is buffered.
-    """
-    ia, ib = iter(est), iter(ref)
-    ta, qa = np.empty(0, np.int64), np.empty((0, 4))
-    tb, qb = np.empty(0, np.int64), np.empty((0, 4))
-    done_a = done_b = False
-    end = np.iinfo(np.int64).max
-    while not (done_a and done_b):
-        if not done_a and (done_b or ta.size == 0 or (tb.size > 0 and ta[-1] <= tb[-1])):
-            blk = next(ia, None)
-            if blk is None:
-                done_a = True
-            else:
-                ta, qa = np.concatenate([ta, blk.t_ns]), np.concatenate([qa, blk.q])
-        else:
-            blk = next(ib, None)
-            if blk is None:
-                done_b = True
-            else:
-                tb, qb = np.concatenate([tb, blk.t_ns]), np.concatenate([qb, blk.q])
-        if (not done_a and ta.size == 0) or (not done_b and tb.size == 0):
-            continue
-        cut = min(end if done_a else int(ta[-1]), end if done_b else int(tb[-1]))
-        sa = int(np.searchsorted(ta, cut, "right"))
-        sb = int(np.searchsorted(tb, cut, "right"))
-        t, i, j = np.intersect1d(ta[:sa], tb[:sb], assume_unique=True, return_indices=True)
-        if t.size:
-            yield t, qa[i], qb[j]
-        ta, qa, tb, qb = ta[sa:], qa[sa:], tb[sb:], qb[sb:]
-
-
-def _chunks(pairs: Iterator[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]],
-            min_len: int) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]:
-    """Regroup paired pieces into chunks of at least ``min_len`` samples (the last may be shorter)."""
-    buf: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]] = []
-    n = 0
-    for p in pairs:
-        buf.append(p)
-        n += p[0].size
-        if n >= min_len:
-            yield (np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
-                   np.concatenate([b[2] for b in buf]))
-            buf, n = [], 0
-    if buf:
-        yield (np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
-               np.concatenate([b[2] for b in buf]))
 
 
 def movement_intervals(archive: Archive) -> dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]]:
@@ -181,8 +127,9 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
                 continue
             stats = OrientationStats(max_lag=max_lag, period_s=1.0 / rate)
             tl = Timeline(bin_s, archive.start_ns, np.zeros(timeline_bins + 1), np.zeros(timeline_bins + 1))
-            pairs = paired(archive.iter_orientation(sensor, name), archive.iter_orientation(sensor, reference))
-            for t, qe, qr in _chunks(pairs, max(int(chunk_s * rate), 1)):
+            for t, qe, qr in paired_orientations(archive.iter_orientation(sensor, name),
+                                                 archive.iter_orientation(sensor, reference),
+                                                 max(int(chunk_s * rate), 1)):
                 scored = in_intervals(t, starts, ends) if starts is not None else np.ones(t.size, dtype=bool)
                 stats.add(qe, qr, scored, t)
                 ok = scored & np.all(np.isfinite(qe), axis=1) & np.all(np.isfinite(qr), axis=1)

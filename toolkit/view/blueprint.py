@@ -3,7 +3,7 @@
 Tabs, left to right: **Trial** (3-D boxes and body, the event log, and one tab per sensor stacking acc, gyr,
 mag and its error timelines), **Errors** (every sensor's error timelines together), and **Overview** (the
 whole span: coverage, signal magnitudes and error envelopes, plus the gap log).  Views name their origin
-entities from :mod:`toolkit.view.signals`, :mod:`~toolkit.view.errors` and :mod:`~toolkit.view.overview`.
+entities from :mod:`toolkit.view.signals`, :mod:`~toolkit.view.error_timelines` and :mod:`~toolkit.view.overview`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.encodings import AbsoluteTimeRange
 
-from toolkit.view.errors import error_path
+from toolkit.view.error_timelines import error_path
 from toolkit.view.signals import signal_path
 from toolkit.view.timeline import TIMELINE
 

@@ -28,10 +28,10 @@ from toolkit.errors import UserError
 from toolkit.metrics.errors import error_angles
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.safe_output import Outputs
-from toolkit.view.batches import Dropped, OrientationCursor, batch_imu, paired_orientations
+from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
 from toolkit.view.body import BodyStream, body_mapping
-from toolkit.view.errors import ErrorStream, log_error_styles
+from toolkit.view.error_timelines import ErrorStream, log_error_styles
 from toolkit.view.events import log_event_blocks, log_gaps
 from toolkit.view.gaps import GapTracker, period_ns
 from toolkit.view.orientation import OrientationStream, log_box_styles, source_color
@@ -123,7 +123,7 @@ class ViewSession:
     """One archive, the chosen sensors and window: writes one or several ``.rrd`` files."""
 
     def __init__(self, archive: Archive, options: ViewOptions):
-        self.a, self.o = archive, options
+        self.archive, self.options = archive, options
         names = archive.sensor_names
         if options.sensors:
             missing = [s for s in options.sensors if s not in names]
@@ -161,17 +161,17 @@ class ViewSession:
     # -- description ---------------------------------------------------------------------------------------
     def _period(self, sensor: str) -> int:
         s = self.info[sensor]
-        rate = s.nominal_rate_hz or self.a.sensor_stats.get(sensor, {}).get("observed_rate_hz")
+        rate = s.nominal_rate_hz or self.archive.sensor_stats.get(sensor, {}).get("observed_rate_hz")
         if rate:
             return period_ns(np.empty(0, np.int64), float(rate))
-        first = next(self.a.iter_imu(sensor), None)
+        first = next(self.archive.iter_imu(sensor), None)
         return period_ns(first.t_ns) if first is not None else 0
 
     def _channels_of(self, sensor: str) -> list[str]:
         if not self.imu_channels[sensor]:
             declared = [c for c in self.info[sensor].channels if c in QUANTITIES]
             if not declared:
-                b = next(self.a.iter_imu(sensor), None)
+                b = next(self.archive.iter_imu(sensor), None)
                 declared = [c for c in QUANTITIES if b is not None and getattr(b, c) is not None]
             self.imu_channels[sensor] = declared
         return self.imu_channels[sensor]
@@ -184,7 +184,7 @@ class ViewSession:
             has_reference=self.has_reference,
             has_orientation=bool(self.source_order),
             has_body=bool(self.mapping) and bool(self.source_order),
-            has_overview=self.o.overview,
+            has_overview=self.options.overview,
             window=window,
             span=self.span,
         )
@@ -192,12 +192,12 @@ class ViewSession:
     def windows(self) -> list[tuple[int, int]]:
         """Full-rate windows, one per output file."""
         lo, hi = self.span
-        if self.o.split == "day":
-            s0 = (self.o.start_ns or lo) // DAY_NS * DAY_NS
-            end = self.o.end_ns or hi
-            return [(max(d, self.o.start_ns or lo), min(d + DAY_NS, end)) for d in range(s0, end, DAY_NS)]
-        start = self.o.start_ns if self.o.start_ns is not None else lo
-        end = self.o.end_ns if self.o.end_ns is not None else start + int(self.o.window_s * 1e9)
+        if self.options.split == "day":
+            s0 = (self.options.start_ns or lo) // DAY_NS * DAY_NS
+            end = self.options.end_ns or hi
+            return [(max(d, self.options.start_ns or lo), min(d + DAY_NS, end)) for d in range(s0, end, DAY_NS)]
+        start = self.options.start_ns if self.options.start_ns is not None else lo
+        end = self.options.end_ns if self.options.end_ns is not None else start + int(self.options.window_s * 1e9)
         if end <= start:
             raise UserError("--end must be after --start")
         if start >= hi or end <= lo:
@@ -208,11 +208,11 @@ class ViewSession:
     # -- writing -------------------------------------------------------------------------------------------
     def write(self, rrd_path: Path) -> list[Path]:
         windows = self.windows()
-        paths = [rrd_path] if self.o.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
-        outputs = Outputs(force=self.o.force, inputs=self.a.paths)
+        paths = [rrd_path] if self.options.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
+        outputs = Outputs(force=self.options.force, inputs=self.archive.paths)
         for p in paths:
             outputs.check(p)
-        overview = self.build_overview() if self.o.overview else None
+        overview = self.build_overview() if self.options.overview else None
         with outputs:
             for p, w in zip(paths, windows, strict=True):
                 self._write_one(p, outputs.reserve(p), w, overview)
@@ -220,8 +220,9 @@ class ViewSession:
 
     def _write_one(self, path: Path, tmp: Path, window: tuple[int, int],
                    overview: tuple[Overview, dict] | None) -> None:
-        rid = f"{self.a.info.subject}-{self.a.info.session or 'session'}-{self.a.info.start_ns or self.span[0]}"
-        if self.o.split == "day":
+        info = self.archive.info
+        rid = f"{info.subject}-{info.session or 'session'}-{info.start_ns or self.span[0]}"
+        if self.options.split == "day":
             rid += f"-{iso_from_ns(window[0])[:10]}"
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
         try:
@@ -229,10 +230,10 @@ class ViewSession:
             self._log_description(rec, window, overview)
             if overview is not None:
                 ov, gaps = overview
-                ov.log(rec, self.o.rows_per_send)
-                log_gaps(rec, "/overview/gaps", gaps, self.o.rows_per_send)
+                ov.log(rec, self.options.rows_per_send)
+                log_gaps(rec, "/overview/gaps", gaps, self.options.rows_per_send)
             self._log_window(rec, window)
-            log_event_blocks(rec, self.a.iter_events(), self.o.rows_per_send)
+            log_event_blocks(rec, self.archive.iter_events(), self.options.rows_per_send)
             rec.flush()
             rec.disconnect()
         except RuntimeError as e:
@@ -250,7 +251,7 @@ class ViewSession:
 
     def _log_description(self, rec: rr.RecordingStream, window: tuple[int, int],
                          overview: tuple[Overview, dict] | None) -> None:
-        info = self.a.info
+        info = self.archive.info
         start = info.start_ns or self.span[0]
         rec.send_recording_name(" ".join(x for x in (info.subject, info.session) if x) or "gyrofree")
         rec.send_recording_start_time_nanos(int(start))
@@ -258,16 +259,16 @@ class ViewSession:
             "subject": info.subject, "session": info.session, "start_time": iso_from_ns(start),
             "end_time": iso_from_ns(self.span[1]), "clock_source": info.clock_source, "frame": info.frame,
             "converter": f"{info.converter} {info.converter_version}".strip(),
-            "sources": [s.name for s in info.sources], "archives": [p.name for p in self.a.paths],
+            "sources": [s.name for s in info.sources], "archives": [p.name for p in self.archive.paths],
             "window_start": iso_from_ns(window[0]), "window_end": iso_from_ns(window[1]),
-            "reference": self.o.reference if self.has_reference else "", "estimates": self.estimates,
+            "reference": self.options.reference if self.has_reference else "", "estimates": self.estimates,
             "viewer": f"gyrofree {__version__}",
         }
         if overview is not None:
             props["overview_interval_s"] = overview[0].interval / 1e9
         rec.send_property("recording", rr.AnyValues(**_clean(props)))
         for s in self.sensors:
-            si, st = self.info[s], self.a.sensor_stats.get(s, {})
+            si, st = self.info[s], self.archive.sensor_stats.get(s, {})
             seg = next((k for k, v in self.mapping.items() if v == s), "")
             props = {
                 "device_id": si.device_id, "product": si.product, "firmware": si.firmware,
@@ -282,14 +283,14 @@ class ViewSession:
     def build_overview(self) -> tuple[Overview, dict[str, tuple[np.ndarray, np.ndarray, int]]]:
         """Stream the whole span once into envelopes; returns it with the gaps of every sensor."""
         ov = Overview(self.span[0], self.span[1],
-                      int(self.o.overview_interval_s * 1e9) if self.o.overview_interval_s else None)
+                      int(self.options.overview_interval_s * 1e9) if self.options.overview_interval_s else None)
         gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         self.stats["overview_gaps"] = {}
         for s in self.sensors:
             per = self.periods[s]
-            tracker = GapTracker(per, int(self.o.min_gap_event_s * 1e9))
+            tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
             dropped = Dropped()
-            for b in batch_imu(self.a.iter_imu(s), dropped=dropped):
+            for b in batch_imu(self.archive.iter_imu(s), dropped=dropped):
                 tracker.push(b.t_ns)
                 if per:
                     ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
@@ -301,12 +302,13 @@ class ViewSession:
             gaps[s] = (before, after, per)
             self.stats["overview_gaps"][s] = tracker.count
             self.stats.setdefault("dropped_samples", {})[s] = dropped.samples
-            if not (self.has_reference and self.o.reference in self.sources[s]):
+            if not (self.has_reference and self.options.reference in self.sources[s]):
                 continue
             for e in self.estimates:
                 if e not in self.sources[s]:
                     continue
-                pairs = paired_orientations(self.a.iter_orientation(s, e), self.a.iter_orientation(s, self.o.reference))
+                pairs = paired_orientations(self.archive.iter_orientation(s, e),
+                                            self.archive.iter_orientation(s, self.options.reference))
                 for t, q_est, q_ref in pairs:
                     tot, head, inc = error_angles(q_est, q_ref)
                     for part, ang in (("total", tot), ("heading", head), ("inclination", inc)):
@@ -314,13 +316,13 @@ class ViewSession:
         return ov, gaps
 
     def _chunks(self, start: int, end: int) -> Iterable[tuple[int, int]]:
-        step = max(int(self.o.chunk_s * 1e9), 1)
+        step = max(int(self.options.chunk_s * 1e9), 1)
         for c0 in range(int(start), int(end), step):
             yield c0, min(c0 + step, int(end))
 
     def _log_window(self, rec: rr.RecordingStream, window: tuple[int, int]) -> None:
         w0, w1 = window
-        rows = self.o.rows_per_send
+        rows = self.options.rows_per_send
         counts: dict[str, Any] = {}
         gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         for s in self.sensors:
@@ -333,7 +335,7 @@ class ViewSession:
                     tracker.push(b.t_ns)
                     yield b
 
-            counts[s] = log_signals(rec, s, tracked(batch_imu(self.a.iter_imu(s, w0, w1))), self.periods[s], rows)
+            counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s], rows)
             gaps[s] = (*tracker.gaps(), self.periods[s])
         log_gaps(rec, "/events/gaps", gaps, rows)
 
@@ -344,8 +346,8 @@ class ViewSession:
                 if src in self.sources[s]:
                     label = f"{s} ({self.info[s].placement})" if self.info[s].placement else s
                     log_box_styles(rec, src, j, s, label)
-                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.o.orientation_rate_hz, rows)
-            if self.has_reference and self.o.reference in self.sources[s]:
+                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.options.orientation_rate_hz, rows)
+            if self.has_reference and self.options.reference in self.sources[s]:
                 for e in self.estimates:
                     if e in self.sources[s]:
                         log_error_styles(rec, s, e)
@@ -353,8 +355,8 @@ class ViewSession:
         bodies = {}
         if self.mapping:
             for j, src in enumerate(self.source_order):
-                bodies[src] = BodyStream(rec, src, j, self.mapping, source_color(j), self.o.body_rate_hz, rows)
-        cursors = {(s, src): OrientationCursor(self.a.iter_orientation(s, src, w0, w1), s, src)
+                bodies[src] = BodyStream(rec, src, j, self.mapping, source_color(j), self.options.body_rate_hz, rows)
+        cursors = {(s, src): OrientationCursor(self.archive.iter_orientation(s, src, w0, w1), s, src)
                    for s in self.sensors for src in self.source_order if src in self.sources[s]}
         for c0, c1 in self._chunks(w0, w1):
             got: dict[tuple[str, str], OrientationBlock] = {}
@@ -364,8 +366,8 @@ class ViewSession:
                     got[key] = b
                     boxes[key].push(b)
             for (s, e), stream in errs.items():
-                if (s, e) in got and (s, self.o.reference) in got:
-                    stream.push(got[(s, e)], got[(s, self.o.reference)])
+                if (s, e) in got and (s, self.options.reference) in got:
+                    stream.push(got[(s, e)], got[(s, self.options.reference)])
             for src, body in bodies.items():
                 body.push(c0, c1, {s: (got[(s, src)].t_ns, got[(s, src)].q, self.periods[s])
                                    for s in self.mapping.values() if (s, src) in got})

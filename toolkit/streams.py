@@ -1,4 +1,5 @@
-"""Regrouping the archive's ~1-s blocks into larger batches, and pairing two orientation streams in time.
+"""Time-ordered block streams: regrouping the archive's ~1-s blocks into larger batches, and pairing two
+orientation streams on equal timestamps (the one home of that pairing: `view` and `evaluate` both use it).
 
 Per-block numpy work costs tens of microseconds of overhead; a week at 50 Hz is 600 000 blocks per sensor and
 channel.  Batches of ``rows`` samples keep that overhead negligible while memory stays bounded by ``rows``.
