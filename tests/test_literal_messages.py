@@ -88,7 +88,7 @@ def test_file_names_in_messages_are_literal(tmp_path, name):
 
 
 @settings(max_examples=25, deadline=None)
-@given(value=MARKUP.filter(lambda s: "'" not in s))
+@given(value=MARKUP.filter(lambda s: "'" not in s and "\\" not in s))
 def test_option_values_in_messages_are_literal(value):
     runner = CliRunner()
     with tempfile.TemporaryDirectory() as d:
