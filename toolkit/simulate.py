@@ -35,8 +35,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from toolkit import __version__
-from toolkit.conventions import GRAVITY, NS_PER_S
+from toolkit import __version__, limits
+from toolkit.conventions import GRAVITY, NS_PER_S, check_log_time
 from toolkit.errors import UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 from toolkit.simulate_kernel import RAMP_S, simulate_truth
@@ -259,6 +259,19 @@ class _SensorModel:
         return m
 
 
+def check_config(cfg: SimConfig) -> None:
+    """Refuse a configuration outside the accepted ranges (:mod:`toolkit.limits`), naming the parameter and
+    the range: e.g. an infinite duration would never end and a huge rate would not fit int64 ns steps."""
+    for name, value in (("sensors", cfg.sensors), ("rate", cfg.rate_hz), ("duration", cfg.duration_s),
+                        ("dip", cfg.dip_deg), ("seed", cfg.seed), ("workers", cfg.workers)):
+        limits.check(name, value, limits.BY_PARAMETER["duration_s" if name == "duration" else name])
+    if cfg.rate_hz * cfg.duration_s < 1:
+        raise UserError(f"duration {cfg.duration_s:g} s at rate {cfg.rate_hz:g} Hz holds no sample")
+    check_log_time(cfg.start_ns, "start")
+    check_log_time(cfg.start_ns + int(math.ceil(cfg.duration_s)) * NS_PER_S,
+                   "the end of the simulation (start + duration)")
+
+
 class Simulator:
     """Generate a simulated recording window by window.
 
@@ -267,12 +280,7 @@ class Simulator:
     """
 
     def __init__(self, cfg: SimConfig):
-        if cfg.sensors < 1:
-            raise UserError("--sensors must be at least 1")
-        if not cfg.rate_hz > 0:
-            raise UserError("--rate must be positive")
-        if not cfg.duration_s > 0:
-            raise UserError("--duration must be positive")
+        check_config(cfg)
         self.cfg = cfg
         self.schedule = _Schedule.make(cfg)
         self.models = [_SensorModel.make(cfg, i, name) for i, name in enumerate(placement_names(cfg.sensors))]

@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
+from toolkit import limits
 from toolkit.conventions import parse_time
 from toolkit.errors import UserError
 
@@ -68,12 +69,29 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def _flag_names(fn: Callable[..., Any]) -> dict[str, str]:
+    """Parameter name -> its command-line flag (``max_lag_s`` -> ``--max-lag``), from the typer options."""
+    import inspect
+
+    from typer.models import OptionInfo
+
+    names = {}
+    for name, p in inspect.signature(fn).parameters.items():
+        if isinstance(p.default, OptionInfo):
+            long = [d for d in (p.default.param_decls or ()) if d.startswith("--")]
+            names[name] = long[0] if long else name
+    return names
+
+
 def user_errors(fn: F) -> F:
     """Turn bad input into one clear message and exit status 2 (a traceback only with ``--debug``)."""
+
+    flags = _flag_names(fn)
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
+            limits.check_known(kwargs, flags)  # every command's numeric options, before any work
             return fn(*args, **kwargs)
         except typer.Exit:
             raise
