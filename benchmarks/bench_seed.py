@@ -1,11 +1,15 @@
-"""Throughput of the ``seed`` kernel against filterpy's ``KalmanFilter`` loop, side by side in one process.
+"""Throughput of ``seed`` against filterpy's ``KalmanFilter`` loop, side by side in one process.
 
 Data: the OpenSim Xsens MTw trial (tests/data/xsens-mtmanager, 100 Hz, 3,369 samples of real acc + mag),
 tiled to the lengths below.  Measured, each best of ``repeats`` after a warm-up (numba compiles once):
 
 * ``seed kernel`` — :class:`toolkit.estimators.seed.SeedFilter` (sliding average + adaptive KF, 6 states,
   the filtered states as output);
-* ``seed estimator`` — the same plus the acc/mag frame and quaternion (what ``gyrofree process`` runs);
+* ``toolkit.estimate("seed")`` — the whole estimator through the notebook API on all 2·10⁶ samples at
+  once: filter, acc/mag frame and quaternion (one compiled pass), (n, 4) quaternions out — the goal's
+  measure (issue 10: ≥ 1000× filterpy);
+* ``seed estimator`` — the same through the ``Estimator`` interface in blocks (what ``gyrofree process``
+  runs);
 * ``filterpy KalmanFilter`` — the same KF (F = H = I6, Q = 0.2·I6, R = diag(δ, γ) per sample) run step by
   step with ``predict()``/``update()``, fed the *already low-passed* measurements (so the sliding average is
   not even charged to it: the ratio is conservative);
@@ -75,6 +79,7 @@ def filterpy_loop(z: np.ndarray) -> np.ndarray:
 
 def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: int = 100_000) -> dict[str, Any]:
     """Measure every method; rates in samples/s and ratios to the filterpy loop."""
+    import toolkit
     from toolkit.estimators.seed import Seed, SeedFilter
 
     d = load_trial()
@@ -85,10 +90,14 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
     SeedFilter(window).step(acc[:100], mag[:100])  # compile outside the timing
 
     z_slow, x_kernel = SeedFilter(window).step(acc[:n_slow], mag[:n_slow])
+
     def kernel() -> None:  # streamed in blocks, as `process` feeds it
         f = SeedFilter(window)
         for i in range(0, n_fast, block):
             f.step(acc[i : i + block], mag[i : i + block], want_z=False)
+
+    def api() -> None:
+        toolkit.estimate("seed", acc, mag, fs, window_s=window / fs)
 
     def estimator() -> None:
         e = Seed(fs)
@@ -97,19 +106,22 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
 
     # Interleaved runs of similar length (~0.1 s), so that both sides see the same share of a busy machine;
     # best of `repeats` each.
-    t_kernel = t_estimator = t_filterpy = float("inf")
+    t_kernel = t_estimator = t_filterpy = t_api = float("inf")
     for _ in range(repeats):
         t_kernel = min(t_kernel, best_time(kernel, 1))
         t_filterpy = min(t_filterpy, best_time(lambda: filterpy_loop(z_slow), 1))
+        t_api = min(t_api, best_time(api, 1))
         t_estimator = min(t_estimator, best_time(estimator, 1))
     agree = float(np.max(np.abs(filterpy_loop(z_slow) - x_kernel)))
 
     rate: dict[str, float] = {
+        'toolkit.estimate("seed")': n_fast / t_api,
         "seed kernel": n_fast / t_kernel,
         "seed estimator": n_fast / t_estimator,
         "filterpy KalmanFilter": n_slow / t_filterpy,
     }
-    counted = {"seed kernel": n_fast, "seed estimator": n_fast, "filterpy KalmanFilter": n_slow}
+    counted = {'toolkit.estimate("seed")': n_fast, "seed kernel": n_fast, "seed estimator": n_fast,
+               "filterpy KalmanFilter": n_slow}
     try:
         from ahrs.filters import FQA
 
@@ -127,14 +139,15 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
     except ImportError:
         pass
     base = rate["filterpy KalmanFilter"]
-    ratio = rate["seed kernel"] / base
+    ratio = rate['toolkit.estimate("seed")'] / base
     return {
-        "title": "seed kernel vs filterpy's KalmanFilter (side by side)",
+        "title": "seed vs filterpy's KalmanFilter (side by side)",
         "data": f"{TRIAL} (Xsens MTw, real acc + mag, 100 Hz) tiled; seed streamed in blocks of {block:,}",
         "methods": {name: {"samples": counted[name], "samples/s": r, "x filterpy": r / base}
                     for name, r in rate.items()},
-        "seed kernel / filterpy": ratio,
-        "goal": "seed kernel >= 1000x filterpy KalmanFilter",
+        'toolkit.estimate("seed") / filterpy': ratio,
+        "seed kernel / filterpy": rate["seed kernel"] / base,
+        "goal": 'toolkit.estimate("seed") >= 1000x filterpy KalmanFilter',
         "goal met": ratio >= 1000.0,
         "max |kernel - filterpy| (state)": agree,
     }

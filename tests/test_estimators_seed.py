@@ -154,6 +154,21 @@ def test_missing_samples(trial: dict[str, np.ndarray]) -> None:
     assert np.isfinite(q[~missing]).all()
 
 
+def test_compiled_frame_equals_numpy_frame(trial: dict[str, np.ndarray]) -> None:
+    """The kernel's fused frame + quaternion gives what the numpy path (filter states, then
+    :func:`toolkit.estimators.triad.acc_mag_quaternion`) gives: same hemisphere (w >= 0), to rounding,
+    with missing rows and nearly degenerate frames (mag parallel to acc, acc decaying toward zero)."""
+    acc = np.concatenate([trial["acc"], np.tile([0.0, 0.0, 9.81], (30, 1)), np.zeros((30, 3))])
+    mag = np.concatenate([trial["mag"], np.tile([0.0, 0.0, 0.7], (30, 1)), np.tile([0.0, 0.5, -0.8], (30, 1))])
+    acc[[7, 300, 301]] = np.nan
+    mag[[40, 2000]] = np.nan
+    _, x = SeedFilter(10).step(acc, mag)
+    expected = seed_orientation(x, acc, mag)
+    q = Seed(100.0).update(np.arange(len(acc)), acc, mag, None)
+    np.testing.assert_array_equal(np.isnan(q), np.isnan(expected))
+    np.testing.assert_allclose(q, expected, rtol=0, atol=1e-15)
+
+
 def test_starts_after_leading_nan() -> None:
     acc = np.tile([0.0, 0.0, 9.81], (20, 1))
     mag = np.tile([0.0, 0.5, -0.8], (20, 1))

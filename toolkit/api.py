@@ -54,14 +54,15 @@ def estimate(name: str, acc: ArrayLike, mag: ArrayLike | None, fs: float, gyr: A
     miss = [c for c in cls.inputs if given[c] is None]
     if miss:
         raise ValueError(f"estimator {cls.name} needs {', '.join(cls.inputs)}; {', '.join(miss)} is missing")
-    t = (np.arange(n, dtype=np.int64) * np.int64(round(1e9 / fs)) if t_ns is None
-         else np.asarray(t_ns, dtype=np.int64))
+    step = int(round(1e9 / fs))
+    t = np.arange(0, n * step, step, dtype=np.int64) if t_ns is None else np.asarray(t_ns, dtype=np.int64)
     if t.shape != (n,):
         raise ValueError(f"t_ns must have {n} entries, not shape {t.shape}")
     est = cls(float(fs), **params)
     use = set(cls.inputs) | set(cls.optional_inputs)
-    q = est.update(t, *(given[c] if c in use else None for c in ("acc", "mag", "gyr")))
-    return np.concatenate([np.asarray(q).reshape(-1, 4), np.asarray(est.finish()).reshape(-1, 4)])
+    q = np.asarray(est.update(t, *(given[c] if c in use else None for c in ("acc", "mag", "gyr")))).reshape(-1, 4)
+    rest = np.asarray(est.finish()).reshape(-1, 4)
+    return np.concatenate([q, rest]) if rest.shape[0] else q  # a causal filter holds nothing back: no copy
 
 
 @dataclass

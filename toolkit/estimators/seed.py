@@ -35,10 +35,11 @@ Edge cases:
   missing is NaN (no measurement, no estimate) — the state carries on to the next finite sample.  Before
   the first finite measurement of a vector the state of that vector does not exist and the output is NaN.
 
-The recursion runs in one numba kernel (``nogil``) over a block; the filter state and the sliding-average
-ring buffer are carried across blocks, so streaming a recording block by block gives the same numbers as
-one big array.  The running window sums are re-summed from the ring every ``W`` samples, so they do not
-drift over multi-day recordings.
+The recursion, the frame and the quaternion run in one numba kernel (``nogil``) over a block, so the
+estimator writes nothing but its (n, 4) output (the kernel's passes: :func:`_seed_kernel`).  The filter
+state and the sliding-average ring buffer are carried across blocks, so streaming a recording block by
+block gives the same numbers as one big array.  The running window sums are re-summed from the ring every
+``W`` samples, so they do not drift over multi-day recordings.
 """
 
 from __future__ import annotations
@@ -52,10 +53,10 @@ from numpy.typing import ArrayLike, NDArray
 from toolkit.conventions import GRAVITY
 from toolkit.estimators.base import Estimator
 from toolkit.estimators.registry import register
-from toolkit.estimators.triad import acc_mag_quaternion
+from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _average(vec: np.ndarray, k: int, ring: np.ndarray, ring_ok: np.ndarray, pos: int, full: bool, v: int,
              s0: float, s1: float, s2: float, c: float) -> tuple:  # pragma: no cover - compiled
     """One sliding-average step of vector ``v`` (0 mag, 1 acc): drop the oldest ring row, add ``vec[k]``."""
@@ -79,94 +80,192 @@ def _average(vec: np.ndarray, k: int, ring: np.ndarray, ring_ok: np.ndarray, pos
     return s0, s1, s2, c
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _kalman(z0: float, z1: float, z2: float, nominal: float, x0: float, x1: float, x2: float, p: float,
-            have: float, q: float) -> tuple:  # pragma: no cover - compiled
-    """One predict + update of a 3-vector whose components share P and R (diagonal, scalar form)."""
-    if have == 0.0:
-        x0, x1, x2, have = z0, z1, z2, 1.0
-    r = abs(np.sqrt(z0 * z0 + z1 * z1 + z2 * z2) - nominal)
-    pp = p + q
-    s = pp + r
-    kg = pp / s if s > 0.0 else 0.0
-    x0 += kg * (z0 - x0)
-    x1 += kg * (z1 - x1)
-    x2 += kg * (z2 - x2)
-    p = kg * r  # = (1 − K)² P⁻ + K² R (filterpy's Joseph form) for the optimal K, with a shorter chain
-    return x0, x1, x2, p, have
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _frame_quaternion(a0: float, a1: float, a2: float, m0: float, m1: float, m2: float,
+                      valid: float) -> tuple:  # pragma: no cover - compiled
+    """Quaternion ``(w, x, y, z)``, ``w >= 0``, of the right-handed east/north/up frame of acc ``a`` and mag
+    ``m`` (NaN for a degenerate frame or where ``valid`` is 0): what
+    :func:`toolkit.estimators.triad.acc_mag_quaternion` gives for one sample — the same cross products and
+    Shepperd's method — to rounding (~1e-16): reciprocals are multiplied instead of divided, and the
+    renormalisation, which changes the quaternion of an orthonormal frame by rounding only, is left out.
+    Written without branches (selects only), so that a loop over it is vectorised."""
+    na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    e0 = m1 * a2 - m2 * a1
+    e1 = m2 * a0 - m0 * a2
+    e2 = m0 * a1 - m1 * a0
+    ne = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    inv = 1.0 / (na * ne)
+    ia, ie = ne * inv, na * inv
+    u0, u1, u2 = a0 * ia, a1 * ia, a2 * ia
+    e0, e1, e2 = e0 * ie, e1 * ie, e2 * ie
+    n0 = u1 * e2 - u2 * e1
+    n1 = u2 * e0 - u0 * e2
+    n2 = u0 * e1 - u1 * e0
+    # R_GS rows east, north, up; Shepperd: the largest of 1 + tr and 1 + 2 r_ii − tr picks the case
+    t0 = 1.0 + (e0 + n1 + u2)
+    t1 = 1.0 + e0 - n1 - u2
+    t2 = 1.0 + n1 - e0 - u2
+    t3 = 1.0 + u2 - e0 - n1
+    c01 = t0 >= t1
+    ta = t0 if c01 else t1
+    c23 = t2 >= t3
+    tb = t2 if c23 else t3
+    cab = ta >= tb
+    rr = np.sqrt(ta if cab else tb)
+    f = 0.5 / rr
+    h = 0.5 * rr
+    qa = (u1 - n2) * f
+    qb = (e2 - u0) * f
+    qc = (n0 - e1) * f
+    qd = (e1 + n0) * f
+    qe = (e2 + u0) * f
+    qf = (n2 + u1) * f
+    w = (h if c01 else qa) if cab else (qb if c23 else qc)
+    x = (qa if c01 else h) if cab else (qd if c23 else qe)
+    y = (qb if c01 else qd) if cab else (h if c23 else qf)
+    z = (qc if c01 else qe) if cab else (qf if c23 else h)
+    sign = -1.0 if w < 0.0 else 1.0
+    ok = (valid != 0.0) & (na > DEGENERATE_NORM) & (ne > DEGENERATE_NORM * max(na, 1.0))
+    sign = sign if ok else np.nan
+    return w * sign, x * sign, y * sign, z * sign
 
 
-@numba.njit(cache=True, nogil=True)
+CHUNK = 256
+"""Samples the kernel handles per pass (its scratch arrays stay in the L1 cache)."""
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.ndarray, st: np.ndarray,
-                 ipos: np.ndarray, q: float, g: float, field: float, z_out: np.ndarray,
-                 x_out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Advance the seed filter over the rows of ``mag``, ``acc`` (n, 3); write x (n, 6) = [m | a] and, if
-    ``z_out`` has n rows, the low-passed measurements z (n, 6).
+                 ipos: np.ndarray, q: float, g: float, field: float, z_out: np.ndarray, x_out: np.ndarray,
+                 q_out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Advance the seed filter over the rows of ``mag``, ``acc`` (n, 3); write, for each output that has n
+    rows, the low-passed measurements z (n, 6), the states x (n, 6) = [m | a] and the quaternions q (n, 4)
+    of their frame (NaN where the sample's own acc or mag row is missing).
 
     State, updated in place: ``ring`` (W, 6) last raw rows (0 where missing), ``ring_ok`` (W, 2) 1.0 where
-    the mag / acc part was finite, ``ipos`` = [next ring slot, rows in the ring (≤ W)] and ``st`` (16,) =
+    the mag / acc part was finite, ``ipos`` = [next ring slot, rows in the ring (≤ W)] and ``st`` (18,) =
     [window sums (6), finite counts (2), x (6), P of mag, P of acc] plus ``st[16:18]`` = 1 once the mag /
     acc state exists.  (The three components of a vector share R and P0, hence one P per vector.)
+
+    Each :data:`CHUNK` of samples goes through four passes: the sliding averages (serial), the noise
+    ``R = | ‖z‖ − nominal |`` (independent per sample, so the compiler vectorises it), the Kalman
+    recursions (serial: one division per vector and sample) and the frame and quaternion (vectorised).
+    Every sample gets exactly the operations of a one-pass loop, so the result depends neither on the
+    chunking nor on the blocks the caller feeds.
     """
     w = ring.shape[0]
     n = mag.shape[0]
     want_z = z_out.shape[0] == n
+    want_x = x_out.shape[0] == n
+    want_q = q_out.shape[0] == n
     sm0, sm1, sm2, sa0, sa1, sa2, cm, ca = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
     xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
     hm, ha = st[16], st[17]
     pos, filled = ipos[0], ipos[1]
     nan = np.nan
-    for k in range(n):
-        full = filled == w
-        if not full:
-            filled += 1
-        sm0, sm1, sm2, cm = _average(mag, k, ring, ring_ok, pos, full, 0, sm0, sm1, sm2, cm)
-        sa0, sa1, sa2, ca = _average(acc, k, ring, ring_ok, pos, full, 1, sa0, sa1, sa2, ca)
-        pos += 1
-        if pos == w:
-            pos = 0
-            # re-sum from the ring so that the running sums cannot drift over long recordings
-            sm0 = sm1 = sm2 = sa0 = sa1 = sa2 = cm = ca = 0.0
-            for i in range(w):
-                sm0 += ring[i, 0]
-                sm1 += ring[i, 1]
-                sm2 += ring[i, 2]
-                sa0 += ring[i, 3]
-                sa1 += ring[i, 4]
-                sa2 += ring[i, 5]
-                cm += ring_ok[i, 0]
-                ca += ring_ok[i, 1]
-        if cm > 0.0:
-            inv = 1.0 / cm
-            zm0, zm1, zm2 = sm0 * inv, sm1 * inv, sm2 * inv
-            xm0, xm1, xm2, pm, hm = _kalman(zm0, zm1, zm2, field, xm0, xm1, xm2, pm, hm, q)
-        else:
-            zm0 = zm1 = zm2 = nan
-            if hm != 0.0:
+    cm_inv = ca_inv = icm = ica = 0.0  # the count whose reciprocal icm / ica holds
+    z = np.empty((6, CHUNK))  # low-passed measurements [m | a]; NaN where the window is empty
+    r = np.empty((2, CHUNK))  # their R (mag, acc)
+    x = np.empty((6, CHUNK))  # states after the update; NaN before a vector's first measurement
+    present = np.empty(CHUNK)  # 1.0 where the sample's own acc and mag rows are finite
+    for c0 in range(0, n, CHUNK):
+        c = min(CHUNK, n - c0)
+        # 1. sliding averages
+        for j in range(c):
+            k = c0 + j
+            full = filled == w
+            if not full:
+                filled += 1
+            sm0, sm1, sm2, cm = _average(mag, k, ring, ring_ok, pos, full, 0, sm0, sm1, sm2, cm)
+            sa0, sa1, sa2, ca = _average(acc, k, ring, ring_ok, pos, full, 1, sa0, sa1, sa2, ca)
+            present[j] = ring_ok[pos, 0] * ring_ok[pos, 1]
+            pos += 1
+            if pos == w:
+                pos = 0
+                # re-sum from the ring so that the running sums cannot drift over long recordings
+                sm0 = sm1 = sm2 = sa0 = sa1 = sa2 = cm = ca = 0.0
+                for i in range(w):
+                    sm0 += ring[i, 0]
+                    sm1 += ring[i, 1]
+                    sm2 += ring[i, 2]
+                    sa0 += ring[i, 3]
+                    sa1 += ring[i, 4]
+                    sa2 += ring[i, 5]
+                    cm += ring_ok[i, 0]
+                    ca += ring_ok[i, 1]
+            if cm > 0.0:
+                if cm != cm_inv:  # the count changes only while the window fills or around missing rows
+                    cm_inv, icm = cm, 1.0 / cm
+                z[0, j], z[1, j], z[2, j] = sm0 * icm, sm1 * icm, sm2 * icm
+            else:
+                z[0, j] = z[1, j] = z[2, j] = nan
+            if ca > 0.0:
+                if ca != ca_inv:
+                    ca_inv, ica = ca, 1.0 / ca
+                z[3, j], z[4, j], z[5, j] = sa0 * ica, sa1 * ica, sa2 * ica
+            else:
+                z[3, j] = z[4, j] = z[5, j] = nan
+        # 2. measurement noise from the current measurement (NaN where there is none)
+        for j in range(c):
+            r[0, j] = abs(np.sqrt(z[0, j] * z[0, j] + z[1, j] * z[1, j] + z[2, j] * z[2, j]) - field)
+            r[1, j] = abs(np.sqrt(z[3, j] * z[3, j] + z[4, j] * z[4, j] + z[5, j] * z[5, j]) - g)
+        # 3. predict + update: P⁻ = P + q; K = P⁻ / (P⁻ + R); x += K (z − x); P = K·R
+        for j in range(c):
+            rm = r[0, j]
+            if rm == rm:
+                if hm == 0.0:
+                    xm0, xm1, xm2, hm = z[0, j], z[1, j], z[2, j], 1.0
+                pp = pm + q
+                sk = pp + rm
+                kg = pp / sk if sk > 0.0 else 0.0
+                xm0 += kg * (z[0, j] - xm0)
+                xm1 += kg * (z[1, j] - xm1)
+                xm2 += kg * (z[2, j] - xm2)
+                pm = kg * rm  # = (1 − K)² P⁻ + K² R (filterpy's Joseph form) for the optimal K
+            elif hm != 0.0:
                 pm += q
-        if ca > 0.0:
-            inv = 1.0 / ca
-            za0, za1, za2 = sa0 * inv, sa1 * inv, sa2 * inv
-            xa0, xa1, xa2, pa, ha = _kalman(za0, za1, za2, g, xa0, xa1, xa2, pa, ha, q)
-        else:
-            za0 = za1 = za2 = nan
-            if ha != 0.0:
+            ra = r[1, j]
+            if ra == ra:
+                if ha == 0.0:
+                    xa0, xa1, xa2, ha = z[3, j], z[4, j], z[5, j], 1.0
+                pp = pa + q
+                sk = pp + ra
+                kg = pp / sk if sk > 0.0 else 0.0
+                xa0 += kg * (z[3, j] - xa0)
+                xa1 += kg * (z[4, j] - xa1)
+                xa2 += kg * (z[5, j] - xa2)
+                pa = kg * ra
+            elif ha != 0.0:
                 pa += q
+            if hm != 0.0:
+                x[0, j], x[1, j], x[2, j] = xm0, xm1, xm2
+            else:
+                x[0, j] = x[1, j] = x[2, j] = nan
+            if ha != 0.0:
+                x[3, j], x[4, j], x[5, j] = xa0, xa1, xa2
+            else:
+                x[3, j] = x[4, j] = x[5, j] = nan
         if want_z:
-            z_out[k, 0], z_out[k, 1], z_out[k, 2] = zm0, zm1, zm2
-            z_out[k, 3], z_out[k, 4], z_out[k, 5] = za0, za1, za2
-        if hm != 0.0:
-            x_out[k, 0], x_out[k, 1], x_out[k, 2] = xm0, xm1, xm2
-        else:
-            x_out[k, 0] = x_out[k, 1] = x_out[k, 2] = nan
-        if ha != 0.0:
-            x_out[k, 3], x_out[k, 4], x_out[k, 5] = xa0, xa1, xa2
-        else:
-            x_out[k, 3] = x_out[k, 4] = x_out[k, 5] = nan
+            for j in range(c):
+                for i in range(6):
+                    z_out[c0 + j, i] = z[i, j]
+        if want_x:
+            for j in range(c):
+                for i in range(6):
+                    x_out[c0 + j, i] = x[i, j]
+        # 4. frame and quaternion
+        if want_q:
+            for j in range(c):
+                q_out[c0 + j, 0], q_out[c0 + j, 1], q_out[c0 + j, 2], q_out[c0 + j, 3] = _frame_quaternion(
+                    x[3, j], x[4, j], x[5, j], x[0, j], x[1, j], x[2, j], present[j])
     st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = sm0, sm1, sm2, sa0, sa1, sa2, cm, ca
     st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15] = xm0, xm1, xm2, xa0, xa1, xa2, pm, pa
     st[16], st[17] = hm, ha
     ipos[0], ipos[1] = pos, filled
+
+
+_NO_ROWS6 = np.empty((0, 6))
+_NO_ROWS4 = np.empty((0, 4))
 
 
 def window_samples(window_s: float, fs: float) -> int:
@@ -224,8 +323,22 @@ class SeedFilter:
         z = np.empty((n if want_z else 0, 6))
         x = np.empty((n, 6))
         if n:
-            _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field, z, x)
+            _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field, z, x,
+                         _NO_ROWS4)
         return (z if want_z else None), x
+
+    def quaternions(self, acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
+        """Filter one block and return its orientations (n, 4) sensor -> ENU directly: the frame and the
+        quaternion of :func:`seed_orientation` computed inside the compiled recursion (no state arrays)."""
+        a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
+        m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
+        if a.shape != m.shape:
+            raise ValueError(f"seed: acc {a.shape} and mag {m.shape} must have the same number of rows")
+        q = np.empty((a.shape[0], 4))
+        if a.shape[0]:
+            _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field,
+                         _NO_ROWS6, _NO_ROWS6, q)
+        return q
 
 
 def seed_orientation(x: ArrayLike, acc: ArrayLike | None = None, mag: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -262,5 +375,4 @@ class Seed(Estimator):
         """Quaternions (n, 4) for the n samples of the block (causal: nothing is held back)."""
         if acc is None or mag is None:
             raise ValueError("seed needs acc and mag")
-        _, x = self.filter.step(acc, mag, want_z=False)
-        return seed_orientation(x, acc, mag)
+        return self.filter.quaternions(acc, mag)

@@ -25,7 +25,8 @@ from toolkit.conventions import matrix_to_quat
 from toolkit.estimators.base import Estimator
 from toolkit.estimators.registry import register
 
-_TINY = 1e-12
+DEGENERATE_NORM = 1e-12
+"""A frame is degenerate (no estimate) when ‖a‖ or ‖m × a‖ (relative to max(‖a‖, 1)) is not above this."""
 
 
 def acc_mag_matrix(acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
@@ -40,7 +41,7 @@ def acc_mag_matrix(acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
     e = np.cross(m, a)
     ne = np.linalg.norm(e, axis=-1, keepdims=True)
     # A degenerate frame is no estimate: NaN rather than an arbitrary axis.
-    bad = ~((na > _TINY) & (ne > _TINY * np.maximum(na, 1.0)))
+    bad = ~((na > DEGENERATE_NORM) & (ne > DEGENERATE_NORM * np.maximum(na, 1.0)))
     with np.errstate(invalid="ignore", divide="ignore"):
         up = a / na
         east = e / ne
