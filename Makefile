@@ -34,7 +34,7 @@ e2e: $(STAMP)
 
 # Regenerate the protobuf modules from schemas/*.proto (the single source of truth).
 proto: $(STAMP)
-	$(BIN)/python -m grpc_tools.protoc -Ischemas --python_out=toolkit/archive/pb schemas/gyrofree/v1/*.proto
+	$(BIN)/python -m grpc_tools.protoc -Ischemas --python_out=toolkit/archive/codec/pb schemas/gyrofree/v*/*.proto
 
 clean:
 	rm -rf $(VENV) build *.egg-info gyrofree-demo

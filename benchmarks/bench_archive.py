@@ -7,10 +7,11 @@ interleaved, best of ``repeats`` (wall and CPU time):
 * ``archive write`` — :class:`toolkit.archive.writer.ArchiveWriter` (compiled encoder, own MCAP writer,
   zstd on a worker thread), fsynced at close; also fed 1-second blocks, as a converter may;
 * ``mcap.Writer, 1 message per call (before)`` — the foundation's path: ``mcap.writer.Writer`` with one
-  ``add_message`` per 1-s block encoded by :func:`toolkit.archive.blocks.encode_imu`;
+  ``add_message`` per 1-s block serialised by the generated protobuf class;
 * ``numpy.save`` — every sensor's four arrays into one ``.npy`` stream, fsynced;
 * ``archive read to numpy`` — :meth:`Archive.read_imu` of every sensor (compiled chunk decoder);
-* ``mcap reader, message by message (before)`` — ``mcap``'s ``iter_messages`` + ``decode_imu`` per message;
+* ``mcap reader, message by message (before)`` — ``mcap``'s ``iter_messages`` + the generated protobuf class
+  per message, columns to numpy;
 * ``numpy.load`` — the arrays back from the ``.npy`` stream.
 
 A "sample" is one time step of one sensor (acc + gyr + mag + timestamp, 80 bytes).
@@ -53,12 +54,21 @@ def _one_second_blocks(blocks: list) -> list:
 
 
 def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
+    from mcap.reader import make_reader
     from mcap.writer import CompressionType, IndexType, Writer
 
-    from toolkit.archive import blocks as codec
+    from toolkit.archive.codec import blocks as codec
+    from toolkit.archive.codec.pb.gyrofree.v1 import imu_pb2
+    from toolkit.archive.codec.schemas import file_descriptor_set
     from toolkit.archive.reader import Archive
-    from toolkit.archive.schemas import file_descriptor_set
     from toolkit.archive.writer import ArchiveWriter
+
+    def encode_imu(b: Any) -> bytes:
+        m = imu_pb2.ImuBlock(sensor=b.sensor, timestamp_ns=b.t_ns.tolist())
+        for ch in ("acc", "gyr", "mag"):
+            for j, axis in enumerate("xyz"):
+                getattr(m, f"{ch}_{axis}").extend(getattr(b, ch)[:, j].tolist())
+        return m.SerializeToString()
 
     sim, blocks, arrays = _simulate(hours)
     small = _one_second_blocks(blocks)
@@ -78,7 +88,7 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
             sid = w.register_schema(codec.IMU_SCHEMA, "protobuf", file_descriptor_set(codec.IMU_SCHEMA))
             cids = {name: w.register_channel(f"/sim/{name}/imu", "protobuf", sid) for name in arrays}
             for b in small:
-                w.add_message(cids[b.sensor], log_time=int(b.t_ns[0]), data=codec.encode_imu(b),
+                w.add_message(cids[b.sensor], log_time=int(b.t_ns[0]), data=encode_imu(b),
                               publish_time=int(b.t_ns[0]))
             w.finish()
             f.flush()
@@ -98,12 +108,15 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
                 a.read_imu(name)
 
     def read_before() -> None:
-        with Archive(arch) as a:
+        with open(before, "rb") as f:
+            reader = make_reader(f)
             for name in arrays:
-                parts = [codec.decode_imu(d) for _, _, _, d in a.iter_raw([f"/sim/{name}/imu"])]
-                np.concatenate([p.t_ns for p in parts])
+                parts = [imu_pb2.ImuBlock.FromString(m.data) for _, _, m in
+                         reader.iter_messages(topics=[f"/sim/{name}/imu"])]
+                np.concatenate([np.asarray(p.timestamp_ns, dtype=np.int64) for p in parts])
                 for k in ("acc", "gyr", "mag"):
-                    np.concatenate([getattr(p, k) for p in parts])
+                    np.concatenate([np.stack([np.asarray(getattr(p, f"{k}_{x}")) for x in "xyz"], axis=1)
+                                    for p in parts])
 
     def np_load() -> None:
         with open(npy, "rb") as f:

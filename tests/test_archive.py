@@ -231,7 +231,7 @@ def test_generated_protobuf_modules_match_the_proto_files(tmp_path: Path) -> Non
     for rel in protos:
         gen = rel.replace(".proto", "_pb2.py")
         fresh = (tmp_path / gen).read_text()
-        kept = (root / "toolkit" / "archive" / "pb" / gen).read_text()
+        kept = (root / "toolkit" / "archive" / "codec" / "pb" / gen).read_text()
         strip = [ln for ln in fresh.splitlines() if "Protobuf Python Version" not in ln]
         strip_kept = [ln for ln in kept.splitlines() if "Protobuf Python Version" not in ln]
         # The serialized descriptor line carries the schema: it must be identical.

@@ -1,12 +1,12 @@
 """The compiled archive paths agree with the reference ones, byte for byte and sample for sample.
 
-* ``fastcodec.encode_messages`` writes the same message bytes as ``blocks.encode_imu``/``encode_orientation``
-  (which the protobuf-generated classes check in test_archive) inside well-formed MCAP Message records;
+* ``blocks_v1.encode_payloads`` writes the same message bytes as the protobuf-generated classes'
+  deterministic serialisation, and ``frame_messages`` wraps them in well-formed MCAP Message records;
 * the FrameTransform previews equal protobuf's deterministic serialisation and the documented greedy
   selection, however the orientation is cut into blocks;
 * files from :class:`McapWriter` pass the ``mcap`` package's CRC-validating stream reader record by record;
 * the reader's compiled decoder equals the generated-class decoder, fills NaN for a column a message lacks,
-  and falls back to the message path for encodings it does not handle (unpacked repeated fields).
+  and reads the other legal encoding of these fields (unpacked repeated fields) too.
 """
 
 from __future__ import annotations
@@ -22,12 +22,14 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from toolkit.archive import blocks as codec
-from toolkit.archive import fastcodec, wire
 from toolkit.archive import metadata as md
+from toolkit.archive.codec import blocks as codec
+from toolkit.archive.codec import blocks_v1, wire
+from toolkit.archive.codec.pb.gyrofree.v1 import imu_pb2, orientation_pb2
+from toolkit.archive.codec.schemas import file_descriptor_set
+from toolkit.archive.codec.transforms import channel_prefix, encode_previews
+from toolkit.archive.container.records import frame_messages
 from toolkit.archive.reader import Archive
-from toolkit.archive.schemas import file_descriptor_set
-from toolkit.archive.transforms import channel_prefix, encode_previews
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.model import ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 
@@ -58,20 +60,29 @@ def test_encoded_messages_equal_the_reference_encoder(n: int, per: int, present:
     cols = [(num, a[:, k]) for a, nums in zip(arrs, codec.IMU_FIELDS.values(), strict=True) if a is not None
             for k, num in enumerate(nums)]
     starts = np.append(np.arange(0, n, per), n)
-    blob, offs, times = fastcodec.encode_messages(wire.encode_string(1, "S1"), t, cols, 2, starts, 7, 40)
+    payloads, offsets = blocks_v1.encode_payloads(wire.encode_string(1, "S1"), t, cols, 2, starts)
+    blob, offs = frame_messages(payloads, offsets, 7, 40, t[starts[:-1]])
     recs = _records(blob)
     assert len(recs) == len(starts) - 1 == len(offs)
     for k, (cid, seq, log, pub, data) in enumerate(recs):
         a, b = starts[k], starts[k + 1]
-        ref = codec.encode_imu(ImuBlock("S1", t[a:b], *(None if x is None else x[a:b] for x in arrs)))
-        assert data == ref
-        assert (cid, seq, log, pub) == (7, 40 + k, int(t[a]), int(t[a])) and times[k] == t[a]
+        ref = imu_pb2.ImuBlock(sensor="S1", timestamp_ns=t[a:b].tolist())
+        for x, ch in zip(arrs, ("acc", "gyr", "mag"), strict=True):
+            if x is not None:
+                for j, axis in enumerate("xyz"):
+                    getattr(ref, f"{ch}_{axis}").extend(x[a:b, j].tolist())
+        assert data == ref.SerializeToString(deterministic=True)
+        assert (cid, seq, log, pub) == (7, 40 + k, int(t[a]), int(t[a]))
     q = rng.normal(size=(n, 4))
-    blob, _, _ = fastcodec.encode_messages(wire.encode_string(1, "S1") + wire.encode_string(2, "ref"), t,
-                                           [(4 + k, q[:, k]) for k in range(4)], 3, starts, 2, 0)
+    payloads, offsets = blocks_v1.encode_payloads(wire.encode_string(1, "S1") + wire.encode_string(2, "ref"), t,
+                                                  [(4 + k, q[:, k]) for k in range(4)], 3, starts)
+    blob, _ = frame_messages(payloads, offsets, 2, 0, t[starts[:-1]])
     for k, (_, _, _, _, data) in enumerate(_records(blob)):
         a, b = starts[k], starts[k + 1]
-        assert data == codec.encode_orientation(OrientationBlock("S1", "ref", t[a:b], q[a:b]))
+        ref = orientation_pb2.OrientationBlock(sensor="S1", source="ref", timestamp_ns=t[a:b].tolist(),
+                                               w=q[a:b, 0].tolist(), x=q[a:b, 1].tolist(), y=q[a:b, 2].tolist(),
+                                               z=q[a:b, 3].tolist())
+        assert data == ref.SerializeToString(deterministic=True)
 
 
 def _reference_previews(t: np.ndarray, q: np.ndarray, period: int) -> list[int]:
@@ -100,8 +111,8 @@ def test_previews_equal_protobuf_and_the_greedy_rule() -> None:
     nxt = int(t[0])
     seq = 0
     for a in range(0, n, 137):  # any cut into blocks gives the same previews
-        blob, offs, times, nxt = encode_previews(t[a : a + 137], q[a : a + 137], nxt, period, prefix, 3, seq)
-        recs = _records(blob)
+        payloads, offs, times, nxt = encode_previews(t[a : a + 137], q[a : a + 137], nxt, period, prefix)
+        recs = _records(frame_messages(payloads, offs, 3, seq, times)[0]) if times.size else []
         for (cid, s, log, pub, data), tt in zip(recs, times, strict=True):
             i = int(np.searchsorted(t, tt))
             m = FrameTransform()
@@ -164,7 +175,9 @@ def test_compiled_reader_equals_the_message_path_and_fills_nan(tmp_path: Path) -
     _, data = _archive(p)
     with Archive(p) as a:
         got = a.read_imu("S1")
-        parts = [codec.decode_imu(d) for _, _, _, d in a.iter_raw(["/P/S1/imu"])]
+        with open(p, "rb") as fh:
+            parts = [imu_pb2.ImuBlock.FromString(m.data).timestamp_ns
+                     for _, _, m in make_reader(fh).iter_messages(topics=["/P/S1/imu"])]
         np.testing.assert_array_equal(got.t_ns, np.concatenate([b.t_ns for b in data["S1"]]))
         np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in data["S1"]]))
         gyr = np.concatenate([np.full((100, 3), np.nan) if b.gyr is None else b.gyr for b in data["S1"]])
@@ -189,7 +202,7 @@ def _unpacked_imu(sensor: str, t: np.ndarray, acc: np.ndarray) -> bytes:
     return out
 
 
-def test_unpacked_fields_fall_back_to_the_message_path(tmp_path: Path) -> None:
+def test_unpacked_fields_are_read_too(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     info = RecordingInfo(subject="P", start_ns=T0)
     sensor = SensorInfo("S1", nominal_rate_hz=100, channels=("acc",))

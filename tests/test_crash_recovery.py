@@ -200,7 +200,7 @@ def _archive(path: Path, blocks: int = 40, attach: bytes | None = None, sources:
 
 
 def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path):
-    from toolkit.archive import blocks as codec
+    from toolkit.archive.codec import blocks as codec
 
     good = _archive(tmp_path / "good.mcap")
     # which samples each chunk holds (however the writer batches blocks into messages and chunks)
@@ -213,7 +213,7 @@ def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path)
             if hasattr(rec, "topic"):
                 channels[rec.id] = rec.topic
             elif hasattr(rec, "channel_id") and channels.get(rec.channel_id, "").endswith("/imu"):
-                times.append(codec.decode_imu(rec.data).t_ns)
+                times.append(codec.decode_message(codec.IMU_SCHEMA, rec.data, "S").t_ns)
         chunk_times.append(np.concatenate(times) if times else np.empty(0, np.int64))
 
     rep = scan(good, on_chunk=collect)

@@ -1,7 +1,8 @@
 """Reading gyrofree archives: one file, or several (a day-split recording) as one recording.
 
-Blocks decode straight into numpy arrays (:mod:`toolkit.archive.wire`); time-window reads go through the
-MCAP chunk index (``start_ns``/``end_ns``), then samples are trimmed to the window exactly.
+Chunks are selected through the MCAP chunk index (``start_ns``/``end_ns``), walked by the container's record
+walker and their block messages decoded straight into numpy arrays by the codec's compiled kernels; then
+samples are trimmed to the window exactly.
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 
-from toolkit.archive import blocks as codec
-from toolkit.archive import chunk_reader
 from toolkit.archive import metadata as md
+from toolkit.archive import topics
+from toolkit.archive.codec import blocks as codec
+from toolkit.archive.container.chunks import ChunkDecoder
+from toolkit.archive.container.records import MessageSpans, RecordTable
 from toolkit.archive.topics import parse_topic
 from toolkit.errors import UserError
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
@@ -65,13 +68,6 @@ def resolve_inputs(inputs: str | Path | Iterable[str | Path]) -> list[Path]:
     return out
 
 
-class _NoSchema:
-    name = ""
-
-
-_NO_SCHEMA = _NoSchema()
-
-
 class _File:
     def __init__(self, path: Path):
         self.path = path
@@ -99,12 +95,43 @@ class _File:
                 f"{path}: not a readable MCAP archive ({type(e).__name__}: {e}); "
                 "`gyrofree doctor` reports what it holds"
             ) from None
-        self.decoder = chunk_reader.ChunkDecoder(self.fh, self.summary, path)
+        self.decoder = ChunkDecoder(self.fh, self.summary, path)
         self.topic_ids = {ch.topic: cid for cid, ch in self.summary.channels.items()}
         st = self.summary.statistics
         self.start = int(st.message_start_time) if st and st.message_count else 0
         self.end = int(st.message_end_time) if st and st.message_count else 0
         self.counts = dict(st.channel_message_counts) if st else {}
+
+    def schema_of(self, cid: int) -> str:
+        ch = self.summary.channels.get(cid)
+        schema = self.summary.schemas.get(ch.schema_id) if ch is not None else None
+        return schema.name if schema is not None else ""
+
+    def records(self, ci: Any) -> RecordTable:
+        return self.decoder.records(ci)
+
+    def _damaged(self, e: Exception) -> UserError:
+        return UserError(f"{self.path}: damaged archive ({e}); `gyrofree doctor` reports what it holds")
+
+    def count(self, schema: str, spans: MessageSpans) -> int:
+        try:
+            return codec.sample_count(schema, spans.buf, spans.data_starts, spans.data_ends)
+        except codec.DecodeError as e:
+            raise self._damaged(e) from None
+
+    def decode_into(self, schema: str, spans: MessageSpans, t: np.ndarray, arrays: list[np.ndarray], pos: int,
+                    seen: np.ndarray) -> int:
+        try:
+            return codec.decode_into(schema, spans.buf, spans.data_starts, spans.data_ends, t, arrays, pos, seen,
+                                     np.zeros(len(spans) + 1, dtype=np.int64))
+        except codec.DecodeError as e:
+            raise self._damaged(e) from None
+
+    def decode(self, schema: str, spans: MessageSpans) -> tuple[np.ndarray, list[np.ndarray | None], np.ndarray]:
+        try:
+            return codec.decode_messages(schema, spans.buf, spans.data_starts, spans.data_ends)
+        except codec.DecodeError as e:
+            raise self._damaged(e) from None
 
 
 class Archive:
@@ -229,77 +256,63 @@ class Archive:
             for a in f.reader.iter_attachments():
                 yield a.name, a.media_type, a.data
 
-    # -- raw messages ---------------------------------------------------------------------------------------
-    def iter_raw(self, topics: list[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[tuple[str, str, int, bytes]]:
-        """``(topic, schema name, log time, data)`` of every message, in log-time order, file by file.
+    # -- time windows ---------------------------------------------------------------------------------------
+    @property
+    def max_block_ns(self) -> int:
+        """The longest stored message of any sensor (ns): a sample at time t is in a message that starts at
+        or after ``t - max_block_ns``, so time-window reads widen their start by it."""
+        return self._max_block_ns
 
-        ``start_ns`` is widened by the longest block so that a block which began earlier but reaches into
-        the window is included.
-        """
-        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
-        for f in self._files:
-            if end_ns is not None and f.start >= end_ns:
-                continue
-            if start_ns is not None and f.end < lo:
-                continue
-            yield from self._iter_raw_file(f, topics, lo, end_ns)
-
-    @staticmethod
-    def _iter_raw_file(f: _File, topics: list[str] | None, lo: int | None, end_ns: int | None) -> Iterator[
-            tuple[str, str, int, bytes]]:
-        try:
-            for schema, channel, msg in f.reader.iter_messages(topics=topics, starting_at=lo, ending_before=end_ns):
-                yield channel.topic, schema.name if schema else "", msg.log_time, msg.data
-        except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
-            # CRCValidationError is a ValueError; a damaged chunk may also fail to decompress or parse.
-            raise UserError(
-                f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
-                "`gyrofree doctor` reports what it holds and `--recover` rescues the sound chunks"
-            ) from None
-
-    # -- typed blocks ---------------------------------------------------------------------------------------
-    def _chunks_of(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None) -> Iterator[
-            tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
-        """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
-        not yet trimmed to the window.  The compiled chunk decoder is used where it applies; a file it cannot
-        handle (lz4, unpacked fields) is read message by message from where the fast path stopped."""
+    def _files_in(self, start_ns: int | None, end_ns: int | None) -> Iterator[tuple[_File, int | None]]:
+        """The files holding messages that may reach into ``[start_ns, end_ns)``, in time order, each with the
+        widened start ``lo`` of its chunk selection."""
         lo = None if start_ns is None else int(start_ns) - self._max_block_ns
         for f in self._files:
             if end_ns is not None and f.start >= end_ns:
                 continue
             if lo is not None and f.end < lo:
                 continue
+            yield f, lo
+
+    # -- typed blocks ---------------------------------------------------------------------------------------
+    def _chunks_of(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
+            tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
+        """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
+        not yet trimmed to the window."""
+        for f, lo in self._files_in(start_ns, end_ns):
             cid = f.topic_ids.get(topic)
             if cid is None:
                 continue
-            last: int | None = None
-            try:
-                for part in chunk_reader.iter_channel(f.decoder, cid, kind, lo, end_ns):
-                    last = int(part[0][-1])
-                    yield part
-            except chunk_reader.NotFast:
-                yield from self._slow_chunks(f, topic, kind, lo, end_ns, last)
+            schema = f.schema_of(cid)
+            for ci in f.decoder.chunks(lo, end_ns, {cid}):
+                spans = f.records(ci).messages(cid)
+                t, arrays, bounds = f.decode(schema, spans)
+                if t.size:
+                    yield t, arrays, bounds
 
-    def _read_fast(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None,
-                   capacity: int) -> tuple[np.ndarray, list[np.ndarray | None]] | None:
-        """A whole channel in the window through the compiled path, or None where it does not apply."""
-        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
-        parts = []
-        for f in self._files:
-            if end_ns is not None and f.start >= end_ns:
-                continue
-            if lo is not None and f.end < lo:
-                continue
+    def _read_channel(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None,
+                      capacity: int) -> tuple[np.ndarray, list[np.ndarray | None]]:
+        """A whole channel in the window, decoded straight into arrays preallocated for ``capacity`` samples
+        (grown if needed)."""
+        cap = max(int(capacity), 1)
+        t = np.empty(cap, dtype=np.int64)
+        arrays = [np.empty((cap, w), dtype=np.float64) for w in codec.WIDTHS[kind]]
+        seen = np.zeros(len(arrays), dtype=np.bool_)
+        pos = 0
+        for f, lo in self._files_in(start_ns, end_ns):
             cid = f.topic_ids.get(topic)
-            if cid is not None:
-                parts.append((f.decoder, cid))
-        if not parts:
-            return None
-        try:
-            t, arrays = chunk_reader.read_channel(parts, kind, lo, end_ns, capacity or 1 << 16)
-        except chunk_reader.NotFast:
-            return None
+            if cid is None:
+                continue
+            schema = f.schema_of(cid)
+            for ci in f.decoder.chunks(lo, end_ns, {cid}):
+                spans = f.records(ci).messages(cid)
+                n = f.count(schema, spans)
+                if pos + n > t.size:
+                    new = max(2 * t.size, pos + n)
+                    t = np.resize(t, new)
+                    arrays = [np.resize(a, (new, a.shape[1])) for a in arrays]
+                pos = f.decode_into(schema, spans, t, arrays, pos, seen)
+        t, arrays = t[:pos], [a[:pos] if seen[k] else None for k, a in enumerate(arrays)]
         sel = _window(t, start_ns, end_ns) if t.size else None
         if sel is None:
             return np.empty(0, np.int64), [None if a is None else a[:0] for a in arrays]
@@ -309,38 +322,19 @@ class Archive:
         cut = (lambda x: x[sel].copy()) if keep else (lambda x: x[sel])
         return cut(t), [None if a is None else cut(a) for a in arrays]
 
-    def _slow_chunks(self, f: _File, topic: str, kind: str, lo: int | None, end_ns: int | None,
-                     after: int | None) -> Iterator[tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
-        decode = codec.decode_imu if kind == "imu" else codec.decode_orientation
-        try:
-            for _, _, msg in f.reader.iter_messages(topics=[topic], starting_at=lo, ending_before=end_ns):
-                b = decode(msg.data)
-                arrays = [b.acc, b.gyr, b.mag] if kind == "imu" else [b.q]
-                t = b.t_ns
-                if after is not None:
-                    keep = t > after
-                    if not keep.any():
-                        continue
-                    t, arrays = t[keep], [None if a is None else a[keep] for a in arrays]
-                if t.size:
-                    yield t, arrays, np.array([0, t.size], dtype=np.int64)
-        except (McapError, ValueError, EOFError, KeyError, IndexError, struct.error, zstandard.ZstdError) as e:
-            raise UserError(f"{f.path}: damaged archive ({type(e).__name__}: {e}); "
-                            "`gyrofree doctor` reports what it holds") from None
-
     def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ImuBlock]:
         """ImuBlocks of one sensor (one per stored message, about a second each), in time order, trimmed to
         ``[start_ns, end_ns)``."""
-        topic = f"/{self.subject}/{sensor}/imu"
-        for t, arrays, bounds in self._chunks_of(topic, "imu", start_ns, end_ns):
+        topic = topics.imu_topic(self.subject, sensor)
+        for t, arrays, bounds in self._chunks_of(topic, start_ns, end_ns):
             for a, b in _message_slices(t, bounds, start_ns, end_ns):
                 yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
 
     def iter_orientation(self, sensor: str, source: str, start_ns: int | None = None,
                          end_ns: int | None = None) -> Iterator[OrientationBlock]:
         """OrientationBlocks of one sensor and source (one per stored message), trimmed to the window."""
-        topic = f"/{self.subject}/{sensor}/orientation/{source}"
-        for t, arrays, bounds in self._chunks_of(topic, "orientation", start_ns, end_ns):
+        topic = topics.orientation_topic(self.subject, sensor, source)
+        for t, arrays, bounds in self._chunks_of(topic, start_ns, end_ns):
             q = arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan)
             for a, b in _message_slices(t, bounds, start_ns, end_ns):
                 yield OrientationBlock(sensor, source, t[a:b], q[a:b])
@@ -350,16 +344,16 @@ class Archive:
         for f in self._files:
             yield from self._file_events(f, _event_channels(f, track))
 
-    def _file_events(self, f: _File, cids: set[int]) -> Iterator[EventBlock]:
+    @staticmethod
+    def _file_events(f: _File, cids: set[int]) -> Iterator[EventBlock]:
+        """Events of some channels, chunk by chunk and in log-time order within a chunk; only the chunks that
+        hold those channels are loaded."""
         if not cids:
             return
-        try:
-            for _, _, data in chunk_reader.iter_messages(f.decoder, cids):
-                yield codec.decode_events(data)
-        except chunk_reader.NotFast:
-            topics = [f.summary.channels[c].topic for c in cids]
-            for _, _, _, data in self._iter_raw_file(f, topics, None, None):
-                yield codec.decode_events(data)
+        for ci in f.decoder.chunks(None, None, cids):
+            spans = f.records(ci).messages(sorted(cids))
+            for k in np.argsort(spans.log_times, kind="stable"):
+                yield codec.decode_events(spans.data(int(k)))
 
     def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None, *,
                     per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock | EventBlock]:
@@ -370,49 +364,28 @@ class Archive:
         One block per stored message (about a second), or with ``per_chunk`` one block per channel and chunk
         (thousands of samples): the same samples in the same order, with far fewer Python objects for a
         consumer that does not care where messages begin (copying, estimating)."""
-        for f in self._files:
-            if end_ns is not None and f.start >= end_ns:
-                continue
-            if start_ns is not None and f.end < int(start_ns) - self._max_block_ns:
-                continue
+        for f, lo in self._files_in(start_ns, end_ns):
             yield from self._file_events(f, _event_channels(f, None))
             kinds = {}
             for cid, ch in f.summary.channels.items():
-                name = (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name
+                kind = codec.KIND.get(f.schema_of(cid))
                 parts = parse_topic(ch.topic)
-                if parts is None:
-                    continue
-                if name == codec.IMU_SCHEMA:
-                    kinds[cid] = ("imu", parts.sensor, "")
-                elif name == codec.ORIENTATION_SCHEMA:
-                    kinds[cid] = ("orientation", parts.sensor, parts.source)
-            if not kinds:
-                continue
-            try:
-                yield from self._file_blocks(f, kinds, start_ns, end_ns, per_chunk)
-            except chunk_reader.NotFast:
-                yield from self._slow_file_blocks(f, start_ns, end_ns)
+                if parts is not None and kind in ("imu", "orientation"):
+                    kinds[cid] = (kind, parts.sensor, parts.source if kind == "orientation" else "")
+            if kinds:
+                yield from self._file_blocks(f, kinds, lo, start_ns, end_ns, per_chunk)
 
-    def _file_blocks(self, f: _File, kinds: dict[int, tuple[str, str, str]], start_ns: int | None,
-                     end_ns: int | None, per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock]:
-        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
-        chunks = [ci for ci in f.decoder.chunks_any(lo, end_ns)]
-        first = True
-        for ci in chunks:
-            buf = f.decoder.load(ci)
+    @staticmethod
+    def _file_blocks(f: _File, kinds: dict[int, tuple[str, str, str]], lo: int | None, start_ns: int | None,
+                     end_ns: int | None, per_chunk: bool) -> Iterator[ImuBlock | OrientationBlock]:
+        for ci in f.decoder.chunks(lo, end_ns, set(kinds)):
+            table = f.records(ci)
             parts = []
             for cid in ci.message_index_offsets:
                 if cid not in kinds:
                     continue
-                kind, sensor, source = kinds[cid]
-                try:
-                    t, arrays, bounds = chunk_reader.decode_chunk(buf, cid, kind)
-                except chunk_reader.NotFast:
-                    if first:
-                        raise
-                    raise UserError(f"{f.path}: mixes message encodings gyrofree cannot stream") from None
-                parts.append((kind, sensor, source, t, arrays, bounds))
-            first = False
+                t, arrays, bounds = f.decode(f.schema_of(cid), table.messages(cid))
+                parts.append((*kinds[cid], t, arrays, bounds))
             for kind, sensor, source, t, arrays, bounds in parts:
                 slices = _chunk_slice(t, start_ns, end_ns) if per_chunk else _message_slices(t, bounds, start_ns,
                                                                                               end_ns)
@@ -420,21 +393,8 @@ class Archive:
                     if kind == "imu":
                         yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
                     else:
-                        yield OrientationBlock(sensor, source, t[a:b], arrays[0][a:b])
-
-    def _slow_file_blocks(self, f: _File, start_ns: int | None, end_ns: int | None) -> Iterator[
-            ImuBlock | OrientationBlock]:
-        lo = None if start_ns is None else int(start_ns) - self._max_block_ns
-        for _, schema, _, data in self._iter_raw_file(f, None, lo, end_ns):
-            if schema == codec.IMU_SCHEMA:
-                b = _trim_imu(codec.decode_imu(data), start_ns, end_ns)
-                if b is not None:
-                    yield b
-            elif schema == codec.ORIENTATION_SCHEMA:
-                o = codec.decode_orientation(data)
-                sel = _window(o.t_ns, start_ns, end_ns)
-                if sel is not None:
-                    yield OrientationBlock(o.sensor, o.source, o.t_ns[sel], o.q[sel])
+                        q = arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan)
+                        yield OrientationBlock(sensor, source, t[a:b], q[a:b])
 
     # -- whole channels as arrays ---------------------------------------------------------------------------
     def read_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> ImuBlock:
@@ -442,42 +402,24 @@ class Archive:
         self.sensor(sensor)
         total = int(self.sensor_stats.get(sensor, {}).get("samples") or 0) if start_ns is None and end_ns is None \
             else 0
-        topic = f"/{self.subject}/{sensor}/imu"
-        fast = self._read_fast(topic, "imu", start_ns, end_ns, total)
-        if fast is not None:
-            t, arrays = fast
-            return ImuBlock(sensor, t, *arrays)
-        it = (ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
-              for t, arrays, bounds in self._chunks_of(topic, "imu", start_ns, end_ns)
-              for a, b in _chunk_slice(t, start_ns, end_ns))
-        return _gather_imu(sensor, it, total)
+        t, arrays = self._read_channel(topics.imu_topic(self.subject, sensor), "imu", start_ns, end_ns,
+                                       total or 1 << 16)
+        return ImuBlock(sensor, t, *arrays)
 
     def read_orientation(self, sensor: str, source: str, start_ns: int | None = None,
                          end_ns: int | None = None) -> OrientationBlock:
-        topic = f"/{self.subject}/{sensor}/orientation/{source}"
-        fast = self._read_fast(topic, "orientation", start_ns, end_ns, 0)
-        if fast is not None and fast[0].size:
-            t, arrays = fast
-            return OrientationBlock(sensor, source, t, arrays[0] if arrays[0] is not None
-                                    else np.full((t.size, 4), np.nan))
-        parts = [OrientationBlock(sensor, source, t[a:b], (arrays[0] if arrays[0] is not None
-                                                            else np.full((t.size, 4), np.nan))[a:b])
-                 for t, arrays, bounds in self._chunks_of(topic, "orientation", start_ns, end_ns)
-                 for a, b in _chunk_slice(t, start_ns, end_ns)]
-        if not parts:
-            topic = f"/{self.subject}/{sensor}/orientation/{source}"
-            if not self.has_channel(topic):
-                raise UserError(f"{self.paths[0]}: no channel {topic}")
-            return OrientationBlock(sensor, source, np.empty(0, np.int64), np.empty((0, 4)))
-        return OrientationBlock(sensor, source, np.concatenate([p.t_ns for p in parts]),
-                                np.concatenate([p.q for p in parts]))
+        topic = topics.orientation_topic(self.subject, sensor, source)
+        if not self.has_channel(topic):
+            raise UserError(f"{self.paths[0]}: no channel {topic}")
+        t, arrays = self._read_channel(topic, "orientation", start_ns, end_ns, 1 << 16)
+        return OrientationBlock(sensor, source, t, arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan))
 
 
 def _event_channels(f: _File, track: str | None) -> set[int]:
     """Channel ids of a file's event channels (of one track, or all)."""
     out = set()
     for cid, ch in f.summary.channels.items():
-        if (f.summary.schemas.get(ch.schema_id) or _NO_SCHEMA).name != codec.EVENT_SCHEMA:
+        if codec.KIND.get(f.schema_of(cid)) != "events":
             continue
         parts = parse_topic(ch.topic)
         if track is None or (parts is not None and parts.source == track):
@@ -522,44 +464,3 @@ def _window(t: np.ndarray, start_ns: int | None, end_ns: int | None) -> slice | 
     i0 = 0 if start_ns is None else int(np.searchsorted(t, start_ns, "left"))
     i1 = t.size if end_ns is None else int(np.searchsorted(t, end_ns, "left"))
     return slice(i0, i1) if i1 > i0 else None
-
-
-def _trim_imu(b: ImuBlock, start_ns: int | None, end_ns: int | None) -> ImuBlock | None:
-    if start_ns is None and end_ns is None:
-        return b if len(b) else None
-    sel = _window(b.t_ns, start_ns, end_ns)
-    if sel is None:
-        return None
-    if sel.start == 0 and sel.stop == len(b):
-        return b
-    return ImuBlock(b.sensor, b.t_ns[sel], *(None if a is None else a[sel] for a in (b.acc, b.gyr, b.mag)))
-
-
-def _gather_imu(sensor: str, blocks: Iterator[ImuBlock], capacity: int) -> ImuBlock:
-    cap = max(capacity, 1)
-    t = np.empty(cap, np.int64)
-    cols: dict[str, np.ndarray | None] = {"acc": None, "gyr": None, "mag": None}
-    n = 0
-    for b in blocks:
-        k = len(b)
-        if n + k > t.size:
-            new = max(2 * t.size, n + k)
-            t = np.resize(t, new)
-            for ch, arr in cols.items():
-                if arr is not None:
-                    grown = np.full((new, 3), np.nan)
-                    grown[:n] = arr[:n]
-                    cols[ch] = grown
-        t[n : n + k] = b.t_ns
-        for ch in cols:
-            src = getattr(b, ch)
-            if src is None:
-                if cols[ch] is not None:
-                    cols[ch][n : n + k] = np.nan
-                continue
-            if cols[ch] is None:
-                cols[ch] = np.full((t.size, 3), np.nan)
-            cols[ch][n : n + k] = src
-        n += k
-    return ImuBlock(sensor, t[:n].copy() if n < t.size else t,
-                    *(None if cols[c] is None else cols[c][:n] for c in ("acc", "gyr", "mag")))

@@ -19,14 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from mcap.records import Channel, Message, Schema
-from mcap.writer import CompressionType, IndexType, Writer
 
 from toolkit import __version__
-from toolkit.archive import blocks as codec
 from toolkit.archive import metadata as md
+from toolkit.archive.codec import blocks as codec
+from toolkit.archive.container.mcap_writer import McapWriter
+from toolkit.archive.container.scan import AttachmentReport, ChunkReport, ScanReport, scan
+from toolkit.archive.stats import SensorStats
 from toolkit.archive.topics import parse_topic
-from toolkit.archive.verify import AttachmentReport, ChunkReport, ScanReport, scan
-from toolkit.archive.writer import DEFAULT_CHUNK_SIZE, _SensorStats
+from toolkit.archive.verify import written_by_gyrofree
+from toolkit.archive.writer import DEFAULT_CHUNK_SIZE
 from toolkit.errors import UserError
 from toolkit.model import RecordingInfo, SensorInfo
 from toolkit.safe_output import Outputs
@@ -49,7 +51,7 @@ class RecoveryResult:
 class _Copier:
     """Receives each usable chunk from :func:`~toolkit.archive.verify.scan` and copies its messages."""
 
-    def __init__(self, writer: Writer):
+    def __init__(self, writer: McapWriter):
         self.w = writer
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
@@ -58,7 +60,7 @@ class _Copier:
         self.messages = 0
         self.unknown = 0
         self.per_topic: dict[str, int] = {}
-        self.imu: dict[str, _SensorStats] = {}
+        self.imu: dict[str, SensorStats] = {}
         self.imu_channels: dict[str, set[str]] = {}
         self.orientation_sources: dict[str, set[str]] = {}
         self.first_ns: int | None = None
@@ -84,7 +86,8 @@ class _Copier:
             if s.id not in self.new_schema:
                 self.new_schema[s.id] = self.w.register_schema(s.name, s.encoding, s.data)
             sid = self.new_schema[s.id]
-        self.new_channel[old] = self.w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
+        self.new_channel[old] = self.w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata),
+                                                             group=ch.metadata.get("sensor", ""))
         return self.new_channel[old]
 
     def __call__(self, _chunk: ChunkReport, records: list[Schema | Channel | Message]) -> None:
@@ -109,12 +112,12 @@ class _Copier:
         schema = self.schemas.get(ch.schema_id)
         name = schema.name if schema else ""
         parts = parse_topic(ch.topic)
-        if name == codec.IMU_SCHEMA:
-            b = codec.decode_imu(msg.data)
-            self.imu.setdefault(b.sensor, _SensorStats(None)).add(b.t_ns)
+        if codec.KIND.get(name) == "imu" and parts is not None:
+            b = codec.decode_message(name, msg.data, parts.sensor)
+            self.imu.setdefault(b.sensor, SensorStats(None)).add(b.t_ns)
             chans = self.imu_channels.setdefault(b.sensor, set())
             chans.update(c for c in ("acc", "gyr", "mag") if getattr(b, c) is not None)
-        elif name == codec.ORIENTATION_SCHEMA and parts is not None:
+        elif codec.KIND.get(name) == "orientation" and parts is not None:
             self.orientation_sources.setdefault(parts.sensor, set()).add(parts.source)
 
 
@@ -133,9 +136,7 @@ def recover(path: str | Path, output: str | Path, *, force: bool = False,
     outputs = Outputs(force=force, inputs=[path])
     fh = outputs.open(output)
     try:
-        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
-                   use_chunking=True, use_statistics=True, use_summary_offsets=True, enable_crcs=True,
-                   enable_data_crcs=True)
+        w = McapWriter(fh, chunk_size=chunk_size, threads=False)
         w.start(profile="", library=f"gyrofree {__version__} (doctor --recover)")
         copier = _Copier(w)
         rep = scan(path, on_chunk=copier, on_attachment=copier.attachment)
@@ -170,13 +171,13 @@ def _lost(rep: ScanReport, copier: _Copier) -> list[str]:
     return lost
 
 
-def _write_metadata(w: Writer, rep: ScanReport, copier: _Copier, result: RecoveryResult, path: Path) -> None:
+def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: RecoveryResult, path: Path) -> None:
     lost = _lost(rep, copier)
     note = (f"recovered by gyrofree doctor from {path.name}: {copier.messages} message(s) in "
             f"{sum(1 for c in rep.chunks if c.usable)} chunk(s) kept" + (f"; {'; '.join(lost)}" if lost else ""))
     result.warnings.append(note)
-    recording = rep.recording_record()
-    is_gyrofree = rep.gyrofree or bool(copier.imu)
+    recording = rep.metadata_record(md.RECORDING)
+    is_gyrofree = written_by_gyrofree(rep) or bool(copier.imu)
     wrote_sensor: set[str] = set()
     for name, rec in rep.metadata:
         if name == md.RECORDING:

@@ -24,12 +24,15 @@ from typing import Any
 import numpy as np
 
 from toolkit import __version__
-from toolkit.archive import blocks as codec
-from toolkit.archive import fastcodec, topics, wire
 from toolkit.archive import metadata as md
-from toolkit.archive.mcap_writer import McapWriter
-from toolkit.archive.schemas import TRANSFORM_SCHEMA, file_descriptor_set
-from toolkit.archive.transforms import channel_prefix, encode_previews
+from toolkit.archive import topics
+from toolkit.archive.codec import blocks as codec
+from toolkit.archive.codec import blocks_v1, wire
+from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA, file_descriptor_set
+from toolkit.archive.codec.transforms import channel_prefix, encode_previews
+from toolkit.archive.container.mcap_writer import McapWriter
+from toolkit.archive.container.records import frame_messages
+from toolkit.archive.stats import SensorStats
 from toolkit.errors import UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 from toolkit.safe_output import INCOMPLETE_SUFFIX, Outputs, check_folder, check_output, incomplete_path
@@ -44,62 +47,6 @@ BATCH_SAMPLES = 16384
 FSYNC_EVERY_S = 5.0
 """Chunks are flushed to the OS as soon as they are written (a killed process loses only the chunk being
 built) and fsynced at most this often (a power cut loses at most this many seconds of chunks)."""
-
-
-class _SensorStats:
-    """Per-sensor statistics measured while writing: samples, span, observed rate, gaps."""
-
-    def __init__(self, nominal_rate_hz: float | None, message_spans: bool = False):
-        self.nominal = nominal_rate_hz
-        self.message_spans = message_spans
-        """True: ``max_block_ns`` is the longest stored *message* (the writer reports it), not input block."""
-        self.samples = 0
-        self.first: int | None = None
-        self.last: int | None = None
-        self.gaps = 0
-        self.gap_ns = 0
-        self.dt_sum = 0
-        self.dt_n = 0
-        self.max_block_ns = 0
-
-    def add(self, t: np.ndarray, sensor: str = "") -> None:
-        """Account for the block with times ``t``; refuses times that do not increase strictly."""
-        if t.size == 0:
-            return
-        if self.nominal:
-            period = 1e9 / self.nominal
-        elif self.dt_n:
-            period = self.dt_sum / self.dt_n
-        else:  # first block without a nominal rate: the median step of what we have
-            d = np.diff(t) if self.last is None else np.diff(np.append(self.last, t))
-            period = float(np.median(d)) if d.size else 0.0
-        thr = 1.5 * period if period > 0 else float(2**62)
-        min_step, n_big, big_sum, total, n_d = fastcodec.time_steps(
-            t, np.int64(self.last if self.last is not None else 0), self.last is not None, np.float64(thr))
-        if t.size > 1 and min_step <= 0:
-            raise ValueError(f"sensor {sensor}: sample times must increase strictly within a block")
-        if n_d and period > 0:
-            self.gaps += int(n_big)
-            self.gap_ns += int(big_sum) - int(n_big) * int(round(period))
-            self.dt_sum += int(total) - int(big_sum)
-            self.dt_n += int(n_d) - int(n_big)
-        self.first = int(t[0]) if self.first is None else self.first
-        self.last = int(t[-1])
-        self.samples += int(t.size)
-        if not self.message_spans:
-            self.max_block_ns = max(self.max_block_ns, int(t[-1] - t[0]))
-
-    def as_dict(self) -> dict[str, Any]:
-        rate = 1e9 * self.dt_n / self.dt_sum if self.dt_sum > 0 else None
-        return {
-            "samples": self.samples,
-            "first_ns": self.first,
-            "last_ns": self.last,
-            "observed_rate_hz": round(rate, 6) if rate else None,
-            "gaps": self.gaps,
-            "gap_total_s": round(self.gap_ns / 1e9, 9),
-            "max_block_ns": self.max_block_ns,
-        }
 
 
 class ArchiveWriter:
@@ -155,7 +102,7 @@ class ArchiveWriter:
         self._channels: dict[str, int] = {}
         self._channel_sensor: dict[int, str] = {}
         self._seq: dict[int, int] = {}
-        self._stats = {name: _SensorStats(s.nominal_rate_hz, message_spans=True) for name, s in self.sensors.items()}
+        self._stats = {name: SensorStats(s.nominal_rate_hz, message_spans=True) for name, s in self.sensors.items()}
         self._channel_meta: list[dict[str, str]] = []
         self._tf_period = int(1e9 / transform_rate_hz) if transform_rate_hz > 0 else 0
         self._tf_next: dict[tuple[str, str], int] = {}
@@ -209,11 +156,16 @@ class ArchiveWriter:
             stats = self._stats.get(self._channel_sensor[cid])
             if stats is not None and span > stats.max_block_ns:
                 stats.max_block_ns = span  # readers widen time windows by the longest message
-            records, offsets, times = fastcodec.encode_messages(
-                head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field, st - a, cid, self._seq[cid])
-            self._seq[cid] += len(offsets)
-            self._w.add_records(cid, records, offsets, times)
+            payloads, offsets = blocks_v1.encode_payloads(head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field,
+                                                          st - a)
+            self._add_payloads(cid, payloads, offsets, t[st[:-1]])
             i = j
+
+    def _add_payloads(self, cid: int, payloads: np.ndarray, offsets: np.ndarray, log_times: np.ndarray) -> None:
+        """Frame ready message payloads of one channel as MCAP Message records (next sequence numbers)."""
+        records, rec_offsets = frame_messages(payloads, offsets, cid, self._seq[cid], log_times)
+        self._seq[cid] += len(rec_offsets)
+        self._w.add_records(cid, records, rec_offsets, log_times)
 
     def _queue(self, cid: int, block: ImuBlock | OrientationBlock) -> None:
         """Stage a small block in its channel's buffer until a batch of samples is waiting (one kernel call
@@ -252,10 +204,10 @@ class ArchiveWriter:
         t = np.asarray(b.t_ns, dtype=np.int64)
         starts = np.asarray([0] + _pieces(t, 0), dtype=np.int64)
         if isinstance(b, ImuBlock):
-            self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, fastcodec.IMU_TIME_FIELD, starts)
+            self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, blocks_v1.IMU_TIME_FIELD, starts)
             return
         head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
-        self._emit_columns(cid, head, t, cols, fastcodec.ORIENTATION_TIME_FIELD, starts)
+        self._emit_columns(cid, head, t, cols, blocks_v1.ORIENTATION_TIME_FIELD, starts)
         if self._tf_period:
             self._write_transforms(b, t)
 
@@ -329,7 +281,6 @@ class ArchiveWriter:
         nxt = self._tf_next.get(key, int(t[0]))
         topic = topics.transform_topic(self.subject, b.sensor, b.source)
         cid = self._channels.get(topic)
-        seq0 = self._seq[cid] if cid is not None else 0
         prefix = self._tf_prefix.get(topic)
         if prefix is None:
             ix = self._layout.setdefault(b.sensor, len(self._layout))
@@ -343,11 +294,10 @@ class ArchiveWriter:
                 return
             cid = self._channel(topic, TRANSFORM_SCHEMA, {"sensor": b.sensor, "kind": "transform",
                                                           "source": b.source})
-        records, offsets, times, nxt = encode_previews(t, b.q, nxt, self._tf_period, prefix, cid, seq0)
+        payloads, offsets, times, nxt = encode_previews(t, b.q, nxt, self._tf_period, prefix)
         self._tf_next[key] = nxt
-        if len(offsets):
-            self._seq[cid] = seq0 + len(offsets)
-            self._w.add_records(cid, records, offsets, times)
+        if len(times):
+            self._add_payloads(cid, payloads, offsets, times)
 
     def _write_events(self, b: EventBlock) -> None:
         topics.check_name(b.track, "event track")
@@ -429,12 +379,12 @@ class _Stage:
         if isinstance(b, ImuBlock):
             self.kind, self.source = "imu", ""
             self.head = wire.encode_string(1, b.sensor)
-            self.time_field = fastcodec.IMU_TIME_FIELD
+            self.time_field = blocks_v1.IMU_TIME_FIELD
             self.fields = [f for ch, nums in codec.IMU_FIELDS.items() if getattr(b, ch) is not None for f in nums]
         else:
             self.kind, self.source = "orientation", b.source
             self.head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
-            self.time_field = fastcodec.ORIENTATION_TIME_FIELD
+            self.time_field = blocks_v1.ORIENTATION_TIME_FIELD
             self.fields = [4, 5, 6, 7]
         self.t = np.empty(cap, dtype=np.int64)
         self.cols = np.empty((cap, len(self.fields)), dtype=np.float64)

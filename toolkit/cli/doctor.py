@@ -12,9 +12,10 @@ from typing import Any
 
 import typer
 
+from toolkit.archive import metadata as md
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.recover import recover
-from toolkit.archive.verify import ScanReport, scan
+from toolkit.archive.verify import ScanReport, scan, written_by_gyrofree
 from toolkit.cli.common import console, out, styled, user_errors, warn
 from toolkit.errors import UserError
 
@@ -22,13 +23,13 @@ from toolkit.errors import UserError
 def report(rep: ScanReport) -> dict[str, Any]:
     """A JSON-ready description of a scanned file."""
     span = rep.time_span()
-    rec = rep.recording_record()
+    rec = rep.metadata_record(md.RECORDING)
     return {
         "path": str(rep.path),
         "bytes": rep.size,
         "mcap": rep.mcap,
         "library": rep.library,
-        "gyrofree": rep.gyrofree,
+        "gyrofree": written_by_gyrofree(rep),
         "complete": rep.complete,
         "readable_until": rep.readable_until,
         "chunks": {"usable": sum(1 for c in rep.chunks if c.usable), "damaged": len(rep.bad_chunks),

@@ -109,7 +109,7 @@ def recording_span(archive: Archive, sensors: list[str]) -> tuple[int, int]:
     firsts = [int(x) for x in firsts if x is not None]
     lasts = [int(x) for x in lasts if x is not None]
     lo = min(firsts) if firsts else archive.start_ns
-    hi = max(lasts) if lasts else archive.end_ns + archive._max_block_ns
+    hi = max(lasts) if lasts else archive.end_ns + archive.max_block_ns
     return lo, hi + 1
 
 

@@ -12,8 +12,8 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FileDescriptor
 
-from toolkit.archive.blocks import EVENT_SCHEMA, IMU_SCHEMA, ORIENTATION_SCHEMA
-from toolkit.archive.pb.gyrofree.v1 import events_pb2, imu_pb2, orientation_pb2
+from toolkit.archive.codec.blocks import EVENT_SCHEMA, IMU_SCHEMA, ORIENTATION_SCHEMA
+from toolkit.archive.codec.pb.gyrofree.v1 import events_pb2, imu_pb2, orientation_pb2
 
 TRANSFORM_SCHEMA = "foxglove.FrameTransform"
 

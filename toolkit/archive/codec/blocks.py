@@ -1,0 +1,109 @@
+"""The archive's block messages and the in-memory model: which schema holds which kind of block, and the
+one decoding path from message bytes to numpy arrays (the compiled kernels of :mod:`.blocks_v1`).
+
+Decoding works on the messages of one channel in a buffer (a decompressed chunk, or one message):
+``data_starts``/``data_ends`` locate each message's bytes.  Samples go straight into preallocated arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolkit.archive.codec import blocks_v1
+from toolkit.archive.codec.pb.gyrofree.v1 import events_pb2
+from toolkit.model import EventBlock, ImuBlock, OrientationBlock
+
+IMU_SCHEMA = "gyrofree.v1.ImuBlock"
+ORIENTATION_SCHEMA = "gyrofree.v1.OrientationBlock"
+EVENT_SCHEMA = "gyrofree.v1.EventBlock"
+
+KIND = {IMU_SCHEMA: "imu", ORIENTATION_SCHEMA: "orientation", EVENT_SCHEMA: "events"}
+"""Kind of block each schema holds."""
+WIDTHS = {"imu": (3, 3, 3), "orientation": (4,)}
+"""Arrays of a decoded block of each kind: imu -> acc, gyr, mag (n, 3); orientation -> q (n, 4)."""
+
+# field numbers of ImuBlock: channel -> (x, y, z)
+IMU_FIELDS = {"acc": (3, 4, 5), "gyr": (6, 7, 8), "mag": (9, 10, 11)}
+
+_V1 = {IMU_SCHEMA: (blocks_v1.IMU_TIME_FIELD, blocks_v1.IMU_FIELDS),
+       ORIENTATION_SCHEMA: (blocks_v1.ORIENTATION_TIME_FIELD, blocks_v1.ORIENTATION_FIELDS)}
+
+
+class DecodeError(blocks_v1.DecodeError):
+    """Message bytes this gyrofree cannot decode."""
+
+
+def _check(code: int) -> int:
+    if code == blocks_v1.ERR_WIRE_TYPE:
+        raise DecodeError("a message field has a wire type its schema does not allow")
+    if code == blocks_v1.ERR_UNEQUAL:
+        raise DecodeError("a message's columns have unequal lengths")
+    return code
+
+
+def sample_count(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],
+                 data_ends: NDArray[np.int64]) -> int:
+    """Samples in the messages ``buf[data_starts[k]:data_ends[k]]`` of a block schema."""
+    tf, _ = _V1[schema]
+    return _check(int(blocks_v1.count_samples(buf, data_starts, data_ends, tf)))
+
+
+def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64], data_ends: NDArray[np.int64],
+                t: NDArray[np.int64], arrays: list[NDArray[np.float64]], pos: int, seen: NDArray[np.bool_],
+                bounds: NDArray[np.int64]) -> int:
+    """Decode the messages into ``t`` and ``arrays`` (of :data:`WIDTHS`) from row ``pos``; ``seen[k]`` is set
+    for arrays some message carried (the others are NaN), ``bounds[k+1]`` is the row after message ``k``.
+    Returns the next free row."""
+    tf, fmap = _V1[schema]
+    end = blocks_v1.decode_into(buf, data_starts, data_ends, tf, fmap, t.view(np.uint64).reshape(-1, 1),
+                                tuple(a.view(np.uint64) for a in arrays), pos, seen, bounds)
+    return _check(int(end))
+
+
+def decode_messages(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],
+                    data_ends: NDArray[np.int64]) -> tuple[NDArray[np.int64], list[NDArray[np.float64] | None],
+                                                           NDArray[np.int64]]:
+    """``(t_ns, arrays, bounds)`` of some messages: arrays per :data:`WIDTHS` (None when no message carried
+    it); message ``k`` is rows ``bounds[k]:bounds[k+1]``."""
+    n = sample_count(schema, buf, data_starts, data_ends)
+    t = np.empty(n, dtype=np.int64)
+    arrays = [np.empty((n, w), dtype=np.float64) for w in WIDTHS[KIND[schema]]]
+    seen = np.zeros(len(arrays), dtype=np.bool_)
+    bounds = np.zeros(data_starts.size + 1, dtype=np.int64)
+    decode_into(schema, buf, data_starts, data_ends, t, arrays, 0, seen, bounds)
+    return t, [a if seen[k] else None for k, a in enumerate(arrays)], bounds
+
+
+def decode_message(schema: str, data: bytes, sensor: str, source: str = "") -> ImuBlock | OrientationBlock | EventBlock:
+    """One message as a block of the model (``sensor``/``source`` as its topic names them)."""
+    if KIND.get(schema) == "events":
+        return decode_events(data)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    t, arrays, _ = decode_messages(schema, buf, np.array([0]), np.array([buf.size]))
+    if KIND[schema] == "imu":
+        return ImuBlock(sensor, t, *arrays)
+    q = arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan)
+    return OrientationBlock(sensor, source, t, q)
+
+
+def encode_events(block: EventBlock) -> bytes:
+    m = events_pb2.EventBlock(
+        track=block.track,
+        sensor=block.sensor,
+        start_ns=[int(v) for v in block.start_ns],
+        end_ns=[int(v) for v in block.end_ns],
+        label=list(block.label),
+    )
+    return m.SerializeToString(deterministic=True)
+
+
+def decode_events(data: bytes) -> EventBlock:
+    m = events_pb2.EventBlock.FromString(data)
+    return EventBlock(
+        m.track,
+        np.asarray(m.start_ns, dtype=np.int64),
+        np.asarray(m.end_ns, dtype=np.int64),
+        list(m.label),
+        m.sensor,
+    )
