@@ -37,6 +37,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import units
+from converters.boundary import (
+    apply_placement,
+    check_rate,
+    choose_frame,
+    finish,
+    frame_override,
+    recording_info,
+    seconds_per_block,
+    sensor_name,
+    start_time,
+    time_to_ns,
+)
 from converters.csv_stream import (
     FLOAT,
     CsvLayout,
@@ -47,19 +59,15 @@ from converters.csv_stream import (
     read_head_lines,
     stream_columns,
 )
-from converters.placement import read_placement
-from converters.registry import ConvertOptions, register, source_file
-from toolkit import __version__
+from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     EARLIEST_NS,
-    check_log_time,
     detect_heading_frame,
     frame_to_enu,
-    increasing_mask,
     quat_normalize,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, SensorInfo
 
 NAME = "apdm"
 DOCUMENTED_FRAME = "NWU"
@@ -175,6 +183,7 @@ def parse_header(path: Path) -> ApdmFile:
             rate = float(rate_cells[1])
         except (IndexError, ValueError):
             raise InputFormatError(path, "expected a number of Hz after 'Sample Rate:'", line=2, column=2) from None
+        check_rate(rate, path, "Sample Rate:", line=2)
         names, unit_row = _split(lines[2]), _split(lines[3])
         if names[0] != "Time":
             raise InputFormatError(path, f"expected 'Time' as the first column, found {names[0]!r}", line=3, column=1)
@@ -231,11 +240,11 @@ def _factors(f: ApdmFile, s: ApdmSensor) -> dict[str, float]:
     return out
 
 
-def _time_ns(f: ApdmFile, t: NDArray[np.float64]) -> NDArray[np.int64]:
+def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int) -> NDArray[np.int64]:
     """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
     if f.dialect == "format-7":
-        return np.rint(t).astype(np.int64) * 1000
-    return np.rint(t * 1e9).astype(np.int64)
+        return time_to_ns(np.rint(t), 1000.0, f.path, line, 1)
+    return time_to_ns(t, 1e9, f.path, line, 1)
 
 
 class ApdmConverter:
@@ -276,23 +285,16 @@ class ApdmConverter:
             warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
                             "the time column is used")
 
-        first_raw = int(_time_ns(f, np.array([first_t]))[0])
-        if f.dialect == "format-7":
-            clock = "Time column (µs since the Unix epoch)"
-            offset_ns = 0
-            if options.start_ns is not None:
-                offset_ns = options.start_ns - first_raw
-                clock = "--start (the file's µs epoch time shifted to it)"
-        elif options.start_ns is not None:
-            offset_ns = options.start_ns - first_raw
-            clock = "--start + Time column (s)"
-        else:
-            offset_ns = EARLIEST_NS - first_raw
-            clock = ("assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; "
-                     "pass --start to set it")
-            warnings.append("no absolute time in the file: the first sample is placed at 2000-01-01T00:00:00Z; "
-                            "pass --start ISO8601 for the real time")
-        start_ns = check_log_time(first_raw + offset_ns, f"{f.path.name}: start time")
+        first_raw = int(_time_ns(f, np.array([first_t]), f.data_line)[0])
+        epoch = f.dialect == "format-7"
+        start_ns, clock = start_time(
+            options, (first_raw, "Time column (µs since the Unix epoch)") if epoch else None, EARLIEST_NS,
+            "assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; pass --start to set it",
+            warnings, "no absolute time in the file: the first sample is placed at 2000-01-01T00:00:00Z; pass "
+            "--start ISO8601 for the real time", f"{f.path.name}: start time")
+        if clock == "--start":
+            clock = "--start (the file's µs epoch time shifted to it)" if epoch else "--start + Time column (s)"
+        offset_ns = start_ns - first_raw
 
         # Heading convention from the first rows of every sensor with both orientation and field.
         detected: dict[str, tuple[str, float]] = {}
@@ -304,21 +306,17 @@ class ApdmConverter:
                 except ValueError:
                     pass
         det = {d[0] for d in detected.values()}
-        if options.global_frame:
-            frame = options.global_frame.upper()
-        elif len(det) == 1:
-            frame = det.pop()
-        else:
-            frame = DOCUMENTED_FRAME
-            if det:
-                warnings.append(f"sensors disagree on the heading convention ({sorted(det)}); using the documented "
-                                f"{DOCUMENTED_FRAME}")
+        frame, _ = choose_frame(options, det.pop() if len(det) == 1 else None, DOCUMENTED_FRAME, "documented")
+        if len(det) > 1 and not options.global_frame:
+            warnings.append(f"sensors disagree on the heading convention ({sorted(det)}); using the documented "
+                            f"{DOCUMENTED_FRAME}")
         sensors: list[SensorInfo] = []
         scales: dict[str, float] = {}
         facs: dict[str, dict[str, float]] = {}
         for s in f.sensors:
             facs[s.label] = _factors(f, s)
-            extra: dict = {"columns_found": sorted(s.columns), "ignored_quantities": s.other,
+            extra: dict = {"dropped_non_increasing_time_rows": 0, "columns_found": sorted(s.columns),
+                           "ignored_quantities": s.other,
                            "units_in_file": {k: s.units.get(k, _DEFAULT_UNITS[k] + " (documented default)")
                                              for k in ("acc", "gyr", "mag") if k in s.columns}}
             if s.label in mags:
@@ -339,70 +337,42 @@ class ApdmConverter:
                 extra["heading_detected"] = {"frame": detected[s.label][0],
                                              "deviation_deg": round(detected[s.label][1], 3)}
             sensors.append(SensorInfo(
-                name=re.sub(r"[^A-Za-z0-9_.-]+", "_", s.label).strip("_") or "sensor",
+                name=sensor_name(s.label),
                 device_id=s.device_id, product="APDM Opal", nominal_rate_hz=round(observed, 6) if observed else None,
                 placement=s.label, channels=tuple(k for k in ("acc", "gyr", "mag") if k in s.columns),
                 orientation_sources=("reference",) if "quat" in s.columns else (), extra=extra))
         if len({s.name for s in sensors}) != len(sensors):
             raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
-        if options.placement:
-            mapping = read_placement(options.placement)
-            for si in sensors:
-                si.placement = mapping.segment_for(si.name, si.device_id) or si.placement
-
-        info = RecordingInfo(
-            subject=options.subject or "subject",
-            session=f.test_name,
-            start_ns=int(start_ns),
-            clock_source=clock,
+        apply_placement(sensors, [f.path], options, warnings)
+        info = recording_info(
+            NAME, [f.path], options, warnings, session=f.test_name, start_ns=int(start_ns), clock_source=clock,
             source_frame={"header": None, "documented": "x = magnetic north, z up (NWU)",
                           "detected": {k: v[0] for k, v in detected.items()} or None,
                           "assumed": None if detected or options.global_frame else DOCUMENTED_FRAME,
-                          "override": options.global_frame, "used": frame},
-            converter=NAME,
-            converter_version=__version__,
-            sources=[source_file(f.path)],
-            warnings=warnings,
+                          "override": frame_override(options), "used": frame},
             extra={"dialect": f.dialect, "header_rate_hz": f.header_rate_hz,
-                   "rate_from_time_column_hz": round(observed, 6) if observed else None},
-        )
-        per = max(1, int(round((observed or 128.0) * options.block_s)))
-        blocks = self._blocks(f, sensors, facs, scales, frame, offset_ns, per)
-        return Recording(info=info, sensors=sensors, blocks=blocks)
+                   "rate_from_time_column_hz": round(observed, 6) if observed else None})
+        per = seconds_per_block(observed, options.block_s, 128.0)
+        return finish(info, sensors, self._blocks(f, sensors, facs, scales, frame, offset_ns, per),
+                      {s.name: f.path.name for s in sensors})
 
     @staticmethod
     def _blocks(f: ApdmFile, sensors: list[SensorInfo], facs: dict, scales: dict, frame: str, offset_ns: int,
                 per: int) -> Iterator[Block]:
         types = {"c0": FLOAT, **{f"c{i}": FLOAT for s in f.sensors for cols in s.columns.values() for i in cols}}
-        last: int | None = None
-        dropped = 0
         for line, cols in stream_columns(_layout(f), types, process_rows(per)):
-            tt = cols["c0"]
-            if np.any(~np.isfinite(tt)):
-                i = int(np.flatnonzero(~np.isfinite(tt))[0])
-                raise InputFormatError(f.path, "expected a time value, found an empty cell", line=line + i, column=1)
-            t = _time_ns(f, tt) + np.int64(offset_ns)
-            keep = increasing_mask(t, last)
-            dropped += int(np.count_nonzero(~keep))
-            if not np.any(keep):
-                continue
-            t = t[keep]
-            last = int(t[-1])
+            t = _time_ns(f, cols["c0"], line) + np.int64(offset_ns)
             chunk = []
             for s, si in zip(f.sensors, sensors, strict=True):
                 k = facs[s.label]
-                acc = _vec(cols, s.columns["acc"])[keep] * k["acc"] if "acc" in s.columns else None
-                gyr = _vec(cols, s.columns["gyr"])[keep] * k["gyr"] if "gyr" in s.columns else None
-                mag = None
-                if "mag" in s.columns:
-                    mag = _vec(cols, s.columns["mag"])[keep] * (k["mag"] / scales[s.label])
+                acc = _vec(cols, s.columns["acc"]) * k["acc"] if "acc" in s.columns else None
+                gyr = _vec(cols, s.columns["gyr"]) * k["gyr"] if "gyr" in s.columns else None
+                mag = _vec(cols, s.columns["mag"]) * (k["mag"] / scales[s.label]) if "mag" in s.columns else None
                 q = None
                 if "quat" in s.columns:
-                    q = frame_to_enu(quat_normalize(_vec(cols, s.columns["quat"])[keep]), frame)
+                    q = frame_to_enu(quat_normalize(_vec(cols, s.columns["quat"])), frame)
                 chunk.append((si.name, acc, gyr, mag, q))
             yield from cut_blocks(t, per, chunk)
-        for si in sensors:
-            si.extra["dropped_non_increasing_time_rows"] = dropped
 
 
 register(ApdmConverter())

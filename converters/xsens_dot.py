@@ -34,15 +34,23 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters import quality
+from converters import boundary
+from converters.boundary import (
+    check_rate,
+    choose_frame,
+    finish,
+    frame_override,
+    recording_info,
+    seconds_per_block,
+    sensor_name,
+)
 from converters.csv_stream import FLOAT, INT, CsvLayout, cut_blocks, process_rows, read_head_lines, stream_columns
-from converters.placement import read_placement
-from converters.registry import ConvertOptions, register, source_file
-from toolkit import __version__
+from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     GRAVITY,
     CounterUnwrapper,
     check_log_time,
+    datetime_ns,
     detect_heading_frame,
     euler_zyx_to_matrix,
     frame_matrix_to_enu,
@@ -52,7 +60,7 @@ from toolkit.conventions import (
     quat_to_matrix,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, SensorInfo
 
 NAME = "xsens-dot"
 TIME_BITS = 32
@@ -91,10 +99,7 @@ def parse_start_time(text: str) -> int:
     us = int(frac.ljust(6, "0"))
     sign = -1 if (m.group(8) or "+").startswith("-") else 1
     off = sign * dt.timedelta(hours=abs(int(m.group(8) or 0)), minutes=int(m.group(9) or 0))
-    t = dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off))
-    epoch = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
-    delta = t - epoch
-    return (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+    return datetime_ns(dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off)))
 
 
 @dataclass
@@ -160,8 +165,8 @@ def parse_header(path: Path) -> DotFile:
                 except ValueError as e:
                     raise InputFormatError(path, str(e), line=header.get("_StartTime_line")) from None
             rate = header.get("OutputRate", "")
-            m = re.match(r"\s*([\d.]+)\s*Hz", rate, re.IGNORECASE)
-            f.rate_hz = float(m.group(1)) if m else None
+            m = re.match(r"\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?)\s*Hz", rate, re.IGNORECASE)
+            f.rate_hz = check_rate(float(m.group(1)), path, "OutputRate") if m else None
             return f
         if ":" in ln and delimiter in ln:
             key, _, value = ln.partition(delimiter)
@@ -198,11 +203,10 @@ def _sensor_name(f: DotFile, used: set[str]) -> tuple[str, str]:
     prefix = m.group("prefix") if m else ""
     tag = f.header.get("DeviceTag", "")
     placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
-    base = prefix or tag or f.path.stem
-    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", base).strip("_") or "dot"
+    name = sensor_name(prefix or tag or f.path.stem, "dot")
     cand, k = name, 2
     while cand in used:
-        extra = re.sub(r"[^A-Za-z0-9_.-]+", "_", tag)
+        extra = sensor_name(tag, "")
         cand = f"{name}_{extra}" if extra and f"{name}_{extra}" not in used else f"{name}_{k}"
         k += 1
     used.add(cand)
@@ -227,7 +231,6 @@ class _FileState:
         period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
         self.time = CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
         self.counter = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
-        self.monitor = quality.QualityMonitor(sensor.name)
         self.last_pc: int | None = None
         self.gaps = 0
         self.missing = 0
@@ -250,7 +253,7 @@ class _FileState:
                 self.first_event[what] = (line + i, int(prev[i]), int(raw[i]))
 
     def warnings(self) -> list[str]:
-        """The doubts about this export's time axis, then :class:`converters.quality.QualityMonitor`'s."""
+        """The doubts about this export's time axis."""
         name, t, out = self.f.path.name, self.time, []
         if t.reboots:
             line, a, b = self.first_event["reboot"]
@@ -265,7 +268,7 @@ class _FileState:
             line, _, b = self.first_event["repeat"]
             out.append(f"{name}: {t.repeats} duplicated row(s) (SampleTimeFine {b} of the row before repeated, "
                        f"first at line {line}) dropped")
-        return out + self.monitor.warnings()
+        return out
 
 
 def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
@@ -332,8 +335,6 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
                 gyr = np.stack([sel[c] for c in f.groups["gyr"]], axis=1) * gscale
             if "mag" in f.groups:
                 mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
-            if acc is not None or gyr is not None or mag is not None:
-                st.monitor.update(t, acc, gyr, mag)
             q = None if q_src is None else frame_to_enu(q_src, frame)
             yield from cut_blocks(t, per_block, [(st.sensor.name, acc, gyr, mag, q)])
         ex = st.sensor.extra
@@ -384,6 +385,7 @@ class XsensDotConverter:
             d = f.first_stf - ref
             bases.append(-mod if synced and d > half else (mod if synced and d < -half else 0))
         if options.start_ns is not None:
+            check_log_time(options.start_ns, "start")
             clock = "--start + SampleTimeFine (µs)"
             first = min(f.first_stf + b for f, b in zip(files, bases, strict=True))
             offsets = [options.start_ns - (first if synced else f.first_stf) * 1000 for f in files]
@@ -408,7 +410,7 @@ class XsensDotConverter:
         for f, off, b in zip(files, offsets, bases, strict=True):
             check_log_time(off + (f.first_stf + b) * 1000, f"{f.path.name}: start time")
 
-        frame = (options.global_frame or "ENU").upper()
+        frame, _ = choose_frame(options, None, "ENU", "documented")
         detected = {f.path.name: _detect_frame(f) for f in files}
         used: set[str] = set()
         sensors, states = [], []
@@ -455,34 +457,22 @@ class XsensDotConverter:
             "documented": "ENU, y = magnetic north (Xsens DOT user manual: local earth frame L)",
             "detected": sorted(det_frames)[0] if len(det_frames) == 1 else (sorted(det_frames) or None),
             "assumed": None if options.global_frame or det_frames else "ENU (no magnetometer to detect from)",
-            "override": options.global_frame,
+            "override": frame_override(options),
             "used": frame,
         }
         if det_frames and not options.global_frame and det_frames != {"ENU"}:
             warnings.append(f"heading detected from the magnetometer suggests {sorted(det_frames)}, not the "
                             "documented ENU; pass --global-frame to use it")
-        rate = max((f.rate_hz or 0.0) for f in files) or 60.0
-        per_block = max(1, int(round(rate * options.block_s)))
+        per_block = seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
         first_start = min(off + (f.first_stf + b) * 1000 for f, off, b in zip(files, offsets, bases, strict=True))
         session = files[0].header.get("StartTime", "").split(" ")[0]
-        info = RecordingInfo(
-            subject=options.subject or "subject",
-            session=session,
-            start_ns=int(first_start),
-            clock_source=clock,
-            source_frame=source_frame,
-            converter=NAME,
-            converter_version=__version__,
-            sources=[source_file(f.path) for f in files],
-            warnings=warnings,
-            extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": GRAVITY},
-        )
-        if options.placement:
-            mapping = read_placement(options.placement)
-            for s in sensors:
-                s.placement = mapping.segment_for(s.name, s.device_id) or s.placement
-            info.extra["placement_file"] = mapping.source
-        return Recording(info=info, sensors=sensors, blocks=_blocks(states, frame, per_block, info.warnings))
+        boundary.apply_placement(sensors, [f.path for f in files], options, warnings)
+        info = recording_info(NAME, [f.path for f in files], options, warnings, session=session,
+                              start_ns=int(first_start), clock_source=clock, source_frame=source_frame,
+                              extra={"device_family": "Xsens DOT", "synced": synced,
+                                     "gravity_for_free_acc_m_s2": GRAVITY})
+        return finish(info, sensors, _blocks(states, frame, per_block, info.warnings),
+                      {s.name: f.path.name for s, f in zip(sensors, files, strict=True)})
 
 
 register(XsensDotConverter())

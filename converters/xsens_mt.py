@@ -38,17 +38,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from converters import placement as placement_mod
-from converters import quality, registry
+from converters import boundary, registry
 from converters import xsens_mt_header as hdr
 from converters import xsens_mt_orientation as ori
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
-from toolkit import __version__
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import CounterUnwrapper
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 NAME = "xsens-mt"
 COUNTER_BITS = 16
@@ -323,9 +321,7 @@ def choose_frame(scan: FileScan, override: str | None) -> dict[str, Any]:
         out["heading_deviation_deg"] = scan.heading["heading_deviation_deg"]
         out["detection_samples"] = scan.heading["samples"]
     if override:
-        frame = override.upper()
-        cv.frame_matrix_to_enu(frame)  # validates the name
-        out.update(used=frame, how="--global-frame", assumed=False)
+        out.update(used=override, how="--global-frame", assumed=False)
     elif out["detected"]:
         out.update(used=out["detected"], how="detected", assumed=False)
     elif scan.heading.get("up") == "-z":
@@ -368,7 +364,7 @@ def _rate_of(scan: FileScan, options: registry.ConvertOptions, warnings: list[st
     elif rate is not None:
         scan.notes["rate_from"] = "header"
     if rate is None and options.rate_hz:
-        rate = float(options.rate_hz)
+        rate = boundary.check_rate(float(options.rate_hz), scan.path, "rate")
         scan.notes["rate_from"] = "--rate"
     elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
         warnings.append(f"{scan.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
@@ -383,11 +379,8 @@ def _parse_header_start(text: str) -> int | None:
         d = dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
     except ValueError:
         return None
-    if d.tzinfo is None:
-        d = d.replace(tzinfo=dt.UTC)
-    delta = d - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
-    ns = (delta.days * 86400 + delta.seconds) * cv.NS_PER_S + delta.microseconds * 1000
-    return ns if ns >= cv.EARLIEST_NS else None
+    ns = cv.datetime_ns(d if d.tzinfo else d.replace(tzinfo=dt.UTC))
+    return ns if cv.EARLIEST_NS <= ns <= cv.LATEST_NS else None
 
 
 def build_axis(scans: list[FileScan], options: registry.ConvertOptions, warnings: list[str]) -> TimeAxis:
@@ -427,20 +420,17 @@ def build_axis(scans: list[FileScan], options: registry.ConvertOptions, warnings
 
     utc = next(((s, s.utc) for s in scans if s.utc is not None), None)
     header_start = next(((s, t) for s in scans if (t := _parse_header_start(s.header.start_time_text))), None)
-    if options.start_ns is not None:
-        axis.start_ns, axis.clock_source = int(options.start_ns), "--start"
-    elif utc is not None:
+    found = None
+    if utc is not None:
         s, (ct, st, abs_ns) = utc
         ticks = st if base == "SampleTimeFine" else ct
-        axis.start_ns = abs_ns - int(axis.times(s.name, np.array([ticks], dtype=np.int64))[0])
-        axis.clock_source = "utc-columns"
+        found = abs_ns - int(axis.times(s.name, np.array([ticks], dtype=np.int64))[0]), "utc-columns"
     elif header_start is not None:
-        axis.start_ns, axis.clock_source = header_start[1], "header"
-    else:
-        axis.start_ns, axis.clock_source = FALLBACK_START_NS, FALLBACK_CLOCK
-        warnings.append("the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no "
-                        "--start was given: time starts at the fallback 2000-01-01T00:00:00Z")
-    cv.check_log_time(axis.start_ns, "recording start")
+        found = header_start[1], "header"
+    axis.start_ns, axis.clock_source = boundary.start_time(
+        options, found, FALLBACK_START_NS, FALLBACK_CLOCK, warnings,
+        "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
+        "time starts at the fallback 2000-01-01T00:00:00Z")
     return axis
 
 
@@ -469,14 +459,13 @@ class _Pending:
                         None if self.q is None else self.q[sl])
 
 
-def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings: list[str], block_s: float = 1.0,
+def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s: float = 1.0,
                 chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Iterator[tuple[int, int, Block]]:
     """Blocks of one export as ``(block index on the common axis, order, block)``, in time order.
 
     Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
     sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
-    Late and repeated packets are dropped.  When the stream ends, the doubts of
-    :class:`converters.quality.QualityMonitor` (NaN/inf runs, values out of range) are added to ``warnings``.
+    Late and repeated packets are dropped.
     """
     block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
     chan_cols = {c: cols for c, cols in (("acc", hdr.ACC_COLUMNS), ("gyr", hdr.GYR_COLUMNS),
@@ -493,7 +482,6 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings
     base = (CounterUnwrapper(STF_BITS, LATE_TICKS) if axis.base == "SampleTimeFine"
             else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS))
     counter = base if axis.base == "PacketCounter" else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
-    monitor = quality.QualityMonitor(scan.name)
     last_counter_t: int | None = None
     first: int | None = None
     rows_seen = 0
@@ -554,19 +542,9 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, warnings
         pending = pending.extend(_Pending(t[keep], chans, q))
         if gap_events is not None and pending.t.size:  # keyed by the first block to come: keys never decrease
             yield int((pending.t[0] - axis.start_ns) // block_ns), order, gap_events
-        for item in emit(pending, final=False):
-            _watch(monitor, item[2])
-            yield item
+        yield from emit(pending, final=False)
         pending = rest(pending)
-    for item in emit(pending, final=True):
-        _watch(monitor, item[2])
-        yield item
-    warnings.extend(monitor.warnings())
-
-
-def _watch(monitor: quality.QualityMonitor, block: Block) -> None:
-    if isinstance(block, ImuBlock):
-        monitor.update(block.t_ns, block.acc, block.gyr, block.mag)
+    yield from emit(pending, final=True)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -579,20 +557,6 @@ def _session_name(paths: list[Path]) -> str:
     if len(stems) == 1:
         return stems.pop()
     return os.path.commonprefix(sorted(stems)).rstrip("_-")
-
-
-def _load_placement(paths: list[Path], options: registry.ConvertOptions,
-                    warnings: list[str]) -> placement_mod.Placement | None:
-    if options.placement is not None:
-        return placement_mod.read_placement(options.placement)
-    found = placement_mod.find_next_to(paths)
-    if found is None:
-        return None
-    mapping = placement_mod.read_placement(found)
-    if mapping.trial_prefix and not all(p.name.startswith(mapping.trial_prefix) for p in paths):
-        warnings.append(f"{found.name} next to the inputs is for trial {mapping.trial_prefix!r}; not applied")
-        return None
-    return mapping
 
 
 def _counter_warnings(scan: FileScan) -> list[str]:
@@ -615,8 +579,7 @@ def _counter_warnings(scan: FileScan) -> list[str]:
     return out
 
 
-def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
-                 mapping: placement_mod.Placement | None) -> SensorInfo:
+def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
     h = scan.header
     extra = h.metadata()
     extra.update({
@@ -641,16 +604,8 @@ def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any],
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
     if "device_id_note" in scan.notes:
         extra["device_id_note"] = scan.notes["device_id_note"]
-    segment = ""
-    if mapping is not None:
-        segment = mapping.segment_for(scan.device_id, scan.name)
-        if segment:
-            extra["placement_source"] = mapping.source
-            model = mapping.model_names.get(scan.device_id.upper()) or mapping.model_names.get(scan.name.upper())
-            if model:
-                extra["opensense_name_in_model"] = model
     return SensorInfo(name=scan.name, device_id=scan.device_id, product=h.product, firmware=h.firmware,
-                      nominal_rate_hz=axis.rate_hz, placement=segment, channels=scan.channels,
+                      nominal_rate_hz=axis.rate_hz, channels=scan.channels,
                       orientation_sources=("reference",) if scan.orientation else (), extra=extra)
 
 
@@ -694,15 +649,13 @@ class XsensMtConverter:
         frames = {}
         for s in scans:
             s.heading.update(detect_heading(s, chunk_bytes=self.chunk_bytes))
-            frames[s.name] = choose_frame(s, options.global_frame)
+            frames[s.name] = choose_frame(s, boundary.frame_override(options))
             f = frames[s.name]
             if f.get("heading_deviation_deg", 0.0) > HEADING_WARN_DEG and f["how"] == "detected":
                 warnings.append(f"{s.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
                                 f"detected {f['detected']} axis; the heading convention is uncertain")
-        mapping = _load_placement(paths, options, warnings)
-        sensors = [_sensor_info(s, axis, frames[s.name], mapping) for s in scans]
-        if mapping is not None and options.placement is not None and not any(x.placement for x in sensors):
-            warnings.append(f"{mapping.source} names none of the sensors {', '.join(x.name for x in sensors)}")
+        sensors = [_sensor_info(s, axis, frames[s.name]) for s in scans]
+        boundary.apply_placement(sensors, paths, options, warnings)
         source_frame = {
             "header": _summary({n: f["header"] for n, f in frames.items()}),
             "detected": _summary({n: f["detected"] for n, f in frames.items()}),
@@ -711,26 +664,18 @@ class XsensMtConverter:
             "assumed": any(f["assumed"] for f in frames.values()),
             "sensors": {n: {k: f[k] for k in ("header", "detected", "used", "how")} for n, f in frames.items()},
         }
-        info = RecordingInfo(
-            subject=options.subject or "subject",
-            session=sanitize_name(_session_name(paths)),
-            start_ns=axis.start_ns,
-            clock_source=axis.clock_source,
-            source_frame=source_frame,
-            converter=NAME,
-            converter_version=__version__,
-            sources=[registry.source_file(p) for p in paths],
-            warnings=warnings,
+        info = boundary.recording_info(
+            NAME, paths, options, warnings, session=sanitize_name(_session_name(paths)), start_ns=axis.start_ns,
+            clock_source=axis.clock_source, source_frame=source_frame,
             extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
-                   "mag_scale": 1.0},
-        )
+                   "mag_scale": 1.0})
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
-        return Recording(info=info, sensors=sensors, blocks=self._blocks(scans, axis, frames, options.block_s,
-                                                                           info.warnings))
+        return boundary.finish(info, sensors, self._blocks(scans, axis, frames, options.block_s),
+                               {s.name: s.path.name for s in scans})
 
     def _blocks(self, scans: list[FileScan], axis: TimeAxis, frames: dict[str, dict[str, Any]],
-                block_s: float, warnings: list[str]) -> Iterator[Block]:
-        streams = [stream_file(s, axis, frames[s.name]["used"], i, warnings, block_s, self.chunk_bytes)
+                block_s: float) -> Iterator[Block]:
+        streams = [stream_file(s, axis, frames[s.name]["used"], i, block_s, self.chunk_bytes)
                    for i, s in enumerate(scans)]
         for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
             yield block

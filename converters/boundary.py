@@ -1,0 +1,223 @@
+"""The boundary every conversion passes: one home for the policy that turns a format's facts into a recording.
+
+A format module parses its files and reports what it found: sensors and their columns, and evidence about
+the rate, the clock and the heading convention.  This module decides, the same way for every format:
+
+* **frame** (:func:`choose_frame`): ``global_frame`` (``--global-frame``, checked here) wins, else the heading
+  convention detected from the data, else the format's documented default, recorded as assumed;
+* **clock** (:func:`start_time`): ``start_ns`` (``--start``) wins, else the format's own absolute time, else
+  the format's documented fallback date, with a warning when the format asks for one; every start must lie
+  in :data:`toolkit.conventions.TIME_RANGE_TEXT`;
+* **rates** (:func:`check_rate`): refused outside :data:`RATE_RANGE_HZ`;
+* **placement** (:func:`apply_placement`): the ``placement`` file (OpenSense ``myIMUMappings.xml`` or TOML),
+  or an OpenSense mapping beside the inputs, sets each sensor's body segment;
+* **names** (:func:`sensor_name`): free text becomes a topic segment (:func:`toolkit.archive.topics.
+  sanitize_name`);
+* **samples** (:func:`guarded`): each sensor's time must increase strictly; rows that do not are dropped,
+  counted and warned about, and a stream that would lose most of its rows is refused; the doubts of
+  :class:`converters.quality.QualityMonitor` (NaN runs, values out of range, duplicated rows) become warnings;
+* **metadata** (:func:`recording_info`): the recording's description with converter, version and sources.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from converters import placement as placement_mod
+from converters import quality
+from converters.registry import ConvertOptions, source_file
+from toolkit import __version__
+from toolkit.archive.topics import sanitize_name
+from toolkit.conventions import GLOBAL_FRAMES, NS_PER_S, TIME_RANGE_TEXT, check_log_time, increasing_mask
+from toolkit.errors import InputFormatError, UserError
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+
+RATE_RANGE_HZ = (1e-3, 1e5)
+"""Sample rates accepted from a header, a mapping or ``--rate`` (Hz): a sample every 1000 s to 100 kHz."""
+INT64_MAX = (1 << 63) - 1
+
+
+def frame_override(options: ConvertOptions) -> str | None:
+    """``global_frame`` upper-cased, or None when not given; a UserError for a frame that is not one of ours."""
+    if not options.global_frame:
+        return None
+    frame = options.global_frame.strip().upper()
+    if frame not in GLOBAL_FRAMES:
+        raise UserError(f"global frame {options.global_frame!r}: expected one of {', '.join(GLOBAL_FRAMES)}")
+    return frame
+
+
+def choose_frame(options: ConvertOptions, detected: str | None, default: str, default_note: str
+                 ) -> tuple[str, str]:
+    """The export's global frame and how it was chosen: the override, else ``detected``, else ``default``."""
+    override = frame_override(options)
+    if override:
+        return override, "--global-frame"
+    if detected:
+        return detected, "detected"
+    return default, f"assumed ({default_note})"
+
+
+def start_time(options: ConvertOptions, found: tuple[int, str] | None, fallback_ns: int, fallback_clock: str,
+               warnings: list[str], warning: str | None = None, what: str = "recording start") -> tuple[int, str]:
+    """``(start ns, clock source)``: ``start_ns`` (``--start``), else the file's own ``(ns, source)``, else the
+    documented fallback (``warning`` appended to ``warnings`` when given)."""
+    if options.start_ns is not None:
+        return check_log_time(options.start_ns, what), "--start"
+    if found is not None:
+        return check_log_time(found[0], what), found[1]
+    if warning:
+        warnings.append(warning)
+    return check_log_time(fallback_ns, what), fallback_clock
+
+
+def check_rate(rate_hz: float | None, path: object, what: str = "sample rate", line: int | None = None
+               ) -> float | None:
+    """``rate_hz`` when inside :data:`RATE_RANGE_HZ` (None passes); an InputFormatError saying the range."""
+    if rate_hz is None:
+        return None
+    lo, hi = RATE_RANGE_HZ
+    if not (np.isfinite(rate_hz) and lo <= rate_hz <= hi):
+        raise InputFormatError(path, f"{what} {rate_hz!r} Hz: expected a rate from {lo:g} to {hi:g} Hz", line=line)
+    return float(rate_hz)
+
+
+def time_to_ns(values: NDArray, factor: float, path: object, first_line: int, column: object = None
+               ) -> NDArray[np.int64]:
+    """Time values in a unit of ``factor`` ns -> int64 ns, exact for large epoch values (whole and fractional
+    parts apart); refuses empty cells and values that int64 ns cannot hold (naming the line)."""
+    if values.dtype.kind == "i":
+        return values.astype(np.int64)
+    v = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~np.isfinite(v) | (np.abs(v) * factor > INT64_MAX / 2)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        found = "an empty cell" if np.isnan(v[i]) else repr(float(v[i]))
+        raise InputFormatError(path, f"expected a time value within {TIME_RANGE_TEXT} (int64 nanoseconds), "
+                               f"found {found}", line=first_line + i, column=column)
+    whole = np.floor(v)
+    return whole.astype(np.int64) * np.int64(round(factor)) + np.rint((v - whole) * factor).astype(np.int64)
+
+
+def sensor_name(text: str, fallback: str = "sensor") -> str:
+    """A topic segment for a sensor from free text (a label, a file-name prefix, a device tag)."""
+    name = sanitize_name(text) if text.strip("_ ") else fallback
+    return fallback if name == "unnamed" else name
+
+
+def load_placement(paths: list[Path], options: ConvertOptions, warnings: list[str]
+                   ) -> placement_mod.Placement | None:
+    """The ``placement`` file, else an OpenSense mapping beside the inputs (when it is for their trial)."""
+    if options.placement is not None:
+        return placement_mod.read_placement(options.placement)
+    found = placement_mod.find_next_to(paths)
+    if found is None:
+        return None
+    mapping = placement_mod.read_placement(found)
+    if mapping.trial_prefix and not all(p.name.startswith(mapping.trial_prefix) for p in paths):
+        warnings.append(f"{found.name} next to the inputs is for trial {mapping.trial_prefix!r}; not applied")
+        return None
+    return mapping
+
+
+def apply_placement(sensors: list[SensorInfo], paths: list[Path], options: ConvertOptions,
+                    warnings: list[str]) -> None:
+    """Set the body segment of every sensor the placement mapping names (by device id or name)."""
+    mapping = load_placement(paths, options, warnings)
+    if mapping is None:
+        return
+    for s in sensors:
+        segment = mapping.segment_for(s.device_id, s.name)
+        if segment:
+            s.placement = segment
+            s.extra["placement_source"] = mapping.source
+            model = mapping.model_names.get(s.device_id.upper()) or mapping.model_names.get(s.name.upper())
+            if model:
+                s.extra["opensense_name_in_model"] = model
+    if options.placement is not None and not any(s.extra.get("placement_source") for s in sensors):
+        warnings.append(f"{mapping.source} names none of the sensors {', '.join(s.name for s in sensors)}")
+
+
+def recording_info(converter: str, paths: Iterable[Path], options: ConvertOptions, warnings: list[str], *,
+                   subject: str = "subject", **fields: Any) -> RecordingInfo:
+    """The recording's description: subject (``options.subject`` first), converter, version and sources."""
+    return RecordingInfo(subject=sanitize_name(options.subject or subject), converter=converter,
+                         converter_version=__version__, sources=[source_file(Path(p)) for p in paths],
+                         warnings=warnings, **fields)
+
+
+def finish(info: RecordingInfo, sensors: list[SensorInfo], blocks: Iterable[Block],
+           files: dict[str, str] | None = None) -> Recording:
+    """The recording, its blocks passed through :func:`guarded` (``files``: sensor -> file name for messages)."""
+    return Recording(info, sensors, guarded(blocks, sensors, info.warnings, files or {}))
+
+
+def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[str], files: dict[str, str]
+            ) -> Iterator[Block]:
+    """``blocks`` with each sensor's time made strictly increasing, and the doubts about them as warnings.
+
+    Rows at or before the latest earlier time of their stream (sensor, and orientation source) are dropped,
+    never reordered; at the end, the counts go into ``SensorInfo.extra["dropped_non_increasing_time_rows"]``
+    and a warning.  When more rows were dropped than kept, the stream is refused (an InputFormatError).
+    """
+    by_name = {s.name: s for s in sensors}
+    last: dict[tuple[str, str], int] = {}
+    kept: dict[str, int] = {}
+    dropped: dict[str, int] = {}
+    monitors: dict[str, quality.QualityMonitor] = {}
+    for block in blocks:
+        if isinstance(block, ImuBlock | OrientationBlock):
+            key = (block.sensor, block.source if isinstance(block, OrientationBlock) else "")
+            keep = increasing_mask(block.t_ns, last.get(key))
+            n_drop = int(block.t_ns.size - np.count_nonzero(keep))
+            if n_drop:
+                block = _select(block, keep)
+            if key[1] == "":
+                dropped[block.sensor] = dropped.get(block.sensor, 0) + n_drop
+                kept[block.sensor] = kept.get(block.sensor, 0) + int(block.t_ns.size)
+            if block.t_ns.size == 0:
+                continue
+            last[key] = int(block.t_ns[-1])
+            if isinstance(block, ImuBlock):
+                mon = monitors.get(block.sensor) or monitors.setdefault(block.sensor,
+                                                                        quality.QualityMonitor(block.sensor))
+                mon.update(block.t_ns, block.acc, block.gyr, block.mag)
+        yield block
+    for name, n in dropped.items():
+        if not n:
+            continue
+        where = files.get(name) or f"sensor {name}"
+        total = n + kept[name]
+        if n > kept[name]:
+            raise InputFormatError(where, f"{n} of {total} rows of sensor {name} do not come later than the rows "
+                                   "before them (time repeats or goes back); expected increasing time. Is the file "
+                                   "sorted by time?")
+        warnings.append(f"{where}: {n} of {total} rows of sensor {name} dropped: their time does not come later "
+                        "than the rows before them (repeated or going back; never reordered)")
+        if name in by_name:
+            by_name[name].extra["dropped_non_increasing_time_rows"] = n
+    for mon in monitors.values():
+        warnings.extend(mon.warnings())
+
+
+def _select(block: ImuBlock | OrientationBlock, keep: NDArray[np.bool_]) -> ImuBlock | OrientationBlock:
+    if isinstance(block, OrientationBlock):
+        return OrientationBlock(block.sensor, block.source, block.t_ns[keep], block.q[keep])
+    return ImuBlock(block.sensor, block.t_ns[keep], *(None if a is None else a[keep]
+                                                      for a in (block.acc, block.gyr, block.mag)))
+
+
+def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) -> int:
+    """Rows per archive block of ``block_s`` seconds at ``rate_hz`` (``default_hz`` when unknown)."""
+    return max(1, int(round((rate_hz or default_hz) * block_s)))
+
+
+__all__ = ["NS_PER_S", "RATE_RANGE_HZ", "apply_placement", "check_rate", "choose_frame", "finish", "frame_override",
+           "guarded", "load_placement", "recording_info", "seconds_per_block", "sensor_name", "start_time",
+           "time_to_ns"]
