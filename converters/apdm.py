@@ -240,11 +240,11 @@ def _factors(f: ApdmFile, s: ApdmSensor) -> dict[str, float]:
     return out
 
 
-def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int) -> NDArray[np.int64]:
+def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int, offset_ns: int | None = None) -> NDArray[np.int64]:
     """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
     if f.dialect == "format-7":
-        return time_to_ns(np.rint(t), 1000.0, f.path, line, 1)
-    return time_to_ns(t, 1e9, f.path, line, 1)
+        return time_to_ns(np.rint(t), 1000.0, f.path, line, 1, offset_ns)
+    return time_to_ns(t, 1e9, f.path, line, 1, offset_ns)
 
 
 class ApdmConverter:
@@ -354,14 +354,14 @@ class ApdmConverter:
                    "rate_from_time_column_hz": round(observed, 6) if observed else None})
         per = seconds_per_block(observed, options.block_s, 128.0)
         return finish(info, sensors, self._blocks(f, sensors, facs, scales, frame, offset_ns, per),
-                      {s.name: f.path.name for s in sensors})
+                      {s.name: f.path for s in sensors})
 
     @staticmethod
     def _blocks(f: ApdmFile, sensors: list[SensorInfo], facs: dict, scales: dict, frame: str, offset_ns: int,
                 per: int) -> Iterator[Block]:
         types = {"c0": FLOAT, **{f"c{i}": FLOAT for s in f.sensors for cols in s.columns.values() for i in cols}}
         for line, cols in stream_columns(_layout(f), types, process_rows(per)):
-            t = _time_ns(f, cols["c0"], line) + np.int64(offset_ns)
+            t = _time_ns(f, cols["c0"], line, offset_ns)
             chunk = []
             for s, si in zip(f.sensors, sensors, strict=True):
                 k = facs[s.label]

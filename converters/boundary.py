@@ -33,12 +33,17 @@ from converters import quality
 from converters.registry import ConvertOptions, source_file
 from toolkit import __version__
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import GLOBAL_FRAMES, NS_PER_S, TIME_RANGE_TEXT, check_log_time, increasing_mask
+from toolkit.conventions import (
+    GLOBAL_FRAMES,
+    NS_PER_S,
+    RATE_RANGE_HZ,
+    TIME_RANGE_TEXT,
+    check_log_time,
+    increasing_mask,
+)
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
-RATE_RANGE_HZ = (1e-3, 1e5)
-"""Sample rates accepted from a header, a mapping or ``--rate`` (Hz): a sample every 1000 s to 100 kHz."""
 INT64_MAX = (1 << 63) - 1
 
 
@@ -87,22 +92,29 @@ def check_rate(rate_hz: float | None, path: object, what: str = "sample rate", l
     return float(rate_hz)
 
 
-def time_to_ns(values: NDArray, factor: float, path: object, first_line: int, column: object = None
-               ) -> NDArray[np.int64]:
-    """Time values in a unit of ``factor`` ns -> int64 ns, exact for large epoch values (whole and fractional
-    parts apart); refuses empty cells and values that int64 ns cannot hold (naming the line)."""
-    if values.dtype.kind == "i":
-        return values.astype(np.int64)
-    v = np.asarray(values, dtype=np.float64)
+def time_to_ns(values: NDArray, factor: float, path: object, first_line: int, column: object = None,
+               offset_ns: int | None = None) -> NDArray[np.int64]:
+    """Time values in a unit of ``factor`` ns (+ ``offset_ns``) -> int64 ns, exact for large epoch values (whole
+    and fractional parts apart).  Refuses empty cells and values that int64 ns cannot hold and, with
+    ``offset_ns``, results past int64 ns; the message names the line."""
+    v = np.asarray(values)
     with np.errstate(invalid="ignore", over="ignore"):
-        bad = ~np.isfinite(v) | (np.abs(v) * factor > INT64_MAX / 2)
+        approx = v.astype(np.float64) * factor
+        bad = ~np.isfinite(approx) | (np.abs(approx) > INT64_MAX / 2)
+        if offset_ns is not None:
+            bad |= np.abs(approx + offset_ns) > INT64_MAX * (1 - 1e-12)  # rows before the start are the guard's
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        found = "an empty cell" if np.isnan(v[i]) else repr(float(v[i]))
-        raise InputFormatError(path, f"expected a time value within {TIME_RANGE_TEXT} (int64 nanoseconds), "
-                               f"found {found}", line=first_line + i, column=column)
-    whole = np.floor(v)
-    return whole.astype(np.int64) * np.int64(round(factor)) + np.rint((v - whole) * factor).astype(np.int64)
+        found = "an empty cell" if np.isnan(approx[i]) else repr(v[i].item())
+        raise InputFormatError(path, f"expected a time within {TIME_RANGE_TEXT} (int64 nanoseconds), found "
+                               f"{found}" + ("" if offset_ns is None else " (relative to the start)"),
+                               line=first_line + i, column=column)
+    if v.dtype.kind == "i":
+        t = v.astype(np.int64) * np.int64(round(factor))
+    else:
+        whole = np.floor(v)
+        t = whole.astype(np.int64) * np.int64(round(factor)) + np.rint((v - whole) * factor).astype(np.int64)
+    return t if offset_ns is None else t + np.int64(offset_ns)
 
 
 def sensor_name(text: str, fallback: str = "sensor") -> str:
@@ -153,12 +165,12 @@ def recording_info(converter: str, paths: Iterable[Path], options: ConvertOption
 
 
 def finish(info: RecordingInfo, sensors: list[SensorInfo], blocks: Iterable[Block],
-           files: dict[str, str] | None = None) -> Recording:
-    """The recording, its blocks passed through :func:`guarded` (``files``: sensor -> file name for messages)."""
+           files: dict[str, Path] | None = None) -> Recording:
+    """The recording, its blocks passed through :func:`guarded` (``files``: sensor -> its file, for messages)."""
     return Recording(info, sensors, guarded(blocks, sensors, info.warnings, files or {}))
 
 
-def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[str], files: dict[str, str]
+def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[str], files: dict[str, Path]
             ) -> Iterator[Block]:
     """``blocks`` with each sensor's time made strictly increasing, and the doubts about them as warnings.
 
@@ -198,8 +210,8 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
             raise InputFormatError(where, f"{n} of {total} rows of sensor {name} do not come later than the rows "
                                    "before them (time repeats or goes back); expected increasing time. Is the file "
                                    "sorted by time?")
-        warnings.append(f"{where}: {n} of {total} rows of sensor {name} dropped: their time does not come later "
-                        "than the rows before them (repeated or going back; never reordered)")
+        warnings.append(f"{Path(where).name}: {n} of {total} rows of sensor {name} dropped: their time does not come "
+                        "later than the rows before them (repeated or going back; never reordered)")
         if name in by_name:
             by_name[name].extra["dropped_non_increasing_time_rows"] = n
     for mon in monitors.values():

@@ -20,9 +20,8 @@ with ``start`` = ``--start`` when given (clock source ``--start``), else the doc
 :data:`FALLBACK_START_NS` = 2021-07-01T00:00:00Z, the month BROAD was published (clock source
 ``fallback:broad-publication``): the relative time is exact, the absolute date is not.
 
-Samples are read from the file one block at a time (h5py slices), so memory does not grow with the trial;
-only the magnetometer scale (the median of ‖m‖) reads ``imu_mag`` whole first (n × 3 floats: 1.3 MB for a
-3-minute trial; BROAD trials last at most 6 minutes).
+Samples are read from the file one block at a time (h5py slices), so memory does not grow with the trial,
+also for the magnetometer scale (the median of ‖m‖, :class:`converters.csv_stream.RobustMagnitude`).
 """
 
 from __future__ import annotations
@@ -33,18 +32,19 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.registry import ConvertOptions, register, source_file
-from toolkit import __version__
-from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import check_log_time, robust_field_scale
+from converters.boundary import apply_placement, check_rate, finish, frame_override, recording_info, start_time
+from converters.csv_stream import RobustMagnitude
+from converters.registry import ConvertOptions, register
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 REQUIRED = ("imu_acc", "imu_gyr", "imu_mag", "opt_quat", "movement")
 FALLBACK_START_NS = 1_625_097_600_000_000_000
 """2021-07-01T00:00:00Z: start time used when neither the file nor ``--start`` gives one."""
 SENSOR = "imu"
+MAG_SCALE_ROWS = 1 << 16
+"""Rows of ``imu_mag`` read at a time for its robust magnitude."""
 MOVEMENT_TRACK = "movement"
 
 
@@ -54,7 +54,16 @@ def _open(path: Path):  # noqa: ANN202 - h5py.File
     try:
         return h5py.File(path, "r")
     except OSError as e:
-        raise InputFormatError(path, f"not a readable HDF5 file ({e})") from None
+        raise InputFormatError(path, f"an HDF5 file that cannot be opened: truncated or damaged ({e})") from None
+
+
+def _read(path: Path, f, name: str, i0: int, i1: int) -> np.ndarray:  # noqa: ANN001 - h5py.File
+    """Rows ``i0:i1`` of dataset ``name``; a damaged dataset (a corrupt compressed chunk) is an input error."""
+    try:
+        return np.asarray(f[name][i0:i1], dtype=bool if name == "movement" else np.float64)
+    except (OSError, ValueError) as e:
+        raise InputFormatError(path, f"dataset {name} rows {i0}-{i1 - 1} cannot be read: the file is damaged "
+                               f"({e})") from None
 
 
 def _looks_like_broad(f) -> bool:  # noqa: ANN001 - h5py.File
@@ -82,28 +91,25 @@ class BroadConverter:
         """HDF5 magic (at offset 0 or a power-of-two offset ≥ 512), then BROAD's datasets and attribute."""
         if not any(head[o : o + 8] == HDF5_MAGIC for o in (0, 512, 1024, 2048, 4096, 8192, 16384, 32768)):
             return False
-        try:
-            import h5py
-
-            with h5py.File(path, "r") as f:
-                return _looks_like_broad(f)
-        except (OSError, ValueError):
-            return False
+        with _open(path) as f:  # HDF5 is no other format's: one that cannot be opened is refused as damaged
+            return _looks_like_broad(f)
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         if len(paths) != 1:
             raise UserError(f"broad: one trial file per archive (got {len(paths)}: "
                             f"{', '.join(p.name for p in paths)}); convert each trial on its own")
         path = Path(paths[0])
+        frame_override(options)  # checked like everywhere, though BROAD's reference is ENU by definition
         with _open(path) as f:
             if not _looks_like_broad(f):
                 missing = [k for k in REQUIRED if k not in f] + (["attribute sampling_rate"]
                                                                  if "sampling_rate" not in f.attrs else [])
                 raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(missing)}; expected datasets "
                                        f"{', '.join(REQUIRED)} and attribute sampling_rate")
-            fs = float(f.attrs["sampling_rate"])
-            if not np.isfinite(fs) or fs <= 0:
-                raise InputFormatError(path, f"attribute sampling_rate is {fs!r}; expected a positive rate in Hz")
+            try:
+                fs = check_rate(float(f.attrs["sampling_rate"]), path, "attribute sampling_rate")
+            except (TypeError, ValueError):
+                raise InputFormatError(path, "attribute sampling_rate: expected a rate in Hz") from None
             n = int(f["imu_acc"].shape[0])
             for k in REQUIRED:
                 shape = f[k].shape
@@ -113,25 +119,25 @@ class BroadConverter:
             info_text = f.attrs.get("info", "")
             if isinstance(info_text, bytes):
                 info_text = info_text.decode("utf-8", "replace")
-            mag_scale = robust_field_scale(f["imu_mag"][()]) if n else 1.0
+            magnitude = RobustMagnitude()
+            for i0 in range(0, n, MAG_SCALE_ROWS):  # in blocks: memory does not grow with the trial
+                magnitude.add(_read(path, f, "imu_mag", i0, min(n, i0 + MAG_SCALE_ROWS)))
+            try:
+                mag_scale = magnitude.value() if n else 1.0
+            except ValueError:
+                raise InputFormatError(path, "dataset imu_mag has no finite, non-zero sample to scale by") from None
 
-        if options.start_ns is not None:
-            start_ns, clock = check_log_time(options.start_ns, "--start"), "--start"
-        else:
-            start_ns, clock = FALLBACK_START_NS, "fallback:broad-publication"
+        warnings: list[str] = []
+        start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:broad-publication", warnings)
         trial = _trial_description(path)
-        info = RecordingInfo(
-            subject=sanitize_name(options.subject or "broad"),
+        info = recording_info(
+            self.name, [path], options, warnings, subject="broad",
             session=path.stem,
             start_ns=start_ns,
             clock_source=clock,
             frame="ENU",
             source_frame={"header": "ENU (opt_quat wrt. ENU, y aligned with magnetic north)",
                           "detected": "ENU", "assumed": False},
-            units={"acc": "m/s^2", "gyr": "rad/s", "mag": "normalised (|m| ~ 1)"},
-            converter=self.name,
-            converter_version=__version__,
-            sources=[source_file(path)],
             extra={"trial": path.stem, "trial_description": trial, "file_info": str(info_text),
                    "sampling_rate_hz": fs, "samples": n,
                    "not_converted": ["opt_pos"],
@@ -148,7 +154,8 @@ class BroadConverter:
             orientation_sources=("reference",),
             extra={"mag_unit": "uT", "mag_scale": mag_scale, "reference": "OptiTrack opt_quat (optical)"},
         )
-        return Recording(info, [sensor], _blocks(path, n, fs, start_ns, mag_scale, options.block_s))
+        apply_placement([sensor], [path], options, info.warnings)
+        return finish(info, [sensor], _blocks(path, n, fs, start_ns, mag_scale, options.block_s), {SENSOR: path})
 
 
 def _sample_times(start_ns: int, fs: float, i0: int, i1: int) -> np.ndarray:
@@ -164,14 +171,12 @@ def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, bloc
         for i0 in range(0, n, per):
             i1 = min(i0 + per, n)
             t = _sample_times(start_ns, fs, i0, i1)
-            acc = np.asarray(f["imu_acc"][i0:i1], dtype=np.float64)
-            gyr = np.asarray(f["imu_gyr"][i0:i1], dtype=np.float64)
-            mag = np.asarray(f["imu_mag"][i0:i1], dtype=np.float64) / mag_scale
-            yield ImuBlock(SENSOR, t, acc, gyr, mag)
-            q = np.asarray(f["opt_quat"][i0:i1], dtype=np.float64)
+            acc, gyr = _read(path, f, "imu_acc", i0, i1), _read(path, f, "imu_gyr", i0, i1)
+            yield ImuBlock(SENSOR, t, acc, gyr, _read(path, f, "imu_mag", i0, i1) / mag_scale)
+            q = _read(path, f, "opt_quat", i0, i1)
             q[~np.all(np.isfinite(q), axis=1)] = np.nan
             yield OrientationBlock(SENSOR, "reference", t, q)
-            mov = np.asarray(f["movement"][i0:i1], dtype=bool)
+            mov = _read(path, f, "movement", i0, i1)
             starts, ends, open_start, last_true_ns = _intervals(mov, t, open_start, last_true_ns, period_ns)
             if starts:
                 yield EventBlock(MOVEMENT_TRACK, np.array(starts, np.int64), np.array(ends, np.int64),

@@ -50,6 +50,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import units
+from converters.boundary import (
+    apply_placement,
+    check_rate,
+    finish,
+    frame_override,
+    recording_info,
+    seconds_per_block,
+    time_to_ns,
+)
 from converters.csv_stream import (
     DECIMAL_COMMA_RE,
     FLOAT,
@@ -62,21 +71,18 @@ from converters.csv_stream import (
     read_head_lines,
     stream_columns,
 )
-from converters.placement import read_placement
-from converters.registry import ConvertOptions, register, source_file
-from toolkit import __version__
+from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     EARLIEST_NS,
     GLOBAL_FRAMES,
     check_log_time,
     frame_to_enu,
-    increasing_mask,
     parse_time,
     quat_conj,
     quat_normalize,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, Recording, SensorInfo
 
 NAME = "generic-csv"
 SIDECAR_SUFFIX = ".toml"
@@ -191,7 +197,7 @@ def read_mapping(path: str | Path) -> Mapping:
         m.rate_hz = tm["rate_hz"]
         if not isinstance(m.rate_hz, (int, float)) or isinstance(m.rate_hz, bool) or not m.rate_hz > 0:
             raise _err(path, f"[time] rate_hz: expected a positive number, found {m.rate_hz!r}")
-        m.rate_hz = float(m.rate_hz)
+        m.rate_hz = check_rate(float(m.rate_hz), path, "[time] rate_hz")
     if "start" in tm:
         try:
             m.start_ns = parse_time(str(tm["start"]), f"{path}: [time] start")
@@ -251,7 +257,21 @@ def read_mapping(path: str | Path) -> Mapping:
                     raise _err(path, f"{where} {key}: expected {' or '.join(allowed)}, found {s[key]!r}")
                 setattr(sm, key, v)
         m.sensors.append(sm)
+    _check_columns_used_once(m)
     return m
+
+
+def _check_columns_used_once(m: Mapping) -> None:
+    """Each column feeds one quantity: the same column twice (time as data, gyr on the acc columns) is refused."""
+    seen: dict[str | int, str] = {} if m.time_column is None else {m.time_column: "[time] column"}
+    for i, sm in enumerate(m.sensors, start=1):
+        for kind, refs in sm.cols.items():
+            for ref in refs:
+                where = f"[[sensor]] #{i} {kind}"
+                if ref in seen:
+                    raise _err(m.path, f"{where}: column {ref!r} is already mapped as {seen[ref]}; expected each "
+                               "column to be mapped once")
+                seen[ref] = where
 
 
 def find_mapping(path: Path) -> Path | None:
@@ -335,14 +355,9 @@ def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str
     return ref
 
 
-def _columns(cols: dict[str, NDArray], keep: NDArray[np.bool_], sm: SensorMap, kind: str) -> NDArray[np.float64]:
-    return np.stack([cols[c] for c in sm.cols[kind]], axis=1)[keep]
+def _columns(cols: dict[str, NDArray], sm: SensorMap, kind: str) -> NDArray[np.float64]:
+    return np.stack([cols[c] for c in sm.cols[kind]], axis=1)
 
-
-def _to_ns(v: NDArray[np.float64], factor: float) -> NDArray[np.int64]:
-    """Time values -> int64 ns, splitting whole and fractional parts so large epoch values stay exact."""
-    whole = np.floor(v)
-    return whole.astype(np.int64) * np.int64(round(factor)) + np.rint((v - whole) * factor).astype(np.int64)
 
 
 class GenericCsvConverter:
@@ -388,7 +403,7 @@ class GenericCsvConverter:
                                 nominal_rate_hz=m.rate_hz,
                                 channels=tuple(k for k in ("acc", "gyr", "mag") if k in sm.cols),
                                 orientation_sources=("reference",) if "quat" in sm.cols else (),
-                                extra={"file": p.name, "columns": resolved})
+                                extra={"file": p.name, "columns": resolved, "dropped_non_increasing_time_rows": 0})
                 sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
                 pairs.append((sm_resolved, si))
                 infos.append(si)
@@ -435,8 +450,8 @@ class GenericCsvConverter:
             if plan.time_col:
                 if first_v is None:
                     raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
-                first_ns = int(_to_ns(np.array([first_v], dtype=np.float64), factor)[0]) \
-                    if not isinstance(first_v, np.integer) else int(first_v)
+                first_ns = int(time_to_ns(np.array([first_v]), factor, plan.path, plan.layout.data_line,
+                                          plan.time_col)[0])
                 rate = rate_from_steps(np.concatenate(dts) if dts else np.array([]), 1e9 / factor)
                 if rate:
                     for _, si in plan.sensors:
@@ -480,30 +495,20 @@ class GenericCsvConverter:
             starts.append(start)
             plan.offset_ns = int(offset)
 
-        frame_override = options.global_frame.upper() if options.global_frame else None
-        if options.placement:
-            pl = read_placement(options.placement)
-            for si in infos:
-                si.placement = pl.segment_for(si.name, si.device_id) or si.placement
+        override = frame_override(options)
+        apply_placement(infos, paths, options, warnings)
         frames = sorted({sm.quat_frame for plan in plans for sm, _ in plan.sensors if "quat" in sm.cols})
-        info = RecordingInfo(
-            subject=options.subject or "subject",
-            session=paths[0].stem,
-            start_ns=min(starts),
+        info = recording_info(
+            NAME, [*paths, m.path], options, warnings, session=paths[0].stem, start_ns=min(starts),
             clock_source=clock,
-            source_frame={"header": None, "mapping": frames or None, "override": frame_override,
-                          "used": frame_override or (frames[0] if len(frames) == 1 else frames or None)},
-            converter=NAME,
-            converter_version=__version__,
-            sources=[source_file(p) for p in paths] + [source_file(m.path)],
-            warnings=warnings,
+            source_frame={"header": None, "mapping": frames or None, "override": override,
+                          "used": override or (frames[0] if len(frames) == 1 else frames or None)},
             extra={"mapping": m.path.name, "delimiter": m.delimiter, "decimal": m.decimal, "skip_rows": m.skip_rows,
                    "time": {"column": m.time_column, "unit": m.time_unit if m.time_column is not None else None,
-                            "origin": m.origin, "rate_hz": m.rate_hz}},
-        )
-        per_rate = max([si.nominal_rate_hz or 0 for si in infos] + [1.0])
-        per = max(1, int(round(per_rate * options.block_s)))
-        return Recording(info=info, sensors=infos, blocks=self._blocks(m, plans, frame_override, per))
+                            "origin": m.origin, "rate_hz": m.rate_hz}})
+        per = seconds_per_block(max([si.nominal_rate_hz or 0 for si in infos] + [1.0]), options.block_s, 1.0)
+        return finish(info, infos, self._blocks(m, plans, override, per),
+                      {si.name: plan.path for plan in plans for _, si in plan.sensors})
 
     @staticmethod
     def _blocks(m: Mapping, plans: list[_FilePlan], frame_override: str | None, per: int) -> Iterator[Block]:
@@ -516,31 +521,18 @@ class GenericCsvConverter:
                     types.update({c: FLOAT for c in cols if c != plan.time_col})
             offset = plan.offset_ns
             factor = units.time_factor(m.time_unit)
-            last: int | None = None
             row0 = 0
-            dropped = 0
             for line, cols in stream_columns(plan.layout, types, process_rows(per)):
                 n = len(next(iter(cols.values())))
                 if plan.time_col:
-                    v = cols[plan.time_col]
-                    if v.dtype.kind == "f" and np.any(~np.isfinite(v)):
-                        i = int(np.flatnonzero(~np.isfinite(v))[0])
-                        raise InputFormatError(plan.path, "expected a time value, found an empty cell",
-                                               line=line + i, column=plan.time_col)
-                    t = (v.astype(np.int64) if v.dtype.kind == "i" else _to_ns(v, factor)) + np.int64(offset)
+                    t = time_to_ns(cols[plan.time_col], factor, plan.path, line, plan.time_col, offset)
                 else:
                     i = np.arange(row0, row0 + n, dtype=np.int64)
                     t = np.int64(offset) + np.rint(i * (1e9 / m.rate_hz)).astype(np.int64)
                 row0 += n
-                keep = increasing_mask(t, last)
-                dropped += int(np.count_nonzero(~keep))
-                if not np.any(keep):
-                    continue
-                t = t[keep]
-                last = int(t[-1])
                 chunk = []
                 for sm, si in plan.sensors:
-                    vec = functools.partial(_columns, cols, keep, sm)
+                    vec = functools.partial(_columns, cols, sm)
                     acc = vec("acc") * sm.acc_factor if "acc" in sm.cols else None
                     gyr = vec("gyr") * sm.gyr_factor if "gyr" in sm.cols else None
                     mag = vec("mag") * plan.mag_scale[si.name] if "mag" in sm.cols else None
@@ -555,8 +547,6 @@ class GenericCsvConverter:
                         q = frame_to_enu(q, frame_override or sm.quat_frame)
                     chunk.append((si.name, acc, gyr, mag, q))
                 yield from cut_blocks(t, per, chunk)
-            for _, si in plan.sensors:
-                si.extra["dropped_non_increasing_time_rows"] = dropped
 
 
 register(GenericCsvConverter())

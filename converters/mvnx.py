@@ -58,13 +58,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.registry import ConvertOptions, register, source_file
-from toolkit import __version__
+from converters.boundary import apply_placement, check_rate, choose_frame, finish, recording_info
+from converters.registry import ConvertOptions, register
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import (
     EARLIEST_NS,
-    GLOBAL_FRAMES,
     GRAVITY,
+    LATEST_NS,
+    TIME_RANGE_TEXT,
     check_log_time,
     detect_heading_frame,
     frame_to_enu,
@@ -254,7 +255,9 @@ class MvnxConverter:
         layout = _layout(path, header)
         arrays = _decode(path, first, layout, header)
         info, sensors, plan = _describe(path, header, layout, arrays, first, options)
-        return Recording(info, sensors, _blocks(path, layout, plan, info, options.block_s))
+        apply_placement(sensors, [path], options, info.warnings)
+        blocks = _blocks(path, layout, plan, info, options.block_s)
+        return finish(info, sensors, blocks, {s.name: path for s in sensors})
 
 
 @dataclass
@@ -280,8 +283,11 @@ def _layout(path: Path, h: MvnxHeader) -> _Layout:
         rate_hz = float(rate) if rate else None
     except ValueError:
         raise InputFormatError(path, f"subject frameRate={rate!r}; expected a rate in Hz") from None
+    check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
     for what, labels, count_attr in (("segment", segs, "segmentCount"), ("sensor", sens, "sensorCount")):
         declared = h.frames.get(count_attr) or (h.subject.get(count_attr) if what == "segment" else None)
+        if declared and not declared.strip().isdigit():
+            raise InputFormatError(path, f"{count_attr}={declared!r}; expected a whole number")
         if declared and labels and int(declared) != len(labels):
             raise InputFormatError(path, f"{count_attr}={declared} but {len(labels)} <{what}> labels; expected "
                                    "them to agree")
@@ -376,10 +382,12 @@ def _parse_rec_date(text: str) -> int | None:
 
 def _num(path: Path, fr: _Frames, i: int, name: str, text: str | None) -> float:
     try:
-        return float(text)  # type: ignore[arg-type]
+        v = float(text)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        _bad_frame(path, fr, i, f"attribute {name}={text!r}; expected a number")
-        raise
+        v = np.nan
+    if not abs(v) < 2**53:  # NaN, inf and values no ns time can hold
+        _bad_frame(path, fr, i, f"attribute {name}={text!r}; expected a finite number")
+    return v
 
 
 def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDArray], first: _Frames,
@@ -428,14 +436,7 @@ def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDAr
             mag_mag = robust_field_scale(m)
         except ValueError:
             pass
-    if options.global_frame:
-        if options.global_frame.upper() not in GLOBAL_FRAMES:
-            raise UserError(f"--global-frame {options.global_frame!r}: expected one of {', '.join(GLOBAL_FRAMES)}")
-        frame, how = options.global_frame.upper(), "--global-frame"
-    elif detected:
-        frame, how = detected, "detected"
-    else:
-        frame, how = "NWU", "assumed (MVN default: x = magnetic north, y = west, z = up)"
+    frame, how = choose_frame(options, detected, "NWU", "MVN default: x = magnetic north, y = west, z = up")
 
     acc_from = ("sensorAcceleration" if "sensorAcceleration" in layout.sensor_elements else
                 "sensorFreeAcceleration" if "sensorFreeAcceleration" in layout.sensor_elements else None)
@@ -494,21 +495,14 @@ def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDAr
         withheld = [k for k in ("label", "originalFilename") if subj.get(k)] + (["comment"] if h.comments else [])
         mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (pass --keep-personal-metadata)"
                                           if withheld else "none found")
-    subject = options.subject or (subj.get("label") if keep and subj.get("label") else "mvn")
-    info = RecordingInfo(
-        subject=sanitize_name(subject),
+    info = recording_info(
+        "mvnx", [path], options, warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn",
         session=path.stem,
-        start_ns=epoch0 + int(round(time0 * 1e6)),
+        start_ns=check_log_time(epoch0 + int(round(time0 * 1e6)), "recording start"),
         clock_source=clock,
-        frame="ENU",
         source_frame={"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
                       "heading_error_deg": None if err is None else round(err, 2), "used": frame, "how": how,
                       "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
-        units={"acc": "m/s^2", "gyr": "rad/s", "mag": "normalised (|m| ~ 1)"},
-        converter="mvnx",
-        converter_version=__version__,
-        sources=[source_file(path)],
-        warnings=warnings,
         extra={"mvnx": mvnx_meta, "time": "t0 + (index - index0)/frameRate when it matches the time attribute "
                                           "within 1 ms, else the time attribute (ms)",
                "ms_attribute_max_deviation_ms": None},
@@ -531,6 +525,10 @@ def _times(path: Path, fr: _Frames, plan: _Plan, info: RecordingInfo) -> NDArray
         i = next(i for i, t in enumerate(fr.time) if not _is_float(t or ""))
         _bad_frame(path, fr, i, f"attribute time={fr.time[i]!r}; expected ms since the start")
         raise
+    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= LATEST_NS))
+    if far.size:
+        _bad_frame(path, fr, int(far[0]), f"attribute time={fr.time[int(far[0])]!r}: the time is outside "
+                   f"{TIME_RANGE_TEXT}; expected ms since the start")
     t = None
     if plan.rate_hz and plan.index0 is not None:
         try:

@@ -51,12 +51,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.registry import SNIFF_BYTES, ConvertOptions, register, source_file
-from toolkit import __version__
-from toolkit.archive.topics import sanitize_name
+from converters.boundary import apply_placement, choose_frame, finish, recording_info, start_time, time_to_ns
+from converters.registry import SNIFF_BYTES, ConvertOptions, register
 from toolkit.conventions import (
-    GLOBAL_FRAMES,
-    check_log_time,
     detect_heading_frame,
     frame_to_enu,
     quat_conj,
@@ -65,7 +62,7 @@ from toolkit.conventions import (
     robust_field_scale,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 N_COLUMNS = 250
 RATE_HZ = 30.0
@@ -194,11 +191,6 @@ class OpportunityConverter:
         legend_file = path.parent / "label_legend.txt"
         legend = read_legend(legend_file) if legend_file.is_file() else builtin_legend()
 
-        if options.start_ns is not None:
-            start_ns, clock = check_log_time(options.start_ns, "--start"), "--start"
-        else:
-            start_ns, clock = FALLBACK_START_NS, "fallback:opportunity-publication"
-
         first = next(_read_chunks(path, CHECK_ROWS), None)
         if first is None:
             raise InputFormatError(path, f"no data rows; expected rows of {N_COLUMNS} space-separated numbers")
@@ -206,17 +198,17 @@ class OpportunityConverter:
         checks = {imu: _check_imu(rows, c0) for imu, c0 in IMUS.items()}
 
         detected = [c["frame"] for c in checks.values() if c["frame"]]
-        if options.global_frame:
-            if options.global_frame.upper() not in GLOBAL_FRAMES:
-                raise UserError(f"--global-frame {options.global_frame!r}: expected one of {', '.join(GLOBAL_FRAMES)}")
-            frame, how = options.global_frame.upper(), "--global-frame"
-        elif detected:
-            frame = max(set(detected), key=detected.count)
-            how = "detected"
-        else:
-            frame, how = "NWU", "assumed (Xsens MTx default: x = magnetic north)"
-        info = RecordingInfo(
-            subject=sanitize_name(options.subject or "opportunity"),
+        frame, how = choose_frame(options, max(set(detected), key=detected.count) if detected else None, "NWU",
+                                  "Xsens MTx default: x = magnetic north")
+        warnings: list[str] = []
+        if len(set(detected)) > 1:
+            warnings.append(f"IMUs disagree about the heading frame ({', '.join(sorted(set(detected)))}); "
+                            f"using {frame} for all")
+        start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings,
+                                     "OPPORTUNITY files carry no date: times start at the fallback 2012-06-01T00:00Z;"
+                                     " pass --start for the real start")
+        info = recording_info(
+            self.name, [path], options, warnings, subject="opportunity",
             session=path.stem,
             start_ns=start_ns,
             clock_source=clock,
@@ -224,10 +216,6 @@ class OpportunityConverter:
             source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",
                           "detected": sorted(set(detected)) if detected else None, "used": frame, "how": how,
                           "assumed": how.startswith("assumed")},
-            units={"acc": "m/s^2", "gyr": "rad/s", "mag": "normalised (|m| ~ 1)"},
-            converter=self.name,
-            converter_version=__version__,
-            sources=[source_file(path)],
             extra={
                 "dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
                 "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
@@ -238,12 +226,6 @@ class OpportunityConverter:
                 "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in",
             },
         )
-        if len(set(detected)) > 1:
-            info.warnings.append(f"IMUs disagree about the heading frame ({', '.join(sorted(set(detected)))}); "
-                                 f"using {frame} for all")
-        if clock.startswith("fallback"):
-            info.warnings.append("OPPORTUNITY files carry no date: times start at the fallback 2012-06-01T00:00Z; "
-                                 "pass --start for the real start")
         sensors = []
         for imu, c in checks.items():
             if c["conjugate"] or c["scalar_last"]:
@@ -261,8 +243,9 @@ class OpportunityConverter:
             sensors.append(SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
                                       channels=("acc", "gyr", "mag"), orientation_sources=("reference",),
                                       extra=extra))
-        blocks = _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend, options.block_s)
-        return Recording(info, sensors, blocks)
+        apply_placement(sensors, [path], options, info.warnings)
+        return finish(info, sensors, _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend,
+                                             options.block_s), {s.name: path for s in sensors})
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -481,7 +464,7 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
         if ms_first is None:
             ms_first = float(ms[0])
         last_ms = float(ms[-1])
-        t = start_ns + np.rint((ms - ms_first) * 1e6).astype(np.int64)
+        t = time_to_ns(ms - ms_first, 1e6, path, first_line, 1, start_ns)
         for imu, c0 in IMUS.items():
             s = sensors[imu]
             acc, gyr, mag, q = _imu_columns(rows, c0)

@@ -86,17 +86,37 @@ def converters() -> dict[str, Converter]:
     return dict(_REGISTRY)
 
 
-_UTF16_BOMS = {b"\xff\xfe": "UTF-16 LE", b"\xfe\xff": "UTF-16 BE"}
+_BOMS = ((b"\xff\xfe\0\0", "UTF-32 LE", "UTF-32"), (b"\0\0\xfe\xff", "UTF-32 BE", "UTF-32"),
+         (b"\xff\xfe", "UTF-16 LE", "UTF-16"), (b"\xfe\xff", "UTF-16 BE", "UTF-16"))
+_ZERO_PATTERNS = {(False, True, True, True): ("UTF-32 LE", "UTF-32LE"),
+                  (True, True, True, False): ("UTF-32 BE", "UTF-32BE"),
+                  (False, True, False, True): ("UTF-16 LE", "UTF-16LE"),
+                  (True, False, True, False): ("UTF-16 BE", "UTF-16BE")}
+"""Which of every four bytes are zero in BOM-less wide text of mostly ASCII characters."""
+MTB_HINT = ("an Xsens MT Manager binary log (.mtb); gyrofree reads its text export. Open the .mtb in MT Manager "
+            "and export it as text (File > Export, the ASCII/text exporter, one .txt per sensor), then convert "
+            "the .txt files")
+
+
+def _wide_encoding(head: bytes) -> tuple[str, str] | None:
+    """(name, iconv name) of UTF-16/UTF-32 text, by its byte order mark or by where its zero bytes are."""
+    for bom, name, iconv in _BOMS:
+        if head.startswith(bom):
+            return name, iconv
+    n = min(len(head), 256) // 4 * 4
+    if n < 4 or b"\0" not in head[:n]:
+        return None
+    zeros = tuple(bool(all(b == 0 for b in head[k:n:4])) for k in range(4))
+    return _ZERO_PATTERNS.get(zeros)
 
 
 def check_text_encoding(path: Path, head: bytes) -> None:
-    """Refuse UTF-16 text (Windows "Unicode" exports) with a clear message instead of a parse error."""
-    kind = _UTF16_BOMS.get(head[:2])
-    if kind is None and len(head) >= 4 and head[1:4:2] == b"\0\0" and head[0:4:2] != b"\0\0":
-        kind = "UTF-16 LE (no byte order mark)"
-    if kind is not None:
+    """Refuse UTF-16 or UTF-32 text (Windows "Unicode" exports) with a clear message instead of a parse error."""
+    found = _wide_encoding(head)
+    if found is not None:
+        kind, iconv = found
         raise UserError(f"{path}: the file is {kind} text; gyrofree reads UTF-8/ASCII exports. Save it again as "
-                        f"UTF-8 (e.g. iconv -f UTF-16 -t UTF-8 {path.name} > {path.stem}-utf8{path.suffix})")
+                        f"UTF-8 (e.g. iconv -f {iconv} -t UTF-8 {path.name} > {path.stem}-utf8{path.suffix})")
 
 
 def read_head(path: Path) -> bytes:
@@ -122,6 +142,8 @@ def detect(path: Path) -> Converter:
     for conv in converters().values():
         if conv.sniff(path, head):
             return conv
+    if path.suffix.lower() == ".mtb" or head.startswith(b"\xfa\xff"):
+        raise UserError(f"{path}: {MTB_HINT}")
     kinds = "; ".join(f"{c.name} ({c.description})" for c in converters().values())
     raise UserError(f"{path}: not a recording format gyrofree knows. Expected one of: {kinds}. "
                     "Use --format NAME to force one, or --format generic-csv with --mapping for other CSV files")

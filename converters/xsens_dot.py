@@ -165,7 +165,7 @@ def parse_header(path: Path) -> DotFile:
                 except ValueError as e:
                     raise InputFormatError(path, str(e), line=header.get("_StartTime_line")) from None
             rate = header.get("OutputRate", "")
-            m = re.match(r"\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?)\s*Hz", rate, re.IGNORECASE)
+            m = re.match(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*Hz", rate, re.IGNORECASE)
             f.rate_hz = check_rate(float(m.group(1)), path, "OutputRate") if m else None
             return f
         if ":" in ln and delimiter in ln:
@@ -472,7 +472,7 @@ class XsensDotConverter:
                               extra={"device_family": "Xsens DOT", "synced": synced,
                                      "gravity_for_free_acc_m_s2": GRAVITY})
         return finish(info, sensors, _blocks(states, frame, per_block, info.warnings),
-                      {s.name: f.path.name for s, f in zip(sensors, files, strict=True)})
+                      {s.name: f.path for s, f in zip(sensors, files, strict=True)})
 
 
 register(XsensDotConverter())

@@ -671,7 +671,7 @@ class XsensMtConverter:
                    "mag_scale": 1.0})
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
         return boundary.finish(info, sensors, self._blocks(scans, axis, frames, options.block_s),
-                               {s.name: s.path.name for s in scans})
+                               {s.name: s.path for s in scans})
 
     def _blocks(self, scans: list[FileScan], axis: TimeAxis, frames: dict[str, dict[str, Any]],
                 block_s: float) -> Iterator[Block]:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from toolkit.conventions import RATE_RANGE_HZ
 from toolkit.errors import InputFormatError
 
 BOM = b"\xef\xbb\xbf"
@@ -59,7 +60,8 @@ DELIMITERS = {"\t": "tab", ",": "comma", ";": "semicolon", " ": "space"}
 
 _KEY_VALUE = re.compile(r"^//\s*(?P<key>[^:]+?)\s*:\s*(?P<value>.*?)\s*$")
 _FLAG = re.compile(r"\s*([^,]+?)\s+(Enabled|Disabled)\b", re.IGNORECASE)
-_RATE = re.compile(r"([0-9]+(?:\.[0-9]*)?)\s*Hz", re.IGNORECASE)
+_RATE = re.compile(r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[-+]?inf(?:inity)?|nan)\s*Hz\s*$",
+                   re.IGNORECASE)
 
 
 @dataclass
@@ -83,6 +85,8 @@ class MtHeader:
     crlf: bool = False
     trailing_delimiter: bool = False
     """Lines end with a delimiter (an empty last cell that is not a column)."""
+    field_lines: dict[str, int] = field(default_factory=dict)
+    """1-based line of every ``// key: value`` field."""
 
     # -- typed views ---------------------------------------------------------------------------------------
     @property
@@ -129,9 +133,10 @@ class MtHeader:
         m = _RATE.search(text)
         if not text:
             return None
-        if not m or float(m.group(1)) <= 0:
-            raise InputFormatError(self.path, f"update rate {text!r}: expected a positive number of Hz such "
-                                   "as '100.0Hz'")
+        lo, hi = RATE_RANGE_HZ
+        if not m or not lo <= float(m.group(1)) <= hi:
+            raise InputFormatError(self.path, f"update rate {text!r}: expected a number of Hz from {lo:g} to "
+                                   f"{hi:g} such as '100.0Hz'", line=self.field_lines.get("Update Rate"))
         return float(m.group(1))
 
     @property
@@ -226,6 +231,7 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
     bom = head.startswith(BOM)
     skip = len(BOM) if bom else 0
     fields: dict[str, str] = {}
+    field_lines: dict[str, int] = {}
     long_style = False
     offset = skip
     for lineno, (line, end) in enumerate(_text_lines(head[skip:]), start=1):
@@ -238,6 +244,7 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
                     long_style = True  # a section title such as "General information:"
                 else:
                     fields[key] = value
+                    field_lines[key] = lineno
             offset = end
             continue
         if not line.strip():
@@ -267,6 +274,7 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
         style = "long" if long_style else ("short" if fields else "none")
         crlf = head[offset:end].endswith(b"\r\n")
         return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
-                        style=style, fields=fields, bom=bom, crlf=crlf, trailing_delimiter=trailing)
+                        style=style, fields=fields, bom=bom, crlf=crlf, trailing_delimiter=trailing,
+                        field_lines=field_lines)
     raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, ... "
                            "after the '//' header lines)")

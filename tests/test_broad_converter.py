@@ -88,7 +88,7 @@ def test_time_base_fallback_and_start(tmp_path: Path) -> None:
     with Archive(_convert(TRIAL, out2, start_ns=start)) as a:
         assert a.read_imu("imu").t_ns[0] == start
         assert a.info.clock_source == "--start"
-    with pytest.raises(ValueError, match="before 2000"):
+    with pytest.raises(UserError, match="before 2000"):
         broad.BroadConverter().convert([TRIAL], ConvertOptions(start_ns=10**9))
 
 
