@@ -8,7 +8,7 @@ the rate, the clock and the heading convention.  This module decides, the same w
 * **clock** (:func:`start_time`): ``start_ns`` (``--start``) wins, else the format's own absolute time, else
   the format's documented fallback date, with a warning when the format asks for one; every start must lie
   in :data:`toolkit.conventions.TIME_RANGE_TEXT`;
-* **rates** (:func:`check_rate`): refused outside :data:`RATE_RANGE_HZ`;
+* **rates** (:func:`check_rate`): refused outside :data:`toolkit.limits.RATE_HZ`;
 * **placement** (:func:`apply_placement`): the ``placement`` file (OpenSense ``myIMUMappings.xml`` or TOML),
   or an OpenSense mapping beside the inputs, sets each sensor's body segment;
 * **names** (:func:`sensor_name`): free text becomes a topic segment (:func:`toolkit.archive.topics.
@@ -36,12 +36,12 @@ from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import (
     GLOBAL_FRAMES,
     NS_PER_S,
-    RATE_RANGE_HZ,
     TIME_RANGE_TEXT,
     check_log_time,
     increasing_mask,
 )
 from toolkit.errors import InputFormatError, UserError
+from toolkit.limits import RATE_HZ
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
 INT64_MAX = (1 << 63) - 1
@@ -83,12 +83,11 @@ def start_time(options: ConvertOptions, found: tuple[int, str] | None, fallback_
 
 def check_rate(rate_hz: float | None, path: object, what: str = "sample rate", line: int | None = None
                ) -> float | None:
-    """``rate_hz`` when inside :data:`RATE_RANGE_HZ` (None passes); an InputFormatError saying the range."""
+    """``rate_hz`` when inside :data:`toolkit.limits.RATE_HZ` (None passes); an InputFormatError saying the range."""
     if rate_hz is None:
         return None
-    lo, hi = RATE_RANGE_HZ
-    if not (np.isfinite(rate_hz) and lo <= rate_hz <= hi):
-        raise InputFormatError(path, f"{what} {rate_hz!r} Hz: expected a rate from {lo:g} to {hi:g} Hz", line=line)
+    if not RATE_HZ.holds(float(rate_hz)):
+        raise InputFormatError(path, f"{what} {rate_hz!r} Hz: expected a rate {RATE_HZ.text()}", line=line)
     return float(rate_hz)
 
 
@@ -230,6 +229,6 @@ def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) 
     return max(1, int(round((rate_hz or default_hz) * block_s)))
 
 
-__all__ = ["NS_PER_S", "RATE_RANGE_HZ", "apply_placement", "check_rate", "choose_frame", "finish", "frame_override",
+__all__ = ["NS_PER_S", "apply_placement", "check_rate", "choose_frame", "finish", "frame_override",
            "guarded", "load_placement", "recording_info", "seconds_per_block", "sensor_name", "start_time",
            "time_to_ns"]

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.conventions import RATE_RANGE_HZ
 from toolkit.errors import InputFormatError
+from toolkit.limits import RATE_HZ
 
 BOM = b"\xef\xbb\xbf"
 
@@ -133,10 +133,9 @@ class MtHeader:
         m = _RATE.search(text)
         if not text:
             return None
-        lo, hi = RATE_RANGE_HZ
-        if not m or not lo <= float(m.group(1)) <= hi:
-            raise InputFormatError(self.path, f"update rate {text!r}: expected a number of Hz from {lo:g} to "
-                                   f"{hi:g} such as '100.0Hz'", line=self.field_lines.get("Update Rate"))
+        if not m or not RATE_HZ.holds(float(m.group(1))):
+            raise InputFormatError(self.path, f"update rate {text!r}: expected a number of Hz {RATE_HZ.text()}, "
+                                   "such as '100.0Hz'", line=self.field_lines.get("Update Rate"))
         return float(m.group(1))
 
     @property

@@ -54,7 +54,7 @@ def test_update_rate_is_read_exactly_or_refused_with_the_range(tmp_path, text):
     if 1e-3 <= value <= 1e5:
         assert h.update_rate_hz == value
     else:
-        with pytest.raises(InputFormatError, match=r"line 2.*from 0\.001 to 100000"):
+        with pytest.raises(InputFormatError, match=r"line 2.*from 0\.001 up to 100,000 Hz"):
             h.update_rate_hz  # noqa: B018
 
 
@@ -64,7 +64,7 @@ def test_check_rate_accepts_exactly_the_documented_range(rate):
     if np.isfinite(rate) and 1e-3 <= rate <= 1e5:
         assert boundary.check_rate(rate, "f") == rate
     else:
-        with pytest.raises(InputFormatError, match="from 0.001 to 100000 Hz"):
+        with pytest.raises(InputFormatError, match="from 0.001 up to 100,000 Hz"):
             boundary.check_rate(rate, "f")
 
 

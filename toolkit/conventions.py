@@ -39,9 +39,6 @@ NS_PER_S = 1_000_000_000
 
 GLOBAL_FRAMES = ("ENU", "NWU", "NED")
 
-RATE_RANGE_HZ = (1e-3, 1e5)
-"""Sample rates accepted from a file, a mapping or an option (Hz): a sample every 1000 s up to 100 kHz."""
-
 # Rows are the source frame's axes expressed in ENU, so v_enu = M @ v_src.
 _TO_ENU: dict[str, NDArray[np.float64]] = {
     "ENU": np.eye(3),
