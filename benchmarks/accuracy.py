@@ -156,7 +156,7 @@ def seed_reproduction(data: Path, work: Path) -> list[dict[str, Any]]:
 
     from toolkit.archive.reader import Archive
     from toolkit.conventions import quat_to_matrix
-    from toolkit.metrics.errors import error_angles
+    from toolkit.metrics.orientation_error import error_angles
 
     out = []
     for t in BROAD_TRIALS:

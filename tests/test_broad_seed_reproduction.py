@@ -16,7 +16,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.accuracy import seed_reference, trailing_average  # noqa: E402
 from toolkit.conventions import quat_to_matrix  # noqa: E402
 from toolkit.estimators.seed import Seed  # noqa: E402
-from toolkit.metrics.errors import error_angles  # noqa: E402
+from toolkit.metrics.orientation_error import error_angles  # noqa: E402
 
 TRIAL = ROOT / "tests" / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 

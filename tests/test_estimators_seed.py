@@ -81,7 +81,7 @@ def test_equals_filterpy_on_real_data(trial: dict[str, np.ndarray], window_s: fl
 def test_close_to_xsens_filter(trial: dict[str, np.ndarray]) -> None:
     """Sanity of the frame conventions: the seed is within a few degrees of Xsens's own (gyro-aided) filter
     on this slow trial (measured: mean 3.1°), after the export's NWU -> ENU mapping."""
-    from toolkit.metrics.errors import error_angles
+    from toolkit.metrics.orientation_error import error_angles
 
     q = Seed(trial["fs"]).update(np.arange(len(trial["acc"])), trial["acc"], trial["mag"], None)
     total, _, _ = error_angles(q, trial["q_ref"])

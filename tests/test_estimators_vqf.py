@@ -11,7 +11,7 @@ from estimators_data import vqf_recording, xsens_trial
 from toolkit.conventions import quat_rotate, robust_field_scale
 from toolkit.estimators import registry
 from toolkit.estimators.vqf_ref import Vqf
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 
 BROAD02 = Path(__file__).parent / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 

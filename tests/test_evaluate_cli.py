@@ -19,8 +19,8 @@ from toolkit.archive.writer import ArchiveWriter
 from toolkit.cli.main import app
 from toolkit.estimators.gyrofree import estimate_array
 from toolkit.estimators.seed import Seed
-from toolkit.metrics.errors import error_angles
 from toolkit.metrics.evaluate import evaluate_archive
+from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import OrientationBlock
 from toolkit.processing import process
 from toolkit.streams import paired_orientations

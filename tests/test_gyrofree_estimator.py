@@ -14,7 +14,7 @@ from toolkit.conventions import quat_rotate, quat_to_matrix
 from toolkit.estimators import registry
 from toolkit.estimators.gyrofree import GyroFree, dip_angle_deg, estimate_array, gaussian_kernel
 from toolkit.estimators.seed import Seed
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 
 TRIAL = Path(__file__).parent / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 G = 9.81

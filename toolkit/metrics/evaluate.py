@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 from toolkit.metrics.summary import OrientationStats, combine, in_intervals
 from toolkit.streams import paired_orientations
 

@@ -14,7 +14,7 @@ Measures (all angles in degrees; the definitions are in ``docs/accuracy.md``):
   have no sign ambiguity, so no hemisphere alignment is needed; ``correlation_quat`` is the same on the 4
   quaternion components after flipping ``q_est`` into the hemisphere of ``q_ref`` sample by sample
   (``q`` and ``−q`` are one rotation), for comparison with papers that correlate quaternions.
-* **RMSE** — BROAD's total, heading and inclination error (:mod:`toolkit.metrics.errors`), root mean
+* **RMSE** — BROAD's total, heading and inclination error (:mod:`toolkit.metrics.orientation_error`), root mean
   square over the scored samples.
 * **delay** — the lag ``d`` that maximises the cross-correlation of the estimate's and the reference's
   mean-removed ``R_GS`` elements (summed over the 9 elements): ``est(t) ≈ ref(t − d)``, so **a positive
@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import quat_to_matrix
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 
 MIN_REFERENCE_STD = 1e-6
 """Matrix elements whose reference standard deviation is below this are left out of the correlation."""

@@ -1,7 +1,7 @@
 """Error timelines: the deviation of each estimate from the reference, per sensor, in degrees.
 
 Entity ``/errors/<sensor>/<estimate>`` holds three series: total, heading and inclination error
-(:func:`toolkit.metrics.errors.error_angles`, BROAD's definitions).  Estimate and reference are compared at
+(:func:`toolkit.metrics.orientation_error.error_angles`, BROAD's definitions).  Estimate and reference are compared at
 the sample times they share; samples the other side lacks are left out, and lines break at gaps.
 """
 
@@ -11,7 +11,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import OrientationBlock
 from toolkit.view.timeline import ROWS_PER_SEND, ScalarStream
 

@@ -25,7 +25,7 @@ from toolkit import __version__
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
-from toolkit.metrics.errors import error_angles
+from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
