@@ -17,7 +17,7 @@ from converters.registry import ConvertOptions
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.cli.main import app
-from toolkit.estimators.gyrofree import estimate_array
+from toolkit.estimators.gyrofree_zerophase import estimate_array
 from toolkit.estimators.seed import Seed
 from toolkit.metrics.evaluate import evaluate_archive
 from toolkit.metrics.orientation_error import error_angles
@@ -36,7 +36,7 @@ def processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with ArchiveWriter(raw, rec.info, rec.sensors) as w:
         w.write_all(rec.blocks)
     out = d / "processed.mcap"
-    process(raw, out, [("seed", {}), ("gyrofree", {})])
+    process(raw, out, [("seed", {}), ("zerophase", {})])
     return out
 
 
@@ -48,7 +48,7 @@ def _direct() -> dict[str, tuple[float, float, float, float]]:
     mag = mag / np.median(np.linalg.norm(mag, axis=1))
     ok = mov & np.all(np.isfinite(ref), axis=1)
     out = {}
-    for name, q in (("seed", Seed(fs).update(None, acc, mag, None)), ("gyrofree", estimate_array(acc, mag, fs))):
+    for name, q in (("seed", Seed(fs).update(None, acc, mag, None)), ("zerophase", estimate_array(acc, mag, fs))):
         t, h, i = (np.degrees(x) for x in error_angles(q[ok], ref[ok]))
         out[name] = (float(np.sqrt(np.mean(t ** 2))), float(np.sqrt(np.mean(h ** 2))),
                      float(np.sqrt(np.mean(i ** 2))), float(np.mean(t)))
@@ -58,7 +58,7 @@ def _direct() -> dict[str, tuple[float, float, float, float]]:
 def test_archive_evaluation_equals_direct_computation(processed: Path) -> None:
     with Archive(processed) as a:
         ev = evaluate_archive(a)
-    assert ev.movement_mask and ev.estimates == ["gyrofree", "seed"]
+    assert ev.movement_mask and ev.estimates == ["seed", "zerophase"]
     with h5py.File(TRIAL, "r") as f:
         n_scored = int(np.sum(f["movement"][()] & np.all(np.isfinite(f["opt_quat"][()]), axis=1)))
     direct = _direct()
@@ -71,10 +71,10 @@ def test_archive_evaluation_equals_direct_computation(processed: Path) -> None:
         assert r["deviation_mean_deg"] == pytest.approx(dev, rel=1e-9)
         assert ev.overall[name]["total_rmse_deg"] == pytest.approx(tot, rel=1e-9)
     # The seed's trailing window (29 samples) lags by about 14 samples (13 on the 4 s of movement of this
-    # crop, 17 on the whole trial); gyrofree is zero-phase: its delay is the sensor-vs-optical offset.
-    assert ev.sensors["imu"]["seed"]["delay_samples"] - ev.sensors["imu"]["gyrofree"]["delay_samples"] >= 10
-    assert abs(ev.sensors["imu"]["gyrofree"]["delay_ms"]) < 20.0
-    assert direct["gyrofree"][0] < direct["seed"][0]
+    # crop, 17 on the whole trial); zerophase is zero-phase: its delay is the sensor-vs-optical offset.
+    assert ev.sensors["imu"]["seed"]["delay_samples"] - ev.sensors["imu"]["zerophase"]["delay_samples"] >= 10
+    assert abs(ev.sensors["imu"]["zerophase"]["delay_ms"]) < 20.0
+    assert direct["zerophase"][0] < direct["seed"][0]
 
 
 def test_cli_writes_table_json_and_plot(processed: Path, tmp_path: Path) -> None:

@@ -1,47 +1,42 @@
-"""``gyrofree``: our offline accelerometer + magnetometer estimator (no gyroscope).
+"""``gyrofree``: our offline accelerometer + magnetometer estimator — a motion-model smoother (no gyroscope).
 
-The seed's trailing average delays the estimate by half its window, and during motion that lag costs more
-than the averaging saves.  An archive is offline, so the smoothing can look ahead:
+The orientation is a state that *moves*: orientation ``q`` (sensor -> ENU, y = magnetic north) and angular
+rate ``ω`` (sensor frame), with ``ω`` a random walk (white angular acceleration) that decays towards rest.
+A multiplicative (error-state) extended Kalman filter runs forward over the recording and a
+Rauch–Tung–Striebel pass runs backward over it (:mod:`toolkit.estimators.gyrofree_kernel` has the
+equations), so each estimate uses the samples before *and after* it:
 
-1. **Trust** — each sample gets a weight per vector (1 trusted, 0 rejected):
+* **Rotation vs. translation.**  The process noise is anisotropic: across the measured field direction
+  ``m̂`` (rotations the magnetometer sees) it is ``qw``; about ``m̂`` (rotations only the accelerometer can
+  see) it is ``qw_par`` ≪ ``qw``.  When the field vector is still in the sensor frame, the model therefore
+  holds the orientation, and a changing acc is explained as linear acceleration and averaged over seconds
+  instead of being followed.
+* **Robust weights.**  Acc's variance is ``sigma_acc² + k_lin · L`` with ``L`` a running average
+  (``tau_lin_s``) of the linear-acceleration power ``((‖a‖ − g)/g)²``: a level, not a per-sample rejection
+  (rejecting samples by their own norm biases the average of a zero-mean acceleration).  Mag's variance
+  grows with the distance of ``‖m‖`` from the local field (``mag_norm_tol``) and of its dip — measured
+  against the *filter's* vertical, not the raw acc — from the local dip (``mag_dip_tol_deg``).  Both
+  can also be inflated when their innovation exceeds ``acc_gate`` / ``mag_gate`` predicted standard
+  deviations (0: off).
+* **Bridging.**  Across a disturbed stretch the smoother interpolates with both ends known (the backward
+  pass carries the later end back), instead of freezing a sensor-frame vector.
 
-   * acc: finite and ``| ‖a‖ − g | ≤ acc_tol`` (m/s², default 2 g, i.e. readings above 3 g): an impact is
-     not a gravity direction.  Tighter tolerances were worse on every recording we have (the centripetal
-     accelerations of a rotating sensor average out over the kernel; rejecting them leaves one-sided
-     windows), so only hard impacts are rejected;
-   * mag: finite, ``| ‖m‖ − field | ≤ mag_tol`` (normalised field units) and the dip angle
-     ``asin(a·m / (‖a‖‖m‖))`` within ``dip_tol_deg`` of the local dip: a magnet or iron nearby changes the
-     field's size or its angle to gravity.  The local field is ``field`` / ``dip_deg`` when given, otherwise
-     learned from the first ``dip_init_s`` seconds: ``field`` = median ‖m‖ of the samples whose acc norm is
-     within tolerance (Xsens a.u. sit near 0.95, not exactly 1), ``dip`` = median dip of those whose mag
-     norm is too (the estimator holds those samples back until it knows them).
+**Rates.**  The filter runs on *nodes*: the mean of each ``dec = max(1, floor(fs / node_rate_hz))``
+consecutive samples (95 Hz for BROAD's 285.7 Hz, every sample at ≤ 100 Hz); the output for each sample is its
+node's smoothed state propagated by the smoothed rate to the sample's time.
 
-2. **Zero-phase smoothing** — each vector is smoothed *in the sensor frame* by normalised convolution
-   with a centred Gaussian kernel of standard deviation ``sigma_acc_s`` / ``sigma_mag_s`` (truncated at
-   ±4σ): ``s[i] = Σ_j k[j−i]·w[j]·x[j] / Σ_j k[j−i]·w[j]``.  The kernel is symmetric, so there is no lag;
-   rejected samples simply drop out of the average and their neighbours fill in.  Missing (NaN) rows are
-   rejected samples.
+**Streaming, bounded memory, block-size independent.**  The forward filter is a recursion over nodes and
+is carried across blocks.  The backward pass runs over fixed windows of ``window_s`` of nodes, each
+starting from the filtered state ``lag_s`` after the window's end (a fixed-lag approximation of the
+full smoother, exact at a segment's end).  Windows are counted in nodes from the segment's start, so the
+result does not depend on how the recording is cut into blocks; memory holds ``window_s + lag_s`` of
+nodes.  A time gap longer than ``max_gap_s`` ends a segment (flushed as a recording end; a new filter
+starts after it).  The local field's magnitude and dip are learned from the first ``init_s`` of the
+recording (samples with ``| ‖a‖ − g | < 1 m/s²``) unless ``field`` / ``dip_deg`` are given; those first
+samples are held back until then.
 
-3. **Hold** — where the trusted share of the kernel ``Σ k·w`` is below ``min_weight`` (a disturbance
-   longer than the kernel), the vector holds the last trusted smoothed direction.  Before the first
-   trusted sample there is no estimate (NaN).
-
-4. **Frame** — the right-handed east/north/up frame of the smoothed vectors
-   (:func:`toolkit.estimators.triad.acc_mag_matrix`, the seed's corrected frame), as a quaternion
-   sensor -> ENU (y = magnetic north).
-
-Kernels count samples, not time: the recording's nominal rate ``fs`` converts σ to samples.  A time gap
-longer than ``max_gap_s`` (0.5 s; from ``t_ns``) ends a segment: nothing is smoothed or held across it, as
-if the recording ended and restarted there; shorter gaps (dropped packets) are smoothed over as if the
-samples were adjacent.
-
-**Streaming**: the estimator keeps the last ``2H`` samples (``H`` = the kernel half-width) and returns a
-sample once ``H`` later samples have arrived; :meth:`GyroFree.finish` flushes the last ``H``.  Each output
-is the same dot product of the kernel with the same ``2H + 1`` samples whatever the block boundaries, so a
-recording streamed block by block gives the all-at-once result (to the last bits of the convolution's
-summation order), with memory bounded by ``2H`` samples (plus the ``dip_init_s`` hold-back at the start).
-
-Tuned on BROAD trials 02 and 07 and the Xsens trial MT_012005D6_031 (see ``docs/accuracy.md``).
+Parameters were chosen by leave-one-group-out cross-validation over the BROAD groups
+(``docs/accuracy.md``).
 """
 
 from __future__ import annotations
@@ -52,212 +47,204 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from toolkit.conventions import GRAVITY, matrix_to_quat
+from toolkit.conventions import GRAVITY
+from toolkit.estimators import gyrofree_kernel as kern
 from toolkit.estimators.base import Estimator
+from toolkit.estimators.gyrofree_zerophase import dip_angle_deg
 from toolkit.estimators.registry import register
-from toolkit.estimators.triad import acc_mag_matrix
 
 
-def gaussian_kernel(sigma_samples: float, half_width: int) -> NDArray[np.float64]:
-    """Centred Gaussian kernel of ``2·half_width + 1`` taps (σ in samples), summing to 1.
-
-    ``sigma_samples = 0`` gives the identity kernel (no smoothing).
-    """
-    t = np.arange(-half_width, half_width + 1, dtype=np.float64)
-    if sigma_samples <= 0:
-        return (t == 0).astype(np.float64)
-    k = np.exp(-0.5 * (t / sigma_samples) ** 2)
-    k[np.abs(t) > math.ceil(4.0 * sigma_samples)] = 0.0
-    return k / k.sum()
-
-
-def dip_angle_deg(acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
-    """Angle (degrees) of the field above the plane normal to ``acc``: ``asin(a·m / (‖a‖‖m‖))``.
-
-    With ``acc`` along up, this is minus the magnetic inclination (about −69° in Berlin); NaN where a row is
-    missing or zero.
-    """
-    a = np.asarray(acc, dtype=np.float64)
-    m = np.asarray(mag, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.sum(a * m, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(m, axis=-1))
-    return np.degrees(np.arcsin(np.clip(s, -1.0, 1.0)))
-
-
-def _smooth(x: NDArray[np.float64], w: NDArray[np.float64], k: NDArray[np.float64]) -> tuple[
-        NDArray[np.float64], NDArray[np.float64]]:
-    """Normalised 'valid' convolution of rows ``x`` (n, 3) weighted by ``w`` (n,) with kernel ``k`` (2H+1).
-
-    Returns the smoothed rows (n − 2H, 3) and the kernel weight ``Σ k·w`` (n − 2H,) of each.
-    """
-    xw = np.where(w[:, None] > 0, x, 0.0) * w[:, None]
-    # np.convolve flips the kernel; ours is symmetric, so this is the centred weighted sum.
-    den = np.convolve(w, k, mode="valid")
-    num = np.stack([np.convolve(xw[:, j], k, mode="valid") for j in range(3)], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = num / den[:, None]
-    return s, den
+def local_field(acc: NDArray[np.float64], mag: NDArray[np.float64], g: float = GRAVITY,
+                still_tol: float = 1.0, norm_tol: float = 0.05) -> tuple[float, float]:
+    """Local field magnitude (median ‖m‖) and dip (degrees, median ``asin(â·m̂)``, ≈ −69° in Berlin) from
+    the samples whose acc norm is within ``still_tol`` m/s² of ``g`` (and, for the dip, whose field norm is
+    within ``norm_tol`` of the magnitude).  NaN when no sample qualifies."""
+    with np.errstate(invalid="ignore"):
+        na = np.linalg.norm(acc, axis=1)
+        nm = np.linalg.norm(mag, axis=1)
+        still = np.isfinite(na) & np.isfinite(nm) & (nm > 0) & (np.abs(na - g) < still_tol)
+    if not still.any():
+        return float("nan"), float("nan")
+    field = float(np.median(nm[still]))
+    sel = still & (np.abs(nm - field) <= norm_tol)
+    dip = dip_angle_deg(acc[sel], mag[sel])
+    dip = dip[np.isfinite(dip)]
+    return field, (float(np.median(dip)) if dip.size else float("nan"))
 
 
 class GyroFreeSmoother:
-    """The streaming core: trust weights -> zero-phase weighted smoothing -> hold -> frame.
+    """The streaming core for one segment after another: nodes -> forward filter -> windowed RTS -> samples.
 
-    Parameters are those of :class:`GyroFree` with σ already in samples; ``dip_deg`` must be known.
+    ``prm`` is the kernel's parameter vector (:mod:`toolkit.estimators.gyrofree_kernel`), ``dec`` samples per
+    node, ``window`` / ``lag`` in nodes, ``dt_sample`` in seconds.
     """
 
-    def __init__(self, sigma_acc: float, sigma_mag: float, acc_tol: float, mag_tol: float, dip_tol_deg: float,
-                 dip_deg: float, min_weight: float, g: float, field: float):
-        self.h = int(max(math.ceil(4.0 * sigma_acc), math.ceil(4.0 * sigma_mag), 0))
-        self.k_acc = gaussian_kernel(sigma_acc, self.h)
-        self.k_mag = gaussian_kernel(sigma_mag, self.h)
-        self.acc_tol, self.mag_tol, self.dip_tol = float(acc_tol), float(mag_tol), float(dip_tol_deg)
-        self.dip0 = float(dip_deg)
-        self.min_weight, self.g, self.field = float(min_weight), float(g), float(field)
-        # History: H rows of zero weight stand for "before the recording".
-        self._acc = np.zeros((self.h, 3))
-        self._mag = np.zeros((self.h, 3))
-        self._wa = np.zeros(self.h)
-        self._wm = np.zeros(self.h)
-        self._last_a = np.full(3, np.nan)
-        self._last_m = np.full(3, np.nan)
+    def __init__(self, prm: NDArray[np.float64], dec: int, window: int, lag: int, dt_sample: float):
+        self.prm, self.dec, self.window, self.lag, self.dt_sample = prm, int(dec), int(window), int(lag), dt_sample
+        cap = self.window + self.lag + 1
+        self._q = np.empty((cap, 4))
+        self._w = np.empty((cap, 3))
+        self._p = np.empty((cap, 6, 6))
+        self._pp = np.empty((cap, 6, 6))
+        self._first = np.zeros(cap, dtype=np.bool_)
+        self._n = 0  # nodes in the buffer
+        self._raw_a = np.empty((0, 3))
+        self._raw_m = np.empty((0, 3))
+        self._reset_filter()
 
-    def weights(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[
-            NDArray[np.float64], NDArray[np.float64]]:
-        """Trust weights (n,) of acc and mag rows (1.0 trusted, 0.0 rejected or missing)."""
-        with np.errstate(invalid="ignore"):
-            na = np.linalg.norm(acc, axis=1)
-            nm = np.linalg.norm(mag, axis=1)
-            ok_a = np.isfinite(na) & (np.abs(na - self.g) <= self.acc_tol)
-            ok_m = np.isfinite(nm) & (np.abs(nm - self.field) <= self.mag_tol)
-            dip = dip_angle_deg(acc, mag)
-            # No usable acc on this sample: the dip cannot be checked, the norm test alone decides.
-            ok_m &= ~np.isfinite(dip) | (np.abs(dip - self.dip0) <= self.dip_tol)
-        return ok_a.astype(np.float64), ok_m.astype(np.float64)
+    def _reset_filter(self) -> None:
+        self._st = np.zeros(9)
+        self._st[8] = -1.0  # no linear-acceleration level yet
+        self._pcov = np.zeros((6, 6))
+
+    def _forward(self, na: NDArray[np.float64], nm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Filter nodes, emitting every window that is complete; returns the emitted samples' quaternions."""
+        out = []
+        i = 0
+        while i < na.shape[0]:
+            cap = self.window + self.lag
+            take = min(na.shape[0] - i, cap - self._n)
+            s = slice(self._n, self._n + take)
+            kern.forward(na[i:i + take], nm[i:i + take], self.prm, self._st, self._pcov, self._q[s], self._w[s],
+                         self._p[s], self._pp[s])
+            self._n += take
+            i += take
+            if self._n == cap:
+                out.append(self._emit(self.window))
+        return np.concatenate(out) if out else np.empty((0, 4))
+
+    def _emit(self, k: int, last_dec: int | None = None) -> NDArray[np.float64]:
+        """Smooth the buffered nodes backwards from the last one; return samples of the first ``k`` nodes."""
+        n = self._n
+        qs, ws = np.empty((n, 4)), np.empty((n, 3))
+        kern.backward(self._q[:n], self._w[:n], self._p[:n], self._pp[:n], self.prm, self._first[:n], qs, ws)
+        full = k if last_dec is None else k - 1
+        out = np.empty((full * self.dec + (0 if last_dec is None else last_dec), 4))
+        kern.expand(qs[:full], ws[:full], self.dec, self.dt_sample, out[:full * self.dec])
+        if last_dec is not None:
+            kern.expand(qs[full:k], ws[full:k], last_dec, self.dt_sample, out[full * self.dec:])
+        rest = slice(k, n)
+        m = n - k
+        self._q[:m], self._w[:m] = self._q[rest], self._w[rest]
+        self._p[:m], self._pp[:m] = self._p[rest], self._pp[rest]
+        self._n = m
+        return out
 
     def push(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Append rows; return quaternions (k, 4) of the oldest rows that now have H rows after them."""
-        wa, wm = self.weights(acc, mag)
-        self._acc = np.concatenate([self._acc, np.nan_to_num(acc, nan=0.0)])
-        self._mag = np.concatenate([self._mag, np.nan_to_num(mag, nan=0.0)])
-        self._wa = np.concatenate([self._wa, wa])
-        self._wm = np.concatenate([self._wm, wm])
-        return self._emit()
+        """Append samples; return the quaternions (k, 4) of the oldest samples that are now final."""
+        a = np.concatenate([self._raw_a, acc]) if self._raw_a.shape[0] else acc
+        m = np.concatenate([self._raw_m, mag]) if self._raw_m.shape[0] else mag
+        nn = a.shape[0] // self.dec
+        used = nn * self.dec
+        self._raw_a, self._raw_m = a[used:].copy(), m[used:].copy()
+        if nn == 0:
+            return np.empty((0, 4))
+        na, nm = np.empty((nn, 3)), np.empty((nn, 3))
+        kern.average_nodes(np.ascontiguousarray(a[:used]), np.ascontiguousarray(m[:used]), self.dec, na, nm)
+        return self._forward(na, nm)
 
     def flush(self) -> NDArray[np.float64]:
-        """Return the rows still held back, as at the end of a segment (zero-weight rows after it), and
-        start a new segment: fresh zero-weight history and no held direction."""
-        z3, z1 = np.zeros((self.h, 3)), np.zeros(self.h)
-        self._acc, self._mag = np.concatenate([self._acc, z3]), np.concatenate([self._mag, z3])
-        self._wa, self._wm = np.concatenate([self._wa, z1]), np.concatenate([self._wm, z1])
-        q = self._emit()
-        self._acc, self._mag = z3.copy(), z3.copy()
-        self._wa, self._wm = z1.copy(), z1.copy()
-        self._last_a = np.full(3, np.nan)
-        self._last_m = np.full(3, np.nan)
-        return q
-
-    def _emit(self) -> NDArray[np.float64]:
-        n = self._wa.shape[0]
-        if n <= 2 * self.h:
-            return np.empty((0, 4))
-        sa, da = _smooth(self._acc, self._wa, self.k_acc)
-        sm, dm = _smooth(self._mag, self._wm, self.k_mag)
-        sa, self._last_a = _hold(sa, da >= self.min_weight, self._last_a)
-        sm, self._last_m = _hold(sm, dm >= self.min_weight, self._last_m)
-        keep = slice(n - 2 * self.h, n)
-        self._acc, self._mag = self._acc[keep].copy(), self._mag[keep].copy()
-        self._wa, self._wm = self._wa[keep].copy(), self._wm[keep].copy()
-        return matrix_to_quat(acc_mag_matrix(sa, sm)).reshape(-1, 4)
-
-
-def _hold(s: NDArray[np.float64], ok: NDArray[np.bool_], last: NDArray[np.float64]) -> tuple[
-        NDArray[np.float64], NDArray[np.float64]]:
-    """Replace rows where ``ok`` is false by the last ok row (``last`` before the block); return new last."""
-    idx = np.where(ok, np.arange(ok.size), -1)
-    np.maximum.accumulate(idx, out=idx)
-    out = np.where((idx >= 0)[:, None], s[np.maximum(idx, 0)], last[None, :])
-    new_last = out[-1].copy() if out.shape[0] else last
-    return out, new_last
+        """End the segment: smooth and return everything held back; the next sample starts a new filter."""
+        r = self._raw_a.shape[0]
+        if r:
+            # the last, partial node (the buffer has room: it is emptied whenever it is full)
+            na, nm = np.empty((1, 3)), np.empty((1, 3))
+            kern.average_nodes(self._raw_a, self._raw_m, r, na, nm)
+            s = slice(self._n, self._n + 1)
+            kern.forward(na, nm, self.prm, self._st, self._pcov, self._q[s], self._w[s], self._p[s], self._pp[s])
+            self._n += 1
+        out = self._emit(self._n, last_dec=r if r else None) if self._n else np.empty((0, 4))
+        self._raw_a, self._raw_m = np.empty((0, 3)), np.empty((0, 3))
+        self._reset_filter()
+        return out
 
 
 @register
 class GyroFree(Estimator):
-    """Offline acc + mag estimator: trust weights, zero-phase Gaussian smoothing, hold, acc/mag frame."""
+    """Offline acc + mag estimator: motion-model EKF forward, RTS backward, robust acc/mag weights."""
 
     name: ClassVar[str] = "gyrofree"
     inputs: ClassVar[tuple[str, ...]] = ("acc", "mag")
     defaults: ClassVar[dict[str, Any]] = {
-        "sigma_acc_s": 0.08,
-        "sigma_mag_s": 0.06,
-        "acc_tol": 2.0 * GRAVITY,
-        "mag_tol": 0.1,
-        "dip_tol_deg": 20.0,
-        "dip_deg": float("nan"),
-        "dip_init_s": 10.0,
-        "min_weight": 0.05,
+        "node_rate_hz": 100.0,
+        "qw": 1000.0,
+        "qw_par": 0.01,
+        "tau_w_s": 1.0,
+        "sigma_acc": 0.05,
+        "k_lin": 1.0,
+        "tau_lin_s": 2.0,
+        "acc_gate": 0.0,
+        "sigma_mag": 0.02,
+        "mag_norm_tol": 0.05,
+        "mag_dip_tol_deg": 5.0,
+        "mag_gate": 3.0,
+        "window_s": 10.0,
+        "lag_s": 10.0,
+        "init_s": 10.0,
         "max_gap_s": 0.5,
         "g": GRAVITY,
         "field": float("nan"),
+        "dip_deg": float("nan"),
     }
-    description: ClassVar[str] = ("offline, gyro-free: rejects disturbed acc/mag samples, zero-phase Gaussian "
-                                  "smoothing of both vectors, holds the last trusted direction, acc/mag frame")
+    description: ClassVar[str] = ("offline, gyro-free: orientation + angular-rate EKF forward, RTS backward, "
+                                  "robust acc/mag weights (linear acceleration, magnetic disturbance)")
 
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
         p = self.params
-        if not float(p["max_gap_s"]) > 0.0:
-            raise ValueError(f"gyrofree: max_gap_s must be > 0 seconds, not {p['max_gap_s']!r}")
-        for key in ("sigma_acc_s", "sigma_mag_s", "acc_tol", "mag_tol", "dip_tol_deg", "dip_init_s", "min_weight"):
-            v = float(p[key])
-            if not (v >= 0.0):
-                raise ValueError(f"gyrofree: {key} must be >= 0, not {p[key]!r}")
         if not (self.fs > 0 and math.isfinite(self.fs)):
             raise ValueError(f"gyrofree: the sample rate must be > 0 Hz, not {fs}")
+        for key in ("node_rate_hz", "tau_w_s", "sigma_acc", "sigma_mag", "mag_norm_tol", "mag_dip_tol_deg",
+                    "tau_lin_s", "window_s", "max_gap_s"):
+            if not float(p[key]) > 0.0:
+                raise ValueError(f"gyrofree: {key} must be > 0, not {p[key]!r}")
+        for key in ("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "lag_s", "init_s"):
+            if not float(p[key]) >= 0.0:
+                raise ValueError(f"gyrofree: {key} must be >= 0, not {p[key]!r}")
+        self.dec = max(1, int(math.floor(self.fs / float(p["node_rate_hz"]) + 1e-9)))
+        self.dt_node = self.dec / self.fs
+        self._window = max(1, int(round(float(p["window_s"]) / self.dt_node)))
+        self._lag = int(round(float(p["lag_s"]) / self.dt_node))
+        self._max_gap_ns = float(p["max_gap_s"]) * 1e9
+        self._init_n = max(1, int(round(float(p["init_s"]) * self.fs)))
         self._core: GyroFreeSmoother | None = None
-        self._pre_acc: list[NDArray[np.float64]] = []
-        self._pre_mag: list[NDArray[np.float64]] = []
-        self._pre_t: list[NDArray[np.int64] | None] = []
+        self._pre: list[tuple[NDArray[np.int64] | None, NDArray[np.float64], NDArray[np.float64]]] = []
         self._pre_n = 0
         self._last_t: int | None = None
-        self._max_gap_ns = float(p["max_gap_s"]) * 1e9
-        self._init_n = max(1, int(round(float(p["dip_init_s"]) * self.fs)))
-        if math.isfinite(float(p["dip_deg"])) and math.isfinite(float(p["field"])):
-            self._start(float(p["field"]), float(p["dip_deg"]))
+        self.field0 = float(p["field"])
+        self.dip0 = float(p["dip_deg"])
+        if math.isfinite(self.field0) and math.isfinite(self.dip0):
+            self._start(self.field0, self.dip0)
 
-    def _start(self, field: float, dip0: float) -> None:
-        """Create the smoother once the local field is known (a test that cannot be made rejects nothing)."""
+    def kernel_parameters(self, field: float, dip_deg: float) -> NDArray[np.float64]:
+        """The kernel's parameter vector for a local field of magnitude ``field`` and dip ``dip_deg``."""
         p = self.params
-        self.field0, self.dip0 = field, dip0
-        self._core = GyroFreeSmoother(
-            float(p["sigma_acc_s"]) * self.fs, float(p["sigma_mag_s"]) * self.fs, float(p["acc_tol"]),
-            float(p["mag_tol"]) if math.isfinite(field) else math.inf,
-            float(p["dip_tol_deg"]) if math.isfinite(dip0) else math.inf,
-            dip0 if math.isfinite(dip0) else 0.0, float(p["min_weight"]), float(p["g"]),
-            field if math.isfinite(field) else 1.0)
+        prm = np.zeros(kern.N_PRM)
+        dt = self.dt_node
+        prm[kern.P_DT] = dt
+        prm[kern.P_QW] = float(p["qw"])
+        prm[kern.P_QWPAR] = float(p["qw_par"])
+        prm[kern.P_PHI] = math.exp(-dt / float(p["tau_w_s"]))
+        prm[kern.P_SA2] = float(p["sigma_acc"]) ** 2
+        prm[kern.P_TAUA] = math.inf
+        prm[kern.P_CA] = float(p["acc_gate"])
+        prm[kern.P_KA] = float(p["k_lin"])
+        prm[kern.P_EMA] = 1.0 - math.exp(-dt / float(p["tau_lin_s"]))
+        prm[kern.P_SM2] = float(p["sigma_mag"]) ** 2
+        prm[kern.P_TAUM] = float(p["mag_norm_tol"]) if math.isfinite(field) else math.inf
+        prm[kern.P_TAUD] = math.radians(float(p["mag_dip_tol_deg"])) if math.isfinite(dip_deg) else math.inf
+        prm[kern.P_CM] = float(p["mag_gate"])
+        prm[kern.P_G] = float(p["g"])
+        prm[kern.P_FIELD] = field if math.isfinite(field) else 1.0
+        prm[kern.P_DIP] = math.radians(dip_deg) if math.isfinite(dip_deg) else 0.0
+        prm[kern.P_P0TH] = 0.1
+        prm[kern.P_P0W] = 1.0
+        return prm
 
-    def _local_field(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[float, float]:
-        """Local field magnitude and dip (degrees) learned from the first samples.
-
-        Magnitude: ``field`` when given, else the median ‖m‖ of the samples whose acc norm is within
-        tolerance.  Dip: ``dip_deg`` when given, else the median dip of the samples whose acc and mag norms
-        are both within tolerance.  NaN when no sample qualifies.
-        """
-        p = self.params
-        with np.errstate(invalid="ignore"):
-            nm = np.linalg.norm(mag, axis=1)
-            ok_a = np.abs(np.linalg.norm(acc, axis=1) - float(p["g"])) <= float(p["acc_tol"])
-        field = float(p["field"])
-        if not math.isfinite(field):
-            sel = nm[ok_a & np.isfinite(nm) & (nm > 0)]
-            field = float(np.median(sel)) if sel.size else float("nan")
-        dip0 = float(p["dip_deg"])
-        if not math.isfinite(dip0) and math.isfinite(field):
-            with np.errstate(invalid="ignore"):
-                ok = ok_a & (np.abs(nm - field) <= float(p["mag_tol"]))
-            dip = dip_angle_deg(acc[ok], mag[ok])
-            dip = dip[np.isfinite(dip)]
-            dip0 = float(np.median(dip)) if dip.size else float("nan")
-        return field, dip0
+    def _start(self, field: float, dip_deg: float) -> None:
+        self.field0, self.dip0 = field, dip_deg
+        self._core = GyroFreeSmoother(self.kernel_parameters(field, dip_deg), self.dec, self._window, self._lag,
+                                      1.0 / self.fs)
 
     def _feed(self, t: NDArray[np.int64] | None, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> NDArray[
             np.float64]:
@@ -265,7 +252,6 @@ class GyroFree(Estimator):
         assert self._core is not None
         if t is None or acc.shape[0] == 0:
             return self._core.push(acc, mag)
-        t = np.asarray(t, dtype=np.int64)
         prev = np.concatenate([[t[0] if self._last_t is None else self._last_t], t[:-1]])
         cuts = np.flatnonzero((t - prev).astype(np.float64) > self._max_gap_ns)
         self._last_t = int(t[-1])
@@ -279,21 +265,22 @@ class GyroFree(Estimator):
         return np.concatenate(out) if out else np.empty((0, 4))
 
     def _flush_pre(self) -> NDArray[np.float64]:
-        acc = np.concatenate(self._pre_acc) if self._pre_acc else np.empty((0, 3))
-        mag = np.concatenate(self._pre_mag) if self._pre_mag else np.empty((0, 3))
-        have_t = bool(self._pre_t) and all(x is not None for x in self._pre_t)
-        t = np.concatenate(self._pre_t) if have_t else None  # type: ignore[arg-type]
-        self._pre_acc, self._pre_mag, self._pre_t, self._pre_n = [], [], [], 0
-        field, dip0 = self._local_field(acc[: self._init_n], mag[: self._init_n])
-        self._start(field, dip0)
+        acc = np.concatenate([b[1] for b in self._pre]) if self._pre else np.empty((0, 3))
+        mag = np.concatenate([b[2] for b in self._pre]) if self._pre else np.empty((0, 3))
+        have_t = bool(self._pre) and all(b[0] is not None for b in self._pre)
+        t = np.concatenate([b[0] for b in self._pre]) if have_t else None  # type: ignore[misc]
+        self._pre, self._pre_n = [], 0
+        field, dip = local_field(acc[: self._init_n], mag[: self._init_n], float(self.params["g"]))
+        if not math.isfinite(self.field0) or not math.isfinite(self.dip0):
+            field = self.field0 if math.isfinite(self.field0) else field
+            dip = self.dip0 if math.isfinite(self.dip0) else dip
+        self._start(field, dip)
         return self._feed(t, acc, mag)
 
     def update(self, t_ns: NDArray[np.int64] | None, acc: NDArray[np.float64] | None,
                mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Consume a block; return quaternions (k, 4) for the oldest k samples now final (k may be 0).
-
-        ``t_ns`` (ns) is used only to find time gaps (None: no gap detection).
-        """
+        """Consume a block (acc m/s², mag normalised, sensor frame); return quaternions (k, 4) for the oldest
+        k samples now final (k may be 0).  ``t_ns`` (ns) only finds time gaps (None: no gap detection)."""
         if acc is None or mag is None:
             raise ValueError("gyrofree needs acc and mag")
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
@@ -305,16 +292,15 @@ class GyroFree(Estimator):
             raise ValueError(f"gyrofree: {t.shape[0]} timestamps for {a.shape[0]} samples")
         if self._core is not None:
             return self._feed(t, a, m)
-        self._pre_acc.append(a)
-        self._pre_mag.append(m)
-        self._pre_t.append(t)
+        self._pre.append((t, a, m))
         self._pre_n += a.shape[0]
         if self._pre_n >= self._init_n:
             return self._flush_pre()
         return np.empty((0, 4))
 
     def finish(self) -> NDArray[np.float64]:
-        """The samples still held back (the last H, or all of a recording shorter than ``dip_init_s``)."""
+        """The samples still held back (the last window and lag, or all of a recording shorter than
+        ``init_s``)."""
         head = self._flush_pre() if self._core is None else np.empty((0, 4))
         assert self._core is not None
         return np.concatenate([head, self._core.flush()])
@@ -325,7 +311,6 @@ def estimate_array(acc: ArrayLike, mag: ArrayLike, fs: float, t_ns: ArrayLike | 
     """All-at-once convenience: quaternions (n, 4) for acc (n, 3) m/s² and mag (n, 3) normalised; ``t_ns``
     (n,) only to find time gaps (None: the samples are taken as contiguous)."""
     est = GyroFree(fs, **params)
-    a = np.asarray(acc, dtype=np.float64)
     t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64)
-    q = est.update(t, a, np.asarray(mag, dtype=np.float64), None)
+    q = est.update(t, np.asarray(acc, dtype=np.float64), np.asarray(mag, dtype=np.float64), None)
     return np.concatenate([q, est.finish()])

@@ -11,7 +11,7 @@ from toolkit.estimators.base import Estimator
 _REGISTRY: dict[str, type[Estimator]] = {}
 
 # Modules that define estimators, imported on first use (one line per estimator module).
-_MODULES = ("seed", "triad", "gyrofree", "vqf_ref")
+_MODULES = ("seed", "triad", "gyrofree", "gyrofree_zerophase", "vqf_ref")
 
 
 def register(cls: type[Estimator]) -> type[Estimator]:
