@@ -20,22 +20,41 @@ def _fmt(v: Any, spec: str = ".2f") -> str:
     return "–" if v is None else format(v, spec)
 
 
+def _delay(r: dict[str, Any]) -> str:
+    """The delay cell: ms, or the search limit it hit (no measurement), or how many sensors hit it."""
+    if r.get("delay_at_limit"):
+        limit = r.get("max_lag_ms")
+        return f"at ±{limit:.0f} limit" if limit is not None else "at limit"
+    text = _fmt(r.get("delay_ms"), ".1f")
+    hit = r.get("delay_at_limit_sensors")
+    return f"{text} ({hit} at limit)" if hit else text
+
+
 def table(ev: Evaluation) -> Table:
     """The rich table of an evaluation: one row per sensor and estimate, then the pooled rows."""
-    t = Table(title=f"estimates vs {ev.reference}" + (" (movement phase only)" if ev.movement_mask else ""),
+    aligned = ev.align == "heading"
+    t = Table(title=f"estimates vs {ev.reference}" + (" (movement phase only)" if ev.movement_mask else "")
+              + (", heading aligned" if aligned else ""),
               caption="dev.: deviation angle mean ± std; corr.: mean Pearson r of the R elements; RMSE: total, "
-              "head.: heading, incl.: inclination RMSE; delay > 0: the estimate lags")
-    for col, just in (("sensor", "left"), ("estimate", "left"), ("scored", "right"), ("dev. °", "right"),
-                      ("corr.", "right"), ("RMSE °", "right"), ("head. °", "right"), ("incl. °", "right"),
-                      ("delay ms", "right")):
+              "head.: heading, incl.: inclination RMSE; delay > 0: the estimate lags"
+              + ("; offset: heading of the reference's frame removed (estimate ≈ rotated reference)" if aligned
+                 else ""))
+    cols = [("sensor", "left"), ("estimate", "left"), ("scored", "right"), ("dev. °", "right"), ("corr.", "right"),
+            ("RMSE °", "right"), ("head. °", "right"), ("incl. °", "right"), ("delay ms", "right")]
+    if aligned:
+        cols.append(("offset °", "right"))
+    for col, just in cols:
         t.add_column(col, justify=just)  # type: ignore[arg-type]
 
     def row(sensor: str, name: str, r: dict[str, Any], style: str | None = None) -> None:
         dev = "–" if r.get("deviation_mean_deg") is None else \
             f"{r['deviation_mean_deg']:.2f} ± {r['deviation_std_deg']:.2f}"
-        t.add_row(sensor, name, f"{r.get('scored', 0):,}", dev, _fmt(r.get("correlation"), ".4f"),
-                  _fmt(r.get("total_rmse_deg")), _fmt(r.get("heading_rmse_deg")),
-                  _fmt(r.get("inclination_rmse_deg")), _fmt(r.get("delay_ms"), ".1f"), style=style)
+        cells = [sensor, name, f"{r.get('scored', 0):,}", dev, _fmt(r.get("correlation"), ".4f"),
+                 _fmt(r.get("total_rmse_deg")), _fmt(r.get("heading_rmse_deg")), _fmt(r.get("inclination_rmse_deg")),
+                 _delay(r)]
+        if aligned:
+            cells.append(_fmt(r.get("heading_offset_deg"), ".1f"))
+        t.add_row(*cells, style=style)
 
     for s, per in ev.sensors.items():
         for name in ev.estimates:
@@ -66,6 +85,10 @@ def register(app: typer.Typer) -> None:
         plot: Path = typer.Option(None, "--plot", help="Write a PNG: per-sensor bars of deviation and correlation "
                                   "and the error over time."),
         max_lag_s: float = typer.Option(0.5, "--max-lag", min=0.0, help="Delay search range, ± seconds."),
+        align: str = typer.Option("none", "--align", help="Remove a constant offset of the reference before "
+                                  "scoring: 'heading' estimates (per sensor and estimate) and removes the heading "
+                                  "between the reference's global frame and magnetic north (optical and MVN "
+                                  "references are not aligned to north); 'none' scores as stored."),
     ) -> None:
         """Score estimated orientations against the reference, per sensor and overall.
 
@@ -83,7 +106,8 @@ def register(app: typer.Typer) -> None:
             files = [p for p in (json_out, plot) if p is not None and str(p) != "-"]
             for p in files:
                 outputs.check(p)
-            ev = evaluate_archive(a, reference=reference, estimates=estimate or None, max_lag_s=max_lag_s)
+            ev = evaluate_archive(a, reference=reference, estimates=estimate or None, max_lag_s=max_lag_s,
+                                  align=align)
             title = f"{a.info.subject} {a.info.session}".strip()
         with outputs:
             if json_out is not None and str(json_out) != "-":

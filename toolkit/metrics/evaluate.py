@@ -8,12 +8,18 @@ scored samples when the archive has one, and :class:`~toolkit.metrics.summary.Or
 accumulates the measures.  Pairs are handed on in chunks of ``chunk_s`` seconds, so memory stays bounded
 by a chunk whatever the recording's length.
 
+With ``align="heading"`` a constant heading offset between the reference's global frame and magnetic north
+is estimated per sensor and estimate over the scored samples (a first pass,
+:mod:`toolkit.metrics.heading_alignment`) and removed from the reference before scoring (a second pass);
+the offset is reported as ``heading_offset_deg``.  Optical and MVN references are not aligned to north.
+
 The result also holds a coarse timeline of the error per sensor and estimate (RMS total error per bin of
 the recording's span / ``timeline_bins``) for plots.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,11 +28,14 @@ from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
+from toolkit.metrics.heading_alignment import HeadingOffset, align_heading
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.metrics.summary import OrientationStats, combine, in_intervals
 from toolkit.streams import paired_orientations
 
 MOVEMENT_TRACK = "movement"
+ALIGNMENTS = ("none", "heading")
+"""What ``evaluate_archive(align=...)`` can remove from the reference before scoring."""
 
 
 @dataclass
@@ -59,6 +68,7 @@ class Evaluation:
     reference: str
     estimates: list[str]
     movement_mask: bool
+    align: str = "none"
     sensors: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     overall: dict[str, dict[str, Any]] = field(default_factory=dict)
     timelines: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
@@ -66,7 +76,7 @@ class Evaluation:
 
     def as_dict(self) -> dict[str, Any]:
         return {"reference": self.reference, "estimates": self.estimates, "movement_mask": self.movement_mask,
-                "inputs": self.source, "sensors": self.sensors, "overall": self.overall,
+                "align": self.align, "inputs": self.source, "sensors": self.sensors, "overall": self.overall,
                 "timelines": self.timelines}
 
 
@@ -88,13 +98,27 @@ def _rate(archive: Archive, sensor: str) -> float | None:
     return float(obs) if obs else None
 
 
+def _scored_pairs(archive: Archive, sensor: str, name: str, reference: str, chunk: int,
+                  starts: NDArray[np.int64] | None, ends: NDArray[np.int64] | None) -> Iterator[
+        tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]]:
+    """``(t, q_est, q_ref, scored)`` chunks of the estimate ``name`` paired with the reference of ``sensor``;
+    ``scored`` is the movement mask (all True without one)."""
+    for t, qe, qr in paired_orientations(archive.iter_orientation(sensor, name),
+                                         archive.iter_orientation(sensor, reference), chunk):
+        yield t, qe, qr, (in_intervals(t, starts, ends) if starts is not None else np.ones(t.size, dtype=bool))
+
+
 def evaluate_archive(archive: Archive, reference: str = "reference", estimates: list[str] | None = None,
-                     max_lag_s: float = 0.5, chunk_s: float = 300.0, timeline_bins: int = 600) -> Evaluation:
+                     max_lag_s: float = 0.5, chunk_s: float = 300.0, timeline_bins: int = 600,
+                     align: str = "none") -> Evaluation:
     """Score every estimate of every sensor that has ``orientation/<reference>`` (see the module doc).
 
-    ``estimates`` None means every orientation source of the sensor except the reference.  Raises
-    :class:`UserError` when nothing can be scored or a named estimate is absent everywhere.
+    ``estimates`` None means every orientation source of the sensor except the reference; ``align`` one of
+    :data:`ALIGNMENTS`.  Raises :class:`UserError` when nothing can be scored or a named estimate is absent
+    everywhere.
     """
+    if align not in ALIGNMENTS:
+        raise UserError(f"align {align!r}: expected one of {', '.join(ALIGNMENTS)}")
     sensors = [s.name for s in archive.sensors if reference in archive.orientation_sources(s.name)]
     if not sensors:
         have = ", ".join(archive.orientation_sources()) or "none"
@@ -113,7 +137,7 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
             raise UserError(f"{archive.paths[0]}: no orientation/{name} channel for a sensor with a reference; "
                             f"estimates present: {have or 'none'}")
     moves = movement_intervals(archive)
-    ev = Evaluation(reference, wanted, bool(moves), source=[str(p) for p in archive.paths])
+    ev = Evaluation(reference, wanted, bool(moves), align=align, source=[str(p) for p in archive.paths])
     span_s = max((archive.end_ns - archive.start_ns) / 1e9, 1e-3)
     bin_s = max(span_s / timeline_bins, 1e-3)
     for sensor in sensors:
@@ -125,18 +149,27 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
         for name in wanted:
             if name not in archive.orientation_sources(sensor):
                 continue
+            chunk = max(int(chunk_s * rate), 1)
+            psi = None
+            if align == "heading":
+                offset = HeadingOffset()
+                for _, qe, qr, scored in _scored_pairs(archive, sensor, name, reference, chunk, starts, ends):
+                    offset.add(qe[scored], qr[scored])
+                psi = offset.offset()
             stats = OrientationStats(max_lag=max_lag, period_s=1.0 / rate)
             tl = Timeline(bin_s, archive.start_ns, np.zeros(timeline_bins + 1), np.zeros(timeline_bins + 1))
-            for t, qe, qr in paired_orientations(archive.iter_orientation(sensor, name),
-                                                 archive.iter_orientation(sensor, reference),
-                                                 max(int(chunk_s * rate), 1)):
-                scored = in_intervals(t, starts, ends) if starts is not None else np.ones(t.size, dtype=bool)
+            for t, qe, qr, scored in _scored_pairs(archive, sensor, name, reference, chunk, starts, ends):
+                if psi is not None:
+                    qr = align_heading(qr, psi)
                 stats.add(qe, qr, scored, t)
                 ok = scored & np.all(np.isfinite(qe), axis=1) & np.all(np.isfinite(qr), axis=1)
                 if ok.any():
                     total, _, _ = error_angles(qe[ok], qr[ok])
                     tl.add(t[ok], total)
-            ev.sensors.setdefault(sensor, {})[name] = stats.result()
+            result = stats.result()
+            if align == "heading":
+                result["heading_offset_deg"] = None if psi is None else float(np.degrees(psi))
+            ev.sensors.setdefault(sensor, {})[name] = result
             ev.timelines.setdefault(sensor, {})[name] = tl.as_dict()
     if not any(r["samples"] for per in ev.sensors.values() for r in per.values()):
         raise UserError(f"{archive.paths[0]}: no estimate sample has a {reference} sample at the same time "

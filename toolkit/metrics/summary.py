@@ -19,7 +19,9 @@ Measures (all angles in degrees; the definitions are in ``docs/accuracy.md``):
 * **delay** — the lag ``d`` that maximises the cross-correlation of the estimate's and the reference's
   mean-removed ``R_GS`` elements (summed over the 9 elements): ``est(t) ≈ ref(t − d)``, so **a positive
   delay means the estimate lags behind the reference**.  Searched over ``±max_lag`` samples of the
-  paired sequence and reported in ms with the median sample period.
+  paired sequence and reported in ms with the median sample period.  A best lag *on* the search limit
+  (``|d| = max_lag``) is no measurement — the true delay may be anywhere beyond it — so it is flagged
+  (``delay_at_limit``) and its ``delay_ms`` / ``delay_samples`` are None.
 """
 
 from __future__ import annotations
@@ -234,6 +236,9 @@ class OrientationStats:
         corr_q = self._quat.pearson()
         period = self.period_s if self.period_s else (self._dt_sum / self._dt_n / 1e9 if self._dt_n else None)
         lag = self._lag.best_lag()
+        at_limit = lag is not None and self._lag.max_lag > 0 and abs(lag) >= self._lag.max_lag
+        if at_limit:
+            lag = None
         return {
             "samples": int(self.samples),
             "scored": int(n),
@@ -248,7 +253,9 @@ class OrientationStats:
             "inclination_rmse_deg": fin(rmse[2]),
             "delay_samples": lag,
             "delay_ms": fin(lag * period * 1e3) if lag is not None and period else None,
+            "delay_at_limit": bool(at_limit),
             "max_lag_samples": self._lag.max_lag,
+            "max_lag_ms": fin(self._lag.max_lag * period * 1e3) if period else None,
         }
 
 
@@ -272,6 +279,7 @@ def combine(results: list[dict[str, Any]]) -> dict[str, Any]:
     for key in ("correlation", "correlation_quat", "delay_ms"):
         vals = [r[key] for r in rs if r.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
+    out["delay_at_limit_sensors"] = sum(1 for r in rs if r.get("delay_at_limit"))  # not in the mean delay
     return out
 
 
