@@ -1,29 +1,11 @@
-"""APDM Opal CSV exports (several sensors in one file) -> one recording.
+"""APDM Opal CSV exports (several sensors in one file) -> one recording (``--format apdm``).
 
-Two dialects:
-
-* **Test export** (Motion Studio/Mobility Lab)::
-
-      Test Name:,Pendulum Test 01,...
-      Sample Rate:,128,Hz,...
-      Time,<Sensor>/Acceleration/X,...,<Sensor>/Magnetic Field/Z,<Sensor>/Orientation/Scalar,.../Z,...
-      s,m/s^2,...,uT,...
-
-  ``Time`` in seconds from the start of the test (no absolute time in the file).
-* **Format=7** (three header lines; layout as documented by OpenSim's APDMDataReader)::
-
-      Format=7,<id>,,,<label>,,,,,,,,,,[<id>,,,<label>,,,,,,,,,,]...
-      Time,Accelerometer,,,Gyroscope,,,Magnetometer,,,Barometer,Orientation,,,...
-      ,X,Y,Z,X,Y,Z,X,Y,Z,,S,X,Y,Z,...
-
-  ``Time`` in µs since the Unix epoch; acc m/s², gyr rad/s, mag µT, orientation scalar first (APDM's units;
-  this dialect has no units row).
-
-Columns are found by name (sensor, quantity, axis), never by position.  The sample rate comes from the time
-column (the header's rate is kept for the record).  Orientation ``(w, x, y, z)`` is sensor -> global with
-global x = magnetic north, z up (NWU; *checked* on the shared recording); the heading convention is detected
-from the magnetometer and the orientation mapped to ENU as the ``reference`` source.  The magnetic field (µT)
-is divided per sensor by its robust magnitude (median ‖m‖ over the whole file, a first streaming pass).
+Two dialects: the *test export* (``Test Name:``, ``Sample Rate:``, ``Time,<Sensor>/<Quantity>/<Axis>,...``
+and a unit row; time in s from the start, no absolute time) and *Format=7* (three header lines as OpenSim's
+APDMDataReader documents them; time in µs since the epoch).  Columns are found by name, never by position.
+The rate comes from the time column; the orientation (scalar first, sensor -> NWU, *checked*) is mapped to
+ENU after detecting the heading convention; the field is divided by its robust magnitude (a first
+streaming pass).  Shared policy: :mod:`converters.boundary`; details: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -52,8 +34,8 @@ from converters.boundary import (
 from converters.csv_stream import (
     FLOAT,
     CsvLayout,
-    RobustMagnitude,
     cut_blocks,
+    first_pass,
     process_rows,
     rate_from_steps,
     read_head_lines,
@@ -263,24 +245,14 @@ class ApdmConverter:
         warnings: list[str] = []
 
         # Pass 1: robust field magnitude per sensor and the sample period from the time column.
-        mags = {s.label: RobustMagnitude() for s in f.sensors if "mag" in s.columns}
-        mag_cols = {f"c{i}": FLOAT for s in f.sensors if "mag" in s.columns for i in s.columns["mag"]}
-        dts: list[NDArray] = []
-        first_t: float | None = None
-        for _, cols in stream_columns(_layout(f), {**time_col, **mag_cols}, 4096):
-            t = cols["c0"]
-            if first_t is None:
-                first_t = float(t[0])
-            if sum(d.size for d in dts) < 100_000:
-                dts.append(np.diff(t))
-            for s in f.sensors:
-                if s.label in mags:
-                    mags[s.label].add(_vec(cols, s.columns["mag"]))
-        if first_t is None:
+        scan = first_pass(_layout(f), ("c0", FLOAT), {s.label: [f"c{i}" for i in s.columns["mag"]]
+                                                      for s in f.sensors if "mag" in s.columns}, 4096)
+        mags = scan.magnitudes
+        if scan.first_time is None:
             raise InputFormatError(f.path, "expected data rows after the header, found none", line=f.data_line)
+        first_t = float(scan.first_time)
         head_cols = next(iter(stream_columns(_layout(f), {**time_col, **value_cols}, 1024)))[1]
-        observed = rate_from_steps(np.concatenate(dts) if dts else np.array([]),
-                                   1e6 if f.dialect == "format-7" else 1.0)
+        observed = rate_from_steps(scan.steps, 1e6 if f.dialect == "format-7" else 1.0)
         if f.header_rate_hz and observed and abs(observed - f.header_rate_hz) > 0.01 * f.header_rate_hz:
             warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
                             "the time column is used")

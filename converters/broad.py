@@ -1,27 +1,12 @@
 """BROAD benchmark trials (Laidig et al., *Data* 6(7):72, 2021): HDF5, one IMU with optical ground truth.
 
-One file is one trial of one IMU on a hand-held board, sampled at the attribute ``sampling_rate``
-(285.714 Hz).  Datasets:
-
-* ``imu_acc`` m/s² (with gravity), ``imu_gyr`` rad/s, ``imu_mag`` µT — all in the sensor frame;
-* ``opt_quat`` (w, x, y, z) sensor -> ENU from optical motion capture whose y axis is already aligned with
-  magnetic north (checked on trials 02 and 07 to ~2°), NaN where markers were occluded;
-* ``movement`` (bool): the samples the benchmark scores;
-* ``opt_pos`` m (board position; not part of the archive model and not converted).
-
-The archive gets ``/<subject>/imu/imu`` (mag divided by its robust magnitude, unit and scale kept in
-metadata), ``/<subject>/imu/orientation/reference`` (``opt_quat`` with its NaN rows kept as missing) and
-the event track ``movement``: half-open intervals ``[first, last + one period)`` of consecutive samples
-where the mask is true.  The trial's description and groups from ``trials.json`` (when it lies next to the
-file) and the file's own ``info`` attribute go into the recording metadata.
-
-Time: the files hold no absolute time.  Sample ``i`` is at ``start + round(i · 1e9 / sampling_rate)`` ns,
-with ``start`` = ``--start`` when given (clock source ``--start``), else the documented fallback
-:data:`FALLBACK_START_NS` = 2021-07-01T00:00:00Z, the month BROAD was published (clock source
-``fallback:broad-publication``): the relative time is exact, the absolute date is not.
-
-Samples are read from the file one block at a time (h5py slices), so memory does not grow with the trial,
-also for the magnetometer scale (the median of ‖m‖, :class:`converters.csv_stream.RobustMagnitude`).
+One file is one trial of one IMU at the attribute ``sampling_rate``: ``imu_acc`` m/s², ``imu_gyr`` rad/s and
+``imu_mag`` µT in the sensor frame; ``opt_quat`` (w, x, y, z) sensor -> ENU from optical motion capture (NaN
+where occluded) -> ``orientation/reference``; ``movement`` -> the event track ``movement`` (half-open
+intervals of consecutive true samples).  ``trials.json`` beside the file describes the trial.  The files hold
+no absolute time: sample ``i`` is at ``start + round(i · 1e9 / sampling_rate)`` with the documented fallback
+start :data:`FALLBACK_START_NS` (2021-07-01, when BROAD was published) unless ``--start``.  Datasets are read
+in blocks, so memory does not grow with the trial.  Details: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -35,6 +20,7 @@ import numpy as np
 from converters.boundary import apply_placement, check_rate, finish, frame_override, recording_info, start_time
 from converters.csv_stream import RobustMagnitude
 from converters.registry import ConvertOptions, register
+from converters.runs import RunTracker
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
@@ -165,8 +151,7 @@ def _sample_times(start_ns: int, fs: float, i0: int, i1: int) -> np.ndarray:
 def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, block_s: float) -> Iterator[Block]:
     per = max(1, int(round(block_s * fs)))
     period_ns = int(round(1e9 / fs))
-    open_start: int | None = None  # start time of a movement interval still open at the block end
-    last_true_ns = 0
+    movement = RunTracker(0, period_ns, ends_after_last=True)
     with _open(path) as f:
         for i0 in range(0, n, per):
             i1 = min(i0 + per, n)
@@ -176,46 +161,12 @@ def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, bloc
             q = _read(path, f, "opt_quat", i0, i1)
             q[~np.all(np.isfinite(q), axis=1)] = np.nan
             yield OrientationBlock(SENSOR, "reference", t, q)
-            mov = _read(path, f, "movement", i0, i1)
-            starts, ends, open_start, last_true_ns = _intervals(mov, t, open_start, last_true_ns, period_ns)
-            if starts:
-                yield EventBlock(MOVEMENT_TRACK, np.array(starts, np.int64), np.array(ends, np.int64),
-                                 [MOVEMENT_TRACK] * len(starts), SENSOR)
-    if open_start is not None:
-        yield EventBlock(MOVEMENT_TRACK, np.array([open_start], np.int64), np.array([last_true_ns + period_ns]),
-                         [MOVEMENT_TRACK], SENSOR)
-
-
-def _intervals(mov: np.ndarray, t: np.ndarray, open_start: int | None, last_true_ns: int,
-               period_ns: int) -> tuple[list[int], list[int], int | None, int]:
-    """Close the movement intervals that end in this block; carry one that is still open."""
-    starts: list[int] = []
-    ends: list[int] = []
-    if mov.size == 0:
-        return starts, ends, open_start, last_true_ns
-    prev = open_start is not None
-    edges = np.diff(np.concatenate([[prev], mov]).astype(np.int8))
-    rises = np.flatnonzero(edges == 1)
-    falls = np.flatnonzero(edges == -1)
-    cur = open_start
-    fi = 0
-    if cur is not None:
-        if falls.size:
-            starts.append(cur)
-            ends.append(int(t[falls[0] - 1]) + period_ns if falls[0] > 0 else last_true_ns + period_ns)
-            fi = 1
-            cur = None
-    for r in rises:
-        s = int(t[r])
-        if fi < falls.size and falls[fi] > r:
-            starts.append(s)
-            ends.append(int(t[falls[fi] - 1]) + period_ns)
-            fi += 1
-        else:
-            cur = s
-    if mov[-1]:
-        last_true_ns = int(t[-1])
-    return starts, ends, cur, last_true_ns
+            starts, ends, _ = movement.feed(_read(path, f, "movement", i0, i1).astype(np.int64), t)
+            if starts.size:
+                yield EventBlock(MOVEMENT_TRACK, starts, ends, [MOVEMENT_TRACK] * starts.size, SENSOR)
+    starts, ends, _ = movement.finish()
+    if starts.size:
+        yield EventBlock(MOVEMENT_TRACK, starts, ends, [MOVEMENT_TRACK], SENSOR)
 
 
 register(BroadConverter())

@@ -309,6 +309,41 @@ def rate_from_steps(steps: NDArray[np.float64], unit_per_s: float) -> float | No
     return float(unit_per_s / (np.mean(regular) if regular.size else med))
 
 
+STEP_SAMPLES = 100_000
+"""Time steps (from the start of a file) the sample rate is estimated from."""
+
+
+@dataclass
+class FirstPass:
+    """What one streaming pass over a file's time and magnetometer columns found."""
+
+    first_time: float | int | None = None
+    """The first time value as written (None: no data row, or no time column)."""
+    steps: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Time steps between the first rows (at least :data:`STEP_SAMPLES` of them when the file has them)."""
+    magnitudes: dict[str, RobustMagnitude] = field(default_factory=dict)
+    """Robust ‖m‖ per sensor, from its three magnetometer columns."""
+
+
+def first_pass(layout: CsvLayout, time: tuple[str, str] | None, mag_columns: dict[str, list[str]],
+               rows_per_block: int) -> FirstPass:
+    """Stream the time column (``(name, FLOAT|INT)``) and each sensor's magnetometer columns once."""
+    types = dict([time] if time else []) | {c: FLOAT for cols in mag_columns.values() for c in cols}
+    out = FirstPass(magnitudes={s: RobustMagnitude() for s in mag_columns})
+    steps: list[NDArray[np.float64]] = []
+    for _, cols in (stream_columns(layout, types, rows_per_block) if types else []):
+        if time:
+            v = cols[time[0]]
+            if out.first_time is None:
+                out.first_time = v[0]
+            if sum(d.size for d in steps) < STEP_SAMPLES:
+                steps.append(np.diff(v.astype(np.float64)))
+        for s, mc in mag_columns.items():
+            out.magnitudes[s].add(np.stack([cols[c] for c in mc], axis=1))
+    out.steps = np.concatenate(steps) if steps else np.zeros(0)
+    return out
+
+
 PROCESS_ROWS = 65536
 """Rows converted at once (numpy work per call amortised), then cut into archive blocks."""
 

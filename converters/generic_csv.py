@@ -1,39 +1,12 @@
 """Generic CSV/TSV recordings described by a TOML column mapping (``--format generic-csv --mapping M.toml``).
 
-The mapping says where everything is and in which unit; nothing is guessed.  Keys (see docs/formats.md for
-two worked examples)::
-
-    [file]
-    delimiter = ","        # one character; "\\t" for TSV, ";" ...           (default ",")
-    decimal = "."          # "." or ","  (a decimal comma needs another delimiter) (default ".")
-    skip_rows = 0          # lines before the column-name line (or before the data when header = false)
-    header = true          # a line of column names follows the skipped lines  (default true)
-
-    [time]                 # either a time column ...
-    column = "t"           # column name, or 0-based column index
-    unit = "s"             # s | ms | us | ns
-    origin = "relative"    # "relative": t = start + value;  "epoch": value counts from 1970-01-01T00:00Z
-    start = "2024-01-31T08:00:00Z"   # absolute time of value 0 when relative (else --start)
-    # ... or a fixed rate:  rate_hz = 100.0  (sample i at start + i / rate)
-
-    [[sensor]]             # one table per sensor in the file
-    name = "wrist"         # topic name; "{file}" is replaced by the file's stem
-    placement = "forearm_r"
-    acc = ["ax", "ay", "az"]          # names or 0-based indices
-    acc_unit = "m/s^2"                # m/s^2 | g | mg
-    gyr = [4, 5, 6]
-    gyr_unit = "rad/s"                # rad/s | deg/s
-    mag = ["mx", "my", "mz"]
-    mag_unit = "uT"                   # uT | mT | nT | gauss | a.u. (a.u. are kept, others normalised)
-    quat = ["qw", "qx", "qy", "qz"]   # a reference orientation
-    quat_order = "wxyz"               # wxyz | xyzw
-    quat_direction = "sensor->global" # sensor->global | global->sensor
-    quat_frame = "ENU"                # global frame of the quaternion: ENU | NWU | NED
-
-Refusals instead of guesses: cells that look like decimal commas (``-0,981``) while the mapping says
-``decimal = "."`` (or nothing) stop the conversion with a message; so do relative times that look like epoch
-times, and every missing unit.  Magnetic fields in physical units are divided per sensor by their robust
-magnitude (median ‖m‖ over the file, a first streaming pass) and the scale is kept in metadata.
+The mapping says where everything is and in which unit; nothing is guessed.  Its tables are ``[file]``
+(delimiter, decimal, skip_rows, header), ``[time]`` (a ``column`` with ``unit`` and ``origin``, or a fixed
+``rate_hz``; ``start``) and one ``[[sensor]]`` per sensor (``acc``/``gyr``/``mag``/``quat`` columns by name or
+0-based index, each with its unit, quaternion order, direction and frame); docs/formats.md lists every key
+with two worked examples.  Cells that look like decimal commas while the mapping does not say so, relative
+times that look like epoch times, missing units and a column mapped twice are refused.  Magnetic fields in
+physical units are divided per sensor by their robust magnitude (a first streaming pass).
 """
 
 from __future__ import annotations
@@ -57,6 +30,7 @@ from converters.boundary import (
     frame_override,
     recording_info,
     seconds_per_block,
+    start_time,
     time_to_ns,
 )
 from converters.csv_stream import (
@@ -64,8 +38,8 @@ from converters.csv_stream import (
     FLOAT,
     INT,
     CsvLayout,
-    RobustMagnitude,
     cut_blocks,
+    first_pass,
     process_rows,
     rate_from_steps,
     read_head_lines,
@@ -355,6 +329,13 @@ def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str
     return ref
 
 
+def _relative_start(m: Mapping, options: ConvertOptions, warnings: list[str], warning: str) -> tuple[int, str]:
+    """Time 0 of a relative time column (or of a fixed rate): --start, the mapping's start, else 2000-01-01."""
+    found = None if m.start_ns is None else (m.start_ns, "mapping [time] start")
+    return start_time(options, found, EARLIEST_NS, "assumed 2000-01-01T00:00:00Z", warnings, warning,
+                      "[time] start")
+
+
 def _columns(cols: dict[str, NDArray], sm: SensorMap, kind: str) -> NDArray[np.float64]:
     return np.stack([cols[c] for c in sm.cols[kind]], axis=1)
 
@@ -413,25 +394,10 @@ class GenericCsvConverter:
         starts: list[int] = []
         clock = ""
         for plan in plans:
-            types: dict[str, str] = {}
-            if plan.time_col:
-                types[plan.time_col] = INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
-            mags = {si.name: RobustMagnitude() for sm, si in plan.sensors if "mag" in sm.cols and sm.mag_factor}
-            for sm, si in plan.sensors:
-                if si.name in mags:
-                    types.update({c: FLOAT for c in sm.cols["mag"]})
-            first_v: float | int | None = None
-            dts: list[NDArray] = []
-            for _, cols in (stream_columns(plan.layout, types, 8192) if types else []):
-                if plan.time_col:
-                    v = cols[plan.time_col]
-                    if first_v is None:
-                        first_v = v[0]
-                    if sum(d.size for d in dts) < 100_000:
-                        dts.append(np.diff(v.astype(np.float64)))
-                for sm, si in plan.sensors:
-                    if si.name in mags:
-                        mags[si.name].add(np.stack([cols[c] for c in sm.cols["mag"]], axis=1))
+            time = (plan.time_col, INT if units.norm_unit(m.time_unit) == "ns" else FLOAT) if plan.time_col else None
+            scan = first_pass(plan.layout, time, {si.name: sm.cols["mag"] for sm, si in plan.sensors
+                                                  if "mag" in sm.cols and sm.mag_factor}, 8192)
+            mags, first_v = scan.magnitudes, scan.first_time
             for sm, si in plan.sensors:
                 if si.name in mags:
                     try:
@@ -452,7 +418,7 @@ class GenericCsvConverter:
                     raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
                 first_ns = int(time_to_ns(np.array([first_v]), factor, plan.path, plan.layout.data_line,
                                           plan.time_col)[0])
-                rate = rate_from_steps(np.concatenate(dts) if dts else np.array([]), 1e9 / factor)
+                rate = rate_from_steps(scan.steps, 1e9 / factor)
                 if rate:
                     for _, si in plan.sensors:
                         si.nominal_rate_hz = round(rate, 6)
@@ -468,29 +434,17 @@ class GenericCsvConverter:
                     offset = 0 if options.start_ns is None else options.start_ns - first_ns
                     clock = "time column (since the Unix epoch)" + (" shifted by --start" if offset else "")
                 else:
-                    base = options.start_ns if options.start_ns is not None else m.start_ns
-                    if base is None:
-                        base = EARLIEST_NS
-                        warnings.append(f"{plan.path.name}: relative time and no start ([time] start or --start); "
-                                        "time 0 is placed at 2000-01-01T00:00:00Z")
-                        clock = "assumed 2000-01-01T00:00:00Z + relative time column"
-                    else:
-                        clock = ("--start" if options.start_ns is not None else "mapping [time] start") + \
-                            " + relative time column"
-                    offset = base
+                    offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: relative time and no "
+                                                     "start ([time] start or --start); time 0 is placed at "
+                                                     "2000-01-01T00:00:00Z")
+                    clock = f"{source} + relative time column"
                 start = first_ns + offset
             else:
-                base = options.start_ns if options.start_ns is not None else m.start_ns
-                if base is None:
-                    base = EARLIEST_NS
-                    warnings.append(f"{plan.path.name}: fixed rate and no start ([time] start or --start); the first "
-                                    "sample is placed at 2000-01-01T00:00:00Z")
-                    clock = f"assumed 2000-01-01T00:00:00Z + fixed rate {m.rate_hz} Hz"
-                else:
-                    clock = ("--start" if options.start_ns is not None else "mapping [time] start") + \
-                        f" + fixed rate {m.rate_hz} Hz"
-                offset = base
-                start = base
+                offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: fixed rate and no start "
+                                                 "([time] start or --start); the first sample is placed at "
+                                                 "2000-01-01T00:00:00Z")
+                clock = f"{source} + fixed rate {m.rate_hz} Hz"
+                start = offset
             check_log_time(start, f"{plan.path.name}: start time")
             starts.append(start)
             plan.offset_ns = int(offset)

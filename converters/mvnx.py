@@ -1,47 +1,14 @@
 """Xsens MVN ``.mvnx`` (XML, versions 3 and 4): body-worn sensors and MVN's segment orientations.
 
-Structure (MVN User Manual, "MVNX file format"), read **by element name**, never by position::
-
-    mvnx(version) → mvn(version, build), comment, subject(label, frameRate, segmentCount, recDate,
-    [recDateMSecsSinceEpoch], originalFilename, configuration, ...) → comment, segments/segment(label, id),
-    sensors/sensor(label), joints/joint, frames(segmentCount, sensorCount, jointCount)/frame(time, index, tc,
-    ms, type)
-
-Frames of ``type`` identity / tpose / tpose-isb / npose are calibration poses and are skipped (counted in
-metadata); ``normal`` frames carry space-separated floats per element.  gyrofree reads:
-
-* ``sensorOrientation`` (4 per sensor, ``q_GS`` w x y z) -> ``/<subject>/<sensor>/orientation/reference``;
-* ``sensorAcceleration`` (3 per sensor, sensor frame, m/s² with gravity; older files) -> ``acc``; when only
-  ``sensorFreeAcceleration`` exists (global frame, gravity removed), the specific force is rebuilt as
-  ``a_S = R_GSᵀ (a_free + g·ẑ)`` with g = :data:`GRAVITY_REBUILD` and the sensor metadata says so;
-* ``sensorAngularVelocity`` (sensor frame, rad/s) -> ``gyr``; ``sensorMagneticField`` (sensor frame, a.u. ≈ 1,
-  kept as is) -> ``mag``;
-* ``orientation`` (4 per segment, ``q_GB`` of the body segment) -> the reference orientation of a
-  *segment pseudo-sensor* named ``segment.<label>``: a sensor entry with no IMU channels, only
-  ``orientation/reference``, and ``extra.kind = "body-segment"``.  Sensors are named by their label, which in
-  MVN is the segment they are strapped to (their body placement).
-
-Positions, velocities, joint angles, centre of mass and foot contacts are not part of the archive model and
-are skipped (listed in the recording metadata).
-
-Global frame: MVN's is x = local magnetic north (or the direction faced at calibration when the magnetometer
-is not used), y = west, z = up (NWU).  The heading convention is detected from ``sensorMagneticField``
-rotated by ``sensorOrientation`` over the first :data:`DETECT_FRAMES` frames; without a magnetometer NWU is
-assumed; ``--global-frame`` overrides both.  Everything is mapped to ENU.
-
-Time: the frame attribute ``time`` is ms since the start, ``index`` the frame counter.  Absolute time comes
-from, in order: the frames' ``ms`` attribute (epoch ms of each frame; clock ``mvnx:frame-ms``), ``--start``,
-``recDateMSecsSinceEpoch`` (v4), ``recDate`` (the recording PC's local time, read as UTC, with a warning).
-Sample times are ``t0 + (index - index0) / frameRate`` when the ``time`` attributes agree with that within
-1 ms (exact at rates that are not whole ms), else the ``time`` attribute itself.  Missing frame indices
-(dropped frames) stay gaps.
-
-Personal metadata: the subject ``label``, ``originalFilename`` (often a Windows path with a user name) and
-the free-text ``comment`` elements are left out of the archive unless ``--keep-personal-metadata``.
-
-The file is parsed with ``xml.etree.ElementTree.iterparse``; each frame is dropped from the tree once read,
-and the numbers of :data:`~toolkit.model` blocks are converted in one numpy call per element and block, so
-memory does not grow with the recording.
+Read by element name with ``iterparse`` (each frame dropped once read, numbers converted with one numpy call
+per element and block: memory stays flat).  Calibration frames (identity, tpose, npose) are skipped;
+``normal`` frames give ``sensorOrientation`` (-> ``orientation/reference``), ``sensorAcceleration`` (or the
+specific force rebuilt from ``sensorFreeAcceleration``), ``sensorAngularVelocity``, ``sensorMagneticField``,
+and each segment's ``orientation`` as a pseudo-sensor ``segment.<label>`` with only a reference orientation.
+MVN's global frame is NWU (detected from the magnetometer when present).  Absolute time comes from the
+frames' ``ms`` attribute, else ``--start``, ``recDateMSecsSinceEpoch``, ``recDate``; sample times follow
+``index / frameRate`` when it matches the ``time`` attribute.  Personal metadata (subject label, original
+file name, comments) is withheld unless ``--keep-personal-metadata``.  Details: docs/formats.md.
 """
 
 from __future__ import annotations

@@ -1,43 +1,13 @@
 """OPPORTUNITY activity-recognition dataset (Roggen et al., INSS 2010): the ``.dat`` files of the full dataset.
 
-Layout (``column_names.txt`` of the dataset): 250 space-separated numeric columns per row, 30 Hz, one row
-per sample, ``NaN`` where a sample was lost.  Column 1 is the time in **ms** since the start of the run;
-columns 2-243 are the body-worn, object and ambient sensors; 244-250 are the label tracks.  gyrofree takes
-the five Xsens MTx IMUs of the jacket and the labels:
-
-* ``BACK``, ``RUA``, ``RLA``, ``LUA``, ``LLA`` (columns 38-102, 13 per IMU): acc x/y/z stored as
-  ``round(v / 9.8 · 1000)`` (milli-g) -> ``stored · 9.8 / 1000`` m/s²; gyro x/y/z and magnetic x/y/z
-  stored as ``round(v · 1000)`` with unit "unknown" -> ``stored / 1000``, taken as the MTx's native rad/s and
-  arbitrary units (a.u., ≈ 1 for the earth field).  The magnetometer is checked on the first rows: when its
-  robust magnitude is not ≈ 1 (0.5-2) it is divided by that magnitude and the scale is recorded.
-  ``Quaternion1..4`` stored as ``round(q · 1000)`` -> ``stored / 1000``, renormalised, taken as Xsens's
-  ``(q0, q1, q2, q3) = (w, x, y, z)``, sensor -> global.
-* The labels (``Locomotion``, ``HL_Activity``, ``LL_Left_Arm``, ``LL_Left_Arm_Object``, ``LL_Right_Arm``,
-  ``LL_Right_Arm_Object``, ``ML_Both_Arms``) become event tracks ``labels.<column>`` with the names of
-  ``label_legend.txt``; 0 (no label) is not an event.  An interval runs from the first row carrying a label to
-  the first row that does not (the last one ends one period after its last row).
-
-Conventions and what is checked rather than assumed (on the first :data:`CHECK_ROWS` rows of each IMU):
-
-* **Quaternion layout and direction**: rotated into the global frame by the right quaternion, gravity points
-  up and stays put, and so does the magnetic field.  The four readings (w first or last, ``q`` or ``q*``) are
-  scored on that; the Xsens default (w, x, y, z, sensor -> global) is kept unless another fits clearly
-  better, which is then used with a warning.
-* **Gyro unit**: |gyro| is compared with the rate of turn between consecutive quaternions
-  (``gyr_rate_ratio``, 1 for rad/s); a ratio outside 0.7-1.4 gives a warning (values are not rescaled).
-* **Global frame**: Xsens MTx default is x = magnetic north, y = west, z = up (NWU).  The heading convention
-  is detected from the magnetometer rotated into the export frame (:func:`toolkit.conventions.
-  detect_heading_frame`); without usable samples NWU is assumed.  ``--global-frame`` overrides both.
-* Sample time: ``start + (ms - ms_first) · 1e6`` ns.  The files carry no date: ``start`` is ``--start``
-  (clock source ``--start``) or the documented fallback :data:`FALLBACK_START_NS` = 2012-06-01T00:00:00Z,
-  the month the dataset was published (clock source ``fallback:opportunity-publication``).
-* Lost samples: rows where an IMU's columns are NaN stay NaN rows at their recorded time (no interpolation);
-  runs of them are also written as events on that sensor's ``missing`` track, and each sensor's metadata
-  says how many samples were missing and when its first and last complete samples were.
-
-The file is read in chunks of :data:`CHUNK_ROWS` rows, so memory does not depend on the recording length.
-Only the converted columns are parsed when rows are single-spaced (the dataset's own format); the others are
-then checked for their count, not their content.
+250 space-separated numeric columns per row at 30 Hz (``column_names.txt``): column 1 is ms since the start
+of the run, then the sensors, then seven label tracks.  gyrofree takes the five Xsens MTx IMUs of the jacket
+(BACK, RUA, RLA, LUA, LLA; units restored from the dataset's integer scaling) and the labels, which become
+event tracks ``labels.<column>`` named from ``label_legend.txt``.  Quaternion layout and direction, gyro unit,
+magnetometer scale and heading convention are *checked* on the first :data:`CHECK_ROWS` rows rather than
+assumed.  Lost samples stay NaN rows at their time and are also events on the sensor's ``missing`` track.
+The files carry no date: the documented fallback :data:`FALLBACK_START_NS` (2012-06-01) unless ``--start``.
+The file is read in chunks of :data:`CHUNK_ROWS` rows.  Details: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -45,7 +15,6 @@ from __future__ import annotations
 import itertools
 import re
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +22,7 @@ from numpy.typing import NDArray
 
 from converters.boundary import apply_placement, choose_frame, finish, recording_info, start_time, time_to_ns
 from converters.registry import SNIFF_BYTES, ConvertOptions, register
+from converters.runs import RunTracker
 from toolkit.conventions import (
     detect_heading_frame,
     frame_to_enu,
@@ -397,45 +367,6 @@ def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
 # ---------------------------------------------------------------------------------------------------------
 # streaming
 # ---------------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class RunTracker:
-    """Runs of equal integer values across chunks -> half-open intervals ``[first row, first row after)``.
-
-    ``null`` values (no label / not missing) make no interval.  The run still open at the end of the data
-    ends one ``period_ns`` after its last row (:meth:`finish`).
-    """
-
-    null: int = 0
-    period_ns: int = 0
-    value: int | None = None
-    start: int = 0
-    last_t: int = 0
-
-    def feed(self, v: NDArray[np.int64], t: NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray]:
-        """Intervals closed within this chunk: ``(starts, ends, values)``."""
-        if v.size == 0:
-            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
-        if self.value is None:
-            self.value, self.start = int(v[0]), int(t[0])
-        ext = np.concatenate([[self.value], v])
-        ch = np.flatnonzero(ext[1:] != ext[:-1])
-        self.last_t = int(t[-1])
-        if ch.size == 0:
-            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
-        vals = np.concatenate([[self.value], v[ch[:-1]]]).astype(np.int64)
-        starts = np.concatenate([[self.start], t[ch[:-1]]]).astype(np.int64)
-        ends = t[ch].astype(np.int64)
-        self.value, self.start = int(v[ch[-1]]), int(t[ch[-1]])
-        keep = vals != self.null
-        return starts[keep], ends[keep], vals[keep]
-
-    def finish(self) -> tuple[NDArray, NDArray, NDArray]:
-        if self.value is None or self.value == self.null:
-            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
-        return (np.array([self.start], np.int64), np.array([self.last_t + self.period_ns], np.int64),
-                np.array([self.value], np.int64))
 
 
 def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo],

@@ -1,26 +1,12 @@
-"""Xsens DOT app CSV exports (one file per sensor) -> one recording.
+"""Xsens DOT app CSV exports (one file per sensor) -> one recording (``--format xsens-dot``).
 
-Layout: a ``sep=,`` line, ``Key:,Value`` header lines (DeviceTag, FirmwareVersion, AppVersion, SyncStatus,
-OutputRate, FilterProfile, Measurement Mode, StartTime ``2021-08-20_20:21:13_835 GMT+8``), a ``©`` line, a
-blank line, then the column names and the data rows.  Columns depend on the measurement mode:
-``PacketCounter, SampleTimeFine`` then any of ``Quat_W..Z``, ``Euler_X..Z`` (roll, pitch, yaw in degrees,
-ZYX), ``FreeAcc_X..Z``, ``Acc_X..Z``, ``Gyr_X..Z``, ``Mag_X..Z``, ``Status``.
-
-Conventions (Xsens DOT user manual, XD0502P): the orientation is sensor -> local earth frame L = ENU with
-y = magnetic north, i.e. already ours; free acceleration is expressed in L with gravity removed (m/s²);
-calibrated acceleration m/s² and magnetic field (a.u., ≈ 1) are in the sensor frame; angular velocity is in
-**deg/s** (converted to rad/s; a ``(rad/s)`` unit in the column name is honoured).  SampleTimeFine counts µs in
-32 bits and wraps every 2³² µs ≈ 71.6 min; PacketCounter is 32-bit too.
-
-Time: ``t = StartTime (GMT offset applied) + (SampleTimeFine - SampleTimeFine of the first row)``, unwrapped.
-When every file says ``SyncStatus: Synced`` the sensors share one SampleTimeFine clock, so one session offset
-(the median over the files of ``StartTime - SampleTimeFine₀``) is used for all of them and their relative
-timing stays exactly as recorded.  Dropped packets stay gaps (counted per sensor).  SampleTimeFine jumping
-back is told apart (:class:`toolkit.conventions.CounterUnwrapper`): a 32-bit wrap, a reboot (the axis goes on one
-sample period later), or a late/repeated row (dropped, never reordered); each is counted in ``SensorInfo.extra``
-and warned about, as are the doubts of :class:`converters.quality.QualityMonitor`.  A first row of zeros
-(some app versions write one) is dropped and noted.  Without raw acceleration the sensor-frame specific force
-is rebuilt as ``acc = R_GSᵀ (free_acc + g·up)`` with g = 9.81 m/s² and the metadata says so.
+A ``sep=,`` line and ``Key:,Value`` header lines (DeviceTag, SyncStatus, OutputRate, StartTime ``2021-08-20_
+20:21:13_835 GMT+8``, ...), then ``PacketCounter, SampleTimeFine`` and the columns of the measurement mode
+(``Quat_*``, ``Euler_*``, ``FreeAcc_*``, ``Acc_*``, ``Gyr_*`` in deg/s, ``Mag_*``).  The orientation is
+sensor -> ENU with y = magnetic north (Xsens DOT user manual, XD0502P).  Time is ``StartTime +
+SampleTimeFine`` (µs, 32-bit, unwrapped with wraps, reboots and late rows told apart); synced sensors share
+one session offset.  Without raw acceleration the specific force is rebuilt as ``acc = R_GSᵀ (free_acc +
+g·up)``.  Shared policy: :mod:`converters.boundary`; details: docs/formats.md.
 """
 
 from __future__ import annotations

@@ -1,26 +1,13 @@
 """Xsens MT Manager text exports (``.txt``) -> :class:`~toolkit.model.Recording` (``--format xsens-mt``).
 
-One file per sensor; several files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one
-recording with one sensor per file on a common time axis.  The files are read twice, both times streaming
-in chunks of lines: a first pass over the time columns only (counters, gaps, rate, absolute time) and a short
-look at the first samples for the heading convention; then :attr:`Recording.blocks` streams the samples in
-blocks of ``options.block_s`` seconds.
-
-Time (DESIGN §2):
-
-* relative time comes from ``SampleTimeFine`` (10 kHz ticks, 32-bit, unwrapped) when every file has it in every
-  row, else from ``PacketCounter`` (16-bit, unwrapped) at the update rate; the files of one trial share the
-  Awinda master's counter domain, so they align on it and a sensor that starts late keeps its offset;
-* dropped packets are gaps in time (never interpolated); repeated packets are dropped; both are counted in
-  ``SensorInfo.extra``;
-* the update rate comes from ``// Update Rate``, else from SampleTimeFine steps per packet, else ``--rate``;
-* absolute time comes from ``--start`` when given, else the first row with valid ``UTC_*`` columns, else an
-  ISO 8601 ``// Start Time``, else the documented fallback 2000-01-01T00:00:00Z
-  (``clock_source = "fallback-epoch-2000"``, with a warning).
-
-Frames: orientations (quaternion > matrix > Euler) are re-expressed sensor -> ENU.  The export's heading
-convention is detected from the magnetometer (:func:`toolkit.conventions.detect_heading_frame`); without one
-the MTw/Awinda default (x = magnetic north, NWU) is assumed and said so; ``--global-frame`` overrides both.
+One file per sensor; the files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one recording
+on a common time axis.  A first streaming pass reads the time columns (counters, gaps, rate, UTC) and the
+first samples (heading convention); :attr:`Recording.blocks` then streams the samples in blocks of
+``options.block_s`` seconds.  Relative time comes from ``SampleTimeFine`` (10 kHz ticks) when every file has
+it, else ``PacketCounter`` at the update rate; dropped packets are gaps, late and repeated packets are
+dropped and counted.  Orientations are re-expressed sensor -> ENU from the export frame the magnetometer
+shows (MTw/Awinda default NWU).  Frame, clock, placement and sample policy: :mod:`converters.boundary`;
+the details, with the quirks handled: docs/formats.md.
 """
 
 from __future__ import annotations

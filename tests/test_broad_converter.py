@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from converters import broad
 from converters.registry import ConvertOptions, read_head
+from converters.runs import RunTracker
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.errors import UserError
@@ -137,17 +138,19 @@ def _runs(mask: list[bool]) -> list[tuple[int, int]]:
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.booleans(), min_size=1, max_size=60), st.integers(1, 7))
 def test_intervals_streamed_in_blocks_equal_runs(mask: list[bool], per: int) -> None:
+    """The movement track: [first true sample, last true sample + one period), however the blocks are cut."""
     t = np.arange(len(mask), dtype=np.int64) * 10 + 1000
-    m = np.array(mask)
+    t[len(mask) // 2:] += 3  # an irregular step: the end follows the last true sample, not the next sample
+    m = np.array(mask, dtype=np.int64)
+    runs = RunTracker(0, 10, ends_after_last=True)
     starts, ends = [], []
-    open_start, last = None, 0
     for i0 in range(0, len(mask), per):
-        s, e, open_start, last = broad._intervals(m[i0:i0 + per], t[i0:i0 + per], open_start, last, 10)
-        starts += s
-        ends += e
-    if open_start is not None:
-        starts.append(open_start)
-        ends.append(last + 10)
+        s, e, _ = runs.feed(m[i0:i0 + per], t[i0:i0 + per])
+        starts += s.tolist()
+        ends += e.tolist()
+    s, e, _ = runs.finish()
+    starts += s.tolist()
+    ends += e.tolist()
     assert list(zip(starts, ends, strict=True)) == [(int(t[a]), int(t[b]) + 10) for a, b in _runs(mask)]
 
 

@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import converters.opportunity as opp
-from converters.opportunity import OpportunityConverter, RunTracker, builtin_legend, read_legend
+from converters.opportunity import OpportunityConverter, builtin_legend, read_legend
 from converters.registry import ConvertOptions
+from converters.runs import RunTracker
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
 
