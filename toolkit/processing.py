@@ -27,8 +27,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
-from toolkit.archive.topics import orientation_topic
+from toolkit.archive.topics import calibration_topic, orientation_topic
 from toolkit.archive.writer import ArchiveWriter
+from toolkit.calibration import record as calibration_record
+from toolkit.calibration.mag import MagCalibration
 from toolkit.errors import UserError
 from toolkit.estimators import registry
 from toolkit.estimators.base import Estimator
@@ -41,6 +43,9 @@ estimator see a few thousand samples per call instead of one block (numpy's per-
 ~100 samples)."""
 BATCH_BLOCKS = 1024
 """...and at most this many blocks."""
+
+MAG_CALIBRATION_MODES = ("none", "auto")
+"""``process(mag_calibration=...)``: the field as stored, or calibrated (stored record, else fitted)."""
 
 DEFAULT_ESTIMATORS = ("seed", "gyrofree", "vqf")
 """What ``process`` runs without ``--estimator``: each on every sensor that has its inputs (``gyrofree`` only
@@ -61,6 +66,8 @@ class ChannelReport:
     """Samples with a finite quaternion."""
     seconds: float = 0.0
     """Time spent in the estimator (thread time, summed over blocks)."""
+    mag_calibration: str = ""
+    """Topic of the magnetometer calibration applied to its mag input ('' for the field as stored)."""
 
 
 @dataclass
@@ -73,6 +80,8 @@ class ProcessReport:
     """Topics of the input that were recomputed."""
     copied_blocks: int = 0
     seconds: float = 0.0
+    calibration: list[str] = field(default_factory=list)
+    """What ``--mag-calibration auto`` did per sensor (reused, fitted with its quality, or why not)."""
 
 
 def sensor_rate(archive: Archive, sensor: SensorInfo) -> float:
@@ -102,10 +111,11 @@ def missing_inputs(cls: type[Estimator], channels: Sequence[str]) -> list[str]:
 class _Channel:
     """One estimator on one sensor, pairing its (possibly delayed) output rows with input timestamps."""
 
-    def __init__(self, est: Estimator, sensor: str, report: ChannelReport):
+    def __init__(self, est: Estimator, sensor: str, report: ChannelReport, calibration: MagCalibration | None = None):
         self.est = est
         self.sensor = sensor
         self.report = report
+        self.calibration = calibration
         self.use = set(est.inputs) | set(getattr(est, "optional_inputs", ()))
         self._pending: deque[NDArray[np.int64]] = deque()
         self._offset = 0
@@ -124,6 +134,8 @@ class _Channel:
             else:
                 cols.append(np.concatenate([np.full((len(b), 3), np.nan) if p is None else p
                                             for b, p in zip(blocks, parts, strict=True)]))
+        if self.calibration is not None and cols[1] is not None:
+            cols[1] = self.calibration.apply(cols[1])
         t0 = time.thread_time()
         q = self.est.update(t, *cols)
         self.report.seconds += time.thread_time() - t0
@@ -214,28 +226,45 @@ def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
 def process(inputs: str | Path | Iterable[str | Path], output: str | Path,
             specs: Sequence[tuple[str, dict[str, Any]]] | None = None, *, sensors: Sequence[str] | None = None,
             force: bool = False, workers: int = 0,
-            on_samples: Callable[[int], None] | None = None) -> ProcessReport:
+            on_samples: Callable[[int], None] | None = None, mag_calibration: str = "none") -> ProcessReport:
     """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
 
     ``specs`` are ``(name, parameters)`` pairs (see :func:`toolkit.estimators.registry.parse_spec`); None runs
-    the defaults.  ``workers`` threads estimate different sensors at once (0: one per core, at most one per
-    sensor).  ``on_samples(n)`` is called as input samples are consumed (progress).
+    the defaults.  ``mag_calibration`` ``auto``: every sensor whose estimators read mag gets a magnetometer
+    calibration — the one stored in the input, else one fitted over the recording and stored in the output
+    (:mod:`toolkit.calibration.record`) — and estimators that use it (:meth:`Estimator.uses_mag_calibration`)
+    get the corrected field; ``none``: the field as stored (stored calibrations are copied either way).
+    ``workers`` threads estimate different sensors at once (0: one per core, at most one per sensor).
+    ``on_samples(n)`` is called as input samples are consumed (progress).
     """
     started = time.perf_counter()
     archive = Archive(inputs)
     try:
-        return _process(archive, Path(output), specs, sensors, force, workers, on_samples, started)
+        return _process(archive, Path(output), specs, sensors, force, workers, on_samples, started, mag_calibration)
     finally:
         archive.close()
 
 
 def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str, Any]]] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
-             on_samples: Callable[[int], None] | None, started: float) -> ProcessReport:
+             on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "none") -> ProcessReport:
+    if mag_calibration not in MAG_CALIBRATION_MODES:
+        raise UserError(f"mag_calibration {mag_calibration!r}: expected one of {', '.join(MAG_CALIBRATION_MODES)}")
     check_output(output, force, inputs=archive.paths, replace_inputs=True)
     todo, skipped = plan(archive, specs, sensors)
     report = ProcessReport(output=output, skipped=skipped)
     subject = archive.subject
+    stored = calibration_record.read_records(archive.paths)
+    calibrations: dict[str, MagCalibration] = {}
+    if mag_calibration == "auto":
+        with_mag = [s.name for s in archive.sensors if todo.get(s.name) and "mag" in sensor_channels(archive, s)]
+        calibrations = {s: stored[s] for s in with_mag if s in stored}
+        report.calibration = [f"{s}: stored mag calibration reused ({calibration_record.describe(c)})"
+                              for s, c in calibrations.items()]
+        fitted, notes = calibration_record.fit_sensors(archive, [s for s in with_mag if s not in stored])
+        calibrations.update(fitted)
+        report.calibration += notes
+    records = {**stored, **calibrations}
     channels: dict[str, list[_Channel]] = {}
     for sensor in archive.sensors:
         if not todo.get(sensor.name):
@@ -249,8 +278,11 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
             used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor_channels(archive, sensor)]
             topic = orientation_topic(subject, sensor.name, cls.name)
             rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used)
+            cal = calibrations.get(sensor.name) if est.uses_mag_calibration() else None
+            if cal is not None:
+                rep.mag_calibration = calibration_topic(subject, sensor.name)
             report.channels.append(rep)
-            channels.setdefault(sensor.name, []).append(_Channel(est, sensor.name, rep))
+            channels.setdefault(sensor.name, []).append(_Channel(est, sensor.name, rep, cal))
     new_topics = {c.topic for c in report.channels}
     replaced = {(c.sensor, c.estimator) for c in report.channels}
     report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
@@ -294,7 +326,11 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
             for rep in report.channels:
                 writer.add_channel_metadata(dict(topic=rep.topic, sensor=rep.sensor, source=rep.estimator,
                                                  estimator=rep.estimator, parameters=rep.parameters,
-                                                 inputs=rep.inputs, kind="estimate"))
+                                                 inputs=rep.inputs, kind="estimate",
+                                                 **({"mag_calibration": rep.mag_calibration}
+                                                    if rep.mag_calibration else {})))
+            for name, cal in records.items():
+                calibration_record.write_record(writer, subject, name, cal)
             for name, media_type, data in archive.attachments():
                 writer.attach(name, data, media_type)
             batch: dict[str, list[ImuBlock]] = {}

@@ -34,6 +34,11 @@ def transform_topic(subject: str, sensor: str, source: str) -> str:
     return f"/{subject}/{sensor}/transform/{source}"
 
 
+def calibration_topic(subject: str, sensor: str, what: str = "mag") -> str:
+    """A sensor's calibration record (``what`` = ``mag``: :mod:`toolkit.calibration.record`)."""
+    return f"/{subject}/{sensor}/calibration/{what}"
+
+
 def events_topic(subject: str, track: str, sensor: str = "") -> str:
     return f"/{subject}/{sensor}/events/{track}" if sensor else f"/{subject}/events/{track}"
 
@@ -43,16 +48,16 @@ class TopicParts:
     subject: str
     sensor: str
     kind: str
-    """``imu``, ``orientation``, ``transform`` or ``events``."""
+    """``imu``, ``orientation``, ``transform``, ``events`` or ``calibration``."""
     source: str = ""
-    """Orientation source, or the event track."""
+    """Orientation source, the event track, or what is calibrated (``mag``)."""
 
 
 def parse_topic(topic: str) -> TopicParts | None:
     parts = topic.strip("/").split("/")
     if len(parts) == 3 and parts[2] == "imu":
         return TopicParts(parts[0], parts[1], "imu")
-    if len(parts) == 4 and parts[2] in ("orientation", "transform", "events"):
+    if len(parts) == 4 and parts[2] in ("orientation", "transform", "events", "calibration"):
         return TopicParts(parts[0], parts[1], parts[2], parts[3])
     if len(parts) == 3 and parts[1] == "events":
         return TopicParts(parts[0], "", "events", parts[2])

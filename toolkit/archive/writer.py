@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from google.protobuf import descriptor_pb2
+from google.protobuf.message import Message
 
 from toolkit import __version__
 from toolkit.archive import metadata as md
@@ -305,6 +307,22 @@ class ArchiveWriter:
         cid = self._channel(topic, codec.EVENT_SCHEMA, {"sensor": b.sensor, "kind": "events", "track": b.track})
         self._emit(cid, int(np.min(b.start_ns)), codec.encode_events(b))
 
+    def write_message(self, topic: str, message: Message, log_time_ns: int, sensor: str = "",
+                      metadata: dict[str, str] | None = None) -> None:
+        """Write one protobuf ``message`` on a typed channel of its own (a record such as a sensor's
+        calibration, not a block): its schema is the generated class's own FileDescriptorSet, registered
+        once per message type; ``metadata`` goes on the channel (first write of a topic)."""
+        name = message.DESCRIPTOR.full_name
+        if name not in self._schemas:
+            fd = message.DESCRIPTOR.file
+            if fd.dependencies:
+                raise ValueError(f"{fd.name}: a record's .proto must import nothing (its schema is that one file)")
+            fds = descriptor_pb2.FileDescriptorSet()
+            fd.CopyToProto(fds.file.add())
+            self._schemas[name] = self._w.register_schema(name, "protobuf", fds.SerializeToString(deterministic=True))
+        cid = self._channel(topic, name, {**(metadata or {}), **({"sensor": sensor} if sensor else {})})
+        self._emit(cid, int(log_time_ns), message.SerializeToString(deterministic=True))
+
     def add_channel_metadata(self, record: dict[str, Any]) -> None:
         """Describe a derived channel (estimator name, parameters, inputs): a ``gyrofree.channel`` record."""
         self._channel_meta.append({k: md._enc(v) for k, v in record.items()})
@@ -501,6 +519,22 @@ class SplitArchiveWriter:
     def write_all(self, blocks: Iterable[Block]) -> None:
         for b in blocks:
             self.write(b)
+
+    def write_message(self, topic: str, message: Message, log_time_ns: int, sensor: str = "",
+                      metadata: dict[str, str] | None = None) -> None:
+        """Write one protobuf ``message`` on a typed channel of its own (a record such as a sensor's
+        calibration, not a block): its schema is the generated class's own FileDescriptorSet, registered
+        once per message type; ``metadata`` goes on the channel (first write of a topic)."""
+        name = message.DESCRIPTOR.full_name
+        if name not in self._schemas:
+            fd = message.DESCRIPTOR.file
+            if fd.dependencies:
+                raise ValueError(f"{fd.name}: a record's .proto must import nothing (its schema is that one file)")
+            fds = descriptor_pb2.FileDescriptorSet()
+            fd.CopyToProto(fds.file.add())
+            self._schemas[name] = self._w.register_schema(name, "protobuf", fds.SerializeToString(deterministic=True))
+        cid = self._channel(topic, name, {**(metadata or {}), **({"sensor": sensor} if sensor else {})})
+        self._emit(cid, int(log_time_ns), message.SerializeToString(deterministic=True))
 
     def add_channel_metadata(self, record: dict[str, Any]) -> None:
         self._channel_meta.append(record)

@@ -29,6 +29,12 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Replace an existing output (also the input itself)."),
         workers: int = typer.Option(0, "--workers", "-j", min=0, help="Threads estimating sensors in parallel "
                                     "(0: one per CPU core, at most one per sensor)."),
+        mag_calibration: str = typer.Option("none", "--mag-calibration", help="auto: calibrate each sensor's "
+                                            "magnetometer (hard and soft iron) with the calibration stored in the "
+                                            "input, else one fitted over the recording (stored in the output as "
+                                            "/<subject>/<sensor>/calibration/mag), and feed the corrected field to "
+                                            "the estimators that read mag (seed only with seed:mag_calibration=on); "
+                                            "none: the field as stored."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary on stderr."),
         list_: bool = typer.Option(False, "--list", help="List the estimators, their inputs and parameters."),
     ) -> None:
@@ -56,7 +62,7 @@ def register(app: typer.Typer) -> None:
             total = sum(int(a.sensor_stats.get(s, {}).get("samples") or 0) for s in a.sensor_names)
         with progress("processing", total=total or None, unit="samples", quiet=quiet) as bar:
             rep = process(inputs, output, specs, sensors=sensor or None, force=force, workers=workers,
-                          on_samples=bar.advance)
+                          on_samples=bar.advance, mag_calibration=mag_calibration)
         if quiet:
             return
         for c in rep.channels:
@@ -67,6 +73,8 @@ def register(app: typer.Typer) -> None:
             params = ", ".join(f"{k}={v}" for k, v in changed.items())
             console.print(f"{c.topic}: {c.estimated}/{c.samples} samples estimated"
                           f"{f' ({params})' if params else ''}, {rate:,.0f} samples/s", markup=False)
+        for line in rep.calibration:
+            console.print(line, markup=False)
         for s in rep.skipped:
             console.print(f"skipped {s}", markup=False)
         for t in rep.replaced:

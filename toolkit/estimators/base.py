@@ -44,6 +44,14 @@ class Estimator(ABC):
                mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
         """Consume one block; return (k, 4) quaternions for the oldest k not yet returned samples."""
 
+    def uses_mag_calibration(self) -> bool:
+        """Whether ``process --mag-calibration auto`` feeds this estimator the calibrated magnetometer: every
+        estimator that reads mag does, unless its ``mag_calibration`` parameter says ``off`` (``seed``'s
+        default: the published method reads the field as measured)."""
+        if "mag" not in (*self.inputs, *self.optional_inputs):
+            return False
+        return str(self.params.get("mag_calibration", "on")).strip().lower() in ("on", "true", "1", "yes")
+
     def finish(self) -> NDArray[np.float64]:
         """Return the samples still held back (offline smoothers); (0, 4) for causal filters."""
         return np.empty((0, 4))

@@ -360,12 +360,18 @@ class Seed(Estimator):
 
     name: ClassVar[str] = "seed"
     inputs: ClassVar[tuple[str, ...]] = ("acc", "mag")
-    defaults: ClassVar[dict[str, Any]] = {"window_s": 0.1, "q": 0.2, "p0": 1.0, "g": GRAVITY, "field": 1.0}
+    defaults: ClassVar[dict[str, Any]] = {"window_s": 0.1, "q": 0.2, "p0": 1.0, "g": GRAVITY, "field": 1.0,
+                                          "mag_calibration": "off"}
+    """``mag_calibration``: ``on`` lets ``process --mag-calibration auto`` feed it the calibrated field (the
+    published method, the default, reads it as measured); the arrays of ``toolkit.estimate`` are used as
+    given either way."""
     description: ClassVar[str] = "seed paper: trailing sliding average, adaptive linear KF, acc/mag frame"
 
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
         p = self.params
+        if str(p["mag_calibration"]).strip().lower() not in ("on", "off", "true", "false", "1", "0", "yes", "no"):
+            raise ValueError(f"seed: mag_calibration must be on or off, not {p['mag_calibration']!r}")
         self.window = window_samples(float(p["window_s"]), self.fs)
         self.filter = SeedFilter(self.window, q=float(p["q"]), p0=float(p["p0"]), g=float(p["g"]),
                                  field=float(p["field"]))
