@@ -29,6 +29,7 @@ COMMAND_MODULES = [
     "view",
     "doctor",
     "demo",
+    "study",
 ]
 
 

@@ -1,0 +1,178 @@
+"""``gyrofree study run``: every recording's convert -> process -> evaluate, as tasks on Dask.
+
+The client submits one :func:`~toolkit.study.tasks.convert_task` per recording; as each finishes, one
+:func:`~toolkit.study.tasks.day_task` per archive it wrote (one per UTC day of a multi-day recording).
+Tasks run on a ``dask.distributed`` cluster: a ``LocalCluster`` of one single-threaded worker process per
+core (or ``workers``), or an existing scheduler at ``scheduler``.  ``serial`` runs the same task functions in
+this process, one after the other (for debugging, and as the reference the Dask runs must equal byte for
+byte).
+
+A task that fails is reported and its recording's later tasks are not submitted; all others go on.  When a
+worker dies mid-task, Dask reschedules the task on another worker; outputs appear atomically and manifests
+last, so a killed run (client, worker or all) leaves only complete outputs, and running again computes only
+what is missing.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from toolkit.errors import UserError
+from toolkit.study.config import RecordingSpec, Study
+from toolkit.study.tasks import CONVERT, TaskResult, convert_task, day_task
+
+
+@dataclass
+class RunSummary:
+    """What a study run did: every task's result, and where it ran."""
+
+    results: list[TaskResult] = field(default_factory=list)
+    cluster: str = ""
+    """``serial``, ``LocalCluster(n workers)`` or the scheduler's address."""
+    dashboard: str | None = None
+    seconds: float = 0.0
+
+    @property
+    def failed(self) -> list[TaskResult]:
+        return [r for r in self.results if not r.ok]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def count(self, status: str) -> int:
+        return sum(1 for r in self.results if r.status == status)
+
+
+Listener = Callable[[str, Any], None]
+"""``listener(event, payload)``: ``("started", RunSummary)`` once the cluster is up, ``("total", n)``
+when the number of known tasks grows, ``("result", TaskResult)`` as each finishes."""
+
+
+def _quiet(event: str, payload: Any) -> None:
+    pass
+
+
+def local_workers() -> int:
+    """Workers of the default LocalCluster: one per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _follow_up(root: Path, spec: RecordingSpec, res: TaskResult) -> list[tuple[Any, ...]]:
+    """The day tasks a finished convert task leads to (none when it failed)."""
+    if res.stage != CONVERT or not res.ok:
+        return []
+    return [(day_task, root, spec, a, res.outputs) for a in res.outputs]
+
+
+def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
+    """Run every task in this process, in order."""
+    import time
+
+    t0 = time.perf_counter()
+    summary = RunSummary(cluster="serial")
+    listener("started", summary)
+    queue: list[tuple[RecordingSpec, tuple[Any, ...]]] = [(s, (convert_task, study.root, s))
+                                                          for s in study.recordings]
+    listener("total", len(queue))
+    while queue:
+        spec, (fn, *args) = queue.pop(0)
+        res = fn(*args)
+        summary.results.append(res)
+        more = _follow_up(study.root, spec, res)
+        queue[0:0] = [(spec, m) for m in more]
+        if more:
+            listener("total", len(summary.results) + len(queue))
+        listener("result", res)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def run_on_client(study: Study, client: Any, listener: Listener = _quiet) -> RunSummary:
+    """Run every task on the Dask cluster behind ``client`` (a ``distributed.Client``)."""
+    import time
+
+    from distributed import as_completed
+
+    t0 = time.perf_counter()
+    summary = RunSummary(cluster=str(getattr(client.scheduler, "address", "")), dashboard=_dashboard(client))
+    listener("started", summary)
+    specs: dict[str, RecordingSpec] = {}
+    pending = as_completed()
+    n = 0
+    for spec in study.recordings:
+        fut = client.submit(convert_task, study.root, spec, pure=False, key=f"convert-{spec.key}-{os.urandom(4).hex()}")
+        specs[fut.key] = spec
+        pending.add(fut)
+        n += 1
+    listener("total", n)
+    for fut in pending:
+        spec = specs.pop(fut.key)
+        res = _result(fut, spec)
+        summary.results.append(res)
+        more = _follow_up(study.root, spec, res)
+        for fn, *args in more:
+            name = Path(args[2]["path"]).name
+            f2 = client.submit(fn, *args, pure=False, key=f"day-{spec.subject}-{name}-{os.urandom(4).hex()}")
+            specs[f2.key] = spec
+            pending.add(f2)
+        if more:
+            n += len(more)
+            listener("total", n)
+        listener("result", res)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _result(fut: Any, spec: RecordingSpec) -> TaskResult:
+    """The task's own result, or a failed one when Dask could not run it (e.g. its workers kept dying)."""
+    try:
+        return fut.result()
+    except Exception as e:  # KilledWorker, CancelledError, a worker's broken environment
+        stage = "convert" if str(fut.key).startswith("convert-") else "day"
+        return TaskResult(stage, spec.key, spec.session, status="failed", error=f"{type(e).__name__}: {e}")
+
+
+def _dashboard(client: Any) -> str | None:
+    try:
+        return client.dashboard_link if client.scheduler_info().get("services", {}).get("dashboard") else None
+    except Exception:
+        return None
+
+
+def run_study(study: Study, *, scheduler: str | None = None, workers: int | None = None, serial: bool = False,
+              dashboard: bool = True, listener: Listener = _quiet) -> RunSummary:
+    """Run the whole study: in this process (``serial``), on an existing cluster (``scheduler``, e.g.
+    ``tcp://host:8786``), or on a LocalCluster of ``workers`` single-threaded processes (default: one per
+    core), with Dask's dashboard on a free port unless ``dashboard`` is False."""
+    if serial:
+        if scheduler:
+            raise UserError("serial: runs in this process; it cannot also use a scheduler")
+        return run_serial(study, listener)
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except OSError as e:
+            raise UserError(f"scheduler {scheduler}: cannot connect ({e})") from None
+        try:
+            if not client.scheduler_info().get("workers"):
+                client.wait_for_workers(1, timeout=60)
+            return run_on_client(study, client, listener)
+        finally:
+            client.close()
+    n = workers or local_workers()
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                      dashboard_address=":0" if dashboard else None, host="127.0.0.1") as cluster, \
+            Client(cluster) as client:
+        summary = run_on_client(study, client, listener)
+        summary.cluster = f"LocalCluster({n} workers)"
+        return summary
