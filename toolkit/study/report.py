@@ -97,8 +97,7 @@ def wear_figure(rr: RecordingResults, path: Path) -> Path:
     n_s = max(len(sensors), 1)
     fig, axes = plt.subplots(len(days), 1, figsize=(11, 0.9 + (0.42 * n_s + 0.75) * len(days)), dpi=100,
                              squeeze=False, constrained_layout=True)
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("#d9d9d9")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#d9d9d9")
     for row, day in enumerate(days):
         ax = axes[row][0]
         comp = np.vstack([grid[s]["completeness"][row] for s in sensors])

@@ -178,6 +178,7 @@ def wear_summary(archive_paths: list, own_start_ns: int, own_end_ns: int, rate_o
     each sensor to its nominal (else observed) rate in Hz.
     """
     from toolkit.archive.reader import Archive
+    from toolkit.model import ImuBlock
 
     day_lo, day_hi = day_bounds(own_start_ns, own_end_ns)
     margin = WINDOW_S * NS_PER_S
@@ -185,30 +186,33 @@ def wear_summary(archive_paths: list, own_start_ns: int, own_end_ns: int, rate_o
     with Archive(archive_paths) as a:
         rec_lo, rec_hi = day_bounds(a.start_ns, a.end_ns)
         n_sub = int((rec_hi - rec_lo) // SUB_NS)
-        for sensor in a.sensor_names:
-            if "acc" not in (a.sensor(sensor).channels or ()):
+        sensors = [s for s in a.sensor_names if "acc" in (a.sensor(s).channels or ())]
+        stats = {s: BlockStats.empty(rec_lo, n_sub) for s in sensors}
+        acc: dict[str, dict[str, Any]] = {s: {"gaps": 0, "intervals": [], "prev": None, "first": None, "last": None,
+                                              "samples": 0} for s in sensors}
+        # One pass over every sensor, a block per channel and chunk (not per one-second message).
+        for b in a.iter_blocks(max(rec_lo, day_lo - margin), min(rec_hi, day_hi + margin), per_chunk=True):
+            if not isinstance(b, ImuBlock) or b.sensor not in stats or b.acc is None or len(b) == 0:
                 continue
-            rate = float(rate_of.get(sensor) or 0.0)
-            stats = BlockStats.empty(rec_lo, n_sub)
-            whole = a.sensor_stats.get(sensor, {})
-            gaps, intervals, prev, first, last, samples = 0, [], None, None, None, 0
-            for b in a.iter_imu(sensor, max(rec_lo, day_lo - margin), min(rec_hi, day_hi + margin)):
-                if b.acc is None or len(b) == 0:
-                    continue
-                stats.add(b.t_ns, b.acc / STANDARD_GRAVITY)
-                g, iv = gap_intervals(b.t_ns, prev, rate, day_lo, day_hi)
-                gaps += g
-                intervals += iv[: max(MAX_GAP_INTERVALS - len(intervals), 0)]
-                prev = int(b.t_ns[-1])
-                own = b.t_ns[(b.t_ns >= day_lo) & (b.t_ns < day_hi)]
-                if own.size:
-                    first = int(own[0]) if first is None else first
-                    last = int(own[-1])
-                    samples += int(own.size)
-            lo_block = int((day_lo - rec_lo) // BLOCK_NS)
-            hi_block = int((day_hi - rec_lo) // BLOCK_NS)
-            out[sensor] = {"samples": samples, "first_ns": first, "last_ns": last, "gaps": gaps,
-                           "gap_intervals": intervals,
-                           "blocks": sensor_blocks(stats, rate, int(whole.get("first_ns") or a.start_ns),
-                                                   int(whole.get("last_ns") or a.end_ns), lo_block, hi_block)}
+            st, c = stats[b.sensor], acc[b.sensor]
+            st.add(b.t_ns, b.acc / STANDARD_GRAVITY)
+            g, iv = gap_intervals(b.t_ns, c["prev"], float(rate_of.get(b.sensor) or 0.0), day_lo, day_hi)
+            c["gaps"] += g
+            c["intervals"] += iv[: max(MAX_GAP_INTERVALS - len(c["intervals"]), 0)]
+            c["prev"] = int(b.t_ns[-1])
+            own = b.t_ns[(b.t_ns >= day_lo) & (b.t_ns < day_hi)]
+            if own.size:
+                c["first"] = int(own[0]) if c["first"] is None else c["first"]
+                c["last"] = int(own[-1])
+                c["samples"] += int(own.size)
+        lo_block = int((day_lo - rec_lo) // BLOCK_NS)
+        hi_block = int((day_hi - rec_lo) // BLOCK_NS)
+        for s in sensors:
+            whole = a.sensor_stats.get(s, {})
+            c = acc[s]
+            out[s] = {"samples": c["samples"], "first_ns": c["first"], "last_ns": c["last"], "gaps": c["gaps"],
+                      "gap_intervals": c["intervals"],
+                      "blocks": sensor_blocks(stats[s], float(rate_of.get(s) or 0.0),
+                                              int(whole.get("first_ns") or a.start_ns),
+                                              int(whole.get("last_ns") or a.end_ns), lo_block, hi_block)}
     return out
