@@ -195,9 +195,11 @@ def write_catalog(study: Study) -> tuple[Path, int, list[str]]:
     recs, missing = load_results(study)
     if not recs:
         raise UserError(f"{study.root}: no recording has results yet; run `gyrofree study run {study.root}` first")
+    from toolkit.safe_output import Outputs, leftovers
+
     table = pa.Table.from_pylist(catalog_rows(study, recs), schema=schema())
     path = study.catalog_path
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    tmp.replace(path)
+    mf.keep_leftovers(study.root, leftovers(path))
+    with Outputs(force=True) as out:
+        pq.write_table(table, out.reserve(path))
     return path, table.num_rows, missing

@@ -179,9 +179,8 @@ def _time(path: Path, key: str, value: Any) -> int:
     ns = (delta.days * 86400 + delta.seconds) * 10**9 + delta.microseconds * 1000
     try:
         return check_log_time(ns, key)
-    except ValueError:
-        raise StudyConfigError(path, key, f"{value!r} is before 2000-01-01; give the recording's real start "
-                               "time") from None
+    except (ValueError, UserError) as e:
+        raise StudyConfigError(path, key, f"{value!r}: {str(e).removeprefix(f'{key} {ns} ns ')}") from None
 
 
 def _estimators(path: Path, key: str, value: Any) -> tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]:

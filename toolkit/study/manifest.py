@@ -36,19 +36,40 @@ def task_key(stage: str, **parts: Any) -> str:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` under a temporary name in the same folder, fsync, then rename."""
+    """Write ``data`` to ``path`` (replacing it) through :mod:`toolkit.safe_output`: a temporary, fsync,
+    rename."""
+    from toolkit.safe_output import Outputs
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
+    with Outputs(force=True) as out, out.open(path) as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_json_atomic(path: Path, doc: Any) -> None:
     """A JSON document with sorted keys (the same bytes for the same content), written atomically."""
     write_atomic(path, (json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
+
+
+LEFTOVERS = "leftovers"
+"""Folder of a study where a task moves what a killed run of it left (``*.incomplete``) before running
+again: kept, never deleted (``gyrofree doctor`` reads an archive's), and out of the way."""
+
+
+def keep_leftovers(root: Path, found: list[Path]) -> list[Path]:
+    """Move crash leftovers of a task's outputs to ``<root>/leftovers/<same relative path>`` (a numbered
+    name when one is there already); returns where they went."""
+    moved = []
+    for p in found:
+        rel = p.resolve().relative_to(root.resolve())
+        dst = root / LEFTOVERS / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        n = 1
+        while os.path.lexists(dst):
+            n += 1
+            dst = root / LEFTOVERS / rel.with_name(f"{rel.name}.{n}")
+        os.rename(p, dst)
+        moved.append(dst)
+    return moved
 
 
 def describe_outputs(root: Path, paths: list[Path]) -> list[dict[str, Any]]:

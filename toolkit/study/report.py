@@ -128,8 +128,7 @@ def wear_figure(rr: RecordingResults, path: Path) -> Path:
     cb = fig.colorbar(im, ax=[a[0] for a in axes], shrink=0.8, pad=0.01)
     cb.set_label("completeness (worn)", fontsize=8)
     fig.text(0.01, 0.002, f"orange: not worn (GGIR rule) · grey: no samples · red: gaps ≥ {MIN_GAP_S:g} s", fontsize=8)
-    fig.savefig(path, metadata=PNG_METADATA)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -158,8 +157,7 @@ def wear_per_day_figure(rows: list[dict[str, Any]], path: Path) -> Path:
     ax.set_ylim(0, 24)
     ax.legend(fontsize=8, loc="upper right", ncols=3)
     ax.set_title("wear time per subject and day", fontsize=10)
-    fig.savefig(path, metadata=PNG_METADATA)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -191,9 +189,14 @@ def accuracy_figure(rows: list[dict[str, Any]], path: Path) -> Path | None:
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle("accuracy per estimator against the reference (each point: one sensor of one recording)",
                  fontsize=10)
-    fig.savefig(path, metadata=PNG_METADATA)
-    plt.close(fig)
+    _save(fig, path)
     return path
+
+
+def _save(fig: Any, path: Path) -> None:
+    plt = _plt()
+    fig.savefig(path, format="png", metadata=PNG_METADATA)
+    plt.close(fig)
 
 
 def _fmt(v: Any, spec: str = ".1f") -> str:
@@ -244,9 +247,26 @@ def write_report(study: Study) -> Path:
     recs, missing = load_results(study)
     if not recs:
         raise UserError(f"{study.root}: no recording has results yet; run `gyrofree study run {study.root}` first")
+    from toolkit.safe_output import Outputs, leftovers
+    from toolkit.study.manifest import keep_leftovers
+
     out = study.report_dir
     out.mkdir(parents=True, exist_ok=True)
     rows = catalog_rows(study, recs)
+    files = Outputs(force=True)
+    names = ["index.html", "wear-per-day.png", "accuracy.png"] + [
+        f"wear-{rr.spec.subject}-{rr.spec.session}.png" for rr in recs]
+    keep_leftovers(study.root, [x for n in names for x in leftovers(out / n)])
+    try:
+        _report(study, recs, missing, rows, out, files)
+    except BaseException:
+        files.discard()
+        raise
+    return files.commit()[-1]
+
+
+def _report(study: Study, recs: list[RecordingResults], missing: list[str], rows: list[dict[str, Any]], out: Path,
+            files: Any) -> None:
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(study.name)} – gyrofree "
              f"study report</title><style>{STYLE}</style></head><body>",
              f"<h1>Study {html.escape(study.name)}</h1>"]
@@ -258,9 +278,11 @@ def write_report(study: Study) -> Path:
               "<p class='note'>worn / not worn: hours per sensor (mean over the recording's sensors); "
               "completeness: received over expected samples within each day's recorded span; RMSE: total "
               "orientation error against the reference, pooled over sensors and days.</p>"]
-    wear_per_day_figure(rows, out / "wear-per-day.png")
+    wear_per_day_figure(rows, files.reserve(out / "wear-per-day.png"))
     parts += ["<h2>Wear time per day</h2>", "<img src='wear-per-day.png' alt='wear time per subject and day'>"]
-    acc = accuracy_figure(rows, out / "accuracy.png")
+    acc = accuracy_figure(rows, files.reserve(out / "accuracy.png"))
+    if acc is None:
+        files.forget(out / "accuracy.png")
     parts.append("<h2>Accuracy per estimator</h2>")
     parts.append("<img src='accuracy.png' alt='accuracy per estimator'>" if acc else
                  "<p>No recording has a reference orientation: nothing to score.</p>")
@@ -271,12 +293,9 @@ def write_report(study: Study) -> Path:
                  f"below {RANGE_CRITERION_G * 1000:g} mg. Red marks: gaps of at least {MIN_GAP_S:g} s.</p>")
     for rr in recs:
         name = f"wear-{rr.spec.subject}-{rr.spec.session}.png"
-        wear_figure(rr, out / name)
+        wear_figure(rr, files.reserve(out / name))
         parts += [f"<h3>{html.escape(rr.spec.key)}</h3>",
                   f"<img src='{html.escape(name)}' alt='wear and completeness of {html.escape(rr.spec.key)}'>"]
     parts.append("</body></html>\n")
-    index = out / "index.html"
-    tmp = out / ".index.html.tmp"
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    tmp.replace(index)
-    return index
+    with files.open(out / "index.html") as f:
+        f.write("\n".join(parts).encode())

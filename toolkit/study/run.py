@@ -95,14 +95,17 @@ def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
     return summary
 
 
-def run_on_client(study: Study, client: Any, listener: Listener = _quiet) -> RunSummary:
-    """Run every task on the Dask cluster behind ``client`` (a ``distributed.Client``)."""
+def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashboard: bool = True,
+                  label: str | None = None) -> RunSummary:
+    """Run every task on the Dask cluster behind ``client`` (a ``distributed.Client``); ``dashboard``: report
+    the scheduler's dashboard link (when it serves one); ``label`` names the cluster (default: its address)."""
     import time
 
     from distributed import as_completed
 
     t0 = time.perf_counter()
-    summary = RunSummary(cluster=str(getattr(client.scheduler, "address", "")), dashboard=_dashboard(client))
+    summary = RunSummary(cluster=label or str(getattr(client.scheduler, "address", "")),
+                         dashboard=_dashboard(client) if dashboard else None)
     listener("started", summary)
     specs: dict[str, RecordingSpec] = {}
     pending = as_completed()
@@ -141,8 +144,13 @@ def _result(fut: Any, spec: RecordingSpec) -> TaskResult:
 
 
 def _dashboard(client: Any) -> str | None:
+    """The dashboard's link, when the scheduler serves one (bokeh is installed and it was not disabled)."""
     try:
-        return client.dashboard_link if client.scheduler_info().get("services", {}).get("dashboard") else None
+        if not client.scheduler_info().get("services", {}).get("dashboard"):
+            return None
+        import bokeh  # noqa: F401 - without it the scheduler serves no dashboard pages
+
+        return str(client.dashboard_link)
     except Exception:
         return None
 
@@ -165,14 +173,18 @@ def run_study(study: Study, *, scheduler: str | None = None, workers: int | None
             raise UserError(f"scheduler {scheduler}: cannot connect ({e})") from None
         try:
             if not client.scheduler_info().get("workers"):
-                client.wait_for_workers(1, timeout=60)
+                try:
+                    client.wait_for_workers(1, timeout=60)
+                except TimeoutError:
+                    raise UserError(f"scheduler {scheduler}: no worker joined within 60 s; start some with "
+                                    f"`dask worker {scheduler}`") from None
             return run_on_client(study, client, listener)
         finally:
             client.close()
     n = workers or local_workers()
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=":0" if dashboard else None, host="127.0.0.1") as cluster, \
+    # The scheduler's HTTP server always listens (health checks); a free loopback port, never a fixed 8787
+    # that another cluster on the machine may hold.  ``dashboard`` says whether it serves the dashboard.
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": dashboard}) as cluster, \
             Client(cluster) as client:
-        summary = run_on_client(study, client, listener)
-        summary.cluster = f"LocalCluster({n} workers)"
-        return summary
+        return run_on_client(study, client, listener, dashboard=dashboard, label=f"LocalCluster({n} workers)")

@@ -16,6 +16,7 @@ crosses the wire.
 from __future__ import annotations
 
 import os
+import re
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.errors import UserError
+from toolkit.safe_output import INCOMPLETE_SUFFIX, leftovers
 from toolkit.study import manifest as mf
 from toolkit.study.config import RecordingSpec
 from toolkit.study.stages import convert_recording, evaluate_archive_file, process_archive
@@ -49,6 +51,8 @@ class TaskResult:
     seconds: float = 0.0
     worker: str = ""
     peak_rss_bytes: int = 0
+    leftovers: list[str] = field(default_factory=list)
+    """What a killed earlier run of this task had left, moved to ``leftovers/`` (relative paths)."""
 
     @property
     def ok(self) -> bool:
@@ -78,6 +82,10 @@ def _run(result: TaskResult, fn: Any, *args: Any) -> TaskResult:
     result.seconds = time.perf_counter() - t0
     result.peak_rss_bytes = _peak_rss()
     return result
+
+
+def _keep(root: Path, found: list[Path]) -> list[str]:
+    return [p.relative_to(root).as_posix() for p in mf.keep_leftovers(root, found)]
 
 
 def convert_manifest_path(root: Path, spec: RecordingSpec) -> Path:
@@ -111,6 +119,9 @@ def _convert(result: TaskResult, root: Path, spec: RecordingSpec) -> None:
         return
     out_dir = root / "archive" / spec.subject
     out_dir.mkdir(parents=True, exist_ok=True)
+    mine = re.compile(rf"^{re.escape(spec.session)}(\.\d{{8}})?\.mcap(\.\d+)?{re.escape(INCOMPLETE_SUFFIX)}$")
+    result.leftovers = _keep(root, [p for p in out_dir.iterdir() if mine.match(p.name)]
+                             + leftovers(path))
     written = convert_recording(spec, out_dir / f"{spec.session}.mcap")
     outputs = mf.describe_outputs(root, written)
     mf.write_json_atomic(path, {"key": key, "stage": CONVERT, "recording": spec.key, "outputs": outputs})
@@ -152,7 +163,9 @@ def _day(result: TaskResult, root: Path, spec: RecordingSpec, archive: dict[str,
         return
     src = root / archive["path"]
     processed = root / "processed" / subject / f"{name}.mcap"
+    out = root / "results" / subject / f"{name}.json"
     processed.parent.mkdir(parents=True, exist_ok=True)
+    result.leftovers = _keep(root, [x for p in (processed, out, path) for x in leftovers(p)])
     process_archive(src, processed, spec.estimator_specs())
     evaluation = evaluate_archive_file(processed, spec.reference, root)
     rates, sensors, span = _archive_facts(src)
@@ -168,7 +181,6 @@ def _day(result: TaskResult, root: Path, spec: RecordingSpec, archive: dict[str,
         "reference": spec.reference,
         "evaluation": evaluation,
     }
-    out = root / "results" / subject / f"{name}.json"
     mf.write_json_atomic(out, doc)
     outputs = mf.describe_outputs(root, [processed, out])
     mf.write_json_atomic(path, {"key": key, "stage": DAY, "recording": spec.key, "outputs": outputs})
