@@ -95,7 +95,7 @@ def image_stats(png: bytes) -> dict[str, float]:
     """Background share, non-background share, distinct colours and pixels near gyrofree's series colours."""
     from PIL import Image
 
-    from toolkit.view.error_timelines import ERROR_COLORS
+    from toolkit.view.colors import ESTIMATE_COLORS
     from toolkit.view.signals import AXIS_COLORS
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
@@ -105,7 +105,7 @@ def image_stats(png: bytes) -> dict[str, float]:
     bg = values[np.argmax(counts)]
     bg_rgb = np.array([(bg >> 16) & 255, (bg >> 8) & 255, bg & 255])
     non_bg = np.abs(flat - bg_rgb).sum(axis=1) > 40
-    series = [c for cs in AXIS_COLORS.values() for c in cs] + ERROR_COLORS
+    series = [c for cs in AXIS_COLORS.values() for c in cs] + ESTIMATE_COLORS
     near = [int((np.abs(flat - np.array(c)).sum(axis=1) < 40).sum()) for c in series]
     quantised = np.unique(codes >> 3 & 0x1F1F1F).size  # 5 bits per channel
     return {

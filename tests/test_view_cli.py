@@ -48,7 +48,7 @@ def test_view_default_output_name(trial: Path, tmp_path: Path, monkeypatch: pyte
     res = runner.invoke(app, ["view", str(trial), "--estimate", "seed", "--no-overview"])
     assert res.exit_code == 0, res.output
     r = Rrd(tmp_path / "trial.rrd")
-    assert "/errors/S1/seed" in r.entities and not any(e.startswith("/overview") for e in r.entities)
+    assert "/errors/S1/seed/total" in r.entities and not any(e.startswith("/overview") for e in r.entities)
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -39,7 +39,8 @@ def test_entities(rrd: Rrd) -> None:
     expected = {f"/signals/S{i}/{ch}" for i in range(3) for ch in ("acc", "gyr", "mag")}
     expected |= {f"/world/{src}/S{i}" for i in range(3) for src in ("reference", "seed")}
     expected |= {f"/world/{src}/S{i}/box" for i in range(3) for src in ("reference", "seed")}
-    expected |= {f"/errors/S{i}/seed" for i in range(3)}
+    expected |= {f"/errors/S{i}/seed/{p}" for i in range(3) for p in ("total", "heading", "inclination")}
+    expected |= {"/world/legend/sensors", "/world/legend/sources", "/body/legend", "/overview/events/all/labels"}
     expected |= {"/body/reference", "/body/seed", "/events/gaps", "/events/labels", "/overview/gaps"}
     expected |= {f"/overview/coverage/S{i}" for i in range(3)}
     expected |= {f"/overview/signals/S{i}/{ch}_norm" for i in range(3) for ch in ("acc", "gyr", "mag")}
@@ -52,7 +53,7 @@ def test_row_counts(rrd: Rrd) -> None:
     # 6000 samples; S1 misses 300 of them and gets one NaN row to break its lines.
     assert rrd.rows("/signals/S0/acc") == 6000
     assert rrd.rows("/signals/S1/gyr") == 6000 - 300 + 1
-    assert rrd.rows("/errors/S1/seed") == 6000 - 300 + 1
+    assert rrd.rows("/errors/S1/seed/total") == 6000 - 300 + 1
     # 3-D boxes at 25 Hz: the first sample of every 40-ms bin; S1's gap [20 s, 23 s) empties 75 bins.
     assert rrd.rows("/world/reference/S0") == 1500
     assert rrd.rows("/world/seed/S1") == 1500 - 75
@@ -84,19 +85,19 @@ def test_gap_breaks_lines_and_is_an_event(rrd: Rrd) -> None:
     te, text = rrd.column("/events/gaps", "TextLog:text")
     assert te.tolist() == [last_before]
     assert text == [["S1: gap of 3.010 s (300 samples missing)"]]
-    _, et = rrd.column("/errors/S1/seed", "Scalars:scalars")
+    _, et = rrd.column("/errors/S1/seed/heading", "Scalars:scalars")
     assert sum(1 for row in et if all(x is None or x != x for x in row)) == 1
 
 
 def test_error_values(rrd: Rrd) -> None:
     # The estimate is the reference turned 5 deg about the global x axis: all inclination, no heading.
     for i in range(3):
-        _, e = rrd.scalars(f"/errors/S{i}/seed")
-        e = e[np.isfinite(e).all(axis=1)]
-        np.testing.assert_allclose(e[:, 0], ERR_DEG, atol=1e-6)
-        np.testing.assert_allclose(e[:, 1], 0.0, atol=1e-6)
-        np.testing.assert_allclose(e[:, 2], ERR_DEG, atol=1e-6)
-    assert rrd.static_value("/errors/S0/seed", "SeriesLines:names")[0] == "seed total error [deg]"
+        for part, want in (("total", ERR_DEG), ("heading", 0.0), ("inclination", ERR_DEG)):
+            _, e = rrd.scalars(f"/errors/S{i}/seed/{part}")
+            assert e.shape[1] == 1
+            np.testing.assert_allclose(e[np.isfinite(e)], want, atol=1e-6)
+    assert rrd.static_value("/errors/S0/seed/total", "SeriesLines:names") == ["seed total [deg]"]
+    assert rrd.static_value("/errors/S0/seed/inclination", "SeriesLines:names") == ["seed inclination [deg]"]
 
 
 def test_orientation_transforms(rrd: Rrd) -> None:
@@ -106,10 +107,15 @@ def test_orientation_transforms(rrd: Rrd) -> None:
     half = OMEGA[2] * 10 / 2
     np.testing.assert_allclose(q[k][0], [0.0, 0.0, np.sin(half), np.cos(half)], atol=1e-7)  # Rerun: x, y, z, w
     _, tr = rrd.column("/world/seed/S2", "Transform3D:translation")
-    np.testing.assert_allclose(tr[0][0], [0.6, 0.3, 0.0], atol=1e-7)  # sensor 2 along x, source 1 along y
-    assert rrd.static_value("/world/reference/S1/box", "Boxes3D:labels") == ["S1 (femur_r)"]
-    assert rrd.static_value("/world/reference/S0/box", "Boxes3D:colors") != \
-        rrd.static_value("/world/seed/S0/box", "Boxes3D:colors")
+    np.testing.assert_allclose(tr[0][0], [0.8, 0.4, 0.0], atol=1e-7)  # sensor 2 along x, source 1 along y
+    # Boxes carry no labels; the columns are named once, in front of the grid, with the placement first.
+    assert "Boxes3D:labels" not in {n for b in rrd.static["/world/reference/S1/box"] for n in b.schema.names}
+    assert rrd.static_value("/world/legend/sensors", "Points3D:labels") == ["pelvis (S0)", "femur_r (S1)",
+                                                                           "torso (S2)"]
+    assert rrd.static_value("/world/legend/sources", "Points3D:labels") == ["reference", "seed"]
+    # No two boxes can touch whatever their orientation: the pitch is more than twice the half diagonal.
+    from toolkit.view.orientation import BOX_HALF_SIZES, SPACING_M
+    assert SPACING_M > 2 * np.linalg.norm(BOX_HALF_SIZES)
 
 
 def test_body_follows_the_torso_sensor(rrd: Rrd) -> None:
@@ -138,6 +144,46 @@ def test_overview(rrd: Rrd) -> None:
     np.testing.assert_allclose(e, ERR_DEG, atol=1e-6)
 
 
+def test_one_colour_per_estimator_everywhere(rrd: Rrd) -> None:
+    from toolkit.view.colors import REFERENCE_COLOR, shades
+
+    def rgb(packed: int) -> list[int]:  # Rerun stores colours as 0xRRGGBBAA
+        return [(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255]
+
+    legend = dict(zip(rrd.static_value("/world/legend/sources", "Points3D:labels"),
+                      [rgb(c) for c in rrd.static_value("/world/legend/sources", "Points3D:colors")], strict=True))
+    assert legend["reference"] == REFERENCE_COLOR and legend["seed"] != legend["reference"]
+    for src, color in legend.items():
+        for i in range(3):
+            assert rgb(rrd.static_value(f"/world/{src}/S{i}/box", "Boxes3D:colors")[0]) == color
+        assert color in [rgb(c) for c in rrd.static_value("/body/legend", "Points3D:colors")]
+        assert color in [rgb(c) for c in rrd.static_value(f"/body/{src}", "LineStrips3D:colors")]
+    for i in range(3):
+        for part in ("total", "heading", "inclination"):
+            assert [rgb(c) for c in rrd.static_value(f"/errors/S{i}/seed/{part}", "SeriesLines:colors")] == \
+                [legend["seed"]]
+        env = [rgb(c) for c in rrd.static_value(f"/overview/errors/S{i}/seed/total", "SeriesLines:colors")]
+        assert env == shades(legend["seed"]) and env[1] == legend["seed"]  # the mean in the colour itself
+
+
+def test_overview_marks_events(rrd: Rrd) -> None:
+    # labels: walk [5 s, 10 s) and sit [30 s, 40 s): 1-s bins 5-9 and 30-39 touched, each run drawn to the start
+    # of the next bin; a bar just above the coverage line
+    t, v = rrd.scalars("/overview/events/all/labels")
+    drawn = np.flatnonzero(np.isfinite(v[:, 0]))
+    assert drawn.tolist() == [*range(5, 11), *range(30, 41)]
+    np.testing.assert_allclose(v[drawn, 0], 1.05)
+    assert rrd.static_value("/overview/events/all/labels", "SeriesLines:names") == ["labels (event)"]
+
+
+def test_first_tab(trial: Path, tmp_path: Path) -> None:
+    r = Rrd(write_rrd([trial], tmp_path / "errors-first.rrd", first_tab="Errors", overview=False))
+    containers = {b.schema.metadata[b"rerun:entity_path"].decode().lstrip("/"):
+                  b.column("ContainerBlueprint:display_name").to_pylist()[0][0]
+                  for b in r.blueprint if "ContainerBlueprint:display_name" in b.schema.names}
+    assert [containers[p] for p in r.blueprint_values("ContainerBlueprint:active_tab")] == ["Errors"]
+
+
 def test_events(rrd: Rrd) -> None:
     t, text = rrd.column("/events/labels", "TextLog:text")
     assert t.tolist() == [START_NS + 5 * S, START_NS + 30 * S]
@@ -157,10 +203,11 @@ def test_properties_and_start_time(rrd: Rrd) -> None:
 def test_blueprint(rrd: Rrd) -> None:
     assert rrd.blueprints, "no blueprint store in the .rrd"
     origins = set(rrd.blueprint_values("ViewBlueprint:space_origin"))
-    assert {"/world", "/body", "/events", "/overview/coverage", "/overview/gaps", "/signals/S0/acc",
-            "/errors/S2/seed"} <= origins
+    assert {"/world", "/body", "/events", "/overview", "/signals/S0/acc", "/errors/S2",
+            "/overview/errors/S1"} <= origins
     queries = set(rrd.blueprint_values("ViewContents:query"))
-    assert {"/overview/signals/S2/mag_norm", "/overview/errors/S1/seed/heading"} <= queries
+    assert {"/overview/signals/S2/mag_norm", "/overview/errors/S1/seed/total", "/errors/S1/seed/total",
+            "/errors/S1/seed/heading", "/errors/S1/seed/inclination", "/overview/events/all/labels"} <= queries
     assert not any("*" in q.replace("/**", "") for q in queries)  # Rerun supports no other wildcard
     # The Trial plots show the full-rate window (here the whole minute) and the time panel selects it.
     end = START_NS + 5999 * PERIOD_NS + 1
@@ -171,7 +218,15 @@ def test_blueprint(rrd: Rrd) -> None:
     # (window and span coincide for this one-minute trial; the overview plots get the whole span)
     assert ranges and all(r == {"timeline": "time", "range": {"start": START_NS, "end": end}} for r in ranges)
     names = set(rrd.blueprint_values("ContainerBlueprint:display_name"))
-    assert {"Trial", "Overview", "Errors", "S0", "S1", "S2"} <= names
+    assert {"Trial", "Overview", "Errors", "Error split", "All sensors", "pelvis (S0)", "femur_r (S1)",
+            "torso (S2)"} <= names
+    views = set(rrd.blueprint_values("ViewBlueprint:display_name"))
+    assert {"femur_r (S1) total error [deg]", "femur_r (S1) heading error [deg]",
+            "femur_r (S1): total error min / mean / max [deg]"} <= views
+    # Both 3-D views have a camera set (look target and position), framing the grid and the figures.
+    targets = rrd.blueprint_values("EyeControls3D:look_target")
+    positions = rrd.blueprint_values("EyeControls3D:position")
+    assert len(targets) == 2 and len(positions) == 2
 
 
 def test_rerun_verify(rrd: Rrd, trial: Path) -> None:

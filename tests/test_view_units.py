@@ -246,3 +246,28 @@ def test_duplicated_blocks_are_dropped_and_pairing_finishes() -> None:
     assert dropped.samples == 20
     got = list(paired_orientations(dup, blocks, rows=15))
     np.testing.assert_array_equal(np.concatenate([g[0] for g in got]), t)
+
+
+def test_the_last_partial_bin_is_not_a_coverage_dip() -> None:
+    from toolkit.view.overview import Overview
+
+    # 90.5 s at 10 Hz in 60-s bins: the second bin holds 30.5 s of data, 305 samples, all present.
+    t = 1_700_000_000 * 10**9 + np.arange(905, dtype=np.int64) * 100_000_000
+    ov = Overview(int(t[0]), int(t[-1]) + 1, 60 * 10**9)
+    ov.add_samples("/overview/coverage/S", t, 10.0)
+    np.testing.assert_allclose(ov.coverage("/overview/coverage/S"), [1.0, 1.0])
+    # The same recording missing 61 samples of its last 30.5 s reads (305 - 61) / 305 there.
+    ov = Overview(int(t[0]), int(t[-1]) + 1, 60 * 10**9)
+    ov.add_samples("/overview/coverage/S", np.r_[t[:700], t[761:]], 10.0)
+    np.testing.assert_allclose(ov.coverage("/overview/coverage/S"), [1.0, 244 / 305])
+
+
+def test_event_intervals_mark_the_bins_they_touch() -> None:
+    from toolkit.view.overview import Overview
+
+    ov = Overview(0, 10 * 10**9, 10**9)
+    # [0.5 s, 1.5 s) touches bins 0, 1; [3 s, 4 s) only bin 3; a zero-length event at 7.2 s bin 7; one past the
+    # end nothing
+    ov.add_intervals("/overview/events/S/d", np.array([500, 3000, 7200, 12000]) * 10**6,
+                     np.array([1500, 4000, 7200, 13000]) * 10**6)
+    assert np.flatnonzero(ov.events["/overview/events/S/d"]).tolist() == [0, 1, 3, 7]

@@ -1,9 +1,18 @@
 """The blueprint attached to every ``.rrd``: where each view sits.
 
-Tabs, left to right: **Trial** (3-D boxes and body, the event log, and one tab per sensor stacking acc, gyr,
-mag and its error timelines), **Errors** (every sensor's error timelines together), and **Overview** (the
-whole span: coverage, signal magnitudes and error envelopes, plus the gap log).  Views name their origin
-entities from :mod:`toolkit.view.signals`, :mod:`~toolkit.view.error_timelines` and :mod:`~toolkit.view.overview`.
+Tabs, left to right:
+
+* **Trial** — the 3-D sensor boxes (one row per source, a colour legend) and the stick figures, the event
+  log, and one tab per sensor stacking acc, gyr, mag and the estimators' total error;
+* **Errors** — one panel per sensor with every estimator's total error, each estimator in its own colour
+  (the same as its boxes and figure): "which estimator is worse on this sensor" at a glance;
+* **Error split** — the same per sensor, split into heading and inclination error;
+* **Overview** — the whole span: an *All sensors* tab (coverage, magnitude envelopes, gap and event log) and
+  one tab per sensor (coverage with its event bars, magnitude envelopes, the estimators' total-error
+  envelopes).
+
+Views name their origin entities from :mod:`toolkit.view.signals`, :mod:`~toolkit.view.error_timelines`,
+:mod:`~toolkit.view.orientation` and :mod:`~toolkit.view.overview`.
 """
 
 from __future__ import annotations
@@ -14,9 +23,14 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.encodings import AbsoluteTimeRange
 
+from toolkit.view.body import body_eye
 from toolkit.view.error_timelines import error_path
+from toolkit.view.orientation import world_eye
+from toolkit.view.overview import ALL_SENSORS
 from toolkit.view.signals import signal_path
 from toolkit.view.timeline import TIMELINE
+
+TAB_NAMES = ("Trial", "Errors", "Error split", "Overview")
 
 
 @dataclass
@@ -35,6 +49,16 @@ class Layout:
     """The full-rate window ``[start, end)`` (ns): the time panel selects it and the Trial plots show it."""
     span: tuple[int, int] | None = None
     """The whole recording ``[start, end)`` (ns): the Overview plots show it."""
+    labels: dict[str, str] = field(default_factory=dict)
+    """Sensor -> its name in panel titles (``pelvis (00B42279)``)."""
+    sources: list[str] = field(default_factory=list)
+    """Orientation sources in display order (the reference first): rows of the 3-D grid."""
+    event_paths: list[str] = field(default_factory=list)
+    """Overview event entities (``/overview/events/<sensor|all>/<track>``)."""
+    active_tab: str | None = None
+
+    def label(self, sensor: str) -> str:
+        return self.labels.get(sensor, sensor)
 
 
 def _absolute_range(window: tuple[int, int] | None) -> rr.VisibleTimeRange | None:
@@ -59,42 +83,76 @@ def _plot(origin: str, name: str, window: tuple[int, int] | None, contents: str 
                               axis_x=_axis(window))
 
 
+def _errors(layout: Layout, sensor: str, part: str) -> list[str]:
+    return [error_path(sensor, e, part) for e in layout.estimates]
+
+
 def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
-    views: list[rrb.View] = [_plot(signal_path(sensor, ch), f"{sensor} {ch}", layout.window)
+    views: list[rrb.View] = [_plot(signal_path(sensor, ch), f"{layout.label(sensor)} {ch}", layout.window)
                              for ch in layout.channels[sensor]]
-    if layout.has_reference:
-        views += [_plot(error_path(sensor, e), f"{sensor} {e} error", layout.window) for e in layout.estimates]
-    return rrb.Vertical(*views, name=sensor)
+    if layout.has_reference and layout.estimates:
+        views.append(_plot(f"/errors/{sensor}", f"{layout.label(sensor)} total error [deg]", layout.window,
+                           _errors(layout, sensor, "total")))
+    return rrb.Vertical(*views, name=layout.label(sensor))
+
+
+def _overview_sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
+    events = [p for p in layout.event_paths if p.split("/")[3] in (sensor, ALL_SENSORS)]
+    name = layout.label(sensor)
+    views: list[rrb.View] = [_plot("/overview", f"{name}: coverage (gaps at 0) and events", layout.span,
+                                   [f"/overview/coverage/{sensor}", *events])]
+    for ch in layout.channels[sensor]:
+        views.append(_plot(f"/overview/signals/{sensor}", f"{name}: |{ch}| min / mean / max", layout.span,
+                           [f"/overview/signals/{sensor}/{ch}_norm"]))
+    if layout.has_reference and layout.estimates:
+        views.append(_plot(f"/overview/errors/{sensor}", f"{name}: total error min / mean / max [deg]",
+                           layout.span, [f"/overview/errors/{sensor}/{e}/total" for e in layout.estimates]))
+    shares = [1.0] * len(views)
+    if layout.has_reference and layout.estimates:
+        shares[-1] = 2.5  # the question the tab answers: which estimator is worse, when
+    return rrb.Vertical(*views, row_shares=shares, name=name)
+
+
+def _overview(layout: Layout) -> rrb.Tabs:
+    views: list[rrb.View] = [_plot("/overview", "Coverage (gaps at 0) and events", layout.span,
+                                   ["/overview/coverage/**", *layout.event_paths])]
+    for ch in ("acc", "gyr", "mag"):
+        if any(ch in layout.channels[s] for s in layout.sensors):
+            # Query expressions know no mid-path wildcard: every sensor's entity is listed.
+            contents = [f"/overview/signals/{s}/{ch}_norm" for s in layout.sensors]
+            views.append(_plot("/overview/signals", f"|{ch}| envelopes, all sensors", layout.span, contents))
+    log = rrb.TextLogView(origin="/", contents=["/overview/gaps/**", "/events/**", "- /events/gaps"],
+                          name="Gaps and events (whole recording)")
+    every = rrb.Horizontal(rrb.Vertical(*views), log, column_shares=[3, 1], name="All sensors")
+    return rrb.Tabs(every, *[_overview_sensor_tab(layout, s) for s in layout.sensors], name="Overview")
+
+
+def _error_grid(layout: Layout, parts: tuple[str, ...], name: str) -> rrb.Grid:
+    cells: list[rrb.Container | rrb.View] = []
+    for s in layout.sensors:
+        plots = [_plot(f"/errors/{s}", f"{layout.label(s)} {p} error [deg]", layout.window, _errors(layout, s, p))
+                 for p in parts]
+        cells.append(plots[0] if len(plots) == 1 else rrb.Vertical(*plots, name=layout.label(s)))
+    return rrb.Grid(*cells, name=name)
 
 
 def build_blueprint(layout: Layout) -> rrb.Blueprint:
     """A blueprint for ``layout`` (views only for entities the recording will hold)."""
     spatial: list[rrb.View] = []
     if layout.has_orientation:
-        spatial.append(rrb.Spatial3DView(origin="/world", name="Sensor orientations"))
+        spatial.append(rrb.Spatial3DView(origin="/world", name="Sensor orientations (rows: sources, legend left)",
+                                         eye_controls=world_eye(len(layout.sensors), len(layout.sources))))
     if layout.has_body:
-        spatial.append(rrb.Spatial3DView(origin="/body", name="Body"))
+        spatial.append(rrb.Spatial3DView(origin="/body", name="Body", eye_controls=body_eye(len(layout.sources))))
     left = rrb.Vertical(*spatial, rrb.TextLogView(origin="/events", name="Events"),
                         row_shares=[3] * len(spatial) + [1])
     sensors = rrb.Tabs(*[_sensor_tab(layout, s) for s in layout.sensors], name="Sensors")
     tabs: list[rrb.Container] = [rrb.Horizontal(left, sensors, column_shares=[2, 3], name="Trial")]
     if layout.has_reference and layout.estimates:
-        tabs.append(rrb.Grid(*[_plot(f"/errors/{s}", f"{s} errors", layout.window) for s in layout.sensors],
-                             name="Errors"))
+        tabs.append(_error_grid(layout, ("total",), "Errors"))
+        tabs.append(_error_grid(layout, ("heading", "inclination"), "Error split"))
     if layout.has_overview:
-        over: list[rrb.View] = [_plot("/overview/coverage", "Coverage (gaps at 0)", layout.span)]
-        for ch in ("acc", "gyr", "mag"):
-            if any(ch in layout.channels[s] for s in layout.sensors):
-                # Query expressions know no mid-path wildcard: every sensor's entity is listed.
-                contents = [f"/overview/signals/{s}/{ch}_norm" for s in layout.sensors]
-                over.append(_plot("/overview/signals", f"|{ch}| envelopes", layout.span, contents))
-        if layout.has_reference and layout.estimates:
-            for part in ("total", "heading", "inclination"):
-                contents = [f"/overview/errors/{s}/{e}/{part}" for s in layout.sensors for e in layout.estimates]
-                over.append(_plot("/overview/errors", f"{part.capitalize()} error envelopes [deg]", layout.span,
-                                  contents))
-        over.append(rrb.TextLogView(origin="/overview/gaps", name="Gaps (whole recording)"))
-        tabs.append(rrb.Vertical(*over, name="Overview"))
+        tabs.append(_overview(layout))
     # Side panels start collapsed so the views get the room; the time panel keeps its time bar with the
     # full-rate window selected.  Paused: a following cursor would drag the plots to the newest data (the
     # overview's last minute of a long recording); paused, the Trial plots show the window and the Overview
@@ -103,5 +161,8 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
                                                                       max=int(layout.window[1]))
     time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused",
                                time_selection=selection)
-    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         time_panel)
+    names = [t.name for t in tabs]
+    active = names.index(layout.active_tab) if layout.active_tab in names else None  # by index: names only
+    # match views, not containers
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=active), rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"), time_panel)

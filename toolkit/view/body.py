@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
 from toolkit.conventions import quat_to_matrix
@@ -141,6 +142,20 @@ def nearest(t_src: NDArray[np.int64], t_grid: NDArray[np.int64], tol_ns: int) ->
     hi = np.clip(i, 0, t_src.size - 1)
     pick = np.where(np.abs(t_src[lo] - t_grid) <= np.abs(t_src[hi] - t_grid), lo, hi)
     return pick, np.abs(t_src[pick] - t_grid) <= tol_ns
+
+
+def log_body_legend(rec: rr.RecordingStream, sources: list[str], colors: dict[str, list[int]]) -> None:
+    """Each figure's source name above its head, in its colour (static)."""
+    rec.log("/body/legend", rr.Points3D([ROOT + [SOURCE_SPACING_M * j, 0.0, 0.95] for j in range(len(sources))],
+                                        labels=sources, colors=[colors[s] for s in sources], radii=0.03,
+                                        show_labels=True), static=True)
+
+
+def body_eye(n_sources: int) -> rrb.EyeControls3D:
+    """A camera behind and a little above the figures (they face north, +y) that frames all of them."""
+    cx = SOURCE_SPACING_M * (max(n_sources, 1) - 1) / 2
+    dist = max(2.2, 0.9 * SOURCE_SPACING_M * n_sources + 0.6)
+    return rrb.EyeControls3D(position=[cx + 0.3, -dist, 1.5], look_target=[cx, 0.0, 1.0], eye_up=[0.0, 0.0, 1.0])
 
 
 class BodyStream:

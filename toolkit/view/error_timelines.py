@@ -1,8 +1,9 @@
 """Error timelines: the deviation of each estimate from the reference, per sensor, in degrees.
 
-Entity ``/errors/<sensor>/<estimate>`` holds three series: total, heading and inclination error
-(:func:`toolkit.metrics.orientation_error.error_angles`, BROAD's definitions).  Estimate and reference are compared at
-the sample times they share; samples the other side lacks are left out, and lines break at gaps.
+Entities ``/errors/<sensor>/<estimate>/<total|heading|inclination>`` hold one series each
+(:func:`toolkit.metrics.orientation_error.error_angles`, BROAD's definitions), drawn in the estimate's colour
+(:mod:`toolkit.view.colors`), so a panel of one sensor's total errors shows every estimator in its own colour.
+Estimate and reference are compared at the sample times they share; lines break at gaps.
 """
 
 from __future__ import annotations
@@ -16,17 +17,17 @@ from toolkit.model import OrientationBlock
 from toolkit.view.timeline import ROWS_PER_SEND, ScalarStream
 
 ERROR_PARTS = ("total", "heading", "inclination")
-ERROR_COLORS = [[230, 60, 60], [60, 120, 230], [60, 180, 90]]
 
 
-def error_path(sensor: str, estimate: str) -> str:
-    return f"/errors/{sensor}/{estimate}"
+def error_path(sensor: str, estimate: str, part: str = "total") -> str:
+    return f"/errors/{sensor}/{estimate}/{part}"
 
 
-def log_error_styles(rec: rr.RecordingStream, sensor: str, estimate: str) -> None:
-    names = [f"{estimate} {p} error [deg]" for p in ERROR_PARTS]
-    rec.log(error_path(sensor, estimate), rr.SeriesLines(names=names, colors=ERROR_COLORS, widths=[1.5, 1.0, 1.0]),
-            static=True)
+def log_error_styles(rec: rr.RecordingStream, sensor: str, estimate: str, color: list[int]) -> None:
+    for part in ERROR_PARTS:
+        rec.log(error_path(sensor, estimate, part),
+                rr.SeriesLines(names=[f"{estimate} {part} [deg]"], colors=[color],
+                               widths=[1.5 if part == "total" else 1.0]), static=True)
 
 
 def aligned_errors(est: OrientationBlock, ref: OrientationBlock) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -39,16 +40,19 @@ def aligned_errors(est: OrientationBlock, ref: OrientationBlock) -> tuple[NDArra
 
 
 class ErrorStream:
-    """Error timeline of one estimate of one sensor, fed window by window."""
+    """Error timelines of one estimate of one sensor, fed window by window."""
 
     def __init__(self, rec: rr.RecordingStream, sensor: str, estimate: str, period_ns: int,
                  rows: int = ROWS_PER_SEND):
-        self.stream = ScalarStream(rec, error_path(sensor, estimate), period_ns, rows)
+        self.streams = [ScalarStream(rec, error_path(sensor, estimate, p), period_ns, rows) for p in ERROR_PARTS]
 
     def push(self, est: OrientationBlock, ref: OrientationBlock) -> None:
         t, ang = aligned_errors(est, ref)
-        self.stream.push(t, ang)
+        for k, s in enumerate(self.streams):
+            s.push(t, ang[:, k])
 
     def close(self) -> int:
-        self.stream.flush()
-        return self.stream.rows_sent
+        """Rows sent per part."""
+        for s in self.streams:
+            s.flush()
+        return self.streams[0].rows_sent

@@ -6,10 +6,16 @@ recordings).  Entities, under ``/overview``:
 
 * ``/overview/signals/<sensor>/<acc|gyr|mag>_norm`` — magnitude envelopes (m/s², rad/s, normalised);
 * ``/overview/coverage/<sensor>`` — fraction of the expected samples present in each bin (0 = gap);
-* ``/overview/errors/<sensor>/<estimate>/<total|heading|inclination>`` — error-angle envelopes in degrees.
+* ``/overview/errors/<sensor>/<estimate>/<total|heading|inclination>`` — error-angle envelopes in degrees,
+  in the estimate's colour (:mod:`toolkit.view.colors`);
+* ``/overview/events/<sensor>/<track>`` (``/overview/events/all/<track>`` for recording-wide tracks) — the
+  bins an event interval (a disturbance, a label) touches, drawn as a bar just above the coverage line
+  (value ``1.05 + 0.05·k`` for the k-th track, NaN elsewhere).
 
-Each entity carries three series, min, mean and max; bins without data are NaN, so lines break at gaps.
-Memory grows with the number of bins (4 floats per bin and series), never with the sample count.
+Each envelope carries three series, min, mean and max; bins without data are NaN, so lines break at gaps.
+The last bin is usually cut by the end of the recording: its coverage is counted against the samples expected
+up to the last sample, so a complete recording reads 1 to its end.  Memory grows with the number of bins
+(4 floats per bin and series), never with the sample count.
 """
 
 from __future__ import annotations
@@ -18,23 +24,25 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
+from toolkit.view.colors import shades
 from toolkit.view.timeline import ROWS_PER_SEND, send_scalars
 
 ENVELOPE = ("min", "mean", "max")
 SENSOR_PALETTE = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                   [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]]
-
-
-def envelope_colors(base: list[int]) -> list[list[int]]:
-    """min (pale), mean (the colour), max (dark) of one series."""
-    b = np.asarray(base, dtype=float)
-    return [[int(v) for v in c] for c in (b + (255 - b) * 0.55, b, b * 0.55)]
+EVENT_COLORS = [[255, 80, 80], [255, 200, 60], [200, 120, 255], [80, 220, 255]]
+ALL_SENSORS = "all"
+"""Path component of recording-wide event tracks: ``/overview/events/all/<track>``."""
 
 
 def series_label(path: str) -> tuple[str, str]:
     """``(sensor, label)`` of an overview entity: ``/overview/errors/S0/seed/total`` -> ``("S0", "S0 seed total")``."""
     parts = path.strip("/").split("/")[2:]
     return (parts[0] if parts else ""), " ".join(parts)
+
+
+def event_overview_path(sensor: str, track: str) -> str:
+    return f"/overview/events/{sensor or ALL_SENSORS}/{track}"
 NICE_INTERVALS_S = (1, 2, 5, 10, 15, 30, 60)
 MAX_BINS_BEFORE_MINUTES = 2000
 
@@ -91,10 +99,14 @@ class Overview:
 
     def __init__(self, start_ns: int, end_ns: int, interval_ns: int | None = None):
         self.start = int(start_ns)
+        self.data_end = int(end_ns)
+        """End of the data, ``last sample + 1`` ns (the last bin ends later, at :attr:`end`)."""
         self.interval = int(interval_ns or auto_interval_ns(max(int(end_ns) - int(start_ns), 1)))
         self.n_bins = max(1, -(-(int(end_ns) - self.start) // self.interval))
         self.envelopes: dict[str, Envelope] = {}
         self.counts: dict[str, tuple[Envelope, float]] = {}
+        self.events: dict[str, NDArray[np.int64]] = {}
+        """Event path -> per-bin count of intervals touching the bin."""
 
     @property
     def end(self) -> int:
@@ -114,21 +126,77 @@ class Overview:
             self.counts[path] = (Envelope(self.start, self.interval, self.n_bins), float(rate_hz))
         self.counts[path][0].add(t_ns, np.ones(len(t_ns)))
 
-    def log(self, rec: rr.RecordingStream, rows: int = ROWS_PER_SEND) -> dict[str, int]:
-        """Log every envelope and coverage series (styles static); returns rows per entity."""
+    def add_intervals(self, path: str, start_ns: NDArray[np.int64], end_ns: NDArray[np.int64]) -> None:
+        """Mark the bins that the intervals ``[start, end)`` touch (an event track)."""
+        if path not in self.events:
+            self.events[path] = np.zeros(self.n_bins, np.int64)
+        s = np.asarray(start_ns, dtype=np.int64)
+        e = np.maximum(np.asarray(end_ns, dtype=np.int64), s + 1)
+        b0 = (s - self.start) // self.interval
+        b1 = (e - 1 - self.start) // self.interval
+        inside = (b1 >= 0) & (b0 < self.n_bins)
+        if not inside.any():
+            return
+        b0 = np.clip(b0[inside], 0, self.n_bins - 1)
+        b1 = np.clip(b1[inside], 0, self.n_bins - 1)
+        diff = np.zeros(self.n_bins + 1, np.int64)
+        np.add.at(diff, b0, 1)
+        np.add.at(diff, b1 + 1, -1)
+        self.events[path] += np.cumsum(diff[:-1])
+
+    def expected_samples(self, rate_hz: float) -> NDArray[np.float64]:
+        """Samples expected per bin at ``rate_hz``: a full interval's worth, and in the last bin those up to the
+        end of the data (one per period from the bin's start, the first included)."""
+        exp = np.full(self.n_bins, rate_hz * self.interval / 1e9)
+        last_start = self.start + (self.n_bins - 1) * self.interval
+        tail_ns = self.data_end - 1 - last_start
+        if 0 <= tail_ns < self.interval:
+            exp[-1] = min(exp[-1], np.floor(tail_ns * rate_hz / 1e9 + 1e-9) + 1.0)
+        return exp
+
+    def coverage(self, path: str) -> NDArray[np.float64]:
+        """Fraction of the expected samples present in each bin of a coverage series (at most 1)."""
+        env, rate = self.counts[path]
+        expected = self.expected_samples(rate)
+        cov = np.divide(env.count, expected, out=env.count.astype(float), where=expected > 0)
+        return np.minimum(cov, 1.0)
+
+    def log(self, rec: rr.RecordingStream, rows: int = ROWS_PER_SEND,
+            colors: dict[str, list[int]] | None = None) -> dict[str, int]:
+        """Log every envelope, coverage and event series (styles static); returns rows per entity.
+
+        ``colors[source]`` colours the error envelopes of each estimate; signals and coverage take one colour
+        per sensor."""
         sent: dict[str, int] = {}
         sensors: dict[str, int] = {}
+
+        def sensor_color(sensor: str) -> list[int]:
+            return SENSOR_PALETTE[sensors.setdefault(sensor, len(sensors)) % len(SENSOR_PALETTE)]
+
         for path, env in self.envelopes.items():
             sensor, label = series_label(path)
-            color = SENSOR_PALETTE[sensors.setdefault(sensor, len(sensors)) % len(SENSOR_PALETTE)]
-            rec.log(path, rr.SeriesLines(names=[f"{label} {e}" for e in ENVELOPE], colors=envelope_colors(color),
-                                         widths=[1.0, 1.5, 1.0]), static=True)
+            parts = path.strip("/").split("/")
+            if parts[1] == "errors" and colors and parts[3] in colors:
+                base = colors[parts[3]]
+                label = f"{parts[3]} {parts[4]} [deg]"
+            else:
+                base = sensor_color(sensor)
+            rec.log(path, rr.SeriesLines(names=[f"{label} {e}" for e in ENVELOPE], colors=shades(base),
+                                         widths=[1.0, 2.0, 1.0]), static=True)
             sent[path] = send_scalars(rec, path, env.bin_times(), env.table(), rows)
-        for path, (env, rate) in self.counts.items():
-            expected = rate * self.interval / 1e9
-            cov = env.count / expected if expected > 0 else env.count.astype(float)
+        for path in self.counts:
             sensor, _ = series_label(path)
-            color = SENSOR_PALETTE[sensors.setdefault(sensor, len(sensors)) % len(SENSOR_PALETTE)]
-            rec.log(path, rr.SeriesLines(names=[f"{sensor} coverage [fraction]"], colors=[color]), static=True)
-            sent[path] = send_scalars(rec, path, env.bin_times(), np.minimum(cov, 1.0), rows)
+            rec.log(path, rr.SeriesLines(names=[f"{sensor} coverage [fraction]"], colors=[sensor_color(sensor)]),
+                    static=True)
+            sent[path] = send_scalars(rec, path, self.counts[path][0].bin_times(), self.coverage(path), rows)
+        tracks = sorted({p.rsplit("/", 1)[1] for p in self.events})
+        for path, hits in self.events.items():
+            track = path.rsplit("/", 1)[1]
+            k = tracks.index(track)
+            rec.log(path, rr.SeriesLines(names=[f"{track} (event)"], colors=[EVENT_COLORS[k % len(EVENT_COLORS)]],
+                                         widths=[4.0]), static=True)
+            bins = self.start + self.interval * np.arange(self.n_bins, dtype=np.int64)
+            marked = hits > 0
+            drawn = marked | np.r_[False, marked[:-1]]  # a run of bins is drawn to the start of the next bin
+            sent[path] = send_scalars(rec, path, bins, np.where(drawn, 1.05 + 0.05 * k, np.nan), rows)
         return sent

@@ -30,12 +30,13 @@ from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
-from toolkit.view.body import BodyStream, body_mapping
+from toolkit.view.body import BodyStream, body_mapping, log_body_legend
+from toolkit.view.colors import sensor_label, source_colors
 from toolkit.view.error_timelines import ErrorStream, log_error_styles
 from toolkit.view.events import log_event_blocks, log_gaps
 from toolkit.view.gaps import GapTracker, period_ns
-from toolkit.view.orientation import OrientationStream, log_box_styles, source_color
-from toolkit.view.overview import Overview
+from toolkit.view.orientation import OrientationStream, log_box_styles, log_world_legend
+from toolkit.view.overview import Overview, event_overview_path
 from toolkit.view.signals import QUANTITIES, log_signal_styles, log_signals
 from toolkit.view.timeline import ROWS_PER_SEND
 
@@ -71,6 +72,9 @@ class ViewOptions:
     chunk_s: float = 600.0
     """Time windows the archive is read in (s): bounds the memory of a pass."""
     force: bool = False
+    first_tab: str | None = None
+    """The blueprint tab the viewer opens on (``Trial``, ``Errors``, ``Error split``, ``Overview``; default
+    the first)."""
 
     def replace(self, **kw: Any) -> ViewOptions:
         return dataclasses.replace(self, **kw)
@@ -156,6 +160,9 @@ class ViewSession:
         self.has_reference = ref in all_sources
         self.periods = {s: self._period(s) for s in self.sensors}
         self.mapping = body_mapping({s: self.info[s].placement for s in self.sensors})
+        self.colors = source_colors(self.source_order, ref)
+        """One colour per orientation source, used by every panel and the 3-D views."""
+        self.labels = {s: sensor_label(s, self.info[s].placement) for s in self.sensors}
         self.stats: dict[str, Any] = {}
 
     # -- description ---------------------------------------------------------------------------------------
@@ -176,8 +183,12 @@ class ViewSession:
             self.imu_channels[sensor] = declared
         return self.imu_channels[sensor]
 
-    def layout(self, window: tuple[int, int] | None = None) -> Layout:
+    def layout(self, window: tuple[int, int] | None = None, overview: Overview | None = None) -> Layout:
         return Layout(
+            labels=self.labels,
+            sources=self.source_order,
+            event_paths=sorted(overview.events) if overview is not None else [],
+            active_tab=self.options.first_tab,
             sensors=self.sensors,
             channels={s: self._channels_of(s) for s in self.sensors},
             estimates=self.estimates,
@@ -226,11 +237,12 @@ class ViewSession:
             rid += f"-{iso_from_ns(window[0])[:10]}"
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
         try:
-            rec.save(tmp, default_blueprint=build_blueprint(self.layout(window)))
+            layout = self.layout(window, overview[0] if overview is not None else None)
+            rec.save(tmp, default_blueprint=build_blueprint(layout))
             self._log_description(rec, window, overview)
             if overview is not None:
                 ov, gaps = overview
-                ov.log(rec, self.options.rows_per_send)
+                ov.log(rec, self.options.rows_per_send, self.colors)
                 log_gaps(rec, "/overview/gaps", gaps, self.options.rows_per_send)
             self._log_window(rec, window)
             log_event_blocks(rec, self.archive.iter_events(), self.options.rows_per_send)
@@ -286,6 +298,9 @@ class ViewSession:
                       int(self.options.overview_interval_s * 1e9) if self.options.overview_interval_s else None)
         gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         self.stats["overview_gaps"] = {}
+        for ev in self.archive.iter_events():
+            if not ev.sensor or ev.sensor in self.sensors:
+                ov.add_intervals(event_overview_path(ev.sensor, ev.track), ev.start_ns, ev.end_ns)
         for s in self.sensors:
             per = self.periods[s]
             tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
@@ -335,27 +350,32 @@ class ViewSession:
                     tracker.push(b.t_ns)
                     yield b
 
-            counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s], rows)
+            counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s],
+                                    rows)
             gaps[s] = (*tracker.gaps(), self.periods[s])
         log_gaps(rec, "/events/gaps", gaps, rows)
 
         boxes: dict[tuple[str, str], OrientationStream] = {}
         errs: dict[tuple[str, str], ErrorStream] = {}
+        if self.source_order:
+            log_world_legend(rec, [self.labels[s] for s in self.sensors], self.source_order, self.colors)
         for i, s in enumerate(self.sensors):
             for j, src in enumerate(self.source_order):
                 if src in self.sources[s]:
-                    label = f"{s} ({self.info[s].placement})" if self.info[s].placement else s
-                    log_box_styles(rec, src, j, s, label)
-                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.options.orientation_rate_hz, rows)
+                    log_box_styles(rec, src, s, self.colors[src])
+                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.options.orientation_rate_hz, rows,
+                                                        start_ns=w0)
             if self.has_reference and self.options.reference in self.sources[s]:
                 for e in self.estimates:
                     if e in self.sources[s]:
-                        log_error_styles(rec, s, e)
+                        log_error_styles(rec, s, e, self.colors[e])
                         errs[(s, e)] = ErrorStream(rec, s, e, self.periods[s], rows)
         bodies = {}
-        if self.mapping:
+        if self.mapping and self.source_order:
+            log_body_legend(rec, self.source_order, self.colors)
             for j, src in enumerate(self.source_order):
-                bodies[src] = BodyStream(rec, src, j, self.mapping, source_color(j), self.options.body_rate_hz, rows)
+                bodies[src] = BodyStream(rec, src, j, self.mapping, self.colors[src], self.options.body_rate_hz,
+                                         rows)
         cursors = {(s, src): OrientationCursor(self.archive.iter_orientation(s, src, w0, w1), s, src)
                    for s in self.sensors for src in self.source_order if src in self.sources[s]}
         for c0, c1 in self._chunks(w0, w1):
