@@ -34,6 +34,7 @@ from converters.boundary import (
 from converters.csv_stream import (
     FLOAT,
     CsvLayout,
+    RobustMagnitude,
     cut_blocks,
     first_pass,
     process_rows,
@@ -229,6 +230,36 @@ def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int, offset_ns: int | No
     return time_to_ns(t, 1e9, f.path, line, 1, offset_ns)
 
 
+def _sensor_info(f: ApdmFile, s: ApdmSensor, magnitude: RobustMagnitude | None, fac: dict[str, float],
+                 scales: dict[str, float], det: tuple[str, float] | None, observed: float | None) -> SensorInfo:
+    """One sensor of the file (its field scale into ``scales``)."""
+    extra: dict = {"dropped_non_increasing_time_rows": 0, "columns_found": sorted(s.columns),
+                   "ignored_quantities": s.other,
+                   "units_in_file": {k: s.units.get(k, _DEFAULT_UNITS[k] + " (documented default)")
+                                     for k in ("acc", "gyr", "mag") if k in s.columns}}
+    if magnitude is not None:
+        try:
+            raw = magnitude.value() * fac["mag"]
+        except ValueError:
+            raise InputFormatError(f.path, f"sensor {s.label}: magnetometer has no finite, non-zero sample",
+                                   line=f.data_line) from None
+        if units.mag_factor(s.units.get("mag", "uT")) is None:
+            scales[s.label] = 1.0
+            extra["mag_normalisation"] = {"unit": s.units.get("mag"), "scale": 1.0}
+        else:
+            scales[s.label] = raw
+            extra["mag_normalisation"] = {"unit": "uT", "robust_magnitude_uT": round(raw, 6),
+                                          "method": "median |m| over the file" + ("" if magnitude.exact else
+                                          " (log-binned, 1e-4 relative)") + "; mag = m_uT / magnitude"}
+    if det is not None:
+        extra["heading_detected"] = {"frame": det[0], "deviation_deg": round(det[1], 3)}
+    return SensorInfo(
+        name=sensor_name(s.label),
+        device_id=s.device_id, product="APDM Opal", nominal_rate_hz=round(observed, 6) if observed else None,
+        placement=s.label, channels=tuple(k for k in ("acc", "gyr", "mag") if k in s.columns),
+        orientation_sources=("reference",) if "quat" in s.columns else (), extra=extra)
+
+
 class ApdmConverter:
     name = NAME
     description = "APDM Opal CSV export ('Test Name:'/'Sample Rate:' header, or 'Format=7' with µs epoch time)"
@@ -287,32 +318,8 @@ class ApdmConverter:
         facs: dict[str, dict[str, float]] = {}
         for s in f.sensors:
             facs[s.label] = _factors(f, s)
-            extra: dict = {"dropped_non_increasing_time_rows": 0, "columns_found": sorted(s.columns),
-                           "ignored_quantities": s.other,
-                           "units_in_file": {k: s.units.get(k, _DEFAULT_UNITS[k] + " (documented default)")
-                                             for k in ("acc", "gyr", "mag") if k in s.columns}}
-            if s.label in mags:
-                try:
-                    raw = mags[s.label].value() * facs[s.label]["mag"]
-                except ValueError:
-                    raise InputFormatError(f.path, f"sensor {s.label}: magnetometer has no finite, non-zero sample",
-                                           line=f.data_line) from None
-                if units.mag_factor(s.units.get("mag", "uT")) is None:
-                    scales[s.label] = 1.0
-                    extra["mag_normalisation"] = {"unit": s.units.get("mag"), "scale": 1.0}
-                else:
-                    scales[s.label] = raw
-                    extra["mag_normalisation"] = {"unit": "uT", "robust_magnitude_uT": round(raw, 6),
-                                                  "method": "median |m| over the file" + ("" if mags[s.label].exact else
-                                                  " (log-binned, 1e-4 relative)") + "; mag = m_uT / magnitude"}
-            if s.label in detected:
-                extra["heading_detected"] = {"frame": detected[s.label][0],
-                                             "deviation_deg": round(detected[s.label][1], 3)}
-            sensors.append(SensorInfo(
-                name=sensor_name(s.label),
-                device_id=s.device_id, product="APDM Opal", nominal_rate_hz=round(observed, 6) if observed else None,
-                placement=s.label, channels=tuple(k for k in ("acc", "gyr", "mag") if k in s.columns),
-                orientation_sources=("reference",) if "quat" in s.columns else (), extra=extra))
+            sensors.append(_sensor_info(f, s, mags.get(s.label), facs[s.label], scales, detected.get(s.label),
+                                        observed))
         if len({s.name for s in sensors}) != len(sensors):
             raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
         apply_placement(sensors, [f.path], options, warnings)

@@ -30,6 +30,7 @@ from converters.boundary import (
     frame_override,
     recording_info,
     seconds_per_block,
+    sensor_name,
     start_time,
     time_to_ns,
 )
@@ -341,6 +342,88 @@ def _columns(cols: dict[str, NDArray], sm: SensorMap, kind: str) -> NDArray[np.f
 
 
 
+def _file_plan(m: Mapping, p: Path, used: set[str]) -> _FilePlan:
+    """Where the mapped columns of one file are, and its sensors (names unique across the files)."""
+    layout, names = _plan(m, p)
+    time_col = _resolve(m, p, names, m.time_column, "[time] column") if m.time_column is not None else None
+    pairs = []
+    for sm in m.sensors:
+        name = sm.name.replace("{file}", sensor_name(p.stem, "")).strip("_") or "sensor"
+        if name in used:
+            raise InputFormatError(m.path, f"sensor name {name!r} is used twice; with several files put "
+                                   "{file} in the name")
+        used.add(name)
+        resolved = {k: [_resolve(m, p, names, r, f"sensor {name} {k}") for r in refs]
+                    for k, refs in sm.cols.items()}
+        si = SensorInfo(name=name, device_id=sm.device_id, product=sm.product, placement=sm.placement,
+                        nominal_rate_hz=m.rate_hz,
+                        channels=tuple(k for k in ("acc", "gyr", "mag") if k in sm.cols),
+                        orientation_sources=("reference",) if "quat" in sm.cols else (),
+                        extra={"file": p.name, "columns": resolved, "dropped_non_increasing_time_rows": 0})
+        sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
+        pairs.append((sm_resolved, si))
+    return _FilePlan(path=p, layout=layout, names=names, sensors=pairs, time_col=time_col)
+
+
+def _first_pass_of(m: Mapping, plan: _FilePlan, options: ConvertOptions, warnings: list[str]) -> tuple[int, str]:
+    """Pass 1 over one file: magnetometer scales and rate into its sensors, its time offset into ``plan``;
+    returns the file's start (ns) and clock source."""
+    time = (plan.time_col, INT if units.norm_unit(m.time_unit) == "ns" else FLOAT) if plan.time_col else None
+    scan = first_pass(plan.layout, time, {si.name: sm.cols["mag"] for sm, si in plan.sensors
+                                          if "mag" in sm.cols and sm.mag_factor}, 8192)
+    mags, first_v = scan.magnitudes, scan.first_time
+    for sm, si in plan.sensors:
+        if si.name in mags:
+            try:
+                scale = mags[si.name].value() * sm.mag_factor
+            except ValueError:
+                raise InputFormatError(plan.path, f"sensor {si.name}: magnetometer has no finite, non-zero "
+                                       "sample to normalise by", line=plan.layout.data_line) from None
+            si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "robust_magnitude_uT": round(scale, 6),
+                                             "method": "median |m| over the file; mag = m_uT / magnitude"}
+            plan.mag_scale[si.name] = sm.mag_factor / scale
+        elif "mag" in sm.cols:
+            si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
+                                             "method": "arbitrary units kept as they are"}
+            plan.mag_scale[si.name] = 1.0
+    factor = units.time_factor(m.time_unit)
+    if plan.time_col:
+        if first_v is None:
+            raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
+        first_ns = int(time_to_ns(np.array([first_v]), factor, plan.path, plan.layout.data_line,
+                                  plan.time_col)[0])
+        rate = rate_from_steps(scan.steps, 1e9 / factor)
+        if rate:
+            for _, si in plan.sensors:
+                si.nominal_rate_hz = round(rate, 6)
+        origin = m.origin
+        if origin is None:
+            if first_ns >= EARLIEST_NS:
+                raise InputFormatError(
+                    m.path, f"[time] origin: the first time value of {plan.path.name} ({first_v} "
+                    f"{m.time_unit}) looks like a time since 1970; say origin = \"epoch\" (or \"relative\" "
+                    "with a start) under [time]")
+            origin = "relative"
+        if origin == "epoch":
+            offset = 0 if options.start_ns is None else options.start_ns - first_ns
+            clock = "time column (since the Unix epoch)" + (" shifted by --start" if offset else "")
+        else:
+            offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: relative time and no "
+                                             "start ([time] start or --start); time 0 is placed at "
+                                             "2000-01-01T00:00:00Z")
+            clock = f"{source} + relative time column"
+        start = first_ns + offset
+    else:
+        offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: fixed rate and no start "
+                                         "([time] start or --start); the first sample is placed at "
+                                         "2000-01-01T00:00:00Z")
+        clock = f"{source} + fixed rate {m.rate_hz} Hz"
+        start = offset
+    check_log_time(start, f"{plan.path.name}: start time")
+    plan.offset_ns = int(offset)
+    return start, clock
+
+
 class GenericCsvConverter:
     name = NAME
     description = "any CSV/TSV described by a TOML column mapping (--mapping M.toml, or <file>.toml beside it)"
@@ -361,7 +444,7 @@ class GenericCsvConverter:
         m = read_mapping(mpath)
         if m.time_column is None and m.rate_hz is None:
             if options.rate_hz:
-                m.rate_hz = float(options.rate_hz)
+                m.rate_hz = check_rate(float(options.rate_hz), m.path, "rate")
             else:
                 raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or --rate)")
         warnings: list[str] = []
@@ -369,85 +452,12 @@ class GenericCsvConverter:
         used: set[str] = set()
         infos: list[SensorInfo] = []
         for p in paths:
-            layout, names = _plan(m, p)
-            time_col = _resolve(m, p, names, m.time_column, "[time] column") if m.time_column is not None else None
-            pairs = []
-            for sm in m.sensors:
-                name = sm.name.replace("{file}", re.sub(r"[^A-Za-z0-9_.-]+", "_", p.stem)).strip("_") or "sensor"
-                if name in used:
-                    raise InputFormatError(m.path, f"sensor name {name!r} is used twice; with several files put "
-                                           "{file} in the name")
-                used.add(name)
-                resolved = {k: [_resolve(m, p, names, r, f"sensor {name} {k}") for r in refs]
-                            for k, refs in sm.cols.items()}
-                si = SensorInfo(name=name, device_id=sm.device_id, product=sm.product, placement=sm.placement,
-                                nominal_rate_hz=m.rate_hz,
-                                channels=tuple(k for k in ("acc", "gyr", "mag") if k in sm.cols),
-                                orientation_sources=("reference",) if "quat" in sm.cols else (),
-                                extra={"file": p.name, "columns": resolved, "dropped_non_increasing_time_rows": 0})
-                sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
-                pairs.append((sm_resolved, si))
-                infos.append(si)
-            plans.append(_FilePlan(path=p, layout=layout, names=names, sensors=pairs, time_col=time_col))
-
-        # Pass 1 per file: first time value, median period and robust field magnitudes.
-        starts: list[int] = []
-        clock = ""
-        for plan in plans:
-            time = (plan.time_col, INT if units.norm_unit(m.time_unit) == "ns" else FLOAT) if plan.time_col else None
-            scan = first_pass(plan.layout, time, {si.name: sm.cols["mag"] for sm, si in plan.sensors
-                                                  if "mag" in sm.cols and sm.mag_factor}, 8192)
-            mags, first_v = scan.magnitudes, scan.first_time
-            for sm, si in plan.sensors:
-                if si.name in mags:
-                    try:
-                        scale = mags[si.name].value() * sm.mag_factor
-                    except ValueError:
-                        raise InputFormatError(plan.path, f"sensor {si.name}: magnetometer has no finite, non-zero "
-                                               "sample to normalise by", line=plan.layout.data_line) from None
-                    si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "robust_magnitude_uT": round(scale, 6),
-                                                     "method": "median |m| over the file; mag = m_uT / magnitude"}
-                    plan.mag_scale[si.name] = sm.mag_factor / scale
-                elif "mag" in sm.cols:
-                    si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
-                                                     "method": "arbitrary units kept as they are"}
-                    plan.mag_scale[si.name] = 1.0
-            factor = units.time_factor(m.time_unit)
-            if plan.time_col:
-                if first_v is None:
-                    raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
-                first_ns = int(time_to_ns(np.array([first_v]), factor, plan.path, plan.layout.data_line,
-                                          plan.time_col)[0])
-                rate = rate_from_steps(scan.steps, 1e9 / factor)
-                if rate:
-                    for _, si in plan.sensors:
-                        si.nominal_rate_hz = round(rate, 6)
-                origin = m.origin
-                if origin is None:
-                    if first_ns >= EARLIEST_NS:
-                        raise InputFormatError(
-                            m.path, f"[time] origin: the first time value of {plan.path.name} ({first_v} "
-                            f"{m.time_unit}) looks like a time since 1970; say origin = \"epoch\" (or \"relative\" "
-                            "with a start) under [time]")
-                    origin = "relative"
-                if origin == "epoch":
-                    offset = 0 if options.start_ns is None else options.start_ns - first_ns
-                    clock = "time column (since the Unix epoch)" + (" shifted by --start" if offset else "")
-                else:
-                    offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: relative time and no "
-                                                     "start ([time] start or --start); time 0 is placed at "
-                                                     "2000-01-01T00:00:00Z")
-                    clock = f"{source} + relative time column"
-                start = first_ns + offset
-            else:
-                offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: fixed rate and no start "
-                                                 "([time] start or --start); the first sample is placed at "
-                                                 "2000-01-01T00:00:00Z")
-                clock = f"{source} + fixed rate {m.rate_hz} Hz"
-                start = offset
-            check_log_time(start, f"{plan.path.name}: start time")
+            plans.append(_file_plan(m, p, used))
+            infos += [si for _, si in plans[-1].sensors]
+        starts, clock = [], ""
+        for plan in plans:  # pass 1 per file: first time value, median period and robust field magnitudes
+            start, clock = _first_pass_of(m, plan, options, warnings)
             starts.append(start)
-            plan.offset_ns = int(offset)
 
         override = frame_override(options)
         apply_placement(infos, paths, options, warnings)

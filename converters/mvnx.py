@@ -357,12 +357,10 @@ def _num(path: Path, fr: _Frames, i: int, name: str, text: str | None) -> float:
     return v
 
 
-def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDArray], first: _Frames,
-              options: ConvertOptions) -> tuple[RecordingInfo, list[SensorInfo], _Plan]:
-    warnings: list[str] = []
-    time0 = _num(path, first, 0, "time", first.time[0])
-    index0 = int(_num(path, first, 0, "index", first.index[0])) if first.index[0] not in (None, "") else None
-    subj = h.subject
+def _clock(path: Path, first: _Frames, subj: dict[str, str], time0: float, options: ConvertOptions,
+           warnings: list[str]) -> tuple[str, int]:
+    """(clock source, ns of ``time = 0``): the frames' epoch ``ms``, else ``--start``, recDateMSecsSinceEpoch,
+    recDate (each skipped, with a warning, when it gives a start before 2000)."""
     t0_rel = int(round(time0 * 1e6))
     candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
     if first.ms[0] not in (None, ""):
@@ -391,6 +389,16 @@ def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDAr
     if clock.startswith("mvnx:recDate "):
         warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
                         "time zone, read as UTC; pass --start for the exact time")
+    return clock, epoch0
+
+
+def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDArray], first: _Frames,
+              options: ConvertOptions) -> tuple[RecordingInfo, list[SensorInfo], _Plan]:
+    warnings: list[str] = []
+    time0 = _num(path, first, 0, "time", first.time[0])
+    index0 = int(_num(path, first, 0, "index", first.index[0])) if first.index[0] not in (None, "") else None
+    subj = h.subject
+    clock, epoch0 = _clock(path, first, subj, time0, options, warnings)
 
     # heading frame from the magnetometer rotated into MVN's global frame
     detected = err = None

@@ -348,6 +348,77 @@ def _detect_frame(f: DotFile) -> tuple[str, float] | None:
     return None
 
 
+def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings: list[str]
+           ) -> tuple[list[int], list[int], str]:
+    """Each export's ns offset (``t = offset + (SampleTimeFine + base) · 1000``), its base on the shared
+    unwrapped axis, and the clock source: ``--start``, else the header StartTime (one session offset, their
+    median, when the sensors are synced)."""
+    # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
+    ref = files[0].first_stf
+    half, mod = 1 << (TIME_BITS - 1), 1 << TIME_BITS
+    bases = []
+    for f in files:
+        d = f.first_stf - ref
+        bases.append(-mod if synced and d > half else (mod if synced and d < -half else 0))
+    if options.start_ns is not None:
+        check_log_time(options.start_ns, "start")
+        clock = "--start + SampleTimeFine (µs)"
+        first = min(f.first_stf + b for f, b in zip(files, bases, strict=True))
+        offsets = [options.start_ns - (first if synced else f.first_stf) * 1000 for f in files]
+    else:
+        missing = [f.path.name for f in files if f.start_ns is None]
+        if missing:
+            raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
+                                   "expected a 'StartTime:' header line for the absolute time; "
+                                   "give --start ISO8601 instead")
+        own = [f.start_ns - (f.first_stf + b) * 1000 for f, b in zip(files, bases, strict=True)]
+        if synced:
+            session = int(np.median(own))
+            offsets = [session] * len(files)
+            clock = "header StartTime (GMT offset applied) + shared SampleTimeFine (µs), synced sensors"
+            spread = (max(own) - min(own)) / 1e6
+            if spread > 0:
+                warnings.append(f"StartTime and SampleTimeFine disagree by up to {spread:.1f} ms across the "
+                                "synced sensors; one session offset (their median) is used")
+        else:
+            offsets = own
+            clock = "header StartTime (GMT offset applied) + SampleTimeFine (µs), per sensor"
+    for f, off, b in zip(files, offsets, bases, strict=True):
+        check_log_time(off + (f.first_stf + b) * 1000, f"{f.path.name}: start time")
+    return offsets, bases, clock
+
+
+def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warnings: list[str]) -> SensorInfo:
+    """One export's sensor: its name, channels and what its header says."""
+    name, placement = _sensor_name(f, used)
+    has_q = "quat" in f.groups or "euler" in f.groups
+    ch = [c for c, ok in (("acc", "acc" in f.groups or ("free_acc" in f.groups and has_q)),
+                          ("gyr", "gyr" in f.groups), ("mag", "mag" in f.groups)) if ok]
+    extra: dict = {
+        "file": f.path.name,
+        "device_tag": f.header.get("DeviceTag", ""),
+        "app_version": f.header.get("AppVersion", ""),
+        "sync_status": f.header.get("SyncStatus", ""),
+        "filter_profile": f.header.get("FilterProfile", ""),
+        "measurement_mode": f.header.get("Measurement Mode", ""),
+        "start_time_header": f.header.get("StartTime", ""),
+        "columns": f.names,
+        "gyr_unit_in_file": _gyro_scale(f)[1] if "gyr" in f.groups else "",
+        "acc_source": ("Acc columns (sensor frame)" if "acc" in f.groups else
+                       "rebuilt from FreeAcc and the orientation: acc = R_GS^T (free_acc + 9.81 up)"
+                       if "acc" in ch else ""),
+        "mag_unit_in_file": "a.u. (Xsens: ~1 = field at calibration; kept, scale 1)" if "mag" in ch else "",
+    }
+    if f.first_row_zero:
+        extra["dropped_first_row"] = {"line": f.data_line, "reason": "all values zero"}
+        warnings.append(f"{f.path.name}: first data row (line {f.data_line}) is all zeros; dropped")
+    if det is not None:
+        extra["heading_detected"] = {"frame": det[0], "deviation_deg": round(det[1], 3)}
+    return SensorInfo(name=name, device_id=f.header.get("DeviceTag", ""), product="Xsens DOT",
+                      firmware=f.header.get("FirmwareVersion", ""), nominal_rate_hz=f.rate_hz, placement=placement,
+                      channels=tuple(ch), orientation_sources=("reference",) if has_q else (), extra=extra)
+
+
 class XsensDotConverter:
     name = NAME
     description = "Xsens DOT app CSV export (sep=, line, Key:,Value header, PacketCounter,SampleTimeFine,...)"
@@ -363,78 +434,14 @@ class XsensDotConverter:
             _peek_first_rows(f)
         warnings: list[str] = []
         synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
-        # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
-        ref = files[0].first_stf
-        half, mod = 1 << (TIME_BITS - 1), 1 << TIME_BITS
-        bases = []
-        for f in files:
-            d = f.first_stf - ref
-            bases.append(-mod if synced and d > half else (mod if synced and d < -half else 0))
-        if options.start_ns is not None:
-            check_log_time(options.start_ns, "start")
-            clock = "--start + SampleTimeFine (µs)"
-            first = min(f.first_stf + b for f, b in zip(files, bases, strict=True))
-            offsets = [options.start_ns - (first if synced else f.first_stf) * 1000 for f in files]
-        else:
-            missing = [f.path.name for f in files if f.start_ns is None]
-            if missing:
-                raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
-                                       "expected a 'StartTime:' header line for the absolute time; "
-                                       "give --start ISO8601 instead")
-            own = [f.start_ns - (f.first_stf + b) * 1000 for f, b in zip(files, bases, strict=True)]
-            if synced:
-                session = int(np.median(own))
-                offsets = [session] * len(files)
-                clock = "header StartTime (GMT offset applied) + shared SampleTimeFine (µs), synced sensors"
-                spread = (max(own) - min(own)) / 1e6
-                if spread > 0:
-                    warnings.append(f"StartTime and SampleTimeFine disagree by up to {spread:.1f} ms across the "
-                                    "synced sensors; one session offset (their median) is used")
-            else:
-                offsets = own
-                clock = "header StartTime (GMT offset applied) + SampleTimeFine (µs), per sensor"
-        for f, off, b in zip(files, offsets, bases, strict=True):
-            check_log_time(off + (f.first_stf + b) * 1000, f"{f.path.name}: start time")
+        offsets, bases, clock = _clock(files, synced, options, warnings)
 
         frame, _ = choose_frame(options, None, "ENU", "documented")
         detected = {f.path.name: _detect_frame(f) for f in files}
         used: set[str] = set()
         sensors, states = [], []
         for f, off, b in zip(files, offsets, bases, strict=True):
-            name, placement = _sensor_name(f, used)
-            has_q = "quat" in f.groups or "euler" in f.groups
-            ch = []
-            if "acc" in f.groups or ("free_acc" in f.groups and has_q):
-                ch.append("acc")
-            if "gyr" in f.groups:
-                ch.append("gyr")
-            if "mag" in f.groups:
-                ch.append("mag")
-            extra: dict = {
-                "file": f.path.name,
-                "device_tag": f.header.get("DeviceTag", ""),
-                "app_version": f.header.get("AppVersion", ""),
-                "sync_status": f.header.get("SyncStatus", ""),
-                "filter_profile": f.header.get("FilterProfile", ""),
-                "measurement_mode": f.header.get("Measurement Mode", ""),
-                "start_time_header": f.header.get("StartTime", ""),
-                "columns": f.names,
-                "gyr_unit_in_file": _gyro_scale(f)[1] if "gyr" in f.groups else "",
-                "acc_source": ("Acc columns (sensor frame)" if "acc" in f.groups else
-                               "rebuilt from FreeAcc and the orientation: acc = R_GS^T (free_acc + 9.81 up)"
-                               if "acc" in ch else ""),
-                "mag_unit_in_file": "a.u. (Xsens: ~1 = field at calibration; kept, scale 1)" if "mag" in ch else "",
-            }
-            if f.first_row_zero:
-                extra["dropped_first_row"] = {"line": f.data_line, "reason": "all values zero"}
-                warnings.append(f"{f.path.name}: first data row (line {f.data_line}) is all zeros; dropped")
-            det = detected[f.path.name]
-            if det is not None:
-                extra["heading_detected"] = {"frame": det[0], "deviation_deg": round(det[1], 3)}
-            sensors.append(SensorInfo(
-                name=name, device_id=f.header.get("DeviceTag", ""), product="Xsens DOT",
-                firmware=f.header.get("FirmwareVersion", ""), nominal_rate_hz=f.rate_hz, placement=placement,
-                channels=tuple(ch), orientation_sources=("reference",) if has_q else (), extra=extra))
+            sensors.append(_sensor_info(f, used, detected[f.path.name], warnings))
             states.append(_FileState(f, sensors[-1], off, b))
 
         det_frames = {d[0] for d in detected.values() if d is not None}

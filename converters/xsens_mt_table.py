@@ -27,7 +27,9 @@ from numpy.typing import NDArray
 from converters.xsens_mt_header import KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
-DEFAULT_CHUNK_BYTES = 1 << 20
+DEFAULT_CHUNK_BYTES = 8 << 20
+PARSE_BLOCK_BYTES = 1 << 20
+"""pyarrow parses a chunk in blocks of this size, in parallel on the machine's cores (the same table)."""
 MAX_LINE_BYTES = 4 << 20
 """A data row longer than this is refused (binary data with no line breaks would otherwise be held whole)."""
 _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
@@ -122,8 +124,8 @@ class MtTableReader:
         self.chunk_bytes = max(int(chunk_bytes), 1024)
 
     # -- chunking ------------------------------------------------------------------------------------------
-    def _raw_chunks(self) -> Iterator[tuple[int, bytes]]:
-        """(first line number, bytes of whole lines) pieces of the data section."""
+    def _raw_chunks(self) -> Iterator[tuple[int, bytes, int]]:
+        """(first line number, bytes of whole lines, number of lines) pieces of the data section."""
         line = self.header.data_line
         carry = b""
         with open(self.header.path, "rb") as f:
@@ -141,14 +143,15 @@ class MtTableReader:
                     carry = data
                     continue
                 piece, carry = data[:cut + 1], data[cut + 1:]
-                yield line, piece
-                line += piece.count(b"\n")
+                n = piece.count(b"\n")
+                yield line, piece, n
+                line += n
             if carry.strip():
-                yield line, carry + b"\n"
+                yield line, carry + b"\n", carry.count(b"\n") + 1
 
     def __iter__(self) -> Iterator[TableChunk]:
-        for first_line, piece in self._raw_chunks():
-            chunk = self._parse(first_line, piece)
+        for first_line, piece, n_lines in self._raw_chunks():
+            chunk = self._parse(first_line, piece, n_lines)
             if chunk is not None and chunk.n:
                 yield chunk
 
@@ -159,8 +162,8 @@ class MtTableReader:
         try:
             return pacsv.read_csv(
                 pa.py_buffer(data),
-                read_options=pacsv.ReadOptions(column_names=list(names), use_threads=False,
-                                               block_size=max(len(data) + 1, 1 << 16)),
+                read_options=pacsv.ReadOptions(column_names=list(names), use_threads=True,
+                                               block_size=PARSE_BLOCK_BYTES),
                 parse_options=pacsv.ParseOptions(delimiter=delimiter, quote_char=False, double_quote=False,
                                                  escape_char=False, newlines_in_values=False,
                                                  ignore_empty_lines=True),
@@ -170,13 +173,13 @@ class MtTableReader:
         except pa.ArrowInvalid as e:
             raise self._explain(str(e), raw, first_line) from None
 
-    def _parse(self, first_line: int, raw: bytes) -> TableChunk | None:
+    def _parse(self, first_line: int, raw: bytes, n_lines: int) -> TableChunk | None:
         if self.header.delimiter == " ":
             return self._parse_space(first_line, raw)
         names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
         table = self._read(raw, names, self.header.delimiter, first_line, raw)
         line_of_row = None
-        if table.num_rows != raw.count(b"\n"):  # blank lines were skipped: keep the true line numbers
+        if table.num_rows != n_lines:  # blank lines were skipped: keep the true line numbers
             line_of_row = self._row_lines(raw, first_line)
         return self._chunk(first_line, table, line_of_row)
 
