@@ -371,6 +371,8 @@ class ArchiveWriter:
             if self._w is not None:
                 self._w.abort()
             self._f.close()
+        except OSError:
+            pass  # closing flushes what is buffered, which fails again on a full disk; the file goes anyway
         finally:
             if self._own_outputs:
                 self._outputs.discard()

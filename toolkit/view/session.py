@@ -13,6 +13,7 @@ once every one is complete: a failure leaves none of them.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -236,6 +237,7 @@ class ViewSession:
         if self.options.split == "day":
             rid += f"-{iso_from_ns(window[0])[:10]}"
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
+        check_room(path, tmp)
         try:
             layout = self.layout(window, overview[0] if overview is not None else None)
             rec.save(tmp, default_blueprint=build_blueprint(layout))
@@ -248,6 +250,7 @@ class ViewSession:
             log_event_blocks(rec, self.archive.iter_events(), self.options.rows_per_send)
             rec.flush()
             rec.disconnect()
+            check_complete(path, tmp)
         except RuntimeError as e:
             # Rerun's file writer runs on its own thread; a failed write (a full disk, a file-size limit)
             # surfaces here as "File-writer thread shut down prematurely".
@@ -417,3 +420,36 @@ def _disconnect(rec: rr.RecordingStream) -> None:
         rec.disconnect()
     except RuntimeError:
         pass  # already failing: the temporary is removed by the caller
+
+
+MIN_ROOM = 1024 * 1024
+"""Bytes that must be free (and allowed by a file-size limit) before an ``.rrd`` is started: Rerun's file
+sink hangs when its very first write fails."""
+_RRD_END = b"RRF2FOOT"
+"""How an ``.rrd`` written with its footer ends (then a 4-byte version); Rerun logs a failed write (a full
+disk) but still returns normally, leaving a file cut short."""
+
+
+def check_room(path: Path, tmp: Path) -> None:
+    """Refuse to start an ``.rrd`` on a disk (or under a file-size limit) with less than :data:`MIN_ROOM`."""
+    import resource
+
+    st = os.statvfs(tmp)
+    free = st.f_bavail * st.f_frsize
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    room = min(free, soft if soft != resource.RLIM_INFINITY else free)
+    if room < MIN_ROOM:
+        raise UserError(f"{path}: only {room // 1024} KiB can be written there (a full disk or a file-size "
+                        "limit); nothing was written")
+
+
+def check_complete(path: Path, tmp: Path) -> None:
+    """Refuse an ``.rrd`` that does not end with Rerun's footer: a write failed on the way (a full disk)."""
+    with open(tmp, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 12))
+        tail = f.read()
+    if len(tail) < 12 or tail[:8] != _RRD_END:
+        raise UserError(f"{path}: writing the recording failed (it was cut short at {size} bytes: is the disk "
+                        "full?); nothing was written there and an existing file is untouched")
