@@ -124,3 +124,15 @@ def test_no_quasi_static_samples_warns() -> None:
     cal, msgs = _warned(lambda: fit_mag_calibration(acc * 1.5, raw, FS))
     assert cal is None
     assert len(msgs) == 1 and "quasi-static" in msgs[0]
+
+
+def test_a_magnet_attached_half_way_is_no_single_calibration() -> None:
+    # BROAD's attached-magnet trials: the magnet sits on the sensor for part of the recording only, so two
+    # hard-iron offsets apply; no single correction makes the field constant, and none is returned
+    acc, raw, _ = recording(30_000, np.eye(3), np.zeros(3), 0.003)
+    raw[10_000:20_000] += np.array([0.0, 0.1, 1.3])
+    cal, msgs = _warned(lambda: fit_mag_calibration(acc, raw, FS))
+    assert cal is None
+    # the robust fit takes the majority's (undisturbed) field as the ellipsoid: the identity, which changes
+    # nothing, so the check refuses it
+    assert len(msgs) == 1 and "does not make the field more constant" in msgs[0]

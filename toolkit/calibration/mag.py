@@ -62,6 +62,9 @@ MIN_SPREAD_OFFSET = 0.02
 hard-iron fit (0 for field directions on one circle, 1 for the whole sphere; a cap of ±35° is ≈ 0.02)."""
 MIN_SPREAD_SOFT = 0.15
 """...for the full hard + soft-iron fit (needs directions spread over about a hemisphere or more)."""
+MIN_EXTENT = 0.25
+"""Raw field points spread (RMS along their widest axis, relative to the median norm) above which a
+degenerate fit is not blamed on a still sensor."""
 MAX_ANISOTROPY = 1.5
 """Largest ratio of the soft-iron matrix's eigenvalues believed (larger: fall back to hard iron only)."""
 COVERAGE_DIRECTIONS = 200
@@ -273,6 +276,11 @@ class MagCalibrationFitter:
                        f"{MIN_STATIC_CELLS}); left uncalibrated")
             return None
         offset, soft, sigma, spread = _fit_sphere(p, w)
+        if spread < MIN_SPREAD_OFFSET and _spread_ratio(p) >= MIN_SPREAD_OFFSET and _extent(p) >= MIN_EXTENT:
+            self._fail("mag calibration: no single ellipsoid fits the field (it spans the sphere, but every fit "
+                       "degenerates: a disturbance that moves with the sensor part of the time, or a calibration "
+                       "that changed during the recording?); left uncalibrated")
+            return None
         if spread < MIN_SPREAD_OFFSET:
             self._fail(f"mag calibration: the recording is too still to fit (its field directions span too little "
                        f"of the sphere: eigenvalue ratio {spread:.3f}, needs {MIN_SPREAD_OFFSET}; rotate the sensor "
@@ -357,6 +365,14 @@ def _spread_ratio(p: NDArray[np.float64]) -> float:
         return 0.0
     ev = np.linalg.eigvalsh(np.cov(p, rowvar=False))
     return float(max(ev[0], 0.0) / ev[-1]) if ev[-1] > 0 else 0.0
+
+
+def _extent(p: NDArray[np.float64]) -> float:
+    """RMS spread of points ``p`` along their widest axis relative to their median norm."""
+    if p.shape[0] < 2:
+        return 0.0
+    return float(np.sqrt(max(np.linalg.eigvalsh(np.cov(p, rowvar=False))[-1], 0.0))
+                 / np.median(np.linalg.norm(p, axis=1)))
 
 
 def _coverage(u: NDArray[np.float64]) -> float:
