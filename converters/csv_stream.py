@@ -262,7 +262,8 @@ class RobustMagnitude:
         self.counts += np.bincount(idx, minlength=nbins)
 
     def add(self, v: NDArray[np.float64]) -> None:
-        n = np.linalg.norm(np.asarray(v, dtype=np.float64), axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflowing norms are dropped below
+            n = np.linalg.norm(np.asarray(v, dtype=np.float64), axis=-1)
         n = n[np.isfinite(n) & (n > 0)]
         if n.size == 0:
             return

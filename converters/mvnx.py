@@ -174,6 +174,9 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
             line = e.position[0] if getattr(e, "position", None) else None
             raise InputFormatError(path, f"not well-formed XML ({e.msg if hasattr(e, 'msg') else e}); "
                                    "expected an MVNX file", line=line) from None
+        except LookupError as e:  # an <?xml encoding="..."?> that Python does not know
+            raise InputFormatError(path, f"the XML declaration names an encoding Python does not know ({e}); "
+                                   "expected UTF-8 or another standard encoding", line=1) from None
     if not seen_root:
         raise InputFormatError(path, "no <mvnx> root element; expected an MVNX file")
     if frames_el is None:

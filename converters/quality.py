@@ -111,7 +111,7 @@ class QualityMonitor:
             c.run = int(lengths[-1]) if ends[-1] == bad.size else 0
         else:
             c.run = 0
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):  # 1e300 overflows to inf: still "exceeds"
             mag = np.linalg.norm(v, axis=1)
             over = np.flatnonzero(np.isfinite(mag) & (mag > c.limit))  # non-finite rows are counted above
         if over.size:

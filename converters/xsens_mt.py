@@ -16,7 +16,6 @@ import datetime as dt
 import heapq
 import os
 import re
-import warnings as warnings_mod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,7 +74,7 @@ def _steps(u: NDArray[np.int64], prev: int | None) -> NDArray[np.int64]:
 
 
 def _integral(path: Path, chunk: TableChunk, name: str, values: NDArray[np.float64]) -> NDArray[np.int64]:
-    bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0))
+    bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0) | (values >= 2.0**53))
     if bad.size:
         v = values[bad[0]]
         what = "is empty" if not np.isfinite(v) else f"is {v!r}"
@@ -283,9 +282,10 @@ def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
     q, m = np.concatenate(qs)[:limit], np.concatenate(ms)[:limit]
     if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
         q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
-    with warnings_mod.catch_warnings():  # a field with no horizontal part gives NaN, handled below
-        warnings_mod.simplefilter("ignore", RuntimeWarning)
+    try:
         frame, dev = cv.detect_heading_frame(q, m)
+    except ValueError:
+        frame, dev = "", float("nan")
     if not np.isfinite(dev):
         return {"detected": None, "up": up, "samples": int(q.shape[0]),
                 "reason": "the magnetic field has no horizontal direction to detect the heading from"}

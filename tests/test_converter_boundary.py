@@ -9,6 +9,7 @@ damaged HDF5 file is called damaged.  Expected values are written out here by ha
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -274,3 +275,33 @@ def test_a_placement_file_places_sensors_of_every_format(tmp_path, fmt, path, se
     rec = conv.convert([path], ConvertOptions(start_ns=EARLIEST_NS, placement=toml))
     s = next(s for s in rec.sensors if s.name == name)
     assert s.placement == "tibia_r" and s.extra["placement_source"] == "p.toml"
+
+
+# -- a number in a header replaced by something else: a result, or an error naming the file ------------------
+
+HEADER_SEEDS = [MT, DATA / "xsens-mtmanager" / "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt",
+                DATA / "xsens-dot" / "Pelvis_20210820_202113_836.csv", APDM,
+                DATA / "apdm" / "synthetic" / "format7.csv",
+                DATA / "mvnx" / "walk_v4.mvnx", DATA / "mvnx" / "walk_v3.mvnx",
+                DATA / "opportunity" / "S0-synthetic.dat"]
+NUMBER = re.compile(rb"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("seed", HEADER_SEEDS, ids=lambda p: p.name)
+@settings(max_examples=25, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), token=st.sampled_from(["fast", "1e309", "-100", "inf", "nan", "1e300", "9" * 20, "-1", "0"]))
+def test_a_header_number_replaced_converts_or_names_the_file(tmp_path, seed, data, token):
+    lines = seed.read_bytes().split(b"\n")[:400]
+    head = 40 if seed.suffix == ".mvnx" else 8
+    spots = [(i, m.start(), m.end()) for i in range(min(head, len(lines))) for m in NUMBER.finditer(lines[i])]
+    i, a, b = data.draw(st.sampled_from(spots))
+    lines[i] = lines[i][:a] + token.encode() + lines[i][b:]
+    p = tmp_path / seed.name
+    p.write_bytes(b"\n".join(lines) + b"\n")
+    try:
+        rec = registry.detect(p).convert([p], ConvertOptions())
+        _drain(rec)
+    except UserError as e:
+        assert str(p) in str(e) or p.name in str(e)

@@ -55,9 +55,10 @@ _TO_ENU: dict[str, NDArray[np.float64]] = {
 
 
 def quat_normalize(q: ArrayLike) -> NDArray[np.float64]:
-    """Return ``q / ‖q‖`` along the last axis (NaN rows stay NaN)."""
+    """Return ``q / ‖q‖`` along the last axis (NaN rows stay NaN; all-zero and infinite rows become NaN)."""
     q = np.asarray(q, dtype=np.float64)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def quat_conj(q: ArrayLike) -> NDArray[np.float64]:
@@ -221,7 +222,12 @@ def detect_heading_frame(q_sensor_to_global: ArrayLike, mag: ArrayLike) -> tuple
     if not np.any(ok):
         raise ValueError("no sample with both an orientation and a magnetic field to detect the heading from")
     mg = quat_rotate(q[ok], m[ok])
-    h = np.nanmean(mg[:, :2] / np.linalg.norm(mg[:, :2], axis=1, keepdims=True), axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        hn = np.linalg.norm(mg[:, :2], axis=1, keepdims=True)
+        good = (hn[:, 0] > 0) & np.isfinite(hn[:, 0])
+    if not np.any(good):
+        raise ValueError("the magnetic field has no horizontal direction to detect the heading from")
+    h = np.mean(mg[good, :2] / hn[good], axis=0)
     az = np.degrees(np.arctan2(h[0], h[1]))  # angle of the field from +y, positive toward +x
     if abs(az) <= 45.0:
         return "ENU", float(abs(az))
