@@ -57,30 +57,6 @@ from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _average(vec: np.ndarray, k: int, ring: np.ndarray, ring_ok: np.ndarray, pos: int, full: bool, v: int,
-             s0: float, s1: float, s2: float, c: float) -> tuple:  # pragma: no cover - compiled
-    """One sliding-average step of vector ``v`` (0 mag, 1 acc): drop the oldest ring row, add ``vec[k]``."""
-    o = 3 * v
-    if full and ring_ok[pos, v] != 0.0:
-        c -= 1.0
-        s0 -= ring[pos, o]
-        s1 -= ring[pos, o + 1]
-        s2 -= ring[pos, o + 2]
-    a0, a1, a2 = vec[k, 0], vec[k, 1], vec[k, 2]
-    if np.isfinite(a0) and np.isfinite(a1) and np.isfinite(a2):
-        ring_ok[pos, v] = 1.0
-        ring[pos, o], ring[pos, o + 1], ring[pos, o + 2] = a0, a1, a2
-        c += 1.0
-        s0 += a0
-        s1 += a1
-        s2 += a2
-    else:
-        ring_ok[pos, v] = 0.0
-        ring[pos, o], ring[pos, o + 1], ring[pos, o + 2] = 0.0, 0.0, 0.0
-    return s0, s1, s2, c
-
-
-@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _frame_quaternion(a0: float, a1: float, a2: float, m0: float, m1: float, m2: float,
                       valid: float) -> tuple:  # pragma: no cover - compiled
     """Quaternion ``(w, x, y, z)``, ``w >= 0``, of the right-handed east/north/up frame of acc ``a`` and mag
@@ -142,14 +118,16 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     rows, the low-passed measurements z (n, 6), the states x (n, 6) = [m | a] and the quaternions q (n, 4)
     of their frame (NaN where the sample's own acc or mag row is missing).
 
-    State, updated in place: ``ring`` (W, 6) last raw rows (0 where missing), ``ring_ok`` (W, 2) 1.0 where
-    the mag / acc part was finite, ``ipos`` = [next ring slot, rows in the ring (≤ W)] and ``st`` (18,) =
+    State, updated in place: ``ring`` (W, 6) the last W raw rows, oldest first (0 where missing, and before
+    the window has filled), ``ring_ok`` (W, 2) 1.0 where the mag / acc part of those rows was finite,
+    ``ipos`` = [samples since the window sums were last re-summed] and ``st`` (18,) =
     [window sums (6), finite counts (2), x (6), P of mag, P of acc] plus ``st[16:18]`` = 1 once the mag /
     acc state exists.  (The three components of a vector share R and P0, hence one P per vector.)
 
-    Each :data:`CHUNK` of samples goes through four passes: the sliding averages (serial), the noise
-    ``R = | ‖z‖ − nominal |`` (independent per sample, so the compiler vectorises it), the Kalman
-    recursions (serial: one division per vector and sample) and the frame and quaternion (vectorised).
+    Each :data:`CHUNK` of samples goes through five passes: the rows with missing values zeroed
+    (vectorised), the running window sums (serial adds), the noise ``R = | ‖z‖ − nominal |`` (vectorised),
+    the Kalman recursions (serial: one division per vector and sample) and the frame and quaternion
+    (vectorised into per-component scratch rows, then interleaved into the output).
     Every sample gets exactly the operations of a one-pass loop, so the result depends neither on the
     chunking nor on the blocks the caller feeds.
     """
@@ -161,38 +139,65 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     sm0, sm1, sm2, sa0, sa1, sa2, cm, ca = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
     xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
     hm, ha = st[16], st[17]
-    pos, filled = ipos[0], ipos[1]
+    phase = ipos[0]  # samples since the last re-sum of the window
+    hist = np.empty((8, w + CHUNK))  # [mag (3), mag count, acc (3), acc count] of the window's rows, oldest first
+    for u in range(w):
+        for v in range(3):
+            hist[v, u] = ring[u, v]
+            hist[4 + v, u] = ring[u, 3 + v]
+        hist[3, u] = ring_ok[u, 0]
+        hist[7, u] = ring_ok[u, 1]
     nan = np.nan
     cm_inv = ca_inv = icm = ica = 0.0  # the count whose reciprocal icm / ica holds
     z = np.empty((6, CHUNK))  # low-passed measurements [m | a]; NaN where the window is empty
     r = np.empty((2, CHUNK))  # their R (mag, acc)
     x = np.empty((6, CHUNK))  # states after the update; NaN before a vector's first measurement
     present = np.empty(CHUNK)  # 1.0 where the sample's own acc and mag rows are finite
+    qs = np.empty((4, CHUNK))  # quaternion components, one row each (so the frame pass is vectorised)
     for c0 in range(0, n, CHUNK):
         c = min(CHUNK, n - c0)
-        # 1. sliding averages
+        # 1a. this chunk's rows, missing ones as zeros with a zero count, after the window's last W rows
         for j in range(c):
             k = c0 + j
-            full = filled == w
-            if not full:
-                filled += 1
-            sm0, sm1, sm2, cm = _average(mag, k, ring, ring_ok, pos, full, 0, sm0, sm1, sm2, cm)
-            sa0, sa1, sa2, ca = _average(acc, k, ring, ring_ok, pos, full, 1, sa0, sa1, sa2, ca)
-            present[j] = ring_ok[pos, 0] * ring_ok[pos, 1]
-            pos += 1
-            if pos == w:
-                pos = 0
-                # re-sum from the ring so that the running sums cannot drift over long recordings
+            m0, m1, m2 = mag[k, 0], mag[k, 1], mag[k, 2]
+            okm = np.isfinite(m0) & np.isfinite(m1) & np.isfinite(m2)
+            hist[0, w + j] = m0 if okm else 0.0
+            hist[1, w + j] = m1 if okm else 0.0
+            hist[2, w + j] = m2 if okm else 0.0
+            hist[3, w + j] = 1.0 if okm else 0.0
+            a0, a1, a2 = acc[k, 0], acc[k, 1], acc[k, 2]
+            oka = np.isfinite(a0) & np.isfinite(a1) & np.isfinite(a2)
+            hist[4, w + j] = a0 if oka else 0.0
+            hist[5, w + j] = a1 if oka else 0.0
+            hist[6, w + j] = a2 if oka else 0.0
+            hist[7, w + j] = 1.0 if oka else 0.0
+            present[j] = 1.0 if okm & oka else 0.0
+        # 1b. running window sums: add the new row, drop the one W back (zeros before the window fills)
+        for j in range(c):
+            i = w + j
+            o = i - w
+            sm0 += hist[0, i] - hist[0, o]
+            sm1 += hist[1, i] - hist[1, o]
+            sm2 += hist[2, i] - hist[2, o]
+            cm += hist[3, i] - hist[3, o]
+            sa0 += hist[4, i] - hist[4, o]
+            sa1 += hist[5, i] - hist[5, o]
+            sa2 += hist[6, i] - hist[6, o]
+            ca += hist[7, i] - hist[7, o]
+            phase += 1
+            if phase == w:
+                phase = 0
+                # re-sum the window so that the running sums cannot drift over long recordings
                 sm0 = sm1 = sm2 = sa0 = sa1 = sa2 = cm = ca = 0.0
-                for i in range(w):
-                    sm0 += ring[i, 0]
-                    sm1 += ring[i, 1]
-                    sm2 += ring[i, 2]
-                    sa0 += ring[i, 3]
-                    sa1 += ring[i, 4]
-                    sa2 += ring[i, 5]
-                    cm += ring_ok[i, 0]
-                    ca += ring_ok[i, 1]
+                for u in range(o + 1, i + 1):
+                    sm0 += hist[0, u]
+                    sm1 += hist[1, u]
+                    sm2 += hist[2, u]
+                    cm += hist[3, u]
+                    sa0 += hist[4, u]
+                    sa1 += hist[5, u]
+                    sa2 += hist[6, u]
+                    ca += hist[7, u]
             if cm > 0.0:
                 if cm != cm_inv:  # the count changes only while the window fills or around missing rows
                     cm_inv, icm = cm, 1.0 / cm
@@ -205,6 +210,9 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 z[3, j], z[4, j], z[5, j] = sa0 * ica, sa1 * ica, sa2 * ica
             else:
                 z[3, j] = z[4, j] = z[5, j] = nan
+        for v in range(8):  # the window's last W rows lead the next chunk
+            for u in range(w):
+                hist[v, u] = hist[v, c + u]
         # 2. measurement noise from the current measurement (NaN where there is none)
         for j in range(c):
             r[0, j] = abs(np.sqrt(z[0, j] * z[0, j] + z[1, j] * z[1, j] + z[2, j] * z[2, j]) - field)
@@ -256,12 +264,23 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
         # 4. frame and quaternion
         if want_q:
             for j in range(c):
-                q_out[c0 + j, 0], q_out[c0 + j, 1], q_out[c0 + j, 2], q_out[c0 + j, 3] = _frame_quaternion(
+                qs[0, j], qs[1, j], qs[2, j], qs[3, j] = _frame_quaternion(
                     x[3, j], x[4, j], x[5, j], x[0, j], x[1, j], x[2, j], present[j])
+            for j in range(c):
+                q_out[c0 + j, 0] = qs[0, j]
+                q_out[c0 + j, 1] = qs[1, j]
+                q_out[c0 + j, 2] = qs[2, j]
+                q_out[c0 + j, 3] = qs[3, j]
     st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = sm0, sm1, sm2, sa0, sa1, sa2, cm, ca
     st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15] = xm0, xm1, xm2, xa0, xa1, xa2, pm, pa
     st[16], st[17] = hm, ha
-    ipos[0], ipos[1] = pos, filled
+    for u in range(w):
+        for v in range(3):
+            ring[u, v] = hist[v, u]
+            ring[u, 3 + v] = hist[4 + v, u]
+        ring_ok[u, 0] = hist[3, u]
+        ring_ok[u, 1] = hist[7, u]
+    ipos[0] = phase
 
 
 _NO_ROWS6 = np.empty((0, 6))
@@ -293,7 +312,7 @@ class SeedFilter:
         self.q, self.g, self.field = float(q), float(g), float(field)
         self._ring = np.zeros((self.window, 6))
         self._ring_ok = np.zeros((self.window, 2))
-        self._ipos = np.zeros(2, np.int64)
+        self._ipos = np.zeros(1, np.int64)
         self._st = np.zeros(18)
         self._st[8:14] = np.nan
         self._st[14:16] = float(p0)
