@@ -93,3 +93,32 @@ def test_cli_missing_study_toml(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["study", "run", str(tmp_path)])
     assert r.exit_code == 2
     assert "study.toml" in r.output
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_VALUES = st.one_of(st.text(max_size=12), st.integers(-5, 10**6), st.floats(allow_nan=True), st.booleans(),
+                    st.lists(st.text(max_size=6), max_size=3))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(key=st.sampled_from(["subject", "session", "inputs", "format", "mapping", "placement", "start", "rate",
+                            "global_frame", "estimators", "reference", "split", "colour"]), value=_VALUES)
+def test_any_value_is_read_or_refused_by_key(study: Path, key: str, value: object) -> None:
+    """Whatever a [[recording]] key holds, the study is read or refused with a StudyConfigError naming that
+    key (never another exception)."""
+    import json
+
+    toml_value = json.dumps(value) if not isinstance(value, float) or value == value else "nan"
+    if isinstance(value, float) and value in (float("inf"), float("-inf")):
+        toml_value = "inf" if value > 0 else "-inf"
+    if isinstance(value, bool):
+        toml_value = "true" if value else "false"
+    head, rec = GOOD.split("[[recording]]\n")
+    rec = "".join(line for line in rec.splitlines(keepends=True) if not line.startswith(f"{key} = "))
+    (study / "study.toml").write_text(f"{head}[[recording]]\n{key} = {toml_value}\n{rec}")
+    try:
+        load_study(study)
+    except StudyConfigError as e:
+        assert e.key in (f"recording[0].{key}", "syntax"), e

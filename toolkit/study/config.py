@@ -150,7 +150,7 @@ def _name(path: Path, key: str, value: Any) -> str:
 
 
 def _file(root: Path, path: Path, key: str, value: Any) -> Path:
-    if not isinstance(value, str) or not value:
+    if not isinstance(value, str) or not value or "\0" in value:
         raise StudyConfigError(path, key, f"{value!r}: expected a file path relative to the study folder")
     p = (root / value).resolve()
     if not p.is_file():
@@ -241,7 +241,8 @@ def _options(root: Path, path: Path, where: str, table: dict[str, Any]) -> dict[
 def _inputs(root: Path, path: Path, key: str, value: Any) -> tuple[Path, ...]:
     if isinstance(value, str):
         value = [value]
-    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v and "\0" not in v
+                                                           for v in value):
         raise StudyConfigError(path, key, f"{value!r}: expected a list of globs relative to the study folder")
     found: dict[Path, None] = {}
     for pattern in value:
