@@ -64,6 +64,14 @@ class TaskResult:
 
 
 def _peak_rss() -> int:
+    """This process's own peak resident set size in bytes (Linux ``VmHWM``; ``ru_maxrss`` elsewhere, which
+    may carry a parent's high-water mark across fork)."""
+    try:
+        for line in open("/proc/self/status", encoding="ascii"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     import resource
 
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
