@@ -4,7 +4,7 @@ Data: the bundled OpenSim trial's ``00B4227B`` export (Xsens MTw, 100 Hz, tab-se
 + rotation matrix, 3,369 rows) repeated to ``rows`` rows with the PacketCounter continuing (and wrapping at
 65,536), so the file is a long real export.  Measured side by side, interleaved, best of ``repeats``:
 
-* ``gyrofree convert`` — :func:`toolkit.cli.convert.run_convert`: parse, detect the heading, convert the
+* ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse, detect the heading, convert the
   orientation, write the archive (what the command does);
 * ``converter only`` — the converter's block stream consumed without writing;
 * ``pyarrow.csv.read_csv`` — the whole file into an Arrow table, nothing else (the practical limit of a
@@ -42,8 +42,9 @@ def long_export(path: Path, n_rows: int) -> int:
 def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> dict[str, Any]:
     import pyarrow.csv as pacsv
 
-    from converters.registry import ConvertOptions, converters
-    from toolkit.cli.convert import run_convert
+    from converters.registry import converters
+    from toolkit.pipeline import ConvertOptions
+    from toolkit.pipeline import convert as convert_stage
 
     if hours is not None:  # --hours scales the file like the recordings: 100 Hz rows
         rows = max(10_000, int(hours * 3600 * 100))
@@ -51,10 +52,10 @@ def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> 
     src = tmp / f"long_{SOURCE.split('_')[-1]}"
     n_head = long_export(src, rows)
     out = tmp / "long.mcap"
-    opts = ConvertOptions(start_ns=1_704_067_200 * 10**9)
+    opts = ConvertOptions(start_ns=1_704_067_200 * 10**9, force=True)
 
     def convert() -> None:
-        run_convert([str(src)], out, options=opts, force=True, quiet=True)
+        convert_stage([src], out, opts)
 
     def converter_only() -> None:
         rec = converters()["xsens-mt"].convert([src], opts)

@@ -40,7 +40,7 @@ from toolkit.conventions import (
     check_log_time,
     increasing_mask,
 )
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputFormatError, ParameterError
 from toolkit.limits import RATE_HZ
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
@@ -53,7 +53,7 @@ def frame_override(options: ConvertOptions) -> str | None:
         return None
     frame = options.global_frame.strip().upper()
     if frame not in GLOBAL_FRAMES:
-        raise UserError(f"global frame {options.global_frame!r}: expected one of {', '.join(GLOBAL_FRAMES)}")
+        raise ParameterError("global_frame", f"expected one of {', '.join(GLOBAL_FRAMES)}", options.global_frame)
     return frame
 
 
@@ -73,7 +73,7 @@ def start_time(options: ConvertOptions, found: tuple[int, str] | None, fallback_
     """``(start ns, clock source)``: ``start_ns`` (``--start``), else the file's own ``(ns, source)``, else the
     documented fallback (``warning`` appended to ``warnings`` when given)."""
     if options.start_ns is not None:
-        return check_log_time(options.start_ns, what), "--start"
+        return check_log_time(options.start_ns, parameter="start_ns"), "--start"
     if found is not None:
         return check_log_time(found[0], what), found[1]
     if warning:

@@ -175,7 +175,7 @@ def read_mapping(path: str | Path) -> Mapping:
         m.rate_hz = check_rate(float(m.rate_hz), path, "[time] rate_hz")
     if "start" in tm:
         try:
-            m.start_ns = parse_time(str(tm["start"]), f"{path}: [time] start")
+            m.start_ns = parse_time(str(tm["start"]), "[time] start")
         except UserError as e:
             raise _err(path, str(e)) from None
 

@@ -369,7 +369,7 @@ def _clock(path: Path, first: _Frames, subj: dict[str, str], time0: float, optio
     if first.ms[0] not in (None, ""):
         candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms", first.ms[0]) - time0) * 1e6))))
     if options.start_ns is not None:
-        candidates.append(("--start", check_log_time(options.start_ns, "--start") - t0_rel))
+        candidates.append(("--start", check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
     if subj.get("recDateMSecsSinceEpoch"):
         try:
             candidates.append(("mvnx:recDateMSecsSinceEpoch", int(subj["recDateMSecsSinceEpoch"]) * 1_000_000))

@@ -138,7 +138,7 @@ def test_existing_output_is_kept_without_force(tmp_path: Path) -> None:
     info, sensors, t, acc, mag, q = _recording(tmp_path, n=50)
     target = tmp_path / "a.mcap"
     target.write_bytes(b"precious")
-    with pytest.raises(UserError, match="--force"):
+    with pytest.raises(UserError, match="exists; pass force=True"):
         ArchiveWriter(target, info, sensors)
     assert target.read_bytes() == b"precious"
     _write_forced = ArchiveWriter(target, info, sensors, force=True)

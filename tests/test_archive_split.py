@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import SplitArchiveWriter, split_name
-from toolkit.cli.common import parse_time
 from toolkit.cli.main import app
+from toolkit.conventions import parse_time
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.simulate import SimConfig, Simulator
 

@@ -18,7 +18,7 @@ from converters.registry import ConvertOptions, read_head
 from converters.runs import RunTracker
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 
 DATA = Path(__file__).parent / "data" / "broad"
 TRIAL = DATA / "02_undisturbed_slow_rotation_B.hdf5"
@@ -89,8 +89,9 @@ def test_time_base_fallback_and_start(tmp_path: Path) -> None:
     with Archive(_convert(TRIAL, out2, start_ns=start)) as a:
         assert a.read_imu("imu").t_ns[0] == start
         assert a.info.clock_source == "--start"
-    with pytest.raises(UserError, match="before 2000"):
+    with pytest.raises(ParameterError, match="before 2000") as e:
         broad.BroadConverter().convert([TRIAL], ConvertOptions(start_ns=10**9))
+    assert e.value.parameter == "start_ns"
 
 
 def test_movement_track_and_trial_description(tmp_path: Path) -> None:

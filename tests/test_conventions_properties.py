@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from toolkit import conventions as cv
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 
 FINITE = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False, allow_infinity=False)
 ANGLE = st.floats(min_value=-math.pi, max_value=math.pi, allow_nan=False)
@@ -314,5 +314,6 @@ def test_parse_time_of_any_date_is_exact_or_refused_with_the_range(d):
 @pytest.mark.parametrize("text", ["inf", "1e300", "9999-12-31T23:59:59Z", "2262-04-12T00:00:00Z", "fast", "-1",
                                   "99999999999999999999999"])
 def test_parse_time_refuses_nonsense_with_a_message(text):
-    with pytest.raises(UserError, match="--start"):
+    with pytest.raises(ParameterError, match="^start_ns ") as e:
         cv.parse_time(text)
+    assert e.value.parameter == "start_ns"

@@ -57,5 +57,5 @@ def test_read_gives_arrays_per_sensor(tmp_path: Path) -> None:
     assert sorted(a.orientation) == ["reference", "seed"]
     np.testing.assert_array_equal(a.orientation["seed"].q, toolkit.estimate("seed", a.acc, a.mag, a.fs))
     assert a.t_s[0] == 0.0 and a.t_s[-1] == pytest.approx((N - 1) * 0.01 + 0.05)
-    window = toolkit.read(out, sensors=["A"], start_ns=int(d["t"][100]), end_ns=int(d["t"][200]))
+    window = toolkit.read(out, sensors=["A"], start=int(d["t"][100]), end=int(d["t"][200]))
     assert list(window) == ["A"] and window["A"].t_ns.size == 100

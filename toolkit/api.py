@@ -1,10 +1,12 @@
-"""The notebook API: estimate orientation from arrays, read an archive into arrays.
+"""The notebook API: estimate orientation from arrays, read an archive into arrays, score estimates.
 
 >>> import toolkit
->>> rec = toolkit.read("trial.mcap")                    # {sensor: SensorArrays}
+>>> rec = toolkit.read("trial.mcap", start="2024-01-01T09:00:00Z")   # {sensor: SensorArrays}
 >>> s = rec["00B421AF"]
 >>> q = toolkit.estimate("seed", s.acc, s.mag, s.fs)   # (N, 4) w, x, y, z; sensor -> ENU (y = magnetic north)
 >>> q_ref = s.orientation["reference"].q
+>>> df = s.to_pandas()                                  # or rec.to_polars(): one row per sample
+>>> toolkit.evaluate("trial.est.mcap").to_pandas()      # RMSE etc. per sensor and estimate
 
 Conventions are those of :mod:`toolkit.conventions`: acc m/s² with gravity, mag normalised to ≈ 1, gyr
 rad/s, all in the sensor frame; quaternions ``(w, x, y, z)`` sensor -> ENU; times int64 ns since the epoch.
@@ -12,17 +14,23 @@ rad/s, all in the sensor frame; quaternions ``(w, x, y, z)`` sensor -> ENU; time
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import datetime
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pyarrow as pa
 from numpy.typing import ArrayLike, NDArray
 
-from toolkit.conventions import ns_to_seconds
+from toolkit.conventions import ns_to_seconds, parse_time
+from toolkit.errors import ParameterError
 from toolkit.estimators import registry
-from toolkit.model import OrientationBlock, SensorInfo
+from toolkit.inputs import Inputs
+from toolkit.model import OrientationBlock, SensorInfo, sample_rate_hz
+
+if TYPE_CHECKING:
+    from toolkit.pipeline.evaluate import EvaluateResult
 
 
 def _vectors(x: ArrayLike | None, what: str, n: int | None) -> NDArray[np.float64] | None:
@@ -85,25 +93,100 @@ class SensorArrays:
         """Sample times in seconds from the first sample."""
         return ns_to_seconds(self.t_ns, int(self.t_ns[0]) if self.t_ns.size else 0)
 
+    def to_arrow(self, orientation: bool = True) -> pa.Table:
+        """One row per imu sample: ``time`` (timestamp[ns, UTC]), ``timestamp_ns``, ``acc_x`` … ``mag_z``
+        (the channels the sensor has) and, with ``orientation``, ``<source>_qw`` … ``<source>_qz`` per
+        orientation source at the same times (null where a source has no sample at that time)."""
+        cols: dict[str, Any] = {"time": pa.array(self.t_ns, pa.timestamp("ns", tz="UTC")),
+                                "timestamp_ns": pa.array(self.t_ns, pa.int64())}
+        for ch in ("acc", "gyr", "mag"):
+            v = getattr(self, ch)
+            if v is not None:
+                for i, axis in enumerate("xyz"):
+                    cols[f"{ch}_{axis}"] = pa.array(v[:, i])
+        if orientation:
+            for src, block in self.orientation.items():
+                _, i_here, i_src = np.intersect1d(self.t_ns, block.t_ns, assume_unique=True, return_indices=True)
+                for k, part in enumerate("wxyz"):
+                    col = np.full(self.t_ns.size, np.nan)
+                    col[i_here] = block.q[i_src, k]
+                    mask = np.ones(self.t_ns.size, dtype=bool)
+                    mask[i_here] = False
+                    cols[f"{src}_q{part}"] = pa.array(col, mask=mask)
+        return pa.table(cols)
 
-def read(path: str | Path | Iterable[str | Path], sensors: Sequence[str] | None = None,
-         start_ns: int | None = None, end_ns: int | None = None) -> dict[str, SensorArrays]:
-    """Read an archive (file, files or folder) into :class:`SensorArrays` per sensor name.
+    def to_pandas(self, orientation: bool = True) -> Any:
+        """:meth:`to_arrow` as a pandas DataFrame indexed by ``time`` (needs pandas)."""
+        return self.to_arrow(orientation).to_pandas().set_index("time")
 
-    Loads everything of the selected sensors in ``[start_ns, end_ns)`` into memory: for multi-day
-    recordings pick a window (or stream with :class:`toolkit.archive.reader.Archive`).
+    def to_polars(self, orientation: bool = True) -> Any:
+        """:meth:`to_arrow` as a polars DataFrame (needs polars)."""
+        import polars as pl
+
+        return pl.from_arrow(self.to_arrow(orientation))
+
+
+class Recording(dict[str, SensorArrays]):
+    """The sensors of an archive by name (a dict), with whole-recording DataFrame views."""
+
+    def to_arrow(self, orientation: bool = True) -> pa.Table:
+        """Every sensor's :meth:`SensorArrays.to_arrow` stacked, with a leading ``sensor`` column (columns a
+        sensor lacks are null)."""
+        tables = []
+        for name, s in self.items():
+            t = s.to_arrow(orientation)
+            tables.append(t.add_column(0, "sensor", pa.array([name] * t.num_rows, pa.string())))
+        if not tables:
+            return pa.table({"sensor": pa.array([], pa.string())})
+        return pa.concat_tables(tables, promote_options="default")
+
+    def to_pandas(self, orientation: bool = True) -> Any:
+        """:meth:`to_arrow` as a pandas DataFrame (needs pandas)."""
+        return self.to_arrow(orientation).to_pandas()
+
+    def to_polars(self, orientation: bool = True) -> Any:
+        """:meth:`to_arrow` as a polars DataFrame (needs polars)."""
+        import polars as pl
+
+        return pl.from_arrow(self.to_arrow(orientation))
+
+
+TimeLike = str | int | datetime.datetime
+"""ISO 8601 text (``"2024-01-31T08:00:00Z"``; naive is UTC), ns since the epoch, or a datetime."""
+
+
+def read(path: Inputs, sensors: Sequence[str] | None = None, start: TimeLike | None = None,
+         end: TimeLike | None = None) -> Recording:
+    """Read an archive (file, files, folder or glob) into :class:`SensorArrays` per sensor name.
+
+    ``start``/``end`` bound the window ``[start, end)`` (see :data:`TimeLike`).  Loads everything of the
+    selected sensors in the window into memory: for multi-day recordings pick a window (or stream with
+    :class:`toolkit.archive.reader.Archive`).
     """
     from toolkit.archive.reader import Archive
 
-    out: dict[str, SensorArrays] = {}
+    start_ns, end_ns = parse_time(start, "start"), parse_time(end, "end")
+    if start_ns is not None and end_ns is not None and end_ns <= start_ns:
+        raise ParameterError("end", "must be after start", end)
+    out = Recording()
     with Archive(path) as a:
         for name in (sensors or a.sensor_names):
             info = a.sensor(name)
             stats = a.sensor_stats.get(name, {})
             imu = a.read_imu(name, start_ns, end_ns)
-            s = SensorArrays(name, info, info.nominal_rate_hz or stats.get("observed_rate_hz"), imu.t_ns,
-                             imu.acc, imu.gyr, imu.mag)
+            s = SensorArrays(name, info, sample_rate_hz(info, stats), imu.t_ns, imu.acc, imu.gyr, imu.mag)
             for src in a.orientation_sources(name):
                 s.orientation[src] = a.read_orientation(name, src, start_ns, end_ns)
             out[name] = s
     return out
+
+
+def evaluate(path: Inputs, reference: str = "reference", estimates: Sequence[str] | None = None,
+             max_lag_s: float = 0.5) -> EvaluateResult:
+    """Score the archive's estimates against ``reference`` (the ``gyrofree evaluate`` measures, see
+    ``docs/accuracy.md``); ``result.to_pandas()`` is the table, ``result.evaluation`` everything."""
+    from toolkit.pipeline.evaluate import EvaluateOptions
+    from toolkit.pipeline.evaluate import evaluate as evaluate_stage
+
+    return evaluate_stage(path, EvaluateOptions(reference=reference, estimates=list(estimates) if estimates else None,
+                                                max_lag_s=max_lag_s))

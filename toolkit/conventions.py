@@ -16,12 +16,13 @@ Everything inside gyrofree uses these conventions; converters and exporters conv
 
 from __future__ import annotations
 
-import datetime
+import datetime as dt
+import re
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from toolkit.errors import UserError
+from toolkit.errors import GyrofreeError, ParameterError
 
 GRAVITY = 9.81
 """Nominal gravity magnitude in m/s², as used by the seed paper (γ = | ‖a‖ − 9.81 |)."""
@@ -265,46 +266,71 @@ def ns_to_seconds(t_ns: ArrayLike, t0_ns: int = 0) -> NDArray[np.float64]:
     return (np.asarray(t_ns, dtype=np.int64) - np.int64(t0_ns)).astype(np.float64) / NS_PER_S
 
 
-def check_log_time(t_ns: int, what: str = "time") -> int:
+def check_log_time(t_ns: int, what: str = "time", parameter: str | None = None) -> int:
     """Refuse log times outside :data:`EARLIEST_NS` .. :data:`LATEST_NS` (a missing start time must not end up
-    as 1970, and a time past 2262 does not fit int64 ns)."""
+    as 1970, and a time past 2262 does not fit int64 ns).
+
+    The error is a :class:`~toolkit.errors.ParameterError` of ``parameter`` when the time came from one
+    (``start_ns``), else a :class:`~toolkit.errors.GyrofreeError` about ``what`` (``"x.csv: start time"``).
+    """
     t = int(t_ns)
-    if t < EARLIEST_NS:
-        raise UserError(f"{what} {t} ns is before 2000-01-01: give an absolute start time (--start); accepted "
-                        f"are {TIME_RANGE_TEXT}")
-    if t > LATEST_NS:
-        raise UserError(f"{what} {t} ns is after 2262-04-11, past what int64 nanoseconds hold; accepted are "
-                        f"{TIME_RANGE_TEXT}")
-    return t
+    if EARLIEST_NS <= t <= LATEST_NS:
+        return t
+    problem = "is before 2000-01-01" if t < EARLIEST_NS else "is after 2262-04-11, past what int64 ns hold"
+    if parameter is not None:
+        raise ParameterError(parameter, f"{problem}; accepted are {TIME_RANGE_TEXT}", t)
+    hint = ": give an absolute start time" if t < EARLIEST_NS else ""
+    raise GyrofreeError(f"{what} {t} ns {problem}{hint}; accepted are {TIME_RANGE_TEXT}")
 
 
-def parse_time(text: str | None, what: str = "--start") -> int | None:
-    """ISO 8601 (``2024-01-31T08:00:00Z``, a naive time is UTC) or ns since the epoch -> int ns (None for
-    no text); a :class:`~toolkit.errors.UserError` naming ``what`` for text that is neither, or a time
-    outside :data:`TIME_RANGE_TEXT`."""
-    import datetime as dt
-
-    if text is None or text == "":
+def parse_time(text: str | int | dt.datetime | None, parameter: str = "start_ns") -> int | None:
+    """ISO 8601 (``2024-01-31T08:00:00Z``, ``2024-01-31 08:00:00.5+01:00``; a naive time is UTC), an aware or
+    naive :class:`datetime.datetime`, or ns since the epoch (int or digits) -> int ns since the epoch (UTC);
+    None or ``""`` -> None.  Exact to the nanosecond (no float on the way).  Text that is none of these and
+    times outside :data:`TIME_RANGE_TEXT` raise :class:`~toolkit.errors.ParameterError` of ``parameter``."""
+    if text is None or (isinstance(text, str) and text.strip() == ""):
         return None
-    s = text.strip()
-    if s.lstrip("-").isdigit():
-        return check_log_time(int(s), what)
-    try:
-        d = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
-    except ValueError:
-        raise UserError(f"{what} {text!r}: expected ISO 8601 such as 2024-01-31T08:00:00Z, "
-                        "or ns since the epoch") from None
+    if isinstance(text, bool):
+        raise ParameterError(parameter, "expected ISO 8601 or ns since the epoch", text)
+    if isinstance(text, (int, np.integer)):
+        return check_log_time(int(text), parameter=parameter)
+    if isinstance(text, dt.datetime):
+        d, frac_ns = text.replace(microsecond=0), text.microsecond * 1000
+    else:
+        s = str(text).strip()
+        if s.lstrip("-").isdigit():
+            return check_log_time(int(s), parameter=parameter)
+        d, frac_ns = _parse_iso(s, text, parameter)
     if d.tzinfo is None:
         d = d.replace(tzinfo=dt.UTC)
-    return check_log_time(datetime_ns(d), what)
+    return check_log_time(datetime_ns(d) + frac_ns, parameter=parameter)
 
 
-def datetime_ns(d: datetime.datetime) -> int:
+def datetime_ns(d: dt.datetime) -> int:
     """An aware :class:`datetime.datetime` -> ns since the epoch (exact to the µs; no float rounding)."""
-    import datetime as dt
-
     delta = d - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
     return (delta.days * 86400 + delta.seconds) * NS_PER_S + delta.microseconds * 1000
+
+
+_ISO_FRACTION = re.compile(r"^(?P<head>[^.,]*[T ]\d{2}:\d{2}:\d{2})[.,](?P<frac>\d+)(?P<tail>.*)$")
+
+
+def _parse_iso(s: str, original: object, parameter: str) -> tuple[dt.datetime, int]:
+    """``(datetime without sub-seconds, sub-second ns)``: Python's parser stops at microseconds."""
+    frac_ns = 0
+    m = _ISO_FRACTION.match(s)
+    if m:
+        digits = m["frac"]
+        if len(digits) > 9:
+            raise ParameterError(parameter, "expected at most 9 digits of seconds' fraction (ns)", original)
+        frac_ns = int(digits.ljust(9, "0"))
+        s = m["head"] + m["tail"]
+    try:
+        d = dt.datetime.fromisoformat(s.replace("Z", "+00:00").replace("z", "+00:00"))
+    except (ValueError, OverflowError):
+        raise ParameterError(parameter, "expected ISO 8601 such as 2024-01-31T08:00:00Z, or ns since the epoch",
+                             original) from None
+    return d.replace(microsecond=0), frac_ns
 
 
 def increasing_mask(t_ns: ArrayLike, last_ns: int | None = None,

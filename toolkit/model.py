@@ -12,7 +12,7 @@ with gravity, angular rate rad/s, magnetic field normalised to ≈ 1, quaternion
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +51,15 @@ class SensorInfo:
     """Orientation channels the converter supplies (``reference``, ...)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Format-specific facts (filter profile, option flags, packet gaps, heading detection, ...)."""
+
+
+def sample_rate_hz(sensor: SensorInfo, stats: Mapping[str, Any] | None = None) -> float | None:
+    """The sample rate (Hz) of ``sensor``: its nominal rate, else the rate the archive writer observed
+    (``stats["observed_rate_hz"]``, the sensor's statistics record); None when neither is a positive number."""
+    for rate in (sensor.nominal_rate_hz, (stats or {}).get("observed_rate_hz")):
+        if rate is not None and np.isfinite(rate) and rate > 0:
+            return float(rate)
+    return None
 
 
 @dataclass

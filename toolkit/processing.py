@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,10 +31,12 @@ from toolkit.archive.topics import calibration_topic, orientation_topic
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.calibration import record as calibration_record
 from toolkit.calibration.mag import MagCalibration
-from toolkit.errors import UserError
+from toolkit.errors import InputError, ParameterError
 from toolkit.estimators import registry
 from toolkit.estimators.base import Estimator
-from toolkit.model import ImuBlock, OrientationBlock, SensorInfo
+from toolkit.estimators.registry import EstimatorSpec, as_spec
+from toolkit.inputs import Inputs
+from toolkit.model import ImuBlock, OrientationBlock, SensorInfo, sample_rate_hz
 from toolkit.safe_output import check_output
 
 BATCH_SAMPLES = 65_536
@@ -68,6 +70,11 @@ class ChannelReport:
     """Time spent in the estimator (thread time, summed over blocks)."""
     mag_calibration: str = ""
     """Topic of the magnetometer calibration applied to its mag input ('' for the field as stored)."""
+    source: str = ""
+    """The channel's source name (the topic's last segment): the estimator's name unless the spec named it."""
+
+    def __post_init__(self) -> None:
+        self.source = self.source or self.estimator
 
 
 @dataclass
@@ -85,12 +92,13 @@ class ProcessReport:
 
 
 def sensor_rate(archive: Archive, sensor: SensorInfo) -> float:
-    """The sample rate (Hz) estimators get: the nominal rate, else the rate the writer observed."""
-    rate = sensor.nominal_rate_hz or archive.sensor_stats.get(sensor.name, {}).get("observed_rate_hz")
-    if not rate or not np.isfinite(rate) or rate <= 0:
-        raise UserError(f"{archive.paths[0]}: sensor {sensor.name} has neither a nominal nor an observed sample "
-                        "rate; estimators need one")
-    return float(rate)
+    """The sample rate (Hz) estimators get (:func:`toolkit.model.sample_rate_hz`); an
+    :class:`~toolkit.errors.InputError` when the archive has none."""
+    rate = sample_rate_hz(sensor, archive.sensor_stats.get(sensor.name))
+    if rate is None:
+        raise InputError(archive.paths[0], f"sensor {sensor.name} has neither a nominal nor an observed sample "
+                         "rate; estimators need one")
+    return rate
 
 
 def sensor_channels(archive: Archive, sensor: SensorInfo) -> tuple[str, ...]:
@@ -167,7 +175,7 @@ class _Channel:
             self._offset += k
             if self._offset == t.size:
                 rows = self._partial[0] if len(self._partial) == 1 else np.concatenate(self._partial)
-                out.append(OrientationBlock(self.sensor, self.est.name, t, rows))
+                out.append(OrientationBlock(self.sensor, self.report.source, t, rows))
                 self._pending.popleft()
                 self._offset = 0
                 self._partial = []
@@ -175,36 +183,59 @@ class _Channel:
         return out
 
 
-def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
-         sensors: Sequence[str] | None = None) -> tuple[dict[str, list[tuple[type[Estimator], dict[str, Any]]]],
-                                                         list[str]]:
-    """Which estimator runs on which sensor.
+Plan = dict[str, list[EstimatorSpec]]
+"""Sensor name -> the estimate channels to make for it."""
+SpecLike = str | EstimatorSpec | tuple[str, dict[str, Any]]
+"""An estimator spec string (``seed:window_s=0.2,name=seed_w02``), an :class:`EstimatorSpec`, or an
+``(estimator, parameters)`` pair."""
 
-    Explicit ``specs`` run on every selected sensor and refuse (UserError) a sensor without their inputs;
-    without specs the :data:`DEFAULT_ESTIMATORS` run wherever their inputs exist.  Returns the plan and the
-    list of skipped (default) combinations with the reason.
+
+def check_specs(specs: Sequence[SpecLike]) -> list[EstimatorSpec]:
+    """Specs as :class:`EstimatorSpec`, refusing two that would write the same channel."""
+    out = [as_spec(s) for s in specs]
+    seen: dict[str, EstimatorSpec] = {}
+    for spec in out:
+        if spec.name in seen:
+            raise ParameterError("estimators", f"channel {spec.name!r} is given twice (also by "
+                                 f"{str(seen[spec.name])!r}); each variant needs its own name=, e.g. "
+                                 f"{spec.estimator}:...,name={spec.estimator}_2", str(spec))
+        seen[spec.name] = spec
+    return out
+
+
+def plan(archive: Archive, specs: Sequence[SpecLike] | None,
+         sensors: Sequence[str] | None = None) -> tuple[Plan, list[str]]:
+    """Which estimate channels are made on which sensor.
+
+    Explicit ``specs`` run on every selected sensor and refuse a sensor without their inputs, and a channel
+    name the input already uses for something that is no estimate (the reference, say); without specs the
+    :data:`DEFAULT_ESTIMATORS` run wherever their inputs exist.  Returns the plan and the list of skipped
+    (default) combinations with the reason.
     """
     chosen = [archive.sensor(s) for s in sensors] if sensors else list(archive.sensors)
     if not chosen:
-        raise UserError(f"{archive.paths[0]}: the archive has no sensor")
-    out: dict[str, list[tuple[type[Estimator], dict[str, Any]]]] = {s.name: [] for s in chosen}
+        raise InputError(archive.paths[0], "the archive has no sensor")
+    out: Plan = {s.name: [] for s in chosen}
     carried = {s.name: sensor_channels(archive, s) for s in chosen}
     skipped: list[str] = []
     if specs:
-        seen = set()
-        for name, params in specs:
-            cls = registry.get(name)
-            if cls.name in seen:
-                raise UserError(f"--estimator {cls.name} given twice; each estimator makes one channel")
-            seen.add(cls.name)
+        checked = check_specs(specs)
+        kinds = {r.get("topic"): r.get("kind") for r in archive.channel_records}
+        for spec in checked:
+            cls = spec.cls
             for s in chosen:
                 miss = missing_inputs(cls, carried[s.name])
                 if miss:
                     have = ", ".join(carried[s.name]) or "nothing"
-                    raise UserError(f"{archive.paths[0]}: estimator {cls.name} needs {', '.join(cls.inputs)} but "
-                                    f"sensor {s.name} has no {', '.join(miss)} (it has {have}); "
-                                    "choose sensors with --sensor or another estimator")
-                out[s.name].append((cls, dict(params)))
+                    raise InputError(archive.paths[0], f"estimator {cls.name} needs {', '.join(cls.inputs)} but "
+                                     f"sensor {s.name} has no {', '.join(miss)} (it has {have}); choose other "
+                                     "sensors or another estimator")
+                if spec.name in archive.orientation_sources(s.name) and \
+                        kinds.get(orientation_topic(archive.subject, s.name, spec.name)) != "estimate":
+                    raise ParameterError("estimators", f"{archive.paths[0]} already has orientation/{spec.name} of "
+                                         f"sensor {s.name}, and it is no estimate; give the channel another "
+                                         "name=", str(spec))
+                out[s.name].append(spec)
     else:
         available = set(registry.names())
         for name in DEFAULT_ESTIMATORS:
@@ -216,21 +247,20 @@ def plan(archive: Archive, specs: Sequence[tuple[str, dict[str, Any]]] | None,
                 if miss:
                     skipped.append(f"{name} on {s.name}: no {', '.join(miss)}")
                 else:
-                    out[s.name].append((cls, {}))
+                    out[s.name].append(EstimatorSpec(name))
         if not any(out.values()):
-            raise UserError(f"{archive.paths[0]}: no sensor has the inputs of any default estimator "
-                            f"({'; '.join(skipped)})")
+            raise InputError(archive.paths[0], "no sensor has the inputs of any default estimator "
+                             f"({'; '.join(skipped)})")
     return out, skipped
 
 
-def process(inputs: str | Path | Iterable[str | Path], output: str | Path,
-            specs: Sequence[tuple[str, dict[str, Any]]] | None = None, *, sensors: Sequence[str] | None = None,
-            force: bool = False, workers: int = 0,
+def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None = None, *,
+            sensors: Sequence[str] | None = None, force: bool = False, workers: int = 0,
             on_samples: Callable[[int], None] | None = None, mag_calibration: str = "none") -> ProcessReport:
     """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
 
-    ``specs`` are ``(name, parameters)`` pairs (see :func:`toolkit.estimators.registry.parse_spec`); None runs
-    the defaults.  ``mag_calibration`` ``auto``: every sensor whose estimators read mag gets a magnetometer
+    ``specs`` are estimator specs (see :func:`toolkit.estimators.registry.parse_spec`); None runs the
+    defaults.  ``mag_calibration`` ``auto``: every sensor whose estimators read mag gets a magnetometer
     calibration — the one stored in the input, else one fitted over the recording and stored in the output
     (:mod:`toolkit.calibration.record`) — and estimators that use it (:meth:`Estimator.uses_mag_calibration`)
     get the corrected field; ``none``: the field as stored (stored calibrations are copied either way).
@@ -245,11 +275,12 @@ def process(inputs: str | Path | Iterable[str | Path], output: str | Path,
         archive.close()
 
 
-def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str, Any]]] | None,
+def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
              on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "none") -> ProcessReport:
     if mag_calibration not in MAG_CALIBRATION_MODES:
-        raise UserError(f"mag_calibration {mag_calibration!r}: expected one of {', '.join(MAG_CALIBRATION_MODES)}")
+        raise ParameterError("mag_calibration", f"expected one of {', '.join(MAG_CALIBRATION_MODES)}",
+                             mag_calibration)
     check_output(output, force, inputs=archive.paths, replace_inputs=True)
     todo, skipped = plan(archive, specs, sensors)
     report = ProcessReport(output=output, skipped=skipped)
@@ -270,21 +301,22 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
         if not todo.get(sensor.name):
             continue
         fs = sensor_rate(archive, sensor)
-        for cls, params in todo[sensor.name]:
+        for spec in todo[sensor.name]:
+            cls = spec.cls
             try:
-                est = cls(fs, **params)
+                est = cls(fs, **spec.params)
             except ValueError as e:
-                raise UserError(f"--estimator {cls.name}: {e}") from None
+                raise ParameterError("estimators", str(e), str(spec)) from None
             used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor_channels(archive, sensor)]
-            topic = orientation_topic(subject, sensor.name, cls.name)
-            rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used)
+            topic = orientation_topic(subject, sensor.name, spec.name)
+            rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used, source=spec.name)
             cal = calibrations.get(sensor.name) if est.uses_mag_calibration() else None
             if cal is not None:
                 rep.mag_calibration = calibration_topic(subject, sensor.name)
             report.channels.append(rep)
             channels.setdefault(sensor.name, []).append(_Channel(est, sensor.name, rep, cal))
     new_topics = {c.topic for c in report.channels}
-    replaced = {(c.sensor, c.estimator) for c in report.channels}
+    replaced = {(c.sensor, c.source) for c in report.channels}
     report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
 
     # With more than one worker the estimation of a batch runs on threads (one task per sensor) while the
@@ -324,7 +356,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[tuple[str, dict[str
                 if rec.get("topic") not in new_topics:
                     writer.add_channel_metadata(rec)
             for rep in report.channels:
-                writer.add_channel_metadata(dict(topic=rep.topic, sensor=rep.sensor, source=rep.estimator,
+                writer.add_channel_metadata(dict(topic=rep.topic, sensor=rep.sensor, source=rep.source,
                                                  estimator=rep.estimator, parameters=rep.parameters,
                                                  inputs=rep.inputs, kind="estimate",
                                                  **({"mag_calibration": rep.mag_calibration}

@@ -30,7 +30,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import BinaryIO
 
-from toolkit.errors import UserError
+from toolkit.errors import OutputExistsError, UserError
 
 INCOMPLETE_SUFFIX = ".incomplete"
 _OPEN_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
@@ -96,8 +96,9 @@ def check_output(path: str | Path, force: bool = False, *, inputs: Iterable[str 
         if _same_file(path, Path(src)):
             if replace_inputs and force:
                 break
-            hint = "; pass --force to replace it" if replace_inputs else "; choose another output name"
-            raise UserError(f"{path}: is an input of this command{hint} ({_NOTHING})")
+            if replace_inputs:
+                raise OutputExistsError(path, what="is an input of this command")
+            raise UserError(f"{path}: is an input of this command; choose another output name ({_NOTHING})")
     try:
         st = os.lstat(path)
     except FileNotFoundError:
@@ -109,7 +110,7 @@ def check_output(path: str | Path, force: bool = False, *, inputs: Iterable[str 
             raise UserError(f"{path}: exists and is {_kind(st.st_mode)}; gyrofree replaces only regular files "
                             f"({_NOTHING})")
         if not force:
-            raise UserError(f"{path}: exists; pass --force to replace it ({_NOTHING})")
+            raise OutputExistsError(path)
     left = [p for p in leftovers(path) if not any(_same_file(p, Path(s)) for s in inputs)]
     if left:
         raise UserError(f"{left[0]}: left by an earlier run that did not finish, and possibly the only copy of "

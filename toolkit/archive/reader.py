@@ -7,7 +7,6 @@ samples are trimmed to the window exactly.
 
 from __future__ import annotations
 
-import glob
 import json
 import struct
 from collections.abc import Iterable, Iterator
@@ -26,7 +25,8 @@ from toolkit.archive.codec import blocks as codec
 from toolkit.archive.container.chunks import ChunkDecoder
 from toolkit.archive.container.records import MessageSpans, RecordTable
 from toolkit.archive.topics import parse_topic
-from toolkit.errors import UserError
+from toolkit.errors import InputError, UserError
+from toolkit.inputs import archive_paths
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 
 
@@ -44,28 +44,6 @@ class ChannelInfo:
     metadata: dict[str, Any] = field(default_factory=dict)
 
 
-def resolve_inputs(inputs: str | Path | Iterable[str | Path]) -> list[Path]:
-    """Files, folders (every ``*.mcap`` inside) and globs -> a list of existing ``.mcap`` files."""
-    if isinstance(inputs, (str, Path)):
-        inputs = [inputs]
-    out: list[Path] = []
-    for item in inputs:
-        p = Path(item)
-        if p.is_dir():
-            found = sorted(p.glob("*.mcap"))
-            if not found:
-                raise UserError(f"{p}: folder holds no .mcap file")
-            out += found
-        elif p.exists():
-            out.append(p)
-        elif any(c in str(item) for c in "*?["):
-            found = sorted(Path(x) for x in glob.glob(str(item)))
-            if not found:
-                raise UserError(f"{item}: no file matches")
-            out += found
-        else:
-            raise UserError(f"{p}: no such file")
-    return out
 
 
 class _File:
@@ -134,6 +112,23 @@ class _File:
             raise self._damaged(e) from None
 
 
+def check_disjoint(files: list[_File]) -> None:
+    """Files read as one recording are its consecutive parts (a day/hour split), so their time spans do not
+    overlap; overlapping files are most likely a recording and its processed copy (``week.*.mcap`` matching
+    ``week.est.mcap`` too), which would mix every sample twice.  ``files`` are sorted by start."""
+    last: _File | None = None
+    for f in files:
+        if not f.counts:
+            continue
+        if last is not None and f.start < last.end:
+            raise InputError(f.path, f"overlaps {last.path} in time ({md.iso_from_ns(f.start)} to "
+                             f"{md.iso_from_ns(min(f.end, last.end))}): files read together must be the parts of "
+                             "one split recording, not a recording and its processed copy; name only the archive "
+                             "to read (the processed one holds the recording too)")
+        if last is None or f.end > last.end:
+            last = f
+
+
 class Archive:
     """An archive of one or several MCAP files read as one recording (in time order).
 
@@ -143,7 +138,7 @@ class Archive:
     """
 
     def __init__(self, inputs: str | Path | Iterable[str | Path]):
-        self.paths = resolve_inputs(inputs)
+        self.paths = archive_paths(inputs)
         self._files: list[_File] = []
         try:
             for p in self.paths:
@@ -162,6 +157,11 @@ class Archive:
             if problem:
                 self.close()
                 raise UserError(f"{f.path}: {problem}")
+        try:
+            check_disjoint(self._files)
+        except UserError:
+            self.close()
+            raise
         self.info: RecordingInfo = md.recording_from_record(dict(recs[0][1].metadata))
         self.sensors: list[SensorInfo] = []
         self.sensor_stats: dict[str, dict[str, Any]] = {}

@@ -13,26 +13,34 @@ from rich.console import Console
 from rich.text import Text
 
 from toolkit import limits
-from toolkit.conventions import parse_time
-from toolkit.errors import UserError
-
-__all__ = ["parse_time"]  # time parsing lives in toolkit.conventions; commands import it from here too
+from toolkit.errors import GyrofreeError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+NO_TTY_WIDTH = 10_000
+"""Console width when the stream is no terminal (a pipe, a log): wide enough that tables keep their natural
+width and paths and URLs are never cut or wrapped, instead of rich's default of 80 columns."""
+
+
+def make_console(stderr: bool, **kw: Any) -> Console:
+    """A console on stdout/stderr: the terminal's width on a terminal, :data:`NO_TTY_WIDTH` otherwise."""
+    stream = sys.stderr if stderr else sys.stdout
+    tty = getattr(stream, "isatty", lambda: False)()
+    return Console(stderr=stderr, highlight=False, markup=False, emoji=False,
+                   width=None if tty else NO_TTY_WIDTH, **kw)
+
+
 # Every string gyrofree prints may hold user text (file names, topics, cells, option values): none is ever
 # read as rich markup.  Styles are given as (text, style) parts to ``styled``, never as ``[tags]`` in a string.
-console = Console(stderr=True, highlight=False, markup=False, emoji=False)
+console = make_console(stderr=True)
 """Messages and progress go to stderr; stdout is for data (tables, JSON)."""
-out = Console(highlight=False, soft_wrap=True, markup=False, emoji=False)
+out = make_console(stderr=False, soft_wrap=True)
 
 
-def wide_console(stderr: bool = False, width: int = 120) -> Console:
-    """A console for tables when output is piped (no terminal width): as literal as :data:`console`."""
-    base = console if stderr else out
-    if base.is_terminal:
-        return base
-    return Console(stderr=stderr, highlight=False, soft_wrap=True, markup=False, emoji=False, width=width)
+def wide_console(stderr: bool = False) -> Console:
+    """The console for tables: off a terminal :data:`console`/:data:`out` are already :data:`NO_TTY_WIDTH`
+    wide, so a table is never cut to 80 columns."""
+    return console if stderr else out
 
 
 def styled(*parts: str | tuple[str, str]) -> Text:
@@ -83,33 +91,57 @@ def _flag_names(fn: Callable[..., Any]) -> dict[str, str]:
     return names
 
 
-def user_errors(fn: F) -> F:
-    """Turn bad input into one clear message and exit status 2 (a traceback only with ``--debug``)."""
+FLAGS: dict[str, str] = {
+    "start_ns": "--start",
+    "end_ns": "--end",
+    "rate_hz": "--rate",
+    "estimators": "--estimator",
+    "estimates": "--estimate",
+    "sensors": "--sensor",
+    "max_lag_s": "--max-lag",
+    "window_s": "--window",
+    "keep_personal_metadata": "--keep-personal-metadata",
+}
+"""Library parameter -> command-line flag, where the flag is not ``--`` + the parameter with ``-`` for ``_``
+(a command adds its own with ``user_errors(flags=...)``)."""
 
-    flags = _flag_names(fn)
+
+def flag_namer(flags: dict[str, str] | None = None) -> Callable[[str], str]:
+    """The function naming a library parameter by its flag (the command's own ``flags`` first, then
+    :data:`FLAGS`, else ``--`` + the name with ``-`` for ``_``)."""
+    table = {**FLAGS, **(flags or {})}
+    return lambda parameter: table.get(parameter, "--" + parameter.replace("_", "-"))
+
+
+def user_errors(fn: F | None = None, *, flags: dict[str, str] | None = None) -> Any:
+    """The command's error boundary: the library's typed errors (:mod:`toolkit.errors`) become one message,
+    with flags for parameters, and exit status 2; an OSError names its file.  Everything else is a bug and
+    keeps its traceback.  ``--debug`` shows tracebacks for all.  Use as ``@user_errors`` or
+    ``@user_errors(flags={"split": "--split-rrd"})``."""
+    if fn is None:
+        return functools.partial(user_errors, flags=flags)
+    own = _flag_names(fn)
+    name = flag_namer({**own, **(flags or {})})
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            limits.check_known(kwargs, flags)  # every command's numeric options, before any work
+            limits.check_known(kwargs, own)  # every command's numeric options, before any work
             return fn(*args, **kwargs)
         except typer.Exit:
             raise
-        except UserError as e:
+        except GyrofreeError as e:
             if debug_enabled():
                 raise
-            fail(str(e), e.exit_code)
+            fail(e.render(name), e.exit_code)
         except OSError as e:
             if debug_enabled():
                 raise
             if e.filename:
                 fail(f"{e.filename}: {e.strerror or e}")
             fail(f"a read or write failed: {e.strerror or e} (is the disk full, or a file-size limit reached?)")
-        except ValueError as e:
-            if debug_enabled():
-                raise
-            fail(f"{e}")
         except KeyboardInterrupt:
             fail("interrupted; no output was left behind", 130)
 
-    return wrapper  # type: ignore[return-value]
+    return wrapper
+

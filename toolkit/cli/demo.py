@@ -29,15 +29,10 @@ def sample_paths() -> list[Path]:
 
 
 def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
-    from converters.registry import ConvertOptions
-    from toolkit.archive.reader import Archive
-    from toolkit.cli.common import parse_time
-    from toolkit.cli.convert import run_convert
     from toolkit.cli.evaluate import table
-    from toolkit.metrics.evaluate import evaluate_archive
+    from toolkit.conventions import parse_time
     from toolkit.metrics.plot import plot_evaluation
-    from toolkit.processing import process
-    from toolkit.view import write_rrd
+    from toolkit.pipeline import ConvertOptions, ProcessOptions, ViewOptions, convert, evaluate, process, view
 
     out_dir.mkdir(parents=True, exist_ok=True)
     raw = out_dir / "demo.mcap"
@@ -48,22 +43,20 @@ def run_demo(out_dir: Path, quiet: bool = False) -> dict[str, str]:
 
     def say(msg: str) -> None:
         if not quiet:
-            console.print(msg)
+            console.print(msg, markup=False)
 
-    opts = ConvertOptions(subject="demo", start_ns=parse_time(DEMO_START))
-    run_convert([str(p) for p in sample_paths()], raw, options=opts, force=True, quiet=True)
+    convert(sample_paths(), raw, ConvertOptions(subject="demo", start_ns=parse_time(DEMO_START), force=True))
     say(f"1/4 converted the bundled Xsens trial -> {raw}")
-    report = process([raw], est, force=True)
-    names = ", ".join(sorted({c.estimator for c in report.channels}))
+    report = process(raw, est, ProcessOptions(force=True))
+    names = ", ".join(sorted({c.source for c in report.channels}))
     say(f"2/4 added orientation estimates ({names}) -> {est}")
-    with Archive([est]) as a:
-        ev = evaluate_archive(a)
+    ev = evaluate(est).evaluation
     report_json.write_text(json.dumps(ev.as_dict(), indent=2) + "\n", encoding="utf-8")
     plot_evaluation(ev, plot, title="demo: estimates vs the Xsens filter")
     if not quiet:
         wide_console(stderr=True).print(table(ev))
     say(f"3/4 evaluated against the Xsens filter -> {report_json}, {plot}")
-    write_rrd([est], rrd, force=True)
+    view(est, rrd, ViewOptions(force=True))
     say(f"4/4 wrote the Rerun recording -> {rrd}")
     return {"archive": str(raw), "processed": str(est), "report": str(report_json), "plot": str(plot),
             "rrd": str(rrd)}

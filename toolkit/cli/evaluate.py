@@ -1,4 +1,4 @@
-"""``gyrofree evaluate``: measure orientation estimates against the reference (DESIGN §5)."""
+"""``gyrofree evaluate``: measure orientation estimates against the reference (docs/design.md, "The stages")."""
 
 from __future__ import annotations
 
@@ -9,10 +9,12 @@ from typing import Any
 import typer
 from rich.table import Table
 
-from toolkit.archive.reader import Archive
-from toolkit.cli.common import console, user_errors, wide_console
-from toolkit.errors import UserError
-from toolkit.metrics.evaluate import Evaluation, evaluate_archive
+from toolkit.cli.common import console, out, user_errors
+from toolkit.cli.progress import cli_progress
+from toolkit.errors import ParameterError
+from toolkit.inputs import archive_paths
+from toolkit.metrics.evaluate import Evaluation
+from toolkit.pipeline import EvaluateOptions, evaluate
 from toolkit.safe_output import Outputs
 
 
@@ -44,7 +46,7 @@ def table(ev: Evaluation) -> Table:
     if aligned:
         cols.append(("offset °", "right"))
     for col, just in cols:
-        t.add_column(col, justify=just)  # type: ignore[arg-type]
+        t.add_column(col, justify=just, no_wrap=True)  # type: ignore[arg-type]
 
     def row(sensor: str, name: str, r: dict[str, Any], style: str | None = None) -> None:
         dev = "–" if r.get("deviation_mean_deg") is None else \
@@ -73,7 +75,7 @@ def register(app: typer.Typer) -> None:
         "of the rotation-matrix elements), total / heading / inclination RMSE of q_est ⊗ q_ref*, and the delay "
         "of the estimate in ms (positive: the estimate lags).\n\n"
         "Scored: samples where the reference is finite and, if the recording has a movement mask, inside it."))
-    @user_errors
+    @user_errors(flags={"plot": "--plot"})
     def evaluate_cmd(
         inputs: list[Path] = typer.Argument(..., help="Archive(s) with estimate channels (after `gyrofree "
                                             "process`): .mcap files, a folder or a glob, read as one recording."),
@@ -89,26 +91,20 @@ def register(app: typer.Typer) -> None:
                                   "scoring: 'heading' estimates (per sensor and estimate) and removes the heading "
                                   "between the reference's global frame and magnetic north (optical and MVN "
                                   "references are not aligned to north); 'none' scores as stored."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress, table or messages; only errors "
+                                   "(and the JSON asked for)."),
     ) -> None:
-        """Score estimated orientations against the reference, per sensor and overall.
-
-        Measures (definitions in docs/accuracy.md): deviation angle (mean ± std), correlation (mean Pearson r
-        of the rotation-matrix elements), total / heading / inclination RMSE of q_est ⊗ q_ref*, and the delay
-        of the estimate in ms (positive: the estimate lags).
-
-        Scored: samples where the reference is finite and, if the recording has a movement mask, inside it.
-        """
+        """Score estimated orientations against the reference, per sensor and overall."""
         if plot is not None and plot.suffix.lower() != ".png":
-            raise UserError(f"--plot {plot}: expected a .png file name")
-        with Archive(inputs) as a:
-            # The JSON and the PNG appear together or not at all; both are checked before the evaluation.
-            outputs = Outputs(force=True, inputs=a.paths)
-            files = [p for p in (json_out, plot) if p is not None and str(p) != "-"]
-            for p in files:
-                outputs.check(p)
-            ev = evaluate_archive(a, reference=reference, estimates=estimate or None, max_lag_s=max_lag_s,
-                                  align=align)
-            title = f"{a.info.subject} {a.info.session}".strip()
+            raise ParameterError("plot", "expected a .png file name", str(plot))
+        # The JSON and the PNG appear together or not at all; both are checked before the evaluation.
+        outputs = Outputs(force=True, inputs=archive_paths(inputs))
+        files = [p for p in (json_out, plot) if p is not None and str(p) != "-"]
+        for p in files:
+            outputs.check(p)
+        res = evaluate(inputs, EvaluateOptions(reference=reference, estimates=estimate or None, max_lag_s=max_lag_s,
+                                               align=align, progress=cli_progress(quiet)))
+        ev = res.evaluation
         with outputs:
             if json_out is not None and str(json_out) != "-":
                 with outputs.open(json_out) as fh:
@@ -116,11 +112,10 @@ def register(app: typer.Typer) -> None:
             if plot is not None:
                 from toolkit.metrics.plot import plot_evaluation
 
-                plot_evaluation(ev, outputs.reserve(plot), title=f"{title}: estimates vs {reference}")
+                plot_evaluation(ev, outputs.reserve(plot), title=f"{res.title}: estimates vs {reference}")
         if str(json_out) == "-":
             print(json.dumps(ev.as_dict(), indent=2))
-        else:
-            # Piped output has no terminal width: use one wide enough for the table instead of 80 columns.
-            wide_console().print(table(ev))
-        for p in files:
-            console.print(f"wrote {p}", markup=False)
+        elif not quiet:
+            out.print(table(ev))
+        for p in files if not quiet else []:
+            console.print(f"wrote {p}")

@@ -7,15 +7,16 @@ from pathlib import Path
 
 import typer
 
-from toolkit.cli.common import console, out, parse_time, user_errors
-from toolkit.errors import UserError
+from toolkit.cli.common import console, out, user_errors
+from toolkit.conventions import parse_time
+from toolkit.errors import ParameterError
 
 FORMATS = ("parquet", "sto")
 
 
 def register(app: typer.Typer) -> None:
     @app.command("export")
-    @user_errors
+    @user_errors(flags={"topics": "--topic"})
     def export_cmd(
         inputs: list[Path] = typer.Argument(..., help="Archive file(s), a folder or a glob (one recording)."),
         output: Path = typer.Option(..., "-o", "--output", help="OUT.parquet / OUT.sto for one topic or source, "
@@ -38,8 +39,8 @@ def register(app: typer.Typer) -> None:
         """Write a flat Parquet table per topic (timestamp_ns, timestamp, sensor, source, acc_*, gyr_*, mag_* or
         qw qx qy qz), or an OpenSim .sto of quaternions per orientation source (--format sto)."""
         if fmt not in FORMATS:
-            raise UserError(f"--format must be one of {', '.join(FORMATS)}, not {fmt!r}")
-        start_ns, end_ns = parse_time(start, "--start"), parse_time(end, "--end")
+            raise ParameterError("format", f"expected one of {', '.join(FORMATS)}", fmt)
+        start_ns, end_ns = parse_time(start, "start_ns"), parse_time(end, "end_ns")
         if fmt == "sto":
             from toolkit.export.opensim import export_sto
 

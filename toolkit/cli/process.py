@@ -1,4 +1,4 @@
-"""``gyrofree process``: add estimated-orientation channels to an archive (DESIGN §5)."""
+"""``gyrofree process``: add estimated-orientation channels to an archive (docs/design.md, "The stages")."""
 
 from __future__ import annotations
 
@@ -7,13 +7,24 @@ from pathlib import Path
 import typer
 
 from toolkit.cli.common import console, user_errors
-from toolkit.cli.progress import progress
+from toolkit.cli.progress import cli_progress
 from toolkit.estimators import registry
-from toolkit.processing import DEFAULT_ESTIMATORS, process
+from toolkit.pipeline import ProcessOptions, process
+from toolkit.pipeline.process import DEFAULT_ESTIMATORS
 
-ESTIMATOR_HELP = ("Estimator to run, NAME[:key=value,...] (repeatable), e.g. seed:window_s=0.2. "
+ESTIMATOR_HELP = ("Estimator to run, NAME[:key=value,...] (repeatable), e.g. seed:window_s=0.2. Add name=CHANNEL "
+                  "to run variants of one estimator side by side (seed:window_s=0.2,name=seed_w02 writes "
+                  ".../orientation/seed_w02). "
                   f"Default: {', '.join(DEFAULT_ESTIMATORS)}, each on every sensor that has its inputs "
                   "(vqf needs a gyroscope). `gyrofree process --list` shows estimators and parameters.")
+
+
+def list_estimators() -> None:
+    for name in registry.names():
+        cls = registry.get(name)
+        opt = f" (+{', '.join(cls.optional_inputs)} if present)" if cls.optional_inputs else ""
+        params = ", ".join(f"{k}={v}" for k, v in cls.defaults.items()) or "no parameters"
+        print(f"{name}: {cls.description}\n  inputs: {', '.join(cls.inputs)}{opt}\n  {params}")
 
 
 def register(app: typer.Typer) -> None:
@@ -45,24 +56,15 @@ def register(app: typer.Typer) -> None:
         parameters and its inputs.
         """
         if list_:
-            for name in registry.names():
-                cls = registry.get(name)
-                opt = f" (+{', '.join(cls.optional_inputs)} if present)" if cls.optional_inputs else ""
-                params = ", ".join(f"{k}={v}" for k, v in cls.defaults.items()) or "no parameters"
-                print(f"{name}: {cls.description}\n  inputs: {', '.join(cls.inputs)}{opt}\n  {params}")
+            list_estimators()
             return
         if not inputs:
             raise typer.BadParameter("give at least one input archive", param_hint="INPUTS")
         if output is None:
             raise typer.BadParameter("give the output archive with -o OUT.mcap", param_hint="-o")
-        specs = [registry.parse_spec(s) for s in estimator] if estimator else None
-        from toolkit.archive.reader import Archive
-
-        with Archive(inputs) as a:
-            total = sum(int(a.sensor_stats.get(s, {}).get("samples") or 0) for s in a.sensor_names)
-        with progress("processing", total=total or None, unit="samples", quiet=quiet) as bar:
-            rep = process(inputs, output, specs, sensors=sensor or None, force=force, workers=workers,
-                          on_samples=bar.advance, mag_calibration=mag_calibration)
+        rep = process(inputs, output, ProcessOptions(estimators=list(estimator or []) or None, sensors=sensor or None,
+                                                     force=force, workers=workers, mag_calibration=mag_calibration,
+                                                     progress=cli_progress(quiet)))
         if quiet:
             return
         for c in rep.channels:

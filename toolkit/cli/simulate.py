@@ -9,8 +9,9 @@ from pathlib import Path
 
 import typer
 
-from toolkit.cli.common import console, out, parse_time, user_errors
+from toolkit.cli.common import console, out, user_errors
 from toolkit.cli.progress import progress
+from toolkit.conventions import parse_time
 
 
 def register(app: typer.Typer) -> None:

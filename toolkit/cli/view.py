@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import typer
 
-from toolkit.cli.common import console, parse_time, user_errors
-from toolkit.errors import UserError
+from toolkit.cli.common import console, user_errors
+from toolkit.conventions import parse_time
+from toolkit.errors import ParameterError
 
 
 def _split_list(values: list[str] | None) -> list[str] | None:
@@ -22,7 +22,7 @@ def _split_list(values: list[str] | None) -> list[str] | None:
 
 def register(app: typer.Typer) -> None:
     @app.command("view")
-    @user_errors
+    @user_errors(flags={"split": "--split-rrd", "estimates": "--estimate", "sensors": "--sensors"})
     def view(
         inputs: list[Path] = typer.Argument(..., help="Archive files, folders of .mcap or globs (one recording)."),
         rrd: Path | None = typer.Option(None, "--rrd", help="Output .rrd (default: <first input>.rrd here; a "
@@ -52,33 +52,28 @@ def register(app: typer.Typer) -> None:
         from toolkit.view.serve import spawn_viewer, web_command, web_url
 
         if split_rrd not in ("none", "day"):
-            raise UserError(f"--split-rrd must be none or day, not {split_rrd!r}")
+            raise ParameterError("split", "expected none or day", split_rrd)
         if window <= 0:
-            raise UserError("--window must be positive")
+            raise ParameterError("window_s", "expected a positive number of seconds", window)
         if rrd is None:
             if spawn or serve_web:
                 rrd = Path(tempfile.mkdtemp(prefix="gyrofree-view-")) / f"{inputs[0].stem}.rrd"
             else:
                 rrd = Path(f"{inputs[0].stem or 'recording'}.rrd")
         opts = ViewOptions(
-            sensors=_split_list(sensors), start_ns=parse_time(start, "--start"), end_ns=parse_time(end, "--end"),
+            sensors=_split_list(sensors), start_ns=parse_time(start, "start_ns"), end_ns=parse_time(end, "end_ns"),
             window_s=window, split=split_rrd, reference=reference, estimates=_split_list(estimate),
             overview=not no_overview, overview_interval_s=overview_interval, force=force,
         )
-        t0 = time.perf_counter()
-        from toolkit.archive.reader import Archive
-        from toolkit.view import ViewSession
+        from toolkit.pipeline import view as view_stage
 
-        with Archive(inputs) as archive:
-            session = ViewSession(archive, opts)
-            paths = session.write(rrd)
-        dropped = {s: n for s, n in session.stats.get("dropped_samples", {}).items() if n}
+        result = view_stage(inputs, rrd, opts)
+        paths, dropped = result.paths, result.dropped_samples
         if dropped:
             console.print("warning: samples that go back in time (duplicated or out-of-order blocks in the archive) "
                           "were left out: " + ", ".join(f"{s} {n}" for s, n in dropped.items()))
-        size = sum(p.stat().st_size for p in paths)
-        console.print(f"wrote {', '.join(str(p) for p in paths)} ({size / 1e6:.1f} MB) in "
-                      f"{time.perf_counter() - t0:.1f} s")
+        console.print(f"wrote {', '.join(str(p) for p in paths)} ({result.size_bytes / 1e6:.1f} MB) in "
+                      f"{result.seconds:.1f} s", markup=False)
         if spawn:
             spawn_viewer(paths)
             console.print("opened the native viewer")

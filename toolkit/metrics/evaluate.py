@@ -19,7 +19,7 @@ the recording's span / ``timeline_bins``) for plots.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,10 +27,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.heading_alignment import HeadingOffset, align_heading
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.metrics.summary import OrientationStats, combine, in_intervals
+from toolkit.model import sample_rate_hz
 from toolkit.streams import paired_orientations
 
 MOVEMENT_TRACK = "movement"
@@ -90,14 +91,6 @@ def movement_intervals(archive: Archive) -> dict[str, tuple[NDArray[np.int64], N
     return {k: (np.concatenate(s), np.concatenate(e)) for k, (s, e) in out.items()}
 
 
-def _rate(archive: Archive, sensor: str) -> float | None:
-    s = archive.sensor(sensor)
-    if s.nominal_rate_hz:
-        return float(s.nominal_rate_hz)
-    obs = archive.sensor_stats.get(sensor, {}).get("observed_rate_hz")
-    return float(obs) if obs else None
-
-
 def _scored_pairs(archive: Archive, sensor: str, name: str, reference: str, chunk: int,
                   starts: NDArray[np.int64] | None, ends: NDArray[np.int64] | None) -> Iterator[
         tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]]:
@@ -110,20 +103,21 @@ def _scored_pairs(archive: Archive, sensor: str, name: str, reference: str, chun
 
 def evaluate_archive(archive: Archive, reference: str = "reference", estimates: list[str] | None = None,
                      max_lag_s: float = 0.5, chunk_s: float = 300.0, timeline_bins: int = 600,
-                     align: str = "none") -> Evaluation:
+                     align: str = "none", on_samples: Callable[[int], None] | None = None) -> Evaluation:
     """Score every estimate of every sensor that has ``orientation/<reference>`` (see the module doc).
 
     ``estimates`` None means every orientation source of the sensor except the reference; ``align`` one of
-    :data:`ALIGNMENTS`.  Raises :class:`UserError` when nothing can be scored or a named estimate is absent
-    everywhere.
+    :data:`ALIGNMENTS`.  Raises :class:`~toolkit.errors.ParameterError` (of ``reference``, ``estimates``,
+    ``align``) or :class:`UserError` when nothing can be scored or a named estimate is absent everywhere.
+    ``on_samples(n)`` is called as estimate samples are scored (progress).
     """
     if align not in ALIGNMENTS:
-        raise UserError(f"align {align!r}: expected one of {', '.join(ALIGNMENTS)}")
+        raise ParameterError("align", f"expected one of {', '.join(ALIGNMENTS)}", align)
     sensors = [s.name for s in archive.sensors if reference in archive.orientation_sources(s.name)]
     if not sensors:
         have = ", ".join(archive.orientation_sources()) or "none"
-        raise UserError(f"{archive.paths[0]}: no orientation/{reference} channel to evaluate against "
-                        f"(orientation sources: {have}); use --reference NAME")
+        raise ParameterError("reference", f"{archive.paths[0]} has no orientation/{reference} channel to evaluate "
+                             f"against (orientation sources: {have})", reference)
     wanted = list(estimates) if estimates else sorted({src for s in sensors for src in archive.orientation_sources(s)}
                                                        - {reference})
     if not wanted:
@@ -131,7 +125,7 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
                         "run `gyrofree process` first")
     for name in wanted:
         if name == reference:
-            raise UserError(f"--estimate {name}: that is the reference itself")
+            raise ParameterError("estimates", "that is the reference itself", name)
         if not any(name in archive.orientation_sources(s) for s in sensors):
             have = ", ".join(sorted({x for s in sensors for x in archive.orientation_sources(s)} - {reference}))
             raise UserError(f"{archive.paths[0]}: no orientation/{name} channel for a sensor with a reference; "
@@ -141,7 +135,7 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
     span_s = max((archive.end_ns - archive.start_ns) / 1e9, 1e-3)
     bin_s = max(span_s / timeline_bins, 1e-3)
     for sensor in sensors:
-        rate = _rate(archive, sensor) or 100.0
+        rate = sample_rate_hz(archive.sensor(sensor), archive.sensor_stats.get(sensor)) or 100.0
         max_lag = int(round(max_lag_s * rate))
         iv = [moves[k] for k in (sensor, "") if k in moves]
         starts = np.concatenate([a for a, _ in iv]) if iv else None
@@ -159,6 +153,8 @@ def evaluate_archive(archive: Archive, reference: str = "reference", estimates: 
             stats = OrientationStats(max_lag=max_lag, period_s=1.0 / rate)
             tl = Timeline(bin_s, archive.start_ns, np.zeros(timeline_bins + 1), np.zeros(timeline_bins + 1))
             for t, qe, qr, scored in _scored_pairs(archive, sensor, name, reference, chunk, starts, ends):
+                if on_samples is not None:
+                    on_samples(int(t.size))
                 if psi is not None:
                     qr = align_heading(qr, psi)
                 stats.add(qe, qr, scored, t)

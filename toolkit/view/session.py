@@ -27,7 +27,7 @@ from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
 from toolkit.errors import UserError
 from toolkit.metrics.orientation_error import error_angles
-from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
@@ -168,10 +168,9 @@ class ViewSession:
 
     # -- description ---------------------------------------------------------------------------------------
     def _period(self, sensor: str) -> int:
-        s = self.info[sensor]
-        rate = s.nominal_rate_hz or self.archive.sensor_stats.get(sensor, {}).get("observed_rate_hz")
+        rate = sample_rate_hz(self.info[sensor], self.archive.sensor_stats.get(sensor))
         if rate:
-            return period_ns(np.empty(0, np.int64), float(rate))
+            return period_ns(np.empty(0, np.int64), rate)
         first = next(self.archive.iter_imu(sensor), None)
         return period_ns(first.t_ns) if first is not None else 0
 
