@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: env demo test lint bench accuracy e2e proto clean
+.PHONY: env demo test test-rerun-oldest lint bench accuracy e2e proto clean
 
 env: $(STAMP)
 
@@ -19,6 +19,22 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The supported rerun-sdk range is tested at both ends: .venv gets the newest release pip finds in the range,
+# this second environment the oldest, and runs the tests that use rerun (the view) there again.
+RERUN_OLDEST := 0.41.0
+VENV_RERUN   := .venv-rerun-$(RERUN_OLDEST)
+VIEW_TESTS   := tests/test_view_rrd.py tests/test_view_cli.py tests/test_view_units.py tests/test_view_memory.py
+
+$(VENV_RERUN)/.installed-stamp: pyproject.toml
+	test -x $(VENV_RERUN)/bin/python || $(PYTHON) -m venv $(VENV_RERUN)
+	$(VENV_RERUN)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV_RERUN)/bin/python -m pip install --quiet -e '.[dev]' 'rerun-sdk==$(RERUN_OLDEST)'
+	touch $@
+
+test-rerun-oldest: $(VENV_RERUN)/.installed-stamp
+	$(VENV_RERUN)/bin/python -c "import rerun; assert rerun.__version__ == '$(RERUN_OLDEST)', rerun.__version__"
+	$(VENV_RERUN)/bin/python -m pytest -q -p no:cacheprovider $(VIEW_TESTS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check toolkit converters tests benchmarks
@@ -37,4 +53,4 @@ proto: $(STAMP)
 	$(BIN)/python -m grpc_tools.protoc -Ischemas --python_out=toolkit/archive/codec/pb schemas/gyrofree/v*/*.proto
 
 clean:
-	rm -rf $(VENV) build *.egg-info gyrofree-demo
+	rm -rf $(VENV) .venv-rerun-* build *.egg-info gyrofree-demo

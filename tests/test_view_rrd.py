@@ -12,6 +12,7 @@ from view_archives import ERR_DEG, GAP, OMEGA, PERIOD_NS, START_NS, write_trial
 from view_rrd import Rrd
 
 from toolkit.view import ViewOptions, write_rrd, write_rrds
+from toolkit.view.blueprint import PAUSED
 from toolkit.view.body import SEGMENTS
 from toolkit.view.serve import rerun_executable
 
@@ -213,7 +214,8 @@ def test_blueprint(rrd: Rrd) -> None:
     end = START_NS + 5999 * PERIOD_NS + 1
     assert rrd.blueprint_values("TimePanelBlueprint:time_selection") == [{"min": START_NS, "max": end}]
     assert rrd.blueprint_values("TimePanelBlueprint:timeline") == ["time"]
-    assert len(rrd.blueprint_values("TimePanelBlueprint:play_state")) == 1
+    # paused where the blueprint can say so (rerun-sdk 0.46 moved the play state out of the blueprint)
+    assert len(rrd.blueprint_values("TimePanelBlueprint:play_state")) == (1 if PAUSED else 0)
     ranges = rrd.blueprint_values("VisibleTimeRanges:ranges")
     # (window and span coincide for this one-minute trial; the overview plots get the whole span)
     assert ranges and all(r == {"timeline": "time", "range": {"start": START_NS, "end": end}} for r in ranges)

@@ -17,6 +17,7 @@ Views name their origin entities from :mod:`toolkit.view.signals`, :mod:`~toolki
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 
 import rerun as rr
@@ -31,6 +32,10 @@ from toolkit.view.signals import signal_path
 from toolkit.view.timeline import TIMELINE
 
 TAB_NAMES = ("Trial", "Errors", "Error split", "Overview")
+
+PAUSED = {"play_state": "paused"} if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters else {}
+"""The time panel's paused start where the blueprint can say it (rerun-sdk up to 0.45; 0.46's TimePanel has no
+play state: it became a setting of the running viewer)."""
 
 
 @dataclass
@@ -159,8 +164,7 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
     # plots the whole span.
     selection = None if layout.window is None else AbsoluteTimeRange(min=int(layout.window[0]),
                                                                       max=int(layout.window[1]))
-    time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused",
-                               time_selection=selection)
+    time_panel = rrb.TimePanel(state="collapsed", timeline=TIMELINE, time_selection=selection, **PAUSED)
     names = [t.name for t in tabs]
     active = names.index(layout.active_tab) if layout.active_tab in names else None  # by index: names only
     # match views, not containers
