@@ -110,7 +110,7 @@ def run_recording(rec: Recording, work: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# the independent implementation of the seed's method (DESIGN §3) for the reproduction check
+# the independent implementation of the seed's method (docs/design.md §3) for the reproduction check
 # ---------------------------------------------------------------------------------------------------------
 
 

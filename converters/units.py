@@ -1,4 +1,4 @@
-"""Unit names met in CSV exports and their factors to gyrofree's units (DESIGN §2).
+"""Unit names met in CSV exports and their factors to gyrofree's units (docs/design.md §2).
 
 Acceleration -> m/s², angular rate -> rad/s, magnetic field -> µT (then normalised by the recording's robust
 magnitude, see :class:`converters.csv_stream.RobustMagnitude`) or a.u. (kept: Xsens a.u. are ≈ 1), time -> ns.

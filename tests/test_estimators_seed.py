@@ -1,4 +1,4 @@
-"""The seed estimator (DESIGN §3) against filterpy's KalmanFilter, hand-derived poses and its own streaming."""
+"""The seed estimator (docs/design.md §3) against filterpy's KalmanFilter, hand-derived poses and its own streaming."""
 
 from __future__ import annotations
 

@@ -242,3 +242,47 @@ def test_the_package_ships_py_typed():
     from importlib import resources
 
     assert (resources.files("toolkit") / "py.typed").is_file()
+
+
+# -- human output off a terminal -------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sample_processed(tmp_path_factory) -> Path:
+    from toolkit.cli.demo import DEMO_START, sample_paths
+
+    d = tmp_path_factory.mktemp("sample")
+    raw, est = d / "sample.mcap", d / "sample.est.mcap"
+    pipeline.convert(sample_paths(), raw, pipeline.ConvertOptions(subject="s", start_ns=parse_time(DEMO_START)))
+    pipeline.process(raw, est, pipeline.ProcessOptions(estimators=["seed", "seed:window_s=0.3,name=a_long_name_w03"]))
+    return est
+
+
+def test_tables_off_a_terminal_are_not_cut(sample_processed):
+    r = runner.invoke(app, ["evaluate", str(sample_processed)])
+    assert r.exit_code == 0, r.output
+    for sensor in ("00B421AF", "00B42263", "00B4227B"):
+        assert sensor in r.output
+    assert "a_long_name_w03" in r.output and "…" not in r.output
+    rows = [ln for ln in r.output.splitlines() if "00B421AF" in ln]
+    assert len(rows) == 2 and all("±" in ln for ln in rows)  # one line per row: nothing wrapped
+    r = runner.invoke(app, ["evaluate", str(sample_processed), "-q"])
+    assert r.exit_code == 0 and r.output == ""
+
+
+def test_info_prints_records_not_json(sample_processed):
+    r = runner.invoke(app, ["info", str(sample_processed), "--verify"])
+    assert r.exit_code == 0, r.output
+    assert '{"' not in r.output and "{'" not in r.output
+    assert "source frame: " in r.output and "verify: OK" in r.output
+    assert "derived /s/00B421AF/orientation/a_long_name_w03: seed (" in r.output and "window_s=0.3" in r.output
+
+
+def test_progress_lines_without_a_terminal(sample_processed, capsys):
+    from toolkit.cli.progress import LogProgress
+
+    pipeline.evaluate(sample_processed, pipeline.EvaluateOptions(progress=LogProgress(interval_s=0.0)))
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("evaluating: ") and " samples (" in lines[0]
+    assert lines[-1].endswith(", done") and "(100 %)" in lines[-1]
+    done = [int(ln.split(": ")[1].split(" /")[0].replace(",", "")) for ln in lines]
+    assert done == sorted(done) and done[-1] > 0

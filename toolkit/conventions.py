@@ -288,7 +288,7 @@ def parse_time(text: str | int | dt.datetime | None, parameter: str = "start_ns"
     naive :class:`datetime.datetime`, or ns since the epoch (int or digits) -> int ns since the epoch (UTC);
     None or ``""`` -> None.  Exact to the nanosecond (no float on the way).  Text that is none of these and
     times outside :data:`TIME_RANGE_TEXT` raise :class:`~toolkit.errors.ParameterError` of ``parameter``."""
-    if text is None or (isinstance(text, str) and text.strip() == ""):
+    if text is None or (isinstance(text, str) and text == ""):
         return None
     if isinstance(text, bool):
         raise ParameterError(parameter, "expected ISO 8601 or ns since the epoch", text)

@@ -23,8 +23,15 @@ class Task:
     def advance(self, n: float = 1) -> None:
         """``n`` more units are done."""
 
-    def update(self, *, completed: float | None = None, total: float | None = None) -> None:
-        """Set the units done and/or the total (when it becomes known)."""
+    enabled = False
+    """True when something is drawn (a bar)."""
+
+    def update(self, *, completed: float | None = None, total: float | None = None,
+               description: str | None = None) -> None:
+        """Set the units done, the total (when it becomes known) and/or the description."""
+
+    def log(self, message: str) -> None:
+        """A message for whoever watches (printed above a bar); this base drops it."""
 
     def close(self) -> None:
         """The step is over (also on error)."""

@@ -1,4 +1,4 @@
-"""Topic names of the archive (DESIGN §4) and their parsing."""
+"""Topic names of the archive (docs/design.md §4) and their parsing."""
 
 from __future__ import annotations
 

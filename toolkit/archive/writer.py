@@ -1,4 +1,4 @@
-"""Writing gyrofree archives (MCAP, DESIGN §4).
+"""Writing gyrofree archives (MCAP, docs/design.md §4).
 
 :class:`ArchiveWriter` writes one file: protobuf block messages on ``/<subject>/<sensor>/imu``,
 ``…/orientation/<source>`` and event topics, decimated ``foxglove.FrameTransform`` previews of every
@@ -43,7 +43,7 @@ __all__ = ["INCOMPLETE_SUFFIX", "ArchiveWriter", "SplitArchiveWriter", "check_ou
 
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 MESSAGE_S = 1.0
-"""Target span of one block message in seconds (DESIGN §4: about one second of samples per message)."""
+"""Target span of one block message in seconds (docs/design.md §4: about one second of samples per message)."""
 BATCH_SAMPLES = 16384
 """Samples encoded per kernel call: bounds the memory of one call for arbitrarily long blocks."""
 FSYNC_EVERY_S = 5.0
@@ -59,7 +59,7 @@ class ArchiveWriter:
     path:
         Final ``.mcap`` path.
     info, sensors:
-        The recording's description (DESIGN §4 metadata).
+        The recording's description (docs/design.md §4 metadata).
     force:
         Replace an existing final file (only once the new one is complete).
     transform_rate_hz:

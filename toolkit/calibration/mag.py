@@ -87,7 +87,7 @@ class MagCalibration:
     """
 
     offset: NDArray[np.float64]
-    """Hard-iron offset ``b`` (3,) in the units of the mag it was fitted on (normalised, DESIGN)."""
+    """Hard-iron offset ``b`` (3,) in the units of the mag it was fitted on (normalised, docs/design.md §2)."""
     soft_iron: NDArray[np.float64]
     """Symmetric positive definite ``W`` (3, 3), including the scale to a unit field."""
     model: str

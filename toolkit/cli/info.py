@@ -57,6 +57,12 @@ def summarize(archive: Archive) -> dict[str, Any]:
     }
 
 
+def _pairs(d: dict[str, Any], prefix: str = "") -> str:
+    """``{"a": 1, "b": {"c": 2}}`` -> ``a=1, b.c=2``: a record for people, not JSON."""
+    items = [_pairs(v, f"{prefix}{k}.") if isinstance(v, dict) else f"{prefix}{k}={v}" for k, v in sorted(d.items())]
+    return ", ".join(i for i in items if i)
+
+
 def _print(summary: dict[str, Any]) -> None:
     size = sum(f["bytes"] for f in summary["files"])
     out.print(styled((", ".join(f["path"] for f in summary["files"]), "bold"), f"  ({size / 1e6:.2f} MB)"))
@@ -65,8 +71,7 @@ def _print(summary: dict[str, Any]) -> None:
     out.print(f"start {summary['start']} (clock: {summary['clock_source'] or 'unknown'}), "
               f"span {summary['span']['duration_s']:.3f} s until {summary['span']['end']}")
     sf = summary["source_frame"]
-    out.print(f"frame {summary['frame']} (y = magnetic north)"
-              + (f"; source frame: {json.dumps(sf, sort_keys=True)}" if sf else ""))
+    out.print(f"frame {summary['frame']} (y = magnetic north)" + (f"; source frame: {_pairs(sf)}" if sf else ""))
     out.print(f"converter {summary['converter']}; sources: "
               + ", ".join(f"{s['name']} ({s['size']} B, sha256 {s['sha256'][:12]}…)" for s in summary["sources"]))
     t = Table(title="sensors", show_lines=False)
@@ -87,7 +92,9 @@ def _print(summary: dict[str, Any]) -> None:
         c.add_row(ch["topic"], ch["schema"], str(ch["messages"]))
     out.print(c)
     for rec in summary["derived_channels"]:
-        out.print(f"derived {rec.get('topic', '?')}: {rec.get('estimator', '')} {rec.get('parameters', '')}")
+        params = rec.get("parameters")
+        out.print(f"derived {rec.get('topic', '?')}: {rec.get('estimator', '')}"
+                  + (f" ({_pairs(params)})" if isinstance(params, dict) and params else ""))
     for w in summary["warnings"]:
         warn(w, out)
 
@@ -116,7 +123,7 @@ def register(app: typer.Typer) -> None:
         else:
             _print(summary)
             if verify:
+                out.print(report.text() if hasattr(report, "text") else str(summary["verify"]))
                 out.print(f"verify: {'OK' if code == 0 else 'FAILED'}")
-                out.print_json(json.dumps(summary["verify"], default=str))
         if code:
             raise typer.Exit(code)

@@ -60,11 +60,17 @@ class BarTask(Task):
         self._p.start()
         self._task: TaskID = self._p.add_task(description, total=total)
 
+    enabled = True
+
     def advance(self, n: float = 1) -> None:
         self._p.advance(self._task, n)
 
-    def update(self, *, completed: float | None = None, total: float | None = None) -> None:
-        self._p.update(self._task, completed=completed, total=total)
+    def update(self, *, completed: float | None = None, total: float | None = None,
+               description: str | None = None) -> None:
+        self._p.update(self._task, completed=completed, total=total, description=description)
+
+    def log(self, message: str) -> None:
+        self._p.console.print(message, highlight=False, markup=False)
 
     def close(self) -> None:
         self._p.stop()
@@ -100,15 +106,21 @@ class LogTask(Task):
     def advance(self, n: float = 1) -> None:
         self.update(completed=self.done + n)
 
-    def update(self, *, completed: float | None = None, total: float | None = None) -> None:
+    def update(self, *, completed: float | None = None, total: float | None = None,
+               description: str | None = None) -> None:
         if completed is not None:
             self.done = completed
         if total is not None:
             self.total = total
+        if description is not None:
+            self.description = description
         now = time.monotonic()
         if now - self._last >= self.interval_s:
             self._last = now
             self._say()
+
+    def log(self, message: str) -> None:
+        console.print(message, markup=False, highlight=False, soft_wrap=True)
 
     def close(self) -> None:
         if not self._closed:
@@ -135,11 +147,16 @@ class LogProgress(Progress):
         return LogTask(description, total, unit, self.interval_s)
 
 
+def progress_enabled(quiet: bool) -> bool:
+    """Bars are drawn only when not quiet and stderr is a terminal (never into logs or pipes)."""
+    return not quiet and sys.stderr.isatty()
+
+
 def cli_progress(quiet: bool = False) -> Progress:
     """What a command shows: nothing with ``--quiet``, bars on a terminal, log lines otherwise."""
     if quiet:
         return SILENT
-    return BarProgress() if sys.stderr.isatty() else LogProgress()
+    return BarProgress() if progress_enabled(quiet) else LogProgress()
 
 
 @contextmanager

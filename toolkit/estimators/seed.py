@@ -1,4 +1,4 @@
-"""``seed``: the seed paper's accelerometer + magnetometer estimator, exactly (DESIGN §3).
+"""``seed``: the seed paper's accelerometer + magnetometer estimator, exactly (docs/design.md §3).
 
 Per sample ``k`` (acc ``a`` in m/s² with gravity, mag ``m`` normalised to ≈ 1, both in the sensor frame):
 

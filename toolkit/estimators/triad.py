@@ -4,7 +4,7 @@ Every sample on its own: gravity gives the vertical, the magnetic field's horizo
 This is the solution TRIAD (with gravity as the primary vector), FQA, SAAM and their relatives all reduce to
 for one accelerometer and one magnetometer sample, and the frame step of the seed's method.
 
-The frame, in the sensor frame (right-handed, see DESIGN §3):
+The frame, in the sensor frame (right-handed, see docs/design.md §3):
 
 * ``up    = a / ‖a‖``                 (an accelerometer at rest reads +g on its up axis)
 * ``east  = (m × a) / ‖m × a‖``       (m points north and, in the northern hemisphere, down)

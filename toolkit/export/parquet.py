@@ -1,4 +1,4 @@
-"""Flat Parquet export: one row per sample, one file per topic (DESIGN §5).
+"""Flat Parquet export: one row per sample, one file per topic (docs/design.md §5).
 
 Columns: ``timestamp_ns`` (int64, ns since the Unix epoch, UTC), ``timestamp`` (the same instant typed
 ``timestamp[ns, tz=UTC]``), ``sensor`` and ``source`` (the topic's sensor and orientation source; ``source``
