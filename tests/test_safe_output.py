@@ -90,7 +90,7 @@ def test_outputs_never_destroy_what_is_there(name, at_final, at_tmp, force, fail
             if at_final not in ("nothing", "file"):
                 reasons.append("replaces only regular files")
             if at_final == "file" and not force:
-                reasons.append("pass --force")
+                reasons.append("pass force=True")
             assert reasons and any(r in msg for r in reasons), (reasons, msg)
             return
         except RuntimeError:
