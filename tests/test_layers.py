@@ -24,14 +24,9 @@ LAYER = {
 FRONT = {"toolkit.cli", "toolkit.api", "toolkit"}
 STAGES = {"toolkit.pipeline", "toolkit.study"}
 
-# Private names used across modules today, each to be made public where it has a home (issue 15).  The test
-# fails on a new one, and on one of these once it is gone (so the list only shrinks).
-KNOWN_PRIVATE: set[tuple[str, str]] = {
-    ("toolkit.archive.recover", "toolkit.archive.writer._SensorStats"),
-    ("toolkit.archive.transforms", "toolkit.archive.fastcodec._put_u64"),
-    ("toolkit.archive.transforms", "toolkit.archive.fastcodec._put_varint"),
-    ("toolkit.archive.transforms", "toolkit.archive.fastcodec._varint_len"),
-}
+# Private names used across modules, each to be made public where it has a home (issue 15): none today.  The
+# test fails on a new one, and on a listed one once it is gone (so the list only shrinks).
+KNOWN_PRIVATE: set[tuple[str, str]] = set()
 
 
 def module_name(path: Path) -> str:

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-from toolkit.cli.common import console, parse_time, user_errors
+from toolkit.cli.common import console, user_errors
+from toolkit.conventions import parse_time
 from toolkit.cli.progress import progress
 
 
