@@ -136,7 +136,7 @@ def test_cli_mag_calibration(distorted: tuple[Path, np.ndarray, np.ndarray], tmp
     assert "S1: mag calibration fitted (hard+soft-iron, offset (+0.300, -0.200, +0.450)" in res.output
     bad = CliRunner().invoke(app, ["process", str(src), "-o", str(tmp_path / "d.mcap"), "-e", "triad",
                                    "--mag-calibration", "sometimes"])
-    assert bad.exit_code == 2 and "mag_calibration 'sometimes'" in bad.output
+    assert bad.exit_code == 2 and "--mag-calibration 'sometimes': expected one of none, auto" in bad.output
     assert not (tmp_path / "d.mcap").exists()
     bad = CliRunner().invoke(app, ["process", str(src), "-o", str(tmp_path / "e.mcap"), "-e",
                                    "seed:mag_calibration=maybe"])

@@ -262,7 +262,7 @@ def test_a_corrupt_compressed_chunk_is_called_damaged_with_the_dataset(tmp_path)
 @pytest.mark.parametrize("fmt, path", [("apdm", APDM), ("broad", BROAD),
                                        ("xsens-mt", MT)])
 def test_global_frame_is_checked_once_for_every_converter(fmt, path):
-    with pytest.raises(UserError, match="global frame 'XYZ': expected one of ENU, NWU, NED"):
+    with pytest.raises(UserError, match="^global_frame 'XYZ': expected one of ENU, NWU, NED"):
         _drain(registry.get(fmt).convert([path], ConvertOptions(global_frame="XYZ", start_ns=EARLIEST_NS)))
 
 

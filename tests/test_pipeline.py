@@ -122,9 +122,11 @@ def test_library_errors_name_parameters_and_the_cli_names_flags(archive, tmp_pat
     src, _ = archive
     with pytest.raises(ParameterError) as e:
         pipeline.convert([src], tmp_path / "o.mcap", pipeline.ConvertOptions(rate_hz=-1.0))
-    assert str(e.value) == "rate_hz -1.0: expected a positive sample rate in Hz"
+    assert str(e.value) == "rate_hz -1.0: expected a sample rate from 0.001 up to 100,000 Hz"
     r = runner.invoke(app, ["convert", str(src), "-o", str(tmp_path / "o.mcap"), "--rate", "-1"])
-    assert r.exit_code == 2 and "--rate -1.0: expected a positive sample rate in Hz" in r.output
+    assert r.exit_code == 2 and r.output.startswith("error: --rate -1 ") and "rate_hz" not in r.output
+    r = runner.invoke(app, ["convert", str(src), "-o", str(tmp_path / "o.mcap"), "--global-frame", "xyz"])
+    assert r.exit_code == 2 and "--global-frame 'xyz': expected ENU, NWU, NED" in r.output
     with pytest.raises(ParameterError, match="^reference 'nope': "):
         toolkit.evaluate(src, reference="nope")
     r = runner.invoke(app, ["evaluate", str(src), "--reference", "nope"])

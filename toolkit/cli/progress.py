@@ -49,14 +49,14 @@ def clock(seconds: float) -> str:
 class BarTask(Task):
     """One rich progress bar (with elapsed time and ETA) on stderr, removed when done."""
 
-    def __init__(self, description: str, total: float | None, unit: str):
+    def __init__(self, description: str, total: float | None, unit: str, transient: bool = True):
         # Descriptions hold file and sensor names: formatted literally, never read as markup.
         columns = [TextColumn("{task.description}", style="progress.description", markup=False), BarColumn(),
                    MofNCompleteColumn()]
         if unit:
             columns.append(TextColumn(unit.replace("{", "{{").replace("}", "}}"), markup=False))
         columns += [TimeElapsedColumn(), TimeRemainingColumn()]
-        self._p = RichProgress(*columns, console=console, transient=True)
+        self._p = RichProgress(*columns, console=console, transient=transient)
         self._p.start()
         self._task: TaskID = self._p.add_task(description, total=total)
 
@@ -135,8 +135,12 @@ class LogTask(Task):
 
 
 class BarProgress(Progress):
+    def __init__(self, transient: bool = True):
+        self.transient = transient
+        """Remove the bar when done (False: leave it, as a record of the run)."""
+
     def task(self, description: str, total: float | None = None, unit: str = "") -> Task:
-        return BarTask(description, total, unit)
+        return BarTask(description, total, unit, self.transient)
 
 
 class LogProgress(Progress):
@@ -152,15 +156,17 @@ def progress_enabled(quiet: bool) -> bool:
     return not quiet and sys.stderr.isatty()
 
 
-def cli_progress(quiet: bool = False) -> Progress:
-    """What a command shows: nothing with ``--quiet``, bars on a terminal, log lines otherwise."""
+def cli_progress(quiet: bool = False, transient: bool = True) -> Progress:
+    """What a command shows: nothing with ``--quiet``, bars on a terminal (removed when done unless not
+    ``transient``), log lines otherwise."""
     if quiet:
         return SILENT
-    return BarProgress() if progress_enabled(quiet) else LogProgress()
+    return BarProgress(transient) if progress_enabled(quiet) else LogProgress()
 
 
 @contextmanager
-def progress(description: str, total: float | None = None, *, unit: str = "", quiet: bool = False) -> Iterator[Task]:
+def progress(description: str, total: float | None = None, *, unit: str = "", quiet: bool = False,
+             transient: bool = True) -> Iterator[Task]:
     """One step of a command's own loop, shown as :func:`cli_progress` says."""
-    with cli_progress(quiet).task(description, total, unit) as task:
+    with cli_progress(quiet, transient).task(description, total, unit) as task:
         yield task

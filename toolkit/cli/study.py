@@ -7,8 +7,8 @@ from pathlib import Path
 import typer
 
 from toolkit.cli.common import console, user_errors
-from toolkit.conventions import parse_time
 from toolkit.cli.progress import progress
+from toolkit.conventions import parse_time
 
 
 def _run(folder: Path, scheduler: str | None, workers: int | None, serial: bool, dashboard: bool,

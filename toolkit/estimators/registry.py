@@ -126,10 +126,13 @@ def parse_spec(spec: str, parameter: str = "estimators") -> EstimatorSpec:
 
 
 def as_spec(spec: str | EstimatorSpec | tuple[str, dict[str, Any]], parameter: str = "estimators") -> EstimatorSpec:
-    """A spec string, an :class:`EstimatorSpec` or a ``(estimator, params)`` pair -> an EstimatorSpec."""
+    """A spec string, an :class:`EstimatorSpec` or an ``(estimator, params)`` pair (``params`` may hold
+    ``name``, as the text does) -> an EstimatorSpec."""
     if isinstance(spec, EstimatorSpec):
         return spec
     if isinstance(spec, str):
         return parse_spec(spec, parameter)
     est, params = spec
-    return EstimatorSpec(get(est).name, dict(params))
+    params = dict(params)
+    name = params.pop(NAME_KEY, "")
+    return EstimatorSpec(get(est).name, params, str(name))

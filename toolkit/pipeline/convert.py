@@ -8,6 +8,7 @@ from typing import Any
 
 from converters import registry
 from converters.registry import ConvertOptions as RecordingOptions
+from toolkit import limits
 from toolkit.archive.topics import sanitize_name
 from toolkit.archive.writer import SPLITS, SplitArchiveWriter
 from toolkit.conventions import GLOBAL_FRAMES
@@ -32,8 +33,8 @@ class ConvertOptions(RecordingOptions):
         """Raise :class:`ParameterError` for a value no converter can use."""
         if self.global_frame is not None and self.global_frame.upper() not in GLOBAL_FRAMES:
             raise ParameterError("global_frame", f"expected {', '.join(GLOBAL_FRAMES)}", self.global_frame)
-        if self.rate_hz is not None and not self.rate_hz > 0:
-            raise ParameterError("rate_hz", "expected a positive sample rate in Hz", self.rate_hz)
+        if self.rate_hz is not None and not limits.RATE_HZ.holds(self.rate_hz):
+            raise ParameterError("rate_hz", f"expected a sample rate {limits.RATE_HZ.text()}", self.rate_hz)
         for name in ("placement", "mapping"):
             p = getattr(self, name)
             if p is not None and not Path(p).is_file():

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 
 STUDY_FILE = "study.toml"
 
@@ -81,7 +81,7 @@ class RecordingSpec:
     rate_hz: float | None = None
     global_frame: str | None = None
     estimators: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] | None = None
-    """``(name, ((key, value), ...))`` pairs; None: `process`'s defaults."""
+    """``(estimator, ((key, value), ...))`` pairs (key ``name`` names the channel); None: `process`'s defaults."""
     reference: str = "reference"
     split: str = "day"
     """``day``: one archive per UTC day (one task per day after conversion); ``none``: one archive."""
@@ -192,10 +192,13 @@ def _estimators(path: Path, key: str, value: Any) -> tuple[tuple[str, tuple[tupl
     out = []
     for spec in value:
         try:
-            name, params = registry.parse_spec(spec)
-        except UserError as e:
-            raise StudyConfigError(path, key, str(e).replace("--estimator ", "")) from None
-        out.append((name, tuple(sorted(params.items()))))
+            parsed = registry.parse_spec(spec)
+        except ParameterError as e:
+            raise StudyConfigError(path, key, f"{spec!r}: {e.reason}") from None
+        params = dict(parsed.params)
+        if parsed.name != parsed.estimator:
+            params[registry.NAME_KEY] = parsed.name
+        out.append((parsed.estimator, tuple(sorted(params.items()))))
     return tuple(out)
 
 
