@@ -40,7 +40,9 @@ class Range:
 
 
 def _num(v: float) -> str:
-    return f"{int(v):,}" if float(v).is_integer() and abs(v) < 1e16 else f"{v:g}"
+    if isinstance(v, int):
+        return f"{v:,}"
+    return f"{int(v):,}" if v.is_integer() and abs(v) < 1e16 else f"{v:g}"
 
 
 TIME_SPAN_S = (LATEST_NS - EARLIEST_NS) / 1e9
@@ -50,6 +52,9 @@ RATE_HZ = Range(0.001, 100_000.0, "Hz")
 """Sample rates: from one sample in ~17 minutes to 100 kHz."""
 DURATION_S = Range(0.0, 400 * 86_400.0, "s", lo_open=True, note="400 days")
 """Simulated durations: up to 400 days."""
+DAYS = Range(0.0, 400.0, "days", lo_open=True)
+"""Simulated days per subject (``simulate-study --days``)."""
+SUBJECTS = Range(1, 10_000, integer=True)
 SENSORS = Range(1, 256, integer=True)
 WORKERS = Range(0, 1024, integer=True)
 WINDOW_S = Range(0.0, float(int(TIME_SPAN_S)), "s", lo_open=True, note="the span int64 nanoseconds hold")
@@ -63,6 +68,7 @@ BY_PARAMETER: dict[str, Range] = {
     "rate": RATE_HZ, "rate_hz": RATE_HZ,
     "duration_s": DURATION_S,
     "sensors": SENSORS,
+    "days": DAYS, "subjects": SUBJECTS,
     "workers": WORKERS,
     "window": WINDOW_S, "window_s": WINDOW_S, "overview_interval": WINDOW_S, "overview_interval_s": WINDOW_S,
     "max_lag_s": MAX_LAG_S,
