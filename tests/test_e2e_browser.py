@@ -123,9 +123,10 @@ def drew_plots(stats: dict[str, float]) -> bool:
 
 
 def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0,
-                   clicks: list[tuple[int, int]] | None = None) -> dict[str, float]:
+                   clicks: list[tuple[int, int]] | None = None, settle_s: float = 3.0) -> dict[str, float]:
     """Serve ``rrd`` with Rerun's web viewer, screenshot it in headless Chromium once the plots drew
-    (after clicking at each ``(x, y)`` of ``clicks``, e.g. on a tab)."""
+    (after clicking at each ``(x, y)`` of ``clicks``, e.g. on a tab), ``settle_s`` later (the viewer keeps
+    loading the rest of a large file after the first plots appear)."""
     from toolkit.view.serve import rerun_executable, web_command, web_url
 
     exe = chromium()
@@ -173,7 +174,7 @@ def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0,
                             for kind in ("mousePressed", "mouseReleased"):
                                 cdp.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
                             time.sleep(1.0)
-                        time.sleep(3.0 if not clicks else 8.0)  # let the views finish drawing, keep that frame
+                        time.sleep(max(settle_s, 8.0 if clicks else 0.0))  # let the views finish drawing
                         png = base64.b64decode(cdp.call("Page.captureScreenshot", format="png")["data"])
                         stats = image_stats(png)
                         break
@@ -208,6 +209,8 @@ def test_web_viewer_draws_the_plots(tmp_path: Path) -> None:
 
 
 if __name__ == "__main__":
-    # python tests/test_e2e_browser.py IN.rrd OUT.png [X,Y ...]   (clicks, e.g. 175,50 = the "Overview" tab)
+    # python tests/test_e2e_browser.py IN.rrd OUT.png [X,Y ...]   (clicks, e.g. 282,78 = the third sensor's
+    # Overview tab); GYROFREE_E2E_SETTLE_S=60 waits a minute after the first plots for a large file
     where = [tuple(int(v) for v in a.split(",")) for a in sys.argv[3:]]
-    print(json.dumps(screenshot_rrd(Path(sys.argv[1]), Path(sys.argv[2]), clicks=where), indent=2))
+    settle = float(os.environ.get("GYROFREE_E2E_SETTLE_S", "3"))
+    print(json.dumps(screenshot_rrd(Path(sys.argv[1]), Path(sys.argv[2]), clicks=where, settle_s=settle), indent=2))

@@ -277,8 +277,15 @@ def test_split_by_day(tmp_path: Path) -> None:
     assert [p.name for p in paths] == ["long.20231114.rrd", "long.20231115.rrd", "long.20231116.rrd"]
     day15 = 1_700_006_400 * S  # 2023-11-15T00:00:00Z
     r = Rrd(paths[1])
-    t, _ = r.scalars("/signals/S0/acc")
+    # A day is longer than full_rate_max_s: 1-s envelopes (min, mean, max per axis); at 0.1 Hz every bin
+    # holds one sample, so there is one row per sample with min = mean = max.
+    t, acc = r.scalars("/signals/S0/acc")
     assert t.size == 8640 and t[0] == day15 and t[-1] == day15 + 86_400 * S - 10 * S
+    assert acc.shape == (8640, 9)
+    np.testing.assert_array_equal(acc[:, 0::3], acc[:, 1::3])
+    np.testing.assert_array_equal(acc[:, 2::3], acc[:, 1::3])
+    assert r.static_value("/signals/S0/acc", "SeriesLines:names")[:3] == ["acc x [m/s²] min", "acc x [m/s²] mean",
+                                                                          "acc x [m/s²] max"]
     # S1's gap (samples 2000..2299, 20 000 s after the start) falls on the 15th.
     assert r.rows("/signals/S1/acc") == 8640 - 300 + 1
     for p in paths:
@@ -296,3 +303,48 @@ def test_failure_leaves_no_partial_file(trial: Path, tmp_path: Path, monkeypatch
     with pytest.raises(RuntimeError, match="disk on fire"):
         write_rrd(trial, tmp_path / "broken.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_size_budget_refuses_with_the_arithmetic(trial: Path, tmp_path: Path) -> None:
+    from toolkit.errors import UserError
+
+    out = tmp_path / "small.rrd"
+    with pytest.raises(UserError) as e:
+        write_rrd([trial], out, max_rrd_bytes=1_000_000)
+    msg = str(e.value)
+    # By hand: 3 sensors x 3 channels x 60 s x 100 Hz = 54 000 rows of 3 values (52 B each); the seed's 3 error
+    # angles likewise; 2 sources x 3 boxes x 60 s x 25 Hz = 9 000 transforms; 2 figures x 60 s x 20 Hz = 2 400
+    # strips; overview 3 x (1 + 3 + 3) = 21 series x 60 bins.
+    arrow = 54_000 * 52 + 54_000 * 36 + 9_000 * 60 + 2_400 * 560 + 21 * 60 * 52
+    assert "signals: 3 sensors' 9 channels × 60 s × 100 Hz = 54 000 rows × 52 B = 2.8 MB" in msg
+    assert "errors: 3 estimate series × 3 angles × 60 s × 100 Hz = 54 000 rows × 36 B" in msg
+    assert "3-D boxes: 6 boxes × 60 s × their display rate = 9 000 rows × 60 B" in msg  # 60 s - 1 period
+    assert "body: 2 figures × 60 s × 20 Hz = 2 400 rows × 560 B" in msg
+    assert "overview: 21 series × 60 bins = 1 260 rows" in msg
+    assert f"≈ {arrow * 0.65 / 1e6:.1f} MB" in msg and "max_rrd_bytes" in msg and "budget of 1.0 MB" in msg
+    assert not out.exists() and not list(tmp_path.glob("*.incomplete"))
+    # The estimate is close to what Rerun then writes (the file is compressed; random test data compress less
+    # than real signals).
+    written = write_rrd([trial], out)
+    assert 0.6 < written.stat().st_size / (arrow * 0.65) < 1.6
+
+
+def test_a_long_window_is_shown_in_envelopes(trial: Path, tmp_path: Path) -> None:
+    # The 60-s trial with full_rate_max_s = 30 s: 1-s envelopes of signals and errors, boxes and body at 1 Hz.
+    r = Rrd(write_rrd([trial], tmp_path / "env.rrd", full_rate_max_s=30.0, overview=False))
+    t, acc = r.scalars("/signals/S0/acc")
+    assert t.size == 60 and np.all(np.diff(t) == S) and acc.shape == (60, 9)
+    _, full = Rrd(write_rrd([trial], tmp_path / "full.rrd", overview=False)).scalars("/signals/S0/acc")
+    per_s = full.reshape(60, 100, 3)
+    np.testing.assert_allclose(acc[:, 0::3], per_s.min(axis=1))
+    np.testing.assert_allclose(acc[:, 1::3], per_s.mean(axis=1), atol=1e-12)
+    np.testing.assert_allclose(acc[:, 2::3], per_s.max(axis=1))
+    # S1's 3-s gap: bins 20..22 empty, one NaN row after bin 19 breaks the lines
+    t1, acc1 = r.scalars("/signals/S1/acc")
+    assert t1.size == 60 - 3 + 1 and np.isnan(acc1[20]).all() and t1[20] == START_NS + 20 * S
+    _, err = r.scalars("/errors/S0/seed/total")
+    np.testing.assert_allclose(err[np.isfinite(err).all(axis=1)], ERR_DEG, atol=1e-6)
+    # body at 1 Hz: instants 21 s and 22 s have no S1 sample within 15 ms (20 s has 19.99 s)
+    assert r.rows("/world/reference/S0") == 60 and r.rows("/body/reference") == 58
+    names = set(r.blueprint_values("ViewBlueprint:display_name"))
+    assert "pelvis (S0) acc (1-s min / mean / max)" in names

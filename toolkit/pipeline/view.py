@@ -22,6 +22,8 @@ class ViewResult:
     dropped_samples: dict[str, int] = field(default_factory=dict)
     """Samples per sensor left out because they go back in time."""
     seconds: float = 0.0
+    files: dict[str, dict[str, object]] = field(default_factory=dict)
+    """Per ``.rrd``: ``resolution`` (``full rate`` or ``1-s envelopes``) and ``estimated_bytes``."""
 
     @property
     def size_bytes(self) -> int:
@@ -35,4 +37,4 @@ def view(inputs: Inputs, rrd: str | Path, options: ViewOptions | None = None) ->
         session = ViewSession(archive, options or ViewOptions())
         paths = session.write(Path(rrd))
     dropped = {s: n for s, n in session.stats.get("dropped_samples", {}).items() if n}
-    return ViewResult(paths, dropped, time.perf_counter() - t0)
+    return ViewResult(paths, dropped, time.perf_counter() - t0, dict(session.stats.get("files", {})))

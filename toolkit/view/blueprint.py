@@ -61,6 +61,8 @@ class Layout:
     event_paths: list[str] = field(default_factory=list)
     """Overview event entities (``/overview/events/<sensor|all>/<track>``)."""
     active_tab: str | None = None
+    envelope_s: float | None = None
+    """Bin of the full-resolution window's envelopes (s); None: the window is at full rate."""
 
     def label(self, sensor: str) -> str:
         return self.labels.get(sensor, sensor)
@@ -88,16 +90,20 @@ def _plot(origin: str, name: str, window: tuple[int, int] | None, contents: str 
                               axis_x=_axis(window))
 
 
+def _resolution(layout: Layout) -> str:
+    return "" if layout.envelope_s is None else f" ({layout.envelope_s:g}-s min / mean / max)"
+
+
 def _errors(layout: Layout, sensor: str, part: str) -> list[str]:
     return [error_path(sensor, e, part) for e in layout.estimates]
 
 
 def _sensor_tab(layout: Layout, sensor: str) -> rrb.Vertical:
-    views: list[rrb.View] = [_plot(signal_path(sensor, ch), f"{layout.label(sensor)} {ch}", layout.window)
-                             for ch in layout.channels[sensor]]
+    views: list[rrb.View] = [_plot(signal_path(sensor, ch), f"{layout.label(sensor)} {ch}{_resolution(layout)}",
+                                   layout.window) for ch in layout.channels[sensor]]
     if layout.has_reference and layout.estimates:
-        views.append(_plot(f"/errors/{sensor}", f"{layout.label(sensor)} total error [deg]", layout.window,
-                           _errors(layout, sensor, "total")))
+        views.append(_plot(f"/errors/{sensor}", f"{layout.label(sensor)} total error [deg]{_resolution(layout)}",
+                           layout.window, _errors(layout, sensor, "total")))
     return rrb.Vertical(*views, name=layout.label(sensor))
 
 
@@ -135,8 +141,8 @@ def _overview(layout: Layout) -> rrb.Tabs:
 def _error_grid(layout: Layout, parts: tuple[str, ...], name: str) -> rrb.Grid:
     cells: list[rrb.Container | rrb.View] = []
     for s in layout.sensors:
-        plots = [_plot(f"/errors/{s}", f"{layout.label(s)} {p} error [deg]", layout.window, _errors(layout, s, p))
-                 for p in parts]
+        plots = [_plot(f"/errors/{s}", f"{layout.label(s)} {p} error [deg]{_resolution(layout)}", layout.window,
+                       _errors(layout, s, p)) for p in parts]
         cells.append(plots[0] if len(plots) == 1 else rrb.Vertical(*plots, name=layout.label(s)))
     return rrb.Grid(*cells, name=name)
 

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import OrientationBlock
+from toolkit.view.envelopes import EnvelopeStream, log_envelope_styles
 from toolkit.view.timeline import ROWS_PER_SEND, ScalarStream
 
 ERROR_PARTS = ("total", "heading", "inclination")
@@ -23,8 +24,12 @@ def error_path(sensor: str, estimate: str, part: str = "total") -> str:
     return f"/errors/{sensor}/{estimate}/{part}"
 
 
-def log_error_styles(rec: rr.RecordingStream, sensor: str, estimate: str, color: list[int]) -> None:
+def log_error_styles(rec: rr.RecordingStream, sensor: str, estimate: str, color: list[int],
+                     envelopes: bool = False) -> None:
     for part in ERROR_PARTS:
+        if envelopes:
+            log_envelope_styles(rec, error_path(sensor, estimate, part), [f"{estimate} {part} [deg]"], [color])
+            continue
         rec.log(error_path(sensor, estimate, part),
                 rr.SeriesLines(names=[f"{estimate} {part} [deg]"], colors=[color],
                                widths=[1.5 if part == "total" else 1.0]), static=True)
@@ -43,8 +48,10 @@ class ErrorStream:
     """Error timelines of one estimate of one sensor, fed window by window."""
 
     def __init__(self, rec: rr.RecordingStream, sensor: str, estimate: str, period_ns: int,
-                 rows: int = ROWS_PER_SEND):
-        self.streams = [ScalarStream(rec, error_path(sensor, estimate, p), period_ns, rows) for p in ERROR_PARTS]
+                 rows: int = ROWS_PER_SEND, envelope_bin_ns: int | None = None):
+        self.streams: list[ScalarStream | EnvelopeStream] = [
+            EnvelopeStream(rec, error_path(sensor, estimate, p), envelope_bin_ns, rows, period_ns) if envelope_bin_ns
+            else ScalarStream(rec, error_path(sensor, estimate, p), period_ns, rows) for p in ERROR_PARTS]
 
     def push(self, est: OrientationBlock, ref: OrientationBlock) -> None:
         t, ang = aligned_errors(est, ref)

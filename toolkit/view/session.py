@@ -13,6 +13,7 @@ once every one is complete: a failure leaves none of them.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ import rerun as rr
 from toolkit import __version__
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
 from toolkit.safe_output import Outputs
@@ -37,7 +38,8 @@ from toolkit.view.error_timelines import ErrorStream, log_error_styles
 from toolkit.view.events import log_event_blocks, log_gaps
 from toolkit.view.gaps import GapTracker, period_ns
 from toolkit.view.orientation import OrientationStream, log_box_styles, log_world_legend
-from toolkit.view.overview import Overview, event_overview_path
+from toolkit.view.overview import Overview, auto_interval_ns, event_overview_path
+from toolkit.view.rrd_budget import BYTES_PER_ROW, SizeEstimate, scalar_row, size_text
 from toolkit.view.signals import QUANTITIES, log_signal_styles, log_signals
 from toolkit.view.timeline import ROWS_PER_SEND
 
@@ -73,6 +75,12 @@ class ViewOptions:
     chunk_s: float = 600.0
     """Time windows the archive is read in (s): bounds the memory of a pass."""
     force: bool = False
+    full_rate_max_s: float = 7200.0
+    """Windows up to this long are shown at full rate; longer ones (a day of ``split="day"``) in envelopes."""
+    envelope_bin_s: float = 1.0
+    """Bin of the min / mean / max envelopes that show a window longer than ``full_rate_max_s``."""
+    max_rrd_bytes: int | None = 10**9
+    """Size budget of every ``.rrd`` (estimated before writing); ``None``: no limit."""
     first_tab: str | None = None
     """The blueprint tab the viewer opens on (``Trial``, ``Errors``, ``Error split``, ``Overview``; default
     the first)."""
@@ -140,7 +148,7 @@ class ViewSession:
         self.info = {s.name: s for s in archive.sensors}
         self.span = recording_span(archive, self.sensors)
         if options.split not in ("none", "day"):
-            raise UserError(f"--split-rrd must be none or day, not {options.split!r}")
+            raise ParameterError("split", "expected none or day", options.split)
         channels = archive.channels()
         self.imu_channels = {s: [] for s in self.sensors}
         self.sources: dict[str, list[str]] = {s: [] for s in self.sensors}
@@ -189,6 +197,8 @@ class ViewSession:
             sources=self.source_order,
             event_paths=sorted(overview.events) if overview is not None else [],
             active_tab=self.options.first_tab,
+            envelope_s=None if window is None or self.envelope_bin_ns(window) is None
+            else self.envelope_bin_ns(window) / 1e9,
             sensors=self.sensors,
             channels={s: self._channels_of(s) for s in self.sensors},
             estimates=self.estimates,
@@ -210,19 +220,86 @@ class ViewSession:
         start = self.options.start_ns if self.options.start_ns is not None else lo
         end = self.options.end_ns if self.options.end_ns is not None else start + int(self.options.window_s * 1e9)
         if end <= start:
-            raise UserError("--end must be after --start")
+            raise ParameterError("end_ns", "must be after start_ns")
         if start >= hi or end <= lo:
             raise UserError(f"the window {iso_from_ns(start)} .. {iso_from_ns(end)} holds no data; the recording "
                             f"spans {iso_from_ns(lo)} .. {iso_from_ns(hi)}")
         return [(max(start, lo), min(end, hi))]
 
     # -- writing -------------------------------------------------------------------------------------------
+    def envelope_bin_ns(self, window: tuple[int, int]) -> int | None:
+        """The envelope bin for ``window`` (None: full rate), chosen by its length."""
+        if (window[1] - window[0]) / 1e9 <= self.options.full_rate_max_s:
+            return None
+        return max(int(self.options.envelope_bin_s * 1e9), 1)
+
+    def estimate(self, window: tuple[int, int]) -> SizeEstimate:
+        """Rows and bytes the ``.rrd`` of ``window`` will hold (see :mod:`toolkit.view.rrd_budget`)."""
+        est = SizeEstimate()
+        dur = (window[1] - window[0]) / 1e9
+        env = self.envelope_bin_ns(window)
+        per_s = {s: (1e9 / self.periods[s] if self.periods[s] else 0.0) for s in self.sensors}
+        chans = {s: len(self._channels_of(s)) for s in self.sensors}
+        n_est = {s: sum(1 for e in self.estimates if e in self.sources[s]) if self.has_reference
+                 and self.options.reference in self.sources[s] else 0 for s in self.sensors}
+        n_src = {s: len([x for x in self.source_order if x in self.sources[s]]) for s in self.sensors}
+        rates = sorted({round(r, 3) for r in per_s.values()})
+        rate_txt = f"{rates[0]:g} Hz" if len(rates) == 1 else "their rates"
+        n = len(self.sensors)
+        if env is None:
+            samples = {s: math.ceil(per_s[s] * dur) for s in self.sensors}  # samples in the window at full rate
+            est.add("signals", sum(chans[s] * samples[s] for s in self.sensors), BYTES_PER_ROW["scalar3"],
+                    f"{n} sensors' {sum(chans.values())} channels × {dur:,.0f} s × {rate_txt}")
+            est.add("errors", sum(3 * n_est[s] * samples[s] for s in self.sensors), BYTES_PER_ROW["scalar1"],
+                    f"{sum(n_est.values())} estimate series × 3 angles × {dur:,.0f} s × {rate_txt}")
+            box_rate = {s: min(per_s[s], self.options.orientation_rate_hz) for s in self.sensors}
+            body_rate = self.options.body_rate_hz
+        else:
+            bins = math.ceil(dur / (env / 1e9))
+            est.add("signals", sum(chans[s] for s in self.sensors) * bins, BYTES_PER_ROW["scalar9"],
+                    f"{sum(chans.values())} channels × {bins:,.0f} bins of {env / 1e9:g} s")
+            est.add("errors", sum(3 * n_est[s] for s in self.sensors) * bins, BYTES_PER_ROW["scalar3"],
+                    f"{sum(n_est.values())} estimate series × 3 angles × {bins:,.0f} bins")
+            box_rate = {s: 1e9 / env for s in self.sensors}
+            body_rate = 1e9 / env
+        est.add("3-D boxes", sum(n_src[s] * math.ceil(box_rate[s] * dur) for s in self.sensors),
+                BYTES_PER_ROW["transform"],
+                f"{sum(n_src.values())} boxes × {dur:,.0f} s × their display rate")
+        if self.mapping and self.source_order:
+            est.add("body", len(self.source_order) * math.ceil(body_rate * dur), BYTES_PER_ROW["body"],
+                    f"{len(self.source_order)} figures × {dur:,.0f} s × {body_rate:g} Hz")
+        if self.options.overview:
+            span_ns = self.span[1] - self.span[0]
+            interval = int(self.options.overview_interval_s * 1e9) if self.options.overview_interval_s \
+                else auto_interval_ns(max(span_ns, 1))
+            bins = -(-span_ns // interval)
+            series = sum(1 + chans[s] + 3 * n_est[s] for s in self.sensors)
+            est.add("overview", series * bins, scalar_row(3), f"{series} series × {bins:,} bins")
+        return est
+
+    def check_budget(self, path: Path, window: tuple[int, int]) -> SizeEstimate:
+        """Refuse (before anything is written) a file whose estimate exceeds ``max_rrd_bytes``."""
+        est = self.estimate(window)
+        limit = self.options.max_rrd_bytes
+        if limit is not None and est.file_bytes > limit:
+            raise UserError(f"{path}: the recording would be about {size_text(est.file_bytes)}, over its size "
+                            f"budget of {size_text(limit)} (max_rrd_bytes): {est.explain()}. Nothing was "
+                            "written; choose a shorter window (start_ns/end_ns, window_s), fewer sensors or "
+                            "estimates, envelopes for shorter windows (full_rate_max_s), or a larger "
+                            "max_rrd_bytes")
+        return est
+
     def write(self, rrd_path: Path) -> list[Path]:
         windows = self.windows()
         paths = [rrd_path] if self.options.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
         outputs = Outputs(force=self.options.force, inputs=self.archive.paths)
         for p in paths:
             outputs.check(p)
+        self.stats["files"] = {}
+        for p, w in zip(paths, windows, strict=True):
+            env = self.envelope_bin_ns(w)
+            self.stats["files"][str(p)] = {"estimated_bytes": int(self.check_budget(p, w).file_bytes),
+                                           "resolution": "full rate" if env is None else f"{env / 1e9:g}-s envelopes"}
         overview = self.build_overview() if self.options.overview else None
         with outputs:
             for p, w in zip(paths, windows, strict=True):
@@ -342,9 +419,12 @@ class ViewSession:
         rows = self.options.rows_per_send
         counts: dict[str, Any] = {}
         gaps: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        env = self.envelope_bin_ns(window)
+        box_rate = self.options.orientation_rate_hz if env is None else 1e9 / env
+        body_rate = self.options.body_rate_hz if env is None else 1e9 / env
         for s in self.sensors:
             chans = self._channels_of(s)
-            log_signal_styles(rec, s, chans)
+            log_signal_styles(rec, s, chans, envelopes=env is not None)
             tracker = GapTracker(self.periods[s])
 
             def tracked(blocks: Iterable[ImuBlock], tracker: GapTracker = tracker) -> Iterable[ImuBlock]:
@@ -353,7 +433,7 @@ class ViewSession:
                     yield b
 
             counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s],
-                                    rows)
+                                    rows, env)
             gaps[s] = (*tracker.gaps(), self.periods[s])
         log_gaps(rec, "/events/gaps", gaps, rows)
 
@@ -365,18 +445,18 @@ class ViewSession:
             for j, src in enumerate(self.source_order):
                 if src in self.sources[s]:
                     log_box_styles(rec, src, s, self.colors[src])
-                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, self.options.orientation_rate_hz, rows,
+                    boxes[(s, src)] = OrientationStream(rec, src, j, s, i, box_rate, rows,
                                                         start_ns=w0)
             if self.has_reference and self.options.reference in self.sources[s]:
                 for e in self.estimates:
                     if e in self.sources[s]:
-                        log_error_styles(rec, s, e, self.colors[e])
-                        errs[(s, e)] = ErrorStream(rec, s, e, self.periods[s], rows)
+                        log_error_styles(rec, s, e, self.colors[e], envelopes=env is not None)
+                        errs[(s, e)] = ErrorStream(rec, s, e, self.periods[s], rows, env)
         bodies = {}
         if self.mapping and self.source_order:
             log_body_legend(rec, self.source_order, self.colors)
             for j, src in enumerate(self.source_order):
-                bodies[src] = BodyStream(rec, src, j, self.mapping, self.colors[src], self.options.body_rate_hz,
+                bodies[src] = BodyStream(rec, src, j, self.mapping, self.colors[src], body_rate,
                                          rows)
         cursors = {(s, src): OrientationCursor(self.archive.iter_orientation(s, src, w0, w1), s, src)
                    for s in self.sensors for src in self.source_order if src in self.sources[s]}
