@@ -56,7 +56,7 @@ def test_view_default_output_name(trial: Path, tmp_path: Path, monkeypatch: pyte
     (["--estimate", "nope"], "no orientation source nope"),
     (["--start", "yesterday"], "expected ISO 8601"),
     (["--start", "2020-01-01T00:00:00Z"], "holds no data"),
-    (["--start", "2023-11-14T22:13:30Z", "--end", "2023-11-14T22:13:25Z"], "--end must be after --start"),
+    (["--start", "2023-11-14T22:13:30Z", "--end", "2023-11-14T22:13:25Z"], "--end: must be after the start"),
     (["--split-rrd", "week"], "--split-rrd 'week': expected none or day"),
 ])
 def test_bad_input_exits_2(trial: Path, tmp_path: Path, args: list[str], message: str) -> None:

@@ -220,7 +220,7 @@ class ViewSession:
         start = self.options.start_ns if self.options.start_ns is not None else lo
         end = self.options.end_ns if self.options.end_ns is not None else start + int(self.options.window_s * 1e9)
         if end <= start:
-            raise ParameterError("end_ns", "must be after start_ns")
+            raise ParameterError("end_ns", "must be after the start")
         if start >= hi or end <= lo:
             raise UserError(f"the window {iso_from_ns(start)} .. {iso_from_ns(end)} holds no data; the recording "
                             f"spans {iso_from_ns(lo)} .. {iso_from_ns(hi)}")
