@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from toolkit import __version__, limits
 from toolkit.conventions import GRAVITY, NS_PER_S, check_log_time
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 from toolkit.simulate_kernel import RAMP_S, simulate_truth
 
@@ -270,6 +270,9 @@ def check_config(cfg: SimConfig) -> None:
     check_log_time(cfg.start_ns, "start")
     check_log_time(cfg.start_ns + int(math.ceil(cfg.duration_s)) * NS_PER_S,
                    "the end of the simulation (start + duration)")
+    if not re.fullmatch(r"[A-Za-z0-9_.\-]+", cfg.subject):
+        raise ParameterError("subject", "expected letters, digits, '_', '.' or '-' (it becomes a topic segment)",
+                             cfg.subject)
 
 
 class Simulator:
