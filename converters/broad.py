@@ -43,6 +43,17 @@ def _open(path: Path):  # noqa: ANN202 - h5py.File
         raise InputFormatError(path, f"an HDF5 file that cannot be opened: truncated or damaged ({e})") from None
 
 
+def _check_stored(path: Path, dset) -> None:  # noqa: ANN001 - h5py.Dataset
+    """Refuse a dataset that declares more rows than the file stores (missing chunks would read as zeros)."""
+    if dset.chunks is None or dset.size == 0:
+        return  # contiguous: reading past the end of the file fails, and says so (see _read)
+    expected = int(np.prod([-(-n // c) for n, c in zip(dset.shape, dset.chunks, strict=True)]))
+    stored = dset.id.get_num_chunks()
+    if stored < expected:
+        raise InputFormatError(path, f"dataset {dset.name.lstrip('/')} declares {dset.shape[0]:,} rows but the file "
+                               f"stores {stored:,} of its {expected:,} chunks: truncated or damaged")
+
+
 def _read(path: Path, f, name: str, i0: int, i1: int) -> np.ndarray:  # noqa: ANN001 - h5py.File
     """Rows ``i0:i1`` of dataset ``name``; a damaged dataset (a corrupt compressed chunk) is an input error."""
     try:
@@ -102,6 +113,7 @@ class BroadConverter:
                 want = (n, 4) if k == "opt_quat" else (n,) if k == "movement" else (n, 3)
                 if shape != want:
                     raise InputFormatError(path, f"dataset {k} has shape {shape}; expected {want}")
+                _check_stored(path, f[k])
             info_text = f.attrs.get("info", "")
             if isinstance(info_text, bytes):
                 info_text = info_text.decode("utf-8", "replace")

@@ -256,6 +256,22 @@ def test_a_corrupt_compressed_chunk_is_called_damaged_with_the_dataset(tmp_path)
         _drain(rec)
 
 
+def test_an_hdf5_declaring_more_rows_than_it_stores_is_refused_in_bounded_memory(tmp_path):
+    import h5py
+
+    p = tmp_path / "huge.hdf5"
+    with h5py.File(BROAD, "r") as f, h5py.File(p, "w") as g:
+        g.attrs.update(dict(f.attrs))
+        n = f["imu_acc"].shape[0]
+        for k in f:
+            shape = (300_000_000, *f[k].shape[1:])  # 300 M rows declared, only the real ones written
+            d = g.create_dataset(k, shape=shape, dtype=f[k].dtype, chunks=(65_536, *f[k].shape[1:]))
+            d[:n] = f[k][()]
+    assert p.stat().st_size < 20e6
+    with pytest.raises(InputFormatError, match=r"declares 300,000,000 rows but the file stores 1 of its 4,578 chunks"):
+        registry.get("broad").convert([p], ConvertOptions())
+
+
 # -- placement and frame policy, the same for every format ------------------------------------------------------
 
 
