@@ -131,7 +131,7 @@ def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], ND
     y, mo, d = cols["UTC_Year"], cols["UTC_Month"], cols["UTC_Day"]
     h, mi, s, nano = cols["UTC_Hour"], cols["UTC_Minute"], cols["UTC_Second"], cols["UTC_Nano"]
     ok = np.all(np.isfinite(np.stack([y, mo, d, h, mi, s, nano])), axis=0)
-    ok &= (y >= 2000) & (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= 31) & (h < 24) & (mi < 60) & (s < 61)
+    ok &= (y >= 2000) & (y < 2262) & (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= 31) & (h < 24) & (mi < 60) & (s < 61)
     ok &= (nano >= 0) & (nano < 1e9)
     if "UTC_Valid" in cols:
         v = cols["UTC_Valid"]
@@ -194,6 +194,10 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
                 scan.stf_complete = False
             else:
                 raw_s = _integral(path, chunk, "SampleTimeFine", v)
+                big = np.flatnonzero(raw_s >= 1 << STF_BITS)
+                if big.size:
+                    raise InputFormatError(path, f"SampleTimeFine {raw_s[big[0]]} does not fit in 32 bits",
+                                           line=chunk.line(big[0]), column="SampleTimeFine")
                 prev_s = stf.last
                 us, _, _ = stf(raw_s)
                 if scan.stf_first is None:

@@ -321,3 +321,24 @@ def test_a_header_number_replaced_converts_or_names_the_file(tmp_path, seed, dat
         _drain(rec)
     except UserError as e:
         assert str(p) in str(e) or p.name in str(e)
+
+
+@SETTINGS
+@given(st.sampled_from(["PacketCounter", "SampleTimeFine", "UTC_Year"]),
+       st.one_of(st.integers(0, 2**70), st.sampled_from(["1e15", "1e300", "inf", "-5", "2300", "2262", "1e309"])))
+def test_xsens_time_columns_outside_what_they_can_hold_are_refused_with_the_line(tmp_path, column, value):
+    cols = ["PacketCounter", "SampleTimeFine", "UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour",
+            "UTC_Minute", "UTC_Second", "UTC_Valid", "Acc_X", "Acc_Y", "Acc_Z"]
+    rows = [[str(i), str(1000 + 100 * i), "0", "2024", "1", "2", "3", "4", str(5 + i // 100), "7", "0", "0", "9.8"]
+            for i in range(20)]
+    rows[7][cols.index(column)] = str(value)
+    p = tmp_path / "T_00B421AF.txt"
+    p.write_text("// Update Rate: 100.0Hz\n" + "\t".join(cols) + "\n" + "".join("\t".join(r) + "\n" for r in rows))
+    try:
+        rec = registry.get("xsens-mt").convert([p], ConvertOptions())
+        t = np.concatenate([b.t_ns for b in _drain(rec) if isinstance(b, ImuBlock)])
+    except UserError as e:
+        assert str(p) in str(e) or p.name in str(e)
+        return
+    assert EARLIEST_NS <= t.min() and t.max() < 2**63 - 1 and np.all(np.diff(t) > 0)
+    assert rec.info.start_ns == t[0] and t[0] < 2**63 // 2  # a start in 2024 (UTC) or the fallback, never wrapped

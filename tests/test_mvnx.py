@@ -246,7 +246,7 @@ def test_processed_frames_are_dropped_from_the_tree(monkeypatch):
 
     def spy(*a, **kw):
         for ev, el in real(*a, **kw):
-            if ev == "end" and mvnx._local(el.tag) == "frame":
+            if ev == "end" and el.tag.rsplit("}", 1)[-1] == "frame":
                 seen.append(el)
             yield ev, el
 
