@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.model import Recording, SourceFile
 
 
@@ -152,7 +152,7 @@ def detect(path: Path) -> Converter:
 def get(name: str) -> Converter:
     convs = converters()
     if name not in convs:
-        raise UserError(f"--format {name!r} is unknown; expected auto or one of {', '.join(sorted(convs))}")
+        raise ParameterError("format", f"unknown; expected auto or one of {', '.join(sorted(convs))}", name)
     return convs[name]
 
 

@@ -35,7 +35,7 @@ from toolkit.archive.codec.transforms import channel_prefix, encode_previews
 from toolkit.archive.container.mcap_writer import McapWriter
 from toolkit.archive.container.records import frame_messages
 from toolkit.archive.stats import SensorStats
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 from toolkit.safe_output import INCOMPLETE_SUFFIX, Outputs, check_folder, check_output, incomplete_path
 
@@ -467,7 +467,7 @@ class SplitArchiveWriter:
     def __init__(self, path: str | Path, info: RecordingInfo, sensors: list[SensorInfo], *, split: str = "none",
                  force: bool = False, inputs: Iterable[str | Path] = (), **kw: Any):
         if split not in SPLITS:
-            raise UserError(f"--split must be one of {', '.join(SPLITS)}, not {split!r}")
+            raise ParameterError("split", f"expected one of {', '.join(SPLITS)}", split)
         self.path = Path(path)
         self.info, self.sensors, self.split, self.force, self.kw = info, sensors, split, force, kw
         self.period_ns = {"day": 86_400 * 10**9, "hour": 3_600 * 10**9}.get(split, 0)

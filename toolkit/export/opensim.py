@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
 from toolkit.conventions import quat_mul
-from toolkit.errors import UserError
+from toolkit.errors import OutputExistsError, UserError
 
 GROUNDS = ("enu", "opensim")
 ENU_TO_OPENSIM_EULER_XYZ = (-np.pi / 2, 0.0, 0.0)
@@ -250,7 +250,7 @@ def export_sto(inputs: list[Path], output: Path, sources: list[str] | None = Non
             targets = [(s, output / sto_file_name(a.subject, s)) for s in chosen]
         for _, p in targets:
             if p.exists() and not force:
-                raise UserError(f"{p}: exists; pass --force to replace it (nothing was written)")
+                raise OutputExistsError(p)
         for s, _ in targets:
             sto_columns(a, s, sensors)  # refuse before writing anything
         if output.suffix != ".sto":

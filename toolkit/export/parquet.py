@@ -233,7 +233,7 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
         created: list[Path] = []
         if output.suffix == ".parquet":
             if len(chosen) > 1:
-                raise UserError(f"{output}: one .parquet file holds one topic; pass --topic T, or give a folder "
+                raise UserError(f"{output}: one .parquet file holds one topic; name one topic, or give a folder "
                                 f"for all {len(chosen)} topics")
             targets = [(chosen[0], output)]
         else:

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolkit.conventions import GRAVITY, NS_PER_S, quat_conj, quat_mul, quat_rotate
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.simulate import DEFAULT_START_NS, SimConfig, Simulator
 
@@ -201,9 +201,9 @@ def simulate_study(folder: str | Path, cfg: StudySimConfig, *, force: bool = Fal
 
     root = Path(folder)
     if cfg.subjects < 1:
-        raise UserError("--subjects must be at least 1")
+        raise ParameterError("subjects", "expected at least 1", cfg.subjects)
     if not cfg.days > 0:
-        raise UserError("--days must be positive")
+        raise ParameterError("days", "expected a positive number of days", cfg.days)
     for e in cfg.estimators:
         registry.parse_spec(e)
     if (root / "study.toml").exists() and not force:
