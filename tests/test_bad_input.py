@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from counter_oracles import increasing_by_loop, unwrap_counter, unwrap_with_reboots
+from helpers.counter_oracles import increasing_by_loop, unwrap_counter, unwrap_with_reboots
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp

@@ -7,7 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
-from calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS, recording
+from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS, recording
 
 from toolkit.calibration.mag import (
     MagCalibration,

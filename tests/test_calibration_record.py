@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from calibration_data import B_HARD, D_SOFT, FS, recording
+from helpers.calibration_data import B_HARD, D_SOFT, FS, recording
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from typer.testing import CliRunner

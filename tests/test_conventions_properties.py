@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from counter_oracles import unwrap_counter
+from helpers.counter_oracles import unwrap_counter
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from counter_oracles import increasing_by_loop
+from helpers.counter_oracles import increasing_by_loop
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

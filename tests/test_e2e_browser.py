@@ -197,7 +197,7 @@ def screenshot_rrd(rrd: Path, out_png: Path, timeout_s: float = 150.0,
 def test_web_viewer_draws_the_plots(tmp_path: Path) -> None:
     pytest.importorskip("websocket", reason="websocket-client (dev dependency) is not installed")
     sys.path.insert(0, str(Path(__file__).parent))
-    from view_archives import write_trial
+    from helpers.view_archives import write_trial
 
     from toolkit.view import write_rrd
 

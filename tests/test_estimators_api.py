@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from estimators_data import xsens_trial
-from test_process import N, build
+from helpers.estimators_data import xsens_trial
+from helpers.small_archive import N, build
 
 import toolkit
 from toolkit.estimators.seed import Seed

@@ -6,8 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
-from estimators_data import xsens_trial
 from filterpy.kalman import KalmanFilter
+from helpers.estimators_data import xsens_trial
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from ahrs.filters import TRIAD
-from estimators_data import xsens_trial
+from helpers.estimators_data import xsens_trial
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays

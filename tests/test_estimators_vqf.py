@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from estimators_data import vqf_recording, xsens_trial
+from helpers.estimators_data import vqf_recording, xsens_trial
 
 from toolkit.conventions import quat_rotate, robust_field_scale
 from toolkit.estimators import registry

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_process import build
 from typer.testing import CliRunner
 
 import toolkit
@@ -25,12 +24,6 @@ from toolkit.estimators.seed import Seed
 from toolkit.inputs import archive_paths, expand_inputs
 
 runner = CliRunner()
-
-
-@pytest.fixture()
-def archive(tmp_path: Path) -> tuple[Path, dict[str, np.ndarray]]:
-    p = tmp_path / "in.mcap"
-    return p, build(p)
 
 
 # -- estimator specs ----------------------------------------------------------------------------------------
@@ -68,8 +61,8 @@ def test_spec_errors_say_what_was_wrong():
         parse_spec("nope")
 
 
-def test_named_variants_share_one_archive(archive, tmp_path):
-    src, d = archive
+def test_named_variants_share_one_archive(small_archive, tmp_path):
+    src, d = small_archive
     out = tmp_path / "sweep.mcap"
     r = runner.invoke(app, ["process", str(src), "-o", str(out), "--sensor", "A", "-q",
                             "--estimator", "seed", "--estimator", "seed:window_s=0.2,name=seed_w02"])
@@ -97,8 +90,8 @@ def test_named_variants_share_one_archive(archive, tmp_path):
 
 # -- stages: paths in, a result out --------------------------------------------------------------------------
 
-def test_stages_take_paths_and_options(archive, tmp_path):
-    src, _ = archive
+def test_stages_take_paths_and_options(small_archive, tmp_path):
+    src, _ = small_archive
     out = tmp_path / "out.mcap"
     rep = pipeline.process(src, out, pipeline.ProcessOptions(estimators=["seed"], sensors=["A"]))
     assert [(c.sensor, c.source) for c in rep.channels] == [("A", "seed")]
@@ -118,8 +111,8 @@ def test_stages_take_paths_and_options(archive, tmp_path):
     assert pe.value.parameter == "max_lag_s" and "--" not in str(pe.value)
 
 
-def test_library_errors_name_parameters_and_the_cli_names_flags(archive, tmp_path):
-    src, _ = archive
+def test_library_errors_name_parameters_and_the_cli_names_flags(small_archive, tmp_path):
+    src, _ = small_archive
     with pytest.raises(ParameterError) as e:
         pipeline.convert([src], tmp_path / "o.mcap", pipeline.ConvertOptions(rate_hz=-1.0))
     assert str(e.value) == "rate_hz -1.0: expected a sample rate from 0.001 up to 100,000 Hz"
@@ -135,8 +128,8 @@ def test_library_errors_name_parameters_and_the_cli_names_flags(archive, tmp_pat
     assert r.exit_code == 2 and "--start 'yesterday': expected ISO 8601" in r.output
 
 
-def test_an_unexpected_exception_is_a_bug_not_bad_input(archive, monkeypatch):
-    src, _ = archive
+def test_an_unexpected_exception_is_a_bug_not_bad_input(small_archive, monkeypatch):
+    src, _ = small_archive
 
     def broken(*a, **k):
         raise ValueError("a programming error")
@@ -205,8 +198,8 @@ def test_iso_times_to_ns_exactly(d, extra_ns, zone):
         assert parse_time(str(expect)) == expect == parse_time(expect)
 
 
-def test_read_has_a_real_signature_iso_times_and_dataframes(archive, tmp_path):
-    src, d = archive
+def test_read_has_a_real_signature_iso_times_and_dataframes(small_archive, tmp_path):
+    src, d = small_archive
     sig = inspect.signature(toolkit.read)
     assert list(sig.parameters) == ["path", "sensors", "start", "end"]
     t100 = int(d["t"][100])
@@ -229,8 +222,8 @@ def test_read_has_a_real_signature_iso_times_and_dataframes(archive, tmp_path):
     assert rec.to_polars().height == 100 and isinstance(rec.to_polars(), pl.DataFrame)
 
 
-def test_evaluate_function_and_its_table(archive, tmp_path):
-    src, _ = archive
+def test_evaluate_function_and_its_table(small_archive, tmp_path):
+    src, _ = small_archive
     out = tmp_path / "out.mcap"
     pipeline.process(src, out, pipeline.ProcessOptions(estimators=["seed"], sensors=["A"]))
     res = toolkit.evaluate(out)
@@ -249,12 +242,12 @@ def test_the_package_ships_py_typed():
 # -- human output off a terminal -------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def sample_processed(tmp_path_factory) -> Path:
-    from toolkit.cli.demo import DEMO_START, sample_paths
+def sample_processed(tmp_path_factory, sample_files) -> Path:
+    from toolkit.cli.demo import DEMO_START
 
     d = tmp_path_factory.mktemp("sample")
     raw, est = d / "sample.mcap", d / "sample.est.mcap"
-    pipeline.convert(sample_paths(), raw, pipeline.ConvertOptions(subject="s", start_ns=parse_time(DEMO_START)))
+    pipeline.convert(sample_files, raw, pipeline.ConvertOptions(subject="s", start_ns=parse_time(DEMO_START)))
     pipeline.process(raw, est, pipeline.ProcessOptions(estimators=["seed", "seed:window_s=0.3,name=a_long_name_w03"]))
     return est
 

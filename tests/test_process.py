@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from estimators_data import xsens_trial
+from helpers.estimators_data import xsens_trial
+from helpers.small_archive import T0, N
 from typer.testing import CliRunner
 
 from toolkit.archive.reader import Archive
@@ -16,43 +17,12 @@ from toolkit.estimators.base import Estimator
 from toolkit.estimators.seed import Seed
 from toolkit.estimators.triad import acc_mag_quaternion
 from toolkit.estimators.vqf_ref import Vqf
-from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo, split_rows
+from toolkit.model import ImuBlock, RecordingInfo, SensorInfo, split_rows
 from toolkit.processing import process
 
-T0 = 1_700_000_000_000_000_000
-N = 1500  # 15 s of the 100 Hz trial
 
-
-def build(path: Path) -> dict[str, np.ndarray]:
-    """Sensor ``A`` (acc, gyr, mag + Xsens reference), sensor ``B`` (acc, gyr only), an event, an attachment."""
-    d = xsens_trial()
-    t = T0 + np.arange(N, dtype=np.int64) * 10_000_000
-    t[800:] += 50_000_000  # a 50 ms gap: kept as a gap
-    acc, gyr, mag, q_ref = d["acc"][:N].copy(), d["gyr"][:N], d["mag"][:N], d["q_ref"][:N]
-    acc[300:305] = np.nan
-    info = RecordingInfo(subject="s1", start_ns=int(t[0]), converter="test")
-    sensors = [SensorInfo("A", nominal_rate_hz=100.0, channels=("acc", "gyr", "mag"),
-                          orientation_sources=("reference",)),
-               SensorInfo("B", nominal_rate_hz=100.0, channels=("acc", "gyr"))]
-    with ArchiveWriter(path, info, sensors) as w:
-        for sl in split_rows(N, t, 1.0):
-            w.write(ImuBlock("A", t[sl], acc=acc[sl], gyr=gyr[sl], mag=mag[sl]))
-            w.write(OrientationBlock("A", "reference", t[sl], q_ref[sl]))
-            w.write(ImuBlock("B", t[sl], acc=acc[sl], gyr=gyr[sl]))
-        w.write(EventBlock("labels", np.array([t[100]]), np.array([t[900]]), ["walk"]))
-        w.attach("notes.txt", b"hello")
-        w.add_channel_metadata({"topic": "/s1/A/orientation/reference", "source": "reference", "note": "xsens"})
-    return {"t": t, "acc": acc, "gyr": gyr, "mag": mag, "q_ref": q_ref}
-
-
-@pytest.fixture()
-def archive(tmp_path: Path) -> tuple[Path, dict[str, np.ndarray]]:
-    p = tmp_path / "in.mcap"
-    return p, build(p)
-
-
-def test_defaults_add_seed_and_vqf_and_copy_everything(archive: tuple[Path, dict], tmp_path: Path) -> None:
-    src, d = archive
+def test_defaults_add_seed_and_vqf_and_copy_everything(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = small_archive
     out = tmp_path / "out.mcap"
     rep = process(src, out)
     made = {(c.sensor, c.estimator) for c in rep.channels}
@@ -85,8 +55,8 @@ def test_defaults_add_seed_and_vqf_and_copy_everything(archive: tuple[Path, dict
         assert "/s1/A/transform/seed" in {c.topic for c in a.channels()}
 
 
-def test_rerun_replaces_channel(archive: tuple[Path, dict], tmp_path: Path) -> None:
-    src, d = archive
+def test_rerun_replaces_channel(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = small_archive
     first = tmp_path / "p1.mcap"
     process(src, first, [("seed", {})], sensors=["A"])
     second = tmp_path / "p2.mcap"
@@ -100,8 +70,8 @@ def test_rerun_replaces_channel(archive: tuple[Path, dict], tmp_path: Path) -> N
         assert len(recs) == 1 and recs[0]["parameters"]["window_s"] == 0.3
 
 
-def test_workers_give_identical_output(archive: tuple[Path, dict], tmp_path: Path) -> None:
-    src, _ = archive
+def test_workers_give_identical_output(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, _ = small_archive
     outs = []
     for k in (1, 2):
         out = tmp_path / f"w{k}.mcap"
@@ -112,8 +82,8 @@ def test_workers_give_identical_output(archive: tuple[Path, dict], tmp_path: Pat
             np.testing.assert_array_equal(a.read_orientation("A", src_name).q, b.read_orientation("A", src_name).q)
 
 
-def test_cli_process(archive: tuple[Path, dict], tmp_path: Path) -> None:
-    src, d = archive
+def test_cli_process(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
+    src, d = small_archive
     out = tmp_path / "cli.mcap"
     r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "--estimator", "seed:window_s=0.2",
                                  "--sensor", "A", "--quiet"])
@@ -140,8 +110,8 @@ def test_cli_process(archive: tuple[Path, dict], tmp_path: Path) -> None:
         (["--sensor", "C"], "no sensor 'C'"),
     ],
 )
-def test_cli_refuses_clearly(archive: tuple[Path, dict], tmp_path: Path, args: list[str], message: str) -> None:
-    src, _ = archive
+def test_cli_refuses_clearly(small_archive: tuple[Path, dict], tmp_path: Path, args: list[str], message: str) -> None:
+    src, _ = small_archive
     out = tmp_path / "bad.mcap"
     r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), *args])
     assert r.exit_code == 2, r.output
@@ -172,12 +142,12 @@ class _Delayed(Estimator):
         return out
 
 
-def test_delayed_outputs_are_paired_with_their_timestamps(archive: tuple[Path, dict], tmp_path: Path,
+def test_delayed_outputs_are_paired_with_their_timestamps(small_archive: tuple[Path, dict], tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     from toolkit.estimators import registry
 
     monkeypatch.setitem(registry._REGISTRY, _Delayed.name, _Delayed)
-    src, d = archive
+    src, d = small_archive
     out = tmp_path / "delayed.mcap"
     process(src, out, [("delayed_test", {"lag": 250}), ("triad", {})], sensors=["A"])
     with Archive(out) as a:

@@ -15,8 +15,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.study_data import copy_inputs, make_study, outputs
 
-from tests.study_data import copy_inputs, make_study, outputs
 from toolkit.study.config import load_study
 from toolkit.study.run import run_study
 

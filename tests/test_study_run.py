@@ -12,9 +12,9 @@ import duckdb
 import numpy as np
 import polars as pl
 import pytest
+from helpers.study_data import copy_inputs, make_study
 from typer.testing import CliRunner
 
-from tests.study_data import copy_inputs, make_study
 from toolkit.archive.reader import Archive
 from toolkit.cli.main import app
 from toolkit.study.config import load_study

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
+from helpers.view_archives import PERIOD_NS, START_NS, write_trial
+from helpers.view_rrd import Rrd
 from typer.testing import CliRunner
-from view_archives import PERIOD_NS, START_NS, write_trial
-from view_rrd import Rrd
 
 from toolkit.cli.main import app
 from toolkit.view.body import ROOT, pose_strips

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from view_rrd import Rrd
+from helpers.view_rrd import Rrd
 
 GYROFREE = [sys.executable, "-c", (
     "import os\n"

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
-from view_archives import ERR_DEG, GAP, OMEGA, PERIOD_NS, START_NS, write_trial
-from view_rrd import Rrd
+from helpers.view_archives import ERR_DEG, GAP, OMEGA, PERIOD_NS, START_NS, write_trial
+from helpers.view_rrd import Rrd
 
 from toolkit.view import ViewOptions, write_rrd, write_rrds
 from toolkit.view.blueprint import PAUSED

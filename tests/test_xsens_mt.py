@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from counter_oracles import unwrap_counter, unwrap_with_reboots
+from helpers.counter_oracles import unwrap_counter, unwrap_with_reboots
 
 from converters import registry
 from converters.registry import ConvertOptions

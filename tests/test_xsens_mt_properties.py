@@ -151,7 +151,7 @@ def test_random_exports_parse_back_exactly(ex: dict) -> None:
        cuts=st.lists(st.integers(1, 79), max_size=5, unique=True))
 def test_counter_unwrapper_in_chunks_equals_unwrap_counter(start, steps, cuts):
     """Forward-only counters (gaps < half the range): same as the whole-array oracles, however chunked."""
-    from counter_oracles import unwrap_counter, unwrap_with_reboots
+    from helpers.counter_oracles import unwrap_counter, unwrap_with_reboots
 
     from toolkit.conventions import CounterUnwrapper
 

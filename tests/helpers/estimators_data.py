@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 XSENS_FILE = DATA / "xsens-mtmanager" / "MT_012005D6_031-000_00B421AF.txt"
 VQF_FILE = DATA / "vqf" / "imu_data.npz"
 

@@ -1,0 +1,1 @@
+"""Builders and readers of test data shared by several test modules (see ``tests/conftest.py``)."""
