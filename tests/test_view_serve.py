@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from view_archives import write_trial
+from helpers.view_archives import write_trial
 
 GYROFREE = [sys.executable, "-m", "toolkit.cli.main"]
 
