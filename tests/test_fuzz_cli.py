@@ -118,7 +118,19 @@ def corpus(tmp_path_factory) -> dict[str, bytes]:
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["process", str(raw), "-o", str(processed), "-e", "seed"])
     assert r.exit_code == 0, r.output
+    odd = {}
+    for kind in ODD_DATA:
+        src = d / f"MT_012005D6_031-000_00B421AF-{kind}.txt"
+        src.write_bytes(odd_export((DATA / "bad" / "clean_00B421AF.txt").read_bytes(), kind))
+        a, b = d / f"{kind}.mcap", d / f"{kind}.p.mcap"
+        r = runner.invoke(app, ["convert", str(src), "-o", str(a), "--start", "2024-01-31T08:00:00Z"])
+        assert r.exit_code in (0, 2), r.output
+        if r.exit_code == 0:
+            r = runner.invoke(app, ["process", str(a), "-o", str(b), "-e", "seed", "-e", "triad"])
+            assert r.exit_code in (0, 2), r.output
+            odd[f"archive-{kind}"] = (b if r.exit_code == 0 else a).read_bytes()
     return Corpus({
+        **odd,
         "archive": processed.read_bytes(),
         "xsens": (DATA / "bad" / "clean_00B421AF.txt").read_bytes(),
         "dot": b"\n".join((DATA / "xsens-dot" / "Pelvis_20210820_202113_836.csv").read_bytes().split(b"\n")[:40]),
@@ -127,8 +139,42 @@ def corpus(tmp_path_factory) -> dict[str, bytes]:
     })
 
 
-INPUT_KINDS = ["archive"] * 6 + ["archive-flipped", "archive-cut", "random", "empty", "missing", "folder", "glob",
-                                 "leftover", "xsens"]
+ODD_DATA = ["zero-mag", "nan-acc", "huge", "constant", "zero-acc"]
+"""Archives whose samples are valid but extreme: a zero field, NaN runs, 1e300, no variation at all."""
+
+
+def odd_export(text: bytes, kind: str) -> bytes:
+    """The Xsens export with its sample values made extreme (``kind`` of :data:`ODD_DATA`)."""
+    lines = text.decode().split("\n")
+    header = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter"))
+    cols = lines[header].split("\t")
+    acc = [cols.index(c) for c in ("Acc_X", "Acc_Y", "Acc_Z")]
+    mag = [cols.index(c) for c in ("Mag_X", "Mag_Y", "Mag_Z")]
+    first = lines[header + 1].split("\t")
+    for i in range(header + 1, len(lines)):
+        f = lines[i].split("\t")
+        if len(f) != len(cols):
+            continue
+        if kind == "zero-mag":
+            for j in mag:
+                f[j] = "0"
+        elif kind == "zero-acc":
+            for j in acc:
+                f[j] = "0"
+        elif kind == "nan-acc" and i % 3:
+            for j in acc:
+                f[j] = "nan"
+        elif kind == "huge" and i % 4 == 0:
+            f[acc[0]] = "1e300"
+            f[mag[1]] = "-1e300"
+        elif kind == "constant":
+            f = [f[0], *first[1:]]
+        lines[i] = "\t".join(f)
+    return "\n".join(lines).encode()
+
+
+INPUT_KINDS = ["archive"] * 6 + [f"archive-{k}" for k in ODD_DATA] + [
+    "archive-flipped", "archive-cut", "random", "empty", "missing", "folder", "glob", "leftover", "xsens"]
 SOURCE_KINDS = ["xsens"] * 4 + ["xsens-mutated"] * 3 + ["dot", "dot", "generic", "generic", "random", "empty",
                                                         "missing", "folder", "glob", "archive"]
 OUTPUT_KINDS = ["new"] * 8 + ["new-parquet", "new-folder", "exists", "input", "symlink", "dir", "missing-dir",
@@ -168,6 +214,8 @@ class Example:
 
     def content(self, kind: str) -> bytes:
         c, d = self.corpus, self.draw
+        if kind.startswith("archive-") and kind[len("archive-"):] in ODD_DATA:
+            return c.get(kind, c["archive"])  # an extreme export the converter refused: the good archive
         if kind == "archive":
             return c["archive"]
         if kind == "archive-flipped":
@@ -188,7 +236,8 @@ class Example:
         return c[kind]
 
     def input_path(self, kind: str) -> str:
-        names = {"archive": "in.mcap", "archive-flipped": "in.mcap", "archive-cut": "in.mcap", "xsens":
+        names = {"archive": "in.mcap", "archive-flipped": "in.mcap", "archive-cut": "in.mcap",
+                 **{f"archive-{k}": "in.mcap" for k in ODD_DATA}, "xsens":
                  "MT_012005D6_031-000_00B421AF.txt", "xsens-mutated": "MT_012005D6_031-000_00B421AF.txt",
                  "dot": "Pelvis_20210820_202113_836.csv", "generic": "vqf.csv", "random": "random.bin",
                  "empty": "empty.mcap"}
@@ -255,7 +304,8 @@ class Example:
             n = 1 if param.nargs == 1 or self.plausible else d(st.integers(1, 2))
             kinds = SOURCE_KINDS if command == "convert" else INPUT_KINDS
             if self.plausible:
-                kinds = ["xsens"] if command == "convert" else ["archive"]
+                kinds = ["xsens"] if command == "convert" else \
+                    ["archive"] * 3 + [k for k in self.corpus if k.startswith("archive-")]
             return [self.input_path(d(st.sampled_from(kinds))) for _ in range(n)]
         if self.plausible and param.required and name in OUTPUT_NAMES:
             return [param.opts[0], self.output_path("new", name)]

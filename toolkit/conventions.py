@@ -55,6 +55,23 @@ _TO_ENU: dict[str, NDArray[np.float64]] = {
 # ---------------------------------------------------------------------------------------------------------
 
 
+def scaled_rows(v: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(v / s, s)`` with ``s`` (..., 1) the largest absolute component of each row (1 for all-zero rows):
+    squares and cross products of the scaled rows cannot overflow (finite values up to 1.8e308 keep their
+    direction), and NaN or infinite rows stay NaN/infinite."""
+    v = np.asarray(v, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        s = np.max(np.abs(v), axis=-1, keepdims=True)
+    s = np.where((s > 0) & np.isfinite(s), s, 1.0)
+    return v / s, s
+
+
+def row_norm(v: ArrayLike) -> NDArray[np.float64]:
+    """Euclidean norm along the last axis without overflow: ``‖(1e300, 1e300, 0)‖`` is 1.414e300, not inf."""
+    u, s = scaled_rows(v)
+    return np.linalg.norm(u, axis=-1) * s[..., 0]
+
+
 def quat_normalize(q: ArrayLike) -> NDArray[np.float64]:
     """Return ``q / ‖q‖`` along the last axis (NaN rows stay NaN; all-zero and infinite rows become NaN)."""
     q = np.asarray(q, dtype=np.float64)

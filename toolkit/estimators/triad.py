@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from toolkit.conventions import matrix_to_quat
+from toolkit.conventions import matrix_to_quat, scaled_rows
 from toolkit.estimators.base import Estimator
 from toolkit.estimators.registry import register
 
@@ -35,17 +35,18 @@ def acc_mag_matrix(acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
     Units do not matter (only directions are used).  Rows where either vector is missing (NaN), zero, or
     the two are parallel (no horizontal field) are NaN.
     """
-    a = np.asarray(acc, dtype=np.float64)
-    m = np.asarray(mag, dtype=np.float64)
+    # Only directions matter: rows scaled to a largest component of 1 cannot overflow (values of 1e300).
+    a, _ = scaled_rows(acc)
+    m, _ = scaled_rows(mag)
     na = np.linalg.norm(a, axis=-1, keepdims=True)
     e = np.cross(m, a)
     ne = np.linalg.norm(e, axis=-1, keepdims=True)
     # A degenerate frame is no estimate: NaN rather than an arbitrary axis.
     bad = ~((na > DEGENERATE_NORM) & (ne > DEGENERATE_NORM * np.maximum(na, 1.0)))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):  # degenerate rows: NaN/inf here, set to NaN below
         up = a / na
         east = e / ne
-    north = np.cross(up, east)
+        north = np.cross(up, east)
     r = np.stack([east, north, up], axis=-2)
     r[np.broadcast_to(bad[..., None], r.shape)] = np.nan
     return r

@@ -26,6 +26,7 @@ import rerun as rr
 from toolkit import __version__
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
+from toolkit.conventions import row_norm
 from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
@@ -391,7 +392,7 @@ class ViewSession:
                 for ch in QUANTITIES:
                     v = getattr(b, ch)
                     if v is not None:
-                        ov.add(f"/overview/signals/{s}/{ch}_norm", b.t_ns, np.linalg.norm(v, axis=1))
+                        ov.add(f"/overview/signals/{s}/{ch}_norm", b.t_ns, row_norm(v))
             before, after = tracker.gaps()
             gaps[s] = (before, after, per)
             self.stats["overview_gaps"][s] = tracker.count
