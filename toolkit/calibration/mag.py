@@ -57,11 +57,13 @@ MIN_CELLS = 40
 """Fewer occupied cells than this: the field hardly changed direction (too still)."""
 MIN_STATIC_CELLS = 10
 """Quasi-static cells needed to measure the dip's spread."""
-MIN_SPREAD_OFFSET = 0.02
-"""Smallest ratio of the smallest to the largest eigenvalue of the cell points' covariance for the
-hard-iron fit (0 for field directions on one circle, 1 for the whole sphere; a cap of ±35° is ≈ 0.02)."""
-MIN_SPREAD_SOFT = 0.15
-"""...for the full hard + soft-iron fit (needs directions spread over about a hemisphere or more)."""
+MIN_SPREAD_OFFSET = 0.08
+"""Smallest ratio of the smallest to the largest eigenvalue of the covariance of the corrected field
+directions for the hard-iron fit (0 for directions on one circle, 1 for the whole sphere; a cap of ±35° is
+≈ 0.02, a hemisphere 0.25).  BROAD's slow/fast rotation trials: 0.32–0.45; the translation trials, which
+rotate little: ≤ 0.06, where the fitted offsets were not trustworthy."""
+MIN_SPREAD_SOFT = 0.2
+"""...for the full hard + soft-iron fit (needs directions spread over about a hemisphere)."""
 MIN_EXTENT = 0.25
 """Raw field points spread (RMS along their widest axis, relative to the median norm) above which a
 degenerate fit is not blamed on a still sensor."""
