@@ -45,7 +45,13 @@ bench: $(STAMP)
 accuracy: $(STAMP)
 	$(BIN)/python -m benchmarks.accuracy
 
+# Headless Chromium renders Rerun's web viewer: Debian's chromium package, installed here when missing (root,
+# as in CI); without it the browser test is skipped with that reason.
 e2e: $(STAMP)
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || { \
+	  echo "make e2e: chromium is missing; installing Debian's chromium (apt-get install -y chromium)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) \
+	  || echo "make e2e: could not install chromium; tests/test_e2e_browser.py will be skipped"; }
 	$(BIN)/python -m pytest -q -m e2e tests/test_e2e_browser.py
 
 # Regenerate the protobuf modules from schemas/*.proto (the single source of truth).

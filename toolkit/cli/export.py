@@ -8,15 +8,14 @@ from pathlib import Path
 import typer
 
 from toolkit.cli.common import console, out, user_errors
+from toolkit.cli.progress import cli_progress
 from toolkit.conventions import parse_time
-from toolkit.errors import ParameterError
-
-FORMATS = ("parquet", "sto")
 
 
 def register(app: typer.Typer) -> None:
     @app.command("export")
-    @user_errors(flags={"topics": "--topic"})
+    @user_errors(flags={"topics": "--topic", "sources": "--source", "format": "--format",
+                        "ground": "--opensim-ground"})
     def export_cmd(
         inputs: list[Path] = typer.Argument(..., help="Archive file(s), a folder or a glob (one recording)."),
         output: Path = typer.Option(..., "-o", "--output", help="OUT.parquet / OUT.sto for one topic or source, "
@@ -38,18 +37,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write a flat Parquet table per topic (timestamp_ns, timestamp, sensor, source, acc_*, gyr_*, mag_* or
         qw qx qy qz), or an OpenSim .sto of quaternions per orientation source (--format sto)."""
-        if fmt not in FORMATS:
-            raise ParameterError("format", f"expected one of {', '.join(FORMATS)}", fmt)
-        start_ns, end_ns = parse_time(start, "start_ns"), parse_time(end, "end_ns")
-        if fmt == "sto":
-            from toolkit.export.opensim import export_sto
+        from toolkit.pipeline import ExportOptions
+        from toolkit.pipeline import export as export_stage
 
-            written = export_sto(inputs, output, source or None, ground="opensim" if opensim_ground else "enu",
-                                 force=force, start_ns=start_ns, end_ns=end_ns)
-        else:
-            from toolkit.export.parquet import export
-
-            written = export(inputs, output, topic or None, force=force, start_ns=start_ns, end_ns=end_ns)
+        opts = ExportOptions(format=fmt, topics=topic or None, sources=source or None,
+                             ground="opensim" if opensim_ground else "enu", start_ns=parse_time(start, "start_ns"),
+                             end_ns=parse_time(end, "end_ns"), force=force, progress=cli_progress(quiet or as_json))
+        written = export_stage(inputs, output, opts).outputs
         if as_json:
             out.print_json(json.dumps({"outputs": written}))
         elif not quiet:

@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from toolkit.cli.common import console, user_errors
+from toolkit.cli.progress import cli_progress
 from toolkit.conventions import parse_time
 from toolkit.errors import ParameterError
 
@@ -82,7 +83,7 @@ def register(app: typer.Typer) -> None:
             sensors=_split_list(sensors), start_ns=parse_time(start, "start_ns"), end_ns=parse_time(end, "end_ns"),
             window_s=window, split=split_rrd, reference=reference, estimates=_split_list(estimate),
             overview=not no_overview, overview_interval_s=overview_interval, force=force,
-            max_rrd_bytes=budget, full_rate_max_s=full_rate_max, first_tab=first_tab,
+            max_rrd_bytes=budget, full_rate_max_s=full_rate_max, first_tab=first_tab, progress=cli_progress(quiet),
         )
         from toolkit.pipeline import view as view_stage
 

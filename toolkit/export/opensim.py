@@ -39,7 +39,8 @@ from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
 from toolkit.conventions import quat_mul
-from toolkit.errors import OutputExistsError, UserError
+from toolkit.errors import OutputExistsError, ParameterError, UserError
+from toolkit.progress import SILENT, Progress, Task
 
 GROUNDS = ("enu", "opensim")
 ENU_TO_OPENSIM_EULER_XYZ = (-np.pi / 2, 0.0, 0.0)
@@ -166,10 +167,10 @@ def write_sto(archive: Archive, source: str, path: Path, *, ground: str = "enu",
 
 
 def _write_sto(archive: Archive, source: str, tmp: Path, *, ground: str, sensors: list[str] | None,
-               start_ns: int | None, end_ns: int | None) -> int:
+               start_ns: int | None, end_ns: int | None, task: Task | None = None) -> int:
     """Write the table to ``tmp``; removes it on any failure."""
     if ground not in GROUNDS:
-        raise UserError(f"ground must be one of {', '.join(GROUNDS)}, not {ground!r}")
+        raise ParameterError("ground", f"expected one of {', '.join(GROUNDS)}", ground)
     columns = sto_columns(archive, source, sensors)
     rate = 1e9 / columns[0].period_ns
     rows = 0
@@ -188,6 +189,8 @@ def _write_sto(archive: Archive, source: str, tmp: Path, *, ground: str, sensors
                 cells = [_cell(q[:, j]) for j in range(len(columns))]
                 f.write("".join("\t".join([repr(s), *(c[i] for c in cells)]) + "\n" for i, s in enumerate(secs)))
                 rows += t.size
+                if task is not None:
+                    task.advance(t.size)
         if rows == 0:
             raise UserError(f"{archive.paths[0]}: no instant at which every sensor of source {source!r} has an "
                             "orientation; nothing was written")
@@ -228,7 +231,7 @@ def sto_file_name(subject: str, source: str) -> str:
 
 def export_sto(inputs: list[Path], output: Path, sources: list[str] | None = None, *, ground: str = "enu",
                sensors: list[str] | None = None, force: bool = False, start_ns: int | None = None,
-               end_ns: int | None = None) -> dict[str, int]:
+               end_ns: int | None = None, progress: Progress = SILENT) -> dict[str, int]:
     """Write one ``.sto`` per orientation source: ``output`` is a ``.sto`` file (one source) or a folder
     (``<subject>.<source>.sto`` each, default every source).  Returns ``{path: rows}``; all or nothing."""
     with Archive(inputs) as a:
@@ -258,10 +261,13 @@ def export_sto(inputs: list[Path], output: Path, sources: list[str] | None = Non
         written: dict[str, int] = {}
         tmps: list[Path] = []
         try:
-            for s, p in targets:
-                tmps.append(p.with_name(p.name + ".incomplete"))
-                written[str(p)] = _write_sto(a, s, tmps[-1], ground=ground, sensors=sensors, start_ns=start_ns,
-                                             end_ns=end_ns)
+            first = {s: sto_columns(a, s, sensors)[0].sensor for s, _ in targets}
+            total = sum(int(a.sensor_stats.get(first[s], {}).get("samples") or 0) for s, _ in targets)
+            with progress.task("exporting", total=total or None, unit="rows") as task:
+                for s, p in targets:
+                    tmps.append(p.with_name(p.name + ".incomplete"))
+                    written[str(p)] = _write_sto(a, s, tmps[-1], ground=ground, sensors=sensors,
+                                                 start_ns=start_ns, end_ns=end_ns, task=task)
             for (_, p), tmp in zip(targets, tmps, strict=True):
                 os.replace(tmp, p)
         except BaseException:

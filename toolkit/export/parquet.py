@@ -29,6 +29,7 @@ from toolkit import __version__
 from toolkit.archive.reader import Archive, ChannelInfo
 from toolkit.errors import UserError
 from toolkit.model import ImuBlock, OrientationBlock
+from toolkit.progress import SILENT, Progress, Task
 from toolkit.safe_output import Outputs
 
 EXPORTABLE = ("imu", "orientation")
@@ -141,7 +142,8 @@ def _cannot_write(path: Path, err: OSError) -> UserError:
 
 
 def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
-                 start_ns: int | None, end_ns: int | None, sha256: dict[str, str] | None = None) -> int:
+                 start_ns: int | None, end_ns: int | None, sha256: dict[str, str] | None = None,
+                 task: Task | None = None) -> int:
     """Write one topic to ``tmp``; returns the number of rows.  An OSError while writing (a full disk, a quota)
     becomes a :class:`UserError` naming ``path``; ``tmp`` is removed on any failure."""
     rows = 0
@@ -165,6 +167,8 @@ def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
             pending: list[pa.Table] = []
             n_pending = 0
             for t in tables:  # reading errors of the archive pass through as they are
+                if task is not None:
+                    task.advance(t.num_rows)
                 pending.append(t)
                 n_pending += t.num_rows
                 if n_pending >= ROWS_PER_GROUP:
@@ -211,7 +215,7 @@ def _missing_folders(folder: Path) -> list[Path]:
 
 
 def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *, force: bool = False,
-           start_ns: int | None = None, end_ns: int | None = None) -> dict[str, int]:
+           start_ns: int | None = None, end_ns: int | None = None, progress: Progress = SILENT) -> dict[str, int]:
     """Export topics of an archive; ``output`` is a ``.parquet`` file (one topic) or a folder (one file per
     topic).  Returns ``{path: rows}``.
 
@@ -251,8 +255,10 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
             for _, p in targets:
                 outputs.check(p)
             sha256 = archive_sha256(a.paths)
-            for c, p in targets:
-                written[str(p)] = _write_topic(a, c, outputs.reserve(p), p, start_ns, end_ns, sha256)
+            total = sum(int(a.sensor_stats.get(c.sensor, {}).get("samples") or 0) for c, _ in targets)
+            with progress.task("exporting", total=total or None, unit="rows") as task:
+                for c, p in targets:
+                    written[str(p)] = _write_topic(a, c, outputs.reserve(p), p, start_ns, end_ns, sha256, task)
             try:
                 outputs.commit()
             except OSError as e:

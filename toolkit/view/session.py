@@ -30,6 +30,7 @@ from toolkit.conventions import row_norm
 from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
+from toolkit.progress import SILENT, Progress, Task
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
@@ -82,6 +83,8 @@ class ViewOptions:
     """Bin of the min / mean / max envelopes that show a window longer than ``full_rate_max_s``."""
     max_rrd_bytes: int | None = 10**9
     """Size budget of every ``.rrd`` (estimated before writing); ``None``: no limit."""
+    progress: Progress = dataclasses.field(default=SILENT, repr=False)
+    """Where the passes report how far they got (samples read)."""
     first_tab: str | None = None
     """The blueprint tab the viewer opens on (``Trial``, ``Errors``, ``Error split``, ``Overview``; default
     the first)."""
@@ -323,7 +326,12 @@ class ViewSession:
                 ov, gaps = overview
                 ov.log(rec, self.options.rows_per_send, self.colors)
                 log_gaps(rec, "/overview/gaps", gaps, self.options.rows_per_send)
-            self._log_window(rec, window)
+            dur = (window[1] - window[0]) / 1e9
+            total = sum(int(dur * 1e9 / self.periods[s]) * (1 + len(self.sources[s]))
+                        for s in self.sensors if self.periods[s])
+            with self.options.progress.task(f"window {iso_from_ns(window[0])[:19]}", total=total or None,
+                                            unit="samples") as task:
+                self._log_window(rec, window, task)
             log_event_blocks(rec, self.archive.iter_events(), self.options.rows_per_send)
             rec.flush()
             rec.disconnect()
@@ -381,12 +389,24 @@ class ViewSession:
         for ev in self.archive.iter_events():
             if not ev.sensor or ev.sensor in self.sensors:
                 ov.add_intervals(event_overview_path(ev.sensor, ev.track), ev.start_ns, ev.end_ns)
+        n_est = {s: sum(1 for e in self.estimates if e in self.sources[s])
+                 if self.has_reference and self.options.reference in self.sources[s] else 0 for s in self.sensors}
+        total = sum(self._samples(s) * (1 + n_est[s]) for s in self.sensors)
+        with self.options.progress.task("overview", total=total or None, unit="samples") as task:
+            self._overview_pass(ov, gaps, task)
+        return ov, gaps
+
+    def _samples(self, sensor: str) -> int:
+        return int(self.archive.sensor_stats.get(sensor, {}).get("samples") or 0)
+
+    def _overview_pass(self, ov: Overview, gaps: dict[str, tuple[np.ndarray, np.ndarray, int]], task: Task) -> None:
         for s in self.sensors:
             per = self.periods[s]
             tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
             dropped = Dropped()
             for b in batch_imu(self.archive.iter_imu(s), dropped=dropped):
                 tracker.push(b.t_ns)
+                task.advance(len(b))
                 if per:
                     ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
                 for ch in QUANTITIES:
@@ -405,17 +425,17 @@ class ViewSession:
                 pairs = paired_orientations(self.archive.iter_orientation(s, e),
                                             self.archive.iter_orientation(s, self.options.reference))
                 for t, q_est, q_ref in pairs:
+                    task.advance(t.size)
                     tot, head, inc = error_angles(q_est, q_ref)
                     for part, ang in (("total", tot), ("heading", head), ("inclination", inc)):
                         ov.add(f"/overview/errors/{s}/{e}/{part}", t, np.degrees(ang))
-        return ov, gaps
 
     def _chunks(self, start: int, end: int) -> Iterable[tuple[int, int]]:
         step = max(int(self.options.chunk_s * 1e9), 1)
         for c0 in range(int(start), int(end), step):
             yield c0, min(c0 + step, int(end))
 
-    def _log_window(self, rec: rr.RecordingStream, window: tuple[int, int]) -> None:
+    def _log_window(self, rec: rr.RecordingStream, window: tuple[int, int], task: Task) -> None:
         w0, w1 = window
         rows = self.options.rows_per_send
         counts: dict[str, Any] = {}
@@ -431,6 +451,7 @@ class ViewSession:
             def tracked(blocks: Iterable[ImuBlock], tracker: GapTracker = tracker) -> Iterable[ImuBlock]:
                 for b in blocks:
                     tracker.push(b.t_ns)
+                    task.advance(len(b))
                     yield b
 
             counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s],
@@ -468,6 +489,7 @@ class ViewSession:
                 if b is not None:
                     got[key] = b
                     boxes[key].push(b)
+                    task.advance(len(b))
             for (s, e), stream in errs.items():
                 if (s, e) in got and (s, self.options.reference) in got:
                     stream.push(got[(s, e)], got[(s, self.options.reference)])
