@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
-from view_archives import write_trial
+from helpers.view_archives import write_trial
 
 import toolkit.cli.progress as cli_progress
 from toolkit.cli.main import app

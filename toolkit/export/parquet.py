@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 
 from toolkit import __version__
 from toolkit.archive.reader import Archive, ChannelInfo
-from toolkit.errors import UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.progress import SILENT, Progress, Task
 from toolkit.safe_output import Outputs
@@ -237,8 +237,8 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
         created: list[Path] = []
         if output.suffix == ".parquet":
             if len(chosen) > 1:
-                raise UserError(f"{output}: one .parquet file holds one topic; name one topic, or give a folder "
-                                f"for all {len(chosen)} topics")
+                raise ParameterError("topics", f"{output} is one .parquet file, which holds one topic: name one, or "
+                                     f"give a folder for all {len(chosen)} topics")
             targets = [(chosen[0], output)]
         else:
             if output.exists() and not output.is_dir():
