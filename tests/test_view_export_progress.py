@@ -7,8 +7,8 @@ import re
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 from helpers.view_archives import write_trial
+from typer.testing import CliRunner
 
 import toolkit.cli.progress as cli_progress
 from toolkit.cli.main import app
