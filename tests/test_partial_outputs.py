@@ -69,7 +69,8 @@ def _namespaces_work() -> bool:
     return p.returncode == 0
 
 
-MODES = ["tmpfs" if _namespaces_work() else "fsize"]
+MODES = [os.environ.get("GYROFREE_FULL_DISK") or ("tmpfs" if _namespaces_work() else "fsize")]
+"""How the disk is filled: GYROFREE_FULL_DISK=fsize forces the file-size limit."""
 
 
 def _env() -> dict[str, str]:
