@@ -45,6 +45,8 @@ from toolkit.conventions import GRAVITY
 
 CELL_EDGE = 0.03
 """Edge of a grid cell in the normalised field's units (‖m‖ ≈ 1 as converted): 3 % of the field."""
+MERGE_ROWS = 65_536
+"""Rows buffered before they are summed into the cells (bounds the buffer; one grouping per batch)."""
 MAX_CELLS = 40_000
 """Cells kept at most; beyond that the grid edge is doubled (bounded memory whatever the recording)."""
 STATIC_ACC_TOL = 0.5
@@ -200,6 +202,8 @@ class MagCalibrationFitter:
         self.rows = 0
         self.start_ns: int | None = None
         self.end_ns: int | None = None
+        self._pending: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+        self._pending_rows = 0
         self.reason: str | None = None
         """Why :meth:`finish` returned None (also issued as a :class:`MagCalibrationWarning`)."""
 
@@ -220,19 +224,27 @@ class MagCalibrationFitter:
             self.start_ns = int(t[0]) if self.start_ns is None else self.start_ns
             self.end_ns = int(t[-1])
         self.rows += n
+        self._pending.append((m.copy(), np.full_like(m, np.nan) if a is None else a.copy()))  # callers reuse arrays
+        self._pending_rows += n
+        if self._pending_rows >= MERGE_ROWS:
+            self._merge_pending()
+
+    def _merge_pending(self) -> None:
+        """Sum the buffered rows into the cells (one grouping per :data:`MERGE_ROWS` rows, not per block:
+        archives hand over ~1-s blocks)."""
+        if not self._pending:
+            return
+        m = np.concatenate([p[0] for p in self._pending]) if len(self._pending) > 1 else self._pending[0][0]
+        a = np.concatenate([p[1] for p in self._pending]) if len(self._pending) > 1 else self._pending[0][1]
+        self._pending, self._pending_rows = [], 0
         fin = np.all(np.isfinite(m), axis=1)
-        m = m[fin]
+        m, a = m[fin], a[fin]
         if m.shape[0] == 0:
             return
-        if a is not None:
-            a = a[fin]
-            na = np.linalg.norm(a, axis=1)
-            static = np.isfinite(na) & (np.abs(na - self.g) < STATIC_ACC_TOL)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                au = np.where(static[:, None], a / na[:, None], 0.0)
-        else:
-            static = np.zeros(m.shape[0], dtype=bool)
-            au = np.zeros_like(m)
+        na = np.linalg.norm(a, axis=1)
+        static = np.isfinite(na) & (np.abs(na - self.g) < STATIC_ACC_TOL)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            au = np.where(static[:, None], a / na[:, None], 0.0)
         keys, ok = _cell_keys(m, self.edge)
         m, static, au = m[ok], static[ok], au[ok]
         sf = static.astype(np.float64)
@@ -257,6 +269,7 @@ class MagCalibrationFitter:
         """Fit, check and return the calibration, or None with a :class:`MagCalibrationWarning` (and
         :attr:`reason`) when the recording cannot be fitted or the fit does not make the field more
         constant."""
+        self._merge_pending()
         span_s = ((self.end_ns - self.start_ns) / 1e9 if self.start_ns is not None and self.end_ns is not None
                   else max(self.rows - 1, 0) / self.fs)
         c = self.cells
