@@ -214,9 +214,15 @@ def test_no_command_replaces_a_symlink_or_a_folder(tmp_path):
     for args in (["process", str(ok), "-o", str(link), "--force"],
                  ["doctor", str(ok), "--recover", str(link), "--force"],
                  ["export", str(ok), "-o", str(link.with_name("x.parquet")), "--force", "--topic",
-                  "/subject/00B421AF/imu"]):
+                  "/subject/00B421AF/imu"],
+                 ["export", str(ok), "-o", str(link.with_name("x.sto")), "--format", "sto", "--force", "--source",
+                  "reference"]):
         if args[0] == "export":
-            link.with_name("x.parquet").symlink_to(target)
+            link.with_name(Path(args[3]).name).symlink_to(target)
         r = CliRunner().invoke(app, args)
         assert r.exit_code == 2 and "replaces only regular files" in r.output, (args, r.output)
     assert target.read_bytes() == b"someone's file"
+    (tmp_path / "y.sto.incomplete").write_bytes(b"a leftover")
+    r = CliRunner().invoke(app, ["export", str(ok), "-o", str(tmp_path / "y.sto"), "--format", "sto"])
+    assert r.exit_code == 2 and "did not finish" in r.output, r.output
+    assert (tmp_path / "y.sto.incomplete").read_bytes() == b"a leftover"

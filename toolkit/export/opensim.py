@@ -29,7 +29,6 @@ Streamed in time windows: memory does not grow with the recording.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,8 +38,9 @@ from numpy.typing import NDArray
 
 from toolkit.archive.reader import Archive
 from toolkit.conventions import quat_mul
-from toolkit.errors import OutputExistsError, ParameterError, UserError
+from toolkit.errors import ParameterError, UserError
 from toolkit.progress import SILENT, Progress, Task
+from toolkit.safe_output import Outputs
 
 GROUNDS = ("enu", "opensim")
 ENU_TO_OPENSIM_EULER_XYZ = (-np.pi / 2, 0.0, 0.0)
@@ -150,20 +150,15 @@ def _cell(q: NDArray[np.float64]) -> list[str]:
 
 
 def write_sto(archive: Archive, source: str, path: Path, *, ground: str = "enu", sensors: list[str] | None = None,
-              start_ns: int | None = None, end_ns: int | None = None) -> int:
-    """Write the ``.sto`` of one orientation source to ``path`` (via ``<path>.incomplete``); returns rows.
+              start_ns: int | None = None, end_ns: int | None = None, force: bool = False) -> int:
+    """Write the ``.sto`` of one orientation source to ``path`` (via a temporary name); returns rows.
 
     ``ground``: ``enu`` (z up; OpenSense's ``sensor_to_opensim_rotations = -1.5707963 0 0``) or ``opensim``
     (rotated into OpenSim's y-up ground here; ``sensor_to_opensim_rotations = 0 0 0``).
     """
-    tmp = path.with_name(path.name + ".incomplete")
-    rows = _write_sto(archive, source, tmp, ground=ground, sensors=sensors, start_ns=start_ns, end_ns=end_ns)
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return rows
+    with Outputs(force=force, inputs=archive.paths) as outputs:
+        return _write_sto(archive, source, outputs.reserve(path), ground=ground, sensors=sensors,
+                          start_ns=start_ns, end_ns=end_ns)
 
 
 def _write_sto(archive: Archive, source: str, tmp: Path, *, ground: str, sensors: list[str] | None,
@@ -251,27 +246,28 @@ def export_sto(inputs: list[Path], output: Path, sources: list[str] | None = Non
             if output.exists() and not output.is_dir():
                 raise UserError(f"{output}: exists and is not a folder")
             targets = [(s, output / sto_file_name(a.subject, s)) for s in chosen]
+        outputs = Outputs(force=force, inputs=a.paths)
         for _, p in targets:
-            if p.exists() and not force:
-                raise OutputExistsError(p)
+            if p.parent.is_dir():  # (a folder made below is checked when each file is created)
+                outputs.check(p)
         for s, _ in targets:
             sto_columns(a, s, sensors)  # refuse before writing anything
-        if output.suffix != ".sto":
-            output.mkdir(parents=True, exist_ok=True)
+        created = not output.exists() and output.suffix != ".sto"
+        if created:
+            output.mkdir(parents=True)
         written: dict[str, int] = {}
-        tmps: list[Path] = []
         try:
             first = {s: sto_columns(a, s, sensors)[0].sensor for s, _ in targets}
             total = sum(int(a.sensor_stats.get(first[s], {}).get("samples") or 0) for s, _ in targets)
-            with progress.task("exporting", total=total or None, unit="rows") as task:
+            with outputs, progress.task("exporting", total=total or None, unit="rows") as task:
                 for s, p in targets:
-                    tmps.append(p.with_name(p.name + ".incomplete"))
-                    written[str(p)] = _write_sto(a, s, tmps[-1], ground=ground, sensors=sensors,
+                    written[str(p)] = _write_sto(a, s, outputs.reserve(p), ground=ground, sensors=sensors,
                                                  start_ns=start_ns, end_ns=end_ns, task=task)
-            for (_, p), tmp in zip(targets, tmps, strict=True):
-                os.replace(tmp, p)
         except BaseException:
-            for tmp in tmps:
-                tmp.unlink(missing_ok=True)
+            if created:
+                try:
+                    output.rmdir()  # the folder made here, now empty again
+                except OSError:
+                    pass
             raise
         return written
