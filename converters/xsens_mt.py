@@ -16,7 +16,7 @@ import datetime as dt
 import heapq
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,14 +73,20 @@ def _steps(u: NDArray[np.int64], prev: int | None) -> NDArray[np.int64]:
     return np.diff(u) if prev is None else np.diff(u, prepend=prev)
 
 
-def _integral(path: Path, chunk: TableChunk, name: str, values: NDArray[np.float64]) -> NDArray[np.int64]:
+def _integral(path: Path, chunk: TableChunk, name: str, values: NDArray[np.float64], bits: int | None = None
+              ) -> NDArray[np.int64]:
+    """``values`` as int64: non-negative whole numbers, and below ``2**bits`` when ``bits`` is given."""
     bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0) | (values >= 2.0**53))
     if bad.size:
         v = values[bad[0]]
         what = "is empty" if not np.isfinite(v) else f"is {v!r}"
         raise InputFormatError(path, f"{name} {what}; expected a non-negative whole number", line=chunk.line(bad[0]),
                                column=name)
-    return values.astype(np.int64)
+    out = values.astype(np.int64)
+    if bits is not None and (big := np.flatnonzero(out >= 1 << bits)).size:
+        raise InputFormatError(path, f"{name} {out[big[0]]} does not fit in {bits} bits", line=chunk.line(big[0]),
+                               column=name)
+    return out
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -170,11 +176,7 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
         scan.rows += chunk.n
         u = us = None
         if scan.has_counter:
-            raw = _integral(path, chunk, "PacketCounter", chunk.columns["PacketCounter"])
-            big = np.flatnonzero(raw >= 1 << COUNTER_BITS)
-            if big.size:
-                raise InputFormatError(path, f"PacketCounter {raw[big[0]]} does not fit in 16 bits",
-                                       line=chunk.line(big[0]), column="PacketCounter")
+            raw = _integral(path, chunk, "PacketCounter", chunk.columns["PacketCounter"], COUNTER_BITS)
             prev = cnt.last
             u, keep, step = cnt(raw)
             if scan.counter_first is None:
@@ -193,11 +195,7 @@ def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
             if not np.all(np.isfinite(v)):
                 scan.stf_complete = False
             else:
-                raw_s = _integral(path, chunk, "SampleTimeFine", v)
-                big = np.flatnonzero(raw_s >= 1 << STF_BITS)
-                if big.size:
-                    raise InputFormatError(path, f"SampleTimeFine {raw_s[big[0]]} does not fit in 32 bits",
-                                           line=chunk.line(big[0]), column="SampleTimeFine")
+                raw_s = _integral(path, chunk, "SampleTimeFine", v, STF_BITS)
                 prev_s = stf.last
                 us, _, _ = stf(raw_s)
                 if scan.stf_first is None:
@@ -303,22 +301,18 @@ def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
     return out
 
 
-def choose_frame(scan: FileScan, override: str | None) -> dict[str, Any]:
-    """The export frame to map from, with what the header said, what was detected and how it was chosen."""
-    said = scan.header.coordinate_system
-    out: dict[str, Any] = {"header": said, "detected": scan.heading.get("detected") or "",
+def choose_frame(scan: FileScan, options: registry.ConvertOptions) -> dict[str, Any]:
+    """The export frame to map from, with what the header said, what was detected and how it was chosen
+    (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU)."""
+    out: dict[str, Any] = {"header": scan.header.coordinate_system, "detected": scan.heading.get("detected") or "",
                            "up": scan.heading.get("up") or "", "detection": scan.heading.get("reason", "")}
     if "heading_deviation_deg" in scan.heading:
         out["heading_deviation_deg"] = scan.heading["heading_deviation_deg"]
         out["detection_samples"] = scan.heading["samples"]
-    if override:
-        out.update(used=override, how="--global-frame", assumed=False)
-    elif out["detected"]:
-        out.update(used=out["detected"], how="detected", assumed=False)
-    elif scan.heading.get("up") == "-z":
-        out.update(used="NED", how="assumed (z points down, so NED: x = magnetic north)", assumed=True)
-    else:
-        out.update(used=DEFAULT_FRAME, how="assumed (MTw/Awinda default: x = magnetic north)", assumed=True)
+    default = (("NED", "z points down, so NED: x = magnetic north") if out["up"] == "-z"
+               else (DEFAULT_FRAME, "MTw/Awinda default: x = magnetic north"))
+    used, how = boundary.choose_frame(options, out["detected"], *default)
+    out.update(used=used, how=how, assumed=how.startswith("assumed"))
     return out
 
 
@@ -479,12 +473,12 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
     pending = _Pending(np.zeros(0, np.int64), {c: np.zeros((0, 3)) for c in chan_cols},
                        np.zeros((0, 4)) if scan.orientation else None)
 
-    def emit(p: _Pending, final: bool) -> Iterator[tuple[int, int, Block]]:
+    def emit(p: _Pending, final: bool) -> Generator[tuple[int, int, Block], None, _Pending]:
+        """Yield the blocks of the complete windows of ``p`` (all of them when ``final``); return the rest."""
         if p.t.size == 0:
-            return
+            return p
         w = (p.t - axis.start_ns) // block_ns
-        cuts = np.flatnonzero(np.diff(w)) + 1
-        edges = [0, *cuts.tolist(), p.t.size]
+        edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), p.t.size]
         last = len(edges) - 1 if final else len(edges) - 2
         for a, b in zip(edges[:last], edges[1:last + 1], strict=True):
             part = p.take(slice(a, b))
@@ -494,12 +488,7 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
                                          part.chans.get("mag"))
             if part.q is not None:
                 yield k, order, OrientationBlock(scan.name, "reference", part.t, part.q)
-
-    def rest(p: _Pending) -> _Pending:
-        if p.t.size == 0:
-            return p
-        w = (p.t - axis.start_ns) // block_ns
-        return p.take(slice(int(np.searchsorted(w, w[-1])), None))
+        return p.take(slice(edges[last], None))
 
     for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
         cols = chunk.columns
@@ -533,8 +522,7 @@ def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s:
         pending = pending.extend(_Pending(t[keep], chans, q))
         if gap_events is not None and pending.t.size:  # keyed by the first block to come: keys never decrease
             yield int((pending.t[0] - axis.start_ns) // block_ns), order, gap_events
-        yield from emit(pending, final=False)
-        pending = rest(pending)
+        pending = yield from emit(pending, final=False)
     yield from emit(pending, final=True)
 
 
@@ -640,21 +628,17 @@ class XsensMtConverter:
         frames = {}
         for s in scans:
             s.heading.update(detect_heading(s, chunk_bytes=self.chunk_bytes))
-            frames[s.name] = choose_frame(s, boundary.frame_override(options))
+            frames[s.name] = choose_frame(s, options)
             f = frames[s.name]
             if f.get("heading_deviation_deg", 0.0) > HEADING_WARN_DEG and f["how"] == "detected":
                 warnings.append(f"{s.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
                                 f"detected {f['detected']} axis; the heading convention is uncertain")
         sensors = [_sensor_info(s, axis, frames[s.name]) for s in scans]
         boundary.apply_placement(sensors, paths, options, warnings)
-        source_frame = {
-            "header": _summary({n: f["header"] for n, f in frames.items()}),
-            "detected": _summary({n: f["detected"] for n, f in frames.items()}),
-            "used": _summary({n: f["used"] for n, f in frames.items()}),
-            "how": _summary({n: f["how"] for n, f in frames.items()}),
-            "assumed": any(f["assumed"] for f in frames.values()),
-            "sensors": {n: {k: f[k] for k in ("header", "detected", "used", "how")} for n, f in frames.items()},
-        }
+        keys = ("header", "detected", "used", "how")
+        source_frame = {k: _summary({n: f[k] for n, f in frames.items()}) for k in keys}
+        source_frame.update(assumed=any(f["assumed"] for f in frames.values()),
+                            sensors={n: {k: f[k] for k in keys} for n, f in frames.items()})
         info = boundary.recording_info(
             NAME, paths, options, warnings, session=sanitize_name(_session_name(paths)), start_ns=axis.start_ns,
             clock_source=axis.clock_source, source_frame=source_frame,
