@@ -4,8 +4,9 @@ Data: the IMU samples (t, acc, gyr, mag) of a simulated 5-sensor recording at 50
 held in memory as the simulator yields them (blocks of 8192 samples per sensor).  Measured side by side,
 interleaved, best of ``repeats`` (wall and CPU time):
 
-* ``archive write`` — :class:`toolkit.archive.writer.ArchiveWriter` (compiled encoder, own MCAP writer,
-  zstd on a worker thread), fsynced at close; also fed 1-second blocks, as a converter may;
+* ``archive write`` — :class:`toolkit.archive.writer.ArchiveWriter` (archive v2 at ``simulate``'s quantum,
+  compiled encoder, own MCAP writer, zstd on a worker thread), fsynced at close; also fed 1-second blocks, as
+  a converter may;
 * ``mcap.Writer, 1 message per call (before)`` — the foundation's path: ``mcap.writer.Writer`` with one
   ``add_message`` per 1-s block serialised by the generated protobuf class;
 * ``numpy.save`` — every sensor's four arrays into one ``.npy`` stream, fsynced;
@@ -60,6 +61,7 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
     from toolkit.archive.codec import blocks as codec
     from toolkit.archive.codec.pb.gyrofree.v1 import imu_pb2
     from toolkit.archive.codec.schemas import file_descriptor_set
+    from toolkit.archive.quantum import SIMULATED
     from toolkit.archive.reader import Archive
     from toolkit.archive.writer import ArchiveWriter
 
@@ -77,7 +79,7 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
     arch, arch_small, before, npy = (tmp / "a.mcap", tmp / "b.mcap", tmp / "before.mcap", tmp / "a.npy")
 
     def write(path: Path, bl: list) -> None:
-        with ArchiveWriter(path, sim.info(), sim.sensor_infos(), force=True) as w:
+        with ArchiveWriter(path, sim.info(), sim.sensor_infos(), force=True, quantum=SIMULATED) as w:
             for b in bl:
                 w.write(b)
 
@@ -136,9 +138,11 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
     # check that what was timed is right: the archive returns exactly the arrays
     with Archive(arch) as a:
         for name, arr in arrays.items():
-            got = a.read_imu(name)
-            assert np.array_equal(got.t_ns, arr["t_ns"]) and np.array_equal(got.acc, arr["acc"])
-            assert np.array_equal(got.gyr, arr["gyr"]) and np.array_equal(got.mag, arr["mag"])
+            got = a.read_imu(name)  # at the simulate quantum: within half a quantum of what was written
+            assert np.array_equal(got.t_ns, arr["t_ns"])
+            for k in ("acc", "gyr", "mag"):
+                half = 0.5 * 10.0 ** -SIMULATED.limit(k)
+                assert np.max(np.abs(getattr(got, k) - arr[k])) <= half * (1 + 1e-9)
     sizes = {"archive write": arch.stat().st_size, "archive write (1-s blocks in)": arch_small.stat().st_size,
              "mcap.Writer, 1 message per call (before)": before.stat().st_size, "numpy.save": npy.stat().st_size}
     table: dict[str, dict[str, Any]] = {}

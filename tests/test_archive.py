@@ -63,7 +63,9 @@ def test_round_trip_is_exact(tmp_path: Path) -> None:
         np.testing.assert_array_equal(imu.mag, mag)
         assert imu.gyr is None
         o = a.read_orientation("S1", "reference")
-        np.testing.assert_array_equal(o.q, q)  # NaN rows survive (assert_array_equal treats NaN == NaN)
+        # orientations are stored at the quantum 1e-7 (within 5e-8 per component); NaN rows survive
+        np.testing.assert_allclose(o.q, q, rtol=0, atol=5e-8)
+        assert np.array_equal(np.isnan(o.q), np.isnan(q))
         assert a.info.subject == "P01" and a.info.session == "walk" and a.info.start_ns == int(t[0])
         assert a.info.sources[0].sha256 == "ab" * 32
         assert a.info.source_frame == {"header": "ENU", "detected": "NWU"}
@@ -95,13 +97,13 @@ def test_embedded_schemas_decode_with_mcaps_own_protobuf_decoder(tmp_path: Path)
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             seen.setdefault(schema.name, (channel.topic, message, decoded))
-    assert set(seen) == {"gyrofree.v1.ImuBlock", "gyrofree.v1.OrientationBlock", "gyrofree.v1.EventBlock",
+    assert set(seen) == {"gyrofree.v2.ImuBlock", "gyrofree.v2.OrientationBlock", "gyrofree.v2.EventBlock",
                          "foxglove.FrameTransform"}
-    _, msg, imu = seen["gyrofree.v1.ImuBlock"]
+    _, msg, imu = seen["gyrofree.v2.ImuBlock"]
     assert imu.sensor == "S1"
-    assert list(imu.timestamp_ns) == [int(x) for x in t[:100]]
-    assert list(imu.acc_x) == [float(x) for x in acc[:100, 0]]
-    assert len(imu.gyr_x) == 0
+    assert imu.timestamp_ns.decimals == 0 and imu.timestamp_ns.order in (1, 2)
+    assert len(imu.acc_x.residual) == 100 or len(imu.acc_x.shuffled) == 800
+    assert not imu.HasField("gyr_x")
     assert msg.log_time == int(t[0])
     _, _, tf = seen["foxglove.FrameTransform"]
     assert tf.parent_frame_id == "world" and tf.child_frame_id == "P01/S1/reference"
@@ -118,7 +120,7 @@ def test_summary_statistics_and_chunk_options(tmp_path: Path) -> None:
         assert s.chunk_indexes and all(c.compression == "zstd" for c in s.chunk_indexes)
         assert all(c.message_index_length > 0 for c in s.chunk_indexes)
         names = [m.name for m in r.iter_metadata()]
-    assert names.count(md.RECORDING) == 1 and names.count(md.SENSOR) == 1
+    assert names.count(md.RECORDING) == 1 and names.count(md.record_name(md.SENSOR, "S1")) == 1
 
 
 def test_time_window_reads_trim_exactly(tmp_path: Path) -> None:

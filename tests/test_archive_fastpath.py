@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from tests.archive_v2_oracle import imu_message
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks as codec
 from toolkit.archive.codec import blocks_v1, wire
@@ -176,8 +177,10 @@ def test_compiled_reader_equals_the_message_path_and_fills_nan(tmp_path: Path) -
     with Archive(p) as a:
         got = a.read_imu("S1")
         with open(p, "rb") as fh:
-            parts = [imu_pb2.ImuBlock.FromString(m.data).timestamp_ns
-                     for _, _, m in make_reader(fh).iter_messages(topics=["/P/S1/imu"])]
+            parts = [imu_message(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/P/S1/imu"])]
+        np.testing.assert_array_equal(np.concatenate([x["t_ns"] for x in parts]), got.t_ns)
+        np.testing.assert_array_equal(np.concatenate([x["acc"] for x in parts]), got.acc)
+        parts = [x["t_ns"] for x in parts]
         np.testing.assert_array_equal(got.t_ns, np.concatenate([b.t_ns for b in data["S1"]]))
         np.testing.assert_array_equal(got.acc, np.concatenate([b.acc for b in data["S1"]]))
         gyr = np.concatenate([np.full((100, 3), np.nan) if b.gyr is None else b.gyr for b in data["S1"]])
@@ -187,8 +190,8 @@ def test_compiled_reader_equals_the_message_path_and_fills_nan(tmp_path: Path) -
         assert s2.gyr is None and np.array_equal(s2.mag, np.concatenate([b.mag for b in data["S2"]]))
         streamed = list(a.iter_imu("S2"))
         assert all(len(b) == 100 for b in streamed)  # one block per stored message
-        q = a.read_orientation("S1", "reference")
-        np.testing.assert_array_equal(q.q, np.concatenate([o.q for o in data["q"]]))
+        q = a.read_orientation("S1", "reference")  # exact by default (at most 5e-8 off at 1e-7)
+        np.testing.assert_allclose(q.q, np.concatenate([o.q for o in data["q"]]), rtol=0, atol=5e-8)
 
 
 def _unpacked_imu(sensor: str, t: np.ndarray, acc: np.ndarray) -> bytes:
@@ -212,13 +215,13 @@ def test_unpacked_fields_are_read_too(tmp_path: Path) -> None:
     with open(p, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
         w.start()
-        sid = w.register_schema(codec.IMU_SCHEMA, "protobuf", file_descriptor_set(codec.IMU_SCHEMA))
+        sid = w.register_schema(codec.IMU_SCHEMA_V1, "protobuf", file_descriptor_set(codec.IMU_SCHEMA_V1))
         cid = w.register_channel("/P/S1/imu", "protobuf", sid)
         for a in range(0, 300, 100):
             w.add_message(cid, log_time=int(t[a]), data=_unpacked_imu("S1", t[a : a + 100], acc[a : a + 100]),
                           publish_time=int(t[a]))
-        w.add_metadata(md.RECORDING, md.recording_record(info))
-        w.add_metadata(md.SENSOR, md.sensor_record(sensor, {"samples": 300, "max_block_ns": 990_000_000}))
+        for name, rec in md.archive_records(info, [(sensor, {"samples": 300, "max_block_ns": 990_000_000})], []):
+            w.add_metadata(name, rec)
         w.finish()
     with Archive(p) as a:
         got = a.read_imu("S1")

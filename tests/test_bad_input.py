@@ -344,7 +344,7 @@ def test_a_full_disk_while_writing_derived_outputs(tmp_path, command):
     assert not out.exists() and not incomplete_path(out).exists()
 
 
-@pytest.mark.parametrize("version", ["2", "x1", ""])
+@pytest.mark.parametrize("version", ["3", "x1", ""])
 def test_an_archive_of_a_newer_or_unknown_format_is_refused_not_misread(tmp_path, monkeypatch, version):
     from toolkit.archive import metadata as md
     from toolkit.archive.verify import verify_archive
@@ -367,5 +367,5 @@ def test_an_archive_of_a_newer_or_unknown_format_is_refused_not_misread(tmp_path
     monkeypatch.setattr(md, "recording_record", real)
     r = CliRunner().invoke(app, ["info", str(f)])
     msg = assert_refused(r, None, "future.mcap", {})
-    assert {"2": "newer gyrofree", "x1": "not a version", "": "no archive_version"}[version] in msg
+    assert {"3": "newer gyrofree", "x1": "not a version", "": "no archive_version"}[version] in msg
     assert not verify_archive(f).ok

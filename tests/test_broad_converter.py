@@ -72,7 +72,8 @@ def test_imu_and_reference_are_lossless_and_mag_is_normalised(tmp_path: Path) ->
     missing = np.isnan(raw["opt_quat"]).any(axis=1)
     assert missing.any()  # the crop keeps an occlusion (about 4.3-4.4 s into the trial)
     np.testing.assert_array_equal(np.isnan(ref.q).any(axis=1), missing)
-    np.testing.assert_array_equal(ref.q[~missing], raw["opt_quat"][~missing])
+    # the reference orientation is stored at archive v2's orientation quantum 1e-7 (within 5e-8 per component)
+    np.testing.assert_allclose(ref.q[~missing], raw["opt_quat"][~missing], rtol=0, atol=5e-8)
 
 
 def test_time_base_fallback_and_start(tmp_path: Path) -> None:

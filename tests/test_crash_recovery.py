@@ -341,7 +341,7 @@ main()
 """
 
 
-@pytest.mark.parametrize("limit", [2_000, 60_000, 150_000])
+@pytest.mark.parametrize("limit", [2_000, 40_000, 90_000])
 def test_a_full_disk_fails_cleanly_and_keeps_the_old_file(tmp_path, limit):
     """Writes that fail mid-way (EFBIG here, ENOSPC on a full disk): exit 2 naming the output, no partial file,
     and the file that --force would have replaced is still there, byte for byte."""

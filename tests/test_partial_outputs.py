@@ -184,7 +184,7 @@ def test_view_rrd_onto_a_full_disk_fails_cleanly(tmp_path, four_minutes, mode, f
     r = CliRunner().invoke(app, ["view", str(four_minutes), "--rrd", str(clean / "v.rrd")])
     assert r.exit_code == 0, r.output
     size = _sizes(clean)[0]
-    assert size > 2 * 1024 * 1024
+    assert size > 1024 * 1024  # (about 2 MB: archive v2 stores simulate's values at its quantum)
     full = tmp_path / "full"
     before = {"v.rrd": "an older recording"}
     res = run_full(mode, full, int(size * fraction) // PAGE * PAGE,

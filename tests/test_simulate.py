@@ -18,6 +18,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from toolkit.archive.quantum import SIMULATED
 from toolkit.archive.reader import Archive
 from toolkit.cli.main import app
 from toolkit.conventions import GRAVITY, quat_angle, quat_conj, quat_mul, quat_rotate
@@ -235,8 +236,11 @@ def test_cli_writes_archive(tmp_path) -> None:
         ref = a.read_orientation("torso", "reference")
         np.testing.assert_array_equal(ref.t_ns, imu.t_ns)
         direct = _collect(Simulator(SimConfig(sensors=2, duration_s=120.0, seed=4, disturbance=True)))["torso"]
-        np.testing.assert_array_equal(imu.acc, direct["acc"])
-        np.testing.assert_array_equal(ref.q, direct["q"])
+        # simulate stores at its quantum (toolkit.archive.quantum.SIMULATED): within half a quantum
+        for k in ("acc", "gyr", "mag"):
+            half = 0.5 * 10.0 ** -SIMULATED.limit(k)
+            assert np.max(np.abs(getattr(imu, k) - direct[k])) <= half * (1 + 1e-9)
+        assert np.max(np.abs(ref.q - direct["q"])) <= 0.5e-7 * (1 + 1e-9)
     again = CliRunner().invoke(app, ["simulate", "-o", str(out), "--duration", "10s", "--quiet"])
     assert again.exit_code == 2 and "exists" in again.output
     bad = CliRunner().invoke(app, ["simulate", "-o", str(tmp_path / "x.mcap"), "--duration", "soon"])

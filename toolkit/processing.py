@@ -275,6 +275,12 @@ def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None
         archive.close()
 
 
+def _done(value: list[OrientationBlock]) -> Future[list[OrientationBlock]]:
+    f: Future[list[OrientationBlock]] = Future()
+    f.set_result(value)
+    return f
+
+
 def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
              on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "none") -> ProcessReport:
@@ -341,13 +347,11 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     def flush(batch: dict[str, list[ImuBlock]], writer: ArchiveWriter) -> None:
         items = [(s, bl) for s, bl in batch.items() if bl]
         batch.clear()
-        if pool is None:
-            for s, bl in items:
-                for ob in run_sensor(s, bl):
-                    writer.write(ob)
-            return
         collect(writer)  # the previous batch first: one task per sensor at a time, output order kept
-        inflight.extend(pool.submit(run_sensor, s, bl) for s, bl in items)
+        # Without a pool the batch is estimated now but written at the same point as with one (after the next
+        # batch's copy), so the archive's bytes do not depend on the number of workers.
+        inflight.extend(pool.submit(run_sensor, s, bl) if pool is not None else _done(run_sensor(s, bl))
+                        for s, bl in items)
 
     try:
         with ArchiveWriter(output, archive.info, archive.sensors, force=force, inputs=archive.paths,

@@ -79,6 +79,8 @@ class _File:
         self.start = int(st.message_start_time) if st and st.message_count else 0
         self.end = int(st.message_end_time) if st and st.message_count else 0
         self.counts = dict(st.channel_message_counts) if st else {}
+        self.version = ""
+        """The file's archive_version (set once its recording record is read)."""
 
     def schema_of(self, cid: int) -> str:
         ch = self.summary.channels.get(cid)
@@ -152,12 +154,16 @@ class Archive:
         if not recs:
             self.close()
             raise UserError(f"{self.paths[0]}: MCAP file is not a gyrofree archive (no {md.RECORDING} metadata)")
-        for f, m in recs:
-            problem = md.check_archive_version(m.metadata.get("archive_version", ""))
-            if problem:
-                self.close()
-                raise UserError(f"{f.path}: {problem}")
         try:
+            for f, m in recs:
+                version = m.metadata.get("archive_version", "")
+                problem = md.check_archive_version(version)
+                if problem:
+                    raise UserError(f"{f.path}: {problem}")
+                f.version = version
+                for other in f.metadata:  # every record is checked on every open (they carry no MCAP CRC)
+                    if other.name.startswith("gyrofree."):
+                        md.check_record(f.path, other.name, dict(other.metadata), version)
             check_disjoint(self._files)
         except UserError:
             self.close()
@@ -167,7 +173,7 @@ class Archive:
         self.sensor_stats: dict[str, dict[str, Any]] = {}
         for f in self._files:
             for m in f.metadata:
-                if m.name != md.SENSOR:
+                if not md.is_record(m.name, md.SENSOR):
                     continue
                 s, stats = md.sensor_from_record(dict(m.metadata))
                 if s.name not in self.sensor_stats:
@@ -179,11 +185,12 @@ class Archive:
         seen = set()
         for f in self._files:
             for m in f.metadata:
-                if m.name == md.CHANNEL:
-                    key = json.dumps(dict(m.metadata), sort_keys=True)
+                if md.is_record(m.name, md.CHANNEL):
+                    rec = {k: v for k, v in m.metadata.items() if k != md.CHECKSUM}
+                    key = json.dumps(rec, sort_keys=True)
                     if key not in seen:
                         seen.add(key)
-                        self.channel_records.append({k: md._dec(v, None) for k, v in m.metadata.items()})
+                        self.channel_records.append({k: md.dec(v) for k, v in rec.items()})
         self._max_block_ns = max([int(s.get("max_block_ns") or 0) for s in self.sensor_stats.values()] + [0])
 
     # -- lifecycle ------------------------------------------------------------------------------------------
@@ -198,6 +205,11 @@ class Archive:
             f.fh.close()
 
     # -- description ----------------------------------------------------------------------------------------
+    @property
+    def version(self) -> str:
+        """The archive format of the recording (its first file's ``archive_version``: ``1`` or ``2``)."""
+        return self._files[0].version if self._files else ""
+
     @property
     def subject(self) -> str:
         return self.info.subject
@@ -354,6 +366,20 @@ class Archive:
             spans = f.records(ci).messages(sorted(cids))
             for k in np.argsort(spans.log_times, kind="stable"):
                 yield codec.decode_events(spans.data(int(k)))
+
+    def read_messages(self, topic: str) -> list[tuple[int, bytes]]:
+        """``(log time, message bytes)`` of every message on a topic, in file order (for channels of their own
+        type, such as ``/<subject>/<sensor>/calibration/mag``; decode them with their generated class)."""
+        out: list[tuple[int, bytes]] = []
+        for f in self._files:
+            cid = f.topic_ids.get(topic)
+            if cid is None:
+                continue
+            for ci in f.decoder.chunks(None, None, {cid}):
+                spans = f.records(ci).messages(cid)
+                times = spans.log_times
+                out += [(int(times[k]), spans.data(k)) for k in range(len(spans))]
+        return out
 
     def iter_blocks(self, start_ns: int | None = None, end_ns: int | None = None, *,
                     per_chunk: bool = False) -> Iterator[ImuBlock | OrientationBlock | EventBlock]:

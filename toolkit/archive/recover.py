@@ -177,19 +177,32 @@ def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: Rec
             f"{sum(1 for c in rep.chunks if c.usable)} chunk(s) kept" + (f"; {'; '.join(lost)}" if lost else ""))
     result.warnings.append(note)
     recording = rep.metadata_record(md.RECORDING)
+    version = (recording or {}).get("archive_version", md.ARCHIVE_VERSION)
+    damaged = [n for n, r in rep.metadata if n.startswith("gyrofree.") and not md.record_intact(n, r, version)]
+    if damaged:  # never copied: re-signing them would pass damage off as sound
+        note += f"; damaged metadata record(s) dropped: {', '.join(damaged)}"
+        result.warnings[-1] = note
+    if recording is not None and md.RECORDING in damaged:
+        recording = None
     is_gyrofree = written_by_gyrofree(rep) or bool(copier.imu)
     wrote_sensor: set[str] = set()
+    info: RecordingInfo | None = None
+    sensors: list[tuple[SensorInfo, dict[str, Any]]] = []
+    channels: list[dict[str, str]] = []
     for name, rec in rep.metadata:
+        if name in damaged:
+            continue
         if name == md.RECORDING:
             info = md.recording_from_record(rec)
             info.warnings = [*info.warnings, note]
-            w.add_metadata(md.RECORDING, md.recording_record(info))
-        elif name == md.SENSOR:
+        elif md.is_record(name, md.SENSOR):
             sensor, stats = md.sensor_from_record(rec)
             if sensor.name in copier.imu:  # statistics of what was recovered, not of what was written
                 stats = copier.imu[sensor.name].as_dict()
-            w.add_metadata(md.SENSOR, md.sensor_record(sensor, stats))
+            sensors.append((sensor, stats))
             wrote_sensor.add(sensor.name)
+        elif md.is_record(name, md.CHANNEL):
+            channels.append({k: v for k, v in rec.items() if k != md.CHECKSUM})
         else:
             w.add_metadata(name, rec)
     if recording is None and is_gyrofree:
@@ -204,7 +217,6 @@ def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: Rec
             warnings=[note, "recording metadata was lost with the unfinished file and rebuilt from the data: "
                             "sources, frame detection and converter details are unknown"],
         )
-        w.add_metadata(md.RECORDING, md.recording_record(info))
     if is_gyrofree:
         names = sorted(set(copier.imu) | set(copier.orientation_sources))
         for name in names:
@@ -213,4 +225,7 @@ def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: Rec
             s = SensorInfo(name=name, channels=tuple(sorted(copier.imu_channels.get(name, ()))),
                            orientation_sources=tuple(sorted(copier.orientation_sources.get(name, ()))))
             stats: dict[str, Any] = copier.imu[name].as_dict() if name in copier.imu else {}
-            w.add_metadata(md.SENSOR, md.sensor_record(s, stats))
+            sensors.append((s, stats))
+    if info is not None:
+        for name, rec in md.archive_records(info, sensors, channels):
+            w.add_metadata(name, rec)

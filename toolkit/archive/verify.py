@@ -106,13 +106,33 @@ def verify_archive(path: str | Path) -> VerifyReport:
             v.problems.append(f"not a gyrofree archive: no {md.RECORDING} metadata "
                               f"(written by {rep.library or 'an unknown library'})")
         return v
-    problem = md.check_archive_version(rec.get("archive_version", ""))
+    version = rec.get("archive_version", "")
+    problem = md.check_archive_version(version)
     if problem:
         v.problems.append(problem)
     else:
-        v.checks.append(f"{md.RECORDING} metadata present (archive version {rec['archive_version']})")
+        v.checks.append(f"{md.RECORDING} metadata present (archive version {version})")
+        _verify_metadata(v, rep, version)
     _verify_sources(v, rec, [a for a in rep.attachments if a.crc != "bad"])
     return v
+
+
+def _verify_metadata(v: VerifyReport, rep: ScanReport, version: str) -> None:
+    """Every gyrofree metadata record's checksum (archive v2 and later), and no two records of one name."""
+    mine = [(n, r) for n, r in rep.metadata if n.startswith("gyrofree.")]
+    bad = []
+    for name, rec in mine:
+        try:
+            md.check_record(rep.path, name, rec, version)
+        except md.MetadataDamaged as e:
+            bad.append(str(e))
+    v.problems += bad
+    if not bad and version.isdigit() and int(version) >= 2:
+        v.checks.append(f"{len(mine)} metadata record checksum(s) match")
+    names = [n for n, _ in mine]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice and version.isdigit() and int(version) >= 2:
+        v.problems.append(f"metadata records share a name: {', '.join(twice)}")
 
 
 def _verify_sources(v: VerifyReport, rec: dict[str, str], attached: list[AttachmentReport]) -> None:

@@ -22,18 +22,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from google.protobuf import descriptor_pb2
 from google.protobuf.message import Message
 
 from toolkit import __version__
 from toolkit.archive import metadata as md
 from toolkit.archive import topics
 from toolkit.archive.codec import blocks as codec
-from toolkit.archive.codec import blocks_v1, wire
-from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA, file_descriptor_set
+from toolkit.archive.codec import blocks_v1, blocks_v2, wire
+from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA, descriptor_set_of, file_descriptor_set
 from toolkit.archive.codec.transforms import channel_prefix, encode_previews
 from toolkit.archive.container.mcap_writer import McapWriter
 from toolkit.archive.container.records import frame_messages
+from toolkit.archive.quantum import Quantum, angle_error_rad
 from toolkit.archive.stats import SensorStats
 from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
@@ -46,6 +46,9 @@ MESSAGE_S = 1.0
 """Target span of one block message in seconds (docs/design.md §4: about one second of samples per message)."""
 BATCH_SAMPLES = 16384
 """Samples encoded per kernel call: bounds the memory of one call for arbitrarily long blocks."""
+TRANSFORM_RATE_HZ = 5.0
+"""Rate of the ``foxglove.FrameTransform`` previews: a preview costs a message record and an index entry
+(~45 bytes after compression), so at 10 Hz the previews of a 50 Hz recording cost a third of its samples."""
 FSYNC_EVERY_S = 5.0
 """Chunks are flushed to the OS as soon as they are written (a killed process loses only the chunk being
 built) and fsynced at most this often (a power cut loses at most this many seconds of chunks)."""
@@ -69,6 +72,9 @@ class ArchiveWriter:
     outputs:
         The command's :class:`~toolkit.safe_output.Outputs` when it writes several files: :meth:`close`
         then only completes the file and the set renames all files together.
+    quantum:
+        The most decimals each channel is stored with (:class:`~toolkit.archive.quantum.Quantum`; default:
+        every channel exact — ``convert`` and ``simulate`` declare quanta).
     """
 
     def __init__(
@@ -79,12 +85,14 @@ class ArchiveWriter:
         *,
         force: bool = False,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
-        transform_rate_hz: float = 10.0,
+        transform_rate_hz: float = TRANSFORM_RATE_HZ,
         inputs: Iterable[str | Path] = (),
         replace_inputs: bool = False,
         outputs: Outputs | None = None,
+        quantum: Quantum | None = None,
     ):
         self.path = Path(path)
+        self.quantum = quantum or Quantum()
         self._own_outputs = outputs is None
         self._outputs = outputs if outputs is not None else Outputs(force=force, inputs=inputs,
                                                                     replace_inputs=replace_inputs)
@@ -112,6 +120,7 @@ class ArchiveWriter:
         self._src_layout: dict[str, int] = {}
         self._tf_prefix: dict[str, bytes] = {}
         self._stage: dict[int, _Stage | None] = {}
+        self._storage: dict[str, dict[str, dict[str, int]]] = {}
         self._synced_at = time.monotonic()
         self._closed = False
 
@@ -145,7 +154,7 @@ class ArchiveWriter:
         self._w.add_message(cid, t_ns, data, t_ns, seq)
 
     def _emit_columns(self, cid: int, head: bytes, t: np.ndarray, cols: list[tuple[int, np.ndarray]],
-                      time_field: int, starts: np.ndarray) -> None:
+                      time_field: int, starts: np.ndarray, limits: list[int], names: list[str]) -> None:
         """Write samples as the messages ``starts[i]:starts[i+1]``, encoded by the compiled kernel in
         batches of at most :data:`BATCH_SAMPLES` samples."""
         i = 0
@@ -158,10 +167,20 @@ class ArchiveWriter:
             stats = self._stats.get(self._channel_sensor[cid])
             if stats is not None and span > stats.max_block_ns:
                 stats.max_block_ns = span  # readers widen time windows by the longest message
-            payloads, offsets = blocks_v1.encode_payloads(head, t[a:z], [(f, v[a:z]) for f, v in cols], time_field,
-                                                          st - a)
+            payloads, offsets, used = blocks_v2.encode_payloads(head, t[a:z], [(f, v[a:z]) for f, v in cols],
+                                                                limits, time_field, st - a)
+            self._note_storage(self._channel_sensor[cid], names, used)
             self._add_payloads(cid, payloads, offsets, t[st[:-1]])
             i = j
+
+    def _note_storage(self, sensor: str, names: list[str], used: np.ndarray) -> None:
+        """Count, per sensor and channel, the values stored with each number of decimals (or as float64)."""
+        mine = self._storage.setdefault(sensor, {})
+        for name, row in zip(names, used, strict=True):
+            hist = mine.setdefault(name, {})
+            for d in np.flatnonzero(row):
+                key = "float64" if d == blocks_v2.MAX_DECIMALS + 1 else str(int(d))
+                hist[key] = hist.get(key, 0) + int(row[d])
 
     def _add_payloads(self, cid: int, payloads: np.ndarray, offsets: np.ndarray, log_times: np.ndarray) -> None:
         """Frame ready message payloads of one channel as MCAP Message records (next sequence numbers)."""
@@ -181,10 +200,10 @@ class ArchiveWriter:
         n = len(block)
         if n >= self._batch:
             self._flush_channel(cid)
-            self._emit_block(cid, _Stage.columns_of(block), block)
+            self._emit_block(cid, block)
             return
         if st is None:
-            st = self._stage[cid] = _Stage(layout, block, self._batch)
+            st = self._stage[cid] = _Stage(layout, block, self._batch, self.quantum)
         elif st.n + n > st.cap:
             self._flush_channel(cid)
         st.add(block)
@@ -198,19 +217,17 @@ class ArchiveWriter:
         # Nothing is added to the stage until this returns, so the views below stay valid.
         st.reset()
         self._emit_columns(cid, st.head, st.t[:n], [(f, st.cols[:n, j]) for j, f in enumerate(st.fields)],
-                           st.time_field, ends)
+                           st.time_field, ends, st.limits, st.names)
         if st.kind == "orientation" and self._tf_period:
             self._write_transforms(OrientationBlock(st.sensor, st.source, st.t[:n], st.cols[:n]), st.t[:n])
 
-    def _emit_block(self, cid: int, cols: list[tuple[int, np.ndarray]], b: ImuBlock | OrientationBlock) -> None:
+    def _emit_block(self, cid: int, b: ImuBlock | OrientationBlock) -> None:
         t = np.asarray(b.t_ns, dtype=np.int64)
         starts = np.asarray([0] + _pieces(t, 0), dtype=np.int64)
-        if isinstance(b, ImuBlock):
-            self._emit_columns(cid, wire.encode_string(1, b.sensor), t, cols, blocks_v1.IMU_TIME_FIELD, starts)
-            return
-        head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
-        self._emit_columns(cid, head, t, cols, blocks_v1.ORIENTATION_TIME_FIELD, starts)
-        if self._tf_period:
+        layout = _Layout(b, self.quantum)
+        self._emit_columns(cid, layout.head, t, layout.columns_of(b), layout.time_field, starts, layout.limits,
+                           layout.names)
+        if isinstance(b, OrientationBlock) and self._tf_period:
             self._write_transforms(b, t)
 
     def flush(self) -> None:
@@ -264,7 +281,9 @@ class ArchiveWriter:
             np.asarray(b.t_ns, dtype=np.int64)
         self._stats[b.sensor].add(t, b.sensor)
         topic = topics.imu_topic(self.subject, b.sensor)
-        cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu"})
+        cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu",
+                                                       "quantum": md.enc({c: self.quantum.describe(c)
+                                                                          for c in ("acc", "gyr", "mag")})})
         self._queue(cid, b)
 
     def _write_orientation(self, b: OrientationBlock) -> None:
@@ -274,7 +293,11 @@ class ArchiveWriter:
             # A sensor without imu channels (an MVN body segment): its statistics describe its orientations.
             self._stats[b.sensor].add(np.asarray(b.t_ns, dtype=np.int64), b.sensor)
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
+        d = self.quantum.limit("orientation")
         cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
+                                                               "quantum": self.quantum.describe("orientation"),
+                                                               "angle_error_max_rad": "" if d < 0 else
+                                                               f"{angle_error_rad(d):.3g}",
                                                                "source": b.source})
         self._queue(cid, b)
 
@@ -309,23 +332,27 @@ class ArchiveWriter:
 
     def write_message(self, topic: str, message: Message, log_time_ns: int, sensor: str = "",
                       metadata: dict[str, str] | None = None) -> None:
-        """Write one protobuf ``message`` on a typed channel of its own (a record such as a sensor's
-        calibration, not a block): its schema is the generated class's own FileDescriptorSet, registered
-        once per message type; ``metadata`` goes on the channel (first write of a topic)."""
+        """Write one message of any generated protobuf class on ``topic``, a channel of its own whose schema
+        (the class's full name) is embedded as a FileDescriptorSet like every other — for example a sensor's
+        magnetometer calibration on ``topics.calibration_topic(subject, sensor, "mag")``.  ``sensor`` keeps it
+        in that sensor's chunks; ``metadata`` goes into the channel record.  Read it back with
+        :meth:`toolkit.archive.reader.Archive.read_messages`."""
+        if sensor:
+            self._sensor(sensor)
         name = message.DESCRIPTOR.full_name
         if name not in self._schemas:
-            fd = message.DESCRIPTOR.file
-            if fd.dependencies:
-                raise ValueError(f"{fd.name}: a record's .proto must import nothing (its schema is that one file)")
-            fds = descriptor_pb2.FileDescriptorSet()
-            fd.CopyToProto(fds.file.add())
-            self._schemas[name] = self._w.register_schema(name, "protobuf", fds.SerializeToString(deterministic=True))
-        cid = self._channel(topic, name, {**(metadata or {}), **({"sensor": sensor} if sensor else {})})
-        self._emit(cid, int(log_time_ns), message.SerializeToString(deterministic=True))
+            self._schemas[name] = self._w.register_schema(name, "protobuf", descriptor_set_of(type(message)))
+        meta = {"sensor": sensor, "kind": (topics.parse_topic(topic) or topics.TopicParts("", "", "other")).kind,
+                **(metadata or {})}
+        cid = self._channel(topic, name, meta)
+        try:
+            self._emit(cid, int(log_time_ns), message.SerializeToString(deterministic=True))
+        except OSError as e:
+            raise self._io_failed(e) from None
 
     def add_channel_metadata(self, record: dict[str, Any]) -> None:
         """Describe a derived channel (estimator name, parameters, inputs): a ``gyrofree.channel`` record."""
-        self._channel_meta.append({k: md._enc(v) for k, v in record.items()})
+        self._channel_meta.append({k: md.enc(v) for k, v in record.items()})
 
     def attach(self, name: str, data: bytes, media_type: str = "application/octet-stream") -> None:
         """Attach a file verbatim (``--attach-source``); times are the recording's start, not the clock."""
@@ -333,7 +360,16 @@ class ArchiveWriter:
         self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
 
     def sensor_stats(self) -> dict[str, dict[str, Any]]:
-        return {name: st.as_dict() for name, st in self._stats.items()}
+        """Per sensor: what :class:`SensorStats` measured, and ``storage``: per channel, how many values were
+        stored with each number of decimals (``"6"``) or as ``"float64"``."""
+        out = {}
+        for name, st in self._stats.items():
+            d = st.as_dict()
+            storage = self._storage.get(name)
+            if storage:
+                d["storage"] = {ch: dict(sorted(h.items())) for ch, h in sorted(storage.items())}
+            out[name] = d
+        return out
 
     # -- finishing -----------------------------------------------------------------------------------------
     def close(self) -> Path:
@@ -342,11 +378,10 @@ class ArchiveWriter:
             return self.path
         try:
             self.flush()
-            self._w.add_metadata(md.RECORDING, md.recording_record(self.info))
-            for name, s in self.sensors.items():
-                self._w.add_metadata(md.SENSOR, md.sensor_record(s, self._stats[name].as_dict()))
-            for rec in self._channel_meta:
-                self._w.add_metadata(md.CHANNEL, rec)
+            stats = self.sensor_stats()
+            for name, rec in md.archive_records(self.info, [(s, stats[n]) for n, s in self.sensors.items()],
+                                                self._channel_meta):
+                self._w.add_metadata(name, rec)
             self._w.finish()
             self._w = None
             self._f.flush()
@@ -387,36 +422,44 @@ def _layout(b: ImuBlock | OrientationBlock) -> tuple:
     return ("orientation", b.source)
 
 
-class _Stage:
-    """A channel's staging buffer: small blocks copied in until a batch is full."""
+class _Layout:
+    """The message layout of a block: its leading string fields, time field, and per stored column the field
+    number, the channel it belongs to and that channel's limit of decimals."""
 
-    __slots__ = ("layout", "kind", "sensor", "source", "head", "time_field", "fields", "t", "cols", "n", "ends",
-                 "cap")
-
-    def __init__(self, layout: tuple, b: ImuBlock | OrientationBlock, cap: int):
-        self.layout, self.cap = layout, cap
-        self.sensor = b.sensor
+    def __init__(self, b: ImuBlock | OrientationBlock, quantum: Quantum):
         if isinstance(b, ImuBlock):
             self.kind, self.source = "imu", ""
             self.head = wire.encode_string(1, b.sensor)
             self.time_field = blocks_v1.IMU_TIME_FIELD
-            self.fields = [f for ch, nums in codec.IMU_FIELDS.items() if getattr(b, ch) is not None for f in nums]
+            present = [ch for ch in codec.IMU_FIELDS if getattr(b, ch) is not None]
+            self.fields = [f for ch in present for f in codec.IMU_FIELDS[ch]]
+            self.names = [ch for ch in present for _ in range(3)]
         else:
             self.kind, self.source = "orientation", b.source
             self.head = wire.encode_string(1, b.sensor) + wire.encode_string(2, b.source)
             self.time_field = blocks_v1.ORIENTATION_TIME_FIELD
             self.fields = [4, 5, 6, 7]
+            self.names = [f"orientation/{b.source}"] * 4
+        self.limits = [quantum.limit("orientation" if n.startswith("orientation/") else n) for n in self.names]
+
+    def columns_of(self, b: ImuBlock | OrientationBlock) -> list[tuple[int, np.ndarray]]:
+        if isinstance(b, OrientationBlock):
+            return [(4 + k, b.q[:, k]) for k in range(4)]
+        arrays = [a for a in (b.acc, b.gyr, b.mag) if a is not None]
+        return [(f, arrays[j // 3][:, j % 3]) for j, f in enumerate(self.fields)]
+
+
+class _Stage(_Layout):
+    """A channel's staging buffer: small blocks copied in until a batch is full."""
+
+    def __init__(self, layout: tuple, b: ImuBlock | OrientationBlock, cap: int, quantum: Quantum):
+        super().__init__(b, quantum)
+        self.layout, self.cap = layout, cap
+        self.sensor = b.sensor
         self.t = np.empty(cap, dtype=np.int64)
         self.cols = np.empty((cap, len(self.fields)), dtype=np.float64)
         self.n = 0
         self.ends: list[int] = [0]
-
-    @staticmethod
-    def columns_of(b: ImuBlock | OrientationBlock) -> list[tuple[int, np.ndarray]]:
-        if isinstance(b, OrientationBlock):
-            return [(4 + k, b.q[:, k]) for k in range(4)]
-        return [(num, arr[:, k]) for ch, nums in codec.IMU_FIELDS.items() if (arr := getattr(b, ch)) is not None
-                for k, num in enumerate(nums)]
 
     def add(self, b: ImuBlock | OrientationBlock) -> None:
         a, n = self.n, len(b)
@@ -524,19 +567,9 @@ class SplitArchiveWriter:
 
     def write_message(self, topic: str, message: Message, log_time_ns: int, sensor: str = "",
                       metadata: dict[str, str] | None = None) -> None:
-        """Write one protobuf ``message`` on a typed channel of its own (a record such as a sensor's
-        calibration, not a block): its schema is the generated class's own FileDescriptorSet, registered
-        once per message type; ``metadata`` goes on the channel (first write of a topic)."""
-        name = message.DESCRIPTOR.full_name
-        if name not in self._schemas:
-            fd = message.DESCRIPTOR.file
-            if fd.dependencies:
-                raise ValueError(f"{fd.name}: a record's .proto must import nothing (its schema is that one file)")
-            fds = descriptor_pb2.FileDescriptorSet()
-            fd.CopyToProto(fds.file.add())
-            self._schemas[name] = self._w.register_schema(name, "protobuf", fds.SerializeToString(deterministic=True))
-        cid = self._channel(topic, name, {**(metadata or {}), **({"sensor": sensor} if sensor else {})})
-        self._emit(cid, int(log_time_ns), message.SerializeToString(deterministic=True))
+        """:meth:`ArchiveWriter.write_message` into the file of the period holding ``log_time_ns``."""
+        key = int(log_time_ns) // self.period_ns * self.period_ns if self.period_ns else 0
+        self._writer(key).write_message(topic, message, log_time_ns, sensor, metadata)
 
     def add_channel_metadata(self, record: dict[str, Any]) -> None:
         self._channel_meta.append(record)

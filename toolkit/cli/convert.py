@@ -34,12 +34,15 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Replace an existing output."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
         as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        quantum: str = typer.Option("", "--quantum", help="Store channels at a quantum: acc=1e-6,gyr=1e-6,"
+                                    "mag=1e-6,orientation=1e-7 (powers of ten, or exact). Default: sensor "
+                                    "channels exact (a text export at its printed precision), orientations 1e-7."),
     ) -> None:
         """Convert raw recordings (Xsens MT Manager, Xsens DOT, MVN, BROAD, APDM, OPPORTUNITY, CSV) to MCAP."""
         opts = ConvertOptions(
             subject=subject, start_ns=parse_time(start, "start_ns"), rate_hz=rate, global_frame=global_frame,
             placement=placement, mapping=mapping, keep_personal_metadata=keep_personal,
-            attach_source=attach_source, format=fmt, split=split, force=force,
+            attach_source=attach_source, format=fmt, split=split, force=force, quantum=quantum,
         )
         result = convert(inputs, output, opts)
         for w in result.warnings if not quiet else []:

@@ -36,9 +36,11 @@ def summarize(archive: Archive) -> dict[str, Any]:
             "duration_s": (last - first) / 1e9 if first is not None and last is not None else 0.0,
             "gaps": st.get("gaps", 0),
             "gap_total_s": st.get("gap_total_s", 0.0),
+            "storage": st.get("storage", {}),
         })
     return {
         "files": [{"path": str(p), "bytes": p.stat().st_size} for p in archive.paths],
+        "archive_version": archive.version,
         "subject": info.subject,
         "session": info.session,
         "start": iso_from_ns(info.start_ns),
@@ -91,6 +93,11 @@ def _print(summary: dict[str, Any]) -> None:
     for ch in summary["channels"]:
         c.add_row(ch["topic"], ch["schema"], str(ch["messages"]))
     out.print(c)
+    for s in summary["sensors"]:
+        if s["storage"]:
+            parts = [f"{ch} " + ", ".join(f"{n} at {k if k == 'float64' else '1e-' + k}" for k, n in h.items())
+                     for ch, h in s["storage"].items()]
+            out.print(f"stored {s['name']}: " + "; ".join(parts), markup=False)
     for rec in summary["derived_channels"]:
         params = rec.get("parameters")
         out.print(f"derived {rec.get('topic', '?')}: {rec.get('estimator', '')}"

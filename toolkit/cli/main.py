@@ -28,6 +28,7 @@ COMMAND_MODULES = [
     "evaluate",
     "view",
     "doctor",
+    "upgrade",
     "demo",
     "study",
 ]

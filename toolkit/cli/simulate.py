@@ -41,6 +41,7 @@ def register(app: typer.Typer) -> None:
         """Write a simulated recording: smooth human-like orientations with rests and activity bouts, gravity
         and the Earth's field rotated into each sensor, linear accelerations, gyro = true angular rate, noise,
         and the true orientation as orientation/reference."""
+        from toolkit.archive.quantum import SIMULATED
         from toolkit.archive.writer import SplitArchiveWriter
         from toolkit.simulate import SimConfig, Simulator, parse_duration
 
@@ -51,7 +52,7 @@ def register(app: typer.Typer) -> None:
         rec = sim.recording()
         t0 = time.perf_counter()
         samples = 0
-        with (SplitArchiveWriter(output, rec.info, rec.sensors, split=split, force=force) as w,
+        with (SplitArchiveWriter(output, rec.info, rec.sensors, split=split, force=force, quantum=SIMULATED) as w,
               progress("simulating", total=sim.progress_total(), unit="samples", quiet=quiet) as bar):
             slots = cfg.n_samples
             for block in rec.blocks:

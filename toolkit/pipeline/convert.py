@@ -9,6 +9,7 @@ from typing import Any
 from converters import registry
 from converters.registry import ConvertOptions as RecordingOptions
 from toolkit import limits
+from toolkit.archive.quantum import CONVERTED, Quantum
 from toolkit.archive.topics import sanitize_name
 from toolkit.archive.writer import SPLITS, SplitArchiveWriter
 from toolkit.conventions import GLOBAL_FRAMES
@@ -28,6 +29,9 @@ class ConvertOptions(RecordingOptions):
     """``none``, ``day`` or ``hour``: one archive per UTC day/hour (``OUT.20240131.mcap``)."""
     force: bool = False
     """Replace an existing output."""
+    quantum: str = ""
+    """Quanta per channel, ``acc=1e-6,gyr=1e-6,mag=1e-6,orientation=1e-7`` (or ``=exact``) over the default
+    :data:`toolkit.archive.quantum.CONVERTED` (sensor channels exact, orientation 1e-7)."""
 
     def check(self) -> None:
         """Raise :class:`ParameterError` for a value no converter can use."""
@@ -41,6 +45,7 @@ class ConvertOptions(RecordingOptions):
                 raise ParameterError(name, "no such file", str(p))
         if self.split not in SPLITS:
             raise ParameterError("split", f"expected one of {', '.join(SPLITS)}", self.split)
+        Quantum.parse(self.quantum, CONVERTED)
 
 
 @dataclass
@@ -117,7 +122,7 @@ def convert(inputs: Inputs, output: str | Path, options: ConvertOptions | None =
     rec.info.subject = sanitize_name(rec.info.subject)
     inputs_read = [*paths, *skipped, *(p for p in (options.mapping, options.placement) if p)]
     with SplitArchiveWriter(output, rec.info, rec.sensors, split=options.split, force=options.force,
-                            inputs=inputs_read) as w:
+                            inputs=inputs_read, quantum=Quantum.parse(options.quantum, CONVERTED)) as w:
         if options.attach_source:
             for p in paths:
                 w.attach(p.name, p.read_bytes(), "text/plain" if p.suffix.lower() in (".txt", ".csv") else

@@ -1,5 +1,6 @@
 """The archive's block messages and the in-memory model: which schema holds which kind of block, and the
-one decoding path from message bytes to numpy arrays (the compiled kernels of :mod:`.blocks_v1`).
+one decoding path from message bytes to numpy arrays (the compiled kernels of :mod:`.blocks_v1` and
+:mod:`.blocks_v2`, chosen by the channel's schema name).
 
 Decoding works on the messages of one channel in a buffer (a decompressed chunk, or one message):
 ``data_starts``/``data_ends`` locate each message's bytes.  Samples go straight into preallocated arrays.
@@ -10,15 +11,20 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from toolkit.archive.codec import blocks_v1
-from toolkit.archive.codec.pb.gyrofree.v1 import events_pb2
+from toolkit.archive.codec import blocks_v1, blocks_v2
+from toolkit.archive.codec.pb.gyrofree.v2 import events_pb2 as events_v2_pb2
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
 
-IMU_SCHEMA = "gyrofree.v1.ImuBlock"
-ORIENTATION_SCHEMA = "gyrofree.v1.OrientationBlock"
-EVENT_SCHEMA = "gyrofree.v1.EventBlock"
+IMU_SCHEMA_V1 = "gyrofree.v1.ImuBlock"
+ORIENTATION_SCHEMA_V1 = "gyrofree.v1.OrientationBlock"
+EVENT_SCHEMA_V1 = "gyrofree.v1.EventBlock"
+IMU_SCHEMA = "gyrofree.v2.ImuBlock"
+ORIENTATION_SCHEMA = "gyrofree.v2.OrientationBlock"
+EVENT_SCHEMA = "gyrofree.v2.EventBlock"
+"""The schemas this gyrofree writes (``gyrofree.v2``); it reads v1 too."""
 
-KIND = {IMU_SCHEMA: "imu", ORIENTATION_SCHEMA: "orientation", EVENT_SCHEMA: "events"}
+KIND = {IMU_SCHEMA: "imu", ORIENTATION_SCHEMA: "orientation", EVENT_SCHEMA: "events",
+        IMU_SCHEMA_V1: "imu", ORIENTATION_SCHEMA_V1: "orientation", EVENT_SCHEMA_V1: "events"}
 """Kind of block each schema holds."""
 WIDTHS = {"imu": (3, 3, 3), "orientation": (4,)}
 """Arrays of a decoded block of each kind: imu -> acc, gyr, mag (n, 3); orientation -> q (n, 4)."""
@@ -26,8 +32,12 @@ WIDTHS = {"imu": (3, 3, 3), "orientation": (4,)}
 # field numbers of ImuBlock: channel -> (x, y, z)
 IMU_FIELDS = {"acc": (3, 4, 5), "gyr": (6, 7, 8), "mag": (9, 10, 11)}
 
-_V1 = {IMU_SCHEMA: (blocks_v1.IMU_TIME_FIELD, blocks_v1.IMU_FIELDS),
-       ORIENTATION_SCHEMA: (blocks_v1.ORIENTATION_TIME_FIELD, blocks_v1.ORIENTATION_FIELDS)}
+# v1 and v2 share the field numbers: time field and (array slot, column) per field number.
+_FIELDS = {IMU_SCHEMA_V1: (blocks_v1.IMU_TIME_FIELD, blocks_v1.IMU_FIELDS),
+           ORIENTATION_SCHEMA_V1: (blocks_v1.ORIENTATION_TIME_FIELD, blocks_v1.ORIENTATION_FIELDS),
+           IMU_SCHEMA: (blocks_v1.IMU_TIME_FIELD, blocks_v1.IMU_FIELDS),
+           ORIENTATION_SCHEMA: (blocks_v1.ORIENTATION_TIME_FIELD, blocks_v1.ORIENTATION_FIELDS)}
+_V2 = {IMU_SCHEMA, ORIENTATION_SCHEMA}
 
 
 class DecodeError(blocks_v1.DecodeError):
@@ -39,14 +49,17 @@ def _check(code: int) -> int:
         raise DecodeError("a message field has a wire type its schema does not allow")
     if code == blocks_v1.ERR_UNEQUAL:
         raise DecodeError("a message's columns have unequal lengths")
+    if code == blocks_v2.ERR_MALFORMED:
+        raise DecodeError("a message is cut short or malformed")
     return code
 
 
 def sample_count(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],
                  data_ends: NDArray[np.int64]) -> int:
     """Samples in the messages ``buf[data_starts[k]:data_ends[k]]`` of a block schema."""
-    tf, _ = _V1[schema]
-    return _check(int(blocks_v1.count_samples(buf, data_starts, data_ends, tf)))
+    tf, _ = _FIELDS[schema]
+    kernel = blocks_v2 if schema in _V2 else blocks_v1
+    return _check(int(kernel.count_samples(buf, data_starts, data_ends, tf)))
 
 
 def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64], data_ends: NDArray[np.int64],
@@ -55,7 +68,10 @@ def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int
     """Decode the messages into ``t`` and ``arrays`` (of :data:`WIDTHS`) from row ``pos``; ``seen[k]`` is set
     for arrays some message carried (the others are NaN), ``bounds[k+1]`` is the row after message ``k``.
     Returns the next free row."""
-    tf, fmap = _V1[schema]
+    tf, fmap = _FIELDS[schema]
+    if schema in _V2:
+        return _check(int(blocks_v2.decode_into(buf, data_starts, data_ends, tf, fmap, t, tuple(arrays), pos, seen,
+                                                bounds)))
     end = blocks_v1.decode_into(buf, data_starts, data_ends, tf, fmap, t.view(np.uint64).reshape(-1, 1),
                                 tuple(a.view(np.uint64) for a in arrays), pos, seen, bounds)
     return _check(int(end))
@@ -88,7 +104,7 @@ def decode_message(schema: str, data: bytes, sensor: str, source: str = "") -> I
 
 
 def encode_events(block: EventBlock) -> bytes:
-    m = events_pb2.EventBlock(
+    m = events_v2_pb2.EventBlock(
         track=block.track,
         sensor=block.sensor,
         start_ns=[int(v) for v in block.start_ns],
@@ -99,7 +115,8 @@ def encode_events(block: EventBlock) -> bytes:
 
 
 def decode_events(data: bytes) -> EventBlock:
-    m = events_pb2.EventBlock.FromString(data)
+    """An EventBlock of either version (v1 and v2 have the same fields)."""
+    m = events_v2_pb2.EventBlock.FromString(data)
     return EventBlock(
         m.track,
         np.asarray(m.start_ns, dtype=np.int64),

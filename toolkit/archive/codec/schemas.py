@@ -11,16 +11,22 @@ from functools import cache
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FileDescriptor
+from google.protobuf.message import Message
 
-from toolkit.archive.codec.blocks import EVENT_SCHEMA, IMU_SCHEMA, ORIENTATION_SCHEMA
+from toolkit.archive.codec import blocks as codec
 from toolkit.archive.codec.pb.gyrofree.v1 import events_pb2, imu_pb2, orientation_pb2
+from toolkit.archive.codec.pb.gyrofree.v2 import blocks_pb2
+from toolkit.archive.codec.pb.gyrofree.v2 import events_pb2 as events_v2_pb2
 
 TRANSFORM_SCHEMA = "foxglove.FrameTransform"
 
-MESSAGE_CLASSES = {
-    IMU_SCHEMA: imu_pb2.ImuBlock,
-    ORIENTATION_SCHEMA: orientation_pb2.OrientationBlock,
-    EVENT_SCHEMA: events_pb2.EventBlock,
+MESSAGE_CLASSES: dict[str, type[Message]] = {
+    codec.IMU_SCHEMA: blocks_pb2.ImuBlock,
+    codec.ORIENTATION_SCHEMA: blocks_pb2.OrientationBlock,
+    codec.EVENT_SCHEMA: events_v2_pb2.EventBlock,
+    codec.IMU_SCHEMA_V1: imu_pb2.ImuBlock,
+    codec.ORIENTATION_SCHEMA_V1: orientation_pb2.OrientationBlock,
+    codec.EVENT_SCHEMA_V1: events_pb2.EventBlock,
     TRANSFORM_SCHEMA: FrameTransform,
 }
 
@@ -39,7 +45,11 @@ def _add_file(fd: FileDescriptor, out: descriptor_pb2.FileDescriptorSet, seen: s
 @cache
 def file_descriptor_set(schema_name: str) -> bytes:
     """Serialized ``FileDescriptorSet`` (dependencies first) for one of :data:`MESSAGE_CLASSES`."""
-    cls = MESSAGE_CLASSES[schema_name]
+    return descriptor_set_of(MESSAGE_CLASSES[schema_name])
+
+
+def descriptor_set_of(cls: type[Message]) -> bytes:
+    """Serialized ``FileDescriptorSet`` (dependencies first) of any generated protobuf message class."""
     fds = descriptor_pb2.FileDescriptorSet()
     _add_file(cls.DESCRIPTOR.file, fds, set())
     return fds.SerializeToString(deterministic=True)

@@ -41,11 +41,11 @@ from mcap.records import (
 )
 
 MAGIC = b"\x89MCAP0\r\n"
-ZSTD_LEVEL = -3
-"""zstd level of the chunks.  Sensor doubles hardly compress (noise fills their mantissas): on simulated
-chunks level 3 (mcap's default) gives 0.50 of the raw size with orientation, 0.90 for IMU alone, level -3
-0.58 / 0.96 — but compresses ~6x faster and decompresses ~6x faster (negative levels store literals raw,
-so decoding is mostly memcpy).  See docs/performance.md."""
+ZSTD_LEVEL = 3
+"""zstd level of the chunks, chosen on the real files (docs/archive.md, "Measured sizes"): with archive v2's
+scaled-integer columns, level 3 against -3 gives 0.89 of the size on the MTw demo trial, 0.74 on BROAD 02
+and 0.88 on a simulated recording, at about the same write time; levels 6 and 9 save under 2 % more
+(7-9 % on BROAD) and cost up to twice the compression time."""
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MSG_HEAD_LEN = 22  # record body bytes before the message data

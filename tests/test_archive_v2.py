@@ -1,0 +1,339 @@
+"""Archive v2: channels at a declared quantum, exact at a text source's printed precision; v1 still read and
+upgraded exactly; metadata checksummed and checked on every open; the same bytes whatever the worker count;
+every message decoded by the official mcap protobuf decoder and by an independent reading of the schema."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from tests.archive_v2_oracle import column_values, imu_message, orientation_message
+from toolkit.archive import metadata as md
+from toolkit.archive.codec import blocks_v2, wire
+from toolkit.archive.codec.blocks import IMU_SCHEMA, decode_messages
+from toolkit.archive.codec.pb.gyrofree.v2 import blocks_pb2
+from toolkit.archive.quantum import CONVERTED, Quantum, angle_error_rad
+from toolkit.archive.reader import Archive
+from toolkit.archive.upgrade import upgrade
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.errors import ParameterError
+from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
+
+DATA = Path(__file__).parent / "data"
+MT = DATA / "xsens-mtmanager" / "MT_012005D6_031-000_00B421AF.txt"
+V1 = DATA / "archive-v1" / "mt031-v1.mcap"
+T0 = 1_704_067_200 * 10**9
+
+
+def _gyrofree(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "toolkit.cli.main", *args], capture_output=True, text=True)
+
+
+def _printed_columns(path: Path, names: list[str]) -> dict[str, list[str]]:
+    """The text of some columns of an MT Manager export, as printed (the oracle for exactness)."""
+    lines = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("//")]
+    head = lines[0].split("\t")
+    idx = {n: head.index(n) for n in names}
+    return {n: [ln.split("\t")[i] for ln in lines[1:]] for n, i in idx.items()}
+
+
+def _encode_decode(values: np.ndarray, limit: int) -> tuple[np.ndarray, bytes]:
+    t = T0 + np.arange(values.size, dtype=np.int64) * 10_000_000
+    payloads, offsets, _ = blocks_v2.encode_payloads(wire.encode_string(1, "S"), t, [(3, values)], [limit], 2,
+                                                     np.array([0, values.size]))
+    buf = payloads[: offsets[-1]]
+    got_t, arrays, _ = decode_messages(IMU_SCHEMA, buf, offsets[:-1], offsets[1:])
+    assert np.array_equal(got_t, t)
+    return arrays[0][:, 0], buf.tobytes()
+
+
+# -- values -------------------------------------------------------------------------------------------------
+
+
+def test_text_export_reads_back_exactly_as_printed(tmp_path: Path) -> None:
+    out = tmp_path / "mt.mcap"
+    p = _gyrofree("convert", str(MT), "-o", str(out))
+    assert p.returncode == 0, p.stderr
+    printed = _printed_columns(MT, ["Acc_X", "Acc_Y", "Acc_Z", "Gyr_X", "Gyr_Y", "Gyr_Z", "Mag_X", "Mag_Y", "Mag_Z"])
+    with Archive(out) as a:
+        imu = a.read_imu("00B421AF")
+        assert a.sensor_stats["00B421AF"]["storage"]["acc"] == {"6": 3 * len(imu)}
+    for ch in ("acc", "gyr", "mag"):
+        for j, axis in enumerate("XYZ"):
+            text = printed[f"{ch.capitalize()}_{axis}"]
+            want = np.array([float(s) for s in text])
+            got = getattr(imu, ch)[:, j]
+            assert got.view(np.uint64).tolist() == want.view(np.uint64).tolist(), (ch, axis)
+            assert [f"{v:.6f}" for v in got[:50]] == text[:50]
+    assert repr(float(imu.acc[0, 0])) == printed["Acc_X"][0]
+
+
+@settings(max_examples=80, deadline=None)
+@given(d=st.integers(0, 9), ints=st.lists(st.integers(-(10**10), 10**10), min_size=1, max_size=300))
+def test_values_with_d_decimals_round_trip_exactly_at_the_fewest_decimals(d: int, ints: list[int]) -> None:
+    values = np.array([float(f"{k / 10**d:.{d}f}") for k in ints])  # what parsing printed text gives
+    got, data = _encode_decode(values, blocks_v2.EXACT)
+    assert got.view(np.uint64).tolist() == values.view(np.uint64).tolist()
+    col = blocks_pb2.ImuBlock.FromString(data).acc_x
+    assert not col.shuffled and col.decimals <= d
+    assert blocks_v2.decimals_of(values, 9) == col.decimals
+
+
+@settings(max_examples=80, deadline=None)
+@given(d=st.integers(0, 12), values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=200))
+def test_a_declared_quantum_bounds_the_error_by_half_a_quantum(d: int, values: list[float]) -> None:
+    v = np.array(values)
+    got, _ = _encode_decode(v, d)
+    assert np.all(np.abs(got - v) <= 0.5 * 10.0**-d * (1 + 1e-9) + 1e-12 * np.abs(v))
+
+
+@settings(max_examples=40, deadline=None)
+@given(values=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=100))
+def test_values_no_quantum_fits_are_stored_as_lossless_float(values: list[float]) -> None:
+    v = np.array(values)
+    got, data = _encode_decode(v, blocks_v2.EXACT)
+    assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()  # NaN payloads, -0.0, inf included
+    col = blocks_pb2.ImuBlock.FromString(data).acc_x
+    if not col.shuffled:
+        assert blocks_v2.decimals_of(v, 9) >= 0
+
+
+def test_negative_zero_and_nan_keep_their_bits() -> None:
+    v = np.array([1.5, -0.0, 2.25])  # exact: -0.0 has no scaled integer of its own
+    got, data = _encode_decode(v, blocks_v2.EXACT)
+    assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()
+    assert blocks_pb2.ImuBlock.FromString(data).acc_x.shuffled
+
+
+def test_orientation_quantum_and_its_stated_angle_error(tmp_path: Path) -> None:
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(500, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    t = T0 + np.arange(500) * 10_000_000
+    p = tmp_path / "o.mcap"
+    with ArchiveWriter(p, RecordingInfo(subject="P", start_ns=T0), [SensorInfo("S", channels=())],
+                       quantum=CONVERTED) as w:
+        w.write(OrientationBlock("S", "est", t, q))
+    with Archive(p) as a:
+        got = a.read_orientation("S", "est").q
+        meta = next(c.metadata for c in a.channels() if c.topic == "/P/S/orientation/est")
+    # the angle between written and read rotations, by an independent formula
+    dot = np.abs(np.sum(got * q, axis=1)) / np.linalg.norm(got, axis=1)
+    angle = 2 * np.arccos(np.clip(dot, -1, 1))
+    assert angle.max() <= angle_error_rad(7) == pytest.approx(2e-7)
+    assert meta["quantum"] == "1e-07" and float(meta["angle_error_max_rad"]) == pytest.approx(2e-7)
+    assert math.degrees(angle_error_rad(7)) < 1e-4
+    p2 = tmp_path / "exact.mcap"  # the writer's default: exact (lossless float64 for such values)
+    with ArchiveWriter(p2, RecordingInfo(subject="P", start_ns=T0), [SensorInfo("S", channels=())]) as w:
+        w.write(OrientationBlock("S", "est", t, q))
+    with Archive(p2) as a:
+        assert a.read_orientation("S", "est").q.tobytes() == q.tobytes()
+
+
+def test_quantum_option_parsing() -> None:
+    q = Quantum.parse("acc=1e-6, mag=0.001,orientation=exact")
+    assert (q.acc, q.gyr, q.mag, q.orientation) == (6, blocks_v2.EXACT, 3, blocks_v2.EXACT)
+    for bad in ("acc=2e-6", "acc", "speed=1e-3", "acc=1e-30", "acc=-1"):
+        with pytest.raises(ParameterError, match="quantum"):
+            Quantum.parse(bad)
+
+
+# -- the official decoder and the schema ----------------------------------------------------------------------
+
+
+def test_the_official_decoder_decodes_every_message_and_agrees_with_the_reader(tmp_path: Path) -> None:
+    out = tmp_path / "mt.mcap"
+    assert _gyrofree("convert", str(MT), "-o", str(out)).returncode == 0
+    decoded = 0
+    imu_parts, q_parts = [], []
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        total = reader.get_summary().statistics.message_count
+        for schema, _, message, obj in reader.iter_decoded_messages():
+            decoded += 1
+            if schema.name == "gyrofree.v2.ImuBlock":
+                assert obj.timestamp_ns.decimals == 0 and obj.acc_x.decimals == 6
+                imu_parts.append(imu_message(message.data))
+            elif schema.name == "gyrofree.v2.OrientationBlock":
+                q_parts.append(orientation_message(message.data))
+    assert decoded == total > 0
+    with Archive(out) as a:
+        imu = a.read_imu("00B421AF")
+        q = a.read_orientation("00B421AF", "reference")
+    for k in ("t_ns", "acc", "gyr", "mag"):
+        want = np.concatenate([p[k] for p in imu_parts])
+        assert getattr(imu, k).tobytes() == want.tobytes(), k
+    assert q.q.tobytes() == np.concatenate([p["q"] for p in q_parts]).tobytes()
+
+
+def test_unpacked_residuals_and_fields_out_of_order_are_read() -> None:
+    """Legal protobuf another writer might produce: unpacked sint64, decimals after the residuals."""
+    m = blocks_pb2.ImuBlock(sensor="S")
+    m.timestamp_ns.order = 1
+    m.timestamp_ns.residual.extend([T0, 10, 10])
+    body = m.SerializeToString()
+    col = b"".join(bytes([0x18]) + _zigzag_varint(r) for r in (1234, 1, -2))
+    col += bytes([0x10, 1, 0x08, 12])  # order 1, decimals 6 (zigzag 12)
+    data = body + bytes([0x1A, len(col)]) + col  # acc_x, hand-written
+    buf = np.frombuffer(data, dtype=np.uint8)
+    t, arrays, _ = decode_messages(IMU_SCHEMA, buf, np.array([0]), np.array([buf.size]))
+    assert t.tolist() == [T0, T0 + 10, T0 + 20]
+    assert arrays[0][:, 0].tolist() == [1234e-6, 1235e-6, 1233e-6] == column_values(
+        blocks_pb2.ImuBlock.FromString(data).acc_x).tolist()
+    assert np.isnan(arrays[0][:, 1]).all() and arrays[1] is None
+
+
+def _zigzag_varint(v: int) -> bytes:
+    u = (v << 1) ^ (v >> 63)
+    out = bytearray()
+    while u >= 0x80:
+        out.append((u & 0x7F) | 0x80)
+        u >>= 7
+    out.append(u)
+    return bytes(out)
+
+
+# -- v1 ---------------------------------------------------------------------------------------------------------
+
+
+def test_v1_archives_still_read_exactly() -> None:
+    printed = _printed_columns(MT, ["Acc_X", "Gyr_Y", "Mag_Z"])
+    with Archive(V1) as a:
+        imu = a.read_imu("00B421AF")
+        assert len(imu) == 300 and a.channels()[0].schema == "gyrofree.v1.ImuBlock"
+        assert [float(s) for s in printed["Acc_X"][:300]] == imu.acc[:, 0].tolist()
+        assert [float(s) for s in printed["Gyr_Y"][:300]] == imu.gyr[:, 1].tolist()
+        assert [float(s) for s in printed["Mag_Z"][:300]] == imu.mag[:, 2].tolist()
+        assert [e.label for e in a.iter_events()] == [["moving"]]
+        assert a.channel_records[0]["estimator"] == "xsens"
+        assert len(a.read_orientation("00B42263", "reference")) == 299
+
+
+def test_upgrade_keeps_every_sample_exactly(tmp_path: Path) -> None:
+    out = tmp_path / "up.mcap"
+    p = _gyrofree("upgrade", str(V1), "-o", str(out))
+    assert p.returncode == 0, p.stderr
+    with Archive(V1) as old, Archive(out) as new:
+        assert {c.schema for c in new.channels()} >= {"gyrofree.v2.ImuBlock", "gyrofree.v2.OrientationBlock"}
+        assert new.sensor_names == old.sensor_names and new.info.start_ns == old.info.start_ns
+        for s in old.sensor_names:
+            a, b = old.read_imu(s), new.read_imu(s)
+            for k in ("t_ns", "acc", "gyr", "mag"):
+                assert getattr(a, k).tobytes() == getattr(b, k).tobytes()
+            assert old.read_orientation(s, "reference").q.tobytes() == new.read_orientation(s, "reference").q.tobytes()
+        assert [e.label for e in new.iter_events()] == [["moving"]]
+        assert new.channel_records == old.channel_records
+    assert upgrade(out, tmp_path / "again.mcap").exists()  # v2 -> v2 is allowed too
+
+
+# -- metadata checksums -------------------------------------------------------------------------------------------
+
+
+def _small(path: Path) -> Path:
+    t = T0 + np.arange(200) * 10_000_000
+    with ArchiveWriter(path, RecordingInfo(subject="P", start_ns=T0), [SensorInfo("S1", nominal_rate_hz=100.0),
+                                                                       SensorInfo("S2", nominal_rate_hz=100.0)]) as w:
+        for s in ("S1", "S2"):
+            w.write(ImuBlock(s, t, np.round(np.random.default_rng(1).normal(size=(200, 3)), 4)))
+        w.write(EventBlock("gaps", t[:1], t[1:2], ["x"], "S1"))
+        w.add_channel_metadata({"topic": "/P/S1/orientation/seed", "estimator": "seed", "parameters": {"a": 1}})
+    return path
+
+
+def test_metadata_records_are_named_uniquely_and_signed(tmp_path: Path) -> None:
+    p = _small(tmp_path / "a.mcap")
+    with open(p, "rb") as f:
+        recs = [(m.name, m.metadata) for m in make_reader(f).iter_metadata()]
+    names = [n for n, _ in recs]
+    assert names == ["gyrofree.recording", "gyrofree.sensor/S1", "gyrofree.sensor/S2",
+                     "gyrofree.channel//P/S1/orientation/seed"]
+    for name, rec in recs:
+        assert rec["checksum"] == md.checksum(name, rec)
+
+
+@pytest.mark.parametrize(("needle", "record"), [(b"100.0", "gyrofree.sensor/S2"),
+                                                (b"2024-01-01T00:00:00", "gyrofree.recording")])
+def test_a_flipped_bit_in_metadata_is_an_error_naming_the_record(tmp_path: Path, needle: bytes, record: str) -> None:
+    p = _small(tmp_path / "a.mcap")
+    data = bytearray(p.read_bytes())
+    data[data.rfind(needle)] ^= 0x08  # the last occurrence: S2's rate ('1' -> '9'), the recording's start year
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(md.MetadataDamaged, match=record.replace(".", r"\.")):
+        Archive(bad)
+    r = _gyrofree("info", str(bad))
+    assert r.returncode == 2 and record in r.stderr and "Traceback" not in r.stderr
+    r = _gyrofree("info", "--verify", str(bad))
+    assert r.returncode != 0 and record in r.stdout + r.stderr
+
+
+def test_process_does_not_launder_damaged_metadata(tmp_path: Path) -> None:
+    p = _small(tmp_path / "a.mcap")
+    data = bytearray(p.read_bytes())
+    data[data.rfind(b"100.0")] ^= 0x08
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    r = _gyrofree("process", str(bad), "-o", str(tmp_path / "p.mcap"), "-e", "triad")
+    assert r.returncode == 2 and "gyrofree.sensor/S" in r.stderr and not (tmp_path / "p.mcap").exists()
+
+
+# -- reproducible bytes and typed extra channels ------------------------------------------------------------------
+
+
+def test_process_writes_the_same_bytes_whatever_the_worker_count(tmp_path: Path) -> None:
+    raw = tmp_path / "sim.mcap"
+    assert _gyrofree("simulate", "--sensors", "3", "--duration", "3m", "-o", str(raw), "-q").returncode == 0
+    outs = []
+    for j in ("1", "2"):
+        out = tmp_path / f"p{j}.mcap"
+        r = _gyrofree("process", str(raw), "-o", str(out), "-e", "seed", "-e", "triad", "-j", j)
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_a_typed_extra_channel_is_written_and_read_back(tmp_path: Path) -> None:
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from toolkit.archive.topics import calibration_topic, parse_topic
+
+    p = tmp_path / "c.mcap"
+    topic = calibration_topic("P", "S1", "mag")
+    with ArchiveWriter(p, RecordingInfo(subject="P", start_ns=T0), [SensorInfo("S1")]) as w:
+        w.write(ImuBlock("S1", T0 + np.arange(10), np.zeros((10, 3))))
+        w.write_message(topic, Timestamp(seconds=5, nanos=7), T0, sensor="S1", metadata={"fitted_on": "all"})
+    with Archive(p) as a:
+        (log_time, data), = a.read_messages(topic)
+        ch = next(c for c in a.channels() if c.topic == topic)
+    assert log_time == T0 and Timestamp.FromString(data) == Timestamp(seconds=5, nanos=7)
+    assert ch.schema == "google.protobuf.Timestamp" and ch.kind == "calibration" and ch.metadata["fitted_on"] == "all"
+    assert parse_topic(topic).source == "mag"
+    with open(p, "rb") as f:  # self-describing: the official decoder builds the class from the embedded schema
+        got = [obj for s, _, _, obj in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+               if s.name == "google.protobuf.Timestamp"]
+    assert got[0].seconds == 5 and got[0].nanos == 7
+
+
+def test_recover_drops_damaged_metadata_instead_of_re_signing_it(tmp_path: Path) -> None:
+    from toolkit.archive.recover import recover
+    from toolkit.archive.verify import verify_archive
+
+    p = _small(tmp_path / "a.mcap")
+    data = bytearray(p.read_bytes())
+    data[data.rfind(b"100.0")] ^= 0x08  # S2's rate
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    res = recover(bad, tmp_path / "r.mcap")
+    assert "gyrofree.sensor/S2" in res.warnings[0] and verify_archive(tmp_path / "r.mcap").ok
+    with Archive(tmp_path / "r.mcap") as a:  # S2 rebuilt from its samples, without the damaged rate
+        assert a.sensor("S2").nominal_rate_hz is None and a.sensor("S1").nominal_rate_hz == 100.0
+        assert a.sensor_stats["S2"]["samples"] == 200

@@ -1,0 +1,480 @@
+"""Compiled (numba) encoder and decoder of the ``gyrofree.v2`` block messages (``schemas/gyrofree/v2``).
+
+Every column of a v2 ``ImuBlock`` / ``OrientationBlock`` is a ``Column`` sub-message: scaled integers
+``k / 10^decimals`` given as zigzag-varint residuals of an order-1 or order-2 predictor (protobuf's packed
+``sint64``), or lossless float64, byte-shuffled.  Per message and column the encoder finds the fewest
+decimals ``d ≤ limit`` for which every value ``v`` satisfies ``round(v·10^d) / 10^d == v`` exactly (bit for
+bit): a value parsed from printed text reads back as the same double.  When none does, it rounds to the
+channel's quantum ``10^-limit`` if one is declared (:data:`EXACT` declares none) and otherwise stores the
+values as float64; NaN, infinities and ``-0.0`` always go the float64 way.  Of the two predictors it keeps
+the one with the smaller sum of absolute residuals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from toolkit.archive.codec.wire import put_varint, varint_len
+
+EXACT = -1
+"""Channel limit meaning "exact": up to :data:`MAX_EXACT_DECIMALS` decimals, else lossless float64."""
+MAX_EXACT_DECIMALS = 9
+MAX_DECIMALS = 15
+NAN_VALUE = np.nan
+POW10 = np.array([10.0**k for k in range(23)])
+TWO53 = 9007199254740992.0
+
+ERR_WIRE_TYPE = -1
+ERR_UNEQUAL = -2
+ERR_MALFORMED = -3
+
+# Column sub-message fields: 1 decimals (sint32), 2 order (uint32), 3 residual (packed sint64), 4 shuffled.
+_TAG_DECIMALS = 0x08
+_TAG_ORDER = 0x10
+_TAG_RESIDUAL = 0x1A
+_TAG_SHUFFLED = 0x22
+
+
+@njit(cache=True, inline="always")
+def _zigzag(v):  # noqa: ANN001, ANN202
+    return np.uint64((v << 1) ^ (v >> 63))
+
+
+@njit(cache=True, inline="always")
+def _unzigzag(u):  # noqa: ANN001, ANN202
+    return np.int64(u >> 1) ^ -np.int64(u & 1)
+
+
+@njit(cache=True, inline="always")
+def _uvarint_len(u):  # noqa: ANN001, ANN202
+    n = 1
+    while u >= np.uint64(0x80):
+        u >>= np.uint64(7)
+        n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _put_uvarint(out, p, u):  # noqa: ANN001, ANN202
+    while u >= np.uint64(0x80):
+        out[p] = np.uint8((u & np.uint64(0x7F)) | np.uint64(0x80))
+        u >>= np.uint64(7)
+        p += 1
+    out[p] = np.uint8(u)
+    return p + 1
+
+
+@njit(cache=True, inline="always")
+def _get_uvarint(buf, p, end):  # noqa: ANN001, ANN202
+    u = np.uint64(0)
+    shift = np.uint64(0)
+    while p < end:
+        b = buf[p]
+        p += 1
+        u |= np.uint64(b & 0x7F) << shift
+        if b < 0x80:
+            return u, p
+        shift += np.uint64(7)
+        if shift > np.uint64(63):
+            return u, -1
+    return u, -1
+
+
+@njit(cache=True)
+def decimals_of(v, limit):  # noqa: ANN001, ANN201
+    """The fewest decimals ``d ≤ limit`` at which every value of ``v`` is exact (see the module docstring), or
+    -1; also -1 for a non-finite value or ``-0.0``."""
+    d = 0
+    for i in range(v.size):
+        x = v[i]
+        if not np.isfinite(x) or (x == 0.0 and np.signbit(x)):
+            return -1
+        while True:
+            s = POW10[d]
+            k = np.floor(x * s + 0.5)
+            if abs(k) < TWO53 and k / s == x:
+                break
+            d += 1
+            if d > limit:
+                return -1
+    return d
+
+
+@njit(cache=True)
+def _scaled(v, d, k):  # noqa: ANN001, ANN202
+    """``k = round(v·10^d)``; False when a value is not finite or too large for an exact integer."""
+    s = POW10[d]
+    for i in range(v.size):
+        x = v[i] * s
+        if not np.isfinite(x):
+            return False
+        r = np.floor(x + 0.5)
+        if abs(r) >= TWO53:
+            return False
+        k[i] = np.int64(r)
+    return True
+
+
+@njit(cache=True)
+def _choose_order(k, n):  # noqa: ANN001, ANN202
+    c1 = 0.0
+    c2 = 0.0
+    for i in range(2, n):
+        c1 += abs(k[i] - k[i - 1])
+        c2 += abs(k[i] - 2 * k[i - 1] + k[i - 2])
+    return 2 if c2 < c1 else 1
+
+
+@njit(cache=True)
+def _residuals(k, n, order, r):  # noqa: ANN001, ANN202
+    """Residuals into ``r``; returns the bytes of their zigzag varints."""
+    total = 0
+    for i in range(n):
+        p1 = k[i - 1] if i >= 1 else 0
+        if order == 2 and i >= 2:
+            e = k[i] - 2 * p1 + k[i - 2]
+        else:
+            e = k[i] - p1
+        r[i] = e
+        total += _uvarint_len(_zigzag(e))
+    return total
+
+
+@njit(cache=True)
+def _put_int_column(out, p, field, k, n, d, r):  # noqa: ANN001, ANN202
+    order = _choose_order(k, n)
+    packed = _residuals(k, n, order, r)
+    zd = _zigzag(np.int64(d))
+    inner = (1 + _uvarint_len(zd) if d != 0 else 0) + 2 + 1 + varint_len(packed) + packed
+    out[p] = (field << 3) | 2
+    p = put_varint(out, p + 1, inner)
+    if d != 0:
+        out[p] = _TAG_DECIMALS
+        p = _put_uvarint(out, p + 1, zd)
+    out[p] = _TAG_ORDER
+    out[p + 1] = order
+    out[p + 2] = _TAG_RESIDUAL
+    p = put_varint(out, p + 3, packed)
+    for i in range(n):
+        p = _put_uvarint(out, p, _zigzag(r[i]))
+    return p
+
+
+@njit(cache=True)
+def _put_float_column(out, p, field, bits, n):  # noqa: ANN001, ANN202
+    inner = 1 + varint_len(8 * n) + 8 * n
+    out[p] = (field << 3) | 2
+    p = put_varint(out, p + 1, inner)
+    out[p] = _TAG_SHUFFLED
+    p = put_varint(out, p + 1, 8 * n)
+    for b in range(8):
+        sh = np.uint64(8 * b)
+        for i in range(n):
+            out[p + i] = np.uint8((bits[i] >> sh) & np.uint64(0xFF))
+        p += n
+    return p
+
+
+@njit(cache=True)
+def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  # noqa: ANN001, ANN202
+    n_max = 0
+    for m in range(starts.size - 1):
+        n_max = max(n_max, starts[m + 1] - starts[m])
+    k = np.empty(n_max, dtype=np.int64)
+    r = np.empty(n_max, dtype=np.int64)
+    p = 0
+    for m in range(starts.size - 1):
+        a, b = starts[m], starts[m + 1]
+        n = b - a
+        offsets[m] = p
+        out[p : p + head.size] = head
+        p += head.size
+        for i in range(n):
+            k[i] = t[a + i]
+        p = _put_int_column(out, p, fields[0], k, n, 0, r)
+        for c in range(vals.shape[0]):
+            v = vals[c, a:b]
+            lim = limits[c]
+            d = decimals_of(v, MAX_EXACT_DECIMALS if lim < 0 else lim)
+            if d < 0 and lim >= 0 and _scaled(v, lim, k):
+                d = lim
+            elif d >= 0:
+                _scaled(v, d, k)
+            if d < 0:
+                p = _put_float_column(out, p, fields[c + 1], bits[c, a:b], n)
+                used[c, MAX_DECIMALS + 1] += n
+            else:
+                p = _put_int_column(out, p, fields[c + 1], k, n, d, r)
+                used[c, d] += n
+    offsets[starts.size - 1] = p
+    return p
+
+
+def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[int, NDArray[np.float64]]],
+                    limits: list[int], time_field: int,
+                    starts: NDArray[np.int64]) -> tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64]]:
+    """The v2 messages of the pieces ``starts[i]:starts[i+1]`` of a block: ``(payloads, offsets, used)``,
+    message ``i`` being ``payloads[offsets[i]:offsets[i+1]]``.
+
+    ``columns`` are ``(field number ≤ 15, values)``, ``limits`` per column the most decimals (its quantum
+    ``10^-limit``) or :data:`EXACT`.  ``used[c, d]`` counts the values of column ``c`` stored with ``d``
+    decimals, ``used[c, MAX_DECIMALS + 1]`` those stored as float64."""
+    n = int(t_ns.size)
+    kcols = len(columns)
+    vals = np.empty((kcols, n), dtype=np.float64)
+    for j, (_, v) in enumerate(columns):
+        vals[j] = v
+    fields = np.array([time_field] + [f for f, _ in columns], dtype=np.int64)
+    if fields.max() > 15:
+        raise ValueError("field numbers above 15 need two-byte tags")
+    lim = np.array(limits, dtype=np.int64)
+    if lim.size != kcols or lim.max(initial=-1) > MAX_DECIMALS:
+        raise ValueError(f"one limit per column, at most {MAX_DECIMALS} decimals")
+    m = int(starts.size) - 1
+    out = np.empty(m * (len(head) + (1 + kcols) * 24) + 10 * n * (1 + kcols), dtype=np.uint8)
+    offsets = np.empty(m + 1, dtype=np.int64)
+    used = np.zeros((kcols, MAX_DECIMALS + 2), dtype=np.int64)
+    _encode(np.ascontiguousarray(t_ns, dtype=np.int64), vals, vals.view(np.uint64), fields, lim,
+            np.frombuffer(head, dtype=np.uint8), np.ascontiguousarray(starts, dtype=np.int64), out, offsets, used)
+    return out, offsets, used
+
+
+# -- reading ---------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _skip(buf, q, wt, end):  # noqa: ANN001, ANN202
+    """Position after a field's value of wire type ``wt`` at ``q``, or -1."""
+    if wt == 0:
+        _, q = _get_uvarint(buf, q, end)
+        return q
+    if wt == 1:
+        return q + 8 if q + 8 <= end else -1
+    if wt == 5:
+        return q + 4 if q + 4 <= end else -1
+    if wt == 2:
+        ln, q = _get_uvarint(buf, q, end)
+        if q < 0 or q + np.int64(ln) > end:
+            return -1
+        return q + np.int64(ln)
+    return -1
+
+
+@njit(cache=True)
+def _column_count(buf, a, b):  # noqa: ANN001, ANN202
+    """Values in the Column sub-message ``buf[a:b]``, or a negative error."""
+    q = a
+    n = 0
+    while q < b:
+        key, q = _get_uvarint(buf, q, b)
+        if q < 0:
+            return ERR_MALFORMED
+        f = np.int64(key >> np.uint64(3))
+        wt = np.int64(key & np.uint64(7))
+        if f == 3 and wt == 2:
+            ln, q = _get_uvarint(buf, q, b)
+            e = q + np.int64(ln)
+            if q < 0 or e > b:
+                return ERR_MALFORMED
+            for i in range(q, e):
+                if buf[i] < 0x80:
+                    n += 1
+            q = e
+        elif f == 3 and wt == 0:
+            n += 1
+            _, q = _get_uvarint(buf, q, b)
+        elif f == 4 and wt == 2:
+            ln, q = _get_uvarint(buf, q, b)
+            if q < 0 or q + np.int64(ln) > b:
+                return ERR_MALFORMED
+            n += np.int64(ln) // 8
+            q += np.int64(ln)
+        else:
+            q = _skip(buf, q, wt, b)
+        if q < 0:
+            return ERR_MALFORMED
+    return n
+
+
+@njit(cache=True)
+def _message_samples(buf, a, b, time_field):  # noqa: ANN001, ANN202
+    q = a
+    n = 0
+    while q < b:
+        key, q = _get_uvarint(buf, q, b)
+        if q < 0:
+            return ERR_MALFORMED
+        f = np.int64(key >> np.uint64(3))
+        wt = np.int64(key & np.uint64(7))
+        if f == time_field:
+            if wt != 2:
+                return ERR_WIRE_TYPE
+            ln, q = _get_uvarint(buf, q, b)
+            e = q + np.int64(ln)
+            if q < 0 or e > b:
+                return ERR_MALFORMED
+            c = _column_count(buf, q, e)
+            if c < 0:
+                return c
+            n += c
+            q = e
+        else:
+            q = _skip(buf, q, wt, b)
+            if q < 0:
+                return ERR_MALFORMED
+    return n
+
+
+@njit(cache=True)
+def count_samples(buf, data_starts, data_ends, time_field):  # noqa: ANN001, ANN201
+    """Samples in the messages ``buf[data_starts[k]:data_ends[k]]``; negative on a message it cannot read."""
+    total = 0
+    for k in range(data_starts.size):
+        n = _message_samples(buf, data_starts[k], data_ends[k], time_field)
+        if n < 0:
+            return n
+        total += n
+    return total
+
+
+@njit(cache=True)
+def _decode_column(buf, a, b, n, ints, floats, row, col):  # noqa: ANN001, ANN202
+    """Decode the Column ``buf[a:b]`` of ``n`` values into ``ints[row:]`` (a time column) or
+    ``floats[row:, col]``.  Returns 0 or a negative error."""
+    d = 0
+    order = 0
+    q = a
+    while q < b:  # first pass: decimals and order, wherever they are
+        key, q = _get_uvarint(buf, q, b)
+        if q < 0:
+            return ERR_MALFORMED
+        f = np.int64(key >> np.uint64(3))
+        wt = np.int64(key & np.uint64(7))
+        if f == 1 and wt == 0:
+            u, q = _get_uvarint(buf, q, b)
+            d = _unzigzag(u)
+        elif f == 2 and wt == 0:
+            u, q = _get_uvarint(buf, q, b)
+            order = np.int64(u)
+        else:
+            q = _skip(buf, q, wt, b)
+        if q < 0:
+            return ERR_MALFORMED
+    if d > 22 or d < -22 or order > 2:
+        return ERR_MALFORMED
+    scale = POW10[d] if d >= 0 else POW10[-d]
+    i = 0
+    k1 = np.int64(0)
+    k2 = np.int64(0)
+    q = a
+    while q < b:
+        key, q = _get_uvarint(buf, q, b)
+        if q < 0:
+            return ERR_MALFORMED
+        f = np.int64(key >> np.uint64(3))
+        wt = np.int64(key & np.uint64(7))
+        if f == 3 and (wt == 2 or wt == 0):
+            e = q
+            if wt == 2:
+                ln, q = _get_uvarint(buf, q, b)
+                e = q + np.int64(ln)
+                if q < 0 or e > b:
+                    return ERR_MALFORMED
+            while (wt == 2 and q < e) or (wt == 0 and q == e):
+                u, q = _get_uvarint(buf, q, b)
+                if q < 0 or i >= n:
+                    return ERR_UNEQUAL if q >= 0 else ERR_MALFORMED
+                r = _unzigzag(u)
+                if order == 2 and i >= 2:
+                    k = r + 2 * k1 - k2
+                elif order >= 1:
+                    k = r + k1
+                else:
+                    k = r
+                k2 = k1
+                k1 = k
+                if col < 0:
+                    ints[row + i] = k
+                elif d >= 0:
+                    floats[row + i, col] = k / scale
+                else:
+                    floats[row + i, col] = k * scale
+                i += 1
+                if wt == 0:
+                    break
+        elif f == 4 and wt == 2:
+            ln, q = _get_uvarint(buf, q, b)
+            m = np.int64(ln) // 8
+            if q < 0 or q + np.int64(ln) > b:
+                return ERR_MALFORMED
+            if i + m > n:
+                return ERR_UNEQUAL
+            for j in range(m):
+                v = np.uint64(0)
+                for byte in range(8):
+                    v |= np.uint64(buf[q + byte * m + j]) << np.uint64(8 * byte)
+                if col < 0:
+                    ints[row + i + j] = np.int64(v)
+                else:
+                    floats[row + i + j, col] = np.array([v]).view(np.float64)[0]
+            i += m
+            q += np.int64(ln)
+        else:
+            q = _skip(buf, q, wt, b)
+        if q < 0:
+            return ERR_MALFORMED
+    return 0 if i == n else ERR_UNEQUAL
+
+
+@njit(cache=True)
+def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos, seen, bounds):  # noqa: ANN001, ANN201
+    """Decode the messages into ``t_out`` (int64) and the float64 arrays of ``outs`` from row ``pos``;
+    ``seen[slot]`` is set for arrays that received a column and ``bounds[k+1]`` is the row after message
+    ``k``.  Returns the next free row, or a negative error (ERR_*)."""
+    bounds[0] = pos
+    n_slots = len(outs)
+    n_fields = fmap.shape[0]
+    dummy = np.empty((0, 1), dtype=np.float64)
+    for k in range(data_starts.size):
+        a, b = data_starts[k], data_ends[k]
+        n = _message_samples(buf, a, b, time_field)
+        if n < 0:
+            return n
+        present = np.zeros((n_slots, 4), dtype=np.bool_)
+        q = a
+        while q < b:
+            key, q = _get_uvarint(buf, q, b)
+            if q < 0:
+                return ERR_MALFORMED
+            f = np.int64(key >> np.uint64(3))
+            wt = np.int64(key & np.uint64(7))
+            if wt == 2 and (f == time_field or (f < n_fields and fmap[f, 0] >= 0)):
+                ln, q = _get_uvarint(buf, q, b)
+                e = q + np.int64(ln)
+                if q < 0 or e > b:
+                    return ERR_MALFORMED
+                if f == time_field:
+                    err = _decode_column(buf, q, e, n, t_out, dummy, pos, -1)
+                else:
+                    s, c = fmap[f, 0], fmap[f, 1]
+                    err = _decode_column(buf, q, e, n, t_out, outs[s], pos, c)
+                    present[s, c] = True
+                    seen[s] = True
+                if err < 0:
+                    return err
+                q = e
+            else:
+                q = _skip(buf, q, wt, b)
+                if q < 0:
+                    return ERR_MALFORMED
+        for s in range(n_slots):
+            arr = outs[s]
+            for c in range(arr.shape[1]):
+                if not present[s, c]:
+                    for i in range(n):
+                        arr[pos + i, c] = NAN_VALUE
+        pos += n
+        bounds[k + 1] = pos
+    return pos
