@@ -226,6 +226,15 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
         yield layout.data_line + emitted, {c: np.concatenate(pending[c]) for c in types}
 
 
+def is_number(cell: str | bytes) -> bool:
+    """True for a cell that :class:`float` reads (``nan`` and ``inf`` included)."""
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
 def read_head_lines(path: Path, max_lines: int, max_bytes: int = 1 << 20) -> list[str]:
     """The first ``max_lines`` lines of a text file (decoded as UTF-8, BOM and line ends removed)."""
     with open(path, "rb") as f:

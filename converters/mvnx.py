@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters.boundary import apply_placement, check_rate, choose_frame, finish, recording_info
+from converters.csv_stream import is_number
 from converters.registry import ConvertOptions, register
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import (
@@ -34,6 +35,7 @@ from toolkit.conventions import (
     LATEST_NS,
     TIME_RANGE_TEXT,
     check_log_time,
+    datetime_ns,
     detect_heading_frame,
     frame_to_enu,
     quat_conj,
@@ -45,7 +47,6 @@ from toolkit.conventions import (
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
-CALIBRATION_TYPES = ("identity", "tpose", "tpose-isb", "npose")
 SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
                                    "sensorAngularVelocity": 3, "sensorMagneticField": 3, "sensorOrientation": 4}
 SEGMENT_ELEMENTS: dict[str, int] = {"orientation": 4}
@@ -53,7 +54,6 @@ GRAVITY_REBUILD = GRAVITY
 """m/s² added back (along global +z) when rebuilding the specific force from free acceleration."""
 DETECT_FRAMES = 600
 SEGMENT_PREFIX = "segment."
-PERSONAL_FIELDS = ("label", "originalFilename", "comment")
 _COMMENT = re.compile(rb"<!--.*?-->", re.DOTALL)
 _ROOT = re.compile(rb"<(?:[A-Za-z_][\w.-]*:)?mvnx[\s>/]")
 
@@ -203,10 +203,7 @@ class MvnxConverter:
 
     def sniff(self, path: Path, head: bytes) -> bool:
         """An ``<mvnx`` element outside XML comments near the start of the file."""
-        text = head
-        if text.startswith((b"\xff\xfe", b"\xfe\xff")):
-            return False
-        return bool(_ROOT.search(_COMMENT.sub(b"", text)))
+        return not head.startswith((b"\xff\xfe", b"\xfe\xff")) and bool(_ROOT.search(_COMMENT.sub(b"", head)))
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         if len(paths) != 1:
@@ -253,7 +250,7 @@ def _layout(path: Path, h: MvnxHeader) -> _Layout:
         rate_hz = float(rate) if rate else None
     except ValueError:
         raise InputFormatError(path, f"subject frameRate={rate!r}; expected a rate in Hz") from None
-    check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
+    rate_hz = check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
     for what, labels, count_attr in (("segment", segs, "segmentCount"), ("sensor", sens, "sensorCount")):
         declared = h.frames.get(count_attr) or (h.subject.get(count_attr) if what == "segment" else None)
         if declared and not declared.strip().isdigit():
@@ -261,7 +258,7 @@ def _layout(path: Path, h: MvnxHeader) -> _Layout:
         if declared and labels and int(declared) != len(labels):
             raise InputFormatError(path, f"{count_attr}={declared} but {len(labels)} <{what}> labels; expected "
                                    "them to agree")
-    return _Layout(sens, segs, sensor_el, segment_el, rate_hz if rate_hz and rate_hz > 0 else None)
+    return _Layout(sens, segs, sensor_el, segment_el, rate_hz)
 
 
 def _append(fr: _Frames, attrs: dict, texts: dict[str, str]) -> None:
@@ -293,7 +290,7 @@ def _decode(path: Path, fr: _Frames, layout: _Layout, h: MvnxHeader) -> dict[str
             flat = None
         if flat is None or flat.shape != (n, want):
             for i, tx in enumerate(texts):
-                bad = next((tok for tok in tx.split() if not _is_float(tok)), None)
+                bad = next((tok for tok in tx.split() if not is_number(tok)), None)
                 if bad is not None:
                     _bad_frame(path, fr, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
                 got = len(tx.split())
@@ -304,14 +301,6 @@ def _decode(path: Path, fr: _Frames, layout: _Layout, h: MvnxHeader) -> dict[str
             raise InputFormatError(path, f"<{name}>: unreadable numbers in frames index={fr.index[0]}..{fr.index[-1]}")
         out[name] = flat.reshape(n, len(labels), width)
     return out
-
-
-def _is_float(tok: str) -> bool:
-    try:
-        float(tok)
-    except ValueError:
-        return False
-    return True
 
 
 def _bad_frame(path: Path, fr: _Frames, i: int, message: str) -> None:
@@ -346,7 +335,7 @@ def _parse_rec_date(text: str) -> int | None:
             d = _dt.datetime.strptime(" ".join(text.split()), fmt).replace(tzinfo=_dt.UTC)
         except ValueError:
             continue
-        return int(d.timestamp()) * 1_000_000_000 + d.microsecond * 1000
+        return datetime_ns(d)
     return None
 
 
@@ -450,9 +439,6 @@ def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDAr
                 placement=lab, channels=(), orientation_sources=("reference",),
                 extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
                        "reference": "segment orientation q_GB from MVN's body model (not a sensor)"}))
-        if not h.segments:
-            for lab in layout.segments:
-                names[SEGMENT_PREFIX + lab] = SEGMENT_PREFIX + sanitize_name(lab)
 
     keep = options.keep_personal_metadata
     mvnx_meta: dict[str, Any] = {
@@ -500,7 +486,7 @@ def _times(path: Path, fr: _Frames, plan: _Plan, info: RecordingInfo) -> NDArray
     try:
         time_ms = np.array(fr.time, dtype=np.float64)
     except (TypeError, ValueError):
-        i = next(i for i, t in enumerate(fr.time) if not _is_float(t or ""))
+        i = next(i for i, t in enumerate(fr.time) if not is_number(t or ""))
         _bad_frame(path, fr, i, f"attribute time={fr.time[i]!r}; expected ms since the start")
         raise
     far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= LATEST_NS))

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters.boundary import apply_placement, choose_frame, finish, recording_info, start_time, time_to_ns
+from converters.csv_stream import is_number
 from converters.registry import SNIFF_BYTES, ConvertOptions, register
 from converters.runs import RunTracker
 from toolkit.conventions import (
@@ -121,14 +122,6 @@ def check_column_names(path: Path) -> None:
                                    line=lineno)
 
 
-def _is_number(tok: bytes) -> bool:
-    try:
-        float(tok)
-    except ValueError:
-        return False
-    return True
-
-
 class OpportunityConverter:
     name = "opportunity"
     description = "OPPORTUNITY dataset .dat (250 space-separated numeric columns, 30 Hz, ms time, labels)"
@@ -143,7 +136,7 @@ class OpportunityConverter:
             return False
         for ln in lines:
             toks = ln.split()
-            if len(toks) != N_COLUMNS or not all(_is_number(t) for t in toks):
+            if len(toks) != N_COLUMNS or not all(is_number(t) for t in toks):
                 return False
             t0 = float(toks[0])
             if not (np.isfinite(t0) and t0 >= 0 and t0 == int(t0)):
@@ -268,12 +261,9 @@ def _raise_bad_line(path: Path, raw: list[str], first: int) -> None:
         if len(toks) != N_COLUMNS:
             raise InputFormatError(path, f"{len(toks)} columns; expected {N_COLUMNS} space-separated numbers "
                                    "(OPPORTUNITY .dat layout)", line=first + k)
-        for j, tok in enumerate(toks):
-            try:
-                float(tok)
-            except ValueError:
-                raise InputFormatError(path, f"{tok[:30]!r} is not a number (or NaN)", line=first + k,
-                                       column=j + 1) from None
+        bad = next((j for j, tok in enumerate(toks) if not is_number(tok)), None)
+        if bad is not None:
+            raise InputFormatError(path, f"{toks[bad][:30]!r} is not a number (or NaN)", line=first + k, column=bad + 1)
     raise InputFormatError(path, f"unreadable rows; expected {N_COLUMNS} space-separated numbers", line=first)
 
 
