@@ -168,16 +168,17 @@ class GyroFree(Estimator):
     defaults: ClassVar[dict[str, Any]] = {
         "node_rate_hz": 100.0,
         "qw": 1000.0,
-        "qw_par": 0.01,
+        "qw_par": 0.0057735,
         "tau_w_s": 1.0,
-        "sigma_acc": 0.05,
-        "k_lin": 1.0,
-        "tau_lin_s": 2.0,
+        "sigma_acc": 0.15,
+        "k_lin": 0.57735,
+        "tau_lin_s": 6.0,
         "acc_gate": 0.0,
         "sigma_mag": 0.02,
-        "mag_norm_tol": 0.05,
+        "mag_norm_tol": 0.259808,
         "mag_dip_tol_deg": 5.0,
         "mag_gate": 3.0,
+        "mag_cut": 0.0,
         "window_s": 10.0,
         "lag_s": 10.0,
         "init_s": 10.0,
@@ -198,7 +199,7 @@ class GyroFree(Estimator):
                     "tau_lin_s", "window_s", "max_gap_s"):
             if not float(p[key]) > 0.0:
                 raise ValueError(f"gyrofree: {key} must be > 0, not {p[key]!r}")
-        for key in ("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "lag_s", "init_s"):
+        for key in ("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lag_s", "init_s"):
             if not float(p[key]) >= 0.0:
                 raise ValueError(f"gyrofree: {key} must be >= 0, not {p[key]!r}")
         self.dec = max(1, int(math.floor(self.fs / float(p["node_rate_hz"]) + 1e-9)))
@@ -234,6 +235,7 @@ class GyroFree(Estimator):
         prm[kern.P_TAUM] = float(p["mag_norm_tol"]) if math.isfinite(field) else math.inf
         prm[kern.P_TAUD] = math.radians(float(p["mag_dip_tol_deg"])) if math.isfinite(dip_deg) else math.inf
         prm[kern.P_CM] = float(p["mag_gate"])
+        prm[kern.P_MCUT] = float(p["mag_cut"])
         prm[kern.P_G] = float(p["g"])
         prm[kern.P_FIELD] = field if math.isfinite(field) else 1.0
         prm[kern.P_DIP] = math.radians(dip_deg) if math.isfinite(dip_deg) else 0.0

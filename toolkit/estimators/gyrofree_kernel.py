@@ -24,9 +24,11 @@ Robust weights (measurement variances, per node):
   ``((‖a‖ − g)/g)²`` (the linear-acceleration power; ``tau_a = ∞`` switches the per-sample term off), then inflated
   by ``(d / (c_a · s))⁴`` when the innovation ``d = ‖z − ẑ‖`` exceeds ``c_a`` times its predicted
   standard deviation ``s`` (redescending: far outliers lose their influence);
-* mag: ``r_m = σ_m² · (1 + (‖m‖ − f)² / tau_m² + (dip − dip0)² / tau_dip²)²`` with the dip measured against
-  the filter's own vertical (``asin(ẑ_up · m̂)``), not the raw acc, and the same innovation inflation
-  with ``c_m``.
+* mag: ``r_m = σ_m² · (1 + D)²`` with ``D = (‖m‖ − f)² / tau_m² + min(dip_f − dip0, dip_a − dip0)² /
+  tau_dip²``, the dip measured against the filter's own vertical (``dip_f = asin(û · m̂)``) and against the
+  raw acc (``dip_a``), the smaller deviation counting (a disturbance changes the dip against any vertical,
+  fast motion only the raw acc's); a sample with ``D > mag_cut²`` is rejected outright; then the same
+  innovation inflation with ``c_m``.
 
 The backward (Rauch–Tung–Striebel) pass on the group: with ``x̂⁻_{k+1} = (q_k ⊗ Exp(ω_k dt), φ ω_k)``,
 ``e_{k+1} = [Log(q̂⁻_{k+1}⁻¹ ⊗ q^s_{k+1}), ω^s_{k+1} − φ ω_k]``, ``δ_k = P_k Fᵀ (P⁻_{k+1})⁻¹ e_{k+1}`` and
@@ -43,9 +45,9 @@ import numpy as np
 
 # Layout of the per-node parameter vector ``prm`` (float64).
 (P_DT, P_QW, P_PHI, P_SA2, P_TAUA, P_CA, P_SM2, P_TAUM, P_TAUD, P_CM, P_G, P_FIELD, P_DIP, P_P0TH, P_P0W,
- P_QWPAR, P_KA, P_EMA) = range(18)
-N_PRM = 18
-AXIS_TRUST = 36.0
+ P_QWPAR, P_KA, P_EMA, P_MCUT) = range(19)
+N_PRM = 19
+AXIS_TRUST = 4.0
 """Squared tolerance units within which the measured field direction sets the axis of the process noise."""
 
 
@@ -95,26 +97,45 @@ def _rt_times(q0, q1, q2, q3, v0, v1, v2):  # pragma: no cover - compiled
     return (r00 * v0 + r10 * v1 + r20 * v2, r01 * v0 + r11 * v1 + r21 * v2, r02 * v0 + r12 * v1 + r22 * v2)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _field_deviation(mx, my, mz, nm, u0, u1, u2, ax, ay, az, na, have_a, dip, taud, field, taum):  # pragma: no cover
+    """Squared deviation of a field sample from the local field, in tolerance units: norm term plus the
+    *smaller* of the dip terms against the filter's vertical ``u`` (unit) and against the raw acc.  A
+    magnetic disturbance changes the dip against any vertical; fast motion only the raw acc's."""
+    dn = (nm - field) / taum
+    sd = min(1.0, max(-1.0, (mx * u0 + my * u1 + mz * u2) / nm))
+    dd = (math.asin(sd) - dip) / taud
+    dd2 = dd * dd
+    if have_a:
+        sr = min(1.0, max(-1.0, (mx * ax + my * ay + mz * az) / (nm * na)))
+        dr = (math.asin(sr) - dip) / taud
+        dd2 = min(dd2, dr * dr)
+    return dn * dn + dd2
+
+
 @numba.njit(cache=True, nogil=True)
-def _update_vector(x, p, zh, z, r, c, hrow, ph):  # pragma: no cover - compiled
+def _update_vector(x, p, zh, z, r, c, hrow, ph, h):  # pragma: no cover - compiled
     """Measurement update of the error state ``x`` (6,) and ``p`` (6, 6) with a unit-vector measurement.
 
     ``zh`` predicted (3,), ``z`` measured (3,), ``r`` its variance, ``c`` the innovation threshold
-    (inflate ``r`` beyond it; ``c <= 0``: never).  ``hrow``, ``ph`` scratch (6,).  Returns the ``r`` used.
+    (inflate ``r`` beyond it; ``c <= 0``: never).  ``hrow``, ``ph`` (6,) and ``h`` (3, 3) scratch.  Returns
+    the ``r`` used.
     """
     # H = [[ẑ]×, 0]; rows of the skew matrix of ẑ
-    h = ((0.0, -zh[2], zh[1]), (zh[2], 0.0, -zh[0]), (-zh[1], zh[0], 0.0))
+    h[0, 0], h[0, 1], h[0, 2] = 0.0, -zh[2], zh[1]
+    h[1, 0], h[1, 1], h[1, 2] = zh[2], 0.0, -zh[0]
+    h[2, 0], h[2, 1], h[2, 2] = -zh[1], zh[0], 0.0
     if c > 0.0:
         d2 = 0.0
         hph = 0.0
         for i in range(3):
             e = z[i] - zh[i]
             for a in range(3):
-                e -= h[i][a] * x[a]
+                e -= h[i, a] * x[a]
             d2 += e * e
             for a in range(3):
                 for b in range(3):
-                    hph += h[i][a] * p[a, b] * h[i][b]
+                    hph += h[i, a] * p[a, b] * h[i, b]
         s2 = hph / 2.0 + r  # the skew rows span a plane: two effective components
         if d2 > 2.0 * c * c * s2:
             f = d2 / (2.0 * c * c * s2)
@@ -122,7 +143,7 @@ def _update_vector(x, p, zh, z, r, c, hrow, ph):  # pragma: no cover - compiled
     for i in range(3):
         for a in range(6):
             hrow[a] = 0.0
-        hrow[0], hrow[1], hrow[2] = h[i][0], h[i][1], h[i][2]
+        hrow[0], hrow[1], hrow[2] = h[i, 0], h[i, 1], h[i, 2]
         y = z[i] - zh[i]
         for a in range(3):
             y -= hrow[a] * x[a]
@@ -169,6 +190,8 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
     c11, c12, c22 = dt ** 3 / 3.0, dt * dt / 2.0, dt
     qpar, ka, ema = prm[P_QWPAR], prm[P_KA], prm[P_EMA]
     sq = np.zeros((3, 3))
+    amat = np.zeros((3, 3))
+    hs = np.zeros((3, 3))
     for k in range(n):
         ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
         mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
@@ -241,34 +264,35 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             a20 = 2.0 * (e1 * e3 + e0 * e2)
             a21 = 2.0 * (e2 * e3 - e0 * e1)
             a22 = 1.0 - 2.0 * (e1 * e1 + e2 * e2)
-            amat = ((a00, a01, a02), (a10, a11, a12), (a20, a21, a22))
+            amat[0, 0], amat[0, 1], amat[0, 2] = a00, a01, a02
+            amat[1, 0], amat[1, 1], amat[1, 2] = a10, a11, a12
+            amat[2, 0], amat[2, 1], amat[2, 2] = a20, a21, a22
             # fp = F P
             for b in range(6):
                 for i in range(3):
-                    fp[i, b] = (amat[i][0] * p[0, b] + amat[i][1] * p[1, b] + amat[i][2] * p[2, b]
+                    fp[i, b] = (amat[i, 0] * p[0, b] + amat[i, 1] * p[1, b] + amat[i, 2] * p[2, b]
                                 + dt * p[i + 3, b])
                     fp[i + 3, b] = phi * p[i + 3, b]
             # P = fp Fᵀ
             for a in range(6):
                 for i in range(3):
-                    p[a, i] = amat[i][0] * fp[a, 0] + amat[i][1] * fp[a, 1] + amat[i][2] * fp[a, 2] + dt * fp[a, i + 3]
+                    p[a, i] = amat[i, 0] * fp[a, 0] + amat[i, 1] * fp[a, 1] + amat[i, 2] * fp[a, 2] + dt * fp[a, i + 3]
                     p[a, i + 3] = phi * fp[a, i + 3]
             # Q: spectral density qw across the measured field direction m̂ (rotations the magnetometer
             # sees) and qw_par about it (rotations only the accelerometer sees); the predicted direction
-            # R̂ᵀ m_G where the field is implausible (norm and dip against the predicted vertical beyond
-            # AXIS_TRUST in tolerance units: a disturbance must not turn the axes) or missing
+            # R̂ᵀ m_G where the field is implausible (norm and dip deviation beyond AXIS_TRUST in squared
+            # tolerance units: a disturbance must not turn the axes) or missing
             u0, u1, u2 = _rt_times(q0, q1, q2, q3, mg0, mg1, mg2)
             if have_m:
                 v0, v1, v2 = _rt_times(q0, q1, q2, q3, 0.0, 0.0, 1.0)
-                sd = min(1.0, max(-1.0, (mx * v0 + my * v1 + mz * v2) / nm))
-                dd = (math.asin(sd) - dip) / prm[P_TAUD]
-                dn = (nm - field) / prm[P_TAUM]
-                if dd * dd + dn * dn < AXIS_TRUST:
+                dev = _field_deviation(mx, my, mz, nm, v0, v1, v2, ax, ay, az, na, have_a, dip, prm[P_TAUD], field,
+                                       prm[P_TAUM])
+                if dev < AXIS_TRUST:
                     u0, u1, u2 = mx / nm, my / nm, mz / nm
-            uu = (u0, u1, u2)
+            hs[0, 0], hs[0, 1], hs[0, 2] = u0, u1, u2
             for i in range(3):
                 for j in range(3):
-                    sq[i, j] = (qpar - qw) * uu[i] * uu[j]
+                    sq[i, j] = (qpar - qw) * hs[0, i] * hs[0, j]
                 sq[i, i] += qw
             for i in range(3):
                 for j in range(3):
@@ -293,7 +317,7 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             # weight: weighting samples by their own norm would bias the average of a zero-mean acceleration)
             dg = (na - g) / g
             st[8] = dg * dg if st[8] < 0.0 else st[8] + ema * (dg * dg - st[8])
-            _update_vector(x, p, zh, z, prm[P_SA2] * (1.0 + da * da) + ka * st[8], prm[P_CA], hrow, ph)
+            _update_vector(x, p, zh, z, prm[P_SA2] * (1.0 + da * da) + ka * st[8], prm[P_CA], hrow, ph, hs)
         if have_m:
             v0, v1, v2 = _rt_times(q0, q1, q2, q3, mg0, mg1, mg2)
             # the vertical after the acc update (first order: û ≈ u + u × δθ... via [u]× δθ)
@@ -303,12 +327,13 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             # predicted mag including the acc correction: ẑ + [ẑ]× δθ is what the update itself uses
             zh[0], zh[1], zh[2] = v0, v1, v2
             z[0], z[1], z[2] = mx / nm, my / nm, mz / nm
-            sd = (z[0] * uu0 + z[1] * uu1 + z[2] * uu2) / math.sqrt(uu0 * uu0 + uu1 * uu1 + uu2 * uu2)
-            sd = min(1.0, max(-1.0, sd))
-            dd = (math.asin(sd) - dip) / prm[P_TAUD]
-            dn = (nm - field) / prm[P_TAUM]
-            fm = 1.0 + dn * dn + dd * dd
-            _update_vector(x, p, zh, z, prm[P_SM2] * fm * fm, prm[P_CM], hrow, ph)
+            nu = math.sqrt(uu0 * uu0 + uu1 * uu1 + uu2 * uu2)
+            dev = _field_deviation(mx, my, mz, nm, uu0 / nu, uu1 / nu, uu2 / nu, ax, ay, az, na, have_a, dip,
+                                   prm[P_TAUD], field, prm[P_TAUM])
+            cut = prm[P_MCUT]
+            if cut <= 0.0 or dev < cut * cut:  # beyond ``cut`` tolerances the sample is no field at all
+                fm = 1.0 + dev
+                _update_vector(x, p, zh, z, prm[P_SM2] * fm * fm, prm[P_CM], hrow, ph, hs)
         # inject the error state: q ← q ⊗ Exp(δθ), ω ← ω + δω
         e0, e1, e2, e3 = _qexp(x[0], x[1], x[2])
         q0, q1, q2, q3 = _qmul(st[0], st[1], st[2], st[3], e0, e1, e2, e3)
