@@ -339,10 +339,39 @@ def count_samples(buf, data_starts, data_ends, time_field):  # noqa: ANN001, ANN
     return total
 
 
+@njit(cache=True, inline="always")
+def _varints(buf, q, e, out, i, n):  # noqa: ANN001, ANN202
+    """Decode the zigzag varints in ``buf[q:e]`` into ``out[i:]``; returns the count after, or -1 (more
+    than ``n`` values, or a varint running past ``e``)."""
+    while q < e:
+        b0 = buf[q]
+        if b0 < 0x80:
+            u = np.uint64(b0)
+            q += 1
+        else:
+            u = np.uint64(b0 & 0x7F)
+            shift = np.uint64(7)
+            q += 1
+            while True:
+                if q >= e or shift > np.uint64(63):
+                    return -1
+                bb = buf[q]
+                q += 1
+                u |= np.uint64(bb & 0x7F) << shift
+                if bb < 0x80:
+                    break
+                shift += np.uint64(7)
+        if i >= n:
+            return -1
+        out[i] = _unzigzag(u)
+        i += 1
+    return i
+
+
 @njit(cache=True)
-def _decode_column(buf, a, b, n, ints, floats, row, col):  # noqa: ANN001, ANN202
+def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN001, ANN202
     """Decode the Column ``buf[a:b]`` of ``n`` values into ``ints[row:]`` (a time column) or
-    ``floats[row:, col]``.  Returns 0 or a negative error."""
+    ``floats[row:, col]``; ``scratch`` holds at least ``n`` int64.  Returns 0 or a negative error."""
     d = 0
     order = 0
     q = a
@@ -364,10 +393,8 @@ def _decode_column(buf, a, b, n, ints, floats, row, col):  # noqa: ANN001, ANN20
             return ERR_MALFORMED
     if d > 22 or d < -22 or order > 2:
         return ERR_MALFORMED
-    scale = POW10[d] if d >= 0 else POW10[-d]
     i = 0
-    k1 = np.int64(0)
-    k2 = np.int64(0)
+    shuffled = False
     q = a
     while q < b:
         key, q = _get_uvarint(buf, q, b)
@@ -375,35 +402,23 @@ def _decode_column(buf, a, b, n, ints, floats, row, col):  # noqa: ANN001, ANN20
             return ERR_MALFORMED
         f = np.int64(key >> np.uint64(3))
         wt = np.int64(key & np.uint64(7))
-        if f == 3 and (wt == 2 or wt == 0):
-            e = q
-            if wt == 2:
-                ln, q = _get_uvarint(buf, q, b)
-                e = q + np.int64(ln)
-                if q < 0 or e > b:
-                    return ERR_MALFORMED
-            while (wt == 2 and q < e) or (wt == 0 and q == e):
-                u, q = _get_uvarint(buf, q, b)
-                if q < 0 or i >= n:
-                    return ERR_UNEQUAL if q >= 0 else ERR_MALFORMED
-                r = _unzigzag(u)
-                if order == 2 and i >= 2:
-                    k = r + 2 * k1 - k2
-                elif order >= 1:
-                    k = r + k1
-                else:
-                    k = r
-                k2 = k1
-                k1 = k
-                if col < 0:
-                    ints[row + i] = k
-                elif d >= 0:
-                    floats[row + i, col] = k / scale
-                else:
-                    floats[row + i, col] = k * scale
-                i += 1
-                if wt == 0:
-                    break
+        if f == 3 and wt == 2:
+            ln, q = _get_uvarint(buf, q, b)
+            e = q + np.int64(ln)
+            if q < 0 or e > b:
+                return ERR_MALFORMED
+            i = _varints(buf, q, e, scratch, i, n)
+            if i < 0:
+                return ERR_UNEQUAL
+            q = e
+        elif f == 3 and wt == 0:
+            e = _skip(buf, q, 0, b)
+            if e < 0:
+                return ERR_MALFORMED
+            i = _varints(buf, q, e, scratch, i, n)
+            if i < 0:
+                return ERR_UNEQUAL
+            q = e
         elif f == 4 and wt == 2:
             ln, q = _get_uvarint(buf, q, b)
             m = np.int64(ln) // 8
@@ -415,17 +430,44 @@ def _decode_column(buf, a, b, n, ints, floats, row, col):  # noqa: ANN001, ANN20
                 v = np.uint64(0)
                 for byte in range(8):
                     v |= np.uint64(buf[q + byte * m + j]) << np.uint64(8 * byte)
-                if col < 0:
-                    ints[row + i + j] = np.int64(v)
-                else:
-                    floats[row + i + j, col] = np.array([v]).view(np.float64)[0]
+                scratch[i + j] = np.int64(v)  # the bits, reinterpreted below
+            shuffled = True
             i += m
             q += np.int64(ln)
         else:
             q = _skip(buf, q, wt, b)
-        if q < 0:
-            return ERR_MALFORMED
-    return 0 if i == n else ERR_UNEQUAL
+            if q < 0:
+                return ERR_MALFORMED
+    if i != n:
+        return ERR_UNEQUAL
+    if shuffled:
+        if col < 0:
+            for j in range(n):
+                ints[row + j] = scratch[j]
+        else:
+            bits = scratch[:n].view(np.float64)
+            for j in range(n):
+                floats[row + j, col] = bits[j]
+        return 0
+    if order == 1:
+        for j in range(1, n):
+            scratch[j] += scratch[j - 1]
+    elif order == 2 and n >= 2:
+        scratch[1] += scratch[0]
+        for j in range(2, n):
+            scratch[j] += 2 * scratch[j - 1] - scratch[j - 2]
+    if col < 0:
+        for j in range(n):
+            ints[row + j] = scratch[j]
+    elif d >= 0:
+        scale = POW10[d]
+        for j in range(n):
+            floats[row + j, col] = scratch[j] / scale
+    else:
+        scale = POW10[-d]
+        for j in range(n):
+            floats[row + j, col] = scratch[j] * scale
+    return 0
 
 
 @njit(cache=True)
@@ -437,11 +479,14 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
     n_slots = len(outs)
     n_fields = fmap.shape[0]
     dummy = np.empty((0, 1), dtype=np.float64)
+    scratch = np.empty(0, dtype=np.int64)
     for k in range(data_starts.size):
         a, b = data_starts[k], data_ends[k]
         n = _message_samples(buf, a, b, time_field)
         if n < 0:
             return n
+        if scratch.size < n:
+            scratch = np.empty(n, dtype=np.int64)
         present = np.zeros((n_slots, 4), dtype=np.bool_)
         q = a
         while q < b:
@@ -456,10 +501,10 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
                 if q < 0 or e > b:
                     return ERR_MALFORMED
                 if f == time_field:
-                    err = _decode_column(buf, q, e, n, t_out, dummy, pos, -1)
+                    err = _decode_column(buf, q, e, n, t_out, dummy, pos, -1, scratch)
                 else:
                     s, c = fmap[f, 0], fmap[f, 1]
-                    err = _decode_column(buf, q, e, n, t_out, outs[s], pos, c)
+                    err = _decode_column(buf, q, e, n, t_out, outs[s], pos, c, scratch)
                     present[s, c] = True
                     seen[s] = True
                 if err < 0:
