@@ -108,6 +108,12 @@ def _err(path: Path, msg: str) -> InputFormatError:
     return InputFormatError(path, msg)
 
 
+def _check_keys(path: Path, where: str, table: dict, known: set[str]) -> None:
+    for k in table:
+        if k not in known:
+            raise _err(path, f"{where} has unknown key {k!r}; expected one of {', '.join(sorted(known))}")
+
+
 def _ref(path: Path, where: str, v: Any) -> str | int:
     if isinstance(v, bool) or not isinstance(v, (str, int)):
         raise _err(path, f"{where}: expected a column name (string) or a 0-based column index, found {v!r}")
@@ -133,9 +139,7 @@ def read_mapping(path: str | Path) -> Mapping:
     for tname, table in (("file", fl), ("time", tm)):
         if not isinstance(table, dict):
             raise _err(path, f"[{tname}] must be a table")
-        for k in table:
-            if k not in _KNOWN[tname]:
-                raise _err(path, f"[{tname}] has unknown key {k!r}; expected one of {', '.join(sorted(_KNOWN[tname]))}")
+        _check_keys(path, f"[{tname}]", table, _KNOWN[tname])
     m = Mapping(path=path)
     m.delimiter = fl.get("delimiter", ",")
     if not isinstance(m.delimiter, str) or len(m.delimiter) != 1 or m.delimiter in "\r\n\"":
@@ -185,10 +189,7 @@ def read_mapping(path: str | Path) -> Mapping:
         where = f"[[sensor]] #{i}"
         if not isinstance(s, dict):
             raise _err(path, f"{where}: expected a table")
-        for k in s:
-            if k not in _KNOWN["sensor"]:
-                known = ", ".join(sorted(_KNOWN["sensor"]))
-                raise _err(path, f"{where} has unknown key {k!r}; expected one of {known}")
+        _check_keys(path, where, s, _KNOWN["sensor"])
         name = s.get("name", "{file}" if len(sens) == 1 else f"sensor{i}")
         if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.{}-]+", name):
             raise _err(path, f"{where} name: expected letters, digits, '_', '.', '-' (and {{file}}), found {name!r}")
@@ -203,23 +204,20 @@ def read_mapping(path: str | Path) -> Mapping:
             sm.cols[kind] = [_ref(path, f"{where} {kind}", r) for r in refs]
         if not sm.cols:
             raise _err(path, f"{where}: expected at least one of acc, gyr, mag, quat")
-        for kind, fn in (("acc", units.acc_factor), ("gyr", units.gyr_factor), ("mag", units.mag_factor)):
+        for kind, fn, choices in (("acc", units.acc_factor, "m/s^2, g or mg"),
+                                  ("gyr", units.gyr_factor, "rad/s or deg/s"),
+                                  ("mag", units.mag_factor, "uT, mT, nT, gauss or a.u.")):
             if kind not in sm.cols:
                 continue
             key = f"{kind}_unit"
             if key not in s:
-                choices = {"acc": "m/s^2, g or mg", "gyr": "rad/s or deg/s", "mag": "uT, mT, nT, gauss or a.u."}
-                raise _err(path, f"{where} {key}: missing; expected {choices[kind]}")
+                raise _err(path, f"{where} {key}: missing; expected {choices}")
             try:
-                k = fn(str(s[key]))
+                setattr(sm, f"{kind}_factor", fn(str(s[key])))
             except KeyError:
                 raise _err(path, f"{where} {key}: unknown unit {s[key]!r}") from None
-            if kind == "acc":
-                sm.acc_factor = k
-            elif kind == "gyr":
-                sm.gyr_factor = k
-            else:
-                sm.mag_factor, sm.mag_unit = k, str(s[key])
+            if kind == "mag":
+                sm.mag_unit = str(s[key])
         if "quat" in sm.cols:
             for key, allowed in (("quat_order", ("wxyz", "xyzw")),
                                  ("quat_direction", ("sensor->global", "global->sensor")),
@@ -261,7 +259,6 @@ def find_mapping(path: Path) -> Path | None:
 class _FilePlan:
     path: Path
     layout: CsvLayout
-    names: list[str]
     sensors: list[tuple[SensorMap, SensorInfo]]
     time_col: str | None
     offset_ns: int = 0
@@ -362,7 +359,7 @@ def _file_plan(m: Mapping, p: Path, used: set[str]) -> _FilePlan:
                         extra={"file": p.name, "columns": resolved, "dropped_non_increasing_time_rows": 0})
         sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
         pairs.append((sm_resolved, si))
-    return _FilePlan(path=p, layout=layout, names=names, sensors=pairs, time_col=time_col)
+    return _FilePlan(path=p, layout=layout, sensors=pairs, time_col=time_col)
 
 
 def _first_pass_of(m: Mapping, plan: _FilePlan, options: ConvertOptions, warnings: list[str]) -> tuple[int, str]:
@@ -429,9 +426,7 @@ class GenericCsvConverter:
     description = "any CSV/TSV described by a TOML column mapping (--mapping M.toml, or <file>.toml beside it)"
 
     def sniff(self, path: Path, head: bytes) -> bool:
-        if b"\x00" in head[:4096]:
-            return False
-        return find_mapping(path) is not None
+        return b"\x00" not in head[:4096] and find_mapping(path) is not None
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         paths = [Path(p) for p in paths]
