@@ -72,6 +72,10 @@ _GROUPS = {
     "gyr": ("Gyr_X", "Gyr_Y", "Gyr_Z"),
     "mag": ("Mag_X", "Mag_Y", "Mag_Z"),
 }
+HEADER_FIELDS = {"device_tag": "DeviceTag", "app_version": "AppVersion", "sync_status": "SyncStatus",
+                 "filter_profile": "FilterProfile", "measurement_mode": "Measurement Mode",
+                 "start_time_header": "StartTime"}
+"""Sensor metadata key -> the header line it is copied from."""
 _UNIT_RE = re.compile(r"^\s*(?P<name>[^\s(\[]+)\s*(?:[(\[](?P<unit>[^)\]]*)[)\]])?\s*$")
 
 
@@ -261,8 +265,7 @@ def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | 
     if "quat" in f.groups:
         q = np.stack([cols[c] for c in f.groups["quat"]], axis=1)
         zero = np.all(q == 0.0, axis=1)
-        q = quat_normalize(np.where(zero[:, None], np.nan, q))
-        return q
+        return quat_normalize(np.where(zero[:, None], np.nan, q))
     if "euler" in f.groups:
         e = np.radians(np.stack([cols[c] for c in f.groups["euler"]], axis=1))
         return matrix_to_quat(euler_zyx_to_matrix(e[:, 0], e[:, 1], e[:, 2]))
@@ -323,14 +326,10 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
                 mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
             q = None if q_src is None else frame_to_enu(q_src, frame)
             yield from cut_blocks(t, per_block, [(st.sensor.name, acc, gyr, mag, q)])
-        ex = st.sensor.extra
-        ex["packet_gaps"] = st.gaps
-        ex["missing_packets"] = st.missing
-        ex["dropped_non_increasing_time_rows"] = st.dropped
-        ex["sample_time_fine_wraps"] = st.time.wraps
-        ex["sample_time_fine_reboots"] = st.time.reboots
-        ex["late_rows"] = st.time.late
-        ex["repeated_rows"] = st.time.repeats
+        st.sensor.extra.update(packet_gaps=st.gaps, missing_packets=st.missing,
+                               dropped_non_increasing_time_rows=st.dropped, sample_time_fine_wraps=st.time.wraps,
+                               sample_time_fine_reboots=st.time.reboots, late_rows=st.time.late,
+                               repeated_rows=st.time.repeats)
         warnings.extend(st.warnings())
 
 
@@ -396,12 +395,7 @@ def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warn
                           ("gyr", "gyr" in f.groups), ("mag", "mag" in f.groups)) if ok]
     extra: dict = {
         "file": f.path.name,
-        "device_tag": f.header.get("DeviceTag", ""),
-        "app_version": f.header.get("AppVersion", ""),
-        "sync_status": f.header.get("SyncStatus", ""),
-        "filter_profile": f.header.get("FilterProfile", ""),
-        "measurement_mode": f.header.get("Measurement Mode", ""),
-        "start_time_header": f.header.get("StartTime", ""),
+        **{key: f.header.get(line, "") for key, line in HEADER_FIELDS.items()},
         "columns": f.names,
         "gyr_unit_in_file": _gyro_scale(f)[1] if "gyr" in f.groups else "",
         "acc_source": ("Acc columns (sensor frame)" if "acc" in f.groups else
