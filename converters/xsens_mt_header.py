@@ -64,6 +64,16 @@ _RATE = re.compile(r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|
                    re.IGNORECASE)
 
 
+class HeaderField:
+    """A ``// key: value`` line of the header as an attribute: the value as written, '' when absent."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+
+    def __get__(self, header: MtHeader, owner: type | None = None) -> str:
+        return header.fields.get(self.key, "")
+
+
 @dataclass
 class MtHeader:
     """What the header lines and the column line of one export say.
@@ -89,42 +99,19 @@ class MtHeader:
     """1-based line of every ``// key: value`` field."""
 
     # -- typed views ---------------------------------------------------------------------------------------
-    @property
-    def device_id(self) -> str:
-        return self.fields.get("DeviceId", "")
-
-    @property
-    def product(self) -> str:
-        return self.fields.get("ProductCode", "")
-
-    @property
-    def firmware(self) -> str:
-        return self.fields.get("Firmware Version", "")
-
-    @property
-    def hardware(self) -> str:
-        return self.fields.get("Hardware Version", "")
-
-    @property
-    def filter_profile(self) -> str:
-        return self.fields.get("Filter Profile", "")
-
-    @property
-    def mt_manager_version(self) -> str:
-        return self.fields.get("MT Manager version", "")
-
-    @property
-    def xda_version(self) -> str:
-        return self.fields.get("XDA version", "")
+    device_id = HeaderField("DeviceId")
+    product = HeaderField("ProductCode")
+    firmware = HeaderField("Firmware Version")
+    hardware = HeaderField("Hardware Version")
+    filter_profile = HeaderField("Filter Profile")
+    mt_manager_version = HeaderField("MT Manager version")
+    xda_version = HeaderField("XDA version")
+    start_time_text = HeaderField("Start Time")
 
     @property
     def coordinate_system(self) -> str:
         """``ENU``/``NED``/``NWU`` as the header says, '' when it says nothing."""
         return self.fields.get("Coordinate system", "").upper()
-
-    @property
-    def start_time_text(self) -> str:
-        return self.fields.get("Start Time", "")
 
     @property
     def update_rate_hz(self) -> float | None:
