@@ -370,9 +370,13 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
     ms_first: float | None = None
     last_ms = -np.inf
 
-    def label_block(track: str, starts: NDArray, ends: NDArray, vals: NDArray) -> EventBlock:
-        names = legend.get(track, {})
-        return EventBlock(f"labels.{track}", starts, ends, [names.get(int(v), str(int(v))) for v in vals])
+    def events(key: str, starts: NDArray, ends: NDArray, vals: NDArray) -> Iterator[EventBlock]:
+        """The closed runs of an IMU's ``missing`` track or of label track ``key``, when there are any."""
+        if starts.size and key in IMUS:
+            yield EventBlock("missing", starts, ends, ["missing"] * starts.size, key)
+        elif starts.size:
+            names = legend.get(key, {})
+            yield EventBlock(f"labels.{key}", starts, ends, [names.get(int(v), str(int(v))) for v in vals])
 
     for first_line, rows in _read_chunks(path, CHUNK_ROWS):
         ms = rows[:, 0]
@@ -403,22 +407,12 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
                 sl = slice(i, i + per)
                 yield ImuBlock(imu, t[sl], acc[sl], gyr[sl], mag[sl])
                 yield OrientationBlock(imu, "reference", t[sl], q[sl])
-            st, en, _ = missing[imu].feed(lost.astype(np.int64), t)
-            if st.size:
-                yield EventBlock("missing", st, en, ["missing"] * st.size, imu)
+            yield from events(imu, *missing[imu].feed(lost.astype(np.int64), t))
         for track, col in LABEL_TRACKS.items():
             v = np.nan_to_num(rows[:, col], nan=0.0).astype(np.int64)
-            st, en, vals = labels[track].feed(v, t)
-            if st.size:
-                yield label_block(track, st, en, vals)
-    for imu, tr in missing.items():
-        st, en, _ = tr.finish()
-        if st.size:
-            yield EventBlock("missing", st, en, ["missing"] * st.size, imu)
-    for track, tr in labels.items():
-        st, en, vals = tr.finish()
-        if st.size:
-            yield label_block(track, st, en, vals)
+            yield from events(track, *labels[track].feed(v, t))
+    for key, tracker in [*missing.items(), *labels.items()]:
+        yield from events(key, *tracker.finish())
 
 
 register(OpportunityConverter())
