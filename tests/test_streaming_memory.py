@@ -10,36 +10,13 @@ samples of an hour, so a command that kept its input or output in memory would n
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import tempfile
-from pathlib import Path
 
 import pytest
+from helpers.peak_rss import HAS_PROC, run_gyrofree
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="peak RSS is read from /proc")
+pytestmark = pytest.mark.skipif(not HAS_PROC, reason="peak RSS is read from /proc")
 
-GYROFREE = [sys.executable, "-c", (
-    "import os\n"
-    "from toolkit.cli.main import main\n"
-    "try:\n"
-    "    main()\n"
-    "finally:\n"
-    "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
-    "    open(os.environ['GYROFREE_HWM_FILE'], 'w').write(hwm[0])\n")]
 SLACK = 24 * 2**20  # bytes: allocator and import noise between two runs of the same command
-
-
-def _run(args: list[str]) -> tuple[int, str]:
-    """Run ``gyrofree ARGS``; return its peak RSS in bytes and its stdout (fails on a non-zero exit)."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
-    with tempfile.TemporaryDirectory() as d:
-        env["GYROFREE_HWM_FILE"] = hwm = os.path.join(d, "hwm")
-        r = subprocess.run(GYROFREE + args, capture_output=True, text=True, env=env)
-        assert r.returncode == 0, f"gyrofree {' '.join(args)} failed:\n{r.stderr[-3000:]}"
-        return int(Path(hwm).read_text()) * 1024, r.stdout  # VmHWM is in kB
 
 
 @pytest.fixture(scope="module")
@@ -49,12 +26,12 @@ def peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, int]]
     for label, duration in (("hour", "1h"), ("day", "24h")):
         arch = tmp / f"{label}.mcap"
         rss: dict[str, int] = {}
-        rss["simulate"], _ = _run(["simulate", "-o", str(arch), "--sensors", "1", "--duration", duration,
+        rss["simulate"], _ = run_gyrofree(["simulate", "-o", str(arch), "--sensors", "1", "--duration", duration,
                                    "--gaps", "--disturbance", "--quiet"])
-        rss["info"], text = _run(["info", str(arch), "--json"])
+        rss["info"], text = run_gyrofree(["info", str(arch), "--json"])
         samples = sum(int(s.get("samples") or 0) for s in json.loads(text)["sensors"])
-        rss["export"], _ = _run(["export", str(arch), "-o", str(tmp / f"{label}-parquet"), "--quiet"])
-        rss["process"], _ = _run(["process", str(arch), "-o", str(tmp / f"{label}-seed.mcap"), "-e", "seed",
+        rss["export"], _ = run_gyrofree(["export", str(arch), "-o", str(tmp / f"{label}-parquet"), "--quiet"])
+        rss["process"], _ = run_gyrofree(["process", str(arch), "-o", str(tmp / f"{label}-seed.mcap"), "-e", "seed",
                                   "--quiet"])
         result[label] = rss | {"samples": samples}
         for p in (arch, tmp / f"{label}-seed.mcap"):

@@ -9,40 +9,22 @@ No time is measured.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import pytest
+from helpers.peak_rss import HAS_PROC, run_gyrofree
 from helpers.view_rrd import Rrd
 
-GYROFREE = [sys.executable, "-c", (
-    "import os\n"
-    "from toolkit.cli.main import main\n"
-    "try:\n"
-    "    main()\n"
-    "finally:\n"
-    "    peak = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]\n"
-    "    open(os.environ['VIEW_TEST_HWM'], 'w').write(peak)\n")]
 SLACK = 32 * 2**20  # bytes: allocator and import noise between two runs
 
 
 def _run(args: list[str]) -> int:
     """Run ``gyrofree ARGS`` as a child process; return its peak RSS in bytes."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
-    with tempfile.TemporaryDirectory() as d:
-        env["VIEW_TEST_HWM"] = hwm = os.path.join(d, "hwm")
-        r = subprocess.run(GYROFREE + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, text=True,
-                           check=False)
-        assert r.returncode == 0, f"gyrofree {' '.join(args)} failed:\n{r.stderr[-3000:]}"
-        return int(Path(hwm).read_text()) * 1024  # VmHWM is in kB
+    return run_gyrofree(args)[0]
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="peak RSS is read from /proc")
+@pytest.mark.skipif(not HAS_PROC, reason="peak RSS is read from /proc")
 def test_view_memory_is_flat_from_an_hour_to_a_day(tmp_path: Path) -> None:
     peaks: dict[str, int] = {}
     for label, duration in (("hour", "1h"), ("day", "24h")):
