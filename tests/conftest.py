@@ -6,7 +6,9 @@
 * ``helpers.view_archives`` / ``helpers.view_rrd`` — archives whose views are known in closed form, and a
   reader of the ``.rrd`` Rerun writes;
 * ``helpers.counter_oracles`` — loop-per-sample oracles for counter unwrapping;
-* ``helpers.calibration_data``, ``helpers.study_data`` — magnetometer and study inputs.
+* ``helpers.calibration_data``, ``helpers.study_data`` — magnetometer and study inputs;
+* ``helpers.archive_v2_oracle`` — an independent reading of v2 block messages (the decoder's oracle);
+* ``helpers.peak_rss`` — gyrofree as a child process that reports its own peak RSS.
 """
 
 from __future__ import annotations

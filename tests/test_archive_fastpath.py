@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from helpers.archive_v2_oracle import imu_message
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from tests.archive_v2_oracle import imu_message
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks as codec
 from toolkit.archive.codec import blocks_v1, wire

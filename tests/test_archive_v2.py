@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.archive_v2_oracle import column_values, imu_message, orientation_message
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from tests.archive_v2_oracle import column_values, imu_message, orientation_message
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks_v2, wire
 from toolkit.archive.codec.blocks import IMU_SCHEMA, decode_messages
