@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.errors import ParameterError, UserError
+from toolkit.errors import InputError, ParameterError, UserError
 
 STUDY_FILE = "study.toml"
 
@@ -56,12 +56,12 @@ TOP_KEYS = {"study", "defaults", "recording"}
 SPLITS = ("day", "none")
 
 
-class StudyConfigError(UserError):
+class StudyConfigError(InputError):
     """``study.toml`` is not what a study needs; the message names the file and the key."""
 
     def __init__(self, path: Path, key: str, message: str):
-        super().__init__(f"{path}: {key}: {message}")
-        self.path, self.key = path, key
+        super().__init__(path, f"{key}: {message}")
+        self.key = key
 
 
 @dataclass(frozen=True)
