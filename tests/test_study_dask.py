@@ -133,8 +133,9 @@ def test_killing_a_worker_mid_run_loses_nothing(reference: Path, cluster: tuple[
         assert r.returncode == 0, r.stderr
         m = re.search(r"(\d+) computed, (\d+) up to date, 0 failed", r.stderr)
         assert m and int(m[2]) >= done_at_kill, r.stderr
-    else:
-        assert "6 computed, 0 up to date, 0 failed" in text, text
+    else:  # a task that finished on the killed worker but whose result was lost runs again: up to date
+        m = re.search(r"6 tasks in .* (\d+) computed, (\d+) up to date, 0 failed", text)
+        assert m and int(m[1]) + int(m[2]) == 6, text
     got, want = _final(root), outputs(reference)
     assert sorted(got) == sorted(want)
     assert [k for k in want if got[k] != want[k]] == []
