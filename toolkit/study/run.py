@@ -119,6 +119,7 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
     for fut in pending:
         spec = specs.pop(fut.key)
         res = _result(fut, spec)
+        fut.release()  # read: when its worker dies later, Dask must not compute it again for us
         summary.results.append(res)
         more = _follow_up(study.root, spec, res)
         for fn, *args in more:
