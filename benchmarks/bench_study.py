@@ -6,18 +6,27 @@ fresh copies of its inputs:
 
 * **direct**: the same task functions called one after another in this process (``run_serial``), after a
   warm-up run of one recording (imports, numba's cache) — the steps without Dask;
-* **1 worker** / **2 workers**: a ``LocalCluster`` of single-threaded worker processes, started and warmed up
-  (the same warm-up recording) before the clock starts, then ``run_on_client``.
+* **1 worker** / **2 workers**: a ``dask scheduler`` and single-threaded ``dask worker`` processes started
+  as separate processes on 127.0.0.1 and warmed up (the same warm-up recording) before the clock starts,
+  then ``run_on_client`` from a client connected for the run only.  (A LocalCluster would run its scheduler
+  in this process, and its event loop would then compete with the direct run for the GIL.)
 
 Each variant runs ``repeats`` times, interleaved (direct, 1, 2, direct, 1, 2, ...) so that all see the same
 share of a busy machine; the best wall time counts.  Goals (issue 12): 2 workers ≥ 1.7x faster than 1; the
 per-task overhead (1 worker against direct) ≤ 5 %; each worker's peak RSS does not grow with the study (its
-peak after its first task against after its last).
+peak after its first task against after its last).  The wall time of a Dask run minus the time spent inside
+its tasks is what Dask itself costs per task (submitting, scheduling, moving the small results); a task that
+runs slower inside a worker process than in this one shows up in the 1-worker-vs-direct ratio instead.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -59,14 +68,44 @@ def _rss_growth(results: list[Any]) -> dict[str, dict[str, float]]:
             for w, v in per.items()}
 
 
+def _cluster(d: Path, n: int) -> tuple[str, list[subprocess.Popen]]:
+    """A ``dask scheduler`` and ``n`` ``dask worker --nthreads 1`` processes; their address and processes."""
+    dask = str(Path(sys.executable).parent / "dask")
+    d.mkdir(parents=True)
+    f = d / "scheduler.json"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(f)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)]
+    while not f.exists() or not f.read_text().strip():
+        time.sleep(0.2)
+    address = json.loads(f.read_text())["address"]
+    for i in range(n):
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                                       "--no-dashboard", "--local-directory", str(d / f"w{i}")],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+    return address, procs
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in reversed(procs):
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
 def run(hours: float = 1.0, repeats: int = 2) -> dict[str, Any]:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from toolkit.study.config import load_study
     from toolkit.study.run import run_on_client, run_serial
     from toolkit.study.simulate import StudySimConfig, simulate_study
 
     tmp = Path(tempfile.mkdtemp(prefix="gyrofree-bench-study-"))
+    procs: list[subprocess.Popen] = []
     try:
         src = tmp / "src"
         t0 = time.perf_counter()
@@ -74,34 +113,36 @@ def run(hours: float = 1.0, repeats: int = 2) -> dict[str, Any]:
                                            seed=3, estimators=("seed",)))
         sim_s = time.perf_counter() - t0
         run_serial(load_study(_warm_study(src, tmp / "warm-direct")))
-        clusters = {}
+        addresses = {}
         for n in (1, 2):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False})
-            client = Client(cluster)
-            run_on_client(load_study(_warm_study(src, tmp / f"warm-{n}")), client, dashboard=False)
-            clusters[n] = (cluster, client)
+            address, ps = _cluster(tmp / f"cluster-{n}", n)
+            procs += ps
+            with Client(address, timeout="60s") as client:
+                client.wait_for_workers(n, timeout=120)
+                run_on_client(load_study(_warm_study(src, tmp / f"warm-{n}")), client, dashboard=False)
+            addresses[n] = address
         best: dict[str, float] = {}
         last: dict[str, Any] = {}
         for i in range(repeats):
             for name in ("direct", "1 worker", "2 workers"):
                 study = load_study(_fresh(src, tmp / f"run-{name.replace(' ', '')}-{i}"))
-                t = time.perf_counter()
                 if name == "direct":
+                    t = time.perf_counter()
                     summary = run_serial(study)
+                    wall = time.perf_counter() - t
                 else:
-                    summary = run_on_client(study, clusters[int(name[0])][1], dashboard=False)
-                wall = time.perf_counter() - t
+                    with Client(addresses[int(name[0])], timeout="60s") as client:
+                        t = time.perf_counter()
+                        summary = run_on_client(study, client, dashboard=False)
+                        wall = time.perf_counter() - t
                 assert summary.ok and summary.count("done") == 2 * RECORDINGS, [r.error for r in summary.failed]
                 best[name] = min(best.get(name, float("inf")), wall)
                 last[name] = summary
                 shutil.rmtree(study.root)
-        for cluster, client in clusters.values():
-            client.close()
-            cluster.close()
         tasks = 2 * RECORDINGS
         task_s = sum(r.seconds for r in last["direct"].results)
-        table = {name: {"wall s": best[name], "tasks": tasks, "s per task": best[name] / tasks}
+        table = {name: {"wall s": best[name], "tasks": tasks, "s per task": best[name] / tasks,
+                        "task s (inside the tasks, last run)": sum(r.seconds for r in last[name].results)}
                  for name in ("direct", "1 worker", "2 workers")}
         mem = _rss_growth(last["2 workers"].results)
         return {
@@ -112,16 +153,17 @@ def run(hours: float = 1.0, repeats: int = 2) -> dict[str, Any]:
             "per-task overhead, 1 worker vs direct (goal <= 5 %)":
                 f"{100 * (best['1 worker'] / best['direct'] - 1):.1f} % "
                 f"({(best['1 worker'] - best['direct']) / tasks * 1000:.0f} ms per task)",
+            "scheduling overhead, 1 worker: (wall - time inside the tasks) / tasks":
+                f"{(best['1 worker'] - sum(r.seconds for r in last['1 worker'].results)) / tasks * 1000:.1f} ms "
+                f"per task ({100 * (best['1 worker'] / sum(r.seconds for r in last['1 worker'].results) - 1):.1f} %)",
             "task time inside the tasks, direct run (s)": task_s,
             "worker peak RSS, 2 workers (first task -> last task)": mem,
             "simulate-study (s)": sim_s,
         }
     finally:
+        _stop(procs)
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
-    import json
-    import sys
-
     print(json.dumps(run(*(float(a) for a in sys.argv[1:2])), indent=1, default=str))
