@@ -12,7 +12,7 @@ import datetime as dt
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -102,6 +102,7 @@ def test_times_outside_int64_ns_are_refused_with_the_range(when):
 @settings(max_examples=100, deadline=None)
 @given(value=st.one_of(st.integers(-(10**30), 10**30).map(str), FLOATS.map(repr),
                        st.sampled_from(["inf", "-inf", "nan", "1e300", "1e309", "9" * 40, "-" + "9" * 40])))
+@example(value=str(LATEST_NS - 10**9 + 1))  # a start in range whose 1-s run would end past 2262
 def test_start_times_as_numbers_never_wrap(tmp_path_factory, value):
     tmp = str(tmp_path_factory.getbasetemp())
     r = CliRunner().invoke(app, ["simulate", "-o", f"{tmp}/no-folder/o.mcap", "--duration", "1s", "--start", value])

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolkit import __version__, limits
-from toolkit.conventions import GRAVITY, NS_PER_S, check_log_time
+from toolkit.conventions import GRAVITY, LATEST_NS, NS_PER_S, TIME_RANGE_TEXT, check_log_time
 from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 from toolkit.simulate_kernel import RAMP_S, simulate_truth
@@ -267,9 +267,11 @@ def check_config(cfg: SimConfig) -> None:
         limits.check(name, value, limits.BY_PARAMETER["duration_s" if name == "duration" else name])
     if cfg.rate_hz * cfg.duration_s < 1:
         raise UserError(f"duration {cfg.duration_s:g} s at rate {cfg.rate_hz:g} Hz holds no sample")
-    check_log_time(cfg.start_ns, "start")
-    check_log_time(cfg.start_ns + int(math.ceil(cfg.duration_s)) * NS_PER_S,
-                   "the end of the simulation (start + duration)")
+    check_log_time(cfg.start_ns, parameter="start_ns")
+    end_ns = cfg.start_ns + int(math.ceil(cfg.duration_s)) * NS_PER_S
+    if end_ns > LATEST_NS:
+        raise ParameterError("start_ns", f"with a duration of {cfg.duration_s:g} s the simulation would end after "
+                             f"2262-04-11, past what int64 ns hold; accepted are {TIME_RANGE_TEXT}", cfg.start_ns)
     if not re.fullmatch(r"[A-Za-z0-9_.\-]+", cfg.subject):
         raise ParameterError("subject", "expected letters, digits, '_', '.' or '-' (it becomes a topic segment)",
                              cfg.subject)
