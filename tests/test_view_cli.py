@@ -51,6 +51,17 @@ def test_view_default_output_name(trial: Path, tmp_path: Path, monkeypatch: pyte
     assert "/errors/S1/seed/total" in r.entities and not any(e.startswith("/overview") for e in r.entities)
 
 
+@pytest.mark.parametrize("form", ["glob", "folder"])
+def test_view_default_output_name_of_a_glob_or_folder(trial: Path, tmp_path: Path, form: str,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The default .rrd is named after the first archive the input names, never after the pattern itself."""
+    monkeypatch.chdir(tmp_path)
+    given = str(trial.parent / "tri*.mcap") if form == "glob" else str(trial.parent)
+    res = runner.invoke(app, ["view", given, "--estimate", "seed", "--no-overview", "--force"])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["trial.rrd"]
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--sensors", "XX"], "no sensor XX"),
     (["--estimate", "nope"], "no orientation source nope"),

@@ -12,6 +12,7 @@ from toolkit.cli.common import console, user_errors
 from toolkit.cli.progress import cli_progress
 from toolkit.conventions import parse_time
 from toolkit.errors import ParameterError
+from toolkit.inputs import archive_paths
 
 
 def _split_list(values: list[str] | None) -> list[str] | None:
@@ -74,11 +75,12 @@ def register(app: typer.Typer) -> None:
             raise ParameterError("max_rrd_bytes", "expected a size such as 500MB or 2GB", max_rrd_size) from None
         temp_dir: Path | None = None
         if rrd is None:
+            stem = archive_paths(inputs)[0].stem  # the first archive a glob or folder names, not the pattern
             if spawn or serve_web:
                 temp_dir = Path(tempfile.mkdtemp(prefix="gyrofree-view-"))
-                rrd = temp_dir / f"{inputs[0].stem}.rrd"
+                rrd = temp_dir / f"{stem}.rrd"
             else:
-                rrd = Path(f"{inputs[0].stem or 'recording'}.rrd")
+                rrd = Path(f"{stem}.rrd")
         opts = ViewOptions(
             sensors=_split_list(sensors), start_ns=parse_time(start, "start_ns"), end_ns=parse_time(end, "end_ns"),
             window_s=window, split=split_rrd, reference=reference, estimates=_split_list(estimate),
