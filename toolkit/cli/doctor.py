@@ -91,6 +91,8 @@ def register(app: typer.Typer) -> None:
         recover_to: Path = typer.Option(None, "--recover", help="Write every usable chunk into this new archive."),
         force: bool = typer.Option(False, "--force", help="Replace an existing --recover output."),
         as_json: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors; the exit status "
+                                   "tells the result."),
     ) -> None:
         """Report what a damaged or truncated archive holds; with --recover, rescue its complete chunks.
 
@@ -104,7 +106,9 @@ def register(app: typer.Typer) -> None:
             r = report(res.scan)
             r["recovered"] = {"output": str(res.output), "messages": res.messages, "topics": res.per_topic,
                               "rebuilt_metadata": res.rebuilt_metadata, "warnings": res.warnings}
-            if as_json:
+            if quiet:
+                pass
+            elif as_json:
                 out.print_json(json.dumps(r))
             else:
                 _print(r)
@@ -115,14 +119,16 @@ def register(app: typer.Typer) -> None:
             return
         rep = scan(file)
         r = report(rep)
-        if as_json:
+        if quiet:
+            pass
+        elif as_json:
             out.print_json(json.dumps(r))
         else:
             _print(r)
         if not rep.mcap:
             raise UserError(f"{file}: {rep.problems[0]}; expected an MCAP archive")
         if not r["sound"]:
-            if not as_json:
+            if not (as_json or quiet):
                 console.print(f"damage found; `gyrofree doctor {file} --recover NEW.mcap` writes every usable "
                               "chunk into a new archive")
             raise typer.Exit(1)

@@ -113,6 +113,8 @@ def register(app: typer.Typer) -> None:
         inputs: list[Path] = typer.Argument(..., help="Archive file(s), a folder or a glob (one recording)."),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
         verify: bool = typer.Option(False, "--verify", help="Check chunk CRCs and source checksums."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors; with --verify the "
+                                   "exit status says whether the archive is sound (0) or damaged (1)."),
     ) -> None:
         """Summary of a recording: subject, sensors, time span, rates, gaps, channels, sizes."""
         with Archive(inputs) as a:
@@ -125,7 +127,9 @@ def register(app: typer.Typer) -> None:
             summary["verify"] = report.as_dict() if hasattr(report, "as_dict") else report
             ok = report.ok if hasattr(report, "ok") else bool(report.get("ok"))
             code = 0 if ok else 1
-        if as_json:
+        if quiet:
+            pass
+        elif as_json:
             out.print_json(json.dumps(summary, default=str))
         else:
             _print(summary)
