@@ -19,7 +19,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks_v2, wire
-from toolkit.archive.codec.blocks import IMU_SCHEMA, decode_messages
+from toolkit.archive.codec.blocks import IMU_SCHEMA, DecodeError, decode_messages
+from toolkit.archive.codec.blocks_v1 import IMU_FIELDS
 from toolkit.archive.codec.pb.gyrofree.v2 import blocks_pb2
 from toolkit.archive.quantum import CONVERTED, Quantum, angle_error_rad
 from toolkit.archive.reader import Archive
@@ -337,3 +338,48 @@ def test_recover_drops_damaged_metadata_instead_of_re_signing_it(tmp_path: Path)
     with Archive(tmp_path / "r.mcap") as a:  # S2 rebuilt from its samples, without the damaged rate
         assert a.sensor("S2").nominal_rate_hz is None and a.sensor("S1").nominal_rate_hz == 100.0
         assert a.sensor_stats["S2"]["samples"] == 200
+
+
+def test_many_messages_decoded_on_threads_match_the_oracle_row_for_row() -> None:
+    """Enough messages that the decoder splits them over threads: every row, NaN fill, bound and error is
+    the one the plain-protobuf oracle (and a one-thread decode) gives."""
+    rng = np.random.default_rng(7)
+    pieces, datas = [], []
+    t_next = T0
+    for m in range(400):
+        n = int(rng.integers(1, 40))
+        t = t_next + np.cumsum(rng.integers(1, 3_000_000, n)).astype(np.int64)
+        t_next = int(t[-1])
+        cols = [(3, np.round(rng.normal(0, 9.81, n), 3)), (4, np.round(rng.normal(0, 9.81, n), 3)),
+                (5, rng.normal(0, 1e6, n).round(2))]  # residuals of 1, 2 and 3+ varint bytes
+        if m % 3:
+            cols += [(f, rng.normal(0, 1, n)) for f in (6, 7, 8)]  # not exact decimals: shuffled float64
+        payloads, offsets, _ = blocks_v2.encode_payloads(wire.encode_string(1, "S"), t, cols, [-1] * len(cols), 2,
+                                                         np.array([0, n]))
+        datas.append(payloads[: offsets[-1]].tobytes())
+        pieces.append(n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    ends = np.cumsum([len(d) for d in datas])
+    starts = ends - np.array([len(d) for d in datas])
+    t, arrays, bounds = decode_messages(IMU_SCHEMA, buf, starts, ends)
+    assert bounds.tolist() == [0, *np.cumsum(pieces).tolist()]
+    for k, data in enumerate(datas):
+        want = imu_message(data)
+        rows = slice(bounds[k], bounds[k + 1])
+        assert np.array_equal(t[rows], want["t_ns"])
+        assert arrays[0][rows].tobytes() == want["acc"].tobytes()
+        if "gyr" in want:
+            assert arrays[1][rows].tobytes() == want["gyr"].tobytes()
+        else:
+            assert np.isnan(arrays[1][rows]).all()
+    assert arrays[2] is None
+    n = int(bounds[-1])
+    one_t, one = np.empty(n, np.int64), tuple(np.empty((n, 3)) for _ in range(3))
+    seen, one_bounds = np.zeros(3, np.bool_), np.zeros(len(datas) + 1, np.int64)
+    assert blocks_v2.decode_into(buf, starts, ends, 2, IMU_FIELDS, one_t, one, 0, seen, one_bounds) == n
+    assert np.array_equal(one_t, t) and one[0].tobytes() == arrays[0].tobytes()
+    assert one[1].tobytes() == arrays[1].tobytes() and seen.tolist() == [True, True, False]
+    cut = buf.copy()
+    cut[starts[350] + 5 : ends[350]] = 0xFF  # a message late in the last part, malformed
+    with pytest.raises(DecodeError):
+        decode_messages(IMU_SCHEMA, cut, starts, ends)

@@ -8,6 +8,10 @@ Decoding works on the messages of one channel in a buffer (a decompressed chunk,
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -70,11 +74,58 @@ def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int
     Returns the next free row."""
     tf, fmap = _FIELDS[schema]
     if schema in _V2:
-        return _check(int(blocks_v2.decode_into(buf, data_starts, data_ends, tf, fmap, t, tuple(arrays), pos, seen,
-                                                bounds)))
+        return _decode_v2(buf, data_starts, data_ends, tf, fmap, t, tuple(arrays), pos, seen, bounds)
     end = blocks_v1.decode_into(buf, data_starts, data_ends, tf, fmap, t.view(np.uint64).reshape(-1, 1),
                                 tuple(a.view(np.uint64) for a in arrays), pos, seen, bounds)
     return _check(int(end))
+
+
+_PARTS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
+"""Threads one v2 decode is split over (its kernels release the GIL)."""
+_MIN_PART_MESSAGES = 64
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _workers() -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=_PARTS - 1, thread_name_prefix="gyrofree-decode")
+        return _pool
+
+
+def _decode_v2(buf: NDArray[np.uint8], data_starts: NDArray[np.int64], data_ends: NDArray[np.int64], tf: int,
+               fmap: NDArray[np.int64], t: NDArray[np.int64], arrays: tuple[NDArray[np.float64], ...], pos: int,
+               seen: NDArray[np.bool_], bounds: NDArray[np.int64]) -> int:
+    """:func:`blocks_v2.decode_into`, the messages split into consecutive parts decoded on threads at once
+    (each part's first row from the sample counts of the parts before it); same bytes in, same values out."""
+    m = int(data_starts.size)
+    parts = min(_PARTS, m // _MIN_PART_MESSAGES)
+    if parts < 2:
+        return _check(int(blocks_v2.decode_into(buf, data_starts, data_ends, tf, fmap, t, arrays, pos, seen,
+                                                bounds)))
+    cuts = [m * i // parts for i in range(parts + 1)]
+    rows = [pos]
+    for i in range(parts - 1):
+        rows.append(rows[-1] + _check(int(blocks_v2.count_samples(buf, data_starts[cuts[i]:cuts[i + 1]],
+                                                                  data_ends[cuts[i]:cuts[i + 1]], tf))))
+    seens = [np.zeros_like(seen) for _ in range(parts)]
+
+    def part(i: int) -> int:
+        a, b = cuts[i], cuts[i + 1]
+        return int(blocks_v2.decode_into(buf, data_starts[a:b], data_ends[a:b], tf, fmap, t, arrays, rows[i],
+                                         seens[i], bounds[a:]))
+
+    futures = [_workers().submit(part, i) for i in range(1, parts)]
+    ends = [part(0)] + [f.result() for f in futures]
+    for e in ends:
+        _check(e)
+        if e < 0:
+            return e
+    for s in seens:
+        seen |= s
+    return ends[-1]
 
 
 def decode_messages(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],

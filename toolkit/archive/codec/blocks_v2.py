@@ -327,7 +327,7 @@ def _message_samples(buf, a, b, time_field):  # noqa: ANN001, ANN202
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def count_samples(buf, data_starts, data_ends, time_field):  # noqa: ANN001, ANN201
     """Samples in the messages ``buf[data_starts[k]:data_ends[k]]``; negative on a message it cannot read."""
     total = 0
@@ -344,6 +344,17 @@ def _varints(buf, q, e, out, i, n):  # noqa: ANN001, ANN202
     """Decode the zigzag varints in ``buf[q:e]`` into ``out[i:]``; returns the count after, or -1 (more
     than ``n`` values, or a varint running past ``e``)."""
     while q < e:
+        if i >= n:
+            return -1
+        if q + 1 < e:  # fast path without data-dependent branches: a 1- or 2-byte varint
+            b0 = np.uint64(buf[q])
+            b1 = np.uint64(buf[q + 1])
+            c0 = b0 >> np.uint64(7)
+            if (c0 & (b1 >> np.uint64(7))) == np.uint64(0):
+                out[i] = _unzigzag((b0 & np.uint64(0x7F)) | (((b1 & np.uint64(0x7F)) << np.uint64(7)) * c0))
+                i += 1
+                q += 1 + np.int64(c0)
+                continue
         b0 = buf[q]
         if b0 < 0x80:
             u = np.uint64(b0)
@@ -361,8 +372,6 @@ def _varints(buf, q, e, out, i, n):  # noqa: ANN001, ANN202
                 if bb < 0x80:
                     break
                 shift += np.uint64(7)
-        if i >= n:
-            return -1
         out[i] = _unzigzag(u)
         i += 1
     return i
@@ -470,7 +479,7 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos, seen, bounds):  # noqa: ANN001, ANN201
     """Decode the messages into ``t_out`` (int64) and the float64 arrays of ``outs`` from row ``pos``;
     ``seen[slot]`` is set for arrays that received a column and ``bounds[k+1]`` is the row after message
@@ -480,6 +489,7 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
     n_fields = fmap.shape[0]
     dummy = np.empty((0, 1), dtype=np.float64)
     scratch = np.empty(0, dtype=np.int64)
+    present = np.zeros((n_slots, 4), dtype=np.bool_)
     for k in range(data_starts.size):
         a, b = data_starts[k], data_ends[k]
         n = _message_samples(buf, a, b, time_field)
@@ -487,7 +497,7 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
             return n
         if scratch.size < n:
             scratch = np.empty(n, dtype=np.int64)
-        present = np.zeros((n_slots, 4), dtype=np.bool_)
+        present[:] = False
         q = a
         while q < b:
             key, q = _get_uvarint(buf, q, b)
