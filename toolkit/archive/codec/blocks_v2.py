@@ -458,6 +458,27 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
             for j in range(n):
                 floats[row + j, col] = bits[j]
         return 0
+    if col >= 0 and d >= 0 and n >= 2:  # predictor and scaling in one pass
+        scale = POW10[d]
+        k1 = scratch[0]
+        floats[row, col] = k1 / scale
+        if order == 0:
+            for j in range(1, n):
+                floats[row + j, col] = scratch[j] / scale
+        elif order == 1:
+            for j in range(1, n):
+                k1 += scratch[j]
+                floats[row + j, col] = k1 / scale
+        else:
+            k0 = k1
+            k1 += scratch[1]
+            floats[row + 1, col] = k1 / scale
+            for j in range(2, n):
+                k2 = scratch[j] + 2 * k1 - k0
+                floats[row + j, col] = k2 / scale
+                k0 = k1
+                k1 = k2
+        return 0
     if order == 1:
         for j in range(1, n):
             scratch[j] += scratch[j - 1]
