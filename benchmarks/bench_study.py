@@ -69,20 +69,37 @@ def _rss_growth(results: list[Any]) -> dict[str, dict[str, float]]:
 
 
 def _cluster(d: Path, n: int) -> tuple[str, list[subprocess.Popen]]:
-    """A ``dask scheduler`` and ``n`` ``dask worker --nthreads 1`` processes; their address and processes."""
+    """A ``dask scheduler`` and ``n`` ``dask worker --nthreads 1`` processes, configured as ``docs/study.md``
+    tells users to configure theirs (``WORKER_CONFIG`` in a YAML file named by ``DASK_CONFIG``); their
+    address and processes."""
+    import yaml
+
+    from toolkit.study.run import WORKER_CONFIG
+
     dask = str(Path(sys.executable).parent / "dask")
     d.mkdir(parents=True)
+    nested: dict[str, Any] = {}
+    for key, value in WORKER_CONFIG.items():
+        *parents, leaf = key.split(".")
+        node = nested
+        for k in parents:
+            node = node.setdefault(k, {})
+        node[leaf] = value
+    (d / "dask").mkdir()
+    (d / "dask" / "gyrofree-workers.yaml").write_text(yaml.safe_dump(nested))
+    env = {**os.environ, "DASK_CONFIG": str(d / "dask")}
     f = d / "scheduler.json"
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                "--scheduler-file", str(f)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)]
+                              start_new_session=True, env=env)]
     while not f.exists() or not f.read_text().strip():
         time.sleep(0.2)
     address = json.loads(f.read_text())["address"]
     for i in range(n):
         procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
                                        "--no-dashboard", "--local-directory", str(d / f"w{i}")],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                                      env=env))
     return address, procs
 
 

@@ -53,6 +53,18 @@ Listener = Callable[[str, Any], None]
 when the number of known tasks grows, ``("result", TaskResult)`` as each finishes."""
 
 
+# Dask settings for the workers a study runs on (measured on a 1-hour, 3-sensor recording's two tasks:
+# 2.25 s inside a default ``dask worker`` against 1.74 s called directly).  Dask's statistical profiler
+# samples the task's thread every 10 ms (~12 % of the task's time), and the nanny's default
+# ``MALLOC_TRIM_THRESHOLD_=65536`` turns off glibc's dynamic mmap threshold, so every large numpy block is
+# mmap'd and unmapped again (~10 %, the same in a direct run given that variable).  The thread limits
+# (OMP/MKL/OPENBLAS_NUM_THREADS=1) are kept: they cost nothing here and keep workers from oversubscribing.
+WORKER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
+
+
 def _quiet(event: str, payload: Any) -> None:
     pass
 
@@ -165,6 +177,7 @@ def run_study(study: Study, *, scheduler: str | None = None, workers: int | None
         if scheduler:
             raise UserError("serial: runs in this process; it cannot also use a scheduler")
         return run_serial(study, listener)
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -185,7 +198,9 @@ def run_study(study: Study, *, scheduler: str | None = None, workers: int | None
     n = workers or local_workers()
     # The scheduler's HTTP server always listens (health checks); a free loopback port, never a fixed 8787
     # that another cluster on the machine may hold.  ``dashboard`` says whether it serves the dashboard.
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": dashboard}) as cluster, \
+    # The nanny reads ``pre-spawn-environ`` in this process; the workers get this config from the nanny.
+    with dask.config.set(WORKER_CONFIG), \
+            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": dashboard}) as cluster, \
             Client(cluster) as client:
         return run_on_client(study, client, listener, dashboard=dashboard, label=f"LocalCluster({n} workers)")
