@@ -9,7 +9,10 @@ fresh copies of its inputs:
 * **1 worker** / **2 workers**: a ``dask scheduler`` and single-threaded ``dask worker`` processes started
   as separate processes on 127.0.0.1 and warmed up (the same warm-up recording) before the clock starts,
   then ``run_on_client`` from a client connected for the run only.  (A LocalCluster would run its scheduler
-  in this process, and its event loop would then compete with the direct run for the GIL.)
+  in this process, and its event loop would then compete with the direct run for the GIL.)  The workers
+  get ``toolkit.study.run.WORKER_CONFIG`` through a ``DASK_CONFIG`` YAML file, as ``docs/study.md`` tells
+  users to configure theirs: with Dask's defaults (profiler on, the nanny's ``MALLOC_TRIM_THRESHOLD_``)
+  the tasks ran 18 % slower inside a worker than here.
 
 Each variant runs ``repeats`` times, interleaved (direct, 1, 2, direct, 1, 2, ...) so that all see the same
 share of a busy machine; the best wall time counts.  Goals (issue 12): 2 workers ≥ 1.7x faster than 1; the
