@@ -5,8 +5,10 @@ every message decoded by the official mcap protobuf decoder and by an independen
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -383,3 +385,16 @@ def test_many_messages_decoded_on_threads_match_the_oracle_row_for_row() -> None
     cut[starts[350] + 5 : ends[350]] = 0xFF  # a message late in the last part, malformed
     with pytest.raises(DecodeError):
         decode_messages(IMU_SCHEMA, cut, starts, ends)
+    if hasattr(os, "fork"):  # a forked child (multiprocessing's default) decodes too, without hanging
+        pid = os.fork()
+        if pid == 0:
+            os._exit(0 if np.array_equal(decode_messages(IMU_SCHEMA, buf, starts, ends)[0], t) else 3)
+        for _ in range(600):
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+        assert done and os.waitstatus_to_exitcode(status) == 0
