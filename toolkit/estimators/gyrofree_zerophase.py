@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import GRAVITY, matrix_to_quat
 from toolkit.estimators.base import Estimator
+from toolkit.estimators.gap_segments import push_across_gaps
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import acc_mag_matrix
 
@@ -266,20 +267,8 @@ class ZeroPhase(Estimator):
             np.float64]:
         """Push rows to the smoother, ending the segment at every time gap longer than ``max_gap_s``."""
         assert self._core is not None
-        if t is None or acc.shape[0] == 0:
-            return self._core.push(acc, mag)
-        t = np.asarray(t, dtype=np.int64)
-        prev = np.concatenate([[t[0] if self._last_t is None else self._last_t], t[:-1]])
-        cuts = np.flatnonzero((t - prev).astype(np.float64) > self._max_gap_ns)
-        self._last_t = int(t[-1])
-        out = []
-        edges = [0, *cuts.tolist(), t.size]
-        for i0, i1 in zip(edges[:-1], edges[1:], strict=True):
-            if i0 in cuts:
-                out.append(self._core.flush())
-            if i1 > i0:
-                out.append(self._core.push(acc[i0:i1], mag[i0:i1]))
-        return np.concatenate(out) if out else np.empty((0, 4))
+        q, self._last_t = push_across_gaps(self._core, t, acc, mag, self._last_t, self._max_gap_ns)
+        return q
 
     def _flush_pre(self) -> NDArray[np.float64]:
         acc = np.concatenate(self._pre_acc) if self._pre_acc else np.empty((0, 3))
