@@ -54,9 +54,9 @@ e2e: $(STAMP)
 	  || echo "make e2e: could not install chromium; tests/test_e2e_browser.py will be skipped"; }
 	$(BIN)/python -m pytest -q -m e2e tests/test_e2e_browser.py
 
-# Regenerate the protobuf modules from schemas/*.proto (the single source of truth).
+# Compile schemas/*.proto (the single source of truth) into the FileDescriptorSet the message classes are built from.
 proto: $(STAMP)
-	$(BIN)/python -m grpc_tools.protoc -Ischemas --python_out=toolkit/archive/codec/pb schemas/gyrofree/v*/*.proto
+	$(BIN)/python -m grpc_tools.protoc -Ischemas --include_imports --descriptor_set_out=toolkit/archive/codec/gyrofree.binpb schemas/gyrofree/v*/*.proto
 
 clean:
 	rm -rf $(VENV) .venv-rerun-* build *.egg-info gyrofree-demo

@@ -59,14 +59,15 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
     from mcap.writer import CompressionType, IndexType, Writer
 
     from toolkit.archive.codec import blocks as codec
-    from toolkit.archive.codec.pb.gyrofree.v1 import imu_pb2
-    from toolkit.archive.codec.schemas import file_descriptor_set
+    from toolkit.archive.codec.schemas import file_descriptor_set, message_class
     from toolkit.archive.quantum import SIMULATED
     from toolkit.archive.reader import Archive
     from toolkit.archive.writer import ArchiveWriter
 
+    imu_message = message_class(codec.IMU_SCHEMA_V1)
+
     def encode_imu(b: Any) -> bytes:
-        m = imu_pb2.ImuBlock(sensor=b.sensor, timestamp_ns=b.t_ns.tolist())
+        m = imu_message(sensor=b.sensor, timestamp_ns=b.t_ns.tolist())
         for ch in ("acc", "gyr", "mag"):
             for j, axis in enumerate("xyz"):
                 getattr(m, f"{ch}_{axis}").extend(getattr(b, ch)[:, j].tolist())
@@ -113,7 +114,7 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
         with open(before, "rb") as f:
             reader = make_reader(f)
             for name in arrays:
-                parts = [imu_pb2.ImuBlock.FromString(m.data) for _, _, m in
+                parts = [imu_message.FromString(m.data) for _, _, m in
                          reader.iter_messages(topics=[f"/sim/{name}/imu"])]
                 np.concatenate([np.asarray(p.timestamp_ns, dtype=np.int64) for p in parts])
                 for k in ("acc", "gyr", "mag"):

@@ -8,12 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from toolkit.archive import metadata as md
+from toolkit.archive.codec.schemas import DESCRIPTOR_SET, compiled_schemas, message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter, SplitArchiveWriter, incomplete_path
 from toolkit.errors import UserError
@@ -223,22 +225,21 @@ def test_round_trip_property(tmp_path_factory, n: int, per: int, values: list[fl
     np.testing.assert_array_equal(b.acc, acc)
 
 
-def test_generated_protobuf_modules_match_the_proto_files(tmp_path: Path) -> None:
-    """The .proto files are the source of truth: regenerating must reproduce the checked-in modules."""
+def test_shipped_descriptor_set_matches_the_proto_files(tmp_path: Path) -> None:
+    """The .proto files are the source of truth: compiling them again must give the shipped FileDescriptorSet
+    the message classes are built from, and the JSON names left implicit must be protoc's defaults."""
     pytest.importorskip("grpc_tools")
     root = Path(__file__).resolve().parents[1]
     protos = sorted(str(p.relative_to(root / "schemas")) for p in (root / "schemas").rglob("*.proto"))
-    subprocess.run([sys.executable, "-m", "grpc_tools.protoc", f"-I{root / 'schemas'}",
-                    f"--python_out={tmp_path}", *protos], check=True, cwd=root / "schemas")
-    for rel in protos:
-        gen = rel.replace(".proto", "_pb2.py")
-        fresh = (tmp_path / gen).read_text()
-        kept = (root / "toolkit" / "archive" / "codec" / "pb" / gen).read_text()
-        strip = [ln for ln in fresh.splitlines() if "Protobuf Python Version" not in ln]
-        strip_kept = [ln for ln in kept.splitlines() if "Protobuf Python Version" not in ln]
-        # The serialized descriptor line carries the schema: it must be identical.
-        assert [ln for ln in strip if "AddSerializedFile" in ln] == \
-               [ln for ln in strip_kept if "AddSerializedFile" in ln], f"{gen} is stale: run make proto"
+    out = tmp_path / "fresh.binpb"
+    subprocess.run([sys.executable, "-m", "grpc_tools.protoc", f"-I{root / 'schemas'}", "--include_imports",
+                    f"--descriptor_set_out={out}", *protos], check=True, cwd=root / "schemas")
+    fresh = FileDescriptorSet.FromString(out.read_bytes())
+    assert fresh == compiled_schemas(), f"toolkit/archive/codec/{DESCRIPTOR_SET} is stale: run make proto"
+    for f in fresh.file:
+        for m in f.message_type:
+            fields = message_class(f"{f.package}.{m.name}").DESCRIPTOR.fields_by_name
+            assert {x.name: x.json_name for x in m.field} == {k: v.json_name for k, v in fields.items()}
 
 
 def test_metadata_is_standard_json(tmp_path: Path) -> None:

@@ -26,8 +26,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks as codec
 from toolkit.archive.codec import blocks_v1, wire
-from toolkit.archive.codec.pb.gyrofree.v1 import imu_pb2, orientation_pb2
-from toolkit.archive.codec.schemas import file_descriptor_set
+from toolkit.archive.codec.schemas import file_descriptor_set, message_class
 from toolkit.archive.codec.transforms import channel_prefix, encode_previews
 from toolkit.archive.container.records import frame_messages
 from toolkit.archive.reader import Archive
@@ -67,7 +66,7 @@ def test_encoded_messages_equal_the_reference_encoder(n: int, per: int, present:
     assert len(recs) == len(starts) - 1 == len(offs)
     for k, (cid, seq, log, pub, data) in enumerate(recs):
         a, b = starts[k], starts[k + 1]
-        ref = imu_pb2.ImuBlock(sensor="S1", timestamp_ns=t[a:b].tolist())
+        ref = message_class(codec.IMU_SCHEMA_V1)(sensor="S1", timestamp_ns=t[a:b].tolist())
         for x, ch in zip(arrs, ("acc", "gyr", "mag"), strict=True):
             if x is not None:
                 for j, axis in enumerate("xyz"):
@@ -80,7 +79,7 @@ def test_encoded_messages_equal_the_reference_encoder(n: int, per: int, present:
     blob, _ = frame_messages(payloads, offsets, 2, 0, t[starts[:-1]])
     for k, (_, _, _, _, data) in enumerate(_records(blob)):
         a, b = starts[k], starts[k + 1]
-        ref = orientation_pb2.OrientationBlock(sensor="S1", source="ref", timestamp_ns=t[a:b].tolist(),
+        ref = message_class(codec.ORIENTATION_SCHEMA_V1)(sensor="S1", source="ref", timestamp_ns=t[a:b].tolist(),
                                                w=q[a:b, 0].tolist(), x=q[a:b, 1].tolist(), y=q[a:b, 2].tolist(),
                                                z=q[a:b, 3].tolist())
         assert data == ref.SerializeToString(deterministic=True)

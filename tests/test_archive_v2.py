@@ -23,7 +23,7 @@ from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks_v2, wire
 from toolkit.archive.codec.blocks import IMU_SCHEMA, DecodeError, decode_messages
 from toolkit.archive.codec.blocks_v1 import IMU_FIELDS
-from toolkit.archive.codec.pb.gyrofree.v2 import blocks_pb2
+from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.quantum import CONVERTED, Quantum, angle_error_rad
 from toolkit.archive.reader import Archive
 from toolkit.archive.upgrade import upgrade
@@ -31,6 +31,7 @@ from toolkit.archive.writer import ArchiveWriter
 from toolkit.errors import ParameterError
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 
+ImuMessage = message_class(IMU_SCHEMA)
 DATA = Path(__file__).parent / "data"
 MT = DATA / "xsens-mtmanager" / "MT_012005D6_031-000_00B421AF.txt"
 V1 = DATA / "archive-v1" / "mt031-v1.mcap"
@@ -86,7 +87,7 @@ def test_values_with_d_decimals_round_trip_exactly_at_the_fewest_decimals(d: int
     values = np.array([float(f"{k / 10**d:.{d}f}") for k in ints])  # what parsing printed text gives
     got, data = _encode_decode(values, blocks_v2.EXACT)
     assert got.view(np.uint64).tolist() == values.view(np.uint64).tolist()
-    col = blocks_pb2.ImuBlock.FromString(data).acc_x
+    col = ImuMessage.FromString(data).acc_x
     assert not col.shuffled and col.decimals <= d
     assert blocks_v2.decimals_of(values, 9) == col.decimals
 
@@ -105,7 +106,7 @@ def test_values_no_quantum_fits_are_stored_as_lossless_float(values: list[float]
     v = np.array(values)
     got, data = _encode_decode(v, blocks_v2.EXACT)
     assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()  # NaN payloads, -0.0, inf included
-    col = blocks_pb2.ImuBlock.FromString(data).acc_x
+    col = ImuMessage.FromString(data).acc_x
     if not col.shuffled:
         assert blocks_v2.decimals_of(v, 9) >= 0
 
@@ -114,7 +115,7 @@ def test_negative_zero_and_nan_keep_their_bits() -> None:
     v = np.array([1.5, -0.0, 2.25])  # exact: -0.0 has no scaled integer of its own
     got, data = _encode_decode(v, blocks_v2.EXACT)
     assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()
-    assert blocks_pb2.ImuBlock.FromString(data).acc_x.shuffled
+    assert ImuMessage.FromString(data).acc_x.shuffled
 
 
 def test_orientation_quantum_and_its_stated_angle_error(tmp_path: Path) -> None:
@@ -180,7 +181,7 @@ def test_the_official_decoder_decodes_every_message_and_agrees_with_the_reader(t
 
 def test_unpacked_residuals_and_fields_out_of_order_are_read() -> None:
     """Legal protobuf another writer might produce: unpacked sint64, decimals after the residuals."""
-    m = blocks_pb2.ImuBlock(sensor="S")
+    m = ImuMessage(sensor="S")
     m.timestamp_ns.order = 1
     m.timestamp_ns.residual.extend([T0, 10, 10])
     body = m.SerializeToString()
@@ -191,7 +192,7 @@ def test_unpacked_residuals_and_fields_out_of_order_are_read() -> None:
     t, arrays, _ = decode_messages(IMU_SCHEMA, buf, np.array([0]), np.array([buf.size]))
     assert t.tolist() == [T0, T0 + 10, T0 + 20]
     assert arrays[0][:, 0].tolist() == [1234e-6, 1235e-6, 1233e-6] == column_values(
-        blocks_pb2.ImuBlock.FromString(data).acc_x).tolist()
+        ImuMessage.FromString(data).acc_x).tolist()
     assert np.isnan(arrays[0][:, 1]).all() and arrays[1] is None
 
 

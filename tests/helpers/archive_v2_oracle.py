@@ -1,15 +1,17 @@
 """An independent reading of gyrofree.v2 block messages, straight from the rules written in
-schemas/gyrofree/v2/blocks.proto, in plain Python over the generated classes: the tests' oracle for the
+schemas/gyrofree/v2/blocks.proto, in plain Python over the protobuf message classes: the tests' oracle for the
 compiled decoder (toolkit.archive.codec.blocks_v2)."""
 
 from __future__ import annotations
 
 import numpy as np
+from google.protobuf.message import Message
 
-from toolkit.archive.codec.pb.gyrofree.v2 import blocks_pb2
+from toolkit.archive.codec.blocks import IMU_SCHEMA, ORIENTATION_SCHEMA
+from toolkit.archive.codec.schemas import message_class
 
 
-def column_values(col: blocks_pb2.Column, integers: bool = False) -> np.ndarray:
+def column_values(col: Message, integers: bool = False) -> np.ndarray:
     """The values of one Column, by the schema's rules."""
     if col.shuffled:
         raw = np.frombuffer(col.shuffled, dtype=np.uint8)
@@ -31,7 +33,7 @@ def column_values(col: blocks_pb2.Column, integers: bool = False) -> np.ndarray:
 
 
 def imu_message(data: bytes) -> dict[str, np.ndarray]:
-    m = blocks_pb2.ImuBlock.FromString(data)
+    m = message_class(IMU_SCHEMA).FromString(data)
     out = {"t_ns": column_values(m.timestamp_ns, integers=True)}
     for ch in ("acc", "gyr", "mag"):
         if m.HasField(f"{ch}_x"):
@@ -40,6 +42,6 @@ def imu_message(data: bytes) -> dict[str, np.ndarray]:
 
 
 def orientation_message(data: bytes) -> dict[str, np.ndarray]:
-    m = blocks_pb2.OrientationBlock.FromString(data)
+    m = message_class(ORIENTATION_SCHEMA).FromString(data)
     return {"t_ns": column_values(m.timestamp_ns, integers=True),
             "q": np.stack([column_values(getattr(m, a)) for a in "wxyz"], axis=1)}

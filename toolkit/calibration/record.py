@@ -15,21 +15,23 @@ import warnings
 from collections.abc import Iterable
 
 import numpy as np
+from google.protobuf.message import Message
 from mcap.reader import make_reader
 
-from toolkit.archive.codec.pb.gyrofree.v2 import calibration_pb2
+from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, imu_topic, parse_topic
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.calibration.mag import MagCalibration, MagCalibrationFitter, MagCalibrationWarning
 
-SCHEMA = calibration_pb2.MagCalibration.DESCRIPTOR.full_name
-"""``gyrofree.v2.MagCalibration``."""
+SCHEMA = "gyrofree.v2.MagCalibration"
+"""The record's schema (full protobuf name)."""
+_MESSAGE = message_class(SCHEMA)
 
 
-def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> calibration_pb2.MagCalibration:
+def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> Message:
     """The record of ``cal`` (sensor ``sensor``, fitted on the imu topic ``fitted_on``)."""
-    return calibration_pb2.MagCalibration(
+    return _MESSAGE(
         sensor=sensor, offset=[float(v) for v in cal.offset], soft_iron=[float(v) for v in cal.soft_iron.ravel()],
         model=cal.model, norm_spread_before=cal.norm_spread_before, norm_spread_after=cal.norm_spread_after,
         dip_spread_before_deg=cal.dip_spread_before_deg, dip_spread_after_deg=cal.dip_spread_after_deg,
@@ -38,7 +40,7 @@ def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> calibration_
         start_ns=cal.start_ns or 0, end_ns=cal.end_ns or 0, fitted_on=fitted_on)
 
 
-def from_message(msg: calibration_pb2.MagCalibration) -> MagCalibration:
+def from_message(msg: Message) -> MagCalibration:
     """The calibration a record holds."""
     if len(msg.offset) != 3 or len(msg.soft_iron) != 9:
         raise ValueError(f"calibration record of {msg.sensor!r}: expected 3 offsets and 9 soft-iron values, got "
@@ -79,7 +81,7 @@ def read_records(paths: Iterable[str | object]) -> dict[str, MagCalibration]:
             for schema, _, message in reader.iter_messages(topics=topics):
                 if schema is None or schema.name != SCHEMA:
                     continue
-                msg = calibration_pb2.MagCalibration.FromString(message.data)
+                msg = _MESSAGE.FromString(message.data)
                 out[msg.sensor] = from_message(msg)
     return out
 

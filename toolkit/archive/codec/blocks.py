@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolkit.archive.codec import blocks_v1, blocks_v2
-from toolkit.archive.codec.pb.gyrofree.v2 import events_pb2 as events_v2_pb2
+from toolkit.archive.codec.schemas import message_class
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
 
 IMU_SCHEMA_V1 = "gyrofree.v1.ImuBlock"
@@ -26,6 +26,7 @@ IMU_SCHEMA = "gyrofree.v2.ImuBlock"
 ORIENTATION_SCHEMA = "gyrofree.v2.OrientationBlock"
 EVENT_SCHEMA = "gyrofree.v2.EventBlock"
 """The schemas this gyrofree writes (``gyrofree.v2``); it reads v1 too."""
+_EVENT_MESSAGE = message_class(EVENT_SCHEMA)
 
 KIND = {IMU_SCHEMA: "imu", ORIENTATION_SCHEMA: "orientation", EVENT_SCHEMA: "events",
         IMU_SCHEMA_V1: "imu", ORIENTATION_SCHEMA_V1: "orientation", EVENT_SCHEMA_V1: "events"}
@@ -165,7 +166,7 @@ def decode_message(schema: str, data: bytes, sensor: str, source: str = "") -> I
 
 
 def encode_events(block: EventBlock) -> bytes:
-    m = events_v2_pb2.EventBlock(
+    m = _EVENT_MESSAGE(
         track=block.track,
         sensor=block.sensor,
         start_ns=[int(v) for v in block.start_ns],
@@ -177,7 +178,7 @@ def encode_events(block: EventBlock) -> bytes:
 
 def decode_events(data: bytes) -> EventBlock:
     """An EventBlock of either version (v1 and v2 have the same fields)."""
-    m = events_v2_pb2.EventBlock.FromString(data)
+    m = _EVENT_MESSAGE.FromString(data)
     return EventBlock(
         m.track,
         np.asarray(m.start_ns, dtype=np.int64),
