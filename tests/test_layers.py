@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = sorted(p for d in ("toolkit", "converters") for p in (ROOT / d).rglob("*.py") if "/pb/" not in p.as_posix())
+SOURCES = sorted(p for d in ("toolkit", "converters") for p in (ROOT / d).rglob("*.py"))
 
 BASE = {"toolkit.model", "toolkit.conventions", "toolkit.errors", "toolkit.inputs", "toolkit.progress",
         "toolkit.safe_output", "toolkit.streams", "toolkit.limits"}
