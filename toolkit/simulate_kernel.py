@@ -16,6 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
+from toolkit.quaternion_kernel import qexp, qmul, rotate_to_sensor
+
 RAMP_S = 2.0
 """Seconds over which an activity bout fades in and out."""
 
@@ -27,23 +29,6 @@ def _smooth(x: float) -> float:
     if x >= 1.0:
         return 1.0
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-
-
-@njit(cache=True, inline="always")
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # noqa: ANN001, ANN202 - scalar Hamilton product
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@njit(cache=True, inline="always")
-def _qexp(r0, r1, r2):  # noqa: ANN001, ANN202 - rotation vector (rad) -> unit quaternion
-    a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-    if a < 1e-12:
-        return 1.0, 0.5 * r0, 0.5 * r1, 0.5 * r2
-    s = math.sin(0.5 * a) / a
-    return math.cos(0.5 * a), s * r0, s * r1, s * r2
 
 
 @njit(cache=True)
@@ -85,27 +70,12 @@ def _orientation(t, edges, yaw, posture, postures, freq, amp, phase, mount):  # 
     s1 = _sines(t, freq, amp, phase, 1, env)
     s2 = _sines(t, freq, amp, phase, 2, env)
     q = (math.cos(0.5 * yw), 0.0, 0.0, math.sin(0.5 * yw))
-    e = _qexp(t0, t1, t2)
-    q = _qmul(q[0], q[1], q[2], q[3], e[0], e[1], e[2], e[3])
-    e = _qexp(s0, s1, s2)
-    q = _qmul(q[0], q[1], q[2], q[3], e[0], e[1], e[2], e[3])
-    q = _qmul(q[0], q[1], q[2], q[3], mount[0], mount[1], mount[2], mount[3])
+    e = qexp(t0, t1, t2)
+    q = qmul(q[0], q[1], q[2], q[3], e[0], e[1], e[2], e[3])
+    e = qexp(s0, s1, s2)
+    q = qmul(q[0], q[1], q[2], q[3], e[0], e[1], e[2], e[3])
+    q = qmul(q[0], q[1], q[2], q[3], mount[0], mount[1], mount[2], mount[3])
     return q, env
-
-
-@njit(cache=True)
-def _rotate_inverse(q, v0, v1, v2):  # noqa: ANN001, ANN202 - Rᵀ v for R = R_GS(q)
-    w, x, y, z = q
-    r00 = 1 - 2 * (y * y + z * z)
-    r01 = 2 * (x * y - w * z)
-    r02 = 2 * (x * z + w * y)
-    r10 = 2 * (x * y + w * z)
-    r11 = 1 - 2 * (x * x + z * z)
-    r12 = 2 * (y * z - w * x)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    return (r00 * v0 + r10 * v1 + r20 * v2, r01 * v0 + r11 * v1 + r21 * v2, r02 * v0 + r12 * v1 + r22 * v2)
 
 
 @njit(cache=True, nogil=True)
@@ -127,7 +97,7 @@ def simulate_truth(t, edges, yaw, posture, postures, freq, amp, phase, acc_freq,
         d1 = (sp * qp[1] - sm * qm[1]) / (2 * h)
         d2 = (sp * qp[2] - sm * qm[2]) / (2 * h)
         d3 = (sp * qp[3] - sm * qm[3]) / (2 * h)
-        w = _qmul(q[0], -q[1], -q[2], -q[3], d0, d1, d2, d3)
+        w = qmul(q[0], -q[1], -q[2], -q[3], d0, d1, d2, d3)
         out_q[i, 0] = q[0]
         out_q[i, 1] = q[1]
         out_q[i, 2] = q[2]
@@ -138,7 +108,7 @@ def simulate_truth(t, edges, yaw, posture, postures, freq, amp, phase, acc_freq,
         f0 = _sines(ti, acc_freq, acc_amp, acc_phase, 0, env)
         f1 = _sines(ti, acc_freq, acc_amp, acc_phase, 1, env)
         f2 = _sines(ti, acc_freq, acc_amp, acc_phase, 2, env) + gravity
-        v = _rotate_inverse(q, f0, f1, f2)
+        v = rotate_to_sensor(q[0], q[1], q[2], q[3], f0, f1, f2)
         out_acc[i, 0] = v[0]
         out_acc[i, 1] = v[1]
         out_acc[i, 2] = v[2]
@@ -150,7 +120,7 @@ def simulate_truth(t, edges, yaw, posture, postures, freq, amp, phase, acc_freq,
                 m0 += b * dist_vec[j, 0]
                 m1 += b * dist_vec[j, 1]
                 m2 += b * dist_vec[j, 2]
-        v = _rotate_inverse(q, m0, m1, m2)
+        v = rotate_to_sensor(q[0], q[1], q[2], q[3], m0, m1, m2)
         out_mag[i, 0] = v[0]
         out_mag[i, 1] = v[1]
         out_mag[i, 2] = v[2]

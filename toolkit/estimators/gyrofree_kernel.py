@@ -43,58 +43,14 @@ import math
 import numba
 import numpy as np
 
+from toolkit.quaternion_kernel import qexp, qlog, qmul, rotate_to_sensor
+
 # Layout of the per-node parameter vector ``prm`` (float64).
 (P_DT, P_QW, P_PHI, P_SA2, P_TAUA, P_CA, P_SM2, P_TAUM, P_TAUD, P_CM, P_G, P_FIELD, P_DIP, P_P0TH, P_P0W,
  P_QWPAR, P_KA, P_EMA, P_MCUT) = range(19)
 N_PRM = 19
 AXIS_TRUST = 4.0
 """Squared tolerance units within which the measured field direction sets the axis of the process noise."""
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # pragma: no cover - compiled
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _qexp(x, y, z):  # pragma: no cover - compiled
-    """Quaternion of the rotation vector (x, y, z) (rad)."""
-    th = math.sqrt(x * x + y * y + z * z)
-    if th < 1e-8:
-        s = 0.5 - th * th / 48.0
-        c = 1.0 - th * th / 8.0
-    else:
-        s = math.sin(0.5 * th) / th
-        c = math.cos(0.5 * th)
-    return c, s * x, s * y, s * z
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _qlog(w, x, y, z):  # pragma: no cover - compiled
-    """Rotation vector (rad) of a unit quaternion (shortest: the w >= 0 hemisphere)."""
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    f = 2.0 * math.atan2(n, w) / n
-    return f * x, f * y, f * z
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _rt_times(q0, q1, q2, q3, v0, v1, v2):  # pragma: no cover - compiled
-    """``R(q)ᵀ v``: a global vector in the sensor frame."""
-    r00 = 1.0 - 2.0 * (q2 * q2 + q3 * q3)
-    r01 = 2.0 * (q1 * q2 - q0 * q3)
-    r02 = 2.0 * (q1 * q3 + q0 * q2)
-    r10 = 2.0 * (q1 * q2 + q0 * q3)
-    r11 = 1.0 - 2.0 * (q1 * q1 + q3 * q3)
-    r12 = 2.0 * (q2 * q3 - q0 * q1)
-    r20 = 2.0 * (q1 * q3 - q0 * q2)
-    r21 = 2.0 * (q2 * q3 + q0 * q1)
-    r22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
-    return (r00 * v0 + r10 * v1 + r20 * v2, r01 * v0 + r11 * v1 + r21 * v2, r02 * v0 + r12 * v1 + r22 * v2)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -203,16 +159,13 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
         have_m = have_m and nm > 0.0
         if st[7] == 0.0:
             # start: the TRIAD frame of the first node with both vectors (ω = 0)
-            if not (have_a and have_m):
-                for a in range(4):
-                    q_out[k, a] = np.nan
-                for a in range(3):
-                    w_out[k, a] = np.nan
-                continue
-            ux, uy, uz = ax / na, ay / na, az / na
-            ex, ey, ez = my * uz - mz * uy, mz * ux - mx * uz, mx * uy - my * ux
-            ne = math.sqrt(ex * ex + ey * ey + ez * ez)
-            if ne <= 1e-12 * nm:
+            ok = have_a and have_m
+            if ok:
+                ux, uy, uz = ax / na, ay / na, az / na
+                ex, ey, ez = my * uz - mz * uy, mz * ux - mx * uz, mx * uy - my * ux
+                ne = math.sqrt(ex * ex + ey * ey + ez * ez)
+                ok = not ne <= 1e-12 * nm  # no horizontal field: no heading
+            if not ok:
                 for a in range(4):
                     q_out[k, a] = np.nan
                 for a in range(3):
@@ -250,8 +203,8 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
         else:
             # predict: q ← q ⊗ Exp(ω dt), ω ← φ ω, P ← F P Fᵀ + Q
             wx, wy, wz = st[4], st[5], st[6]
-            e0, e1, e2, e3 = _qexp(wx * dt, wy * dt, wz * dt)
-            q0, q1, q2, q3 = _qmul(st[0], st[1], st[2], st[3], e0, e1, e2, e3)
+            e0, e1, e2, e3 = qexp(wx * dt, wy * dt, wz * dt)
+            q0, q1, q2, q3 = qmul(st[0], st[1], st[2], st[3], e0, e1, e2, e3)
             st[0], st[1], st[2], st[3] = q0, q1, q2, q3
             st[4], st[5], st[6] = phi * wx, phi * wy, phi * wz
             # A = Exp(−ω dt) as a matrix: R(e)ᵀ
@@ -282,9 +235,9 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             # sees) and qw_par about it (rotations only the accelerometer sees); the predicted direction
             # R̂ᵀ m_G where the field is implausible (norm and dip deviation beyond AXIS_TRUST in squared
             # tolerance units: a disturbance must not turn the axes) or missing
-            u0, u1, u2 = _rt_times(q0, q1, q2, q3, mg0, mg1, mg2)
+            u0, u1, u2 = rotate_to_sensor(q0, q1, q2, q3, mg0, mg1, mg2)
             if have_m:
-                v0, v1, v2 = _rt_times(q0, q1, q2, q3, 0.0, 0.0, 1.0)
+                v0, v1, v2 = rotate_to_sensor(q0, q1, q2, q3, 0.0, 0.0, 1.0)
                 dev = _field_deviation(mx, my, mz, nm, v0, v1, v2, ax, ay, az, na, have_a, dip, prm[P_TAUD], field,
                                        prm[P_TAUM])
                 if dev < AXIS_TRUST:
@@ -306,7 +259,7 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
         for a in range(6):
             x[a] = 0.0
         q0, q1, q2, q3 = st[0], st[1], st[2], st[3]
-        u0, u1, u2 = _rt_times(q0, q1, q2, q3, 0.0, 0.0, 1.0)
+        u0, u1, u2 = rotate_to_sensor(q0, q1, q2, q3, 0.0, 0.0, 1.0)
         if have_a:
             zh[0], zh[1], zh[2] = u0, u1, u2
             # acc in units of g, not normalised: a zero-mean linear acceleration averages out of the vector,
@@ -319,7 +272,7 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             st[8] = dg * dg if st[8] < 0.0 else st[8] + ema * (dg * dg - st[8])
             _update_vector(x, p, zh, z, prm[P_SA2] * (1.0 + da * da) + ka * st[8], prm[P_CA], hrow, ph, hs)
         if have_m:
-            v0, v1, v2 = _rt_times(q0, q1, q2, q3, mg0, mg1, mg2)
+            v0, v1, v2 = rotate_to_sensor(q0, q1, q2, q3, mg0, mg1, mg2)
             # the vertical after the acc update (first order: û ≈ u + u × δθ... via [u]× δθ)
             uu0 = u0 + (u1 * x[2] - u2 * x[1])
             uu1 = u1 + (u2 * x[0] - u0 * x[2])
@@ -335,8 +288,8 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
                 fm = 1.0 + dev
                 _update_vector(x, p, zh, z, prm[P_SM2] * fm * fm, prm[P_CM], hrow, ph, hs)
         # inject the error state: q ← q ⊗ Exp(δθ), ω ← ω + δω
-        e0, e1, e2, e3 = _qexp(x[0], x[1], x[2])
-        q0, q1, q2, q3 = _qmul(st[0], st[1], st[2], st[3], e0, e1, e2, e3)
+        e0, e1, e2, e3 = qexp(x[0], x[1], x[2])
+        q0, q1, q2, q3 = qmul(st[0], st[1], st[2], st[3], e0, e1, e2, e3)
         nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         st[0], st[1], st[2], st[3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
         st[4] += x[3]
@@ -378,11 +331,11 @@ def backward(q_f, w_f, p_f, pp, prm, first, q_s, w_s):  # pragma: no cover - com
         if first[k + 1] or not math.isfinite(q_f[k, 0]) or not math.isfinite(q_s[k + 1, 0]):
             continue
         wx, wy, wz = w_f[k, 0], w_f[k, 1], w_f[k, 2]
-        e0, e1, e2, e3 = _qexp(wx * dt, wy * dt, wz * dt)
-        p0, p1, p2, p3 = _qmul(q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3], e0, e1, e2, e3)
+        e0, e1, e2, e3 = qexp(wx * dt, wy * dt, wz * dt)
+        p0, p1, p2, p3 = qmul(q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3], e0, e1, e2, e3)
         # Log(q̂⁻⁻¹ ⊗ q^s)
-        d0, d1, d2, d3 = _qmul(p0, -p1, -p2, -p3, q_s[k + 1, 0], q_s[k + 1, 1], q_s[k + 1, 2], q_s[k + 1, 3])
-        e[0], e[1], e[2] = _qlog(d0, d1, d2, d3)
+        d0, d1, d2, d3 = qmul(p0, -p1, -p2, -p3, q_s[k + 1, 0], q_s[k + 1, 1], q_s[k + 1, 2], q_s[k + 1, 3])
+        e[0], e[1], e[2] = qlog(d0, d1, d2, d3)
         e[3] = w_s[k + 1, 0] - phi * wx
         e[4] = w_s[k + 1, 1] - phi * wy
         e[5] = w_s[k + 1, 2] - phi * wz
@@ -415,7 +368,7 @@ def backward(q_f, w_f, p_f, pp, prm, first, q_s, w_s):  # pragma: no cover - com
                 s -= c[m, i] * y[m]
             y[i] = s / c[i, i]
         # Fᵀ y with F = [[A, dt I], [0, φ I]], A = Exp(−ω dt) = R(e)ᵀ, so Aᵀ = R(e)
-        r0, r1, r2 = _rt_times(e0, -e1, -e2, -e3, y[0], y[1], y[2])  # R(e)ᵀᵀ y = R(e) y
+        r0, r1, r2 = rotate_to_sensor(e0, -e1, -e2, -e3, y[0], y[1], y[2])  # R(e)ᵀᵀ y = R(e) y
         fty[0], fty[1], fty[2] = r0, r1, r2
         fty[3] = dt * y[0] + phi * y[3]
         fty[4] = dt * y[1] + phi * y[4]
@@ -431,8 +384,8 @@ def backward(q_f, w_f, p_f, pp, prm, first, q_s, w_s):  # pragma: no cover - com
             for b in range(6):
                 s += p_f[k, 3 + a, b] * fty[b]
             w_s[k, a] = w_f[k, a] + s
-        g0, g1, g2, g3 = _qexp(dth0, dth1, dth2)
-        q0, q1, q2, q3 = _qmul(q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3], g0, g1, g2, g3)
+        g0, g1, g2, g3 = qexp(dth0, dth1, dth2)
+        q0, q1, q2, q3 = qmul(q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3], g0, g1, g2, g3)
         nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         q_s[k, 0], q_s[k, 1], q_s[k, 2], q_s[k, 3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
 
@@ -467,8 +420,8 @@ def expand(q_s, w_s, dec, dt_sample, out):  # pragma: no cover - compiled
     for k in range(n):
         for j in range(dec):
             tau = (j - half) * dt_sample
-            e0, e1, e2, e3 = _qexp(w_s[k, 0] * tau, w_s[k, 1] * tau, w_s[k, 2] * tau)
-            q0, q1, q2, q3 = _qmul(q_s[k, 0], q_s[k, 1], q_s[k, 2], q_s[k, 3], e0, e1, e2, e3)
+            e0, e1, e2, e3 = qexp(w_s[k, 0] * tau, w_s[k, 1] * tau, w_s[k, 2] * tau)
+            q0, q1, q2, q3 = qmul(q_s[k, 0], q_s[k, 1], q_s[k, 2], q_s[k, 3], e0, e1, e2, e3)
             if q0 < 0.0:
                 q0, q1, q2, q3 = -q0, -q1, -q2, -q3
             i = k * dec + j
