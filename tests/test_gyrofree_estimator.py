@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import h5py
 import numpy as np
 import pytest
+from helpers.estimators_data import broad_trial, run_in_blocks
 
 from toolkit.conventions import quat_conj, quat_mul, quat_to_matrix
 from toolkit.estimators import registry
@@ -14,16 +12,13 @@ from toolkit.estimators.gyrofree import GyroFree, estimate_array, local_field
 from toolkit.estimators.triad import acc_mag_quaternion
 from toolkit.metrics.orientation_error import error_angles
 
-TRIAL = Path(__file__).parent / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 G = 9.81
 DIP = -65.0
 
 
 def _trial() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    with h5py.File(TRIAL, "r") as f:
-        acc, mag, ref = f["imu_acc"][()], f["imu_mag"][()], f["opt_quat"][()]
-        fs = float(f.attrs["sampling_rate"])
-    return acc, mag / np.median(np.linalg.norm(mag, axis=1)), ref, fs
+    d = broad_trial()
+    return d["acc"].copy(), d["mag"].copy(), d["q_ref"].copy(), d["fs"]
 
 
 def _field_enu(dip_deg: float = DIP) -> np.ndarray:
@@ -47,19 +42,6 @@ def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 def _deg(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     return np.degrees(error_angles(q, q_ref)[0])
-
-
-def _run_blocks(acc: np.ndarray, mag: np.ndarray, fs: float, sizes: list[int], t: np.ndarray | None = None,
-                **params) -> np.ndarray:
-    est = GyroFree(fs, **params)
-    out, i, j = [], 0, 0
-    while i < acc.shape[0]:
-        n = sizes[j % len(sizes)]
-        out.append(est.update(None if t is None else t[i:i + n], acc[i:i + n], mag[i:i + n], None))
-        i += n
-        j += 1
-    out.append(est.finish())
-    return np.concatenate(out)
 
 
 def test_registered_with_its_inputs_and_parameters() -> None:
@@ -160,13 +142,12 @@ def test_block_size_independence_on_the_broad_excerpt() -> None:
     acc, mag, _, fs = _trial()
     whole = estimate_array(acc, mag, fs)
     for sizes in ([1, 7, 1000, 3], [4096], [997, 13, 5000, 1, 2]):
-        np.testing.assert_array_equal(_run_blocks(acc, mag, fs, sizes), whole)
+        np.testing.assert_array_equal(run_in_blocks(GyroFree(fs), acc, mag, sizes), whole)
 
 
 def test_accuracy_on_the_broad_excerpt_against_the_seed() -> None:
     acc, mag, ref, fs = _trial()
-    with h5py.File(TRIAL, "r") as f:
-        ok = f["movement"][()] & np.all(np.isfinite(ref), axis=1)  # the crop's 4 s of movement
+    ok = broad_trial()["movement"] & np.all(np.isfinite(ref), axis=1)  # the crop's 4 s of movement
     q = estimate_array(acc, mag, fs)
     seed = registry.get("seed")(fs)
     q_seed = seed.update(None, acc, mag, None)
@@ -182,7 +163,7 @@ def test_a_time_gap_starts_a_new_segment() -> None:
     n = 6000
     t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
     t[3000:] += 5_000_000_000  # 5 s without samples
-    q = _run_blocks(acc[:n], mag[:n], fs, [512], t=t, dip_deg=-68.0, field=1.0)
+    q = run_in_blocks(GyroFree(fs, dip_deg=-68.0, field=1.0), acc[:n], mag[:n], [512], t=t)
     a = estimate_array(acc[:3000], mag[:3000], fs, dip_deg=-68.0, field=1.0)
     b = estimate_array(acc[3000:n], mag[3000:n], fs, dip_deg=-68.0, field=1.0)
     np.testing.assert_array_equal(q, np.concatenate([a, b]))

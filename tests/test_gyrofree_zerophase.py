@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import h5py
 import numpy as np
 import pytest
+from helpers.estimators_data import broad_trial, run_in_blocks
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,16 +14,12 @@ from toolkit.estimators.gyrofree_zerophase import ZeroPhase, dip_angle_deg, esti
 from toolkit.estimators.seed import Seed
 from toolkit.metrics.orientation_error import error_angles
 
-TRIAL = Path(__file__).parent / "data" / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 G = 9.81
 
 
 def _trial() -> tuple[np.ndarray, np.ndarray, float]:
-    with h5py.File(TRIAL, "r") as f:
-        acc = f["imu_acc"][()]
-        mag = f["imu_mag"][()]
-        fs = float(f.attrs["sampling_rate"])
-    return acc, mag / np.median(np.linalg.norm(mag, axis=1)), fs
+    d = broad_trial()
+    return d["acc"].copy(), d["mag"].copy(), d["fs"]
 
 
 def _field(incl_deg: float, size: float = 1.0) -> np.ndarray:
@@ -42,23 +36,8 @@ def _sensor_readings(q: np.ndarray, field_enu: np.ndarray) -> tuple[np.ndarray, 
     return acc, mag
 
 
-def _run_blocks(acc: np.ndarray, mag: np.ndarray, fs: float, sizes: list[int], t: np.ndarray | None = None,
-                **params) -> np.ndarray:
-    est = ZeroPhase(fs, **params)
-    out, i, j = [], 0, 0
-    while i < acc.shape[0]:
-        n = sizes[j % len(sizes)]
-        out.append(est.update(None if t is None else t[i:i + n], acc[i:i + n], mag[i:i + n], None))
-        i += n
-        j += 1
-    out.append(est.finish())
-    return np.concatenate(out)
-
-
 def test_registered_with_its_inputs_and_parameters() -> None:
-    cls = registry.get("zerophase")
-    assert cls is ZeroPhase
-    assert cls.inputs == ("acc", "mag")  # never the gyroscope
+    assert registry.get("zerophase") is ZeroPhase and ZeroPhase.inputs == ("acc", "mag")  # never the gyroscope
     with pytest.raises(ValueError, match="unknown parameter"):
         ZeroPhase(100.0, window_s=0.1)
     with pytest.raises(ValueError, match="sigma_acc_s must be >= 0"):
@@ -177,7 +156,7 @@ def test_streaming_in_any_blocks_equals_all_at_once(sizes: list[int]) -> None:
     t = np.arange(6000, dtype=np.int64) * 3_500_000
     t[4500:] += 2 * 10**9  # and a 2 s outage: a segment break
     whole = estimate_array(acc, mag, fs, t_ns=t, dip_init_s=5.0)
-    streamed = _run_blocks(acc, mag, fs, sizes, t=t, dip_init_s=5.0)
+    streamed = run_in_blocks(ZeroPhase(fs, dip_init_s=5.0), acc, mag, sizes, t=t)
     assert streamed.shape == whole.shape == (6000, 4)
     np.testing.assert_allclose(quat_to_matrix(streamed), quat_to_matrix(whole), atol=1e-12, rtol=0)
 

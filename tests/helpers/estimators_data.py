@@ -4,6 +4,9 @@
   100 Hz): raw acc (m/s²), gyr (rad/s), mag (a.u. ≈ 1) and the Xsens filter's orientation, re-expressed
   from the export's NWU frame (x = magnetic north, see tests/data/xsens-mtmanager) to ENU.
 * ``vqf_recording()``: VQF's own test recording (285.7 Hz, mag in µT).
+* ``broad_trial()``: the cropped BROAD trial 02 (undisturbed slow rotation B, 285.7 Hz) with its optical
+  reference.
+* ``run_in_blocks()``: feed an estimator a recording in blocks of given sizes, as ``process`` streams it.
 """
 
 from __future__ import annotations
@@ -13,9 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.estimators.base import Estimator
+
 DATA = Path(__file__).parents[1] / "data"
 XSENS_FILE = DATA / "xsens-mtmanager" / "MT_012005D6_031-000_00B421AF.txt"
 VQF_FILE = DATA / "vqf" / "imu_data.npz"
+BROAD_FILE = DATA / "broad" / "02_undisturbed_slow_rotation_B.hdf5"
 
 
 @functools.cache
@@ -43,3 +49,30 @@ def vqf_recording() -> dict[str, np.ndarray]:
     mag = z["mag"].astype(np.float64)
     return {"acc": z["acc"].astype(np.float64), "gyr": z["gyr"].astype(np.float64),
             "mag": mag / robust_field_scale(mag), "fs": float(z["sampling_rate"])}
+
+
+@functools.cache
+def broad_trial() -> dict[str, np.ndarray]:
+    """The BROAD trial (cached: copy before modifying): acc (m/s²), mag (normalised by its median norm),
+    q_ref (the optical reference as stored), movement (the dataset's movement mask), fs (Hz)."""
+    import h5py
+
+    with h5py.File(BROAD_FILE, "r") as f:
+        acc, mag, ref, moving = f["imu_acc"][()], f["imu_mag"][()], f["opt_quat"][()], f["movement"][()]
+        fs = float(f.attrs["sampling_rate"])
+    return {"acc": acc, "mag": mag / np.median(np.linalg.norm(mag, axis=1)), "q_ref": ref, "movement": moving,
+            "fs": fs}
+
+
+def run_in_blocks(est: Estimator, acc: np.ndarray, mag: np.ndarray, sizes: list[int],
+                  t: np.ndarray | None = None) -> np.ndarray:
+    """Quaternions of ``est`` fed ``acc``/``mag`` (and times ``t``) in blocks cycling through ``sizes``,
+    then finished."""
+    out, i, j = [], 0, 0
+    while i < acc.shape[0]:
+        n = sizes[j % len(sizes)]
+        out.append(est.update(None if t is None else t[i:i + n], acc[i:i + n], mag[i:i + n], None))
+        i += n
+        j += 1
+    out.append(est.finish())
+    return np.concatenate(out)

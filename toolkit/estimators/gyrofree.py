@@ -45,12 +45,11 @@ import math
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from toolkit.conventions import GRAVITY
 from toolkit.estimators import gyrofree_kernel as kern
-from toolkit.estimators.base import Estimator
-from toolkit.estimators.gap_segments import push_across_gaps
+from toolkit.estimators.gap_segments import SegmentedEstimator
 from toolkit.estimators.gyrofree_zerophase import dip_angle_deg
 from toolkit.estimators.registry import register
 
@@ -161,11 +160,10 @@ class GyroFreeSmoother:
 
 
 @register
-class GyroFree(Estimator):
+class GyroFree(SegmentedEstimator):
     """Offline acc + mag estimator: motion-model EKF forward, RTS backward, robust acc/mag weights."""
 
     name: ClassVar[str] = "gyrofree"
-    inputs: ClassVar[tuple[str, ...]] = ("acc", "mag")
     defaults: ClassVar[dict[str, Any]] = {
         "node_rate_hz": 100.0,
         "qw": 1000.0,
@@ -193,30 +191,16 @@ class GyroFree(Estimator):
 
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
+        self.check_parameters(
+            positive=("node_rate_hz", "tau_w_s", "sigma_acc", "sigma_mag", "mag_norm_tol", "mag_dip_tol_deg",
+                      "tau_lin_s", "window_s", "max_gap_s"),
+            non_negative=("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lag_s", "init_s"))
         p = self.params
-        if not (self.fs > 0 and math.isfinite(self.fs)):
-            raise ValueError(f"gyrofree: the sample rate must be > 0 Hz, not {fs}")
-        for key in ("node_rate_hz", "tau_w_s", "sigma_acc", "sigma_mag", "mag_norm_tol", "mag_dip_tol_deg",
-                    "tau_lin_s", "window_s", "max_gap_s"):
-            if not float(p[key]) > 0.0:
-                raise ValueError(f"gyrofree: {key} must be > 0, not {p[key]!r}")
-        for key in ("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lag_s", "init_s"):
-            if not float(p[key]) >= 0.0:
-                raise ValueError(f"gyrofree: {key} must be >= 0, not {p[key]!r}")
         self.dec = max(1, int(math.floor(self.fs / float(p["node_rate_hz"]) + 1e-9)))
         self.dt_node = self.dec / self.fs
         self._window = max(1, int(round(float(p["window_s"]) / self.dt_node)))
         self._lag = int(round(float(p["lag_s"]) / self.dt_node))
-        self._max_gap_ns = float(p["max_gap_s"]) * 1e9
-        self._init_n = max(1, int(round(float(p["init_s"]) * self.fs)))
-        self._core: GyroFreeSmoother | None = None
-        self._pre: list[tuple[NDArray[np.int64] | None, NDArray[np.float64], NDArray[np.float64]]] = []
-        self._pre_n = 0
-        self._last_t: int | None = None
-        self.field0 = float(p["field"])
-        self.dip0 = float(p["dip_deg"])
-        if math.isfinite(self.field0) and math.isfinite(self.dip0):
-            self._start(self.field0, self.dip0)
+        self.begin(float(p["max_gap_s"]), float(p["init_s"]), float(p["field"]), float(p["dip_deg"]))
 
     def kernel_parameters(self, field: float, dip_deg: float) -> NDArray[np.float64]:
         """The kernel's parameter vector for a local field of magnitude ``field`` and dip ``dip_deg``."""
@@ -244,65 +228,17 @@ class GyroFree(Estimator):
         prm[kern.P_P0W] = 1.0
         return prm
 
-    def _start(self, field: float, dip_deg: float) -> None:
-        self.field0, self.dip0 = field, dip_deg
-        self._core = GyroFreeSmoother(self.kernel_parameters(field, dip_deg), self.dec, self._window, self._lag,
-                                      1.0 / self.fs)
+    def make_smoother(self, field: float, dip_deg: float) -> GyroFreeSmoother:
+        return GyroFreeSmoother(self.kernel_parameters(field, dip_deg), self.dec, self._window, self._lag,
+                                1.0 / self.fs)
 
-    def _feed(self, t: NDArray[np.int64] | None, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> NDArray[
-            np.float64]:
-        """Push rows to the smoother, ending the segment at every time gap longer than ``max_gap_s``."""
-        assert self._core is not None
-        q, self._last_t = push_across_gaps(self._core, t, acc, mag, self._last_t, self._max_gap_ns)
-        return q
-
-    def _flush_pre(self) -> NDArray[np.float64]:
-        acc = np.concatenate([b[1] for b in self._pre]) if self._pre else np.empty((0, 3))
-        mag = np.concatenate([b[2] for b in self._pre]) if self._pre else np.empty((0, 3))
-        have_t = bool(self._pre) and all(b[0] is not None for b in self._pre)
-        t = np.concatenate([b[0] for b in self._pre]) if have_t else None  # type: ignore[misc]
-        self._pre, self._pre_n = [], 0
-        field, dip = local_field(acc[: self._init_n], mag[: self._init_n], float(self.params["g"]))
-        if not math.isfinite(self.field0) or not math.isfinite(self.dip0):
-            field = self.field0 if math.isfinite(self.field0) else field
-            dip = self.dip0 if math.isfinite(self.dip0) else dip
-        self._start(field, dip)
-        return self._feed(t, acc, mag)
-
-    def update(self, t_ns: NDArray[np.int64] | None, acc: NDArray[np.float64] | None,
-               mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Consume a block (acc m/s², mag normalised, sensor frame); return quaternions (k, 4) for the oldest
-        k samples now final (k may be 0).  ``t_ns`` (ns) only finds time gaps (None: no gap detection)."""
-        if acc is None or mag is None:
-            raise ValueError("gyrofree needs acc and mag")
-        a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
-        m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
-        if a.shape != m.shape:
-            raise ValueError(f"gyrofree: acc {a.shape} and mag {m.shape} must have the same number of rows")
-        t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64).reshape(-1)
-        if t is not None and t.shape[0] != a.shape[0]:
-            raise ValueError(f"gyrofree: {t.shape[0]} timestamps for {a.shape[0]} samples")
-        if self._core is not None:
-            return self._feed(t, a, m)
-        self._pre.append((t, a, m))
-        self._pre_n += a.shape[0]
-        if self._pre_n >= self._init_n:
-            return self._flush_pre()
-        return np.empty((0, 4))
-
-    def finish(self) -> NDArray[np.float64]:
-        """The samples still held back (the last window and lag, or all of a recording shorter than
-        ``init_s``)."""
-        head = self._flush_pre() if self._core is None else np.empty((0, 4))
-        assert self._core is not None
-        return np.concatenate([head, self._core.flush()])
+    def learn_field(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[float, float]:
+        """:func:`local_field` of the first samples, where ``field`` / ``dip_deg`` are not given."""
+        field, dip = local_field(acc, mag, float(self.params["g"]))
+        given_field, given_dip = float(self.params["field"]), float(self.params["dip_deg"])
+        return (given_field if math.isfinite(given_field) else field,
+                given_dip if math.isfinite(given_dip) else dip)
 
 
-def estimate_array(acc: ArrayLike, mag: ArrayLike, fs: float, t_ns: ArrayLike | None = None,
-                   **params: Any) -> NDArray[np.float64]:
-    """All-at-once convenience: quaternions (n, 4) for acc (n, 3) m/s² and mag (n, 3) normalised; ``t_ns``
-    (n,) only to find time gaps (None: the samples are taken as contiguous)."""
-    est = GyroFree(fs, **params)
-    t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64)
-    q = est.update(t, np.asarray(acc, dtype=np.float64), np.asarray(mag, dtype=np.float64), None)
-    return np.concatenate([q, est.finish()])
+estimate_array = GyroFree.estimate_array
+"""All-at-once convenience: ``estimate_array(acc, mag, fs, t_ns=None, **params)`` -> quaternions (n, 4)."""

@@ -56,8 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import GRAVITY, matrix_to_quat
-from toolkit.estimators.base import Estimator
-from toolkit.estimators.gap_segments import push_across_gaps
+from toolkit.estimators.gap_segments import SegmentedEstimator
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import acc_mag_matrix
 
@@ -185,11 +184,12 @@ def _hold(s: NDArray[np.float64], ok: NDArray[np.bool_], last: NDArray[np.float6
 
 
 @register
-class ZeroPhase(Estimator):
+class ZeroPhase(SegmentedEstimator):
     """Offline acc + mag estimator: trust weights, zero-phase Gaussian smoothing, hold, acc/mag frame."""
 
     name: ClassVar[str] = "zerophase"
-    inputs: ClassVar[tuple[str, ...]] = ("acc", "mag")
+    description: ClassVar[str] = ("offline, gyro-free: rejects disturbed acc/mag samples, zero-phase Gaussian "
+                                  "smoothing of both vectors, holds the last trusted direction, acc/mag frame")
     defaults: ClassVar[dict[str, Any]] = {
         "sigma_acc_s": 0.08,
         "sigma_mag_s": 0.06,
@@ -203,43 +203,25 @@ class ZeroPhase(Estimator):
         "g": GRAVITY,
         "field": float("nan"),
     }
-    description: ClassVar[str] = ("offline, gyro-free: rejects disturbed acc/mag samples, zero-phase Gaussian "
-                                  "smoothing of both vectors, holds the last trusted direction, acc/mag frame")
 
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
+        self.check_parameters(positive=("max_gap_s",), non_negative=(
+            "sigma_acc_s", "sigma_mag_s", "acc_tol", "mag_tol", "dip_tol_deg", "dip_init_s", "min_weight"))
         p = self.params
-        if not float(p["max_gap_s"]) > 0.0:
-            raise ValueError(f"zerophase: max_gap_s must be > 0 seconds, not {p['max_gap_s']!r}")
-        for key in ("sigma_acc_s", "sigma_mag_s", "acc_tol", "mag_tol", "dip_tol_deg", "dip_init_s", "min_weight"):
-            v = float(p[key])
-            if not (v >= 0.0):
-                raise ValueError(f"zerophase: {key} must be >= 0, not {p[key]!r}")
-        if not (self.fs > 0 and math.isfinite(self.fs)):
-            raise ValueError(f"zerophase: the sample rate must be > 0 Hz, not {fs}")
-        self._core: GyroFreeSmoother | None = None
-        self._pre_acc: list[NDArray[np.float64]] = []
-        self._pre_mag: list[NDArray[np.float64]] = []
-        self._pre_t: list[NDArray[np.int64] | None] = []
-        self._pre_n = 0
-        self._last_t: int | None = None
-        self._max_gap_ns = float(p["max_gap_s"]) * 1e9
-        self._init_n = max(1, int(round(float(p["dip_init_s"]) * self.fs)))
-        if math.isfinite(float(p["dip_deg"])) and math.isfinite(float(p["field"])):
-            self._start(float(p["field"]), float(p["dip_deg"]))
+        self.begin(float(p["max_gap_s"]), float(p["dip_init_s"]), float(p["field"]), float(p["dip_deg"]))
 
-    def _start(self, field: float, dip0: float) -> None:
-        """Create the smoother once the local field is known (a test that cannot be made rejects nothing)."""
+    def make_smoother(self, field: float, dip0: float) -> GyroFreeSmoother:
+        """The smoother once the local field is known (a test that cannot be made rejects nothing)."""
         p = self.params
-        self.field0, self.dip0 = field, dip0
-        self._core = GyroFreeSmoother(
+        return GyroFreeSmoother(
             float(p["sigma_acc_s"]) * self.fs, float(p["sigma_mag_s"]) * self.fs, float(p["acc_tol"]),
             float(p["mag_tol"]) if math.isfinite(field) else math.inf,
             float(p["dip_tol_deg"]) if math.isfinite(dip0) else math.inf,
             dip0 if math.isfinite(dip0) else 0.0, float(p["min_weight"]), float(p["g"]),
             field if math.isfinite(field) else 1.0)
 
-    def _local_field(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[float, float]:
+    def learn_field(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[float, float]:
         """Local field magnitude and dip (degrees) learned from the first samples.
 
         Magnitude: ``field`` when given, else the median ‖m‖ of the samples whose acc norm is within
@@ -263,61 +245,6 @@ class ZeroPhase(Estimator):
             dip0 = float(np.median(dip)) if dip.size else float("nan")
         return field, dip0
 
-    def _feed(self, t: NDArray[np.int64] | None, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> NDArray[
-            np.float64]:
-        """Push rows to the smoother, ending the segment at every time gap longer than ``max_gap_s``."""
-        assert self._core is not None
-        q, self._last_t = push_across_gaps(self._core, t, acc, mag, self._last_t, self._max_gap_ns)
-        return q
 
-    def _flush_pre(self) -> NDArray[np.float64]:
-        acc = np.concatenate(self._pre_acc) if self._pre_acc else np.empty((0, 3))
-        mag = np.concatenate(self._pre_mag) if self._pre_mag else np.empty((0, 3))
-        have_t = bool(self._pre_t) and all(x is not None for x in self._pre_t)
-        t = np.concatenate(self._pre_t) if have_t else None  # type: ignore[arg-type]
-        self._pre_acc, self._pre_mag, self._pre_t, self._pre_n = [], [], [], 0
-        field, dip0 = self._local_field(acc[: self._init_n], mag[: self._init_n])
-        self._start(field, dip0)
-        return self._feed(t, acc, mag)
-
-    def update(self, t_ns: NDArray[np.int64] | None, acc: NDArray[np.float64] | None,
-               mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Consume a block; return quaternions (k, 4) for the oldest k samples now final (k may be 0).
-
-        ``t_ns`` (ns) is used only to find time gaps (None: no gap detection).
-        """
-        if acc is None or mag is None:
-            raise ValueError("zerophase needs acc and mag")
-        a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
-        m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
-        if a.shape != m.shape:
-            raise ValueError(f"zerophase: acc {a.shape} and mag {m.shape} must have the same number of rows")
-        t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64).reshape(-1)
-        if t is not None and t.shape[0] != a.shape[0]:
-            raise ValueError(f"zerophase: {t.shape[0]} timestamps for {a.shape[0]} samples")
-        if self._core is not None:
-            return self._feed(t, a, m)
-        self._pre_acc.append(a)
-        self._pre_mag.append(m)
-        self._pre_t.append(t)
-        self._pre_n += a.shape[0]
-        if self._pre_n >= self._init_n:
-            return self._flush_pre()
-        return np.empty((0, 4))
-
-    def finish(self) -> NDArray[np.float64]:
-        """The samples still held back (the last H, or all of a recording shorter than ``dip_init_s``)."""
-        head = self._flush_pre() if self._core is None else np.empty((0, 4))
-        assert self._core is not None
-        return np.concatenate([head, self._core.flush()])
-
-
-def estimate_array(acc: ArrayLike, mag: ArrayLike, fs: float, t_ns: ArrayLike | None = None,
-                   **params: Any) -> NDArray[np.float64]:
-    """All-at-once convenience: quaternions (n, 4) for acc (n, 3) m/s² and mag (n, 3) normalised; ``t_ns``
-    (n,) only to find time gaps (None: the samples are taken as contiguous)."""
-    est = ZeroPhase(fs, **params)
-    a = np.asarray(acc, dtype=np.float64)
-    t = None if t_ns is None else np.asarray(t_ns, dtype=np.int64)
-    q = est.update(t, a, np.asarray(mag, dtype=np.float64), None)
-    return np.concatenate([q, est.finish()])
+estimate_array = ZeroPhase.estimate_array
+"""All-at-once convenience: ``estimate_array(acc, mag, fs, t_ns=None, **params)`` -> quaternions (n, 4)."""
