@@ -106,6 +106,30 @@ def _frame_quaternion(a0: float, a1: float, a2: float, m0: float, m1: float, m2:
     return w * sign, x * sign, y * sign, z * sign
 
 
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _kalman_step(x0: float, x1: float, x2: float, p: float, have: float, z0: float, z1: float, z2: float,
+                 r: float, q: float) -> tuple:  # pragma: no cover - compiled
+    """Predict + update of one vector's state ``x`` (its three components share ``P``) with the measurement
+    ``z`` of noise ``r`` (NaN: no measurement, predict only); ``have`` is 1 once the state exists (the first
+    measurement sets it).  Returns the new ``x0, x1, x2, p, have``.
+
+    ``P⁻ = P + q;  K = P⁻ / (P⁻ + R);  x += K (z − x);  P = K·R`` (= filterpy's Joseph form
+    ``(1 − K)² P⁻ + K² R`` for the optimal K)."""
+    if r == r:
+        if have == 0.0:
+            x0, x1, x2, have = z0, z1, z2, 1.0
+        pp = p + q
+        sk = pp + r
+        kg = pp / sk if sk > 0.0 else 0.0
+        x0 += kg * (z0 - x0)
+        x1 += kg * (z1 - x1)
+        x2 += kg * (z2 - x2)
+        p = kg * r
+    elif have != 0.0:
+        p += q
+    return x0, x1, x2, p, have
+
+
 CHUNK = 256
 """Samples the kernel handles per pass (its scratch arrays stay in the L1 cache)."""
 
@@ -219,40 +243,10 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
             r[1, j] = abs(np.sqrt(z[3, j] * z[3, j] + z[4, j] * z[4, j] + z[5, j] * z[5, j]) - g)
         # 3. predict + update: P⁻ = P + q; K = P⁻ / (P⁻ + R); x += K (z − x); P = K·R
         for j in range(c):
-            rm = r[0, j]
-            if rm == rm:
-                if hm == 0.0:
-                    xm0, xm1, xm2, hm = z[0, j], z[1, j], z[2, j], 1.0
-                pp = pm + q
-                sk = pp + rm
-                kg = pp / sk if sk > 0.0 else 0.0
-                xm0 += kg * (z[0, j] - xm0)
-                xm1 += kg * (z[1, j] - xm1)
-                xm2 += kg * (z[2, j] - xm2)
-                pm = kg * rm  # = (1 − K)² P⁻ + K² R (filterpy's Joseph form) for the optimal K
-            elif hm != 0.0:
-                pm += q
-            ra = r[1, j]
-            if ra == ra:
-                if ha == 0.0:
-                    xa0, xa1, xa2, ha = z[3, j], z[4, j], z[5, j], 1.0
-                pp = pa + q
-                sk = pp + ra
-                kg = pp / sk if sk > 0.0 else 0.0
-                xa0 += kg * (z[3, j] - xa0)
-                xa1 += kg * (z[4, j] - xa1)
-                xa2 += kg * (z[5, j] - xa2)
-                pa = kg * ra
-            elif ha != 0.0:
-                pa += q
-            if hm != 0.0:
-                x[0, j], x[1, j], x[2, j] = xm0, xm1, xm2
-            else:
-                x[0, j] = x[1, j] = x[2, j] = nan
-            if ha != 0.0:
-                x[3, j], x[4, j], x[5, j] = xa0, xa1, xa2
-            else:
-                x[3, j] = x[4, j] = x[5, j] = nan
+            xm0, xm1, xm2, pm, hm = _kalman_step(xm0, xm1, xm2, pm, hm, z[0, j], z[1, j], z[2, j], r[0, j], q)
+            xa0, xa1, xa2, pa, ha = _kalman_step(xa0, xa1, xa2, pa, ha, z[3, j], z[4, j], z[5, j], r[1, j], q)
+            x[0, j], x[1, j], x[2, j] = (xm0, xm1, xm2) if hm != 0.0 else (nan, nan, nan)
+            x[3, j], x[4, j], x[5, j] = (xa0, xa1, xa2) if ha != 0.0 else (nan, nan, nan)
         if want_z:
             for j in range(c):
                 for i in range(6):
