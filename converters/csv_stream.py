@@ -9,16 +9,16 @@ the column and what was expected.  :class:`RobustMagnitude` is the block-by-bloc
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
+from toolkit.conventions import frame_to_enu, quat_conj, quat_normalize
 from toolkit.errors import InputFormatError
 from toolkit.model import Block, ImuBlock, OrientationBlock
 
@@ -26,11 +26,6 @@ FLOAT = "float64"
 INT = "int64"
 _PA_TYPES = {FLOAT: pa.float64(), INT: pa.int64()}
 _NULLS = ["", "NaN", "nan", "NAN", "-nan", "NA", "N/A", "null", "NULL"]
-_FLOAT_RE = {
-    ".": r"^\s*[-+]?(\d+\.?\d*([eE][-+]?\d+)?|\.\d+([eE][-+]?\d+)?|inf|Inf|INF|infinity)\s*$",
-    ",": r"^\s*[-+]?(\d+,?\d*([eE][-+]?\d+)?|,\d+([eE][-+]?\d+)?|inf|Inf|INF|infinity)\s*$",
-}
-_INT_RE = r"^\s*[-+]?\d+\s*$"
 READ_BLOCK_BYTES = 1 << 20
 """Bytes of text pyarrow parses at a time (memory per open file is a small multiple of it)."""
 DECIMAL_COMMA_RE = re.compile(r"^\s*[-+]?\d+,\d+\s*$")
@@ -55,18 +50,14 @@ class CsvLayout:
     null_values: list[str] = field(default_factory=lambda: list(_NULLS))
 
 
-def _options(layout: CsvLayout, types: dict[str, str], as_bytes: bool = False):
+def _options(layout: CsvLayout, types: dict[str, str], use_threads: bool = True):
     # No invalid_row_handler: pyarrow decodes the row as strict UTF-8 before calling one, which fails (an
-    # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is found from the bytes.
-    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES)
+    # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is an ArrowInvalid instead.
+    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=use_threads)
     parse = pacsv.ParseOptions(delimiter=layout.delimiter)
-    if as_bytes:
-        conv = pacsv.ConvertOptions(column_types={c: pa.binary() for c in types}, include_columns=list(types),
-                                    strings_can_be_null=False, quoted_strings_can_be_null=False)
-    else:
-        conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
-                                    include_columns=list(types), null_values=layout.null_values,
-                                    decimal_point=layout.decimal)
+    conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
+                                include_columns=list(types), null_values=layout.null_values,
+                                decimal_point=layout.decimal)
     return read, parse, conv
 
 
@@ -96,76 +87,48 @@ def _open_data(layout: CsvLayout) -> pa.NativeFile:
     return f
 
 
-def _row_of_wrong_width(layout: CsvLayout) -> tuple[int, int] | None:
-    """(1-based line, cells found) of the first non-empty data row whose number of cells is not the number of
-    columns, by a chunked byte scan (no decoding: any bytes are fine; quoting is not considered)."""
-    delim = layout.delimiter.encode("utf-8")
-    if len(delim) != 1:
-        return None
-    want = len(layout.columns)
+def _line_of_row(layout: CsvLayout, row: int) -> int:
+    """1-based file line of the ``row``-th (1-based) data row as pyarrow counts them: blank lines not counted."""
     line = layout.data_line  # line number of the first byte of buf
     buf = b""
     with open(layout.path, "rb") as f:
         f.seek(data_offset(layout.path, layout.data_line))
-        while True:
-            chunk = f.read(1 << 20)
+        while chunk := f.read(1 << 20):
             buf += chunk
-            last = len(buf) if not chunk else buf.rfind(b"\n") + 1  # whole lines only, unless at the end
-            if last > 0:
-                a = np.frombuffer(buf, dtype=np.uint8, count=last)
-                ends = np.flatnonzero(a == 10)
-                if not chunk and (ends.size == 0 or ends[-1] != last - 1):
-                    ends = np.append(ends, last)  # a last line without a newline
-                starts = np.concatenate([[0], ends[:-1] + 1])
-                cum = np.concatenate([[0], np.cumsum(a == delim[0])])
-                cells = cum[ends] - cum[starts] + 1
-                length = ends - starts - (a[np.maximum(ends - 1, 0)] == 13) * (ends > starts)
-                bad = np.flatnonzero((length > 0) & (cells != want))
-                if bad.size:
-                    return line + int(bad[0]), int(cells[bad[0]])
+            a = np.frombuffer(buf, dtype=np.uint8)
+            ends = np.flatnonzero(a == 10)
+            starts = np.concatenate([[0], ends[:-1] + 1])
+            filled = np.cumsum(ends - starts - (a[np.maximum(ends - 1, 0)] == 13) > 0)
+            if filled.size and filled[-1] >= row:
+                return line + int(np.searchsorted(filled, row))
+            if ends.size:
+                row -= int(filled[-1])
                 line += int(ends.size)
-            if not chunk:
-                return None
-            buf = buf[last:]
+                buf = buf[ends[-1] + 1:]
+    return line  # the last line, without a newline
 
 
-def _locate_bad_cell(layout: CsvLayout, types: dict[str, str]) -> tuple[int, str, str] | None:
-    """Re-read the cells as bytes and find the first one that does not parse: (line, column, cell text, with
-    bytes that are not UTF-8 shown as U+FFFD)."""
-    read, parse, conv = _options(layout, types, as_bytes=True)
-    rows = 0
-    nulls = set(layout.null_values)
+_ROW_RE = re.compile(r"Row #(\d+)")
+_WIDTH_RE = re.compile(r"Expected \d+ columns, got (\d+)")
+_CELL_RE = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
+
+
+def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvalid) -> None:
+    """The error of ``err`` with its file line: read again on one thread, where pyarrow's errors carry the row
+    number (only the error path pays for it), and say what the cell or the row should have been."""
     try:
-        reader = pacsv.open_csv(_open_data(layout), read_options=read, parse_options=parse, convert_options=conv)
-        for batch in reader:
-            for name in types:
-                col = batch.column(name)
-                pattern = _INT_RE if types[name] == INT else _FLOAT_RE[layout.decimal]
-                ok = pc.match_substring_regex(col, pattern)
-                if types[name] == FLOAT:
-                    ok = pc.or_(ok, pc.is_in(col, value_set=pa.array([n.encode() for n in sorted(nulls)],
-                                                                     pa.binary())))
-                bad = np.flatnonzero(~np.asarray(ok.to_numpy(zero_copy_only=False), dtype=bool))
-                if bad.size:
-                    i = int(bad[0])
-                    return layout.data_line + rows + i, name, col[i].as_py().decode("utf-8", errors="replace")
-            rows += batch.num_rows
-    except pa.ArrowInvalid:
-        return None
-    return None
-
-
-def _raise_located(layout: CsvLayout, types: dict[str, str], err: Exception) -> None:
+        for _ in pacsv.open_csv(_open_data(layout), *_options(layout, types, use_threads=False)):
+            pass
+    except pa.ArrowInvalid as again:
+        err = again
     msg = str(err)
-    wrong = _row_of_wrong_width(layout)
-    found_cell = _locate_bad_cell(layout, types)
-    if wrong is not None and (found_cell is None or wrong[0] <= found_cell[0]):
-        line, found = wrong
-        raise InputFormatError(
-            layout.path, f"expected {len(layout.columns)} cells separated by {layout.delimiter!r}, found {found}",
-            line=line) from None
-    if found_cell is not None:
-        line, col, cell = found_cell
+    row = _ROW_RE.search(msg)
+    line = layout.data_line if row is None else _line_of_row(layout, int(row.group(1)))
+    if found := _WIDTH_RE.search(msg):
+        raise InputFormatError(layout.path, f"expected {len(layout.columns)} cells separated by "
+                               f"{layout.delimiter!r}, found {found.group(1)}", line=line) from None
+    if (found := _CELL_RE.search(msg)) and row is not None:
+        col, cell = layout.columns[int(found.group(1))], found.group(2)
         kind = "an integer" if types[col] == INT else layout.what
         hint = ""
         if types[col] == FLOAT and layout.decimal == "." and DECIMAL_COMMA_RE.match(cell):
@@ -386,3 +349,45 @@ def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
                                gyr=None if gyr is None else gyr[sl], mag=None if mag is None else mag[sl])
             if q is not None:
                 yield OrientationBlock(sensor=name, source=source, t_ns=t, q=q[sl])
+
+
+@dataclass
+class SensorColumns:
+    """Where one sensor's quantities are among a delimited file's columns, and how they become gyrofree's units."""
+
+    name: str
+    columns: dict[str, list[str]]
+    """``acc``/``gyr``/``mag`` -> 3 column names (x, y, z); ``quat`` -> 4, scalar first (w, x, y, z)."""
+    factors: dict[str, float] = field(default_factory=dict)
+    """Per quantity, what a file value is multiplied by: to m/s², rad/s, the normalised field (absent: kept)."""
+    quat_frame: str = "ENU"
+    """The global frame the file's quaternions refer to (they are mapped to ENU)."""
+    quat_inverse: bool = False
+    """True when the file's quaternions map global -> sensor (they are conjugated)."""
+
+    def vectors(self, cols: dict[str, NDArray]) -> tuple[str, NDArray | None, NDArray | None, NDArray | None,
+                                                         NDArray | None]:
+        """``(name, acc, gyr, mag, q)`` of a chunk of columns, in gyrofree's units (None where absent)."""
+        v = {k: np.stack([cols[c] for c in cs], axis=1) for k, cs in self.columns.items()}
+        v = {k: a * self.factors[k] if k in self.factors else a for k, a in v.items()}
+        q = v.get("quat")
+        if q is not None:
+            q = quat_normalize(q)
+            q = frame_to_enu(quat_conj(q) if self.quat_inverse else q, self.quat_frame)
+        return self.name, v.get("acc"), v.get("gyr"), v.get("mag"), q
+
+
+def column_blocks(layout: CsvLayout, time_types: dict[str, str],
+                  time_ns: Callable[[dict[str, NDArray], int, int], NDArray[np.int64]],
+                  sensors: list[SensorColumns], rows_per_block: int) -> Iterator[Block]:
+    """The archive blocks of every sensor of a delimited file, streamed in one pass.
+
+    ``time_types`` are the columns the time axis is read from; ``time_ns(columns, first_line, first_row)`` turns
+    each chunk (its 1-based file line and 0-based row) into int64 ns since the epoch.
+    """
+    types = time_types | {c: FLOAT for s in sensors for cs in s.columns.values() for c in cs if c not in time_types}
+    row = 0
+    for line, cols in stream_columns(layout, types, process_rows(rows_per_block)):
+        t = time_ns(cols, line, row)
+        row += t.shape[0]
+        yield from cut_blocks(t, rows_per_block, [s.vectors(cols) for s in sensors])

@@ -11,10 +11,9 @@ physical units are divided per sensor by their robust magnitude (a first streami
 
 from __future__ import annotations
 
-import functools
 import re
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,25 +38,21 @@ from converters.csv_stream import (
     FLOAT,
     INT,
     CsvLayout,
-    cut_blocks,
+    SensorColumns,
+    column_blocks,
     first_pass,
-    process_rows,
     rate_from_steps,
     read_head_lines,
-    stream_columns,
 )
 from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     EARLIEST_NS,
     GLOBAL_FRAMES,
     check_log_time,
-    frame_to_enu,
     parse_time,
-    quat_conj,
-    quat_normalize,
 )
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, Recording, SensorInfo
+from toolkit.model import Recording, SensorInfo
 
 NAME = "generic-csv"
 SIDECAR_SUFFIX = ".toml"
@@ -256,15 +251,15 @@ def find_mapping(path: Path) -> Path | None:
 
 
 @dataclass
-class _FilePlan:
+class _File:
+    """One data file: where its columns are, its sensors (as mapped, as described, as read) and its clock."""
+
     path: Path
     layout: CsvLayout
-    sensors: list[tuple[SensorMap, SensorInfo]]
     time_col: str | None
+    sensors: list[tuple[SensorMap, SensorInfo, SensorColumns]]
     offset_ns: int = 0
     """ns added to the time column (or to i / rate)."""
-    mag_scale: dict[str, float] = field(default_factory=dict)
-    """Per sensor: factor from the file's field unit to the normalised field."""
 
 
 def _split_cells(line: str, delim: str) -> list[str]:
@@ -334,16 +329,15 @@ def _relative_start(m: Mapping, options: ConvertOptions, warnings: list[str], wa
                       "[time] start")
 
 
-def _columns(cols: dict[str, NDArray], sm: SensorMap, kind: str) -> NDArray[np.float64]:
-    return np.stack([cols[c] for c in sm.cols[kind]], axis=1)
+def _time_type(m: Mapping) -> str:
+    return INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
 
 
-
-def _file_plan(m: Mapping, p: Path, used: set[str]) -> _FilePlan:
+def _file(m: Mapping, p: Path, used: set[str], frame: str | None) -> _File:
     """Where the mapped columns of one file are, and its sensors (names unique across the files)."""
     layout, names = _plan(m, p)
     time_col = _resolve(m, p, names, m.time_column, "[time] column") if m.time_column is not None else None
-    pairs = []
+    sensors = []
     for sm in m.sensors:
         name = sm.name.replace("{file}", sensor_name(p.stem, "")).strip("_") or "sensor"
         if name in used:
@@ -357,68 +351,67 @@ def _file_plan(m: Mapping, p: Path, used: set[str]) -> _FilePlan:
                         channels=tuple(k for k in ("acc", "gyr", "mag") if k in sm.cols),
                         orientation_sources=("reference",) if "quat" in sm.cols else (),
                         extra={"file": p.name, "columns": resolved, "dropped_non_increasing_time_rows": 0})
-        sm_resolved = SensorMap(**{**sm.__dict__, "cols": resolved})
-        pairs.append((sm_resolved, si))
-    return _FilePlan(path=p, layout=layout, sensors=pairs, time_col=time_col)
+        columns = resolved | ({"quat": [resolved["quat"][i] for i in (3, 0, 1, 2)]}
+                              if "quat" in resolved and sm.quat_order == "xyzw" else {})
+        sensors.append((sm, si, SensorColumns(name, columns, {"acc": sm.acc_factor, "gyr": sm.gyr_factor},
+                                              frame or sm.quat_frame, sm.quat_direction == "global->sensor")))
+    return _File(path=p, layout=layout, sensors=sensors, time_col=time_col)
 
 
-def _first_pass_of(m: Mapping, plan: _FilePlan, options: ConvertOptions, warnings: list[str]) -> tuple[int, str]:
-    """Pass 1 over one file: magnetometer scales and rate into its sensors, its time offset into ``plan``;
+def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[str]) -> tuple[int, str]:
+    """Pass 1 over one file: magnetometer scales and rate into its sensors, its time offset into ``f``;
     returns the file's start (ns) and clock source."""
-    time = (plan.time_col, INT if units.norm_unit(m.time_unit) == "ns" else FLOAT) if plan.time_col else None
-    scan = first_pass(plan.layout, time, {si.name: sm.cols["mag"] for sm, si in plan.sensors
-                                          if "mag" in sm.cols and sm.mag_factor}, 8192)
-    mags, first_v = scan.magnitudes, scan.first_time
-    for sm, si in plan.sensors:
-        if si.name in mags:
+    scan = first_pass(f.layout, (f.time_col, _time_type(m)) if f.time_col else None,
+                      {si.name: sc.columns["mag"] for sm, si, sc in f.sensors if "mag" in sc.columns and sm.mag_factor},
+                      8192)
+    for sm, si, sc in f.sensors:
+        if si.name in scan.magnitudes:
             try:
-                scale = mags[si.name].value() * sm.mag_factor
+                scale = scan.magnitudes[si.name].value() * sm.mag_factor
             except ValueError:
-                raise InputFormatError(plan.path, f"sensor {si.name}: magnetometer has no finite, non-zero "
-                                       "sample to normalise by", line=plan.layout.data_line) from None
+                raise InputFormatError(f.path, f"sensor {si.name}: magnetometer has no finite, non-zero "
+                                       "sample to normalise by", line=f.layout.data_line) from None
             si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "robust_magnitude_uT": round(scale, 6),
                                              "method": "median |m| over the file; mag = m_uT / magnitude"}
-            plan.mag_scale[si.name] = sm.mag_factor / scale
+            sc.factors["mag"] = sm.mag_factor / scale
         elif "mag" in sm.cols:
             si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
                                              "method": "arbitrary units kept as they are"}
-            plan.mag_scale[si.name] = 1.0
+    if not f.time_col:
+        f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: fixed rate and no start "
+                                              "([time] start or --start); the first sample is placed at "
+                                              "2000-01-01T00:00:00Z")
+        return check_log_time(f.offset_ns, f"{f.path.name}: start time"), f"{source} + fixed rate {m.rate_hz} Hz"
+    if scan.first_time is None:
+        raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
     factor = units.time_factor(m.time_unit)
-    if plan.time_col:
-        if first_v is None:
-            raise InputFormatError(plan.path, "expected data rows, found none", line=plan.layout.data_line)
-        first_ns = int(time_to_ns(np.array([first_v]), factor, plan.path, plan.layout.data_line,
-                                  plan.time_col)[0])
-        rate = rate_from_steps(scan.steps, 1e9 / factor)
-        if rate:
-            for _, si in plan.sensors:
-                si.nominal_rate_hz = round(rate, 6)
-        origin = m.origin
-        if origin is None:
-            if first_ns >= EARLIEST_NS:
-                raise InputFormatError(
-                    m.path, f"[time] origin: the first time value of {plan.path.name} ({first_v} "
-                    f"{m.time_unit}) looks like a time since 1970; say origin = \"epoch\" (or \"relative\" "
-                    "with a start) under [time]")
-            origin = "relative"
-        if origin == "epoch":
-            offset = 0 if options.start_ns is None else options.start_ns - first_ns
-            clock = "time column (since the Unix epoch)" + (" shifted by --start" if offset else "")
-        else:
-            offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: relative time and no "
-                                             "start ([time] start or --start); time 0 is placed at "
-                                             "2000-01-01T00:00:00Z")
-            clock = f"{source} + relative time column"
-        start = first_ns + offset
+    first_ns = int(time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line, f.time_col)[0])
+    rate = rate_from_steps(scan.steps, 1e9 / factor)
+    for _, si, _ in f.sensors if rate else []:
+        si.nominal_rate_hz = round(rate, 6)
+    if m.origin is None and first_ns >= EARLIEST_NS:
+        raise InputFormatError(
+            m.path, f"[time] origin: the first time value of {f.path.name} ({scan.first_time} {m.time_unit}) looks "
+            "like a time since 1970; say origin = \"epoch\" (or \"relative\" with a start) under [time]")
+    if m.origin == "epoch":
+        f.offset_ns = 0 if options.start_ns is None else options.start_ns - first_ns
+        clock = "time column (since the Unix epoch)" + (" shifted by --start" if f.offset_ns else "")
     else:
-        offset, source = _relative_start(m, options, warnings, f"{plan.path.name}: fixed rate and no start "
-                                         "([time] start or --start); the first sample is placed at "
-                                         "2000-01-01T00:00:00Z")
-        clock = f"{source} + fixed rate {m.rate_hz} Hz"
-        start = offset
-    check_log_time(start, f"{plan.path.name}: start time")
-    plan.offset_ns = int(offset)
-    return start, clock
+        f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: relative time and no start "
+                                              "([time] start or --start); time 0 is placed at 2000-01-01T00:00:00Z")
+        clock = f"{source} + relative time column"
+    return check_log_time(first_ns + f.offset_ns, f"{f.path.name}: start time"), clock
+
+
+def _time_axis(m: Mapping, f: _File) -> tuple[dict[str, str], Callable[[dict[str, NDArray], int, int], NDArray]]:
+    """The columns one file's time is read from, and the function giving a chunk's int64 ns."""
+    if f.time_col:
+        factor = units.time_factor(m.time_unit)
+        return {f.time_col: _time_type(m)}, lambda cols, line, _: time_to_ns(cols[f.time_col], factor, f.path, line,
+                                                                             f.time_col, f.offset_ns)
+    step = 1e9 / m.rate_hz
+    return {}, lambda cols, _, row: np.int64(f.offset_ns) + np.rint(
+        np.arange(row, row + len(next(iter(cols.values()))), dtype=np.int64) * step).astype(np.int64)
 
 
 class GenericCsvConverter:
@@ -442,70 +435,26 @@ class GenericCsvConverter:
                 m.rate_hz = check_rate(float(options.rate_hz), m.path, "rate")
             else:
                 raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or --rate)")
-        warnings: list[str] = []
-        plans: list[_FilePlan] = []
-        used: set[str] = set()
-        infos: list[SensorInfo] = []
-        for p in paths:
-            plans.append(_file_plan(m, p, used))
-            infos += [si for _, si in plans[-1].sensors]
-        starts, clock = [], ""
-        for plan in plans:  # pass 1 per file: first time value, median period and robust field magnitudes
-            start, clock = _first_pass_of(m, plan, options, warnings)
-            starts.append(start)
-
         override = frame_override(options)
+        used: set[str] = set()
+        files = [_file(m, p, used, override) for p in paths]
+        warnings: list[str] = []
+        clocks = [_first_pass(m, f, options, warnings) for f in files]  # first time, median period, field scales
+        infos = [si for f in files for _, si, _ in f.sensors]
         apply_placement(infos, paths, options, warnings)
-        frames = sorted({sm.quat_frame for plan in plans for sm, _ in plan.sensors if "quat" in sm.cols})
+        frames = sorted({sm.quat_frame for sm in m.sensors if "quat" in sm.cols})
         info = recording_info(
-            NAME, [*paths, m.path], options, warnings, session=paths[0].stem, start_ns=min(starts),
-            clock_source=clock,
+            NAME, [*paths, m.path], options, warnings, session=paths[0].stem, start_ns=min(c[0] for c in clocks),
+            clock_source=clocks[-1][1],
             source_frame={"header": None, "mapping": frames or None, "override": override,
                           "used": override or (frames[0] if len(frames) == 1 else frames or None)},
             extra={"mapping": m.path.name, "delimiter": m.delimiter, "decimal": m.decimal, "skip_rows": m.skip_rows,
                    "time": {"column": m.time_column, "unit": m.time_unit if m.time_column is not None else None,
                             "origin": m.origin, "rate_hz": m.rate_hz}})
         per = seconds_per_block(max([si.nominal_rate_hz or 0 for si in infos] + [1.0]), options.block_s, 1.0)
-        return finish(info, infos, self._blocks(m, plans, override, per),
-                      {si.name: plan.path for plan in plans for _, si in plan.sensors})
-
-    @staticmethod
-    def _blocks(m: Mapping, plans: list[_FilePlan], frame_override: str | None, per: int) -> Iterator[Block]:
-        for plan in plans:
-            types: dict[str, str] = {}
-            if plan.time_col:
-                types[plan.time_col] = INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
-            for sm, _ in plan.sensors:
-                for cols in sm.cols.values():
-                    types.update({c: FLOAT for c in cols if c != plan.time_col})
-            offset = plan.offset_ns
-            factor = units.time_factor(m.time_unit)
-            row0 = 0
-            for line, cols in stream_columns(plan.layout, types, process_rows(per)):
-                n = len(next(iter(cols.values())))
-                if plan.time_col:
-                    t = time_to_ns(cols[plan.time_col], factor, plan.path, line, plan.time_col, offset)
-                else:
-                    i = np.arange(row0, row0 + n, dtype=np.int64)
-                    t = np.int64(offset) + np.rint(i * (1e9 / m.rate_hz)).astype(np.int64)
-                row0 += n
-                chunk = []
-                for sm, si in plan.sensors:
-                    vec = functools.partial(_columns, cols, sm)
-                    acc = vec("acc") * sm.acc_factor if "acc" in sm.cols else None
-                    gyr = vec("gyr") * sm.gyr_factor if "gyr" in sm.cols else None
-                    mag = vec("mag") * plan.mag_scale[si.name] if "mag" in sm.cols else None
-                    q = None
-                    if "quat" in sm.cols:
-                        q = vec("quat")
-                        if sm.quat_order == "xyzw":
-                            q = q[:, [3, 0, 1, 2]]
-                        q = quat_normalize(q)
-                        if sm.quat_direction == "global->sensor":
-                            q = quat_conj(q)
-                        q = frame_to_enu(q, frame_override or sm.quat_frame)
-                    chunk.append((si.name, acc, gyr, mag, q))
-                yield from cut_blocks(t, per, chunk)
+        blocks = (b for f in files for b in column_blocks(f.layout, *_time_axis(m, f), [sc for *_, sc in f.sensors],
+                                                          per))
+        return finish(info, infos, blocks, {si.name: f.path for f in files for _, si, _ in f.sensors})
 
 
 register(GenericCsvConverter())
