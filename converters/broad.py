@@ -5,7 +5,7 @@ One file is one trial of one IMU at the attribute ``sampling_rate``: ``imu_acc``
 where occluded) -> ``orientation/reference``; ``movement`` -> the event track ``movement`` (half-open
 intervals of consecutive true samples).  ``trials.json`` beside the file describes the trial.  The files hold
 no absolute time: sample ``i`` is at ``start + round(i · 1e9 / sampling_rate)`` with the documented fallback
-start :data:`FALLBACK_START_NS` (2021-07-01, when BROAD was published) unless ``--start``.  Datasets are read
+start :data:`FALLBACK_START_NS` (2021-07-01, when BROAD was published) unless ``start_ns``.  Datasets are read
 in blocks, so memory does not grow with the trial.  Details: docs/formats.md.
 """
 
@@ -25,9 +25,11 @@ from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-REQUIRED = ("imu_acc", "imu_gyr", "imu_mag", "opt_quat", "movement")
+SHAPES = {"imu_acc": (3,), "imu_gyr": (3,), "imu_mag": (3,), "opt_quat": (4,), "movement": ()}
+"""The datasets a trial must hold and the shape of one row of each."""
+REQUIRED = tuple(SHAPES)
 FALLBACK_START_NS = 1_625_097_600_000_000_000
-"""2021-07-01T00:00:00Z: start time used when neither the file nor ``--start`` gives one."""
+"""2021-07-01T00:00:00Z: start time used when neither the file nor ``start_ns`` gives one."""
 SENSOR = "imu"
 MAG_SCALE_ROWS = 1 << 16
 """Rows of ``imu_mag`` read at a time for its robust magnitude."""
@@ -63,21 +65,41 @@ def _read(path: Path, f, name: str, i0: int, i1: int) -> np.ndarray:  # noqa: AN
                                f"({e})") from None
 
 
-def _looks_like_broad(f) -> bool:  # noqa: ANN001 - h5py.File
-    return all(k in f for k in REQUIRED) and "sampling_rate" in f.attrs
+def _missing(f) -> list[str]:  # noqa: ANN001 - h5py.File
+    """What a BROAD trial needs that ``f`` lacks."""
+    return [k for k in REQUIRED if k not in f] + ([] if "sampling_rate" in f.attrs else ["attribute sampling_rate"])
 
 
 def _trial_description(path: Path) -> dict | None:
     """The trial's entry in ``trials.json`` next to the file (``None`` when absent or not listed)."""
-    meta = path.parent / "trials.json"
-    if not meta.is_file():
-        return None
     try:
-        trials = json.loads(meta.read_text(encoding="utf-8")).get("trials", {})
-    except (ValueError, OSError, AttributeError):
+        entry = json.loads((path.parent / "trials.json").read_text(encoding="utf-8")).get("trials", {})[path.stem]
+    except (ValueError, OSError, AttributeError, KeyError, TypeError):
         return None
-    entry = trials.get(path.stem)
     return dict(entry) if isinstance(entry, dict) else None
+
+
+def _check_trial(path: Path, f) -> tuple[float, int, float]:  # noqa: ANN001 - h5py.File
+    """``(sampling rate Hz, rows, robust |imu_mag| µT)`` of a trial whose datasets agree; else an input error."""
+    if _missing(f):
+        raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(_missing(f))}; expected datasets "
+                               f"{', '.join(REQUIRED)} and attribute sampling_rate")
+    try:
+        fs = check_rate(float(f.attrs["sampling_rate"]), path, "attribute sampling_rate")
+    except (TypeError, ValueError):
+        raise InputFormatError(path, "attribute sampling_rate: expected a rate in Hz") from None
+    n = int(f["imu_acc"].shape[0])
+    for k, row in SHAPES.items():
+        if f[k].shape != (n, *row):
+            raise InputFormatError(path, f"dataset {k} has shape {f[k].shape}; expected {(n, *row)}")
+        _check_stored(path, f[k])
+    magnitude = RobustMagnitude()
+    for i0 in range(0, n, MAG_SCALE_ROWS):  # in blocks: memory does not grow with the trial
+        magnitude.add(_read(path, f, "imu_mag", i0, min(n, i0 + MAG_SCALE_ROWS)))
+    try:
+        return fs, n, magnitude.value() if n else 1.0
+    except ValueError:
+        raise InputFormatError(path, "dataset imu_mag has no finite, non-zero sample to scale by") from None
 
 
 class BroadConverter:
@@ -89,7 +111,7 @@ class BroadConverter:
         if not any(head[o : o + 8] == HDF5_MAGIC for o in (0, 512, 1024, 2048, 4096, 8192, 16384, 32768)):
             return False
         with _open(path) as f:  # HDF5 is no other format's: one that cannot be opened is refused as damaged
-            return _looks_like_broad(f)
+            return not _missing(f)
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         if len(paths) != 1:
@@ -98,76 +120,36 @@ class BroadConverter:
         path = Path(paths[0])
         frame_override(options)  # checked like everywhere, though BROAD's reference is ENU by definition
         with _open(path) as f:
-            if not _looks_like_broad(f):
-                missing = [k for k in REQUIRED if k not in f] + (["attribute sampling_rate"]
-                                                                 if "sampling_rate" not in f.attrs else [])
-                raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(missing)}; expected datasets "
-                                       f"{', '.join(REQUIRED)} and attribute sampling_rate")
-            try:
-                fs = check_rate(float(f.attrs["sampling_rate"]), path, "attribute sampling_rate")
-            except (TypeError, ValueError):
-                raise InputFormatError(path, "attribute sampling_rate: expected a rate in Hz") from None
-            n = int(f["imu_acc"].shape[0])
-            for k in REQUIRED:
-                shape = f[k].shape
-                want = (n, 4) if k == "opt_quat" else (n,) if k == "movement" else (n, 3)
-                if shape != want:
-                    raise InputFormatError(path, f"dataset {k} has shape {shape}; expected {want}")
-                _check_stored(path, f[k])
+            fs, n, mag_scale = _check_trial(path, f)
             info_text = f.attrs.get("info", "")
-            if isinstance(info_text, bytes):
-                info_text = info_text.decode("utf-8", "replace")
-            magnitude = RobustMagnitude()
-            for i0 in range(0, n, MAG_SCALE_ROWS):  # in blocks: memory does not grow with the trial
-                magnitude.add(_read(path, f, "imu_mag", i0, min(n, i0 + MAG_SCALE_ROWS)))
-            try:
-                mag_scale = magnitude.value() if n else 1.0
-            except ValueError:
-                raise InputFormatError(path, "dataset imu_mag has no finite, non-zero sample to scale by") from None
-
+        if isinstance(info_text, bytes):
+            info_text = info_text.decode("utf-8", "replace")
         warnings: list[str] = []
         start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:broad-publication", warnings)
         trial = _trial_description(path)
         info = recording_info(
-            self.name, [path], options, warnings, subject="broad",
-            session=path.stem,
-            start_ns=start_ns,
-            clock_source=clock,
-            frame="ENU",
-            source_frame={"header": "ENU (opt_quat wrt. ENU, y aligned with magnetic north)",
-                          "detected": "ENU", "assumed": False},
-            extra={"trial": path.stem, "trial_description": trial, "file_info": str(info_text),
-                   "sampling_rate_hz": fs, "samples": n,
-                   "not_converted": ["opt_pos"],
-                   "time_fallback": "sample i at start + round(i*1e9/sampling_rate) ns; no absolute time in file"},
-        )
+            self.name, [path], options, warnings, subject="broad", session=path.stem, start_ns=start_ns,
+            clock_source=clock, source_frame={"header": "ENU (opt_quat wrt. ENU, y aligned with magnetic north)",
+                                              "detected": "ENU", "assumed": False},
+            extra={"trial": path.stem, "trial_description": trial, "file_info": str(info_text), "sampling_rate_hz": fs,
+                   "samples": n, "not_converted": ["opt_pos"],
+                   "time_fallback": "sample i at start + round(i*1e9/sampling_rate) ns; no absolute time in file"})
         if trial is None:
             info.warnings.append("trials.json not found next to the file (or trial not listed): no description")
-        sensor = SensorInfo(
-            name=SENSOR,
-            device_id="",
-            product="myon aktos-t",
-            nominal_rate_hz=fs,
-            channels=("acc", "gyr", "mag"),
-            orientation_sources=("reference",),
-            extra={"mag_unit": "uT", "mag_scale": mag_scale, "reference": "OptiTrack opt_quat (optical)"},
-        )
+        sensor = SensorInfo(name=SENSOR, product="myon aktos-t", nominal_rate_hz=fs, channels=("acc", "gyr", "mag"),
+                            orientation_sources=("reference",), extra={
+                                "mag_unit": "uT", "mag_scale": mag_scale, "reference": "OptiTrack opt_quat (optical)"})
         apply_placement([sensor], [path], options, info.warnings)
         return finish(info, [sensor], _blocks(path, n, fs, start_ns, mag_scale, options.block_s), {SENSOR: path})
 
 
-def _sample_times(start_ns: int, fs: float, i0: int, i1: int) -> np.ndarray:
-    return start_ns + np.rint(np.arange(i0, i1, dtype=np.float64) * (1e9 / fs)).astype(np.int64)
-
-
 def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, block_s: float) -> Iterator[Block]:
     per = max(1, int(round(block_s * fs)))
-    period_ns = int(round(1e9 / fs))
-    movement = RunTracker(0, period_ns, ends_after_last=True)
+    movement = RunTracker(0, int(round(1e9 / fs)), ends_after_last=True)
     with _open(path) as f:
         for i0 in range(0, n, per):
             i1 = min(i0 + per, n)
-            t = _sample_times(start_ns, fs, i0, i1)
+            t = start_ns + np.rint(np.arange(i0, i1, dtype=np.float64) * (1e9 / fs)).astype(np.int64)
             acc, gyr = _read(path, f, "imu_acc", i0, i1), _read(path, f, "imu_gyr", i0, i1)
             yield ImuBlock(SENSOR, t, acc, gyr, _read(path, f, "imu_mag", i0, i1) / mag_scale)
             q = _read(path, f, "opt_quat", i0, i1)

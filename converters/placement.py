@@ -1,6 +1,6 @@
 """Body-placement mappings: which body segment each sensor is strapped to.
 
-Two formats are read:
+Two formats are read, told apart by content:
 
 * OpenSense's ``myIMUMappings.xml`` (``<ExperimentalSensor name="_00B42268"><name_in_model>torso_imu
   </name_in_model>``): the sensor name loses its leading ``_``, the segment its trailing ``_imu``
@@ -41,45 +41,35 @@ class Placement:
         return ""
 
 
-def _segment_from_model_name(name: str) -> str:
-    return name[: -len("_imu")] if name.lower().endswith("_imu") else name
-
-
-def read_opensense(path: Path) -> Placement:
-    """Read an OpenSense ``myIMUMappings.xml`` (XsensDataReaderSettings)."""
+def read_opensense(path: Path, data: bytes) -> Placement:
+    """An OpenSense ``myIMUMappings.xml`` (XsensDataReaderSettings) read from ``data``, the bytes of ``path``."""
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(data)
     except ET.ParseError as e:
         line, col = e.position
         raise InputFormatError(path, f"not well-formed XML ({e.msg if hasattr(e, 'msg') else e})", line=line,
                                column=col) from None
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
     sensors = root.findall(".//ExperimentalSensor")
     if not sensors:
         raise InputFormatError(path, "expected OpenSense <ExperimentalSensor name=...><name_in_model> entries "
                                "(an XsensDataReaderSettings file)")
     out = Placement(source=path.name, trial_prefix=(root.findtext(".//trial_prefix") or "").strip())
     for s in sensors:
-        key = (s.get("name") or "").strip().lstrip("_")
+        key = (s.get("name") or "").strip().lstrip("_").upper()
         model = (s.findtext("name_in_model") or "").strip()
         if not key or not model:
             raise InputFormatError(path, "an <ExperimentalSensor> lacks its name attribute or <name_in_model>")
-        out.segments[key.upper()] = _segment_from_model_name(model)
-        out.model_names[key.upper()] = model
+        out.segments[key] = model[: -len("_imu")] if model.lower().endswith("_imu") else model
+        out.model_names[key] = model
     return out
 
 
-def read_toml(path: Path) -> Placement:
-    """Read a TOML placement file: a ``[placement]`` table of ``sensor = "segment"``."""
+def read_toml(path: Path, data: bytes) -> Placement:
+    """A TOML placement file (a ``[placement]`` table of ``sensor = "segment"``) read from ``data``."""
     try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
+        table = tomllib.loads(data.decode("utf-8")).get("placement")
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise InputFormatError(path, f"not valid TOML ({e})") from None
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
-    table = doc.get("placement")
     if not isinstance(table, dict) or not table:
         raise InputFormatError(path, 'expected a [placement] table such as  00B421AF = "pelvis"')
     out = Placement(source=path.name)
@@ -94,14 +84,13 @@ def read_placement(path: str | Path) -> Placement:
     """Read a placement mapping by content (XML -> OpenSense, else TOML)."""
     path = Path(path)
     try:
-        head = path.read_bytes()[:256].lstrip(b"\xef\xbb\xbf").lstrip()
+        data = path.read_bytes()
     except FileNotFoundError:
         raise UserError(f"{path}: no such placement file") from None
     except OSError as e:
         raise UserError(f"{path}: cannot read ({e.strerror})") from None
-    if head.startswith(b"<"):
-        return read_opensense(path)
-    return read_toml(path)
+    xml = data[:256].lstrip(b"\xef\xbb\xbf").lstrip().startswith(b"<")
+    return (read_opensense if xml else read_toml)(path, data)
 
 
 def find_next_to(paths: list[Path]) -> Path | None:

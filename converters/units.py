@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from toolkit.conventions import GRAVITY
-
 STANDARD_GRAVITY = 9.80665
 """m/s² per g (the CGPM's standard gravity: what accelerometer datasheets mean by 1 g)."""
 
 ACC = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "ms^-2": 1.0, "g": STANDARD_GRAVITY, "mg": STANDARD_GRAVITY / 1000}
-GYR = {"rad/s": 1.0, "deg/s": float(np.pi / 180), "dps": float(np.pi / 180), "°/s": float(np.pi / 180)}
+GYR = {"rad/s": 1.0, "deg/s": float(np.pi / 180), "dps": float(np.pi / 180), "°/s": float(np.pi / 180),
+       "degrees/s": float(np.pi / 180), "degree/s": float(np.pi / 180)}
 MAG_TO_UT = {"ut": 1.0, "mt": 1000.0, "nt": 0.001, "gauss": 100.0, "g": 100.0, "mgauss": 0.1, "mg": 0.1}
 MAG_ARBITRARY = ("a.u.", "au", "arbitrary", "normalised", "normalized")
 TIME_TO_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "µs": 1e3, "ns": 1.0}
-
-__all__ = ["ACC", "GYR", "GRAVITY", "MAG_TO_UT", "TIME_TO_NS", "acc_factor", "gyr_factor", "mag_factor", "norm_unit"]
 
 
 def norm_unit(unit: str) -> str:
@@ -30,28 +27,26 @@ def norm_unit(unit: str) -> str:
     return u.replace("sec", "s").replace("m/s/s", "m/s^2")
 
 
+def factor(table: dict[str, float], unit: str) -> float:
+    """``table``'s multiplier for ``unit``, both spelt by :func:`norm_unit`; KeyError for an unknown unit."""
+    return {norm_unit(k): v for k, v in table.items()}[norm_unit(unit)]
+
+
 def acc_factor(unit: str) -> float:
     """Multiplier from ``unit`` to m/s²; KeyError for an unknown unit."""
-    u = norm_unit(unit)
-    table = {norm_unit(k): v for k, v in ACC.items()}
-    return table[u]
+    return factor(ACC, unit)
 
 
 def gyr_factor(unit: str) -> float:
     """Multiplier from ``unit`` to rad/s; KeyError for an unknown unit."""
-    u = norm_unit(unit).replace("degrees", "deg").replace("degree", "deg")
-    table = {norm_unit(k): v for k, v in GYR.items()}
-    return table[u]
+    return factor(GYR, unit)
 
 
 def mag_factor(unit: str) -> float | None:
     """Multiplier from ``unit`` to µT, or None for arbitrary units (kept as they are); KeyError if unknown."""
-    u = norm_unit(unit)
-    if u in MAG_ARBITRARY:
-        return None
-    return MAG_TO_UT[u]
+    return None if norm_unit(unit) in MAG_ARBITRARY else factor(MAG_TO_UT, unit)
 
 
 def time_factor(unit: str) -> float:
     """Multiplier from ``unit`` (s, ms, us, ns) to ns; KeyError for an unknown unit."""
-    return TIME_TO_NS[norm_unit(unit)]
+    return factor(TIME_TO_NS, unit)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.converted import collect, write_archive
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -18,10 +19,8 @@ from scipy.spatial.transform import Rotation
 from converters.apdm import ApdmConverter, parse_header
 from converters.registry import ConvertOptions, detect
 from toolkit.archive.reader import Archive
-from toolkit.archive.writer import ArchiveWriter
 from toolkit.conventions import EARLIEST_NS
 from toolkit.errors import InputFormatError
-from toolkit.model import ImuBlock, OrientationBlock
 
 DATA = Path(__file__).parent / "data" / "apdm"
 REAL = DATA / "imuData01.csv"
@@ -33,21 +32,6 @@ def _table(path: Path, skip: int) -> tuple[list[list[str]], np.ndarray]:
     with open(path, encoding="utf-8") as f:
         rows = list(csv.reader(f))
     return rows[:skip], np.array([[float(x) if x else np.nan for x in r] for r in rows[skip:] if r])
-
-
-def _collect(rec):
-    out: dict[str, dict[str, list]] = {}
-    for b in rec.blocks:
-        d = out.setdefault(b.sensor, {"t": [], "acc": [], "gyr": [], "mag": [], "q": [], "tq": []})
-        if isinstance(b, ImuBlock):
-            d["t"].append(b.t_ns)
-            d["acc"].append(b.acc)
-            d["gyr"].append(b.gyr)
-            d["mag"].append(b.mag)
-        elif isinstance(b, OrientationBlock):
-            d["q"].append(b.q)
-            d["tq"].append(b.t_ns)
-    return {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in out.items()}
 
 
 def test_sniff_both_dialects():
@@ -63,7 +47,7 @@ def test_real_export_values_time_and_normalised_field():
     header, vals = _table(REAL, 4)
     names = header[2]
     rec = CONV.convert([REAL], ConvertOptions())
-    got = _collect(rec)
+    got = collect(rec)
     assert [s.name for s in rec.sensors] == ["Static", "Upper", "Middle", "Lower"]
     # 1024 rows; Time steps 0.0078125 s = 1/128 s exactly (read by hand), starting at 0.007457625 s.
     assert vals.shape == (1024, 61)
@@ -90,7 +74,7 @@ def test_real_reference_is_mapped_to_enu_with_north_on_y():
     header, vals = _table(REAL, 4)
     names = header[2]
     rec = CONV.convert([REAL], ConvertOptions())
-    got = _collect(rec)
+    got = collect(rec)
     assert rec.info.source_frame["used"] == "NWU"
     assert set(rec.info.source_frame["detected"].values()) == {"NWU"}
     for s in ("Static", "Upper", "Middle", "Lower"):
@@ -110,7 +94,7 @@ def test_real_reference_is_mapped_to_enu_with_north_on_y():
 def test_format7_times_gap_labels_and_frames():
     header, vals = _table(F7, 3)
     rec = CONV.convert([F7], ConvertOptions())
-    got = _collect(rec)
+    got = collect(rec)
     assert [(s.name, s.device_id) for s in rec.sensors] == [("Lumbar", "XI-000101"), ("Sternum", "XI-000202")]
     us = vals[:, 0].astype(np.int64)
     np.testing.assert_array_equal(got["Lumbar"]["t"], us * 1000)
@@ -133,10 +117,7 @@ def test_format7_times_gap_labels_and_frames():
 
 def test_format7_archive_round_trip_with_start_override(tmp_path):
     start = 1_750_000_000_000_000_000
-    rec = CONV.convert([F7], ConvertOptions(start_ns=start, global_frame="ENU"))
-    out = tmp_path / "apdm.mcap"
-    with ArchiveWriter(out, rec.info, rec.sensors) as w:
-        w.write_all(rec.blocks)
+    out = write_archive(CONV.convert([F7], ConvertOptions(start_ns=start, global_frame="ENU")), tmp_path / "apdm.mcap")
     a = Archive([out])
     imu = a.read_imu("Sternum")
     assert imu.t_ns[0] == start and imu.t_ns.size == 23

@@ -22,11 +22,12 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from typer.testing import CliRunner
 
-from converters import quality
+from converters import boundary, quality
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import incomplete_path
 from toolkit.cli.main import app
 from toolkit.conventions import CounterUnwrapper, increasing_mask
+from toolkit.model import ImuBlock, SensorInfo
 
 BAD = Path(__file__).parent / "data" / "bad"
 CORPUS: dict[str, dict] = json.loads((BAD / "corpus.json").read_text())
@@ -277,6 +278,13 @@ def check_samples(sensor, t, acc=None, gyr=None, mag=None):
     return m.warnings()
 
 
+def guarded_warnings(sensor, t, acc=None, mag=None):
+    """The warnings of the boundary's guard, which runs the monitor on the rows it keeps."""
+    warnings: list[str] = []
+    kept = list(boundary.guarded([ImuBlock(sensor, t, acc, None, mag)], [SensorInfo(sensor)], warnings, {}))
+    return warnings, np.concatenate([b.t_ns for b in kept])
+
+
 def test_check_samples_finds_each_kind_of_doubt():
     n = 50
     t = np.arange(n, dtype=np.int64) * 10_000_000
@@ -286,17 +294,22 @@ def test_check_samples_finds_each_kind_of_doubt():
     acc[7] = [1e6, 0, 0]
     acc[20:26] = np.nan
     acc[40, 2] = np.inf
+    w = " | ".join(check_samples("S", t, acc=acc, mag=mag))
+    assert "7 acc sample(s) are NaN or infinite (longest run 6 samples from sample 20)" in w
+    assert "exceed |acc|" in w and "max 1e+06" in w and "first at sample 7" in w
+    # a duplicated row, and time going back: the boundary's guard drops the row and says so (never reordered)
     t2 = t.copy()
     t2[30] = t2[29]
     mag[30] = mag[29]
     acc[30] = acc[29]
-    w = " | ".join(check_samples("S", t2, acc=acc, mag=mag))
-    assert "1 duplicated row(s)" in w and "first at sample 30" in w
-    assert "7 acc sample(s) are NaN or infinite (longest run 6 samples from sample 20)" in w
-    assert "exceed |acc|" in w and "max 1e+06" in w and "first at sample 7" in w
+    w2, kept = guarded_warnings("S", t2, acc=acc, mag=mag)
+    assert any("1 of 50 rows of sensor S dropped" in x and "repeated or going back" in x for x in w2)
+    assert kept.tolist() == np.delete(t2, 30).tolist()
+    assert "7 acc sample(s) are NaN or infinite" in " | ".join(w2)
     t3 = t.copy()
     t3[10], t3[11] = t3[11], t3[10]
-    assert any("backwards 1 time(s) (first at sample 11)" in x for x in check_samples("S", t3, acc=acc))
+    w3, kept = guarded_warnings("S", t3, acc=acc)
+    assert any("1 of 50 rows of sensor S dropped" in x for x in w3) and kept.tolist() == np.delete(t3, 11).tolist()
 
 
 @given(hnp.arrays(np.float64, (40, 3), elements=st.sampled_from([0.0, 1.0, 9.81, np.nan, np.inf, 1e6])),
@@ -349,7 +362,7 @@ def test_an_archive_of_a_newer_or_unknown_format_is_refused_not_misread(tmp_path
     from toolkit.archive import metadata as md
     from toolkit.archive.verify import verify_archive
     from toolkit.archive.writer import ArchiveWriter
-    from toolkit.model import ImuBlock, RecordingInfo, SensorInfo
+    from toolkit.model import RecordingInfo
 
     f = tmp_path / "future.mcap"
     real = md.recording_record

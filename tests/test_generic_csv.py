@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.converted import collect
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -25,7 +26,6 @@ from toolkit.archive.reader import Archive
 from toolkit.cli.main import app
 from toolkit.conventions import EARLIEST_NS, quat_canonical
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import ImuBlock, OrientationBlock
 
 DATA = Path(__file__).parent / "data"
 VQF_CSV = DATA / "generic" / "vqf_semicolon_decimal_comma.csv"
@@ -33,21 +33,6 @@ TSV = DATA / "generic" / "apdm_two_sensors.tsv"
 TSV_MAP = DATA / "generic" / "apdm_two_sensors.toml"
 CONV = GenericCsvConverter()
 G = 9.80665
-
-
-def _collect(rec):
-    out: dict[str, dict[str, list]] = {}
-    for b in rec.blocks:
-        d = out.setdefault(b.sensor, {"t": [], "acc": [], "gyr": [], "mag": [], "q": [], "tq": []})
-        if isinstance(b, ImuBlock):
-            d["t"].append(b.t_ns)
-            for k in ("acc", "gyr", "mag"):
-                if getattr(b, k) is not None:
-                    d[k].append(getattr(b, k))
-        elif isinstance(b, OrientationBlock):
-            d["q"].append(b.q)
-            d["tq"].append(b.t_ns)
-    return {s: {k: np.concatenate(v) if v else None for k, v in d.items()} for s, d in out.items()}
 
 
 def _write_map(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
@@ -59,7 +44,7 @@ def _write_map(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
 def test_worked_example_1_semicolons_decimal_commas_against_the_original_arrays():
     assert detect(VQF_CSV).name == "generic-csv"  # by the mapping that sits beside it
     rec = CONV.convert([VQF_CSV], ConvertOptions())
-    got = _collect(rec)["wrist"]
+    got = collect(rec)["wrist"]
     d = np.load(DATA / "vqf" / "imu_data.npz")
     n = 571
     np.testing.assert_allclose(got["acc"], d["acc"][:n], atol=1e-5)  # printed in g with 6 decimals
@@ -75,8 +60,8 @@ def test_worked_example_1_semicolons_decimal_commas_against_the_original_arrays(
 
 def test_worked_example_2_two_sensors_tsv_matches_the_apdm_converter():
     rec = CONV.convert([TSV], ConvertOptions(mapping=TSV_MAP))
-    got = _collect(rec)
-    ref = _collect(ApdmConverter().convert([DATA / "apdm" / "imuData01.csv"], ConvertOptions()))
+    got = collect(rec)
+    ref = collect(ApdmConverter().convert([DATA / "apdm" / "imuData01.csv"], ConvertOptions()))
     n = 256
     us = np.loadtxt(TSV, skiprows=1, usecols=0, dtype=np.int64)
     for s in ("Upper", "Lower"):
@@ -155,7 +140,7 @@ def test_fixed_rate_no_header_indices_and_several_files(tmp_path):
                     'start = "2024-02-01T00:00:00Z"\n[[sensor]]\nname = "imu_{file}"\nacc = [1, 0, 2]\n'
                     'acc_unit = "m/s^2"\n')
     rec = CONV.convert(files, ConvertOptions(mapping=mp))
-    got = _collect(rec)
+    got = collect(rec)
     assert sorted(got) == ["imu_run0", "imu_run1"]
     t0 = int(dt.datetime(2024, 2, 1, tzinfo=dt.UTC).timestamp()) * 10**9
     np.testing.assert_array_equal(got["imu_run1"]["t"], t0 + np.arange(7) * 250_000_000)  # 4 Hz
@@ -173,7 +158,7 @@ def test_relative_time_without_start_falls_back_and_warns(tmp_path):
     mp = _write_map(tmp_path, '[file]\ndelimiter = ";"\ndecimal = ","\n[time]\ncolumn = "t"\nunit = "s"\n'
                     '[[sensor]]\ngyr = ["gx", "gy", "gz"]\ngyr_unit = "deg/s"\n')
     rec = CONV.convert([p], ConvertOptions(mapping=mp))
-    got = _collect(rec)["r"]
+    got = collect(rec)["r"]
     np.testing.assert_array_equal(got["t"], [EARLIEST_NS + 500_000_000, EARLIEST_NS + 1_000_000_000])
     np.testing.assert_allclose(got["gyr"][0], np.array([1, 2, 3]) * np.pi / 180)
     assert rec.info.warnings and rec.info.clock_source.startswith("assumed")
@@ -235,7 +220,7 @@ def test_random_dialects_and_units_property(tmp_path, n, seed, delim, comma, acc
                     f'acc_unit = "{acc_u}"\ngyr = ["gx","gy","gz"]\ngyr_unit = "{gyr_u}"\nmag = ["mx","my","mz"]\n'
                     f'mag_unit = "{mag_u}"\nquat = ["q0","q1","q2","q3"]\nquat_order = "{order}"\n'
                     f'quat_direction = "{direction}"\nquat_frame = "{frame}"\n', f"p{seed % 1000}.toml")
-    got = _collect(CONV.convert([p], ConvertOptions(mapping=mp)))["s"]
+    got = collect(CONV.convert([p], ConvertOptions(mapping=mp)))["s"]
     per_unit = {"s": 10**9, "ms": 10**6, "us": 10**3, "ns": 1}[t_unit]
     t2030 = int(dt.datetime(2030, 1, 1, tzinfo=dt.UTC).timestamp()) * 10**9
     np.testing.assert_array_equal(got["t"], t2030 + t_val.astype(np.int64) * per_unit)
@@ -262,7 +247,7 @@ def test_only_mapped_columns_are_checked_for_decimal_commas(tmp_path):
     p.write_text("t;note;ax;ay;az\n0;3,5;0.1;0.2;9.8\n1;4,5;0.1;0.2;9.8\n", encoding="utf-8")
     mp = _write_map(tmp_path, '[file]\ndelimiter = ";"\n[time]\ncolumn = "t"\nunit = "s"\n'
                     'start = "2024-01-01T00:00:00Z"\n[[sensor]]\nacc = ["ax","ay","az"]\nacc_unit = "m/s^2"\n')
-    got = _collect(CONV.convert([p], ConvertOptions(mapping=mp)))["n"]
+    got = collect(CONV.convert([p], ConvertOptions(mapping=mp)))["n"]
     np.testing.assert_array_equal(got["acc"][1], [0.1, 0.2, 9.8])
     mp2 = _write_map(tmp_path, mp.read_text().replace('acc = ["ax","ay","az"]', 'acc = ["note","ay","az"]'), "m2.toml")
     with pytest.raises(InputFormatError, match="'3,5' looks like a number with a decimal comma") as e:
@@ -280,8 +265,8 @@ def test_small_read_blocks_long_preamble_and_error_lines(tmp_path, monkeypatch):
     p.write_text("\n".join(preamble + lines) + "\n", encoding="utf-8")
     mp = _write_map(tmp_path, TSV_MAP.read_text(encoding="utf-8").replace('delimiter = "\\t"',
                                                                           'delimiter = "\\t"\nskip_rows = 40'))
-    got = _collect(CONV.convert([p], ConvertOptions(mapping=mp)))
-    ref = _collect(CONV.convert([TSV], ConvertOptions(mapping=TSV_MAP)))
+    got = collect(CONV.convert([p], ConvertOptions(mapping=mp)))
+    ref = collect(CONV.convert([TSV], ConvertOptions(mapping=TSV_MAP)))
     for s in ("Upper", "Lower"):
         np.testing.assert_array_equal(got[s]["t"], ref[s]["t"])
         np.testing.assert_array_equal(got[s]["acc"], ref[s]["acc"])

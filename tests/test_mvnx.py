@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.converted import load_script, write_archive
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -23,14 +23,7 @@ V3 = DATA / "walk_v3.mvnx"
 CONV = MvnxConverter()
 
 
-def _load_generator():
-    spec = importlib.util.spec_from_file_location("mvnx_make_synthetic", DATA / "make_synthetic.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-GEN = _load_generator()
+GEN = load_script(DATA / "make_synthetic.py")
 NWU_TO_ENU = Rotation.from_euler("z", 90, degrees=True)
 
 
@@ -195,12 +188,7 @@ def test_frame_ms_before_2000_is_not_taken_as_absolute(tmp_path):
 # -- privacy ----------------------------------------------------------------------------------------------------
 
 def _archive_bytes(tmp_path: Path, rec) -> bytes:
-    from toolkit.archive.writer import ArchiveWriter
-
-    out = tmp_path / "a.mcap"
-    with ArchiveWriter(out, rec.info, rec.sensors) as w:
-        w.write_all(rec.blocks)
-    return out.read_bytes()
+    return write_archive(rec, tmp_path / "a.mcap").read_bytes()
 
 
 def test_personal_metadata_stays_out_unless_asked(tmp_path):

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.converted import load_script, write_archive
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -24,14 +24,7 @@ START = 1_288_000_000_000_000_000  # 2010-10-25T09:46:40Z
 CONV = OpportunityConverter()
 
 
-def _load_generator():
-    spec = importlib.util.spec_from_file_location("opp_make_synthetic", DATA / "make_synthetic.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-GEN = _load_generator()
+GEN = load_script(DATA / "make_synthetic.py")
 
 
 def _collect(rec):
@@ -60,6 +53,11 @@ def _intervals(events, track, sensor=""):
         if e.track == track and e.sensor == sensor:
             out += [(int(s), int(t), lab) for s, t, lab in zip(e.start_ns, e.end_ns, e.label, strict=True)]
     return sorted(out)
+
+
+def at(row: int) -> int:
+    """The time of row ``row`` of the fixture converted with ``start_ns=START``."""
+    return START + int(GEN.times_ms()[row]) * 1_000_000
 
 
 def _row(values: dict[int, float], ms: int) -> str:
@@ -165,11 +163,6 @@ def test_fixture_matches_the_motion_it_was_built_from():
 def test_lost_samples_are_kept_and_reported():
     rec = CONV.convert([FIXTURE], ConvertOptions(start_ns=START))
     _, events = _collect(rec)
-    ms = GEN.times_ms().astype(np.int64)
-
-    def at(row: int) -> int:
-        return START + int(ms[row]) * 1_000_000
-
     period = int(round(1e9 / 30))
     assert _intervals(events, "missing", "LLA") == [(at(0), at(30), "missing")]  # started late
     assert _intervals(events, "missing", "RUA") == [(at(100), at(110), "missing")]  # dropped packets
@@ -185,11 +178,6 @@ def test_lost_samples_are_kept_and_reported():
 def test_labels_become_named_intervals():
     rec = CONV.convert([FIXTURE], ConvertOptions(start_ns=START))
     _, events = _collect(rec)
-    ms = GEN.times_ms().astype(np.int64)
-
-    def at(row: int) -> int:
-        return START + int(ms[row]) * 1_000_000
-
     end = at(239) + int(round(1e9 / 30))
     # hand-written from the script in make_synthetic.label_columns and label_legend.txt
     assert _intervals(events, "labels.Locomotion") == [(at(0), at(60), "Stand"), (at(60), at(180), "Walk"),
@@ -412,12 +400,8 @@ def test_one_run_per_archive_and_empty_file(tmp_path):
 
 def test_archive_round_trip(tmp_path):
     from toolkit.archive.reader import Archive
-    from toolkit.archive.writer import ArchiveWriter
 
-    rec = CONV.convert([FIXTURE], ConvertOptions(start_ns=START))
-    out = tmp_path / "opp.mcap"
-    with ArchiveWriter(out, rec.info, rec.sensors) as w:
-        w.write_all(rec.blocks)
+    out = write_archive(CONV.convert([FIXTURE], ConvertOptions(start_ns=START)), tmp_path / "opp.mcap")
     with Archive(out) as a:
         assert [s.name for s in a.sensors] == list(opp.IMUS)
         lla = a.read_imu("LLA")

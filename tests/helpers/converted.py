@@ -1,0 +1,45 @@
+"""For converter tests: a fixture's generator script as a module, a converted recording's samples as arrays, and
+the recording written to an archive."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.model import ImuBlock, OrientationBlock, Recording
+
+
+def load_script(path: Path) -> ModuleType:
+    """The Python file ``path`` (a ``make_synthetic.py`` beside its fixtures) imported as a module."""
+    spec = importlib.util.spec_from_file_location(f"{path.parent.name}_{path.stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def write_archive(rec: Recording, path: Path) -> Path:
+    """``rec`` written to the archive ``path`` (its blocks consumed); returns ``path``."""
+    with ArchiveWriter(path, rec.info, rec.sensors) as w:
+        w.write_all(rec.blocks)
+    return path
+
+
+def collect(rec: Recording) -> dict[str, dict[str, np.ndarray | None]]:
+    """Every sensor's blocks joined: ``t``, ``acc``, ``gyr``, ``mag`` (IMU) and ``q``, ``tq`` (the reference
+    orientation and its times); None for what the sensor does not carry."""
+    out: dict[str, dict[str, list]] = {}
+    for b in rec.blocks:
+        d = out.setdefault(b.sensor, {"t": [], "acc": [], "gyr": [], "mag": [], "q": [], "tq": []})
+        if isinstance(b, ImuBlock):
+            d["t"].append(b.t_ns)
+            for k in ("acc", "gyr", "mag"):
+                if getattr(b, k) is not None:
+                    d[k].append(getattr(b, k))
+        elif isinstance(b, OrientationBlock):
+            d["q"].append(b.q)
+            d["tq"].append(b.t_ns)
+    return {s: {k: np.concatenate(v) if v else None for k, v in d.items()} for s, d in out.items()}
