@@ -82,31 +82,37 @@ def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[in
 # -- reading ---------------------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _next_field(buf, q):  # noqa: ANN001, ANN202
+    """The field at ``buf[q:]`` as ``(number, wire type, value start, value end)``, the value of a
+    length-delimited field being its payload; value end -1 for a wire type protobuf does not have."""
+    key, q = get_varint(buf, q)
+    wt = key & 7
+    f = key >> 3
+    if wt == 2:
+        ln, q = get_varint(buf, q)
+        return f, wt, q, q + ln
+    if wt == 1:
+        return f, wt, q, q + 8
+    if wt == 5:
+        return f, wt, q, q + 4
+    if wt == 0:
+        return f, wt, q, get_varint(buf, q)[1]
+    return f, wt, q, -1
+
+
 @njit(cache=True)
 def _message_samples(buf, a, b, time_field):  # noqa: ANN001, ANN202
-    """Timestamps in the message ``buf[a:b]``; ERR_WIRE_TYPE for a wire type other than 1, 2 on a number
-    field (strings are length-delimited too, so only numbers ≥ 2 are looked at)."""
+    """Timestamps in the message ``buf[a:b]`` (8-byte values of the time field, packed or one per field);
+    ERR_WIRE_TYPE for a wire type protobuf does not have."""
     q = a
     n = 0
     while q < b:
-        key, q = get_varint(buf, q)
-        wt = key & 7
-        f = key >> 3
-        if wt == 2:
-            ln, q = get_varint(buf, q)
-            if f == time_field:
-                n += ln // 8
-            q += ln
-        elif wt == 1:
-            if f == time_field:
-                n += 1
-            q += 8
-        elif wt == 5:
-            q += 4
-        elif wt == 0:
-            _, q = get_varint(buf, q)
-        else:
+        f, wt, v, q = _next_field(buf, q)
+        if q < 0:
             return ERR_WIRE_TYPE
+        if f == time_field and (wt == 1 or wt == 2):
+            n += (q - v) // 8
     return n
 
 
@@ -151,33 +157,21 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
         present = np.zeros((n_slots, 4), dtype=np.bool_)
         q = a
         while q < b:
-            key, q = get_varint(buf, q)
-            wt = key & 7
-            f = key >> 3
-            if wt == 0:
-                _, q = get_varint(buf, q)
+            f, wt, v, q = _next_field(buf, q)
+            if wt != 1 and wt != 2:
                 continue
-            if wt == 5:
-                q += 4
-                continue
-            if wt == 2:
-                ln, q = get_varint(buf, q)
-                cnt = ln // 8
-            else:
-                ln = 8
-                cnt = 1
+            cnt = (q - v) // 8
             if f == time_field:
-                _copy_u64(buf, q, t_out, pos + counts[0], 0, cnt)
+                _copy_u64(buf, v, t_out, pos + counts[0], 0, cnt)
                 counts[0] += cnt
-            elif f < n_fields and fmap[f, 0] >= 0 and (wt == 1 or ln % 8 == 0):
+            elif f < n_fields and fmap[f, 0] >= 0 and (q - v) % 8 == 0:
                 s, c = fmap[f, 0], fmap[f, 1]
                 if counts[f] + cnt > n:
                     return ERR_UNEQUAL
-                _copy_u64(buf, q, outs[s], pos + counts[f], c, cnt)
+                _copy_u64(buf, v, outs[s], pos + counts[f], c, cnt)
                 counts[f] += cnt
                 present[s, c] = True
                 seen[s] = True
-            q += ln
         for f in range(1, n_fields):
             if fmap[f, 0] >= 0 and present[fmap[f, 0], fmap[f, 1]] and counts[f] != n:
                 return ERR_UNEQUAL

@@ -262,39 +262,43 @@ def _skip(buf, q, wt, end):  # noqa: ANN001, ANN202
     return -1
 
 
+@njit(cache=True, inline="always")
+def _next_field(buf, q, end):  # noqa: ANN001, ANN202
+    """The field at ``buf[q:end]`` as ``(number, wire type, value start, value end)``, the value of a
+    length-delimited field being its payload.  Value end -1: the field is malformed or runs past ``end``;
+    value start -1 too: its key is."""
+    key, q = _get_uvarint(buf, q, end)
+    f = np.int64(key >> np.uint64(3))
+    wt = np.int64(key & np.uint64(7))
+    if q < 0:
+        return f, wt, q, q
+    if wt == 2:
+        ln, p = _get_uvarint(buf, q, end)
+        if p < 0 or p + np.int64(ln) > end:
+            return f, wt, q, -1
+        return f, wt, p, p + np.int64(ln)
+    if wt == 0:
+        return f, wt, q, _get_uvarint(buf, q, end)[1]
+    return f, wt, q, _skip(buf, q, wt, end)
+
+
 @njit(cache=True)
 def _column_count(buf, a, b):  # noqa: ANN001, ANN202
     """Values in the Column sub-message ``buf[a:b]``, or a negative error."""
     q = a
     n = 0
     while q < b:
-        key, q = _get_uvarint(buf, q, b)
+        f, wt, s, q = _next_field(buf, q, b)
         if q < 0:
             return ERR_MALFORMED
-        f = np.int64(key >> np.uint64(3))
-        wt = np.int64(key & np.uint64(7))
         if f == 3 and wt == 2:
-            ln, q = _get_uvarint(buf, q, b)
-            e = q + np.int64(ln)
-            if q < 0 or e > b:
-                return ERR_MALFORMED
-            for i in range(q, e):
+            for i in range(s, q):
                 if buf[i] < 0x80:
                     n += 1
-            q = e
         elif f == 3 and wt == 0:
             n += 1
-            _, q = _get_uvarint(buf, q, b)
         elif f == 4 and wt == 2:
-            ln, q = _get_uvarint(buf, q, b)
-            if q < 0 or q + np.int64(ln) > b:
-                return ERR_MALFORMED
-            n += np.int64(ln) // 8
-            q += np.int64(ln)
-        else:
-            q = _skip(buf, q, wt, b)
-        if q < 0:
-            return ERR_MALFORMED
+            n += (q - s) // 8
     return n
 
 
@@ -303,27 +307,16 @@ def _message_samples(buf, a, b, time_field):  # noqa: ANN001, ANN202
     q = a
     n = 0
     while q < b:
-        key, q = _get_uvarint(buf, q, b)
+        f, wt, s, q = _next_field(buf, q, b)
+        if s >= 0 and f == time_field and wt != 2:
+            return ERR_WIRE_TYPE
         if q < 0:
             return ERR_MALFORMED
-        f = np.int64(key >> np.uint64(3))
-        wt = np.int64(key & np.uint64(7))
         if f == time_field:
-            if wt != 2:
-                return ERR_WIRE_TYPE
-            ln, q = _get_uvarint(buf, q, b)
-            e = q + np.int64(ln)
-            if q < 0 or e > b:
-                return ERR_MALFORMED
-            c = _column_count(buf, q, e)
+            c = _column_count(buf, s, q)
             if c < 0:
                 return c
             n += c
-            q = e
-        else:
-            q = _skip(buf, q, wt, b)
-            if q < 0:
-                return ERR_MALFORMED
     return n
 
 
@@ -384,7 +377,7 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
     d = 0
     order = 0
     q = a
-    while q < b:  # first pass: decimals and order, wherever they are
+    while q < b:  # first pass: decimals and order, wherever they are (read as their keys are: no _next_field)
         key, q = _get_uvarint(buf, q, b)
         if q < 0:
             return ERR_MALFORMED
@@ -406,47 +399,24 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
     shuffled = False
     q = a
     while q < b:
-        key, q = _get_uvarint(buf, q, b)
+        f, wt, s, q = _next_field(buf, q, b)
         if q < 0:
             return ERR_MALFORMED
-        f = np.int64(key >> np.uint64(3))
-        wt = np.int64(key & np.uint64(7))
-        if f == 3 and wt == 2:
-            ln, q = _get_uvarint(buf, q, b)
-            e = q + np.int64(ln)
-            if q < 0 or e > b:
-                return ERR_MALFORMED
-            i = _varints(buf, q, e, scratch, i, n)
+        if f == 3 and (wt == 2 or wt == 0):  # packed residuals, or one residual
+            i = _varints(buf, s, q, scratch, i, n)
             if i < 0:
                 return ERR_UNEQUAL
-            q = e
-        elif f == 3 and wt == 0:
-            e = _skip(buf, q, 0, b)
-            if e < 0:
-                return ERR_MALFORMED
-            i = _varints(buf, q, e, scratch, i, n)
-            if i < 0:
-                return ERR_UNEQUAL
-            q = e
         elif f == 4 and wt == 2:
-            ln, q = _get_uvarint(buf, q, b)
-            m = np.int64(ln) // 8
-            if q < 0 or q + np.int64(ln) > b:
-                return ERR_MALFORMED
+            m = (q - s) // 8
             if i + m > n:
                 return ERR_UNEQUAL
             for j in range(m):
                 v = np.uint64(0)
                 for byte in range(8):
-                    v |= np.uint64(buf[q + byte * m + j]) << np.uint64(8 * byte)
+                    v |= np.uint64(buf[s + byte * m + j]) << np.uint64(8 * byte)
                 scratch[i + j] = np.int64(v)  # the bits, reinterpreted below
             shuffled = True
             i += m
-            q += np.int64(ln)
-        else:
-            q = _skip(buf, q, wt, b)
-            if q < 0:
-                return ERR_MALFORMED
     if i != n:
         return ERR_UNEQUAL
     if shuffled:
@@ -521,30 +491,20 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
         present[:] = False
         q = a
         while q < b:
-            key, q = _get_uvarint(buf, q, b)
+            f, wt, v, q = _next_field(buf, q, b)
             if q < 0:
                 return ERR_MALFORMED
-            f = np.int64(key >> np.uint64(3))
-            wt = np.int64(key & np.uint64(7))
-            if wt == 2 and (f == time_field or (f < n_fields and fmap[f, 0] >= 0)):
-                ln, q = _get_uvarint(buf, q, b)
-                e = q + np.int64(ln)
-                if q < 0 or e > b:
-                    return ERR_MALFORMED
-                if f == time_field:
-                    err = _decode_column(buf, q, e, n, t_out, dummy, pos, -1, scratch)
-                else:
-                    s, c = fmap[f, 0], fmap[f, 1]
-                    err = _decode_column(buf, q, e, n, t_out, outs[s], pos, c, scratch)
-                    present[s, c] = True
-                    seen[s] = True
-                if err < 0:
-                    return err
-                q = e
+            if wt == 2 and f == time_field:
+                err = _decode_column(buf, v, q, n, t_out, dummy, pos, -1, scratch)
+            elif wt == 2 and f < n_fields and fmap[f, 0] >= 0:
+                s, c = fmap[f, 0], fmap[f, 1]
+                err = _decode_column(buf, v, q, n, t_out, outs[s], pos, c, scratch)
+                present[s, c] = True
+                seen[s] = True
             else:
-                q = _skip(buf, q, wt, b)
-                if q < 0:
-                    return ERR_MALFORMED
+                continue
+            if err < 0:
+                return err
         for s in range(n_slots):
             arr = outs[s]
             for c in range(arr.shape[1]):
