@@ -1,13 +1,17 @@
 """Xsens MT Manager text exports (``.txt``) -> :class:`~toolkit.model.Recording` (``--format xsens-mt``).
 
 One file per sensor; the files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one recording
-on a common time axis.  A first streaming pass reads the time columns (counters, gaps, rate, UTC) and the
-first samples (heading convention); :attr:`Recording.blocks` then streams the samples in blocks of
-``options.block_s`` seconds.  Relative time comes from ``SampleTimeFine`` (10 kHz ticks) when every file has
-it, else ``PacketCounter`` at the update rate; dropped packets are gaps, late and repeated packets are
-dropped and counted.  Orientations are re-expressed sensor -> ENU from the export frame the magnetometer
-shows (MTw/Awinda default NWU).  Frame, clock, placement and sample policy: :mod:`converters.boundary`;
-the details, with the quirks handled: docs/formats.md.
+on a common time axis.  Each file is parsed once (:class:`~converters.xsens_mt_table.MtTableReader`).  The
+first rows (:func:`Export.read_ahead`: at least :data:`WINDOW_ROWS` rows, :data:`HEADING_SAMPLES` samples
+with an orientation, :data:`RATIO_SAMPLES` SampleTimeFine steps) decide the time base, the rate, the clock
+and the heading convention; they are kept and streamed first, then the rest of the file follows in blocks
+of ``options.block_s`` seconds, while counts, gaps and the file's sha256 are filled in.  A later row that
+contradicts a decision (SampleTimeFine empty on a SampleTimeFine axis, a first valid UTC time after the
+clock was chosen) is refused with its line.  Relative time comes from ``SampleTimeFine`` (10 kHz ticks)
+when every file has it, else ``PacketCounter`` at the update rate; dropped packets are gaps, late and
+repeated packets are dropped and counted.  Orientations are re-expressed sensor -> ENU from the export
+frame the magnetometer shows (MTw/Awinda default NWU).  Frame, clock, placement and sample policy:
+:mod:`converters.boundary`; the details, with the quirks handled: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -16,8 +20,9 @@ import datetime as dt
 import heapq
 import os
 import re
-from collections.abc import Generator, Iterator
-from dataclasses import dataclass, field
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +37,7 @@ from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import CounterUnwrapper
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
+from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo, SourceFile
 
 NAME = "xsens-mt"
 COUNTER_BITS = 16
@@ -45,17 +50,14 @@ DEFAULT_FRAME = "NWU"
 """MTw/Awinda exports: global x = magnetic north (*checked* on the OpenSim files, whatever the header says)."""
 HEADING_SAMPLES = 30_000
 """Samples (from the start of a file) the heading convention is detected from."""
+WINDOW_ROWS = HEADING_SAMPLES
+"""Rows (at least) read before the first block is streamed."""
+RATIO_SAMPLES = 100_000
+"""SampleTimeFine steps (whole chunks, from the start of a file) the ticks per packet are the median of."""
 HEADING_WARN_DEG = 30.0
 _DEVICE_IN_NAME = re.compile(r"_([0-9A-Fa-f]{8})$")
 UTC_VALID_BIT = 0x04
 """``UTC_Valid`` flag bit meaning 'valid UTC' (Xsens: 0x01 time of week, 0x02 week number, 0x04 UTC)."""
-
-
-# -------------------------------------------------------------------------------------------------------
-# streaming counter unwrapping (toolkit.conventions.CounterUnwrapper): the late windows of this format
-# -------------------------------------------------------------------------------------------------------
-
-
 LATE_PACKETS = 64
 """A PacketCounter step back by at most this many packets is a late (swapped) packet, not a wrap or reboot."""
 LATE_TICKS = 10_000
@@ -68,14 +70,9 @@ def _signed_mod(d: int, bits: int) -> int:
     return ((d + m // 2) % m) - m // 2
 
 
-def _steps(u: NDArray[np.int64], prev: int | None) -> NDArray[np.int64]:
-    """Steps between consecutive values, including the one from ``prev`` (the previous chunk's last)."""
-    return np.diff(u) if prev is None else np.diff(u, prepend=prev)
-
-
-def _integral(path: Path, chunk: TableChunk, name: str, values: NDArray[np.float64], bits: int | None = None
-              ) -> NDArray[np.int64]:
-    """``values`` as int64: non-negative whole numbers, and below ``2**bits`` when ``bits`` is given."""
+def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np.int64]:
+    """Column ``name`` as int64: non-negative whole numbers below ``2**bits``."""
+    values = chunk.columns[name]
     bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0) | (values >= 2.0**53))
     if bad.size:
         v = values[bad[0]]
@@ -83,50 +80,10 @@ def _integral(path: Path, chunk: TableChunk, name: str, values: NDArray[np.float
         raise InputFormatError(path, f"{name} {what}; expected a non-negative whole number", line=chunk.line(bad[0]),
                                column=name)
     out = values.astype(np.int64)
-    if bits is not None and (big := np.flatnonzero(out >= 1 << bits)).size:
+    if (big := np.flatnonzero(out >= 1 << bits)).size:
         raise InputFormatError(path, f"{name} {out[big[0]]} does not fit in {bits} bits", line=chunk.line(big[0]),
                                column=name)
     return out
-
-
-# -------------------------------------------------------------------------------------------------------
-# first pass: time columns
-# -------------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class FileScan:
-    """What the first pass learnt about one export."""
-
-    path: Path
-    header: hdr.MtHeader
-    name: str
-    device_id: str
-    rows: int = 0
-    has_counter: bool = False
-    has_stf: bool = False
-    stf_complete: bool = True
-    counter_first: int | None = None
-    counter_last_unwrapped: int | None = None
-    stf_first: int | None = None
-    stf_last_unwrapped: int | None = None
-    gaps: int = 0
-    dropped_packets: int = 0
-    repeated_packets: int = 0
-    late_packets: int = 0
-    wraps: int = 0
-    reboots: int = 0
-    first_event: dict[str, tuple[int, int | None, int]] = field(default_factory=dict)
-    """First ``reboot`` / ``late`` packet: (file line, counter before, counter there)."""
-    stf_ticks_per_packet: float | None = None
-    utc: tuple[int, int, int] | None = None
-    """(counter ticks since the file's first packet, SampleTimeFine ticks since the first, absolute ns)."""
-    orientation: str | None = None
-    channels: tuple[str, ...] = ()
-    heading: dict[str, Any] = field(default_factory=dict)
-    """Result of :func:`detect_heading`."""
-    notes: dict[str, Any] = field(default_factory=dict)
-    """Facts for the metadata found on the way (``rate_from``, ``device_id_note``)."""
 
 
 def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
@@ -151,169 +108,310 @@ def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], ND
     return ok, t
 
 
-def scan_file(path: Path, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> FileScan:
-    """First pass over one export: header, counters, gaps, SampleTimeFine rate and the first valid UTC."""
-    header = hdr.read_header(path)
-    device = header.device_id
-    m = _DEVICE_IN_NAME.search(path.stem)
-    name_id = m.group(1).upper() if m else ""
-    device = (device or name_id).upper()
-    name = sanitize_name(device or path.stem)
-    groups = header.groups()
-    scan = FileScan(path=path, header=header, name=name, device_id=device,
-                    has_counter=groups["counter"], has_stf=groups["sample_time_fine"],
-                    orientation=ori.representation(header.columns),
-                    channels=tuple(c for c in ("acc", "gyr", "mag") if groups[c]))
-    scan.stf_complete = scan.has_stf
-    if name_id and header.device_id and name_id != header.device_id.upper():
-        scan.notes["device_id_note"] = f"file name says {name_id}, header says {header.device_id}"
-    include = list(hdr.TIME_COLUMNS) + list(hdr.UTC_COLUMNS)
-    cnt = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
-    stf = CounterUnwrapper(STF_BITS, LATE_TICKS)
-    ratios: list[NDArray[np.float64]] = []
-    n_ratios = 0
-    for chunk in MtTableReader(header, include=include, chunk_bytes=chunk_bytes):
-        scan.rows += chunk.n
-        u = us = None
-        if scan.has_counter:
-            raw = _integral(path, chunk, "PacketCounter", chunk.columns["PacketCounter"], COUNTER_BITS)
-            prev = cnt.last
-            u, keep, step = cnt(raw)
-            if scan.counter_first is None:
-                scan.counter_first = int(raw[0])
-            kept = step[keep]
-            scan.gaps += int(np.count_nonzero(kept > 1))
-            scan.dropped_packets += int(np.sum(kept[kept > 1] - 1))
-            scan.counter_last_unwrapped = int(cnt.top)  # type: ignore[arg-type]
-            for what, rows in (("reboot", cnt.chunk_reboots), ("late", cnt.chunk_late)):
-                if rows.size and what not in scan.first_event:
+Unwrapped = tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]
+"""``(unwrapped counter, rows to keep, step from the last kept row)`` of :class:`CounterUnwrapper`."""
+
+
+@dataclass
+class Rows:
+    """What streaming needs of one parsed chunk: its field vectors ``(n, 3)``, its counters unwrapped and its
+    orientation (export frame) as quaternions."""
+
+    n: int
+    vectors: dict[str, NDArray[np.float64]]
+    counter: Unwrapped | None
+    stf: Unwrapped | None
+    q: NDArray[np.float64] | None
+
+
+class Export:
+    """One export being read: its header, the facts its rows showed so far, and the rows read ahead."""
+
+    def __init__(self, path: Path, chunk_bytes: int):
+        self.path = path
+        self.header = h = hdr.read_header(path)
+        m = _DEVICE_IN_NAME.search(path.stem)
+        name_id = m.group(1).upper() if m else ""
+        self.device_id = (h.device_id or name_id).upper()
+        self.name = sanitize_name(self.device_id or path.stem)
+        self.id_note = (f"file name says {name_id}, header says {h.device_id}"
+                        if name_id and h.device_id and name_id != h.device_id.upper() else "")
+        groups = h.groups()
+        self.has_counter, self.has_stf = groups["counter"], groups["sample_time_fine"]
+        self.stf_complete = self.has_stf
+        self.orientation = ori.representation(h.columns)
+        self.channels = tuple(c for c in ("acc", "gyr", "mag") if groups[c])
+        self.vectors = [c for c in ("mag", "acc") if c in self.channels]
+        """Field vectors the heading is detected from (with an orientation)."""
+        include = [*hdr.TIME_COLUMNS, *hdr.UTC_COLUMNS, *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c]),
+                   *(ori.COLUMNS[self.orientation] if self.orientation else ())]
+        self.reader = MtTableReader(h, include=include, chunk_bytes=chunk_bytes)
+        self.chunks = iter(self.reader)
+        self.source = SourceFile(name=path.name, sha256="", size=0)
+        """Filled in when the file has been read to its end."""
+        self.counter, self.stf = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS), CounterUnwrapper(STF_BITS, LATE_TICKS)
+        self.rows = self.gaps = self.dropped_packets = self.n_ratios = 0
+        self.counter_first: int | None = None
+        self.stf_first: int | None = None
+        self.first_event: dict[str, tuple[int, int | None, int]] = {}
+        """First ``reboot`` / ``late`` packet: (file line, counter before, counter there)."""
+        self.ratios: list[NDArray[np.float64]] = []
+        self.utc: tuple[int, int, int] | None = None
+        """(counter ticks since the file's first packet, SampleTimeFine ticks since the first, absolute ns)."""
+        self.decided = False
+        """The time axis and clock are chosen: a row contradicting them is refused."""
+        self.stf_axis = False
+        self.watch_utc = any(c in h.columns for c in hdr.UTC_COLUMNS)
+        self.rate_from = ""
+        self.ahead: deque[Rows] = deque()
+        self.heading_rows: list[tuple[Rows, NDArray[np.int64]]] = []
+        """The rows read ahead with the samples the heading is detected from (orientation and field finite)."""
+        self.samples, self.up_sum = 0, 0.0
+        self.read_ahead()
+
+    # -- reading ---------------------------------------------------------------------------------------------
+    def read_ahead(self) -> None:
+        """Parse and keep the rows the decisions are made from (see the module docstring), or the whole file."""
+        heading = bool(self.orientation and self.vectors)
+        for chunk in self.chunks:
+            rows = self.observe(chunk)
+            self.ahead.append(rows)
+            if heading and self.samples < HEADING_SAMPLES:
+                ok = np.all(np.isfinite(rows.q), axis=1)  # type: ignore[arg-type]
+                for v in self.vectors:
+                    ok &= np.all(np.isfinite(rows.vectors[v]), axis=1)
+                i = np.flatnonzero(ok)[: HEADING_SAMPLES - self.samples]
+                self.heading_rows.append((rows, i))
+                self.samples += i.size
+                if "acc" in self.vectors:  # vertical component of gravity's reaction in the export frame: R[2, :] · a
+                    r = cv.quat_to_matrix(rows.q[i])  # type: ignore[index]
+                    self.up_sum += float(np.sum(np.einsum("nj,nj->n", r[:, 2, :], rows.vectors["acc"][i])))
+            if (self.rows >= WINDOW_ROWS and (self.samples >= HEADING_SAMPLES or not heading)
+                    and (self.n_ratios >= RATIO_SAMPLES or not self.stf_complete)):
+                break
+        if self.rows == 0:
+            raise InputFormatError(self.path, "no data rows after the column header line",
+                                   line=self.header.data_line - 1)
+
+    def all_rows(self) -> Iterator[Rows]:
+        """The rows read ahead (released as they go), then the rest of the file."""
+        while self.ahead:
+            yield self.ahead.popleft()
+        for chunk in self.chunks:
+            yield self.observe(chunk)
+        self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
+
+    def observe(self, chunk: TableChunk) -> Rows:
+        """Unwrap the counters of one chunk and update the counts, the rate evidence and the first UTC time."""
+        self.rows += chunk.n
+        cols = chunk.columns
+        c = s = None
+        if self.has_counter:
+            raw = _integral(self.path, chunk, "PacketCounter", COUNTER_BITS)
+            prev = self.counter.last
+            c = self.counter(raw)
+            if self.counter_first is None:
+                self.counter_first = int(raw[0])
+            kept = c[2][c[1]]
+            self.gaps += int(np.count_nonzero(kept > 1))
+            self.dropped_packets += int(np.sum(kept[kept > 1] - 1))
+            for what, rows in (("reboot", self.counter.chunk_reboots), ("late", self.counter.chunk_late)):
+                if rows.size and what not in self.first_event:
                     i = int(rows[0])
-                    before = int(raw[i - 1]) if i > 0 else cnt.before_first_row
-                    scan.first_event[what] = (chunk.line(i), before, int(raw[i]))
-        if scan.has_stf and scan.stf_complete:
-            v = chunk.columns["SampleTimeFine"]
-            if not np.all(np.isfinite(v)):
-                scan.stf_complete = False
+                    before = int(raw[i - 1]) if i > 0 else self.counter.before_first_row
+                    self.first_event[what] = (chunk.line(i), before, int(raw[i]))
+        if self.has_stf and self.stf_complete:
+            if not np.all(np.isfinite(cols["SampleTimeFine"])):
+                if self.stf_axis:
+                    i = int(np.flatnonzero(~np.isfinite(cols["SampleTimeFine"]))[0])
+                    raise InputFormatError(self.path, "SampleTimeFine is empty; expected it in every row like the "
+                                           "first rows, which the time axis was taken from", line=chunk.line(i),
+                                           column="SampleTimeFine")
+                self.stf_complete = False
             else:
-                raw_s = _integral(path, chunk, "SampleTimeFine", v, STF_BITS)
-                prev_s = stf.last
-                us, _, _ = stf(raw_s)
-                if scan.stf_first is None:
-                    scan.stf_first = int(raw_s[0])
-                scan.stf_last_unwrapped = int(stf.top)  # type: ignore[arg-type]
-                if n_ratios < 100_000:
-                    ds = _steps(us, prev_s)
-                    if u is not None:
-                        dcu = _steps(u, prev)
+                raw_s = _integral(self.path, chunk, "SampleTimeFine", STF_BITS)
+                prev_s = self.stf.last
+                s = self.stf(raw_s)
+                if self.stf_first is None:
+                    self.stf_first = int(raw_s[0])
+                if self.n_ratios < RATIO_SAMPLES:
+                    ds = np.diff(s[0]) if prev_s is None else np.diff(s[0], prepend=prev_s)
+                    if c is not None:
+                        dcu = np.diff(c[0]) if prev is None else np.diff(c[0], prepend=prev)
                         ok = (dcu > 0) & (ds > 0)
                         r = ds[ok] / dcu[ok]
                     else:
                         r = ds[ds > 0].astype(np.float64)
-                    ratios.append(r)
-                    n_ratios += r.size
-        if scan.utc is None and any(c in chunk.columns for c in hdr.UTC_COLUMNS):
-            ok_utc, t = _utc_ns(chunk.columns)
+                    self.ratios.append(r)
+                    self.n_ratios += r.size
+        if self.utc is None and self.watch_utc:
+            ok_utc, t = _utc_ns(cols)
             if np.any(ok_utc):
                 i = int(np.flatnonzero(ok_utc)[0])
-                ct = int(u[i] - scan.counter_first) if u is not None else 0
-                st = int(us[i] - scan.stf_first) if us is not None and scan.stf_first is not None else 0
-                scan.utc = (ct, st, int(t[i]))
-    scan.wraps, scan.reboots = cnt.wraps, cnt.reboots
-    scan.late_packets, scan.repeated_packets = cnt.late, cnt.repeats
-    if scan.rows == 0:
-        raise InputFormatError(path, "no data rows after the column header line", line=header.data_line - 1)
-    all_ratios = np.concatenate(ratios) if ratios else np.zeros(0)
-    if all_ratios.size:  # one row (or no step forward) says nothing about the rate
-        scan.stf_ticks_per_packet = float(np.median(all_ratios))
-    if not scan.stf_complete:
-        scan.stf_first = scan.stf_last_unwrapped = None
-    return scan
+                if self.decided:
+                    raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
+                                           "clock was taken from; expected it in the first rows (or give --start)",
+                                           line=chunk.line(i), column="UTC_Valid")
+                ct = int(c[0][i] - self.counter_first) if c is not None else 0  # type: ignore[operator]
+                st = int(s[0][i] - self.stf_first) if s is not None else 0  # type: ignore[operator]
+                self.utc = (ct, st, int(t[i]))
+        q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
+        vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
+        return Rows(chunk.n, vectors, c, s, q)
 
+    @property
+    def stf_ticks_per_packet(self) -> float | None:
+        ratios = np.concatenate(self.ratios) if self.ratios else np.zeros(0)
+        return float(np.median(ratios)) if ratios.size else None  # one row says nothing about the rate
 
-# -------------------------------------------------------------------------------------------------------
-# heading convention
-# -------------------------------------------------------------------------------------------------------
+    # -- heading convention ------------------------------------------------------------------------------------
+    def detect_heading(self) -> dict[str, Any]:
+        """Detect the export's global frame from its first :data:`HEADING_SAMPLES` samples with an orientation.
 
+        The vertical: gravity's reaction (acc, rotated into the export frame) points along +z (ENU, NWU) or
+        -z (NED).  The heading: the magnetic field rotated into the export frame points along +x (NWU, NED) or
+        +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`, with the vertical flipped for a z-down frame).
 
-def detect_heading(scan: FileScan, limit: int = HEADING_SAMPLES,
-                   chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> dict[str, Any]:
-    """Detect the export's global frame from its first ``limit`` samples with an orientation.
+        Returns ``{"detected": "NWU"|"ENU"|"NED"|None, "up": "+z"|"-z"|None, "heading_deviation_deg": float,
+        "samples": int, "reason": str}``.
+        """
+        if self.orientation is None:
+            return {"detected": None, "up": None, "reason": "no orientation columns"}
+        if not self.vectors:
+            return {"detected": None, "up": None, "reason": "no magnetometer or accelerometer columns"}
+        if self.samples == 0:
+            return {"detected": None, "up": None, "reason": "no sample with an orientation and a field"}
+        up = None if "acc" not in self.vectors else "+z" if self.up_sum >= 0 else "-z"
+        if "mag" not in self.vectors:
+            return {"detected": None, "up": up, "samples": self.samples,
+                    "reason": "no magnetometer columns (vertical from the accelerometer only)"}
+        q, mag, at = np.empty((self.samples, 4)), np.empty((self.samples, 3)), 0
+        for rows, i in self.heading_rows:
+            q[at:at + i.size], mag[at:at + i.size] = rows.q[i], rows.vectors["mag"][i]  # type: ignore[index]
+            at += i.size
+        if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
+            q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
+        try:
+            frame, dev = cv.detect_heading_frame(q, mag)
+        except ValueError:
+            frame, dev = "", float("nan")
+        if not np.isfinite(dev):
+            return {"detected": None, "up": up, "samples": self.samples,
+                    "reason": "the magnetic field has no horizontal direction to detect the heading from"}
+        out = {"detected": frame, "up": up, "heading_deviation_deg": round(dev, 3), "samples": self.samples,
+               "reason": "magnetic field and gravity rotated into the export's global frame"}
+        if up == "-z":
+            if frame == "NWU":  # x north with z down: NED
+                out["detected"] = "NED"
+            else:
+                out.update(detected=None, reason="z points down but magnetic north is not along x: not ENU/NWU/NED")
+        return out
 
-    The vertical: gravity's reaction (acc, rotated into the export frame) points along +z (ENU, NWU) or
-    -z (NED).  The heading: the magnetic field rotated into the export frame points along +x (NWU, NED) or
-    +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`, with the vertical flipped for a z-down frame).
+    def choose_frame(self, options: registry.ConvertOptions) -> dict[str, Any]:
+        """The export frame to map from, with what the header said, what was detected and how it was chosen
+        (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU)."""
+        heading = self.detect_heading()
+        out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": heading.get("detected") or "",
+                               "up": heading.get("up") or "", "detection": heading.get("reason", "")}
+        if "heading_deviation_deg" in heading:
+            out["heading_deviation_deg"] = heading["heading_deviation_deg"]
+            out["detection_samples"] = heading["samples"]
+        default = (("NED", "z points down, so NED: x = magnetic north") if out["up"] == "-z"
+                   else (DEFAULT_FRAME, "MTw/Awinda default: x = magnetic north"))
+        used, how = boundary.choose_frame(options, out["detected"], *default)
+        out.update(used=used, how=how, assumed=how.startswith("assumed"))
+        return out
 
-    Returns ``{"detected": "NWU"|"ENU"|"NED"|None, "up": "+z"|"-z"|None, "heading_deviation_deg": float,
-    "samples": int, "reason": str}``.
-    """
-    if scan.orientation is None:
-        return {"detected": None, "up": None, "reason": "no orientation columns"}
-    vectors = [c for c in ("mag", "acc") if c in scan.channels]
-    if not vectors:
-        return {"detected": None, "up": None, "reason": "no magnetometer or accelerometer columns"}
-    names = {"mag": hdr.MAG_COLUMNS, "acc": hdr.ACC_COLUMNS}
-    include = ori.needed_columns(scan.orientation) + [c for v in vectors for c in names[v]]
-    up_sum, up_n = 0.0, 0
-    qs: list[NDArray[np.float64]] = []
-    ms: list[NDArray[np.float64]] = []
-    n = 0
-    for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
-        q = ori.to_quaternion(chunk.columns, scan.orientation)
-        vec = {v: np.stack([chunk.columns[c] for c in names[v]], axis=1) for v in vectors}
-        ok = np.all(np.isfinite(q), axis=1)
-        for v in vectors:
-            ok &= np.all(np.isfinite(vec[v]), axis=1)
-        if "acc" in vec:  # vertical component of gravity's reaction in the export frame: R[2, :] · a
-            r = cv.quat_to_matrix(q[ok][: limit - n])
-            up_sum += float(np.sum(np.einsum("nj,nj->n", r[:, 2, :], vec["acc"][ok][: limit - n])))
-            up_n += r.shape[0]
-        if "mag" in vec:
-            qs.append(q[ok][: limit - n])
-            ms.append(vec["mag"][ok][: limit - n])
-        n += int(ok.sum())
-        if n >= limit:
-            break
-    if n == 0:
-        return {"detected": None, "up": None, "reason": "no sample with an orientation and a field"}
-    up = None
-    if up_n:
-        up = "+z" if up_sum >= 0 else "-z"
-    if "mag" not in vectors:
-        return {"detected": None, "up": up, "samples": min(n, limit),
-                "reason": "no magnetometer columns (vertical from the accelerometer only)"}
-    q, m = np.concatenate(qs)[:limit], np.concatenate(ms)[:limit]
-    if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
-        q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
-    try:
-        frame, dev = cv.detect_heading_frame(q, m)
-    except ValueError:
-        frame, dev = "", float("nan")
-    if not np.isfinite(dev):
-        return {"detected": None, "up": up, "samples": int(q.shape[0]),
-                "reason": "the magnetic field has no horizontal direction to detect the heading from"}
-    out = {"detected": frame, "up": up, "heading_deviation_deg": round(dev, 3), "samples": int(q.shape[0]),
-           "reason": "magnetic field and gravity rotated into the export's global frame"}
-    if up == "-z":
-        if frame == "NWU":  # x north with z down: NED
-            out["detected"] = "NED"
-        else:
-            out.update(detected=None, reason="z points down but magnetic north is not along x: not ENU/NWU/NED")
-    return out
+    # -- facts for the metadata --------------------------------------------------------------------------------
+    def counts(self) -> dict[str, Any]:
+        """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end)."""
+        if not self.has_counter:
+            return {"rows": self.rows}
+        top, first, un = self.counter.top or 0, self.counter_first or 0, self.counter
+        return {"rows": self.rows, "packet_counter_first": self.counter_first,
+                "packet_counter_last": top % (1 << COUNTER_BITS), "packet_counter_wraps": un.wraps,
+                "packets_expected": top - first + 1, "gaps": self.gaps, "dropped_packets": self.dropped_packets,
+                "repeated_packets": un.repeats, "late_packets": un.late, "counter_reboots": un.reboots}
 
+    def counter_warnings(self) -> list[str]:
+        """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
+        out, name, un = [], self.path.name, self.counter
+        if un.reboots:
+            line, before, after = self.first_event["reboot"]
+            out.append(f"{name}: PacketCounter jumps backwards {un.reboots} time(s) (first at line {line}: "
+                       f"{before} -> {after}), which looks like a sensor reboot; the time in between is unknown, so "
+                       "the samples after it continue one packet later (check the recording there)")
+        if un.late:
+            line, before, after = self.first_event["late"]
+            out.append(f"{name}: PacketCounter goes backwards {un.late} time(s) by at most {LATE_PACKETS} "
+                       f"packets (first at line {line}: {before} -> {after}): late or swapped packets, dropped "
+                       "(never reordered)")
+        if un.repeats:
+            out.append(f"{name}: {un.repeats} duplicated packet(s) (the PacketCounter of the row before "
+                       "repeated) dropped")
+        return out
 
-def choose_frame(scan: FileScan, options: registry.ConvertOptions) -> dict[str, Any]:
-    """The export frame to map from, with what the header said, what was detected and how it was chosen
-    (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU)."""
-    out: dict[str, Any] = {"header": scan.header.coordinate_system, "detected": scan.heading.get("detected") or "",
-                           "up": scan.heading.get("up") or "", "detection": scan.heading.get("reason", "")}
-    if "heading_deviation_deg" in scan.heading:
-        out["heading_deviation_deg"] = scan.heading["heading_deviation_deg"]
-        out["detection_samples"] = scan.heading["samples"]
-    default = (("NED", "z points down, so NED: x = magnetic north") if out["up"] == "-z"
-               else (DEFAULT_FRAME, "MTw/Awinda default: x = magnetic north"))
-    used, how = boundary.choose_frame(options, out["detected"], *default)
-    out.update(used=used, how=how, assumed=how.startswith("assumed"))
-    return out
+    # -- streaming ---------------------------------------------------------------------------------------------
+    def blocks(self, axis: TimeAxis, frame: str, order: int, block_s: float) -> Iterator[tuple[int, int, Block]]:
+        """Blocks of this export as ``(block index on the common axis, order, block)``, in time order.
+
+        Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
+        sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
+        Late and repeated packets are dropped.
+        """
+        block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
+        to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))
+        last_counter_t: int | None = None
+        first: int | None = None
+        rows_seen = 0
+        pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
+
+        def emit(final: bool) -> Iterator[tuple[int, int, Block]]:
+            """Yield the blocks of the complete windows of ``pending`` (all of them when ``final``)."""
+            nonlocal pending
+            if not pending or pending[0].size == 0:
+                return
+            w = (pending[0] - axis.start_ns) // block_ns
+            edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), w.size]
+            last = len(edges) - 1 if final else len(edges) - 2
+            for a, b in zip(edges[:last], edges[1:last + 1], strict=True):
+                t, *chans = (x[a:b] for x in pending)
+                got = dict(zip(self.channels, chans, strict=False))
+                if self.channels:
+                    yield int(w[a]), order, ImuBlock(self.name, t, got.get("acc"), got.get("gyr"), got.get("mag"))
+                if self.orientation:
+                    yield int(w[a]), order, OrientationBlock(self.name, "reference", t, chans[-1])
+            pending = [x[edges[last]:] for x in pending]
+
+        for rows in self.all_rows():
+            n = rows.n
+            if axis.base == "row":
+                u, keep = rows_seen + np.arange(n, dtype=np.int64), np.ones(n, dtype=bool)
+            else:
+                u, keep, _ = rows.stf if axis.base == "SampleTimeFine" else rows.counter  # type: ignore[misc]
+            rows_seen += n
+            if first is None:
+                first = int(u[0])
+            t = axis.times(self.name, u - first)
+            gap_events = None
+            if rows.counter is not None:
+                _, ckeep, cstep = rows.counter
+                kept_t, kept_step = t[ckeep], cstep[ckeep]
+                prev_t = np.concatenate([[kept_t[0] if last_counter_t is None else last_counter_t], kept_t[:-1]])
+                gi = np.flatnonzero(kept_step > 1)
+                if gi.size:
+                    gap_events = EventBlock("gaps", prev_t[gi], kept_t[gi],
+                                            [f"{int(k) - 1} packets dropped" for k in kept_step[gi]], sensor=self.name)
+                if kept_t.size:
+                    last_counter_t = int(kept_t[-1])
+            new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
+            if rows.q is not None:
+                new.append(cv.quat_mul(to_enu, rows.q[keep]))
+            pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
+            if gap_events is not None and pending[0].size:  # keyed by the first block to come: keys never decrease
+                yield int((pending[0][0] - axis.start_ns) // block_ns), order, gap_events
+            yield from emit(final=False)
+        yield from emit(final=True)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -341,19 +439,19 @@ class TimeAxis:
         return self.start_ns + np.rint(ticks * self.tick_ns).astype(np.int64)
 
 
-def _rate_of(scan: FileScan, options: registry.ConvertOptions, warnings: list[str]) -> float | None:
-    rate = scan.header.update_rate_hz
-    if rate is None and scan.stf_ticks_per_packet:
-        rate = round(1e9 / (scan.stf_ticks_per_packet * STF_TICK_NS), 6)
-        scan.notes["rate_from"] = "SampleTimeFine"
+def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -> float | None:
+    rate = e.header.update_rate_hz
+    if rate is None and e.stf_ticks_per_packet:
+        rate = round(1e9 / (e.stf_ticks_per_packet * STF_TICK_NS), 6)
+        e.rate_from = "SampleTimeFine"
     elif rate is not None:
-        scan.notes["rate_from"] = "header"
+        e.rate_from = "header"
     if rate is None and options.rate_hz:
-        rate = boundary.check_rate(float(options.rate_hz), scan.path, "rate")
-        scan.notes["rate_from"] = "--rate"
+        rate = boundary.check_rate(float(options.rate_hz), e.path, "rate")
+        e.rate_from = "--rate"
     elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
-        warnings.append(f"{scan.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
-                        f"({scan.notes['rate_from']})")
+        warnings.append(f"{e.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
+                        f"({e.rate_from})")
     return rate
 
 
@@ -368,162 +466,57 @@ def _parse_header_start(text: str) -> int | None:
     return ns if cv.EARLIEST_NS <= ns <= cv.LATEST_NS else None
 
 
-def build_axis(scans: list[FileScan], options: registry.ConvertOptions, warnings: list[str]) -> TimeAxis:
+def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings: list[str]) -> TimeAxis:
     """Choose the time base, the rate and the absolute start of the files of one trial."""
-    rates = {s.name: _rate_of(s, options, warnings) for s in scans}
-    if all(s.has_stf and s.stf_complete for s in scans):
+    rates = {e.name: _rate_of(e, options, warnings) for e in exports}
+    if all(e.stf_complete for e in exports):
         base, bits = "SampleTimeFine", STF_BITS
-        firsts = {s.name: int(s.stf_first) for s in scans}  # type: ignore[arg-type]
-    elif all(s.has_counter for s in scans):
+        firsts = {e.name: int(e.stf_first) for e in exports}  # type: ignore[arg-type]
+    elif all(e.has_counter for e in exports):
         base, bits = "PacketCounter", COUNTER_BITS
-        firsts = {s.name: int(s.counter_first) for s in scans}  # type: ignore[arg-type]
-    elif not any(s.has_counter or s.has_stf for s in scans):
+        firsts = {e.name: int(e.counter_first) for e in exports}  # type: ignore[arg-type]
+    elif not any(e.has_counter or e.has_stf for e in exports):
         base, bits = "row", 0
-        firsts = {s.name: 0 for s in scans}
+        firsts = {e.name: 0 for e in exports}
         warnings.append("no PacketCounter or SampleTimeFine column: time is the row number at the update rate "
                         "and dropped packets cannot be seen")
     else:
-        lacking = [s.path.name for s in scans if not s.has_counter]
+        lacking = [e.path.name for e in exports if not e.has_counter]
         raise UserError(f"{', '.join(lacking)}: no PacketCounter column while the other files of the trial have "
                         "one; the files cannot be put on one time axis (convert them separately)")
-    missing = [s.path.name for s in scans if rates[s.name] is None]
+    missing = [e.path.name for e in exports if rates[e.name] is None]
     if missing:
         raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and not enough "
                         "SampleTimeFine values to derive the sample rate from; give it with --rate HZ")
     if base != "SampleTimeFine":  # SampleTimeFine times each sample itself; the counter needs one rate
-        distinct = sorted({rates[s.name] for s in scans})
-        if len(distinct) > 1:
+        if len({rates[e.name] for e in exports}) > 1:
             raise UserError("the files have different update rates (" + ", ".join(
-                f"{s.path.name}: {rates[s.name]:g} Hz" for s in scans) + "); convert them separately")
-    rate = rates[scans[0].name]
+                f"{e.path.name}: {rates[e.name]:g} Hz" for e in exports) + "); convert them separately")
+    rate = rates[exports[0].name]
     tick_ns = STF_TICK_NS if base == "SampleTimeFine" else 1e9 / float(rate)  # type: ignore[arg-type]
-    ref = firsts[scans[0].name]
+    ref = firsts[exports[0].name]
     rel = {n: (_signed_mod(f - ref, bits) if bits else 0) for n, f in firsts.items()}
     low = min(rel.values())
-    offsets = {n: r - low for n, r in rel.items()}
-    axis = TimeAxis(base=base, rate_hz=rate, tick_ns=float(tick_ns), start_ns=0, clock_source="", offsets=offsets)
+    axis = TimeAxis(base=base, rate_hz=rate, tick_ns=float(tick_ns), start_ns=0, clock_source="",
+                    offsets={n: r - low for n, r in rel.items()})
 
-    utc = next(((s, s.utc) for s in scans if s.utc is not None), None)
-    header_start = next(((s, t) for s in scans if (t := _parse_header_start(s.header.start_time_text))), None)
+    utc = next(((e, e.utc) for e in exports if e.utc is not None), None)
+    header_start = next(((e, t) for e in exports if (t := _parse_header_start(e.header.start_time_text))), None)
     found = None
     if utc is not None:
-        s, (ct, st, abs_ns) = utc
+        e, (ct, st, abs_ns) = utc
         ticks = st if base == "SampleTimeFine" else ct
-        found = abs_ns - int(axis.times(s.name, np.array([ticks], dtype=np.int64))[0]), "utc-columns"
+        found = abs_ns - int(axis.times(e.name, np.array([ticks], dtype=np.int64))[0]), "utc-columns"
     elif header_start is not None:
         found = header_start[1], "header"
     axis.start_ns, axis.clock_source = boundary.start_time(
         options, found, FALLBACK_START_NS, FALLBACK_CLOCK, warnings,
         "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
         "time starts at the fallback 2000-01-01T00:00:00Z")
+    for e in exports:  # from here on a row contradicting these choices is refused
+        e.decided, e.stf_axis = True, base == "SampleTimeFine"
+        e.watch_utc = e.watch_utc and axis.clock_source not in ("--start", "utc-columns")
     return axis
-
-
-# -------------------------------------------------------------------------------------------------------
-# streaming the samples
-# -------------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Pending:
-    """Rows parsed but not yet emitted (the last, unfinished block of the previous chunk)."""
-
-    t: NDArray[np.int64]
-    chans: dict[str, NDArray[np.float64]]
-    q: NDArray[np.float64] | None
-
-    def extend(self, other: _Pending) -> _Pending:
-        if self.t.size == 0:
-            return other
-        return _Pending(np.concatenate([self.t, other.t]),
-                        {k: np.concatenate([v, other.chans[k]]) for k, v in self.chans.items()},
-                        None if self.q is None or other.q is None else np.concatenate([self.q, other.q]))
-
-    def take(self, sl: slice) -> _Pending:
-        return _Pending(self.t[sl], {k: v[sl] for k, v in self.chans.items()},
-                        None if self.q is None else self.q[sl])
-
-
-def stream_file(scan: FileScan, axis: TimeAxis, frame: str, order: int, block_s: float = 1.0,
-                chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Iterator[tuple[int, int, Block]]:
-    """Blocks of one export as ``(block index on the common axis, order, block)``, in time order.
-
-    Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
-    sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
-    Late and repeated packets are dropped.
-    """
-    block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
-    chan_cols = {c: cols for c, cols in (("acc", hdr.ACC_COLUMNS), ("gyr", hdr.GYR_COLUMNS),
-                                         ("mag", hdr.MAG_COLUMNS)) if c in scan.channels}
-    include = [c for cols in chan_cols.values() for c in cols]
-    if scan.orientation:
-        include += ori.needed_columns(scan.orientation)
-    base_col = {"SampleTimeFine": "SampleTimeFine", "PacketCounter": "PacketCounter"}.get(axis.base)
-    if base_col:
-        include.append(base_col)
-    if scan.has_counter and base_col != "PacketCounter":
-        include.append("PacketCounter")
-    to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))
-    base = (CounterUnwrapper(STF_BITS, LATE_TICKS) if axis.base == "SampleTimeFine"
-            else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS))
-    counter = base if axis.base == "PacketCounter" else CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
-    last_counter_t: int | None = None
-    first: int | None = None
-    rows_seen = 0
-    pending = _Pending(np.zeros(0, np.int64), {c: np.zeros((0, 3)) for c in chan_cols},
-                       np.zeros((0, 4)) if scan.orientation else None)
-
-    def emit(p: _Pending, final: bool) -> Generator[tuple[int, int, Block], None, _Pending]:
-        """Yield the blocks of the complete windows of ``p`` (all of them when ``final``); return the rest."""
-        if p.t.size == 0:
-            return p
-        w = (p.t - axis.start_ns) // block_ns
-        edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), p.t.size]
-        last = len(edges) - 1 if final else len(edges) - 2
-        for a, b in zip(edges[:last], edges[1:last + 1], strict=True):
-            part = p.take(slice(a, b))
-            k = int(w[a])
-            if chan_cols:
-                yield k, order, ImuBlock(scan.name, part.t, part.chans.get("acc"), part.chans.get("gyr"),
-                                         part.chans.get("mag"))
-            if part.q is not None:
-                yield k, order, OrientationBlock(scan.name, "reference", part.t, part.q)
-        return p.take(slice(edges[last], None))
-
-    for chunk in MtTableReader(scan.header, include=include, chunk_bytes=chunk_bytes):
-        cols = chunk.columns
-        if base_col:
-            u, keep, step = base(_integral(scan.path, chunk, base_col, cols[base_col]))
-        else:
-            u = rows_seen + np.arange(chunk.n, dtype=np.int64)
-            keep = np.ones(chunk.n, dtype=bool)
-        rows_seen += chunk.n
-        if first is None:
-            first = int(u[0])
-        t = axis.times(scan.name, u - first)
-        gap_events = None
-        if scan.has_counter:
-            if counter is base:
-                ckeep, cstep = keep, step
-            else:
-                _, ckeep, cstep = counter(cols["PacketCounter"].astype(np.int64))
-            kept_t, kept_step = t[ckeep], cstep[ckeep]
-            prev_t = np.concatenate([[kept_t[0] if last_counter_t is None else last_counter_t], kept_t[:-1]])
-            gi = np.flatnonzero(kept_step > 1)
-            if gi.size:
-                gap_events = EventBlock("gaps", prev_t[gi], kept_t[gi],
-                                        [f"{int(n) - 1} packets dropped" for n in kept_step[gi]], sensor=scan.name)
-            if kept_t.size:
-                last_counter_t = int(kept_t[-1])
-        chans = {c: np.stack([cols[n] for n in names], axis=1)[keep] for c, names in chan_cols.items()}
-        q = None
-        if scan.orientation:
-            q = cv.quat_mul(to_enu, ori.to_quaternion(cols, scan.orientation)[keep])
-        pending = pending.extend(_Pending(t[keep], chans, q))
-        if gap_events is not None and pending.t.size:  # keyed by the first block to come: keys never decrease
-            yield int((pending.t[0] - axis.start_ns) // block_ns), order, gap_events
-        pending = yield from emit(pending, final=False)
-    yield from emit(pending, final=True)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -538,54 +531,22 @@ def _session_name(paths: list[Path]) -> str:
     return os.path.commonprefix(sorted(stems)).rstrip("_-")
 
 
-def _counter_warnings(scan: FileScan) -> list[str]:
-    """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
-    out = []
-    name = scan.path.name
-    if scan.reboots:
-        line, before, after = scan.first_event["reboot"]
-        out.append(f"{name}: PacketCounter jumps backwards {scan.reboots} time(s) (first at line {line}: "
-                   f"{before} -> {after}), which looks like a sensor reboot; the time in between is unknown, so "
-                   "the samples after it continue one packet later (check the recording there)")
-    if scan.late_packets:
-        line, before, after = scan.first_event["late"]
-        out.append(f"{name}: PacketCounter goes backwards {scan.late_packets} time(s) by at most {LATE_PACKETS} "
-                   f"packets (first at line {line}: {before} -> {after}): late or swapped packets, dropped "
-                   "(never reordered)")
-    if scan.repeated_packets:
-        out.append(f"{name}: {scan.repeated_packets} duplicated packet(s) (the PacketCounter of the row before "
-                   "repeated) dropped")
-    return out
-
-
-def _sensor_info(scan: FileScan, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
-    h = scan.header
+def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
+    h = e.header
     extra = h.metadata()
-    extra.update({
-        "rows": scan.rows,
-        "time_base": axis.base,
-        "rate_from": scan.notes.get("rate_from", ""),
-        "start_offset_s": round(axis.offsets[scan.name] * axis.tick_ns / 1e9, 9),
-        "frame": frame,
-        "orientation_columns": scan.orientation or "",
-    })
-    if scan.has_counter:
-        extra.update({"packet_counter_first": scan.counter_first,
-                      "packet_counter_last": (scan.counter_last_unwrapped or 0) % (1 << COUNTER_BITS),
-                      "packet_counter_wraps": scan.wraps,
-                      "packets_expected": (scan.counter_last_unwrapped or 0) - (scan.counter_first or 0) + 1,
-                      "gaps": scan.gaps, "dropped_packets": scan.dropped_packets,
-                      "repeated_packets": scan.repeated_packets, "late_packets": scan.late_packets,
-                      "counter_reboots": scan.reboots})
-    if scan.stf_ticks_per_packet:
-        extra["sample_time_fine_ticks_per_packet"] = scan.stf_ticks_per_packet
-    if "mag" in scan.channels:
+    extra.update({"rows": e.rows, "time_base": axis.base, "rate_from": e.rate_from,
+                  "start_offset_s": round(axis.offsets[e.name] * axis.tick_ns / 1e9, 9), "frame": frame,
+                  "orientation_columns": e.orientation or ""})
+    extra.update(e.counts())
+    if e.stf_ticks_per_packet:
+        extra["sample_time_fine_ticks_per_packet"] = e.stf_ticks_per_packet
+    if "mag" in e.channels:
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
-    if "device_id_note" in scan.notes:
-        extra["device_id_note"] = scan.notes["device_id_note"]
-    return SensorInfo(name=scan.name, device_id=scan.device_id, product=h.product, firmware=h.firmware,
-                      nominal_rate_hz=axis.rate_hz, channels=scan.channels,
-                      orientation_sources=("reference",) if scan.orientation else (), extra=extra)
+    if e.id_note:
+        extra["device_id_note"] = e.id_note
+    return SensorInfo(name=e.name, device_id=e.device_id, product=h.product, firmware=h.firmware,
+                      nominal_rate_hz=axis.rate_hz, channels=e.channels,
+                      orientation_sources=("reference",) if e.orientation else (), extra=extra)
 
 
 def _summary(values: dict[str, Any]) -> Any:
@@ -612,48 +573,49 @@ class XsensMtConverter:
         if not paths:
             raise UserError("no input files")
         warnings: list[str] = []
-        scans = [scan_file(p, self.chunk_bytes) for p in paths]
+        exports = [Export(p, self.chunk_bytes) for p in paths]
         seen: dict[str, Path] = {}
-        for s in scans:
-            if s.name in seen:
-                raise UserError(f"{s.path.name} and {seen[s.name].name} are the same sensor ({s.name}); "
+        counter_notes = []  # where each file's counter warnings go once the file has been read
+        for e in exports:
+            if e.name in seen:
+                raise UserError(f"{e.path.name} and {seen[e.name].name} are the same sensor ({e.name}); "
                                 "convert files of one trial, one file per sensor")
-            seen[s.name] = s.path
-            if not s.device_id:
-                warnings.append(f"{s.path.name}: no DeviceId in the header or the file name; sensor named {s.name}")
-            if "device_id_note" in s.notes:
-                warnings.append(f"{s.path.name}: {s.notes['device_id_note']}; the header's id is used")
-            warnings.extend(_counter_warnings(s))
-        axis = build_axis(scans, options, warnings)
+            seen[e.name] = e.path
+            if not e.device_id:
+                warnings.append(f"{e.path.name}: no DeviceId in the header or the file name; sensor named {e.name}")
+            if e.id_note:
+                warnings.append(f"{e.path.name}: {e.id_note}; the header's id is used")
+            counter_notes.append(len(warnings))
+        axis = build_axis(exports, options, warnings)
         frames = {}
-        for s in scans:
-            s.heading.update(detect_heading(s, chunk_bytes=self.chunk_bytes))
-            frames[s.name] = choose_frame(s, options)
-            f = frames[s.name]
+        for e in exports:
+            frames[e.name] = f = e.choose_frame(options)
             if f.get("heading_deviation_deg", 0.0) > HEADING_WARN_DEG and f["how"] == "detected":
-                warnings.append(f"{s.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
+                warnings.append(f"{e.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
                                 f"detected {f['detected']} axis; the heading convention is uncertain")
-        sensors = [_sensor_info(s, axis, frames[s.name]) for s in scans]
+        sensors = [_sensor_info(e, axis, frames[e.name]) for e in exports]
         boundary.apply_placement(sensors, paths, options, warnings)
         keys = ("header", "detected", "used", "how")
         source_frame = {k: _summary({n: f[k] for n, f in frames.items()}) for k in keys}
         source_frame.update(assumed=any(f["assumed"] for f in frames.values()),
                             sensors={n: {k: f[k] for k in keys} for n, f in frames.items()})
         info = boundary.recording_info(
-            NAME, paths, options, warnings, session=sanitize_name(_session_name(paths)), start_ns=axis.start_ns,
+            NAME, [], options, warnings, session=sanitize_name(_session_name(paths)), start_ns=axis.start_ns,
             clock_source=axis.clock_source, source_frame=source_frame,
             extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
                    "mag_scale": 1.0})
-        # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
-        return boundary.finish(info, sensors, self._blocks(scans, axis, frames, options.block_s),
-                               {s.name: s.path for s in scans})
+        info.sources = [e.source for e in exports]  # name and size now, sha256 once read (one pass per file)
 
-    def _blocks(self, scans: list[FileScan], axis: TimeAxis, frames: dict[str, dict[str, Any]],
-                block_s: float) -> Iterator[Block]:
-        streams = [stream_file(s, axis, frames[s.name]["used"], i, block_s, self.chunk_bytes)
-                   for i, s in enumerate(scans)]
-        for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
-            yield block
+        def blocks() -> Iterator[Block]:
+            streams = [e.blocks(axis, frames[e.name]["used"], i, options.block_s) for i, e in enumerate(exports)]
+            for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
+                yield block
+            for e, s, at in reversed(list(zip(exports, sensors, counter_notes, strict=True))):
+                s.extra.update(e.counts())
+                warnings[at:at] = e.counter_warnings()
+
+        # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
+        return boundary.finish(info, sensors, blocks(), {e.name: e.path for e in exports})
 
 
 CONVERTER = registry.register(XsensMtConverter())

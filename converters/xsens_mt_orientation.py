@@ -18,33 +18,16 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.xsens_mt_header import EULER_COLUMNS, QUAT_COLUMNS
+from converters.xsens_mt_header import EULER_COLUMNS, MAT_COLUMNS, QUAT_COLUMNS
 from toolkit import conventions as cv
 
-REPRESENTATIONS = ("quat", "mat", "euler")
+COLUMNS = {"quat": QUAT_COLUMNS, "mat": MAT_COLUMNS, "euler": EULER_COLUMNS}
+"""The columns each representation is read from, in order of preference."""
 
 
 def representation(columns: list[str] | tuple[str, ...]) -> str | None:
     """The representation to read from an export with these columns (quat > mat > euler), or None."""
-    cols = set(columns)
-    if all(c in cols for c in QUAT_COLUMNS):
-        return "quat"
-    if all(f"Mat[{i}][{j}]" in cols for i in (1, 2, 3) for j in (1, 2, 3)):
-        return "mat"
-    if all(c in cols for c in EULER_COLUMNS):
-        return "euler"
-    return None
-
-
-def needed_columns(kind: str) -> list[str]:
-    """Column names one representation is read from."""
-    if kind == "quat":
-        return list(QUAT_COLUMNS)
-    if kind == "mat":
-        return [f"Mat[{i}][{j}]" for j in (1, 2, 3) for i in (1, 2, 3)]
-    if kind == "euler":
-        return list(EULER_COLUMNS)
-    raise ValueError(f"unknown orientation representation {kind!r}; expected one of {REPRESENTATIONS}")
+    return next((kind for kind, names in COLUMNS.items() if set(names) <= set(columns)), None)
 
 
 def to_quaternion(columns: Mapping[str, NDArray[np.float64]], kind: str) -> NDArray[np.float64]:
@@ -56,17 +39,13 @@ def to_quaternion(columns: Mapping[str, NDArray[np.float64]], kind: str) -> NDAr
         q = np.stack([columns[c] for c in QUAT_COLUMNS], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):  # an all-zero row becomes NaN
             return cv.quat_normalize(q)
-    if kind == "mat":
-        n = len(columns["Mat[1][1]"])
-        r = np.empty((n, 3, 3))
-        for i in (1, 2, 3):
-            for j in (1, 2, 3):
-                r[:, i - 1, j - 1] = columns[f"Mat[{i}][{j}]"]
+    if kind == "mat":  # Mat[i][j] is row i, column j
+        r = np.stack([np.stack([columns[f"Mat[{i}][{j}]"] for j in (1, 2, 3)], axis=-1) for i in (1, 2, 3)], axis=1)
         return _matrix_to_quat_nan(r)
     if kind == "euler":
         roll, pitch, yaw = (np.radians(columns[c]) for c in EULER_COLUMNS)
         return _matrix_to_quat_nan(cv.euler_zyx_to_matrix(roll, pitch, yaw))
-    raise ValueError(f"unknown orientation representation {kind!r}; expected one of {REPRESENTATIONS}")
+    raise ValueError(f"unknown orientation representation {kind!r}; expected one of {tuple(COLUMNS)}")
 
 
 def _matrix_to_quat_nan(r: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -75,8 +54,9 @@ def _matrix_to_quat_nan(r: NDArray[np.float64]) -> NDArray[np.float64]:
     The printed matrices are orthonormal to about 1e-6; the quaternion is renormalised.  A matrix whose
     determinant is not 1 (within 0.05) is not a rotation and gives NaN.
     """
-    ok = np.all(np.isfinite(r), axis=(1, 2))
-    ok[ok] = np.abs(np.linalg.det(r[ok]) - 1.0) < 0.05  # not a rotation (e.g. all zeros): NaN, not a guess
+    with np.errstate(invalid="ignore"):  # the determinant by cofactors, vectorised (NaN rows give NaN)
+        det = np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2]))
+    ok = np.abs(det - 1.0) < 0.05  # not a rotation (e.g. all zeros) or NaN: NaN, not a guess
     q = np.full((r.shape[0], 4), np.nan)
     if np.any(ok):
         q[ok] = cv.matrix_to_quat(r[ok])

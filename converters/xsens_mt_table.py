@@ -1,7 +1,9 @@
 """Streaming, vectorised parser of the data rows of an MT Manager text export.
 
-The file is read in chunks of whole lines (``chunk_bytes`` at a time, so memory does not grow with the file)
-and each chunk is parsed by pyarrow's CSV reader into float64 columns; empty cells and ``NaN`` become NaN.
+The file is read once, in chunks of whole lines (``chunk_bytes`` at a time, so memory does not grow with the
+file), hashed on the way (:attr:`MtTableReader.sha256`), and each chunk is parsed by pyarrow's multithreaded
+CSV reader into float64 columns (only the ``include`` columns are converted); empty cells and ``NaN`` become
+NaN.  The next chunk is read and parsed on a worker thread while the caller works on the current one.
 
 Space-delimited exports collapse empty cells into runs of spaces, so a row has fewer values than the column
 line has names.  Export columns come in groups that are present or empty as a whole (``SampleTimeFine``; the
@@ -13,9 +15,11 @@ rather than misaligned.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import re
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -24,7 +28,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
-from converters.xsens_mt_header import KNOWN_GROUPS, MtHeader
+from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
 DEFAULT_CHUNK_BYTES = 8 << 20
@@ -58,23 +62,6 @@ class TableChunk:
         return self.first_line + int(row)
 
 
-def column_groups(columns: tuple[str, ...]) -> list[tuple[str, tuple[int, ...]]]:
-    """Column positions grouped as the export writes them: ``[(group name, (indices...)), ...]``.
-
-    Known groups collect their columns wherever they are; an unknown column is a group of its own.
-    """
-    where = {c: i for i, c in enumerate(columns)}
-    groups: list[tuple[str, tuple[int, ...]]] = []
-    used: set[int] = set()
-    for g, names in KNOWN_GROUPS.items():
-        idx = tuple(where[c] for c in names if c in where)
-        if idx:
-            groups.append((g, idx))
-            used.update(idx)
-    groups.extend((columns[i], (i,)) for i in range(len(columns)) if i not in used)
-    return groups
-
-
 @lru_cache(maxsize=64)
 def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] | None:
     """Names of the columns a collapsed space-delimited row of ``n_values`` values holds, in file order.
@@ -88,7 +75,11 @@ def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] 
     if n_values > n or n_values <= 0:
         return None
     missing = n - n_values
-    groups = column_groups(columns)
+    where = {c: i for i, c in enumerate(columns)}
+    groups = [(g, tuple(where[c] for c in names if c in where)) for g, names in KNOWN_GROUPS.items()]
+    groups = [g for g in groups if g[1]]  # known groups collect their columns wherever they are
+    used = {i for _, ix in groups for i in ix}
+    groups += [(columns[i], (i,)) for i in range(n) if i not in used]  # an unknown column is a group of its own
 
     def solutions(pool: list[tuple[str, tuple[int, ...]]]) -> list[set[int]]:
         found = []
@@ -112,7 +103,8 @@ class MtTableReader:
     """Iterate the data rows of an export as :class:`TableChunk` objects of float64 columns.
 
     ``include`` limits the columns converted (the others are still checked for count); names not in the
-    file are left out of ``TableChunk.columns``.
+    file are left out of ``TableChunk.columns``.  Once iterated to the end, ``sha256`` and ``size`` describe
+    the whole file (header included).
     """
 
     def __init__(self, header: MtHeader, include: list[str] | None = None,
@@ -122,6 +114,8 @@ class MtTableReader:
         want = self.columns if include is None else tuple(c for c in include if c in self.columns)
         self.include = want
         self.chunk_bytes = max(int(chunk_bytes), 1024)
+        self.sha256 = ""
+        self.size = 0
 
     # -- chunking ------------------------------------------------------------------------------------------
     def _raw_chunks(self) -> Iterator[tuple[int, bytes, int]]:
@@ -129,11 +123,12 @@ class MtTableReader:
         line = self.header.data_line
         carry = b""
         with open(self.header.path, "rb") as f:
-            f.seek(self.header.data_offset)
+            digest = hashlib.sha256(f.read(self.header.data_offset))
             while True:
                 buf = f.read(self.chunk_bytes)
                 if not buf:
                     break
+                digest.update(buf)
                 data = carry + buf
                 cut = data.rfind(b"\n")
                 if cut < 0:
@@ -146,13 +141,24 @@ class MtTableReader:
                 n = piece.count(b"\n")
                 yield line, piece, n
                 line += n
+            self.sha256, self.size = digest.hexdigest(), f.tell()
             if carry.strip():
                 yield line, carry + b"\n", carry.count(b"\n") + 1
 
     def __iter__(self) -> Iterator[TableChunk]:
-        for first_line, piece, n_lines in self._raw_chunks():
-            chunk = self._parse(first_line, piece, n_lines)
-            if chunk is not None and chunk.n:
+        raw = self._raw_chunks()
+
+        def parse_next() -> TableChunk | None:
+            for first_line, piece, n_lines in raw:
+                chunk = self._parse(first_line, piece, n_lines)
+                if chunk is not None and chunk.n:
+                    return chunk
+            return None
+
+        with ThreadPoolExecutor(1) as worker:  # pyarrow parses without the GIL: the caller's work overlaps
+            ahead = worker.submit(parse_next)
+            while (chunk := ahead.result()) is not None:
+                ahead = worker.submit(parse_next)
                 yield chunk
 
     # -- parsing -------------------------------------------------------------------------------------------
@@ -256,7 +262,7 @@ class MtTableReader:
                     continue
                 k = len(s.split()) if delim == " " else s.count(delim) + 1 - self.header.trailing_delimiter
                 if k != n and delim != " ":
-                    return InputFormatError(path, f"expected {n} {_delim_name(delim)}-separated values as in "
+                    return InputFormatError(path, f"expected {n} {DELIMITERS[delim]}-separated values as in "
                                             f"the column line, found {k}", line=first_line + i)
             return InputFormatError(path, f"wrong number of values in a row ({message})", line=first_line)
         m = _COLUMN_NO.search(message)
@@ -290,7 +296,3 @@ def _line_bounds(data: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
     ends = ends - cr
     return starts, ends
-
-
-def _delim_name(d: str) -> str:
-    return {"\t": "tab", ",": "comma", ";": "semicolon", " ": "space"}[d]

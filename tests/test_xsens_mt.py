@@ -761,12 +761,12 @@ def _peak_bytes(path: Path) -> tuple[int, int]:
 @pytest.mark.slow
 def test_memory_does_not_grow_with_file_length(tmp_path: Path) -> None:
     short, long_ = tmp_path / "short_00B4227B.txt", tmp_path / "long_00B4227B.txt"
-    _long_export(short, 35_000)  # beyond the 30,000 samples the heading is detected from
-    _long_export(long_, 105_000)  # 3x the rows, counter wraps once
+    _long_export(short, 35_000)  # beyond the 30,000 rows read ahead (the heading is detected from them)
+    _long_export(long_, 175_000)  # 5x the rows, counter wraps twice
     peak_short, n_short = _peak_bytes(short)
     peak_long, n_long = _peak_bytes(long_)
-    assert (n_short, n_long) == (35_000, 105_000)
-    # a whole-file parse would need ~3x; streaming needs the same few chunks either way
+    assert (n_short, n_long) == (35_000, 175_000)
+    # a whole-file parse would need ~5x; streaming needs the rows read ahead and a few chunks either way
     assert peak_long < 1.2 * peak_short + 256 * 1024
     assert peak_long < long_.stat().st_size / 2
 
@@ -871,3 +871,39 @@ def test_one_row_with_sample_time_fine_does_not_invent_a_rate(tmp_path: Path) ->
         convert(p)
     rec = convert(p, rate_hz=60.0)
     assert rec.sensors[0].nominal_rate_hz == 60.0 and rec.sensors[0].extra["rate_from"] == "--rate"
+
+
+def _late(tmp_path: Path, name: str, fill) -> Path:
+    """The 3,369 rows of the real 00B4227B export with some columns filled per row index (``fill(i)``)."""
+    src = DATA / "MT_012005D6_031-000_00B4227B.txt"
+    n = len(plain_table(src)[1])
+    cols = {k: [fill(i).get(k, "") for i in range(n)] for k in fill(0)}
+    return _with_columns(src, tmp_path / name, cols)
+
+
+def test_a_late_row_contradicting_the_rows_read_ahead_is_refused_with_its_line(tmp_path: Path, monkeypatch) -> None:
+    from converters import xsens_mt
+    from converters.xsens_mt import XsensMtConverter
+
+    # SampleTimeFine in the first 2,000 rows only (row i is on line 7 + i)
+    stf = _late(tmp_path, "STF_00B4227B.txt", lambda i: {"SampleTimeFine": str(100 * i) if i < 2000 else ""})
+    # valid UTC from row 2,000 on
+    utc = _late(tmp_path, "UTC_00B4227B.txt", lambda i: dict(
+        zip(("UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Nano", "UTC_Valid"),
+            ("2021", "3", "4", "5", "6", "7", "0", "7" if i >= 2000 else "0"), strict=True)))
+    # read whole before the first block (3,369 rows < WINDOW_ROWS): decided on every row
+    assert convert(stf).sensors[0].extra["time_base"] == "PacketCounter"
+    assert convert(utc).info.clock_source == "utc-columns"
+    for name in ("WINDOW_ROWS", "HEADING_SAMPLES", "RATIO_SAMPLES"):
+        monkeypatch.setattr(xsens_mt, name, 100)
+    small = XsensMtConverter(chunk_bytes=4096)
+    rec = small.convert([stf], ConvertOptions())
+    assert rec.sensors[0].extra["time_base"] == "SampleTimeFine"  # from the first rows
+    with pytest.raises(InputFormatError, match=r"line 2007, column SampleTimeFine: SampleTimeFine is empty"):
+        collect(rec)
+    rec = small.convert([utc], ConvertOptions())
+    assert rec.info.clock_source == FALLBACK_CLOCK
+    with pytest.raises(InputFormatError, match=r"line 2007, column UTC_Valid: the first valid UTC time comes after"):
+        collect(rec)
+    assert small.convert([utc], ConvertOptions(start_ns=EPOCH_2000)).info.clock_source == "--start"
+    collect(small.convert([utc], ConvertOptions(start_ns=EPOCH_2000)))  # --start: the UTC columns are not needed
