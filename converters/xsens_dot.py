@@ -30,7 +30,16 @@ from converters.boundary import (
     seconds_per_block,
     sensor_name,
 )
-from converters.csv_stream import FLOAT, INT, CsvLayout, cut_blocks, process_rows, read_head_lines, stream_columns
+from converters.csv_stream import (
+    FLOAT,
+    INT,
+    CsvLayout,
+    SensorColumns,
+    cut_blocks,
+    process_rows,
+    read_head_lines,
+    stream_columns,
+)
 from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     GRAVITY,
@@ -172,18 +181,20 @@ def _layout(f: DotFile) -> CsvLayout:
     return CsvLayout(path=f.path, data_line=f.data_line, columns=f.names, what="a number")
 
 
-def _value_columns(f: DotFile) -> list[str]:
-    return [c for cols in f.groups.values() for c in cols]
-
-
-def _peek_first_rows(f: DotFile) -> None:
-    """First SampleTimeFine of the recording and whether the first row is all zeros."""
-    types = {"SampleTimeFine": INT, **{c: FLOAT for c in _value_columns(f)}}
-    for _, cols in stream_columns(_layout(f), types, rows_per_block=2):
+def _read_head(f: DotFile) -> tuple[str, float] | None:
+    """One read of the first rows: the first SampleTimeFine, whether the first row is all zeros, and the
+    heading convention the orientation and the field there show (None without both)."""
+    types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
+    for _, cols in stream_columns(_layout(f), types, rows_per_block=600):
         vals = np.stack([cols[c].astype(np.float64) for c in types], axis=1)
         f.first_row_zero = bool(vals.shape[0] > 1 and np.all(vals[0] == 0.0))
         f.first_stf = int(cols["SampleTimeFine"][1 if f.first_row_zero else 0])
-        return
+        if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
+            return None
+        try:
+            return detect_heading_frame(_orientation(f, cols), np.stack([cols[c] for c in f.groups["mag"]], axis=1))
+        except ValueError:
+            return None
     raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
 
 
@@ -278,10 +289,11 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
     up_src = m_enu.T @ np.array([0.0, 0.0, 1.0])  # the up direction expressed in the export's global frame
     for st in states:
         f = st.f
-        types = {"SampleTimeFine": INT, **{c: FLOAT for c in _value_columns(f)}}
+        types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
         if "PacketCounter" in f.names:
             types["PacketCounter"] = INT
-        gscale, _ = _gyro_scale(f)
+        vectors = SensorColumns(st.sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
+                                {"gyr": _gyro_scale(f)[0]})
         for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
             if st.first and f.first_row_zero:
                 cols = {c: v[1:] for c, v in cols.items()}
@@ -313,38 +325,17 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
                 st.last_pc = int(pc[-1])
             sel = {c: v[keep] for c, v in cols.items()}
             q_src = _orientation(f, sel)
-            acc = gyr = mag = None
-            if "acc" in f.groups:
-                acc = np.stack([sel[c] for c in f.groups["acc"]], axis=1)
-            elif "free_acc" in f.groups and q_src is not None:
+            name, acc, gyr, mag, _ = vectors.vectors(sel)
+            if acc is None and "free_acc" in f.groups and q_src is not None:
                 free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
-                r = quat_to_matrix(q_src)
-                acc = np.einsum("nji,nj->ni", r, free + GRAVITY * up_src)
-            if "gyr" in f.groups:
-                gyr = np.stack([sel[c] for c in f.groups["gyr"]], axis=1) * gscale
-            if "mag" in f.groups:
-                mag = np.stack([sel[c] for c in f.groups["mag"]], axis=1)
+                acc = np.einsum("nji,nj->ni", quat_to_matrix(q_src), free + GRAVITY * up_src)
             q = None if q_src is None else frame_to_enu(q_src, frame)
-            yield from cut_blocks(t, per_block, [(st.sensor.name, acc, gyr, mag, q)])
+            yield from cut_blocks(t, per_block, [(name, acc, gyr, mag, q)])
         st.sensor.extra.update(packet_gaps=st.gaps, missing_packets=st.missing,
                                dropped_non_increasing_time_rows=st.dropped, sample_time_fine_wraps=st.time.wraps,
                                sample_time_fine_reboots=st.time.reboots, late_rows=st.time.late,
                                repeated_rows=st.time.repeats)
         warnings.extend(st.warnings())
-
-
-def _detect_frame(f: DotFile) -> tuple[str, float] | None:
-    if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
-        return None
-    types = {c: FLOAT for c in _value_columns(f)}
-    for _, cols in stream_columns(_layout(f), types, rows_per_block=600):
-        q = _orientation(f, cols)
-        m = np.stack([cols[c] for c in f.groups["mag"]], axis=1)
-        try:
-            return detect_heading_frame(q, m)
-        except ValueError:
-            return None
-    return None
 
 
 def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings: list[str]
@@ -424,14 +415,12 @@ class XsensDotConverter:
         files = [parse_header(Path(p)) for p in paths]
         if not files:
             raise UserError("xsens-dot: no input files")
-        for f in files:
-            _peek_first_rows(f)
+        detected = {f.path.name: _read_head(f) for f in files}
         warnings: list[str] = []
         synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
         offsets, bases, clock = _clock(files, synced, options, warnings)
 
         frame, _ = choose_frame(options, None, "ENU", "documented")
-        detected = {f.path.name: _detect_frame(f) for f in files}
         used: set[str] = set()
         sensors, states = [], []
         for f, off, b in zip(files, offsets, bases, strict=True):
