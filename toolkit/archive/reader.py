@@ -287,20 +287,26 @@ class Archive:
             yield f, lo
 
     # -- typed blocks ---------------------------------------------------------------------------------------
-    def _chunks_of(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
-            tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
-        """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
-        not yet trimmed to the window."""
+    def _channel_chunks(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
+            tuple[_File, str, MessageSpans]]:
+        """``(file, schema, messages)`` of each chunk holding messages of ``topic`` that may fall in the
+        window, file by file, in time order."""
         for f, lo in self._files_in(start_ns, end_ns):
             cid = f.topic_ids.get(topic)
             if cid is None:
                 continue
             schema = f.schema_of(cid)
             for ci in f.decoder.chunks(lo, end_ns, {cid}):
-                spans = f.records(ci).messages(cid)
-                t, arrays, bounds = f.decode(schema, spans)
-                if t.size:
-                    yield t, arrays, bounds
+                yield f, schema, f.records(ci).messages(cid)
+
+    def _chunks_of(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
+            tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
+        """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
+        not yet trimmed to the window."""
+        for f, schema, spans in self._channel_chunks(topic, start_ns, end_ns):
+            t, arrays, bounds = f.decode(schema, spans)
+            if t.size:
+                yield t, arrays, bounds
 
     def _read_channel(self, topic: str, kind: str, start_ns: int | None, end_ns: int | None,
                       capacity: int) -> tuple[np.ndarray, list[np.ndarray | None]]:
@@ -311,19 +317,13 @@ class Archive:
         arrays = [np.empty((cap, w), dtype=np.float64) for w in codec.WIDTHS[kind]]
         seen = np.zeros(len(arrays), dtype=np.bool_)
         pos = 0
-        for f, lo in self._files_in(start_ns, end_ns):
-            cid = f.topic_ids.get(topic)
-            if cid is None:
-                continue
-            schema = f.schema_of(cid)
-            for ci in f.decoder.chunks(lo, end_ns, {cid}):
-                spans = f.records(ci).messages(cid)
-                n = f.count(schema, spans)
-                if pos + n > t.size:
-                    new = max(2 * t.size, pos + n)
-                    t = np.resize(t, new)
-                    arrays = [np.resize(a, (new, a.shape[1])) for a in arrays]
-                pos = f.decode_into(schema, spans, t, arrays, pos, seen)
+        for f, schema, spans in self._channel_chunks(topic, start_ns, end_ns):
+            n = f.count(schema, spans)
+            if pos + n > t.size:
+                new = max(2 * t.size, pos + n)
+                t = np.resize(t, new)
+                arrays = [np.resize(a, (new, a.shape[1])) for a in arrays]
+            pos = f.decode_into(schema, spans, t, arrays, pos, seen)
         t, arrays = t[:pos], [a[:pos] if seen[k] else None for k, a in enumerate(arrays)]
         sel = _window(t, start_ns, end_ns) if t.size else None
         if sel is None:

@@ -24,7 +24,7 @@ from toolkit import __version__
 from toolkit.archive import metadata as md
 from toolkit.archive.codec import blocks as codec
 from toolkit.archive.container.mcap_writer import McapWriter
-from toolkit.archive.container.scan import AttachmentReport, ChunkReport, ScanReport, scan
+from toolkit.archive.container.scan import AttachmentReport, ChunkReport, ScanReport, chunk_messages, scan
 from toolkit.archive.stats import SensorStats
 from toolkit.archive.topics import parse_topic
 from toolkit.archive.verify import written_by_gyrofree
@@ -91,20 +91,15 @@ class _Copier:
         return self.new_channel[old]
 
     def __call__(self, _chunk: ChunkReport, records: list[Schema | Channel | Message]) -> None:
-        for rec in records:
-            if isinstance(rec, Schema):
-                self.schemas.setdefault(rec.id, rec)
-            elif isinstance(rec, Channel):
-                self.channels.setdefault(rec.id, rec)
-            else:
-                cid = self._channel_id(rec.channel_id)
-                if cid is None:
-                    self.unknown += 1
-                    continue
-                self.w.add_message(cid, log_time=rec.log_time, data=rec.data, publish_time=rec.publish_time,
-                                   sequence=rec.sequence)
-                self.messages += 1
-                self._note(self.channels[rec.channel_id], rec)
+        for rec in chunk_messages(records, self.schemas, self.channels):
+            cid = self._channel_id(rec.channel_id)
+            if cid is None:
+                self.unknown += 1
+                continue
+            self.w.add_message(cid, log_time=rec.log_time, data=rec.data, publish_time=rec.publish_time,
+                               sequence=rec.sequence)
+            self.messages += 1
+            self._note(self.channels[rec.channel_id], rec)
 
     def _note(self, ch: Channel, msg: Message) -> None:
         self.per_topic[ch.topic] = self.per_topic.get(ch.topic, 0) + 1

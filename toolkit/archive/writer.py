@@ -19,7 +19,7 @@ import os
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 from google.protobuf.message import Message
@@ -54,7 +54,27 @@ FSYNC_EVERY_S = 5.0
 built) and fsynced at most this often (a power cut loses at most this many seconds of chunks)."""
 
 
-class ArchiveWriter:
+class _AllOrNothing:
+    """A writer whose files appear complete or not at all.  As a context manager it closes them when the
+    block ends normally and aborts (removes the partial files) when it raises."""
+
+    def close(self) -> Path | list[Path]:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class ArchiveWriter(_AllOrNothing):
     """Write one archive file.  Use as a context manager: an exception removes the partial file.
 
     Parameters
@@ -123,16 +143,6 @@ class ArchiveWriter:
         self._storage: dict[str, dict[str, dict[str, int]]] = {}
         self._synced_at = time.monotonic()
         self._closed = False
-
-    # -- context manager ---------------------------------------------------------------------------------
-    def __enter__(self) -> ArchiveWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     # -- registration --------------------------------------------------------------------------------------
     def _schema(self, name: str) -> int:
@@ -503,7 +513,7 @@ def split_name(path: Path, period_start_ns: int, split: str) -> Path:
     return path.with_name(f"{path.stem}.{tag}{path.suffix}")
 
 
-class SplitArchiveWriter:
+class SplitArchiveWriter(_AllOrNothing):
     """Write a recording as one archive per UTC day or hour; blocks that straddle a boundary are cut there,
     so the files together hold every sample exactly once.  With ``split='none'`` it is one plain file."""
 
@@ -524,15 +534,6 @@ class SplitArchiveWriter:
             self.outputs.check(self.path)
         else:
             check_folder(self.path)
-
-    def __enter__(self) -> SplitArchiveWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def _writer(self, key: int) -> ArchiveWriter:
         if key not in self._writers:

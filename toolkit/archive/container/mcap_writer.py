@@ -160,9 +160,7 @@ class McapWriter:
         group = self._channel_group[channel_id]
         c = self._chunk(group)
         buf = c.buf
-        idx = c.index.get(channel_id)
-        if idx is None:
-            idx = c.index[channel_id] = []
+        idx = c.index.setdefault(channel_id, [])
         idx.append(log_time)
         idx.append(len(buf))
         buf += _MSG_HEAD.pack(5, _MSG_HEAD_LEN + len(data), channel_id, sequence, log_time, publish_time)
@@ -181,9 +179,7 @@ class McapWriter:
         group = self._channel_group[channel_id]
         c = self._chunk(group)
         buf = c.buf
-        idx = c.index.get(channel_id)
-        if idx is None:
-            idx = c.index[channel_id] = []
+        idx = c.index.setdefault(channel_id, [])
         pairs = np.empty((len(offsets), 2), dtype=np.int64)
         pairs[:, 0] = log_times
         pairs[:, 1] = offsets + len(buf)

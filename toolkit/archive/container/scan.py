@@ -15,7 +15,7 @@ import hashlib
 import io
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -161,6 +161,20 @@ def iter_chunk_records(data: bytes) -> Iterator[Schema | Channel | Message]:
             yield _parse(body, Channel.read)
         elif op == Opcode.MESSAGE:
             yield _parse(body, lambda s, ln=length: Message.read(s, ln))
+
+
+def chunk_messages(records: Iterable[Schema | Channel | Message], schemas: dict[int, Schema],
+                   channels: dict[int, Channel]) -> Iterator[Message]:
+    """The Message records among a chunk's ``records``, in file order; its Schema and Channel records go into
+    ``schemas`` and ``channels`` by id as they come (the first of an id is kept), so every message's channel
+    is known by the time it is yielded."""
+    for rec in records:
+        if isinstance(rec, Schema):
+            schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Channel):
+            channels.setdefault(rec.id, rec)
+        else:
+            yield rec
 
 
 def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channel | Message]], None] | None = None,
@@ -330,14 +344,9 @@ def _chunk(rep: ScanReport, body: bytes, start: int,
         cr.crc, cr.error = "bad", f"{type(e).__name__}: {e}" if not isinstance(e, ValueError) else str(e)
         raise _Damage(f"chunk {len(rep.chunks)} at byte {start} is damaged ({cr.error}); its messages are lost") \
             from None
-    for rec in records:
-        if isinstance(rec, Schema):
-            rep.schemas.setdefault(rec.id, rec)
-        elif isinstance(rec, Channel):
-            rep.channels.setdefault(rec.id, rec)
-        else:
-            cr.messages += 1
-            rep.messages_per_channel[rec.channel_id] = rep.messages_per_channel.get(rec.channel_id, 0) + 1
+    for rec in chunk_messages(records, rep.schemas, rep.channels):
+        cr.messages += 1
+        rep.messages_per_channel[rec.channel_id] = rep.messages_per_channel.get(rec.channel_id, 0) + 1
     if on_chunk is not None:
         on_chunk(cr, records)
 
