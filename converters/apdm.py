@@ -11,7 +11,6 @@ streaming pass).  Shared policy: :mod:`converters.boundary`; details: docs/forma
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,9 +19,9 @@ from numpy.typing import NDArray
 
 from converters import boundary, csv_stream, units
 from converters.registry import ConvertOptions, register
-from toolkit.conventions import EARLIEST_NS, detect_heading_frame, frame_to_enu, quat_normalize
+from toolkit.conventions import EARLIEST_NS, detect_heading_frame
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, Recording, SensorInfo
+from toolkit.model import Recording, SensorInfo
 
 NAME = "apdm"
 DOCUMENTED_FRAME = "NWU"
@@ -234,7 +233,9 @@ class ApdmConverter:
             s.label: [f"c{i}" for i in s.columns["mag"]] for s in f.sensors if "mag" in s.columns}, 4096)
         if scan.first_time is None:
             raise InputFormatError(f.path, "expected data rows after the header, found none", line=f.data_line)
-        head = next(iter(csv_stream.stream_columns(f.layout(), _types(f), 1024)))[1]
+        value_columns = [f"c{i}" for s in f.sensors for idx in s.columns.values() for i in idx]
+        types = dict.fromkeys(["c0", *value_columns], csv_stream.FLOAT)
+        head = next(iter(csv_stream.stream_columns(f.layout(), types, 1024)))[1]
         observed = csv_stream.rate_from_steps(scan.steps, 1e6 if epoch else 1.0)
         if f.header_rate_hz and observed and abs(observed - f.header_rate_hz) > 0.01 * f.header_rate_hz:
             warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
@@ -262,13 +263,13 @@ class ApdmConverter:
             warnings.append(f"sensors disagree on the heading convention ({sorted(det)}); using the documented "
                             f"{DOCUMENTED_FRAME}")
         sensors: list[SensorInfo] = []
-        factors: list[dict[str, float]] = []
+        columns: list[csv_stream.SensorColumns] = []
         for s in f.sensors:
             extra: dict = {"dropped_non_increasing_time_rows": 0, "columns_found": sorted(s.columns),
                            "ignored_quantities": s.other,
                            "units_in_file": {k: s.units.get(k, UNITS[k][0] + " (documented default)")
                                              for k in UNITS if k in s.columns}}
-            factors.append(_factors(f, s, scan.magnitudes.get(s.label), extra))
+            factors = _factors(f, s, scan.magnitudes.get(s.label), extra)
             if s.label in detected:
                 extra["heading_detected"] = {"frame": detected[s.label][0],
                                              "deviation_deg": round(detected[s.label][1], 3)}
@@ -277,6 +278,8 @@ class ApdmConverter:
                 nominal_rate_hz=round(observed, 6) if observed else None, placement=s.label,
                 channels=tuple(k for k in UNITS if k in s.columns),
                 orientation_sources=("reference",) if "quat" in s.columns else (), extra=extra))
+            columns.append(csv_stream.SensorColumns(sensors[-1].name, {k: [f"c{i}" for i in idx] for k, idx in
+                                                                       s.columns.items()}, factors, quat_frame=frame))
         if len({s.name for s in sensors}) != len(sensors):
             raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
         boundary.apply_placement(sensors, [f.path], options, warnings)
@@ -289,25 +292,9 @@ class ApdmConverter:
             extra={"dialect": f.dialect, "header_rate_hz": f.header_rate_hz,
                    "rate_from_time_column_hz": round(observed, 6) if observed else None})
         per = boundary.seconds_per_block(observed, options.block_s, 128.0)
-        return boundary.finish(info, sensors, _blocks(f, sensors, factors, frame, start_ns - first_raw, per),
-                               {s.name: f.path for s in sensors})
-
-
-def _types(f: ApdmFile) -> dict[str, str]:
-    """The time column and every converted column, all read as float64."""
-    return {"c0": csv_stream.FLOAT} | {f"c{i}": csv_stream.FLOAT for s in f.sensors for cols in s.columns.values()
-                                       for i in cols}
-
-
-def _blocks(f: ApdmFile, sensors: list[SensorInfo], factors: list[dict[str, float]], frame: str, offset_ns: int,
-            per: int) -> Iterator[Block]:
-    for line, cols in csv_stream.stream_columns(f.layout(), _types(f), csv_stream.process_rows(per)):
-        chunk = []
-        for s, si, k in zip(f.sensors, sensors, factors, strict=True):
-            acc, gyr, mag = (_vec(cols, s.columns[c]) * k[c] if c in s.columns else None for c in UNITS)
-            q = frame_to_enu(quat_normalize(_vec(cols, s.columns["quat"])), frame) if "quat" in s.columns else None
-            chunk.append((si.name, acc, gyr, mag, q))
-        yield from csv_stream.cut_blocks(_time_ns(f, cols["c0"], line, offset_ns), per, chunk)
+        blocks = csv_stream.column_blocks(f.layout(), {"c0": csv_stream.FLOAT}, lambda cols, line, _: _time_ns(
+            f, cols["c0"], line, start_ns - first_raw), columns, per)
+        return boundary.finish(info, sensors, blocks, {s.name: f.path for s in sensors})
 
 
 register(ApdmConverter())

@@ -20,18 +20,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.boundary import apply_placement, choose_frame, finish, recording_info, start_time, time_to_ns
+from converters import boundary
 from converters.csv_stream import is_number
 from converters.registry import SNIFF_BYTES, ConvertOptions, register
 from converters.runs import RunTracker
-from toolkit.conventions import (
-    detect_heading_frame,
-    frame_to_enu,
-    quat_conj,
-    quat_mul,
-    quat_rotate,
-    robust_field_scale,
-)
+from toolkit.conventions import detect_heading_frame, frame_to_enu, quat_conj, quat_mul, quat_rotate, robust_field_scale
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
@@ -46,7 +39,13 @@ LABEL_TRACKS: dict[str, int] = {
     "LL_Right_Arm": 247, "LL_Right_Arm_Object": 248, "ML_Both_Arms": 249,
 }
 """Label track -> 0-based column index."""
-USED_COLUMNS = [0, *range(min(IMUS.values()), max(IMUS.values()) + 13), *LABEL_TRACKS.values()]
+QUANTITIES = ("accX", "accY", "accZ", "gyroX", "gyroY", "gyroZ", "magneticX", "magneticY", "magneticZ",
+              "Quaternion1", "Quaternion2", "Quaternion3", "Quaternion4")
+"""The 13 columns of each IMU, as ``column_names.txt`` names them (``InertialMeasurementUnit <IMU> <quantity>``)."""
+COLUMN_NAMES = ({0: "MILLISEC"} | {c0 + k: f"InertialMeasurementUnit {imu} {q}" for imu, c0 in IMUS.items()
+                                   for k, q in enumerate(QUANTITIES)} | {c: track for track, c in LABEL_TRACKS.items()})
+"""0-based column -> its name in ``column_names.txt``, for the columns converted."""
+USED_COLUMNS = sorted(COLUMN_NAMES)
 """The columns converted (0-based); the others are not validated beyond their count."""
 FALLBACK_START_NS = 1_338_508_800_000_000_000
 """2012-06-01T00:00:00Z: the start time used when ``--start`` is not given (the files carry no date)."""
@@ -103,18 +102,9 @@ def check_column_names(path: Path) -> None:
     """Verify that a ``column_names.txt`` describes the layout this converter reads (IMU and label columns)."""
     names: dict[int, tuple[str, int]] = {}
     for lineno, line in enumerate(path.read_text(encoding="latin-1").splitlines(), 1):
-        m = _COLUMN_LINE.match(line)
-        if m:
+        if m := _COLUMN_LINE.match(line):
             names[int(m.group(1)) - 1] = (m.group(2), lineno)
-    expect: dict[int, str] = {0: "MILLISEC"}
-    quantities = ("accX", "accY", "accZ", "gyroX", "gyroY", "gyroZ", "magneticX", "magneticY", "magneticZ",
-                  "Quaternion1", "Quaternion2", "Quaternion3", "Quaternion4")
-    for imu, c0 in IMUS.items():
-        for k, q in enumerate(quantities):
-            expect[c0 + k] = f"InertialMeasurementUnit {imu} {q}"
-    for track, c in LABEL_TRACKS.items():
-        expect[c] = track
-    for col, want in expect.items():
+    for col, want in COLUMN_NAMES.items():
         got, lineno = names.get(col, ("", None))
         if got != want:
             raise InputFormatError(path, f"column {col + 1} is {got or 'not described'!r}; expected {want!r} "
@@ -128,126 +118,90 @@ class OpportunityConverter:
 
     def sniff(self, path: Path, head: bytes) -> bool:
         """Numeric space-separated rows of exactly 250 columns whose first column is a time in ms."""
-        lines = head.split(b"\n")
-        if len(head) >= SNIFF_BYTES:
-            lines = lines[:-1]  # the last one may be cut
-        lines = [ln for ln in lines if ln.strip()][:3]
-        if not lines:
-            return False
-        for ln in lines:
-            toks = ln.split()
-            if len(toks) != N_COLUMNS or not all(is_number(t) for t in toks):
-                return False
-            t0 = float(toks[0])
-            if not (np.isfinite(t0) and t0 >= 0 and t0 == int(t0)):
-                return False
-        return True
+        lines = head.split(b"\n")[:-1] if len(head) >= SNIFF_BYTES else head.split(b"\n")  # the last may be cut
+        rows = [ln.split() for ln in lines if ln.strip()][:3]
+        return bool(rows) and all(len(r) == N_COLUMNS and all(is_number(t) for t in r) and float(r[0]) >= 0
+                                  and float(r[0]).is_integer() for r in rows)
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         if len(paths) != 1:
             raise UserError(f"opportunity: one .dat file (one run of one subject) per archive; got {len(paths)}: "
                             f"{', '.join(p.name for p in paths)}. Convert each run on its own")
         path = Path(paths[0])
-        names_file = path.parent / "column_names.txt"
-        if names_file.is_file():
-            check_column_names(names_file)
-        legend_file = path.parent / "label_legend.txt"
+        if (path.parent / "column_names.txt").is_file():
+            check_column_names(path.parent / "column_names.txt")
+        legend_file = path.parent / "label_legend.txt"  # the dataset's documentation files, when beside the run
         legend = read_legend(legend_file) if legend_file.is_file() else builtin_legend()
-
         first = next(_read_chunks(path, CHECK_ROWS), None)
         if first is None:
             raise InputFormatError(path, f"no data rows; expected rows of {N_COLUMNS} space-separated numbers")
-        _, rows = first
-        checks = {imu: _check_imu(rows, c0) for imu, c0 in IMUS.items()}
-
+        checks = {imu: _check_imu(first[1], c0) for imu, c0 in IMUS.items()}
         detected = [c["frame"] for c in checks.values() if c["frame"]]
-        frame, how = choose_frame(options, max(set(detected), key=detected.count) if detected else None, "NWU",
-                                  "Xsens MTx default: x = magnetic north")
+        frame, how = boundary.choose_frame(options, max(set(detected), key=detected.count) if detected else None,
+                                           "NWU", "Xsens MTx default: x = magnetic north")
         warnings: list[str] = []
         if len(set(detected)) > 1:
             warnings.append(f"IMUs disagree about the heading frame ({', '.join(sorted(set(detected)))}); "
                             f"using {frame} for all")
-        start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings,
-                                     "OPPORTUNITY files carry no date: times start at the fallback 2012-06-01T00:00Z;"
-                                     " pass --start for the real start")
-        info = recording_info(
-            self.name, [path], options, warnings, subject="opportunity",
-            session=path.stem,
-            start_ns=start_ns,
-            clock_source=clock,
-            frame="ENU",
-            source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",
-                          "detected": sorted(set(detected)) if detected else None, "used": frame, "how": how,
-                          "assumed": how.startswith("assumed")},
-            extra={
-                "dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
-                "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
-                "unit_restoration": {"acc": "stored * 9.8 / 1000 (milli-g)", "gyr": "stored / 1000 (assumed rad/s)",
-                                     "mag": "stored / 1000 (assumed Xsens a.u.)",
-                                     "quat": "stored / 1000, renormalised"},
-                "converted_columns": "1 (time), 38-102 (Xsens IMUs BACK RUA RLA LUA LLA), 244-250 (labels)",
-                "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in",
-            },
-        )
+        start_ns, clock = boundary.start_time(
+            options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings, "OPPORTUNITY files carry "
+            "no date: times start at the fallback 2012-06-01T00:00Z; pass --start for the real start")
+        info = boundary.recording_info(
+            self.name, [path], options, warnings, subject="opportunity", session=path.stem, start_ns=start_ns,
+            clock_source=clock, source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",
+                                              "detected": sorted(set(detected)) if detected else None, "used": frame,
+                                              "how": how, "assumed": how.startswith("assumed")},
+            extra={"dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
+                   "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
+                   "unit_restoration": {"acc": "stored * 9.8 / 1000 (milli-g)", "gyr": "stored / 1000 (assumed rad/s)",
+                                        "mag": "stored / 1000 (assumed Xsens a.u.)",
+                                        "quat": "stored / 1000, renormalised"},
+                   "converted_columns": "1 (time), 38-102 (Xsens IMUs BACK RUA RLA LUA LLA), 244-250 (labels)",
+                   "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in"})
         sensors = []
         for imu, c in checks.items():
             if c["conjugate"] or c["scalar_last"]:
-                info.warnings.append(f"{imu}: quaternions fit {c['quaternion_layout']}, "
-                                     f"{c['quaternion_direction']} better than the Xsens default (w, x, y, z, "
-                                     "sensor -> global); read them so")
+                warnings.append(f"{imu}: quaternions fit {c['quaternion_layout']}, {c['quaternion_direction']} "
+                                "better than the Xsens default (w, x, y, z, sensor -> global); read them so")
             r = c["gyr_rate_ratio"]
             if r is not None and not 0.7 <= r <= 1.4:
-                info.warnings.append(f"{imu}: |gyro| is {r:g} x the rate of turn of the quaternions; its unit may not "
-                                     "be rad/s" + (" (looks like deg/s)" if 40 <= r <= 80 else ""))
-            extra = {k: v for k, v in c.items() if k not in ("frame",)}
-            extra["heading_frame_detected"] = c["frame"]
-            extra["mag_unit"] = "unknown (documented round(v * 1000)); assumed Xsens a.u."
-            extra["gyr_unit"] = "unknown (documented round(v * 1000)); assumed rad/s"
+                warnings.append(f"{imu}: |gyro| is {r:g} x the rate of turn of the quaternions; its unit may not be "
+                                "rad/s" + (" (looks like deg/s)" if 40 <= r <= 80 else ""))
+            extra = {k: v for k, v in c.items() if k != "frame"} | {
+                "heading_frame_detected": c["frame"], "mag_unit": "unknown (documented round(v * 1000)); assumed Xsens "
+                "a.u.", "gyr_unit": "unknown (documented round(v * 1000)); assumed rad/s"}
             sensors.append(SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
-                                      channels=("acc", "gyr", "mag"), orientation_sources=("reference",),
-                                      extra=extra))
-        apply_placement(sensors, [path], options, info.warnings)
-        return finish(info, sensors, _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend,
-                                             options.block_s), {s.name: path for s in sensors})
-
-
-# ---------------------------------------------------------------------------------------------------------
-# reading
-# ---------------------------------------------------------------------------------------------------------
+                                      channels=("acc", "gyr", "mag"), orientation_sources=("reference",), extra=extra))
+        boundary.apply_placement(sensors, [path], options, warnings)
+        blocks = _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend, options.block_s)
+        return boundary.finish(info, sensors, blocks, {s.name: path for s in sensors})
 
 
 def _read_chunks(path: Path, rows: int) -> Iterator[tuple[int, NDArray[np.float64]]]:
-    """``(first line number, array (n, 250))`` for consecutive chunks of non-blank lines."""
+    """``(first line number, array (n, 250))`` for consecutive chunks of lines (the columns not converted NaN).
+
+    Cells are separated by any whitespace.  Only the converted columns are parsed; every line must have 250
+    cells (counted on the chunk's bytes at once) and be numbers where converted, else :func:`_raise_bad_line`.
+    """
     try:
         f = open(path, encoding="latin-1", newline=None)  # noqa: SIM115 - closed below
     except OSError as e:
         raise UserError(f"{path}: cannot read ({e.strerror})") from None
     with f:
         lineno = 1
-        while True:
-            raw = list(itertools.islice(f, rows))
-            if not raw:
-                return
-            first = lineno
-            lineno += len(raw)
-            keep = [ln for ln in raw if ln.strip()]
-            if not keep:
+        while raw := list(itertools.islice(f, rows)):
+            first, lineno = lineno, lineno + len(raw)
+            text = np.frombuffer("".join(raw).encode("latin-1"), np.uint8)
+            space = text <= 32  # a cell starts where a non-space byte follows a space (or starts the chunk)
+            cells = np.count_nonzero(~space & np.concatenate([[True], space[:-1]]))
+            if cells == 0:
                 continue
-            arr = None
-            if "".join(keep).count(" ") == (N_COLUMNS - 1) * len(keep):
-                # canonical single-spaced rows: parse only the columns converted (3x faster); a row with too few
-                # columns fails here and is diagnosed below, one with too many would unbalance the count
-                try:
-                    arr = np.full((len(keep), N_COLUMNS), np.nan)
-                    arr[:, USED_COLUMNS] = np.loadtxt(keep, dtype=np.float64, ndmin=2, usecols=USED_COLUMNS)
-                except ValueError:
-                    arr = None
-            if arr is None:
-                try:
-                    arr = np.loadtxt(keep, dtype=np.float64, ndmin=2)
-                except ValueError:
-                    arr = None
-            if arr is None or arr.shape[1] != N_COLUMNS or len(keep) != len(raw):
+            try:
+                arr = np.full((len(raw), N_COLUMNS), np.nan)
+                arr[:, USED_COLUMNS] = np.loadtxt(raw, dtype=np.float64, ndmin=2, usecols=USED_COLUMNS)
+            except ValueError:  # a line too short, a blank line (fewer rows) or a cell that is no number
+                arr = None
+            if arr is None or cells != N_COLUMNS * len(raw):
                 _raise_bad_line(path, raw, first)
             yield first, arr
 
@@ -354,17 +308,13 @@ def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
     return out
 
 
-# ---------------------------------------------------------------------------------------------------------
-# streaming
-# ---------------------------------------------------------------------------------------------------------
-
-
 def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo],
             legend: dict[str, dict[int, str]], block_s: float) -> Iterator[Block]:
+    """Each chunk's IMU and reference blocks, sensor by sensor, then the runs of missing samples and labels that
+    closed in it (each ends where the next begins; the last one a period after the last row)."""
     period_ns = int(round(1e9 / RATE_HZ))
     per = max(1, int(round(block_s * RATE_HZ)))
-    labels = {track: RunTracker(0, period_ns) for track in LABEL_TRACKS}
-    missing = {imu: RunTracker(0, period_ns) for imu in IMUS}
+    runs = {key: RunTracker(0, period_ns) for key in [*IMUS, *LABEL_TRACKS]}
     for s in sensors.values():
         s.extra.update(missing_samples=0, first_complete_ns=None, last_complete_ns=None)
     ms_first: float | None = None
@@ -383,35 +333,30 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
         back = np.flatnonzero(~(np.diff(np.concatenate([[last_ms], ms])) > 0))
         if back.size:
             k = int(back[0])
-            prev = float(ms[k - 1]) if k else last_ms
-            raise InputFormatError(path, f"time {float(ms[k]):g} ms does not increase (previous {prev:g} ms); "
-                                   "expected column 1 to be increasing ms", line=first_line + k, column=1)
-        if ms_first is None:
-            ms_first = float(ms[0])
+            raise InputFormatError(path, f"time {float(ms[k]):g} ms does not increase (previous "
+                                   f"{float(ms[k - 1]) if k else last_ms:g} ms); expected column 1 to be increasing ms",
+                                   line=first_line + k, column=1)
+        ms_first = float(ms[0]) if ms_first is None else ms_first
         last_ms = float(ms[-1])
-        t = time_to_ns(ms - ms_first, 1e6, path, first_line, 1, start_ns)
+        t = boundary.time_to_ns(ms - ms_first, 1e6, path, first_line, 1, start_ns)
         for imu, c0 in IMUS.items():
             s = sensors[imu]
             acc, gyr, mag, q = _imu_columns(rows, c0)
             mag = mag * (1000.0 / s.extra["mag_scale"])
             q = frame_to_enu(_orient(q, s.extra["scalar_last"], s.extra["conjugate"]), frame)
-            lost = ~(np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(gyr), axis=1)
-                     & np.all(np.isfinite(mag), axis=1) & np.all(np.isfinite(q), axis=1))
+            lost = ~np.all(np.isfinite(np.concatenate([acc, gyr, mag, q], axis=1)), axis=1)
             s.extra["missing_samples"] += int(np.count_nonzero(lost))
             good = np.flatnonzero(~lost)
             if good.size:
-                if s.extra["first_complete_ns"] is None:
-                    s.extra["first_complete_ns"] = int(t[good[0]])
+                s.extra["first_complete_ns"] = s.extra["first_complete_ns"] or int(t[good[0]])
                 s.extra["last_complete_ns"] = int(t[good[-1]])
             for i in range(0, t.size, per):
-                sl = slice(i, i + per)
-                yield ImuBlock(imu, t[sl], acc[sl], gyr[sl], mag[sl])
-                yield OrientationBlock(imu, "reference", t[sl], q[sl])
-            yield from events(imu, *missing[imu].feed(lost.astype(np.int64), t))
+                yield ImuBlock(imu, t[i:i + per], acc[i:i + per], gyr[i:i + per], mag[i:i + per])
+                yield OrientationBlock(imu, "reference", t[i:i + per], q[i:i + per])
+            yield from events(imu, *runs[imu].feed(lost.astype(np.int64), t))
         for track, col in LABEL_TRACKS.items():
-            v = np.nan_to_num(rows[:, col], nan=0.0).astype(np.int64)
-            yield from events(track, *labels[track].feed(v, t))
-    for key, tracker in [*missing.items(), *labels.items()]:
+            yield from events(track, *runs[track].feed(np.nan_to_num(rows[:, col], nan=0.0).astype(np.int64), t))
+    for key, tracker in runs.items():
         yield from events(key, *tracker.finish())
 
 
