@@ -1,19 +1,20 @@
 """Xsens MVN ``.mvnx`` (XML, versions 3 and 4): body-worn sensors and MVN's segment orientations.
 
-Read by element name with ``iterparse`` (each frame dropped once read, numbers converted with one numpy call
-per element and block: memory stays flat).  Calibration frames (identity, tpose, npose) are skipped;
-``normal`` frames give ``sensorOrientation`` (-> ``orientation/reference``), ``sensorAcceleration`` (or the
-specific force rebuilt from ``sensorFreeAcceleration``), ``sensorAngularVelocity``, ``sensorMagneticField``,
+Read in one streaming pass by element name with ``iterparse`` (each frame dropped once read, numbers converted
+with one numpy call per element and block: memory stays flat).  Calibration frames (identity, tpose, npose) are
+skipped; ``normal`` frames give ``sensorOrientation`` (-> ``orientation/reference``), ``sensorAcceleration`` (or
+the specific force rebuilt from ``sensorFreeAcceleration``), ``sensorAngularVelocity``, ``sensorMagneticField``,
 and each segment's ``orientation`` as a pseudo-sensor ``segment.<label>`` with only a reference orientation.
 MVN's global frame is NWU (detected from the magnetometer when present).  Absolute time comes from the
-frames' ``ms`` attribute, else ``--start``, ``recDateMSecsSinceEpoch``, ``recDate``; sample times follow
+frames' ``ms`` attribute, else ``start_ns``, ``recDateMSecsSinceEpoch``, ``recDate``; sample times follow
 ``index / frameRate`` when it matches the ``time`` attribute.  Personal metadata (subject label, original
-file name, comments) is withheld unless ``--keep-personal-metadata``.  Details: docs/formats.md.
+file name, comments) is withheld unless ``keep_personal_metadata``.  Details: docs/formats.md.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import itertools
 import re
 import xml.etree.ElementTree as ET
 from collections import Counter
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from converters.boundary import apply_placement, check_rate, choose_frame, finish, recording_info
+from converters import boundary
 from converters.csv_stream import is_number
 from converters.registry import ConvertOptions, register
 from toolkit.archive.topics import sanitize_name
@@ -50,12 +51,16 @@ from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, Recordin
 SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
                                    "sensorAngularVelocity": 3, "sensorMagneticField": 3, "sensorOrientation": 4}
 SEGMENT_ELEMENTS: dict[str, int] = {"orientation": 4}
+"""Element of a normal frame -> numbers per sensor (per segment)."""
 GRAVITY_REBUILD = GRAVITY
 """m/s² added back (along global +z) when rebuilding the specific force from free acceleration."""
 DETECT_FRAMES = 600
+"""Normal frames at the start the heading convention is detected from."""
 SEGMENT_PREFIX = "segment."
 _COMMENT = re.compile(rb"<!--.*?-->", re.DOTALL)
 _ROOT = re.compile(rb"<(?:[A-Za-z_][\w.-]*:)?mvnx[\s>/]")
+Frame = tuple[dict[str, str], dict[str, str]]
+"""A normal frame: its attributes and the text of each child element."""
 
 
 def _local(tag: str) -> str:
@@ -64,7 +69,7 @@ def _local(tag: str) -> str:
 
 @dataclass
 class MvnxHeader:
-    """What precedes the frames, plus the first normal frames (for detection)."""
+    """What precedes the frames, filled in while the frames are read (the calibration counts, at the end)."""
 
     version: str = ""
     mvn: dict[str, str] = field(default_factory=dict)
@@ -80,30 +85,13 @@ class MvnxHeader:
     calibration: Counter = field(default_factory=Counter)
 
 
-@dataclass
-class _Frames:
-    """A block of normal frames: their attributes and the raw text of each element we read."""
-
-    index: list[str] = field(default_factory=list)
-    time: list[str] = field(default_factory=list)
-    ms: list[str | None] = field(default_factory=list)
-    rows: list[dict[str, str]] = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return len(self.time)
-
-
-def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Iterator[tuple[dict, dict[str, str]]]:
-    """Yield ``(attributes, {element: text})`` of each normal frame; fills ``header`` on the way.
-
-    ``wanted`` limits the element texts kept (``None``: all, for the first pass).  Processed frames are
-    removed from the tree at once, so memory stays flat.
-    """
+def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
+    """Every normal frame, in file order; fills ``header`` on the way.  Each frame is removed from the tree once
+    read, so memory stays flat."""
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as e:
         raise UserError(f"{path}: cannot read ({e.strerror})") from None
-    depth_sensors = depth_segments = False
     frames_el = None
     seen_root = in_frames = False
     frames_tag = frame_tag = ""
@@ -112,26 +100,18 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
         try:
             for ev, el in ET.iterparse(f, events=("start", "end")):
                 if in_frames:  # fast path: only the end of a <frame> (or of <frames>) matters here
-                    if ev == "start":
-                        continue
-                    tag = el.tag
-                    if tag == frame_tag:
+                    if ev == "end" and el.tag == frame_tag:
                         typ = el.get("type", "")
                         if typ == "normal":
-                            texts = {}
-                            for ch in el:
-                                cname = local.get(ch.tag) or local.setdefault(ch.tag, _local(ch.tag))
-                                if wanted is None or cname in wanted:
-                                    texts[cname] = ch.text or ""
-                            if not header.elements:
-                                header.elements = [_local(ch.tag) for ch in el]
+                            texts = {local.get(ch.tag) or local.setdefault(ch.tag, _local(ch.tag)): ch.text or ""
+                                     for ch in el}
+                            header.elements = header.elements or [_local(ch.tag) for ch in el]
                             yield dict(el.attrib), texts
                         else:
                             header.calibration[typ or "(no type)"] += 1
                         el.clear()
                         frames_el.clear()  # drop it from its parent too: the tree stays one frame deep
-                    elif tag == frames_tag:
-                        in_frames = False
+                    in_frames = not (ev == "end" and el.tag == frames_tag)
                     continue
                 name = _local(el.tag)
                 if ev == "start":
@@ -142,34 +122,21 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
                         header.version = el.get("version", "")
                     elif name == "subject":
                         header.subject = dict(el.attrib)
-                    elif name == "segments":
-                        depth_segments = True
-                    elif name == "sensors":
-                        depth_sensors = True
                     elif name == "frames" and frames_el is None:
-                        frames_el = el
-                        header.frames = dict(el.attrib)
-                        in_frames = True
-                        frames_tag = el.tag
-                        frame_tag = el.tag[:-1]  # same namespace, "frames" -> "frame"
-                    continue
-                if name == "segment" and depth_segments:
-                    header.segments.append((el.get("label", ""), el.get("id", "")))
+                        frames_el, header.frames, in_frames = el, dict(el.attrib), True
+                        frames_tag, frame_tag = el.tag, el.tag[:-1]  # same namespace, "frames" -> "frame"
+                elif name == "segments":  # complete at its end: its <segment> children are the labels
+                    header.segments += [(k.get("label", ""), k.get("id", "")) for k in el if _local(k.tag) == "segment"]
                     el.clear()
-                elif name == "segments":
-                    depth_segments = False
-                elif name == "sensor" and depth_sensors:
-                    header.sensors.append(el.get("label", ""))
                 elif name == "sensors":
-                    depth_sensors = False
+                    header.sensors += [k.get("label", "") for k in el if _local(k.tag) == "sensor"]
                 elif name == "joint":
                     header.joints += 1
                     el.clear()
                 elif name == "mvn":
                     header.mvn = dict(el.attrib)
-                elif name == "comment" and frames_el is None:
-                    if (el.text or "").strip():
-                        header.comments.append(el.text.strip())
+                elif name == "comment" and frames_el is None and (el.text or "").strip():
+                    header.comments.append(el.text.strip())
         except ET.ParseError as e:
             line = e.position[0] if getattr(e, "position", None) else None
             raise InputFormatError(path, f"not well-formed XML ({e.msg if hasattr(e, 'msg') else e}); "
@@ -183,18 +150,301 @@ def _iterparse(path: Path, header: MvnxHeader, wanted: set[str] | None) -> Itera
         raise InputFormatError(path, "no <frames> element; expected mvnx → subject → frames")
 
 
-def _frame_line(path: Path, index: str | None, time: str | None) -> int | None:
-    """Line of the ``<frame>`` with this index/time (error path only: a streaming scan of the text)."""
-    pats = []
-    if index is not None:
-        pats.append(re.compile(rf'<(?:\w+:)?frame\b[^>]*\bindex="{re.escape(index)}"'))
-    if time is not None:
-        pats.append(re.compile(rf'<(?:\w+:)?frame\b[^>]*\btime="{re.escape(time)}"[^>]*type="normal"'))
+def _bad_frame(path: Path, frames: list[Frame], i: int, message: str) -> None:
+    """Raise an InputFormatError about frame ``i`` of a block, naming its line (found by a streaming scan of the
+    text for its ``index``/``time`` attributes: the error path only)."""
+    idx, tm = frames[i][0].get("index"), frames[i][0].get("time")
+    pats = [re.compile(rf'<(?:\w+:)?frame\b[^>]*\bindex="{re.escape(idx)}"')] if idx is not None else []
+    if tm is not None:
+        pats.append(re.compile(rf'<(?:\w+:)?frame\b[^>]*\btime="{re.escape(tm)}"[^>]*type="normal"'))
     with open(path, encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, 1):
-            if "frame" in line and any(p.search(line) for p in pats):
-                return lineno
+        line = next((n for n, text in enumerate(f, 1) if "frame" in text and any(p.search(text) for p in pats)), None)
+    raise InputFormatError(path, f"frame index={idx} time={tm}: {message}", line=line)
+
+
+@dataclass
+class _Plan:
+    """What the header and the first frames decided: the elements read, the labels, the frame and the clock."""
+
+    sensors: list[str]
+    segments: list[str]
+    elements: list[str]
+    """The elements converted, sensors' (in :data:`SENSOR_ELEMENTS` order) then segments'."""
+    rate_hz: float | None
+    frame: str = "NWU"
+    acc_from: str | None = None
+    epoch0_ns: int = 0
+    """Absolute time (ns) of ``time = 0``."""
+    index0: int | None = None
+    time0_ms: float = 0.0
+    names: dict[str, str] = field(default_factory=dict)
+    """label -> sensor name (sensors) and segment label -> pseudo-sensor name."""
+    warned_index: bool = False
+
+
+def _layout(path: Path, h: MvnxHeader) -> _Plan:
+    elements = [e for e in [*SENSOR_ELEMENTS, *SEGMENT_ELEMENTS] if e in h.elements]
+    if not elements:
+        raise InputFormatError(path, f"normal frames carry none of {', '.join([*SENSOR_ELEMENTS, *SEGMENT_ELEMENTS])}"
+                               f" (found {', '.join(h.elements) or 'nothing'})")
+    rate = h.subject.get("frameRate")
+    try:
+        rate_hz = float(rate) if rate else None
+    except ValueError:
+        raise InputFormatError(path, f"subject frameRate={rate!r}; expected a rate in Hz") from None
+    rate_hz = boundary.check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
+    segments = [lab for lab, _ in h.segments]
+    for what, labels, count_attr in (("segment", segments, "segmentCount"), ("sensor", h.sensors, "sensorCount")):
+        declared = h.frames.get(count_attr) or (h.subject.get(count_attr) if what == "segment" else None)
+        if declared and not declared.strip().isdigit():
+            raise InputFormatError(path, f"{count_attr}={declared!r}; expected a whole number")
+        if declared and labels and int(declared) != len(labels):
+            raise InputFormatError(path, f"{count_attr}={declared} but {len(labels)} <{what}> labels; expected "
+                                   "them to agree")
+    return _Plan(list(h.sensors), segments, elements, rate_hz)
+
+
+def _decode(path: Path, frames: list[Frame], plan: _Plan) -> dict[str, NDArray[np.float64]]:
+    """Element texts of a block -> arrays ``(frames, count, width)``; the first block's counts name unlabelled
+    sensors and segments (``sensor1``, ...)."""
+    out: dict[str, NDArray[np.float64]] = {}
+    for name in plan.elements:
+        width = SENSOR_ELEMENTS.get(name) or SEGMENT_ELEMENTS[name]
+        what = "sensor" if name in SENSOR_ELEMENTS else "segment"
+        texts = [texts.get(name) for _, texts in frames]
+        labels = plan.sensors if what == "sensor" else plan.segments
+        if None in texts:
+            _bad_frame(path, frames, texts.index(None), f"has no <{name}> element; expected it in every normal "
+                       "frame like the first")
+        if not labels:
+            labels.extend(f"{what}{i + 1}" for i in range(len(texts[0].split()) // width))
+        want = len(labels) * width
+        try:  # one C-level parse per element and block: one row per frame
+            flat = np.loadtxt([tx.replace("\n", " ").replace("\r", " ") for tx in texts], dtype=np.float64,
+                              ndmin=2, comments=None)
+        except ValueError:
+            flat = None
+        if flat is None or flat.shape != (len(frames), want):
+            for i, tx in enumerate(texts):
+                bad = next((tok for tok in tx.split() if not is_number(tok)), None)
+                if bad is not None:
+                    _bad_frame(path, frames, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
+                if len(tx.split()) != want:
+                    _bad_frame(path, frames, i, f"<{name}> holds {len(tx.split())} numbers; expected {want} "
+                               f"({width} per {what} × {len(labels)} {what}s)")
+            raise InputFormatError(path, f"<{name}>: unreadable numbers in frames index={frames[0][0].get('index')}"
+                                   f"..{frames[-1][0].get('index')}")
+        out[name] = flat.reshape(len(frames), len(labels), width)
+    return out
+
+
+def _num(path: Path, frames: list[Frame], i: int, name: str) -> float:
+    """Attribute ``name`` of frame ``i`` as a finite number (that ns can hold), else an InputFormatError."""
+    text = frames[i][0].get(name)
+    try:
+        v = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        v = np.nan
+    if not abs(v) < 2**53:  # NaN, inf and values no ns time can hold
+        _bad_frame(path, frames, i, f"attribute {name}={text!r}; expected a finite number")
+    return v
+
+
+def _rec_date_ns(text: str) -> int | None:
+    """``recDate`` such as ``Thu Jun 09 12:02:17.583 2016`` (local time of the PC) -> ns, read as UTC."""
+    for fmt in ("%a %b %d %H:%M:%S.%f %Y", "%a %b %d %H:%M:%S %Y", "%Y-%m-%d %H:%M:%S.%f", "%Y-%m-%d %H:%M:%S"):
+        try:
+            return datetime_ns(_dt.datetime.strptime(" ".join(text.split()), fmt).replace(tzinfo=_dt.UTC))
+        except ValueError:
+            continue
     return None
+
+
+def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, options: ConvertOptions,
+           warnings: list[str]) -> tuple[str, int]:
+    """(clock source, ns of ``time = 0``): the frames' epoch ``ms``, else ``start_ns``, recDateMSecsSinceEpoch,
+    recDate (each skipped, with a warning, when it gives a start before 2000)."""
+    t0_rel = int(round(time0 * 1e6))
+    candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
+    if first[0][0].get("ms") not in (None, ""):
+        candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms") - time0) * 1e6))))
+    if options.start_ns is not None:
+        candidates.append(("--start", check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
+    if subj.get("recDateMSecsSinceEpoch"):
+        try:
+            candidates.append(("mvnx:recDateMSecsSinceEpoch", int(subj["recDateMSecsSinceEpoch"]) * 1_000_000))
+        except ValueError:
+            raise InputFormatError(path, f"recDateMSecsSinceEpoch={subj['recDateMSecsSinceEpoch']!r}; expected "
+                                   "integer ms since the epoch") from None
+    rec_date = _rec_date_ns(subj.get("recDate", ""))
+    if rec_date is not None:
+        candidates.append(("mvnx:recDate (local time of the recording PC, read as UTC)", rec_date))
+    usable = [(c, e) for c, e in candidates if e + t0_rel >= EARLIEST_NS]
+    warnings.extend(f"{c} gives a start before 2000; not used" for c, e in candidates if (c, e) not in usable)
+    if not usable:
+        raise UserError(f"{path}: no absolute time (no usable ms attribute on frames, recDateMSecsSinceEpoch or "
+                        "recDate); pass --start ISO8601")
+    clock, epoch0 = usable[0]
+    if options.start_ns is not None and clock != "--start":
+        warnings.append(f"--start ignored: the frames carry their own epoch time ({clock})")
+    if clock.startswith("mvnx:recDate "):
+        warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
+                        "time zone, read as UTC; pass --start for the exact time")
+    return clock, epoch0
+
+
+def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray], first: list[Frame],
+              options: ConvertOptions) -> tuple[RecordingInfo, list[SensorInfo]]:
+    """The recording's and the sensors' descriptions; decides ``plan``'s frame, acceleration source and clock."""
+    warnings: list[str] = []
+    subj = h.subject
+    plan.time0_ms = _num(path, first, 0, "time")
+    plan.index0 = int(_num(path, first, 0, "index")) if first[0][0].get("index") not in (None, "") else None
+    clock, plan.epoch0_ns = _clock(path, first, subj, plan.time0_ms, options, warnings)
+
+    detected = err = mag_mag = None  # heading frame from the magnetometer rotated into MVN's global frame
+    if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
+        m = arrays["sensorMagneticField"].reshape(-1, 3)
+        try:
+            detected, err = detect_heading_frame(quat_normalize(arrays["sensorOrientation"].reshape(-1, 4)), m)
+            mag_mag = robust_field_scale(m)
+        except ValueError:
+            pass
+    plan.frame, how = boundary.choose_frame(options, detected, "NWU",
+                                            "MVN default: x = magnetic north, y = west, z = up")
+    plan.acc_from = next((e for e in ("sensorAcceleration", "sensorFreeAcceleration") if e in plan.elements), None)
+    if plan.acc_from == "sensorFreeAcceleration" and "sensorOrientation" not in plan.elements:
+        warnings.append("sensorFreeAcceleration without sensorOrientation: cannot rebuild the sensor-frame "
+                        "acceleration; no acc channel")
+        plan.acc_from = None
+    channels = tuple(c for c, ok in (("acc", plan.acc_from), ("gyr", "sensorAngularVelocity" in plan.elements),
+                                     ("mag", "sensorMagneticField" in plan.elements)) if ok)
+    has_q = "sensorOrientation" in plan.elements
+    acc_note = {"sensorAcceleration": "sensorAcceleration (sensor frame, with gravity) as recorded",
+                "sensorFreeAcceleration": f"rebuilt from sensorFreeAcceleration and sensorOrientation: "
+                                          f"a_S = R_GS^T (a_free + {GRAVITY_REBUILD} m/s^2 * z_up)",
+                None: "none"}[plan.acc_from]
+    sensors: list[SensorInfo] = []
+    for lab in plan.sensors if any(e in SENSOR_ELEMENTS for e in plan.elements) else []:
+        plan.names[lab] = sanitize_name(lab)
+        sensors.append(SensorInfo(
+            name=plan.names[lab], product="Xsens MVN motion tracker", nominal_rate_hz=plan.rate_hz, placement=lab,
+            channels=channels, orientation_sources=("reference",) if has_q else (),
+            extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": plan.acc_from ==
+                   "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
+                   "reference": "sensorOrientation (MVN fusion)" if has_q else None}))
+    for lab, sid in (h.segments or [(s, "") for s in plan.segments]) if "orientation" in plan.elements else []:
+        plan.names[SEGMENT_PREFIX + lab] = SEGMENT_PREFIX + sanitize_name(lab)
+        sensors.append(SensorInfo(
+            name=SEGMENT_PREFIX + sanitize_name(lab), product="Xsens MVN body segment (biomechanical model)",
+            nominal_rate_hz=plan.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
+            extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
+                   "reference": "segment orientation q_GB from MVN's body model (not a sensor)"}))
+
+    keep = options.keep_personal_metadata
+    mvnx_meta: dict[str, Any] = {
+        "mvnx_version": h.version, "mvn_version": h.mvn.get("version", ""), "mvn_build": h.mvn.get("build", ""),
+        "frame_rate_hz": plan.rate_hz, "segment_count": len(plan.segments), "sensor_count": len(plan.sensors),
+        "joint_count": h.joints,
+        **{k: subj[k] for k in ("configuration", "userScenario", "processingQuality", "recDate",
+                                "recDateMSecsSinceEpoch") if k in subj},
+        "calibration_frames_skipped": dict(h.calibration),
+        "elements_read": plan.elements, "elements_not_converted": [e for e in h.elements if e not in plan.elements],
+        "gravity_rebuild_m_s2": GRAVITY_REBUILD if plan.acc_from == "sensorFreeAcceleration" else None,
+    }
+    if keep:
+        mvnx_meta.update(subject_label=subj.get("label", ""), originalFilename=subj.get("originalFilename", ""),
+                         comments=h.comments)
+    else:
+        withheld = [k for k in ("label", "originalFilename") if subj.get(k)] + (["comment"] if h.comments else [])
+        mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (pass --keep-personal-metadata)"
+                                          if withheld else "none found")
+    info = boundary.recording_info(
+        "mvnx", [path], options, warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn",
+        session=path.stem, start_ns=check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"),
+        clock_source=clock,
+        source_frame={"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
+                      "heading_error_deg": None if err is None else round(err, 2), "used": plan.frame, "how": how,
+                      "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
+        extra={"mvnx": mvnx_meta, "time": "t0 + (index - index0)/frameRate when it matches the time attribute "
+                                          "within 1 ms, else the time attribute (ms)",
+               "ms_attribute_max_deviation_ms": None})
+    return info, sensors
+
+
+def _times(path: Path, frames: list[Frame], plan: _Plan, info: RecordingInfo) -> NDArray[np.int64]:
+    """The frames' times in ns: ``index / frameRate`` from the first frame where it agrees with the ``time``
+    attribute (ms) within 1 ms, else ``time``; the largest deviation of the ``ms`` attribute is recorded."""
+    attr = {k: [a.get(k) for a, _ in frames] for k in ("index", "time", "ms")}
+    try:
+        time_ms = np.array(attr["time"], dtype=np.float64)
+    except (TypeError, ValueError):
+        i = next(i for i, t in enumerate(attr["time"]) if not is_number(t or ""))
+        _bad_frame(path, frames, i, f"attribute time={attr['time'][i]!r}; expected ms since the start")
+    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= LATEST_NS))
+    if far.size:
+        _bad_frame(path, frames, int(far[0]), f"attribute time={attr['time'][int(far[0])]!r}: the time is outside "
+                   f"{TIME_RANGE_TEXT}; expected ms since the start")
+    t = None
+    if plan.rate_hz and plan.index0 is not None:
+        try:
+            rel_ns = np.rint((np.array(attr["index"], dtype=np.int64) - plan.index0) * (1e9 / plan.rate_hz)
+                             ).astype(np.int64)
+        except (TypeError, ValueError):
+            rel_ns = None
+        if rel_ns is not None and np.all(np.abs(rel_ns / 1e6 + plan.time0_ms - time_ms) <= 1.0 + 1e-6):
+            t = plan.epoch0_ns + int(round(plan.time0_ms * 1e6)) + rel_ns
+        elif rel_ns is not None and not plan.warned_index:
+            plan.warned_index = True
+            info.warnings.append("frame time attributes do not follow index/frameRate; used the time "
+                                 "attribute (ms resolution) where they differ")
+    if t is None:
+        t = plan.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
+    if any(m not in (None, "") for m in attr["ms"]):
+        try:
+            ms = np.array([np.nan if m in (None, "") else m for m in attr["ms"]], dtype=np.float64)
+            dev = float(np.nanmax(np.abs(ms - (plan.epoch0_ns / 1e6 + time_ms))))
+            prev = info.extra.get("ms_attribute_max_deviation_ms") or 0.0
+            info.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
+        except ValueError:
+            pass
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        _bad_frame(path, frames, i, f"time does not increase (previous frame index={attr['index'][i - 1]} "
+                   f"time={attr['time'][i - 1]}); expected increasing frame times")
+    return t
+
+
+def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, info: RecordingInfo, block_s: float
+            ) -> Iterator[Block]:
+    """Blocks of ``block_s`` seconds of frames: each sensor's IMU and reference blocks, then the segments'."""
+    per = max(1, int(round(block_s * (plan.rate_hz or 60.0))))
+    q_frame = frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
+    up = np.array([0.0, 0.0, GRAVITY_REBUILD])  # z is up in MVN's frame, whichever way x points
+    last_t: int | None = None
+    while block := list(itertools.islice(frames, per)):
+        arrays = _decode(path, block, plan)
+        t = _times(path, block, plan, info)
+        if last_t is not None and t[0] <= last_t:
+            _bad_frame(path, block, 0, "time does not increase from the previous frame; expected increasing frame "
+                       "times")
+        last_t = int(t[-1])
+        q_src = quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
+        for k, lab in enumerate(plan.sensors if any(e in SENSOR_ELEMENTS for e in plan.elements) else []):
+            acc = arrays["sensorAcceleration"][:, k] if plan.acc_from == "sensorAcceleration" else None
+            if plan.acc_from == "sensorFreeAcceleration":
+                acc = quat_rotate(quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
+            gyr, mag = (arrays[e][:, k] if e in arrays else None
+                        for e in ("sensorAngularVelocity", "sensorMagneticField"))
+            if acc is not None or gyr is not None or mag is not None:
+                yield ImuBlock(plan.names[lab], t, acc, gyr, mag)
+            if q_src is not None:
+                yield OrientationBlock(plan.names[lab], "reference", t, quat_mul(q_frame, q_src[:, k]))
+        if "orientation" in arrays:
+            q_seg = quat_normalize(arrays["orientation"])
+            for k, lab in enumerate(plan.segments):
+                yield OrientationBlock(plan.names[SEGMENT_PREFIX + lab], "reference", t, quat_mul(q_frame, q_seg[:, k]))
 
 
 class MvnxConverter:
@@ -211,365 +461,16 @@ class MvnxConverter:
                             f"{', '.join(p.name for p in paths)}. Convert each file on its own")
         path = Path(paths[0])
         header = MvnxHeader()
-        first = _Frames()
-        for attrs, texts in _iterparse(path, header, None):
-            _append(first, attrs, texts)
-            if len(first) >= DETECT_FRAMES:
-                break
-        if not len(first):
+        frames = _iterparse(path, header)
+        first = list(itertools.islice(frames, DETECT_FRAMES))
+        if not first:
             raise InputFormatError(path, "no frame of type \"normal\"; expected recorded frames after the "
                                    "calibration frames")
-        layout = _layout(path, header)
-        arrays = _decode(path, first, layout, header)
-        info, sensors, plan = _describe(path, header, layout, arrays, first, options)
-        apply_placement(sensors, [path], options, info.warnings)
-        blocks = _blocks(path, layout, plan, info, options.block_s)
-        return finish(info, sensors, blocks, {s.name: path for s in sensors})
-
-
-@dataclass
-class _Layout:
-    sensors: list[str]
-    segments: list[str]
-    sensor_elements: list[str]
-    segment_elements: list[str]
-    rate_hz: float | None
-
-
-def _layout(path: Path, h: MvnxHeader) -> _Layout:
-    present = h.elements
-    sensor_el = [e for e in SENSOR_ELEMENTS if e in present]
-    segment_el = [e for e in SEGMENT_ELEMENTS if e in present]
-    if not sensor_el and not segment_el:
-        raise InputFormatError(path, f"normal frames carry none of {', '.join([*SENSOR_ELEMENTS, *SEGMENT_ELEMENTS])}"
-                               f" (found {', '.join(present) or 'nothing'})")
-    segs = [lab for lab, _ in h.segments]
-    sens = list(h.sensors)
-    rate = h.subject.get("frameRate")
-    try:
-        rate_hz = float(rate) if rate else None
-    except ValueError:
-        raise InputFormatError(path, f"subject frameRate={rate!r}; expected a rate in Hz") from None
-    rate_hz = check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
-    for what, labels, count_attr in (("segment", segs, "segmentCount"), ("sensor", sens, "sensorCount")):
-        declared = h.frames.get(count_attr) or (h.subject.get(count_attr) if what == "segment" else None)
-        if declared and not declared.strip().isdigit():
-            raise InputFormatError(path, f"{count_attr}={declared!r}; expected a whole number")
-        if declared and labels and int(declared) != len(labels):
-            raise InputFormatError(path, f"{count_attr}={declared} but {len(labels)} <{what}> labels; expected "
-                                   "them to agree")
-    return _Layout(sens, segs, sensor_el, segment_el, rate_hz)
-
-
-def _append(fr: _Frames, attrs: dict, texts: dict[str, str]) -> None:
-    fr.index.append(attrs.get("index"))
-    fr.time.append(attrs.get("time"))
-    fr.ms.append(attrs.get("ms"))
-    fr.rows.append(texts)
-
-
-def _decode(path: Path, fr: _Frames, layout: _Layout, h: MvnxHeader) -> dict[str, NDArray[np.float64]]:
-    """Element texts of a block -> arrays ``(frames, count, width)``; counts fill in missing labels."""
-    n = len(fr)
-    out: dict[str, NDArray[np.float64]] = {}
-    for name in layout.sensor_elements + layout.segment_elements:
-        width = SENSOR_ELEMENTS.get(name) or SEGMENT_ELEMENTS[name]
-        texts = [r.get(name) for r in fr.rows]
-        labels = layout.sensors if name in SENSOR_ELEMENTS else layout.segments
-        if None in texts:
-            _bad_frame(path, fr, texts.index(None), f"has no <{name}> element; expected it in every normal frame "
-                       "like the first")
-        if not labels:
-            count = len(texts[0].split()) // width
-            labels.extend(f"{'sensor' if name in SENSOR_ELEMENTS else 'segment'}{i + 1}" for i in range(count))
-        want = len(labels) * width
-        try:  # one C-level parse per element and block: one row per frame
-            flat = np.loadtxt([tx.replace("\n", " ").replace("\r", " ") for tx in texts], dtype=np.float64,
-                              ndmin=2, comments=None)
-        except ValueError:
-            flat = None
-        if flat is None or flat.shape != (n, want):
-            for i, tx in enumerate(texts):
-                bad = next((tok for tok in tx.split() if not is_number(tok)), None)
-                if bad is not None:
-                    _bad_frame(path, fr, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
-                got = len(tx.split())
-                if got != want:
-                    what = "sensor" if name in SENSOR_ELEMENTS else "segment"
-                    _bad_frame(path, fr, i, f"<{name}> holds {got} numbers; expected {want} ({width} per {what} "
-                               f"× {len(labels)} {what}s)")
-            raise InputFormatError(path, f"<{name}>: unreadable numbers in frames index={fr.index[0]}..{fr.index[-1]}")
-        out[name] = flat.reshape(n, len(labels), width)
-    return out
-
-
-def _bad_frame(path: Path, fr: _Frames, i: int, message: str) -> None:
-    idx, tm = fr.index[i], fr.time[i]
-    line = _frame_line(path, idx, tm)
-    raise InputFormatError(path, f"frame index={idx} time={tm}: {message}", line=line)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# description
-# ---------------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Plan:
-    frame: str
-    acc_from: str | None
-    epoch0_ns: int
-    """Absolute time (ns) of ``time = 0``."""
-    index0: int | None
-    time0_ms: float
-    rate_hz: float | None
-    names: dict[str, str]
-    """label -> sensor name (sensors) and segment label -> pseudo-sensor name."""
-    warnings_done: set[str] = field(default_factory=set)
-
-
-def _parse_rec_date(text: str) -> int | None:
-    """``recDate`` such as ``Thu Jun 09 12:02:17.583 2016`` (local time of the PC) -> ns, read as UTC."""
-    for fmt in ("%a %b %d %H:%M:%S.%f %Y", "%a %b %d %H:%M:%S %Y", "%Y-%m-%d %H:%M:%S.%f", "%Y-%m-%d %H:%M:%S"):
-        try:
-            d = _dt.datetime.strptime(" ".join(text.split()), fmt).replace(tzinfo=_dt.UTC)
-        except ValueError:
-            continue
-        return datetime_ns(d)
-    return None
-
-
-def _num(path: Path, fr: _Frames, i: int, name: str, text: str | None) -> float:
-    try:
-        v = float(text)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        v = np.nan
-    if not abs(v) < 2**53:  # NaN, inf and values no ns time can hold
-        _bad_frame(path, fr, i, f"attribute {name}={text!r}; expected a finite number")
-    return v
-
-
-def _clock(path: Path, first: _Frames, subj: dict[str, str], time0: float, options: ConvertOptions,
-           warnings: list[str]) -> tuple[str, int]:
-    """(clock source, ns of ``time = 0``): the frames' epoch ``ms``, else ``--start``, recDateMSecsSinceEpoch,
-    recDate (each skipped, with a warning, when it gives a start before 2000)."""
-    t0_rel = int(round(time0 * 1e6))
-    candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
-    if first.ms[0] not in (None, ""):
-        candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms", first.ms[0]) - time0) * 1e6))))
-    if options.start_ns is not None:
-        candidates.append(("--start", check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
-    if subj.get("recDateMSecsSinceEpoch"):
-        try:
-            candidates.append(("mvnx:recDateMSecsSinceEpoch", int(subj["recDateMSecsSinceEpoch"]) * 1_000_000))
-        except ValueError:
-            raise InputFormatError(path, f"recDateMSecsSinceEpoch={subj['recDateMSecsSinceEpoch']!r}; expected "
-                                   "integer ms since the epoch") from None
-    rec_date = _parse_rec_date(subj.get("recDate", ""))
-    if rec_date is not None:
-        candidates.append(("mvnx:recDate (local time of the recording PC, read as UTC)", rec_date))
-    usable = [(c, e) for c, e in candidates if e + t0_rel >= EARLIEST_NS]
-    for c, _ in candidates:
-        if (c, _) not in usable:
-            warnings.append(f"{c} gives a start before 2000; not used")
-    if not usable:
-        raise UserError(f"{path}: no absolute time (no usable ms attribute on frames, recDateMSecsSinceEpoch or "
-                        "recDate); pass --start ISO8601")
-    clock, epoch0 = usable[0]
-    if options.start_ns is not None and clock != "--start":
-        warnings.append(f"--start ignored: the frames carry their own epoch time ({clock})")
-    if clock.startswith("mvnx:recDate "):
-        warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
-                        "time zone, read as UTC; pass --start for the exact time")
-    return clock, epoch0
-
-
-def _describe(path: Path, h: MvnxHeader, layout: _Layout, arrays: dict[str, NDArray], first: _Frames,
-              options: ConvertOptions) -> tuple[RecordingInfo, list[SensorInfo], _Plan]:
-    warnings: list[str] = []
-    time0 = _num(path, first, 0, "time", first.time[0])
-    index0 = int(_num(path, first, 0, "index", first.index[0])) if first.index[0] not in (None, "") else None
-    subj = h.subject
-    clock, epoch0 = _clock(path, first, subj, time0, options, warnings)
-
-    # heading frame from the magnetometer rotated into MVN's global frame
-    detected = err = None
-    mag_mag = None
-    if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
-        q = arrays["sensorOrientation"].reshape(-1, 4)
-        m = arrays["sensorMagneticField"].reshape(-1, 3)
-        try:
-            detected, err = detect_heading_frame(quat_normalize(q), m)
-            mag_mag = robust_field_scale(m)
-        except ValueError:
-            pass
-    frame, how = choose_frame(options, detected, "NWU", "MVN default: x = magnetic north, y = west, z = up")
-
-    acc_from = ("sensorAcceleration" if "sensorAcceleration" in layout.sensor_elements else
-                "sensorFreeAcceleration" if "sensorFreeAcceleration" in layout.sensor_elements else None)
-    if acc_from == "sensorFreeAcceleration" and "sensorOrientation" not in layout.sensor_elements:
-        warnings.append("sensorFreeAcceleration without sensorOrientation: cannot rebuild the sensor-frame "
-                        "acceleration; no acc channel")
-        acc_from = None
-    channels = tuple(c for c, ok in (("acc", acc_from), ("gyr", "sensorAngularVelocity" in layout.sensor_elements),
-                                     ("mag", "sensorMagneticField" in layout.sensor_elements)) if ok)
-    has_sensor_q = "sensorOrientation" in layout.sensor_elements
-    names: dict[str, str] = {}
-    sensors: list[SensorInfo] = []
-    acc_note = {"sensorAcceleration": "sensorAcceleration (sensor frame, with gravity) as recorded",
-                "sensorFreeAcceleration": f"rebuilt from sensorFreeAcceleration and sensorOrientation: "
-                                          f"a_S = R_GS^T (a_free + {GRAVITY_REBUILD} m/s^2 * z_up)",
-                None: "none"}[acc_from]
-    if layout.sensor_elements:
-        for lab in layout.sensors:
-            name = sanitize_name(lab)
-            names[lab] = name
-            sensors.append(SensorInfo(
-                name=name, product="Xsens MVN motion tracker", nominal_rate_hz=layout.rate_hz, placement=lab,
-                channels=channels, orientation_sources=("reference",) if has_sensor_q else (),
-                extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": acc_from ==
-                       "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
-                       "reference": "sensorOrientation (MVN fusion)" if has_sensor_q else None}))
-    if layout.segment_elements:
-        for (lab, sid) in h.segments or [(s, "") for s in layout.segments]:
-            name = SEGMENT_PREFIX + sanitize_name(lab)
-            names[SEGMENT_PREFIX + lab] = name
-            sensors.append(SensorInfo(
-                name=name, product="Xsens MVN body segment (biomechanical model)", nominal_rate_hz=layout.rate_hz,
-                placement=lab, channels=(), orientation_sources=("reference",),
-                extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
-                       "reference": "segment orientation q_GB from MVN's body model (not a sensor)"}))
-
-    keep = options.keep_personal_metadata
-    mvnx_meta: dict[str, Any] = {
-        "mvnx_version": h.version, "mvn_version": h.mvn.get("version", ""), "mvn_build": h.mvn.get("build", ""),
-        "frame_rate_hz": layout.rate_hz, "segment_count": len(layout.segments), "sensor_count": len(layout.sensors),
-        "joint_count": h.joints,
-        **{k: subj[k] for k in ("configuration", "userScenario", "processingQuality", "recDate",
-                                "recDateMSecsSinceEpoch") if k in subj},
-        "calibration_frames_skipped": dict(h.calibration),
-        "elements_read": layout.sensor_elements + layout.segment_elements,
-        "elements_not_converted": [e for e in h.elements if e not in layout.sensor_elements + layout.segment_elements],
-        "gravity_rebuild_m_s2": GRAVITY_REBUILD if acc_from == "sensorFreeAcceleration" else None,
-    }
-    if keep:
-        mvnx_meta.update(subject_label=subj.get("label", ""), originalFilename=subj.get("originalFilename", ""),
-                         comments=h.comments)
-    else:
-        withheld = [k for k in ("label", "originalFilename") if subj.get(k)] + (["comment"] if h.comments else [])
-        mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (pass --keep-personal-metadata)"
-                                          if withheld else "none found")
-    info = recording_info(
-        "mvnx", [path], options, warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn",
-        session=path.stem,
-        start_ns=check_log_time(epoch0 + int(round(time0 * 1e6)), "recording start"),
-        clock_source=clock,
-        source_frame={"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
-                      "heading_error_deg": None if err is None else round(err, 2), "used": frame, "how": how,
-                      "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
-        extra={"mvnx": mvnx_meta, "time": "t0 + (index - index0)/frameRate when it matches the time attribute "
-                                          "within 1 ms, else the time attribute (ms)",
-               "ms_attribute_max_deviation_ms": None},
-    )
-    plan = _Plan(frame=frame, acc_from=acc_from, epoch0_ns=epoch0, index0=index0, time0_ms=time0,
-                 rate_hz=layout.rate_hz, names=names)
-    return info, sensors, plan
-
-
-# ---------------------------------------------------------------------------------------------------------
-# streaming
-# ---------------------------------------------------------------------------------------------------------
-
-
-def _times(path: Path, fr: _Frames, plan: _Plan, info: RecordingInfo) -> NDArray[np.int64]:
-    n = len(fr)
-    try:
-        time_ms = np.array(fr.time, dtype=np.float64)
-    except (TypeError, ValueError):
-        i = next(i for i, t in enumerate(fr.time) if not is_number(t or ""))
-        _bad_frame(path, fr, i, f"attribute time={fr.time[i]!r}; expected ms since the start")
-        raise
-    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= LATEST_NS))
-    if far.size:
-        _bad_frame(path, fr, int(far[0]), f"attribute time={fr.time[int(far[0])]!r}: the time is outside "
-                   f"{TIME_RANGE_TEXT}; expected ms since the start")
-    t = None
-    if plan.rate_hz and plan.index0 is not None:
-        try:
-            idx = np.array(fr.index, dtype=np.int64)
-        except (TypeError, ValueError):
-            idx = None
-        if idx is not None:
-            rel_ns = np.rint((idx - plan.index0) * (1e9 / plan.rate_hz)).astype(np.int64)
-            if np.all(np.abs(rel_ns / 1e6 + plan.time0_ms - time_ms) <= 1.0 + 1e-6):
-                t = plan.epoch0_ns + int(round(plan.time0_ms * 1e6)) + rel_ns
-            elif "index" not in plan.warnings_done:
-                plan.warnings_done.add("index")
-                info.warnings.append("frame time attributes do not follow index/frameRate; used the time "
-                                     "attribute (ms resolution) where they differ")
-    if t is None:
-        t = plan.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
-    if any(m not in (None, "") for m in fr.ms):
-        try:
-            ms = np.array([np.nan if m in (None, "") else m for m in fr.ms], dtype=np.float64)
-            dev = float(np.nanmax(np.abs(ms - (plan.epoch0_ns / 1e6 + time_ms)))) if n else 0.0
-            prev = info.extra.get("ms_attribute_max_deviation_ms") or 0.0
-            info.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
-        except ValueError:
-            pass
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        _bad_frame(path, fr, i, f"time does not increase (previous frame index={fr.index[i - 1]} "
-                   f"time={fr.time[i - 1]}); expected increasing frame times")
-    return t
-
-
-def _blocks(path: Path, layout: _Layout, plan: _Plan, info: RecordingInfo, block_s: float) -> Iterator[Block]:
-    per = max(1, int(round(block_s * (plan.rate_hz or 60.0))))
-    wanted = set(layout.sensor_elements + layout.segment_elements)
-    header = MvnxHeader()
-    fr = _Frames()
-    last_t: int | None = None
-    for attrs, texts in _iterparse(path, header, wanted):
-        _append(fr, attrs, texts)
-        if len(fr) >= per:
-            last_t = yield from _emit(path, fr, layout, plan, info, last_t)
-            fr = _Frames()
-    if len(fr):
-        yield from _emit(path, fr, layout, plan, info, last_t)
-
-
-def _emit(path: Path, fr: _Frames, layout: _Layout, plan: _Plan, info: RecordingInfo,
-          last_t: int | None) -> Iterator[Block]:
-    arrays = _decode(path, fr, layout, MvnxHeader())
-    t = _times(path, fr, plan, info)
-    q_frame = frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
-    if last_t is not None and t[0] <= last_t:
-        _bad_frame(path, fr, 0, "time does not increase from the previous frame; expected increasing frame times")
-    if layout.sensor_elements:
-        q_src = quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
-        for k, lab in enumerate(layout.sensors):
-            name = plan.names[lab]
-            acc = gyr = mag = None
-            if plan.acc_from == "sensorAcceleration":
-                acc = arrays["sensorAcceleration"][:, k]
-            elif plan.acc_from == "sensorFreeAcceleration":
-                up = np.array([0.0, 0.0, GRAVITY_REBUILD])  # z is up in MVN's frame, whichever way x points
-                acc = quat_rotate(quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
-            if "sensorAngularVelocity" in arrays:
-                gyr = arrays["sensorAngularVelocity"][:, k]
-            if "sensorMagneticField" in arrays:
-                mag = arrays["sensorMagneticField"][:, k]
-            if acc is not None or gyr is not None or mag is not None:
-                yield ImuBlock(name, t, acc, gyr, mag)
-            if q_src is not None:
-                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_src[:, k]))
-    if "orientation" in arrays:
-        q_seg = quat_normalize(arrays["orientation"])
-        for k, lab in enumerate(layout.segments):
-            yield OrientationBlock(plan.names[SEGMENT_PREFIX + lab], "reference", t, quat_mul(q_frame, q_seg[:, k]))
-    return int(t[-1])
+        plan = _layout(path, header)
+        info, sensors = _describe(path, header, plan, _decode(path, first, plan), first, options)
+        boundary.apply_placement(sensors, [path], options, info.warnings)
+        blocks = _blocks(path, itertools.chain(first, frames), plan, info, options.block_s)
+        return boundary.finish(info, sensors, blocks, {s.name: path for s in sensors})
 
 
 register(MvnxConverter())
