@@ -17,11 +17,14 @@ the rate, the clock and the heading convention.  This module decides, the same w
   counted and warned about, and a stream that would lose most of its rows is refused; the doubts of
   :class:`converters.quality.QualityMonitor` (NaN runs, values out of range, duplicated rows) become warnings;
 * **metadata** (:func:`recording_info`): the recording's description with converter, version and sources.
+
+A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; the rest is done here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -169,6 +172,39 @@ def finish(info: RecordingInfo, sensors: list[SensorInfo], blocks: Iterable[Bloc
     return Recording(info, sensors, guarded(blocks, sensors, info.warnings, files or {}))
 
 
+@dataclass
+class Facts:
+    """What a format found in its files, with the clock and frame it settled by :func:`start_time` and
+    :func:`choose_frame`: everything :func:`build` needs to make the recording."""
+
+    converter: str
+    inputs: list[Path]
+    """The data files (a placement mapping is looked for beside them)."""
+    sensors: list[SensorInfo]
+    blocks: Iterable[Block]
+    """Streamed lazily, each sensor's in time order; a generator may still add to ``warnings``."""
+    files: dict[str, Path]
+    """Sensor name -> the file its rows come from (for messages)."""
+    start_ns: int
+    clock_source: str
+    source_frame: dict[str, Any]
+    warnings: list[str]
+    session: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+    other_sources: list[Path] = field(default_factory=list)
+    """Files besides the inputs recorded as sources (a column mapping)."""
+
+
+def build(facts: Facts, options: ConvertOptions) -> Recording:
+    """The recording of a format's facts: the placement applied to its sensors, its description (subject,
+    converter, version, sources) and its blocks passed through :func:`guarded`."""
+    apply_placement(facts.sensors, facts.inputs, options, facts.warnings)
+    info = recording_info(facts.converter, [*facts.inputs, *facts.other_sources], options, facts.warnings,
+                          session=facts.session, start_ns=facts.start_ns, clock_source=facts.clock_source,
+                          source_frame=facts.source_frame, extra=facts.extra)
+    return finish(info, facts.sensors, facts.blocks, facts.files)
+
+
 def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[str], files: dict[str, Path]
             ) -> Iterator[Block]:
     """``blocks`` with each sensor's time made strictly increasing, and the doubts about them as warnings.
@@ -229,6 +265,6 @@ def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) 
     return max(1, int(round((rate_hz or default_hz) * block_s)))
 
 
-__all__ = ["NS_PER_S", "apply_placement", "check_rate", "choose_frame", "finish", "frame_override",
+__all__ = ["NS_PER_S", "Facts", "apply_placement", "build", "check_rate", "choose_frame", "finish", "frame_override",
            "guarded", "load_placement", "recording_info", "seconds_per_block", "sensor_name", "start_time",
            "time_to_ns"]

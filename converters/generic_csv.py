@@ -21,36 +21,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from converters import units
-from converters.boundary import (
-    apply_placement,
-    check_rate,
-    finish,
-    frame_override,
-    recording_info,
-    seconds_per_block,
-    sensor_name,
-    start_time,
-    time_to_ns,
-)
-from converters.csv_stream import (
-    DECIMAL_COMMA_RE,
-    FLOAT,
-    INT,
-    CsvLayout,
-    SensorColumns,
-    column_blocks,
-    first_pass,
-    rate_from_steps,
-    read_head_lines,
-)
+from converters import boundary, csv_stream, units
+from converters.csv_stream import DECIMAL_COMMA_RE, FLOAT, INT, CsvLayout, SensorColumns
 from converters.registry import ConvertOptions, register
-from toolkit.conventions import (
-    EARLIEST_NS,
-    GLOBAL_FRAMES,
-    check_log_time,
-    parse_time,
-)
+from toolkit.conventions import EARLIEST_NS, GLOBAL_FRAMES, check_log_time, parse_time
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Recording, SensorInfo
 
@@ -171,7 +145,7 @@ def read_mapping(path: str | Path) -> Mapping:
         m.rate_hz = tm["rate_hz"]
         if not isinstance(m.rate_hz, (int, float)) or isinstance(m.rate_hz, bool) or not m.rate_hz > 0:
             raise _err(path, f"[time] rate_hz: expected a positive number, found {m.rate_hz!r}")
-        m.rate_hz = check_rate(float(m.rate_hz), path, "[time] rate_hz")
+        m.rate_hz = boundary.check_rate(float(m.rate_hz), path, "[time] rate_hz")
     if "start" in tm:
         try:
             m.start_ns = parse_time(str(tm["start"]), "[time] start")
@@ -267,7 +241,7 @@ def _split_cells(line: str, delim: str) -> list[str]:
 
 
 def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
-    lines = read_head_lines(path, m.skip_rows + 60)
+    lines = csv_stream.read_head_lines(path, m.skip_rows + 60)
     if len(lines) <= m.skip_rows:
         raise InputFormatError(path, f"expected data after the {m.skip_rows} skipped line(s), found none",
                                line=len(lines) + 1)
@@ -325,7 +299,7 @@ def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str
 def _relative_start(m: Mapping, options: ConvertOptions, warnings: list[str], warning: str) -> tuple[int, str]:
     """Time 0 of a relative time column (or of a fixed rate): --start, the mapping's start, else 2000-01-01."""
     found = None if m.start_ns is None else (m.start_ns, "mapping [time] start")
-    return start_time(options, found, EARLIEST_NS, "assumed 2000-01-01T00:00:00Z", warnings, warning,
+    return boundary.start_time(options, found, EARLIEST_NS, "assumed 2000-01-01T00:00:00Z", warnings, warning,
                       "[time] start")
 
 
@@ -339,7 +313,7 @@ def _file(m: Mapping, p: Path, used: set[str], frame: str | None) -> _File:
     time_col = _resolve(m, p, names, m.time_column, "[time] column") if m.time_column is not None else None
     sensors = []
     for sm in m.sensors:
-        name = sm.name.replace("{file}", sensor_name(p.stem, "")).strip("_") or "sensor"
+        name = sm.name.replace("{file}", boundary.sensor_name(p.stem, "")).strip("_") or "sensor"
         if name in used:
             raise InputFormatError(m.path, f"sensor name {name!r} is used twice; with several files put "
                                    "{file} in the name")
@@ -361,7 +335,7 @@ def _file(m: Mapping, p: Path, used: set[str], frame: str | None) -> _File:
 def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[str]) -> tuple[int, str]:
     """Pass 1 over one file: magnetometer scales and rate into its sensors, its time offset into ``f``;
     returns the file's start (ns) and clock source."""
-    scan = first_pass(f.layout, (f.time_col, _time_type(m)) if f.time_col else None,
+    scan = csv_stream.first_pass(f.layout, (f.time_col, _time_type(m)) if f.time_col else None,
                       {si.name: sc.columns["mag"] for sm, si, sc in f.sensors if "mag" in sc.columns and sm.mag_factor},
                       8192)
     for sm, si, sc in f.sensors:
@@ -385,8 +359,8 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
     if scan.first_time is None:
         raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
     factor = units.time_factor(m.time_unit)
-    first_ns = int(time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line, f.time_col)[0])
-    rate = rate_from_steps(scan.steps, 1e9 / factor)
+    first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line, f.time_col)[0])
+    rate = csv_stream.rate_from_steps(scan.steps, 1e9 / factor)
     for _, si, _ in f.sensors if rate else []:
         si.nominal_rate_hz = round(rate, 6)
     if m.origin is None and first_ns >= EARLIEST_NS:
@@ -405,13 +379,16 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
 
 def _time_axis(m: Mapping, f: _File) -> tuple[dict[str, str], Callable[[dict[str, NDArray], int, int], NDArray]]:
     """The columns one file's time is read from, and the function giving a chunk's int64 ns."""
-    if f.time_col:
-        factor = units.time_factor(m.time_unit)
-        return {f.time_col: _time_type(m)}, lambda cols, line, _: time_to_ns(cols[f.time_col], factor, f.path, line,
-                                                                             f.time_col, f.offset_ns)
-    step = 1e9 / m.rate_hz
-    return {}, lambda cols, _, row: np.int64(f.offset_ns) + np.rint(
-        np.arange(row, row + len(next(iter(cols.values()))), dtype=np.int64) * step).astype(np.int64)
+    factor, step = units.time_factor(m.time_unit), 1e9 / (m.rate_hz or 1.0)
+
+    def from_column(cols: dict[str, NDArray], line: int, _: int) -> NDArray[np.int64]:
+        return boundary.time_to_ns(cols[f.time_col], factor, f.path, line, f.time_col, f.offset_ns)
+
+    def from_rate(cols: dict[str, NDArray], _: int, row: int) -> NDArray[np.int64]:
+        i = np.arange(row, row + len(next(iter(cols.values()))), dtype=np.int64)
+        return np.int64(f.offset_ns) + np.rint(i * step).astype(np.int64)
+
+    return ({f.time_col: _time_type(m)}, from_column) if f.time_col else ({}, from_rate)
 
 
 class GenericCsvConverter:
@@ -432,29 +409,28 @@ class GenericCsvConverter:
         m = read_mapping(mpath)
         if m.time_column is None and m.rate_hz is None:
             if options.rate_hz:
-                m.rate_hz = check_rate(float(options.rate_hz), m.path, "rate")
+                m.rate_hz = boundary.check_rate(float(options.rate_hz), m.path, "rate")
             else:
                 raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or --rate)")
-        override = frame_override(options)
+        override = boundary.frame_override(options)
         used: set[str] = set()
         files = [_file(m, p, used, override) for p in paths]
         warnings: list[str] = []
         clocks = [_first_pass(m, f, options, warnings) for f in files]  # first time, median period, field scales
         infos = [si for f in files for _, si, _ in f.sensors]
-        apply_placement(infos, paths, options, warnings)
         frames = sorted({sm.quat_frame for sm in m.sensors if "quat" in sm.cols})
-        info = recording_info(
-            NAME, [*paths, m.path], options, warnings, session=paths[0].stem, start_ns=min(c[0] for c in clocks),
-            clock_source=clocks[-1][1],
+        per = boundary.seconds_per_block(max([si.nominal_rate_hz or 0 for si in infos] + [1.0]), options.block_s, 1.0)
+        blocks = (b for f in files for b in csv_stream.column_blocks(f.layout, *_time_axis(m, f),
+                                                                     [sc for *_, sc in f.sensors], per))
+        return boundary.build(boundary.Facts(
+            NAME, inputs=paths, sensors=infos, blocks=blocks, warnings=warnings, other_sources=[m.path],
+            files={si.name: f.path for f in files for _, si, _ in f.sensors}, session=paths[0].stem,
+            start_ns=min(c[0] for c in clocks), clock_source=clocks[-1][1],
             source_frame={"header": None, "mapping": frames or None, "override": override,
                           "used": override or (frames[0] if len(frames) == 1 else frames or None)},
             extra={"mapping": m.path.name, "delimiter": m.delimiter, "decimal": m.decimal, "skip_rows": m.skip_rows,
                    "time": {"column": m.time_column, "unit": m.time_unit if m.time_column is not None else None,
-                            "origin": m.origin, "rate_hz": m.rate_hz}})
-        per = seconds_per_block(max([si.nominal_rate_hz or 0 for si in infos] + [1.0]), options.block_s, 1.0)
-        blocks = (b for f in files for b in column_blocks(f.layout, *_time_axis(m, f), [sc for *_, sc in f.sensors],
-                                                          per))
-        return finish(info, infos, blocks, {si.name: f.path for f in files for _, si, _ in f.sensors})
+                            "origin": m.origin, "rate_hz": m.rate_hz}}), options)
 
 
 register(GenericCsvConverter())

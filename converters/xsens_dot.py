@@ -20,26 +20,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters import boundary
-from converters.boundary import (
-    check_rate,
-    choose_frame,
-    finish,
-    frame_override,
-    recording_info,
-    seconds_per_block,
-    sensor_name,
-)
-from converters.csv_stream import (
-    FLOAT,
-    INT,
-    CsvLayout,
-    SensorColumns,
-    cut_blocks,
-    process_rows,
-    read_head_lines,
-    stream_columns,
-)
+from converters import boundary, csv_stream
+from converters.csv_stream import FLOAT, INT, CsvLayout, SensorColumns, cut_blocks, process_rows, stream_columns
 from converters.registry import ConvertOptions, register
 from toolkit.conventions import (
     GRAVITY,
@@ -127,7 +109,7 @@ def _is_dot_head(text: str) -> bool:
 
 def parse_header(path: Path) -> DotFile:
     """Read the ``Key:,Value`` header and the column names of a DOT export."""
-    lines = read_head_lines(path, MAX_HEADER_LINES)
+    lines = csv_stream.read_head_lines(path, MAX_HEADER_LINES)
     delimiter = ","
     header: dict[str, str] = {}
     for i, raw in enumerate(lines):
@@ -165,7 +147,7 @@ def parse_header(path: Path) -> DotFile:
                     raise InputFormatError(path, str(e), line=header.get("_StartTime_line")) from None
             rate = header.get("OutputRate", "")
             m = re.match(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*Hz", rate, re.IGNORECASE)
-            f.rate_hz = check_rate(float(m.group(1)), path, "OutputRate") if m else None
+            f.rate_hz = boundary.check_rate(float(m.group(1)), path, "OutputRate") if m else None
             return f
         if ":" in ln and delimiter in ln:
             key, _, value = ln.partition(delimiter)
@@ -204,10 +186,10 @@ def _sensor_name(f: DotFile, used: set[str]) -> tuple[str, str]:
     prefix = m.group("prefix") if m else ""
     tag = f.header.get("DeviceTag", "")
     placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
-    name = sensor_name(prefix or tag or f.path.stem, "dot")
+    name = boundary.sensor_name(prefix or tag or f.path.stem, "dot")
     cand, k = name, 2
     while cand in used:
-        extra = sensor_name(tag, "")
+        extra = boundary.sensor_name(tag, "")
         cand = f"{name}_{extra}" if extra and f"{name}_{extra}" not in used else f"{name}_{k}"
         k += 1
     used.add(cand)
@@ -420,7 +402,7 @@ class XsensDotConverter:
         synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
         offsets, bases, clock = _clock(files, synced, options, warnings)
 
-        frame, _ = choose_frame(options, None, "ENU", "documented")
+        frame, _ = boundary.choose_frame(options, None, "ENU", "documented")
         used: set[str] = set()
         sensors, states = [], []
         for f, off, b in zip(files, offsets, bases, strict=True):
@@ -433,22 +415,19 @@ class XsensDotConverter:
             "documented": "ENU, y = magnetic north (Xsens DOT user manual: local earth frame L)",
             "detected": sorted(det_frames)[0] if len(det_frames) == 1 else (sorted(det_frames) or None),
             "assumed": None if options.global_frame or det_frames else "ENU (no magnetometer to detect from)",
-            "override": frame_override(options),
+            "override": boundary.frame_override(options),
             "used": frame,
         }
         if det_frames and not options.global_frame and det_frames != {"ENU"}:
             warnings.append(f"heading detected from the magnetometer suggests {sorted(det_frames)}, not the "
                             "documented ENU; pass --global-frame to use it")
-        per_block = seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
-        first_start = min(off + (f.first_stf + b) * 1000 for f, off, b in zip(files, offsets, bases, strict=True))
-        session = files[0].header.get("StartTime", "").split(" ")[0]
-        boundary.apply_placement(sensors, [f.path for f in files], options, warnings)
-        info = recording_info(NAME, [f.path for f in files], options, warnings, session=session,
-                              start_ns=int(first_start), clock_source=clock, source_frame=source_frame,
-                              extra={"device_family": "Xsens DOT", "synced": synced,
-                                     "gravity_for_free_acc_m_s2": GRAVITY})
-        return finish(info, sensors, _blocks(states, frame, per_block, info.warnings),
-                      {s.name: f.path for s, f in zip(sensors, files, strict=True)})
+        per_block = boundary.seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
+        return boundary.build(boundary.Facts(
+            NAME, inputs=[f.path for f in files], sensors=sensors, blocks=_blocks(states, frame, per_block, warnings),
+            files={s.name: f.path for s, f in zip(sensors, files, strict=True)}, warnings=warnings,
+            start_ns=int(min(off + (f.first_stf + b) * 1000 for f, off, b in zip(files, offsets, bases, strict=True))),
+            clock_source=clock, source_frame=source_frame, session=files[0].header.get("StartTime", "").split(" ")[0],
+            extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": GRAVITY}), options)
 
 
 register(XsensDotConverter())
