@@ -317,3 +317,13 @@ def test_parse_time_refuses_nonsense_with_a_message(text):
     with pytest.raises(ParameterError, match="^start_ns ") as e:
         cv.parse_time(text)
     assert e.value.parameter == "start_ns"
+
+
+@given(st.lists(st.integers(-50, 50), max_size=30), st.none() | st.integers(-60, 60))
+def test_increasing_mask_keeps_each_row_later_than_every_row_before(t: list[int], last: int | None) -> None:
+    """Row i is kept iff it is later than ``last`` and than all rows before it, kept or not (a dropped row is
+    never above the running maximum), by a loop; and with ``keep`` all True the mask is the same."""
+    arr = np.array(t, dtype=np.int64)
+    expected = [(last is None or v > last) and all(v > u for u in t[:i]) for i, v in enumerate(t)]
+    assert cv.increasing_mask(arr, last).tolist() == expected
+    assert cv.increasing_mask(arr, last, keep=np.ones(arr.size, bool)).tolist() == expected

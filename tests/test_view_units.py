@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolkit.model import ImuBlock, OrientationBlock
-from toolkit.streams import OrientationCursor, batch_imu, paired_orientations
-from toolkit.view.body import SEGMENTS, body_mapping, bone_count, nearest, pose_strips, segment_for
+from toolkit.streams import OrientationCursor, batch_imu, nearest, paired_orientations
+from toolkit.view.body import SEGMENTS, body_mapping, bone_count, pose_strips, segment_for
 from toolkit.view.gaps import GapTracker, break_lines, find_gaps
 from toolkit.view.orientation import Decimator, to_rerun_xyzw
 from toolkit.view.overview import Envelope, Overview, auto_interval_ns
@@ -226,12 +226,13 @@ def test_nearest_with_tolerance() -> None:
     assert ok.tolist() == [True, True, True, False, True, False]
 
 
-def test_advancing_drops_samples_that_go_back() -> None:
-    from toolkit.streams import advancing
+def test_increasing_mask_drops_samples_that_go_back() -> None:
+    """The mask batch_imu/batch_orientation drop samples by (toolkit.conventions.increasing_mask)."""
+    from toolkit.conventions import increasing_mask
 
     t = np.array([5, 6, 7, 3, 4, 8, 8, 9], dtype=np.int64)
-    assert advancing(t, None).tolist() == [True, True, True, False, False, True, False, True]
-    assert advancing(t, 6).tolist() == [False, False, True, False, False, True, False, True]
+    assert increasing_mask(t, None).tolist() == [True, True, True, False, False, True, False, True]
+    assert increasing_mask(t, 6).tolist() == [False, False, True, False, False, True, False, True]
 
 
 def test_duplicated_blocks_are_dropped_and_pairing_finishes() -> None:

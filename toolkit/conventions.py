@@ -358,8 +358,9 @@ def increasing_mask(t_ns: ArrayLike, last_ns: int | None = None,
     ``keep`` pre-selects rows (False rows are dropped and do not advance the time).
     """
     t = np.asarray(t_ns, dtype=np.int64)
-    keep = np.ones(t.shape[0], dtype=bool) if keep is None else keep.copy()
-    prev = np.iinfo(np.int64).min if last_ns is None else np.int64(last_ns)
+    prev = np.iinfo(np.int64).min if last_ns is None else int(last_ns)
+    if keep is None:  # a dropped row is below the running maximum anyway: the maximum of all rows before
+        return t > np.maximum.accumulate(np.concatenate([[prev], t[:-1]]))
     before = np.maximum.accumulate(np.concatenate([[prev], np.where(keep, t, prev)]))[:-1]
     return keep & (t > before)
 

@@ -1,5 +1,6 @@
-"""Time-ordered block streams: regrouping the archive's ~1-s blocks into larger batches, and pairing two
-orientation streams on equal timestamps (the one home of that pairing: `view` and `evaluate` both use it).
+"""Time-ordered block streams: regrouping the archive's ~1-s blocks into larger batches, pairing two
+orientation streams on equal timestamps (the one home of that pairing: `view` and `evaluate` both use it), and
+the nearest sample of a stream to each time of a grid (`view`'s 3-D body and the OpenSim export).
 
 Per-block numpy work costs tens of microseconds of overhead; a week at 50 Hz is 600 000 blocks per sensor and
 channel.  Batches of ``rows`` samples keep that overhead negligible while memory stays bounded by ``rows``.
@@ -13,6 +14,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from toolkit.conventions import increasing_mask
 from toolkit.model import ImuBlock, OrientationBlock
 
 B = TypeVar("B", ImuBlock, OrientationBlock)
@@ -20,18 +22,17 @@ B = TypeVar("B", ImuBlock, OrientationBlock)
 BATCH_ROWS = 50_000
 
 
-def advancing(t_ns: NDArray[np.int64], last_ns: int | None) -> NDArray[np.bool_]:
-    """Mask of the samples that move time forward: later than ``last_ns`` and than every sample before them.
-
-    A damaged or duplicated block (time going back) would otherwise draw lines backwards, double-count the
-    overview and stall the pairing of two streams; its samples are dropped (and counted by the caller).
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    if t.size == 0:
-        return np.ones(0, bool)
-    first = np.iinfo(np.int64).min if last_ns is None else int(last_ns)
-    prev_max = np.maximum.accumulate(np.concatenate([[first], t[:-1]]))
-    return t > prev_max
+def nearest(t_src: NDArray[np.int64], t_grid: NDArray[np.int64], tol_ns: int) -> tuple[NDArray[np.intp],
+                                                                                      NDArray[np.bool_]]:
+    """Index of the sample of ``t_src`` (increasing, ns) nearest each grid time (the earlier one on a tie), and
+    whether it lies within ``tol_ns``."""
+    if t_src.size == 0:
+        return np.zeros(t_grid.size, np.intp), np.zeros(t_grid.size, bool)
+    i = np.clip(np.searchsorted(t_src, t_grid), 1, max(t_src.size - 1, 1))
+    lo = np.clip(i - 1, 0, t_src.size - 1)
+    hi = np.clip(i, 0, t_src.size - 1)
+    pick = np.where(np.abs(t_src[lo] - t_grid) <= np.abs(t_src[hi] - t_grid), lo, hi)
+    return pick, np.abs(t_src[pick] - t_grid) <= tol_ns
 
 
 class Dropped:
@@ -44,8 +45,8 @@ class Dropped:
 def batch_imu(blocks: Iterable[ImuBlock], rows: int = BATCH_ROWS, dropped: Dropped | None = None) -> Iterator[
         ImuBlock]:
     """Concatenate consecutive blocks of one sensor into blocks of at least ``rows`` samples (the last may be
-    shorter), strictly increasing in time (see :func:`advancing`).  A channel missing from some blocks is NaN
-    there."""
+    shorter), strictly increasing in time (see :func:`toolkit.conventions.increasing_mask`).  A channel
+    missing from some blocks is NaN there."""
     return _batched(blocks, rows, dropped, _join_imu, _forward_imu)
 
 
@@ -70,7 +71,7 @@ def _batched(blocks: Iterable[B], rows: int, dropped: Dropped | None, join: Call
 
 
 def _forward_imu(b: ImuBlock, last: int | None, dropped: Dropped | None) -> tuple[ImuBlock, int | None]:
-    keep = advancing(b.t_ns, last)
+    keep = increasing_mask(b.t_ns, last)
     if not keep.all():
         if dropped is not None:
             dropped.samples += int((~keep).sum())
@@ -94,13 +95,13 @@ def _join_imu(parts: list[ImuBlock]) -> ImuBlock:
 def batch_orientation(blocks: Iterable[OrientationBlock], rows: int = BATCH_ROWS,
                       dropped: Dropped | None = None) -> Iterator[OrientationBlock]:
     """Concatenate consecutive orientation blocks into blocks of at least ``rows`` samples, strictly
-    increasing in time (see :func:`advancing`)."""
+    increasing in time (see :func:`toolkit.conventions.increasing_mask`)."""
     return _batched(blocks, rows, dropped, _join_orientation, _forward_orientation)
 
 
 def _forward_orientation(b: OrientationBlock, last: int | None, dropped: Dropped | None) -> tuple[
         OrientationBlock, int | None]:
-    keep = advancing(b.t_ns, last)
+    keep = increasing_mask(b.t_ns, last)
     if not keep.all():
         if dropped is not None:
             dropped.samples += int((~keep).sum())
@@ -124,6 +125,33 @@ def _common(ta: NDArray[np.int64], tb: NDArray[np.int64]) -> tuple[NDArray[np.in
     return t.astype(np.int64), ia, ib
 
 
+class _Pending:
+    """An orientation stream, batched (:func:`batch_orientation`), with the samples read but not taken yet
+    (``t``, ``q``: at most one batch)."""
+
+    def __init__(self, blocks: Iterable[OrientationBlock], rows: int):
+        self._it = iter(batch_orientation(blocks, rows))
+        self.t = np.empty(0, np.int64)
+        self.q = np.empty((0, 4))
+        self._done = False
+
+    def fill(self) -> bool:
+        """True when samples are pending, reading the next batch if none are; False at the stream's end."""
+        while self.t.size == 0 and not self._done:
+            b = next(self._it, None)
+            if b is None:
+                self._done = True
+            else:
+                self.t, self.q = b.t_ns, b.q
+        return self.t.size > 0
+
+    def take(self, k: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The first ``k`` pending samples, no longer pending."""
+        t, q = self.t[:k], self.q[:k]
+        self.t, self.q = self.t[k:], self.q[k:]
+        return t, q
+
+
 def paired_orientations(est: Iterable[OrientationBlock], ref: Iterable[OrientationBlock],
                         rows: int = BATCH_ROWS) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64],
                                                                    NDArray[np.float64]]]:
@@ -132,41 +160,21 @@ def paired_orientations(est: Iterable[OrientationBlock], ref: Iterable[Orientati
     Both inputs are time-ordered block streams of one sensor; they are read in lockstep, so memory holds at
     most one block beyond the batch on each side.
     """
-    it_e, it_r = iter(batch_orientation(est, rows)), iter(batch_orientation(ref, rows))
-    te = tr = np.empty(0, np.int64)
-    qe = qr = np.empty((0, 4))
-    done_e = done_r = False
+    e, r = _Pending(est, rows), _Pending(ref, rows)
     out_t: list[NDArray[np.int64]] = []
     out_e: list[NDArray[np.float64]] = []
     out_r: list[NDArray[np.float64]] = []
     n = 0
-    while True:
-        if te.size == 0 and not done_e:
-            b = next(it_e, None)
-            if b is None:
-                done_e = True
-            else:
-                te, qe = b.t_ns, b.q
-        if tr.size == 0 and not done_r:
-            b = next(it_r, None)
-            if b is None:
-                done_r = True
-            else:
-                tr, qr = b.t_ns, b.q
-        if (te.size == 0 and done_e) or (tr.size == 0 and done_r):
-            break
-        if te.size == 0 or tr.size == 0:
-            continue
-        cut = min(int(te[-1]), int(tr[-1]))
-        ke = int(np.searchsorted(te, cut, "right"))
-        kr = int(np.searchsorted(tr, cut, "right"))
-        t, ie, ir = _common(te[:ke], tr[:kr])
+    while e.fill() and r.fill():
+        cut = min(int(e.t[-1]), int(r.t[-1]))
+        te, qe = e.take(int(np.searchsorted(e.t, cut, "right")))
+        tr, qr = r.take(int(np.searchsorted(r.t, cut, "right")))
+        t, ie, ir = _common(te, tr)
         if t.size:
             out_t.append(t)
             out_e.append(qe[ie])
             out_r.append(qr[ir])
             n += t.size
-        te, qe, tr, qr = te[ke:], qe[ke:], tr[kr:], qr[kr:]
         if n >= rows:
             yield np.concatenate(out_t), np.concatenate(out_e), np.concatenate(out_r)
             out_t, out_e, out_r, n = [], [], [], 0
@@ -179,27 +187,18 @@ class OrientationCursor:
     before ``end`` not returned yet.  One streaming pass, no seeking; holds at most one block beyond."""
 
     def __init__(self, blocks: Iterable[OrientationBlock], sensor: str, source: str, rows: int = BATCH_ROWS):
-        self._it = iter(batch_orientation(blocks, rows))
+        self._stream = _Pending(blocks, rows)
         self.sensor, self.source = sensor, source
-        self._t = np.empty(0, np.int64)
-        self._q = np.empty((0, 4))
-        self._done = False
 
     def take_until(self, end_ns: int) -> OrientationBlock | None:
         ts: list[NDArray[np.int64]] = []
         qs: list[NDArray[np.float64]] = []
-        while True:
-            if self._t.size == 0:
-                b = None if self._done else next(self._it, None)
-                if b is None:
-                    self._done = True
-                    break
-                self._t, self._q = b.t_ns, b.q
-            k = int(np.searchsorted(self._t, end_ns, "left"))
-            ts.append(self._t[:k])
-            qs.append(self._q[:k])
-            self._t, self._q = self._t[k:], self._q[k:]
-            if self._t.size:
+        s = self._stream
+        while s.fill():
+            t, q = s.take(int(np.searchsorted(s.t, end_ns, "left")))
+            ts.append(t)
+            qs.append(q)
+            if s.t.size:
                 break
         n = sum(x.size for x in ts)
         if n == 0:

@@ -41,6 +41,7 @@ from toolkit.conventions import quat_mul
 from toolkit.errors import ParameterError, UserError
 from toolkit.progress import SILENT, Progress, Task
 from toolkit.safe_output import Outputs
+from toolkit.streams import nearest
 
 GROUNDS = ("enu", "opensim")
 ENU_TO_OPENSIM_EULER_XYZ = (-np.pi / 2, 0.0, 0.0)
@@ -101,18 +102,6 @@ def sto_columns(archive: Archive, source: str, sensors: list[str] | None = None)
     return cols
 
 
-def _nearest(t_grid: NDArray[np.int64], t: NDArray[np.int64], tol_ns: int) -> tuple[NDArray[np.intp],
-                                                                                       NDArray[np.bool_]]:
-    """Index of the sample of ``t`` nearest each grid time, and whether it is within ``tol_ns``."""
-    if t.size == 0:
-        return np.zeros(t_grid.size, np.intp), np.zeros(t_grid.size, bool)
-    k = np.clip(np.searchsorted(t, t_grid), 1, max(t.size - 1, 1))
-    lo = np.clip(k - 1, 0, t.size - 1)
-    hi = np.clip(k, 0, t.size - 1)
-    pick = np.where(np.abs(t[hi] - t_grid) < np.abs(t_grid - t[lo]), hi, lo)
-    return pick, np.abs(t[pick] - t_grid) <= tol_ns
-
-
 def sto_rows(archive: Archive, source: str, columns: list[StoColumn], start_ns: int | None = None,
              end_ns: int | None = None, window_s: float = WINDOW_S) -> Iterator[tuple[NDArray[np.int64],
                                                                                     NDArray[np.float64]]]:
@@ -138,7 +127,7 @@ def sto_rows(archive: Archive, source: str, columns: list[StoColumn], start_ns: 
             tol = c.period_ns // 2
             b = archive.read_orientation(c.sensor, source, max(w0 - tol, int(lo)), min(w1 + tol + 1, int(hi)))
             good = np.all(np.isfinite(b.q), axis=1)
-            pick, near = _nearest(t, b.t_ns[good], tol)
+            pick, near = nearest(b.t_ns[good], t, tol)
             ok &= near
             q[:, j] = b.q[good][pick] if good.any() else np.nan
         if ok.any():

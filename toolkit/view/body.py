@@ -22,6 +22,7 @@ import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
 from toolkit.conventions import quat_to_matrix
+from toolkit.streams import nearest
 from toolkit.view.timeline import ROWS_PER_SEND, send_pieces
 
 
@@ -41,6 +42,24 @@ def _limb(name: str, parent: str, attach: str, tip: str, vec: tuple[float, float
     return Segment(name, parent, attach, {tip: vec}, (("origin", tip),))
 
 
+_ARM = (("humerus", "elbow", (0.0, 0.0, -0.30)), ("radius", "wrist", (0.0, 0.0, -0.25)),
+        ("hand", "fingers", (0.0, 0.0, -0.08)))
+_LEG = (("femur", "knee", (0.0, 0.0, -0.43)), ("tibia", "ankle", (0.0, 0.0, -0.42)),
+        ("calcn", "toe", (0.0, 0.16, -0.05)))
+"""A limb from the trunk outwards: (segment, its tip point, vector to the tip) per link."""
+
+
+def _side(side: str, parent: str, joint: str,
+          links: tuple[tuple[str, str, tuple[float, float, float]], ...]) -> tuple[Segment, ...]:
+    """The limb ``links`` of one side (``r``/``l``), hanging from ``parent``'s point ``<joint>_<side>``."""
+    out = []
+    attach = f"{joint}_{side}"
+    for name, tip, vec in links:
+        out.append(_limb(f"{name}_{side}", parent, attach, tip, vec))
+        parent, attach = f"{name}_{side}", tip
+    return tuple(out)
+
+
 # Nominal adult proportions (about 1.75 m tall), standing pose; right side is +x (east) when facing north.
 SEGMENTS: tuple[Segment, ...] = (
     Segment("pelvis", None, None, {"hip_r": (0.09, 0.0, -0.05), "hip_l": (-0.09, 0.0, -0.05), "lumbar": (0, 0, 0.1)},
@@ -49,18 +68,10 @@ SEGMENTS: tuple[Segment, ...] = (
             {"neck": (0.0, 0.0, 0.45), "shoulder_r": (0.18, 0.0, 0.42), "shoulder_l": (-0.18, 0.0, 0.42)},
             (("origin", "neck"), ("shoulder_l", "neck"), ("neck", "shoulder_r"))),
     _limb("head", "torso", "neck", "top", (0.0, 0.02, 0.22)),
-    _limb("humerus_r", "torso", "shoulder_r", "elbow", (0.0, 0.0, -0.30)),
-    _limb("radius_r", "humerus_r", "elbow", "wrist", (0.0, 0.0, -0.25)),
-    _limb("hand_r", "radius_r", "wrist", "fingers", (0.0, 0.0, -0.08)),
-    _limb("humerus_l", "torso", "shoulder_l", "elbow", (0.0, 0.0, -0.30)),
-    _limb("radius_l", "humerus_l", "elbow", "wrist", (0.0, 0.0, -0.25)),
-    _limb("hand_l", "radius_l", "wrist", "fingers", (0.0, 0.0, -0.08)),
-    _limb("femur_r", "pelvis", "hip_r", "knee", (0.0, 0.0, -0.43)),
-    _limb("tibia_r", "femur_r", "knee", "ankle", (0.0, 0.0, -0.42)),
-    _limb("calcn_r", "tibia_r", "ankle", "toe", (0.0, 0.16, -0.05)),
-    _limb("femur_l", "pelvis", "hip_l", "knee", (0.0, 0.0, -0.43)),
-    _limb("tibia_l", "femur_l", "knee", "ankle", (0.0, 0.0, -0.42)),
-    _limb("calcn_l", "tibia_l", "ankle", "toe", (0.0, 0.16, -0.05)),
+    *_side("r", "torso", "shoulder", _ARM),
+    *_side("l", "torso", "shoulder", _ARM),
+    *_side("r", "pelvis", "hip", _LEG),
+    *_side("l", "pelvis", "hip", _LEG),
 )
 SEGMENT_NAMES = tuple(s.name for s in SEGMENTS)
 ROOT = np.array([0.0, 0.0, 1.0])
@@ -130,18 +141,6 @@ def pose_strips(rotations: dict[str, NDArray[np.float64]], n: int,
         for a, b in s.bones:
             strips.append(np.stack([pts[a], pts[b]], axis=1))
     return np.stack(strips, axis=1)
-
-
-def nearest(t_src: NDArray[np.int64], t_grid: NDArray[np.int64], tol_ns: int) -> tuple[NDArray[np.intp],
-                                                                                      NDArray[np.bool_]]:
-    """Index of the sample of ``t_src`` nearest each grid time, and whether it lies within ``tol_ns``."""
-    if t_src.size == 0:
-        return np.zeros(t_grid.size, np.intp), np.zeros(t_grid.size, bool)
-    i = np.clip(np.searchsorted(t_src, t_grid), 1, max(t_src.size - 1, 1))
-    lo = np.clip(i - 1, 0, t_src.size - 1)
-    hi = np.clip(i, 0, t_src.size - 1)
-    pick = np.where(np.abs(t_src[lo] - t_grid) <= np.abs(t_src[hi] - t_grid), lo, hi)
-    return pick, np.abs(t_src[pick] - t_grid) <= tol_ns
 
 
 def log_body_legend(rec: rr.RecordingStream, sources: list[str], colors: dict[str, list[int]]) -> None:

@@ -14,7 +14,7 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from toolkit.view.colors import shades
-from toolkit.view.timeline import ROWS_PER_SEND, send_scalars
+from toolkit.view.timeline import ROWS_PER_SEND, BufferedRows, send_scalars
 
 ENVELOPE_PARTS = ("min", "mean", "max")
 
@@ -49,21 +49,18 @@ def reduce_bins(bins: NDArray[np.int64], values: NDArray[np.float64]) -> tuple[N
     return ub, out
 
 
-class EnvelopeStream:
+class EnvelopeStream(BufferedRows):
     """Reduce one series (n, k) into bins of ``bin_ns`` as it streams; send the bins in pieces of ``rows``."""
 
     def __init__(self, rec: rr.RecordingStream, path: str, bin_ns: int, rows: int = ROWS_PER_SEND,
                  period_ns: int = 0):
-        self.rec, self.path, self.bin_ns, self.rows = rec, path, int(bin_ns), rows
+        super().__init__(rows)
+        self.rec, self.path, self.bin_ns = rec, path, int(bin_ns)
         self.max_step = self.bin_ns + int(1.5 * period_ns)
         """Bins further apart than this (one bin plus 1.5 sample periods) have a gap between them."""
         self._held_t = np.empty(0, np.int64)
         self._held_v: NDArray[np.float64] | None = None
         self._last_bin: int | None = None
-        self._out_t: list[NDArray[np.int64]] = []
-        self._out_v: list[NDArray[np.float64]] = []
-        self._n = 0
-        self.rows_sent = 0
 
     def push(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
         """Add time-ordered samples (after every sample pushed before); ``values`` (n,) or (n, k)."""
@@ -91,18 +88,10 @@ class EnvelopeStream:
             order = np.argsort(ub, kind="stable")
             ub, table = ub[order], table[order]
         self._last_bin = int(ub[-1])
-        self._out_t.append(ub * self.bin_ns)
-        self._out_v.append(table)
-        self._n += ub.size
-        if self._n >= self.rows:
-            self._send()
+        self._add(ub * self.bin_ns, table)
 
-    def _send(self) -> None:
-        if not self._n:
-            return
-        t, v = np.concatenate(self._out_t), np.concatenate(self._out_v)
-        self._out_t, self._out_v, self._n = [], [], 0
-        self.rows_sent += send_scalars(self.rec, self.path, t, v, self.rows)
+    def send_rows(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> int:
+        return send_scalars(self.rec, self.path, t_ns, values, self.rows)
 
     def flush(self) -> None:
         """Emit the held last bin and send everything pending."""

@@ -20,7 +20,7 @@ import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
 from toolkit.model import OrientationBlock
-from toolkit.view.timeline import ROWS_PER_SEND, send_pieces
+from toolkit.view.timeline import ROWS_PER_SEND, BufferedRows, send_pieces
 
 BOX_HALF_SIZES = [0.07, 0.045, 0.018]
 SPACING_M = 0.4
@@ -92,12 +92,13 @@ class Decimator:
         return np.flatnonzero(first)
 
 
-class OrientationStream:
+class OrientationStream(BufferedRows):
     """One orientation channel into its box's transform, decimated to ``rate_hz``, sent in bounded pieces."""
 
     def __init__(self, rec: rr.RecordingStream, source: str, source_index: int, sensor: str, sensor_index: int,
                  rate_hz: float, rows: int = ROWS_PER_SEND, start_ns: int | None = None):
-        self.rec, self.rows = rec, rows
+        super().__init__(rows)
+        self.rec = rec
         self.start_ns = start_ns
         """Window start: a first orientation at most :data:`LEAD_NS` later is also shown from here (a sensor
         starting a few ms after the window would otherwise be missing from the first frame, where the viewer's
@@ -105,10 +106,6 @@ class OrientationStream:
         self.path = world_path(source, sensor)
         self.offset = grid_translation(source_index, sensor_index)
         self.dec = Decimator(rate_hz)
-        self._t: list[NDArray[np.int64]] = []
-        self._q: list[NDArray[np.float64]] = []
-        self._n = 0
-        self.rows_sent = 0
 
     def push(self, b: OrientationBlock) -> None:
         keep = self.dec.select(b.t_ns)
@@ -118,25 +115,21 @@ class OrientationStream:
             return
         t = b.t_ns[keep][ok]
         q = q[ok] / np.linalg.norm(q[ok], axis=1, keepdims=True)
-        if self.start_ns is not None and self.rows_sent == 0 and not self._t and 0 < t[0] - self.start_ns <= LEAD_NS:
+        first = self.rows_sent == 0 and not self.pending
+        if self.start_ns is not None and first and 0 < t[0] - self.start_ns <= LEAD_NS:
             t, q = np.r_[np.int64(self.start_ns), t], np.vstack([q[:1], q])
         self.start_ns = None
-        self._t.append(t)
-        self._q.append(q)
-        self._n += int(t.size)
-        if self._n >= self.rows:
-            self.flush()
+        self._add(t, q)
+
+    def send_rows(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> int:
+        q = to_rerun_xyzw(values)
+        trans = np.broadcast_to(self.offset, (t_ns.size, 3))
+        return send_pieces(self.rec, self.path, t_ns,
+                           lambda sl: rr.Transform3D.columns(translation=trans[sl], quaternion=q[sl]), self.rows)
 
     def flush(self) -> None:
-        if not self._t:
-            return
-        t = np.concatenate(self._t)
-        q = to_rerun_xyzw(np.concatenate(self._q))
-        self._t, self._q, self._n = [], [], 0
-        trans = np.broadcast_to(self.offset, (t.size, 3))
-        self.rows_sent += send_pieces(self.rec, self.path, t,
-                                      lambda sl: rr.Transform3D.columns(translation=trans[sl], quaternion=q[sl]),
-                                      self.rows)
+        """Send everything pending."""
+        self._send()
 
 
 def log_orientations(rec: rr.RecordingStream, source: str, source_index: int, sensor: str, sensor_index: int,

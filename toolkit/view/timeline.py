@@ -51,20 +51,47 @@ def send_pieces(rec: rr.RecordingStream, path: str, t_ns: NDArray[np.int64],
     return n
 
 
-class ScalarStream:
+class BufferedRows:
+    """Base of the streams that send rows to Rerun as they arrive in small blocks: rows (times and values)
+    are held until at least ``rows`` are pending, then sent together (:meth:`send_rows`), so memory is
+    bounded by ``rows`` whatever the length of the series; ``rows_sent`` counts what was sent."""
+
+    def __init__(self, rows: int) -> None:
+        self.rows = rows
+        self.rows_sent = 0
+        self.pending = 0
+        self._t: list[NDArray[np.int64]] = []
+        self._v: list[NDArray[np.float64]] = []
+
+    def send_rows(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> int:
+        """Send these rows now; returns how many rows were sent."""
+        raise NotImplementedError
+
+    def _add(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
+        self._t.append(t_ns)
+        self._v.append(values)
+        self.pending += int(t_ns.size)
+        if self.pending >= self.rows:
+            self._send()
+
+    def _send(self) -> None:
+        if not self.pending:
+            return
+        t, v = np.concatenate(self._t), np.concatenate(self._v)
+        self._t, self._v, self.pending = [], [], 0
+        self.rows_sent += self.send_rows(t, v)
+
+
+class ScalarStream(BufferedRows):
     """Buffer a time-ordered scalar series arriving in small blocks; send it in pieces of ``rows`` rows.
 
     Lines break at gaps (see :func:`toolkit.view.gaps.break_lines`), also across block and piece boundaries.
-    Memory is bounded by ``rows`` whatever the length of the series.
     """
 
     def __init__(self, rec: rr.RecordingStream, path: str, period_ns: int, rows: int = ROWS_PER_SEND):
-        self.rec, self.path, self.period, self.rows = rec, path, int(period_ns), rows
-        self._t: list[NDArray[np.int64]] = []
-        self._v: list[NDArray[np.float64]] = []
-        self._n = 0
+        super().__init__(rows)
+        self.rec, self.path, self.period = rec, path, int(period_ns)
         self._prev: int | None = None
-        self.rows_sent = 0
 
     def push(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
         """Add samples (time-ordered, after every sample pushed before)."""
@@ -74,16 +101,11 @@ class ScalarStream:
             return
         t, v = break_lines(t_ns, values, self.period, self._prev)
         self._prev = int(t_ns[-1])
-        self._t.append(t)
-        self._v.append(v)
-        self._n += t.size
-        if self._n >= self.rows:
-            self.flush()
+        self._add(t, v)
+
+    def send_rows(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> int:
+        return send_scalars(self.rec, self.path, t_ns, values, self.rows)
 
     def flush(self) -> None:
-        if not self._n:
-            return
-        t = np.concatenate(self._t)
-        v = np.concatenate(self._v)
-        self._t, self._v, self._n = [], [], 0
-        self.rows_sent += send_scalars(self.rec, self.path, t, v, self.rows)
+        """Send everything pending."""
+        self._send()
