@@ -49,6 +49,16 @@ def report(rep: ScanReport) -> dict[str, Any]:
     }
 
 
+def _show(r: dict[str, Any], quiet: bool, as_json: bool) -> None:
+    """The report ``r`` as JSON (``--json``), as text, or not at all (``--quiet``)."""
+    if quiet:
+        return
+    if as_json:
+        out.print_json(json.dumps(r))
+    else:
+        _print(r)
+
+
 def _print(r: dict[str, Any]) -> None:
     out.print(styled((r["path"], "bold"), f": {r['bytes']} bytes" + (f", written by {r['library']}" if r["library"]
                                                                      else "")))
@@ -106,12 +116,8 @@ def register(app: typer.Typer) -> None:
             r = report(res.scan)
             r["recovered"] = {"output": str(res.output), "messages": res.messages, "topics": res.per_topic,
                               "rebuilt_metadata": res.rebuilt_metadata, "warnings": res.warnings}
-            if quiet:
-                pass
-            elif as_json:
-                out.print_json(json.dumps(r))
-            else:
-                _print(r)
+            _show(r, quiet, as_json)
+            if not (quiet or as_json):
                 console.print(f"recovered {res.messages} message(s) into {res.output}"
                               + (" (recording metadata rebuilt from the data)" if res.rebuilt_metadata else ""))
                 for w in res.warnings:
@@ -119,12 +125,7 @@ def register(app: typer.Typer) -> None:
             return
         rep = scan(file)
         r = report(rep)
-        if quiet:
-            pass
-        elif as_json:
-            out.print_json(json.dumps(r))
-        else:
-            _print(r)
+        _show(r, quiet, as_json)
         if not rep.mcap:
             raise UserError(f"{file}: {rep.problems[0]}; expected an MCAP archive")
         if not r["sound"]:

@@ -10,6 +10,9 @@ from toolkit.cli.common import console, user_errors
 from toolkit.cli.progress import progress
 from toolkit.conventions import parse_time
 
+_RUN_STUDY = typer.Argument(..., help="Study folder (after `gyrofree study run`).")
+_QUIET = typer.Option(False, "--quiet", "-q", help="Print nothing but errors.")
+
 
 def _run(folder: Path, scheduler: str | None, workers: int | None, serial: bool, dashboard: bool,
          quiet: bool) -> None:
@@ -78,10 +81,7 @@ def register(app: typer.Typer) -> None:
 
     @study_app.command("catalog")
     @user_errors
-    def catalog_cmd(
-        folder: Path = typer.Argument(..., help="Study folder (after `gyrofree study run`)."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
-    ) -> None:
+    def catalog_cmd(folder: Path = _RUN_STUDY, quiet: bool = _QUIET) -> None:
         """Write catalog.parquet: one row per subject x session x sensor (span, rates, samples, gaps, wear
         time per day, channels, estimators, accuracy, archives and their sha256)."""
         from toolkit.study.catalog import write_catalog
@@ -96,10 +96,7 @@ def register(app: typer.Typer) -> None:
 
     @study_app.command("report")
     @user_errors
-    def report_cmd(
-        folder: Path = typer.Argument(..., help="Study folder (after `gyrofree study run`)."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
-    ) -> None:
+    def report_cmd(folder: Path = _RUN_STUDY, quiet: bool = _QUIET) -> None:
         """Write report/index.html with PNG figures: wear time and completeness per subject and day, gaps,
         accuracy per estimator, and a summary table."""
         from toolkit.study.config import load_study
@@ -126,7 +123,7 @@ def register(app: typer.Typer) -> None:
         estimator: list[str] = typer.Option(None, "--estimator", "-e", help="Estimators the study runs "
                                             "(repeatable; default seed and gyrofree)."),
         force: bool = typer.Option(False, "--force", help="Rewrite study.toml and raw/ of an existing study."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
+        quiet: bool = _QUIET,
     ) -> None:
         """Build a study folder of simulated recordings (raw CSV per sensor, a column mapping, study.toml),
         with gaps and non-wear periods; then `gyrofree study run FOLDER`."""
