@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -29,31 +29,36 @@ from toolkit.errors import ParameterError, UserError
 from toolkit.model import ImuBlock, OrientationBlock
 from toolkit.simulate import DEFAULT_START_NS, SimConfig, Simulator
 
-MAPPING = """\
-# Column mapping of the simulated raw files (gyrofree simulate-study): docs/formats.md, generic CSV.
-[file]
-delimiter = ","
+COLUMNS = {"acc": ["ax", "ay", "az"], "gyr": ["gx", "gy", "gz"], "mag": ["mx", "my", "mz"],
+           "quat": ["qw", "qx", "qy", "qz"]}
+"""The raw files' columns after the time column ``t``, per quantity."""
+HEADER = ",".join(["t", *(c for cols in COLUMNS.values() for c in cols)]) + "\n"
 
-[time]
-column = "t"
-unit = "s"
-origin = "relative"
 
-[[sensor]]
-name = "{file}"
-acc = ["ax", "ay", "az"]
-acc_unit = "m/s^2"
-gyr = ["gx", "gy", "gz"]
-gyr_unit = "rad/s"
-mag = ["mx", "my", "mz"]
-mag_unit = "a.u."
-quat = ["qw", "qx", "qy", "qz"]
-quat_order = "wxyz"
-quat_direction = "sensor->global"
-quat_frame = "ENU"
-"""
+def toml_text(comment: str, tables: Iterable[tuple[str, dict[str, str | list[str]]]]) -> str:
+    """A TOML document: the ``comment`` line, then each table ``(header, keys)`` (header ``[name]``, or
+    ``[[name]]`` for an entry of an array of tables) with its string and string-list values, a blank line
+    after each."""
+    lines = [f"# {comment}"]
+    for header, keys in tables:
+        lines.append(header)
+        lines += [f"{k} = {_toml_value(v)}" for k, v in keys.items()]
+        lines.append("")
+    return "\n".join(lines)
 
-HEADER = "t,ax,ay,az,gx,gy,gz,mx,my,mz,qw,qx,qy,qz\n"
+
+def _toml_value(v: str | list[str]) -> str:
+    return json.dumps(v) if isinstance(v, str) else "[" + ", ".join(json.dumps(x) for x in v) + "]"
+
+
+MAPPING = toml_text("Column mapping of the simulated raw files (gyrofree simulate-study): docs/formats.md, generic "
+                    "CSV.", [
+    ("[file]", {"delimiter": ","}),
+    ("[time]", {"column": "t", "unit": "s", "origin": "relative"}),
+    ("[[sensor]]", {"name": "{file}", "acc": COLUMNS["acc"], "acc_unit": "m/s^2", "gyr": COLUMNS["gyr"],
+                    "gyr_unit": "rad/s", "mag": COLUMNS["mag"], "mag_unit": "a.u.", "quat": COLUMNS["quat"],
+                    "quat_order": "wxyz", "quat_direction": "sensor->global", "quat_frame": "ENU"}),
+])
 _FMT = ["%.6f"] + ["%.6f"] * 9 + ["%.8f"] * 4
 
 
@@ -174,23 +179,17 @@ def simulate_subject(folder: Path, cfg: StudySimConfig, index: int, subject: str
     return truth
 
 
-def _toml_str(s: str) -> str:
-    return json.dumps(s)
-
-
 def study_toml(cfg: StudySimConfig, subjects: list[str]) -> str:
     from toolkit.archive.metadata import iso_from_ns
 
     what = (f"{len(subjects)} subjects x {cfg.days:g} days x {cfg.sensors} sensors at {cfg.rate_hz:g} Hz, "
             f"seed {cfg.seed}")
-    lines = ["# A simulated study (gyrofree simulate-study); see docs/study.md.", "[study]",
-             f"name = {_toml_str(cfg.name)}", f"description = {_toml_str(what)}",
-             "", "[defaults]", 'format = "generic-csv"', 'mapping = "raw/mapping.toml"',
-             "estimators = [" + ", ".join(_toml_str(e) for e in cfg.estimators) + "]", ""]
-    for s in subjects:
-        lines += ["[[recording]]", f"subject = {_toml_str(s)}", 'session = "sim"',
-                  f"inputs = [{_toml_str(f'raw/{s}/*.csv')}]", f"start = {_toml_str(iso_from_ns(cfg.start_ns))}", ""]
-    return "\n".join(lines)
+    return toml_text("A simulated study (gyrofree simulate-study); see docs/study.md.", [
+        ("[study]", {"name": cfg.name, "description": what}),
+        ("[defaults]", {"format": "generic-csv", "mapping": "raw/mapping.toml", "estimators": list(cfg.estimators)}),
+        *(("[[recording]]", {"subject": s, "session": "sim", "inputs": [f"raw/{s}/*.csv"],
+                             "start": iso_from_ns(cfg.start_ns)}) for s in subjects),
+    ])
 
 
 def simulate_study(folder: str | Path, cfg: StudySimConfig, *, force: bool = False,
