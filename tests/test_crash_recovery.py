@@ -72,17 +72,31 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _kill_when(proc: subprocess.Popen, path: Path, min_bytes: int, limit_s: float = 120.0) -> None:
-    """SIGKILL ``proc`` once ``path`` holds at least ``min_bytes`` (polling; no timing is asserted)."""
+def _wait_until_written(proc: subprocess.Popen, path: Path, min_bytes: int, limit_s: float = 120.0) -> None:
+    """Return once ``path`` holds at least ``min_bytes``, ``proc`` has ended or ``limit_s`` have passed
+    (polling; no timing is asserted)."""
     deadline = time.monotonic() + limit_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            break
+    while time.monotonic() < deadline and proc.poll() is None:
         if path.exists() and path.stat().st_size >= min_bytes:
-            break
+            return
         time.sleep(0.005)
+
+
+def _kill_when(proc: subprocess.Popen, path: Path, min_bytes: int, limit_s: float = 120.0) -> None:
+    """SIGKILL ``proc`` once ``path`` holds at least ``min_bytes``."""
+    _wait_until_written(proc, path, min_bytes, limit_s)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+
+
+def _start_simulation(out: Path, *options: str, text: bool = False) -> subprocess.Popen:
+    """The real command as users run it (its console script): ``gyrofree simulate`` of 6 h, 2 sensors, into
+    ``out``."""
+    exe = Path(sys.executable).with_name("gyrofree")
+    if not exe.exists():
+        pytest.skip("console script not installed")
+    return subprocess.Popen([str(exe), "simulate", "--duration", "6h", "--sensors", "2", "-q", *options, "-o",
+                             str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=text)
 
 
 @pytest.mark.slow
@@ -152,12 +166,8 @@ def test_a_writer_killed_before_its_first_chunk_leaves_nothing_to_recover(tmp_pa
 @pytest.mark.slow
 def test_sigkill_of_gyrofree_simulate(tmp_path):
     """The real command: a long simulation killed mid-way; doctor reports it, --recover rescues it."""
-    exe = Path(sys.executable).with_name("gyrofree")
-    if not exe.exists():
-        pytest.skip("console script not installed")
     out = tmp_path / "sim.mcap"
-    proc = subprocess.Popen([str(exe), "simulate", "--duration", "6h", "--sensors", "2", "--rate", "50", "-q",
-                             "-o", str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _start_simulation(out, "--rate", "50")
     _kill_when(proc, incomplete_path(out), random.Random(7).randint(5, 9) * 1024 * 1024, limit_s=300)
     if proc.returncode == 0:
         pytest.skip("the simulation finished before the kill point")
@@ -360,17 +370,10 @@ def test_a_full_disk_fails_cleanly_and_keeps_the_old_file(tmp_path, limit):
 @pytest.mark.slow
 def test_ctrl_c_removes_the_partial_file(tmp_path):
     """SIGINT (Ctrl-C) is not a crash: the writer aborts, nothing is left, exit status 130 with one message."""
-    exe = Path(sys.executable).with_name("gyrofree")
-    if not exe.exists():
-        pytest.skip("console script not installed")
     out = tmp_path / "sim.mcap"
     out.write_bytes(b"keep")
-    proc = subprocess.Popen([str(exe), "simulate", "--duration", "6h", "--sensors", "2", "-q", "--force", "-o",
-                             str(out)], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and proc.poll() is None and not (
-            incomplete_path(out).exists() and incomplete_path(out).stat().st_size > 2 * 1024 * 1024):
-        time.sleep(0.01)
+    proc = _start_simulation(out, "--force", text=True)
+    _wait_until_written(proc, incomplete_path(out), 2 * 1024 * 1024 + 1, limit_s=300)
     if proc.poll() is not None:
         pytest.skip("the simulation finished before the interrupt")
     proc.send_signal(signal.SIGINT)

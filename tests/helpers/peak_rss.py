@@ -2,26 +2,19 @@
 
 wait4's ``ru_maxrss`` of a child carries the test runner's high-water mark across fork/exec, so the child
 reads its own ``VmHWM`` (peak RSS of its address space since exec) from ``/proc/self/status`` and writes it
-to the file named by ``$GYROFREE_HWM_FILE``.
+to the file named by ``$GYROFREE_HWM_FILE``: the same child command as the benchmarks'
+(:data:`benchmarks.timing.GYROFREE`).
 """
 
 from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-HWM_ENV = "GYROFREE_HWM_FILE"
-GYROFREE = [sys.executable, "-c", (
-    "import os\n"
-    "from toolkit.cli.main import main\n"
-    "try:\n"
-    "    main()\n"
-    "finally:\n"
-    "    hwm = [ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
-    "    open(os.environ['" + HWM_ENV + "'], 'w').write(hwm[0] if hwm else '')\n")]
+from benchmarks.timing import GYROFREE, HWM_ENV
+
 HAS_PROC = Path("/proc/self/status").exists()
 """Peak RSS is read from /proc (Linux)."""
 
