@@ -60,8 +60,8 @@ UTC_VALID_BIT = 0x04
 """``UTC_Valid`` flag bit meaning 'valid UTC' (Xsens: 0x01 time of week, 0x02 week number, 0x04 UTC)."""
 LATE_PACKETS = 64
 """A PacketCounter step back by at most this many packets is a late (swapped) packet, not a wrap or reboot."""
-LATE_TICKS = 10_000
-"""The same for SampleTimeFine, in 10 kHz ticks (1 s)."""
+COUNTERS = {"PacketCounter": (COUNTER_BITS, LATE_PACKETS), "SampleTimeFine": (STF_BITS, 10_000)}
+"""Bits and late window of the two counters (SampleTimeFine: 1 s of 10 kHz ticks), in the order they are read."""
 
 
 def _signed_mod(d: int, bits: int) -> int:
@@ -108,19 +108,15 @@ def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], ND
     return ok, t
 
 
-Unwrapped = tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]
-"""``(unwrapped counter, rows to keep, step from the last kept row)`` of :class:`CounterUnwrapper`."""
-
-
 @dataclass
 class Rows:
-    """What streaming needs of one parsed chunk: its field vectors ``(n, 3)``, its counters unwrapped and its
+    """What streaming needs of one parsed chunk: its field vectors ``(n, 3)``, each counter unwrapped
+    (:class:`CounterUnwrapper`'s ``(unwrapped, rows to keep, step from the last kept row)``) and the
     orientation (export frame) as quaternions."""
 
     n: int
     vectors: dict[str, NDArray[np.float64]]
-    counter: Unwrapped | None
-    stf: Unwrapped | None
+    ticks: dict[str, tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]]
     q: NDArray[np.float64] | None
 
 
@@ -136,32 +132,29 @@ class Export:
         self.name = sanitize_name(self.device_id or path.stem)
         self.id_note = (f"file name says {name_id}, header says {h.device_id}"
                         if name_id and h.device_id and name_id != h.device_id.upper() else "")
-        groups = h.groups()
-        self.has_counter, self.has_stf = groups["counter"], groups["sample_time_fine"]
-        self.stf_complete = self.has_stf
+        self.columns = {c for c in h.columns}
         self.orientation = ori.representation(h.columns)
-        self.channels = tuple(c for c in ("acc", "gyr", "mag") if groups[c])
-        self.vectors = [c for c in ("mag", "acc") if c in self.channels]
+        self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
+        self.vectors = [c for c in ("mag", "acc") if c in self.channels and self.orientation]
         """Field vectors the heading is detected from (with an orientation)."""
-        include = [*hdr.TIME_COLUMNS, *hdr.UTC_COLUMNS, *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c]),
-                   *(ori.COLUMNS[self.orientation] if self.orientation else ())]
+        include = [*COUNTERS, *hdr.UTC_COLUMNS, *ori.COLUMNS.get(self.orientation or "", ()),
+                   *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c])]
         self.reader = MtTableReader(h, include=include, chunk_bytes=chunk_bytes)
         self.chunks = iter(self.reader)
         self.source = SourceFile(name=path.name, sha256="", size=0)
         """Filled in when the file has been read to its end."""
-        self.counter, self.stf = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS), CounterUnwrapper(STF_BITS, LATE_TICKS)
+        self.clocks = {c: CounterUnwrapper(*COUNTERS[c]) for c in COUNTERS if c in self.columns}
+        """The counters present (SampleTimeFine only while every row so far has it)."""
+        self.first: dict[str, int] = {}
         self.rows = self.gaps = self.dropped_packets = self.n_ratios = 0
-        self.counter_first: int | None = None
-        self.stf_first: int | None = None
         self.first_event: dict[str, tuple[int, int | None, int]] = {}
         """First ``reboot`` / ``late`` packet: (file line, counter before, counter there)."""
         self.ratios: list[NDArray[np.float64]] = []
-        self.utc: tuple[int, int, int] | None = None
-        """(counter ticks since the file's first packet, SampleTimeFine ticks since the first, absolute ns)."""
-        self.decided = False
-        """The time axis and clock are chosen: a row contradicting them is refused."""
-        self.stf_axis = False
-        self.watch_utc = any(c in h.columns for c in hdr.UTC_COLUMNS)
+        self.utc: tuple[dict[str, int], int] | None = None
+        """First valid UTC row: (ticks of each counter since the file's first row, absolute ns)."""
+        self.base: str | None = None
+        """The time axis once it is chosen: from then on a row contradicting it is refused."""
+        self.watch_utc = any(c in self.columns for c in hdr.UTC_COLUMNS)
         self.rate_from = ""
         self.ahead: deque[Rows] = deque()
         self.heading_rows: list[tuple[Rows, NDArray[np.int64]]] = []
@@ -172,11 +165,9 @@ class Export:
     # -- reading ---------------------------------------------------------------------------------------------
     def read_ahead(self) -> None:
         """Parse and keep the rows the decisions are made from (see the module docstring), or the whole file."""
-        heading = bool(self.orientation and self.vectors)
         for chunk in self.chunks:
-            rows = self.observe(chunk)
-            self.ahead.append(rows)
-            if heading and self.samples < HEADING_SAMPLES:
+            self.ahead.append(rows := self.observe(chunk))
+            if self.vectors and self.samples < HEADING_SAMPLES:
                 ok = np.all(np.isfinite(rows.q), axis=1)  # type: ignore[arg-type]
                 for v in self.vectors:
                     ok &= np.all(np.isfinite(rows.vectors[v]), axis=1)
@@ -186,8 +177,8 @@ class Export:
                 if "acc" in self.vectors:  # vertical component of gravity's reaction in the export frame: R[2, :] · a
                     r = cv.quat_to_matrix(rows.q[i])  # type: ignore[index]
                     self.up_sum += float(np.sum(np.einsum("nj,nj->n", r[:, 2, :], rows.vectors["acc"][i])))
-            if (self.rows >= WINDOW_ROWS and (self.samples >= HEADING_SAMPLES or not heading)
-                    and (self.n_ratios >= RATIO_SAMPLES or not self.stf_complete)):
+            if (self.rows >= WINDOW_ROWS and (self.samples >= HEADING_SAMPLES or not self.vectors)
+                    and (self.n_ratios >= RATIO_SAMPLES or "SampleTimeFine" not in self.clocks)):
                 break
         if self.rows == 0:
             raise InputFormatError(self.path, "no data rows after the column header line",
@@ -204,60 +195,46 @@ class Export:
     def observe(self, chunk: TableChunk) -> Rows:
         """Unwrap the counters of one chunk and update the counts, the rate evidence and the first UTC time."""
         self.rows += chunk.n
-        cols = chunk.columns
-        c = s = None
-        if self.has_counter:
-            raw = _integral(self.path, chunk, "PacketCounter", COUNTER_BITS)
-            prev = self.counter.last
-            c = self.counter(raw)
-            if self.counter_first is None:
-                self.counter_first = int(raw[0])
+        cols, ticks, prev = chunk.columns, {}, {}
+        for name, un in list(self.clocks.items()):
+            if name == "SampleTimeFine" and not np.all(np.isfinite(cols[name])):  # MT Manager leaves it empty
+                if self.base == name:
+                    raise InputFormatError(self.path, f"{name} is empty; expected it in every row like the first rows, "
+                                           "which the time axis was taken from", column=name,
+                                           line=chunk.line(int(np.argmin(np.isfinite(cols[name])))))
+                del self.clocks[name]
+                continue
+            prev[name] = un.last
+            ticks[name] = un(_integral(self.path, chunk, name, un.bits))
+            self.first.setdefault(name, int(ticks[name][0][0]))
+        if (c := ticks.get("PacketCounter")) is not None:
             kept = c[2][c[1]]
             self.gaps += int(np.count_nonzero(kept > 1))
             self.dropped_packets += int(np.sum(kept[kept > 1] - 1))
-            for what, rows in (("reboot", self.counter.chunk_reboots), ("late", self.counter.chunk_late)):
+            un = self.clocks["PacketCounter"]
+            for what, rows in (("reboot", un.chunk_reboots), ("late", un.chunk_late)):
                 if rows.size and what not in self.first_event:
                     i = int(rows[0])
-                    before = int(raw[i - 1]) if i > 0 else self.counter.before_first_row
-                    self.first_event[what] = (chunk.line(i), before, int(raw[i]))
-        if self.has_stf and self.stf_complete:
-            if not np.all(np.isfinite(cols["SampleTimeFine"])):
-                if self.stf_axis:
-                    i = int(np.flatnonzero(~np.isfinite(cols["SampleTimeFine"]))[0])
-                    raise InputFormatError(self.path, "SampleTimeFine is empty; expected it in every row like the "
-                                           "first rows, which the time axis was taken from", line=chunk.line(i),
-                                           column="SampleTimeFine")
-                self.stf_complete = False
-            else:
-                raw_s = _integral(self.path, chunk, "SampleTimeFine", STF_BITS)
-                prev_s = self.stf.last
-                s = self.stf(raw_s)
-                if self.stf_first is None:
-                    self.stf_first = int(raw_s[0])
-                if self.n_ratios < RATIO_SAMPLES:
-                    ds = np.diff(s[0]) if prev_s is None else np.diff(s[0], prepend=prev_s)
-                    if c is not None:
-                        dcu = np.diff(c[0]) if prev is None else np.diff(c[0], prepend=prev)
-                        ok = (dcu > 0) & (ds > 0)
-                        r = ds[ok] / dcu[ok]
-                    else:
-                        r = ds[ds > 0].astype(np.float64)
-                    self.ratios.append(r)
-                    self.n_ratios += r.size
+                    before = int(cols["PacketCounter"][i - 1]) if i > 0 else un.before_first_row
+                    self.first_event[what] = (chunk.line(i), before, int(cols["PacketCounter"][i]))
+        if (s := ticks.get("SampleTimeFine")) is not None and self.n_ratios < RATIO_SAMPLES:
+            steps = {k: np.diff(u, prepend=u[0] if prev[k] is None else prev[k]) for k, (u, _, _) in ticks.items()}
+            ds, dcu = steps["SampleTimeFine"], steps.get("PacketCounter", np.ones(s[0].size, np.int64))
+            ok = (dcu > 0) & (ds > 0)
+            self.ratios.append(ds[ok] / dcu[ok])
+            self.n_ratios += int(np.count_nonzero(ok))
         if self.utc is None and self.watch_utc:
             ok_utc, t = _utc_ns(cols)
             if np.any(ok_utc):
                 i = int(np.flatnonzero(ok_utc)[0])
-                if self.decided:
+                if self.base is not None:
                     raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
                                            "clock was taken from; expected it in the first rows (or give --start)",
                                            line=chunk.line(i), column="UTC_Valid")
-                ct = int(c[0][i] - self.counter_first) if c is not None else 0  # type: ignore[operator]
-                st = int(s[0][i] - self.stf_first) if s is not None else 0  # type: ignore[operator]
-                self.utc = (ct, st, int(t[i]))
+                self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, int(t[i]))
         q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
-        return Rows(chunk.n, vectors, c, s, q)
+        return Rows(chunk.n, vectors, ticks, q)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
@@ -325,17 +302,20 @@ class Export:
     # -- facts for the metadata --------------------------------------------------------------------------------
     def counts(self) -> dict[str, Any]:
         """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end)."""
-        if not self.has_counter:
+        if "PacketCounter" not in self.clocks:
             return {"rows": self.rows}
-        top, first, un = self.counter.top or 0, self.counter_first or 0, self.counter
-        return {"rows": self.rows, "packet_counter_first": self.counter_first,
+        un = self.clocks["PacketCounter"]
+        top, first = un.top or 0, self.first.get("PacketCounter", 0)
+        return {"rows": self.rows, "packet_counter_first": self.first.get("PacketCounter"),
                 "packet_counter_last": top % (1 << COUNTER_BITS), "packet_counter_wraps": un.wraps,
                 "packets_expected": top - first + 1, "gaps": self.gaps, "dropped_packets": self.dropped_packets,
                 "repeated_packets": un.repeats, "late_packets": un.late, "counter_reboots": un.reboots}
 
     def counter_warnings(self) -> list[str]:
         """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
-        out, name, un = [], self.path.name, self.counter
+        out, name = [], self.path.name
+        if (un := self.clocks.get("PacketCounter")) is None:
+            return out
         if un.reboots:
             line, before, after = self.first_event["reboot"]
             out.append(f"{name}: PacketCounter jumps backwards {un.reboots} time(s) (first at line {line}: "
@@ -388,14 +368,14 @@ class Export:
             if axis.base == "row":
                 u, keep = rows_seen + np.arange(n, dtype=np.int64), np.ones(n, dtype=bool)
             else:
-                u, keep, _ = rows.stf if axis.base == "SampleTimeFine" else rows.counter  # type: ignore[misc]
+                u, keep, _ = rows.ticks[axis.base]
             rows_seen += n
             if first is None:
                 first = int(u[0])
             t = axis.times(self.name, u - first)
             gap_events = None
-            if rows.counter is not None:
-                _, ckeep, cstep = rows.counter
+            if "PacketCounter" in rows.ticks:
+                _, ckeep, cstep = rows.ticks["PacketCounter"]
                 kept_t, kept_step = t[ckeep], cstep[ckeep]
                 prev_t = np.concatenate([[kept_t[0] if last_counter_t is None else last_counter_t], kept_t[:-1]])
                 gi = np.flatnonzero(kept_step > 1)
@@ -469,21 +449,14 @@ def _parse_header_start(text: str) -> int | None:
 def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings: list[str]) -> TimeAxis:
     """Choose the time base, the rate and the absolute start of the files of one trial."""
     rates = {e.name: _rate_of(e, options, warnings) for e in exports}
-    if all(e.stf_complete for e in exports):
-        base, bits = "SampleTimeFine", STF_BITS
-        firsts = {e.name: int(e.stf_first) for e in exports}  # type: ignore[arg-type]
-    elif all(e.has_counter for e in exports):
-        base, bits = "PacketCounter", COUNTER_BITS
-        firsts = {e.name: int(e.counter_first) for e in exports}  # type: ignore[arg-type]
-    elif not any(e.has_counter or e.has_stf for e in exports):
-        base, bits = "row", 0
-        firsts = {e.name: 0 for e in exports}
+    base = next((c for c in reversed(COUNTERS) if all(c in e.clocks for e in exports)), "row")
+    if base == "row":
+        if any(e.columns & set(COUNTERS) for e in exports):
+            lacking = [e.path.name for e in exports if "PacketCounter" not in e.columns]
+            raise UserError(f"{', '.join(lacking)}: no PacketCounter column while the other files of the trial "
+                            "have one; the files cannot be put on one time axis (convert them separately)")
         warnings.append("no PacketCounter or SampleTimeFine column: time is the row number at the update rate "
                         "and dropped packets cannot be seen")
-    else:
-        lacking = [e.path.name for e in exports if not e.has_counter]
-        raise UserError(f"{', '.join(lacking)}: no PacketCounter column while the other files of the trial have "
-                        "one; the files cannot be put on one time axis (convert them separately)")
     missing = [e.path.name for e in exports if rates[e.name] is None]
     if missing:
         raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and not enough "
@@ -494,8 +467,8 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                 f"{e.path.name}: {rates[e.name]:g} Hz" for e in exports) + "); convert them separately")
     rate = rates[exports[0].name]
     tick_ns = STF_TICK_NS if base == "SampleTimeFine" else 1e9 / float(rate)  # type: ignore[arg-type]
-    ref = firsts[exports[0].name]
-    rel = {n: (_signed_mod(f - ref, bits) if bits else 0) for n, f in firsts.items()}
+    bits, firsts = COUNTERS.get(base, (0, 0))[0], {e.name: e.first.get(base, 0) for e in exports}
+    rel = {n: (_signed_mod(f - firsts[exports[0].name], bits) if bits else 0) for n, f in firsts.items()}
     low = min(rel.values())
     axis = TimeAxis(base=base, rate_hz=rate, tick_ns=float(tick_ns), start_ns=0, clock_source="",
                     offsets={n: r - low for n, r in rel.items()})
@@ -504,9 +477,8 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
     header_start = next(((e, t) for e in exports if (t := _parse_header_start(e.header.start_time_text))), None)
     found = None
     if utc is not None:
-        e, (ct, st, abs_ns) = utc
-        ticks = st if base == "SampleTimeFine" else ct
-        found = abs_ns - int(axis.times(e.name, np.array([ticks], dtype=np.int64))[0]), "utc-columns"
+        e, (ticks, abs_ns) = utc
+        found = abs_ns - int(axis.times(e.name, np.array([ticks.get(base, 0)], dtype=np.int64))[0]), "utc-columns"
     elif header_start is not None:
         found = header_start[1], "header"
     axis.start_ns, axis.clock_source = boundary.start_time(
@@ -514,7 +486,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
         "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
         "time starts at the fallback 2000-01-01T00:00:00Z")
     for e in exports:  # from here on a row contradicting these choices is refused
-        e.decided, e.stf_axis = True, base == "SampleTimeFine"
+        e.base = base
         e.watch_utc = e.watch_utc and axis.clock_source not in ("--start", "utc-columns")
     return axis
 
