@@ -76,7 +76,7 @@ def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np
     bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0) | (values >= 2.0**53))
     if bad.size:
         v = values[bad[0]]
-        what = "is empty" if not np.isfinite(v) else f"is {v!r}"
+        what = "is empty" if not np.isfinite(v) else f"is {float(v)!r}"
         raise InputFormatError(path, f"{name} {what}; expected a non-negative whole number", line=chunk.line(bad[0]),
                                column=name)
     out = values.astype(np.int64)

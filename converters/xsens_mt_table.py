@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
@@ -41,7 +41,9 @@ _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 
 _RUNS = re.compile(rb"[ \t]+")
 _EDGES = re.compile(rb"^ | $", re.MULTILINE)
-_COLUMN_NO = re.compile(r"CSV column #(\d+)")
+_ROW = re.compile(r"Row #(\d+)")
+_WIDTH = re.compile(r"Expected \d+ columns, got (\d+)")
+_CELL = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
 _TRAILING = "\x00trailing"
 """Name of the empty cell after a trailing delimiter (never converted)."""
 
@@ -118,8 +120,8 @@ class MtTableReader:
         self.size = 0
 
     # -- chunking ------------------------------------------------------------------------------------------
-    def _raw_chunks(self) -> Iterator[tuple[int, bytes, int]]:
-        """(first line number, bytes of whole lines, number of lines) pieces of the data section."""
+    def _raw_chunks(self) -> Iterator[tuple[int, bytes]]:
+        """(first line number, bytes of whole lines) pieces of the data section."""
         line = self.header.data_line
         carry = b""
         with open(self.header.path, "rb") as f:
@@ -138,19 +140,18 @@ class MtTableReader:
                     carry = data
                     continue
                 piece, carry = data[:cut + 1], data[cut + 1:]
-                n = piece.count(b"\n")
-                yield line, piece, n
-                line += n
+                yield line, piece
+                line += piece.count(b"\n")
             self.sha256, self.size = digest.hexdigest(), f.tell()
             if carry.strip():
-                yield line, carry + b"\n", carry.count(b"\n") + 1
+                yield line, carry + b"\n"
 
     def __iter__(self) -> Iterator[TableChunk]:
         raw = self._raw_chunks()
 
         def parse_next() -> TableChunk | None:
-            for first_line, piece, n_lines in raw:
-                chunk = self._parse(first_line, piece, n_lines)
+            for first_line, piece in raw:
+                chunk = self._parse(first_line, piece)
                 if chunk is not None and chunk.n:
                     return chunk
             return None
@@ -162,41 +163,52 @@ class MtTableReader:
                 yield chunk
 
     # -- parsing -------------------------------------------------------------------------------------------
-    def _read(self, data: bytes, names: tuple[str, ...], delimiter: str, first_line: int,
-              raw: bytes) -> pa.Table:
-        include = [c for c in self.include if c in names]
-        try:
+    def _read(self, data: bytes, names: tuple[str, ...], delimiter: str,
+              lines: Callable[[], NDArray[np.int64]]) -> pa.Table:
+        """``data`` as a table of the ``include`` columns; a bad row is refused with its file line (``lines()``:
+        the file line of every non-blank line of ``data``)."""
+        def read(threads: bool) -> pa.Table:
             return pacsv.read_csv(
-                pa.py_buffer(data),
-                read_options=pacsv.ReadOptions(column_names=list(names), use_threads=True,
-                                               block_size=PARSE_BLOCK_BYTES),
+                pa.py_buffer(data), read_options=pacsv.ReadOptions(column_names=list(names), use_threads=threads,
+                                                                   block_size=PARSE_BLOCK_BYTES),
                 parse_options=pacsv.ParseOptions(delimiter=delimiter, quote_char=False, double_quote=False,
-                                                 escape_char=False, newlines_in_values=False,
-                                                 ignore_empty_lines=True),
+                                                 escape_char=False, newlines_in_values=False, ignore_empty_lines=True),
                 convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names if c != _TRAILING},
-                                                     include_columns=include, strings_can_be_null=True),
-            )
+                                                     include_columns=[c for c in self.include if c in names],
+                                                     strings_can_be_null=True))
+        try:
+            return read(True)
         except pa.ArrowInvalid as e:
-            raise self._explain(str(e), raw, first_line) from None
+            error = str(e)
+        try:  # read again on one thread, where pyarrow's errors carry the row number (only errors pay for it)
+            read(False)
+        except pa.ArrowInvalid as e:
+            error = str(e)
+        row = _ROW.search(error)
+        line = int(lines()[int(row.group(1)) - 1 if row else 0])
+        if found := _WIDTH.search(error):
+            return self._refuse(f"expected {len(self.columns)} {DELIMITERS[delimiter]}-separated values as in the "
+                                f"column line, found {int(found.group(1)) - self.header.trailing_delimiter}", line)
+        if found := _CELL.search(error):
+            return self._refuse(f"expected a number, found {found.group(2)[:40]!r}", line, names[int(found.group(1))])
+        return self._refuse(f"cannot parse the data rows ({error})", line)
 
-    def _parse(self, first_line: int, raw: bytes, n_lines: int) -> TableChunk | None:
+    def _refuse(self, message: str, line: int, column: str | None = None) -> pa.Table:
+        raise InputFormatError(self.header.path, message, line=line, column=column)
+
+    def _parse(self, first_line: int, raw: bytes) -> TableChunk | None:
         if self.header.delimiter == " ":
             return self._parse_space(first_line, raw)
         names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
-        table = self._read(raw, names, self.header.delimiter, first_line, raw)
-        line_of_row = None
-        if table.num_rows != n_lines:  # blank lines were skipped: keep the true line numbers
-            line_of_row = self._row_lines(raw, first_line)
-        return self._chunk(first_line, table, line_of_row)
 
-    def _chunk(self, first_line: int, table: pa.Table, line_of_row: NDArray[np.int64] | None) -> TableChunk:
+        def lines() -> NDArray[np.int64]:
+            starts, ends = _line_bounds(raw)
+            return first_line + np.flatnonzero(ends > starts).astype(np.int64)
+
+        table = self._read(raw, names, self.header.delimiter, lines)
         cols = {name: np.asarray(table.column(name).to_numpy(), dtype=np.float64) for name in table.column_names}
-        return TableChunk(first_line, table.num_rows, cols, line_of_row)
-
-    @staticmethod
-    def _row_lines(raw: bytes, first_line: int) -> NDArray[np.int64]:
-        starts, ends = _line_bounds(raw)
-        return first_line + np.flatnonzero(ends > starts).astype(np.int64)
+        blank = table.num_rows != raw.count(b"\n")  # blank lines were skipped: keep the true line numbers
+        return TableChunk(first_line, table.num_rows, cols, lines() if blank else None)
 
     def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
         data = _EDGES.sub(b"", _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")))
@@ -216,75 +228,21 @@ class MtTableReader:
             sel = np.flatnonzero(counts == k)
             names = recover_columns(self.columns, int(k))
             if names is None:
-                raise InputFormatError(
-                    self.header.path,
-                    f"space-delimited row has {int(k)} values for {len(self.columns)} columns and it cannot be "
-                    "told which cells are empty (space exports collapse empty cells); re-export with a tab, "
-                    "comma or semicolon delimiter, or with empty cells written as NaN",
-                    line=int(lines_no[sel[0]]))
-            if sel.size == rows.size:
-                part = data
-            else:
-                keep_line = np.zeros(starts.size, dtype=bool)
-                keep_line[rows[sel]] = True
-                part = buf[keep_line[byte_line]].tobytes()
-            table = self._read(part, names, " ", first_line, part)
-            if table.num_rows != sel.size:
-                raise InputFormatError(self.header.path, "space-delimited rows could not be split into values",
-                                       line=int(lines_no[sel[0]]))
+                self._refuse(f"space-delimited row has {int(k)} values for {len(self.columns)} columns and it cannot "
+                             "be told which cells are empty (space exports collapse empty cells); re-export with a "
+                             "tab, comma or semicolon delimiter, or with empty cells written as NaN",
+                             int(lines_no[sel[0]]))
+            keep_line = np.zeros(starts.size, dtype=bool)
+            keep_line[rows[sel]] = True
+            table = self._read(buf[keep_line[byte_line]].tobytes(), names, " ", lambda: lines_no[sel])  # noqa: B023
             for name in table.column_names:
                 out[name][sel] = np.asarray(table.column(name).to_numpy(), dtype=np.float64)
-            if names != self.columns:
-                self._check_recovered(names, table, lines_no[sel])
-        return TableChunk(int(lines_no[0]), int(rows.size), out, lines_no)
-
-    def _check_recovered(self, names: tuple[str, ...], table: pa.Table, lines_no: NDArray[np.int64]) -> None:
-        """A recovered layout must make sense: the counter, when present, holds whole numbers."""
-        if "PacketCounter" in names and "PacketCounter" in table.column_names:
-            c = np.asarray(table.column("PacketCounter").to_numpy(), dtype=np.float64)
+            c = out["PacketCounter"][sel] if "PacketCounter" in table.column_names else np.zeros(0)
             bad = np.flatnonzero(~np.isfinite(c) | (c != np.round(c)))
-            if bad.size:
-                raise InputFormatError(self.header.path, "space-delimited row: after recovering the collapsed "
-                                       "empty cells, PacketCounter is not a whole number; the columns cannot "
-                                       "be told apart", line=int(lines_no[bad[0]]))
-
-    # -- errors --------------------------------------------------------------------------------------------
-    def _explain(self, message: str, raw: bytes, first_line: int) -> InputFormatError:
-        """Turn a pyarrow error into the file line and column it is about (scans the failing chunk only)."""
-        path = self.header.path
-        delim = self.header.delimiter
-        text_lines = raw.decode("utf-8", errors="replace").split("\n")
-        if "Expected" in message and "columns" in message:
-            n = len(self.columns)
-            for i, ln in enumerate(text_lines):
-                s = ln.rstrip("\r")
-                if not s.strip():
-                    continue
-                k = len(s.split()) if delim == " " else s.count(delim) + 1 - self.header.trailing_delimiter
-                if k != n and delim != " ":
-                    return InputFormatError(path, f"expected {n} {DELIMITERS[delim]}-separated values as in "
-                                            f"the column line, found {k}", line=first_line + i)
-            return InputFormatError(path, f"wrong number of values in a row ({message})", line=first_line)
-        m = _COLUMN_NO.search(message)
-        if m:
-            col = int(m.group(1))
-            for i, ln in enumerate(text_lines):
-                s = ln.rstrip("\r")
-                if not s.strip():
-                    continue
-                cells = s.split() if delim == " " else s.split(delim)
-                if col >= len(cells):
-                    continue
-                cell = cells[col].strip()
-                if cell == "" or cell.lower() in ("nan", "-nan"):
-                    continue
-                try:
-                    float(cell)
-                except ValueError:
-                    name = self.columns[col] if delim != " " else f"#{col + 1}"
-                    return InputFormatError(path, f"expected a number, found {cell[:40]!r}", line=first_line + i,
-                                            column=name)
-        return InputFormatError(path, f"cannot parse the data rows ({message})", line=first_line)
+            if names != self.columns and bad.size:  # a recovered layout must make sense
+                self._refuse("space-delimited row: after recovering the collapsed empty cells, PacketCounter is not a "
+                             "whole number; the columns cannot be told apart", int(lines_no[sel][bad[0]]))
+        return TableChunk(int(lines_no[0]), int(rows.size), out, lines_no)
 
 
 def _line_bounds(data: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
