@@ -1,17 +1,13 @@
 """Xsens MT Manager text exports (``.txt``) -> :class:`~toolkit.model.Recording` (``--format xsens-mt``).
 
-One file per sensor; the files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one recording
-on a common time axis.  Each file is parsed once (:class:`~converters.xsens_mt_table.MtTableReader`).  The
-first rows (:func:`Export.read_ahead`: at least :data:`WINDOW_ROWS` rows, :data:`HEADING_SAMPLES` samples
-with an orientation, :data:`RATIO_SAMPLES` SampleTimeFine steps) decide the time base, the rate, the clock
-and the heading convention; they are kept and streamed first, then the rest of the file follows in blocks
-of ``options.block_s`` seconds, while counts, gaps and the file's sha256 are filled in.  A later row that
-contradicts a decision (SampleTimeFine empty on a SampleTimeFine axis, a first valid UTC time after the
-clock was chosen) is refused with its line.  Relative time comes from ``SampleTimeFine`` (10 kHz ticks)
-when every file has it, else ``PacketCounter`` at the update rate; dropped packets are gaps, late and
-repeated packets are dropped and counted.  Orientations are re-expressed sensor -> ENU from the export
-frame the magnetometer shows (MTw/Awinda default NWU).  Frame, clock, placement and sample policy:
-:mod:`converters.boundary`; the details, with the quirks handled: docs/formats.md.
+One file per sensor; the files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one recording on a
+common time axis.  Each file is parsed once: its first rows (:meth:`Export.read_ahead`) decide the time base,
+rate, clock and heading convention and are streamed first, then the rest follows in blocks of
+``options.block_s`` seconds while counts, gaps and the sha256 are filled in; a later row contradicting a
+decision is refused with its line.  Time comes from ``SampleTimeFine`` (10 kHz ticks) when every file has it,
+else ``PacketCounter`` at the update rate; dropped packets are gaps, late and repeated packets are dropped and
+counted.  Orientations are re-expressed sensor -> ENU from the export frame the magnetometer shows (MTw/Awinda
+default NWU).  Policy: :mod:`converters.boundary`; the quirks handled: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -242,60 +238,51 @@ class Export:
         return float(np.median(ratios)) if ratios.size else None  # one row says nothing about the rate
 
     # -- heading convention ------------------------------------------------------------------------------------
-    def detect_heading(self) -> dict[str, Any]:
-        """Detect the export's global frame from its first :data:`HEADING_SAMPLES` samples with an orientation.
+    def frame(self, options: registry.ConvertOptions) -> dict[str, Any]:
+        """The export frame to map from: what the header says, what the first rows show and how it was chosen
+        (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU).
 
-        The vertical: gravity's reaction (acc, rotated into the export frame) points along +z (ENU, NWU) or
-        -z (NED).  The heading: the magnetic field rotated into the export frame points along +x (NWU, NED) or
-        +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`, with the vertical flipped for a z-down frame).
-
-        Returns ``{"detected": "NWU"|"ENU"|"NED"|None, "up": "+z"|"-z"|None, "heading_deviation_deg": float,
-        "samples": int, "reason": str}``.
+        From the first :data:`HEADING_SAMPLES` samples with an orientation and the field: gravity's reaction (acc
+        rotated into the export frame) points along +z (ENU, NWU) or -z (NED); the magnetic field rotated into
+        the export frame points along +x (NWU, NED) or +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`,
+        with the vertical flipped for a z-down frame).
         """
+        up = "" if "acc" not in self.vectors or not self.samples else "+z" if self.up_sum >= 0 else "-z"
+        detected, dev = "", None
         if self.orientation is None:
-            return {"detected": None, "up": None, "reason": "no orientation columns"}
-        if not self.vectors:
-            return {"detected": None, "up": None, "reason": "no magnetometer or accelerometer columns"}
-        if self.samples == 0:
-            return {"detected": None, "up": None, "reason": "no sample with an orientation and a field"}
-        up = None if "acc" not in self.vectors else "+z" if self.up_sum >= 0 else "-z"
-        if "mag" not in self.vectors:
-            return {"detected": None, "up": up, "samples": self.samples,
-                    "reason": "no magnetometer columns (vertical from the accelerometer only)"}
-        q, mag, at = np.empty((self.samples, 4)), np.empty((self.samples, 3)), 0
-        for rows, i in self.heading_rows:
-            q[at:at + i.size], mag[at:at + i.size] = rows.q[i], rows.vectors["mag"][i]  # type: ignore[index]
-            at += i.size
-        if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
-            q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
-        try:
-            frame, dev = cv.detect_heading_frame(q, mag)
-        except ValueError:
-            frame, dev = "", float("nan")
-        if not np.isfinite(dev):
-            return {"detected": None, "up": up, "samples": self.samples,
-                    "reason": "the magnetic field has no horizontal direction to detect the heading from"}
-        out = {"detected": frame, "up": up, "heading_deviation_deg": round(dev, 3), "samples": self.samples,
-               "reason": "magnetic field and gravity rotated into the export's global frame"}
-        if up == "-z":
-            if frame == "NWU":  # x north with z down: NED
-                out["detected"] = "NED"
+            reason = "no orientation columns"
+        elif not self.vectors:
+            reason = "no magnetometer or accelerometer columns"
+        elif not self.samples:
+            reason = "no sample with an orientation and a field"
+        elif "mag" not in self.vectors:
+            reason = "no magnetometer columns (vertical from the accelerometer only)"
+        else:
+            q, mag, at = np.empty((self.samples, 4)), np.empty((self.samples, 3)), 0
+            for rows, i in self.heading_rows:
+                q[at:at + i.size], mag[at:at + i.size] = rows.q[i], rows.vectors["mag"][i]  # type: ignore[index]
+                at += i.size
+            if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
+                q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
+            try:
+                detected, dev = cv.detect_heading_frame(q, mag)
+            except ValueError:
+                dev = float("nan")
+            if not np.isfinite(dev):
+                detected, dev = "", None
+                reason = "the magnetic field has no horizontal direction to detect the heading from"
+            elif up == "-z" and detected != "NWU":
+                reason, detected = "z points down but magnetic north is not along x: not ENU/NWU/NED", ""
             else:
-                out.update(detected=None, reason="z points down but magnetic north is not along x: not ENU/NWU/NED")
-        return out
-
-    def choose_frame(self, options: registry.ConvertOptions) -> dict[str, Any]:
-        """The export frame to map from, with what the header said, what was detected and how it was chosen
-        (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU)."""
-        heading = self.detect_heading()
-        out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": heading.get("detected") or "",
-                               "up": heading.get("up") or "", "detection": heading.get("reason", "")}
-        if "heading_deviation_deg" in heading:
-            out["heading_deviation_deg"] = heading["heading_deviation_deg"]
-            out["detection_samples"] = heading["samples"]
-        default = (("NED", "z points down, so NED: x = magnetic north") if out["up"] == "-z"
+                reason = "magnetic field and gravity rotated into the export's global frame"
+                detected = "NED" if up == "-z" else detected  # x north with z down is NED
+        out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": detected, "up": up,
+                               "detection": reason}
+        if dev is not None:
+            out.update(heading_deviation_deg=round(dev, 3), detection_samples=self.samples)
+        default = (("NED", "z points down, so NED: x = magnetic north") if up == "-z"
                    else (DEFAULT_FRAME, "MTw/Awinda default: x = magnetic north"))
-        used, how = boundary.choose_frame(options, out["detected"], *default)
+        used, how = boundary.choose_frame(options, detected, *default)
         out.update(used=used, how=how, assumed=how.startswith("assumed"))
         return out
 
@@ -561,7 +548,7 @@ class XsensMtConverter:
         axis = build_axis(exports, options, warnings)
         frames = {}
         for e in exports:
-            frames[e.name] = f = e.choose_frame(options)
+            frames[e.name] = f = e.frame(options)
             if f.get("heading_deviation_deg", 0.0) > HEADING_WARN_DEG and f["how"] == "detected":
                 warnings.append(f"{e.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
                                 f"detected {f['detected']} axis; the heading convention is uncertain")
