@@ -60,7 +60,7 @@ class TableChunk:
 
     def line(self, row: int) -> int:
         if self.line_of_row is not None:
-            return int(self.line_of_row[row])
+            return int(self.line_of_row[min(row, self.line_of_row.size - 1)])
         return self.first_line + int(row)
 
 
@@ -185,7 +185,8 @@ class MtTableReader:
         except pa.ArrowInvalid as e:
             error = str(e)
         row = _ROW.search(error)
-        line = int(lines()[int(row.group(1)) - 1 if row else 0])
+        known = lines()  # (pyarrow also breaks rows at a bare CR: past the known lines, the last one)
+        line = int(known[min(int(row.group(1)) - 1, known.size - 1) if row else 0])
         if found := _WIDTH.search(error):
             return self._refuse(f"expected {len(self.columns)} {DELIMITERS[delimiter]}-separated values as in the "
                                 f"column line, found {int(found.group(1)) - self.header.trailing_delimiter}", line)
@@ -203,7 +204,7 @@ class MtTableReader:
 
         def lines() -> NDArray[np.int64]:
             starts, ends = _line_bounds(raw)
-            return first_line + np.flatnonzero(ends > starts).astype(np.int64)
+            return first_line + (np.flatnonzero(ends > starts) if np.any(ends > starts) else np.zeros(1, np.int64))
 
         table = self._read(raw, names, self.header.delimiter, lines)
         cols = {name: np.asarray(table.column(name).to_numpy(), dtype=np.float64) for name in table.column_names}
