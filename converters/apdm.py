@@ -1,4 +1,4 @@
-"""APDM Opal CSV exports (several sensors in one file) -> one recording (``--format apdm``).
+"""APDM Opal CSV exports (several sensors in one file) -> one recording (format ``apdm``).
 
 Two dialects: the *test export* (``Test Name:``, ``Sample Rate:``, ``Time,<Sensor>/<Quantity>/<Axis>,...``
 and a unit row; time in s from the start, no absolute time) and *Format=7* (three header lines as OpenSim's
@@ -243,9 +243,9 @@ class ApdmConverter:
         first_raw = int(_time_ns(f, np.array([float(scan.first_time)]), f.data_line)[0])
         start_ns, clock = boundary.start_time(
             options, (first_raw, "Time column (µs since the Unix epoch)") if epoch else None, EARLIEST_NS,
-            "assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; pass --start to set it",
-            warnings, "no absolute time in the file: the first sample is placed at 2000-01-01T00:00:00Z; pass "
-            "--start ISO8601 for the real time", f"{f.path.name}: start time")
+            "assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; set start_ns to set it",
+            warnings, "no absolute time in the file: the first sample is placed at 2000-01-01T00:00:00Z; set "
+            "start_ns for the real time", f"{f.path.name}: start time")
         if clock == "--start":
             clock = "--start (the file's µs epoch time shifted to it)" if epoch else "--start + Time column (s)"
 

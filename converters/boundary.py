@@ -65,7 +65,7 @@ def choose_frame(options: ConvertOptions, detected: str | None, default: str, de
     """The export's global frame and how it was chosen: the override, else ``detected``, else ``default``."""
     override = frame_override(options)
     if override:
-        return override, "--global-frame"
+        return override, "global_frame"
     if detected:
         return detected, "detected"
     return default, f"assumed ({default_note})"

@@ -45,7 +45,7 @@ from toolkit.conventions import (
     quat_rotate,
     robust_field_scale,
 )
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
 
 SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
@@ -282,14 +282,14 @@ def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, o
     usable = [(c, e) for c, e in candidates if e + t0_rel >= EARLIEST_NS]
     warnings.extend(f"{c} gives a start before 2000; not used" for c, e in candidates if (c, e) not in usable)
     if not usable:
-        raise UserError(f"{path}: no absolute time (no usable ms attribute on frames, recDateMSecsSinceEpoch or "
-                        "recDate); pass --start ISO8601")
+        raise ParameterError("start_ns", f"needed: {path} has no absolute time (no usable ms attribute on frames, "
+                             "recDateMSecsSinceEpoch or recDate); expected the recording's start")
     clock, epoch0 = usable[0]
     if options.start_ns is not None and clock != "--start":
-        warnings.append(f"--start ignored: the frames carry their own epoch time ({clock})")
+        warnings.append(f"start_ns ignored: the frames carry their own epoch time ({clock})")
     if clock.startswith("mvnx:recDate "):
         warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
-                        "time zone, read as UTC; pass --start for the exact time")
+                        "time zone, read as UTC; set start_ns for the exact time")
     return clock, epoch0
 
 
@@ -357,7 +357,7 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
                          comments=h.comments)
     else:
         withheld = [k for k in ("label", "originalFilename") if subj.get(k)] + (["comment"] if h.comments else [])
-        mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (pass --keep-personal-metadata)"
+        mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (set keep_personal_metadata to keep them)"
                                           if withheld else "none found")
     info = boundary.recording_info(
         "mvnx", [path], options, warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn",

@@ -6,7 +6,7 @@ of the run, then the sensors, then seven label tracks.  gyrofree takes the five 
 event tracks ``labels.<column>`` named from ``label_legend.txt``.  Quaternion layout and direction, gyro unit,
 magnetometer scale and heading convention are *checked* on the first :data:`CHECK_ROWS` rows rather than
 assumed.  Lost samples stay NaN rows at their time and are also events on the sensor's ``missing`` track.
-The files carry no date: the documented fallback :data:`FALLBACK_START_NS` (2012-06-01) unless ``--start``.
+The files carry no date: the documented fallback :data:`FALLBACK_START_NS` (2012-06-01) unless ``start_ns``.
 The file is read in chunks of :data:`CHUNK_ROWS` rows.  Details: docs/formats.md.
 """
 
@@ -48,7 +48,7 @@ COLUMN_NAMES = ({0: "MILLISEC"} | {c0 + k: f"InertialMeasurementUnit {imu} {q}" 
 USED_COLUMNS = sorted(COLUMN_NAMES)
 """The columns converted (0-based); the others are not validated beyond their count."""
 FALLBACK_START_NS = 1_338_508_800_000_000_000
-"""2012-06-01T00:00:00Z: the start time used when ``--start`` is not given (the files carry no date)."""
+"""2012-06-01T00:00:00Z: the start time used when ``start_ns`` is not given (the files carry no date)."""
 CHUNK_ROWS = 9000
 """Rows read at a time: 5 minutes at 30 Hz, a whole number of 1-second blocks."""
 CHECK_ROWS = 9000
@@ -145,7 +145,7 @@ class OpportunityConverter:
                             f"using {frame} for all")
         start_ns, clock = boundary.start_time(
             options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings, "OPPORTUNITY files carry "
-            "no date: times start at the fallback 2012-06-01T00:00Z; pass --start for the real start")
+            "no date: times start at the fallback 2012-06-01T00:00Z; set start_ns for the real start")
         info = boundary.recording_info(
             self.name, [path], options, warnings, subject="opportunity", session=path.stem, start_ns=start_ns,
             clock_source=clock, source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",

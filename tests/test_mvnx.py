@@ -147,7 +147,7 @@ def test_v3_start_option_and_global_frame_override():
     assert _angle_deg(got["T8"]["q"], _rot(truth["q_sensor"][:, 1])).max() < 1e-3  # taken as ENU, unchanged
     # with frame ms present, --start is not used (and the user is told)
     rec4 = CONV.convert([V4], ConvertOptions(start_ns=start))
-    assert rec4.info.start_ns == GEN.EPOCH_MS * 1_000_000 and any("--start ignored" in w for w in rec4.info.warnings)
+    assert rec4.info.start_ns == GEN.EPOCH_MS * 1_000_000 and any("start_ns ignored" in w for w in rec4.info.warnings)
 
 
 def test_values_are_read_exactly_as_written():
@@ -350,7 +350,7 @@ def test_structure_errors(tmp_path):
     p.write_text('<mvnx version="3"><subject frameRate="60"><sensors><sensor label="A"/></sensors><frames>'
                  '<frame type="normal" index="0" time="0"><sensorMagneticField>1 0 0</sensorMagneticField></frame>'
                  "</frames></subject></mvnx>")
-    with pytest.raises(UserError, match="no absolute time .*--start"):
+    with pytest.raises(UserError, match="^start_ns: needed: .*no absolute time"):
         _convert_all(p)
     with pytest.raises(UserError, match="one .mvnx file"):
         CONV.convert([V3, V4], ConvertOptions())

@@ -113,7 +113,7 @@ def test_without_start_uses_the_documented_fallback(tmp_path):
     rec = CONV.convert([p], ConvertOptions())
     assert rec.info.start_ns == opp.FALLBACK_START_NS == 1_338_508_800_000_000_000  # 2012-06-01T00:00:00Z
     assert rec.info.clock_source == "fallback:opportunity-publication"
-    assert any("--start" in w for w in rec.info.warnings)
+    assert any("start_ns" in w for w in rec.info.warnings)
 
 
 # -- the synthetic run against the physical motion it was made from --------------------------------------------
@@ -211,7 +211,7 @@ def test_global_frame_override_and_conjugated_quaternions(tmp_path):
     rec = CONV.convert([FIXTURE], ConvertOptions(start_ns=START, global_frame="ENU"))
     cat, _ = _collect(rec)
     ref, _ = _collect(CONV.convert([FIXTURE], ConvertOptions(start_ns=START)))
-    assert rec.info.source_frame["how"] == "--global-frame"
+    assert rec.info.source_frame["how"] == "global_frame"
     # ENU taken as is: the NWU-mapped result is the same rotation preceded by +90° about z
     q90 = np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)])
     from toolkit.conventions import quat_mul

@@ -256,7 +256,7 @@ def test_without_magnetometer_nwu_is_assumed_and_override_wins() -> None:
     assert rec.info.source_frame["assumed"] is True and rec.info.source_frame["header"] == "ENU"
     q_assumed = collect(rec)[("ori", "00B474BA")]["q"]
     rec = convert(path, rate_hz=100.0, global_frame="ENU")
-    assert rec.sensors[0].extra["frame"]["how"] == "--global-frame"
+    assert rec.sensors[0].extra["frame"]["how"] == "global_frame"
     q_enu = collect(rec)[("ori", "00B474BA")]["q"]
     # the two differ by exactly the 90° turn about up
     turn = cv.quat_mul(q_assumed, cv.quat_conj(q_enu))
