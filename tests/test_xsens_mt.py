@@ -582,45 +582,28 @@ def _bad(tmp_path: Path, body: str, name: str = "bad_00B42D4D.txt") -> Path:
 HEAD = "// Update Rate: 100.0Hz\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n"
 
 
-def test_wrong_column_count_names_the_line(tmp_path: Path) -> None:
-    p = _bad(tmp_path, HEAD + "00001\t1.0\t2.0\t3.0\n00002\t1.0\t2.0\n")
-    with pytest.raises(InputFormatError, match=r"line 4: expected 4 tab-separated values"):
-        convert(p)
+@pytest.mark.parametrize(("body", "says"), [
+    pytest.param(HEAD + "00001\t1.0\t2.0\t3.0\n00002\t1.0\t2.0\n", r"line 4: expected 4 tab-separated values",
+                 id="wrong column count names the line"),
+    pytest.param(HEAD + "00001\t1.0\t2.0\t3.0\n2.5\t1.0\t2.0\t3.0\n", r"line 4, column PacketCounter",
+                 id="counter not a whole number"),
+    pytest.param(HEAD, "no data rows", id="no data rows"),
+    pytest.param("// Update Rate: 100.0Hz\nPacketCounter|Acc_X|Acc_Y|Acc_Z\n1|2|3|4\n", "cannot tell the delimiter",
+                 id="unknown delimiter"),
+    pytest.param("// Update Rate: 100.0Hz\n1\t2\t3\t4\n", "line 2: expected the column header line",
+                 id="no column line"),
+    pytest.param("// Update Rate: fast\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n1\t2\t3\t4\n", "update rate 'fast'",
+                 id="bad update rate"),
+])
+def test_a_bad_file_is_refused_before_any_block(tmp_path: Path, body: str, says: str) -> None:
+    with pytest.raises(InputFormatError, match=says):
+        convert(_bad(tmp_path, body))
 
 
 def test_text_in_a_numeric_field_names_line_and_column(tmp_path: Path) -> None:
     p = _bad(tmp_path, HEAD + "00001\t1.0\t2.0\t3.0\n00002\t1.0\tabc\t3.0\n")
     with pytest.raises(InputFormatError, match=r"line 4, column Acc_Y: expected a number, found 'abc'"):
         collect(convert(p))
-
-
-def test_counter_not_a_whole_number(tmp_path: Path) -> None:
-    p = _bad(tmp_path, HEAD + "00001\t1.0\t2.0\t3.0\n2.5\t1.0\t2.0\t3.0\n")
-    with pytest.raises(InputFormatError, match=r"line 4, column PacketCounter"):
-        convert(p)
-
-
-def test_no_data_rows(tmp_path: Path) -> None:
-    with pytest.raises(InputFormatError, match="no data rows"):
-        convert(_bad(tmp_path, HEAD))
-
-
-def test_unknown_delimiter(tmp_path: Path) -> None:
-    p = _bad(tmp_path, "// Update Rate: 100.0Hz\nPacketCounter|Acc_X|Acc_Y|Acc_Z\n1|2|3|4\n")
-    with pytest.raises(InputFormatError, match="cannot tell the delimiter"):
-        convert(p)
-
-
-def test_no_column_line(tmp_path: Path) -> None:
-    p = _bad(tmp_path, "// Update Rate: 100.0Hz\n1\t2\t3\t4\n")
-    with pytest.raises(InputFormatError, match="line 2: expected the column header line"):
-        convert(p)
-
-
-def test_bad_update_rate(tmp_path: Path) -> None:
-    p = _bad(tmp_path, "// Update Rate: fast\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n1\t2\t3\t4\n")
-    with pytest.raises(InputFormatError, match="update rate 'fast'"):
-        convert(p)
 
 
 def test_two_files_of_the_same_sensor(tmp_path: Path) -> None:
