@@ -13,8 +13,11 @@ keeping a change when it lowers the objective, the mean total RMSE (degrees, mov
 training trials.  Every (parameters, trial) score is computed once and cached, so the folds share work.
 
 The trials are read from the shared data folder's HDF5 files exactly as ``gyrofree convert`` reads them
-(mag divided by its median norm, ``opt_quat`` as the reference, ``movement`` as the mask) and run through
-:func:`toolkit.estimate` (the same streaming estimator ``gyrofree process`` runs).
+(mag divided by its median norm, ``opt_quat`` as the reference, ``movement`` as the mask), their
+magnetometer calibrated as ``gyrofree process --mag-calibration auto`` calibrates it (change points, then one
+fit per stretch: :func:`toolkit.calibration.segments.fit_segmented_mag_calibration`; it does not depend on
+the estimator's parameters, so it is computed once per trial), and run through :func:`toolkit.estimate`
+(the same streaming estimator ``gyrofree process`` runs).
 
 Usage::
 
@@ -61,9 +64,15 @@ GATE_STEPS = (0.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 """Innovation gates and the mag rejection cut are tried at these values (0 = off) instead of multiplied."""
 
 
-def load_trials(data: Path) -> dict[str, dict[str, Any]]:
+def load_trials(data: Path, mag_calibration: str = "auto") -> dict[str, dict[str, Any]]:
+    """The shared BROAD trials as ``convert`` reads them; ``mag_calibration`` ``auto``: mag calibrated as
+    ``process --mag-calibration auto`` does, ``none``: as stored."""
+    import warnings
+
     import h5py
 
+    from toolkit.calibration.mag import MagCalibrationWarning
+    from toolkit.calibration.segments import fit_segmented_mag_calibration
     from toolkit.conventions import robust_field_scale
 
     out = {}
@@ -74,9 +83,16 @@ def load_trials(data: Path) -> dict[str, dict[str, Any]]:
                 continue
             with h5py.File(p, "r") as f:
                 mag = np.asarray(f["imu_mag"][()], dtype=np.float64)
-                out[t] = {"acc": np.asarray(f["imu_acc"][()], dtype=np.float64),
-                          "mag": mag / robust_field_scale(mag), "ref": f["opt_quat"][()],
-                          "mov": f["movement"][()].astype(bool), "fs": float(f.attrs["sampling_rate"])}
+                acc = np.asarray(f["imu_acc"][()], dtype=np.float64)
+                fs = float(f.attrs["sampling_rate"])
+                mag = mag / robust_field_scale(mag)
+                if mag_calibration == "auto":
+                    t_ns = np.round(np.arange(mag.shape[0]) * (1e9 / fs)).astype(np.int64)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", MagCalibrationWarning)
+                        mag = fit_segmented_mag_calibration(acc, mag, fs, t_ns).apply(t_ns, mag)
+                out[t] = {"acc": acc, "mag": mag, "ref": f["opt_quat"][()], "mov": f["movement"][()].astype(bool),
+                          "fs": fs}
     return out
 
 

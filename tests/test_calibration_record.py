@@ -51,7 +51,10 @@ def test_record_round_trips_and_the_official_reader_decodes_it(tmp_path: Path) -
         w.write(ImuBlock("S1", t[:10], acc[:10], None, raw[:10]))
         topic = write_record(w, "P1", "S1", cal)
     assert topic == "/P1/S1/calibration/mag"
-    back = read_records([path])["S1"]
+    stored = read_records([path])["S1"]
+    assert len(stored.segments) == 1 and stored.change_points == ()
+    back = stored.segments[0].calibration
+    assert back is not None
     np.testing.assert_array_equal(back.offset, cal.offset)
     np.testing.assert_array_equal(back.soft_iron, cal.soft_iron)
     assert back.as_dict() == cal.as_dict()
@@ -78,7 +81,8 @@ def test_process_auto_fits_stores_and_applies(distorted: tuple[Path, np.ndarray,
     out = tmp_path / "auto.mcap"
     rep = process(src, out, [("triad", {}), ("seed", {})], mag_calibration="auto")
     assert len(rep.calibration) == 1 and "S1: mag calibration fitted (hard+soft-iron" in rep.calibration[0]
-    cal = read_records([out])["S1"]
+    cal = read_records([out])["S1"].segments[0].calibration
+    assert cal is not None
     np.testing.assert_allclose(cal.offset, B_HARD, atol=0.003)
     np.testing.assert_allclose(cal.soft_iron, np.linalg.inv(D_SOFT), atol=0.003)
     by = {c.estimator: c for c in rep.channels}
@@ -106,7 +110,7 @@ def test_process_reuses_a_stored_calibration_and_none_copies_it(distorted: tuple
     assert read_records([again])["S1"].as_dict() == stored.as_dict()
     with Archive(again) as a:
         q_seed = a.read_orientation("S1", "seed").q
-    np.testing.assert_allclose(q_seed, toolkit.estimate("seed", acc, stored.apply(raw), FS), atol=1e-12)
+    np.testing.assert_allclose(q_seed, toolkit.estimate("seed", acc, stored.apply(None, raw), FS), atol=1e-12)
     plain = tmp_path / "plain.mcap"
     rep = process(first, plain, [("triad", {})], mag_calibration="none")
     assert rep.calibration == [] and rep.channels[0].mag_calibration == ""

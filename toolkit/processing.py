@@ -30,7 +30,7 @@ from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, orientation_topic
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.calibration import record as calibration_record
-from toolkit.calibration.mag import MagCalibration
+from toolkit.calibration.segments import SegmentedMagCalibration
 from toolkit.errors import InputError, ParameterError
 from toolkit.estimators import registry
 from toolkit.estimators.base import Estimator
@@ -119,7 +119,8 @@ def missing_inputs(cls: type[Estimator], channels: Sequence[str]) -> list[str]:
 class _Channel:
     """One estimator on one sensor, pairing its (possibly delayed) output rows with input timestamps."""
 
-    def __init__(self, est: Estimator, sensor: str, report: ChannelReport, calibration: MagCalibration | None = None):
+    def __init__(self, est: Estimator, sensor: str, report: ChannelReport,
+                 calibration: SegmentedMagCalibration | None = None):
         self.est = est
         self.sensor = sensor
         self.report = report
@@ -143,7 +144,7 @@ class _Channel:
                 cols.append(np.concatenate([np.full((len(b), 3), np.nan) if p is None else p
                                             for b, p in zip(blocks, parts, strict=True)]))
         if self.calibration is not None and cols[1] is not None:
-            cols[1] = self.calibration.apply(cols[1])
+            cols[1] = self.calibration.apply(t, cols[1])
         t0 = time.thread_time()
         q = self.est.update(t, *cols)
         self.report.seconds += time.thread_time() - t0
@@ -292,7 +293,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     report = ProcessReport(output=output, skipped=skipped)
     subject = archive.subject
     stored = calibration_record.read_records(archive.paths)
-    calibrations: dict[str, MagCalibration] = {}
+    calibrations: dict[str, SegmentedMagCalibration] = {}
     if mag_calibration == "auto":
         with_mag = [s.name for s in archive.sensors if todo.get(s.name) and "mag" in sensor_channels(archive, s)]
         calibrations = {s: stored[s] for s in with_mag if s in stored}

@@ -3,10 +3,13 @@
 The record is a ``gyrofree.v2.MagCalibration`` protobuf message (``schemas/gyrofree/v2/calibration.proto``)
 on a channel of its own, written by :meth:`toolkit.archive.writer.ArchiveWriter.write_message` and read back
 with the official ``mcap`` reader (one message per sensor, so no block machinery).  It holds the
-correction, its fit quality and what it was fitted on (:class:`toolkit.calibration.mag.MagCalibration`).
+correction, its fit quality and what it was fitted on (:class:`toolkit.calibration.mag.MagCalibration`);
+a calibration whose distortion changed during the recording lists its stretches instead
+(``segments``, :class:`toolkit.calibration.segments.SegmentedMagCalibration`).  A one-stretch calibration is
+written exactly as before stretches existed, and such (old) records read back as one stretch.
 
 :func:`fit_sensors` fits the calibration of every sensor of an archive that carries acc and mag, streaming
-each sensor's imu channel once.
+each sensor's imu channel twice (change points, then one fit per stretch).
 """
 
 from __future__ import annotations
@@ -22,11 +25,19 @@ from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, imu_topic, parse_topic
 from toolkit.archive.writer import ArchiveWriter
-from toolkit.calibration.mag import MagCalibration, MagCalibrationFitter, MagCalibrationWarning
+from toolkit.calibration.mag import MagCalibration, MagCalibrationWarning
+from toolkit.calibration.segments import (
+    ChangePoint,
+    ChangePointDetector,
+    MagCalibrationSegment,
+    SegmentedFitter,
+    SegmentedMagCalibration,
+)
 
 SCHEMA = "gyrofree.v2.MagCalibration"
 """The record's schema (full protobuf name)."""
 _MESSAGE = message_class(SCHEMA)
+_SEGMENT = message_class("gyrofree.v2.MagCalibrationSegment")
 
 
 def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> Message:
@@ -40,8 +51,42 @@ def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> Message:
         start_ns=cal.start_ns or 0, end_ns=cal.end_ns or 0, fitted_on=fitted_on)
 
 
+def to_record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Message:
+    """The record of a (segmented) calibration: one stretch without time bounds is written as a plain
+    :func:`to_message` record; several stretches go to ``segments`` with the top-level correction empty."""
+    if len(cal.segments) == 1 and cal.segments[0].calibration is not None:
+        return to_message(sensor, cal.segments[0].calibration, fitted_on)
+    steps = {c.t_ns: c.step for c in cal.change_points}
+    segs = []
+    for seg in cal.segments:
+        m = _SEGMENT(start_ns=seg.start_ns or 0, end_ns=seg.end_ns or 0,
+                                                  reason=seg.reason, step=steps.get(seg.start_ns or 0, 0.0))
+        if seg.calibration is not None:
+            m.calibration.CopyFrom(to_message(sensor, seg.calibration, fitted_on))
+        segs.append(m)
+    fitted = [s.calibration for s in cal.segments if s.calibration is not None]
+    return _MESSAGE(
+        sensor=sensor, model="segmented", fitted_on=fitted_on, segments=segs, start_ns=cal.first_ns or 0,
+        end_ns=cal.last_ns or 0, span_s=((cal.last_ns - cal.first_ns) / 1e9 if cal.first_ns and cal.last_ns else 0.0),
+        samples=sum(c.samples for c in fitted), static_samples=sum(c.static_samples for c in fitted),
+        cells=sum(c.cells for c in fitted))
+
+
+def from_record(msg: Message) -> SegmentedMagCalibration:
+    """The (segmented) calibration a record holds; a record without ``segments`` is one stretch."""
+    if not msg.segments:
+        return SegmentedMagCalibration.single(from_message(msg))
+    segs, cps = [], []
+    for k, m in enumerate(msg.segments):
+        cal = from_message(m.calibration) if m.HasField("calibration") else None
+        segs.append(MagCalibrationSegment(int(m.start_ns) or None, int(m.end_ns) or None, cal, m.reason))
+        if k:
+            cps.append(ChangePoint(int(m.start_ns), float(m.step)))
+    return SegmentedMagCalibration(tuple(segs), tuple(cps), int(msg.start_ns) or None, int(msg.end_ns) or None)
+
+
 def from_message(msg: Message) -> MagCalibration:
-    """The calibration a record holds."""
+    """The calibration a one-stretch record (or a stretch of a segmented one) holds."""
     if len(msg.offset) != 3 or len(msg.soft_iron) != 9:
         raise ValueError(f"calibration record of {msg.sensor!r}: expected 3 offsets and 9 soft-iron values, got "
                          f"{len(msg.offset)} and {len(msg.soft_iron)}")
@@ -55,19 +100,23 @@ def from_message(msg: Message) -> MagCalibration:
         start_ns=int(msg.start_ns) or None, end_ns=int(msg.end_ns) or None)
 
 
-def write_record(writer: ArchiveWriter, subject: str, sensor: str, cal: MagCalibration) -> str:
+def write_record(writer: ArchiveWriter, subject: str, sensor: str,
+                 cal: MagCalibration | SegmentedMagCalibration) -> str:
     """Write ``cal`` as the sensor's record; returns its topic.  Log time: the first sample fitted on."""
     topic = calibration_topic(subject, sensor)
-    msg = to_message(sensor, cal, imu_topic(subject, sensor))
-    writer.write_message(topic, msg, int(cal.start_ns or 0), sensor=sensor,
+    seg = cal if isinstance(cal, SegmentedMagCalibration) else SegmentedMagCalibration.single(cal)
+    msg = to_record(sensor, seg, imu_topic(subject, sensor))
+    first = next((s.calibration.start_ns for s in seg.segments if s.calibration is not None), None)
+    writer.write_message(topic, msg, int(first or 0), sensor=sensor,
                          metadata={"gyrofree.kind": "calibration", "gyrofree.calibrates": "mag"})
     return topic
 
 
-def read_records(paths: Iterable[str | object]) -> dict[str, MagCalibration]:
+def read_records(paths: Iterable[str | object]) -> dict[str, SegmentedMagCalibration]:
     """Every stored magnetometer calibration of the archive files ``paths``, by sensor (the last one of a
-    sensor wins: a later file's record replaces an earlier one)."""
-    out: dict[str, MagCalibration] = {}
+    sensor wins: a later file's record replaces an earlier one); an old, whole-recording record is one
+    stretch."""
+    out: dict[str, SegmentedMagCalibration] = {}
     for path in paths:
         with open(path, "rb") as fh:  # type: ignore[arg-type]
             reader = make_reader(fh)
@@ -82,35 +131,70 @@ def read_records(paths: Iterable[str | object]) -> dict[str, MagCalibration]:
                 if schema is None or schema.name != SCHEMA:
                     continue
                 msg = _MESSAGE.FromString(message.data)
-                out[msg.sensor] = from_message(msg)
+                out[msg.sensor] = from_record(msg)
     return out
 
 
-def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, MagCalibration], list[str]]:
-    """Fit the magnetometer calibration of each of ``sensors`` (those carrying mag) over the whole
-    recording; returns the accepted calibrations by sensor and one line per sensor saying what happened
-    (fitted with its quality, or why it was left uncalibrated)."""
-    cals: dict[str, MagCalibration] = {}
+def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, SegmentedMagCalibration], list[str]]:
+    """Fit the magnetometer calibration of each of ``sensors`` (those carrying mag): change points over the
+    recording, then one fit per stretch (:mod:`toolkit.calibration.segments`).  Returns the calibrations with
+    at least one calibrated stretch, by sensor, and one line per sensor saying what happened (each stretch
+    fitted with its quality, or why it was left uncalibrated)."""
+    cals: dict[str, SegmentedMagCalibration] = {}
     notes: list[str] = []
     for name in sensors:
         info = archive.sensor(name)
         fs = info.nominal_rate_hz or archive.sensor_stats.get(name, {}).get("observed_rate_hz") or 100.0
-        fitter = MagCalibrationFitter(float(fs))
+        detector = ChangePointDetector()
+        for block in archive.iter_imu(name):
+            if block.mag is not None:
+                detector.add(block.mag, block.t_ns)
+        fitter = SegmentedFitter(float(fs), detector.finish())
         for block in archive.iter_imu(name):
             if block.mag is not None:
                 fitter.add(block.acc, block.mag, block.t_ns)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MagCalibrationWarning)  # the reason is reported in the note instead
             cal = fitter.finish()
-        if cal is None:
-            notes.append(f"{name}: mag left uncalibrated: {fitter.reason}")
-        else:
+        if cal.calibrated:
             cals[name] = cal
+        if len(cal.segments) > 1:
+            notes.append(f"{name}: {describe(cal)}")
+        elif cal.calibrated:
             notes.append(f"{name}: mag calibration fitted ({describe(cal)})")
+        else:
+            notes.append(f"{name}: mag left uncalibrated: {cal.segments[0].reason}")
     return cals, notes
 
 
-def describe(cal: MagCalibration) -> str:
+def describe(cal: MagCalibration | SegmentedMagCalibration) -> str:
+    """One line: per stretch, its time range and either model, offset and the norm and dip spreads before ->
+    after, or why it was left uncalibrated."""
+    if isinstance(cal, MagCalibration):
+        return describe_fit(cal)
+    if len(cal.segments) == 1:
+        s = cal.segments[0]
+        return describe_fit(s.calibration) if s.calibration is not None else f"uncalibrated: {s.reason}"
+    t0 = cal.first_ns
+    parts = []
+    for k, s in enumerate(cal.segments):
+        span = _span(s.start_ns, s.end_ns, t0)
+        parts.append(f"[{k + 1}] {span}: " + (describe_fit(s.calibration) if s.calibration is not None
+                                              else "uncalibrated (" + s.reason.split(": ", 1)[-1] + ")"))
+    steps = ", ".join(f"{c.step:.3f}" for c in cal.change_points)
+    return (f"mag calibration in {len(cal.segments)} stretches (the distortion changed {len(cal.change_points)} "
+            f"times, norm steps {steps}): " + "; ".join(parts))
+
+
+def _span(start: int | None, end: int | None, t0: int | None) -> str:
+    def at(t: int | None, edge: str) -> str:
+        if t is None:
+            return edge
+        return f"{(t - t0) / 1e9:.1f} s" if t0 is not None else f"{t} ns"
+    return f"{at(start, 'start')} - {at(end, 'end')}"
+
+
+def describe_fit(cal: MagCalibration) -> str:
     """One line: model, offset, and the norm and dip spreads before -> after."""
     off = ", ".join(f"{v:+.3f}" for v in cal.offset)
     return (f"{cal.model}, offset ({off}), norm spread {cal.norm_spread_before:.4f} -> {cal.norm_spread_after:.4f}, "
