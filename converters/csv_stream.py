@@ -69,13 +69,10 @@ def data_offset(path: Path, data_line: int) -> int:
     pos = 0
     with open(path, "rb") as f:
         while chunk := f.read(1 << 20):
-            k = chunk.count(b"\n")
-            if k >= need:
-                i = -1
-                for _ in range(need):
-                    i = chunk.index(b"\n", i + 1)
-                return pos + i + 1
-            need -= k
+            ends = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
+            if ends.size >= need:
+                return pos + int(ends[need - 1]) + 1
+            need -= ends.size
             pos += len(chunk)
     return pos
 
@@ -148,45 +145,31 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
     unknown = [c for c in types if c not in layout.columns]
     if unknown:
         raise ValueError(f"columns {unknown} are not among {layout.columns}")
-    read, parse, conv = _options(layout, types)
-    rows_per_block = max(1, int(rows_per_block))
-    pending: dict[str, list[NDArray]] = {c: [] for c in types}
-    n_pending = 0
-    emitted = 0
+    per = max(1, int(rows_per_block))
+
+    def arrays(table: pa.Table, row: int) -> dict[str, NDArray]:
+        out = {}
+        for c, t in types.items():
+            col = table.column(c)
+            if t == INT and col.null_count:
+                i = int(np.flatnonzero(col.is_null().to_numpy())[0])
+                raise InputFormatError(layout.path, "expected an integer, found an empty cell",
+                                       line=_line_of_row(layout, row + i + 1), column=c)
+            out[c] = col.to_numpy().astype(np.int64 if t == INT else np.float64, copy=False)
+        return out
+
+    pending, done = None, 0  # rows read but not yet yielded; rows yielded
     try:
-        reader = pacsv.open_csv(_open_data(layout), read_options=read, parse_options=parse, convert_options=conv)
-        batches = iter(reader)
-        while True:
-            try:
-                batch = next(batches)
-            except StopIteration:
-                break
-            if batch.num_rows == 0:
-                continue
-            for c, t in types.items():
-                col = batch.column(c)
-                if t == INT:
-                    if col.null_count:
-                        i = int(np.flatnonzero(np.asarray(col.is_null().to_numpy(zero_copy_only=False)))[0])
-                        raise InputFormatError(layout.path, "expected an integer, found an empty cell",
-                                               line=layout.data_line + emitted + n_pending + i, column=c)
-                    pending[c].append(col.to_numpy(zero_copy_only=False).astype(np.int64, copy=False))
-                else:
-                    pending[c].append(col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False))
-            n_pending += batch.num_rows
-            while n_pending >= rows_per_block:
-                out = {}
-                for c in types:
-                    arr = np.concatenate(pending[c]) if len(pending[c]) > 1 else pending[c][0]
-                    out[c] = arr[:rows_per_block]
-                    pending[c] = [arr[rows_per_block:]]
-                yield layout.data_line + emitted, out
-                emitted += rows_per_block
-                n_pending -= rows_per_block
+        for batch in pacsv.open_csv(_open_data(layout), *_options(layout, types)):
+            table = pa.Table.from_batches([batch])
+            pending = table if pending is None else pa.concat_tables([pending, table])
+            while pending.num_rows >= per:
+                yield layout.data_line + done, arrays(pending.slice(0, per), done)
+                pending, done = pending.slice(per), done + per
     except pa.ArrowInvalid as e:
         _raise_located(layout, types, e)
-    if n_pending:
-        yield layout.data_line + emitted, {c: np.concatenate(pending[c]) for c in types}
+    if pending is not None and pending.num_rows:
+        yield layout.data_line + done, arrays(pending, done)
 
 
 def is_number(cell: str | bytes) -> bool:

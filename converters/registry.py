@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Protocol
 
 from toolkit.errors import ParameterError, UserError
+from toolkit.inputs import open_input
 from toolkit.model import Recording, SourceFile
 
 
@@ -69,30 +70,20 @@ def register(conv: Converter) -> Converter:
 CONVERTER_MODULES = ("xsens_mt", "xsens_dot", "mvnx", "opportunity", "apdm", "broad", "generic_csv")
 
 
-def _load_all() -> None:
-    # Imported for the side effect of registering.
+def converters() -> dict[str, Converter]:
+    """Every registered converter by name; a module imported directly (tests, plugins) registered itself
+    early, the rest are imported here (for the side effect of registering)."""
     for mod in CONVERTER_MODULES:
         importlib.import_module(f"converters.{mod}")
-
-
-_LOADED: list[bool] = []
-
-
-def converters() -> dict[str, Converter]:
-    # A converter module imported directly (tests, plugins) registers itself early: load the rest anyway.
-    if not _LOADED:
-        _load_all()
-        _LOADED.append(True)
     return dict(_REGISTRY)
 
 
-_BOMS = ((b"\xff\xfe\0\0", "UTF-32 LE", "UTF-32"), (b"\0\0\xfe\xff", "UTF-32 BE", "UTF-32"),
-         (b"\xff\xfe", "UTF-16 LE", "UTF-16"), (b"\xfe\xff", "UTF-16 BE", "UTF-16"))
-_ZERO_PATTERNS = {(False, True, True, True): ("UTF-32 LE", "UTF-32LE"),
-                  (True, True, True, False): ("UTF-32 BE", "UTF-32BE"),
-                  (False, True, False, True): ("UTF-16 LE", "UTF-16LE"),
-                  (True, False, True, False): ("UTF-16 BE", "UTF-16BE")}
-"""Which of every four bytes are zero in BOM-less wide text of mostly ASCII characters."""
+_WIDE = (("UTF-32 LE", b"\xff\xfe\0\0", (False, True, True, True)),
+         ("UTF-32 BE", b"\0\0\xfe\xff", (True, True, True, False)),
+         ("UTF-16 LE", b"\xff\xfe", (False, True, False, True)),
+         ("UTF-16 BE", b"\xfe\xff", (True, False, True, False)))
+"""Wide text: its name, its byte order mark, and which of every four bytes are zero in BOM-less text of mostly
+ASCII characters (BOMs are tried first: UTF-32's starts like UTF-16's)."""
 MTB_HINT = ("an Xsens MT Manager binary log (.mtb); gyrofree reads its text export. Open the .mtb in MT Manager "
             "and export it as text (File > Export, the ASCII/text exporter, one .txt per sensor), then convert "
             "the .txt files")
@@ -100,14 +91,13 @@ MTB_HINT = ("an Xsens MT Manager binary log (.mtb); gyrofree reads its text expo
 
 def _wide_encoding(head: bytes) -> tuple[str, str] | None:
     """(name, iconv name) of UTF-16/UTF-32 text, by its byte order mark or by where its zero bytes are."""
-    for bom, name, iconv in _BOMS:
+    for name, bom, _ in _WIDE:
         if head.startswith(bom):
-            return name, iconv
+            return name, name.split()[0]
     n = min(len(head), 256) // 4 * 4
-    if n < 4 or b"\0" not in head[:n]:
-        return None
     zeros = tuple(bool(all(b == 0 for b in head[k:n:4])) for k in range(4))
-    return _ZERO_PATTERNS.get(zeros)
+    return next(((name, name.replace(" ", "")) for name, _, pattern in _WIDE
+                 if n >= 4 and b"\0" in head[:n] and zeros == pattern), None)
 
 
 def check_text_encoding(path: Path, head: bytes) -> None:
@@ -121,17 +111,10 @@ def check_text_encoding(path: Path, head: bytes) -> None:
 
 def read_head(path: Path) -> bytes:
     """The first :data:`SNIFF_BYTES` of ``path``; refuses folders, missing files and UTF-16 text."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(SNIFF_BYTES)
-        check_text_encoding(path, head)
-        return head
-    except IsADirectoryError:
-        raise UserError(f"{path}: is a folder; give the files (or a glob) to convert") from None
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+    with open_input(path, "; give the files (or a glob) to convert") as f:
+        head = f.read(SNIFF_BYTES)
+    check_text_encoding(path, head)
+    return head
 
 
 def detect(path: Path) -> Converter:

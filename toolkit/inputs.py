@@ -13,6 +13,7 @@ import glob
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 from toolkit.errors import InputError
 
@@ -43,6 +44,19 @@ def recording_file(path: Path) -> bool:
 def archive_file(path: Path) -> bool:
     """A folder's file that is an archive (``*.mcap``, not hidden)."""
     return path.suffix == ".mcap" and not path.name.startswith(".")
+
+
+def open_input(path: Path, folder: str) -> BinaryIO:
+    """``path`` opened to read bytes; an InputError naming it when it is missing, unreadable or a folder
+    (``folder`` follows "is a folder" and says what was expected instead)."""
+    try:
+        return open(path, "rb")  # noqa: SIM115 - the caller closes it
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder{folder}") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot open ({e.strerror})") from None
 
 
 def as_list(inputs: Inputs) -> list[PathLike]:

@@ -26,7 +26,7 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Me
 
 from toolkit.archive.container.chunks import decompress
 from toolkit.archive.container.records import walk
-from toolkit.errors import UserError
+from toolkit.inputs import open_input
 
 MAGIC = b"\x89MCAP0\r\n"
 _PREFIX = struct.Struct("<BQ")
@@ -188,15 +188,7 @@ def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channe
     :class:`~toolkit.errors.UserError`.
     """
     path = Path(path)
-    try:
-        fh = open(path, "rb")  # noqa: SIM115 - closed below
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise UserError(f"{path}: is a folder, not an MCAP file") from None
-    except OSError as e:
-        raise UserError(f"{path}: cannot open ({e.strerror})") from None
-    with fh:
+    with open_input(path, ", not an MCAP file") as fh:
         size = path.stat().st_size
         rep = ScanReport(path=path, size=size)
         r = _Reader(fh)
