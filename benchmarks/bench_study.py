@@ -2,32 +2,43 @@
 
 A simulated study of 10 recordings (``simulate-study``: 10 subjects x ``hours`` x 3 sensors at 20 Hz, raw
 generic CSV, estimator ``seed``; each recording within one UTC day, so 10 convert + 10 day tasks) is run on
-fresh copies of its inputs:
+fresh copies of its inputs, each time as the command users run, in a child process of its own:
 
-* **direct**: the same task functions called one after another in this process (``run_serial``), after a
-  warm-up run of one recording (imports, numba's cache) — the steps without Dask;
-* **1 worker** / **2 workers**: a ``dask scheduler`` and single-threaded ``dask worker`` processes started
-  as separate processes on 127.0.0.1 and warmed up (the same warm-up recording) before the clock starts,
-  then ``run_on_client`` from a client connected for the run only.  (A LocalCluster would run its scheduler
-  in this process, and its event loop would then compete with the direct run for the GIL.)  The workers
-  get ``toolkit.study.run.WORKER_CONFIG`` through a ``DASK_CONFIG`` YAML file, as ``docs/study.md`` tells
-  users to configure theirs: with Dask's defaults (profiler on, the nanny's ``MALLOC_TRIM_THRESHOLD_``)
-  the tasks ran 18 % slower inside a worker than here.
+* ``gyrofree study run DIR --serial`` — the same task functions one after another, without Dask (direct);
+* ``gyrofree study run DIR --workers 1`` / ``--workers 2`` — the default LocalCluster of that many
+  single-threaded worker processes, started by the command (its start-up and the workers' first imports
+  are part of the time, as they are for users);
+* ``gyrofree study run DIR --scheduler ADDRESS`` on 1 / 2 workers — a cluster that is already running, as
+  on a lab's machines: a ``dask scheduler`` and single-threaded ``dask worker`` processes on 127.0.0.1,
+  configured as ``docs/study.md`` tells users (``WORKER_CONFIG`` in a YAML file named by ``DASK_CONFIG``),
+  started before the clock and having run one study of one recording already (their imports done).
 
-Each variant runs ``repeats`` times, interleaved (direct, 1, 2, direct, 1, 2, ...) so that all see the same
-share of a busy machine; the best wall time counts.  Goals (issue 12): 2 workers ≥ 1.7x faster than 1; the
-per-task overhead (1 worker against direct) ≤ 5 %; each worker's peak RSS does not grow with the study (its
-peak after its first task against after its last).  The wall time of a Dask run minus the time spent inside
-its tasks is what Dask itself costs per task (submitting, scheduling, moving the small results); a task that
-runs slower inside a worker process than in this one shows up in the 1-worker-vs-direct ratio instead.
+The three run ``repeats`` times, interleaved (serial, 1, 2, serial, 1, 2, ...) so that all see the same
+share of a busy machine; the median wall time counts and the spread (min-max) is reported.  CPU time is
+the command's process tree's (``wait4``: with a LocalCluster its worker processes too; a running cluster's
+workers are not its children, their CPU shows in the tasks' own figures).  Each command prints a line
+per task (wall and CPU inside the task, the worker's peak RSS) and ``N tasks in X s`` (the run after the
+cluster is up), from which the serial part is taken apart:
+
+* *start-up and shut-down* — the command's wall time minus its run phase (interpreter, imports, cluster);
+* *inside the tasks* — wall and CPU summed over the tasks;
+* *idle worker time in the run phase* — workers x run phase minus the time inside the tasks: the tail (one
+  worker busy with the last task), scheduling and result hand-over.
+
+Goals (issue 12): 2 workers ≥ 1.7x faster than 1 (whole command, median; on the running cluster, and
+reported for the LocalCluster too, whose start-up is a fixed cost of every command); per-task overhead (the
+1-worker run phase against the serial run phase, per task) ≤ 5 %; each worker's peak RSS does not grow with the study
+(after its first task against after its last).  The outputs of every run are checked to be the same bytes.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -35,9 +46,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.timing import GYROFREE, run_child
+
 RECORDINGS = 10
 SENSORS = 3
 RATE_HZ = 20.0
+LOCAL = {"serial": ["--serial"], "LocalCluster, 1 worker": ["--workers", "1"],
+         "LocalCluster, 2 workers": ["--workers", "2"]}
+_TASK = re.compile(r"^(done|up-to-date) (\w+) (\S+) \(([\d.]+) s, ([\d.]+) s CPU, peak RSS (\d+) MB on (\S+)\)$")
+_RUN = re.compile(r"^(\d+) tasks in ([\d.]+) s")
 
 
 def _fresh(src: Path, dst: Path) -> Path:
@@ -49,32 +66,27 @@ def _fresh(src: Path, dst: Path) -> Path:
     return dst
 
 
-def _warm_study(src: Path, dst: Path) -> Path:
-    """A one-recording study (the first subject) for warming a process or a cluster up."""
-    from toolkit.study.config import load_study
+def _outputs(d: Path) -> dict[str, str]:
+    """sha256 of every output a run wrote (from its manifests), by path."""
+    out = {}
+    for m in sorted((d / "state").rglob("*.json")):
+        for o in json.loads(m.read_text())["outputs"]:
+            out[o["path"]] = o["sha256"]
+    return out
 
+
+def _warm_study(src: Path, dst: Path) -> Path:
+    """A one-recording study (the first subject), for a cluster's first run."""
     d = _fresh(src, dst)
-    first = load_study(d).recordings[0].subject
     text = (d / "study.toml").read_text()
-    head, *recs = text.split("[[recording]]")
-    keep = [r for r in recs if f'subject = "{first}"' in r]
-    (d / "study.toml").write_text(head + "[[recording]]" + "[[recording]]".join(keep))
+    head, first, *_ = text.split("[[recording]]")
+    (d / "study.toml").write_text(head + "[[recording]]" + first)
     return d
 
 
-def _rss_growth(results: list[Any]) -> dict[str, dict[str, float]]:
-    """Per worker: peak RSS (MB) after its first task and after its last, in completion order."""
-    per: dict[str, list[int]] = {}
-    for r in results:
-        per.setdefault(r.worker, []).append(r.peak_rss_bytes)
-    return {w: {"tasks": len(v), "first MB": v[0] / 1e6, "last MB": v[-1] / 1e6, "growth": v[-1] / v[0]}
-            for w, v in per.items()}
-
-
 def _cluster(d: Path, n: int) -> tuple[str, list[subprocess.Popen]]:
-    """A ``dask scheduler`` and ``n`` ``dask worker --nthreads 1`` processes, configured as ``docs/study.md``
-    tells users to configure theirs (``WORKER_CONFIG`` in a YAML file named by ``DASK_CONFIG``); their
-    address and processes."""
+    """A ``dask scheduler`` and ``n`` ``dask worker --nthreads 1`` processes configured as ``docs/study.md``
+    tells users to configure theirs; their address and processes."""
     import yaml
 
     from toolkit.study.run import WORKER_CONFIG
@@ -103,6 +115,10 @@ def _cluster(d: Path, n: int) -> tuple[str, list[subprocess.Popen]]:
                                        "--no-dashboard", "--local-directory", str(d / f"w{i}")],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                                       env=env))
+    from distributed import Client
+
+    with Client(address, timeout="60s") as client:
+        client.wait_for_workers(n, timeout=120)
     return address, procs
 
 
@@ -117,11 +133,26 @@ def _stop(procs: list[subprocess.Popen]) -> None:
                 p.wait()
 
 
-def run(hours: float = 1.0, repeats: int = 2) -> dict[str, Any]:
-    from distributed import Client
+def _one(src: Path, d: Path, args: list[str], recordings: int = RECORDINGS) -> dict[str, Any]:
+    """One ``study run`` as a child process: wall, CPU, run phase, per-task figures."""
+    if d != src:
+        _fresh(src, d)
+    r = run_child(GYROFREE + ["study", "run", str(d), "--no-dashboard", *args])
+    if r.returncode != 0:
+        raise RuntimeError(f"study run {' '.join(args)} failed ({r.returncode}): {r.stdout[-2000:]} {r.stderr[-2000:]}")
+    tasks = [m.groups() for m in map(_TASK.match, r.stdout.splitlines() + r.stderr.splitlines()) if m]
+    run = [m.groups() for m in map(_RUN.match, r.stdout.splitlines() + r.stderr.splitlines()) if m]
+    assert len(tasks) == 2 * recordings and all(t[0] == "done" for t in tasks), (r.stdout, r.stderr)
+    per: dict[str, list[tuple[str, float]]] = {}
+    for t in tasks:
+        per.setdefault(t[6], []).append((t[1], float(t[5])))
+    outputs = _outputs(d)
+    shutil.rmtree(d)
+    return {"wall": r.wall, "cpu": r.cpu, "run": float(run[0][1]), "task wall": sum(float(t[3]) for t in tasks),
+            "task cpu": sum(float(t[4]) for t in tasks), "rss": per, "outputs": outputs}
 
-    from toolkit.study.config import load_study
-    from toolkit.study.run import run_on_client, run_serial
+
+def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
     from toolkit.study.simulate import StudySimConfig, simulate_study
 
     tmp = Path(tempfile.mkdtemp(prefix="gyrofree-bench-study-"))
@@ -132,58 +163,72 @@ def run(hours: float = 1.0, repeats: int = 2) -> dict[str, Any]:
         simulate_study(src, StudySimConfig(subjects=RECORDINGS, days=hours / 24, sensors=SENSORS, rate_hz=RATE_HZ,
                                            seed=3, estimators=("seed",)))
         sim_s = time.perf_counter() - t0
-        run_serial(load_study(_warm_study(src, tmp / "warm-direct")))
-        addresses = {}
+        variants = dict(LOCAL)
         for n in (1, 2):
             address, ps = _cluster(tmp / f"cluster-{n}", n)
             procs += ps
-            with Client(address, timeout="60s") as client:
-                client.wait_for_workers(n, timeout=120)
-                run_on_client(load_study(_warm_study(src, tmp / f"warm-{n}")), client, dashboard=False)
-            addresses[n] = address
-        best: dict[str, float] = {}
-        last: dict[str, Any] = {}
+            _one(_warm_study(src, tmp / f"warm-{n}"), tmp / f"warm-run-{n}", ["--scheduler", address], 1)
+            variants[f"running cluster, {n} worker{'s' if n > 1 else ''}"] = ["--scheduler", address]
+        runs: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
         for i in range(repeats):
-            for name in ("direct", "1 worker", "2 workers"):
-                study = load_study(_fresh(src, tmp / f"run-{name.replace(' ', '')}-{i}"))
-                if name == "direct":
-                    t = time.perf_counter()
-                    summary = run_serial(study)
-                    wall = time.perf_counter() - t
-                else:
-                    with Client(addresses[int(name[0])], timeout="60s") as client:
-                        t = time.perf_counter()
-                        summary = run_on_client(study, client, dashboard=False)
-                        wall = time.perf_counter() - t
-                assert summary.ok and summary.count("done") == 2 * RECORDINGS, [r.error for r in summary.failed]
-                best[name] = min(best.get(name, float("inf")), wall)
-                last[name] = summary
-                shutil.rmtree(study.root)
-        tasks = 2 * RECORDINGS
-        task_s = sum(r.seconds for r in last["direct"].results)
-        table = {name: {"wall s": best[name], "tasks": tasks, "s per task": best[name] / tasks,
-                        "task s (inside the tasks, last run)": sum(r.seconds for r in last[name].results)}
-                 for name in ("direct", "1 worker", "2 workers")}
-        mem = _rss_growth(last["2 workers"].results)
-        return {
-            "title": f"study run: {RECORDINGS} recordings x {hours:g} h x {SENSORS} sensors at {RATE_HZ:g} Hz "
-                     f"(raw CSV; {tasks} tasks), best of {repeats}",
-            "runs": table,
-            "speed-up 2 workers / 1 worker (goal >= 1.7)": best["1 worker"] / best["2 workers"],
-            "per-task overhead, 1 worker vs direct (goal <= 5 %)":
-                f"{100 * (best['1 worker'] / best['direct'] - 1):.1f} % "
-                f"({(best['1 worker'] - best['direct']) / tasks * 1000:.0f} ms per task)",
-            "scheduling overhead, 1 worker: (wall - time inside the tasks) / tasks":
-                f"{(best['1 worker'] - sum(r.seconds for r in last['1 worker'].results)) / tasks * 1000:.1f} ms "
-                f"per task ({100 * (best['1 worker'] / sum(r.seconds for r in last['1 worker'].results) - 1):.1f} %)",
-            "task time inside the tasks, direct run (s)": task_s,
-            "worker peak RSS, 2 workers (first task -> last task)": mem,
-            "simulate-study (s)": sim_s,
-        }
+            for name, args in variants.items():
+                runs[name].append(_one(src, tmp / f"run-{i}", args))
     finally:
         _stop(procs)
         shutil.rmtree(tmp, ignore_errors=True)
+    reference = runs["serial"][0]["outputs"]
+    identical = all(r["outputs"] == reference for rs in runs.values() for r in rs)
+    assert identical, "the runs wrote different bytes"
+    tasks = 2 * RECORDINGS
+
+    def med(name: str, key: str) -> float:
+        return statistics.median(r[key] for r in runs[name])
+
+    table = {}
+    for name in runs:
+        walls = [r["wall"] for r in runs[name]]
+        workers = 2 if "2 workers" in name else 1
+        table[name] = {
+            "wall s (median)": med(name, "wall"),
+            "wall s min-max": f"{min(walls):.2f}-{max(walls):.2f}",
+            "CPU s (the command's processes)": med(name, "cpu"),
+            "start-up + shut-down s": med(name, "wall") - med(name, "run"),
+            "run phase s": med(name, "run"),
+            "inside tasks: wall s": med(name, "task wall"),
+            "inside tasks: CPU s": med(name, "task cpu"),
+            "idle worker s in run phase": workers * med(name, "run") - med(name, "task wall"),
+        }
+    speed = {}
+    for kind in ("running cluster", "LocalCluster"):
+        one, two = f"{kind}, 1 worker", f"{kind}, 2 workers"
+        ratios = sorted(a["wall"] / b["wall"] for a in runs[one] for b in runs[two])
+        speed[kind] = {"whole command (median)": med(one, "wall") / med(two, "wall"),
+                       "every pair of runs: min": ratios[0], "max": ratios[-1],
+                       "run phase (median)": med(one, "run") / med(two, "run"),
+                       "CPU inside the tasks: 2 workers / 1 worker": med(two, "task cpu") / med(one, "task cpu")}
+    overhead = {}
+    for name in ("running cluster, 1 worker", "LocalCluster, 1 worker"):
+        overhead[name] = f"{100 * (med(name, 'run') / med('serial', 'run') - 1):.1f} % " \
+                         f"({(med(name, 'run') - med('serial', 'run')) / tasks * 1000:.0f} ms per task)"
+    mem = {}
+    for i, peaks in enumerate(runs["LocalCluster, 2 workers"][-1]["rss"].values()):
+        days = [rss for stage, rss in peaks if stage == "day"]
+        mem[f"worker {i + 1}"] = {"tasks": len(peaks), "after its first task MB": peaks[0][1],
+                                  "after its first day task MB": days[0], "after its last task MB": peaks[-1][1],
+                                  "growth from the first day task": peaks[-1][1] / days[0]}
+    return {
+        "title": f"study run: {RECORDINGS} recordings x {hours:g} h x {SENSORS} sensors at {RATE_HZ:g} Hz "
+                 f"(raw CSV; {tasks} tasks), `gyrofree study run` as a child process, median of {repeats}",
+        "runs": table,
+        "speed-up, 2 workers / 1 worker (goal >= 1.7)": speed,
+        "per-task overhead, 1 worker vs serial, run phase (goal <= 5 %)": overhead,
+        "worker peak RSS, LocalCluster of 2 workers, last run": mem,
+        "outputs identical (serial, 1 and 2 workers, every run)": identical,
+        "simulate-study (s)": sim_s,
+    }
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(*(float(a) for a in sys.argv[1:2])), indent=1, default=str))
+    from benchmarks.run import render_result
+
+    print(render_result("bench_study", run(*(float(a) for a in sys.argv[1:2]))))

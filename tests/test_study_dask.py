@@ -104,7 +104,7 @@ def test_scheduler_and_workers_give_the_serial_bytes(reference: Path, cluster: t
     assert sorted(got) == sorted(want) and len(want) == 18  # 4 archives, 4 processed, 4 results, 6 manifests
     assert [k for k in want if got[k] != want[k]] == []
     # both workers took part (the two conversions start at once, one on each idle worker)
-    assert len(set(re.findall(r"\(\d+\.\d s on (\S+)\)", r.stderr))) == 2, r.stderr
+    assert len(set(re.findall(r"\(\d+\.\d+ s, \d+\.\d+ s CPU, peak RSS \d+ MB on (\S+)\)", r.stderr))) == 2, r.stderr
 
 
 def test_killing_a_worker_mid_run_loses_nothing(reference: Path, cluster: tuple[str, list],

@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from toolkit.conventions import GRAVITY
 
@@ -438,6 +437,8 @@ def _fit_sphere(p: NDArray[np.float64], w: NDArray[np.float64]) -> tuple[NDArray
     def cost(r: NDArray[np.float64]) -> float:
         return float(np.sum(np.log1p((r / sigma) ** 2)))
 
+    from scipy.optimize import least_squares
+
     fits = []
     for c0, r0 in starts:
         f = least_squares(res, np.r_[c0, -np.log(r0)], jac=jac, loss="cauchy", f_scale=sigma, x_scale="jac",
@@ -471,6 +472,8 @@ def _fit_full(p: NDArray[np.float64], w: NDArray[np.float64], b_s: NDArray[np.fl
         j[:, 7] = u[:, 0] * d[:, 2] + u[:, 2] * d[:, 0]
         j[:, 8] = u[:, 1] * d[:, 2] + u[:, 2] * d[:, 1]
         return sw[:, None] * j
+
+    from scipy.optimize import least_squares
 
     k = soft_s[0, 0]
     f = least_squares(res, np.r_[b_s, k, k, k, 0.0, 0.0, 0.0], jac=jac, loss="cauchy", f_scale=sigma_s,

@@ -36,7 +36,8 @@ def _run(folder: Path, scheduler: str | None, workers: int | None, serial: bool,
                 if not r.ok:  # type: ignore[attr-defined]
                     bar.log(f"FAILED {r.label}: {r.error}")  # type: ignore[attr-defined]
                 elif not bar.enabled:
-                    bar.log(f"{r.status} {r.label} ({r.seconds:.1f} s on {r.worker})")  # type: ignore[attr-defined]
+                    bar.log(f"{r.status} {r.label} ({r.seconds:.2f} s, {r.cpu_seconds:.2f} s CPU, "  # type: ignore[attr-defined]
+                            f"peak RSS {r.peak_rss_bytes / 1e6:.0f} MB on {r.worker})")  # type: ignore[attr-defined]
 
         summary = run_study(study, scheduler=scheduler, workers=workers, serial=serial, dashboard=dashboard,
                             listener=listener)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from toolkit.archive.reader import Archive
 from toolkit.inputs import Inputs
-from toolkit.view import ViewOptions, ViewSession
+from toolkit.view.options import ViewOptions
 
 __all__ = ["ViewOptions", "ViewResult", "view"]
 
@@ -32,6 +32,8 @@ class ViewResult:
 
 def view(inputs: Inputs, rrd: str | Path, options: ViewOptions | None = None) -> ViewResult:
     """Write the Rerun recording of the archive ``inputs`` to ``rrd`` (see :mod:`toolkit.view.session`)."""
+    from toolkit.view.session import ViewSession  # Rerun loads here, not with the pipeline
+
     t0 = time.perf_counter()
     with Archive(inputs) as archive:
         session = ViewSession(archive, options or ViewOptions())

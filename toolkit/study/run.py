@@ -122,7 +122,7 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
     specs: dict[str, RecordingSpec] = {}
     pending = as_completed()
     n = 0
-    for spec in study.recordings:
+    for spec in sorted(study.recordings, key=_input_bytes, reverse=True):  # longest first: a short task ends it
         fut = client.submit(convert_task, study.root, spec, pure=False, key=f"convert-{spec.key}-{os.urandom(4).hex()}")
         specs[fut.key] = spec
         pending.add(fut)
@@ -136,7 +136,9 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
         more = _follow_up(study.root, spec, res)
         for fn, *args in more:
             name = Path(args[2]["path"]).name
-            f2 = client.submit(fn, *args, pure=False, key=f"day-{spec.subject}-{name}-{os.urandom(4).hex()}")
+            # ahead of the conversions still queued: a day task is the longer kind, better not left for the end
+            f2 = client.submit(fn, *args, pure=False, key=f"day-{spec.subject}-{name}-{os.urandom(4).hex()}",
+                               priority=1)
             specs[f2.key] = spec
             pending.add(f2)
         if more:
@@ -145,6 +147,11 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
         listener("result", res)
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def _input_bytes(spec: RecordingSpec) -> int:
+    """Size of a recording's raw files: what its tasks' time is proportional to."""
+    return sum(p.stat().st_size for p in spec.inputs if p.is_file())
 
 
 def _result(fut: Any, spec: RecordingSpec) -> TaskResult:

@@ -49,6 +49,12 @@ class TaskResult:
     error: str = ""
     traceback: str = ""
     seconds: float = 0.0
+    """Wall time inside the task."""
+    cpu_seconds: float = 0.0
+    """CPU time of the task's process (all its threads) while the task ran: with one task per worker process,
+    the task's own; against ``seconds`` it shows waiting (I/O, a busy machine) and extra threads."""
+    started: float = 0.0
+    """When the task began (``time.time()`` of the machine it ran on, s since the epoch)."""
     worker: str = ""
     peak_rss_bytes: int = 0
     leftovers: list[str] = field(default_factory=list)
@@ -78,7 +84,8 @@ def _peak_rss() -> int:
 
 
 def _run(result: TaskResult, fn: Any, *args: Any) -> TaskResult:
-    t0 = time.perf_counter()
+    result.started = time.time()
+    t0, c0 = time.perf_counter(), time.process_time()
     result.worker = f"{os.uname().nodename}:{os.getpid()}"
     try:
         fn(result, *args)
@@ -88,6 +95,7 @@ def _run(result: TaskResult, fn: Any, *args: Any) -> TaskResult:
         result.status, result.error = "failed", f"{type(e).__name__}: {e}"
         result.traceback = traceback.format_exc()
     result.seconds = time.perf_counter() - t0
+    result.cpu_seconds = time.process_time() - c0
     result.peak_rss_bytes = _peak_rss()
     return result
 

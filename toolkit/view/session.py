@@ -16,7 +16,6 @@ import dataclasses
 import math
 import os
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +29,7 @@ from toolkit.conventions import row_norm
 from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
-from toolkit.progress import SILENT, Progress, Task
+from toolkit.progress import Task
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
 from toolkit.view.blueprint import Layout, build_blueprint
@@ -39,58 +38,15 @@ from toolkit.view.colors import sensor_label, source_colors
 from toolkit.view.error_timelines import ErrorStream, log_error_styles
 from toolkit.view.events import log_event_blocks, log_gaps
 from toolkit.view.gaps import GapTracker, period_ns
+from toolkit.view.options import ViewOptions
 from toolkit.view.orientation import OrientationStream, log_box_styles, log_world_legend
 from toolkit.view.overview import Overview, auto_interval_ns, event_overview_path
 from toolkit.view.rrd_budget import BYTES_PER_ROW, SizeEstimate, scalar_row, size_text
 from toolkit.view.signals import QUANTITIES, log_signal_styles, log_signals
-from toolkit.view.timeline import ROWS_PER_SEND
 
 APPLICATION_ID = "gyrofree"
 DAY_NS = 86_400 * 10**9
 HOUR_NS = 3_600 * 10**9
-
-
-@dataclass
-class ViewOptions:
-    """What ``gyrofree view`` shows.  Times are ns since the epoch (UTC)."""
-
-    sensors: list[str] | None = None
-    """Sensors to show (default: all)."""
-    start_ns: int | None = None
-    end_ns: int | None = None
-    """Full-rate window; default ``[start, start + window_s)`` of the recording."""
-    window_s: float = 3600.0
-    """Length of the default full-rate window (s) when ``end_ns`` is not given."""
-    split: str = "none"
-    """``none`` or ``day``: one ``.rrd`` per UTC day, each the day at full rate plus the whole overview."""
-    reference: str = "reference"
-    estimates: list[str] | None = None
-    """Orientation sources compared with the reference (default: every other source)."""
-    overview: bool = True
-    overview_interval_s: float | None = None
-    """Overview bin width (default: automatic, one minute for anything longer than ~33 h)."""
-    orientation_rate_hz: float = 25.0
-    body_rate_hz: float = 20.0
-    min_gap_event_s: float = 1.0
-    """Overview gap log lists gaps at least this long (every gap in the full-rate window is listed)."""
-    rows_per_send: int = ROWS_PER_SEND
-    chunk_s: float = 600.0
-    """Time windows the archive is read in (s): bounds the memory of a pass."""
-    force: bool = False
-    full_rate_max_s: float = 7200.0
-    """Windows up to this long are shown at full rate; longer ones (a day of ``split="day"``) in envelopes."""
-    envelope_bin_s: float = 1.0
-    """Bin of the min / mean / max envelopes that show a window longer than ``full_rate_max_s``."""
-    max_rrd_bytes: int | None = 10**9
-    """Size budget of every ``.rrd`` (estimated before writing); ``None``: no limit."""
-    progress: Progress = dataclasses.field(default=SILENT, repr=False)
-    """Where the passes report how far they got (samples read)."""
-    first_tab: str | None = None
-    """The blueprint tab the viewer opens on (``Trial``, ``Errors``, ``Error split``, ``Overview``; default
-    the first)."""
-
-    def replace(self, **kw: Any) -> ViewOptions:
-        return dataclasses.replace(self, **kw)
 
 
 def _options(options: ViewOptions | None, kw: dict[str, Any]) -> ViewOptions:

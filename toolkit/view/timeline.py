@@ -13,8 +13,9 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
+from toolkit.view.options import ROWS_PER_SEND
+
 TIMELINE = "time"
-ROWS_PER_SEND = 100_000
 FLUSH_ROWS = 500_000
 """Wait for the recording's writer after this many rows: back-pressure, so data cannot pile up in memory
 when the file sink is slower than the archive reader (a loaded machine)."""
