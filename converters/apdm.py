@@ -282,19 +282,17 @@ class ApdmConverter:
                                                                        s.columns.items()}, factors, quat_frame=frame))
         if len({s.name for s in sensors}) != len(sensors):
             raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
-        boundary.apply_placement(sensors, [f.path], options, warnings)
-        info = boundary.recording_info(
-            NAME, [f.path], options, warnings, session=f.test_name, start_ns=int(start_ns), clock_source=clock,
-            source_frame={"header": None, "documented": "x = magnetic north, z up (NWU)",
-                          "detected": {k: v[0] for k, v in detected.items()} or None,
-                          "assumed": None if detected or options.global_frame else DOCUMENTED_FRAME,
-                          "override": boundary.frame_override(options), "used": frame},
-            extra={"dialect": f.dialect, "header_rate_hz": f.header_rate_hz,
-                   "rate_from_time_column_hz": round(observed, 6) if observed else None})
         per = boundary.seconds_per_block(observed, options.block_s, 128.0)
         blocks = csv_stream.column_blocks(f.layout(), {"c0": csv_stream.FLOAT}, lambda cols, line, _: _time_ns(
             f, cols["c0"], line, start_ns - first_raw), columns, per)
-        return boundary.finish(info, sensors, blocks, {s.name: f.path for s in sensors})
+        return boundary.build(boundary.Facts(
+            NAME, [f.path], sensors, blocks, {s.name: f.path for s in sensors}, int(start_ns), clock,
+            {"header": None, "documented": "x = magnetic north, z up (NWU)",
+             "detected": {k: v[0] for k, v in detected.items()} or None,
+             "assumed": None if detected or options.global_frame else DOCUMENTED_FRAME,
+             "override": boundary.frame_override(options), "used": frame}, warnings, session=f.test_name,
+            extra={"dialect": f.dialect, "header_rate_hz": f.header_rate_hz,
+                   "rate_from_time_column_hz": round(observed, 6) if observed else None}), options)
 
 
 register(ApdmConverter())

@@ -190,6 +190,8 @@ class Facts:
     source_frame: dict[str, Any]
     warnings: list[str]
     session: str = ""
+    subject: str = "subject"
+    """The subject when ``options.subject`` is not given."""
     extra: dict[str, Any] = field(default_factory=dict)
     other_sources: list[Path] = field(default_factory=list)
     """Files besides the inputs recorded as sources (a column mapping)."""
@@ -200,8 +202,8 @@ def build(facts: Facts, options: ConvertOptions) -> Recording:
     converter, version, sources) and its blocks passed through :func:`guarded`."""
     apply_placement(facts.sensors, facts.inputs, options, facts.warnings)
     info = recording_info(facts.converter, [*facts.inputs, *facts.other_sources], options, facts.warnings,
-                          session=facts.session, start_ns=facts.start_ns, clock_source=facts.clock_source,
-                          source_frame=facts.source_frame, extra=facts.extra)
+                          subject=facts.subject, session=facts.session, start_ns=facts.start_ns,
+                          clock_source=facts.clock_source, source_frame=facts.source_frame, extra=facts.extra)
     return finish(info, facts.sensors, facts.blocks, facts.files)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.boundary import apply_placement, check_rate, finish, frame_override, recording_info, start_time
+from converters.boundary import Facts, build, check_rate, frame_override, start_time
 from converters.csv_stream import RobustMagnitude
 from converters.registry import ConvertOptions, register
 from converters.runs import RunTracker
@@ -127,20 +127,19 @@ class BroadConverter:
         warnings: list[str] = []
         start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:broad-publication", warnings)
         trial = _trial_description(path)
-        info = recording_info(
-            self.name, [path], options, warnings, subject="broad", session=path.stem, start_ns=start_ns,
-            clock_source=clock, source_frame={"header": "ENU (opt_quat wrt. ENU, y aligned with magnetic north)",
-                                              "detected": "ENU", "assumed": False},
-            extra={"trial": path.stem, "trial_description": trial, "file_info": str(info_text), "sampling_rate_hz": fs,
-                   "samples": n, "not_converted": ["opt_pos"],
-                   "time_fallback": "sample i at start + round(i*1e9/sampling_rate) ns; no absolute time in file"})
         if trial is None:
-            info.warnings.append("trials.json not found next to the file (or trial not listed): no description")
+            warnings.append("trials.json not found next to the file (or trial not listed): no description")
         sensor = SensorInfo(name=SENSOR, product="myon aktos-t", nominal_rate_hz=fs, channels=("acc", "gyr", "mag"),
                             orientation_sources=("reference",), extra={
                                 "mag_unit": "uT", "mag_scale": mag_scale, "reference": "OptiTrack opt_quat (optical)"})
-        apply_placement([sensor], [path], options, info.warnings)
-        return finish(info, [sensor], _blocks(path, n, fs, start_ns, mag_scale, options.block_s), {SENSOR: path})
+        return build(Facts(
+            self.name, [path], [sensor], _blocks(path, n, fs, start_ns, mag_scale, options.block_s), {SENSOR: path},
+            start_ns, clock, {"header": "ENU (opt_quat wrt. ENU, y aligned with magnetic north)", "detected": "ENU",
+                              "assumed": False}, warnings, subject="broad", session=path.stem,
+            extra={"trial": path.stem, "trial_description": trial, "file_info": str(info_text), "sampling_rate_hz": fs,
+                   "samples": n, "not_converted": ["opt_pos"],
+                   "time_fallback": "sample i at start + round(i*1e9/sampling_rate) ns; no absolute time in file"}),
+            options)
 
 
 def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, block_s: float) -> Iterator[Block]:

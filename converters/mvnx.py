@@ -46,7 +46,7 @@ from toolkit.conventions import (
     robust_field_scale,
 )
 from toolkit.errors import InputFormatError, ParameterError, UserError
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
                                    "sensorAngularVelocity": 3, "sensorMagneticField": 3, "sensorOrientation": 4}
@@ -294,8 +294,9 @@ def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, o
 
 
 def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray], first: list[Frame],
-              options: ConvertOptions) -> tuple[RecordingInfo, list[SensorInfo]]:
-    """The recording's and the sensors' descriptions; decides ``plan``'s frame, acceleration source and clock."""
+              options: ConvertOptions) -> boundary.Facts:
+    """The recording's facts but its blocks: the sensors and the descriptions; decides ``plan``'s frame,
+    acceleration source and clock."""
     warnings: list[str] = []
     subj = h.subject
     plan.time0_ms = _num(path, first, 0, "time")
@@ -359,20 +360,19 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
         withheld = [k for k in ("label", "originalFilename") if subj.get(k)] + (["comment"] if h.comments else [])
         mvnx_meta["personal_metadata"] = (f"withheld: {', '.join(withheld)} (set keep_personal_metadata to keep them)"
                                           if withheld else "none found")
-    info = boundary.recording_info(
-        "mvnx", [path], options, warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn",
-        session=path.stem, start_ns=check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"),
-        clock_source=clock,
-        source_frame={"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
-                      "heading_error_deg": None if err is None else round(err, 2), "used": plan.frame, "how": how,
-                      "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
+    return boundary.Facts(
+        "mvnx", [path], sensors, (), {s.name: path for s in sensors},
+        check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"), clock,
+        {"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
+         "heading_error_deg": None if err is None else round(err, 2), "used": plan.frame, "how": how,
+         "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
+        warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn", session=path.stem,
         extra={"mvnx": mvnx_meta, "time": "t0 + (index - index0)/frameRate when it matches the time attribute "
                                           "within 1 ms, else the time attribute (ms)",
                "ms_attribute_max_deviation_ms": None})
-    return info, sensors
 
 
-def _times(path: Path, frames: list[Frame], plan: _Plan, info: RecordingInfo) -> NDArray[np.int64]:
+def _times(path: Path, frames: list[Frame], plan: _Plan, facts: boundary.Facts) -> NDArray[np.int64]:
     """The frames' times in ns: ``index / frameRate`` from the first frame where it agrees with the ``time``
     attribute (ms) within 1 ms, else ``time``; the largest deviation of the ``ms`` attribute is recorded."""
     attr = {k: [a.get(k) for a, _ in frames] for k in ("index", "time", "ms")}
@@ -396,7 +396,7 @@ def _times(path: Path, frames: list[Frame], plan: _Plan, info: RecordingInfo) ->
             t = plan.epoch0_ns + int(round(plan.time0_ms * 1e6)) + rel_ns
         elif rel_ns is not None and not plan.warned_index:
             plan.warned_index = True
-            info.warnings.append("frame time attributes do not follow index/frameRate; used the time "
+            facts.warnings.append("frame time attributes do not follow index/frameRate; used the time "
                                  "attribute (ms resolution) where they differ")
     if t is None:
         t = plan.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
@@ -404,8 +404,8 @@ def _times(path: Path, frames: list[Frame], plan: _Plan, info: RecordingInfo) ->
         try:
             ms = np.array([np.nan if m in (None, "") else m for m in attr["ms"]], dtype=np.float64)
             dev = float(np.nanmax(np.abs(ms - (plan.epoch0_ns / 1e6 + time_ms))))
-            prev = info.extra.get("ms_attribute_max_deviation_ms") or 0.0
-            info.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
+            prev = facts.extra.get("ms_attribute_max_deviation_ms") or 0.0
+            facts.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
         except ValueError:
             pass
     bad = np.flatnonzero(np.diff(t) <= 0)
@@ -416,7 +416,7 @@ def _times(path: Path, frames: list[Frame], plan: _Plan, info: RecordingInfo) ->
     return t
 
 
-def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, info: RecordingInfo, block_s: float
+def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, facts: boundary.Facts, block_s: float
             ) -> Iterator[Block]:
     """Blocks of ``block_s`` seconds of frames: each sensor's IMU and reference blocks, then the segments'."""
     per = max(1, int(round(block_s * (plan.rate_hz or 60.0))))
@@ -425,7 +425,7 @@ def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, info: RecordingInf
     last_t: int | None = None
     while block := list(itertools.islice(frames, per)):
         arrays = _decode(path, block, plan)
-        t = _times(path, block, plan, info)
+        t = _times(path, block, plan, facts)
         if last_t is not None and t[0] <= last_t:
             _bad_frame(path, block, 0, "time does not increase from the previous frame; expected increasing frame "
                        "times")
@@ -467,10 +467,9 @@ class MvnxConverter:
             raise InputFormatError(path, "no frame of type \"normal\"; expected recorded frames after the "
                                    "calibration frames")
         plan = _layout(path, header)
-        info, sensors = _describe(path, header, plan, _decode(path, first, plan), first, options)
-        boundary.apply_placement(sensors, [path], options, info.warnings)
-        blocks = _blocks(path, itertools.chain(first, frames), plan, info, options.block_s)
-        return boundary.finish(info, sensors, blocks, {s.name: path for s in sensors})
+        facts = _describe(path, header, plan, _decode(path, first, plan), first, options)
+        facts.blocks = _blocks(path, itertools.chain(first, frames), plan, facts, options.block_s)
+        return boundary.build(facts, options)
 
 
 register(MvnxConverter())

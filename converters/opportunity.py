@@ -146,18 +146,6 @@ class OpportunityConverter:
         start_ns, clock = boundary.start_time(
             options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings, "OPPORTUNITY files carry "
             "no date: times start at the fallback 2012-06-01T00:00Z; set start_ns for the real start")
-        info = boundary.recording_info(
-            self.name, [path], options, warnings, subject="opportunity", session=path.stem, start_ns=start_ns,
-            clock_source=clock, source_frame={"header": "none (MTx default x = magnetic north, y = west, z = up)",
-                                              "detected": sorted(set(detected)) if detected else None, "used": frame,
-                                              "how": how, "assumed": how.startswith("assumed")},
-            extra={"dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
-                   "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
-                   "unit_restoration": {"acc": "stored * 9.8 / 1000 (milli-g)", "gyr": "stored / 1000 (assumed rad/s)",
-                                        "mag": "stored / 1000 (assumed Xsens a.u.)",
-                                        "quat": "stored / 1000, renormalised"},
-                   "converted_columns": "1 (time), 38-102 (Xsens IMUs BACK RUA RLA LUA LLA), 244-250 (labels)",
-                   "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in"})
         sensors = []
         for imu, c in checks.items():
             if c["conjugate"] or c["scalar_last"]:
@@ -172,9 +160,21 @@ class OpportunityConverter:
                 "a.u.", "gyr_unit": "unknown (documented round(v * 1000)); assumed rad/s"}
             sensors.append(SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
                                       channels=("acc", "gyr", "mag"), orientation_sources=("reference",), extra=extra))
-        boundary.apply_placement(sensors, [path], options, warnings)
-        blocks = _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend, options.block_s)
-        return boundary.finish(info, sensors, blocks, {s.name: path for s in sensors})
+        return boundary.build(boundary.Facts(
+            self.name, [path], sensors, _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend,
+                                                options.block_s), {s.name: path for s in sensors}, start_ns, clock,
+            {"header": "none (MTx default x = magnetic north, y = west, z = up)",
+             "detected": sorted(set(detected)) if detected else None, "used": frame, "how": how,
+             "assumed": how.startswith("assumed")},
+            warnings, subject="opportunity", session=path.stem,
+            extra={"dataset": "OPPORTUNITY Activity Recognition Dataset (Roggen et al., INSS 2010)",
+                   "time": "column 1 (ms since the run started); t = start + (ms - ms_first) * 1e6 ns",
+                   "unit_restoration": {"acc": "stored * 9.8 / 1000 (milli-g)", "gyr": "stored / 1000 (assumed rad/s)",
+                                        "mag": "stored / 1000 (assumed Xsens a.u.)",
+                                        "quat": "stored / 1000, renormalised"},
+                   "converted_columns": "1 (time), 38-102 (Xsens IMUs BACK RUA RLA LUA LLA), 244-250 (labels)",
+                   "label_legend": "label_legend.txt beside the file" if legend_file.is_file() else "built in"}),
+            options)
 
 
 def _read_chunks(path: Path, rows: int) -> Iterator[tuple[int, NDArray[np.float64]]]:

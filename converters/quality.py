@@ -13,10 +13,12 @@ Units: acc m/s²; gyr rad/s; mag normalised (|m| ≈ 1).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from converters.runs import RunTracker
 
 ACC_LIMIT = 16 * 9.81 * 1.25
 """|a| above this (m/s², 1.25 × the ±16 g range of the widest body-worn IMUs) cannot be a real sample."""
@@ -33,13 +35,19 @@ class ChannelDoubts:
     limit: float
     unit: str
     nonfinite: int = 0
-    run: int = 0
-    """Length of the run of non-finite rows still open at the end of the last block."""
+    nonfinite_runs: RunTracker = field(default_factory=lambda: RunTracker(0, 1))
+    """Runs of non-finite rows, over sample indices."""
     longest_run: int = 0
     longest_run_start: int = -1
     over: int = 0
     over_max: float = 0.0
     over_first: int = -1
+
+    def note_runs(self, starts: NDArray[np.int64], ends: NDArray[np.int64], _values: NDArray) -> None:
+        """Keep the first of the longest runs ``[start, end)`` of non-finite rows."""
+        if starts.size and int(np.max(ends - starts)) > self.longest_run:
+            k = int(np.argmax(ends - starts))
+            self.longest_run, self.longest_run_start = int(ends[k] - starts[k]), int(starts[k])
 
 
 class QualityMonitor:
@@ -63,20 +71,7 @@ class QualityMonitor:
     def _channel(self, c: ChannelDoubts, v: NDArray[np.float64]) -> None:
         bad = ~np.all(np.isfinite(v), axis=1)
         c.nonfinite += int(np.count_nonzero(bad))
-        # longest run of non-finite rows, continuing a run from the previous block
-        if bad.any():
-            edges = np.diff(np.concatenate([[0], bad.view(np.int8), [0]]))
-            starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-            lengths = ends - starts
-            if starts[0] == 0:
-                lengths[0] += c.run
-            k = int(np.argmax(lengths))
-            if lengths[k] > c.longest_run:
-                c.longest_run = int(lengths[k])
-                c.longest_run_start = self.n + int(starts[k]) - (c.run if starts[k] == 0 else 0)
-            c.run = int(lengths[-1]) if ends[-1] == bad.size else 0
-        else:
-            c.run = 0
+        c.note_runs(*c.nonfinite_runs.feed(bad.astype(np.int64), self.n + np.arange(bad.size, dtype=np.int64)))
         with np.errstate(invalid="ignore", over="ignore"):  # 1e300 overflows to inf: still "exceeds"
             mag = np.linalg.norm(v, axis=1)
             over = np.flatnonzero(np.isfinite(mag) & (mag > c.limit))  # non-finite rows are counted above
@@ -91,6 +86,7 @@ class QualityMonitor:
         who = f"sensor {self.sensor}"
         w: list[str] = []
         for name, c in self.ch.items():
+            c.note_runs(*c.nonfinite_runs.finish())  # the run still open, as it is so far
             if c.nonfinite:
                 w.append(f"{who}: {c.nonfinite} {name} sample(s) are NaN or infinite (longest run "
                          f"{c.longest_run} samples from sample {c.longest_run_start})")
