@@ -371,6 +371,7 @@ class Export:
                                             [f"{int(k) - 1} packets dropped" for k in kept_step[gi]], sensor=self.name)
                 if kept_t.size:
                     last_counter_t = int(kept_t[-1])
+            keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
             new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
             if rows.q is not None:
                 new.append(cv.quat_mul(to_enu, rows.q[keep]))
@@ -475,6 +476,10 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
     for e in exports:  # from here on a row contradicting these choices is refused
         e.base = base
         e.watch_utc = e.watch_utc and axis.clock_source not in ("--start", "utc-columns")
+        if base != "SampleTimeFine":  # then it only gave the ticks per packet, from the rows read ahead
+            e.clocks.pop("SampleTimeFine", None)
+        unused = set(COUNTERS) - set(e.clocks) | (set() if e.watch_utc else set(hdr.UTC_COLUMNS))
+        e.reader.include = tuple(c for c in e.reader.include if c not in unused)  # not converted any more
     return axis
 
 

@@ -57,6 +57,8 @@ def _matrix_to_quat_nan(r: NDArray[np.float64]) -> NDArray[np.float64]:
     with np.errstate(invalid="ignore"):  # the determinant by cofactors, vectorised (NaN rows give NaN)
         det = np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2]))
     ok = np.abs(det - 1.0) < 0.05  # not a rotation (e.g. all zeros) or NaN: NaN, not a guess
+    if ok.all():
+        return cv.matrix_to_quat(r)
     q = np.full((r.shape[0], 4), np.nan)
     if np.any(ok):
         q[ok] = cv.matrix_to_quat(r[ok])
