@@ -12,7 +12,6 @@ default NWU).  Policy: :mod:`converters.boundary`; the quirks handled: docs/form
 
 from __future__ import annotations
 
-import datetime as dt
 import heapq
 import os
 import re
@@ -124,10 +123,11 @@ class Export:
         self.header = h = hdr.read_header(path)
         m = _DEVICE_IN_NAME.search(path.stem)
         name_id = m.group(1).upper() if m else ""
-        self.device_id = (h.device_id or name_id).upper()
+        self.device_id = (h.text("DeviceId") or name_id).upper()
         self.name = sanitize_name(self.device_id or path.stem)
-        self.id_note = (f"file name says {name_id}, header says {h.device_id}"
-                        if name_id and h.device_id and name_id != h.device_id.upper() else "")
+        said = h.text("DeviceId")
+        self.id_note = (f"file name says {name_id}, header says {said}" if name_id and said and name_id != said.upper()
+                        else "")
         self.columns = {c for c in h.columns}
         self.orientation = ori.representation(h.columns)
         self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
@@ -423,17 +423,6 @@ def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -
     return rate
 
 
-def _parse_header_start(text: str) -> int | None:
-    if not text or text.strip().lower() in ("unknown", "n/a", ""):
-        return None
-    try:
-        d = dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
-    except ValueError:
-        return None
-    ns = cv.datetime_ns(d if d.tzinfo else d.replace(tzinfo=dt.UTC))
-    return ns if cv.EARLIEST_NS <= ns <= cv.LATEST_NS else None
-
-
 def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings: list[str]) -> TimeAxis:
     """Choose the time base, the rate and the absolute start of the files of one trial."""
     rates = {e.name: _rate_of(e, options, warnings) for e in exports}
@@ -462,7 +451,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                     offsets={n: r - low for n, r in rel.items()})
 
     utc = next(((e, e.utc) for e in exports if e.utc is not None), None)
-    header_start = next(((e, t) for e in exports if (t := _parse_header_start(e.header.start_time_text))), None)
+    header_start = next(((e, t) for e in exports if (t := e.header.start_ns) is not None), None)
     found = None
     if utc is not None:
         e, (ticks, abs_ns) = utc
@@ -508,8 +497,8 @@ def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
     if e.id_note:
         extra["device_id_note"] = e.id_note
-    return SensorInfo(name=e.name, device_id=e.device_id, product=h.product, firmware=h.firmware,
-                      nominal_rate_hz=axis.rate_hz, channels=e.channels,
+    return SensorInfo(name=e.name, device_id=e.device_id, product=h.text("ProductCode"),
+                      firmware=h.text("Firmware Version"), nominal_rate_hz=axis.rate_hz, channels=e.channels,
                       orientation_sources=("reference",) if e.orientation else (), extra=extra)
 
 

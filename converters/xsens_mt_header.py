@@ -16,11 +16,13 @@ tab, comma, semicolon or spaces.  A UTF-8 byte-order mark and CRLF line endings 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.errors import InputFormatError
+from toolkit import conventions as cv
+from toolkit.errors import GyrofreeError, InputFormatError
 from toolkit.limits import RATE_HZ
 
 BOM = b"\xef\xbb\xbf"
@@ -56,22 +58,17 @@ KNOWN_COLUMNS = frozenset(c for g in KNOWN_GROUPS.values() for c in g)
 # (Xsens DOT CSV also starts with PacketCounter,SampleTimeFine but has Quat_W / FreeAcc_X).
 _MARKER_COLUMNS = frozenset(ACC_COLUMNS + GYR_COLUMNS + MAG_COLUMNS + QUAT_COLUMNS + MAT_COLUMNS + EULER_COLUMNS)
 
-DELIMITERS = {"\t": "tab", ",": "comma", ";": "semicolon", " ": "space"}
+DELIMITERS = {"\t": "tab", ";": "semicolon", ",": "comma", " ": "space"}
+"""The delimiters, in the order a column line is tried for them (spaces last: runs of them)."""
+TEXT_FIELDS = {"filter_profile": "Filter Profile", "hardware_version": "Hardware Version",
+               "mt_manager_version": "MT Manager version", "xda_version": "XDA version",
+               "coordinate_system": "Coordinate system", "start_time": "Start Time"}
+"""Header lines kept in ``SensorInfo.extra`` as written (the coordinate system upper-cased)."""
 
 _KEY_VALUE = re.compile(r"^//\s*(?P<key>[^:]+?)\s*:\s*(?P<value>.*?)\s*$")
 _FLAG = re.compile(r"\s*([^,]+?)\s+(Enabled|Disabled)\b", re.IGNORECASE)
 _RATE = re.compile(r"^\s*([-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[-+]?inf(?:inity)?|nan)\s*Hz\s*$",
                    re.IGNORECASE)
-
-
-class HeaderField:
-    """A ``// key: value`` line of the header as an attribute: the value as written, '' when absent."""
-
-    def __init__(self, key: str) -> None:
-        self.key = key
-
-    def __get__(self, header: MtHeader, owner: type | None = None) -> str:
-        return header.fields.get(self.key, "")
 
 
 @dataclass
@@ -98,20 +95,14 @@ class MtHeader:
     field_lines: dict[str, int] = field(default_factory=dict)
     """1-based line of every ``// key: value`` field."""
 
-    # -- typed views ---------------------------------------------------------------------------------------
-    device_id = HeaderField("DeviceId")
-    product = HeaderField("ProductCode")
-    firmware = HeaderField("Firmware Version")
-    hardware = HeaderField("Hardware Version")
-    filter_profile = HeaderField("Filter Profile")
-    mt_manager_version = HeaderField("MT Manager version")
-    xda_version = HeaderField("XDA version")
-    start_time_text = HeaderField("Start Time")
+    def text(self, key: str) -> str:
+        """The value of the ``// key: value`` line as written, '' when there is none."""
+        return self.fields.get(key, "")
 
     @property
     def coordinate_system(self) -> str:
         """``ENU``/``NED``/``NWU`` as the header says, '' when it says nothing."""
-        return self.fields.get("Coordinate system", "").upper()
+        return self.text("Coordinate system").upper()
 
     @property
     def update_rate_hz(self) -> float | None:
@@ -126,42 +117,34 @@ class MtHeader:
         return float(m.group(1))
 
     @property
-    def option_flags(self) -> dict[str, bool]:
-        """``Option Flags`` as ``{flag: enabled}`` (4.x writes them space separated, 2022 comma separated)."""
-        return {name.strip(): state.lower() == "enabled" for name, state in _FLAG.findall(self.fields.get(
-            "Option Flags", ""))}
-
-    def groups(self) -> dict[str, bool]:
-        """Which known column groups are present (a group counts when all its columns are)."""
-        cols = set(self.columns)
-        return {g: all(c in cols for c in names) for g, names in KNOWN_GROUPS.items()}
-
-    def unknown_columns(self) -> list[str]:
-        return [c for c in self.columns if c not in KNOWN_COLUMNS]
+    def start_ns(self) -> int | None:
+        """``// Start Time:`` as ns since the epoch (UTC when it names no zone); None when unknown or invalid."""
+        text = self.text("Start Time").strip()
+        try:
+            return None if text.lower() in ("unknown", "n/a") or text.isdigit() else cv.parse_time(text)
+        except GyrofreeError:
+            return None
 
     def metadata(self) -> dict[str, Any]:
         """Header facts for ``SensorInfo.extra`` (typed where the meaning is known)."""
         out: dict[str, Any] = {"header_style": self.style, "delimiter": DELIMITERS[self.delimiter],
                                "columns": list(self.columns)}
-        for key, value in (("filter_profile", self.filter_profile), ("hardware_version", self.hardware),
-                           ("mt_manager_version", self.mt_manager_version), ("xda_version", self.xda_version),
-                           ("coordinate_system", self.coordinate_system), ("start_time", self.start_time_text)):
-            if value:
-                out[key] = value
-        if "Option Flags" in self.fields:
-            out["option_flags"] = self.option_flags
-        rate = self.update_rate_hz
-        if rate is not None:
+        out.update({k: v.upper() if k == "coordinate_system" else v for k, key in TEXT_FIELDS.items()
+                    if (v := self.text(key))})
+        if "Option Flags" in self.fields:  # 4.x writes them space separated, 2022 comma separated
+            out["option_flags"] = {name.strip(): state.lower() == "enabled"
+                                   for name, state in _FLAG.findall(self.fields["Option Flags"])}
+        if (rate := self.update_rate_hz) is not None:
             out["update_rate_hz"] = rate
-        if self.unknown_columns():
-            out["ignored_columns"] = self.unknown_columns()
+        if unknown := [c for c in self.columns if c not in KNOWN_COLUMNS]:
+            out["ignored_columns"] = unknown
         out["header"] = dict(self.fields)
         return out
 
 
 def split_column_line(line: str) -> tuple[list[str], str]:
     """Column names and delimiter of a column line (tab, then semicolon, comma, runs of spaces)."""
-    for d in ("\t", ";", ","):
+    for d in list(DELIMITERS)[:3]:
         if d in line:
             return [c.strip() for c in line.split(d)], d
     return line.split(), " "
@@ -173,19 +156,12 @@ def looks_like_column_line(line: str) -> bool:
     return any(n in _MARKER_COLUMNS for n in names)
 
 
-def _text_lines(head: bytes) -> list[tuple[str, int]]:
+def _text_lines(head: bytes) -> Iterator[tuple[str, int]]:
     """Lines of ``head`` decoded, each with the byte offset of the line after it."""
-    out = []
-    pos = 0
-    while True:
-        nl = head.find(b"\n", pos)
-        if nl < 0:
-            break
-        out.append((head[pos:nl].rstrip(b"\r").decode("utf-8", errors="replace"), nl + 1))
-        pos = nl + 1
-    if pos < len(head):
-        out.append((head[pos:].rstrip(b"\r").decode("utf-8", errors="replace"), len(head)))
-    return out
+    end = 0
+    for raw in head.split(b"\n"):
+        end = min(end + len(raw) + 1, len(head))
+        yield raw.rstrip(b"\r").decode("utf-8", errors="replace"), end
 
 
 def sniff(head: bytes) -> bool:
