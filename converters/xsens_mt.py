@@ -18,6 +18,7 @@ import re
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -81,26 +82,23 @@ def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np
     return out
 
 
-def _utc_ns(cols: dict[str, NDArray[np.float64]]) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
-    """Valid-UTC mask and ns since the epoch of every row that has the ``UTC_*`` columns."""
-    n = len(next(iter(cols.values())))
+def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
+    """Row and ns since the epoch of the first row whose ``UTC_*`` columns hold a valid time, None without one."""
     if not all(c in cols for c in hdr.UTC_COLUMNS[:7]):
-        return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-    y, mo, d = cols["UTC_Year"], cols["UTC_Month"], cols["UTC_Day"]
-    h, mi, s, nano = cols["UTC_Hour"], cols["UTC_Minute"], cols["UTC_Second"], cols["UTC_Nano"]
+        return None
+    y, mo, d, h, mi, s, nano = (cols[f"UTC_{k}"] for k in ("Year", "Month", "Day", "Hour", "Minute", "Second", "Nano"))
     ok = np.all(np.isfinite(np.stack([y, mo, d, h, mi, s, nano])), axis=0)
     ok &= (y >= 2000) & (y < 2262) & (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= 31) & (h < 24) & (mi < 60) & (s < 61)
     ok &= (nano >= 0) & (nano < 1e9)
     if "UTC_Valid" in cols:
         v = cols["UTC_Valid"]
         ok &= np.isfinite(v) & ((np.nan_to_num(v).astype(np.int64) & UTC_VALID_BIT) != 0)
-    t = np.zeros(n, dtype=np.int64)
-    if np.any(ok):
-        months = (y[ok].astype(np.int64) - 1970) * 12 + (mo[ok].astype(np.int64) - 1)
-        days = months.astype("datetime64[M]").astype("datetime64[D]").astype(np.int64) + d[ok].astype(np.int64) - 1
-        sec = days * 86400 + h[ok].astype(np.int64) * 3600 + mi[ok].astype(np.int64) * 60 + s[ok].astype(np.int64)
-        t[ok] = sec * cv.NS_PER_S + nano[ok].astype(np.int64)
-    return ok, t
+    if not ok.any():
+        return None
+    i = int(np.argmax(ok))
+    month = np.datetime64((int(y[i]) - 1970) * 12 + int(mo[i]) - 1, "M")
+    days = int(month.astype("datetime64[D]").astype(np.int64)) + int(d[i]) - 1
+    return i, (days * 86400 + int(h[i]) * 3600 + int(mi[i]) * 60 + int(s[i])) * cv.NS_PER_S + int(nano[i])
 
 
 @dataclass
@@ -219,15 +217,13 @@ class Export:
             ok = (dcu > 0) & (ds > 0)
             self.ratios.append(ds[ok] / dcu[ok])
             self.n_ratios += int(np.count_nonzero(ok))
-        if self.utc is None and self.watch_utc:
-            ok_utc, t = _utc_ns(cols)
-            if np.any(ok_utc):
-                i = int(np.flatnonzero(ok_utc)[0])
-                if self.base is not None:
-                    raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
-                                           "clock was taken from; expected it in the first rows (or give --start)",
-                                           line=chunk.line(i), column="UTC_Valid")
-                self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, int(t[i]))
+        if self.utc is None and self.watch_utc and (found := _first_utc(cols)):
+            i, abs_ns = found
+            if self.base is not None:
+                raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
+                                       "clock was taken from; expected it in the first rows (or give --start)",
+                                       line=chunk.line(i), column="UTC_Valid")
+            self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
         q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
         return Rows(chunk.n, vectors, ticks, q)
@@ -328,58 +324,44 @@ class Export:
         """
         block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
         to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))
-        last_counter_t: int | None = None
-        first: int | None = None
-        rows_seen = 0
+        last_t, first, seen = None, None, 0
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
-
-        def emit(final: bool) -> Iterator[tuple[int, int, Block]]:
-            """Yield the blocks of the complete windows of ``pending`` (all of them when ``final``)."""
-            nonlocal pending
-            if not pending or pending[0].size == 0:
-                return
+        for rows in chain(self.all_rows(), [None]):  # None: the end, where the last block goes out
+            if rows is not None:
+                if axis.base == "row":
+                    u, keep = seen + np.arange(rows.n, dtype=np.int64), np.ones(rows.n, dtype=bool)
+                else:
+                    u, keep, _ = rows.ticks[axis.base]
+                seen += rows.n
+                first = int(u[0]) if first is None else first
+                t = axis.times(self.name, u - first)
+                if "PacketCounter" in rows.ticks:  # a gap event spans the kept rows around each run of drops
+                    _, ckeep, cstep = rows.ticks["PacketCounter"]
+                    kept_t, kept_step = t[ckeep], cstep[ckeep]
+                    gi = np.flatnonzero(kept_step > 1)
+                    before = np.concatenate([[kept_t[0] if last_t is None else last_t], kept_t[:-1]])
+                    gaps = EventBlock("gaps", before[gi], kept_t[gi], [f"{int(k) - 1} packets dropped"
+                                                                      for k in kept_step[gi]], self.name)
+                    last_t = int(kept_t[-1]) if kept_t.size else last_t
+                keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
+                new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
+                if rows.q is not None:
+                    new.append(cv.quat_mul(to_enu, rows.q[keep]))
+                pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
+                if "PacketCounter" in rows.ticks and gi.size and pending[0].size:  # keys never decrease
+                    yield int((pending[0][0] - axis.start_ns) // block_ns), order, gaps
+            if not pending or not pending[0].size:
+                continue
             w = (pending[0] - axis.start_ns) // block_ns
             edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), w.size]
-            last = len(edges) - 1 if final else len(edges) - 2
-            for a, b in zip(edges[:last], edges[1:last + 1], strict=True):
+            done = len(edges) - (1 if rows is None else 2)  # the last window may go on in the next chunk
+            for a, b in zip(edges[:done], edges[1:done + 1], strict=True):
                 t, *chans = (x[a:b] for x in pending)
-                got = dict(zip(self.channels, chans, strict=False))
                 if self.channels:
-                    yield int(w[a]), order, ImuBlock(self.name, t, got.get("acc"), got.get("gyr"), got.get("mag"))
+                    yield int(w[a]), order, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
                     yield int(w[a]), order, OrientationBlock(self.name, "reference", t, chans[-1])
-            pending = [x[edges[last]:] for x in pending]
-
-        for rows in self.all_rows():
-            n = rows.n
-            if axis.base == "row":
-                u, keep = rows_seen + np.arange(n, dtype=np.int64), np.ones(n, dtype=bool)
-            else:
-                u, keep, _ = rows.ticks[axis.base]
-            rows_seen += n
-            if first is None:
-                first = int(u[0])
-            t = axis.times(self.name, u - first)
-            gap_events = None
-            if "PacketCounter" in rows.ticks:
-                _, ckeep, cstep = rows.ticks["PacketCounter"]
-                kept_t, kept_step = t[ckeep], cstep[ckeep]
-                prev_t = np.concatenate([[kept_t[0] if last_counter_t is None else last_counter_t], kept_t[:-1]])
-                gi = np.flatnonzero(kept_step > 1)
-                if gi.size:
-                    gap_events = EventBlock("gaps", prev_t[gi], kept_t[gi],
-                                            [f"{int(k) - 1} packets dropped" for k in kept_step[gi]], sensor=self.name)
-                if kept_t.size:
-                    last_counter_t = int(kept_t[-1])
-            keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
-            new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
-            if rows.q is not None:
-                new.append(cv.quat_mul(to_enu, rows.q[keep]))
-            pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
-            if gap_events is not None and pending[0].size:  # keyed by the first block to come: keys never decrease
-                yield int((pending[0][0] - axis.start_ns) // block_ns), order, gap_events
-            yield from emit(final=False)
-        yield from emit(final=True)
+            pending = [x[edges[done]:] for x in pending]
 
 
 # -------------------------------------------------------------------------------------------------------

@@ -83,21 +83,15 @@ def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] 
     used = {i for _, ix in groups for i in ix}
     groups += [(columns[i], (i,)) for i in range(n) if i not in used]  # an unknown column is a group of its own
 
-    def solutions(pool: list[tuple[str, tuple[int, ...]]]) -> list[set[int]]:
-        found = []
-        for r in range(1, len(pool) + 1):
-            for combo in itertools.combinations(pool, r):
-                if sum(len(ix) for _, ix in combo) == missing:
-                    found.append({i for _, ix in combo for i in ix})
-        return found
-
-    optional = [g for g in groups if g[0] in _OPTIONAL_GROUPS]
-    sols = solutions(optional)
-    if not sols:  # a data group left empty as a whole (the counter is never empty)
-        sols = solutions([g for g in groups if g[0] != "counter"])
+    # the time/date groups MT Manager leaves empty first, else a data group empty as a whole (never the counter)
+    for pool in ([g for g in groups if g[0] in _OPTIONAL_GROUPS], [g for g in groups if g[0] != "counter"]):
+        sols = [c for r in range(1, len(pool) + 1) for c in itertools.combinations(pool, r)
+                if sum(len(ix) for _, ix in c) == missing]
+        if sols:
+            break
     if len(sols) != 1:
         return None
-    gone = sols[0]
+    gone = {i for _, ix in sols[0] for i in ix}
     return tuple(c for i, c in enumerate(columns) if i not in gone)
 
 
@@ -113,11 +107,9 @@ class MtTableReader:
                  chunk_bytes: int = DEFAULT_CHUNK_BYTES):
         self.header = header
         self.columns = tuple(header.columns)
-        want = self.columns if include is None else tuple(c for c in include if c in self.columns)
-        self.include = want
+        self.include = self.columns if include is None else tuple(c for c in include if c in self.columns)
         self.chunk_bytes = max(int(chunk_bytes), 1024)
-        self.sha256 = ""
-        self.size = 0
+        self.sha256, self.size = "", 0
 
     # -- chunking ------------------------------------------------------------------------------------------
     def _raw_chunks(self) -> Iterator[tuple[int, bytes]]:
@@ -126,10 +118,7 @@ class MtTableReader:
         carry = b""
         with open(self.header.path, "rb") as f:
             digest = hashlib.sha256(f.read(self.header.data_offset))
-            while True:
-                buf = f.read(self.chunk_bytes)
-                if not buf:
-                    break
+            while buf := f.read(self.chunk_bytes):
                 digest.update(buf)
                 data = carry + buf
                 cut = data.rfind(b"\n")
