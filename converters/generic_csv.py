@@ -1,4 +1,4 @@
-"""Generic CSV/TSV recordings described by a TOML column mapping (``--format generic-csv --mapping M.toml``).
+"""Generic CSV/TSV recordings described by a TOML column mapping (format ``generic-csv`` with a ``mapping``).
 
 The mapping says where everything is and in which unit; nothing is guessed.  Its tables are ``[file]``
 (delimiter, decimal, skip_rows, header), ``[time]`` (a ``column`` with ``unit`` and ``origin``, or a fixed
@@ -25,7 +25,7 @@ from converters import boundary, csv_stream, units
 from converters.csv_stream import DECIMAL_COMMA_RE, FLOAT, INT, CsvLayout, SensorColumns
 from converters.registry import ConvertOptions, register
 from toolkit.conventions import EARLIEST_NS, GLOBAL_FRAMES, check_log_time, parse_time
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Recording, SensorInfo
 
 NAME = "generic-csv"
@@ -297,7 +297,7 @@ def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str
 
 
 def _relative_start(m: Mapping, options: ConvertOptions, warnings: list[str], warning: str) -> tuple[int, str]:
-    """Time 0 of a relative time column (or of a fixed rate): --start, the mapping's start, else 2000-01-01."""
+    """Time 0 of a relative time column (or of a fixed rate): start_ns, the mapping's start, else 2000-01-01."""
     found = None if m.start_ns is None else (m.start_ns, "mapping [time] start")
     return boundary.start_time(options, found, EARLIEST_NS, "assumed 2000-01-01T00:00:00Z", warnings, warning,
                       "[time] start")
@@ -353,7 +353,7 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
                                              "method": "arbitrary units kept as they are"}
     if not f.time_col:
         f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: fixed rate and no start "
-                                              "([time] start or --start); the first sample is placed at "
+                                              "([time] start or start_ns); the first sample is placed at "
                                               "2000-01-01T00:00:00Z")
         return check_log_time(f.offset_ns, f"{f.path.name}: start time"), f"{source} + fixed rate {m.rate_hz} Hz"
     if scan.first_time is None:
@@ -372,7 +372,7 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
         clock = "time column (since the Unix epoch)" + (" shifted by --start" if f.offset_ns else "")
     else:
         f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: relative time and no start "
-                                              "([time] start or --start); time 0 is placed at 2000-01-01T00:00:00Z")
+                                              "([time] start or start_ns); time 0 is placed at 2000-01-01T00:00:00Z")
         clock = f"{source} + relative time column"
     return check_log_time(first_ns + f.offset_ns, f"{f.path.name}: start time"), clock
 
@@ -404,14 +404,15 @@ class GenericCsvConverter:
             raise UserError("generic-csv: no input files")
         mpath = options.mapping or find_mapping(paths[0])
         if mpath is None:
-            raise UserError(f"{paths[0]}: generic-csv needs a column mapping: pass --mapping M.toml "
-                            f"(or put {paths[0].name}{SIDECAR_SUFFIX} beside the file); see docs/formats.md")
+            raise ParameterError("mapping", f"needed: generic-csv reads {paths[0]} by a column mapping (a TOML file; "
+                                 f"or put {paths[0].name}{SIDECAR_SUFFIX} beside the file); see docs/formats.md")
         m = read_mapping(mpath)
         if m.time_column is None and m.rate_hz is None:
             if options.rate_hz:
                 m.rate_hz = boundary.check_rate(float(options.rate_hz), m.path, "rate")
             else:
-                raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or --rate)")
+                raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or the rate_hz "
+                                       "parameter)")
         override = boundary.frame_override(options)
         used: set[str] = set()
         files = [_file(m, p, used, override) for p in paths]

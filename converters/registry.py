@@ -129,7 +129,7 @@ def detect(path: Path) -> Converter:
         raise UserError(f"{path}: {MTB_HINT}")
     kinds = "; ".join(f"{c.name} ({c.description})" for c in converters().values())
     raise UserError(f"{path}: not a recording format gyrofree knows. Expected one of: {kinds}. "
-                    "Use --format NAME to force one, or --format generic-csv with --mapping for other CSV files")
+                    "Set format to force one, or format generic-csv with a mapping for other CSV files")
 
 
 def get(name: str) -> Converter:

@@ -1,4 +1,4 @@
-"""Xsens DOT app CSV exports (one file per sensor) -> one recording (``--format xsens-dot``).
+"""Xsens DOT app CSV exports (one file per sensor) -> one recording (format ``xsens-dot``).
 
 A ``sep=,`` line and ``Key:,Value`` header lines (DeviceTag, SyncStatus, OutputRate, StartTime ``2021-08-20_
 20:21:13_835 GMT+8``, ...), then ``PacketCounter, SampleTimeFine`` and the columns of the measurement mode
@@ -323,7 +323,7 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
 def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings: list[str]
            ) -> tuple[list[int], list[int], str]:
     """Each export's ns offset (``t = offset + (SampleTimeFine + base) · 1000``), its base on the shared
-    unwrapped axis, and the clock source: ``--start``, else the header StartTime (one session offset, their
+    unwrapped axis, and the clock source: ``start_ns``, else the header StartTime (one session offset, their
     median, when the sensors are synced)."""
     # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
     ref = files[0].first_stf
@@ -341,8 +341,7 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
         missing = [f.path.name for f in files if f.start_ns is None]
         if missing:
             raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
-                                   "expected a 'StartTime:' header line for the absolute time; "
-                                   "give --start ISO8601 instead")
+                                   "expected a 'StartTime:' header line for the absolute time; give start_ns instead")
         own = [f.start_ns - (f.first_stf + b) * 1000 for f, b in zip(files, bases, strict=True)]
         if synced:
             session = int(np.median(own))
@@ -420,7 +419,7 @@ class XsensDotConverter:
         }
         if det_frames and not options.global_frame and det_frames != {"ENU"}:
             warnings.append(f"heading detected from the magnetometer suggests {sorted(det_frames)}, not the "
-                            "documented ENU; pass --global-frame to use it")
+                            "documented ENU; set global_frame to use it")
         per_block = boundary.seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
         return boundary.build(boundary.Facts(
             NAME, inputs=[f.path for f in files], sensors=sensors, blocks=_blocks(states, frame, per_block, warnings),

@@ -114,7 +114,7 @@ def test_mapping_errors_name_the_key(tmp_path):
         with pytest.raises(InputFormatError, match=msg) as e:
             list(CONV.convert([TSV], ConvertOptions(mapping=mp)).blocks)
         assert str(mp) in str(e.value)
-    with pytest.raises(UserError, match="--mapping"):
+    with pytest.raises(UserError, match="mapping: needed"):
         CONV.convert([tmp_path / "none.csv"], ConvertOptions())
 
 

@@ -207,7 +207,7 @@ def test_without_start_time_asks_for_start(tmp_path):
     text = "\n".join(ln for ln in SYNTH.read_text(encoding="utf-8").splitlines() if not ln.startswith("StartTime"))
     p = tmp_path / "c.csv"
     p.write_text(text + "\n", encoding="utf-8")
-    with pytest.raises(InputFormatError, match="--start"):
+    with pytest.raises(InputFormatError, match="start_ns"):
         CONV.convert([p], ConvertOptions())
     rec = CONV.convert([p], ConvertOptions(start_ns=1_800_000_000_000_000_000))
     assert rec.info.clock_source.startswith("--start")
