@@ -62,40 +62,42 @@ def _frame_quaternion(a0: float, a1: float, a2: float, m0: float, m1: float, m2:
     """Quaternion ``(w, x, y, z)``, ``w >= 0``, of the right-handed east/north/up frame of acc ``a`` and mag
     ``m`` (NaN for a degenerate frame or where ``valid`` is 0): what
     :func:`toolkit.estimators.triad.acc_mag_quaternion` gives for one sample — the same cross products and
-    Shepperd's method — to rounding (~1e-16): reciprocals are multiplied instead of divided, and the
-    renormalisation, which changes the quaternion of an orthonormal frame by rounding only, is left out.
-    Written without branches (selects only), so that a loop over it is vectorised."""
+    Shepperd's method — to rounding (~1e-16).
+
+    The rows are left unnormalised: ``A·E·R_GS`` has rows ``A·east``, ``north = a × east`` and ``E·a``
+    (``east = m × a``, ``A = ‖a‖``, ``E = ‖east‖``), so Shepperd's ``1 + tr`` candidates are ``A·E`` times
+    theirs and one square root and one division, ``0.5 / sqrt(A·E·t)``, scale every component.  Written
+    without branches (selects only), so that a loop over it is vectorised."""
     na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     e0 = m1 * a2 - m2 * a1
     e1 = m2 * a0 - m0 * a2
     e2 = m0 * a1 - m1 * a0
     ne = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-    inv = 1.0 / (na * ne)
-    ia, ie = ne * inv, na * inv
-    u0, u1, u2 = a0 * ia, a1 * ia, a2 * ia
-    e0, e1, e2 = e0 * ie, e1 * ie, e2 * ie
-    n0 = u1 * e2 - u2 * e1
-    n1 = u2 * e0 - u0 * e2
-    n2 = u0 * e1 - u1 * e0
-    # R_GS rows east, north, up; Shepperd: the largest of 1 + tr and 1 + 2 r_ii − tr picks the case
-    t0 = 1.0 + (e0 + n1 + u2)
-    t1 = 1.0 + e0 - n1 - u2
-    t2 = 1.0 + n1 - e0 - u2
-    t3 = 1.0 + u2 - e0 - n1
+    n0 = a1 * e2 - a2 * e1
+    n1 = a2 * e0 - a0 * e2
+    n2 = a0 * e1 - a1 * e0
+    ae = na * ne
+    r00, r01, r02 = na * e0, na * e1, na * e2  # A·E·(east row)
+    r20, r21, r22 = ne * a0, ne * a1, ne * a2  # A·E·(up row); the north row is n itself
+    # Shepperd: the largest of 1 + tr and 1 + 2 r_ii − tr (times A·E) picks the case
+    t0 = ae + (r00 + n1 + r22)
+    t1 = ae + r00 - n1 - r22
+    t2 = ae + n1 - r00 - r22
+    t3 = ae + r22 - r00 - n1
     c01 = t0 >= t1
     ta = t0 if c01 else t1
     c23 = t2 >= t3
     tb = t2 if c23 else t3
     cab = ta >= tb
-    rr = np.sqrt(ta if cab else tb)
-    f = 0.5 / rr
-    h = 0.5 * rr
-    qa = (u1 - n2) * f
-    qb = (e2 - u0) * f
-    qc = (n0 - e1) * f
-    qd = (e1 + n0) * f
-    qe = (e2 + u0) * f
-    qf = (n2 + u1) * f
+    tt = ta if cab else tb
+    f = 0.5 / np.sqrt(ae * tt)
+    h = tt * f
+    qa = (r21 - n2) * f
+    qb = (r02 - r20) * f
+    qc = (n0 - r01) * f
+    qd = (r01 + n0) * f
+    qe = (r02 + r20) * f
+    qf = (n2 + r21) * f
     w = (h if c01 else qa) if cab else (qb if c23 else qc)
     x = (qa if c01 else h) if cab else (qd if c23 else qe)
     y = (qb if c01 else qd) if cab else (h if c23 else qf)
@@ -130,6 +132,54 @@ def _kalman_step(x0: float, x1: float, x2: float, p: float, have: float, z0: flo
     return x0, x1, x2, p, have
 
 
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _zeroed(v0: float, v1: float, v2: float) -> tuple:  # pragma: no cover - compiled
+    """``(v0, v1, v2, 1.0)``, or zeros where a component is not finite (a missing row)."""
+    ok = np.isfinite(v0) & np.isfinite(v1) & np.isfinite(v2)
+    return (v0 if ok else 0.0), (v1 if ok else 0.0), (v2 if ok else 0.0), (1.0 if ok else 0.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _history(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.ndarray, k0: int, k1: int,
+             hmag: np.ndarray, hacc: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Rows ``k0 … k1 − 1`` of the window's history into ``hmag`` / ``hacc`` (rows from 0): each
+    ``[v (3), 1]``, or zeros where the row is missing; rows ``k < 0`` are the previous block's, ``ring[k + W]``."""
+    w = ring.shape[0]
+    for k in range(k0, k1):
+        u = k - k0
+        if k >= 0:
+            hmag[u, 0], hmag[u, 1], hmag[u, 2], hmag[u, 3] = _zeroed(mag[k, 0], mag[k, 1], mag[k, 2])
+            hacc[u, 0], hacc[u, 1], hacc[u, 2], hacc[u, 3] = _zeroed(acc[k, 0], acc[k, 1], acc[k, 2])
+        else:
+            r = k + w
+            hmag[u, 0], hmag[u, 1], hmag[u, 2], hmag[u, 3] = ring[r, 0], ring[r, 1], ring[r, 2], ring_ok[r, 0]
+            hacc[u, 0], hacc[u, 1], hacc[u, 2], hacc[u, 3] = ring[r, 3], ring[r, 4], ring[r, 5], ring_ok[r, 1]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_sums(v: np.ndarray, k0: int, k1: int) -> tuple:  # pragma: no cover - compiled
+    """Sums of columns 0–2 of rows ``k0 … k1 − 1`` of ``v`` and of column 3 (1 per row where ``v`` has only
+    three): the window re-summed, so that the running sums cannot drift over long recordings."""
+    s0 = s1 = s2 = s3 = 0.0
+    counted = v.shape[1] > 3
+    for k in range(k0, k1):
+        s0 += v[k, 0]
+        s1 += v[k, 1]
+        s2 += v[k, 2]
+        s3 += v[k, 3] if counted else 1.0
+    return s0, s1, s2, s3
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _all_finite(mag: np.ndarray, acc: np.ndarray, k0: int, k1: int) -> bool:  # pragma: no cover - compiled
+    """Whether rows ``k0 … k1 − 1`` of ``mag`` and ``acc`` are all finite."""
+    ok = True
+    for k in range(k0, k1):
+        ok &= (mag[k, 0] * 0.0 + mag[k, 1] * 0.0 + mag[k, 2] * 0.0
+               + acc[k, 0] * 0.0 + acc[k, 1] * 0.0 + acc[k, 2] * 0.0) == 0.0
+    return ok
+
+
 CHUNK = 256
 """Samples the kernel handles per pass (its scratch arrays stay in the L1 cache)."""
 
@@ -148,12 +198,14 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     [window sums (6), finite counts (2), x (6), P of mag, P of acc] plus ``st[16:18]`` = 1 once the mag /
     acc state exists.  (The three components of a vector share R and P0, hence one P per vector.)
 
-    Each :data:`CHUNK` of samples goes through five passes: the rows with missing values zeroed
-    (vectorised), the running window sums (serial adds), the noise ``R = | ‖z‖ − nominal |`` (vectorised),
-    the Kalman recursions (serial: one division per vector and sample) and the frame and quaternion
-    (vectorised into per-component scratch rows, then interleaved into the output).
-    Every sample gets exactly the operations of a one-pass loop, so the result depends neither on the
-    chunking nor on the blocks the caller feeds.
+    Each :data:`CHUNK` of samples goes through two passes: a serial one (running window sums, the noise
+    ``R = | ‖z‖ − nominal |``, the Kalman recursions) and the frame and quaternion (vectorised into
+    per-component scratch rows, then interleaved into the output).  A chunk whose rows and window are all
+    finite, with both states started, is filtered straight from the input: the window's counts stay W and
+    every R exists.  Any other chunk first copies its window's rows, zeros where missing, into a history
+    (the first W rows of a block from ``ring``) and keeps the counts.  Both do the same operations on the
+    same values, so the result depends neither on which one ran nor on the chunking nor on the blocks the
+    caller feeds.
     """
     w = ring.shape[0]
     n = mag.shape[0]
@@ -164,98 +216,82 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
     hm, ha = st[16], st[17]
     phase = ipos[0]  # samples since the last re-sum of the window
-    hist = np.empty((8, w + CHUNK))  # [mag (3), mag count, acc (3), acc count] of the window's rows, oldest first
-    for u in range(w):
-        for v in range(3):
-            hist[v, u] = ring[u, v]
-            hist[4 + v, u] = ring[u, 3 + v]
-        hist[3, u] = ring_ok[u, 0]
-        hist[7, u] = ring_ok[u, 1]
     nan = np.nan
     cm_inv = ca_inv = icm = ica = 0.0  # the count whose reciprocal icm / ica holds
-    z = np.empty((6, CHUNK))  # low-passed measurements [m | a]; NaN where the window is empty
-    r = np.empty((2, CHUNK))  # their R (mag, acc)
+    hmag = np.empty((w + CHUNK, 4))  # a chunk's window rows [m (3), 1], zeros where missing, oldest first
+    hacc = np.empty((w + CHUNK, 4))
     x = np.empty((6, CHUNK))  # states after the update; NaN before a vector's first measurement
     present = np.empty(CHUNK)  # 1.0 where the sample's own acc and mag rows are finite
     qs = np.empty((4, CHUNK))  # quaternion components, one row each (so the frame pass is vectorised)
     for c0 in range(0, n, CHUNK):
         c = min(CHUNK, n - c0)
-        # 1a. this chunk's rows, missing ones as zeros with a zero count, after the window's last W rows
-        for j in range(c):
-            k = c0 + j
-            m0, m1, m2 = mag[k, 0], mag[k, 1], mag[k, 2]
-            okm = np.isfinite(m0) & np.isfinite(m1) & np.isfinite(m2)
-            hist[0, w + j] = m0 if okm else 0.0
-            hist[1, w + j] = m1 if okm else 0.0
-            hist[2, w + j] = m2 if okm else 0.0
-            hist[3, w + j] = 1.0 if okm else 0.0
-            a0, a1, a2 = acc[k, 0], acc[k, 1], acc[k, 2]
-            oka = np.isfinite(a0) & np.isfinite(a1) & np.isfinite(a2)
-            hist[4, w + j] = a0 if oka else 0.0
-            hist[5, w + j] = a1 if oka else 0.0
-            hist[6, w + j] = a2 if oka else 0.0
-            hist[7, w + j] = 1.0 if oka else 0.0
-            present[j] = 1.0 if okm & oka else 0.0
-        # 1b. running window sums: add the new row, drop the one W back (zeros before the window fills)
-        for j in range(c):
-            i = w + j
-            o = i - w
-            sm0 += hist[0, i] - hist[0, o]
-            sm1 += hist[1, i] - hist[1, o]
-            sm2 += hist[2, i] - hist[2, o]
-            cm += hist[3, i] - hist[3, o]
-            sa0 += hist[4, i] - hist[4, o]
-            sa1 += hist[5, i] - hist[5, o]
-            sa2 += hist[6, i] - hist[6, o]
-            ca += hist[7, i] - hist[7, o]
-            phase += 1
-            if phase == w:
-                phase = 0
-                # re-sum the window so that the running sums cannot drift over long recordings
-                sm0 = sm1 = sm2 = sa0 = sa1 = sa2 = cm = ca = 0.0
-                for u in range(o + 1, i + 1):
-                    sm0 += hist[0, u]
-                    sm1 += hist[1, u]
-                    sm2 += hist[2, u]
-                    cm += hist[3, u]
-                    sa0 += hist[4, u]
-                    sa1 += hist[5, u]
-                    sa2 += hist[6, u]
-                    ca += hist[7, u]
-            if cm > 0.0:
-                if cm != cm_inv:  # the count changes only while the window fills or around missing rows
-                    cm_inv, icm = cm, 1.0 / cm
-                z[0, j], z[1, j], z[2, j] = sm0 * icm, sm1 * icm, sm2 * icm
-            else:
-                z[0, j] = z[1, j] = z[2, j] = nan
-            if ca > 0.0:
-                if ca != ca_inv:
-                    ca_inv, ica = ca, 1.0 / ca
-                z[3, j], z[4, j], z[5, j] = sa0 * ica, sa1 * ica, sa2 * ica
-            else:
-                z[3, j] = z[4, j] = z[5, j] = nan
-        for v in range(8):  # the window's last W rows lead the next chunk
-            for u in range(w):
-                hist[v, u] = hist[v, c + u]
-        # 2. measurement noise from the current measurement (NaN where there is none)
-        for j in range(c):
-            r[0, j] = abs(np.sqrt(z[0, j] * z[0, j] + z[1, j] * z[1, j] + z[2, j] * z[2, j]) - field)
-            r[1, j] = abs(np.sqrt(z[3, j] * z[3, j] + z[4, j] * z[4, j] + z[5, j] * z[5, j]) - g)
-        # 3. predict + update: P⁻ = P + q; K = P⁻ / (P⁻ + R); x += K (z − x); P = K·R
-        for j in range(c):
-            xm0, xm1, xm2, pm, hm = _kalman_step(xm0, xm1, xm2, pm, hm, z[0, j], z[1, j], z[2, j], r[0, j], q)
-            xa0, xa1, xa2, pa, ha = _kalman_step(xa0, xa1, xa2, pa, ha, z[3, j], z[4, j], z[5, j], r[1, j], q)
-            x[0, j], x[1, j], x[2, j] = (xm0, xm1, xm2) if hm != 0.0 else (nan, nan, nan)
-            x[3, j], x[4, j], x[5, j] = (xa0, xa1, xa2) if ha != 0.0 else (nan, nan, nan)
-        if want_z:
+        lean = (not want_z and c0 >= w and cm == w and ca == w and hm != 0.0 and ha != 0.0
+                and _all_finite(mag, acc, c0 - w, c0 + c))
+        if lean:
+            if cm != cm_inv:
+                cm_inv, icm = cm, 1.0 / cm
+            if ca != ca_inv:
+                ca_inv, ica = ca, 1.0 / ca
             for j in range(c):
-                for i in range(6):
-                    z_out[c0 + j, i] = z[i, j]
+                k = numba.uint64(c0 + j)  # unsigned indices: no negative-index wraparound to compute
+                o = numba.uint64(c0 + j - w)
+                sm0, sm1, sm2 = sm0 + (mag[k, 0] - mag[o, 0]), sm1 + (mag[k, 1] - mag[o, 1]), sm2 + (
+                    mag[k, 2] - mag[o, 2])
+                sa0, sa1, sa2 = sa0 + (acc[k, 0] - acc[o, 0]), sa1 + (acc[k, 1] - acc[o, 1]), sa2 + (
+                    acc[k, 2] - acc[o, 2])
+                phase += 1
+                if phase == w:
+                    phase = 0
+                    sm0, sm1, sm2, cm = _row_sums(mag, c0 + j - w + 1, c0 + j + 1)
+                    sa0, sa1, sa2, ca = _row_sums(acc, c0 + j - w + 1, c0 + j + 1)
+                zm0, zm1, zm2, za0, za1, za2 = sm0 * icm, sm1 * icm, sm2 * icm, sa0 * ica, sa1 * ica, sa2 * ica
+                rm = abs(np.sqrt(zm0 * zm0 + zm1 * zm1 + zm2 * zm2) - field)
+                ra = abs(np.sqrt(za0 * za0 + za1 * za1 + za2 * za2) - g)
+                xm0, xm1, xm2, pm, _ = _kalman_step(xm0, xm1, xm2, pm, 1.0, zm0, zm1, zm2, rm, q)
+                xa0, xa1, xa2, pa, _ = _kalman_step(xa0, xa1, xa2, pa, 1.0, za0, za1, za2, ra, q)
+                x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = xm0, xm1, xm2, xa0, xa1, xa2
+                present[j] = 1.0
+        else:
+            _history(mag, acc, ring, ring_ok, c0 - w, c0 + c, hmag, hacc)
+            for j in range(c):
+                i = w + j  # this sample's history row; row j is the one that leaves the window
+                # running window sums: add the new row, drop the one W back (zeros before the window fills)
+                sm0, sm1, sm2, cm = (sm0 + (hmag[i, 0] - hmag[j, 0]), sm1 + (hmag[i, 1] - hmag[j, 1]),
+                                     sm2 + (hmag[i, 2] - hmag[j, 2]), cm + (hmag[i, 3] - hmag[j, 3]))
+                sa0, sa1, sa2, ca = (sa0 + (hacc[i, 0] - hacc[j, 0]), sa1 + (hacc[i, 1] - hacc[j, 1]),
+                                     sa2 + (hacc[i, 2] - hacc[j, 2]), ca + (hacc[i, 3] - hacc[j, 3]))
+                phase += 1
+                if phase == w:
+                    phase = 0
+                    sm0, sm1, sm2, cm = _row_sums(hmag, j + 1, i + 1)
+                    sa0, sa1, sa2, ca = _row_sums(hacc, j + 1, i + 1)
+                # the low-passed measurement (NaN where the window is empty) and its R
+                zm0 = zm1 = zm2 = za0 = za1 = za2 = nan
+                if cm > 0.0:
+                    if cm != cm_inv:  # the count changes only while the window fills or around missing rows
+                        cm_inv, icm = cm, 1.0 / cm
+                    zm0, zm1, zm2 = sm0 * icm, sm1 * icm, sm2 * icm
+                if ca > 0.0:
+                    if ca != ca_inv:
+                        ca_inv, ica = ca, 1.0 / ca
+                    za0, za1, za2 = sa0 * ica, sa1 * ica, sa2 * ica
+                if want_z:
+                    k = c0 + j
+                    z_out[k, 0], z_out[k, 1], z_out[k, 2], z_out[k, 3], z_out[k, 4], z_out[k, 5] = (
+                        zm0, zm1, zm2, za0, za1, za2)
+                rm = abs(np.sqrt(zm0 * zm0 + zm1 * zm1 + zm2 * zm2) - field)
+                ra = abs(np.sqrt(za0 * za0 + za1 * za1 + za2 * za2) - g)
+                # predict + update: P⁻ = P + q; K = P⁻ / (P⁻ + R); x += K (z − x); P = K·R
+                xm0, xm1, xm2, pm, hm = _kalman_step(xm0, xm1, xm2, pm, hm, zm0, zm1, zm2, rm, q)
+                xa0, xa1, xa2, pa, ha = _kalman_step(xa0, xa1, xa2, pa, ha, za0, za1, za2, ra, q)
+                x[0, j], x[1, j], x[2, j] = (xm0, xm1, xm2) if hm != 0.0 else (nan, nan, nan)
+                x[3, j], x[4, j], x[5, j] = (xa0, xa1, xa2) if ha != 0.0 else (nan, nan, nan)
+                present[j] = hmag[i, 3] * hacc[i, 3]
         if want_x:
             for j in range(c):
                 for i in range(6):
                     x_out[c0 + j, i] = x[i, j]
-        # 4. frame and quaternion
+        # frame and quaternion
         if want_q:
             for j in range(c):
                 qs[0, j], qs[1, j], qs[2, j], qs[3, j] = _frame_quaternion(
@@ -265,15 +301,14 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 q_out[c0 + j, 1] = qs[1, j]
                 q_out[c0 + j, 2] = qs[2, j]
                 q_out[c0 + j, 3] = qs[3, j]
+    # the window's last W rows, oldest first, for the next block
+    _history(mag, acc, ring, ring_ok, n - w, n, hmag, hacc)
+    for u in range(w):
+        ring[u, 0], ring[u, 1], ring[u, 2], ring_ok[u, 0] = hmag[u, 0], hmag[u, 1], hmag[u, 2], hmag[u, 3]
+        ring[u, 3], ring[u, 4], ring[u, 5], ring_ok[u, 1] = hacc[u, 0], hacc[u, 1], hacc[u, 2], hacc[u, 3]
     st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = sm0, sm1, sm2, sa0, sa1, sa2, cm, ca
     st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15] = xm0, xm1, xm2, xa0, xa1, xa2, pm, pa
     st[16], st[17] = hm, ha
-    for u in range(w):
-        for v in range(3):
-            ring[u, v] = hist[v, u]
-            ring[u, 3 + v] = hist[4 + v, u]
-        ring_ok[u, 0] = hist[3, u]
-        ring_ok[u, 1] = hist[7, u]
     ipos[0] = phase
 
 
