@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.converted import mapping_toml
 from helpers.counter_oracles import increasing_by_loop
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -93,18 +94,8 @@ def test_time_values_become_exact_ns_or_are_refused_with_their_line(values, fact
     assert "2000-01-01T00:00:00Z to 2262-04-11" in str(e.value)
 
 
-GENERIC_MAP = """
-[time]
-column = "t"
-unit = "s"
-origin = "relative"
-start = "2024-01-01T00:00:00Z"
-
-[[sensor]]
-name = "wrist"
-acc = ["ax", "ay", "az"]
-acc_unit = "m/s^2"
-"""
+GENERIC_MAP = mapping_toml({"column": "t", "unit": "s", "origin": "relative", "start": "2024-01-01T00:00:00Z"},
+                           {"name": "wrist", "acc": ["ax", "ay", "az"], "acc_unit": "m/s^2"})
 
 
 def _generic(tmp_path: Path, times: list[str], mapping: str = GENERIC_MAP) -> tuple[Path, Path]:

@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from helpers.converted import mapping_toml
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -173,26 +174,10 @@ def test_generated_generic_csv_round_trips_with_units(export):
 
     rows = [delim.join([cell(t / 1000, "%.3f")] + [cell(v, "%.3f") for v in (*acc[i], *gyr[i], *mag[i])])
             for i, t in enumerate(t_us)]
-    toml_delim = "\\t" if delim == "\t" else delim
-    mapping = f"""[file]
-delimiter = "{toml_delim}"
-decimal = "{decimal}"
-
-[time]
-column = "t_ms"
-unit = "ms"
-origin = "relative"
-start = "2024-01-31T08:00:00Z"
-
-[[sensor]]
-name = "wrist"
-acc = ["ax", "ay", "az"]
-acc_unit = "g"
-gyr = ["gx", "gy", "gz"]
-gyr_unit = "deg/s"
-mag = ["mx", "my", "mz"]
-mag_unit = "uT"
-"""
+    mapping = mapping_toml({"column": "t_ms", "unit": "ms", "origin": "relative", "start": "2024-01-31T08:00:00Z"},
+                           {"name": "wrist", "acc": ["ax", "ay", "az"], "acc_unit": "g", "gyr": ["gx", "gy", "gz"],
+                            "gyr_unit": "deg/s", "mag": ["mx", "my", "mz"], "mag_unit": "uT"},
+                           {"delimiter": delim, "decimal": decimal})
     with tempfile.TemporaryDirectory() as d:
         src = Path(d) / "rec.csv"
         src.write_bytes((eol.join([head] + rows) + eol).encode("utf-8"))

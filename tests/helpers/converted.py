@@ -4,6 +4,7 @@ the recording written to an archive."""
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 from types import ModuleType
 
@@ -26,6 +27,13 @@ def write_archive(rec: Recording, path: Path) -> Path:
     with ArchiveWriter(path, rec.info, rec.sensors) as w:
         w.write_all(rec.blocks)
     return path
+
+
+def mapping_toml(time: dict, sensor: dict, file: dict | None = None) -> str:
+    """A generic-CSV column mapping (docs/formats.md) of the given ``[file]``, ``[time]`` and one ``[[sensor]]``
+    table; values are written as TOML (strings, numbers, lists)."""
+    tables = ([("[file]", file)] if file else []) + [("[time]", time), ("[[sensor]]", sensor)]
+    return "\n".join(f"{head}\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in t.items()) for head, t in tables)
 
 
 def collect(rec: Recording) -> dict[str, dict[str, np.ndarray | None]]:
