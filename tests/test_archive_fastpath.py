@@ -15,6 +15,7 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import pytest
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from helpers.archive_v2_oracle import imu_message
 from hypothesis import given, settings
@@ -229,3 +230,19 @@ def test_unpacked_fields_are_read_too(tmp_path: Path) -> None:
         assert got.gyr is None
         lo, hi = int(t[50]), int(t[250])
         np.testing.assert_array_equal(np.concatenate([b.t_ns for b in a.iter_imu("S1", lo, hi)]), t[50:250])
+
+
+@pytest.mark.parametrize("length", [8 * 5, 2**64 - 11], ids=["past the message", "negative"])
+def test_a_v1_column_running_past_its_message_is_malformed(length: int) -> None:
+    """A packed column longer than what is left of its message (or negative as an int64) is refused; the
+    decoder used to read on past the message (into the next one, or beyond the buffer)."""
+    n = length
+    key_len = bytearray([(2 << 3) | 2])
+    while n >= 0x80:
+        key_len.append((n & 0x7F) | 0x80)
+        n >>= 7
+    key_len.append(n)
+    data = wire.encode_string(1, "S1") + bytes(key_len) + struct.pack("<2q", T0, T0 + 1)
+    buf = np.frombuffer(bytearray(data + bytes(64)), dtype=np.uint8)  # the next message's bytes follow
+    with pytest.raises(codec.DecodeError, match="malformed"):
+        codec.decode_messages(codec.IMU_SCHEMA_V1, buf, np.array([0]), np.array([len(data)]))

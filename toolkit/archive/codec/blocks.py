@@ -54,7 +54,7 @@ def _check(code: int) -> int:
         raise DecodeError("a message field has a wire type its schema does not allow")
     if code == blocks_v1.ERR_UNEQUAL:
         raise DecodeError("a message's columns have unequal lengths")
-    if code == blocks_v2.ERR_MALFORMED:
+    if code in (blocks_v1.ERR_MALFORMED, blocks_v2.ERR_MALFORMED):
         raise DecodeError("a message is cut short or malformed")
     return code
 

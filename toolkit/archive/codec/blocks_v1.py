@@ -28,10 +28,12 @@ ORIENTATION_FIELDS = np.array([[-1, -1]] * 4 + [[0, 0], [0, 1], [0, 2], [0, 3]] 
 
 ERR_WIRE_TYPE = -1
 ERR_UNEQUAL = -2
+ERR_MALFORMED = -3
 
 
 class DecodeError(ValueError):
-    """A message this decoder cannot read (a wire type these fields never have, columns of unequal length)."""
+    """A message this decoder cannot read (a wire type these fields never have, columns of unequal length, a
+    field running past the message's end)."""
 
 
 @njit(cache=True)
@@ -83,34 +85,37 @@ def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[in
 
 
 @njit(cache=True, inline="always")
-def _next_field(buf, q):  # noqa: ANN001, ANN202
-    """The field at ``buf[q:]`` as ``(number, wire type, value start, value end)``, the value of a
-    length-delimited field being its payload; value end -1 for a wire type protobuf does not have."""
+def _next_field(buf, q, end):  # noqa: ANN001, ANN202
+    """The field at ``buf[q:end]`` as ``(number, wire type, value start, value end)``, the value of a
+    length-delimited field being its payload.  Value end ERR_WIRE_TYPE: a wire type protobuf does not have;
+    ERR_MALFORMED: the field runs past ``end``."""
     key, q = get_varint(buf, q)
     wt = key & 7
     f = key >> 3
     if wt == 2:
         ln, q = get_varint(buf, q)
-        return f, wt, q, q + ln
-    if wt == 1:
-        return f, wt, q, q + 8
-    if wt == 5:
-        return f, wt, q, q + 4
-    if wt == 0:
-        return f, wt, q, get_varint(buf, q)[1]
-    return f, wt, q, -1
+        e = q + ln if 0 <= ln <= end - q else ERR_MALFORMED
+    elif wt == 1:
+        e = q + 8
+    elif wt == 5:
+        e = q + 4
+    elif wt == 0:
+        e = get_varint(buf, q)[1]
+    else:
+        return f, wt, q, ERR_WIRE_TYPE
+    return f, wt, q, e if e <= end else ERR_MALFORMED
 
 
 @njit(cache=True)
 def _message_samples(buf, a, b, time_field):  # noqa: ANN001, ANN202
     """Timestamps in the message ``buf[a:b]`` (8-byte values of the time field, packed or one per field);
-    ERR_WIRE_TYPE for a wire type protobuf does not have."""
+    ERR_WIRE_TYPE for a wire type protobuf does not have, ERR_MALFORMED for a field running past ``b``."""
     q = a
     n = 0
     while q < b:
-        f, wt, v, q = _next_field(buf, q)
+        f, wt, v, q = _next_field(buf, q, b)
         if q < 0:
-            return ERR_WIRE_TYPE
+            return q
         if f == time_field and (wt == 1 or wt == 2):
             n += (q - v) // 8
     return n
@@ -143,7 +148,7 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
     """Copy the messages' columns into ``t_out`` (uint64 view, shape (n, 1)) and the arrays of ``outs``
     (uint64 views) from row ``pos``; ``seen[slot]`` is set for arrays that received a column and
     ``bounds[k+1]`` is the row after message ``k`` (``bounds[0] = pos``).  Returns the next free row, or a
-    negative error code (ERR_WIRE_TYPE, ERR_UNEQUAL)."""
+    negative error code (ERR_WIRE_TYPE, ERR_UNEQUAL, ERR_MALFORMED)."""
     bounds[0] = pos
     n_slots = len(outs)
     n_fields = fmap.shape[0]
@@ -157,7 +162,7 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
         present = np.zeros((n_slots, 4), dtype=np.bool_)
         q = a
         while q < b:
-            f, wt, v, q = _next_field(buf, q)
+            f, wt, v, q = _next_field(buf, q, b)
             if wt != 1 and wt != 2:
                 continue
             cnt = (q - v) // 8

@@ -256,7 +256,7 @@ def _skip(buf, q, wt, end):  # noqa: ANN001, ANN202
         return q + 4 if q + 4 <= end else -1
     if wt == 2:
         ln, q = _get_uvarint(buf, q, end)
-        if q < 0 or q + np.int64(ln) > end:
+        if q < 0 or ln > np.uint64(end - q):
             return -1
         return q + np.int64(ln)
     return -1
@@ -274,7 +274,7 @@ def _next_field(buf, q, end):  # noqa: ANN001, ANN202
         return f, wt, q, q
     if wt == 2:
         ln, p = _get_uvarint(buf, q, end)
-        if p < 0 or p + np.int64(ln) > end:
+        if p < 0 or ln > np.uint64(end - p):  # unsigned: a length of 2^63 or more is not a step back
             return f, wt, q, -1
         return f, wt, p, p + np.int64(ln)
     if wt == 0:
