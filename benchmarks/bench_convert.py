@@ -4,15 +4,21 @@ Data: the bundled OpenSim trial's ``00B4227B`` export (Xsens MTw, 100 Hz, tab-se
 + rotation matrix, 3,369 rows) repeated to ``rows`` rows with the PacketCounter continuing (and wrapping at
 65,536), so the file is a long real export.  Measured side by side, interleaved, best of ``repeats``:
 
-* ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse, detect the heading, convert the
-  orientation, write the archive (what the command does);
+* ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse (once: pyarrow's multithreaded CSV
+  reader on a worker thread, the needed columns only), detect the heading, convert the orientation,
+  hash the source, write the archive (what the command does);
 * ``converter only`` — the converter's block stream consumed without writing;
 * ``pyarrow.csv.read_csv`` — the whole file into an Arrow table, nothing else (the practical limit of a
   parse; it holds the whole file in memory, which conversion must not).
+
+The goal (issue 11) is ``gyrofree convert`` >= 1x ``pyarrow.csv.read_csv`` in wall time.  Both use every
+core, so on a shared machine the CPU-time ratio is the steadier figure; the load average is reported with
+the numbers.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -66,12 +72,15 @@ def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> 
         pacsv.read_csv(src, read_options=pacsv.ReadOptions(skip_rows=n_head),
                        parse_options=pacsv.ParseOptions(delimiter="\t"))
 
+    load_start = os.getloadavg()
     t = interleaved({"gyrofree convert": convert, "converter only": converter_only,
                      "pyarrow.csv.read_csv": arrow}, repeats)
+    load_end = os.getloadavg()
     size = src.stat().st_size
-    base = t["pyarrow.csv.read_csv"].wall
+    base = t["pyarrow.csv.read_csv"]
     table = {name: {"rows/s (wall)": rows / x.wall, "rows/s (CPU)": rows / x.cpu, "MB/s (wall)": size / x.wall / 1e6,
-                    "x pyarrow (wall)": base / x.wall} for name, x in t.items()}
+                    "x pyarrow (wall)": base.wall / x.wall, "x pyarrow (CPU)": base.cpu / x.cpu}
+             for name, x in t.items()}
     archive_mb = out.stat().st_size / 1e6
     for p in (src, out):
         p.unlink(missing_ok=True)
@@ -80,6 +89,10 @@ def run(rows: int = 1_000_000, repeats: int = 3, hours: float | None = None) -> 
         "title": "Xsens MT Manager text conversion",
         "data": f"{SOURCE} rows repeated to {rows:,} rows ({size / 1e6:.0f} MB of text; archive {archive_mb:.0f} MB)",
         "results": table,
+        "goal": "gyrofree convert >= 1x pyarrow.csv.read_csv (wall)",
+        "goal met": "yes" if table["gyrofree convert"]["x pyarrow (wall)"] >= 1.0 else "no",
+        "load average (1/5/15 min) at start / end": " / ".join(f"{x:.1f}" for x in load_start) + "  ->  "
+        + " / ".join(f"{x:.1f}" for x in load_end),
     }
 
 

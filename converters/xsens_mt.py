@@ -36,11 +36,8 @@ from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo, SourceFile
 
 NAME = "xsens-mt"
-COUNTER_BITS = 16
-STF_BITS = 32
 STF_TICK_NS = 100_000
 """SampleTimeFine counts 10 kHz ticks."""
-FALLBACK_START_NS = cv.EARLIEST_NS
 FALLBACK_CLOCK = "fallback-epoch-2000"
 DEFAULT_FRAME = "NWU"
 """MTw/Awinda exports: global x = magnetic north (*checked* on the OpenSim files, whatever the header says)."""
@@ -56,7 +53,7 @@ UTC_VALID_BIT = 0x04
 """``UTC_Valid`` flag bit meaning 'valid UTC' (Xsens: 0x01 time of week, 0x02 week number, 0x04 UTC)."""
 LATE_PACKETS = 64
 """A PacketCounter step back by at most this many packets is a late (swapped) packet, not a wrap or reboot."""
-COUNTERS = {"PacketCounter": (COUNTER_BITS, LATE_PACKETS), "SampleTimeFine": (STF_BITS, 10_000)}
+COUNTERS = {"PacketCounter": (16, LATE_PACKETS), "SampleTimeFine": (32, 10_000)}
 """Bits and late window of the two counters (SampleTimeFine: 1 s of 10 kHz ticks), in the order they are read."""
 
 
@@ -290,7 +287,7 @@ class Export:
         un = self.clocks["PacketCounter"]
         top, first = un.top or 0, self.first.get("PacketCounter", 0)
         return {"rows": self.rows, "packet_counter_first": self.first.get("PacketCounter"),
-                "packet_counter_last": top % (1 << COUNTER_BITS), "packet_counter_wraps": un.wraps,
+                "packet_counter_last": top % (1 << un.bits), "packet_counter_wraps": un.wraps,
                 "packets_expected": top - first + 1, "gaps": self.gaps, "dropped_packets": self.dropped_packets,
                 "repeated_packets": un.repeats, "late_packets": un.late, "counter_reboots": un.reboots}
 
@@ -390,15 +387,13 @@ class TimeAxis:
 
 
 def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -> float | None:
-    rate = e.header.update_rate_hz
-    if rate is None and e.stf_ticks_per_packet:
-        rate = round(1e9 / (e.stf_ticks_per_packet * STF_TICK_NS), 6)
-        e.rate_from = "SampleTimeFine"
-    elif rate is not None:
-        e.rate_from = "header"
+    """The update rate: the header's, else from the SampleTimeFine steps, else ``options.rate_hz``."""
+    ticks = e.stf_ticks_per_packet
+    found = {"header": e.header.update_rate_hz,
+             "SampleTimeFine": round(1e9 / (ticks * STF_TICK_NS), 6) if ticks else None}
+    e.rate_from, rate = next(((k, r) for k, r in found.items() if r is not None), ("", None))
     if rate is None and options.rate_hz:
-        rate = boundary.check_rate(float(options.rate_hz), e.path, "rate")
-        e.rate_from = "--rate"
+        e.rate_from, rate = "--rate", boundary.check_rate(float(options.rate_hz), e.path, "rate")
     elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
         warnings.append(f"{e.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
                         f"({e.rate_from})")
@@ -441,7 +436,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
     elif header_start is not None:
         found = header_start[1], "header"
     axis.start_ns, axis.clock_source = boundary.start_time(
-        options, found, FALLBACK_START_NS, FALLBACK_CLOCK, warnings,
+        options, found, cv.EARLIEST_NS, FALLBACK_CLOCK, warnings,
         "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
         "time starts at the fallback 2000-01-01T00:00:00Z")
     for e in exports:  # from here on a row contradicting these choices is refused

@@ -198,32 +198,25 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
     offset = skip
     for lineno, (line, end) in enumerate(_text_lines(head[skip:]), start=1):
         end += skip
-        if line.startswith("//"):
-            m = _KEY_VALUE.match(line)
-            if m:
+        if line.startswith("//") or not line.strip():
+            if m := _KEY_VALUE.match(line):
                 key, value = m.group("key").strip(), m.group("value").strip()
                 if value == "" and key.lower().endswith(("information", "settings")):
                     long_style = True  # a section title such as "General information:"
                 else:
-                    fields[key] = value
-                    field_lines[key] = lineno
+                    fields[key], field_lines[key] = value, lineno
             offset = end
             continue
-        if not line.strip():
-            offset = end
-            continue
-        if not looks_like_column_line(line):
-            if any(name in line for name in _MARKER_COLUMNS):
-                raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, "
-                                       f"semicolon or spaces between column names), found {line[:60]!r}",
-                                       line=lineno)
+        columns, delim = split_column_line(line)
+        named = any(n in _MARKER_COLUMNS for n in columns)  # the column line names MT Manager's columns
+        if not named and not any(name in line for name in _MARKER_COLUMNS):
             raise InputFormatError(path, "expected the column header line of an MT Manager export "
                                    "(PacketCounter, Acc_X, ..., Quat_q0 or Mat[1][1]) after the '//' lines, "
                                    f"found {line[:60]!r}", line=lineno)
-        columns, delim = split_column_line(line)
-        if delim == " " and len(columns) < 2:
-            raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, "
-                                   "semicolon or spaces between column names)", line=lineno)
+        if not named or (delim == " " and len(columns) < 2):
+            raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, semicolon "
+                                   "or spaces between column names)" + ("" if named else f", found {line[:60]!r}"),
+                                   line=lineno)
         trailing = delim != " " and len(columns) > 1 and columns[-1] == ""
         if trailing:  # every line ends with a delimiter: an empty last cell that is no column
             columns = columns[:-1]
