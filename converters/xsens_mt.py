@@ -218,7 +218,7 @@ class Export:
             i, abs_ns = found
             if self.base is not None:
                 raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
-                                       "clock was taken from; expected it in the first rows (or give --start)",
+                                       "clock was taken from; expected it in the first rows (or give start_ns)",
                                        line=chunk.line(i), column="UTC_Valid")
             self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
         q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
