@@ -6,7 +6,8 @@ or ``$GYROFREE_SHARED_DATA``), which a user's clone does not have; recordings wh
 skipped with a message saying so (the simulated ones always run).
 
 For each recording it runs the user's pipeline — ``gyrofree convert`` (or ``gyrofree simulate``), then
-``gyrofree process`` with ``seed:window_s=0.1``, ``triad``, ``gyrofree`` and ``vqf`` — and evaluates the
+``gyrofree process --mag-calibration auto`` (``--mag-calibration none`` to compare) with ``seed:window_s=0.1``,
+``triad``, ``zerophase``, ``gyrofree`` and ``vqf`` (``seed`` gets the field as stored) — and evaluates the
 result with :func:`toolkit.metrics.evaluate.evaluate_archive` (what ``gyrofree evaluate`` prints).  It
 also checks, on the BROAD trials, that ``seed`` reproduces an independent implementation of the published
 method (``seed_reference`` below: numpy sliding average, filterpy's ``KalmanFilter`` stepped sample by
@@ -89,7 +90,7 @@ def gyrofree(*args: str) -> None:
         raise RuntimeError(f"gyrofree {' '.join(args)} failed ({res.returncode}): {res.stderr.strip()}")
 
 
-def run_recording(rec: Recording, work: Path) -> None:
+def run_recording(rec: Recording, work: Path, mag_calibration: str = "auto") -> None:
     from toolkit.archive.reader import Archive
     from toolkit.metrics.evaluate import evaluate_archive
 
@@ -105,7 +106,7 @@ def run_recording(rec: Recording, work: Path) -> None:
     else:
         gyrofree("convert", *map(str, rec.inputs), "-o", str(raw), "--force")
     est_args = [a for e in ESTIMATORS for a in ("--estimator", e)]
-    gyrofree("process", str(raw), "-o", str(done), "--force", "-q", *est_args)
+    gyrofree("process", str(raw), "-o", str(done), "--force", "-q", "--mag-calibration", mag_calibration, *est_args)
     with Archive(done) as a:
         rec.results = evaluate_archive(a, estimates=list(NAMES)).as_dict()
     rec.results.pop("timelines", None)
@@ -312,17 +313,21 @@ def gyrofree_tables(recs: list[Recording], cv: dict[str, Any] | None) -> str:
         cells += [mean([_rmse(by[f"broad-{t[:2]}"], n) for t in have]) for n in ("gyrofree", "vqf")]
         lines.append(f"| {g} | {len(have)} | " + " | ".join(_f(c) for c in cells) + " |")
     if cv and cv.get("folds"):
-        from benchmarks.tune_gyrofree import TUNED
+        from benchmarks.tune_gyrofree import FIXED, TUNED
+
+        shown = TUNED + FIXED
 
         lines += ["", "### Parameters chosen (leave-one-group-out folds and all trials)", "",
-                  "| tuned on | " + " | ".join(f"`{k}`" for k in TUNED) + " | training mean |",
-                  "|---|" + "---:|" * (len(TUNED) + 1)]
+                  "| tuned on | " + " | ".join(f"`{k}`" for k in shown) + " | training mean |",
+                  "|---|" + "---:|" * (len(shown) + 1)]
         for g, f in cv["folds"].items():
-            lines.append(f"| all but {g} | " + " | ".join(f"{f['params'][k]:.4g}" for k in TUNED)
+            lines.append(f"| all but {g} | " + " | ".join(f"{f['params'][k]:.4g}" for k in shown)
                          + f" | {f['train_mean_rmse_deg']:.2f} |")
-        lines.append("| all 17 (shipped) | " + " | ".join(f"{cv['insample_params'][k]:.4g}" for k in TUNED)
+        lines.append("| all 17 (shipped) | " + " | ".join(f"{cv['insample_params'][k]:.4g}" for k in shown)
                      + f" | {cv['insample_mean_deg']:.2f} |")
-        lines += ["", f"Tuning: {cv['estimator_runs']} estimator runs of one trial each, {cv['seconds']:.0f} s."]
+        lines += ["", f"Tuning: {cv['estimator_runs']} estimator runs of one trial each, {cv['seconds']:.0f} s"
+                  f" (wall time; the machine's load varies).  Held at the start value, not tuned: "
+                  f"{', '.join(f'`{k}`' for k in FIXED)} (docs above)."]
     return "\n".join(lines) + "\n"
 
 
@@ -421,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write every number to this JSON file")
     ap.add_argument("--only", nargs="*", help="recording keys to run (broad-02 … broad-36 xsens sim sim-dist)")
     ap.add_argument("--no-cv", action="store_true", help="skip the leave-one-group-out tuning of gyrofree")
+    ap.add_argument("--mag-calibration", choices=("auto", "none"), default="auto",
+                    help="process --mag-calibration of the pipeline runs (default auto, as process's default)")
     ap.add_argument("--cv-json", help="reuse a saved `python -m benchmarks.tune_gyrofree --json` result")
     args = ap.parse_args(argv)
     data = shared_data(args.data)
@@ -434,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
         work.mkdir(parents=True, exist_ok=True)
         recs = [r for r in recordings(data) if not args.only or r.key in args.only]
         for rec in recs:
-            run_recording(rec, work)
+            run_recording(rec, work, args.mag_calibration)
             state = f"skipped ({rec.skipped})" if rec.skipped else f"done in {rec.seconds:.1f} s"
             print(f"{rec.title}: {state}", file=sys.stderr)
         repro = seed_reproduction(data, work)

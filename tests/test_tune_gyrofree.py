@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from benchmarks.tune_gyrofree import GROUPS, START, TUNED, tune
+from benchmarks.tune_gyrofree import FIXED, GROUPS, START, TUNED, tune
 
 
 class Bowl:
@@ -27,7 +27,7 @@ def test_the_groups_are_the_17_shared_trials_once_each() -> None:
     trials = [t for ts in GROUPS.values() for t in ts]
     assert len(trials) == len(set(trials)) == 17
     assert [t[:2] for t in GROUPS["attached magnet"]] == ["32", "34", "35", "36"]
-    assert set(START) == set(TUNED)
+    assert set(START) == set(TUNED) | set(FIXED) and not set(TUNED) & set(FIXED)
 
 
 def test_coordinate_descent_reaches_an_optimum_on_its_grid() -> None:

@@ -167,7 +167,7 @@ class GyroFree(SegmentedEstimator):
     defaults: ClassVar[dict[str, Any]] = {
         "node_rate_hz": 100.0,
         "qw": 1000.0,
-        "qw_par": 0.0057735,
+        "qw_par": 0.0519615,
         "tau_w_s": 1.0,
         "sigma_acc": 0.15,
         "k_lin": 0.57735,
@@ -176,7 +176,7 @@ class GyroFree(SegmentedEstimator):
         "sigma_mag": 0.02,
         "mag_norm_tol": 0.259808,
         "mag_dip_tol_deg": 5.0,
-        "mag_gate": 3.0,
+        "mag_gate": 4.0,
         "mag_cut": 0.0,
         "window_s": 10.0,
         "lag_s": 10.0,
