@@ -116,11 +116,10 @@ class Export:
     def __init__(self, path: Path, chunk_bytes: int):
         self.path = path
         self.header = h = hdr.read_header(path)
-        m = _DEVICE_IN_NAME.search(path.stem)
+        said, m = h.text("DeviceId"), _DEVICE_IN_NAME.search(path.stem)
         name_id = m.group(1).upper() if m else ""
-        self.device_id = (h.text("DeviceId") or name_id).upper()
+        self.device_id = (said or name_id).upper()
         self.name = sanitize_name(self.device_id or path.stem)
-        said = h.text("DeviceId")
         self.id_note = (f"file name says {name_id}, header says {said}" if name_id and said and name_id != said.upper()
                         else "")
         self.columns = {c for c in h.columns}
@@ -293,23 +292,16 @@ class Export:
 
     def counter_warnings(self) -> list[str]:
         """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
-        out, name = [], self.path.name
         if (un := self.clocks.get("PacketCounter")) is None:
-            return out
-        if un.reboots:
-            line, before, after = self.first_event["reboot"]
-            out.append(f"{name}: PacketCounter jumps backwards {un.reboots} time(s) (first at line {line}: "
-                       f"{before} -> {after}), which looks like a sensor reboot; the time in between is unknown, so "
-                       "the samples after it continue one packet later (check the recording there)")
-        if un.late:
-            line, before, after = self.first_event["late"]
-            out.append(f"{name}: PacketCounter goes backwards {un.late} time(s) by at most {LATE_PACKETS} "
-                       f"packets (first at line {line}: {before} -> {after}): late or swapped packets, dropped "
-                       "(never reordered)")
-        if un.repeats:
-            out.append(f"{name}: {un.repeats} duplicated packet(s) (the PacketCounter of the row before "
-                       "repeated) dropped")
-        return out
+            return []
+        at = {k: f"first at line {line}: {before} -> {after}" for k, (line, before, after) in self.first_event.items()}
+        facts = [(un.reboots, "PacketCounter jumps backwards {n} time(s) ({reboot}), which looks like a sensor reboot; "
+                  "the time in between is unknown, so the samples after it continue one packet later (check the "
+                  "recording there)"),
+                 (un.late, f"PacketCounter goes backwards {{n}} time(s) by at most {LATE_PACKETS} packets ({{late}}): "
+                  "late or swapped packets, dropped (never reordered)"),
+                 (un.repeats, "{n} duplicated packet(s) (the PacketCounter of the row before repeated) dropped")]
+        return [f"{self.path.name}: " + text.format(n=n, **at) for n, text in facts if n]
 
     # -- streaming ---------------------------------------------------------------------------------------------
     def blocks(self, axis: TimeAxis, frame: str, order: int, block_s: float) -> Iterator[tuple[int, int, Block]]:
@@ -455,19 +447,15 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
 
 
 def _session_name(paths: list[Path]) -> str:
-    stems = {_DEVICE_IN_NAME.sub("", p.stem) for p in paths}
-    if len(stems) == 1:
-        return stems.pop()
-    return os.path.commonprefix(sorted(stems)).rstrip("_-")
+    stems = sorted({_DEVICE_IN_NAME.sub("", p.stem) for p in paths})
+    return stems[0] if len(stems) == 1 else os.path.commonprefix(stems).rstrip("_-")
 
 
 def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
     h = e.header
-    extra = h.metadata()
-    extra.update({"rows": e.rows, "time_base": axis.base, "rate_from": e.rate_from,
-                  "start_offset_s": round(axis.offsets[e.name] * axis.tick_ns / 1e9, 9), "frame": frame,
-                  "orientation_columns": e.orientation or ""})
-    extra.update(e.counts())
+    extra = {**h.metadata(), "rows": e.rows, "time_base": axis.base, "rate_from": e.rate_from,
+             "start_offset_s": round(axis.offsets[e.name] * axis.tick_ns / 1e9, 9), "frame": frame,
+             "orientation_columns": e.orientation or "", **e.counts()}
     if e.stf_ticks_per_packet:
         extra["sample_time_fine_ticks_per_packet"] = e.stf_ticks_per_packet
     if "mag" in e.channels:
@@ -480,8 +468,7 @@ def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo
 
 
 def _summary(values: dict[str, Any]) -> Any:
-    distinct = {repr(v) for v in values.values()}
-    return next(iter(values.values())) if len(distinct) == 1 else "mixed"
+    return next(iter(values.values())) if len({repr(v) for v in values.values()}) == 1 else "mixed"
 
 
 class XsensMtConverter:
