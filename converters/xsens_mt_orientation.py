@@ -8,7 +8,7 @@ An export carries any of three representations of the same orientation (*checked
 * ``Roll Pitch Yaw`` in degrees, ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``.
 
 The first present of quaternion > matrix > Euler is used.  The result is still in the export's global
-frame (ENU/NWU/NED, see :func:`toolkit.conventions.frame_to_enu` to bring it to ENU).
+frame (ENU/NWU/NED, see :func:`toolkit.conventions.frame_matrix_to_enu` to bring it to ENU).
 """
 
 from __future__ import annotations
