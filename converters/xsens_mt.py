@@ -57,12 +57,6 @@ COUNTERS = {"PacketCounter": (16, LATE_PACKETS), "SampleTimeFine": (32, 10_000)}
 """Bits and late window of the two counters (SampleTimeFine: 1 s of 10 kHz ticks), in the order they are read."""
 
 
-def _signed_mod(d: int, bits: int) -> int:
-    """``d`` modulo 2**bits, as the nearest signed value (files of one trial start close together)."""
-    m = 1 << bits
-    return ((d + m // 2) % m) - m // 2
-
-
 def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np.int64]:
     """Column ``name`` as int64: non-negative whole numbers below ``2**bits``."""
     values = chunk.columns[name]
@@ -413,20 +407,19 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                 f"{e.path.name}: {rates[e.name]:g} Hz" for e in exports) + "); convert them separately")
     rate = rates[exports[0].name]
     tick_ns = STF_TICK_NS if base == "SampleTimeFine" else 1e9 / float(rate)  # type: ignore[arg-type]
-    bits, firsts = COUNTERS.get(base, (0, 0))[0], {e.name: e.first.get(base, 0) for e in exports}
-    rel = {n: (_signed_mod(f - firsts[exports[0].name], bits) if bits else 0) for n, f in firsts.items()}
+    half, firsts = 1 << (COUNTERS.get(base, (1, 0))[0] - 1), {e.name: e.first.get(base, 0) for e in exports}
+    # each file's first tick from the first file's, modulo the counter as the nearest signed value (the files
+    # of one trial start close together)
+    rel = {n: (f - firsts[exports[0].name] + half) % (2 * half) - half for n, f in firsts.items()}
     low = min(rel.values())
     axis = TimeAxis(base=base, rate_hz=rate, tick_ns=float(tick_ns), start_ns=0, clock_source="",
                     offsets={n: r - low for n, r in rel.items()})
 
-    utc = next(((e, e.utc) for e in exports if e.utc is not None), None)
-    header_start = next(((e, t) for e in exports if (t := e.header.start_ns) is not None), None)
-    found = None
+    utc = next((e for e in exports if e.utc is not None), None)  # UTC columns first, then the header's start
+    found = next(((t, "header") for e in exports if (t := e.header.start_ns) is not None), None)
     if utc is not None:
-        e, (ticks, abs_ns) = utc
-        found = abs_ns - int(axis.times(e.name, np.array([ticks.get(base, 0)], dtype=np.int64))[0]), "utc-columns"
-    elif header_start is not None:
-        found = header_start[1], "header"
+        ticks, abs_ns = utc.utc  # type: ignore[misc]
+        found = abs_ns - int(axis.times(utc.name, np.array([ticks.get(base, 0)], dtype=np.int64))[0]), "utc-columns"
     axis.start_ns, axis.clock_source = boundary.start_time(
         options, found, cv.EARLIEST_NS, FALLBACK_CLOCK, warnings,
         "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
