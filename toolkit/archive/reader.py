@@ -90,28 +90,34 @@ class _File:
     def records(self, ci: Any) -> RecordTable:
         return self.decoder.records(ci)
 
-    def _damaged(self, e: Exception) -> UserError:
-        return UserError(f"{self.path}: damaged archive ({e}); `gyrofree doctor` reports what it holds")
+    def topic_of(self, cid: int) -> str:
+        ch = self.summary.channels.get(cid)
+        return ch.topic if ch is not None else f"channel id {cid}"
 
-    def count(self, schema: str, spans: MessageSpans) -> int:
+    def _damaged(self, e: Exception, topic: str) -> UserError:
+        return UserError(f"{self.path}: damaged archive (channel {topic}: {e}); `gyrofree doctor` reports what it "
+                         "holds")
+
+    def count(self, schema: str, spans: MessageSpans, topic: str) -> codec.Counted:
         try:
-            return codec.sample_count(schema, spans.buf, spans.data_starts, spans.data_ends)
+            return codec.count(schema, spans.buf, spans.data_starts, spans.data_ends)
         except codec.DecodeError as e:
-            raise self._damaged(e) from None
+            raise self._damaged(e, topic) from None
 
-    def decode_into(self, schema: str, spans: MessageSpans, t: np.ndarray, arrays: list[np.ndarray], pos: int,
-                    seen: np.ndarray) -> int:
+    def decode_counted(self, counted: codec.Counted, t: np.ndarray, arrays: list[np.ndarray], pos: int,
+                       seen: np.ndarray, topic: str) -> int:
         try:
-            return codec.decode_into(schema, spans.buf, spans.data_starts, spans.data_ends, t, arrays, pos, seen,
-                                     np.zeros(len(spans) + 1, dtype=np.int64))
+            return codec.decode_counted(counted, t, arrays, pos, seen, np.zeros(counted.data_starts.size + 1,
+                                                                                 dtype=np.int64))
         except codec.DecodeError as e:
-            raise self._damaged(e) from None
+            raise self._damaged(e, topic) from None
 
-    def decode(self, schema: str, spans: MessageSpans) -> tuple[np.ndarray, list[np.ndarray | None], np.ndarray]:
+    def decode(self, schema: str, spans: MessageSpans, topic: str) -> tuple[np.ndarray, list[np.ndarray | None],
+                                                                            np.ndarray]:
         try:
             return codec.decode_messages(schema, spans.buf, spans.data_starts, spans.data_ends)
         except codec.DecodeError as e:
-            raise self._damaged(e) from None
+            raise self._damaged(e, topic) from None
 
 
 def check_disjoint(files: list[_File]) -> None:
@@ -288,23 +294,25 @@ class Archive:
 
     # -- typed blocks ---------------------------------------------------------------------------------------
     def _channel_chunks(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
-            tuple[_File, str, MessageSpans]]:
-        """``(file, schema, messages)`` of each chunk holding messages of ``topic`` that may fall in the
-        window, file by file, in time order."""
+            tuple[_File, str, MessageSpans, Any]]:
+        """``(file, schema, messages, confirm)`` of each chunk holding messages of ``topic`` that may fall in
+        the window, file by file, in time order; ``confirm()`` checks the chunk's CRC (computed while the
+        caller decodes: :meth:`ChunkDecoder.tables`) and must pass before the samples are used."""
         for f, lo in self._files_in(start_ns, end_ns):
             cid = f.topic_ids.get(topic)
             if cid is None:
                 continue
             schema = f.schema_of(cid)
-            for ci in f.decoder.chunks(lo, end_ns, {cid}):
-                yield f, schema, f.records(ci).messages(cid)
+            for _, table, confirm in f.decoder.tables(f.decoder.chunks(lo, end_ns, {cid})):
+                yield f, schema, table.messages(cid), confirm
 
     def _chunks_of(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
             tuple[np.ndarray, list[np.ndarray | None], np.ndarray]]:
         """``(t, arrays, message bounds)`` of one block channel, chunk by chunk, file by file, in time order;
         not yet trimmed to the window."""
-        for f, schema, spans in self._channel_chunks(topic, start_ns, end_ns):
-            t, arrays, bounds = f.decode(schema, spans)
+        for f, schema, spans, confirm in self._channel_chunks(topic, start_ns, end_ns):
+            t, arrays, bounds = _confirmed(confirm, f.decode, schema, spans, topic)
+            confirm()
             if t.size:
                 yield t, arrays, bounds
 
@@ -317,13 +325,15 @@ class Archive:
         arrays = [np.empty((cap, w), dtype=np.float64) for w in codec.WIDTHS[kind]]
         seen = np.zeros(len(arrays), dtype=np.bool_)
         pos = 0
-        for f, schema, spans in self._channel_chunks(topic, start_ns, end_ns):
-            n = f.count(schema, spans)
+        for f, schema, spans, confirm in self._channel_chunks(topic, start_ns, end_ns):
+            counted = _confirmed(confirm, f.count, schema, spans, topic)
+            n = counted.total
             if pos + n > t.size:
                 new = max(2 * t.size, pos + n)
                 t = np.resize(t, new)
                 arrays = [np.resize(a, (new, a.shape[1])) for a in arrays]
-            pos = f.decode_into(schema, spans, t, arrays, pos, seen)
+            pos = _confirmed(confirm, f.decode_counted, counted, t, arrays, pos, seen, topic)
+            confirm()  # the samples count only once the chunk's CRC matched
         t, arrays = t[:pos], [a[:pos] if seen[k] else None for k, a in enumerate(arrays)]
         sel = _window(t, start_ns, end_ns) if t.size else None
         if sel is None:
@@ -404,14 +414,15 @@ class Archive:
     @staticmethod
     def _file_blocks(f: _File, kinds: dict[int, tuple[str, str, str]], lo: int | None, start_ns: int | None,
                      end_ns: int | None, per_chunk: bool) -> Iterator[ImuBlock | OrientationBlock]:
-        for ci in f.decoder.chunks(lo, end_ns, set(kinds)):
-            table = f.records(ci)
+        for ci, table, confirm in f.decoder.tables(f.decoder.chunks(lo, end_ns, set(kinds))):
             parts = []
             for cid in ci.message_index_offsets:
                 if cid not in kinds:
                     continue
-                t, arrays, bounds = f.decode(f.schema_of(cid), table.messages(cid))
+                t, arrays, bounds = _confirmed(confirm, f.decode, f.schema_of(cid), table.messages(cid),
+                                               f.topic_of(cid))
                 parts.append((*kinds[cid], t, arrays, bounds))
+            confirm()
             for kind, sensor, source, t, arrays, bounds in parts:
                 slices = _chunk_slice(t, start_ns, end_ns) if per_chunk else _message_slices(t, bounds, start_ns,
                                                                                               end_ns)
@@ -439,6 +450,16 @@ class Archive:
             raise UserError(f"{self.paths[0]}: no channel {topic}")
         t, arrays = self._read_channel(topic, "orientation", start_ns, end_ns, 1 << 16)
         return OrientationBlock(sensor, source, t, arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan))
+
+
+def _confirmed(confirm: Any, decode: Any, *args: Any) -> Any:
+    """``decode(*args)``; when it finds damage, the chunk's CRC is checked first, so that a chunk damaged on disk is
+    reported as a CRC mismatch rather than by whatever the decoder tripped over."""
+    try:
+        return decode(*args)
+    except UserError:
+        confirm()
+        raise
 
 
 def _event_channels(f: _File, track: str | None) -> set[int]:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +58,8 @@ def _check(code: int) -> int:
         raise DecodeError("a message's columns have unequal lengths")
     if code in (blocks_v1.ERR_MALFORMED, blocks_v2.ERR_MALFORMED):
         raise DecodeError("a message is cut short or malformed")
+    if code == blocks_v2.ERR_CAPACITY:
+        raise DecodeError("a message holds more samples than counted for it (a damaged sample count)")
     return code
 
 
@@ -67,22 +71,72 @@ def sample_count(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.in
     return _check(int(kernel.count_samples(buf, data_starts, data_ends, tf)))
 
 
+@dataclass(frozen=True)
+class Counted:
+    """The messages of one channel in a buffer, with the samples of each (v2; v1 counts as it decodes)."""
+
+    schema: str
+    buf: NDArray[np.uint8]
+    data_starts: NDArray[np.int64]
+    data_ends: NDArray[np.int64]
+    counts: NDArray[np.int64] | None
+    total: int
+
+
+def count(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],
+          data_ends: NDArray[np.int64]) -> Counted:
+    """Count the samples of the messages ``buf[data_starts[k]:data_ends[k]]`` (of a v2 schema: per message, the
+    parts on threads at once), for :func:`decode_counted`."""
+    if schema not in _V2:
+        return Counted(schema, buf, data_starts, data_ends, None, sample_count(schema, buf, data_starts, data_ends))
+    tf, _ = _FIELDS[schema]
+    counts = np.empty(data_starts.size, dtype=np.int64)
+    cuts = _cuts(int(data_starts.size))
+    totals = _on_threads([lambda a=a, b=b: int(blocks_v2.message_counts(buf, data_starts[a:b], data_ends[a:b], tf,
+                                                                         counts[a:b]))
+                          for a, b in zip(cuts, cuts[1:], strict=False)])
+    for n in totals:
+        _check(n)
+    return Counted(schema, buf, data_starts, data_ends, counts, sum(totals))
+
+
+def decode_counted(c: Counted, t: NDArray[np.int64], arrays: list[NDArray[np.float64]], pos: int,
+                   seen: NDArray[np.bool_], bounds: NDArray[np.int64]) -> int:
+    """:func:`decode_into` of counted messages: v2 messages are split into consecutive parts decoded on threads
+    at once, each from the row its counts give; same bytes in, same values out.  Returns the next free row."""
+    if c.counts is None:
+        return decode_into(c.schema, c.buf, c.data_starts, c.data_ends, t, arrays, pos, seen, bounds)
+    tf, fmap = _FIELDS[c.schema]
+    cuts = _cuts(int(c.data_starts.size))
+    rows = [pos + int(c.counts[:a].sum()) for a in cuts]
+    seens = [np.zeros_like(seen) for _ in cuts[1:]]
+    arrs = tuple(arrays)
+    ends = _on_threads([lambda i=i, a=a, b=b: int(blocks_v2.decode_counted(
+        c.buf, c.data_starts[a:b], c.data_ends[a:b], c.counts[a:b], tf, fmap, t, arrs, rows[i], seens[i], bounds[a:]))
+        for i, (a, b) in enumerate(zip(cuts, cuts[1:], strict=False))])
+    for e in ends:
+        _check(e)
+    for x in seens:
+        seen |= x
+    return ends[-1] if ends else pos
+
+
 def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64], data_ends: NDArray[np.int64],
                 t: NDArray[np.int64], arrays: list[NDArray[np.float64]], pos: int, seen: NDArray[np.bool_],
                 bounds: NDArray[np.int64]) -> int:
     """Decode the messages into ``t`` and ``arrays`` (of :data:`WIDTHS`) from row ``pos``; ``seen[k]`` is set
     for arrays some message carried (the others are NaN), ``bounds[k+1]`` is the row after message ``k``.
-    Returns the next free row."""
+    Returns the next free row.  Arrays too short for the samples are a :class:`DecodeError`."""
     tf, fmap = _FIELDS[schema]
     if schema in _V2:
-        return _decode_v2(buf, data_starts, data_ends, tf, fmap, t, tuple(arrays), pos, seen, bounds)
+        return decode_counted(count(schema, buf, data_starts, data_ends), t, arrays, pos, seen, bounds)
     end = blocks_v1.decode_into(buf, data_starts, data_ends, tf, fmap, t.view(np.uint64).reshape(-1, 1),
                                 tuple(a.view(np.uint64) for a in arrays), pos, seen, bounds)
     return _check(int(end))
 
 
 _PARTS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
-"""Threads one v2 decode is split over (its kernels release the GIL)."""
+"""Threads one v2 count or decode is split over (its kernels release the GIL)."""
 _MIN_PART_MESSAGES = 64
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -106,37 +160,19 @@ def _workers() -> ThreadPoolExecutor:
         return _pool
 
 
-def _decode_v2(buf: NDArray[np.uint8], data_starts: NDArray[np.int64], data_ends: NDArray[np.int64], tf: int,
-               fmap: NDArray[np.int64], t: NDArray[np.int64], arrays: tuple[NDArray[np.float64], ...], pos: int,
-               seen: NDArray[np.bool_], bounds: NDArray[np.int64]) -> int:
-    """:func:`blocks_v2.decode_into`, the messages split into consecutive parts decoded on threads at once
-    (each part's first row from the sample counts of the parts before it); same bytes in, same values out."""
-    m = int(data_starts.size)
-    parts = min(_PARTS, m // _MIN_PART_MESSAGES)
-    if parts < 2:
-        return _check(int(blocks_v2.decode_into(buf, data_starts, data_ends, tf, fmap, t, arrays, pos, seen,
-                                                bounds)))
-    cuts = [m * i // parts for i in range(parts + 1)]
-    rows = [pos]
-    for i in range(parts - 1):
-        rows.append(rows[-1] + _check(int(blocks_v2.count_samples(buf, data_starts[cuts[i]:cuts[i + 1]],
-                                                                  data_ends[cuts[i]:cuts[i + 1]], tf))))
-    seens = [np.zeros_like(seen) for _ in range(parts)]
+def _cuts(m: int) -> list[int]:
+    """Message indexes where the parts of ``m`` messages begin (and the end)."""
+    parts = max(1, min(_PARTS, m // _MIN_PART_MESSAGES))
+    return [m * i // parts for i in range(parts + 1)]
 
-    def part(i: int) -> int:
-        a, b = cuts[i], cuts[i + 1]
-        return int(blocks_v2.decode_into(buf, data_starts[a:b], data_ends[a:b], tf, fmap, t, arrays, rows[i],
-                                         seens[i], bounds[a:]))
 
-    futures = [_workers().submit(part, i) for i in range(1, parts)]
-    ends = [part(0)] + [f.result() for f in futures]
-    for e in ends:
-        _check(e)
-        if e < 0:
-            return e
-    for s in seens:
-        seen |= s
-    return ends[-1]
+def _on_threads(jobs: list[Any]) -> list[int]:
+    """Run the jobs (GIL-free kernels) at once: the first on this thread, the others on the pool."""
+    if len(jobs) < 2:
+        return [job() for job in jobs]
+    futures = [_workers().submit(job) for job in jobs[1:]]
+    first = jobs[0]()
+    return [first] + [f.result() for f in futures]
 
 
 def decode_messages(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int64],
@@ -144,12 +180,13 @@ def decode_messages(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np
                                                            NDArray[np.int64]]:
     """``(t_ns, arrays, bounds)`` of some messages: arrays per :data:`WIDTHS` (None when no message carried
     it); message ``k`` is rows ``bounds[k]:bounds[k+1]``."""
-    n = sample_count(schema, buf, data_starts, data_ends)
+    c = count(schema, buf, data_starts, data_ends)
+    n = c.total
     t = np.empty(n, dtype=np.int64)
     arrays = [np.empty((n, w), dtype=np.float64) for w in WIDTHS[KIND[schema]]]
     seen = np.zeros(len(arrays), dtype=np.bool_)
     bounds = np.zeros(data_starts.size + 1, dtype=np.int64)
-    decode_into(schema, buf, data_starts, data_ends, t, arrays, 0, seen, bounds)
+    decode_counted(c, t, arrays, 0, seen, bounds)
     return t, [a if seen[k] else None for k, a in enumerate(arrays)], bounds
 
 

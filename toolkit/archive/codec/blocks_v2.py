@@ -29,6 +29,8 @@ TWO53 = 9007199254740992.0
 ERR_WIRE_TYPE = -1
 ERR_UNEQUAL = -2
 ERR_MALFORMED = -3
+ERR_CAPACITY = -4
+"""A message holds more samples than counted for it, or than the output arrays have rows for."""
 
 # Column sub-message fields: 1 decimals (sint32), 2 order (uint32), 3 residual (packed sint64), 4 shuffled.
 _TAG_DECIMALS = 0x08
@@ -471,16 +473,96 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
 
 
 @njit(cache=True, nogil=True)
+def message_counts(buf, data_starts, data_ends, time_field, counts):  # noqa: ANN001, ANN201
+    """``counts[k]`` = samples of message ``k``; returns their sum, or a negative error."""
+    total = 0
+    for k in range(data_starts.size):
+        n = _message_samples(buf, data_starts[k], data_ends[k], time_field)
+        if n < 0:
+            return n
+        counts[k] = n
+        total += n
+    return total
+
+
+@njit(cache=True)
+def _decode_message(buf, a, b, n, time_field, fmap, t_out, outs, pos, seen, present, scratch):  # noqa: ANN001, ANN202
+    """Decode one message of ``n`` samples into rows ``pos:pos + n``; 0 or a negative error.  The rows are
+    checked against every output array first: a count that does not fit is an error, never a write past
+    an array."""
+    if n < 0 or pos < 0 or pos + n > t_out.shape[0]:
+        return ERR_CAPACITY
+    for s in range(len(outs)):
+        if pos + n > outs[s].shape[0]:
+            return ERR_CAPACITY
+    n_fields = fmap.shape[0]
+    dummy = np.empty((0, 1), dtype=np.float64)
+    present[:] = False
+    q = a
+    while q < b:
+        key, q = _get_uvarint(buf, q, b)
+        if q < 0:
+            return ERR_MALFORMED
+        f = np.int64(key >> np.uint64(3))
+        wt = np.int64(key & np.uint64(7))
+        if wt == 2 and (f == time_field or (f < n_fields and fmap[f, 0] >= 0)):
+            ln, q = _get_uvarint(buf, q, b)
+            e = q + np.int64(ln)
+            if q < 0 or e > b:
+                return ERR_MALFORMED
+            if f == time_field:
+                err = _decode_column(buf, q, e, n, t_out, dummy, pos, -1, scratch)
+            else:
+                s, c = fmap[f, 0], fmap[f, 1]
+                err = _decode_column(buf, q, e, n, t_out, outs[s], pos, c, scratch)
+                present[s, c] = True
+                seen[s] = True
+            if err < 0:
+                return err
+            q = e
+        else:
+            q = _skip(buf, q, wt, b)
+            if q < 0:
+                return ERR_MALFORMED
+    for s in range(len(outs)):
+        arr = outs[s]
+        for c in range(arr.shape[1]):
+            if not present[s, c]:
+                for i in range(n):
+                    arr[pos + i, c] = NAN_VALUE
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def decode_counted(buf, data_starts, data_ends, counts, time_field, fmap, t_out, outs, pos, seen, bounds):  # noqa: ANN001, ANN201
+    """:func:`decode_into` with the samples of each message given (``counts``, from :func:`message_counts`):
+    no second count.  A message whose columns do not hold ``counts[k]`` values is an error (ERR_UNEQUAL),
+    as are rows beyond the output arrays (ERR_CAPACITY)."""
+    bounds[0] = pos
+    scratch = np.empty(0, dtype=np.int64)
+    present = np.zeros((len(outs), 4), dtype=np.bool_)
+    for k in range(data_starts.size):
+        n = counts[k]
+        if scratch.size < n:
+            scratch = np.empty(n, dtype=np.int64)
+        err = _decode_message(buf, data_starts[k], data_ends[k], n, time_field, fmap, t_out, outs, pos, seen, present,
+                              scratch)
+        if err < 0:
+            return err
+        pos += n
+        bounds[k + 1] = pos
+    return pos
+
+
+@njit(cache=True, nogil=True)
 def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos, seen, bounds):  # noqa: ANN001, ANN201
     """Decode the messages into ``t_out`` (int64) and the float64 arrays of ``outs`` from row ``pos``;
     ``seen[slot]`` is set for arrays that received a column and ``bounds[k+1]`` is the row after message
-    ``k``.  Returns the next free row, or a negative error (ERR_*)."""
+    ``k``.  Returns the next free row, or a negative error (ERR_*; ERR_CAPACITY when the arrays are too short
+    for the samples)."""
     bounds[0] = pos
-    n_slots = len(outs)
-    n_fields = fmap.shape[0]
-    dummy = np.empty((0, 1), dtype=np.float64)
     scratch = np.empty(0, dtype=np.int64)
-    present = np.zeros((n_slots, 4), dtype=np.bool_)
+    present = np.zeros((len(outs), 4), dtype=np.bool_)
     for k in range(data_starts.size):
         a, b = data_starts[k], data_ends[k]
         n = _message_samples(buf, a, b, time_field)
@@ -488,29 +570,9 @@ def decode_into(buf, data_starts, data_ends, time_field, fmap, t_out, outs, pos,
             return n
         if scratch.size < n:
             scratch = np.empty(n, dtype=np.int64)
-        present[:] = False
-        q = a
-        while q < b:
-            f, wt, v, q = _next_field(buf, q, b)
-            if q < 0:
-                return ERR_MALFORMED
-            if wt == 2 and f == time_field:
-                err = _decode_column(buf, v, q, n, t_out, dummy, pos, -1, scratch)
-            elif wt == 2 and f < n_fields and fmap[f, 0] >= 0:
-                s, c = fmap[f, 0], fmap[f, 1]
-                err = _decode_column(buf, v, q, n, t_out, outs[s], pos, c, scratch)
-                present[s, c] = True
-                seen[s] = True
-            else:
-                continue
-            if err < 0:
-                return err
-        for s in range(n_slots):
-            arr = outs[s]
-            for c in range(arr.shape[1]):
-                if not present[s, c]:
-                    for i in range(n):
-                        arr[pos + i, c] = NAN_VALUE
+        err = _decode_message(buf, a, b, n, time_field, fmap, t_out, outs, pos, seen, present, scratch)
+        if err < 0:
+            return err
         pos += n
         bounds[k + 1] = pos
     return pos

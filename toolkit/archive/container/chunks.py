@@ -5,8 +5,12 @@ decompressed and CRC-checked (:func:`decompress`, also used by the sequential sc
 
 from __future__ import annotations
 
+import os
 import struct
+import threading
 import zlib
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import IO, Any
 
 import numpy as np
@@ -17,7 +21,39 @@ from toolkit.archive.container.records import RecordTable, walk
 from toolkit.errors import UserError
 
 _CHUNK_FIXED = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
-_DCTX = zstandard.ZstdDecompressor()
+_local = threading.local()
+
+
+def _dctx() -> zstandard.ZstdDecompressor:
+    """This thread's zstd decompressor (one is not safe to share between threads)."""
+    d = getattr(_local, "dctx", None)
+    if d is None:
+        d = _local.dctx = zstandard.ZstdDecompressor()
+    return d
+
+
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _forget_pool() -> None:
+    """In a forked child the pool's threads do not exist: make a new pool there on first use."""
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
+def _chunk_pool() -> ThreadPoolExecutor:
+    """Threads that check CRCs and decompress ahead of the decoder."""
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="gyrofree-chunk")
+        return _pool
 
 
 class ChunkError(ValueError):
@@ -31,7 +67,7 @@ def decompress(compression: str, payload: bytes | memoryview, uncompressed_size:
     ``uncompressed_size`` bytes, or contents that fail the CRC."""
     try:
         if compression == "zstd":
-            data = _DCTX.decompress(payload, max_output_size=uncompressed_size)
+            data = _dctx().decompress(payload, max_output_size=uncompressed_size)
         elif compression == "lz4":
             import lz4.frame
 
@@ -68,9 +104,12 @@ class ChunkDecoder:
                 and not (lo is not None and ci.message_end_time < lo)
                 and (channel_ids is None or not channel_ids.isdisjoint(ci.message_index_offsets))]
 
-    def load(self, ci: Any) -> NDArray[np.uint8]:
-        """The uncompressed records of a chunk, CRC checked; damage is a :class:`UserError`."""
-        where = f"chunk at offset {ci.chunk_start_offset}"
+    def _damage(self, ci: Any, e: Exception) -> UserError:
+        return UserError(f"{self.path}: damaged archive (chunk at offset {ci.chunk_start_offset}: {e}); `gyrofree "
+                         "doctor` reports what it holds and `--recover` rescues the sound chunks")
+
+    def _read(self, ci: Any) -> tuple[str, memoryview, int, int]:
+        """A chunk's compression, compressed records, uncompressed size and CRC (one ``read``)."""
         try:
             self.fh.seek(ci.chunk_start_offset)
             raw = self.fh.read(ci.chunk_length)
@@ -84,11 +123,53 @@ class ChunkDecoder:
             p += clen
             (rlen,) = struct.unpack_from("<Q", raw, p)
             p += 8
-            data, _ = decompress(compression, memoryview(raw)[p : p + rlen], usize, crc)
         except (struct.error, UnicodeDecodeError, ValueError) as e:
-            raise UserError(f"{self.path}: damaged archive ({where}: {e}); `gyrofree doctor` reports what it "
-                            "holds and `--recover` rescues the sound chunks") from None
+            raise self._damage(ci, e) from None
+        return compression, memoryview(raw)[p : p + rlen], usize, crc
+
+    def _inflate(self, ci: Any, raw: tuple[str, memoryview, int, int]) -> bytes:
+        try:
+            data, _ = decompress(raw[0], raw[1], raw[2], 0)
+        except ChunkError as e:
+            raise self._damage(ci, e) from None
+        return data
+
+    def load(self, ci: Any) -> NDArray[np.uint8]:
+        """The uncompressed records of a chunk, CRC checked; damage is a :class:`UserError`."""
+        raw = self._read(ci)
+        data = self._inflate(ci, raw)
+        if raw[3] and zlib.crc32(data) != raw[3]:
+            raise self._damage(ci, ChunkError("CRC of the chunk's contents does not match"))
         return np.frombuffer(data, dtype=np.uint8)
+
+    def tables(self, cis: list[Any]) -> Iterator[tuple[Any, RecordTable, Callable[[], None]]]:
+        """``(chunk index, record table, confirm)`` of each chunk in turn.  While the caller decodes a chunk, its
+        CRC is computed and the next chunk is decompressed on threads (zlib and zstd release the GIL); the
+        caller calls ``confirm()`` before it uses what it decoded (it raises on a CRC mismatch), and a damaged
+        table is reported as the CRC's error when the CRC is what failed."""
+        pool = _chunk_pool()
+        ahead: Future[bytes] | None = None
+        raws = [self._read(cis[0])] if cis else []
+        if cis:
+            ahead = pool.submit(self._inflate, cis[0], raws[0])
+        for k, ci in enumerate(cis):
+            raw = raws[k]
+            data = ahead.result() if ahead is not None else b""
+            crc = pool.submit(zlib.crc32, data) if raw[3] else None
+            if k + 1 < len(cis):
+                raws.append(self._read(cis[k + 1]))
+                ahead = pool.submit(self._inflate, cis[k + 1], raws[k + 1])
+            raws[k] = None  # type: ignore[call-overload]
+
+            def confirm(crc: Future[int] | None = crc, want: int = raw[3], ci: Any = ci) -> None:
+                if crc is not None and crc.result() != want:
+                    raise self._damage(ci, ChunkError("CRC of the chunk's contents does not match"))
+
+            table = walk(np.frombuffer(data, dtype=np.uint8))
+            if not table.complete:
+                confirm()
+                raise self._damage(ci, ChunkError("its records end early"))
+            yield ci, table, confirm
 
     def records(self, ci: Any) -> RecordTable:
         """The record table of a chunk; a chunk whose records run past its end is damage."""
