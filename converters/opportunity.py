@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import re
 from collections.abc import Iterator
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -56,30 +57,14 @@ CHECK_ROWS = 9000
 PLACEMENT = {"BACK": "back", "RUA": "right upper arm", "RLA": "right lower arm", "LUA": "left upper arm",
              "LLA": "left lower arm"}
 
-_VERBS = ("unlock", "stir", "lock", "close", "reach", "open", "sip", "clean", "bite", "cut", "spread", "release",
-          "move")
-_OBJECTS = ("Bottle", "Salami", "Bread", "Sugar", "Dishwasher", "Switch", "Milk", "Drawer3 (lower)", "Spoon",
-            "Knife cheese", "Drawer2 (middle)", "Table", "Glass", "Cheese", "Chair", "Door1", "Door2", "Plate",
-            "Drawer1 (top)", "Fridge", "Cup", "Knife salami", "Lazychair")
-_BOTH = {406516: "Open Door 1", 406517: "Open Door 2", 404516: "Close Door 1", 404517: "Close Door 2",
-         406520: "Open Fridge", 404520: "Close Fridge", 406505: "Open Dishwasher", 404505: "Close Dishwasher",
-         406519: "Open Drawer 1", 404519: "Close Drawer 1", 406511: "Open Drawer 2", 404511: "Close Drawer 2",
-         406508: "Open Drawer 3", 404508: "Close Drawer 3", 408512: "Clean Table", 407521: "Drink from Cup",
-         405506: "Toggle Switch"}
+BUILTIN_LEGEND = resources.files("toolkit") / "data" / "opportunity" / "label_legend.txt"
+"""The dataset's own ``label_legend.txt``, bundled (with the dataset's README and its terms) for runs that come
+without it."""
 
 
 def builtin_legend() -> dict[str, dict[int, str]]:
     """The label names of the dataset's ``label_legend.txt`` (used when the file is not beside the data)."""
-    return {
-        "Locomotion": {1: "Stand", 2: "Walk", 4: "Sit", 5: "Lie"},
-        "HL_Activity": {101: "Relaxing", 102: "Coffee time", 103: "Early morning", 104: "Cleanup",
-                        105: "Sandwich time"},
-        "LL_Left_Arm": {201 + i: v for i, v in enumerate(_VERBS)},
-        "LL_Left_Arm_Object": {301 + i: v for i, v in enumerate(_OBJECTS)},
-        "LL_Right_Arm": {401 + i: v for i, v in enumerate(_VERBS)},
-        "LL_Right_Arm_Object": {501 + i: v for i, v in enumerate(_OBJECTS)},
-        "ML_Both_Arms": dict(_BOTH),
-    }
+    return read_legend(Path(str(BUILTIN_LEGEND)))
 
 
 _LEGEND_LINE = re.compile(r"^\s*(\d+)\s+-\s+(\S+)\s+-\s+(.+?)\s*$")
