@@ -15,7 +15,7 @@ the rate, the clock and the heading convention.  This module decides, the same w
   sanitize_name`);
 * **samples** (:func:`guarded`): each sensor's time must increase strictly; rows that do not are dropped,
   counted and warned about, and a stream that would lose most of its rows is refused; the doubts of
-  :class:`converters.quality.QualityMonitor` (NaN runs, values out of range, duplicated rows) become warnings;
+  :class:`converters.quality.QualityMonitor` (NaN runs, values out of range) become warnings;
 * **metadata** (:func:`recording_info`): the recording's description with converter, version and sources.
 
 A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; the rest is done here.

@@ -177,8 +177,6 @@ class _Plan:
     """Absolute time (ns) of ``time = 0``."""
     index0: int | None = None
     time0_ms: float = 0.0
-    names: dict[str, str] = field(default_factory=dict)
-    """label -> sensor name (sensors) and segment label -> pseudo-sensor name."""
     warned_index: bool = False
 
 
@@ -327,15 +325,13 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
                 None: "none"}[plan.acc_from]
     sensors: list[SensorInfo] = []
     for lab in plan.sensors if any(e in SENSOR_ELEMENTS for e in plan.elements) else []:
-        plan.names[lab] = sanitize_name(lab)
         sensors.append(SensorInfo(
-            name=plan.names[lab], product="Xsens MVN motion tracker", nominal_rate_hz=plan.rate_hz, placement=lab,
+            name=sanitize_name(lab), product="Xsens MVN motion tracker", nominal_rate_hz=plan.rate_hz, placement=lab,
             channels=channels, orientation_sources=("reference",) if has_q else (),
             extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": plan.acc_from ==
                    "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
                    "reference": "sensorOrientation (MVN fusion)" if has_q else None}))
     for lab, sid in (h.segments or [(s, "") for s in plan.segments]) if "orientation" in plan.elements else []:
-        plan.names[SEGMENT_PREFIX + lab] = SEGMENT_PREFIX + sanitize_name(lab)
         sensors.append(SensorInfo(
             name=SEGMENT_PREFIX + sanitize_name(lab), product="Xsens MVN body segment (biomechanical model)",
             nominal_rate_hz=plan.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
@@ -431,20 +427,20 @@ def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, facts: boundary.Fa
                        "times")
         last_t = int(t[-1])
         q_src = quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
-        for k, lab in enumerate(plan.sensors if any(e in SENSOR_ELEMENTS for e in plan.elements) else []):
+        for k, name in enumerate(sanitize_name(lab) for lab in plan.sensors):  # yields nothing without sensor elements
             acc = arrays["sensorAcceleration"][:, k] if plan.acc_from == "sensorAcceleration" else None
             if plan.acc_from == "sensorFreeAcceleration":
                 acc = quat_rotate(quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
             gyr, mag = (arrays[e][:, k] if e in arrays else None
                         for e in ("sensorAngularVelocity", "sensorMagneticField"))
             if acc is not None or gyr is not None or mag is not None:
-                yield ImuBlock(plan.names[lab], t, acc, gyr, mag)
+                yield ImuBlock(name, t, acc, gyr, mag)
             if q_src is not None:
-                yield OrientationBlock(plan.names[lab], "reference", t, quat_mul(q_frame, q_src[:, k]))
+                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_src[:, k]))
         if "orientation" in arrays:
             q_seg = quat_normalize(arrays["orientation"])
-            for k, lab in enumerate(plan.segments):
-                yield OrientationBlock(plan.names[SEGMENT_PREFIX + lab], "reference", t, quat_mul(q_frame, q_seg[:, k]))
+            for k, name in enumerate(SEGMENT_PREFIX + sanitize_name(lab) for lab in plan.segments):
+                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_seg[:, k]))
 
 
 class MvnxConverter:
