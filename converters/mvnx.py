@@ -29,22 +29,8 @@ from numpy.typing import NDArray
 from converters import boundary
 from converters.csv_stream import is_number
 from converters.registry import ConvertOptions, register
+from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import (
-    EARLIEST_NS,
-    GRAVITY,
-    LATEST_NS,
-    TIME_RANGE_TEXT,
-    check_log_time,
-    datetime_ns,
-    detect_heading_frame,
-    frame_to_enu,
-    quat_conj,
-    quat_mul,
-    quat_normalize,
-    quat_rotate,
-    robust_field_scale,
-)
 from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, SensorInfo
 
@@ -52,7 +38,7 @@ SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAccelerat
                                    "sensorAngularVelocity": 3, "sensorMagneticField": 3, "sensorOrientation": 4}
 SEGMENT_ELEMENTS: dict[str, int] = {"orientation": 4}
 """Element of a normal frame -> numbers per sensor (per segment)."""
-GRAVITY_REBUILD = GRAVITY
+GRAVITY_REBUILD = cv.GRAVITY
 """m/s² added back (along global +z) when rebuilding the specific force from free acceleration."""
 DETECT_FRAMES = 600
 """Normal frames at the start the heading convention is detected from."""
@@ -252,7 +238,7 @@ def _rec_date_ns(text: str) -> int | None:
     """``recDate`` such as ``Thu Jun 09 12:02:17.583 2016`` (local time of the PC) -> ns, read as UTC."""
     for fmt in ("%a %b %d %H:%M:%S.%f %Y", "%a %b %d %H:%M:%S %Y", "%Y-%m-%d %H:%M:%S.%f", "%Y-%m-%d %H:%M:%S"):
         try:
-            return datetime_ns(_dt.datetime.strptime(" ".join(text.split()), fmt).replace(tzinfo=_dt.UTC))
+            return cv.datetime_ns(_dt.datetime.strptime(" ".join(text.split()), fmt).replace(tzinfo=_dt.UTC))
         except ValueError:
             continue
     return None
@@ -267,7 +253,7 @@ def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, o
     if first[0][0].get("ms") not in (None, ""):
         candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms") - time0) * 1e6))))
     if options.start_ns is not None:
-        candidates.append(("--start", check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
+        candidates.append(("--start", cv.check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
     if subj.get("recDateMSecsSinceEpoch"):
         try:
             candidates.append(("mvnx:recDateMSecsSinceEpoch", int(subj["recDateMSecsSinceEpoch"]) * 1_000_000))
@@ -277,7 +263,7 @@ def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, o
     rec_date = _rec_date_ns(subj.get("recDate", ""))
     if rec_date is not None:
         candidates.append(("mvnx:recDate (local time of the recording PC, read as UTC)", rec_date))
-    usable = [(c, e) for c, e in candidates if e + t0_rel >= EARLIEST_NS]
+    usable = [(c, e) for c, e in candidates if e + t0_rel >= cv.EARLIEST_NS]
     warnings.extend(f"{c} gives a start before 2000; not used" for c, e in candidates if (c, e) not in usable)
     if not usable:
         raise ParameterError("start_ns", f"needed: {path} has no absolute time (no usable ms attribute on frames, "
@@ -305,8 +291,8 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
     if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
         m = arrays["sensorMagneticField"].reshape(-1, 3)
         try:
-            detected, err = detect_heading_frame(quat_normalize(arrays["sensorOrientation"].reshape(-1, 4)), m)
-            mag_mag = robust_field_scale(m)
+            detected, err = cv.detect_heading_frame(cv.quat_normalize(arrays["sensorOrientation"].reshape(-1, 4)), m)
+            mag_mag = cv.robust_field_scale(m)
         except ValueError:
             pass
     plan.frame, how = boundary.choose_frame(options, detected, "NWU",
@@ -358,7 +344,7 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
                                           if withheld else "none found")
     return boundary.Facts(
         "mvnx", [path], sensors, (), {s.name: path for s in sensors},
-        check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"), clock,
+        cv.check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"), clock,
         {"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
          "heading_error_deg": None if err is None else round(err, 2), "used": plan.frame, "how": how,
          "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
@@ -377,10 +363,10 @@ def _times(path: Path, frames: list[Frame], plan: _Plan, facts: boundary.Facts) 
     except (TypeError, ValueError):
         i = next(i for i, t in enumerate(attr["time"]) if not is_number(t or ""))
         _bad_frame(path, frames, i, f"attribute time={attr['time'][i]!r}; expected ms since the start")
-    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= LATEST_NS))
+    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= cv.LATEST_NS))
     if far.size:
         _bad_frame(path, frames, int(far[0]), f"attribute time={attr['time'][int(far[0])]!r}: the time is outside "
-                   f"{TIME_RANGE_TEXT}; expected ms since the start")
+                   f"{cv.TIME_RANGE_TEXT}; expected ms since the start")
     t = None
     if plan.rate_hz and plan.index0 is not None:
         try:
@@ -416,7 +402,7 @@ def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, facts: boundary.Fa
             ) -> Iterator[Block]:
     """Blocks of ``block_s`` seconds of frames: each sensor's IMU and reference blocks, then the segments'."""
     per = max(1, int(round(block_s * (plan.rate_hz or 60.0))))
-    q_frame = frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
+    q_frame = cv.frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
     up = np.array([0.0, 0.0, GRAVITY_REBUILD])  # z is up in MVN's frame, whichever way x points
     last_t: int | None = None
     while block := list(itertools.islice(frames, per)):
@@ -426,21 +412,21 @@ def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, facts: boundary.Fa
             _bad_frame(path, block, 0, "time does not increase from the previous frame; expected increasing frame "
                        "times")
         last_t = int(t[-1])
-        q_src = quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
+        q_src = cv.quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
         for k, name in enumerate(sanitize_name(lab) for lab in plan.sensors):  # yields nothing without sensor elements
             acc = arrays["sensorAcceleration"][:, k] if plan.acc_from == "sensorAcceleration" else None
             if plan.acc_from == "sensorFreeAcceleration":
-                acc = quat_rotate(quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
+                acc = cv.quat_rotate(cv.quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
             gyr, mag = (arrays[e][:, k] if e in arrays else None
                         for e in ("sensorAngularVelocity", "sensorMagneticField"))
             if acc is not None or gyr is not None or mag is not None:
                 yield ImuBlock(name, t, acc, gyr, mag)
             if q_src is not None:
-                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_src[:, k]))
+                yield OrientationBlock(name, "reference", t, cv.quat_mul(q_frame, q_src[:, k]))
         if "orientation" in arrays:
-            q_seg = quat_normalize(arrays["orientation"])
+            q_seg = cv.quat_normalize(arrays["orientation"])
             for k, name in enumerate(SEGMENT_PREFIX + sanitize_name(lab) for lab in plan.segments):
-                yield OrientationBlock(name, "reference", t, quat_mul(q_frame, q_seg[:, k]))
+                yield OrientationBlock(name, "reference", t, cv.quat_mul(q_frame, q_seg[:, k]))
 
 
 class MvnxConverter:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.converted import load_script, write_archive
+from helpers.converted import load_script, triad_enu, write_archive
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -244,15 +244,6 @@ def test_processed_frames_are_dropped_from_the_tree(monkeypatch):
     assert all(len(el) == 0 for el in seen)  # every frame element was emptied
 
 
-def _triad_enu(acc: np.ndarray, mag: np.ndarray) -> Rotation:
-    """Orientation sensor -> ENU from acc and mag alone (rows of R_GS: east = m × a, up = a, north = up × east)."""
-    up = acc / np.linalg.norm(acc, axis=1, keepdims=True)
-    east = np.cross(mag, acc)
-    east /= np.linalg.norm(east, axis=1, keepdims=True)
-    north = np.cross(up, east)
-    return Rotation.from_matrix(np.stack([east, north, up], axis=1))
-
-
 def test_reference_agrees_with_acc_and_mag():
     """Sensor-frame acc/mag and the ENU reference of the same sensor describe the same orientation."""
     for path in (V3, V4):
@@ -260,7 +251,7 @@ def test_reference_agrees_with_acc_and_mag():
         for lab in GEN.SENSORS:
             r = got[lab]
             ref = Rotation.from_quat(np.concatenate([r["q"][:, 1:], r["q"][:, :1]], axis=1))
-            err = np.degrees((_triad_enu(r["acc"], r["mag"]) * ref.inv()).magnitude())
+            err = np.degrees((triad_enu(r["acc"], r["mag"]) * ref.inv()).magnitude())
             # |a_lin| <= 0.5·√2.04 = 0.71 m/s²: tilt <= atan(0.71 / 9.10) = 4.5°, total <= 4.5° / cos(64°) = 10.2°;
             # a wrong frame or quaternion convention would be off by >= 90°
             assert err.max() < 10.2

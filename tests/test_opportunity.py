@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.converted import load_script, write_archive
+from helpers.converted import load_script, triad_enu, write_archive
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -252,15 +252,6 @@ def test_scalar_last_quaternions_and_gyro_in_degrees_are_noticed(tmp_path):
     assert any(w.startswith("BACK: |gyro| is") and "deg/s" in w for w in rec.info.warnings)
 
 
-def _triad_enu(acc: np.ndarray, mag: np.ndarray) -> Rotation:
-    """Orientation sensor -> ENU from acc and mag alone (rows of R_GS: east = m × a, up = a, north = up × east)."""
-    up = acc / np.linalg.norm(acc, axis=1, keepdims=True)
-    east = np.cross(mag, acc)
-    east /= np.linalg.norm(east, axis=1, keepdims=True)
-    north = np.cross(up, east)
-    return Rotation.from_matrix(np.stack([east, north, up], axis=1))
-
-
 def test_reference_agrees_with_acc_and_mag():
     """The converted reference (mapped to ENU) and the converted acc/mag (sensor frame) tell the same
     orientation: TRIAD from acc + mag agrees within the tilt the small linear acceleration causes."""
@@ -269,7 +260,7 @@ def test_reference_agrees_with_acc_and_mag():
         r = cat[imu]
         ok = np.all(np.isfinite(r["q"]), axis=1) & np.all(np.isfinite(r["acc"]), axis=1)
         ref = Rotation.from_quat(np.concatenate([r["q"][ok, 1:], r["q"][ok, :1]], axis=1))
-        err = np.degrees((_triad_enu(r["acc"][ok], r["mag"][ok]) * ref.inv()).magnitude())
+        err = np.degrees((triad_enu(r["acc"][ok], r["mag"][ok]) * ref.inv()).magnitude())
         # |a_lin| <= 0.3·√2 m/s² tilts "up" by <= atan(0.42 / (9.81 - 0.42)) = 2.6°, which TRIAD turns into
         # <= 2.6° / cos(64° dip) = 5.9° in total; a wrong frame or quaternion convention would be off by >= 90°
         assert err.max() < 5.9

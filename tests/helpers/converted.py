@@ -1,5 +1,5 @@
-"""For converter tests: a fixture's generator script as a module, a converted recording's samples as arrays, and
-the recording written to an archive."""
+"""For converter tests: a fixture's generator script as a module, a converted recording's samples as arrays, the
+recording written to an archive, and an acc + mag orientation oracle."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.model import ImuBlock, OrientationBlock, Recording
@@ -51,3 +52,13 @@ def collect(rec: Recording) -> dict[str, dict[str, np.ndarray | None]]:
             d["q"].append(b.q)
             d["tq"].append(b.t_ns)
     return {s: {k: np.concatenate(v) if v else None for k, v in d.items()} for s, d in out.items()}
+
+
+def triad_enu(acc: np.ndarray, mag: np.ndarray) -> Rotation:
+    """Orientation sensor -> ENU from acc and mag alone (rows of R_GS: east = m × a, up = a, north = up × east):
+    the oracle a converted reference is checked against."""
+    up = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    east = np.cross(mag, acc)
+    east /= np.linalg.norm(east, axis=1, keepdims=True)
+    north = np.cross(up, east)
+    return Rotation.from_matrix(np.stack([east, north, up], axis=1))
