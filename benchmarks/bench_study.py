@@ -58,12 +58,11 @@ _RUN = re.compile(r"^(\d+) tasks in ([\d.]+) s")
 
 
 def _fresh(src: Path, dst: Path) -> Path:
+    from toolkit.study.simulate import copy_study_inputs
+
     if dst.exists():
         shutil.rmtree(dst)
-    dst.mkdir(parents=True)
-    shutil.copy2(src / "study.toml", dst / "study.toml")
-    shutil.copytree(src / "raw", dst / "raw")
-    return dst
+    return copy_study_inputs(src, dst)
 
 
 def _outputs(d: Path) -> dict[str, str]:

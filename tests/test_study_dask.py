@@ -15,10 +15,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers.study_data import copy_inputs, make_study, outputs
+from helpers.study_data import make_study, outputs
 
 from toolkit.study.config import load_study
 from toolkit.study.run import run_study
+from toolkit.study.simulate import copy_study_inputs
 
 BIN = Path(sys.executable).parent
 
@@ -95,7 +96,7 @@ def _final(root: Path) -> dict[str, bytes]:
 def test_scheduler_and_workers_give_the_serial_bytes(reference: Path, cluster: tuple[str, list],
                                                      tmp_path: Path) -> None:
     address, _ = cluster
-    root = copy_inputs(reference, tmp_path / "s")
+    root = copy_study_inputs(reference, tmp_path / "s")
     r = _study_run(root, "--scheduler", address)
     assert r.returncode == 0, r.stderr
     assert f"on {address}" in r.stderr
@@ -110,7 +111,7 @@ def test_scheduler_and_workers_give_the_serial_bytes(reference: Path, cluster: t
 def test_killing_a_worker_mid_run_loses_nothing(reference: Path, cluster: tuple[str, list],
                                                 tmp_path: Path) -> None:
     address, procs = cluster
-    root = copy_inputs(reference, tmp_path / "s")
+    root = copy_study_inputs(reference, tmp_path / "s")
     log = tmp_path / "run.log"
     run = _spawn([str(BIN / "gyrofree"), "study", "run", str(root), "--scheduler", address], log)
     try:
@@ -142,7 +143,7 @@ def test_killing_a_worker_mid_run_loses_nothing(reference: Path, cluster: tuple[
 
 
 def test_local_cluster_gives_the_serial_bytes_and_a_dashboard(reference: Path, tmp_path: Path) -> None:
-    root = copy_inputs(reference, tmp_path / "s")
+    root = copy_study_inputs(reference, tmp_path / "s")
     r = _study_run(root, "--workers", "2")
     assert r.returncode == 0, r.stderr
     assert "LocalCluster(2 workers)" in r.stderr

@@ -12,13 +12,14 @@ import duckdb
 import numpy as np
 import polars as pl
 import pytest
-from helpers.study_data import copy_inputs, make_study
+from helpers.study_data import make_study
 from typer.testing import CliRunner
 
 from toolkit.archive.reader import Archive
 from toolkit.cli.main import app
 from toolkit.study.config import load_study
 from toolkit.study.run import run_study
+from toolkit.study.simulate import copy_study_inputs
 from toolkit.study.wear import BLOCK_NS, WINDOW_S
 
 NAMES = ["sim.20240101", "sim.20240102"]
@@ -87,7 +88,7 @@ def test_rerun_is_up_to_date_and_touches_nothing(study: Path) -> None:
 
 
 def test_changed_input_recomputes_only_its_recording(study: Path, tmp_path: Path) -> None:
-    root = copy_inputs(study, tmp_path / "s")
+    root = copy_study_inputs(study, tmp_path / "s")
     for d in ("archive", "processed", "results", "state"):
         import shutil
 
@@ -107,7 +108,7 @@ def test_changed_input_recomputes_only_its_recording(study: Path, tmp_path: Path
 
 
 def test_one_failing_recording_does_not_stop_the_others(study: Path, tmp_path: Path) -> None:
-    root = copy_inputs(study, tmp_path / "s")
+    root = copy_study_inputs(study, tmp_path / "s")
     bad = root / "raw" / "S01" / "pelvis.csv"
     lines = bad.read_text().splitlines(keepends=True)
     lines[50] = "0.5,not-a-number,1,2,3,4,5,6,7,8,9,10,11,12\n"

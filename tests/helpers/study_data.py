@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 from toolkit.study.simulate import StudySimConfig, simulate_study
@@ -20,14 +19,6 @@ def make_study(folder: Path, cfg: StudySimConfig = CONFIG) -> Path:
     """A fresh study folder (study.toml + raw/)."""
     simulate_study(folder, cfg)
     return folder
-
-
-def copy_inputs(src: Path, dst: Path) -> Path:
-    """A copy of a study's study.toml and raw/ only (nothing computed)."""
-    dst.mkdir(parents=True)
-    shutil.copy2(src / "study.toml", dst / "study.toml")
-    shutil.copytree(src / "raw", dst / "raw")
-    return dst
 
 
 def outputs(root: Path) -> dict[str, bytes]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -190,6 +191,16 @@ def study_toml(cfg: StudySimConfig, subjects: list[str]) -> str:
         *(("[[recording]]", {"subject": s, "session": "sim", "inputs": [f"raw/{s}/*.csv"],
                              "start": iso_from_ns(cfg.start_ns)}) for s in subjects),
     ])
+
+
+def copy_study_inputs(study: str | Path, folder: str | Path) -> Path:
+    """Copy what :func:`simulate_study` wrote into ``study`` (``study.toml`` and ``raw/``, nothing computed)
+    into the new folder ``folder``: the same study, not run yet.  Returns ``folder``."""
+    src, dst = Path(study), Path(folder)
+    dst.mkdir(parents=True)
+    shutil.copy2(src / "study.toml", dst / "study.toml")
+    shutil.copytree(src / "raw", dst / "raw")
+    return dst
 
 
 def simulate_study(folder: str | Path, cfg: StudySimConfig, *, force: bool = False,
