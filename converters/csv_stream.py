@@ -310,12 +310,6 @@ def process_rows(rows_per_block: int) -> int:
     return per * max(1, PROCESS_ROWS // per)
 
 
-def block_slices(n: int, rows_per_block: int) -> list[slice]:
-    """``n`` rows cut into consecutive slices of ``rows_per_block`` rows (the last may be shorter)."""
-    per = max(1, int(rows_per_block))
-    return [slice(i, min(i + per, n)) for i in range(0, n, per)]
-
-
 def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
                sensors: list[tuple[str, NDArray | None, NDArray | None, NDArray | None, NDArray | None]],
                source: str = "reference") -> Iterator[Block]:
@@ -324,7 +318,8 @@ def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
     ``sensors`` holds ``(name, acc, gyr, mag, q)`` per sensor (None where absent); blocks come in time order,
     each sensor's IMU block then its orientation block (``source``).
     """
-    for sl in block_slices(t_ns.shape[0], rows_per_block):
+    per = max(1, int(rows_per_block))
+    for sl in (slice(i, i + per) for i in range(0, t_ns.shape[0], per)):
         t = t_ns[sl]
         for name, acc, gyr, mag, q in sensors:
             if acc is not None or gyr is not None or mag is not None:
