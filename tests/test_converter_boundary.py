@@ -25,7 +25,7 @@ from converters.generic_csv import GenericCsvConverter, read_mapping
 from converters.registry import ConvertOptions
 from converters.xsens_mt_header import read_header
 from toolkit.conventions import EARLIEST_NS
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputError, InputFormatError, UserError
 from toolkit.model import ImuBlock, OrientationBlock, SensorInfo
 
 DATA = Path(__file__).parent / "data"
@@ -204,6 +204,13 @@ def test_wide_text_is_named_by_its_encoding_with_or_without_a_bom(tmp_path, text
     with pytest.raises(UserError, match=f"is {name} text") as e:
         registry.read_head(p)
     assert f"iconv -f {name.split()[0]}" in str(e.value)
+
+
+def test_a_missing_file_or_a_folder_is_an_input_error_naming_it(tmp_path):
+    with pytest.raises(InputError, match=f"^{tmp_path / 'gone.txt'}: no such file$"):
+        registry.read_head(tmp_path / "gone.txt")
+    with pytest.raises(InputError, match=f"^{tmp_path}: is a folder; give the files"):
+        registry.read_head(tmp_path)
 
 
 def test_plain_utf8_is_not_taken_for_wide_text(tmp_path):

@@ -52,11 +52,11 @@ def open_input(path: Path, folder: str) -> BinaryIO:
     try:
         return open(path, "rb")  # noqa: SIM115 - the caller closes it
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+        raise InputError(path, "no such file") from None
     except IsADirectoryError:
-        raise InputError(f"{path}: is a folder{folder}") from None
+        raise InputError(path, f"is a folder{folder}") from None
     except OSError as e:
-        raise InputError(f"{path}: cannot open ({e.strerror})") from None
+        raise InputError(path, f"cannot open ({e.strerror})") from None
 
 
 def as_list(inputs: Inputs) -> list[PathLike]:
