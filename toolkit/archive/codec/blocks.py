@@ -9,8 +9,6 @@ Decoding works on the messages of one channel in a buffer (a decompressed chunk,
 from __future__ import annotations
 
 import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +18,7 @@ from numpy.typing import NDArray
 from toolkit.archive.codec import blocks_v1, blocks_v2
 from toolkit.archive.codec.schemas import message_class
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
+from toolkit.thread_pool import LazyThreadPool
 
 IMU_SCHEMA_V1 = "gyrofree.v1.ImuBlock"
 ORIENTATION_SCHEMA_V1 = "gyrofree.v1.OrientationBlock"
@@ -138,26 +137,7 @@ def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int
 _PARTS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
 """Threads one v2 count or decode is split over (its kernels release the GIL)."""
 _MIN_PART_MESSAGES = 64
-_pool: ThreadPoolExecutor | None = None
-_pool_lock = threading.Lock()
-
-
-def _forget_pool() -> None:
-    """In a forked child the pool's threads do not exist: make a new pool there on first use."""
-    global _pool, _pool_lock
-    _pool, _pool_lock = None, threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_pool)
-
-
-def _workers() -> ThreadPoolExecutor:
-    global _pool
-    with _pool_lock:
-        if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=_PARTS - 1, thread_name_prefix="gyrofree-decode")
-        return _pool
+_DECODE_POOL = LazyThreadPool(_PARTS - 1, "gyrofree-decode")
 
 
 def _cuts(m: int) -> list[int]:
@@ -170,7 +150,7 @@ def _on_threads(jobs: list[Any]) -> list[int]:
     """Run the jobs (GIL-free kernels) at once: the first on this thread, the others on the pool."""
     if len(jobs) < 2:
         return [job() for job in jobs]
-    futures = [_workers().submit(job) for job in jobs[1:]]
+    futures = [_DECODE_POOL.get().submit(job) for job in jobs[1:]]
     first = jobs[0]()
     return [first] + [f.result() for f in futures]
 

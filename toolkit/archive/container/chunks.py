@@ -5,12 +5,11 @@ decompressed and CRC-checked (:func:`decompress`, also used by the sequential sc
 
 from __future__ import annotations
 
-import os
 import struct
 import threading
 import zlib
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from typing import IO, Any
 
 import numpy as np
@@ -19,6 +18,7 @@ from numpy.typing import NDArray
 
 from toolkit.archive.container.records import RecordTable, walk
 from toolkit.errors import UserError
+from toolkit.thread_pool import LazyThreadPool
 
 _CHUNK_FIXED = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
 _local = threading.local()
@@ -33,27 +33,8 @@ def _dctx() -> zstandard.ZstdDecompressor:
 
 
 
-_pool: ThreadPoolExecutor | None = None
-_pool_lock = threading.Lock()
-
-
-def _forget_pool() -> None:
-    """In a forked child the pool's threads do not exist: make a new pool there on first use."""
-    global _pool, _pool_lock
-    _pool, _pool_lock = None, threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_pool)
-
-
-def _chunk_pool() -> ThreadPoolExecutor:
-    """Threads that check CRCs and decompress ahead of the decoder."""
-    global _pool
-    with _pool_lock:
-        if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="gyrofree-chunk")
-        return _pool
+_CHUNK_POOL = LazyThreadPool(2, "gyrofree-chunk")
+"""Threads that check CRCs and decompress ahead of the decoder."""
 
 
 class ChunkError(ValueError):
@@ -147,7 +128,7 @@ class ChunkDecoder:
         CRC is computed and the next chunk is decompressed on threads (zlib and zstd release the GIL); the
         caller calls ``confirm()`` before it uses what it decoded (it raises on a CRC mismatch), and a damaged
         table is reported as the CRC's error when the CRC is what failed."""
-        pool = _chunk_pool()
+        pool = _CHUNK_POOL.get()
         ahead: Future[bytes] | None = None
         raws = [self._read(cis[0])] if cis else []
         if cis:
