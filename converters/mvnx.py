@@ -32,6 +32,7 @@ from converters.registry import ConvertOptions, register
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
 from toolkit.errors import InputFormatError, ParameterError, UserError
+from toolkit.inputs import open_input
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
@@ -74,15 +75,11 @@ class MvnxHeader:
 def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
     """Every normal frame, in file order; fills ``header`` on the way.  Each frame is removed from the tree once
     read, so memory stays flat."""
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
     frames_el = None
     seen_root = in_frames = False
     frames_tag = frame_tag = ""
     local: dict[str, str] = {}
-    with f:
+    with open_input(path, "; expected an .mvnx file") as f:
         try:
             for ev, el in ET.iterparse(f, events=("start", "end")):
                 if in_frames:  # fast path: only the end of a <frame> (or of <frames>) matters here

@@ -12,6 +12,7 @@ The file is read in chunks of :data:`CHUNK_ROWS` rows.  Details: docs/formats.md
 
 from __future__ import annotations
 
+import io
 import itertools
 import re
 from collections.abc import Iterator
@@ -27,6 +28,7 @@ from converters.registry import SNIFF_BYTES, ConvertOptions, register
 from converters.runs import RunTracker
 from toolkit.conventions import detect_heading_frame, frame_to_enu, quat_conj, quat_mul, quat_rotate, robust_field_scale
 from toolkit.errors import InputFormatError, UserError
+from toolkit.inputs import open_input
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
 
 N_COLUMNS = 250
@@ -168,11 +170,7 @@ def _read_chunks(path: Path, rows: int) -> Iterator[tuple[int, NDArray[np.float6
     Cells are separated by any whitespace.  Only the converted columns are parsed; every line must have 250
     cells (counted on the chunk's bytes at once) and be numbers where converted, else :func:`_raise_bad_line`.
     """
-    try:
-        f = open(path, encoding="latin-1", newline=None)  # noqa: SIM115 - closed below
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
-    with f:
+    with io.TextIOWrapper(open_input(path, "; expected an OPPORTUNITY .dat file"), "latin-1", newline=None) as f:
         lineno = 1
         while raw := list(itertools.islice(f, rows)):
             first, lineno = lineno, lineno + len(raw)
