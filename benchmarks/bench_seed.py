@@ -1,7 +1,9 @@
 """Throughput of ``seed`` against filterpy's ``KalmanFilter`` loop, side by side in one process.
 
 Data: the OpenSim Xsens MTw trial (tests/data/xsens-mtmanager, 100 Hz, 3,369 samples of real acc + mag),
-tiled to the lengths below.  Measured, each best of ``repeats`` after a warm-up (numba compiles once):
+tiled to the lengths below.  Measured interleaved, each the best of ``repeats`` wall times and, separately,
+CPU times (:func:`benchmarks.timing.interleaved`; the CPU-time ratios hold on a shared machine), after a
+warm-up (numba compiles once):
 
 * ``seed kernel`` — :class:`toolkit.estimators.seed.SeedFilter` (sliding average + adaptive KF, 6 states,
   the filtered states as output);
@@ -21,12 +23,12 @@ tiled to the lengths below.  Measured, each best of ``repeats`` after a warm-up 
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks.timing import interleaved
 
 ROOT = Path(__file__).resolve().parent.parent
 TRIAL = "MT_012005D6_031-000_00B421AF.txt"
@@ -44,16 +46,6 @@ def load_trial() -> dict[str, np.ndarray]:
 
 def tile(x: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.resize(x, (n, 3)))
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    """Best wall time of ``repeats`` calls (the least disturbed by other processes)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def filterpy_loop(z: np.ndarray) -> np.ndarray:
@@ -105,48 +97,42 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
             e.update(t[i : i + block], acc[i : i + block], mag[i : i + block], None)
 
     # Interleaved runs of similar length (~0.1 s), so that both sides see the same share of a busy machine;
-    # best of `repeats` each.
-    t_kernel = t_estimator = t_filterpy = t_api = float("inf")
-    for _ in range(repeats):
-        t_kernel = min(t_kernel, best_time(kernel, 1))
-        t_filterpy = min(t_filterpy, best_time(lambda: filterpy_loop(z_slow), 1))
-        t_api = min(t_api, best_time(api, 1))
-        t_estimator = min(t_estimator, best_time(estimator, 1))
+    # best of `repeats` each, wall time and CPU time (the machine may be shared: CPU time is what the process
+    # itself spent).
+    t = interleaved({"kernel": kernel, "filterpy": lambda: filterpy_loop(z_slow), "api": api,
+                     "estimator": estimator}, repeats)
     agree = float(np.max(np.abs(filterpy_loop(z_slow) - x_kernel)))
 
-    rate: dict[str, float] = {
-        'toolkit.estimate("seed")': n_fast / t_api,
-        "seed kernel": n_fast / t_kernel,
-        "seed estimator": n_fast / t_estimator,
-        "filterpy KalmanFilter": n_slow / t_filterpy,
-    }
-    counted = {'toolkit.estimate("seed")': n_fast, "seed kernel": n_fast, "seed estimator": n_fast,
-               "filterpy KalmanFilter": n_slow}
+    timings = {'toolkit.estimate("seed")': (n_fast, t["api"]), "seed kernel": (n_fast, t["kernel"]),
+               "seed estimator": (n_fast, t["estimator"]), "filterpy KalmanFilter": (n_slow, t["filterpy"])}
     try:
         from ahrs.filters import FQA
 
         n_fqa = 2_000
-        t_fqa = best_time(lambda: FQA(acc=acc[:n_fqa], mag=mag[:n_fqa]), 3)
-        rate["ahrs FQA"], counted["ahrs FQA"] = n_fqa / t_fqa, n_fqa
+        timings["ahrs FQA"] = (n_fqa, interleaved({"fqa": lambda: FQA(acc=acc[:n_fqa], mag=mag[:n_fqa])}, 3)["fqa"])
     except ImportError:  # dev-only dependency
         pass
     try:
         from vqf import offlineVQF
 
         n_vqf = min(n_fast, 100_000)
-        t_vqf = best_time(lambda: offlineVQF(gyr[:n_vqf], acc[:n_vqf], mag[:n_vqf], 1.0 / fs), repeats)
-        rate["VQF offline"], counted["VQF offline"] = n_vqf / t_vqf, n_vqf
+        timings["VQF offline"] = (n_vqf, interleaved(
+            {"vqf": lambda: offlineVQF(gyr[:n_vqf], acc[:n_vqf], mag[:n_vqf], 1.0 / fs)}, repeats)["vqf"])
     except ImportError:
         pass
-    base = rate["filterpy KalmanFilter"]
-    ratio = rate['toolkit.estimate("seed")'] / base
+    base_wall = n_slow / t["filterpy"].wall
+    base_cpu = n_slow / t["filterpy"].cpu
+    methods = {name: {"samples": n, "samples/s": n / tm.wall, "x filterpy": n / tm.wall / base_wall,
+                      "samples/s (CPU)": n / tm.cpu, "x filterpy (CPU)": n / tm.cpu / base_cpu}
+               for name, (n, tm) in timings.items()}
+    ratio = methods['toolkit.estimate("seed")']["x filterpy"]
     return {
         "title": "seed vs filterpy's KalmanFilter (side by side)",
         "data": f"{TRIAL} (Xsens MTw, real acc + mag, 100 Hz) tiled; seed streamed in blocks of {block:,}",
-        "methods": {name: {"samples": counted[name], "samples/s": r, "x filterpy": r / base}
-                    for name, r in rate.items()},
+        "methods": methods,
         'toolkit.estimate("seed") / filterpy': ratio,
-        "seed kernel / filterpy": rate["seed kernel"] / base,
+        'toolkit.estimate("seed") / filterpy (CPU time)': methods['toolkit.estimate("seed")']["x filterpy (CPU)"],
+        "seed kernel / filterpy": methods["seed kernel"]["x filterpy"],
         "goal": 'toolkit.estimate("seed") >= 1000x filterpy KalmanFilter',
         "goal met": ratio >= 1000.0,
         "max |kernel - filterpy| (state)": agree,
@@ -158,7 +144,8 @@ def main() -> None:
     print(f"{r['title']}: {r['data']}")
     width = max(map(len, r["methods"]))
     for name, m in r["methods"].items():
-        print(f"  {name:<{width}}  {m['samples/s']:14,.0f} samples/s  {m['x filterpy']:10,.1f}x filterpy")
+        print(f"  {name:<{width}}  {m['samples/s']:14,.0f} samples/s  {m['x filterpy']:10,.1f}x filterpy"
+              f"  (CPU time: {m['samples/s (CPU)']:14,.0f} samples/s, {m['x filterpy (CPU)']:10,.1f}x)")
     print(f"  kernel vs filterpy max |difference|: {r['max |kernel - filterpy| (state)']:.2e}")
     print(f"  goal ({r['goal']}): {'met' if r['goal met'] else 'NOT met'}")
 
