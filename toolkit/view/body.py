@@ -17,6 +17,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
@@ -143,6 +144,16 @@ def pose_strips(rotations: dict[str, NDArray[np.float64]], n: int,
     return np.stack(strips, axis=1)
 
 
+def bone_array(strips: NDArray[np.float64]) -> pa.Array:
+    """(..., 2, 3) bone end points as Rerun's ``LineStrip3D`` Arrow array (two points a strip), built in one go:
+    Rerun's own conversion walks the strips in a Python loop (~1 µs each; a day's body view has millions)."""
+    dtype = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    points = np.ascontiguousarray(strips, dtype=np.float32).reshape(-1)
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(points), type=dtype.value_type)
+    offsets = pa.array(np.arange(0, len(inner) + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, inner, type=dtype)
+
+
 def log_body_legend(rec: rr.RecordingStream, sources: list[str], colors: dict[str, list[int]]) -> None:
     """Each figure's source name above its head, in its colour (static)."""
     rec.log("/body/legend", rr.Points3D([ROOT + [SOURCE_SPACING_M * j, 0.0, 0.95] for j in range(len(sources))],
@@ -207,6 +218,6 @@ class BodyStream:
 
         def columns(sl: slice) -> object:
             rows = sl.stop - sl.start
-            return rr.LineStrips3D.columns(strips=strips[sl].reshape(-1, 2, 3)).partition([k] * rows)
+            return rr.LineStrips3D.columns(strips=bone_array(strips[sl])).partition([k] * rows)
 
         self.rows_sent += send_pieces(self.rec, self.path, grid, columns, self.rows)
