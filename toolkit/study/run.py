@@ -59,9 +59,16 @@ when the number of known tasks grows, ``("result", TaskResult)`` as each finishe
 # ``MALLOC_TRIM_THRESHOLD_=65536`` turns off glibc's dynamic mmap threshold, so every large numpy block is
 # mmap'd and unmapped again (~10 %, the same in a direct run given that variable).  The thread limits
 # (OMP/MKL/OPENBLAS_NUM_THREADS=1) are kept: they cost nothing here and keep workers from oversubscribing.
+# Dask's housekeeping polls too: the event-loop tick monitor every 20 ms, the system monitor every 0.5 s, the
+# nanny's memory monitor every 0.1 s.  An idle LocalCluster of 2 workers spent 5.8 % of a core on them for
+# nothing (10 s idle: 0.15 s CPU per worker, 0.28 s in the process of the scheduler and nannies); at 1 s /
+# 5 s / 1 s it spends 1.3 %, which on a 2-core machine is CPU the tasks get back.
 WORKER_CONFIG: dict[str, Any] = {
     "distributed.worker.profile.enabled": False,
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
 }
 
 
