@@ -38,7 +38,6 @@ from toolkit import __version__
 from toolkit.archive.topics import sanitize_name
 from toolkit.conventions import (
     GLOBAL_FRAMES,
-    NS_PER_S,
     TIME_RANGE_TEXT,
     check_log_time,
     increasing_mask,
@@ -125,26 +124,17 @@ def sensor_name(text: str, fallback: str = "sensor") -> str:
     return fallback if name == "unnamed" else name
 
 
-def load_placement(paths: list[Path], options: ConvertOptions, warnings: list[str]
-                   ) -> placement_mod.Placement | None:
-    """The ``placement`` file, else an OpenSense mapping beside the inputs (when it is for their trial)."""
-    if options.placement is not None:
-        return placement_mod.read_placement(options.placement)
-    found = placement_mod.find_next_to(paths)
-    if found is None:
-        return None
-    mapping = placement_mod.read_placement(found)
-    if mapping.trial_prefix and not all(p.name.startswith(mapping.trial_prefix) for p in paths):
-        warnings.append(f"{found.name} next to the inputs is for trial {mapping.trial_prefix!r}; not applied")
-        return None
-    return mapping
-
-
 def apply_placement(sensors: list[SensorInfo], paths: list[Path], options: ConvertOptions,
                     warnings: list[str]) -> None:
-    """Set the body segment of every sensor the placement mapping names (by device id or name)."""
-    mapping = load_placement(paths, options, warnings)
-    if mapping is None:
+    """Set the body segment of every sensor the placement mapping names (by device id or name): the
+    ``placement`` file, else an OpenSense mapping beside the inputs (when it is for their trial)."""
+    found = options.placement or placement_mod.find_next_to(paths)
+    if found is None:
+        return
+    mapping = placement_mod.read_placement(found)
+    if options.placement is None and mapping.trial_prefix and not all(p.name.startswith(mapping.trial_prefix)
+                                                                      for p in paths):
+        warnings.append(f"{found.name} next to the inputs is for trial {mapping.trial_prefix!r}; not applied")
         return
     for s in sensors:
         segment = mapping.segment_for(s.device_id, s.name)
@@ -266,7 +256,3 @@ def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) 
     """Rows per archive block of ``block_s`` seconds at ``rate_hz`` (``default_hz`` when unknown)."""
     return max(1, int(round((rate_hz or default_hz) * block_s)))
 
-
-__all__ = ["NS_PER_S", "Facts", "apply_placement", "build", "check_rate", "choose_frame", "finish", "frame_override",
-           "guarded", "load_placement", "recording_info", "seconds_per_block", "sensor_name", "start_time",
-           "time_to_ns"]

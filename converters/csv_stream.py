@@ -47,7 +47,6 @@ class CsvLayout:
     decimal: str = "."
     what: str = "a number"
     """How the converter describes a valid cell in error messages."""
-    null_values: list[str] = field(default_factory=lambda: list(_NULLS))
 
 
 def _options(layout: CsvLayout, types: dict[str, str], use_threads: bool = True):
@@ -56,7 +55,7 @@ def _options(layout: CsvLayout, types: dict[str, str], use_threads: bool = True)
     read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=use_threads)
     parse = pacsv.ParseOptions(delimiter=layout.delimiter)
     conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
-                                include_columns=list(types), null_values=layout.null_values,
+                                include_columns=list(types), null_values=_NULLS,
                                 decimal_point=layout.decimal)
     return read, parse, conv
 
@@ -230,10 +229,6 @@ class RobustMagnitude:
             self._bin(k)
         self.kept, self.n_kept = [], 0
         self._bin(n)
-
-    @property
-    def samples(self) -> int:
-        return self.n_kept if self.counts is None else int(self.counts.sum())
 
     @property
     def exact(self) -> bool:

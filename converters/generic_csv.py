@@ -296,13 +296,6 @@ def _resolve(m: Mapping, path: Path, names: list[str], ref: str | int, what: str
     return ref
 
 
-def _relative_start(m: Mapping, options: ConvertOptions, warnings: list[str], warning: str) -> tuple[int, str]:
-    """Time 0 of a relative time column (or of a fixed rate): start_ns, the mapping's start, else 2000-01-01."""
-    found = None if m.start_ns is None else (m.start_ns, "mapping [time] start")
-    return boundary.start_time(options, found, EARLIEST_NS, "assumed 2000-01-01T00:00:00Z", warnings, warning,
-                      "[time] start")
-
-
 def _time_type(m: Mapping) -> str:
     return INT if units.norm_unit(m.time_unit) == "ns" else FLOAT
 
@@ -351,29 +344,30 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
         elif "mag" in sm.cols:
             si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
                                              "method": "arbitrary units kept as they are"}
-    if not f.time_col:
-        f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: fixed rate and no start "
-                                              "([time] start or start_ns); the first sample is placed at "
-                                              "2000-01-01T00:00:00Z")
-        return check_log_time(f.offset_ns, f"{f.path.name}: start time"), f"{source} + fixed rate {m.rate_hz} Hz"
-    if scan.first_time is None:
-        raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
-    factor = units.time_factor(m.time_unit)
-    first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line, f.time_col)[0])
-    rate = csv_stream.rate_from_steps(scan.steps, 1e9 / factor)
-    for _, si, _ in f.sensors if rate else []:
-        si.nominal_rate_hz = round(rate, 6)
-    if m.origin is None and first_ns >= EARLIEST_NS:
-        raise InputFormatError(
-            m.path, f"[time] origin: the first time value of {f.path.name} ({scan.first_time} {m.time_unit}) looks "
-            "like a time since 1970; say origin = \"epoch\" (or \"relative\" with a start) under [time]")
+    first_ns = 0
+    if f.time_col:
+        if scan.first_time is None:
+            raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
+        factor = units.time_factor(m.time_unit)
+        first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line,
+                                           f.time_col)[0])
+        rate = csv_stream.rate_from_steps(scan.steps, 1e9 / factor)
+        for _, si, _ in f.sensors if rate else []:
+            si.nominal_rate_hz = round(rate, 6)
+        if m.origin is None and first_ns >= EARLIEST_NS:
+            raise InputFormatError(
+                m.path, f"[time] origin: the first time value of {f.path.name} ({scan.first_time} {m.time_unit}) "
+                "looks like a time since 1970; say origin = \"epoch\" (or \"relative\" with a start) under [time]")
     if m.origin == "epoch":
         f.offset_ns = 0 if options.start_ns is None else options.start_ns - first_ns
         clock = "time column (since the Unix epoch)" + (" shifted by --start" if f.offset_ns else "")
-    else:
-        f.offset_ns, source = _relative_start(m, options, warnings, f"{f.path.name}: relative time and no start "
-                                              "([time] start or start_ns); time 0 is placed at 2000-01-01T00:00:00Z")
-        clock = f"{source} + relative time column"
+    else:  # time 0 of a relative time column (or of a fixed rate): start_ns, the mapping's start, else 2000-01-01
+        what = ("relative time", "time 0") if f.time_col else ("fixed rate", "the first sample")
+        f.offset_ns, source = boundary.start_time(
+            options, None if m.start_ns is None else (m.start_ns, "mapping [time] start"), EARLIEST_NS,
+            "assumed 2000-01-01T00:00:00Z", warnings, f"{f.path.name}: {what[0]} and no start ([time] start or "
+            f"start_ns); {what[1]} is placed at 2000-01-01T00:00:00Z", "[time] start")
+        clock = f"{source} + " + ("relative time column" if f.time_col else f"fixed rate {m.rate_hz} Hz")
     return check_log_time(first_ns + f.offset_ns, f"{f.path.name}: start time"), clock
 
 

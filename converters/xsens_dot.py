@@ -160,7 +160,8 @@ def parse_header(path: Path) -> DotFile:
 
 
 def _layout(f: DotFile) -> CsvLayout:
-    return CsvLayout(path=f.path, data_line=f.data_line, columns=f.names, what="a number")
+    """The data rows (an all-zero first row skipped)."""
+    return CsvLayout(path=f.path, data_line=f.data_line + f.first_row_zero, columns=f.names)
 
 
 def _read_head(f: DotFile) -> tuple[str, float] | None:
@@ -218,7 +219,6 @@ class _FileState:
         self.gaps = 0
         self.missing = 0
         self.dropped = 0
-        self.first = True
         self.first_event: dict[str, tuple[int, int, int]] = {}
         """First ``reboot`` / ``late`` / ``repeat`` of SampleTimeFine: (file line, value before, value there)."""
 
@@ -277,13 +277,7 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
         vectors = SensorColumns(st.sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
                                 {"gyr": _gyro_scale(f)[0]})
         for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
-            if st.first and f.first_row_zero:
-                cols = {c: v[1:] for c, v in cols.items()}
-                line += 1
-            st.first = False
             raw = cols["SampleTimeFine"]
-            if raw.size == 0:
-                continue
             bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
             if bad.size:
                 raise InputFormatError(f.path, f"SampleTimeFine {int(raw[bad[0]])} is not a 32-bit µs count",
@@ -293,18 +287,15 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
             u, keep, _ = st.time(raw)
             st.note_events(raw, line)
             st.dropped += int(np.count_nonzero(~keep))
-            if "PacketCounter" in types:
-                pc, _, _ = st.counter(cols["PacketCounter"])
+            if "PacketCounter" in types:  # gaps between the kept rows' unwrapped counters
+                pc = st.counter(cols["PacketCounter"])[0][keep]
+                d = np.diff(pc, prepend=pc[:1] if st.last_pc is None else st.last_pc)
+                st.gaps += int(np.count_nonzero(d > 1))
+                st.missing += int(np.sum(d[d > 1] - 1))
+                st.last_pc = int(pc[-1]) if pc.size else st.last_pc
             if not np.any(keep):
                 continue
             t = st.offset_ns + (u[keep] + st.stf_base) * 1000
-            if "PacketCounter" in types:
-                pc = pc[keep]
-                full = np.concatenate([[st.last_pc], pc]) if st.last_pc is not None else pc
-                d = np.diff(full)
-                st.gaps += int(np.count_nonzero(d > 1))
-                st.missing += int(np.sum(d[d > 1] - 1))
-                st.last_pc = int(pc[-1])
             sel = {c: v[keep] for c, v in cols.items()}
             q_src = _orientation(f, sel)
             name, acc, gyr, mag, _ = vectors.vectors(sel)
@@ -327,11 +318,8 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
     median, when the sensors are synced)."""
     # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
     ref = files[0].first_stf
-    half, mod = 1 << (TIME_BITS - 1), 1 << TIME_BITS
-    bases = []
-    for f in files:
-        d = f.first_stf - ref
-        bases.append(-mod if synced and d > half else (mod if synced and d < -half else 0))
+    mod = 1 << TIME_BITS
+    bases = [-mod * round((f.first_stf - ref) / mod) if synced else 0 for f in files]  # the nearest turn
     if options.start_ns is not None:
         check_log_time(options.start_ns, "start")
         clock = "--start + SampleTimeFine (µs)"
