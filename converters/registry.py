@@ -100,20 +100,15 @@ def _wide_encoding(head: bytes) -> tuple[str, str] | None:
                  if n >= 4 and b"\0" in head[:n] and zeros == pattern), None)
 
 
-def check_text_encoding(path: Path, head: bytes) -> None:
-    """Refuse UTF-16 or UTF-32 text (Windows "Unicode" exports) with a clear message instead of a parse error."""
-    found = _wide_encoding(head)
-    if found is not None:
+def read_head(path: Path) -> bytes:
+    """The first :data:`SNIFF_BYTES` of ``path``; refuses folders, missing files, and UTF-16 or UTF-32 text
+    (Windows "Unicode" exports) with a clear message instead of a parse error."""
+    with open_input(path, "; give the files (or a glob) to convert") as f:
+        head = f.read(SNIFF_BYTES)
+    if (found := _wide_encoding(head)) is not None:
         kind, iconv = found
         raise UserError(f"{path}: the file is {kind} text; gyrofree reads UTF-8/ASCII exports. Save it again as "
                         f"UTF-8 (e.g. iconv -f {iconv} -t UTF-8 {path.name} > {path.stem}-utf8{path.suffix})")
-
-
-def read_head(path: Path) -> bytes:
-    """The first :data:`SNIFF_BYTES` of ``path``; refuses folders, missing files and UTF-16 text."""
-    with open_input(path, "; give the files (or a glob) to convert") as f:
-        head = f.read(SNIFF_BYTES)
-    check_text_encoding(path, head)
     return head
 
 

@@ -210,15 +210,13 @@ class _FileState:
     def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int, stf_base: int):
         self.f = f
         self.sensor = sensor
-        self.offset_ns = offset_ns
-        self.stf_base = np.int64(stf_base)
+        self.offset_ns = np.int64(offset_ns + stf_base * 1000)
+        """ns of SampleTimeFine 0 on this export's unwrapped axis."""
         period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
         self.time = CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
         self.counter = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
         self.last_pc: int | None = None
-        self.gaps = 0
-        self.missing = 0
-        self.dropped = 0
+        self.gaps = self.missing = self.dropped = 0
         self.first_event: dict[str, tuple[int, int, int]] = {}
         """First ``reboot`` / ``late`` / ``repeat`` of SampleTimeFine: (file line, value before, value there)."""
 
@@ -295,7 +293,7 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
                 st.last_pc = int(pc[-1]) if pc.size else st.last_pc
             if not np.any(keep):
                 continue
-            t = st.offset_ns + (u[keep] + st.stf_base) * 1000
+            t = st.offset_ns + u[keep] * 1000
             sel = {c: v[keep] for c, v in cols.items()}
             q_src = _orientation(f, sel)
             name, acc, gyr, mag, _ = vectors.vectors(sel)
