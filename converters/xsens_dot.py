@@ -234,22 +234,16 @@ class _FileState:
                 self.first_event[what] = (line + i, int(prev[i]), int(raw[i]))
 
     def warnings(self) -> list[str]:
-        """The doubts about this export's time axis."""
-        name, t, out = self.f.path.name, self.time, []
-        if t.reboots:
-            line, a, b = self.first_event["reboot"]
-            out.append(f"{name}: SampleTimeFine jumps backwards {t.reboots} time(s) (first at line {line}: {a} -> "
-                       f"{b}), which looks like a sensor reboot; the time in between is unknown, so the samples "
-                       f"after it continue one sample period ({t.reboot_step} µs) later (check the recording there)")
-        if t.late:
-            line, a, b = self.first_event["late"]
-            out.append(f"{name}: SampleTimeFine goes backwards {t.late} time(s) by at most {LATE_US / 1e6:g} s "
-                       f"(first at line {line}: {a} -> {b}): late or swapped rows, dropped (never reordered)")
-        if t.repeats:
-            line, _, b = self.first_event["repeat"]
-            out.append(f"{name}: {t.repeats} duplicated row(s) (SampleTimeFine {b} of the row before repeated, "
-                       f"first at line {line}) dropped")
-        return out
+        """The doubts about this export's time axis, each with its first row (line, value before -> there)."""
+        t, at = self.time, {k: dict(zip(("line", "a", "b"), v, strict=True)) for k, v in self.first_event.items()}
+        facts = [(t.reboots, "reboot", "SampleTimeFine jumps backwards {n} time(s) (first at line {line}: {a} -> {b}), "
+                  "which looks like a sensor reboot; the time in between is unknown, so the samples after it continue "
+                  f"one sample period ({t.reboot_step} µs) later (check the recording there)"),
+                 (t.late, "late", f"SampleTimeFine goes backwards {{n}} time(s) by at most {LATE_US / 1e6:g} s (first "
+                  "at line {line}: {a} -> {b}): late or swapped rows, dropped (never reordered)"),
+                 (t.repeats, "repeat", "{n} duplicated row(s) (SampleTimeFine {b} of the row before repeated, first at "
+                  "line {line}) dropped")]
+        return [f"{self.f.path.name}: " + text.format(n=n, **at[k]) for n, k, text in facts if n]
 
 
 def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
