@@ -104,9 +104,9 @@ def _line_of_row(layout: CsvLayout, row: int) -> int:
     return line  # the last line, without a newline
 
 
-_ROW_RE = re.compile(r"Row #(\d+)")
-_WIDTH_RE = re.compile(r"Expected \d+ columns, got (\d+)")
-_CELL_RE = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
+ARROW_ROW = re.compile(r"Row #(\d+)")
+ARROW_WIDTH = re.compile(r"Expected \d+ columns, got (\d+)")
+ARROW_CELL = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
 
 
 def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvalid) -> None:
@@ -118,12 +118,12 @@ def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvali
     except pa.ArrowInvalid as again:
         err = again
     msg = str(err)
-    row = _ROW_RE.search(msg)
+    row = ARROW_ROW.search(msg)
     line = layout.data_line if row is None else _line_of_row(layout, int(row.group(1)))
-    if found := _WIDTH_RE.search(msg):
+    if found := ARROW_WIDTH.search(msg):
         raise InputFormatError(layout.path, f"expected {len(layout.columns)} cells separated by "
                                f"{layout.delimiter!r}, found {found.group(1)}", line=line) from None
-    if (found := _CELL_RE.search(msg)) and row is not None:
+    if (found := ARROW_CELL.search(msg)) and row is not None:
         col, cell = layout.columns[int(found.group(1))], found.group(2)
         kind = "an integer" if types[col] == INT else layout.what
         hint = ""

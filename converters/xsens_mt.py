@@ -1,4 +1,4 @@
-"""Xsens MT Manager text exports (``.txt``) -> :class:`~toolkit.model.Recording` (``--format xsens-mt``).
+"""Xsens MT Manager text exports (``.txt``) -> :class:`~toolkit.model.Recording` (format ``xsens-mt``).
 
 One file per sensor; the files of one trial (``MT_012005D6_031-000_<DeviceId>.txt``) become one recording on a
 common time axis.  Each file is parsed once: its first rows (:meth:`Export.read_ahead`) decide the time base,
@@ -31,8 +31,7 @@ from converters import xsens_mt_orientation as ori
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import CounterUnwrapper
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo, SourceFile
 
 NAME = "xsens-mt"
@@ -95,12 +94,13 @@ def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
 @dataclass
 class Rows:
     """What streaming needs of one parsed chunk: its field vectors ``(n, 3)``, each counter unwrapped
-    (:class:`CounterUnwrapper`'s ``(unwrapped, rows to keep, step from the last kept row)``) and the
-    orientation (export frame) as quaternions."""
+    (:class:`~toolkit.conventions.CounterUnwrapper`'s ``(unwrapped, rows to keep, step from the last kept
+    row)``) and the orientation (export frame) as quaternions."""
 
     n: int
     vectors: dict[str, NDArray[np.float64]]
     ticks: dict[str, tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]]
+    """The counters, and ``row`` (the row number in the file, every row kept)."""
     q: NDArray[np.float64] | None
 
 
@@ -116,7 +116,7 @@ class Export:
         self.name = sanitize_name(self.device_id or path.stem)
         self.id_note = (f"file name says {name_id}, header says {said}" if name_id and said and name_id != said.upper()
                         else "")
-        self.columns = {c for c in h.columns}
+        self.columns = set(h.columns)
         self.orientation = ori.representation(h.columns)
         self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
         self.vectors = [c for c in ("mag", "acc") if c in self.channels and self.orientation]
@@ -127,7 +127,7 @@ class Export:
         self.chunks = iter(self.reader)
         self.source = SourceFile(name=path.name, sha256="", size=0)
         """Filled in when the file has been read to its end."""
-        self.clocks = {c: CounterUnwrapper(*COUNTERS[c]) for c in COUNTERS if c in self.columns}
+        self.clocks = {c: cv.CounterUnwrapper(*COUNTERS[c]) for c in COUNTERS if c in self.columns}
         """The counters present (SampleTimeFine only while every row so far has it)."""
         self.first: dict[str, int] = {}
         self.rows = self.gaps = self.dropped_packets = self.n_ratios = 0
@@ -141,9 +141,9 @@ class Export:
         self.watch_utc = any(c in self.columns for c in hdr.UTC_COLUMNS)
         self.rate_from = ""
         self.ahead: deque[Rows] = deque()
-        self.heading_rows: list[tuple[Rows, NDArray[np.int64]]] = []
-        """The rows read ahead with the samples the heading is detected from (orientation and field finite)."""
-        self.samples, self.up_sum = 0, 0.0
+        self.heading: list[dict[str, NDArray[np.float64]]] = []
+        """``q`` and the field vectors of the samples the heading is detected from (all finite), per chunk."""
+        self.samples = 0
         self.read_ahead()
 
     # -- reading ---------------------------------------------------------------------------------------------
@@ -156,11 +156,8 @@ class Export:
                 for v in self.vectors:
                     ok &= np.all(np.isfinite(rows.vectors[v]), axis=1)
                 i = np.flatnonzero(ok)[: HEADING_SAMPLES - self.samples]
-                self.heading_rows.append((rows, i))
+                self.heading.append({"q": rows.q[i], **{v: rows.vectors[v][i] for v in self.vectors}})  # type: ignore[index]
                 self.samples += i.size
-                if "acc" in self.vectors:  # vertical component of gravity's reaction in the export frame: R[2, :] · a
-                    r = cv.quat_to_matrix(rows.q[i])  # type: ignore[index]
-                    self.up_sum += float(np.sum(np.einsum("nj,nj->n", r[:, 2, :], rows.vectors["acc"][i])))
             if (self.rows >= WINDOW_ROWS and (self.samples >= HEADING_SAMPLES or not self.vectors)
                     and (self.n_ratios >= RATIO_SAMPLES or "SampleTimeFine" not in self.clocks)):
                 break
@@ -216,7 +213,8 @@ class Export:
             self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
         q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
-        return Rows(chunk.n, vectors, ticks, q)
+        row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
+        return Rows(chunk.n, vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
@@ -233,35 +231,29 @@ class Export:
         the export frame points along +x (NWU, NED) or +y (ENU) (:func:`toolkit.conventions.detect_heading_frame`,
         with the vertical flipped for a z-down frame).
         """
-        up = "" if "acc" not in self.vectors or not self.samples else "+z" if self.up_sum >= 0 else "-z"
+        h = {k: np.concatenate([d[k] for d in self.heading]) for k in ("q", *self.vectors)} if self.samples else {}
+        # vertical component of gravity's reaction in the export frame: R[2, :] · a
+        up = "" if "acc" not in h else "+z" if np.sum(np.einsum(
+            "nj,nj->n", cv.quat_to_matrix(h["q"])[:, 2, :], h["acc"])) >= 0 else "-z"
         detected, dev = "", None
-        if self.orientation is None:
-            reason = "no orientation columns"
-        elif not self.vectors:
-            reason = "no magnetometer or accelerometer columns"
-        elif not self.samples:
-            reason = "no sample with an orientation and a field"
-        elif "mag" not in self.vectors:
-            reason = "no magnetometer columns (vertical from the accelerometer only)"
-        else:
-            q, mag, at = np.empty((self.samples, 4)), np.empty((self.samples, 3)), 0
-            for rows, i in self.heading_rows:
-                q[at:at + i.size], mag[at:at + i.size] = rows.q[i], rows.vectors["mag"][i]  # type: ignore[index]
-                at += i.size
-            if up == "-z":  # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
-                q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)
+        lacking = ((self.orientation is None, "no orientation columns"),
+                   (not self.vectors, "no magnetometer or accelerometer columns"),
+                   (not self.samples, "no sample with an orientation and a field"),
+                   ("mag" not in self.vectors, "no magnetometer columns (vertical from the accelerometer only)"))
+        reason = next((why for lacks, why in lacking if lacks), "")
+        if not reason:
+            # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
+            q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), h["q"]) if up == "-z" else h["q"]
             try:
-                detected, dev = cv.detect_heading_frame(q, mag)
-            except ValueError:
-                dev = float("nan")
-            if not np.isfinite(dev):
-                detected, dev = "", None
-                reason = "the magnetic field has no horizontal direction to detect the heading from"
-            elif up == "-z" and detected != "NWU":
-                reason, detected = "z points down but magnetic north is not along x: not ENU/NWU/NED", ""
+                detected, dev = cv.detect_heading_frame(q, h["mag"])
+            except ValueError as e:  # the field has no horizontal direction (the samples are all finite)
+                reason = str(e)
             else:
-                reason = "magnetic field and gravity rotated into the export's global frame"
-                detected = "NED" if up == "-z" else detected  # x north with z down is NED
+                if up == "-z" and detected != "NWU":
+                    reason, detected = "z points down but magnetic north is not along x: not ENU/NWU/NED", ""
+                else:
+                    reason = "magnetic field and gravity rotated into the export's global frame"
+                    detected = "NED" if up == "-z" else detected  # x north with z down is NED
         out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": detected, "up": up,
                                "detection": reason}
         if dev is not None:
@@ -306,17 +298,11 @@ class Export:
         Late and repeated packets are dropped.
         """
         block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
-        to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))
-        last_t, first, seen = None, None, 0
+        last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
         for rows in chain(self.all_rows(), [None]):  # None: the end, where the last block goes out
             if rows is not None:
-                if axis.base == "row":
-                    u, keep = seen + np.arange(rows.n, dtype=np.int64), np.ones(rows.n, dtype=bool)
-                else:
-                    u, keep, _ = rows.ticks[axis.base]
-                seen += rows.n
-                first = int(u[0]) if first is None else first
+                u, keep, _ = rows.ticks[axis.base]
                 t = axis.times(self.name, u - first)
                 if "PacketCounter" in rows.ticks:  # a gap event spans the kept rows around each run of drops
                     _, ckeep, cstep = rows.ticks["PacketCounter"]
@@ -329,7 +315,7 @@ class Export:
                 keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
                 if rows.q is not None:
-                    new.append(cv.quat_mul(to_enu, rows.q[keep]))
+                    new.append(cv.frame_to_enu(rows.q[keep], frame))
                 pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
                 if "PacketCounter" in rows.ticks and gi.size and pending[0].size:  # keys never decrease
                     yield int((pending[0][0] - axis.start_ns) // block_ns), order, gaps
@@ -381,7 +367,7 @@ def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -
     if rate is None and options.rate_hz:
         e.rate_from, rate = "--rate", boundary.check_rate(float(options.rate_hz), e.path, "rate")
     elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
-        warnings.append(f"{e.path.name}: --rate {options.rate_hz:g} ignored; the export says {rate:g} Hz "
+        warnings.append(f"{e.path.name}: rate_hz {options.rate_hz:g} ignored; the export says {rate:g} Hz "
                         f"({e.rate_from})")
     return rate
 
@@ -399,8 +385,8 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                         "and dropped packets cannot be seen")
     missing = [e.path.name for e in exports if rates[e.name] is None]
     if missing:
-        raise UserError(f"{', '.join(missing)}: the export has no '// Update Rate' header line and not enough "
-                        "SampleTimeFine values to derive the sample rate from; give it with --rate HZ")
+        raise ParameterError("rate_hz", f"needed: {', '.join(missing)}: the export has no '// Update Rate' header "
+                             "line and not enough SampleTimeFine values to derive the sample rate from")
     if base != "SampleTimeFine":  # SampleTimeFine times each sample itself; the counter needs one rate
         if len({rates[e.name] for e in exports}) > 1:
             raise UserError("the files have different update rates (" + ", ".join(
@@ -422,7 +408,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
         found = abs_ns - int(axis.times(utc.name, np.array([ticks.get(base, 0)], dtype=np.int64))[0]), "utc-columns"
     axis.start_ns, axis.clock_source = boundary.start_time(
         options, found, cv.EARLIEST_NS, FALLBACK_CLOCK, warnings,
-        "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no --start was given: "
+        "the export has no absolute time (Start Time: Unknown, no valid UTC columns) and no start_ns was given: "
         "time starts at the fallback 2000-01-01T00:00:00Z")
     for e in exports:  # from here on a row contradicting these choices is refused
         e.base = base

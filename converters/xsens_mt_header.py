@@ -16,7 +16,6 @@ tab, comma, semicolon or spaces.  A UTF-8 byte-order mark and CRLF line endings 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,6 @@ from toolkit.limits import RATE_HZ
 BOM = b"\xef\xbb\xbf"
 
 # Columns whose meaning the converter knows; any other column is kept out of the archive and reported.
-TIME_COLUMNS = ("PacketCounter", "SampleTimeFine")
 DATE_COLUMNS = ("Year", "Month", "Day", "Second")
 UTC_COLUMNS = ("UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid")
 ACC_COLUMNS = ("Acc_X", "Acc_Y", "Acc_Z")
@@ -150,86 +148,75 @@ def split_column_line(line: str) -> tuple[list[str], str]:
     return line.split(), " "
 
 
-def looks_like_column_line(line: str) -> bool:
-    """True for an MT Manager column line: it names at least one of MT Manager's data columns."""
-    names, _ = split_column_line(line)
-    return any(n in _MARKER_COLUMNS for n in names)
-
-
-def _text_lines(head: bytes) -> Iterator[tuple[str, int]]:
-    """Lines of ``head`` decoded, each with the byte offset of the line after it."""
-    end = 0
-    for raw in head.split(b"\n"):
-        end = min(end + len(raw) + 1, len(head))
-        yield raw.rstrip(b"\r").decode("utf-8", errors="replace"), end
+def _split_head(head: bytes, max_bytes: int | None = None
+                ) -> tuple[list[tuple[int, str]], tuple[int, str, int, int] | None]:
+    """The ``//`` and blank lines at the start of ``head`` (a BOM skipped; at most ``max_bytes`` after it) as
+    ``(1-based line, text)``, and the first other line as ``(line, text, byte offsets of its start and end)``."""
+    start = len(BOM) if head.startswith(BOM) else 0
+    data = head if max_bytes is None else head[:start + max_bytes]
+    lines = []
+    for lineno, raw in enumerate(data[start:].split(b"\n"), start=1):
+        end = min(start + len(raw) + 1, len(data))
+        line = raw.rstrip(b"\r").decode("utf-8", errors="replace")
+        if line.strip() and not line.startswith("//"):
+            return lines, (lineno, line, start, end)
+        lines.append((lineno, line))
+        start = end
+    return lines, None
 
 
 def sniff(head: bytes) -> bool:
     """True when ``head`` starts like an MT Manager export (``//`` lines and/or its column line)."""
-    if head.startswith(BOM):
-        head = head[len(BOM):]
-    comments = False
-    for line, _ in _text_lines(head[:16384]):
-        if not line.strip():
-            continue
-        if line.startswith("//"):
-            comments = True
-            continue
-        if not looks_like_column_line(line):
-            return False
-        if comments:
-            return True
-        # headerless: the column line alone must read as MT Manager's (mostly its own column names)
-        names, _ = split_column_line(line)
-        known = sum(n in KNOWN_COLUMNS for n in names)
-        return names[0] in KNOWN_COLUMNS and 3 * known >= 2 * len(names)
-    return False
+    comments, column = _split_head(head, 16384)
+    names = split_column_line(column[1])[0] if column else []
+    if not any(n in _MARKER_COLUMNS for n in names):
+        return False
+    if any(line.startswith("//") for _, line in comments):
+        return True
+    # headerless: the column line alone must read as MT Manager's (mostly its own column names)
+    known = sum(n in KNOWN_COLUMNS for n in names)
+    return names[0] in KNOWN_COLUMNS and 3 * known >= 2 * len(names)
 
 
 def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
     """Parse the ``//`` lines and the column line of ``path``; raise InputFormatError when they are wrong."""
     with open(path, "rb") as f:
         head = f.read(max_bytes)
-    bom = head.startswith(BOM)
-    skip = len(BOM) if bom else 0
+    comments, column = _split_head(head)
+    if column is None:
+        raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, "
+                               "... after the '//' header lines)")
     fields: dict[str, str] = {}
     field_lines: dict[str, int] = {}
     long_style = False
-    offset = skip
-    for lineno, (line, end) in enumerate(_text_lines(head[skip:]), start=1):
-        end += skip
-        if line.startswith("//") or not line.strip():
-            if m := _KEY_VALUE.match(line):
-                key, value = m.group("key").strip(), m.group("value").strip()
-                if value == "" and key.lower().endswith(("information", "settings")):
-                    long_style = True  # a section title such as "General information:"
-                else:
-                    fields[key], field_lines[key] = value, lineno
-            offset = end
-            continue
-        columns, delim = split_column_line(line)
-        named = any(n in _MARKER_COLUMNS for n in columns)  # the column line names MT Manager's columns
-        if not named and not any(name in line for name in _MARKER_COLUMNS):
-            raise InputFormatError(path, "expected the column header line of an MT Manager export "
-                                   "(PacketCounter, Acc_X, ..., Quat_q0 or Mat[1][1]) after the '//' lines, "
-                                   f"found {line[:60]!r}", line=lineno)
-        if not named or (delim == " " and len(columns) < 2):
-            raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, semicolon "
-                                   "or spaces between column names)" + ("" if named else f", found {line[:60]!r}"),
-                                   line=lineno)
-        trailing = delim != " " and len(columns) > 1 and columns[-1] == ""
-        if trailing:  # every line ends with a delimiter: an empty last cell that is no column
-            columns = columns[:-1]
-        if "" in columns:
-            raise InputFormatError(path, f"column line has an empty column name (column {columns.index('') + 1})",
-                                   line=lineno)
-        dup = sorted({c for c in columns if columns.count(c) > 1})
-        if dup:
-            raise InputFormatError(path, f"column line names {', '.join(dup)} more than once", line=lineno)
-        style = "long" if long_style else ("short" if fields else "none")
-        crlf = head[offset:end].endswith(b"\r\n")
-        return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
-                        style=style, fields=fields, bom=bom, crlf=crlf, trailing_delimiter=trailing,
-                        field_lines=field_lines)
-    raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, ... "
-                           "after the '//' header lines)")
+    for lineno, line in comments:
+        if m := _KEY_VALUE.match(line):
+            key, value = m.group("key").strip(), m.group("value").strip()
+            if value == "" and key.lower().endswith(("information", "settings")):
+                long_style = True  # a section title such as "General information:"
+            else:
+                fields[key], field_lines[key] = value, lineno
+    lineno, line, start, end = column
+    columns, delim = split_column_line(line)
+    named = any(n in _MARKER_COLUMNS for n in columns)  # the column line names MT Manager's columns
+    if not named and not any(name in line for name in _MARKER_COLUMNS):
+        raise InputFormatError(path, "expected the column header line of an MT Manager export "
+                               "(PacketCounter, Acc_X, ..., Quat_q0 or Mat[1][1]) after the '//' lines, "
+                               f"found {line[:60]!r}", line=lineno)
+    if not named or (delim == " " and len(columns) < 2):
+        raise InputFormatError(path, "cannot tell the delimiter of the column line (expected tab, comma, semicolon "
+                               "or spaces between column names)" + ("" if named else f", found {line[:60]!r}"),
+                               line=lineno)
+    trailing = delim != " " and len(columns) > 1 and columns[-1] == ""
+    if trailing:  # every line ends with a delimiter: an empty last cell that is no column
+        columns = columns[:-1]
+    if "" in columns:
+        raise InputFormatError(path, f"column line has an empty column name (column {columns.index('') + 1})",
+                               line=lineno)
+    dup = sorted({c for c in columns if columns.count(c) > 1})
+    if dup:
+        raise InputFormatError(path, f"column line names {', '.join(dup)} more than once", line=lineno)
+    return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
+                    style="long" if long_style else ("short" if fields else "none"), fields=fields,
+                    bom=head.startswith(BOM), crlf=head[start:end].endswith(b"\r\n"), trailing_delimiter=trailing,
+                    field_lines=field_lines)

@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
+from converters.csv_stream import ARROW_CELL, ARROW_ROW, ARROW_WIDTH
 from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
@@ -41,9 +42,6 @@ _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 
 _RUNS = re.compile(rb"[ \t]+")
 _EDGES = re.compile(rb"^ | $", re.MULTILINE)
-_ROW = re.compile(r"Row #(\d+)")
-_WIDTH = re.compile(r"Expected \d+ columns, got (\d+)")
-_CELL = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
 _TRAILING = "\x00trailing"
 """Name of the empty cell after a trailing delimiter (never converted)."""
 
@@ -74,9 +72,7 @@ def recover_columns(columns: tuple[str, ...], n_values: int) -> tuple[str, ...] 
     n = len(columns)
     if n_values == n:
         return columns
-    if n_values > n or n_values <= 0:
-        return None
-    missing = n - n_values
+    missing = n - n_values  # none of the sets below when negative
     where = {c: i for i, c in enumerate(columns)}
     groups = [(g, tuple(where[c] for c in names if c in where)) for g, names in KNOWN_GROUPS.items()]
     groups = [g for g in groups if g[1]]  # known groups collect their columns wherever they are
@@ -173,13 +169,13 @@ class MtTableReader:
             read(False)
         except pa.ArrowInvalid as e:
             error = str(e)
-        row = _ROW.search(error)
+        row = ARROW_ROW.search(error)
         known = lines()  # (pyarrow also breaks rows at a bare CR: past the known lines, the last one)
         line = int(known[min(int(row.group(1)) - 1, known.size - 1) if row else 0])
-        if found := _WIDTH.search(error):
+        if found := ARROW_WIDTH.search(error):
             return self._refuse(f"expected {len(self.columns)} {DELIMITERS[delimiter]}-separated values as in the "
                                 f"column line, found {int(found.group(1)) - self.header.trailing_delimiter}", line)
-        if found := _CELL.search(error):
+        if found := ARROW_CELL.search(error):
             return self._refuse(f"expected a number, found {found.group(2)[:40]!r}", line, names[int(found.group(1))])
         return self._refuse(f"cannot parse the data rows ({error})", line)
 

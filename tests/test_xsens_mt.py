@@ -22,7 +22,7 @@ from converters.xsens_mt_header import read_header, sniff
 from converters.xsens_mt_orientation import to_quaternion
 from converters.xsens_mt_table import recover_columns
 from toolkit import conventions as cv
-from toolkit.errors import InputFormatError, UserError
+from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
 
 DATA = Path(__file__).parent / "data" / "xsens-mtmanager"
@@ -342,14 +342,14 @@ def test_blocks_of_several_sensors_interleave_in_time() -> None:
 
 
 def test_missing_rate_is_a_clear_error() -> None:
-    with pytest.raises(UserError, match="--rate"):
+    with pytest.raises(ParameterError, match="rate_hz: needed"):
         convert(DATA / "MT2022_ACC_00B42D4B.txt")
 
 
 def test_header_rate_wins_over_rate_option_with_warning() -> None:
     rec = convert(DATA / "MT46_01-000_00B42D4D.txt", rate_hz=50.0)
     assert rec.sensors[0].nominal_rate_hz == 100.0
-    assert any("--rate 50 ignored" in w for w in rec.info.warnings)
+    assert any("rate_hz 50 ignored" in w for w in rec.info.warnings)
 
 
 def _with_columns(src: Path, dst: Path, fill: dict[str, list[str]], drop_header: tuple[str, ...] = ()) -> Path:
@@ -850,7 +850,7 @@ def test_a_line_without_end_is_refused_without_reading_it_whole(tmp_path: Path) 
 
 def test_one_row_with_sample_time_fine_does_not_invent_a_rate(tmp_path: Path) -> None:
     p = _bad(tmp_path, "//  DeviceId: 00B42D4B\nPacketCounter\tSampleTimeFine\tAcc_X\tAcc_Y\tAcc_Z\n7\t123\t1\t2\t3\n")
-    with pytest.raises(UserError, match="--rate"):
+    with pytest.raises(ParameterError, match="rate_hz: needed"):
         convert(p)
     rec = convert(p, rate_hz=60.0)
     assert rec.sensors[0].nominal_rate_hz == 60.0 and rec.sensors[0].extra["rate_from"] == "--rate"
