@@ -257,14 +257,15 @@ def plan(archive: Archive, specs: Sequence[SpecLike] | None,
 
 def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None = None, *,
             sensors: Sequence[str] | None = None, force: bool = False, workers: int = 0,
-            on_samples: Callable[[int], None] | None = None, mag_calibration: str = "none") -> ProcessReport:
+            on_samples: Callable[[int], None] | None = None, mag_calibration: str = "auto") -> ProcessReport:
     """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
 
     ``specs`` are estimator specs (see :func:`toolkit.estimators.registry.parse_spec`); None runs the
-    defaults.  ``mag_calibration`` ``auto``: every sensor whose estimators read mag gets a magnetometer
-    calibration — the one stored in the input, else one fitted over the recording and stored in the output
-    (:mod:`toolkit.calibration.record`) — and estimators that use it (:meth:`Estimator.uses_mag_calibration`)
-    get the corrected field; ``none``: the field as stored (stored calibrations are copied either way).
+    defaults.  ``mag_calibration`` ``auto`` (the default): every sensor whose estimators read mag gets a
+    magnetometer calibration — the one stored in the input, else one fitted from the recording per stretch of
+    constant distortion and stored in the output (:mod:`toolkit.calibration.record`) — and estimators that
+    use it (:meth:`Estimator.uses_mag_calibration`) get the corrected field; ``none``: the field as stored
+    (stored calibrations are copied either way).
     ``workers`` threads estimate different sensors at once (0: one per core, at most one per sensor).
     ``on_samples(n)`` is called as input samples are consumed (progress).
     """
@@ -284,7 +285,7 @@ def _done(value: list[OrientationBlock]) -> Future[list[OrientationBlock]]:
 
 def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
-             on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "none") -> ProcessReport:
+             on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "auto") -> ProcessReport:
     if mag_calibration not in MAG_CALIBRATION_MODES:
         raise ParameterError("mag_calibration", f"expected one of {', '.join(MAG_CALIBRATION_MODES)}",
                              mag_calibration)

@@ -62,8 +62,9 @@ MAX_WINDOWS = 8192
 MIN_SEGMENT_S = 5.0
 """Shortest stretch a change point may cut off (seconds; the fitter's own minimum span)."""
 STEP_TOL = 0.05
-"""Smallest norm error (in the field's units: 4 % of the field) a change point must explain.  BROAD's
-undisturbed trials: ≤ 0.02 at their best split; the attached-magnet trials: 0.08–0.5."""
+"""Smallest norm step (in the field's units: 5 % of the field) a change point must explain.  BROAD's
+undisturbed, tapping and stationary-magnet trials: ≤ 0.023 at their best split; the attached-magnet trials'
+change points: 0.085–0.20."""
 MAX_SEGMENTS = 16
 """Stretches at most (the strongest change points are kept first)."""
 PAIR_GRID = 64

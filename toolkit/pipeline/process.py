@@ -29,9 +29,10 @@ class ProcessOptions:
     """Replace an existing output (also the input itself)."""
     workers: int = 0
     """Threads estimating sensors in parallel (0: one per CPU core, at most one per sensor)."""
-    mag_calibration: str = "none"
-    """``auto``: calibrate each sensor's magnetometer (the stored calibration, else one fitted over the
-    recording and stored) for the estimators that use it; ``none``: the field as stored."""
+    mag_calibration: str = "auto"
+    """``auto`` (the default): calibrate each sensor's magnetometer (the stored calibration, else one fitted
+    from the recording per stretch of constant distortion, and stored) for the estimators that use it;
+    ``none``: the field as stored (docs/accuracy.md has the measurements behind the default)."""
     progress: Progress = field(default=SILENT, repr=False)
 
     def check(self) -> None:
