@@ -97,7 +97,6 @@ class Rows:
     (:class:`~toolkit.conventions.CounterUnwrapper`'s ``(unwrapped, rows to keep, step from the last kept
     row)``) and the orientation (export frame) as quaternions."""
 
-    n: int
     vectors: dict[str, NDArray[np.float64]]
     ticks: dict[str, tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]]
     """The counters, and ``row`` (the row number in the file, every row kept)."""
@@ -152,10 +151,8 @@ class Export:
         for chunk in self.chunks:
             self.ahead.append(rows := self.observe(chunk))
             if self.vectors and self.samples < HEADING_SAMPLES:
-                ok = np.all(np.isfinite(rows.q), axis=1)  # type: ignore[arg-type]
-                for v in self.vectors:
-                    ok &= np.all(np.isfinite(rows.vectors[v]), axis=1)
-                i = np.flatnonzero(ok)[: HEADING_SAMPLES - self.samples]
+                found = np.hstack([rows.q, *(rows.vectors[v] for v in self.vectors)])  # type: ignore[list-item]
+                i = np.flatnonzero(np.all(np.isfinite(found), axis=1))[: HEADING_SAMPLES - self.samples]
                 self.heading.append({"q": rows.q[i], **{v: rows.vectors[v][i] for v in self.vectors}})  # type: ignore[index]
                 self.samples += i.size
             if (self.rows >= WINDOW_ROWS and (self.samples >= HEADING_SAMPLES or not self.vectors)
@@ -214,7 +211,7 @@ class Export:
         q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
         row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
-        return Rows(chunk.n, vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q)
+        return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
@@ -304,20 +301,20 @@ class Export:
             if rows is not None:
                 u, keep, _ = rows.ticks[axis.base]
                 t = axis.times(self.name, u - first)
-                if "PacketCounter" in rows.ticks:  # a gap event spans the kept rows around each run of drops
-                    _, ckeep, cstep = rows.ticks["PacketCounter"]
-                    kept_t, kept_step = t[ckeep], cstep[ckeep]
-                    gi = np.flatnonzero(kept_step > 1)
-                    before = np.concatenate([[kept_t[0] if last_t is None else last_t], kept_t[:-1]])
-                    gaps = EventBlock("gaps", before[gi], kept_t[gi], [f"{int(k) - 1} packets dropped"
-                                                                      for k in kept_step[gi]], self.name)
-                    last_t = int(kept_t[-1]) if kept_t.size else last_t
+                # a gap event spans the kept rows around each run of drops (rows without a counter have none)
+                _, ckeep, cstep = rows.ticks.get("PacketCounter", rows.ticks["row"])
+                kept_t, kept_step = t[ckeep], cstep[ckeep]
+                gi = np.flatnonzero(kept_step > 1)
+                before = np.concatenate([[kept_t[0] if last_t is None else last_t], kept_t[:-1]])
+                gaps = EventBlock("gaps", before[gi], kept_t[gi], [f"{int(k) - 1} packets dropped"
+                                                                  for k in kept_step[gi]], self.name)
+                last_t = int(kept_t[-1]) if kept_t.size else last_t
                 keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
                 if rows.q is not None:
                     new.append(cv.frame_to_enu(rows.q[keep], frame))
                 pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
-                if "PacketCounter" in rows.ticks and gi.size and pending[0].size:  # keys never decrease
+                if gi.size and pending[0].size:  # keys never decrease
                     yield int((pending[0][0] - axis.start_ns) // block_ns), order, gaps
             if not pending or not pending[0].size:
                 continue
@@ -470,13 +467,12 @@ class XsensMtConverter:
             raise UserError("no input files")
         warnings: list[str] = []
         exports = [Export(p, self.chunk_bytes) for p in paths]
-        seen: dict[str, Path] = {}
+        seen: dict[str, Export] = {}
         counter_notes = []  # where each file's counter warnings go once the file has been read
         for e in exports:
-            if e.name in seen:
-                raise UserError(f"{e.path.name} and {seen[e.name].name} are the same sensor ({e.name}); "
+            if (other := seen.setdefault(e.name, e)) is not e:
+                raise UserError(f"{e.path.name} and {other.path.name} are the same sensor ({e.name}); "
                                 "convert files of one trial, one file per sensor")
-            seen[e.name] = e.path
             if not e.device_id:
                 warnings.append(f"{e.path.name}: no DeviceId in the header or the file name; sensor named {e.name}")
             if e.id_note:

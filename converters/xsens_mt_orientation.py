@@ -35,17 +35,14 @@ def to_quaternion(columns: Mapping[str, NDArray[np.float64]], kind: str) -> NDAr
 
     ``columns`` maps column names to float arrays (Euler angles in degrees).
     """
+    v = np.stack([columns[c] for c in COLUMNS[kind]], axis=1)
     if kind == "quat":
-        q = np.stack([columns[c] for c in QUAT_COLUMNS], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):  # an all-zero row becomes NaN
-            return cv.quat_normalize(q)
-    if kind == "mat":  # Mat[i][j] is row i, column j
-        r = np.stack([np.stack([columns[f"Mat[{i}][{j}]"] for j in (1, 2, 3)], axis=-1) for i in (1, 2, 3)], axis=1)
-        return _matrix_to_quat_nan(r)
-    if kind == "euler":
-        roll, pitch, yaw = (np.radians(columns[c]) for c in EULER_COLUMNS)
-        return _matrix_to_quat_nan(cv.euler_zyx_to_matrix(roll, pitch, yaw))
-    raise ValueError(f"unknown orientation representation {kind!r}; expected one of {tuple(COLUMNS)}")
+            return cv.quat_normalize(v)
+    if kind == "mat":  # written column by column: (n, 9) -> (n, column j, row i) -> (n, row i, column j)
+        return _matrix_to_quat_nan(v.reshape(-1, 3, 3).transpose(0, 2, 1))
+    roll, pitch, yaw = np.radians(v).T
+    return _matrix_to_quat_nan(cv.euler_zyx_to_matrix(roll, pitch, yaw))
 
 
 def _matrix_to_quat_nan(r: NDArray[np.float64]) -> NDArray[np.float64]:
