@@ -16,7 +16,7 @@ the rate, the clock and the heading convention.  This module decides, the same w
 * **samples** (:func:`guarded`): each sensor's time must increase strictly; rows that do not are dropped,
   counted and warned about, and a stream that would lose most of its rows is refused; the doubts of
   :class:`converters.quality.QualityMonitor` (NaN runs, values out of range) become warnings;
-* **metadata** (:func:`recording_info`): the recording's description with converter, version and sources.
+* **metadata** (:func:`build`): the recording's description with converter, version and sources.
 
 A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; the rest is done here.
 """
@@ -44,7 +44,7 @@ from toolkit.conventions import (
 )
 from toolkit.errors import InputFormatError, ParameterError
 from toolkit.limits import RATE_HZ
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo
+from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo, SourceFile
 
 INT64_MAX = (1 << 63) - 1
 
@@ -148,20 +148,6 @@ def apply_placement(sensors: list[SensorInfo], paths: list[Path], options: Conve
         warnings.append(f"{mapping.source} names none of the sensors {', '.join(s.name for s in sensors)}")
 
 
-def recording_info(converter: str, paths: Iterable[Path], options: ConvertOptions, warnings: list[str], *,
-                   subject: str = "subject", **fields: Any) -> RecordingInfo:
-    """The recording's description: subject (``options.subject`` first), converter, version and sources."""
-    return RecordingInfo(subject=sanitize_name(options.subject or subject), converter=converter,
-                         converter_version=__version__, sources=[source_file(Path(p)) for p in paths],
-                         warnings=warnings, **fields)
-
-
-def finish(info: RecordingInfo, sensors: list[SensorInfo], blocks: Iterable[Block],
-           files: dict[str, Path] | None = None) -> Recording:
-    """The recording, its blocks passed through :func:`guarded` (``files``: sensor -> its file, for messages)."""
-    return Recording(info, sensors, guarded(blocks, sensors, info.warnings, files or {}))
-
-
 @dataclass
 class Facts:
     """What a format found in its files, with the clock and frame it settled by :func:`start_time` and
@@ -185,16 +171,22 @@ class Facts:
     extra: dict[str, Any] = field(default_factory=dict)
     other_sources: list[Path] = field(default_factory=list)
     """Files besides the inputs recorded as sources (a column mapping)."""
+    sources: list[SourceFile] | None = None
+    """The sources as the format describes them (its sha256 filled while streaming); None: each input's and
+    other source's name, size and sha256 read here."""
 
 
 def build(facts: Facts, options: ConvertOptions) -> Recording:
     """The recording of a format's facts: the placement applied to its sensors, its description (subject,
-    converter, version, sources) and its blocks passed through :func:`guarded`."""
+    ``options.subject`` first; converter, version, sources) and its blocks passed through :func:`guarded`."""
     apply_placement(facts.sensors, facts.inputs, options, facts.warnings)
-    info = recording_info(facts.converter, [*facts.inputs, *facts.other_sources], options, facts.warnings,
-                          subject=facts.subject, session=facts.session, start_ns=facts.start_ns,
-                          clock_source=facts.clock_source, source_frame=facts.source_frame, extra=facts.extra)
-    return finish(info, facts.sensors, facts.blocks, facts.files)
+    sources = facts.sources if facts.sources is not None else [
+        source_file(Path(p)) for p in [*facts.inputs, *facts.other_sources]]
+    info = RecordingInfo(subject=sanitize_name(options.subject or facts.subject), converter=facts.converter,
+                         converter_version=__version__, sources=sources, warnings=facts.warnings,
+                         session=facts.session, start_ns=facts.start_ns, clock_source=facts.clock_source,
+                         source_frame=facts.source_frame, extra=facts.extra)
+    return Recording(info, facts.sensors, guarded(facts.blocks, facts.sensors, facts.warnings, facts.files))
 
 
 def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[str], files: dict[str, Path]

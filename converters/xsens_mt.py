@@ -486,17 +486,10 @@ class XsensMtConverter:
                 warnings.append(f"{e.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
                                 f"detected {f['detected']} axis; the heading convention is uncertain")
         sensors = [_sensor_info(e, axis, frames[e.name]) for e in exports]
-        boundary.apply_placement(sensors, paths, options, warnings)
         keys = ("header", "detected", "used", "how")
         source_frame = {k: _summary({n: f[k] for n, f in frames.items()}) for k in keys}
         source_frame.update(assumed=any(f["assumed"] for f in frames.values()),
                             sensors={n: {k: f[k] for k in keys} for n, f in frames.items()})
-        info = boundary.recording_info(
-            NAME, [], options, warnings, session=sanitize_name(_session_name(paths)), start_ns=axis.start_ns,
-            clock_source=axis.clock_source, source_frame=source_frame,
-            extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
-                   "mag_scale": 1.0})
-        info.sources = [e.source for e in exports]  # name and size now, sha256 once read (one pass per file)
 
         def blocks() -> Iterator[Block]:
             streams = [e.blocks(axis, frames[e.name]["used"], i, options.block_s) for i, e in enumerate(exports)]
@@ -507,7 +500,13 @@ class XsensMtConverter:
                 warnings[at:at] = e.counter_warnings()
 
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
-        return boundary.finish(info, sensors, blocks(), {e.name: e.path for e in exports})
+        return boundary.build(boundary.Facts(
+            NAME, inputs=paths, sensors=sensors, blocks=blocks(), files={e.name: e.path for e in exports},
+            start_ns=axis.start_ns, clock_source=axis.clock_source, source_frame=source_frame, warnings=warnings,
+            session=sanitize_name(_session_name(paths)),
+            sources=[e.source for e in exports],  # name and size now, sha256 once read (one pass per file)
+            extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
+                   "mag_scale": 1.0}), options)
 
 
 CONVERTER = registry.register(XsensMtConverter())
