@@ -251,9 +251,7 @@ def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
             raise InputFormatError(path, f"column names must be unique; repeated: {', '.join(dup)}", line=first)
-    else:
-        if len(lines) <= first:
-            raise InputFormatError(path, "expected data rows, found none", line=first + 1)
+    else:  # lines[first] exists (checked above)
         names = [f"column {i}" for i in range(len(_split_cells(lines[first], m.delimiter)))]
     data = [ln for ln in lines[first:] if ln.strip()]
     if not data:

@@ -207,10 +207,10 @@ def _gyro_scale(f: DotFile) -> tuple[float, str]:
 class _FileState:
     """Streaming state of one export: counters, gap and doubt counts, the first row of each kind of doubt."""
 
-    def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int, stf_base: int):
+    def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int):
         self.f = f
         self.sensor = sensor
-        self.offset_ns = np.int64(offset_ns + stf_base * 1000)
+        self.offset_ns = np.int64(offset_ns)
         """ns of SampleTimeFine 0 on this export's unwrapped axis."""
         period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
         self.time = CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
@@ -304,10 +304,10 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
 
 
 def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings: list[str]
-           ) -> tuple[list[int], list[int], str]:
-    """Each export's ns offset (``t = offset + (SampleTimeFine + base) · 1000``), its base on the shared
-    unwrapped axis, and the clock source: ``start_ns``, else the header StartTime (one session offset, their
-    median, when the sensors are synced)."""
+           ) -> tuple[list[int], int, str]:
+    """Each export's ns offset (``t = offset + SampleTimeFine · 1000``, SampleTimeFine on the axis the synced
+    sensors share), the recording's start (ns) and the clock source: ``start_ns``, else the header StartTime
+    (one session offset, their median, when the sensors are synced)."""
     # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
     ref = files[0].first_stf
     mod = 1 << TIME_BITS
@@ -334,9 +334,9 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
         else:
             offsets = own
             clock = "header StartTime (GMT offset applied) + SampleTimeFine (µs), per sensor"
-    for f, off, b in zip(files, offsets, bases, strict=True):
-        check_log_time(off + (f.first_stf + b) * 1000, f"{f.path.name}: start time")
-    return offsets, bases, clock
+    offsets = [off + b * 1000 for off, b in zip(offsets, bases, strict=True)]
+    return offsets, min(check_log_time(off + f.first_stf * 1000, f"{f.path.name}: start time")
+                        for f, off in zip(files, offsets, strict=True)), clock
 
 
 def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warnings: list[str]) -> SensorInfo:
@@ -379,14 +379,14 @@ class XsensDotConverter:
         detected = {f.path.name: _read_head(f) for f in files}
         warnings: list[str] = []
         synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
-        offsets, bases, clock = _clock(files, synced, options, warnings)
+        offsets, start_ns, clock = _clock(files, synced, options, warnings)
 
         frame, _ = boundary.choose_frame(options, None, "ENU", "documented")
         used: set[str] = set()
         sensors, states = [], []
-        for f, off, b in zip(files, offsets, bases, strict=True):
+        for f, off in zip(files, offsets, strict=True):
             sensors.append(_sensor_info(f, used, detected[f.path.name], warnings))
-            states.append(_FileState(f, sensors[-1], off, b))
+            states.append(_FileState(f, sensors[-1], off))
 
         det_frames = {d[0] for d in detected.values() if d is not None}
         source_frame = {
@@ -403,8 +403,7 @@ class XsensDotConverter:
         per_block = boundary.seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
         return boundary.build(boundary.Facts(
             NAME, inputs=[f.path for f in files], sensors=sensors, blocks=_blocks(states, frame, per_block, warnings),
-            files={s.name: f.path for s, f in zip(sensors, files, strict=True)}, warnings=warnings,
-            start_ns=int(min(off + (f.first_stf + b) * 1000 for f, off, b in zip(files, offsets, bases, strict=True))),
+            files={s.name: f.path for s, f in zip(sensors, files, strict=True)}, warnings=warnings, start_ns=start_ns,
             clock_source=clock, source_frame=source_frame, session=files[0].header.get("StartTime", "").split(" ")[0],
             extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": GRAVITY}), options)
 
