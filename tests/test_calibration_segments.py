@@ -119,6 +119,37 @@ def test_change_points_found_within_one_window(t1: float, length: float, directi
     assert np.all(np.min(np.abs(found[:, None] - true[None, :]), axis=1) <= 2 * seg.MIN_SEGMENT_S), found
 
 
+def test_damaged_rows_are_not_summed_and_warn_nothing() -> None:
+    # a damaged or saturated export can carry finite values far beyond any field (1e200 squared twice
+    # overflows); such rows are left out like NaN rows, so the change points are those of the clean rows
+    t, _, raw, _ = magnet_recording()
+    clean = ChangePointDetector()
+    clean.add(raw, t)
+    damaged = raw.copy()
+    damaged[1::97] = [1e200, -1e200, 3.0]
+    damaged[6::97] = np.nan
+    keep = np.ones(t.size, dtype=bool)
+    keep[1::97] = keep[6::97] = False
+    expected = ChangePointDetector()
+    expected.add(raw[keep], t[keep])
+    det = ChangePointDetector()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        det.add(damaged, t)
+        found = det.finish()
+    assert found == expected.finish()
+    assert [c.t_ns for c in found] == [c.t_ns for c in clean.finish()]
+    # the whole fit too: a damaged acc row is not quasi-static, a damaged mag row is in no cell
+    t, acc, raw, _ = magnet_recording()
+    bad_acc, bad_mag = acc.copy(), raw.copy()
+    bad_acc[1::97], bad_mag[1::97] = 1e200, 1e200
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        warnings.simplefilter("ignore", MagCalibrationWarning)
+        cal = fit_segmented_mag_calibration(bad_acc, bad_mag, FS, t_ns=t)
+    assert [c.t_ns for c in cal.change_points] == [c.t_ns for c in clean.finish()]
+
+
 def test_no_change_is_one_stretch_identical_to_the_single_fit() -> None:
     acc, raw, _ = recording(30_000, D_SOFT, B_HARD, NOISE)
     t = times(raw.shape[0])

@@ -365,8 +365,7 @@ def check_run(command: str, args: list[str], r, caught: list, ex: Example) -> No
 @given(data=st.data())
 def test_every_command_survives_random_options_and_files(corpus, command, data):
     per_command = BUDGET_S / len(COMMANDS)
-    if _SPENT.get(command, 0.0) > per_command or sum(_SPENT.values()) > BUDGET_S:
-        return  # this command's share of the budget is spent: the remaining examples pass without running
+    spent = _SPENT.get(command, 0.0) > per_command or sum(_SPENT.values()) > BUDGET_S
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
@@ -377,6 +376,11 @@ def test_every_command_survives_random_options_and_files(corpus, command, data):
         for p in ex.inputs:
             if p.exists() and p not in ex.protected and not (command == "process" and "--force" in args):
                 ex.protect(p)
+        if spent:
+            # This command's share of the budget is spent: the example is still drawn in full (Hypothesis
+            # replays choice prefixes, and an example that stopped drawing early would look like a flaky
+            # strategy), but the command is not run.
+            return
         cwd = os.getcwd()
         os.chdir(root)  # default outputs (view's NAME.rrd, relative names) land in the example's folder
         old = signal.signal(signal.SIGALRM, _alarm)

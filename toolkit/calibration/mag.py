@@ -240,9 +240,9 @@ class MagCalibrationFitter:
         m, a = m[fin], a[fin]
         if m.shape[0] == 0:
             return
-        na = np.linalg.norm(a, axis=1)
-        static = np.isfinite(na) & (np.abs(na - self.g) < STATIC_ACC_TOL)
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # a damaged acc row: not static
+            na = np.linalg.norm(a, axis=1)
+            static = np.isfinite(na) & (np.abs(na - self.g) < STATIC_ACC_TOL)
             au = np.where(static[:, None], a / na[:, None], 0.0)
         keys, ok = _cell_keys(m, self.edge)
         m, static, au = m[ok], static[ok], au[ok]

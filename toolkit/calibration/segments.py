@@ -72,6 +72,9 @@ PAIR_GRID = 64
 searched when no single change point explains a step; the refinement then places them to the window."""
 GUARD_S = 0.5
 """Samples this close to a change point (seconds) are fitted on by neither stretch."""
+FIELD_LIMIT = 1e3
+"""Largest component (field units, ‖m‖ ≈ 1) of a row the detector sums: beyond it the row is no field reading
+(a damaged or saturated value) and, squared twice in the sums, would overflow them."""
 _NU = 9
 """Terms of the linear ellipsoid model u(m)."""
 
@@ -138,7 +141,7 @@ class ChangePointDetector:
         t = np.concatenate([p[0] for p in self._pending])
         m = np.concatenate([p[1] for p in self._pending])
         self._pending, self._pending_rows = [], 0
-        fin = np.all(np.isfinite(m), axis=1)
+        fin = np.all(np.abs(m) < FIELD_LIMIT, axis=1)  # NaN and inf compare False
         t, m = t[fin], m[fin]
         if t.size == 0:
             return
