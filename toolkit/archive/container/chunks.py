@@ -125,22 +125,16 @@ class ChunkDecoder:
 
     def tables(self, cis: list[Any]) -> Iterator[tuple[Any, RecordTable, Callable[[], None]]]:
         """``(chunk index, record table, confirm)`` of each chunk in turn.  While the caller decodes a chunk, its
-        CRC is computed and the next chunk is decompressed on threads (zlib and zstd release the GIL); the
-        caller calls ``confirm()`` before it uses what it decoded (it raises on a CRC mismatch), and a damaged
-        table is reported as the CRC's error when the CRC is what failed."""
+        CRC is computed on a thread (zlib releases the GIL); the caller calls ``confirm()`` before it uses
+        what it decoded (it raises on a CRC mismatch), and a damaged table is reported as the CRC's error when
+        the CRC is what failed.  Decompression stays on the caller's thread: decompressing the next chunk on
+        a pool thread put each chunk's buffer in that thread's malloc arena, and a day-long ``process`` then
+        peaked 18 % above an hour-long one (tests/test_streaming_memory.py)."""
         pool = _CHUNK_POOL.get()
-        ahead: Future[bytes] | None = None
-        raws = [self._read(cis[0])] if cis else []
-        if cis:
-            ahead = pool.submit(self._inflate, cis[0], raws[0])
-        for k, ci in enumerate(cis):
-            raw = raws[k]
-            data = ahead.result() if ahead is not None else b""
+        for ci in cis:
+            raw = self._read(ci)
+            data = self._inflate(ci, raw)
             crc = pool.submit(zlib.crc32, data) if raw[3] else None
-            if k + 1 < len(cis):
-                raws.append(self._read(cis[k + 1]))
-                ahead = pool.submit(self._inflate, cis[k + 1], raws[k + 1])
-            raws[k] = None  # type: ignore[call-overload]
 
             def confirm(crc: Future[int] | None = crc, want: int = raw[3], ci: Any = ci) -> None:
                 if crc is not None and crc.result() != want:
