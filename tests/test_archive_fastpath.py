@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from helpers.archive_v2_oracle import imu_message
+from helpers.archive_v2_oracle import imu_message, uvarint
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -244,5 +244,32 @@ def test_a_v1_column_running_past_its_message_is_malformed(length: int) -> None:
     key_len.append(n)
     data = wire.encode_string(1, "S1") + bytes(key_len) + struct.pack("<2q", T0, T0 + 1)
     buf = np.frombuffer(bytearray(data + bytes(64)), dtype=np.uint8)  # the next message's bytes follow
+    with pytest.raises(codec.DecodeError, match="malformed"):
+        codec.decode_messages(codec.IMU_SCHEMA_V1, buf, np.array([0]), np.array([len(data)]))
+
+
+
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(0, 2**63 - 1), cut=st.integers(0, 9), junk=st.binary(min_size=10, max_size=10))
+def test_get_varint_reads_within_its_end(n: int, cut: int, junk: bytes) -> None:
+    """A whole varint reads back (position just after it); one cut short by ``end`` says so with position
+    ``end + 1`` whatever the bytes after it (v1's reader used to read up to nine bytes past a message)."""
+    enc = uvarint(n)
+    buf = np.frombuffer(enc + junk, dtype=np.uint8)
+    assert wire.get_varint(buf, 0, len(enc)) == (n, len(enc))
+    end = min(cut, len(enc) - 1)
+    assert wire.get_varint(buf, 0, end)[1] == end + 1
+
+
+@pytest.mark.parametrize("tail", [bytes([0x92]), bytes([(2 << 3) | 2, 0xC0]), bytes([0x08, 0xFF, 0xFF])],
+                         ids=["key", "length", "varint value"])
+def test_a_v1_varint_cut_by_the_message_end_is_malformed(tail: bytes) -> None:
+    """A varint whose continuation bit is still set at the message's end is refused, the message's end
+    bounding the read (the bytes after the message would complete the varint)."""
+    data = wire.encode_string(1, "S1") + tail
+    after = bytes([0x01]) + bytes(63)
+    buf = np.frombuffer(bytearray(data + after), dtype=np.uint8)
     with pytest.raises(codec.DecodeError, match="malformed"):
         codec.decode_messages(codec.IMU_SCHEMA_V1, buf, np.array([0]), np.array([len(data)]))

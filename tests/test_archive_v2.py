@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.archive_v2_oracle import column_values, imu_message, orientation_message
+from helpers.archive_v2_oracle import column_values, imu_message, orientation_message, uvarint
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -401,13 +401,6 @@ def test_many_messages_decoded_on_threads_match_the_oracle_row_for_row() -> None
         assert done and os.waitstatus_to_exitcode(status) == 0
 
 
-def _uvarint(n: int) -> bytes:
-    out = bytearray()
-    while n >= 0x80:
-        out.append((n & 0x7F) | 0x80)
-        n >>= 7
-    return bytes(out + bytes([n]))
-
 
 @pytest.mark.parametrize("column", [False, True], ids=["message field", "column field"])
 def test_a_length_of_2_to_the_63_or_more_is_malformed_not_a_step_back(column: bool) -> None:
@@ -415,10 +408,10 @@ def test_a_length_of_2_to_the_63_or_more_is_malformed_not_a_step_back(column: bo
     refused as malformed; it used to send the walk back to the field's key, forever."""
     back = 2**64 - 11
     if column:  # inside the time Column: a residual field (3) pointing back
-        inner = bytes([0x1A]) + _uvarint(back) + bytes(8)
-        data = wire.encode_string(1, "S") + bytes([0x12]) + _uvarint(len(inner)) + inner
+        inner = bytes([0x1A]) + uvarint(back) + bytes(8)
+        data = wire.encode_string(1, "S") + bytes([0x12]) + uvarint(len(inner)) + inner
     else:  # an unknown field (4) of the message
-        data = wire.encode_string(1, "S") + bytes([0x22]) + _uvarint(back) + bytes(8)
+        data = wire.encode_string(1, "S") + bytes([0x22]) + uvarint(back) + bytes(8)
     buf = np.frombuffer(bytearray(data), dtype=np.uint8)
     with pytest.raises(DecodeError, match="malformed"):
         decode_messages(IMU_SCHEMA, buf, np.array([0]), np.array([buf.size]))

@@ -45,3 +45,12 @@ def orientation_message(data: bytes) -> dict[str, np.ndarray]:
     m = message_class(ORIENTATION_SCHEMA).FromString(data)
     return {"t_ns": column_values(m.timestamp_ns, integers=True),
             "q": np.stack([column_values(getattr(m, a)) for a in "wxyz"], axis=1)}
+
+
+def uvarint(n: int) -> bytes:
+    """Protobuf's base-128 varint of ``n >= 0``, least significant group first (written out by hand)."""
+    out = bytearray()
+    while n >= 0x80:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    return bytes(out + bytes([n]))

@@ -89,18 +89,20 @@ def _next_field(buf, q, end):  # noqa: ANN001, ANN202
     """The field at ``buf[q:end]`` as ``(number, wire type, value start, value end)``, the value of a
     length-delimited field being its payload.  Value end ERR_WIRE_TYPE: a wire type protobuf does not have;
     ERR_MALFORMED: the field runs past ``end``."""
-    key, q = get_varint(buf, q)
+    key, q = get_varint(buf, q, end)
     wt = key & 7
     f = key >> 3
+    if q > end:
+        return f, wt, q, ERR_MALFORMED
     if wt == 2:
-        ln, q = get_varint(buf, q)
+        ln, q = get_varint(buf, q, end)
         e = q + ln if 0 <= ln <= end - q else ERR_MALFORMED
     elif wt == 1:
         e = q + 8
     elif wt == 5:
         e = q + 4
     elif wt == 0:
-        e = get_varint(buf, q)[1]
+        e = get_varint(buf, q, end)[1]
     else:
         return f, wt, q, ERR_WIRE_TYPE
     return f, wt, q, e if e <= end else ERR_MALFORMED

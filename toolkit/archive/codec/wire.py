@@ -57,14 +57,16 @@ def varint_len(v):  # noqa: ANN001, ANN201
 
 
 @njit(cache=True, inline="always")
-def get_varint(buf, p):  # noqa: ANN001, ANN201
-    """``(value, next position)`` of the unsigned varint at ``buf[p:]`` (at most 10 bytes)."""
+def get_varint(buf, p, end):  # noqa: ANN001, ANN201
+    """``(value, next position)`` of the unsigned varint at ``buf[p:end]`` (at most 10 bytes); a varint that
+    runs to ``end`` unfinished gives position ``end + 1``, past ``end``, and reads nothing beyond it."""
     v = np.int64(0)
     shift = 0
-    while True:
+    while p < end:
         b = buf[p]
         p += 1
         v |= (np.int64(b) & 0x7F) << shift
         if b < 0x80 or shift >= 63:
             return v, p
         shift += 7
+    return v, end + 1
