@@ -17,8 +17,8 @@ from helpers.peak_rss import HAS_PROC, run_gyrofree
 pytestmark = pytest.mark.skipif(not HAS_PROC, reason="peak RSS is read from /proc")
 
 SLACK = 48 * 2**20
-"""Bytes: allocator and import noise between two runs of the same command, plus what grows with the number
-of messages by MCAP's design (the writer keeps every chunk's message index for the summary it writes last).
+"""Bytes: allocator and import noise between two runs of the same command, plus a growth with the length that
+is not yet explained (index entries the MCAP summary needs grow with the messages; not measured apart).
 Measured day - hour: process 27-60 MiB (with the default mag calibration), export ~21, simulate ~8; a day's
 samples kept in memory would be >= 300 MiB more."""
 
