@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.calibration.mag import MERGE_ROWS, MagCalibration, MagCalibrationFitter, MagCalibrationWarning
@@ -85,6 +86,20 @@ def _design(m: NDArray[np.float64]) -> NDArray[np.float64]:
     xx, yy, zz = x * x, y * y, z * z
     return np.stack([xx + yy - 2 * zz, xx - 2 * yy + zz, 2 * x * y, 2 * x * z, 2 * y * z, 2 * x, 2 * y, 2 * z,
                      np.ones_like(x), xx + yy + zz], axis=1)
+
+
+@njit(cache=True)
+def _window_outer_sums(d, inv, n_windows):  # noqa: ANN001, ANN202
+    """``out[w] = Σ d[r] d[r]ᵀ`` over the rows ``r`` of window ``inv[r] = w``, summed in row order."""
+    k = d.shape[1]
+    out = np.zeros((n_windows, k, k))
+    for r in range(d.shape[0]):
+        w = inv[r]
+        for i in range(k):
+            di = d[r, i]
+            for j in range(k):
+                out[w, i, j] += di * d[r, j]
+    return out
 
 
 def _sse(s: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -148,10 +163,8 @@ class ChangePointDetector:
         assert self.origin is not None
         ids = (t - self.origin) // self.win_ns
         u, inv = np.unique(ids, return_inverse=True)
-        d = _design(m)
-        outer = (d[:, :, None] * d[:, None, :]).reshape(-1, (_NU + 1) ** 2)
-        s = np.stack([np.bincount(inv, weights=outer[:, k], minlength=u.size) for k in range(outer.shape[1])], axis=1)
-        self._append(u, s.reshape(-1, _NU + 1, _NU + 1), np.bincount(inv, minlength=u.size).astype(np.float64))
+        s = _window_outer_sums(_design(m), inv.reshape(-1), u.size)
+        self._append(u, s, np.bincount(inv.reshape(-1), minlength=u.size).astype(np.float64))
 
     def _append(self, ids: NDArray[np.int64], sums: NDArray[np.float64], n: NDArray[np.float64]) -> None:
         ids_all = np.concatenate([self.ids, ids])
