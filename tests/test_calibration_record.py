@@ -120,6 +120,22 @@ def test_process_reuses_a_stored_calibration_and_none_copies_it(distorted: tuple
                                    atol=1e-12)
 
 
+def test_process_auto_fits_nothing_when_no_estimator_reads_the_calibration(
+        distorted: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path) -> None:
+    src, acc, raw = distorted
+    out = tmp_path / "seed.mcap"
+    rep = process(src, out, [("seed", {})], mag_calibration="auto")
+    assert rep.calibration == [] and read_records([out]) == {}
+    assert [c.mag_calibration for c in rep.channels] == [""]
+    with Archive(out) as a:
+        np.testing.assert_allclose(a.read_orientation("S1", "seed").q, toolkit.estimate("seed", acc, raw, FS),
+                                   atol=1e-12)
+    # the same estimator asking for it gets it fitted and stored
+    rep = process(src, tmp_path / "seed_on.mcap", [("seed", {"mag_calibration": "on"})], mag_calibration="auto")
+    assert rep.channels[0].mag_calibration == "/P1/S1/calibration/mag"
+    assert list(read_records([tmp_path / "seed_on.mcap"])) == ["S1"]
+
+
 def test_process_auto_on_a_still_sensor_reports_why_and_stores_nothing(tmp_path: Path) -> None:
     n = 3000
     acc = np.tile([0.0, 0.0, 9.81], (n, 1))

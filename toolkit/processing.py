@@ -261,10 +261,11 @@ def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None
     """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
 
     ``specs`` are estimator specs (see :func:`toolkit.estimators.registry.parse_spec`); None runs the
-    defaults.  ``mag_calibration`` ``auto`` (the default): every sensor whose estimators read mag gets a
+    defaults.  ``mag_calibration`` ``auto`` (the default): every sensor with an estimator that uses the
+    calibrated field (:meth:`Estimator.uses_mag_calibration`; not ``seed`` as published) gets a
     magnetometer calibration — the one stored in the input, else one fitted from the recording per stretch of
-    constant distortion and stored in the output (:mod:`toolkit.calibration.record`) — and estimators that
-    use it (:meth:`Estimator.uses_mag_calibration`) get the corrected field; ``none``: the field as stored
+    constant distortion and stored in the output (:mod:`toolkit.calibration.record`) — and those estimators
+    get the corrected field; ``none``: the field as stored
     (stored calibrations are copied either way).
     ``workers`` threads estimate different sensors at once (0: one per core, at most one per sensor).
     ``on_samples(n)`` is called as input samples are consumed (progress).
@@ -293,10 +294,24 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     todo, skipped = plan(archive, specs, sensors)
     report = ProcessReport(output=output, skipped=skipped)
     subject = archive.subject
+    estimators: dict[str, list[tuple[EstimatorSpec, Estimator]]] = {}
+    for sensor in archive.sensors:
+        if not todo.get(sensor.name):
+            continue
+        fs = sensor_rate(archive, sensor)
+        for spec in todo[sensor.name]:
+            try:
+                est = spec.cls(fs, **spec.params)
+            except ValueError as e:
+                raise ParameterError("estimators", str(e), str(spec)) from None
+            estimators.setdefault(sensor.name, []).append((spec, est))
     stored = calibration_record.read_records(archive.paths)
     calibrations: dict[str, SegmentedMagCalibration] = {}
     if mag_calibration == "auto":
-        with_mag = [s.name for s in archive.sensors if todo.get(s.name) and "mag" in sensor_channels(archive, s)]
+        # Only sensors with an estimator that reads the corrected field are calibrated: fitting costs two more
+        # passes over the sensor's imu channel, wasted on estimators that read the field as stored (seed).
+        with_mag = [s.name for s in archive.sensors if "mag" in sensor_channels(archive, s)
+                    and any(est.uses_mag_calibration() for _, est in estimators.get(s.name, ()))]
         calibrations = {s: stored[s] for s in with_mag if s in stored}
         report.calibration = [f"{s}: stored mag calibration reused ({calibration_record.describe(c)})"
                               for s, c in calibrations.items()]
@@ -306,15 +321,8 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     records = {**stored, **calibrations}
     channels: dict[str, list[_Channel]] = {}
     for sensor in archive.sensors:
-        if not todo.get(sensor.name):
-            continue
-        fs = sensor_rate(archive, sensor)
-        for spec in todo[sensor.name]:
+        for spec, est in estimators.get(sensor.name, ()):
             cls = spec.cls
-            try:
-                est = cls(fs, **spec.params)
-            except ValueError as e:
-                raise ParameterError("estimators", str(e), str(spec)) from None
             used = [c for c in (*cls.inputs, *cls.optional_inputs) if c in sensor_channels(archive, sensor)]
             topic = orientation_topic(subject, sensor.name, spec.name)
             rep = ChannelReport(topic, sensor.name, cls.name, dict(est.params), used, source=spec.name)

@@ -40,12 +40,13 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Replace an existing output (also the input itself)."),
         workers: int = typer.Option(0, "--workers", "-j", min=0, help="Threads estimating sensors in parallel "
                                     "(0: one per CPU core, at most one per sensor)."),
-        mag_calibration: str = typer.Option("auto", "--mag-calibration", help="auto (default): calibrate each "
-                                            "sensor's magnetometer (hard and soft iron) with the calibration stored "
+        mag_calibration: str = typer.Option("auto", "--mag-calibration", help="auto (default): calibrate the "
+                                            "magnetometer (hard and soft iron) of each sensor with an estimator that "
+                                            "reads the corrected field (not seed unless seed:mag_calibration=on), "
+                                            "with the calibration stored "
                                             "in the input, else one fitted from the recording per stretch of "
                                             "constant distortion (stored in the output as "
-                                            "/<subject>/<sensor>/calibration/mag), and feed the corrected field to "
-                                            "the estimators that read mag (seed only with seed:mag_calibration=on); "
+                                            "/<subject>/<sensor>/calibration/mag), and feed it to those estimators; "
                                             "none: the field as stored."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary on stderr."),
         list_: bool = typer.Option(False, "--list", help="List the estimators, their inputs and parameters."),
