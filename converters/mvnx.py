@@ -27,18 +27,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import boundary
-from converters.csv_stream import is_number
+from converters.csv_stream import cut_blocks, is_number
 from converters.registry import ConvertOptions, register
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
 from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.inputs import open_input
-from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, SensorInfo
+from toolkit.model import Block, Recording, SensorInfo
 
-SENSOR_ELEMENTS: dict[str, int] = {"sensorAcceleration": 3, "sensorFreeAcceleration": 3,
-                                   "sensorAngularVelocity": 3, "sensorMagneticField": 3, "sensorOrientation": 4}
-SEGMENT_ELEMENTS: dict[str, int] = {"orientation": 4}
-"""Element of a normal frame -> numbers per sensor (per segment)."""
+ELEMENTS: dict[str, tuple[str, int]] = {"sensorAcceleration": ("sensor", 3), "sensorFreeAcceleration": ("sensor", 3),
+                                         "sensorAngularVelocity": ("sensor", 3), "sensorMagneticField": ("sensor", 3),
+                                         "sensorOrientation": ("sensor", 4), "orientation": ("segment", 4)}
+"""Element of a normal frame -> whose numbers it holds (each sensor's or each segment's) and how many per one."""
 GRAVITY_REBUILD = cv.GRAVITY
 """m/s² added back (along global +z) when rebuilding the specific force from free acceleration."""
 DETECT_FRAMES = 600
@@ -56,7 +56,8 @@ def _local(tag: str) -> str:
 
 @dataclass
 class MvnxHeader:
-    """What precedes the frames, filled in while the frames are read (the calibration counts, at the end)."""
+    """What precedes the frames, filled in while the frames are read (the calibration counts, at the end), and
+    what :func:`_layout` and :func:`_describe` decide from it and the first frames."""
 
     version: str = ""
     mvn: dict[str, str] = field(default_factory=dict)
@@ -70,6 +71,19 @@ class MvnxHeader:
     elements: list[str] = field(default_factory=list)
     """Child elements of the first normal frame, in order."""
     calibration: Counter = field(default_factory=Counter)
+    read: list[str] = field(default_factory=list)
+    """The elements converted, sensors' (in :data:`ELEMENTS` order) then segments'."""
+    segment_labels: list[str] = field(default_factory=list)
+    rate_hz: float | None = None
+    frame: str = "NWU"
+    acc_from: str | None = None
+    epoch0_ns: int = 0
+    """Absolute time (ns) of ``time = 0``."""
+    index0: int | None = None
+    time0_ms: float = 0.0
+    warned_index: bool = False
+    last: tuple[int, str | None, str | None] | None = None
+    """The last frame read: its time (ns), index and time attributes."""
 
 
 def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
@@ -127,9 +141,7 @@ def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
         except LookupError as e:  # an <?xml encoding="..."?> that Python does not know
             raise InputFormatError(path, f"the XML declaration names an encoding Python does not know ({e}); "
                                    "expected UTF-8 or another standard encoding", line=1) from None
-    if not seen_root:
-        raise InputFormatError(path, "no <mvnx> root element; expected an MVNX file")
-    if frames_el is None:
+    if frames_el is None:  # (a file without a root element is a ParseError above)
         raise InputFormatError(path, "no <frames> element; expected mvnx → subject → frames")
 
 
@@ -145,55 +157,37 @@ def _bad_frame(path: Path, frames: list[Frame], i: int, message: str) -> None:
     raise InputFormatError(path, f"frame index={idx} time={tm}: {message}", line=line)
 
 
-@dataclass
-class _Plan:
-    """What the header and the first frames decided: the elements read, the labels, the frame and the clock."""
-
-    sensors: list[str]
-    segments: list[str]
-    elements: list[str]
-    """The elements converted, sensors' (in :data:`SENSOR_ELEMENTS` order) then segments'."""
-    rate_hz: float | None
-    frame: str = "NWU"
-    acc_from: str | None = None
-    epoch0_ns: int = 0
-    """Absolute time (ns) of ``time = 0``."""
-    index0: int | None = None
-    time0_ms: float = 0.0
-    warned_index: bool = False
-
-
-def _layout(path: Path, h: MvnxHeader) -> _Plan:
-    elements = [e for e in [*SENSOR_ELEMENTS, *SEGMENT_ELEMENTS] if e in h.elements]
-    if not elements:
-        raise InputFormatError(path, f"normal frames carry none of {', '.join([*SENSOR_ELEMENTS, *SEGMENT_ELEMENTS])}"
-                               f" (found {', '.join(h.elements) or 'nothing'})")
+def _layout(path: Path, h: MvnxHeader) -> None:
+    """Check the header and decide the elements read, the labels and the rate."""
+    h.read = [e for e in ELEMENTS if e in h.elements]
+    if not h.read:
+        raise InputFormatError(path, f"normal frames carry none of {', '.join(ELEMENTS)} (found "
+                               f"{', '.join(h.elements) or 'nothing'})")
     rate = h.subject.get("frameRate")
     try:
         rate_hz = float(rate) if rate else None
     except ValueError:
         raise InputFormatError(path, f"subject frameRate={rate!r}; expected a rate in Hz") from None
-    rate_hz = boundary.check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
-    segments = [lab for lab, _ in h.segments]
-    for what, labels, count_attr in (("segment", segments, "segmentCount"), ("sensor", h.sensors, "sensorCount")):
+    h.rate_hz = boundary.check_rate(rate_hz if rate_hz and rate_hz > 0 else None, path, "subject frameRate")
+    h.segment_labels = [lab for lab, _ in h.segments]
+    for what, labels, count_attr in (("segment", h.segment_labels, "segmentCount"), ("sensor", h.sensors,
+                                                                                     "sensorCount")):
         declared = h.frames.get(count_attr) or (h.subject.get(count_attr) if what == "segment" else None)
         if declared and not declared.strip().isdigit():
             raise InputFormatError(path, f"{count_attr}={declared!r}; expected a whole number")
         if declared and labels and int(declared) != len(labels):
             raise InputFormatError(path, f"{count_attr}={declared} but {len(labels)} <{what}> labels; expected "
                                    "them to agree")
-    return _Plan(list(h.sensors), segments, elements, rate_hz)
 
 
-def _decode(path: Path, frames: list[Frame], plan: _Plan) -> dict[str, NDArray[np.float64]]:
+def _decode(path: Path, frames: list[Frame], h: MvnxHeader) -> dict[str, NDArray[np.float64]]:
     """Element texts of a block -> arrays ``(frames, count, width)``; the first block's counts name unlabelled
     sensors and segments (``sensor1``, ...)."""
     out: dict[str, NDArray[np.float64]] = {}
-    for name in plan.elements:
-        width = SENSOR_ELEMENTS.get(name) or SEGMENT_ELEMENTS[name]
-        what = "sensor" if name in SENSOR_ELEMENTS else "segment"
+    for name in h.read:
+        what, width = ELEMENTS[name]
         texts = [texts.get(name) for _, texts in frames]
-        labels = plan.sensors if what == "sensor" else plan.segments
+        labels = h.sensors if what == "sensor" else h.segment_labels
         if None in texts:
             _bad_frame(path, frames, texts.index(None), f"has no <{name}> element; expected it in every normal "
                        "frame like the first")
@@ -274,15 +268,15 @@ def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, o
     return clock, epoch0
 
 
-def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray], first: list[Frame],
+def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list[Frame],
               options: ConvertOptions) -> boundary.Facts:
-    """The recording's facts but its blocks: the sensors and the descriptions; decides ``plan``'s frame,
+    """The recording's facts but its blocks: the sensors and the descriptions; decides ``h``'s frame,
     acceleration source and clock."""
     warnings: list[str] = []
     subj = h.subject
-    plan.time0_ms = _num(path, first, 0, "time")
-    plan.index0 = int(_num(path, first, 0, "index")) if first[0][0].get("index") not in (None, "") else None
-    clock, plan.epoch0_ns = _clock(path, first, subj, plan.time0_ms, options, warnings)
+    h.time0_ms = _num(path, first, 0, "time")
+    h.index0 = int(_num(path, first, 0, "index")) if first[0][0].get("index") not in (None, "") else None
+    clock, h.epoch0_ns = _clock(path, first, subj, h.time0_ms, options, warnings)
 
     detected = err = mag_mag = None  # heading frame from the magnetometer rotated into MVN's global frame
     if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
@@ -292,45 +286,44 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
             mag_mag = cv.robust_field_scale(m)
         except ValueError:
             pass
-    plan.frame, how = boundary.choose_frame(options, detected, "NWU",
-                                            "MVN default: x = magnetic north, y = west, z = up")
-    plan.acc_from = next((e for e in ("sensorAcceleration", "sensorFreeAcceleration") if e in plan.elements), None)
-    if plan.acc_from == "sensorFreeAcceleration" and "sensorOrientation" not in plan.elements:
+    h.frame, how = boundary.choose_frame(options, detected, "NWU", "MVN default: x = magnetic north, y = west, z = up")
+    h.acc_from = next((e for e in ("sensorAcceleration", "sensorFreeAcceleration") if e in h.read), None)
+    if h.acc_from == "sensorFreeAcceleration" and "sensorOrientation" not in h.read:
         warnings.append("sensorFreeAcceleration without sensorOrientation: cannot rebuild the sensor-frame "
                         "acceleration; no acc channel")
-        plan.acc_from = None
-    channels = tuple(c for c, ok in (("acc", plan.acc_from), ("gyr", "sensorAngularVelocity" in plan.elements),
-                                     ("mag", "sensorMagneticField" in plan.elements)) if ok)
-    has_q = "sensorOrientation" in plan.elements
+        h.acc_from = None
+    channels = tuple(c for c, ok in (("acc", h.acc_from), ("gyr", "sensorAngularVelocity" in h.read),
+                                     ("mag", "sensorMagneticField" in h.read)) if ok)
+    has_q = "sensorOrientation" in h.read
     acc_note = {"sensorAcceleration": "sensorAcceleration (sensor frame, with gravity) as recorded",
                 "sensorFreeAcceleration": f"rebuilt from sensorFreeAcceleration and sensorOrientation: "
                                           f"a_S = R_GS^T (a_free + {GRAVITY_REBUILD} m/s^2 * z_up)",
-                None: "none"}[plan.acc_from]
+                None: "none"}[h.acc_from]
     sensors: list[SensorInfo] = []
-    for lab in plan.sensors if any(e in SENSOR_ELEMENTS for e in plan.elements) else []:
+    for lab in h.sensors if any(ELEMENTS[e][0] == "sensor" for e in h.read) else []:
         sensors.append(SensorInfo(
-            name=sanitize_name(lab), product="Xsens MVN motion tracker", nominal_rate_hz=plan.rate_hz, placement=lab,
+            name=sanitize_name(lab), product="Xsens MVN motion tracker", nominal_rate_hz=h.rate_hz, placement=lab,
             channels=channels, orientation_sources=("reference",) if has_q else (),
-            extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": plan.acc_from ==
+            extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": h.acc_from ==
                    "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
                    "reference": "sensorOrientation (MVN fusion)" if has_q else None}))
-    for lab, sid in (h.segments or [(s, "") for s in plan.segments]) if "orientation" in plan.elements else []:
+    for lab, sid in (h.segments or [(s, "") for s in h.segment_labels]) if "orientation" in h.read else []:
         sensors.append(SensorInfo(
             name=SEGMENT_PREFIX + sanitize_name(lab), product="Xsens MVN body segment (biomechanical model)",
-            nominal_rate_hz=plan.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
+            nominal_rate_hz=h.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
             extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
                    "reference": "segment orientation q_GB from MVN's body model (not a sensor)"}))
 
     keep = options.keep_personal_metadata
     mvnx_meta: dict[str, Any] = {
         "mvnx_version": h.version, "mvn_version": h.mvn.get("version", ""), "mvn_build": h.mvn.get("build", ""),
-        "frame_rate_hz": plan.rate_hz, "segment_count": len(plan.segments), "sensor_count": len(plan.sensors),
+        "frame_rate_hz": h.rate_hz, "segment_count": len(h.segment_labels), "sensor_count": len(h.sensors),
         "joint_count": h.joints,
         **{k: subj[k] for k in ("configuration", "userScenario", "processingQuality", "recDate",
                                 "recDateMSecsSinceEpoch") if k in subj},
         "calibration_frames_skipped": dict(h.calibration),
-        "elements_read": plan.elements, "elements_not_converted": [e for e in h.elements if e not in plan.elements],
-        "gravity_rebuild_m_s2": GRAVITY_REBUILD if plan.acc_from == "sensorFreeAcceleration" else None,
+        "elements_read": h.read, "elements_not_converted": [e for e in h.elements if e not in h.read],
+        "gravity_rebuild_m_s2": GRAVITY_REBUILD if h.acc_from == "sensorFreeAcceleration" else None,
     }
     if keep:
         mvnx_meta.update(subject_label=subj.get("label", ""), originalFilename=subj.get("originalFilename", ""),
@@ -341,9 +334,9 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
                                           if withheld else "none found")
     return boundary.Facts(
         "mvnx", [path], sensors, (), {s.name: path for s in sensors},
-        cv.check_log_time(plan.epoch0_ns + int(round(plan.time0_ms * 1e6)), "recording start"), clock,
+        cv.check_log_time(h.epoch0_ns + int(round(h.time0_ms * 1e6)), "recording start"), clock,
         {"header": "none (MVN: x = magnetic north, y = west, z = up)", "detected": detected,
-         "heading_error_deg": None if err is None else round(err, 2), "used": plan.frame, "how": how,
+         "heading_error_deg": None if err is None else round(err, 2), "used": h.frame, "how": how,
          "assumed": how.startswith("assumed"), "mag_magnitude_au": mag_mag},
         warnings, subject=subj.get("label") if keep and subj.get("label") else "mvn", session=path.stem,
         extra={"mvnx": mvnx_meta, "time": "t0 + (index - index0)/frameRate when it matches the time attribute "
@@ -351,7 +344,7 @@ def _describe(path: Path, h: MvnxHeader, plan: _Plan, arrays: dict[str, NDArray]
                "ms_attribute_max_deviation_ms": None})
 
 
-def _times(path: Path, frames: list[Frame], plan: _Plan, facts: boundary.Facts) -> NDArray[np.int64]:
+def _times(path: Path, frames: list[Frame], h: MvnxHeader, facts: boundary.Facts) -> NDArray[np.int64]:
     """The frames' times in ns: ``index / frameRate`` from the first frame where it agrees with the ``time``
     attribute (ms) within 1 ms, else ``time``; the largest deviation of the ``ms`` attribute is recorded."""
     attr = {k: [a.get(k) for a, _ in frames] for k in ("index", "time", "ms")}
@@ -360,70 +353,65 @@ def _times(path: Path, frames: list[Frame], plan: _Plan, facts: boundary.Facts) 
     except (TypeError, ValueError):
         i = next(i for i, t in enumerate(attr["time"]) if not is_number(t or ""))
         _bad_frame(path, frames, i, f"attribute time={attr['time'][i]!r}; expected ms since the start")
-    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + plan.epoch0_ns) <= cv.LATEST_NS))
+    far = np.flatnonzero(~(np.abs(time_ms * 1e6 + h.epoch0_ns) <= cv.LATEST_NS))
     if far.size:
         _bad_frame(path, frames, int(far[0]), f"attribute time={attr['time'][int(far[0])]!r}: the time is outside "
                    f"{cv.TIME_RANGE_TEXT}; expected ms since the start")
     t = None
-    if plan.rate_hz and plan.index0 is not None:
+    if h.rate_hz and h.index0 is not None:
         try:
-            rel_ns = np.rint((np.array(attr["index"], dtype=np.int64) - plan.index0) * (1e9 / plan.rate_hz)
+            rel_ns = np.rint((np.array(attr["index"], dtype=np.int64) - h.index0) * (1e9 / h.rate_hz)
                              ).astype(np.int64)
         except (TypeError, ValueError):
             rel_ns = None
-        if rel_ns is not None and np.all(np.abs(rel_ns / 1e6 + plan.time0_ms - time_ms) <= 1.0 + 1e-6):
-            t = plan.epoch0_ns + int(round(plan.time0_ms * 1e6)) + rel_ns
-        elif rel_ns is not None and not plan.warned_index:
-            plan.warned_index = True
+        if rel_ns is not None and np.all(np.abs(rel_ns / 1e6 + h.time0_ms - time_ms) <= 1.0 + 1e-6):
+            t = h.epoch0_ns + int(round(h.time0_ms * 1e6)) + rel_ns
+        elif rel_ns is not None and not h.warned_index:
+            h.warned_index = True
             facts.warnings.append("frame time attributes do not follow index/frameRate; used the time "
                                  "attribute (ms resolution) where they differ")
     if t is None:
-        t = plan.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
+        t = h.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
     if any(m not in (None, "") for m in attr["ms"]):
         try:
             ms = np.array([np.nan if m in (None, "") else m for m in attr["ms"]], dtype=np.float64)
-            dev = float(np.nanmax(np.abs(ms - (plan.epoch0_ns / 1e6 + time_ms))))
+            dev = float(np.nanmax(np.abs(ms - (h.epoch0_ns / 1e6 + time_ms))))
             prev = facts.extra.get("ms_attribute_max_deviation_ms") or 0.0
             facts.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
         except ValueError:
             pass
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        _bad_frame(path, frames, i, f"time does not increase (previous frame index={attr['index'][i - 1]} "
-                   f"time={attr['time'][i - 1]}); expected increasing frame times")
+    bad = np.flatnonzero(np.diff(t, prepend=t[0] - 1 if h.last is None else h.last[0]) <= 0)
+    if bad.size:  # the frame before the first is the previous block's last
+        i = int(bad[0])
+        index, time = (attr["index"][i - 1], attr["time"][i - 1]) if i else h.last[1:]  # type: ignore[index]
+        _bad_frame(path, frames, i, f"time does not increase (previous frame index={index} time={time}); expected "
+                   "increasing frame times")
+    h.last = (int(t[-1]), attr["index"][-1], attr["time"][-1])
     return t
 
 
-def _blocks(path: Path, frames: Iterator[Frame], plan: _Plan, facts: boundary.Facts, block_s: float
+def _blocks(path: Path, frames: Iterator[Frame], h: MvnxHeader, facts: boundary.Facts, block_s: float
             ) -> Iterator[Block]:
     """Blocks of ``block_s`` seconds of frames: each sensor's IMU and reference blocks, then the segments'."""
-    per = max(1, int(round(block_s * (plan.rate_hz or 60.0))))
-    q_frame = cv.frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), plan.frame)  # sensor -> ENU = q_frame ⊗ q
+    per = max(1, int(round(block_s * (h.rate_hz or 60.0))))
+    q_frame = cv.frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), h.frame)  # sensor -> ENU = q_frame ⊗ q
     up = np.array([0.0, 0.0, GRAVITY_REBUILD])  # z is up in MVN's frame, whichever way x points
-    last_t: int | None = None
     while block := list(itertools.islice(frames, per)):
-        arrays = _decode(path, block, plan)
-        t = _times(path, block, plan, facts)
-        if last_t is not None and t[0] <= last_t:
-            _bad_frame(path, block, 0, "time does not increase from the previous frame; expected increasing frame "
-                       "times")
-        last_t = int(t[-1])
-        q_src = cv.quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
-        for k, name in enumerate(sanitize_name(lab) for lab in plan.sensors):  # yields nothing without sensor elements
-            acc = arrays["sensorAcceleration"][:, k] if plan.acc_from == "sensorAcceleration" else None
-            if plan.acc_from == "sensorFreeAcceleration":
-                acc = cv.quat_rotate(cv.quat_conj(q_src[:, k]), arrays["sensorFreeAcceleration"][:, k] + up)
-            gyr, mag = (arrays[e][:, k] if e in arrays else None
-                        for e in ("sensorAngularVelocity", "sensorMagneticField"))
-            if acc is not None or gyr is not None or mag is not None:
-                yield ImuBlock(name, t, acc, gyr, mag)
-            if q_src is not None:
-                yield OrientationBlock(name, "reference", t, cv.quat_mul(q_frame, q_src[:, k]))
+        arrays = _decode(path, block, h)
+        t = _times(path, block, h, facts)
+        q = cv.quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
+        acc = arrays.get("sensorAcceleration") if h.acc_from == "sensorAcceleration" else None
+        if h.acc_from == "sensorFreeAcceleration":
+            acc = cv.quat_rotate(cv.quat_conj(q), arrays["sensorFreeAcceleration"] + up)
+        values = (acc, arrays.get("sensorAngularVelocity"), arrays.get("sensorMagneticField"),
+                  None if q is None else cv.quat_mul(q_frame, q))  # each (frames, sensors, 3 or 4) or None
+        rows = [(sanitize_name(lab), *(None if v is None else v[:, k] for v in values))
+                for k, lab in enumerate(h.sensors)]
         if "orientation" in arrays:
-            q_seg = cv.quat_normalize(arrays["orientation"])
-            for k, name in enumerate(SEGMENT_PREFIX + sanitize_name(lab) for lab in plan.segments):
-                yield OrientationBlock(name, "reference", t, cv.quat_mul(q_frame, q_seg[:, k]))
+            q_seg = cv.quat_mul(q_frame, cv.quat_normalize(arrays["orientation"]))
+            rows += [(SEGMENT_PREFIX + sanitize_name(lab), None, None, None, q_seg[:, k])
+                     for k, lab in enumerate(h.segment_labels)]
+        yield from cut_blocks(t, t.size, rows)  # a sensor without IMU elements gives no IMU block
 
 
 class MvnxConverter:
@@ -445,9 +433,9 @@ class MvnxConverter:
         if not first:
             raise InputFormatError(path, "no frame of type \"normal\"; expected recorded frames after the "
                                    "calibration frames")
-        plan = _layout(path, header)
-        facts = _describe(path, header, plan, _decode(path, first, plan), first, options)
-        facts.blocks = _blocks(path, itertools.chain(first, frames), plan, facts, options.block_s)
+        _layout(path, header)
+        facts = _describe(path, header, _decode(path, first, header), first, options)
+        facts.blocks = _blocks(path, itertools.chain(first, frames), header, facts, options.block_s)
         return boundary.build(facts, options)
 
 
