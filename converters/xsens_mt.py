@@ -12,6 +12,7 @@ default NWU).  Policy: :mod:`converters.boundary`; the quirks handled: docs/form
 
 from __future__ import annotations
 
+import datetime as dt
 import heapq
 import os
 import re
@@ -27,7 +28,6 @@ from numpy.typing import NDArray
 
 from converters import boundary, registry
 from converters import xsens_mt_header as hdr
-from converters import xsens_mt_orientation as ori
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
@@ -48,47 +48,63 @@ RATIO_SAMPLES = 100_000
 """SampleTimeFine steps (whole chunks, from the start of a file) the ticks per packet are the median of."""
 HEADING_WARN_DEG = 30.0
 _DEVICE_IN_NAME = re.compile(r"_([0-9A-Fa-f]{8})$")
+UTC_RANGES = {"Year": (2000, 2262), "Month": (1, 13), "Day": (1, 32), "Hour": (0, 24), "Minute": (0, 60),
+              "Second": (0, 61), "Nano": (0, 1e9)}
+"""Plausible values ``[low, high)`` of the ``UTC_*`` columns a valid time is read from."""
 UTC_VALID_BIT = 0x04
 """``UTC_Valid`` flag bit meaning 'valid UTC' (Xsens: 0x01 time of week, 0x02 week number, 0x04 UTC)."""
 LATE_PACKETS = 64
 """A PacketCounter step back by at most this many packets is a late (swapped) packet, not a wrap or reboot."""
 COUNTERS = {"PacketCounter": (16, LATE_PACKETS), "SampleTimeFine": (32, 10_000)}
 """Bits and late window of the two counters (SampleTimeFine: 1 s of 10 kHz ticks), in the order they are read."""
+ORIENTATIONS = ("quat", "mat", "euler")
+"""The orientation column groups, in order of preference (the three agree, *checked* on the OpenSim files)."""
 
 
 def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np.int64]:
-    """Column ``name`` as int64: non-negative whole numbers below ``2**bits``."""
+    """Column ``name`` as int64: whole numbers from 0 to ``2**bits - 1``."""
     values = chunk.columns[name]
-    bad = np.flatnonzero(~np.isfinite(values) | (values != np.round(values)) | (values < 0) | (values >= 2.0**53))
+    bad = np.flatnonzero(~((values >= 0) & (values < 2.0**bits) & (values == np.round(values))))
     if bad.size:
-        v = values[bad[0]]
-        what = "is empty" if not np.isfinite(v) else f"is {float(v)!r}"
-        raise InputFormatError(path, f"{name} {what}; expected a non-negative whole number", line=chunk.line(bad[0]),
-                               column=name)
-    out = values.astype(np.int64)
-    if (big := np.flatnonzero(out >= 1 << bits)).size:
-        raise InputFormatError(path, f"{name} {out[big[0]]} does not fit in {bits} bits", line=chunk.line(big[0]),
-                               column=name)
-    return out
+        what = "is empty" if np.isnan(v := values[bad[0]]) else f"is {float(v)!r}"
+        raise InputFormatError(path, f"{name} {what}; expected a whole number from 0 to {(1 << bits) - 1}",
+                               line=chunk.line(bad[0]), column=name)
+    return values.astype(np.int64)
 
 
 def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
     """Row and ns since the epoch of the first row whose ``UTC_*`` columns hold a valid time, None without one."""
-    if not all(c in cols for c in hdr.UTC_COLUMNS[:7]):
+    if not all(f"UTC_{k}" in cols for k in UTC_RANGES):
         return None
-    y, mo, d, h, mi, s, nano = (cols[f"UTC_{k}"] for k in ("Year", "Month", "Day", "Hour", "Minute", "Second", "Nano"))
-    ok = np.all(np.isfinite(np.stack([y, mo, d, h, mi, s, nano])), axis=0)
-    ok &= (y >= 2000) & (y < 2262) & (mo >= 1) & (mo <= 12) & (d >= 1) & (d <= 31) & (h < 24) & (mi < 60) & (s < 61)
-    ok &= (nano >= 0) & (nano < 1e9)
+    ok = np.logical_and.reduce([(low <= cols[f"UTC_{k}"]) & (cols[f"UTC_{k}"] < high)
+                                for k, (low, high) in UTC_RANGES.items()])
     if "UTC_Valid" in cols:
         v = cols["UTC_Valid"]
         ok &= np.isfinite(v) & ((np.nan_to_num(v).astype(np.int64) & UTC_VALID_BIT) != 0)
     if not ok.any():
         return None
     i = int(np.argmax(ok))
-    month = np.datetime64((int(y[i]) - 1970) * 12 + int(mo[i]) - 1, "M")
-    days = int(month.astype("datetime64[D]").astype(np.int64)) + int(d[i]) - 1
-    return i, (days * 86400 + int(h[i]) * 3600 + int(mi[i]) * 60 + int(s[i])) * cv.NS_PER_S + int(nano[i])
+    y, mo, d, h, mi, s, nano = (int(cols[f"UTC_{k}"][i]) for k in UTC_RANGES)
+    month_ns = cv.datetime_ns(dt.datetime(y, mo, 1, tzinfo=dt.UTC))
+    return i, month_ns + ((d - 1) * 86400 + h * 3600 + mi * 60 + s) * cv.NS_PER_S + nano
+
+
+def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str) -> NDArray[np.float64]:
+    """(n, 4) unit quaternions (w, x, y, z), sensor -> the export's global frame, from the ``kind`` columns.
+
+    ``quat``: (w, x, y, z); ``mat``: ``Mat[i][j]`` is row i, column j of ``R_GS`` (the names, not the positions,
+    say which); ``euler``: Roll Pitch Yaw in degrees, ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``.  Rows with a NaN
+    stay NaN; a matrix whose determinant is not 1 (within 0.05: not a rotation, e.g. all zeros) gives NaN.
+    """
+    v = np.stack([columns[c] for c in hdr.KNOWN_GROUPS[kind]], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN and all-zero rows become NaN
+        if kind == "quat":
+            return cv.quat_normalize(v)
+        r = v.reshape(-1, 3, 3).transpose(0, 2, 1) if kind == "mat" else cv.euler_zyx_to_matrix(*np.radians(v).T)
+        det = np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2]))  # by cofactors, vectorised
+        q = cv.matrix_to_quat(r)
+    q[~(np.abs(det - 1.0) < 0.05)] = np.nan
+    return q
 
 
 @dataclass
@@ -116,11 +132,11 @@ class Export:
         self.id_note = (f"file name says {name_id}, header says {said}" if name_id and said and name_id != said.upper()
                         else "")
         self.columns = set(h.columns)
-        self.orientation = ori.representation(h.columns)
+        self.orientation = next((k for k in ORIENTATIONS if set(hdr.KNOWN_GROUPS[k]) <= self.columns), None)
         self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
         self.vectors = [c for c in ("mag", "acc") if c in self.channels and self.orientation]
         """Field vectors the heading is detected from (with an orientation)."""
-        include = [*COUNTERS, *hdr.UTC_COLUMNS, *ori.COLUMNS.get(self.orientation or "", ()),
+        include = [*COUNTERS, *hdr.UTC_COLUMNS, *hdr.KNOWN_GROUPS.get(self.orientation or "", ()),
                    *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c])]
         self.reader = MtTableReader(h, include=include, chunk_bytes=chunk_bytes)
         self.chunks = iter(self.reader)
@@ -208,7 +224,7 @@ class Export:
                                        "clock was taken from; expected it in the first rows (or give start_ns)",
                                        line=chunk.line(i), column="UTC_Valid")
             self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
-        q = ori.to_quaternion(cols, self.orientation) if self.orientation else None
+        q = to_quaternion(cols, self.orientation) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
         row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
         return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q)
@@ -219,9 +235,10 @@ class Export:
         return float(np.median(ratios)) if ratios.size else None  # one row says nothing about the rate
 
     # -- heading convention ------------------------------------------------------------------------------------
-    def frame(self, options: registry.ConvertOptions) -> dict[str, Any]:
+    def frame(self, options: registry.ConvertOptions, warnings: list[str]) -> dict[str, Any]:
         """The export frame to map from: what the header says, what the first rows show and how it was chosen
-        (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU).
+        (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU); a warning
+        when magnetic north is more than :data:`HEADING_WARN_DEG` off the detected axis.
 
         From the first :data:`HEADING_SAMPLES` samples with an orientation and the field: gravity's reaction (acc
         rotated into the export frame) points along +z (ENU, NWU) or -z (NED); the magnetic field rotated into
@@ -232,7 +249,7 @@ class Export:
         # vertical component of gravity's reaction in the export frame: R[2, :] · a
         up = "" if "acc" not in h else "+z" if np.sum(np.einsum(
             "nj,nj->n", cv.quat_to_matrix(h["q"])[:, 2, :], h["acc"])) >= 0 else "-z"
-        detected, dev = "", None
+        found, dev = "", None
         lacking = ((self.orientation is None, "no orientation columns"),
                    (not self.vectors, "no magnetometer or accelerometer columns"),
                    (not self.samples, "no sample with an orientation and a field"),
@@ -242,15 +259,13 @@ class Export:
             # look at a z-down frame through its z-up mirror about x: (x, y, z) -> (x, -y, -z)
             q = cv.quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), h["q"]) if up == "-z" else h["q"]
             try:
-                detected, dev = cv.detect_heading_frame(q, h["mag"])
+                found, dev = cv.detect_heading_frame(q, h["mag"])
             except ValueError as e:  # the field has no horizontal direction (the samples are all finite)
                 reason = str(e)
-            else:
-                if up == "-z" and detected != "NWU":
-                    reason, detected = "z points down but magnetic north is not along x: not ENU/NWU/NED", ""
-                else:
-                    reason = "magnetic field and gravity rotated into the export's global frame"
-                    detected = "NED" if up == "-z" else detected  # x north with z down is NED
+        detected = ("NED" if found == "NWU" else "") if up == "-z" else found  # x north with z down is NED
+        if found and not reason:
+            reason = ("magnetic field and gravity rotated into the export's global frame" if detected else
+                      "z points down but magnetic north is not along x: not ENU/NWU/NED")
         out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": detected, "up": up,
                                "detection": reason}
         if dev is not None:
@@ -259,6 +274,9 @@ class Export:
                    else (DEFAULT_FRAME, "MTw/Awinda default: x = magnetic north"))
         used, how = boundary.choose_frame(options, detected, *default)
         out.update(used=used, how=how, assumed=how.startswith("assumed"))
+        if how == "detected" and dev > HEADING_WARN_DEG:  # type: ignore[operator]
+            warnings.append(f"{self.path.name}: magnetic north is {dev:.0f} deg off the detected {detected} axis; "
+                            "the heading convention is uncertain")
         return out
 
     # -- facts for the metadata --------------------------------------------------------------------------------
@@ -443,10 +461,6 @@ def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo
                       orientation_sources=("reference",) if e.orientation else (), extra=extra)
 
 
-def _summary(values: dict[str, Any]) -> Any:
-    return next(iter(values.values())) if len({repr(v) for v in values.values()}) == 1 else "mixed"
-
-
 class XsensMtConverter:
     """Converter for Xsens MT Manager text exports (one sensor per file)."""
 
@@ -467,37 +481,28 @@ class XsensMtConverter:
             raise UserError("no input files")
         warnings: list[str] = []
         exports = [Export(p, self.chunk_bytes) for p in paths]
-        seen: dict[str, Export] = {}
-        counter_notes = []  # where each file's counter warnings go once the file has been read
         for e in exports:
-            if (other := seen.setdefault(e.name, e)) is not e:
+            if (other := next(o for o in exports if o.name == e.name)) is not e:
                 raise UserError(f"{e.path.name} and {other.path.name} are the same sensor ({e.name}); "
                                 "convert files of one trial, one file per sensor")
             if not e.device_id:
                 warnings.append(f"{e.path.name}: no DeviceId in the header or the file name; sensor named {e.name}")
             if e.id_note:
                 warnings.append(f"{e.path.name}: {e.id_note}; the header's id is used")
-            counter_notes.append(len(warnings))
         axis = build_axis(exports, options, warnings)
-        frames = {}
-        for e in exports:
-            frames[e.name] = f = e.frame(options)
-            if f.get("heading_deviation_deg", 0.0) > HEADING_WARN_DEG and f["how"] == "detected":
-                warnings.append(f"{e.path.name}: magnetic north is {f['heading_deviation_deg']:.0f} deg off the "
-                                f"detected {f['detected']} axis; the heading convention is uncertain")
+        frames = {e.name: e.frame(options, warnings) for e in exports}
         sensors = [_sensor_info(e, axis, frames[e.name]) for e in exports]
         keys = ("header", "detected", "used", "how")
-        source_frame = {k: _summary({n: f[k] for n, f in frames.items()}) for k in keys}
+        source_frame = {k: v.pop() if len(v := {f[k] for f in frames.values()}) == 1 else "mixed" for k in keys}
         source_frame.update(assumed=any(f["assumed"] for f in frames.values()),
                             sensors={n: {k: f[k] for k in keys} for n, f in frames.items()})
 
         def blocks() -> Iterator[Block]:
             streams = [e.blocks(axis, frames[e.name]["used"], i, options.block_s) for i, e in enumerate(exports)]
-            for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
-                yield block
-            for e, s, at in reversed(list(zip(exports, sensors, counter_notes, strict=True))):
+            yield from (block for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])))
+            for e, s in zip(exports, sensors, strict=True):  # the counts are final once the files are read
                 s.extra.update(e.counts())
-                warnings[at:at] = e.counter_warnings()
+                warnings.extend(e.counter_warnings())
 
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
         return boundary.build(boundary.Facts(

@@ -17,9 +17,8 @@ from helpers.counter_oracles import unwrap_counter, unwrap_with_reboots
 
 from converters import registry
 from converters.registry import ConvertOptions
-from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK
+from converters.xsens_mt import CONVERTER, FALLBACK_CLOCK, to_quaternion
 from converters.xsens_mt_header import read_header, sniff
-from converters.xsens_mt_orientation import to_quaternion
 from converters.xsens_mt_table import recover_columns
 from toolkit import conventions as cv
 from toolkit.errors import InputFormatError, ParameterError, UserError
