@@ -122,31 +122,20 @@ class OpportunityConverter:
         first = next(_read_chunks(path, CHECK_ROWS), None)
         if first is None:
             raise InputFormatError(path, f"no data rows; expected rows of {N_COLUMNS} space-separated numbers")
-        checks = {imu: _check_imu(first[1], c0) for imu, c0 in IMUS.items()}
-        detected = [c["frame"] for c in checks.values() if c["frame"]]
+        warnings: list[str] = []
+        checks = {imu: _check_imu(imu, first[1], c0, warnings) for imu, c0 in IMUS.items()}
+        detected = [c["heading_frame_detected"] for c in checks.values() if c["heading_frame_detected"]]
         frame, how = boundary.choose_frame(options, max(set(detected), key=detected.count) if detected else None,
                                            "NWU", "Xsens MTx default: x = magnetic north")
-        warnings: list[str] = []
         if len(set(detected)) > 1:
             warnings.append(f"IMUs disagree about the heading frame ({', '.join(sorted(set(detected)))}); "
                             f"using {frame} for all")
         start_ns, clock = boundary.start_time(
             options, None, FALLBACK_START_NS, "fallback:opportunity-publication", warnings, "OPPORTUNITY files carry "
             "no date: times start at the fallback 2012-06-01T00:00Z; set start_ns for the real start")
-        sensors = []
-        for imu, c in checks.items():
-            if c["conjugate"] or c["scalar_last"]:
-                warnings.append(f"{imu}: quaternions fit {c['quaternion_layout']}, {c['quaternion_direction']} "
-                                "better than the Xsens default (w, x, y, z, sensor -> global); read them so")
-            r = c["gyr_rate_ratio"]
-            if r is not None and not 0.7 <= r <= 1.4:
-                warnings.append(f"{imu}: |gyro| is {r:g} x the rate of turn of the quaternions; its unit may not be "
-                                "rad/s" + (" (looks like deg/s)" if 40 <= r <= 80 else ""))
-            extra = {k: v for k, v in c.items() if k != "frame"} | {
-                "heading_frame_detected": c["frame"], "mag_unit": "unknown (documented round(v * 1000)); assumed Xsens "
-                "a.u.", "gyr_unit": "unknown (documented round(v * 1000)); assumed rad/s"}
-            sensors.append(SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
-                                      channels=("acc", "gyr", "mag"), orientation_sources=("reference",), extra=extra))
+        sensors = [SensorInfo(name=imu, product="Xsens MTx", nominal_rate_hz=RATE_HZ, placement=PLACEMENT[imu],
+                              channels=("acc", "gyr", "mag"), orientation_sources=("reference",), extra=c)
+                   for imu, c in checks.items()]
         return boundary.build(boundary.Facts(
             self.name, [path], sensors, _blocks(path, start_ns, frame, {s.name: s for s in sensors}, legend,
                                                 options.block_s), {s.name: path for s in sensors}, start_ns, clock,
@@ -255,12 +244,16 @@ def _gyro_ratio(q: NDArray, gyr: NDArray, ms: NDArray) -> float | None:
     return float(np.median(g[sel] / rate[sel]))
 
 
-def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
-    """Quaternion layout and direction, heading frame, magnetometer scale and gyro unit of one IMU."""
+def _check_imu(imu: str, rows: NDArray[np.float64], c0: int, warnings: list[str]) -> dict:
+    """Quaternion layout and direction, heading frame, magnetometer scale and gyro unit of one IMU (its sensor's
+    ``extra``); what differs from the Xsens defaults is a warning."""
     acc, gyr, mag, q = _imu_columns(rows, c0)
     ok = np.all(np.isfinite(acc), axis=1) & np.all(np.isfinite(q), axis=1)
-    out: dict = {"check_rows": int(rows.shape[0]), "scalar_last": False, "conjugate": False, "frame": None,
-                 "heading_error_deg": None, "mag_scale": 1000.0, "mag_magnitude_au": None, "gyr_rate_ratio": None}
+    out: dict = {"check_rows": int(rows.shape[0]), "scalar_last": False, "conjugate": False,
+                 "heading_frame_detected": None, "heading_error_deg": None, "mag_scale": 1000.0,
+                 "mag_magnitude_au": None, "gyr_rate_ratio": None,
+                 "mag_unit": "unknown (documented round(v * 1000)); assumed Xsens a.u.",
+                 "gyr_unit": "unknown (documented round(v * 1000)); assumed rad/s"}
     if np.count_nonzero(ok) >= 10:
         scores = {(last, conj): _consistency(_orient(q[ok], last, conj), acc[ok], mag[ok])
                   for last in (False, True) for conj in (False, True)}
@@ -271,10 +264,15 @@ def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
                               round(v, 4) for (last, conj), v in scores.items()}
         out["quaternion_direction"] = "global -> sensor (conjugated)" if out["conjugate"] else "sensor -> global"
         out["quaternion_layout"] = f"Quaternion1..4 = {'x, y, z, w' if out['scalar_last'] else 'w, x, y, z'}"
+        if out["conjugate"] or out["scalar_last"]:
+            warnings.append(f"{imu}: quaternions fit {out['quaternion_layout']}, {out['quaternion_direction']} "
+                            "better than the Xsens default (w, x, y, z, sensor -> global); read them so")
         ratio = _gyro_ratio(_orient(q, out["scalar_last"], out["conjugate"]), gyr, rows[:, 0])
-        out["gyr_rate_ratio"] = None if ratio is None else round(ratio, 3)
-    okm = np.all(np.isfinite(mag), axis=1)
-    okm &= np.linalg.norm(np.where(okm[:, None], mag, 0.0), axis=1) > 0
+        r = out["gyr_rate_ratio"] = None if ratio is None else round(ratio, 3)
+        if r is not None and not 0.7 <= r <= 1.4:
+            warnings.append(f"{imu}: |gyro| is {r:g} x the rate of turn of the quaternions; its unit may not be "
+                            "rad/s" + (" (looks like deg/s)" if 40 <= r <= 80 else ""))
+    okm = np.all(np.isfinite(mag), axis=1) & np.any(mag != 0.0, axis=1)
     if np.count_nonzero(okm) >= 10:
         scale = robust_field_scale(mag[okm])
         out["mag_magnitude_au"] = round(scale, 4)
@@ -285,7 +283,7 @@ def _check_imu(rows: NDArray[np.float64], c0: int) -> dict:
             qq = _orient(q[both], out["scalar_last"], out["conjugate"])
             try:
                 frame, err = detect_heading_frame(qq, mag[both])
-                out["frame"], out["heading_error_deg"] = frame, round(err, 2)
+                out["heading_frame_detected"], out["heading_error_deg"] = frame, round(err, 2)
             except ValueError:
                 pass
     return out
