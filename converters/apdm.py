@@ -34,8 +34,8 @@ QUANTITIES = {
 }
 """Quantity names of both dialects -> what gyrofree calls them (only acc, gyr, mag and quat are converted)."""
 AXES = {"acc": ("X", "Y", "Z"), "gyr": ("X", "Y", "Z"), "mag": ("X", "Y", "Z"), "quat": ("S", "X", "Y", "Z")}
-UNITS = {"acc": ("m/s^2", units.acc_factor), "gyr": ("rad/s", units.gyr_factor), "mag": ("uT", units.mag_factor)}
-"""Channel -> (the documented unit when the file names none, its factor to gyrofree's unit)."""
+UNITS = {"acc": "m/s^2", "gyr": "rad/s", "mag": "uT"}
+"""Channel -> the documented unit when the file names none."""
 EPOCH_DIALECT = "format-7"
 """The dialect whose Time column is µs since the Unix epoch (the other's is s since the start)."""
 
@@ -50,7 +50,7 @@ class ApdmSensor:
     other: list[str] = field(default_factory=list)
 
     def unit(self, kind: str) -> str:
-        return self.units.get(kind, UNITS[kind][0])
+        return self.units.get(kind, UNITS[kind])
 
 
 @dataclass
@@ -195,7 +195,7 @@ def _factors(f: ApdmFile, s: ApdmSensor, magnitude: csv_stream.RobustMagnitude |
     out = {}
     for kind in (k for k in UNITS if k in s.columns):
         try:
-            k = UNITS[kind][1](s.unit(kind))
+            k = units.factor(kind, s.unit(kind))
         except KeyError:
             raise InputFormatError(f.path, f"sensor {s.label}: unknown {kind} unit {s.unit(kind)!r}", line=4) from None
         out[kind] = 1.0 if k is None else k
@@ -206,7 +206,7 @@ def _factors(f: ApdmFile, s: ApdmSensor, magnitude: csv_stream.RobustMagnitude |
     except ValueError:
         raise InputFormatError(f.path, f"sensor {s.label}: magnetometer has no finite, non-zero sample",
                                line=f.data_line) from None
-    if units.mag_factor(s.unit("mag")) is None:
+    if units.factor("mag", s.unit("mag")) is None:
         extra["mag_normalisation"] = {"unit": s.units.get("mag"), "scale": 1.0}
         return out
     extra["mag_normalisation"] = {"unit": "uT", "robust_magnitude_uT": round(raw, 6), "method": "median |m| over "
@@ -267,7 +267,7 @@ class ApdmConverter:
         for s in f.sensors:
             extra: dict = {"dropped_non_increasing_time_rows": 0, "columns_found": sorted(s.columns),
                            "ignored_quantities": s.other,
-                           "units_in_file": {k: s.units.get(k, UNITS[k][0] + " (documented default)")
+                           "units_in_file": {k: s.units.get(k, UNITS[k] + " (documented default)")
                                              for k in UNITS if k in s.columns}}
             factors = _factors(f, s, scan.magnitudes.get(s.label), extra)
             if s.label in detected:

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.boundary import Facts, build, check_rate, frame_override, start_time
-from converters.csv_stream import RobustMagnitude
+from converters.boundary import Facts, build, check_rate, frame_override, seconds_per_block, start_time
+from converters.csv_stream import RobustMagnitude, cut_blocks
 from converters.registry import ConvertOptions, register
 from converters.runs import RunTracker
 from toolkit.errors import InputFormatError, UserError
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
+from toolkit.model import Block, EventBlock, Recording, SensorInfo
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 SHAPES = {"imu_acc": (3,), "imu_gyr": (3,), "imu_mag": (3,), "opt_quat": (4,), "movement": ()}
@@ -143,23 +143,23 @@ class BroadConverter:
 
 
 def _blocks(path: Path, n: int, fs: float, start_ns: int, mag_scale: float, block_s: float) -> Iterator[Block]:
-    per = max(1, int(round(block_s * fs)))
+    """The trial's IMU and reference blocks (the field divided by ``mag_scale``), and its movement intervals."""
+    per = seconds_per_block(fs, block_s, fs)
     movement = RunTracker(0, int(round(1e9 / fs)), ends_after_last=True)
     with _open(path) as f:
         for i0 in range(0, n, per):
             i1 = min(i0 + per, n)
             t = start_ns + np.rint(np.arange(i0, i1, dtype=np.float64) * (1e9 / fs)).astype(np.int64)
-            acc, gyr = _read(path, f, "imu_acc", i0, i1), _read(path, f, "imu_gyr", i0, i1)
-            yield ImuBlock(SENSOR, t, acc, gyr, _read(path, f, "imu_mag", i0, i1) / mag_scale)
-            q = _read(path, f, "opt_quat", i0, i1)
+            acc, gyr, mag, q = (_read(path, f, k, i0, i1) for k in ("imu_acc", "imu_gyr", "imu_mag", "opt_quat"))
             q[~np.all(np.isfinite(q), axis=1)] = np.nan
-            yield OrientationBlock(SENSOR, "reference", t, q)
-            starts, ends, _ = movement.feed(_read(path, f, "movement", i0, i1).astype(np.int64), t)
-            if starts.size:
-                yield EventBlock(MOVEMENT_TRACK, starts, ends, [MOVEMENT_TRACK] * starts.size, SENSOR)
-    starts, ends, _ = movement.finish()
+            yield from cut_blocks(t, per, [(SENSOR, acc, gyr, mag / mag_scale, q)])
+            yield from _movement(*movement.feed(_read(path, f, "movement", i0, i1).astype(np.int64), t))
+    yield from _movement(*movement.finish())
+
+
+def _movement(starts: np.ndarray, ends: np.ndarray, _: np.ndarray) -> Iterator[EventBlock]:
     if starts.size:
-        yield EventBlock(MOVEMENT_TRACK, starts, ends, [MOVEMENT_TRACK], SENSOR)
+        yield EventBlock(MOVEMENT_TRACK, starts, ends, [MOVEMENT_TRACK] * starts.size, SENSOR)
 
 
 register(BroadConverter())

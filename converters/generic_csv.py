@@ -135,7 +135,7 @@ def read_mapping(path: str | Path) -> Mapping:
             raise _err(path, "[time] unit: missing; expected s, ms, us or ns")
         m.time_unit = str(tm["unit"])
         try:
-            units.time_factor(m.time_unit)
+            units.factor("time", m.time_unit)
         except KeyError:
             raise _err(path, f"[time] unit: expected s, ms, us or ns, found {m.time_unit!r}") from None
         m.origin = tm.get("origin")
@@ -173,16 +173,15 @@ def read_mapping(path: str | Path) -> Mapping:
             sm.cols[kind] = [_ref(path, f"{where} {kind}", r) for r in refs]
         if not sm.cols:
             raise _err(path, f"{where}: expected at least one of acc, gyr, mag, quat")
-        for kind, fn, choices in (("acc", units.acc_factor, "m/s^2, g or mg"),
-                                  ("gyr", units.gyr_factor, "rad/s or deg/s"),
-                                  ("mag", units.mag_factor, "uT, mT, nT, gauss or a.u.")):
+        for kind, choices in (("acc", "m/s^2, g or mg"), ("gyr", "rad/s or deg/s"),
+                              ("mag", "uT, mT, nT, gauss or a.u.")):
             if kind not in sm.cols:
                 continue
             key = f"{kind}_unit"
             if key not in s:
                 raise _err(path, f"{where} {key}: missing; expected {choices}")
             try:
-                setattr(sm, f"{kind}_factor", fn(str(s[key])))
+                setattr(sm, f"{kind}_factor", units.factor(kind, str(s[key])))
             except KeyError:
                 raise _err(path, f"{where} {key}: unknown unit {s[key]!r}") from None
             if kind == "mag":
@@ -346,7 +345,7 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
     if f.time_col:
         if scan.first_time is None:
             raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
-        factor = units.time_factor(m.time_unit)
+        factor = units.factor("time", m.time_unit)
         first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line,
                                            f.time_col)[0])
         rate = csv_stream.rate_from_steps(scan.steps, 1e9 / factor)
@@ -371,7 +370,7 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
 
 def _time_axis(m: Mapping, f: _File) -> tuple[dict[str, str], Callable[[dict[str, NDArray], int, int], NDArray]]:
     """The columns one file's time is read from, and the function giving a chunk's int64 ns."""
-    factor, step = units.time_factor(m.time_unit), 1e9 / (m.rate_hz or 1.0)
+    factor, step = units.factor("time", m.time_unit), 1e9 / (m.rate_hz or 1.0)
 
     def from_column(cols: dict[str, NDArray], line: int, _: int) -> NDArray[np.int64]:
         return boundary.time_to_ns(cols[f.time_col], factor, f.path, line, f.time_col, f.offset_ns)

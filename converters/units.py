@@ -19,6 +19,7 @@ GYR = {"rad/s": 1.0, "deg/s": float(np.pi / 180), "dps": float(np.pi / 180), "°
 MAG_TO_UT = {"ut": 1.0, "mt": 1000.0, "nt": 0.001, "gauss": 100.0, "g": 100.0, "mgauss": 0.1, "mg": 0.1}
 MAG_ARBITRARY = ("a.u.", "au", "arbitrary", "normalised", "normalized")
 TIME_TO_NS = {"s": 1e9, "ms": 1e6, "us": 1e3, "µs": 1e3, "ns": 1.0}
+TABLES = {"acc": ACC, "gyr": GYR, "mag": MAG_TO_UT, "time": TIME_TO_NS}
 
 
 def norm_unit(unit: str) -> str:
@@ -27,26 +28,10 @@ def norm_unit(unit: str) -> str:
     return u.replace("sec", "s").replace("m/s/s", "m/s^2")
 
 
-def factor(table: dict[str, float], unit: str) -> float:
-    """``table``'s multiplier for ``unit``, both spelt by :func:`norm_unit`; KeyError for an unknown unit."""
-    return {norm_unit(k): v for k, v in table.items()}[norm_unit(unit)]
-
-
-def acc_factor(unit: str) -> float:
-    """Multiplier from ``unit`` to m/s²; KeyError for an unknown unit."""
-    return factor(ACC, unit)
-
-
-def gyr_factor(unit: str) -> float:
-    """Multiplier from ``unit`` to rad/s; KeyError for an unknown unit."""
-    return factor(GYR, unit)
-
-
-def mag_factor(unit: str) -> float | None:
-    """Multiplier from ``unit`` to µT, or None for arbitrary units (kept as they are); KeyError if unknown."""
-    return None if norm_unit(unit) in MAG_ARBITRARY else factor(MAG_TO_UT, unit)
-
-
-def time_factor(unit: str) -> float:
-    """Multiplier from ``unit`` (s, ms, us, ns) to ns; KeyError for an unknown unit."""
-    return factor(TIME_TO_NS, unit)
+def factor(kind: str, unit: str) -> float | None:
+    """Multiplier from ``unit`` to gyrofree's unit of ``kind`` (``acc`` m/s², ``gyr`` rad/s, ``mag`` µT, ``time``
+    ns; both spelt by :func:`norm_unit`), or None for a field in arbitrary units (kept as they are); KeyError for
+    an unknown unit."""
+    if kind == "mag" and norm_unit(unit) in MAG_ARBITRARY:
+        return None
+    return {norm_unit(k): v for k, v in TABLES[kind].items()}[norm_unit(unit)]
