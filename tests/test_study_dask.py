@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpers.study_data import make_study, outputs
+from helpers.study_data import ONE_DAY, make_study, outputs
 
 from toolkit.study.config import load_study
 from toolkit.study.run import run_study
@@ -154,3 +154,22 @@ def test_local_cluster_gives_the_serial_bytes_and_a_dashboard(reference: Path, t
     r = _study_run(root, "--workers", "1", "--no-dashboard")
     assert r.returncode == 0 and "0 computed, 6 up to date, 0 failed" in r.stderr, r.stderr
     assert "dashboard" not in r.stderr
+
+
+def test_a_one_day_recording_is_one_dask_task_with_the_serial_bytes(cluster: tuple[str, list],
+                                                                    tmp_path: Path) -> None:
+    """Its convert and day steps run back to back on one worker (no round trip through the client)."""
+    address, _ = cluster
+    reference = make_study(tmp_path / "ref", ONE_DAY)
+    serial = run_study(load_study(reference), serial=True)
+    assert serial.ok and [(r.stage, r.name) for r in serial.results] == [("convert", "sim"), ("day", "sim")] * 2
+    root = copy_study_inputs(reference, tmp_path / "s")
+    summary = run_study(load_study(root), scheduler=address)
+    assert summary.ok and len(summary.results) == 4
+    for rec in ("S01/sim", "S02/sim"):
+        convert, day = [r for r in summary.results if r.recording == rec]
+        assert (convert.stage, day.stage) == ("convert", "day")
+        assert day.worker == convert.worker and day.started >= convert.started + convert.seconds
+    got, want = outputs(root), outputs(reference)
+    assert sorted(got) == sorted(want) and len(want) == 10  # 2 archives, 2 processed, 2 results, 4 manifests
+    assert [k for k in want if got[k] != want[k]] == []

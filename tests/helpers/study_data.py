@@ -12,6 +12,10 @@ START_NS = 1_704_148_200 * 10**9
 CONFIG = StudySimConfig(subjects=2, days=1 / 6, sensors=2, rate_hz=1.0, seed=5, start_ns=START_NS,
                         estimators=("seed",))
 
+ONE_DAY = StudySimConfig(subjects=2, days=1 / 12, sensors=2, rate_hz=1.0, seed=6, start_ns=START_NS - 12 * 3600 * 10**9,
+                         estimators=("seed",))
+"""2 subjects x 2 h from 10:30 UTC: recordings within one UTC day (one convert and one day task each)."""
+
 OUTPUT_DIRS = ("archive", "processed", "results", "state")
 
 

@@ -1,7 +1,8 @@
 """``gyrofree study run``: every recording's convert -> process -> evaluate, as tasks on Dask.
 
-The client submits one :func:`~toolkit.study.tasks.convert_task` per recording; as each finishes, one
-:func:`~toolkit.study.tasks.day_task` per archive it wrote (one per UTC day of a multi-day recording).
+The client submits one :func:`~toolkit.study.tasks.recording_task` per recording: its conversion, and when
+that wrote one archive (a recording within one UTC day) its day task right after on the same worker; for a
+multi-day recording, as its conversion finishes, one :func:`~toolkit.study.tasks.day_task` per UTC day.
 Tasks run on a ``dask.distributed`` cluster: a ``LocalCluster`` of one single-threaded worker process per
 core (or ``workers``), or an existing scheduler at ``scheduler``.  ``serial`` runs the same task functions in
 this process, one after the other (for debugging, and as the reference the Dask runs must equal byte for
@@ -23,7 +24,7 @@ from typing import Any
 
 from toolkit.errors import UserError
 from toolkit.study.config import RecordingSpec, Study
-from toolkit.study.tasks import CONVERT, TaskResult, convert_task, day_task
+from toolkit.study.tasks import CONVERT, TaskResult, day_task, recording_task
 
 
 @dataclass
@@ -84,11 +85,17 @@ def local_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _follow_up(root: Path, spec: RecordingSpec, res: TaskResult) -> list[tuple[Any, ...]]:
-    """The day tasks a finished convert task leads to (none when it failed)."""
-    if res.stage != CONVERT or not res.ok:
+def _follow_up(root: Path, spec: RecordingSpec, results: list[TaskResult]) -> list[tuple[Any, ...]]:
+    """The day tasks a finished recording task leads to: one per archive of a conversion that wrote several
+    (none when it failed, or when the recording task ran its one day itself)."""
+    res = results[0]
+    if res.stage != CONVERT or not res.ok or len(results) > 1:
         return []
     return [(day_task, root, spec, a, res.outputs) for a in res.outputs]
+
+
+def _as_list(res: TaskResult | list[TaskResult]) -> list[TaskResult]:
+    return res if isinstance(res, list) else [res]
 
 
 def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
@@ -98,18 +105,21 @@ def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
     t0 = time.perf_counter()
     summary = RunSummary(cluster="serial")
     listener("started", summary)
-    queue: list[tuple[RecordingSpec, tuple[Any, ...]]] = [(s, (convert_task, study.root, s))
+    queue: list[tuple[RecordingSpec, tuple[Any, ...]]] = [(s, (recording_task, study.root, s))
                                                           for s in study.recordings]
-    listener("total", len(queue))
+    known = len(queue)
+    listener("total", known)
     while queue:
         spec, (fn, *args) = queue.pop(0)
-        res = fn(*args)
-        summary.results.append(res)
-        more = _follow_up(study.root, spec, res)
+        results = _as_list(fn(*args))
+        more = _follow_up(study.root, spec, results)
         queue[0:0] = [(spec, m) for m in more]
-        if more:
-            listener("total", len(summary.results) + len(queue))
-        listener("result", res)
+        if len(results) > 1 or more:
+            known += len(results) - 1 + len(more)
+            listener("total", known)
+        for res in results:
+            summary.results.append(res)
+            listener("result", res)
     summary.seconds = time.perf_counter() - t0
     return summary
 
@@ -130,28 +140,30 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
     pending = as_completed()
     n = 0
     for spec in sorted(study.recordings, key=_input_bytes, reverse=True):  # longest first: a short task ends it
-        fut = client.submit(convert_task, study.root, spec, pure=False, key=f"convert-{spec.key}-{os.urandom(4).hex()}")
+        fut = client.submit(recording_task, study.root, spec, pure=False,
+                            key=f"recording-{spec.key}-{os.urandom(4).hex()}")
         specs[fut.key] = spec
         pending.add(fut)
         n += 1
     listener("total", n)
     for fut in pending:
         spec = specs.pop(fut.key)
-        res = _result(fut, spec)
+        results = _result(fut, spec)
         fut.release()  # read: when its worker dies later, Dask must not compute it again for us
-        summary.results.append(res)
-        more = _follow_up(study.root, spec, res)
+        more = _follow_up(study.root, spec, results)
         for fn, *args in more:
             name = Path(args[2]["path"]).name
-            # ahead of the conversions still queued: a day task is the longer kind, better not left for the end
+            # ahead of the recordings still queued: a day task is the longer kind, better not left for the end
             f2 = client.submit(fn, *args, pure=False, key=f"day-{spec.subject}-{name}-{os.urandom(4).hex()}",
                                priority=1)
             specs[f2.key] = spec
             pending.add(f2)
-        if more:
-            n += len(more)
+        if len(results) > 1 or more:
+            n += len(results) - 1 + len(more)
             listener("total", n)
-        listener("result", res)
+        for res in results:
+            summary.results.append(res)
+            listener("result", res)
     summary.seconds = time.perf_counter() - t0
     return summary
 
@@ -161,13 +173,13 @@ def _input_bytes(spec: RecordingSpec) -> int:
     return sum(p.stat().st_size for p in spec.inputs if p.is_file())
 
 
-def _result(fut: Any, spec: RecordingSpec) -> TaskResult:
-    """The task's own result, or a failed one when Dask could not run it (e.g. its workers kept dying)."""
+def _result(fut: Any, spec: RecordingSpec) -> list[TaskResult]:
+    """The task's own results, or a failed one when Dask could not run it (e.g. its workers kept dying)."""
     try:
-        return fut.result()
+        return _as_list(fut.result())
     except Exception as e:  # KilledWorker, CancelledError, a worker's broken environment
-        stage = "convert" if str(fut.key).startswith("convert-") else "day"
-        return TaskResult(stage, spec.key, spec.session, status="failed", error=f"{type(e).__name__}: {e}")
+        stage = "day" if str(fut.key).startswith("day-") else "convert"
+        return [TaskResult(stage, spec.key, spec.session, status="failed", error=f"{type(e).__name__}: {e}")]
 
 
 def _dashboard(client: Any) -> str | None:

@@ -4,7 +4,9 @@
   (one archive per UTC day with ``split = "day"``);
 * :func:`day_task` — one per archive file (a day of a multi-day recording): process (estimates) ->
   ``processed/...``, then evaluate against the reference and measure wear/completeness/gaps ->
-  ``results/<subject>/<name>.json``.
+  ``results/<subject>/<name>.json``;
+* :func:`recording_task` — what the runner submits per recording: the conversion, and for a recording within
+  one UTC day its day task too.
 
 Each task first checks its manifest (:mod:`toolkit.study.manifest`): when its inputs (by content hash) and
 parameters are unchanged and its outputs intact, it returns at once with ``status = "up-to-date"``.  A task
@@ -201,6 +203,17 @@ def _day(result: TaskResult, root: Path, spec: RecordingSpec, archive: dict[str,
     outputs = mf.describe_outputs(root, [processed, out])
     mf.write_json_atomic(path, {"key": key, "stage": DAY, "recording": spec.key, "outputs": outputs})
     result.outputs = outputs
+
+
+def recording_task(root: Path, spec: RecordingSpec) -> list[TaskResult]:
+    """:func:`convert_task`, and when it wrote one archive (a recording within one UTC day) that archive's
+    :func:`day_task` right after it in the same call: a one-day recording is one unit of work on one worker,
+    without a round trip through the client between its two steps.  The results in order (the convert's
+    alone when it failed or wrote one archive per day, whose day tasks the caller submits)."""
+    res = convert_task(root, spec)
+    if not res.ok or len(res.outputs) != 1:
+        return [res]
+    return [res, day_task(root, spec, res.outputs[0], res.outputs)]
 
 
 def _archive_facts(path: Path) -> tuple[dict[str, float], dict[str, dict[str, Any]], tuple[int, int]]:
