@@ -1,9 +1,11 @@
-"""Streaming, vectorised parser of the data rows of an MT Manager text export.
+"""Streaming parser of the data rows of an MT Manager text export.
 
-The file is read once, in chunks of whole lines (``chunk_bytes`` at a time, so memory does not grow with the
-file), hashed on the way (:attr:`MtTableReader.sha256`), and each chunk is parsed by pyarrow's multithreaded
-CSV reader into float64 columns (only the ``include`` columns are converted); empty cells and ``NaN`` become
-NaN.  The next chunk is read and parsed on a worker thread while the caller works on the current one.
+The file is read once, in chunks of whole lines (``chunk_bytes`` at a time into one buffer, so memory does
+not grow with the file), hashed on the way (:attr:`MtTableReader.sha256`), and each chunk is parsed into
+float64 columns (only the ``include`` columns are converted; empty cells and ``NaN`` are NaN) by the compiled
+tokenizer of :mod:`converters.decimal_cells`, or by pyarrow's CSV reader where a chunk holds anything but
+plain decimals (exponents, other null words, a bad row: its errors name the line).  The next chunk is read
+and parsed on a worker thread while the caller works on the current one.
 
 Space-delimited exports collapse empty cells into runs of spaces, so a row has fewer values than the column
 line has names.  Export columns come in groups that are present or empty as a whole (``SampleTimeFine``; the
@@ -22,6 +24,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NoReturn
 
 import numpy as np
 import pyarrow as pa
@@ -29,12 +32,11 @@ import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
 from converters.csv_stream import ARROW_CELL, ARROW_ROW, ARROW_WIDTH
+from converters.decimal_cells import count_lines, parse_rows
 from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
 DEFAULT_CHUNK_BYTES = 8 << 20
-PARSE_BLOCK_BYTES = 1 << 20
-"""pyarrow parses a chunk in blocks of this size, in parallel on the machine's cores (the same table)."""
 MAX_LINE_BYTES = 4 << 20
 """A data row longer than this is refused (binary data with no line breaks would otherwise be held whole)."""
 _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
@@ -108,93 +110,97 @@ class MtTableReader:
         self.sha256, self.size = "", 0
 
     # -- chunking ------------------------------------------------------------------------------------------
-    def _raw_chunks(self) -> Iterator[tuple[int, bytes]]:
-        """(first line number, bytes of whole lines) pieces of the data section."""
-        line = self.header.data_line
-        carry = b""
+    def _raw_chunks(self) -> Iterator[tuple[int, memoryview, int]]:
+        """(first line number, bytes of whole lines, their number) pieces of the data section, read into one
+        buffer: a piece is valid until the next one is asked for."""
+        line, size, held = self.header.data_line, self.chunk_bytes, 0
+        buf = bytearray(2 * size)
         with open(self.header.path, "rb") as f:
             digest = hashlib.sha256(f.read(self.header.data_offset))
-            while buf := f.read(self.chunk_bytes):
-                digest.update(buf)
-                data = carry + buf
-                cut = data.rfind(b"\n")
-                if cut < 0:
-                    if len(data) > MAX_LINE_BYTES:
-                        raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
-                                               "not an MT Manager text export", line=line)
-                    carry = data
-                    continue
-                piece, carry = data[:cut + 1], data[cut + 1:]
-                yield line, piece
-                line += piece.count(b"\n")
+            while True:
+                if held + size > len(buf):  # a line longer than a chunk
+                    buf = buf[:held] + bytearray(size)
+                view = memoryview(buf)
+                if not (got := f.readinto(view[held:held + size])):
+                    break
+                digest.update(view[held:held + got])
+                end = held + got
+                cut = buf.rfind(b"\n", 0, end) + 1
+                if not cut and end > MAX_LINE_BYTES:
+                    raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
+                                           "not an MT Manager text export", line=line)
+                if cut:
+                    n = count_lines(np.frombuffer(view[:cut], dtype=np.uint8))
+                    yield line, view[:cut], n
+                    line += n
+                buf[:end - cut], held = buf[cut:end], end - cut
             self.sha256, self.size = digest.hexdigest(), f.tell()
-            if carry.strip():
-                yield line, carry + b"\n"
+            if (rest := bytes(view[:held])).strip():
+                yield line, memoryview(rest + b"\n"), 1
 
     def __iter__(self) -> Iterator[TableChunk]:
         raw = self._raw_chunks()
 
         def parse_next() -> TableChunk | None:
-            for first_line, piece in raw:
-                chunk = self._parse(first_line, piece)
+            for first_line, piece, n_lines in raw:
+                chunk = self._parse(first_line, piece, n_lines)
                 if chunk is not None and chunk.n:
                     return chunk
             return None
 
-        with ThreadPoolExecutor(1) as worker:  # pyarrow parses without the GIL: the caller's work overlaps
+        with ThreadPoolExecutor(1) as worker:  # the parse releases the GIL: the caller's work overlaps
             ahead = worker.submit(parse_next)
             while (chunk := ahead.result()) is not None:
                 ahead = worker.submit(parse_next)
                 yield chunk
 
     # -- parsing -------------------------------------------------------------------------------------------
-    def _read(self, data: bytes, names: tuple[str, ...], delimiter: str,
-              lines: Callable[[], NDArray[np.int64]]) -> pa.Table:
-        """``data`` as a table of the ``include`` columns; a bad row is refused with its file line (``lines()``:
-        the file line of every non-blank line of ``data``)."""
-        def read(threads: bool) -> pa.Table:
-            return pacsv.read_csv(
-                pa.py_buffer(data), read_options=pacsv.ReadOptions(column_names=list(names), use_threads=threads,
-                                                                   block_size=PARSE_BLOCK_BYTES),
+    def _table(self, data: memoryview | bytes, names: tuple[str, ...], delimiter: str, n_rows: int,
+               lines: Callable[[], NDArray[np.int64]]) -> tuple[int, dict[str, NDArray[np.float64]]]:
+        """Rows and ``include`` columns of ``data`` (``n_rows`` lines of ``names`` cells): the compiled tokenizer
+        for plain decimal cells, else pyarrow (exponents, other null words; a bad row is refused with its file
+        line, ``lines()`` giving the file line of every non-blank line of ``data``)."""
+        slot = {c: i for i, c in enumerate(c for c in self.include if c in names)}
+        out = np.empty((len(slot), n_rows))
+        n = parse_rows(np.frombuffer(data, dtype=np.uint8), ord(delimiter), len(names),
+                       np.array([slot.get(c, -1) for c in names]), out)
+        if n >= 0:
+            return n, {c: out[i] for c, i in slot.items()}
+        try:  # on one thread, where pyarrow's errors carry the row number
+            table = pacsv.read_csv(
+                pa.py_buffer(bytes(data)), read_options=pacsv.ReadOptions(column_names=list(names), use_threads=False,
+                                                                          block_size=MAX_LINE_BYTES),
                 parse_options=pacsv.ParseOptions(delimiter=delimiter, quote_char=False, double_quote=False,
                                                  escape_char=False, newlines_in_values=False, ignore_empty_lines=True),
                 convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names if c != _TRAILING},
-                                                     include_columns=[c for c in self.include if c in names],
-                                                     strings_can_be_null=True))
-        try:
-            return read(True)
-        except pa.ArrowInvalid as e:
-            error = str(e)
-        try:  # read again on one thread, where pyarrow's errors carry the row number (only errors pay for it)
-            read(False)
+                                                     include_columns=list(slot), strings_can_be_null=True))
+            return table.num_rows, {c: np.asarray(table.column(c).to_numpy(), dtype=np.float64) for c in slot}
         except pa.ArrowInvalid as e:
             error = str(e)
         row = ARROW_ROW.search(error)
         known = lines()  # (pyarrow also breaks rows at a bare CR: past the known lines, the last one)
         line = int(known[min(int(row.group(1)) - 1, known.size - 1) if row else 0])
         if found := ARROW_WIDTH.search(error):
-            return self._refuse(f"expected {len(self.columns)} {DELIMITERS[delimiter]}-separated values as in the "
-                                f"column line, found {int(found.group(1)) - self.header.trailing_delimiter}", line)
+            self._refuse(f"expected {len(self.columns)} {DELIMITERS[delimiter]}-separated values as in the column "
+                         f"line, found {int(found.group(1)) - self.header.trailing_delimiter}", line)
         if found := ARROW_CELL.search(error):
-            return self._refuse(f"expected a number, found {found.group(2)[:40]!r}", line, names[int(found.group(1))])
-        return self._refuse(f"cannot parse the data rows ({error})", line)
+            self._refuse(f"expected a number, found {found.group(2)[:40]!r}", line, names[int(found.group(1))])
+        self._refuse(f"cannot parse the data rows ({error})", line)
 
-    def _refuse(self, message: str, line: int, column: str | None = None) -> pa.Table:
+    def _refuse(self, message: str, line: int, column: str | None = None) -> NoReturn:
         raise InputFormatError(self.header.path, message, line=line, column=column)
 
-    def _parse(self, first_line: int, raw: bytes) -> TableChunk | None:
+    def _parse(self, first_line: int, piece: memoryview, n_lines: int) -> TableChunk | None:
         if self.header.delimiter == " ":
-            return self._parse_space(first_line, raw)
+            return self._parse_space(first_line, bytes(piece))
         names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
 
         def lines() -> NDArray[np.int64]:
-            starts, ends = _line_bounds(raw)
+            starts, ends = _line_bounds(piece)
             return first_line + (np.flatnonzero(ends > starts) if np.any(ends > starts) else np.zeros(1, np.int64))
 
-        table = self._read(raw, names, self.header.delimiter, lines)
-        cols = {name: np.asarray(table.column(name).to_numpy(), dtype=np.float64) for name in table.column_names}
-        blank = table.num_rows != raw.count(b"\n")  # blank lines were skipped: keep the true line numbers
-        return TableChunk(first_line, table.num_rows, cols, lines() if blank else None)
+        n, cols = self._table(piece, names, self.header.delimiter, n_lines, lines)
+        return TableChunk(first_line, n, cols, lines() if n != n_lines else None)  # blank lines skipped: their lines
 
     def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
         data = _EDGES.sub(b"", _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")))
@@ -220,10 +226,10 @@ class MtTableReader:
                              int(lines_no[sel[0]]))
             keep_line = np.zeros(starts.size, dtype=bool)
             keep_line[rows[sel]] = True
-            table = self._read(buf[keep_line[byte_line]].tobytes(), names, " ", lambda: lines_no[sel])  # noqa: B023
-            for name in table.column_names:
-                out[name][sel] = np.asarray(table.column(name).to_numpy(), dtype=np.float64)
-            c = out["PacketCounter"][sel] if "PacketCounter" in table.column_names else np.zeros(0)
+            _, cols = self._table(buf[keep_line[byte_line]], names, " ", sel.size, lambda: lines_no[sel])  # noqa: B023
+            for name, v in cols.items():
+                out[name][sel] = v
+            c = cols.get("PacketCounter", np.zeros(0))
             bad = np.flatnonzero(~np.isfinite(c) | (c != np.round(c)))
             if names != self.columns and bad.size:  # a recovered layout must make sense
                 self._refuse("space-delimited row: after recovering the collapsed empty cells, PacketCounter is not a "
@@ -231,7 +237,7 @@ class MtTableReader:
         return TableChunk(int(lines_no[0]), int(rows.size), out, lines_no)
 
 
-def _line_bounds(data: bytes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _line_bounds(data: bytes | memoryview) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Start and end (exclusive, without ``\\r``) byte offsets of every ``\\n``-terminated line of ``data``."""
     buf = np.frombuffer(data, dtype=np.uint8)
     nl = np.flatnonzero(buf == 10)
