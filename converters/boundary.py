@@ -24,7 +24,7 @@ A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; t
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +36,7 @@ from converters import quality
 from converters.registry import ConvertOptions, source_file
 from toolkit import __version__
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import (
-    GLOBAL_FRAMES,
-    TIME_RANGE_TEXT,
-    check_log_time,
-    increasing_mask,
-)
+from toolkit.conventions import GLOBAL_FRAMES, TIME_RANGE_TEXT, check_log_time, increasing_mask
 from toolkit.errors import InputFormatError, ParameterError
 from toolkit.limits import RATE_HZ
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo, SourceFile
@@ -208,7 +203,7 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
             keep = increasing_mask(block.t_ns, last.get(key))
             n_drop = int(block.t_ns.size - np.count_nonzero(keep))
             if n_drop:
-                block = _select(block, keep)
+                block = replace(block, **{k: v[keep] for k, v in vars(block).items() if isinstance(v, np.ndarray)})
             if key[1] == "":
                 dropped[block.sensor] = dropped.get(block.sensor, 0) + n_drop
                 kept[block.sensor] = kept.get(block.sensor, 0) + int(block.t_ns.size)
@@ -235,13 +230,6 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
             by_name[name].extra["dropped_non_increasing_time_rows"] = n
     for mon in monitors.values():
         warnings.extend(mon.warnings())
-
-
-def _select(block: ImuBlock | OrientationBlock, keep: NDArray[np.bool_]) -> ImuBlock | OrientationBlock:
-    if isinstance(block, OrientationBlock):
-        return OrientationBlock(block.sensor, block.source, block.t_ns[keep], block.q[keep])
-    return ImuBlock(block.sensor, block.t_ns[keep], *(None if a is None else a[keep]
-                                                      for a in (block.acc, block.gyr, block.mag)))
 
 
 def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) -> int:

@@ -135,11 +135,7 @@ def get(name: str) -> Converter:
 
 
 def source_file(path: Path) -> SourceFile:
-    """Name, sha256 and size of an input file (streamed, 1 MiB at a time)."""
-    h = hashlib.sha256()
-    size = 0
+    """Name, sha256 and size of an input file (streamed)."""
     with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-            size += len(chunk)
-    return SourceFile(name=path.name, sha256=h.hexdigest(), size=size)
+        sha256 = hashlib.file_digest(f, "sha256").hexdigest()
+        return SourceFile(name=path.name, sha256=sha256, size=f.tell())

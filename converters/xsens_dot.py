@@ -15,6 +15,7 @@ import datetime as dt
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import chain, count
 from pathlib import Path
 
 import numpy as np
@@ -23,19 +24,7 @@ from numpy.typing import NDArray
 from converters import boundary, csv_stream
 from converters.csv_stream import FLOAT, INT, CsvLayout, SensorColumns, cut_blocks, process_rows, stream_columns
 from converters.registry import ConvertOptions, register
-from toolkit.conventions import (
-    GRAVITY,
-    CounterUnwrapper,
-    check_log_time,
-    datetime_ns,
-    detect_heading_frame,
-    euler_zyx_to_matrix,
-    frame_matrix_to_enu,
-    frame_to_enu,
-    matrix_to_quat,
-    quat_normalize,
-    quat_to_matrix,
-)
+from toolkit import conventions as cv
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Block, Recording, SensorInfo
 
@@ -55,14 +44,10 @@ _START_RE = re.compile(
     r"(\d{4})-(\d{2})-(\d{2})[_ T](\d{2}):(\d{2}):(\d{2})(?:[_.](\d{1,6}))?"
     r"\s*(?:(?:GMT|UTC)\s*([+-]\d{1,2})(?::?(\d{2}))?)?")
 _FILE_RE = re.compile(r"^(?P<prefix>.+?)_(?P<date>\d{8})_(?P<time>\d{6})(?:_(?P<ms>\d+))?$")
-_GROUPS = {
-    "quat": ("Quat_W", "Quat_X", "Quat_Y", "Quat_Z"),
-    "euler": ("Euler_X", "Euler_Y", "Euler_Z"),
-    "free_acc": ("FreeAcc_X", "FreeAcc_Y", "FreeAcc_Z"),
-    "acc": ("Acc_X", "Acc_Y", "Acc_Z"),
-    "gyr": ("Gyr_X", "Gyr_Y", "Gyr_Z"),
-    "mag": ("Mag_X", "Mag_Y", "Mag_Z"),
-}
+_GROUPS = {group: tuple(f"{prefix}_{axis}" for axis in axes) for group, prefix, axes in (
+    ("quat", "Quat", "WXYZ"), ("euler", "Euler", "XYZ"), ("free_acc", "FreeAcc", "XYZ"), ("acc", "Acc", "XYZ"),
+    ("gyr", "Gyr", "XYZ"), ("mag", "Mag", "XYZ"))}
+"""Column groups of the measurement modes: Quat_W..Quat_Z (scalar first), Euler_X..Z (deg), FreeAcc_X..Z, ..."""
 HEADER_FIELDS = {"device_tag": "DeviceTag", "app_version": "AppVersion", "sync_status": "SyncStatus",
                  "filter_profile": "FilterProfile", "measurement_mode": "Measurement Mode",
                  "start_time_header": "StartTime"}
@@ -80,7 +65,7 @@ def parse_start_time(text: str) -> int:
     us = int(frac.ljust(6, "0"))
     sign = -1 if (m.group(8) or "+").startswith("-") else 1
     off = sign * dt.timedelta(hours=abs(int(m.group(8) or 0)), minutes=int(m.group(9) or 0))
-    return datetime_ns(dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off)))
+    return cv.datetime_ns(dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off)))
 
 
 @dataclass
@@ -175,7 +160,7 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
         if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
             return None
         try:
-            return detect_heading_frame(_orientation(f, cols), np.stack([cols[c] for c in f.groups["mag"]], axis=1))
+            return cv.detect_heading_frame(_orientation(f, cols), np.stack([cols[c] for c in f.groups["mag"]], axis=1))
         except ValueError:
             return None
     raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
@@ -187,12 +172,9 @@ def _sensor_name(f: DotFile, used: set[str]) -> tuple[str, str]:
     prefix = m.group("prefix") if m else ""
     tag = f.header.get("DeviceTag", "")
     placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
-    name = boundary.sensor_name(prefix or tag or f.path.stem, "dot")
-    cand, k = name, 2
-    while cand in used:
-        extra = boundary.sensor_name(tag, "")
-        cand = f"{name}_{extra}" if extra and f"{name}_{extra}" not in used else f"{name}_{k}"
-        k += 1
+    name, extra = boundary.sensor_name(prefix or tag or f.path.stem, "dot"), boundary.sensor_name(tag, "")
+    cand = next(c for c in chain([name], [f"{name}_{extra}"] if extra else [], (f"{name}_{k}" for k in count(2)))
+                if c not in used)
     used.add(cand)
     return cand, placement
 
@@ -213,8 +195,8 @@ class _FileState:
         self.offset_ns = np.int64(offset_ns)
         """ns of SampleTimeFine 0 on this export's unwrapped axis."""
         period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
-        self.time = CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
-        self.counter = CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+        self.time = cv.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
+        self.counter = cv.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
         self.last_pc: int | None = None
         self.gaps = self.missing = self.dropped = 0
         self.first_event: dict[str, tuple[int, int, int]] = {}
@@ -222,13 +204,10 @@ class _FileState:
 
     def note_events(self, raw: NDArray[np.int64], line: int) -> None:
         """Remember the first reboot, late and repeated row of this chunk (``line``: file line of ``raw[0]``)."""
-        before = self.time.before_first_row
-        prev = np.concatenate([[raw[0] if before is None else before], raw[:-1]])
-        repeats = np.flatnonzero(raw == prev)
-        if before is None:
-            repeats = repeats[repeats > 0]
+        before = self.time.before_first_row  # None before the first chunk: -1 is no SampleTimeFine
+        prev = np.concatenate([[-1 if before is None else before], raw[:-1]])
         for what, rows in (("reboot", self.time.chunk_reboots), ("late", self.time.chunk_late),
-                           ("repeat", repeats)):
+                           ("repeat", np.flatnonzero(raw == prev))):
             if rows.size and what not in self.first_event:
                 i = int(rows[0])
                 self.first_event[what] = (line + i, int(prev[i]), int(raw[i]))
@@ -250,16 +229,16 @@ def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | 
     if "quat" in f.groups:
         q = np.stack([cols[c] for c in f.groups["quat"]], axis=1)
         zero = np.all(q == 0.0, axis=1)
-        return quat_normalize(np.where(zero[:, None], np.nan, q))
+        return cv.quat_normalize(np.where(zero[:, None], np.nan, q))
     if "euler" in f.groups:
         e = np.radians(np.stack([cols[c] for c in f.groups["euler"]], axis=1))
-        return matrix_to_quat(euler_zyx_to_matrix(e[:, 0], e[:, 1], e[:, 2]))
+        return cv.matrix_to_quat(cv.euler_zyx_to_matrix(e[:, 0], e[:, 1], e[:, 2]))
     return None
 
 
 def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list[str]) -> Iterator[Block]:
     """Each export's blocks in turn; when an export ends, its doubts are added to ``warnings``."""
-    m_enu = frame_matrix_to_enu(frame)
+    m_enu = cv.frame_matrix_to_enu(frame)
     up_src = m_enu.T @ np.array([0.0, 0.0, 1.0])  # the up direction expressed in the export's global frame
     for st in states:
         f = st.f
@@ -293,8 +272,8 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
             name, acc, gyr, mag, _ = vectors.vectors(sel)
             if acc is None and "free_acc" in f.groups and q_src is not None:
                 free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
-                acc = np.einsum("nji,nj->ni", quat_to_matrix(q_src), free + GRAVITY * up_src)
-            q = None if q_src is None else frame_to_enu(q_src, frame)
+                acc = np.einsum("nji,nj->ni", cv.quat_to_matrix(q_src), free + cv.GRAVITY * up_src)
+            q = None if q_src is None else cv.frame_to_enu(q_src, frame)
             yield from cut_blocks(t, per_block, [(name, acc, gyr, mag, q)])
         st.sensor.extra.update(packet_gaps=st.gaps, missing_packets=st.missing,
                                dropped_non_increasing_time_rows=st.dropped, sample_time_fine_wraps=st.time.wraps,
@@ -308,34 +287,28 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
     """Each export's ns offset (``t = offset + SampleTimeFine · 1000``, SampleTimeFine on the axis the synced
     sensors share), the recording's start (ns) and the clock source: ``start_ns``, else the header StartTime
     (one session offset, their median, when the sensors are synced)."""
-    # Bring every file's first SampleTimeFine onto one unwrapped axis (synced sensors share the clock).
-    ref = files[0].first_stf
-    mod = 1 << TIME_BITS
-    bases = [-mod * round((f.first_stf - ref) / mod) if synced else 0 for f in files]  # the nearest turn
+    mod = 1 << TIME_BITS  # each first SampleTimeFine on one unwrapped axis: synced sensors share the clock
+    stf = [f.first_stf - mod * round((f.first_stf - files[0].first_stf) / mod) if synced else f.first_stf
+           for f in files]
     if options.start_ns is not None:
-        check_log_time(options.start_ns, "start")
+        cv.check_log_time(options.start_ns, "start")
         clock = "--start + SampleTimeFine (µs)"
-        first = min(f.first_stf + b for f, b in zip(files, bases, strict=True))
-        offsets = [options.start_ns - (first if synced else f.first_stf) * 1000 for f in files]
+        offsets = [options.start_ns - (min(stf) if synced else s) * 1000 for s in stf]
     else:
         missing = [f.path.name for f in files if f.start_ns is None]
         if missing:
             raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
                                    "expected a 'StartTime:' header line for the absolute time; give start_ns instead")
-        own = [f.start_ns - (f.first_stf + b) * 1000 for f, b in zip(files, bases, strict=True)]
+        offsets = [f.start_ns - s * 1000 for f, s in zip(files, stf, strict=True)]
+        clock = "header StartTime (GMT offset applied) + " + (
+            "shared SampleTimeFine (µs), synced sensors" if synced else "SampleTimeFine (µs), per sensor")
         if synced:
-            session = int(np.median(own))
-            offsets = [session] * len(files)
-            clock = "header StartTime (GMT offset applied) + shared SampleTimeFine (µs), synced sensors"
-            spread = (max(own) - min(own)) / 1e6
-            if spread > 0:
+            if (spread := (max(offsets) - min(offsets)) / 1e6) > 0:
                 warnings.append(f"StartTime and SampleTimeFine disagree by up to {spread:.1f} ms across the "
                                 "synced sensors; one session offset (their median) is used")
-        else:
-            offsets = own
-            clock = "header StartTime (GMT offset applied) + SampleTimeFine (µs), per sensor"
-    offsets = [off + b * 1000 for off, b in zip(offsets, bases, strict=True)]
-    return offsets, min(check_log_time(off + f.first_stf * 1000, f"{f.path.name}: start time")
+            offsets = [int(np.median(offsets))] * len(files)
+    offsets = [off + (s - f.first_stf) * 1000 for off, s, f in zip(offsets, stf, files, strict=True)]
+    return offsets, min(cv.check_log_time(off + f.first_stf * 1000, f"{f.path.name}: start time")
                         for f, off in zip(files, offsets, strict=True)), clock
 
 
@@ -405,7 +378,7 @@ class XsensDotConverter:
             NAME, inputs=[f.path for f in files], sensors=sensors, blocks=_blocks(states, frame, per_block, warnings),
             files={s.name: f.path for s, f in zip(sensors, files, strict=True)}, warnings=warnings, start_ns=start_ns,
             clock_source=clock, source_frame=source_frame, session=files[0].header.get("StartTime", "").split(" ")[0],
-            extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": GRAVITY}), options)
+            extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": cv.GRAVITY}), options)
 
 
 register(XsensDotConverter())
