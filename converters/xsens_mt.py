@@ -136,7 +136,7 @@ class Export:
         self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
         self.vectors = [c for c in ("mag", "acc") if c in self.channels and self.orientation]
         """Field vectors the heading is detected from (with an orientation)."""
-        include = [*COUNTERS, *hdr.UTC_COLUMNS, *hdr.KNOWN_GROUPS.get(self.orientation or "", ()),
+        include = [*COUNTERS, *hdr.KNOWN_GROUPS["utc"], *hdr.KNOWN_GROUPS.get(self.orientation or "", ()),
                    *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c])]
         self.reader = MtTableReader(h, include=include, chunk_bytes=chunk_bytes)
         self.chunks = iter(self.reader)
@@ -146,14 +146,14 @@ class Export:
         """The counters present (SampleTimeFine only while every row so far has it)."""
         self.first: dict[str, int] = {}
         self.rows = self.gaps = self.dropped_packets = self.n_ratios = 0
-        self.first_event: dict[str, tuple[int, int | None, int]] = {}
-        """First ``reboot`` / ``late`` packet: (file line, counter before, counter there)."""
+        self.first_event: dict[str, str] = {}
+        """Where the first ``reboot`` / ``late`` packet is: ``first at line L: counter before -> counter there``."""
         self.ratios: list[NDArray[np.float64]] = []
         self.utc: tuple[dict[str, int], int] | None = None
         """First valid UTC row: (ticks of each counter since the file's first row, absolute ns)."""
         self.base: str | None = None
         """The time axis once it is chosen: from then on a row contradicting it is refused."""
-        self.watch_utc = any(c in self.columns for c in hdr.UTC_COLUMNS)
+        self.watch_utc = any(c in self.columns for c in hdr.KNOWN_GROUPS["utc"])
         self.rate_from = ""
         self.ahead: deque[Rows] = deque()
         self.heading: list[dict[str, NDArray[np.float64]]] = []
@@ -208,9 +208,9 @@ class Export:
             un = self.clocks["PacketCounter"]
             for what, rows in (("reboot", un.chunk_reboots), ("late", un.chunk_late)):
                 if rows.size and what not in self.first_event:
-                    i = int(rows[0])
-                    before = int(cols["PacketCounter"][i - 1]) if i > 0 else un.before_first_row
-                    self.first_event[what] = (chunk.line(i), before, int(cols["PacketCounter"][i]))
+                    i, pc = int(rows[0]), cols["PacketCounter"]
+                    before = int(pc[i - 1]) if i > 0 else un.before_first_row
+                    self.first_event[what] = f"first at line {chunk.line(i)}: {before} -> {int(pc[i])}"
         if (s := ticks.get("SampleTimeFine")) is not None and self.n_ratios < RATIO_SAMPLES:
             steps = {k: np.diff(u, prepend=u[0] if prev[k] is None else prev[k]) for k, (u, _, _) in ticks.items()}
             ds, dcu = steps["SampleTimeFine"], steps.get("PacketCounter", np.ones(s[0].size, np.int64))
@@ -266,8 +266,8 @@ class Export:
         if found and not reason:
             reason = ("magnetic field and gravity rotated into the export's global frame" if detected else
                       "z points down but magnetic north is not along x: not ENU/NWU/NED")
-        out: dict[str, Any] = {"header": self.header.coordinate_system, "detected": detected, "up": up,
-                               "detection": reason}
+        out: dict[str, Any] = {"header": self.header.text("Coordinate system").upper(), "detected": detected,
+                               "up": up, "detection": reason}
         if dev is not None:
             out.update(heading_deviation_deg=round(dev, 3), detection_samples=self.samples)
         default = (("NED", "z points down, so NED: x = magnetic north") if up == "-z"
@@ -282,9 +282,8 @@ class Export:
     # -- facts for the metadata --------------------------------------------------------------------------------
     def counts(self) -> dict[str, Any]:
         """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end)."""
-        if "PacketCounter" not in self.clocks:
+        if (un := self.clocks.get("PacketCounter")) is None:
             return {"rows": self.rows}
-        un = self.clocks["PacketCounter"]
         top, first = un.top or 0, self.first.get("PacketCounter", 0)
         return {"rows": self.rows, "packet_counter_first": self.first.get("PacketCounter"),
                 "packet_counter_last": top % (1 << un.bits), "packet_counter_wraps": un.wraps,
@@ -295,14 +294,13 @@ class Export:
         """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
         if (un := self.clocks.get("PacketCounter")) is None:
             return []
-        at = {k: f"first at line {line}: {before} -> {after}" for k, (line, before, after) in self.first_event.items()}
         facts = [(un.reboots, "PacketCounter jumps backwards {n} time(s) ({reboot}), which looks like a sensor reboot; "
                   "the time in between is unknown, so the samples after it continue one packet later (check the "
                   "recording there)"),
                  (un.late, f"PacketCounter goes backwards {{n}} time(s) by at most {LATE_PACKETS} packets ({{late}}): "
                   "late or swapped packets, dropped (never reordered)"),
                  (un.repeats, "{n} duplicated packet(s) (the PacketCounter of the row before repeated) dropped")]
-        return [f"{self.path.name}: " + text.format(n=n, **at) for n, text in facts if n]
+        return [f"{self.path.name}: " + text.format(n=n, **self.first_event) for n, text in facts if n]
 
     # -- streaming ---------------------------------------------------------------------------------------------
     def blocks(self, axis: TimeAxis, frame: str, order: int, block_s: float) -> Iterator[tuple[int, int, Block]]:
@@ -430,7 +428,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
         e.watch_utc = e.watch_utc and axis.clock_source not in ("--start", "utc-columns")
         if base != "SampleTimeFine":  # then it only gave the ticks per packet, from the rows read ahead
             e.clocks.pop("SampleTimeFine", None)
-        unused = set(COUNTERS) - set(e.clocks) | (set() if e.watch_utc else set(hdr.UTC_COLUMNS))
+        unused = set(COUNTERS) - set(e.clocks) | (set() if e.watch_utc else set(hdr.KNOWN_GROUPS["utc"]))
         e.reader.include = tuple(c for c in e.reader.include if c not in unused)  # not converted any more
     return axis
 

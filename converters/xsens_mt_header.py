@@ -26,42 +26,32 @@ from toolkit.limits import RATE_HZ
 
 BOM = b"\xef\xbb\xbf"
 
-# Columns whose meaning the converter knows; any other column is kept out of the archive and reported.
-DATE_COLUMNS = ("Year", "Month", "Day", "Second")
-UTC_COLUMNS = ("UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid")
-ACC_COLUMNS = ("Acc_X", "Acc_Y", "Acc_Z")
-GYR_COLUMNS = ("Gyr_X", "Gyr_Y", "Gyr_Z")
-MAG_COLUMNS = ("Mag_X", "Mag_Y", "Mag_Z")
-QUAT_COLUMNS = ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3")
-EULER_COLUMNS = ("Roll", "Pitch", "Yaw")
-# Column order of the export: Mat[1][1] Mat[2][1] Mat[3][1] Mat[1][2] ...; Mat[i][j] is row i, column j of R_GS.
-MAT_COLUMNS = tuple(f"Mat[{i}][{j}]" for j in (1, 2, 3) for i in (1, 2, 3))
-
 KNOWN_GROUPS: dict[str, tuple[str, ...]] = {
     "counter": ("PacketCounter",),
     "sample_time_fine": ("SampleTimeFine",),
-    "date": DATE_COLUMNS,
-    "utc": UTC_COLUMNS,
-    "acc": ACC_COLUMNS,
-    "gyr": GYR_COLUMNS,
-    "mag": MAG_COLUMNS,
-    "quat": QUAT_COLUMNS,
-    "euler": EULER_COLUMNS,
-    "mat": MAT_COLUMNS,
+    "date": ("Year", "Month", "Day", "Second"),
+    "utc": ("UTC_Nano", "UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Valid"),
+    "acc": ("Acc_X", "Acc_Y", "Acc_Z"),
+    "gyr": ("Gyr_X", "Gyr_Y", "Gyr_Z"),
+    "mag": ("Mag_X", "Mag_Y", "Mag_Z"),
+    "quat": ("Quat_q0", "Quat_q1", "Quat_q2", "Quat_q3"),
+    "euler": ("Roll", "Pitch", "Yaw"),
+    # written in column order Mat[1][1] Mat[2][1] Mat[3][1] Mat[1][2] ...; Mat[i][j] is row i, column j of R_GS
+    "mat": tuple(f"Mat[{i}][{j}]" for j in (1, 2, 3) for i in (1, 2, 3)),
 }
-"""Column groups an export writes together (a group is present or absent as a whole)."""
-
+"""The columns whose meaning the converter knows, in the groups an export writes together (a group is present
+or absent as a whole); any other column is kept out of the archive and reported."""
 KNOWN_COLUMNS = frozenset(c for g in KNOWN_GROUPS.values() for c in g)
-# Names that mark a column line as MT Manager's (sniffing): the data columns, not the generic counters
-# (Xsens DOT CSV also starts with PacketCounter,SampleTimeFine but has Quat_W / FreeAcc_X).
-_MARKER_COLUMNS = frozenset(ACC_COLUMNS + GYR_COLUMNS + MAG_COLUMNS + QUAT_COLUMNS + MAT_COLUMNS + EULER_COLUMNS)
+DATA_GROUPS = ("acc", "gyr", "mag", "quat", "euler", "mat")
+# Their names mark a column line as MT Manager's (sniffing), not the generic counters (Xsens DOT CSV also
+# starts with PacketCounter,SampleTimeFine but has Quat_W / FreeAcc_X).
+_MARKER_COLUMNS = frozenset(c for g in DATA_GROUPS for c in KNOWN_GROUPS[g])
 
 DELIMITERS = {"\t": "tab", ";": "semicolon", ",": "comma", " ": "space"}
 """The delimiters, in the order a column line is tried for them (spaces last: runs of them)."""
-TEXT_FIELDS = {"filter_profile": "Filter Profile", "hardware_version": "Hardware Version",
-               "mt_manager_version": "MT Manager version", "xda_version": "XDA version",
-               "coordinate_system": "Coordinate system", "start_time": "Start Time"}
-"""Header lines kept in ``SensorInfo.extra`` as written (the coordinate system upper-cased)."""
+TEXT_FIELDS = ("Filter Profile", "Hardware Version", "MT Manager version", "XDA version", "Coordinate system",
+               "Start Time")
+"""Header lines kept in ``SensorInfo.extra`` (snake_case keys) as written; the coordinate system upper-cased."""
 
 _KEY_VALUE = re.compile(r"^//\s*(?P<key>[^:]+?)\s*:\s*(?P<value>.*?)\s*$")
 _FLAG = re.compile(r"\s*([^,]+?)\s+(Enabled|Disabled)\b", re.IGNORECASE)
@@ -86,8 +76,6 @@ class MtHeader:
     """``short`` (MT Manager 4.x), ``long`` (2019–2022) or ``none`` (headerless)."""
     fields: dict[str, str] = field(default_factory=dict)
     """Every ``// key: value`` line, as written (keys stripped)."""
-    bom: bool = False
-    crlf: bool = False
     trailing_delimiter: bool = False
     """Lines end with a delimiter (an empty last cell that is not a column)."""
     field_lines: dict[str, int] = field(default_factory=dict)
@@ -96,11 +84,6 @@ class MtHeader:
     def text(self, key: str) -> str:
         """The value of the ``// key: value`` line as written, '' when there is none."""
         return self.fields.get(key, "")
-
-    @property
-    def coordinate_system(self) -> str:
-        """``ENU``/``NED``/``NWU`` as the header says, '' when it says nothing."""
-        return self.text("Coordinate system").upper()
 
     @property
     def update_rate_hz(self) -> float | None:
@@ -127,8 +110,8 @@ class MtHeader:
         """Header facts for ``SensorInfo.extra`` (typed where the meaning is known)."""
         out: dict[str, Any] = {"header_style": self.style, "delimiter": DELIMITERS[self.delimiter],
                                "columns": list(self.columns)}
-        out.update({k: v.upper() if k == "coordinate_system" else v for k, key in TEXT_FIELDS.items()
-                    if (v := self.text(key))})
+        out.update({key.lower().replace(" ", "_"): v.upper() if key == "Coordinate system" else v
+                    for key in TEXT_FIELDS if (v := self.text(key))})
         if "Option Flags" in self.fields:  # 4.x writes them space separated, 2022 comma separated
             out["option_flags"] = {name.strip(): state.lower() == "enabled"
                                    for name, state in _FLAG.findall(self.fields["Option Flags"])}
@@ -149,9 +132,9 @@ def split_column_line(line: str) -> tuple[list[str], str]:
 
 
 def _split_head(head: bytes, max_bytes: int | None = None
-                ) -> tuple[list[tuple[int, str]], tuple[int, str, int, int] | None]:
+                ) -> tuple[list[tuple[int, str]], tuple[int, str, int] | None]:
     """The ``//`` and blank lines at the start of ``head`` (a BOM skipped; at most ``max_bytes`` after it) as
-    ``(1-based line, text)``, and the first other line as ``(line, text, byte offsets of its start and end)``."""
+    ``(1-based line, text)``, and the first other line as ``(line, text, byte offset of its end)``."""
     start = len(BOM) if head.startswith(BOM) else 0
     data = head if max_bytes is None else head[:start + max_bytes]
     lines = []
@@ -159,7 +142,7 @@ def _split_head(head: bytes, max_bytes: int | None = None
         end = min(start + len(raw) + 1, len(data))
         line = raw.rstrip(b"\r").decode("utf-8", errors="replace")
         if line.strip() and not line.startswith("//"):
-            return lines, (lineno, line, start, end)
+            return lines, (lineno, line, end)
         lines.append((lineno, line))
         start = end
     return lines, None
@@ -186,17 +169,12 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
     if column is None:
         raise InputFormatError(path, "no column header line found (expected a line naming PacketCounter, Acc_X, "
                                "... after the '//' header lines)")
-    fields: dict[str, str] = {}
-    field_lines: dict[str, int] = {}
-    long_style = False
-    for lineno, line in comments:
-        if m := _KEY_VALUE.match(line):
-            key, value = m.group("key").strip(), m.group("value").strip()
-            if value == "" and key.lower().endswith(("information", "settings")):
-                long_style = True  # a section title such as "General information:"
-            else:
-                fields[key], field_lines[key] = value, lineno
-    lineno, line, start, end = column
+    pairs = [(lineno, m["key"], m["value"]) for lineno, line in comments if (m := _KEY_VALUE.match(line))]
+    # section titles such as "General information:" (the long dialect) are no fields
+    titles = {k for _, k, v in pairs if v == "" and k.lower().endswith(("information", "settings"))}
+    fields = {k: v for _, k, v in pairs if k not in titles}
+    field_lines = {k: lineno for lineno, k, _ in pairs if k not in titles}
+    lineno, line, end = column
     columns, delim = split_column_line(line)
     named = any(n in _MARKER_COLUMNS for n in columns)  # the column line names MT Manager's columns
     if not named and not any(name in line for name in _MARKER_COLUMNS):
@@ -213,10 +191,8 @@ def read_header(path: Path, max_bytes: int = 1 << 20) -> MtHeader:
     if "" in columns:
         raise InputFormatError(path, f"column line has an empty column name (column {columns.index('') + 1})",
                                line=lineno)
-    dup = sorted({c for c in columns if columns.count(c) > 1})
-    if dup:
+    if dup := sorted({c for c in columns if columns.count(c) > 1}):
         raise InputFormatError(path, f"column line names {', '.join(dup)} more than once", line=lineno)
     return MtHeader(path=path, columns=columns, delimiter=delim, data_line=lineno + 1, data_offset=end,
-                    style="long" if long_style else ("short" if fields else "none"), fields=fields,
-                    bom=head.startswith(BOM), crlf=head[start:end].endswith(b"\r\n"), trailing_delimiter=trailing,
-                    field_lines=field_lines)
+                    style="long" if titles else ("short" if fields else "none"), fields=fields,
+                    trailing_delimiter=trailing, field_lines=field_lines)

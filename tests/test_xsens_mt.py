@@ -532,8 +532,9 @@ def test_recover_columns_by_whole_groups() -> None:
 def test_crlf_and_bom_export_equals_the_original() -> None:
     a = collect(convert(SYN / "CRLF_BOM_01-000_00B42D4D.txt"))
     b = collect(convert(DATA / "MT46_01-000_00B42D4D.txt"))
-    h = read_header(SYN / "CRLF_BOM_01-000_00B42D4D.txt")
-    assert h.bom and h.crlf and h.update_rate_hz == 100.0
+    raw = (SYN / "CRLF_BOM_01-000_00B42D4D.txt").read_bytes()
+    assert raw.startswith(b"\xef\xbb\xbf") and raw.count(b"\r\n") == raw.count(b"\n")  # the fixture is what it says
+    assert read_header(SYN / "CRLF_BOM_01-000_00B42D4D.txt").update_rate_hz == 100.0
     for key in b:
         for k in b[key]:
             np.testing.assert_array_equal(a[key][k], b[key][k])

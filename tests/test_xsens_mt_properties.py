@@ -17,23 +17,11 @@ from hypothesis import strategies as st
 
 from converters.registry import ConvertOptions
 from converters.xsens_mt import XsensMtConverter
-from converters.xsens_mt_header import (
-    ACC_COLUMNS,
-    DATE_COLUMNS,
-    EULER_COLUMNS,
-    GYR_COLUMNS,
-    MAG_COLUMNS,
-    MAT_COLUMNS,
-    QUAT_COLUMNS,
-    UTC_COLUMNS,
-    read_header,
-    sniff,
-)
+from converters.xsens_mt_header import KNOWN_GROUPS, read_header, sniff
 from converters.xsens_mt_table import MtTableReader
 from toolkit.model import ImuBlock
 
-DATA_GROUPS = {"acc": ACC_COLUMNS, "gyr": GYR_COLUMNS, "mag": MAG_COLUMNS, "quat": QUAT_COLUMNS,
-               "euler": EULER_COLUMNS, "mat": MAT_COLUMNS}
+DATA_GROUPS = {g: KNOWN_GROUPS[g] for g in ("acc", "gyr", "mag", "quat", "euler", "mat")}
 DELIMS = ["\t", ",", ";", " "]
 
 
@@ -56,8 +44,8 @@ def exports(draw):
     nan_word = draw(st.sampled_from(["", "NaN"])) if delim != " " else "NaN"
     columns = ["PacketCounter"]
     columns += ["SampleTimeFine"] if with_stf else []
-    columns += list(DATE_COLUMNS) if with_date else []
-    columns += list(UTC_COLUMNS) if with_utc else []
+    columns += list(KNOWN_GROUPS["date"]) if with_date else []
+    columns += list(KNOWN_GROUPS["utc"]) if with_utc else []
     data_cols = [c for g in groups for c in DATA_GROUPS[g]]
     columns += data_cols
     counters = [start]
