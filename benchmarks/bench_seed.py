@@ -8,8 +8,14 @@ warm-up (numba compiles once):
 * ``seed kernel`` — :class:`toolkit.estimators.seed.SeedFilter` (sliding average + adaptive KF, 6 states,
   the filtered states as output);
 * ``toolkit.estimate("seed")`` — the whole estimator through the notebook API on all 2·10⁶ samples at
-  once: filter, acc/mag frame and quaternion (one compiled pass), (n, 4) quaternions out — the goal's
-  measure (issue 10: ≥ 1000× filterpy);
+  once: filter, acc/mag frame and quaternion, (n, 4) quaternions out (a fresh 64 MB array each call) — the
+  goal's measure (issue 10: ≥ 1000× filterpy).  A call this long runs on two threads when a second core
+  is free as it starts (:meth:`toolkit.estimators.seed.SeedFilter.quaternions`; on a busy machine on one),
+  so its CPU time may exceed its wall time;
+* ``seed, one thread`` — the same work forced onto one thread (``pipeline_block=0``: filter, frame and
+  quaternion in one compiled pass per 256-sample chunk);
+* ``seed, two threads`` — the same work forced onto two threads (``pipeline_block=PIPELINE_BLOCK``): the
+  filter on the calling thread, the frames and the output of earlier blocks on a second one;
 * ``seed estimator`` — the same through the ``Estimator`` interface in blocks (what ``gyrofree process``
   runs);
 * ``filterpy KalmanFilter`` — the same KF (F = H = I6, Q = 0.2·I6, R = diag(δ, γ) per sample) run step by
@@ -72,7 +78,7 @@ def filterpy_loop(z: np.ndarray) -> np.ndarray:
 def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: int = 100_000) -> dict[str, Any]:
     """Measure every method; rates in samples/s and ratios to the filterpy loop."""
     import toolkit
-    from toolkit.estimators.seed import Seed, SeedFilter
+    from toolkit.estimators.seed import PIPELINE_BLOCK, Seed, SeedFilter
 
     d = load_trial()
     acc, mag, gyr = tile(d["Acc"], n_fast), tile(d["Mag"], n_fast), tile(d["Gyr"], n_fast)
@@ -91,6 +97,12 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
     def api() -> None:
         toolkit.estimate("seed", acc, mag, fs, window_s=window / fs)
 
+    def one_thread() -> None:
+        SeedFilter(window).quaternions(acc, mag, pipeline_block=0)
+
+    def two_threads() -> None:
+        SeedFilter(window).quaternions(acc, mag, pipeline_block=PIPELINE_BLOCK)
+
     def estimator() -> None:
         e = Seed(fs)
         for i in range(0, n_fast, block):
@@ -100,10 +112,11 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
     # best of `repeats` each, wall time and CPU time (the machine may be shared: CPU time is what the process
     # itself spent).
     t = interleaved({"kernel": kernel, "filterpy": lambda: filterpy_loop(z_slow), "api": api,
-                     "estimator": estimator}, repeats)
+                     "one thread": one_thread, "two threads": two_threads, "estimator": estimator}, repeats)
     agree = float(np.max(np.abs(filterpy_loop(z_slow) - x_kernel)))
 
-    timings = {'toolkit.estimate("seed")': (n_fast, t["api"]), "seed kernel": (n_fast, t["kernel"]),
+    timings = {'toolkit.estimate("seed")': (n_fast, t["api"]), "seed, one thread": (n_fast, t["one thread"]),
+               "seed, two threads": (n_fast, t["two threads"]), "seed kernel": (n_fast, t["kernel"]),
                "seed estimator": (n_fast, t["estimator"]), "filterpy KalmanFilter": (n_slow, t["filterpy"])}
     try:
         from ahrs.filters import FQA
@@ -132,6 +145,8 @@ def run(n_fast: int = 2_000_000, n_slow: int = 4_000, repeats: int = 7, block: i
         "methods": methods,
         'toolkit.estimate("seed") / filterpy': ratio,
         'toolkit.estimate("seed") / filterpy (CPU time)': methods['toolkit.estimate("seed")']["x filterpy (CPU)"],
+        "seed, one thread / filterpy": methods["seed, one thread"]["x filterpy"],
+        "seed, two threads / filterpy": methods["seed, two threads"]["x filterpy"],
         "seed kernel / filterpy": methods["seed kernel"]["x filterpy"],
         "goal": 'toolkit.estimate("seed") >= 1000x filterpy KalmanFilter',
         "goal met": ratio >= 1000.0,

@@ -169,6 +169,36 @@ def test_compiled_frame_equals_numpy_frame(trial: dict[str, np.ndarray]) -> None
     np.testing.assert_allclose(q, expected, rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("block", [1, 100, 256, 1000, 3368])
+def test_two_thread_pipeline_equals_one_pass(trial: dict[str, np.ndarray], block: int) -> None:
+    """Filtering here while a second thread computes the frames of the previous block gives the one-pass
+    kernel's quaternions bit for bit (missing rows, blocks shorter than, equal to and across the kernel's
+    chunks), and so does the state the filter carries on with."""
+    acc, mag = trial["acc"].copy(), trial["mag"].copy()
+    acc[[3, 255, 256, 900]] = np.nan
+    mag[1000:1030] = np.nan
+    one, piped = SeedFilter(10), SeedFilter(10)
+    expected = one.quaternions(acc, mag, pipeline_block=0)
+    q = piped.quaternions(acc, mag, pipeline_block=block)
+    np.testing.assert_array_equal(q, expected)
+    assert np.isnan(q[[3, 255, 256, 900, 1000, 1029]]).all() and np.isfinite(q[2000:]).all()
+    np.testing.assert_array_equal(piped.quaternions(acc[:500], mag[:500], pipeline_block=0),
+                                  one.quaternions(acc[:500], mag[:500], pipeline_block=0))
+
+
+def test_long_call_pipelined_by_default() -> None:
+    """A call of >= 4 pipeline blocks (the default path of ``toolkit.estimate`` on long arrays) equals the
+    one-pass kernel."""
+    from toolkit.estimators.seed import PIPELINE_BLOCK
+
+    trial = xsens_trial()
+    n = 4 * PIPELINE_BLOCK + 77
+    acc, mag = np.resize(trial["acc"], (n, 3)), np.resize(trial["mag"], (n, 3))
+    acc[PIPELINE_BLOCK - 5 : PIPELINE_BLOCK + 5] = np.nan
+    np.testing.assert_array_equal(SeedFilter(10).quaternions(acc, mag),
+                                  SeedFilter(10).quaternions(acc, mag, pipeline_block=0))
+
+
 def test_starts_after_leading_nan() -> None:
     acc = np.tile([0.0, 0.0, 9.81], (20, 1))
     mag = np.tile([0.0, 0.5, -0.8], (20, 1))

@@ -12,6 +12,28 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS reports one)."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+LOADAVG = "/proc/loadavg"
+"""Linux's load average and, as ``running/total``, the tasks runnable at this instant."""
+
+
+def spare_cores() -> int:
+    """Cores with nothing to run at this instant besides the calling thread: the logical cores less the
+    runnable tasks that Linux counts in ``/proc/loadavg`` (the caller among them); 0 where it cannot tell.
+    A snapshot, for deciding whether a second thread would get a core of its own (as libgomp's
+    ``OMP_DYNAMIC`` does with the load average)."""
+    try:
+        with open(LOADAVG) as f:
+            runnable = int(f.read().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return 0
+    return max(0, (os.cpu_count() or 1) - runnable)
+
+
 class LazyThreadPool:
     """A :class:`~concurrent.futures.ThreadPoolExecutor` of ``workers`` threads named ``name``, made by the first
     :meth:`get` of each process."""

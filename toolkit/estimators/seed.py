@@ -36,7 +36,10 @@ Edge cases:
   the first finite measurement of a vector the state of that vector does not exist and the output is NaN.
 
 The recursion, the frame and the quaternion run in one numba kernel (``nogil``) over a block, so the
-estimator writes nothing but its (n, 4) output (the kernel's passes: :func:`_seed_kernel`).  The filter
+estimator writes nothing but its (n, 4) output (the kernel's passes: :func:`_seed_kernel`).  A long call
+(``toolkit.estimate`` on a whole recording) is pipelined over two threads: the recursion here, the frames
+and the output of the blocks already filtered on a second thread (:meth:`SeedFilter.quaternions`); the
+numbers are the same.  The filter
 state and the sliding-average ring buffer are carried across blocks, so streaming a recording block by
 block gives the same numbers as one big array.  The running window sums are re-summed from the ring every
 ``W`` samples, so they do not drift over multi-day recordings.
@@ -44,6 +47,8 @@ block gives the same numbers as one big array.  The running window sums are re-s
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future
 from typing import Any, ClassVar
 
 import numba
@@ -54,6 +59,7 @@ from toolkit.conventions import GRAVITY
 from toolkit.estimators.base import Estimator
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
+from toolkit.thread_pool import LazyThreadPool, available_cores, spare_cores
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -185,12 +191,42 @@ CHUNK = 256
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _chunk_quaternions(x: np.ndarray, j0: int, c: int, qs: np.ndarray, q_out: np.ndarray,
+                       k0: int) -> None:  # pragma: no cover - compiled
+    """Quaternions of the states in columns ``j0 … j0 + c − 1`` of ``x`` (7, ·) (rows: ``[m | a]``, then 1.0
+    where the sample's own rows are finite) into rows ``k0 …`` of ``q_out`` (·, 4): the frame computed into the
+    per-component scratch rows ``qs`` (4, ≥ c), so that the loop is vectorised, then interleaved."""
+    for j in range(c):
+        u = j0 + j
+        qs[0, j], qs[1, j], qs[2, j], qs[3, j] = _frame_quaternion(
+            x[3, u], x[4, u], x[5, u], x[0, u], x[1, u], x[2, u], x[6, u])
+    for j in range(c):
+        q_out[k0 + j, 0] = qs[0, j]
+        q_out[k0 + j, 1] = qs[1, j]
+        q_out[k0 + j, 2] = qs[2, j]
+        q_out[k0 + j, 3] = qs[3, j]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _frame_kernel(xp: np.ndarray, n: int, q_out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Quaternions (n, 4) into ``q_out`` of the first ``n`` samples of ``xp`` (chunks, 7, :data:`CHUNK`), as
+    :func:`_seed_kernel` writes them (its ``xp_out``): the frame pass of the kernel on its own, so that
+    another thread can run it while the kernel filters the next block."""
+    qs = np.empty((4, CHUNK))
+    for c0 in range(0, n, CHUNK):
+        _chunk_quaternions(xp[c0 // CHUNK], 0, min(CHUNK, n - c0), qs, q_out, c0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.ndarray, st: np.ndarray,
                  ipos: np.ndarray, q: float, g: float, field: float, z_out: np.ndarray, x_out: np.ndarray,
-                 q_out: np.ndarray) -> None:  # pragma: no cover - compiled
+                 q_out: np.ndarray, xp_out: np.ndarray) -> None:  # pragma: no cover - compiled
     """Advance the seed filter over the rows of ``mag``, ``acc`` (n, 3); write, for each output that has n
     rows, the low-passed measurements z (n, 6), the states x (n, 6) = [m | a] and the quaternions q (n, 4)
-    of their frame (NaN where the sample's own acc or mag row is missing).
+    of their frame (NaN where the sample's own acc or mag row is missing); and where ``xp_out`` (chunks, 7,
+    :data:`CHUNK`) holds n samples, chunk by chunk the states by component (rows 0–5) and 1.0 where the
+    sample's own acc and mag rows are finite (row 6), for :func:`_frame_kernel` (the serial pass writes them
+    there directly instead of into its scratch).
 
     State, updated in place: ``ring`` (W, 6) the last W raw rows, oldest first (0 where missing, and before
     the window has filled), ``ring_ok`` (W, 2) 1.0 where the mag / acc part of those rows was finite,
@@ -212,6 +248,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     want_z = z_out.shape[0] == n
     want_x = x_out.shape[0] == n
     want_q = q_out.shape[0] == n
+    want_xp = xp_out.shape[0] * CHUNK >= n > 0
     sm0, sm1, sm2, sa0, sa1, sa2, cm, ca = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
     xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
     hm, ha = st[16], st[17]
@@ -220,11 +257,13 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     cm_inv = ca_inv = icm = ica = 0.0  # the count whose reciprocal icm / ica holds
     hmag = np.empty((w + CHUNK, 4))  # a chunk's window rows [m (3), 1], zeros where missing, oldest first
     hacc = np.empty((w + CHUNK, 4))
-    x = np.empty((6, CHUNK))  # states after the update; NaN before a vector's first measurement
-    present = np.empty(CHUNK)  # 1.0 where the sample's own acc and mag rows are finite
+    # rows 0-5 the states after the update (NaN before a vector's first measurement), row 6 1.0 where the
+    # sample's own acc and mag rows are finite
+    scratch = np.empty((7, CHUNK))
     qs = np.empty((4, CHUNK))  # quaternion components, one row each (so the frame pass is vectorised)
     for c0 in range(0, n, CHUNK):
         c = min(CHUNK, n - c0)
+        x = xp_out[c0 // CHUNK] if want_xp else scratch
         lean = (not want_z and c0 >= w and cm == w and ca == w and hm != 0.0 and ha != 0.0
                 and _all_finite(mag, acc, c0 - w, c0 + c))
         if lean:
@@ -250,7 +289,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 xm0, xm1, xm2, pm, _ = _kalman_step(xm0, xm1, xm2, pm, 1.0, zm0, zm1, zm2, rm, q)
                 xa0, xa1, xa2, pa, _ = _kalman_step(xa0, xa1, xa2, pa, 1.0, za0, za1, za2, ra, q)
                 x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = xm0, xm1, xm2, xa0, xa1, xa2
-                present[j] = 1.0
+                x[6, j] = 1.0
         else:
             _history(mag, acc, ring, ring_ok, c0 - w, c0 + c, hmag, hacc)
             for j in range(c):
@@ -286,21 +325,13 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 xa0, xa1, xa2, pa, ha = _kalman_step(xa0, xa1, xa2, pa, ha, za0, za1, za2, ra, q)
                 x[0, j], x[1, j], x[2, j] = (xm0, xm1, xm2) if hm != 0.0 else (nan, nan, nan)
                 x[3, j], x[4, j], x[5, j] = (xa0, xa1, xa2) if ha != 0.0 else (nan, nan, nan)
-                present[j] = hmag[i, 3] * hacc[i, 3]
+                x[6, j] = hmag[i, 3] * hacc[i, 3]
         if want_x:
             for j in range(c):
                 for i in range(6):
                     x_out[c0 + j, i] = x[i, j]
-        # frame and quaternion
         if want_q:
-            for j in range(c):
-                qs[0, j], qs[1, j], qs[2, j], qs[3, j] = _frame_quaternion(
-                    x[3, j], x[4, j], x[5, j], x[0, j], x[1, j], x[2, j], present[j])
-            for j in range(c):
-                q_out[c0 + j, 0] = qs[0, j]
-                q_out[c0 + j, 1] = qs[1, j]
-                q_out[c0 + j, 2] = qs[2, j]
-                q_out[c0 + j, 3] = qs[3, j]
+            _chunk_quaternions(x, 0, c, qs, q_out, c0)
     # the window's last W rows, oldest first, for the next block
     _history(mag, acc, ring, ring_ok, n - w, n, hmag, hacc)
     for u in range(w):
@@ -314,6 +345,18 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
 
 _NO_ROWS6 = np.empty((0, 6))
 _NO_ROWS4 = np.empty((0, 4))
+_NO_CHUNKS = np.empty((0, 7, CHUNK))
+
+PIPELINE_BLOCK = 65_536
+"""Samples per block when :meth:`SeedFilter.quaternions` splits a long call over two threads."""
+PIPELINE_BUFFERS = 4
+"""State buffers of :data:`PIPELINE_BLOCK` samples (7 × 8 bytes each) in flight between the two threads: the
+filter runs up to three blocks ahead of the frames, so that neither waits for the other on a busy machine."""
+_FRAME_POOL = LazyThreadPool(1, "gyrofree-seed-frames")
+
+
+def _second_core_free() -> bool:
+    return available_cores() >= 2 and spare_cores() >= 1
 
 
 def window_samples(window_s: float, fs: float) -> int:
@@ -372,21 +415,75 @@ class SeedFilter:
         x = np.empty((n, 6))
         if n:
             _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field, z, x,
-                         _NO_ROWS4)
+                         _NO_ROWS4, _NO_CHUNKS)
         return (z if want_z else None), x
 
-    def quaternions(self, acc: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
+    def quaternions(self, acc: ArrayLike, mag: ArrayLike, *, pipeline_block: int | None = None) -> NDArray[np.float64]:
         """Filter one block and return its orientations (n, 4) sensor -> ENU directly: the frame and the
-        quaternion of :func:`seed_orientation` computed inside the compiled recursion (no state arrays)."""
+        quaternion of :func:`seed_orientation` computed inside the compiled recursion (no state arrays).
+
+        ``pipeline_block`` (samples): split the work over two threads in blocks of this size — this thread
+        filters block k while a second one computes the frames of earlier blocks and writes them (taking the
+        output's page faults; :meth:`_pipelined`) — or 0: one thread, one pass.  ``None`` (the default)
+        pipelines a call of at least ``4 ·`` :data:`PIPELINE_BLOCK` samples when a second core is free at
+        the start (the pipeline spends ~30 % more CPU time in all, moving data between the cores, so it is
+        slower where the cores are shared).  The numbers are the same either way: the same compiled
+        operations on the same values."""
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
         m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
         if a.shape != m.shape:
             raise ValueError(f"seed: acc {a.shape} and mag {m.shape} must have the same number of rows")
-        q = np.empty((a.shape[0], 4))
-        if a.shape[0]:
+        n = a.shape[0]
+        if pipeline_block is None:
+            pipeline_block = PIPELINE_BLOCK if n >= 4 * PIPELINE_BLOCK and _second_core_free() else 0
+        q = np.empty((n, 4))
+        if 0 < pipeline_block < n:
+            self._pipelined(m, a, q, int(pipeline_block))
+        elif n:
             _seed_kernel(m, a, self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field,
-                         _NO_ROWS6, _NO_ROWS6, q)
+                         _NO_ROWS6, _NO_ROWS6, q, _NO_CHUNKS)
         return q
+
+    def _pipelined(self, m: NDArray[np.float64], a: NDArray[np.float64], q: NDArray[np.float64],
+                   block: int) -> None:
+        """:meth:`quaternions` over two threads: the filter here, block by block, into :data:`PIPELINE_BUFFERS`
+        rotating state buffers (chunks, 7, :data:`CHUNK`); the frames of each filled buffer are queued for the
+        pool's thread (both kernels release the GIL).
+
+        When this thread needs a buffer back and its frames are not done yet, the second thread is not
+        keeping up (on a busy machine it may not run at all): this thread then computes the frames of the
+        queued blocks the other has not started (newest first), waits for the one in progress, and filters
+        the rest of the call in one pass (:func:`_seed_kernel` with quaternion output, no buffers)."""
+        n = m.shape[0]
+        chunks = -(-block // CHUNK)
+        buffers = [np.empty((chunks, 7, CHUNK)) for _ in range(PIPELINE_BUFFERS)]
+        pool = _FRAME_POOL.get()
+        jobs: deque[tuple[Future[None], tuple[NDArray[np.float64], int, NDArray[np.float64]]]] = deque()
+        k0 = i = 0
+        try:
+            while k0 < n:
+                if len(jobs) == PIPELINE_BUFFERS:
+                    if not jobs[0][0].done():
+                        break
+                    jobs.popleft()[0].result()  # the frames that read this buffer
+                k1 = min(n, k0 + block)
+                xp = buffers[i % PIPELINE_BUFFERS]
+                i += 1
+                _seed_kernel(m[k0:k1], a[k0:k1], self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g,
+                             self.field, _NO_ROWS6, _NO_ROWS6, _NO_ROWS4, xp)
+                args = (xp, k1 - k0, q[k0:k1])
+                jobs.append((pool.submit(_frame_kernel, *args), args))
+                k0 = k1
+        finally:
+            while jobs:
+                job, args = jobs.pop()
+                if job.cancel():
+                    _frame_kernel(*args)
+                else:
+                    job.result()
+        if k0 < n:
+            _seed_kernel(m[k0:], a[k0:], self._ring, self._ring_ok, self._st, self._ipos, self.q, self.g, self.field,
+                         _NO_ROWS6, _NO_ROWS6, q[k0:], _NO_CHUNKS)
 
 
 def seed_orientation(x: ArrayLike, acc: ArrayLike | None = None, mag: ArrayLike | None = None) -> NDArray[np.float64]:
