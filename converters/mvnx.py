@@ -82,8 +82,8 @@ class MvnxHeader:
     index0: int | None = None
     time0_ms: float = 0.0
     warned_index: bool = False
-    last: tuple[int, str | None, str | None] | None = None
-    """The last frame read: its time (ns), index and time attributes."""
+    last: tuple[int, Frame] | None = None
+    """The last frame read and its time (ns)."""
 
 
 def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
@@ -213,15 +213,19 @@ def _decode(path: Path, frames: list[Frame], h: MvnxHeader) -> dict[str, NDArray
     return out
 
 
-def _num(path: Path, frames: list[Frame], i: int, name: str) -> float:
-    """Attribute ``name`` of frame ``i`` as a finite number (that ns can hold), else an InputFormatError."""
-    text = frames[i][0].get(name)
+def _attr(path: Path, frames: list[Frame], name: str, required: bool = False) -> NDArray[np.float64]:
+    """Attribute ``name`` of each frame as a number, NaN where absent or empty (an InputFormatError when
+    ``required``); a value that is no finite number (that ns can hold) is an InputFormatError naming its frame."""
+    texts = [a.get(name) or "nan" for a, _ in frames]
     try:
-        v = float(text)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        v = np.nan
-    if not abs(v) < 2**53:  # NaN, inf and values no ns time can hold
-        _bad_frame(path, frames, i, f"attribute {name}={text!r}; expected a finite number")
+        v = np.array(texts, dtype=np.float64)
+    except ValueError:
+        v = np.array([float(t) if is_number(t) else np.inf for t in texts])
+    bad = np.flatnonzero(~(np.abs(v) < 2**53) & (required | ~np.isnan(v)))
+    if bad.size:
+        i = int(bad[0])
+        _bad_frame(path, frames, i, f"attribute {name}={frames[i][0].get(name)!r}; expected a finite number"
+                   + (" (ms since the start)" if name == "time" else ""))
     return v
 
 
@@ -235,14 +239,14 @@ def _rec_date_ns(text: str) -> int | None:
     return None
 
 
-def _clock(path: Path, first: list[Frame], subj: dict[str, str], time0: float, options: ConvertOptions,
+def _clock(path: Path, ms0: float, subj: dict[str, str], time0: float, options: ConvertOptions,
            warnings: list[str]) -> tuple[str, int]:
     """(clock source, ns of ``time = 0``): the frames' epoch ``ms``, else ``start_ns``, recDateMSecsSinceEpoch,
     recDate (each skipped, with a warning, when it gives a start before 2000)."""
     t0_rel = int(round(time0 * 1e6))
     candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
-    if first[0][0].get("ms") not in (None, ""):
-        candidates.append(("mvnx:frame-ms", int(round((_num(path, first, 0, "ms") - time0) * 1e6))))
+    if not np.isnan(ms0):
+        candidates.append(("mvnx:frame-ms", int(round((ms0 - time0) * 1e6))))
     if options.start_ns is not None:
         candidates.append(("--start", cv.check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
     if subj.get("recDateMSecsSinceEpoch"):
@@ -274,9 +278,9 @@ def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list
     acceleration source and clock."""
     warnings: list[str] = []
     subj = h.subject
-    h.time0_ms = _num(path, first, 0, "time")
-    h.index0 = int(_num(path, first, 0, "index")) if first[0][0].get("index") not in (None, "") else None
-    clock, h.epoch0_ns = _clock(path, first, subj, h.time0_ms, options, warnings)
+    index0, h.time0_ms, ms0 = (float(_attr(path, first[:1], k, k == "time")[0]) for k in ("index", "time", "ms"))
+    h.index0 = None if np.isnan(index0) else int(index0)
+    clock, h.epoch0_ns = _clock(path, ms0, subj, h.time0_ms, options, warnings)
 
     detected = err = mag_mag = None  # heading frame from the magnetometer rotated into MVN's global frame
     if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
@@ -347,46 +351,31 @@ def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list
 def _times(path: Path, frames: list[Frame], h: MvnxHeader, facts: boundary.Facts) -> NDArray[np.int64]:
     """The frames' times in ns: ``index / frameRate`` from the first frame where it agrees with the ``time``
     attribute (ms) within 1 ms, else ``time``; the largest deviation of the ``ms`` attribute is recorded."""
-    attr = {k: [a.get(k) for a, _ in frames] for k in ("index", "time", "ms")}
-    try:
-        time_ms = np.array(attr["time"], dtype=np.float64)
-    except (TypeError, ValueError):
-        i = next(i for i, t in enumerate(attr["time"]) if not is_number(t or ""))
-        _bad_frame(path, frames, i, f"attribute time={attr['time'][i]!r}; expected ms since the start")
+    index, time_ms, ms = (_attr(path, frames, k, k == "time") for k in ("index", "time", "ms"))
     far = np.flatnonzero(~(np.abs(time_ms * 1e6 + h.epoch0_ns) <= cv.LATEST_NS))
     if far.size:
-        _bad_frame(path, frames, int(far[0]), f"attribute time={attr['time'][int(far[0])]!r}: the time is outside "
-                   f"{cv.TIME_RANGE_TEXT}; expected ms since the start")
-    t = None
-    if h.rate_hz and h.index0 is not None:
-        try:
-            rel_ns = np.rint((np.array(attr["index"], dtype=np.int64) - h.index0) * (1e9 / h.rate_hz)
-                             ).astype(np.int64)
-        except (TypeError, ValueError):
-            rel_ns = None
-        if rel_ns is not None and np.all(np.abs(rel_ns / 1e6 + h.time0_ms - time_ms) <= 1.0 + 1e-6):
+        _bad_frame(path, frames, int(far[0]), f"attribute time={frames[int(far[0])][0].get('time')!r}: the time is "
+                   f"outside {cv.TIME_RANGE_TEXT}; expected ms since the start")
+    t = h.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
+    if h.rate_hz and h.index0 is not None and not np.isnan(index).any():
+        rel_ns = np.rint((index - h.index0) * (1e9 / h.rate_hz)).astype(np.int64)
+        if np.all(np.abs(rel_ns / 1e6 + h.time0_ms - time_ms) <= 1.0 + 1e-6):
             t = h.epoch0_ns + int(round(h.time0_ms * 1e6)) + rel_ns
-        elif rel_ns is not None and not h.warned_index:
+        elif not h.warned_index:
             h.warned_index = True
             facts.warnings.append("frame time attributes do not follow index/frameRate; used the time "
-                                 "attribute (ms resolution) where they differ")
-    if t is None:
-        t = h.epoch0_ns + np.rint(time_ms * 1e6).astype(np.int64)
-    if any(m not in (None, "") for m in attr["ms"]):
-        try:
-            ms = np.array([np.nan if m in (None, "") else m for m in attr["ms"]], dtype=np.float64)
-            dev = float(np.nanmax(np.abs(ms - (h.epoch0_ns / 1e6 + time_ms))))
-            prev = facts.extra.get("ms_attribute_max_deviation_ms") or 0.0
-            facts.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
-        except ValueError:
-            pass
+                                  "attribute (ms resolution) where they differ")
+    if not np.isnan(ms).all():
+        dev = float(np.nanmax(np.abs(ms - (h.epoch0_ns / 1e6 + time_ms))))
+        prev = facts.extra.get("ms_attribute_max_deviation_ms") or 0.0
+        facts.extra["ms_attribute_max_deviation_ms"] = round(max(prev, dev), 3)
     bad = np.flatnonzero(np.diff(t, prepend=t[0] - 1 if h.last is None else h.last[0]) <= 0)
     if bad.size:  # the frame before the first is the previous block's last
         i = int(bad[0])
-        index, time = (attr["index"][i - 1], attr["time"][i - 1]) if i else h.last[1:]  # type: ignore[index]
-        _bad_frame(path, frames, i, f"time does not increase (previous frame index={index} time={time}); expected "
-                   "increasing frame times")
-    h.last = (int(t[-1]), attr["index"][-1], attr["time"][-1])
+        before = frames[i - 1][0] if i else h.last[1][0]  # type: ignore[index]
+        _bad_frame(path, frames, i, f"time does not increase (previous frame index={before.get('index')} "
+                   f"time={before.get('time')}); expected increasing frame times")
+    h.last = (int(t[-1]), frames[-1])
     return t
 
 
