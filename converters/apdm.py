@@ -183,9 +183,8 @@ def _vec(cols: dict[str, NDArray], idx: list[int]) -> NDArray[np.float64]:
 
 def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int, offset_ns: int | None = None) -> NDArray[np.int64]:
     """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
-    if f.dialect == EPOCH_DIALECT:
-        return boundary.time_to_ns(np.rint(t), 1000.0, f.path, line, 1, offset_ns)
-    return boundary.time_to_ns(t, 1e9, f.path, line, 1, offset_ns)
+    epoch = f.dialect == EPOCH_DIALECT
+    return boundary.time_to_ns(np.rint(t) if epoch else t, 1000.0 if epoch else 1e9, f.path, line, 1, offset_ns)
 
 
 def _factors(f: ApdmFile, s: ApdmSensor, magnitude: csv_stream.RobustMagnitude | None, extra: dict

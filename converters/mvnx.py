@@ -303,20 +303,19 @@ def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list
                 "sensorFreeAcceleration": f"rebuilt from sensorFreeAcceleration and sensorOrientation: "
                                           f"a_S = R_GS^T (a_free + {GRAVITY_REBUILD} m/s^2 * z_up)",
                 None: "none"}[h.acc_from]
-    sensors: list[SensorInfo] = []
-    for lab in h.sensors if any(ELEMENTS[e][0] == "sensor" for e in h.read) else []:
-        sensors.append(SensorInfo(
-            name=sanitize_name(lab), product="Xsens MVN motion tracker", nominal_rate_hz=h.rate_hz, placement=lab,
-            channels=channels, orientation_sources=("reference",) if has_q else (),
-            extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": h.acc_from ==
-                   "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
-                   "reference": "sensorOrientation (MVN fusion)" if has_q else None}))
-    for lab, sid in (h.segments or [(s, "") for s in h.segment_labels]) if "orientation" in h.read else []:
-        sensors.append(SensorInfo(
-            name=SEGMENT_PREFIX + sanitize_name(lab), product="Xsens MVN body segment (biomechanical model)",
-            nominal_rate_hz=h.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
-            extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
-                   "reference": "segment orientation q_GB from MVN's body model (not a sensor)"}))
+    sensors = [SensorInfo(
+        name=sanitize_name(lab), product="Xsens MVN motion tracker", nominal_rate_hz=h.rate_hz, placement=lab,
+        channels=channels, orientation_sources=("reference",) if has_q else (),
+        extra={"kind": "imu", "mvn_label": lab, "acc_source": acc_note, "acc_rebuilt": h.acc_from ==
+               "sensorFreeAcceleration", "mag_unit": "a.u. (MVN, ~1; kept as is)", "mag_scale": 1.0,
+               "reference": "sensorOrientation (MVN fusion)" if has_q else None})
+        for lab in (h.sensors if any(ELEMENTS[e][0] == "sensor" for e in h.read) else [])]
+    sensors += [SensorInfo(
+        name=SEGMENT_PREFIX + sanitize_name(lab), product="Xsens MVN body segment (biomechanical model)",
+        nominal_rate_hz=h.rate_hz, placement=lab, channels=(), orientation_sources=("reference",),
+        extra={"kind": "body-segment", "mvn_label": lab, "segment_id": sid,
+               "reference": "segment orientation q_GB from MVN's body model (not a sensor)"})
+        for lab, sid in ((h.segments or [(s, "") for s in h.segment_labels]) if "orientation" in h.read else [])]
 
     keep = options.keep_personal_metadata
     mvnx_meta: dict[str, Any] = {
