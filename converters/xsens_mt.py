@@ -231,8 +231,7 @@ class Export:
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
-        ratios = np.concatenate(self.ratios) if self.ratios else np.zeros(0)
-        return float(np.median(ratios)) if ratios.size else None  # one row says nothing about the rate
+        return float(np.median(np.concatenate(self.ratios))) if self.n_ratios else None  # not from one row
 
     # -- heading convention ------------------------------------------------------------------------------------
     def frame(self, options: registry.ConvertOptions, warnings: list[str]) -> dict[str, Any]:
@@ -373,13 +372,12 @@ class TimeAxis:
 
 def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -> float | None:
     """The update rate: the header's, else from the SampleTimeFine steps, else ``options.rate_hz``."""
-    ticks = e.stf_ticks_per_packet
+    ticks, given = e.stf_ticks_per_packet, options.rate_hz
     found = {"header": e.header.update_rate_hz,
-             "SampleTimeFine": round(1e9 / (ticks * STF_TICK_NS), 6) if ticks else None}
+             "SampleTimeFine": round(1e9 / (ticks * STF_TICK_NS), 6) if ticks else None,
+             "--rate": boundary.check_rate(float(given), e.path, "rate") if given else None}
     e.rate_from, rate = next(((k, r) for k, r in found.items() if r is not None), ("", None))
-    if rate is None and options.rate_hz:
-        e.rate_from, rate = "--rate", boundary.check_rate(float(options.rate_hz), e.path, "rate")
-    elif rate is not None and options.rate_hz and abs(rate - options.rate_hz) > 1e-6 * rate:
+    if e.rate_from != "--rate" and given and abs(rate - given) > 1e-6 * rate:  # type: ignore[operator]
         warnings.append(f"{e.path.name}: rate_hz {options.rate_hz:g} ignored; the export says {rate:g} Hz "
                         f"({e.rate_from})")
     return rate
@@ -396,14 +394,12 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                             "have one; the files cannot be put on one time axis (convert them separately)")
         warnings.append("no PacketCounter or SampleTimeFine column: time is the row number at the update rate "
                         "and dropped packets cannot be seen")
-    missing = [e.path.name for e in exports if rates[e.name] is None]
-    if missing:
+    if missing := [e.path.name for e in exports if rates[e.name] is None]:
         raise ParameterError("rate_hz", f"needed: {', '.join(missing)}: the export has no '// Update Rate' header "
                              "line and not enough SampleTimeFine values to derive the sample rate from")
-    if base != "SampleTimeFine":  # SampleTimeFine times each sample itself; the counter needs one rate
-        if len({rates[e.name] for e in exports}) > 1:
-            raise UserError("the files have different update rates (" + ", ".join(
-                f"{e.path.name}: {rates[e.name]:g} Hz" for e in exports) + "); convert them separately")
+    if base != "SampleTimeFine" and len(set(rates.values())) > 1:  # SampleTimeFine times each sample itself
+        raise UserError("the files have different update rates (" + ", ".join(
+            f"{e.path.name}: {rates[e.name]:g} Hz" for e in exports) + "); convert them separately")
     rate = rates[exports[0].name]
     tick_ns = STF_TICK_NS if base == "SampleTimeFine" else 1e9 / float(rate)  # type: ignore[arg-type]
     half, firsts = 1 << (COUNTERS.get(base, (1, 0))[0] - 1), {e.name: e.first.get(base, 0) for e in exports}
@@ -436,11 +432,6 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
 # -------------------------------------------------------------------------------------------------------
 # the converter
 # -------------------------------------------------------------------------------------------------------
-
-
-def _session_name(paths: list[Path]) -> str:
-    stems = sorted({_DEVICE_IN_NAME.sub("", p.stem) for p in paths})
-    return stems[0] if len(stems) == 1 else os.path.commonprefix(stems).rstrip("_-")
 
 
 def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
@@ -488,6 +479,7 @@ class XsensMtConverter:
             if e.id_note:
                 warnings.append(f"{e.path.name}: {e.id_note}; the header's id is used")
         axis = build_axis(exports, options, warnings)
+        stems = sorted({_DEVICE_IN_NAME.sub("", p.stem) for p in paths})  # the trial: the names without the id
         frames = {e.name: e.frame(options, warnings) for e in exports}
         sensors = [_sensor_info(e, axis, frames[e.name]) for e in exports]
         keys = ("header", "detected", "used", "how")
@@ -506,7 +498,7 @@ class XsensMtConverter:
         return boundary.build(boundary.Facts(
             NAME, inputs=paths, sensors=sensors, blocks=blocks(), files={e.name: e.path for e in exports},
             start_ns=axis.start_ns, clock_source=axis.clock_source, source_frame=source_frame, warnings=warnings,
-            session=sanitize_name(_session_name(paths)),
+            session=sanitize_name(stems[0] if len(stems) == 1 else os.path.commonprefix(stems).rstrip("_-")),
             sources=[e.source for e in exports],  # name and size now, sha256 once read (one pass per file)
             extra={"time_base": axis.base, "source_units": {"acc": "m/s^2", "gyr": "rad/s", "mag": "a.u."},
                    "mag_scale": 1.0}), options)
