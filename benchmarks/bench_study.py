@@ -4,7 +4,9 @@ A simulated study of 10 recordings (``simulate-study``: 10 subjects x ``hours`` 
 generic CSV, estimator ``seed``; each recording within one UTC day, so 10 convert + 10 day tasks) is run on
 fresh copies of its inputs, each time as the command users run, in a child process of its own:
 
-* ``gyrofree study run DIR --serial`` — the same task functions one after another, without Dask (direct);
+* ``gyrofree study run DIR --serial`` — the same task functions one after another, without Dask (direct),
+  with ``OMP_NUM_THREADS=1`` as Dask sets it in every worker process: the tasks run on one thread as in a
+  worker (:func:`toolkit.thread_pool.available_cores`), so that the per-task overhead compares the same work;
 * ``gyrofree study run DIR --workers 1`` / ``--workers 2`` — the default LocalCluster of that many
   single-threaded worker processes, started by the command (its start-up and the workers' first imports
   are part of the time, as they are for users);
@@ -136,7 +138,8 @@ def _one(src: Path, d: Path, args: list[str], recordings: int = RECORDINGS) -> d
     """One ``study run`` as a child process: wall, CPU, run phase, per-task figures."""
     if d != src:
         _fresh(src, d)
-    r = run_child(GYROFREE + ["study", "run", str(d), "--no-dashboard", *args])
+    env = {**os.environ, "OMP_NUM_THREADS": "1"} if "--serial" in args else None  # one thread, as in a worker
+    r = run_child(GYROFREE + ["study", "run", str(d), "--no-dashboard", *args], env=env)
     if r.returncode != 0:
         raise RuntimeError(f"study run {' '.join(args)} failed ({r.returncode}): {r.stdout[-2000:]} {r.stderr[-2000:]}")
     tasks = [m.groups() for m in map(_TASK.match, r.stdout.splitlines() + r.stderr.splitlines()) if m]

@@ -14,7 +14,6 @@ run on threads (the numba kernels release the GIL) while the main thread reads a
 
 from __future__ import annotations
 
-import os
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -38,6 +37,7 @@ from toolkit.estimators.registry import EstimatorSpec, as_spec
 from toolkit.inputs import Inputs
 from toolkit.model import ImuBlock, OrientationBlock, SensorInfo, sample_rate_hz
 from toolkit.safe_output import check_output
+from toolkit.thread_pool import available_cores
 
 BATCH_SAMPLES = 65_536
 """Imu samples (over all sensors) gathered before a round of estimation: bounds memory, and lets each
@@ -338,7 +338,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     # With more than one worker the estimation of a batch runs on threads (one task per sensor) while the
     # main thread reads and writes the next batch: a pipeline two batches deep, which uses a second core
     # even for a one-sensor archive.  Results are written in the same order either way.
-    n_workers = workers if workers > 0 else (os.cpu_count() or 1)
+    n_workers = workers if workers > 0 else available_cores()
     pool = ThreadPoolExecutor(max_workers=max(1, min(n_workers, len(channels)))) if n_workers > 1 else None
     inflight: list[Future[list[OrientationBlock]]] = []
 

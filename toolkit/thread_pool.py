@@ -1,4 +1,4 @@
-"""Thread pools made on first use and made again in a forked child.
+"""Thread pools made on first use and made again in a forked child, and how many cores they may use.
 
 A forked child (multiprocessing's default start method) inherits the parent's pool object but not its
 threads: work submitted there would wait forever.  So a :class:`LazyThreadPool` forgets its pool in the
@@ -13,8 +13,17 @@ from concurrent.futures import ThreadPoolExecutor
 
 
 def available_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the OS reports one)."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    """Cores this process's threads may use: the CPUs it may run on (its CPU affinity where the OS reports
+    one), at most ``OMP_NUM_THREADS`` when that is set to a positive integer — the limit BLAS and pyarrow's
+    thread pool honour, and which Dask's nanny sets to 1 in every worker process so that a cluster of one
+    single-threaded worker per core does not oversubscribe the cores.  At 1, gyrofree's helper threads
+    (archive decoding, CRC, chunk compression, seed's second thread) leave their work on the caller's thread."""
+    n = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    try:
+        limit = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        return n
+    return min(n, limit) if limit > 0 else n
 
 
 LOADAVG = "/proc/loadavg"

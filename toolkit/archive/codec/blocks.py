@@ -8,7 +8,6 @@ Decoding works on the messages of one channel in a buffer (a decompressed chunk,
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,7 +17,7 @@ from numpy.typing import NDArray
 from toolkit.archive.codec import blocks_v1, blocks_v2
 from toolkit.archive.codec.schemas import message_class
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock
-from toolkit.thread_pool import LazyThreadPool
+from toolkit.thread_pool import LazyThreadPool, available_cores
 
 IMU_SCHEMA_V1 = "gyrofree.v1.ImuBlock"
 ORIENTATION_SCHEMA_V1 = "gyrofree.v1.OrientationBlock"
@@ -134,7 +133,7 @@ def decode_into(schema: str, buf: NDArray[np.uint8], data_starts: NDArray[np.int
     return _check(int(end))
 
 
-_PARTS = max(1, min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1, 4))
+_PARTS = max(1, min(available_cores(), 4))
 """Threads one v2 count or decode is split over (its kernels release the GIL)."""
 _MIN_PART_MESSAGES = 64
 _DECODE_POOL = LazyThreadPool(_PARTS - 1, "gyrofree-decode")

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from toolkit.archive.container.records import RecordTable, walk
 from toolkit.errors import UserError
-from toolkit.thread_pool import LazyThreadPool
+from toolkit.thread_pool import LazyThreadPool, available_cores
 
 _CHUNK_FIXED = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
 _local = threading.local()
@@ -125,19 +125,21 @@ class ChunkDecoder:
 
     def tables(self, cis: list[Any]) -> Iterator[tuple[Any, RecordTable, Callable[[], None]]]:
         """``(chunk index, record table, confirm)`` of each chunk in turn.  While the caller decodes a chunk, its
-        CRC is computed on a thread (zlib releases the GIL); the caller calls ``confirm()`` before it uses
-        what it decoded (it raises on a CRC mismatch), and a damaged table is reported as the CRC's error when
-        the CRC is what failed.  Decompression stays on the caller's thread: decompressing the next chunk on
-        a pool thread put each chunk's buffer in that thread's malloc arena, and a day-long ``process`` then
-        peaked 18 % above an hour-long one (tests/test_streaming_memory.py)."""
-        pool = _CHUNK_POOL.get()
+        CRC is computed on a thread (zlib releases the GIL; here when :func:`available_cores` is 1); the
+        caller calls ``confirm()`` before it uses what it decoded (it raises on a CRC mismatch), and a damaged
+        table is reported as the CRC's error when the CRC is what failed.  Decompression stays on the caller's thread:
+        decompressing the next chunk on a pool thread put each chunk's buffer in that thread's malloc arena,
+        and a day-long ``process`` then peaked 18 % above an hour-long one (tests/test_streaming_memory.py)."""
+        pool = _CHUNK_POOL.get() if available_cores() > 1 else None
         for ci in cis:
             raw = self._read(ci)
             data = self._inflate(ci, raw)
-            crc = pool.submit(zlib.crc32, data) if raw[3] else None
+            crc: Future[int] | int | None = None
+            if raw[3]:
+                crc = pool.submit(zlib.crc32, data) if pool is not None else zlib.crc32(data)
 
-            def confirm(crc: Future[int] | None = crc, want: int = raw[3], ci: Any = ci) -> None:
-                if crc is not None and crc.result() != want:
+            def confirm(crc: Future[int] | int | None = crc, want: int = raw[3], ci: Any = ci) -> None:
+                if crc is not None and (crc if isinstance(crc, int) else crc.result()) != want:
                     raise self._damage(ci, ChunkError("CRC of the chunk's contents does not match"))
 
             table = walk(np.frombuffer(data, dtype=np.uint8))

@@ -40,6 +40,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from toolkit.thread_pool import available_cores
+
 MAGIC = b"\x89MCAP0\r\n"
 ZSTD_LEVEL = 3
 """zstd level of the chunks, chosen on the real files (docs/archive.md, "Measured sizes"): with archive v2's
@@ -75,17 +77,20 @@ class McapWriter:
 
     ``on_chunk`` is called after each chunk is written (the archive writer flushes the file there);
     ``before_round`` before the chunks are closed (the archive writer encodes the blocks it holds).
+    ``threads``: compress each chunk on a thread while the next fills (default: when
+    :func:`toolkit.thread_pool.available_cores` is more than 1).
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 4 * 1024 * 1024, zstd_level: int = ZSTD_LEVEL,
                  on_chunk: Callable[[], None] | None = None, before_round: Callable[[], None] | None = None,
-                 threads: bool = True):
+                 threads: bool | None = None):
         self._out = stream
         self._chunk_size = chunk_size
         self._level = zstd_level
         self._on_chunk = on_chunk
         self._before_round = before_round
         self._in_round = False
+        threads = available_cores() > 1 if threads is None else threads
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd") if threads else None
         self._pending: Future | None = None
         self._pending_meta: tuple | None = None
