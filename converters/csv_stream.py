@@ -49,10 +49,11 @@ class CsvLayout:
     """How the converter describes a valid cell in error messages."""
 
 
-def _options(layout: CsvLayout, types: dict[str, str], use_threads: bool = True):
+def _options(layout: CsvLayout, types: dict[str, str]):
     # No invalid_row_handler: pyarrow decodes the row as strict UTF-8 before calling one, which fails (an
     # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is an ArrowInvalid instead.
-    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=use_threads)
+    # One thread: the streaming reader is no faster on more (measured), and its errors then carry the row number.
+    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=False)
     parse = pacsv.ParseOptions(delimiter=layout.delimiter)
     conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
                                 include_columns=list(types), null_values=_NULLS,
@@ -110,13 +111,8 @@ ARROW_CELL = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOT
 
 
 def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvalid) -> None:
-    """The error of ``err`` with its file line: read again on one thread, where pyarrow's errors carry the row
-    number (only the error path pays for it), and say what the cell or the row should have been."""
-    try:
-        for _ in pacsv.open_csv(_open_data(layout), *_options(layout, types, use_threads=False)):
-            pass
-    except pa.ArrowInvalid as again:
-        err = again
+    """The error of ``err`` with its file line (from pyarrow's row number), saying what the cell or the row should
+    have been."""
     msg = str(err)
     row = ARROW_ROW.search(msg)
     line = layout.data_line if row is None else _line_of_row(layout, int(row.group(1)))

@@ -14,7 +14,7 @@ from __future__ import annotations
 import re
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -31,45 +31,106 @@ from toolkit.model import Recording, SensorInfo
 NAME = "generic-csv"
 SIDECAR_SUFFIX = ".toml"
 FOLDER_MAPPING = "gyrofree-mapping.toml"
-_KNOWN = {
-    "file": {"delimiter", "decimal", "skip_rows", "header"},
-    "time": {"column", "unit", "origin", "start", "rate_hz"},
-    "sensor": {"name", "placement", "device_id", "product", "acc", "acc_unit", "gyr", "gyr_unit", "mag", "mag_unit",
-               "quat", "quat_order", "quat_direction", "quat_frame"},
-}
+QUANTITIES = {"acc": 3, "gyr": 3, "mag": 3, "quat": 4}
+"""What a sensor may map, and how many columns each takes."""
+REF = "a column name (string) or a 0-based column index"
+UNIT = "unknown unit {value!r}; expected {expected}"
+DIRECTIONS = ("sensor->global", "global->sensor")
+
+
+def _key(table: str, expected: str, read: Callable[[Any], Any], default: Any = None, key: str = "", when: str = "",
+         needed: bool = False, bad: str = "expected {expected}, found {value!r}") -> Any:
+    """A mapping key as a dataclass field: its ``table``, what a valid value is, how it is read (ValueError,
+    KeyError or TypeError refuse it), its default, its name in the file (default: the field's), the key without
+    which it is not read (``when``), and whether it is ``needed`` then (it is never guessed)."""
+    return field(default=default, metadata={"table": table, "expected": expected, "read": read, "key": key,
+                                            "when": when, "needed": needed, "bad": bad})
+
+
+def _ok(valid: bool, value: Any) -> Any:
+    """``value`` when ``valid``, else a ValueError (a key reader's refusal)."""
+    if not valid:
+        raise ValueError(value)
+    return value
+
+
+def _ref(v: Any) -> str | int:
+    return _ok(isinstance(v, str) or (type(v) is int and v >= 0), v)
+
+
+def _refs(n: int) -> Callable[[Any], list[str | int]]:
+    return lambda v: [_ref(r) for r in _ok(isinstance(v, list) and len(v) == n, v)]
+
+
+def _unit(kind: str) -> Callable[[Any], str]:
+    """A reader of a unit's name that :func:`converters.units.factor` knows for ``kind`` (KeyError otherwise)."""
+    def read(v: Any) -> str:
+        units.factor(kind, str(v))
+        return str(v)
+    return read
+
+
+def _spelt(choices: tuple[str, ...], spell: Callable[[str], str] = lambda v: v.lower().replace(" ", "")
+           ) -> Callable[[Any], str]:
+    """A reader of one of ``choices`` as ``spell`` spells it (default: lower case without spaces)."""
+    return lambda v: _ok(spell(str(v)) in choices, spell(str(v)))
 
 
 @dataclass
 class SensorMap:
-    name: str
-    placement: str = ""
-    device_id: str = ""
-    product: str = ""
-    cols: dict[str, list[str | int]] = field(default_factory=dict)
-    """``acc``/``gyr``/``mag`` -> 3 column refs; ``quat`` -> 4 in file order."""
-    acc_factor: float = 1.0
-    gyr_factor: float = 1.0
-    mag_factor: float | None = None
-    """µT per file unit, or None for arbitrary units (kept as they are)."""
-    mag_unit: str = ""
-    quat_order: str = "wxyz"
-    quat_direction: str = "sensor->global"
-    quat_frame: str = "ENU"
+    """One ``[[sensor]]`` table: its keys (defaults filled in) and the unit factors to gyrofree's units."""
+
+    name: str = _key("sensor", "letters, digits, '_', '.', '-' (and {file})",
+                     lambda v: _ok(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.{}-]+", v) is not None, v))
+    placement: str = _key("sensor", "text", str, "")
+    device_id: str = _key("sensor", "text", str, "")
+    product: str = _key("sensor", "text", str, "")
+    acc: list[str | int] | None = _key("sensor", f"a list of 3 columns, each {REF}", _refs(3))
+    gyr: list[str | int] | None = _key("sensor", f"a list of 3 columns, each {REF}", _refs(3))
+    mag: list[str | int] | None = _key("sensor", f"a list of 3 columns, each {REF}", _refs(3))
+    quat: list[str | int] | None = _key("sensor", f"a list of 4 columns in file order, each {REF}", _refs(4))
+    acc_factor: float = _key("sensor", "m/s^2, g or mg", lambda v: units.factor("acc", str(v)), 1.0, "acc_unit",
+                             "acc", True, UNIT)
+    """m/s² per file unit."""
+    gyr_factor: float = _key("sensor", "rad/s or deg/s", lambda v: units.factor("gyr", str(v)), 1.0, "gyr_unit",
+                             "gyr", True, UNIT)
+    """rad/s per file unit."""
+    mag_unit: str = _key("sensor", "uT, mT, nT, gauss or a.u.", _unit("mag"), "", when="mag", needed=True, bad=UNIT)
+    quat_order: str = _key("sensor", "wxyz or xyzw", _spelt(("wxyz", "xyzw")), "wxyz", when="quat", needed=True)
+    quat_direction: str = _key("sensor", " or ".join(DIRECTIONS), _spelt(DIRECTIONS), DIRECTIONS[0], when="quat",
+                               needed=True)
+    quat_frame: str = _key("sensor", " or ".join(GLOBAL_FRAMES), _spelt(GLOBAL_FRAMES, str.upper), "ENU", when="quat",
+                           needed=True)
+
+    @property
+    def cols(self) -> dict[str, list[str | int]]:
+        """``acc``/``gyr``/``mag`` -> 3 column refs; ``quat`` -> 4 in file order (the quantities mapped)."""
+        return {kind: refs for kind in QUANTITIES if (refs := getattr(self, kind)) is not None}
+
+    @property
+    def mag_factor(self) -> float | None:
+        """µT per file unit, or None for arbitrary units (kept as they are)."""
+        return units.factor("mag", self.mag_unit) if self.mag is not None else None
 
 
 @dataclass
 class Mapping:
+    """A column mapping: its ``[file]`` and ``[time]`` keys (defaults filled in) and its sensors."""
+
     path: Path
-    delimiter: str = ","
-    decimal: str = "."
+    delimiter: str = _key("file", "one character such as ',', ';' or '\\t'",
+                          lambda v: _ok(isinstance(v, str) and len(v) == 1 and v not in "\r\n\"", v), ",")
+    decimal: str = _key("file", "\".\" or \",\"", lambda v: _ok(v in (".", ","), v), ".")
+    skip_rows: int = _key("file", "a whole number >= 0", lambda v: _ok(type(v) is int and v >= 0, v), 0)
+    header: bool = _key("file", "true or false", lambda v: _ok(type(v) is bool, v), True)
+    time_column: str | int | None = _key("time", REF, _ref, key="column")
+    time_unit: str = _key("time", "s, ms, us or ns", _unit("time"), "s", "unit", "column", True)
+    origin: str | None = _key("time", "\"relative\" or \"epoch\"", lambda v: _ok(v in ("relative", "epoch"), v),
+                              when="column")
+    start_ns: int | None = _key("time", "an ISO 8601 time", lambda v: parse_time(str(v), "[time] start"), key="start")
+    rate_hz: float | None = _key("time", "a positive number", lambda v: float(_ok(type(v) in (int, float) and v > 0,
+                                                                                   v)))
     decimal_stated: bool = False
-    skip_rows: int = 0
-    header: bool = True
-    time_column: str | int | None = None
-    time_unit: str = "s"
-    origin: str | None = None
-    start_ns: int | None = None
-    rate_hz: float | None = None
     sensors: list[SensorMap] = field(default_factory=list)
 
 
@@ -77,18 +138,30 @@ def _err(path: Path, msg: str) -> InputFormatError:
     return InputFormatError(path, msg)
 
 
-def _check_keys(path: Path, where: str, table: dict, known: set[str]) -> None:
-    for k in table:
-        if k not in known:
-            raise _err(path, f"{where} has unknown key {k!r}; expected one of {', '.join(sorted(known))}")
-
-
-def _ref(path: Path, where: str, v: Any) -> str | int:
-    if isinstance(v, bool) or not isinstance(v, (str, int)):
-        raise _err(path, f"{where}: expected a column name (string) or a 0-based column index, found {v!r}")
-    if isinstance(v, int) and v < 0:
-        raise _err(path, f"{where}: a column index counts from 0, found {v}")
-    return v
+def _read_table(path: Path, where: str, table: Any, cls: type, name: str) -> dict[str, Any]:
+    """The fields of ``cls`` that table ``name`` of a mapping gives, each key read as its field says."""
+    if not isinstance(table, dict):
+        raise _err(path, f"{where}: expected a table")
+    keys = {f.metadata["key"] or f.name: f for f in fields(cls) if f.metadata.get("table") == name}
+    if unknown := [k for k in table if k not in keys]:
+        raise _err(path, f"{where} has unknown key {unknown[0]!r}; expected one of {', '.join(sorted(keys))}")
+    out = {}
+    for key, f in keys.items():
+        how = f.metadata
+        if how["when"] and how["when"] not in table:
+            continue
+        if key not in table:
+            if how["needed"]:
+                raise _err(path, f"{where} {key}: missing; expected {how['expected']} (it is never guessed)")
+            continue
+        try:
+            out[f.name] = how["read"](table[key])
+        except (ValueError, KeyError, TypeError):
+            raise _err(path, f"{where} {key}: {how['bad'].format(expected=how['expected'], value=table[key])}"
+                       ) from None
+        except UserError as e:
+            raise _err(path, str(e)) from None
+    return out
 
 
 def read_mapping(path: str | Path) -> Mapping:
@@ -101,102 +174,24 @@ def read_mapping(path: str | Path) -> Mapping:
         raise UserError(f"{path}: no such mapping file") from None
     except tomllib.TOMLDecodeError as e:
         raise _err(path, f"not valid TOML ({e})") from None
-    for top in doc:
-        if top not in _KNOWN:
-            raise _err(path, f"unknown table [{top}]; expected [file], [time] and [[sensor]] tables")
+    if unknown := [top for top in doc if top not in ("file", "time", "sensor")]:
+        raise _err(path, f"unknown table [{unknown[0]}]; expected [file], [time] and [[sensor]] tables")
     fl, tm, sens = doc.get("file", {}), doc.get("time", {}), doc.get("sensor", [])
-    for tname, table in (("file", fl), ("time", tm)):
-        if not isinstance(table, dict):
-            raise _err(path, f"[{tname}] must be a table")
-        _check_keys(path, f"[{tname}]", table, _KNOWN[tname])
-    m = Mapping(path=path)
-    m.delimiter = fl.get("delimiter", ",")
-    if not isinstance(m.delimiter, str) or len(m.delimiter) != 1 or m.delimiter in "\r\n\"":
-        raise _err(path, f"[file] delimiter: expected one character such as ',', ';' or '\\t', found {m.delimiter!r}")
-    m.decimal_stated = "decimal" in fl
-    m.decimal = fl.get("decimal", ".")
-    if m.decimal not in (".", ","):
-        raise _err(path, f"[file] decimal: expected \".\" or \",\", found {m.decimal!r}")
+    m = Mapping(path, **_read_table(path, "[file]", fl, Mapping, "file"),
+                **_read_table(path, "[time]", tm, Mapping, "time"), decimal_stated="decimal" in fl)
     if m.decimal == m.delimiter:
         raise _err(path, f"[file] decimal {m.decimal!r} cannot also be the delimiter; a file with decimal commas "
                    "separates its cells with ';' or tabs")
-    m.skip_rows = fl.get("skip_rows", 0)
-    if not isinstance(m.skip_rows, int) or isinstance(m.skip_rows, bool) or m.skip_rows < 0:
-        raise _err(path, f"[file] skip_rows: expected a whole number >= 0, found {m.skip_rows!r}")
-    m.header = fl.get("header", True)
-    if not isinstance(m.header, bool):
-        raise _err(path, f"[file] header: expected true or false, found {m.header!r}")
-
     if "column" in tm and "rate_hz" in tm:
         raise _err(path, "[time]: give either column (with unit) or rate_hz, not both")
-    if "column" in tm:
-        m.time_column = _ref(path, "[time] column", tm["column"])
-        if "unit" not in tm:
-            raise _err(path, "[time] unit: missing; expected s, ms, us or ns")
-        m.time_unit = str(tm["unit"])
-        try:
-            units.factor("time", m.time_unit)
-        except KeyError:
-            raise _err(path, f"[time] unit: expected s, ms, us or ns, found {m.time_unit!r}") from None
-        m.origin = tm.get("origin")
-        if m.origin not in (None, "relative", "epoch"):
-            raise _err(path, f"[time] origin: expected \"relative\" or \"epoch\", found {m.origin!r}")
-    elif "rate_hz" in tm:
-        m.rate_hz = tm["rate_hz"]
-        if not isinstance(m.rate_hz, (int, float)) or isinstance(m.rate_hz, bool) or not m.rate_hz > 0:
-            raise _err(path, f"[time] rate_hz: expected a positive number, found {m.rate_hz!r}")
-        m.rate_hz = boundary.check_rate(float(m.rate_hz), path, "[time] rate_hz")
-    if "start" in tm:
-        try:
-            m.start_ns = parse_time(str(tm["start"]), "[time] start")
-        except UserError as e:
-            raise _err(path, str(e)) from None
-
+    m.rate_hz = boundary.check_rate(m.rate_hz, path, "[time] rate_hz")
     if not isinstance(sens, list) or not sens:
         raise _err(path, "expected at least one [[sensor]] table")
     for i, s in enumerate(sens, start=1):
-        where = f"[[sensor]] #{i}"
-        if not isinstance(s, dict):
-            raise _err(path, f"{where}: expected a table")
-        _check_keys(path, where, s, _KNOWN["sensor"])
-        name = s.get("name", "{file}" if len(sens) == 1 else f"sensor{i}")
-        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.{}-]+", name):
-            raise _err(path, f"{where} name: expected letters, digits, '_', '.', '-' (and {{file}}), found {name!r}")
-        sm = SensorMap(name=name, placement=str(s.get("placement", "")), device_id=str(s.get("device_id", "")),
-                       product=str(s.get("product", "")))
-        for kind, n in (("acc", 3), ("gyr", 3), ("mag", 3), ("quat", 4)):
-            if kind not in s:
-                continue
-            refs = s[kind]
-            if not isinstance(refs, list) or len(refs) != n:
-                raise _err(path, f"{where} {kind}: expected a list of {n} columns, found {refs!r}")
-            sm.cols[kind] = [_ref(path, f"{where} {kind}", r) for r in refs]
+        sm = SensorMap(**_read_table(path, f"[[sensor]] #{i}", s, SensorMap, "sensor"))
         if not sm.cols:
-            raise _err(path, f"{where}: expected at least one of acc, gyr, mag, quat")
-        for kind, choices in (("acc", "m/s^2, g or mg"), ("gyr", "rad/s or deg/s"),
-                              ("mag", "uT, mT, nT, gauss or a.u.")):
-            if kind not in sm.cols:
-                continue
-            key = f"{kind}_unit"
-            if key not in s:
-                raise _err(path, f"{where} {key}: missing; expected {choices}")
-            try:
-                setattr(sm, f"{kind}_factor", units.factor(kind, str(s[key])))
-            except KeyError:
-                raise _err(path, f"{where} {key}: unknown unit {s[key]!r}") from None
-            if kind == "mag":
-                sm.mag_unit = str(s[key])
-        if "quat" in sm.cols:
-            for key, allowed in (("quat_order", ("wxyz", "xyzw")),
-                                 ("quat_direction", ("sensor->global", "global->sensor")),
-                                 ("quat_frame", GLOBAL_FRAMES)):
-                if key not in s:
-                    raise _err(path, f"{where} {key}: missing; expected {' or '.join(allowed)} (it is never guessed)")
-                v = str(s[key])
-                v = v.upper() if key == "quat_frame" else v.lower().replace(" ", "")
-                if v not in allowed:
-                    raise _err(path, f"{where} {key}: expected {' or '.join(allowed)}, found {s[key]!r}")
-                setattr(sm, key, v)
+            raise _err(path, f"[[sensor]] #{i}: expected at least one of acc, gyr, mag, quat")
+        sm.name = sm.name or ("{file}" if len(sens) == 1 else f"sensor{i}")
         m.sensors.append(sm)
     _check_columns_used_once(m)
     return m
