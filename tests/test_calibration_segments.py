@@ -253,7 +253,8 @@ def test_process_auto_calibrates_each_stretch_and_stores_them(tmp_path: Path) ->
     assert "[2] 120.5 s - 240.5 s: hard+soft-iron, offset (-0.350, +0.600, +0.900)" in rep.calibration[0]
     stored = read_records([out])["S1"]
     fitted, _ = _fit(t, acc, raw)
-    assert stored.as_dict() == fitted.as_dict()
+    assert fitted.delay is not None and fitted.delay.delay_s == 0.0  # no delay here: estimated, not stored
+    assert stored.as_dict() == {**fitted.as_dict(), "delay": None}
     with open(out, "rb") as fh:  # the official reader decodes the stretches from the embedded schema
         (_, _, _, msg), = make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
             topics=["/P1/S1/calibration/mag"])

@@ -125,6 +125,8 @@ class _Channel:
         self.sensor = sensor
         self.report = report
         self.calibration = calibration
+        # the magnetometer's delay: the realigner holds rows back until their field has arrived
+        self._realign = None if calibration is None else calibration.realigner()
         self.use = set(est.inputs) | set(getattr(est, "optional_inputs", ()))
         self._pending: deque[NDArray[np.int64]] = deque()
         self._offset = 0
@@ -144,17 +146,28 @@ class _Channel:
                 cols.append(np.concatenate([np.full((len(b), 3), np.nan) if p is None else p
                                             for b, p in zip(blocks, parts, strict=True)]))
         if self.calibration is not None and cols[1] is not None:
-            cols[1] = self.calibration.apply(t, cols[1])
-        t0 = time.thread_time()
-        q = self.est.update(t, *cols)
-        self.report.seconds += time.thread_time() - t0
+            cols[1] = self.calibration.correct(t, cols[1])
         for b in blocks:
             self._pending.append(b.t_ns)
         self.report.samples += int(t.size)
-        return self._pair(q)
+        if self._realign is not None:
+            t, cols = self._realign.feed(t, cols[0], cols[1], cols[2])
+        return self._pair(self._update(t, cols))
+
+    def _update(self, t: NDArray[np.int64], cols: list[NDArray[np.float64] | None]) -> NDArray[np.float64]:
+        if t.size == 0:
+            return np.empty((0, 4))
+        t0 = time.thread_time()
+        q = self.est.update(t, *cols)
+        self.report.seconds += time.thread_time() - t0
+        return q
 
     def finish(self) -> list[OrientationBlock]:
-        out = self._pair(self.est.finish())
+        out: list[OrientationBlock] = []
+        if self._realign is not None:
+            t, cols = self._realign.flush()
+            out += self._pair(self._update(t, cols))
+        out += self._pair(self.est.finish())
         left = sum(t.size for t in self._pending) - self._offset
         if left:
             raise RuntimeError(f"estimator {self.est.name} on {self.sensor}: {left} samples without an estimate")

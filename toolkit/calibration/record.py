@@ -25,6 +25,7 @@ from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, imu_topic, parse_topic
 from toolkit.archive.writer import ArchiveWriter
+from toolkit.calibration.latency import MagDelay, MagDelayEstimator
 from toolkit.calibration.mag import MagCalibration, MagCalibrationWarning
 from toolkit.calibration.segments import (
     ChangePoint,
@@ -32,6 +33,7 @@ from toolkit.calibration.segments import (
     MagCalibrationSegment,
     SegmentedFitter,
     SegmentedMagCalibration,
+    with_delay,
 )
 
 SCHEMA = "gyrofree.v2.MagCalibration"
@@ -53,7 +55,18 @@ def to_message(sensor: str, cal: MagCalibration, fitted_on: str) -> Message:
 
 def to_record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Message:
     """The record of a (segmented) calibration: one stretch without time bounds is written as a plain
-    :func:`to_message` record; several stretches go to ``segments`` with the top-level correction empty."""
+    :func:`to_message` record; several stretches go to ``segments`` with the top-level correction empty.
+    A magnetometer delay that is corrected goes to the top level (``mag_delay_s``); none leaves those fields
+    unset, so the record is byte for byte what it was before delays were estimated."""
+    msg = _record(sensor, cal, fitted_on)
+    if cal.delay_s:
+        assert cal.delay is not None
+        msg.mag_delay_s, msg.mag_delay_se_s, msg.mag_delay_estimate_s = (cal.delay.delay_s, cal.delay.se_s,
+                                                                        cal.delay.estimate_s)
+    return msg
+
+
+def _record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Message:
     if len(cal.segments) == 1 and cal.segments[0].calibration is not None:
         return to_message(sensor, cal.segments[0].calibration, fitted_on)
     steps = {c.t_ns: c.step for c in cal.change_points}
@@ -73,16 +86,20 @@ def to_record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Mess
 
 
 def from_record(msg: Message) -> SegmentedMagCalibration:
-    """The (segmented) calibration a record holds; a record without ``segments`` is one stretch."""
+    """The (segmented) calibration a record holds; a record without ``segments`` is one stretch, one without
+    ``mag_delay_s`` corrects no delay."""
+    delay = (MagDelay(msg.mag_delay_s, msg.mag_delay_se_s, msg.mag_delay_estimate_s, float("nan"))
+             if msg.mag_delay_s else None)
     if not msg.segments:
-        return SegmentedMagCalibration.single(from_message(msg))
+        return with_delay(SegmentedMagCalibration.single(from_message(msg)), delay)
     segs, cps = [], []
     for k, m in enumerate(msg.segments):
         cal = from_message(m.calibration) if m.HasField("calibration") else None
         segs.append(MagCalibrationSegment(int(m.start_ns) or None, int(m.end_ns) or None, cal, m.reason))
         if k:
             cps.append(ChangePoint(int(m.start_ns), float(m.step)))
-    return SegmentedMagCalibration(tuple(segs), tuple(cps), int(msg.start_ns) or None, int(msg.end_ns) or None)
+    return SegmentedMagCalibration(tuple(segs), tuple(cps), int(msg.start_ns) or None, int(msg.end_ns) or None,
+                                   delay)
 
 
 def from_message(msg: Message) -> MagCalibration:
@@ -157,6 +174,11 @@ def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, Seg
             warnings.simplefilter("ignore", MagCalibrationWarning)  # the reason is reported in the note instead
             cal = fitter.finish()
         if cal.calibrated:
+            delay = MagDelayEstimator(float(fs))
+            for block in archive.iter_imu(name):
+                if block.mag is not None and block.acc is not None:
+                    delay.add(block.acc, cal.trusted(block.t_ns, block.mag))
+            cal = with_delay(cal, delay.finish())
             cals[name] = cal
         if len(cal.segments) > 1:
             notes.append(f"{name}: {describe(cal)}")
@@ -169,9 +191,22 @@ def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, Seg
 
 def describe(cal: MagCalibration | SegmentedMagCalibration) -> str:
     """One line: per stretch, its time range and either model, offset and the norm and dip spreads before ->
-    after, or why it was left uncalibrated."""
+    after, or why it was left uncalibrated; then the magnetometer delay."""
     if isinstance(cal, MagCalibration):
         return describe_fit(cal)
+    return _describe_stretches(cal) + describe_delay(cal.delay)
+
+
+def describe_delay(delay: MagDelay | None) -> str:
+    """``; mag delay ...`` for the note ('' when none was estimated)."""
+    if delay is None:
+        return ""
+    if delay.delay_s:
+        return f"; mag delay {delay.delay_s * 1e3:.1f} ms (± {delay.se_s * 1e3:.1f}) corrected"
+    return "; " + delay.reason
+
+
+def _describe_stretches(cal: SegmentedMagCalibration) -> str:
     if len(cal.segments) == 1:
         s = cal.segments[0]
         return describe_fit(s.calibration) if s.calibration is not None else f"uncalibrated: {s.reason}"

@@ -46,13 +46,14 @@ change points (:class:`ChangePointDetector`), once for the stretches' fits (:cla
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from toolkit.calibration.latency import FieldRealigner, MagDelay, MagDelayEstimator, shift_field
 from toolkit.calibration.mag import MERGE_ROWS, MagCalibration, MagCalibrationFitter, MagCalibrationWarning
 from toolkit.conventions import GRAVITY
 
@@ -356,6 +357,9 @@ class SegmentedMagCalibration:
     """First sample time of the recording the stretches were found on (None: unknown)."""
     last_ns: int | None = None
     """...and its last."""
+    delay: MagDelay | None = None
+    """The magnetometer's delay behind the accelerometer (:mod:`toolkit.calibration.latency`; None: not
+    estimated)."""
 
     @staticmethod
     def single(cal: MagCalibration) -> SegmentedMagCalibration:
@@ -367,8 +371,9 @@ class SegmentedMagCalibration:
         """Whether any stretch has a calibration."""
         return any(s.calibration is not None for s in self.segments)
 
-    def apply(self, t_ns: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
-        """Corrected field for mag (n, 3) at times ``t_ns`` (n,) ns; NaN rows stay NaN."""
+    def correct(self, t_ns: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
+        """Each sample corrected by its stretch's calibration, at its own time (no delay): mag (n, 3) at
+        times ``t_ns`` (n,) ns; NaN rows stay NaN; rows of an uncalibrated stretch pass unchanged."""
         m = np.asarray(mag, dtype=np.float64)
         if len(self.segments) == 1:
             c = self.segments[0].calibration
@@ -384,9 +389,42 @@ class SegmentedMagCalibration:
                 out[rows] = c.apply(m[rows])
         return out
 
+    def trusted(self, t_ns: ArrayLike, mag: ArrayLike, guard_s: float = GUARD_S) -> NDArray[np.float64]:
+        """:meth:`correct`, with NaN for the rows of uncalibrated stretches and within ``guard_s`` of a change
+        point: the field an undisturbed-field criterion (the delay's) may be measured on."""
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        out = np.array(self.correct(t, mag), dtype=np.float64, copy=True)
+        bounds = np.array([s.start_ns for s in self.segments[1:]], dtype=np.int64)
+        which = np.searchsorted(bounds, t, side="right")
+        bad = np.array([s.calibration is None for s in self.segments])[which]
+        if bounds.size:
+            g = int(round(guard_s * 1e9))
+            nb = np.clip(np.searchsorted(bounds, t), 0, bounds.size - 1)
+            pb = np.clip(nb - 1, 0, bounds.size - 1)
+            bad |= (np.abs(t - bounds[nb]) < g) | (np.abs(t - bounds[pb]) < g)
+        out[bad] = np.nan
+        return out
+
+    @property
+    def delay_s(self) -> float:
+        """The magnetometer's delay behind the accelerometer that :meth:`apply` removes (seconds; 0: none)."""
+        return 0.0 if self.delay is None else self.delay.delay_s
+
+    def apply(self, t_ns: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
+        """Corrected field for mag (n, 3) at times ``t_ns`` (n,) ns of a whole recording: :meth:`correct`,
+        then the field at ``t + delay`` (:func:`~toolkit.calibration.latency.shift_field`).  Block by block,
+        use :meth:`realigner` for the delay (it holds rows back until their field has arrived)."""
+        m = self.correct(t_ns, mag)
+        return shift_field(t_ns, m, self.delay_s) if self.delay_s else m
+
+    def realigner(self) -> FieldRealigner | None:
+        """A streaming remover of the delay (None when there is none)."""
+        return FieldRealigner(self.delay_s) if self.delay_s else None
+
     def as_dict(self) -> dict[str, Any]:
         return {"first_ns": self.first_ns, "last_ns": self.last_ns, "segments": [s.as_dict() for s in self.segments],
-                "change_points": [{"t_ns": c.t_ns, "step": c.step} for c in self.change_points]}
+                "change_points": [{"t_ns": c.t_ns, "step": c.step} for c in self.change_points],
+                "delay": None if self.delay is None else asdict(self.delay)}
 
 
 class SegmentedFitter:
@@ -460,4 +498,16 @@ def fit_segmented_mag_calibration(acc: ArrayLike | None, mag: ArrayLike, fs: flo
     fitter = SegmentedFitter(fs, det.finish())
     for i in range(0, m.shape[0], block):
         fitter.add(None if a is None else a[i : i + block], m[i : i + block], t[i : i + block])
-    return fitter.finish()
+    cal = fitter.finish()
+    if a is None or not cal.calibrated:
+        return cal
+    delay = MagDelayEstimator(fs)
+    for i in range(0, m.shape[0], block):
+        delay.add(a[i : i + block], cal.trusted(t[i : i + block], m[i : i + block]))
+    return with_delay(cal, delay.finish())
+
+
+def with_delay(cal: SegmentedMagCalibration, delay: MagDelay) -> SegmentedMagCalibration:
+    """``cal`` with the magnetometer delay ``delay`` (third pass: :class:`~toolkit.calibration.latency.
+    MagDelayEstimator` over :meth:`SegmentedMagCalibration.trusted`)."""
+    return replace(cal, delay=delay)

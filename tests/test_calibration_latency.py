@@ -1,0 +1,175 @@
+"""The magnetometer's delay behind the accelerometer: a known delay of a synthetic tumbling sensor is
+recovered to the noise level (sub-sample), no delay gives none, the streaming correction equals the
+whole-array one whatever the blocks, and the delay round-trips through the archive record and is applied by
+``process`` (a record without it is byte-identical to one from before delays existed)."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import toolkit
+from toolkit.archive.reader import Archive
+from toolkit.archive.writer import ArchiveWriter
+from toolkit.calibration.latency import FieldRealigner, MagDelayEstimator, shift_field
+from toolkit.calibration.mag import MagCalibrationWarning
+from toolkit.calibration.record import from_record, read_records, to_message, to_record, write_record
+from toolkit.calibration.segments import SegmentedMagCalibration, fit_segmented_mag_calibration
+from toolkit.conventions import GRAVITY, euler_zyx_to_matrix
+from toolkit.model import ImuBlock, RecordingInfo, SensorInfo
+from toolkit.processing import process
+
+T0 = 1_700_000_000 * 10**9
+N = 30_000
+
+
+def _rot(t: np.ndarray) -> np.ndarray:
+    """R_GS of the calibration tests' tumbling motion (tests/helpers/calibration_data.py) at times t (s)."""
+    return euler_zyx_to_matrix(np.pi * np.sin(2 * np.pi * t / 23.0), 0.5 * np.pi * np.sin(2 * np.pi * t / 17.0 + 0.3),
+                               2 * np.pi * t / 37.0)
+
+
+def delayed(delay_s: float, noise: float = 0.005, seed: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(acc, raw mag, true mag at the acc's times): the field is that of ``delay_s`` earlier, exactly (the
+    rotation evaluated at t − delay), distorted by the tests' hard and soft iron."""
+    t = np.arange(N) / FS
+    rng = np.random.default_rng(seed)
+    acc = np.einsum("nji,j->ni", _rot(t), np.array([0.0, 0.0, GRAVITY])) + 0.02 * rng.standard_normal((N, 3))
+    late = np.einsum("nji,j->ni", _rot(t - delay_s), FIELD_ENU)
+    raw = late @ D_SOFT.T + B_HARD + noise * rng.standard_normal((N, 3))
+    return acc, raw, np.einsum("nji,j->ni", _rot(t), FIELD_ENU)
+
+
+def _fit(acc: np.ndarray, raw: np.ndarray) -> SegmentedMagCalibration:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MagCalibrationWarning)  # a tumbling, undisturbed sensor: no warning
+        return fit_segmented_mag_calibration(acc, raw, FS, T0 + np.arange(N, dtype=np.int64) * 10_000_000)
+
+
+@pytest.mark.parametrize("delay_s", [0.023, -0.012, 0.0061])
+def test_a_known_delay_is_recovered_to_the_noise_level(delay_s: float) -> None:
+    acc, raw, m = delayed(delay_s)
+    cal = _fit(acc, raw)
+    assert cal.delay is not None and cal.delay.reason == ""
+    # the estimate's own standard error is ~0.07 ms here (0.007 sample); the exact answer is delay_s
+    assert abs(cal.delay.delay_s - delay_s) < max(5 * cal.delay.se_s, 2e-4)
+    assert cal.delay.se_s < 5e-4
+    # the corrected field is the true field at the accelerometer's times, to the noise level (0.005 raw)
+    t = T0 + np.arange(N, dtype=np.int64) * 10_000_000
+    err = np.linalg.norm(cal.apply(t, raw) - m, axis=1)[10:-10]
+    late = np.linalg.norm(cal.correct(t, raw) - m, axis=1)[10:-10]
+    rms, rms_late = float(np.sqrt(np.mean(err ** 2))), float(np.sqrt(np.mean(late ** 2)))
+    assert rms < 0.0095  # the noise: 0.005 per axis through W ≈ D⁻¹, √3 · 0.005 ≈ 0.0087
+    assert rms < rms_late
+
+
+def test_no_delay_gives_none() -> None:
+    acc, raw, _ = delayed(0.0)
+    cal = _fit(acc, raw)
+    assert cal.delay is not None and cal.delay.delay_s == 0.0
+    assert abs(cal.delay.estimate_s) < 3 * cal.delay.se_s + 1e-3 and "not distinguishable from 0" in cal.delay.reason
+    t = T0 + np.arange(N, dtype=np.int64) * 10_000_000
+    np.testing.assert_array_equal(cal.apply(t, raw), cal.correct(t, raw))
+    assert cal.realigner() is None
+
+
+def test_a_still_sensor_gets_no_delay() -> None:
+    est = MagDelayEstimator(FS)
+    n = 5000
+    est.add(np.tile([0.0, 0.0, GRAVITY], (n, 1)), np.tile(FIELD_ENU, (n, 1)))
+    d = est.finish()
+    assert d.delay_s == 0.0 and d.reason  # the dip is constant whatever the shift: no minimum inside the range
+
+
+def _blocks(n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
+    out, i = [], 0
+    while i < n:
+        j = min(n, i + int(rng.integers(1, 400)))
+        out.append((i, j))
+        i = j
+    return out
+
+
+@settings(max_examples=30, deadline=None)
+@given(delay_ms=st.floats(-30, 30), seed=st.integers(0, 10_000))
+def test_streaming_realignment_equals_the_whole_array_whatever_the_blocks(delay_ms: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 1500
+    t = T0 + np.cumsum(rng.integers(9_000_000, 11_000_000, n)).astype(np.int64)
+    mag = rng.standard_normal((n, 3))
+    mag[rng.integers(0, n, 5)] = np.nan
+    acc = rng.standard_normal((n, 3))
+    whole = shift_field(t, mag, delay_ms / 1e3)
+    r = FieldRealigner(delay_ms / 1e3)
+    got_t, got_a, got_m = [], [], []
+    for i, j in _blocks(n, rng):
+        tt, (a, m, g) = r.feed(t[i:j], acc[i:j], mag[i:j], None)
+        assert g is None
+        got_t.append(tt), got_a.append(a), got_m.append(m)
+    tt, (a, m, _) = r.flush()
+    got_t.append(tt), got_a.append(a), got_m.append(m)
+    np.testing.assert_array_equal(np.concatenate(got_t), t)
+    np.testing.assert_array_equal(np.concatenate(got_a), acc)  # the other columns travel with their rows
+    np.testing.assert_array_equal(np.concatenate(got_m), whole)
+
+
+def test_shift_field_interpolates_linearly_and_holds_the_ends() -> None:
+    t = np.array([0, 10, 20, 30], dtype=np.int64) * 1_000_000  # 10 ms apart
+    m = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    np.testing.assert_allclose(shift_field(t, m, 0.004)[:, 0], [0.4, 1.4, 2.4, 3.0])
+    np.testing.assert_allclose(shift_field(t, m, -0.015)[:, 0], [0.0, 0.0, 0.5, 1.5])
+
+
+def _archive(path: Path, acc: np.ndarray, mag: np.ndarray) -> np.ndarray:
+    t = T0 + np.arange(acc.shape[0], dtype=np.int64) * 10_000_000
+    sensor = SensorInfo("imu", nominal_rate_hz=FS, channels=("acc", "mag"))
+    with ArchiveWriter(path, RecordingInfo(subject="s1", start_ns=T0), [sensor]) as w:
+        for i in range(0, t.size, 1000):
+            w.write(ImuBlock("imu", t[i : i + 1000], acc=acc[i : i + 1000], mag=mag[i : i + 1000]))
+    return t
+
+
+def test_the_delay_round_trips_through_the_record_and_process_applies_it(tmp_path: Path) -> None:
+    acc, raw, _ = delayed(0.023)
+    src = tmp_path / "rec.mcap"
+    t = _archive(src, acc, raw)
+    out = tmp_path / "rec.est.mcap"
+    process(src, out, ["triad", "gyrofree"], mag_calibration="auto")
+    stored = read_records([out])["imu"]
+    fitted = _fit(acc, raw)
+    assert stored.delay is not None and stored.delay.delay_s == pytest.approx(fitted.delay.delay_s, abs=1e-12)
+    assert stored.delay.se_s == pytest.approx(fitted.delay.se_s, abs=1e-12)
+    # process streams ~1-s blocks through the realigner; the result equals the estimator on the whole array
+    corrected = fitted.apply(t, raw)
+    with Archive(out) as a:
+        for name in ("triad", "gyrofree"):
+            q = a.read_orientation("imu", name).q
+            np.testing.assert_allclose(q, toolkit.estimate(name, acc, corrected, FS), atol=1e-9)
+
+
+def test_a_record_without_a_corrected_delay_is_written_as_before(tmp_path: Path) -> None:
+    acc, raw, _ = delayed(0.0)
+    cal = _fit(acc, raw)
+    assert cal.delay is not None and cal.delay.delay_s == 0.0
+    one = cal.segments[0].calibration
+    assert one is not None
+    # the bytes of a record from before delays existed: the plain one-calibration message
+    assert to_record("imu", cal, "/s1/imu/imu").SerializeToString() == to_message("imu", one, "/s1/imu/imu") \
+        .SerializeToString()
+    back = from_record(to_record("imu", cal, "/s1/imu/imu"))
+    assert back.delay is None and back.delay_s == 0.0
+    # and one with a delay reads back with it
+    late = _fit(*delayed(0.023)[:2])
+    msg = to_record("imu", late, "/s1/imu/imu")
+    assert msg.mag_delay_s == late.delay_s != 0
+    assert from_record(msg).delay_s == late.delay_s
+    with ArchiveWriter(tmp_path / "c.mcap", RecordingInfo(subject="s1", start_ns=T0),
+                       [SensorInfo("imu", nominal_rate_hz=FS)]) as w:
+        write_record(w, "s1", "imu", late)
+    assert read_records([tmp_path / "c.mcap"])["imu"].delay_s == late.delay_s

@@ -1,0 +1,296 @@
+"""The magnetometer's delay relative to the accelerometer, estimated from the recording, and its correction.
+
+**Why.**  Many IMUs sample (or filter) the magnetometer later than the accelerometer.  An estimator that fuses
+the two then pairs the gravity of one instant with the field of an earlier one, and while the sensor turns
+that is an orientation error proportional to the rate (BROAD's magnetometer: about 4 samples, 14 ms, behind
+its accelerometer, which the reference shows to within 0.2 sample).
+
+**Criterion.**  In an undisturbed (calibrated) field the angle between gravity and the field — the dip — is
+constant whatever the orientation.  A delay ``d`` of the field makes the measured dip ``asin(−â(t)·m̂(t−d))``
+vary with the rotation, so ``d`` is the shift of the field that makes the dip most constant: for every
+integer sample shift ``ℓ`` in ``[−K, K]`` (``K`` = :data:`MAX_DELAY_S` · fs) the variance of
+``asin(−â(t)·m̂(t+ℓ))`` is summed over the quasi-static samples, and the minimum, refined by a parabola
+through its neighbours, is the delay (sub-sample).  Quasi-static: ``| ‖a‖ − g | <`` :data:`STATIC_TOL` and
+``‖a − ā‖ <`` :data:`STATIC_TOL` (``ā`` the :data:`SMOOTH_S` moving average: no jerk), where the
+accelerometer reads gravity; both vectors are averaged over :data:`SMOOTH_S` (the same filter on both, so
+their relative timing is kept) against sample noise.  The variance is taken within :data:`CHUNK_S` chunks (a
+slow drift of the dip does not count) and pooled.
+
+**Is it known?**  The chunks are dealt round-robin into :data:`GROUPS` groups; each group gives its own
+estimate, and their spread gives a standard error.  The delay is used only when enough quasi-static samples
+turned the sensor (:data:`MIN_STATIC_S`), every estimate lies inside the searched range, and it differs from
+zero by more than :data:`SIGNIFICANCE` standard errors and :data:`MIN_DELAY_SAMPLES` of a sample; otherwise
+it is 0 (not corrected).
+
+**Correction** (:func:`shift_field`, :class:`FieldRealigner`): the field at sample time ``t`` is replaced by
+the (linearly interpolated) field at ``t + d``; rows beyond the recording's ends take the nearest sample.
+Streaming holds back the rows whose ``t + d`` has not arrived yet (at most ``d`` of samples), so the result
+does not depend on how the recording is cut into blocks.
+
+Memory is bounded: the estimator keeps ``2K + SMOOTH_S · fs`` rows of context and per-chunk sums.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolkit.conventions import GRAVITY
+
+MAX_DELAY_S = 0.05
+"""Largest delay searched (seconds, either sign): 14 samples at BROAD's 285.7 Hz, 5 at 100 Hz."""
+SMOOTH_S = 0.1
+"""Moving-average window (seconds) of both vectors, and of the jerk test."""
+STATIC_TOL = 0.3
+"""m/s²: quasi-static when ``| ‖a‖ − g |`` and ``‖a − ā‖`` are both below this."""
+CHUNK_S = 10.0
+"""The dip's variance is taken within chunks of this length (seconds)."""
+GROUPS = 4
+"""Chunks are dealt round-robin into this many groups for the standard error."""
+MIN_STATIC_S = 20.0
+"""Quasi-static samples (seconds' worth) needed for an estimate."""
+SIGNIFICANCE = 3.0
+"""The delay is used only when it is this many standard errors away from zero..."""
+MIN_DELAY_SAMPLES = 0.1
+"""...and at least this share of a sample period (smaller shifts change nothing that matters)."""
+
+VALUE_LIMIT = 1e6
+"""Rows with a component beyond this (m/s² or field units) are damaged readings and are skipped."""
+
+
+@dataclass(frozen=True)
+class MagDelay:
+    """The magnetometer's delay behind the accelerometer (seconds; > 0: the field arrives late)."""
+
+    delay_s: float
+    """The delay applied (0 when it was not established)."""
+    se_s: float
+    """Its standard error from the groups' spread (seconds; NaN when not estimated)."""
+    estimate_s: float
+    """The estimate before the significance test (NaN when there was none)."""
+    static_s: float
+    """Quasi-static samples used, in seconds."""
+    reason: str = ""
+    """Why no delay is applied ('' when one is)."""
+
+
+def _moving_mean(x: NDArray[np.float64], w: int) -> NDArray[np.float64]:
+    """Centred moving mean over ``w`` rows (odd); NaN where the window is incomplete or holds a NaN row."""
+    n = x.shape[0]
+    out = np.full_like(x, np.nan)
+    if n < w:
+        return out
+    fin = np.all(np.isfinite(x), axis=1)
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), np.where(fin[:, None], x, 0.0)]), axis=0)
+    cn = np.concatenate([[0], np.cumsum(fin)])
+    h = w // 2
+    full = (cn[w:] - cn[:-w]) == w
+    out[h : n - h] = np.where(full[:, None], (c[w:] - c[:-w]) / w, np.nan)
+    return out
+
+
+def _parabola_min(v: NDArray[np.float64]) -> float | None:
+    """Sub-sample position of the minimum of ``v`` (index units), None when it lies at an end."""
+    j = int(np.nanargmin(v))
+    if j == 0 or j == v.size - 1:
+        return None
+    y0, y1, y2 = v[j - 1], v[j], v[j + 1]
+    den = y0 - 2.0 * y1 + y2
+    return float(j) if den <= 0 else float(j + 0.5 * (y0 - y2) / den)
+
+
+class MagDelayEstimator:
+    """Streaming estimate of :class:`MagDelay` (module docstring): :meth:`add` blocks of acc (m/s²) and the
+    *calibrated* field (any scale; NaN rows where the field is not trusted) in time order, then
+    :meth:`finish`.  ``fs`` Hz: the sample shifts are in rows of the stream."""
+
+    def __init__(self, fs: float, g: float = GRAVITY):
+        self.fs = float(fs)
+        self.g = float(g)
+        self.k = max(1, int(np.ceil(MAX_DELAY_S * fs)))
+        self.w = max(1, int(round(SMOOTH_S * fs))) | 1
+        self.chunk = max(1, int(round(CHUNK_S * fs)))
+        self.h = self.w // 2
+        self._a = np.empty((0, 3))
+        self._m = np.empty((0, 3))
+        self._start = 0  # global row index of self._a[0]
+        self._next = 0  # next global row to evaluate
+        nl = 2 * self.k + 1
+        self._open: dict[int, NDArray[np.float64]] = {}  # chunk -> [n, s1(ℓ)…, s2(ℓ)…]
+        self.n = np.zeros(GROUPS)
+        self.ss = np.zeros((GROUPS, nl))
+        self.static = 0
+
+    def add(self, acc: ArrayLike, mag: ArrayLike) -> None:
+        a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
+        m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
+        if a.shape != m.shape:
+            raise ValueError(f"mag delay: acc {a.shape} and mag {m.shape} must have the same rows")
+        # a damaged row (NaN, or values no sensor reads, which would overflow the squares) takes no part
+        bad = ~(np.all(np.abs(a) < VALUE_LIMIT, axis=1) & np.all(np.abs(m) < VALUE_LIMIT, axis=1))
+        if bad.any():
+            a, m = np.where(bad[:, None], np.nan, a), np.where(bad[:, None], np.nan, m)
+        self._a = np.vstack([self._a, a])
+        self._m = np.vstack([self._m, m])
+        self._evaluate(final=False)
+
+    def _evaluate(self, final: bool) -> None:
+        k, h = self.k, self.h
+        n = self._a.shape[0]
+        lo = self._next - self._start
+        hi = n - k - h  # rows whose every shifted, smoothed field is available
+        if final:
+            hi = n - k - h
+        if hi <= lo:
+            return
+        with np.errstate(invalid="ignore", divide="ignore"):
+            na = np.linalg.norm(self._a, axis=1)
+            a_s = _moving_mean(self._a, self.w)
+            m_s = _moving_mean(self._m / np.linalg.norm(self._m, axis=1, keepdims=True), self.w)
+            au = a_s / np.linalg.norm(a_s, axis=1, keepdims=True)
+            mu = m_s / np.linalg.norm(m_s, axis=1, keepdims=True)
+            rows = np.arange(lo, hi)
+            rows = rows[rows - k >= 0]
+            jerk = np.linalg.norm(self._a[rows] - a_s[rows], axis=1)
+            ok = (np.abs(na[rows] - self.g) < STATIC_TOL) & (jerk < STATIC_TOL) & np.all(np.isfinite(au[rows]), axis=1)
+            dips = []
+            for ell in range(-k, k + 1):
+                c = np.einsum("ij,ij->i", au[rows], mu[rows + ell])
+                dips.append(np.arcsin(np.clip(-c, -1.0, 1.0)))
+            d = np.stack(dips, axis=1)  # (rows, lags)
+        ok &= np.all(np.isfinite(d), axis=1)
+        rows_g = rows[ok] + self._start
+        d = d[ok]
+        self.static += int(rows_g.size)
+        chunks = rows_g // self.chunk
+        for c in np.unique(chunks):
+            sel = chunks == c
+            x = d[sel]
+            acc_ = self._open.setdefault(int(c), np.zeros(1 + 2 * x.shape[1]))
+            acc_[0] += x.shape[0]
+            acc_[1 : 1 + x.shape[1]] += x.sum(axis=0)
+            acc_[1 + x.shape[1] :] += (x * x).sum(axis=0)
+        self._next = hi + self._start
+        current = self._next // self.chunk
+        for c in [c for c in self._open if c < current or final]:
+            self._close(c)
+        keep = max(0, hi - k - h - 1)
+        self._a, self._m = self._a[keep:], self._m[keep:]
+        self._start += keep
+
+    def _close(self, c: int) -> None:
+        s = self._open.pop(c)
+        nl = 2 * self.k + 1
+        n = s[0]
+        if n < 2:
+            return
+        g = c % GROUPS
+        self.n[g] += n
+        self.ss[g] += s[1 + nl :] - s[1 : 1 + nl] ** 2 / n  # within-chunk sum of squared deviations
+
+    def finish(self) -> MagDelay:
+        self._evaluate(final=True)
+        for c in list(self._open):
+            self._close(c)
+        static_s = self.static / self.fs
+        nan = float("nan")
+        if static_s < MIN_STATIC_S or np.any(self.n < 2):
+            return MagDelay(0.0, nan, nan, static_s, f"mag delay: too few quasi-static samples ({static_s:.1f} s, "
+                            f"needs {MIN_STATIC_S:g} s spread over the recording); not corrected")
+        pooled = _parabola_min(self.ss.sum(axis=0) / self.n.sum())
+        groups = [_parabola_min(self.ss[g] / self.n[g]) for g in range(GROUPS)]
+        if pooled is None or any(x is None for x in groups):
+            return MagDelay(0.0, nan, nan, static_s, f"mag delay: the dip is most constant at the end of the "
+                            f"searched range (±{MAX_DELAY_S * 1e3:g} ms); not corrected")
+        est = (pooled - self.k) / self.fs
+        se = float(np.std([(x - self.k) / self.fs for x in groups], ddof=1) / np.sqrt(GROUPS))  # type: ignore[operator]
+        if not (abs(est) > SIGNIFICANCE * se and abs(est) * self.fs >= MIN_DELAY_SAMPLES):
+            return MagDelay(0.0, se, est, static_s, f"mag delay: {est * 1e3:.1f} ± {se * 1e3:.1f} ms is not "
+                            f"distinguishable from 0; not corrected")
+        return MagDelay(est, se, est, static_s)
+
+
+def _at(t: NDArray[np.int64], m: NDArray[np.float64], tq: NDArray[np.int64]) -> NDArray[np.float64]:
+    """``m`` linearly interpolated at times ``tq`` (ns, integers: the weights come from exact integer
+    differences, so the result does not depend on which rows around them are given); beyond the ends the
+    nearest row."""
+    if t.size == 1:
+        return np.repeat(m, tq.size, axis=0)
+    j = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+    w = np.clip((tq - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)[:, None]
+    with np.errstate(invalid="ignore"):
+        mid = m[j] + w * (m[j + 1] - m[j])
+    return np.where(w == 0.0, m[j], np.where(w == 1.0, m[j + 1], mid))  # on a sample: that sample, NaN or not
+
+
+def shift_field(t_ns: ArrayLike, mag: ArrayLike, delay_s: float) -> NDArray[np.float64]:
+    """The field at ``t + delay_s`` for every sample time ``t`` (ns), linearly interpolated between the two
+    samples around it (a NaN neighbour gives NaN); the ends take the nearest sample."""
+    m = np.asarray(mag, dtype=np.float64).reshape(-1, 3)
+    if delay_s == 0 or m.shape[0] == 0:
+        return m
+    t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    return _at(t, m, t + int(round(delay_s * 1e9)))
+
+
+class FieldRealigner:
+    """Streaming :func:`shift_field`: :meth:`feed` blocks of ``(t_ns, acc, mag, gyr)`` (acc/gyr may be None)
+    and get back the rows whose shifted field is known, all columns held back together; :meth:`flush` at the
+    end returns the rest.  The output equals :func:`shift_field` of the whole recording, whatever the blocks."""
+
+    def __init__(self, delay_s: float):
+        self.delay_ns = int(round(float(delay_s) * 1e9))
+        self._t = np.empty(0, np.int64)
+        self._cols: list[NDArray[np.float64] | None] | None = None
+        self._done = 0  # rows of the buffer already returned (kept as the past context)
+
+    def feed(self, t_ns: NDArray[np.int64], acc: NDArray[np.float64] | None, mag: NDArray[np.float64] | None,
+             gyr: NDArray[np.float64] | None) -> tuple[NDArray[np.int64], list[NDArray[np.float64] | None]]:
+        """Rows ``(t, [acc, mag, gyr])`` whose field at ``t + delay`` is known; a column that is None stays None
+        (NaN rows where it is missing in some blocks only; mag is never None in the output)."""
+        t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        if t_ns.size == 0:
+            return self._emit(self._done) if self._cols is not None else (t_ns, [acc, mag, gyr])
+        cols = [acc, mag, gyr]
+        if self._cols is None:
+            self._cols = [None if c is None and i != 1 else np.empty((0, 3)) for i, c in enumerate(cols)]
+        n_old = self._t.size
+        self._t = np.concatenate([self._t, t_ns])
+        merged: list[NDArray[np.float64] | None] = []
+        for b, c in zip(self._cols, cols, strict=True):
+            if b is None and c is None:
+                merged.append(None)
+                continue
+            old = np.full((n_old, 3), np.nan) if b is None else b
+            new = np.full((t_ns.size, 3), np.nan) if c is None else np.asarray(c, dtype=np.float64).reshape(-1, 3)
+            merged.append(np.vstack([old, new]))
+        self._cols = merged
+        # rows whose t + delay has been reached by the samples seen; a later row may still be its neighbour
+        ready = int(np.searchsorted(self._t, self._t[-1] - max(self.delay_ns, 0), side="left"))
+        return self._emit(ready)
+
+    def flush(self) -> tuple[NDArray[np.int64], list[NDArray[np.float64] | None]]:
+        """The rows still held back (their field beyond the last sample: the last sample's)."""
+        if self._cols is None:
+            return np.empty(0, np.int64), [None, np.empty((0, 3)), None]
+        return self._emit(self._t.size)
+
+    def _emit(self, ready: int) -> tuple[NDArray[np.int64], list[NDArray[np.float64] | None]]:
+        assert self._cols is not None
+        lo = self._done
+        t, m = self._t, self._cols[1]
+        assert m is not None
+        if ready <= lo:
+            return t[:0], [None if c is None else c[:0] for c in self._cols]
+        out = [None if c is None else c[lo:ready] for c in self._cols]
+        out[1] = _at(t, m, t[lo:ready] + self.delay_ns)
+        out_t = t[lo:ready]
+        # keep the rows the next queries may interpolate from: the sample before t[ready] + min(delay, 0)
+        first = t[ready] if ready < t.size else t[-1]
+        drop = max(0, int(np.searchsorted(t, first + min(self.delay_ns, 0), side="right")) - 2)
+        self._t = t[drop:]
+        self._cols = [None if c is None else c[drop:] for c in self._cols]
+        self._done = ready - drop
+        return out_t, out
