@@ -174,3 +174,20 @@ def test_report_figures_exist_and_are_referenced(study: Path) -> None:
         data = (study / "report" / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
     assert "13 mg" in page and "50 mg" in page and "<table>" in page and "seed RMSE" in page
+
+
+def test_the_command_line_loads_only_the_command_it_runs() -> None:
+    """``gyrofree study ...`` does not import the pipeline, the estimators or numba (a fixed cost of every
+    study run's client); ``gyrofree --help`` still lists every command."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.argv = ['gyrofree', *sys.argv[1:]]\nfrom toolkit.cli.main import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numba', 'toolkit.pipeline', 'toolkit.estimators', 'converters') "
+            "if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code, "study", "run", "--help"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and "--scheduler" in r.stdout and r.stdout.splitlines()[-1] == "[]", r
+    r = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True, text=True, timeout=120)
+    assert all(c in r.stdout for c in ("convert", "process", "view", "study", "simulate-study")), r.stdout
