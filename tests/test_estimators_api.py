@@ -27,6 +27,18 @@ def test_estimate_matches_estimators() -> None:
     assert np.isfinite(q9).all() and np.isfinite(q6).all() and not np.allclose(q9, q6)
 
 
+def test_estimate_times_only_where_read() -> None:
+    """``seed`` does not read the times (``reads_time`` False: its window counts samples), so the API makes
+    no time axis for it and given times change nothing; given times are still checked."""
+    d = xsens_trial()
+    assert not Seed.reads_time and toolkit.estimators.registry.get("vqf").reads_time
+    q = toolkit.estimate("seed", d["acc"], d["mag"], 100.0)
+    t = np.cumsum(np.full(len(q), 7_000_000, dtype=np.int64))
+    np.testing.assert_array_equal(toolkit.estimate("seed", d["acc"], d["mag"], 100.0, t_ns=t), q)
+    with pytest.raises(ValueError, match="t_ns must have"):
+        toolkit.estimate("seed", d["acc"], d["mag"], 100.0, t_ns=t[:-1])
+
+
 def test_estimate_refuses_clearly() -> None:
     d = xsens_trial()
     with pytest.raises(ValueError, match="needs gyr, acc; gyr is missing"):

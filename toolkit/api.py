@@ -49,8 +49,9 @@ def estimate(name: str, acc: ArrayLike, mag: ArrayLike | None, fs: float, gyr: A
     """Run the registered estimator ``name`` over whole arrays; returns (N, 4) quaternions sensor -> ENU.
 
     ``acc`` (N, 3) m/s², ``mag`` (N, 3) normalised (≈ 1) or None, ``gyr`` (N, 3) rad/s or None, ``fs`` the
-    sample rate in Hz; ``t_ns`` sample times (default: uniform at ``fs`` from 0); ``params`` the estimator's
-    parameters (``estimate("seed", acc, mag, 100, window_s=0.2)``).  NaN rows mark missing samples.
+    sample rate in Hz; ``t_ns`` sample times (default: uniform at ``fs`` from 0, made only for an estimator
+    that reads them); ``params`` the estimator's parameters (``estimate("seed", acc, mag, 100,
+    window_s=0.2)``).  NaN rows mark missing samples.
     Raises ValueError when the estimator needs an input that is None.
     """
     cls = registry.get(name)
@@ -62,10 +63,14 @@ def estimate(name: str, acc: ArrayLike, mag: ArrayLike | None, fs: float, gyr: A
     miss = [c for c in cls.inputs if given[c] is None]
     if miss:
         raise ValueError(f"estimator {cls.name} needs {', '.join(cls.inputs)}; {', '.join(miss)} is missing")
-    step = int(round(1e9 / fs))
-    t = np.arange(0, n * step, step, dtype=np.int64) if t_ns is None else np.asarray(t_ns, dtype=np.int64)
-    if t.shape != (n,):
-        raise ValueError(f"t_ns must have {n} entries, not shape {t.shape}")
+    t: NDArray[np.int64] | None = None  # an estimator that does not read the times gets none made up
+    if t_ns is not None:
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.shape != (n,):
+            raise ValueError(f"t_ns must have {n} entries, not shape {t.shape}")
+    elif cls.reads_time:
+        step = int(round(1e9 / fs))
+        t = np.arange(0, n * step, step, dtype=np.int64)
     est = cls(float(fs), **params)
     use = set(cls.inputs) | set(cls.optional_inputs)
     q = np.asarray(est.update(t, *(given[c] if c in use else None for c in ("acc", "mag", "gyr")))).reshape(-1, 4)

@@ -29,6 +29,9 @@ class Estimator(ABC):
     """Channels it uses when the sensor has them (``vqf`` uses ``mag`` for heading when present)."""
     defaults: ClassVar[dict[str, Any]]
     """Parameters and their defaults (``--estimator NAME:key=value``)."""
+    reads_time: ClassVar[bool] = True
+    """Whether :meth:`update` reads ``t_ns``.  ``toolkit.estimate`` called without times builds the uniform
+    time axis only for estimators that do, and passes ``None`` to the others."""
     description: ClassVar[str] = ""
 
     def __init__(self, fs: float, **params: Any):

@@ -511,6 +511,7 @@ class Seed(Estimator):
     published method, the default, reads it as measured); the arrays of ``toolkit.estimate`` are used as
     given either way."""
     description: ClassVar[str] = "seed paper: trailing sliding average, adaptive linear KF, acc/mag frame"
+    reads_time: ClassVar[bool] = False
 
     def __init__(self, fs: float, **params: Any):
         super().__init__(fs, **params)
@@ -521,9 +522,10 @@ class Seed(Estimator):
         self.filter = SeedFilter(self.window, q=float(p["q"]), p0=float(p["p0"]), g=float(p["g"]),
                                  field=float(p["field"]))
 
-    def update(self, t_ns: NDArray[np.int64], acc: NDArray[np.float64] | None,
+    def update(self, t_ns: NDArray[np.int64] | None, acc: NDArray[np.float64] | None,
                mag: NDArray[np.float64] | None, gyr: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Quaternions (n, 4) for the n samples of the block (causal: nothing is held back)."""
+        """Quaternions (n, 4) for the n samples of the block (causal: nothing is held back).  The times are
+        not read: the sliding average counts samples (module docstring)."""
         if acc is None or mag is None:
             raise ValueError("seed needs acc and mag")
         return self.filter.quaternions(acc, mag)
