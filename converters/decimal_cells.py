@@ -1,7 +1,7 @@
 """Compiled (numba) tokenizer of delimited rows of plain decimal numbers, straight from the file's bytes.
 
 A cell is ``-?digits(.digits)?``, ``NaN`` or empty (NaN).  Its digits without the point are an integer ``k``
-and the digits after it its decimals ``d``; the value is ``±k / 10^d``: with ``k ≤ 2^53`` and ``d ≤ 22``
+and the digits after it its decimals ``d``; the value is ``±k / 10^d``: with at most 15 digits (``k < 2^53``)
 both are exact doubles and IEEE division rounds the quotient once, so it is the very double ``float()``
 gives for the text (the printed ``-0.0`` included).  Anything else — exponents, ``+``, other words, more than
 15 significant digits, a blank line, a bare CR, a row with another cell count — stops the tokenizer: the
@@ -12,24 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
 
 POW10 = np.array([10.0**k for k in range(16)])
 
 
 @njit(cache=True, nogil=True)
-def count_lines(buf: NDArray[np.uint8]) -> int:
-    """Number of ``\\n`` bytes."""
-    n = 0
-    for b in buf:
-        n += b == 10
-    return n
-
-
-@njit(cache=True, nogil=True)
 def parse_rows(buf, delim, n_cells, slot_of, out):  # noqa: ANN001, ANN201
-    """Parse the ``\\n``-terminated rows of ``buf`` (uint8) into ``out[slot_of[c], row]`` (cell ``c``'s slot,
-    -1: not converted).  Returns the rows parsed, or ``-1 - offset`` of the first byte it does not take."""
+    """Parse the rows of ``buf`` (uint8; each ends in ``\\n`` or ``\\r\\n``) into ``out[slot_of[c], row]`` (cell
+    ``c``'s slot, -1: not converted).  Returns the rows parsed, or ``-1 - offset`` of the byte it declines."""
     n = buf.size
     p = 0
     row = 0
@@ -38,11 +28,11 @@ def parse_rows(buf, delim, n_cells, slot_of, out):  # noqa: ANN001, ANN201
             return -1 - p
         for c in range(n_cells):
             s = slot_of[c]
+            start = p
             if s < 0:
                 while p < n and buf[p] != delim and buf[p] != 10 and buf[p] != 13:
                     p += 1
             else:
-                start = p
                 neg = p < n and buf[p] == 45  # '-'
                 p += neg
                 k = 0
@@ -62,28 +52,20 @@ def parse_rows(buf, delim, n_cells, slot_of, out):  # noqa: ANN001, ANN201
                     if digits > 15:
                         return -1 - p
                 if digits and dec != 0:
-                    d = max(dec, 0)
-                    v = k / POW10[d]
+                    v = k / POW10[max(dec, 0)]
                     out[s, row] = -v if neg else v
-                elif p == start:
-                    if p + 2 < n and buf[p] == 78 and buf[p + 1] == 97 and buf[p + 2] == 78:  # NaN
+                elif p == start:  # empty, or NaN
+                    if p + 2 < n and buf[p] == 78 and buf[p + 1] == 97 and buf[p + 2] == 78:
                         p += 3
                     out[s, row] = np.nan
                 else:
                     return -1 - start
-            # the cell must end here: a delimiter before the next cell, the line's end after the last
-            if p >= n:
+            # the cell ends here: at a delimiter before the next cell, at the line's end after the last
+            end = delim if c < n_cells - 1 else 10
+            if end == 10 and p < n and buf[p] == 13:
+                p += 1
+            if p >= n or buf[p] != end:
                 return -1 - p
-            b = buf[p]
-            if c < n_cells - 1:
-                if b != delim:
-                    return -1 - p
-                p += 1
-            else:
-                if b == 13 and p + 1 < n and buf[p + 1] == 10:
-                    p += 1
-                elif b != 10:
-                    return -1 - p
-                p += 1
+            p += 1
         row += 1
     return row

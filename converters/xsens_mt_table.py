@@ -32,7 +32,7 @@ import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 
 from converters.csv_stream import ARROW_CELL, ARROW_ROW, ARROW_WIDTH
-from converters.decimal_cells import count_lines, parse_rows
+from converters.decimal_cells import parse_rows
 from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
@@ -130,7 +130,7 @@ class MtTableReader:
                     raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
                                            "not an MT Manager text export", line=line)
                 if cut:
-                    n = count_lines(np.frombuffer(view[:cut], dtype=np.uint8))
+                    n = int(np.count_nonzero(np.frombuffer(view[:cut], dtype=np.uint8) == 10))
                     yield line, view[:cut], n
                     line += n
                 buf[:end - cut], held = buf[cut:end], end - cut

@@ -13,7 +13,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from converters.decimal_cells import count_lines, parse_rows
+from converters.decimal_cells import parse_rows
 from converters.xsens_mt_header import read_header
 from converters.xsens_mt_table import MtTableReader
 
@@ -51,7 +51,6 @@ def test_plain_cells_equal_float_and_others_are_declined(rows, delim, crlf, skip
     eol = "\r\n" if crlf else "\n"
     text = "".join(delim.join(r) + eol for r in rows).encode()
     buf = np.frombuffer(text, dtype=np.uint8)
-    assert count_lines(buf) == len(rows)
     slot_of = np.array([-1 if c == skip else (c if c < skip else c - 1) for c in range(3)])
     out = np.full((2, len(rows)), 7.0)
     n = parse_rows(buf, ord(delim), 3, slot_of, out)
