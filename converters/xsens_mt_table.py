@@ -2,10 +2,12 @@
 
 The file is read once, in chunks of whole lines (``chunk_bytes`` at a time into one buffer, so memory does
 not grow with the file), hashed on the way (:attr:`MtTableReader.sha256`), and each chunk is parsed into
-float64 columns (only the ``include`` columns are converted; empty cells and ``NaN`` are NaN) by the compiled
-tokenizer of :mod:`converters.decimal_cells`, or by pyarrow's CSV reader where a chunk holds anything but
-plain decimals (exponents, other null words, a bad row: its errors name the line).  The next chunk is read
-and parsed on a worker thread while the caller works on the current one.
+float64 columns (only the ``include`` columns are converted; empty cells and ``NaN`` are NaN) by a compiled
+tokenizer (:func:`parse_rows`), or by pyarrow's CSV reader where a chunk holds anything but plain decimals
+(exponents, other null words, a bad row: its errors name the line).  A plain cell ``-?digits(.digits)?`` of
+at most 15 digits is ``±k / 10^d`` (its digits without the point, its decimals): two exact doubles and one
+IEEE rounding, the very double ``float()`` gives for the text.  The next chunk is read and parsed on a
+worker thread while the caller works on the current one.
 
 Space-delimited exports collapse empty cells into runs of spaces, so a row has fewer values than the column
 line has names.  Export columns come in groups that are present or empty as a whole (``SampleTimeFine``; the
@@ -29,10 +31,10 @@ from typing import NoReturn
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
+from numba import njit
 from numpy.typing import NDArray
 
 from converters.csv_stream import ARROW_CELL, ARROW_ROW, ARROW_WIDTH
-from converters.decimal_cells import parse_rows
 from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
 from toolkit.errors import InputFormatError
 
@@ -42,10 +44,10 @@ MAX_LINE_BYTES = 4 << 20
 _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 """Groups MT Manager writes as empty cells when the device did not supply them."""
 
-_RUNS = re.compile(rb"[ \t]+")
-_EDGES = re.compile(rb"^ | $", re.MULTILINE)
+_RUNS = re.compile(rb"[ \t]{2,}|\t")
 _TRAILING = "\x00trailing"
 """Name of the empty cell after a trailing delimiter (never converted)."""
+POW10 = np.array([10.0**k for k in range(16)])
 
 
 @dataclass
@@ -203,19 +205,13 @@ class MtTableReader:
         return TableChunk(first_line, n, cols, lines() if n != n_lines else None)  # blank lines skipped: their lines
 
     def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
-        data = _EDGES.sub(b"", _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")))
-        buf = np.frombuffer(data, dtype=np.uint8)
-        starts, ends = _line_bounds(data)
-        spaces = np.concatenate([[0], np.cumsum(buf == 32)])
-        counts = spaces[ends] - spaces[starts] + 1
-        rows = np.flatnonzero(ends > starts)
-        if rows.size == 0:
+        lines = [ln.strip(b" ") for ln in _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")).split(b"\n")[:-1]]
+        rows = [i for i, ln in enumerate(lines) if ln.rstrip(b"\r")]
+        if not rows:
             return None
-        lines_no = first_line + rows.astype(np.int64)
-        counts = counts[rows]
-        out = {c: np.full(rows.size, np.nan) for c in self.include}
-        # line index of every byte (a newline belongs to the line it ends)
-        byte_line = np.concatenate([[0], np.cumsum(buf == 10)[:-1]]) if buf.size else np.zeros(0, np.int64)
+        lines_no = first_line + np.array(rows, dtype=np.int64)
+        counts = np.array([lines[i].count(b" ") + 1 for i in rows])
+        out = {c: np.full(len(rows), np.nan) for c in self.include}
         for k in np.unique(counts):
             sel = np.flatnonzero(counts == k)
             names = recover_columns(self.columns, int(k))
@@ -224,9 +220,8 @@ class MtTableReader:
                              "be told which cells are empty (space exports collapse empty cells); re-export with a "
                              "tab, comma or semicolon delimiter, or with empty cells written as NaN",
                              int(lines_no[sel[0]]))
-            keep_line = np.zeros(starts.size, dtype=bool)
-            keep_line[rows[sel]] = True
-            _, cols = self._table(buf[keep_line[byte_line]], names, " ", sel.size, lambda: lines_no[sel])  # noqa: B023
+            data = b"\n".join([lines[rows[i]] for i in sel]) + b"\n"
+            _, cols = self._table(data, names, " ", sel.size, lambda: lines_no[sel])  # noqa: B023
             for name, v in cols.items():
                 out[name][sel] = v
             c = cols.get("PacketCounter", np.zeros(0))
@@ -234,7 +229,7 @@ class MtTableReader:
             if names != self.columns and bad.size:  # a recovered layout must make sense
                 self._refuse("space-delimited row: after recovering the collapsed empty cells, PacketCounter is not a "
                              "whole number; the columns cannot be told apart", int(lines_no[sel][bad[0]]))
-        return TableChunk(int(lines_no[0]), int(rows.size), out, lines_no)
+        return TableChunk(int(lines_no[0]), len(rows), out, lines_no)
 
 
 def _line_bounds(data: bytes | memoryview) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -246,3 +241,58 @@ def _line_bounds(data: bytes | memoryview) -> tuple[NDArray[np.int64], NDArray[n
     cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
     ends = ends - cr
     return starts, ends
+
+
+@njit(cache=True, nogil=True)
+def parse_rows(buf, delim, n_cells, slot_of, out):  # noqa: ANN001, ANN201
+    """Parse the rows of ``buf`` (uint8; each ends in ``\\n`` or ``\\r\\n``) into ``out[slot_of[c], row]`` (cell
+    ``c``'s slot, -1: not converted).  Returns the rows parsed, or ``-1 - offset`` of the byte it declines."""
+    n = buf.size
+    p = 0
+    row = 0
+    while p < n:
+        if buf[p] == 10 or buf[p] == 13:  # a blank line (or a bare CR)
+            return -1 - p
+        for c in range(n_cells):
+            s = slot_of[c]
+            start = p
+            if s < 0:
+                while p < n and buf[p] != delim and buf[p] != 10 and buf[p] != 13:
+                    p += 1
+            else:
+                neg = p < n and buf[p] == 45  # '-'
+                p += neg
+                k = 0
+                digits = 0
+                dec = -1  # decimals seen after a point (-1: no point)
+                while p < n:
+                    b = buf[p]
+                    if 48 <= b <= 57:
+                        k = k * 10 + (b - 48)
+                        digits += 1
+                        dec += dec >= 0
+                    elif b == 46 and dec < 0 and digits > 0:  # '.'
+                        dec = 0
+                    else:
+                        break
+                    p += 1
+                    if digits > 15:
+                        return -1 - p
+                if digits and dec != 0:
+                    v = k / POW10[max(dec, 0)]
+                    out[s, row] = -v if neg else v
+                elif p == start:  # empty, or NaN
+                    if p + 2 < n and buf[p] == 78 and buf[p + 1] == 97 and buf[p + 2] == 78:
+                        p += 3
+                    out[s, row] = np.nan
+                else:
+                    return -1 - start
+            # the cell ends here: at a delimiter before the next cell, at the line's end after the last
+            end = delim if c < n_cells - 1 else 10
+            if end == 10 and p < n and buf[p] == 13:
+                p += 1
+            if p >= n or buf[p] != end:
+                return -1 - p
+            p += 1
+        row += 1
+    return row

@@ -1,4 +1,4 @@
-"""Property tests of the compiled decimal tokenizer (:mod:`converters.decimal_cells`) against Python's
+"""Property tests of the compiled decimal tokenizer (:func:`converters.xsens_mt_table.parse_rows`) against Python's
 ``float()``: a plain decimal cell gives the very same double (bit for bit, ``-0.0`` included), ``NaN`` and
 empty cells NaN, and anything else (exponents, ``+``, words, too many digits, a wrong cell count, blank
 lines) is declined — never read as a wrong number — and then read by the general path like before."""
@@ -13,9 +13,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from converters.decimal_cells import parse_rows
 from converters.xsens_mt_header import read_header
-from converters.xsens_mt_table import MtTableReader
+from converters.xsens_mt_table import MtTableReader, parse_rows
 
 PLAIN = re.compile(r"-?[0-9]+(\.[0-9]+)?")
 
