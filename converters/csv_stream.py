@@ -62,26 +62,12 @@ def _options(layout: CsvLayout, types: dict[str, str]):
 
 
 def data_offset(path: Path, data_line: int) -> int:
-    """Byte offset of the start of 1-based line ``data_line`` (lines end with ``\\n``), by a chunked scan."""
-    need = data_line - 1
-    if need <= 0:
-        return 0
-    pos = 0
+    """Byte offset of the start of 1-based line ``data_line`` (lines end with ``\\n``): the header lines, which
+    the converter has parsed (so they are few), are read past."""
     with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            ends = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
-            if ends.size >= need:
-                return pos + int(ends[need - 1]) + 1
-            need -= ends.size
-            pos += len(chunk)
-    return pos
-
-
-def _open_data(layout: CsvLayout) -> pa.NativeFile:
-    """The file opened at its first data row (header lines of any length are skipped by offset)."""
-    f = pa.OSFile(str(layout.path), "r")
-    f.seek(data_offset(layout.path, layout.data_line))
-    return f
+        for _ in range(data_line - 1):
+            f.readline()
+        return f.tell()
 
 
 def _line_of_row(layout: CsvLayout, row: int) -> int:
@@ -155,7 +141,9 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
 
     pending, done = None, 0  # rows read but not yet yielded; rows yielded
     try:
-        for batch in pacsv.open_csv(_open_data(layout), *_options(layout, types)):
+        data = pa.OSFile(str(layout.path), "r")  # opened at the first data row: header lines of any length skipped
+        data.seek(data_offset(layout.path, layout.data_line))
+        for batch in pacsv.open_csv(data, *_options(layout, types)):
             table = pa.Table.from_batches([batch])
             pending = table if pending is None else pa.concat_tables([pending, table])
             while pending.num_rows >= per:
@@ -314,8 +302,7 @@ def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
         t = t_ns[sl]
         for name, acc, gyr, mag, q in sensors:
             if acc is not None or gyr is not None or mag is not None:
-                yield ImuBlock(sensor=name, t_ns=t, acc=None if acc is None else acc[sl],
-                               gyr=None if gyr is None else gyr[sl], mag=None if mag is None else mag[sl])
+                yield ImuBlock(name, t, *(None if a is None else a[sl] for a in (acc, gyr, mag)))
             if q is not None:
                 yield OrientationBlock(sensor=name, source=source, t_ns=t, q=q[sl])
 

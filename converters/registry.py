@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -40,7 +40,6 @@ class ConvertOptions:
     """Seconds of samples per block a converter yields.  The archive writer stores messages of about one
     second whatever this is; larger blocks only mean fewer Python objects per recording (10 s: a tenth of
     the per-block work of 1 s, and still kilobytes per sensor)."""
-    extra: dict = field(default_factory=dict)
 
 
 class Converter(Protocol):

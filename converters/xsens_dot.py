@@ -61,8 +61,7 @@ def parse_start_time(text: str) -> int:
     if not m:
         raise ValueError(f"expected a time like 2021-08-20_20:21:13_835 GMT+8, found {text!r}")
     y, mo, d, h, mi, s = (int(m.group(i)) for i in range(1, 7))
-    frac = m.group(7) or "0"
-    us = int(frac.ljust(6, "0"))
+    us = int((m.group(7) or "0").ljust(6, "0"))
     sign = -1 if (m.group(8) or "+").startswith("-") else 1
     off = sign * dt.timedelta(hours=abs(int(m.group(8) or 0)), minutes=int(m.group(9) or 0))
     return cv.datetime_ns(dt.datetime(y, mo, d, h, mi, s, us, tzinfo=dt.timezone(off)))
@@ -103,14 +102,9 @@ def parse_header(path: Path) -> DotFile:
             delimiter = ln[4:5] or ","
             continue
         if ln.startswith("PacketCounter") or ("SampleTimeFine" in ln and delimiter in ln):
-            cells = [c.strip() for c in ln.split(delimiter)]
-            names, units = [], {}
-            for c in cells:
-                m = _UNIT_RE.match(c)
-                name = m.group("name") if m else c
-                names.append(name)
-                if m and m.group("unit"):
-                    units[name] = m.group("unit").strip()
+            cells = [(c.strip(), _UNIT_RE.match(c.strip())) for c in ln.split(delimiter)]
+            names = [m.group("name") if m else c for c, m in cells]
+            units = {m.group("name"): m.group("unit").strip() for _, m in cells if m and m.group("unit")}
             if "SampleTimeFine" not in names:
                 raise InputFormatError(path, "expected a SampleTimeFine column (µs timestamps)", line=i + 1)
             if delimiter != ",":
