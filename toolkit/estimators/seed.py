@@ -347,7 +347,7 @@ _NO_ROWS6 = np.empty((0, 6))
 _NO_ROWS4 = np.empty((0, 4))
 _NO_CHUNKS = np.empty((0, 7, CHUNK))
 
-PIPELINE_BLOCK = 65_536
+PIPELINE_BLOCK = 32_768
 """Samples per block when :meth:`SeedFilter.quaternions` splits a long call over two threads."""
 PIPELINE_BUFFERS = 4
 """State buffers of :data:`PIPELINE_BLOCK` samples (7 × 8 bytes each) in flight between the two threads: the
