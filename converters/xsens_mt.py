@@ -78,8 +78,7 @@ def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
         return None
     ok = np.logical_and.reduce([(low <= cols[f"UTC_{k}"]) & (cols[f"UTC_{k}"] < high)
                                 for k, (low, high) in UTC_RANGES.items()])
-    if "UTC_Valid" in cols:
-        v = cols["UTC_Valid"]
+    if (v := cols.get("UTC_Valid")) is not None:
         ok &= np.isfinite(v) & ((np.nan_to_num(v).astype(np.int64) & UTC_VALID_BIT) != 0)
     if not ok.any():
         return None
@@ -302,8 +301,8 @@ class Export:
         return [f"{self.path.name}: " + text.format(n=n, **self.first_event) for n, text in facts if n]
 
     # -- streaming ---------------------------------------------------------------------------------------------
-    def blocks(self, axis: TimeAxis, frame: str, order: int, block_s: float) -> Iterator[tuple[int, int, Block]]:
-        """Blocks of this export as ``(block index on the common axis, order, block)``, in time order.
+    def blocks(self, axis: TimeAxis, frame: str, block_s: float) -> Iterator[tuple[int, Block]]:
+        """Blocks of this export as ``(block index on the common axis, block)``, in time order.
 
         Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
         sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
@@ -329,19 +328,17 @@ class Export:
                 if rows.q is not None:
                     new.append(cv.frame_to_enu(rows.q[keep], frame))
                 pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
-                if gi.size and pending[0].size:  # keys never decrease
-                    yield int((pending[0][0] - axis.start_ns) // block_ns), order, gaps
-            if not pending or not pending[0].size:
-                continue
+                if gi.size:  # keys never decrease (pending always holds rows: the first row of a file is kept)
+                    yield int((pending[0][0] - axis.start_ns) // block_ns), gaps
             w = (pending[0] - axis.start_ns) // block_ns
             edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), w.size]
             done = len(edges) - (1 if rows is None else 2)  # the last window may go on in the next chunk
             for a, b in zip(edges[:done], edges[1:done + 1], strict=True):
                 t, *chans = (x[a:b] for x in pending)
                 if self.channels:
-                    yield int(w[a]), order, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
+                    yield int(w[a]), ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
-                    yield int(w[a]), order, OrientationBlock(self.name, "reference", t, chans[-1])
+                    yield int(w[a]), OrientationBlock(self.name, "reference", t, chans[-1])
             pending = [x[edges[done]:] for x in pending]
 
 
@@ -488,8 +485,9 @@ class XsensMtConverter:
                             sensors={n: {k: f[k] for k in keys} for n, f in frames.items()})
 
         def blocks() -> Iterator[Block]:
-            streams = [e.blocks(axis, frames[e.name]["used"], i, options.block_s) for i, e in enumerate(exports)]
-            yield from (block for _, _, block in heapq.merge(*streams, key=lambda item: (item[0], item[1])))
+            streams = [e.blocks(axis, frames[e.name]["used"], options.block_s) for e in exports]
+            # block by block on the common axis; merge keeps the files' order within a block
+            yield from (block for _, block in heapq.merge(*streams, key=lambda item: item[0]))
             for e, s in zip(exports, sensors, strict=True):  # the counts are final once the files are read
                 s.extra.update(e.counts())
                 warnings.extend(e.counter_warnings())

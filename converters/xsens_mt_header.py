@@ -109,7 +109,7 @@ class MtHeader:
     def metadata(self) -> dict[str, Any]:
         """Header facts for ``SensorInfo.extra`` (typed where the meaning is known)."""
         out: dict[str, Any] = {"header_style": self.style, "delimiter": DELIMITERS[self.delimiter],
-                               "columns": list(self.columns)}
+                               "columns": list(self.columns), "header": dict(self.fields)}
         out.update({key.lower().replace(" ", "_"): v.upper() if key == "Coordinate system" else v
                     for key in TEXT_FIELDS if (v := self.text(key))})
         if "Option Flags" in self.fields:  # 4.x writes them space separated, 2022 comma separated
@@ -119,7 +119,6 @@ class MtHeader:
             out["update_rate_hz"] = rate
         if unknown := [c for c in self.columns if c not in KNOWN_COLUMNS]:
             out["ignored_columns"] = unknown
-        out["header"] = dict(self.fields)
         return out
 
 
@@ -131,15 +130,13 @@ def split_column_line(line: str) -> tuple[list[str], str]:
     return line.split(), " "
 
 
-def _split_head(head: bytes, max_bytes: int | None = None
-                ) -> tuple[list[tuple[int, str]], tuple[int, str, int] | None]:
-    """The ``//`` and blank lines at the start of ``head`` (a BOM skipped; at most ``max_bytes`` after it) as
-    ``(1-based line, text)``, and the first other line as ``(line, text, byte offset of its end)``."""
+def _split_head(head: bytes) -> tuple[list[tuple[int, str]], tuple[int, str, int] | None]:
+    """The ``//`` and blank lines at the start of ``head`` (a BOM skipped) as ``(1-based line, text)``, and the
+    first other line as ``(line, text, byte offset of its end)``."""
     start = len(BOM) if head.startswith(BOM) else 0
-    data = head if max_bytes is None else head[:start + max_bytes]
     lines = []
-    for lineno, raw in enumerate(data[start:].split(b"\n"), start=1):
-        end = min(start + len(raw) + 1, len(data))
+    for lineno, raw in enumerate(head[start:].split(b"\n"), start=1):
+        end = min(start + len(raw) + 1, len(head))
         line = raw.rstrip(b"\r").decode("utf-8", errors="replace")
         if line.strip() and not line.startswith("//"):
             return lines, (lineno, line, end)
@@ -150,7 +147,7 @@ def _split_head(head: bytes, max_bytes: int | None = None
 
 def sniff(head: bytes) -> bool:
     """True when ``head`` starts like an MT Manager export (``//`` lines and/or its column line)."""
-    comments, column = _split_head(head, 16384)
+    comments, column = _split_head(head)
     names = split_column_line(column[1])[0] if column else []
     if not any(n in _MARKER_COLUMNS for n in names):
         return False
