@@ -261,7 +261,7 @@ class Export:
             except ValueError as e:  # the field has no horizontal direction (the samples are all finite)
                 reason = str(e)
         detected = ("NED" if found == "NWU" else "") if up == "-z" else found  # x north with z down is NED
-        if found and not reason:
+        if found:  # (no reason yet: the detection ran)
             reason = ("magnetic field and gravity rotated into the export's global frame" if detected else
                       "z points down but magnetic north is not along x: not ENU/NWU/NED")
         out: dict[str, Any] = {"header": self.header.text("Coordinate system").upper(), "detected": detected,
@@ -436,12 +436,10 @@ def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo
     extra = {**h.metadata(), "rows": e.rows, "time_base": axis.base, "rate_from": e.rate_from,
              "start_offset_s": round(axis.offsets[e.name] * axis.tick_ns / 1e9, 9), "frame": frame,
              "orientation_columns": e.orientation or "", **e.counts()}
-    if e.stf_ticks_per_packet:
-        extra["sample_time_fine_ticks_per_packet"] = e.stf_ticks_per_packet
     if "mag" in e.channels:
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
-    if e.id_note:
-        extra["device_id_note"] = e.id_note
+    optional = {"sample_time_fine_ticks_per_packet": e.stf_ticks_per_packet, "device_id_note": e.id_note}
+    extra.update({k: v for k, v in optional.items() if v})  # the facts this export has
     return SensorInfo(name=e.name, device_id=e.device_id, product=h.text("ProductCode"),
                       firmware=h.text("Firmware Version"), nominal_rate_hz=axis.rate_hz, channels=e.channels,
                       orientation_sources=("reference",) if e.orientation else (), extra=extra)
