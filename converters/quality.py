@@ -13,12 +13,10 @@ Units: acc m/s²; gyr rad/s; mag normalised (|m| ≈ 1).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from converters.runs import RunTracker
 
 ACC_LIMIT = 16 * 9.81 * 1.25
 """|a| above this (m/s², 1.25 × the ±16 g range of the widest body-worn IMUs) cannot be a real sample."""
@@ -35,19 +33,13 @@ class ChannelDoubts:
     limit: float
     unit: str
     nonfinite: int = 0
-    nonfinite_runs: RunTracker = field(default_factory=lambda: RunTracker(0, 1))
-    """Runs of non-finite rows, over sample indices."""
+    open_run: int = -1
+    """Start of the run of non-finite rows the samples so far end in (-1: none)."""
     longest_run: int = 0
     longest_run_start: int = -1
     over: int = 0
     over_max: float = 0.0
     over_first: int = -1
-
-    def note_runs(self, starts: NDArray[np.int64], ends: NDArray[np.int64], _values: NDArray) -> None:
-        """Keep the first of the longest runs ``[start, end)`` of non-finite rows."""
-        if starts.size and int(np.max(ends - starts)) > self.longest_run:
-            k = int(np.argmax(ends - starts))
-            self.longest_run, self.longest_run_start = int(ends[k] - starts[k]), int(starts[k])
 
 
 class QualityMonitor:
@@ -71,7 +63,15 @@ class QualityMonitor:
     def _channel(self, c: ChannelDoubts, v: NDArray[np.float64]) -> None:
         bad = ~np.all(np.isfinite(v), axis=1)
         c.nonfinite += int(np.count_nonzero(bad))
-        c.note_runs(*c.nonfinite_runs.feed(bad.astype(np.int64), self.n + np.arange(bad.size, dtype=np.int64)))
+        edges = self.n + np.flatnonzero(np.diff(bad, prepend=False, append=False))  # runs [start, end) of bad rows
+        starts, ends = edges[0::2], edges[1::2]
+        if starts.size and starts[0] == self.n and c.open_run >= 0:  # the run the samples before ended in goes on
+            starts[0] = c.open_run
+        if bad.size:
+            c.open_run = int(starts[-1]) if bad[-1] else -1
+        if starts.size and int(np.max(ends - starts)) > c.longest_run:  # the first of the longest (an open one: so far)
+            k = int(np.argmax(ends - starts))
+            c.longest_run, c.longest_run_start = int(ends[k] - starts[k]), int(starts[k])
         with np.errstate(invalid="ignore", over="ignore"):  # 1e300 overflows to inf: still "exceeds"
             mag = np.linalg.norm(v, axis=1)
             over = np.flatnonzero(np.isfinite(mag) & (mag > c.limit))  # non-finite rows are counted above
@@ -86,7 +86,6 @@ class QualityMonitor:
         who = f"sensor {self.sensor}"
         w: list[str] = []
         for name, c in self.ch.items():
-            c.note_runs(*c.nonfinite_runs.finish())  # the run still open, as it is so far
             if c.nonfinite:
                 w.append(f"{who}: {c.nonfinite} {name} sample(s) are NaN or infinite (longest run "
                          f"{c.longest_run} samples from sample {c.longest_run_start})")
