@@ -169,14 +169,6 @@ def parse_header(path: Path) -> ApdmFile:
     return read(path, lines)
 
 
-def _is_apdm_head(head: bytes) -> bool:
-    lines = head.decode("utf-8-sig", errors="replace").splitlines()[:4]
-    if lines and lines[0].startswith("Format=7,") and len(lines) > 2:
-        return lines[1].startswith("Time,") and "Accelerometer" in lines[1]
-    return (len(lines) >= 3 and lines[0].startswith("Test Name:,") and lines[1].startswith("Sample Rate:,")
-            and lines[2].startswith("Time,") and bool(re.search(r"/(Acceleration|Orientation)/", lines[2])))
-
-
 def _vec(cols: dict[str, NDArray], idx: list[int]) -> NDArray[np.float64]:
     return np.stack([cols[f"c{i}"] for i in idx], axis=1)
 
@@ -219,7 +211,13 @@ class ApdmConverter:
     description = "APDM Opal CSV export ('Test Name:'/'Sample Rate:' header, or 'Format=7' with µs epoch time)"
 
     def sniff(self, path: Path, head: bytes) -> bool:
-        return _is_apdm_head(head)
+        """The first lines of either dialect: ``Format=7,`` then ``Time,Accelerometer...``, or ``Test Name:,``,
+        ``Sample Rate:,`` and ``Time,<Sensor>/Acceleration|Orientation/...``."""
+        lines = head.decode("utf-8-sig", errors="replace").splitlines()[:4]
+        if lines and lines[0].startswith("Format=7,") and len(lines) > 2:
+            return lines[1].startswith("Time,") and "Accelerometer" in lines[1]
+        return (len(lines) >= 3 and lines[0].startswith("Test Name:,") and lines[1].startswith("Sample Rate:,")
+                and lines[2].startswith("Time,") and bool(re.search(r"/(Acceleration|Orientation)/", lines[2])))
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         if len(paths) != 1:

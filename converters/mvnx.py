@@ -134,10 +134,9 @@ def _iterparse(path: Path, header: MvnxHeader) -> Iterator[Frame]:
                     header.mvn = dict(el.attrib)
                 elif name == "comment" and frames_el is None and (el.text or "").strip():
                     header.comments.append(el.text.strip())
-        except ET.ParseError as e:
-            line = e.position[0] if getattr(e, "position", None) else None
-            raise InputFormatError(path, f"not well-formed XML ({e.msg if hasattr(e, 'msg') else e}); "
-                                   "expected an MVNX file", line=line) from None
+        except ET.ParseError as e:  # the parser's message, and its position
+            raise InputFormatError(path, f"not well-formed XML ({e}); expected an MVNX file",
+                                   line=e.position[0]) from None
         except LookupError as e:  # an <?xml encoding="..."?> that Python does not know
             raise InputFormatError(path, f"the XML declaration names an encoding Python does not know ({e}); "
                                    "expected UTF-8 or another standard encoding", line=1) from None

@@ -62,14 +62,13 @@ PLACEMENT = {"BACK": "back", "RUA": "right upper arm", "RLA": "right lower arm",
 BUILTIN_LEGEND = resources.files("toolkit") / "data" / "opportunity" / "label_legend.txt"
 """The dataset's own ``label_legend.txt``, bundled (with the dataset's README and its terms) for runs that come
 without it."""
+_LEGEND_LINE = re.compile(r"^\s*(\d+)\s+-\s+(\S+)\s+-\s+(.+?)\s*$")
+_COLUMN_LINE = re.compile(r"^\s*Column:\s*(\d+)\s+(.*?)\s*(?:;.*)?$")
 
 
 def builtin_legend() -> dict[str, dict[int, str]]:
     """The label names of the dataset's ``label_legend.txt`` (used when the file is not beside the data)."""
     return read_legend(Path(str(BUILTIN_LEGEND)))
-
-
-_LEGEND_LINE = re.compile(r"^\s*(\d+)\s+-\s+(\S+)\s+-\s+(.+?)\s*$")
 
 
 def read_legend(path: Path) -> dict[str, dict[int, str]]:
@@ -80,9 +79,6 @@ def read_legend(path: Path) -> dict[str, dict[int, str]]:
         if m:
             legend.setdefault(m.group(2), {})[int(m.group(1))] = m.group(3)
     return legend
-
-
-_COLUMN_LINE = re.compile(r"^\s*Column:\s*(\d+)\s+(.*?)\s*(?:;.*)?$")
 
 
 def check_column_names(path: Path) -> None:

@@ -45,10 +45,8 @@ def read_opensense(path: Path, data: bytes) -> Placement:
     """An OpenSense ``myIMUMappings.xml`` (XsensDataReaderSettings) read from ``data``, the bytes of ``path``."""
     try:
         root = ET.fromstring(data)
-    except ET.ParseError as e:
-        line, col = e.position
-        raise InputFormatError(path, f"not well-formed XML ({e.msg if hasattr(e, 'msg') else e})", line=line,
-                               column=col) from None
+    except ET.ParseError as e:  # the parser's message, and its position
+        raise InputFormatError(path, f"not well-formed XML ({e})", line=e.position[0], column=e.position[1]) from None
     sensors = root.findall(".//ExperimentalSensor")
     if not sensors:
         raise InputFormatError(path, "expected OpenSense <ExperimentalSensor name=...><name_in_model> entries "
