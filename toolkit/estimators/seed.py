@@ -115,24 +115,30 @@ def _frame_quaternion(a0: float, a1: float, a2: float, m0: float, m1: float, m2:
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _kalman_step(x0: float, x1: float, x2: float, p: float, have: float, z0: float, z1: float, z2: float,
-                 r: float, q: float) -> tuple:  # pragma: no cover - compiled
+def _kalman_update(x0: float, x1: float, x2: float, p: float, z0: float, z1: float, z2: float, r: float,
+                   q: float) -> tuple:  # pragma: no cover - compiled
     """Predict + update of one vector's state ``x`` (its three components share ``P``) with the measurement
-    ``z`` of noise ``r`` (NaN: no measurement, predict only); ``have`` is 1 once the state exists (the first
-    measurement sets it).  Returns the new ``x0, x1, x2, p, have``.
+    ``z`` of noise ``r``; returns the new ``x0, x1, x2, p``.
 
     ``P⁻ = P + q;  K = P⁻ / (P⁻ + R);  x += K (z − x);  P = K·R`` (= filterpy's Joseph form
-    ``(1 − K)² P⁻ + K² R`` for the optimal K)."""
+    ``(1 − K)² P⁻ + K² R`` for the optimal K); ``K = 0`` where ``P⁻ + R = 0``.  The kernel's lean path calls
+    it directly (every R there exists and both states have started: no checks, ~5 % off the recursion)."""
+    pp = p + q
+    sk = pp + r
+    kg = pp / sk
+    kg = kg if sk > 0.0 else 0.0
+    return x0 + kg * (z0 - x0), x1 + kg * (z1 - x1), x2 + kg * (z2 - x2), kg * r
+
+
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _kalman_step(x0: float, x1: float, x2: float, p: float, have: float, z0: float, z1: float, z2: float,
+                 r: float, q: float) -> tuple:  # pragma: no cover - compiled
+    """:func:`_kalman_update` where the measurement may be missing (``r`` NaN: predict only) and the state
+    may not exist yet (``have`` 0: the first measurement sets it).  Returns the new ``x0, x1, x2, p, have``."""
     if r == r:
         if have == 0.0:
             x0, x1, x2, have = z0, z1, z2, 1.0
-        pp = p + q
-        sk = pp + r
-        kg = pp / sk if sk > 0.0 else 0.0
-        x0 += kg * (z0 - x0)
-        x1 += kg * (z1 - x1)
-        x2 += kg * (z2 - x2)
-        p = kg * r
+        x0, x1, x2, p = _kalman_update(x0, x1, x2, p, z0, z1, z2, r, q)
     elif have != 0.0:
         p += q
     return x0, x1, x2, p, have
@@ -286,8 +292,8 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 zm0, zm1, zm2, za0, za1, za2 = sm0 * icm, sm1 * icm, sm2 * icm, sa0 * ica, sa1 * ica, sa2 * ica
                 rm = abs(np.sqrt(zm0 * zm0 + zm1 * zm1 + zm2 * zm2) - field)
                 ra = abs(np.sqrt(za0 * za0 + za1 * za1 + za2 * za2) - g)
-                xm0, xm1, xm2, pm, _ = _kalman_step(xm0, xm1, xm2, pm, 1.0, zm0, zm1, zm2, rm, q)
-                xa0, xa1, xa2, pa, _ = _kalman_step(xa0, xa1, xa2, pa, 1.0, za0, za1, za2, ra, q)
+                xm0, xm1, xm2, pm = _kalman_update(xm0, xm1, xm2, pm, zm0, zm1, zm2, rm, q)
+                xa0, xa1, xa2, pa = _kalman_update(xa0, xa1, xa2, pa, za0, za1, za2, ra, q)
                 x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = xm0, xm1, xm2, xa0, xa1, xa2
                 x[6, j] = 1.0
         else:
