@@ -71,24 +71,16 @@ def data_offset(path: Path, data_line: int) -> int:
 
 
 def _line_of_row(layout: CsvLayout, row: int) -> int:
-    """1-based file line of the ``row``-th (1-based) data row as pyarrow counts them: blank lines not counted."""
-    line = layout.data_line  # line number of the first byte of buf
-    buf = b""
+    """1-based file line of the ``row``-th (1-based) data row as pyarrow counts them: blank lines not counted.
+    Only a message about a bad row pays for this read up to it."""
+    line = layout.data_line
     with open(layout.path, "rb") as f:
         f.seek(data_offset(layout.path, layout.data_line))
-        while chunk := f.read(1 << 20):
-            buf += chunk
-            a = np.frombuffer(buf, dtype=np.uint8)
-            ends = np.flatnonzero(a == 10)
-            starts = np.concatenate([[0], ends[:-1] + 1])
-            filled = np.cumsum(ends - starts - (a[np.maximum(ends - 1, 0)] == 13) > 0)
-            if filled.size and filled[-1] >= row:
-                return line + int(np.searchsorted(filled, row))
-            if ends.size:
-                row -= int(filled[-1])
-                line += int(ends.size)
-                buf = buf[ends[-1] + 1:]
-    return line  # the last line, without a newline
+        for line, text in enumerate(f, start=layout.data_line):
+            row -= text not in (b"\n", b"\r\n")
+            if row <= 0:
+                return line
+    return line  # the last line
 
 
 ARROW_ROW = re.compile(r"Row #(\d+)")

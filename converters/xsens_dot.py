@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from converters import boundary, csv_stream
+from converters import boundary, csv_stream, units
 from converters.csv_stream import FLOAT, INT, CsvLayout, SensorColumns, cut_blocks, process_rows, stream_columns
 from converters.registry import ConvertOptions, register
 from toolkit import conventions as cv
@@ -75,7 +75,8 @@ class DotFile:
     header: dict[str, str]
     names: list[str]
     """Column names without unit suffixes."""
-    units: dict[str, str]
+    gyr_unit: str
+    """``deg/s`` (the DOT manual's), or ``rad/s`` when the column line says so (``Gyr_X (rad/s)``)."""
     data_line: int
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
     start_ns: int | None = None
@@ -104,13 +105,14 @@ def parse_header(path: Path) -> DotFile:
         if ln.startswith("PacketCounter") or ("SampleTimeFine" in ln and delimiter in ln):
             cells = [(c.strip(), _UNIT_RE.match(c.strip())) for c in ln.split(delimiter)]
             names = [m.group("name") if m else c for c, m in cells]
-            units = {m.group("name"): m.group("unit").strip() for _, m in cells if m and m.group("unit")}
+            gyr = next((m.group("unit") for _, m in cells if m and m.group("name") == "Gyr_X" and m.group("unit")), "")
+            gyr = "rad/s" if gyr.strip().lower().replace(" ", "") in ("rad/s", "rads", "rad/sec") else "deg/s"
             if "SampleTimeFine" not in names:
                 raise InputFormatError(path, "expected a SampleTimeFine column (µs timestamps)", line=i + 1)
             if delimiter != ",":
                 raise InputFormatError(path, f"expected comma-separated rows (sep={delimiter} is not supported)",
                                        line=1)
-            f = DotFile(path=path, header=header, names=names, units=units, data_line=i + 2)
+            f = DotFile(path=path, header=header, names=names, gyr_unit=gyr, data_line=i + 2)
             for g, cols in _GROUPS.items():
                 present = [c in names for c in cols]
                 if all(present):
@@ -158,26 +160,6 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
         except ValueError:
             return None
     raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
-
-
-def _sensor_name(f: DotFile, used: set[str]) -> tuple[str, str]:
-    """(sensor name, placement) from the file name prefix (``LFemur_20210820_...``) or the DeviceTag."""
-    m = _FILE_RE.match(f.path.stem)
-    prefix = m.group("prefix") if m else ""
-    tag = f.header.get("DeviceTag", "")
-    placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
-    name, extra = boundary.sensor_name(prefix or tag or f.path.stem, "dot"), boundary.sensor_name(tag, "")
-    cand = next(c for c in chain([name], [f"{name}_{extra}"] if extra else [], (f"{name}_{k}" for k in count(2)))
-                if c not in used)
-    used.add(cand)
-    return cand, placement
-
-
-def _gyro_scale(f: DotFile) -> tuple[float, str]:
-    unit = f.units.get("Gyr_X", "").lower().replace(" ", "")
-    if unit in ("rad/s", "rads", "rad/sec"):
-        return 1.0, "rad/s"
-    return float(np.pi / 180.0), "deg/s"
 
 
 class _FileState:
@@ -240,7 +222,7 @@ def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list
         if "PacketCounter" in f.names:
             types["PacketCounter"] = INT
         vectors = SensorColumns(st.sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
-                                {"gyr": _gyro_scale(f)[0]})
+                                {"gyr": units.factor("gyr", f.gyr_unit)})
         for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
             raw = cols["SampleTimeFine"]
             bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
@@ -307,8 +289,16 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
 
 
 def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warnings: list[str]) -> SensorInfo:
-    """One export's sensor: its name, channels and what its header says."""
-    name, placement = _sensor_name(f, used)
+    """One export's sensor: its name and placement from the file name prefix (``LFemur_20210820_...``) or the
+    DeviceTag (made unique), its channels and what its header says."""
+    m = _FILE_RE.match(f.path.stem)
+    prefix = m.group("prefix") if m else ""
+    tag = f.header.get("DeviceTag", "")
+    placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
+    base, by_tag = boundary.sensor_name(prefix or tag or f.path.stem, "dot"), boundary.sensor_name(tag, "")
+    name = next(c for c in chain([base], [f"{base}_{by_tag}"] if by_tag else [], (f"{base}_{k}" for k in count(2)))
+                if c not in used)
+    used.add(name)
     has_q = "quat" in f.groups or "euler" in f.groups
     ch = [c for c, ok in (("acc", "acc" in f.groups or ("free_acc" in f.groups and has_q)),
                           ("gyr", "gyr" in f.groups), ("mag", "mag" in f.groups)) if ok]
@@ -316,7 +306,7 @@ def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warn
         "file": f.path.name,
         **{key: f.header.get(line, "") for key, line in HEADER_FIELDS.items()},
         "columns": f.names,
-        "gyr_unit_in_file": _gyro_scale(f)[1] if "gyr" in f.groups else "",
+        "gyr_unit_in_file": f.gyr_unit if "gyr" in f.groups else "",
         "acc_source": ("Acc columns (sensor frame)" if "acc" in f.groups else
                        "rebuilt from FreeAcc and the orientation: acc = R_GS^T (free_acc + 9.81 up)"
                        if "acc" in ch else ""),
