@@ -77,6 +77,7 @@ def test_matrix_is_a_proper_rotation(q):
 
 
 @given(quats(n=6))
+@settings(deadline=None)  # the first call loads the compiled matrix_to_quat
 def test_quat_matrix_quat_round_trip(q):
     back = cv.matrix_to_quat(cv.quat_to_matrix(q))
     assert np.all(back[:, 0] >= 0.0)
@@ -161,6 +162,7 @@ def test_euler_round_trip(roll, pitch, yaw):
 
 
 @given(quats(n=5))
+@settings(deadline=None)  # the first call loads the compiled matrix_to_quat
 def test_quat_euler_quat_round_trip(q):
     """quaternion -> matrix -> Euler -> matrix -> quaternion is the same rotation (away from gimbal lock)."""
     r = cv.quat_to_matrix(q)
@@ -210,6 +212,7 @@ def test_unknown_frame_is_refused_with_the_choices():
 
 
 @given(quats(n=4), vectors(n=4), st.sampled_from(cv.GLOBAL_FRAMES))
+@settings(deadline=None)  # the first call loads the compiled matrix_to_quat
 def test_frame_to_enu_rotates_into_enu(q, v, frame):
     """``q_enu`` maps a sensor vector to M · (q_frame applied to it)."""
     m = cv.frame_matrix_to_enu(frame)
@@ -218,7 +221,7 @@ def test_frame_to_enu_rotates_into_enu(q, v, frame):
 
 
 @given(quats(n=20), st.floats(-80, 80), st.sampled_from(["ENU", "NWU"]))
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 def test_heading_detection_finds_the_frame_a_field_was_rotated_into(q_enu, dip_deg, frame):
     """Synthetic export: sensor field = R_enu^T · (0, cos dip, −sin dip); orientations expressed in ``frame``."""
     dip = math.radians(dip_deg)

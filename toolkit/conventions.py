@@ -136,39 +136,12 @@ def matrix_to_quat(r: ArrayLike) -> NDArray[np.float64]:
     Uses Shepperd's method (the largest of the four diagonal combinations), which stays accurate for
     every rotation, and renormalises the result.
     """
+    from toolkit.conventions_kernel import matrix_to_quat_rows
+
     r = np.asarray(r, dtype=np.float64)
-    shape = r.shape[:-2]
-    m = r.reshape(-1, 3, 3)
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
-    k = np.argmax(np.where(np.isnan(cand), -np.inf, cand), axis=1)
-    q = np.empty((m.shape[0], 4))
-    for case in range(4):
-        sel = k == case
-        if not np.any(sel):
-            continue
-        a = m[sel]
-        if case == 0:
-            s = np.sqrt(1.0 + tr[sel]) * 2.0
-            q[sel] = np.stack(
-                [0.25 * s, (a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s,
-                 (a[:, 1, 0] - a[:, 0, 1]) / s], axis=1)
-        elif case == 1:
-            s = np.sqrt(1.0 + a[:, 0, 0] - a[:, 1, 1] - a[:, 2, 2]) * 2.0
-            q[sel] = np.stack(
-                [(a[:, 2, 1] - a[:, 1, 2]) / s, 0.25 * s, (a[:, 0, 1] + a[:, 1, 0]) / s,
-                 (a[:, 0, 2] + a[:, 2, 0]) / s], axis=1)
-        elif case == 2:
-            s = np.sqrt(1.0 + a[:, 1, 1] - a[:, 0, 0] - a[:, 2, 2]) * 2.0
-            q[sel] = np.stack(
-                [(a[:, 0, 2] - a[:, 2, 0]) / s, (a[:, 0, 1] + a[:, 1, 0]) / s, 0.25 * s,
-                 (a[:, 1, 2] + a[:, 2, 1]) / s], axis=1)
-        else:
-            s = np.sqrt(1.0 + a[:, 2, 2] - a[:, 0, 0] - a[:, 1, 1]) * 2.0
-            q[sel] = np.stack(
-                [(a[:, 1, 0] - a[:, 0, 1]) / s, (a[:, 0, 2] + a[:, 2, 0]) / s,
-                 (a[:, 1, 2] + a[:, 2, 1]) / s, 0.25 * s], axis=1)
-    return quat_canonical(quat_normalize(q)).reshape(shape + (4,))
+    q = np.empty(r.shape[:-2] + (4,))
+    matrix_to_quat_rows(r.reshape(-1, 3, 3), q.reshape(-1, 4))
+    return q
 
 
 def euler_zyx_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> NDArray[np.float64]:
