@@ -52,9 +52,8 @@ def _unzigzag(u):  # noqa: ANN001, ANN202
 @njit(cache=True, inline="always")
 def _uvarint_len(u):  # noqa: ANN001, ANN202
     n = 1
-    while u >= np.uint64(0x80):
-        u >>= np.uint64(7)
-        n += 1
+    for b in range(7, 64, 7):  # branch-free: one comparison per possible byte
+        n += u >= np.uint64(1) << np.uint64(b)
     return n
 
 
@@ -119,35 +118,34 @@ def _scaled(v, d, k):  # noqa: ANN001, ANN202
     return True
 
 
+@njit(cache=True, inline="always")
+def _residual(k, i, order):  # noqa: ANN001, ANN202
+    """Residual of ``k[i]`` from the order-1 or order-2 predictor (``k[i-1]``, ``2·k[i-1] - k[i-2]``)."""
+    if i == 0:
+        return k[0]
+    if order == 2 and i >= 2:
+        return k[i] - 2 * k[i - 1] + k[i - 2]
+    return k[i] - k[i - 1]
+
+
 @njit(cache=True)
-def _choose_order(k, n):  # noqa: ANN001, ANN202
+def _put_int_column(out, p, field, k, n, d):  # noqa: ANN001, ANN202
+    """One Column of the scaled integers ``k[:n]``: the predictor with the smaller sum of absolute residuals
+    (order 2 only when strictly smaller), its zigzag varints sized and written in two passes."""
     c1 = 0.0
     c2 = 0.0
-    for i in range(2, n):
-        c1 += abs(k[i] - k[i - 1])
-        c2 += abs(k[i] - 2 * k[i - 1] + k[i - 2])
-    return 2 if c2 < c1 else 1
-
-
-@njit(cache=True)
-def _residuals(k, n, order, r):  # noqa: ANN001, ANN202
-    """Residuals into ``r``; returns the bytes of their zigzag varints."""
-    total = 0
+    len1 = 0
+    len2 = 0
     for i in range(n):
-        p1 = k[i - 1] if i >= 1 else 0
-        if order == 2 and i >= 2:
-            e = k[i] - 2 * p1 + k[i - 2]
-        else:
-            e = k[i] - p1
-        r[i] = e
-        total += _uvarint_len(_zigzag(e))
-    return total
-
-
-@njit(cache=True)
-def _put_int_column(out, p, field, k, n, d, r):  # noqa: ANN001, ANN202
-    order = _choose_order(k, n)
-    packed = _residuals(k, n, order, r)
+        e1 = _residual(k, i, 1)
+        e2 = _residual(k, i, 2)
+        if i >= 2:
+            c1 += abs(e1)
+            c2 += abs(e2)
+        len1 += _uvarint_len(_zigzag(e1))
+        len2 += _uvarint_len(_zigzag(e2))
+    order = 2 if c2 < c1 else 1
+    packed = len2 if order == 2 else len1
     zd = _zigzag(np.int64(d))
     inner = (1 + _uvarint_len(zd) if d != 0 else 0) + 2 + 1 + varint_len(packed) + packed
     out[p] = (field << 3) | 2
@@ -160,7 +158,7 @@ def _put_int_column(out, p, field, k, n, d, r):  # noqa: ANN001, ANN202
     out[p + 2] = _TAG_RESIDUAL
     p = put_varint(out, p + 3, packed)
     for i in range(n):
-        p = _put_uvarint(out, p, _zigzag(r[i]))
+        p = _put_uvarint(out, p, _zigzag(_residual(k, i, order)))
     return p
 
 
@@ -185,7 +183,6 @@ def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  #
     for m in range(starts.size - 1):
         n_max = max(n_max, starts[m + 1] - starts[m])
     k = np.empty(n_max, dtype=np.int64)
-    r = np.empty(n_max, dtype=np.int64)
     p = 0
     for m in range(starts.size - 1):
         a, b = starts[m], starts[m + 1]
@@ -195,7 +192,7 @@ def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  #
         p += head.size
         for i in range(n):
             k[i] = t[a + i]
-        p = _put_int_column(out, p, fields[0], k, n, 0, r)
+        p = _put_int_column(out, p, fields[0], k, n, 0)
         for c in range(vals.shape[0]):
             v = vals[c, a:b]
             lim = limits[c]
@@ -208,7 +205,7 @@ def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  #
                 p = _put_float_column(out, p, fields[c + 1], bits[c, a:b], n)
                 used[c, MAX_DECIMALS + 1] += n
             else:
-                p = _put_int_column(out, p, fields[c + 1], k, n, d, r)
+                p = _put_int_column(out, p, fields[c + 1], k, n, d)
                 used[c, d] += n
     offsets[starts.size - 1] = p
     return p
