@@ -173,3 +173,32 @@ def test_a_record_without_a_corrected_delay_is_written_as_before(tmp_path: Path)
                        [SensorInfo("imu", nominal_rate_hz=FS)]) as w:
         write_record(w, "s1", "imu", late)
     assert read_records([tmp_path / "c.mcap"])["imu"].delay_s == late.delay_s
+
+
+def test_the_estimate_does_not_depend_on_the_blocks_and_stops_when_it_has_enough(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from toolkit.calibration import latency
+
+    acc, raw, _ = delayed(0.023)
+    m = (raw - B_HARD) @ np.linalg.inv(D_SOFT).T  # the late field, undistorted with the known iron
+    whole = MagDelayEstimator(FS)
+    whole.add(acc, m)
+    ref = whole.finish()
+    parts = MagDelayEstimator(FS)
+    for i, j in _blocks(N, np.random.default_rng(3)):
+        parts.add(acc[i:j], m[i:j])
+    got = parts.finish()
+    assert got.delay_s == pytest.approx(ref.delay_s, abs=1e-12) and got.se_s == pytest.approx(ref.se_s, abs=1e-12)
+    assert abs(ref.delay_s - 0.023) < 2e-4
+    # a long recording: feeding stops once ENOUGH_STATIC_S of quasi-static samples went in
+    monkeypatch.setattr(latency, "ENOUGH_STATIC_S", 120.0)
+    monkeypatch.setattr(latency, "EVAL_ROWS", 2048)  # rows are evaluated in batches; this recording is short
+    early = MagDelayEstimator(FS)
+    fed = 0
+    for i in range(0, N, 100):
+        early.add(acc[i : i + 100], m[i : i + 100])
+        fed = i + 100
+        if early.enough:
+            break
+    assert fed < N and early.static * early.step / FS >= 120.0
+    assert abs(early.finish().delay_s - 0.023) < 5e-4

@@ -51,6 +51,14 @@ GROUPS = 4
 """Chunks are dealt round-robin into this many groups for the standard error."""
 MIN_STATIC_S = 20.0
 """Quasi-static samples (seconds' worth) needed for an estimate."""
+ENOUGH_STATIC_S = 600.0
+"""Quasi-static samples (seconds' worth) after which more change nothing that matters: :attr:`MagDelayEstimator.
+enough` tells the caller to stop feeding (a long recording costs what its first ten quasi-static minutes cost)."""
+EVAL_ROWS = 32_768
+"""Rows buffered before they are evaluated together."""
+EVAL_RATE_HZ = 50.0
+"""The dip is evaluated on every n-th sample, n = round(fs / this): consecutive samples of a smoothed signal
+say the same (all samples enter the moving means)."""
 SIGNIFICANCE = 3.0
 """The delay is used only when it is this many standard errors away from zero..."""
 MIN_DELAY_SAMPLES = 0.1
@@ -113,6 +121,7 @@ class MagDelayEstimator:
         self.w = max(1, int(round(SMOOTH_S * fs))) | 1
         self.chunk = max(1, int(round(CHUNK_S * fs)))
         self.h = self.w // 2
+        self.step = max(1, int(round(fs / EVAL_RATE_HZ)))
         self._a = np.empty((0, 3))
         self._m = np.empty((0, 3))
         self._start = 0  # global row index of self._a[0]
@@ -122,6 +131,13 @@ class MagDelayEstimator:
         self.n = np.zeros(GROUPS)
         self.ss = np.zeros((GROUPS, nl))
         self.static = 0
+        self._pending: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+        self._pending_rows = 0
+
+    @property
+    def enough(self) -> bool:
+        """Whether :data:`ENOUGH_STATIC_S` of quasi-static samples have gone in (more may still be added)."""
+        return self.static * self.step / self.fs >= ENOUGH_STATIC_S
 
     def add(self, acc: ArrayLike, mag: ArrayLike) -> None:
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
@@ -132,9 +148,19 @@ class MagDelayEstimator:
         bad = ~(np.all(np.abs(a) < VALUE_LIMIT, axis=1) & np.all(np.abs(m) < VALUE_LIMIT, axis=1))
         if bad.any():
             a, m = np.where(bad[:, None], np.nan, a), np.where(bad[:, None], np.nan, m)
-        self._a = np.vstack([self._a, a])
-        self._m = np.vstack([self._m, m])
-        self._evaluate(final=False)
+        self._pending.append((a.copy(), m.copy()))  # callers reuse their arrays
+        self._pending_rows += a.shape[0]
+        if self._pending_rows >= EVAL_ROWS:
+            self._merge_pending()
+
+    def _merge_pending(self, final: bool = False) -> None:
+        """Evaluate the buffered rows (one pass per :data:`EVAL_ROWS` rows, not per block: archives hand over
+        ~1-s blocks)."""
+        if self._pending:
+            self._a = np.vstack([self._a, *[p[0] for p in self._pending]])
+            self._m = np.vstack([self._m, *[p[1] for p in self._pending]])
+            self._pending, self._pending_rows = [], 0
+        self._evaluate(final=final)
 
     def _evaluate(self, final: bool) -> None:
         k, h = self.k, self.h
@@ -152,7 +178,7 @@ class MagDelayEstimator:
             au = a_s / np.linalg.norm(a_s, axis=1, keepdims=True)
             mu = m_s / np.linalg.norm(m_s, axis=1, keepdims=True)
             rows = np.arange(lo, hi)
-            rows = rows[rows - k >= 0]
+            rows = rows[(rows - k >= 0) & ((rows + self._start) % self.step == 0)]
             jerk = np.linalg.norm(self._a[rows] - a_s[rows], axis=1)
             ok = (np.abs(na[rows] - self.g) < STATIC_TOL) & (jerk < STATIC_TOL) & np.all(np.isfinite(au[rows]), axis=1)
             dips = []
@@ -191,10 +217,10 @@ class MagDelayEstimator:
         self.ss[g] += s[1 + nl :] - s[1 : 1 + nl] ** 2 / n  # within-chunk sum of squared deviations
 
     def finish(self) -> MagDelay:
-        self._evaluate(final=True)
+        self._merge_pending(final=True)
         for c in list(self._open):
             self._close(c)
-        static_s = self.static / self.fs
+        static_s = self.static * self.step / self.fs
         nan = float("nan")
         if static_s < MIN_STATIC_S or np.any(self.n < 2):
             return MagDelay(0.0, nan, nan, static_s, f"mag delay: too few quasi-static samples ({static_s:.1f} s, "

@@ -178,6 +178,8 @@ def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, Seg
             for block in archive.iter_imu(name):
                 if block.mag is not None and block.acc is not None:
                     delay.add(block.acc, cal.trusted(block.t_ns, block.mag))
+                if delay.enough:
+                    break
             cal = with_delay(cal, delay.finish())
             cals[name] = cal
         if len(cal.segments) > 1:

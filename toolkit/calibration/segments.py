@@ -504,6 +504,8 @@ def fit_segmented_mag_calibration(acc: ArrayLike | None, mag: ArrayLike, fs: flo
     delay = MagDelayEstimator(fs)
     for i in range(0, m.shape[0], block):
         delay.add(a[i : i + block], cal.trusted(t[i : i + block], m[i : i + block]))
+        if delay.enough:
+            break
     return with_delay(cal, delay.finish())
 
 
