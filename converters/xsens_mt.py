@@ -74,8 +74,6 @@ def _integral(path: Path, chunk: TableChunk, name: str, bits: int) -> NDArray[np
 
 def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
     """Row and ns since the epoch of the first row whose ``UTC_*`` columns hold a valid time, None without one."""
-    if not all(f"UTC_{k}" in cols for k in UTC_RANGES):
-        return None
     ok = np.logical_and.reduce([(low <= cols[f"UTC_{k}"]) & (cols[f"UTC_{k}"] < high)
                                 for k, (low, high) in UTC_RANGES.items()])
     if (v := cols.get("UTC_Valid")) is not None:
@@ -144,7 +142,7 @@ class Export:
         self.clocks = {c: cv.CounterUnwrapper(*COUNTERS[c]) for c in COUNTERS if c in self.columns}
         """The counters present (SampleTimeFine only while every row so far has it)."""
         self.first: dict[str, int] = {}
-        self.rows = self.gaps = self.dropped_packets = self.n_ratios = 0
+        self.rows = self.gaps = self.dropped_packets = self.n_ratios = self.samples = 0
         self.first_event: dict[str, str] = {}
         """Where the first ``reboot`` / ``late`` packet is: ``first at line L: counter before -> counter there``."""
         self.ratios: list[NDArray[np.float64]] = []
@@ -152,12 +150,12 @@ class Export:
         """First valid UTC row: (ticks of each counter since the file's first row, absolute ns)."""
         self.base: str | None = None
         """The time axis once it is chosen: from then on a row contradicting it is refused."""
-        self.watch_utc = any(c in self.columns for c in hdr.KNOWN_GROUPS["utc"])
+        self.watch_utc = all(f"UTC_{k}" in self.columns for k in UTC_RANGES)
+        """Whether the UTC columns are looked at for the first valid time (not once the clock is settled)."""
         self.rate_from = ""
         self.ahead: deque[Rows] = deque()
         self.heading: list[dict[str, NDArray[np.float64]]] = []
         """``q`` and the field vectors of the samples the heading is detected from (all finite), per chunk."""
-        self.samples = 0
         self.read_ahead()
 
     # -- reading ---------------------------------------------------------------------------------------------
@@ -176,14 +174,6 @@ class Export:
         if self.rows == 0:
             raise InputFormatError(self.path, "no data rows after the column header line",
                                    line=self.header.data_line - 1)
-
-    def all_rows(self) -> Iterator[Rows]:
-        """The rows read ahead (released as they go), then the rest of the file."""
-        while self.ahead:
-            yield self.ahead.popleft()
-        for chunk in self.chunks:
-            yield self.observe(chunk)
-        self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
 
     def observe(self, chunk: TableChunk) -> Rows:
         """Unwrap the counters of one chunk and update the counts, the rate evidence and the first UTC time."""
@@ -311,7 +301,8 @@ class Export:
         block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
         last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
-        for rows in chain(self.all_rows(), [None]):  # None: the end, where the last block goes out
+        ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
+        for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
             if rows is not None:
                 u, keep, _ = rows.ticks[axis.base]
                 t = axis.times(self.name, u - first)
@@ -340,6 +331,7 @@ class Export:
                 if self.orientation:
                     yield int(w[a]), OrientationBlock(self.name, "reference", t, chans[-1])
             pending = [x[edges[done]:] for x in pending]
+        self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -375,8 +367,7 @@ def _rate_of(e: Export, options: registry.ConvertOptions, warnings: list[str]) -
              "--rate": boundary.check_rate(float(given), e.path, "rate") if given else None}
     e.rate_from, rate = next(((k, r) for k, r in found.items() if r is not None), ("", None))
     if e.rate_from != "--rate" and given and abs(rate - given) > 1e-6 * rate:  # type: ignore[operator]
-        warnings.append(f"{e.path.name}: rate_hz {options.rate_hz:g} ignored; the export says {rate:g} Hz "
-                        f"({e.rate_from})")
+        warnings.append(f"{e.path.name}: rate_hz {given:g} ignored; the export says {rate:g} Hz ({e.rate_from})")
     return rate
 
 
