@@ -187,27 +187,20 @@ def read_mapping(path: str | Path) -> Mapping:
     m.rate_hz = boundary.check_rate(m.rate_hz, path, "[time] rate_hz")
     if not isinstance(sens, list) or not sens:
         raise _err(path, "expected at least one [[sensor]] table")
+    # Each column feeds one quantity: the same column twice (time as data, gyr on the acc columns) is refused.
+    seen: dict[str | int, str] = {} if m.time_column is None else {m.time_column: "[time] column"}
     for i, s in enumerate(sens, start=1):
         sm = SensorMap(**_read_table(path, f"[[sensor]] #{i}", s, SensorMap, "sensor"))
         if not sm.cols:
             raise _err(path, f"[[sensor]] #{i}: expected at least one of acc, gyr, mag, quat")
+        for where, ref in ((f"[[sensor]] #{i} {kind}", ref) for kind, refs in sm.cols.items() for ref in refs):
+            if ref in seen:
+                raise _err(path, f"{where}: column {ref!r} is already mapped as {seen[ref]}; expected each column "
+                           "to be mapped once")
+            seen[ref] = where
         sm.name = sm.name or ("{file}" if len(sens) == 1 else f"sensor{i}")
         m.sensors.append(sm)
-    _check_columns_used_once(m)
     return m
-
-
-def _check_columns_used_once(m: Mapping) -> None:
-    """Each column feeds one quantity: the same column twice (time as data, gyr on the acc columns) is refused."""
-    seen: dict[str | int, str] = {} if m.time_column is None else {m.time_column: "[time] column"}
-    for i, sm in enumerate(m.sensors, start=1):
-        for kind, refs in sm.cols.items():
-            for ref in refs:
-                where = f"[[sensor]] #{i} {kind}"
-                if ref in seen:
-                    raise _err(m.path, f"{where}: column {ref!r} is already mapped as {seen[ref]}; expected each "
-                               "column to be mapped once")
-                seen[ref] = where
 
 
 def find_mapping(path: Path) -> Path | None:

@@ -97,6 +97,7 @@ def parse_header(path: Path) -> DotFile:
     lines = csv_stream.read_head_lines(path, MAX_HEADER_LINES)
     delimiter = ","
     header: dict[str, str] = {}
+    start_ns: int | None = None
     for i, raw in enumerate(lines):
         ln = raw.strip()
         if ln.lower().startswith("sep="):
@@ -112,30 +113,26 @@ def parse_header(path: Path) -> DotFile:
             if delimiter != ",":
                 raise InputFormatError(path, f"expected comma-separated rows (sep={delimiter} is not supported)",
                                        line=1)
-            f = DotFile(path=path, header=header, names=names, gyr_unit=gyr, data_line=i + 2)
+            groups = {}
             for g, cols in _GROUPS.items():
-                present = [c in names for c in cols]
-                if all(present):
-                    f.groups[g] = cols
-                elif any(present):
-                    missing = [c for c, p in zip(cols, present, strict=True) if not p]
+                missing = [c for c in cols if c not in names]
+                if 0 < len(missing) < len(cols):
                     raise InputFormatError(path, f"expected columns {', '.join(cols)}; missing {', '.join(missing)}",
                                            line=i + 1)
-            if "StartTime" in header:
-                try:
-                    f.start_ns = parse_start_time(header["StartTime"])
-                except ValueError as e:
-                    raise InputFormatError(path, str(e), line=header.get("_StartTime_line")) from None
-            rate = header.get("OutputRate", "")
-            m = re.match(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*Hz", rate, re.IGNORECASE)
-            f.rate_hz = boundary.check_rate(float(m.group(1)), path, "OutputRate") if m else None
-            return f
+                if not missing:
+                    groups[g] = cols
+            rate = re.match(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*Hz", header.get("OutputRate", ""), re.I)
+            return DotFile(path=path, header=header, names=names, gyr_unit=gyr, data_line=i + 2, groups=groups,
+                           start_ns=start_ns, rate_hz=rate and boundary.check_rate(float(rate[1]), path, "OutputRate"))
         if ":" in ln and delimiter in ln:
             key, _, value = ln.partition(delimiter)
             key = key.strip().rstrip(":").strip()
             header[key] = value.strip()
             if key == "StartTime":
-                header["_StartTime_line"] = i + 1  # type: ignore[assignment]
+                try:
+                    start_ns = parse_start_time(header[key])
+                except ValueError as e:
+                    raise InputFormatError(path, str(e), line=i + 1) from None
     raise InputFormatError(path, "expected an Xsens DOT export: a 'PacketCounter,SampleTimeFine,...' column line "
                            f"within the first {MAX_HEADER_LINES} lines", line=1)
 
@@ -333,19 +330,16 @@ class XsensDotConverter:
         files = [parse_header(Path(p)) for p in paths]
         if not files:
             raise UserError("xsens-dot: no input files")
-        detected = {f.path.name: _read_head(f) for f in files}
+        detected = [_read_head(f) for f in files]
         warnings: list[str] = []
         synced = len(files) > 1 and all(f.header.get("SyncStatus", "").lower() == "synced" for f in files)
         offsets, start_ns, clock = _clock(files, synced, options, warnings)
 
         frame, _ = boundary.choose_frame(options, None, "ENU", "documented")
         used: set[str] = set()
-        sensors, states = [], []
-        for f, off in zip(files, offsets, strict=True):
-            sensors.append(_sensor_info(f, used, detected[f.path.name], warnings))
-            states.append(_FileState(f, sensors[-1], off))
-
-        det_frames = {d[0] for d in detected.values() if d is not None}
+        sensors = [_sensor_info(f, used, det, warnings) for f, det in zip(files, detected, strict=True)]
+        states = [_FileState(f, s, off) for f, s, off in zip(files, sensors, offsets, strict=True)]
+        det_frames = {d[0] for d in detected if d is not None}
         source_frame = {
             "header": None,
             "documented": "ENU, y = magnetic north (Xsens DOT user manual: local earth frame L)",
