@@ -82,8 +82,7 @@ def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
         return None
     i = int(np.argmax(ok))
     y, mo, d, h, mi, s, nano = (int(cols[f"UTC_{k}"][i]) for k in UTC_RANGES)
-    month_ns = cv.datetime_ns(dt.datetime(y, mo, 1, tzinfo=dt.UTC))
-    return i, month_ns + ((d - 1) * 86400 + h * 3600 + mi * 60 + s) * cv.NS_PER_S + nano
+    return i, cv.datetime_ns(dt.datetime(y, mo, 1, h, mi, tzinfo=dt.UTC)) + ((d - 1) * 86400 + s) * cv.NS_PER_S + nano
 
 
 def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str) -> NDArray[np.float64]:
@@ -423,16 +422,15 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
 
 
 def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
-    h = e.header
-    extra = {**h.metadata(), "rows": e.rows, "time_base": axis.base, "rate_from": e.rate_from,
+    extra = {**e.header.metadata(), "time_base": axis.base, "rate_from": e.rate_from,
              "start_offset_s": round(axis.offsets[e.name] * axis.tick_ns / 1e9, 9), "frame": frame,
              "orientation_columns": e.orientation or "", **e.counts()}
     if "mag" in e.channels:
         extra.update({"mag_unit": "a.u.", "mag_scale": 1.0})
     optional = {"sample_time_fine_ticks_per_packet": e.stf_ticks_per_packet, "device_id_note": e.id_note}
     extra.update({k: v for k, v in optional.items() if v})  # the facts this export has
-    return SensorInfo(name=e.name, device_id=e.device_id, product=h.text("ProductCode"),
-                      firmware=h.text("Firmware Version"), nominal_rate_hz=axis.rate_hz, channels=e.channels,
+    return SensorInfo(name=e.name, device_id=e.device_id, product=e.header.text("ProductCode"),
+                      firmware=e.header.text("Firmware Version"), nominal_rate_hz=axis.rate_hz, channels=e.channels,
                       orientation_sources=("reference",) if e.orientation else (), extra=extra)
 
 

@@ -42,10 +42,9 @@ KNOWN_GROUPS: dict[str, tuple[str, ...]] = {
 """The columns whose meaning the converter knows, in the groups an export writes together (a group is present
 or absent as a whole); any other column is kept out of the archive and reported."""
 KNOWN_COLUMNS = frozenset(c for g in KNOWN_GROUPS.values() for c in g)
-DATA_GROUPS = ("acc", "gyr", "mag", "quat", "euler", "mat")
-# Their names mark a column line as MT Manager's (sniffing), not the generic counters (Xsens DOT CSV also
+# The data columns mark a column line as MT Manager's (sniffing), not the generic counters (Xsens DOT CSV also
 # starts with PacketCounter,SampleTimeFine but has Quat_W / FreeAcc_X).
-_MARKER_COLUMNS = frozenset(c for g in DATA_GROUPS for c in KNOWN_GROUPS[g])
+_MARKER_COLUMNS = frozenset(c for g in ("acc", "gyr", "mag", "quat", "euler", "mat") for c in KNOWN_GROUPS[g])
 
 DELIMITERS = {"\t": "tab", ";": "semicolon", ",": "comma", " ": "space"}
 """The delimiters, in the order a column line is tried for them (spaces last: runs of them)."""
