@@ -149,3 +149,20 @@ def test_iter_blocks_per_chunk_gives_the_same_samples_in_fewer_blocks(archives: 
     assert x.keys() == y.keys()
     for k in x:
         np.testing.assert_array_equal(x[k], y[k])
+
+
+@pytest.mark.parametrize("window", [(None, None), ("2024-03-09T23:59:50Z", "2024-03-10T00:00:07.5Z")])
+def test_iter_imu_and_orientation_per_chunk_give_the_same_samples(archives: dict[str, list[Path]],
+                                                                  window: tuple[str | None, str | None]) -> None:
+    lo, hi = (None if x is None else parse_time(x) for x in window)
+    with Archive(archives["day"]) as a:
+        sensor = a.sensor_names[0]
+        source = a.orientation_sources(sensor)[0]
+        for read in (lambda **kw: a.iter_imu(sensor, lo, hi, **kw),
+                     lambda **kw: a.iter_orientation(sensor, source, lo, hi, **kw)):
+            per_message, per_chunk = list(read()), list(read(per_chunk=True))
+            assert 0 < len(per_chunk) < len(per_message)
+            for field in ("t_ns", "acc", "mag", "q"):
+                if hasattr(per_message[0], field):
+                    np.testing.assert_array_equal(np.concatenate([getattr(b, field) for b in per_chunk]),
+                                                  np.concatenate([getattr(b, field) for b in per_message]))

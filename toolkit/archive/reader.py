@@ -344,21 +344,23 @@ class Archive:
         cut = (lambda x: x[sel].copy()) if keep else (lambda x: x[sel])
         return cut(t), [None if a is None else cut(a) for a in arrays]
 
-    def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[ImuBlock]:
-        """ImuBlocks of one sensor (one per stored message, about a second each), in time order, trimmed to
-        ``[start_ns, end_ns)``."""
+    def iter_imu(self, sensor: str, start_ns: int | None = None, end_ns: int | None = None, *,
+                 per_chunk: bool = False) -> Iterator[ImuBlock]:
+        """ImuBlocks of one sensor (one per stored message, about a second each; with ``per_chunk`` one per
+        chunk, the same samples in far fewer blocks), in time order, trimmed to ``[start_ns, end_ns)``."""
         topic = topics.imu_topic(self.subject, sensor)
         for t, arrays, bounds in self._chunks_of(topic, start_ns, end_ns):
-            for a, b in _message_slices(t, bounds, start_ns, end_ns):
+            for a, b in _slices(t, bounds, start_ns, end_ns, per_chunk):
                 yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
 
     def iter_orientation(self, sensor: str, source: str, start_ns: int | None = None,
-                         end_ns: int | None = None) -> Iterator[OrientationBlock]:
-        """OrientationBlocks of one sensor and source (one per stored message), trimmed to the window."""
+                         end_ns: int | None = None, *, per_chunk: bool = False) -> Iterator[OrientationBlock]:
+        """OrientationBlocks of one sensor and source (one per stored message, or per chunk with
+        ``per_chunk``), trimmed to the window."""
         topic = topics.orientation_topic(self.subject, sensor, source)
         for t, arrays, bounds in self._chunks_of(topic, start_ns, end_ns):
             q = arrays[0] if arrays[0] is not None else np.full((t.size, 4), np.nan)
-            for a, b in _message_slices(t, bounds, start_ns, end_ns):
+            for a, b in _slices(t, bounds, start_ns, end_ns, per_chunk):
                 yield OrientationBlock(sensor, source, t[a:b], q[a:b])
 
     def iter_events(self, track: str | None = None) -> Iterator[EventBlock]:
@@ -424,9 +426,7 @@ class Archive:
                 parts.append((*kinds[cid], t, arrays, bounds))
             confirm()
             for kind, sensor, source, t, arrays, bounds in parts:
-                slices = _chunk_slice(t, start_ns, end_ns) if per_chunk else _message_slices(t, bounds, start_ns,
-                                                                                              end_ns)
-                for a, b in slices:
+                for a, b in _slices(t, bounds, start_ns, end_ns, per_chunk):
                     if kind == "imu":
                         yield ImuBlock(sensor, t[a:b], *(None if x is None else x[a:b] for x in arrays))
                     else:
@@ -491,6 +491,12 @@ def _chunk_slice(t: np.ndarray, start_ns: int | None, end_ns: int | None) -> lis
     """The rows of a chunk's samples inside the window, as at most one ``(a, b)``."""
     sel = _window(t, start_ns, end_ns)
     return [] if sel is None else [(sel.start, sel.stop)]
+
+
+def _slices(t: np.ndarray, bounds: np.ndarray, start_ns: int | None, end_ns: int | None,
+            per_chunk: bool) -> Iterable[tuple[int, int]]:
+    """Row ranges of a chunk's samples in the window: the whole chunk (``per_chunk``) or one per message."""
+    return _chunk_slice(t, start_ns, end_ns) if per_chunk else _message_slices(t, bounds, start_ns, end_ns)
 
 
 def _message_slices(t: np.ndarray, bounds: np.ndarray, start_ns: int | None,

@@ -360,7 +360,7 @@ class ViewSession:
             per = self.periods[s]
             tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
             dropped = Dropped()
-            for b in batch_imu(self.archive.iter_imu(s), dropped=dropped):
+            for b in batch_imu(self.archive.iter_imu(s, per_chunk=True), dropped=dropped):
                 tracker.push(b.t_ns)
                 task.advance(len(b))
                 if per:
@@ -378,8 +378,8 @@ class ViewSession:
             for e in self.estimates:
                 if e not in self.sources[s]:
                     continue
-                pairs = paired_orientations(self.archive.iter_orientation(s, e),
-                                            self.archive.iter_orientation(s, self.options.reference))
+                pairs = paired_orientations(self.archive.iter_orientation(s, e, per_chunk=True),
+                                            self.archive.iter_orientation(s, self.options.reference, per_chunk=True))
                 for t, q_est, q_ref in pairs:
                     task.advance(t.size)
                     tot, head, inc = error_angles(q_est, q_ref)
@@ -410,8 +410,8 @@ class ViewSession:
                     task.advance(len(b))
                     yield b
 
-            counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1))), self.periods[s],
-                                    rows, env)
+            counts[s] = log_signals(rec, s, tracked(batch_imu(self.archive.iter_imu(s, w0, w1, per_chunk=True))),
+                                    self.periods[s], rows, env)
             gaps[s] = (*tracker.gaps(), self.periods[s])
         log_gaps(rec, "/events/gaps", gaps, rows)
 
@@ -436,7 +436,7 @@ class ViewSession:
             for j, src in enumerate(self.source_order):
                 bodies[src] = BodyStream(rec, src, j, self.mapping, self.colors[src], body_rate,
                                          rows)
-        cursors = {(s, src): OrientationCursor(self.archive.iter_orientation(s, src, w0, w1), s, src)
+        cursors = {(s, src): OrientationCursor(self.archive.iter_orientation(s, src, w0, w1, per_chunk=True), s, src)
                    for s in self.sensors for src in self.source_order if src in self.sources[s]}
         for c0, c1 in self._chunks(w0, w1):
             got: dict[tuple[str, str], OrientationBlock] = {}
