@@ -225,7 +225,6 @@ class ApdmConverter:
         f = parse_header(Path(paths[0]))
         epoch = f.dialect == EPOCH_DIALECT
         warnings: list[str] = []
-        # Pass 1: robust field magnitude per sensor and the sample period from the time column.
         scan = csv_stream.first_pass(f.layout(), ("c0", csv_stream.FLOAT), {
             s.label: [f"c{i}" for i in s.columns["mag"]] for s in f.sensors if "mag" in s.columns}, 4096)
         if scan.first_time is None:
@@ -246,7 +245,6 @@ class ApdmConverter:
         if clock == "--start":
             clock = "--start (the file's µs epoch time shifted to it)" if epoch else "--start + Time column (s)"
 
-        # Heading convention from the first rows of every sensor with both orientation and field.
         detected: dict[str, tuple[str, float]] = {}
         for s in (s for s in f.sensors if "quat" in s.columns and "mag" in s.columns):
             try:

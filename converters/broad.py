@@ -27,7 +27,6 @@ from toolkit.model import Block, EventBlock, Recording, SensorInfo
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 SHAPES = {"imu_acc": (3,), "imu_gyr": (3,), "imu_mag": (3,), "opt_quat": (4,), "movement": ()}
 """The datasets a trial must hold and the shape of one row of each."""
-REQUIRED = tuple(SHAPES)
 FALLBACK_START_NS = 1_625_097_600_000_000_000
 """2021-07-01T00:00:00Z: start time used when neither the file nor ``start_ns`` gives one."""
 SENSOR = "imu"
@@ -67,7 +66,7 @@ def _read(path: Path, f, name: str, i0: int, i1: int) -> np.ndarray:  # noqa: AN
 
 def _missing(f) -> list[str]:  # noqa: ANN001 - h5py.File
     """What a BROAD trial needs that ``f`` lacks."""
-    return [k for k in REQUIRED if k not in f] + ([] if "sampling_rate" in f.attrs else ["attribute sampling_rate"])
+    return [k for k in SHAPES if k not in f] + ([] if "sampling_rate" in f.attrs else ["attribute sampling_rate"])
 
 
 def _trial_description(path: Path) -> dict | None:
@@ -83,7 +82,7 @@ def _check_trial(path: Path, f) -> tuple[float, int, float]:  # noqa: ANN001 - h
     """``(sampling rate Hz, rows, robust |imu_mag| µT)`` of a trial whose datasets agree; else an input error."""
     if _missing(f):
         raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(_missing(f))}; expected datasets "
-                               f"{', '.join(REQUIRED)} and attribute sampling_rate")
+                               f"{', '.join(SHAPES)} and attribute sampling_rate")
     try:
         fs = check_rate(float(f.attrs["sampling_rate"]), path, "attribute sampling_rate")
     except (TypeError, ValueError):

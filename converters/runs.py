@@ -30,8 +30,7 @@ class RunTracker:
             return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
         if self.value is None:
             self.value, self.start = int(v[0]), int(t[0])
-        ext = np.concatenate([[self.value], v])
-        ch = np.flatnonzero(ext[1:] != ext[:-1])
+        ch = np.flatnonzero(np.diff(v, prepend=self.value))  # rows whose value differs from the row before
         before = np.concatenate([[self.last_t], t[:-1]])  # time of the row before each row
         self.last_t = int(t[-1])
         if ch.size == 0:
