@@ -330,9 +330,7 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
             si.extra["mag_normalisation"] = {"unit": sm.mag_unit, "scale": 1.0,
                                              "method": "arbitrary units kept as they are"}
     first_ns = 0
-    if f.time_col:
-        if scan.first_time is None:
-            raise InputFormatError(f.path, "expected data rows, found none", line=f.layout.data_line)
+    if f.time_col:  # the file has a data row (_plan): its time was read
         factor = units.factor("time", m.time_unit)
         first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line,
                                            f.time_col)[0])

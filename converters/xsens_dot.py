@@ -147,8 +147,7 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
     heading convention the orientation and the field there show (None without both)."""
     types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
     for _, cols in stream_columns(_layout(f), types, rows_per_block=600):
-        vals = np.stack([cols[c].astype(np.float64) for c in types], axis=1)
-        f.first_row_zero = bool(vals.shape[0] > 1 and np.all(vals[0] == 0.0))
+        f.first_row_zero = bool(len(cols["SampleTimeFine"]) > 1 and all(cols[c][0] == 0 for c in types))
         f.first_stf = int(cols["SampleTimeFine"][1 if f.first_row_zero else 0])
         if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
             return None
@@ -157,45 +156,6 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
         except ValueError:
             return None
     raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
-
-
-class _FileState:
-    """Streaming state of one export: counters, gap and doubt counts, the first row of each kind of doubt."""
-
-    def __init__(self, f: DotFile, sensor: SensorInfo, offset_ns: int):
-        self.f = f
-        self.sensor = sensor
-        self.offset_ns = np.int64(offset_ns)
-        """ns of SampleTimeFine 0 on this export's unwrapped axis."""
-        period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
-        self.time = cv.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
-        self.counter = cv.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
-        self.last_pc: int | None = None
-        self.gaps = self.missing = self.dropped = 0
-        self.first_event: dict[str, tuple[int, int, int]] = {}
-        """First ``reboot`` / ``late`` / ``repeat`` of SampleTimeFine: (file line, value before, value there)."""
-
-    def note_events(self, raw: NDArray[np.int64], line: int) -> None:
-        """Remember the first reboot, late and repeated row of this chunk (``line``: file line of ``raw[0]``)."""
-        before = self.time.before_first_row  # None before the first chunk: -1 is no SampleTimeFine
-        prev = np.concatenate([[-1 if before is None else before], raw[:-1]])
-        for what, rows in (("reboot", self.time.chunk_reboots), ("late", self.time.chunk_late),
-                           ("repeat", np.flatnonzero(raw == prev))):
-            if rows.size and what not in self.first_event:
-                i = int(rows[0])
-                self.first_event[what] = (line + i, int(prev[i]), int(raw[i]))
-
-    def warnings(self) -> list[str]:
-        """The doubts about this export's time axis, each with its first row (line, value before -> there)."""
-        t, at = self.time, {k: dict(zip(("line", "a", "b"), v, strict=True)) for k, v in self.first_event.items()}
-        facts = [(t.reboots, "reboot", "SampleTimeFine jumps backwards {n} time(s) (first at line {line}: {a} -> {b}), "
-                  "which looks like a sensor reboot; the time in between is unknown, so the samples after it continue "
-                  f"one sample period ({t.reboot_step} µs) later (check the recording there)"),
-                 (t.late, "late", f"SampleTimeFine goes backwards {{n}} time(s) by at most {LATE_US / 1e6:g} s (first "
-                  "at line {line}: {a} -> {b}): late or swapped rows, dropped (never reordered)"),
-                 (t.repeats, "repeat", "{n} duplicated row(s) (SampleTimeFine {b} of the row before repeated, first at "
-                  "line {line}) dropped")]
-        return [f"{self.f.path.name}: " + text.format(n=n, **at[k]) for n, k, text in facts if n]
 
 
 def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
@@ -209,50 +169,65 @@ def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | 
     return None
 
 
-def _blocks(states: list[_FileState], frame: str, per_block: int, warnings: list[str]) -> Iterator[Block]:
-    """Each export's blocks in turn; when an export ends, its doubts are added to ``warnings``."""
-    m_enu = cv.frame_matrix_to_enu(frame)
-    up_src = m_enu.T @ np.array([0.0, 0.0, 1.0])  # the up direction expressed in the export's global frame
-    for st in states:
-        f = st.f
-        types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
-        if "PacketCounter" in f.names:
-            types["PacketCounter"] = INT
-        vectors = SensorColumns(st.sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
-                                {"gyr": units.factor("gyr", f.gyr_unit)})
-        for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
-            raw = cols["SampleTimeFine"]
-            bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
-            if bad.size:
-                raise InputFormatError(f.path, f"SampleTimeFine {int(raw[bad[0]])} is not a 32-bit µs count",
-                                       line=line + int(bad[0]), column="SampleTimeFine")
-            # Wraps, reboots, late and repeated rows told apart; late and repeated rows are dropped (counted,
-            # warned about), never reordered.
-            u, keep, _ = st.time(raw)
-            st.note_events(raw, line)
-            st.dropped += int(np.count_nonzero(~keep))
-            if "PacketCounter" in types:  # gaps between the kept rows' unwrapped counters
-                pc = st.counter(cols["PacketCounter"])[0][keep]
-                d = np.diff(pc, prepend=pc[:1] if st.last_pc is None else st.last_pc)
-                st.gaps += int(np.count_nonzero(d > 1))
-                st.missing += int(np.sum(d[d > 1] - 1))
-                st.last_pc = int(pc[-1]) if pc.size else st.last_pc
-            if not np.any(keep):
-                continue
-            t = st.offset_ns + u[keep] * 1000
-            sel = {c: v[keep] for c, v in cols.items()}
-            q_src = _orientation(f, sel)
-            name, acc, gyr, mag, _ = vectors.vectors(sel)
-            if acc is None and "free_acc" in f.groups and q_src is not None:
-                free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
-                acc = np.einsum("nji,nj->ni", cv.quat_to_matrix(q_src), free + cv.GRAVITY * up_src)
-            q = None if q_src is None else cv.frame_to_enu(q_src, frame)
-            yield from cut_blocks(t, per_block, [(name, acc, gyr, mag, q)])
-        st.sensor.extra.update(packet_gaps=st.gaps, missing_packets=st.missing,
-                               dropped_non_increasing_time_rows=st.dropped, sample_time_fine_wraps=st.time.wraps,
-                               sample_time_fine_reboots=st.time.reboots, late_rows=st.time.late,
-                               repeated_rows=st.time.repeats)
-        warnings.extend(st.warnings())
+def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_block: int, warnings: list[str]
+            ) -> Iterator[Block]:
+    """One export's blocks, ``offset_ns`` being the ns of SampleTimeFine 0 on its unwrapped axis.  Wraps, reboots,
+    late and repeated rows are told apart; late and repeated rows are dropped (counted, warned about), never
+    reordered.  When the export ends, its counts go into ``sensor.extra`` and its doubts into ``warnings``, each
+    with its first row (line, value before -> there)."""
+    up_src = cv.frame_matrix_to_enu(frame).T @ np.array([0.0, 0.0, 1.0])  # up, expressed in the export's frame
+    period_us = max(1, int(round(1e6 / (f.rate_hz or 60.0))))
+    time = cv.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
+    counter = cv.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
+    last_pc: int | None = None
+    gaps = missing = dropped = 0
+    first: dict[str, dict[str, int]] = {}  # the first reboot / late / repeat: its line, the value before and there
+    types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
+    if "PacketCounter" in f.names:
+        types["PacketCounter"] = INT
+    vectors = SensorColumns(sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
+                            {"gyr": units.factor("gyr", f.gyr_unit)})
+    for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
+        raw = cols["SampleTimeFine"]
+        bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
+        if bad.size:
+            raise InputFormatError(f.path, f"SampleTimeFine {int(raw[bad[0]])} is not a 32-bit µs count",
+                                   line=line + int(bad[0]), column="SampleTimeFine")
+        u, keep, _ = time(raw)
+        before = time.before_first_row  # None before the first chunk: -1 is no SampleTimeFine
+        prev = np.concatenate([[-1 if before is None else before], raw[:-1]])
+        for what, rows in (("reboot", time.chunk_reboots), ("late", time.chunk_late),
+                           ("repeat", np.flatnonzero(raw == prev))):
+            if rows.size and what not in first:
+                first[what] = {"line": line + int(rows[0]), "a": int(prev[rows[0]]), "b": int(raw[rows[0]])}
+        dropped += int(np.count_nonzero(~keep))
+        if "PacketCounter" in types:  # gaps between the kept rows' unwrapped counters
+            pc = counter(cols["PacketCounter"])[0][keep]
+            d = np.diff(pc, prepend=pc[:1] if last_pc is None else last_pc)
+            gaps += int(np.count_nonzero(d > 1))
+            missing += int(np.sum(d[d > 1] - 1))
+            last_pc = int(pc[-1]) if pc.size else last_pc
+        if not np.any(keep):
+            continue
+        sel = {c: v[keep] for c, v in cols.items()}
+        q_src = _orientation(f, sel)
+        name, acc, gyr, mag, _ = vectors.vectors(sel)
+        if acc is None and "free_acc" in f.groups and q_src is not None:
+            free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
+            acc = np.einsum("nji,nj->ni", cv.quat_to_matrix(q_src), free + cv.GRAVITY * up_src)
+        q = None if q_src is None else cv.frame_to_enu(q_src, frame)
+        yield from cut_blocks(np.int64(offset_ns) + u[keep] * 1000, per_block, [(name, acc, gyr, mag, q)])
+    sensor.extra.update(packet_gaps=gaps, missing_packets=missing, dropped_non_increasing_time_rows=dropped,
+                        sample_time_fine_wraps=time.wraps, sample_time_fine_reboots=time.reboots, late_rows=time.late,
+                        repeated_rows=time.repeats)
+    facts = [(time.reboots, "reboot", "SampleTimeFine jumps backwards {n} time(s) (first at line {line}: {a} -> {b}), "
+              "which looks like a sensor reboot; the time in between is unknown, so the samples after it continue "
+              f"one sample period ({time.reboot_step} µs) later (check the recording there)"),
+             (time.late, "late", f"SampleTimeFine goes backwards {{n}} time(s) by at most {LATE_US / 1e6:g} s (first "
+              "at line {line}: {a} -> {b}): late or swapped rows, dropped (never reordered)"),
+             (time.repeats, "repeat", "{n} duplicated row(s) (SampleTimeFine {b} of the row before repeated, first at "
+              "line {line}) dropped")]
+    warnings.extend(f"{f.path.name}: " + text.format(n=n, **first[k]) for n, k, text in facts if n)
 
 
 def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings: list[str]
@@ -338,7 +313,6 @@ class XsensDotConverter:
         frame, _ = boundary.choose_frame(options, None, "ENU", "documented")
         used: set[str] = set()
         sensors = [_sensor_info(f, used, det, warnings) for f, det in zip(files, detected, strict=True)]
-        states = [_FileState(f, s, off) for f, s, off in zip(files, sensors, offsets, strict=True)]
         det_frames = {d[0] for d in detected if d is not None}
         source_frame = {
             "header": None,
@@ -352,8 +326,10 @@ class XsensDotConverter:
             warnings.append(f"heading detected from the magnetometer suggests {sorted(det_frames)}, not the "
                             "documented ENU; set global_frame to use it")
         per_block = boundary.seconds_per_block(max((f.rate_hz or 0.0) for f in files), options.block_s, 60.0)
+        blocks = (b for f, s, off in zip(files, sensors, offsets, strict=True)
+                  for b in _blocks(f, s, off, frame, per_block, warnings))
         return boundary.build(boundary.Facts(
-            NAME, inputs=[f.path for f in files], sensors=sensors, blocks=_blocks(states, frame, per_block, warnings),
+            NAME, inputs=[f.path for f in files], sensors=sensors, blocks=blocks,
             files={s.name: f.path for s, f in zip(sensors, files, strict=True)}, warnings=warnings, start_ns=start_ns,
             clock_source=clock, source_frame=source_frame, session=files[0].header.get("StartTime", "").split(" ")[0],
             extra={"device_family": "Xsens DOT", "synced": synced, "gravity_for_free_acc_m_s2": cv.GRAVITY}), options)
