@@ -290,3 +290,31 @@ def test_an_old_one_calibration_record_reads_as_one_stretch(tmp_path: Path) -> N
         with open(p, "rb") as fh:
             (_, _, message), = make_reader(fh).iter_messages(topics=["/P1/S1/calibration/mag"])
         assert message.data == to_message("S1", cal, "/P1/S1/imu").SerializeToString()
+
+
+def test_a_recording_without_a_change_is_read_once_for_the_fit() -> None:
+    # the first pass fits the whole recording as one stretch alongside the change points' sums: without a
+    # change point that is the fit, and only the delay's pass reads it again; with change points the
+    # stretches need a second pass
+    reads = []
+
+    def streamed(acc: np.ndarray, raw: np.ndarray, t: np.ndarray):  # noqa: ANN202
+        def blocks():  # noqa: ANN202
+            reads.append(1)
+            for i in range(0, t.size, 5000):
+                yield acc[i : i + 5000], raw[i : i + 5000], t[i : i + 5000]
+        return blocks
+
+    acc, raw, _ = recording(20_000, D_SOFT, B_HARD, NOISE)
+    t = times(raw.shape[0])
+    one = seg.fit_streamed(streamed(acc, raw, t), FS)
+    assert len(one.segments) == 1 and one.calibrated and len(reads) == 2  # the fit, then the delay
+    whole = fit_mag_calibration(acc, raw, FS, t_ns=t)
+    assert one.segments[0].calibration is not None and whole is not None
+    assert one.segments[0].calibration.as_dict() == whole.as_dict()
+    reads.clear()
+    t, acc, raw, _ = magnet_recording()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MagCalibrationWarning)
+        three = seg.fit_streamed(streamed(acc, raw, t), FS)
+    assert len(three.segments) == 3 and len(reads) == 3

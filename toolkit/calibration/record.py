@@ -15,24 +15,24 @@ each sensor's imu channel twice (change points, then one fit per stretch).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 from google.protobuf.message import Message
 from mcap.reader import make_reader
+from numpy.typing import NDArray
 
 from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, imu_topic, parse_topic
 from toolkit.archive.writer import ArchiveWriter
-from toolkit.calibration.latency import MagDelay, MagDelayEstimator
+from toolkit.calibration.latency import MagDelay
 from toolkit.calibration.mag import MagCalibration, MagCalibrationWarning
 from toolkit.calibration.segments import (
     ChangePoint,
-    ChangePointDetector,
     MagCalibrationSegment,
-    SegmentedFitter,
     SegmentedMagCalibration,
+    fit_streamed,
     with_delay,
 )
 
@@ -154,33 +154,24 @@ def read_records(paths: Iterable[str | object]) -> dict[str, SegmentedMagCalibra
 
 def fit_sensors(archive: Archive, sensors: Iterable[str]) -> tuple[dict[str, SegmentedMagCalibration], list[str]]:
     """Fit the magnetometer calibration of each of ``sensors`` (those carrying mag): change points over the
-    recording, then one fit per stretch (:mod:`toolkit.calibration.segments`).  Returns the calibrations with
-    at least one calibrated stretch, by sensor, and one line per sensor saying what happened (each stretch
-    fitted with its quality, or why it was left uncalibrated)."""
+    recording, then one fit per stretch, then the magnetometer's delay (:func:`~toolkit.calibration.segments.
+    fit_streamed`: a sensor without a change point is read once for the fit, plus once for the delay).
+    Returns the calibrations with at least one calibrated stretch, by sensor, and one line per sensor saying
+    what happened (each stretch fitted with its quality, or why it was left uncalibrated)."""
     cals: dict[str, SegmentedMagCalibration] = {}
     notes: list[str] = []
     for name in sensors:
         info = archive.sensor(name)
         fs = info.nominal_rate_hz or archive.sensor_stats.get(name, {}).get("observed_rate_hz") or 100.0
-        detector = ChangePointDetector()
-        for block in archive.iter_imu(name):
-            if block.mag is not None:
-                detector.add(block.mag, block.t_ns)
-        fitter = SegmentedFitter(float(fs), detector.finish())
-        for block in archive.iter_imu(name):
-            if block.mag is not None:
-                fitter.add(block.acc, block.mag, block.t_ns)
+
+        def blocks(name: str = name) -> Iterator[tuple[NDArray[np.float64] | None, NDArray[np.float64],
+                                                       NDArray[np.int64]]]:
+            return ((b.acc, b.mag, b.t_ns) for b in archive.iter_imu(name) if b.mag is not None)
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MagCalibrationWarning)  # the reason is reported in the note instead
-            cal = fitter.finish()
+            cal = fit_streamed(blocks, float(fs))
         if cal.calibrated:
-            delay = MagDelayEstimator(float(fs))
-            for block in archive.iter_imu(name):
-                if block.mag is not None and block.acc is not None:
-                    delay.add(block.acc, cal.trusted(block.t_ns, block.mag))
-                if delay.enough:
-                    break
-            cal = with_delay(cal, delay.finish())
             cals[name] = cal
         if len(cal.segments) > 1:
             notes.append(f"{name}: {describe(cal)}")

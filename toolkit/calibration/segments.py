@@ -46,6 +46,7 @@ change points (:class:`ChangePointDetector`), once for the stretches' fits (:cla
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -90,16 +91,31 @@ def _design(m: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 @njit(cache=True)
-def _window_outer_sums(d, inv, n_windows):  # noqa: ANN001, ANN202
-    """``out[w] = Σ d[r] d[r]ᵀ`` over the rows ``r`` of window ``inv[r] = w``, summed in row order."""
-    k = d.shape[1]
+def _window_design_sums(m, inv, n_windows):  # noqa: ANN001, ANN202
+    """``out[w] = Σ d[r] d[r]ᵀ`` over the rows ``r`` of window ``inv[r] = w`` with ``d = [u(m), ‖m‖²]`` the
+    quadric's design row (:func:`_design`, computed here row by row: the same floating-point operations),
+    summed in row order; no (n, 10) design array is formed."""
+    k = _NU + 1
     out = np.zeros((n_windows, k, k))
-    for r in range(d.shape[0]):
+    d = np.empty(k)
+    for r in range(m.shape[0]):
+        x, y, z = m[r, 0], m[r, 1], m[r, 2]
+        xx, yy, zz = x * x, y * y, z * z
+        d[0] = xx + yy - 2 * zz
+        d[1] = xx - 2 * yy + zz
+        d[2] = 2 * x * y
+        d[3] = 2 * x * z
+        d[4] = 2 * y * z
+        d[5] = 2 * x
+        d[6] = 2 * y
+        d[7] = 2 * z
+        d[8] = 1.0
+        d[9] = xx + yy + zz
         w = inv[r]
         for i in range(k):
-            di = d[r, i]
+            di = d[i]
             for j in range(k):
-                out[w, i, j] += di * d[r, j]
+                out[w, i, j] += di * d[j]
     return out
 
 
@@ -163,25 +179,41 @@ class ChangePointDetector:
             return
         assert self.origin is not None
         ids = (t - self.origin) // self.win_ns
-        u, inv = np.unique(ids, return_inverse=True)
-        s = _window_outer_sums(_design(m), inv.reshape(-1), u.size)
-        self._append(u, s, np.bincount(inv.reshape(-1), minlength=u.size).astype(np.float64))
+        if ids.size > 1 and np.all(ids[1:] >= ids[:-1]):  # time order (the usual case): windows are runs
+            first = np.r_[True, ids[1:] != ids[:-1]]
+            u, inv = ids[first], np.cumsum(first) - 1
+        else:
+            u, inv = np.unique(ids, return_inverse=True)
+        inv = inv.reshape(-1)
+        s = _window_design_sums(np.ascontiguousarray(m), inv, u.size)
+        self._append(u, s, np.bincount(inv, minlength=u.size).astype(np.float64))
 
     def _append(self, ids: NDArray[np.int64], sums: NDArray[np.float64], n: NDArray[np.float64]) -> None:
-        ids_all = np.concatenate([self.ids, ids])
-        u, inv = np.unique(ids_all, return_inverse=True)
-        s_all = np.concatenate([self.sums, sums])
-        n_all = np.concatenate([self.n, n])
-        out = np.zeros((u.size, _NU + 1, _NU + 1))
-        np.add.at(out, inv, s_all)
-        self.ids, self.sums, self.n = u, out, np.bincount(inv, weights=n_all, minlength=u.size)
+        if self.ids.size and ids.size and ids[0] >= self.ids[-1]:
+            # blocks come in time order: the new windows follow the old ones, sharing at most the last one
+            # (the same sums, in the same order, as the general merge below)
+            if ids[0] == self.ids[-1]:
+                self.sums[-1] += sums[0]
+                self.n[-1] += n[0]
+                ids, sums, n = ids[1:], sums[1:], n[1:]
+            self.ids = np.concatenate([self.ids, ids])
+            self.sums = np.concatenate([self.sums, sums])
+            self.n = np.concatenate([self.n, n])
+        else:
+            ids_all = np.concatenate([self.ids, ids])
+            u, inv = np.unique(ids_all, return_inverse=True)
+            s_all = np.concatenate([self.sums, sums])
+            n_all = np.concatenate([self.n, n])
+            out = np.zeros((u.size, _NU + 1, _NU + 1))
+            np.add.at(out, inv, s_all)
+            self.ids, self.sums, self.n = u, out, np.bincount(inv, weights=n_all, minlength=u.size)
         while self.ids.size > MAX_WINDOWS:
             self.win_ns *= 2
-            ids2 = self.ids // 2
-            u, inv = np.unique(ids2, return_inverse=True)
-            out = np.zeros((u.size, _NU + 1, _NU + 1))
-            np.add.at(out, inv, self.sums)
-            self.ids, self.sums, self.n = u, out, np.bincount(inv, weights=self.n, minlength=u.size)
+            ids2 = self.ids // 2  # sorted, so equal halves are adjacent: sum each run in order
+            starts = np.flatnonzero(np.r_[True, ids2[1:] != ids2[:-1]])
+            self.ids = ids2[starts]
+            self.sums = np.add.reduceat(self.sums, starts, axis=0)
+            self.n = np.add.reduceat(self.n, starts)
 
     def finish(self, min_segment_s: float = MIN_SEGMENT_S, step_tol: float = STEP_TOL,
                max_segments: int = MAX_SEGMENTS) -> list[ChangePoint]:
@@ -480,9 +512,45 @@ class SegmentedFitter:
                                        max(ends) if ends else None)
 
 
+Blocks = Callable[[], Iterable[tuple["NDArray[np.float64] | None", "NDArray[np.float64]", "NDArray[np.int64]"]]]
+"""A recording as a function that streams it from its start, each time it is called: ``(acc or None, mag,
+t_ns)`` blocks in time order."""
+
+
+def fit_streamed(blocks: Blocks, fs: float) -> SegmentedMagCalibration:
+    """The segmented calibration of a recording streamed by ``blocks`` (called once or twice, then once more
+    for the delay): the first pass sums the change points' windows *and* fits the recording as one stretch,
+    so a recording without a change point (the usual case) is read once for the fit; with change points a
+    second pass fits each stretch (the first pass's whole-recording fit is then discarded).  A calibrated
+    recording is read once more for the magnetometer's delay, until :attr:`~toolkit.calibration.latency.
+    MagDelayEstimator.enough`.  Stretches that cannot be fitted warn (:class:`MagCalibrationWarning`)."""
+    det = ChangePointDetector()
+    whole = SegmentedFitter(fs, [])
+    for a, m, t in blocks():
+        det.add(m, t)
+        whole.add(a, m, t)
+    cps = det.finish()
+    fitter = whole
+    if cps:
+        fitter = SegmentedFitter(fs, cps)
+        for a, m, t in blocks():
+            fitter.add(a, m, t)
+    cal = fitter.finish()
+    if not cal.calibrated:
+        return cal
+    delay = MagDelayEstimator(fs)
+    for a, m, t in blocks():
+        if a is not None:
+            delay.add(a, cal.trusted(t, m))
+            if delay.enough:
+                break
+    return with_delay(cal, delay.finish())
+
+
 def fit_segmented_mag_calibration(acc: ArrayLike | None, mag: ArrayLike, fs: float, t_ns: ArrayLike | None = None,
                                   block: int = 65_536) -> SegmentedMagCalibration:
-    """Change points, then a calibration per stretch, over whole arrays (streamed in blocks of ``block``).
+    """Change points, then a calibration per stretch, then the magnetometer's delay, over whole arrays
+    (streamed in blocks of ``block``: :func:`fit_streamed`).
 
     ``acc`` (N, 3) m/s² with gravity, ``mag`` (N, 3) normalised, sensor frame; ``fs`` Hz; ``t_ns`` sample
     times (default: ``i / fs`` from 0).  A stretch that cannot be fitted gives a
@@ -492,24 +560,15 @@ def fit_segmented_mag_calibration(acc: ArrayLike | None, mag: ArrayLike, fs: flo
     a = None if acc is None else np.asarray(acc, dtype=np.float64).reshape(-1, 3)
     t = (np.round(np.arange(m.shape[0]) * (1e9 / fs)).astype(np.int64) if t_ns is None
          else np.asarray(t_ns, dtype=np.int64).reshape(-1))
-    det = ChangePointDetector()
-    for i in range(0, m.shape[0], block):
-        det.add(m[i : i + block], t[i : i + block])
-    fitter = SegmentedFitter(fs, det.finish())
-    for i in range(0, m.shape[0], block):
-        fitter.add(None if a is None else a[i : i + block], m[i : i + block], t[i : i + block])
-    cal = fitter.finish()
-    if a is None or not cal.calibrated:
-        return cal
-    delay = MagDelayEstimator(fs)
-    for i in range(0, m.shape[0], block):
-        delay.add(a[i : i + block], cal.trusted(t[i : i + block], m[i : i + block]))
-        if delay.enough:
-            break
-    return with_delay(cal, delay.finish())
+
+    def blocks() -> Iterator[tuple[NDArray[np.float64] | None, NDArray[np.float64], NDArray[np.int64]]]:
+        for i in range(0, m.shape[0], block):
+            yield None if a is None else a[i : i + block], m[i : i + block], t[i : i + block]
+
+    return fit_streamed(blocks, fs)
 
 
-def with_delay(cal: SegmentedMagCalibration, delay: MagDelay) -> SegmentedMagCalibration:
-    """``cal`` with the magnetometer delay ``delay`` (third pass: :class:`~toolkit.calibration.latency.
-    MagDelayEstimator` over :meth:`SegmentedMagCalibration.trusted`)."""
+def with_delay(cal: SegmentedMagCalibration, delay: MagDelay | None) -> SegmentedMagCalibration:
+    """``cal`` with the magnetometer delay ``delay`` (:class:`~toolkit.calibration.latency.MagDelayEstimator`
+    over :meth:`SegmentedMagCalibration.trusted`)."""
     return replace(cal, delay=delay)
