@@ -4,9 +4,10 @@ Data: the bundled OpenSim trial's ``00B4227B`` export (Xsens MTw, 100 Hz, tab-se
 + rotation matrix, 3,369 rows) repeated to ``rows`` rows with the PacketCounter continuing (and wrapping at
 65,536), so the file is a long real export.  Measured side by side, interleaved, best of ``repeats``:
 
-* ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse (once: pyarrow's multithreaded CSV
-  reader on a worker thread, the needed columns only), detect the heading, convert the orientation,
-  hash the source, write the archive (what the command does);
+* ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse (once, on a worker thread: the compiled
+  tokenizer of ``converters/xsens_mt_table.py``, the needed columns only), detect the heading, convert the
+  orientation, hash the source, write the archive (encoded on a worker thread, compressed on another) —
+  what the command does;
 * ``converter only`` — the converter's block stream consumed without writing;
 * ``pyarrow.csv.read_csv`` — the whole file into an Arrow table, nothing else (the practical limit of a
   parse; it holds the whole file in memory, which conversion must not).

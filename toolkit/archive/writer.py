@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterable
+from collections import deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Self
 
@@ -32,7 +34,7 @@ from toolkit.archive.codec import blocks_v1, blocks_v2, wire
 from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA, descriptor_set_of, file_descriptor_set
 from toolkit.archive.codec.transforms import channel_prefix, encode_previews
 from toolkit.archive.container.mcap_writer import McapWriter
-from toolkit.archive.container.records import frame_messages
+from toolkit.archive.container.records import MESSAGE_HEAD, RECORD_PREFIX, frame_messages
 from toolkit.archive.quantum import Quantum, angle_error_rad
 from toolkit.archive.stats import SensorStats
 from toolkit.errors import ParameterError, UserError
@@ -143,6 +145,9 @@ class ArchiveWriter(_AllOrNothing):
         self._storage: dict[str, dict[str, dict[str, int]]] = {}
         self._synced_at = time.monotonic()
         self._closed = False
+        self._encoder = ThreadPoolExecutor(1, thread_name_prefix="archive-encode")
+        self._encoding: deque[tuple[int, int, Future, list[str] | None, np.ndarray]] = deque()
+        """Messages being encoded on the encoder thread: (channel, bound of their records' bytes, result, ...)."""
 
     # -- registration --------------------------------------------------------------------------------------
     def _schema(self, name: str) -> int:
@@ -152,6 +157,7 @@ class ArchiveWriter(_AllOrNothing):
 
     def _channel(self, topic: str, schema: str, meta: dict[str, str]) -> int:
         if topic not in self._channels:
+            self._add_encoded()  # its Channel record goes into the chunk after them
             cid = self._w.register_channel(topic, "protobuf", self._schema(schema), meta, group=meta.get("sensor", ""))
             self._channel_sensor[cid] = meta.get("sensor", "")
             self._channels[topic] = cid
@@ -159,6 +165,7 @@ class ArchiveWriter(_AllOrNothing):
         return self._channels[topic]
 
     def _emit(self, cid: int, t_ns: int, data: bytes) -> None:
+        self._add_encoded()
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self._w.add_message(cid, t_ns, data, t_ns, seq)
@@ -177,11 +184,38 @@ class ArchiveWriter(_AllOrNothing):
             stats = self._stats.get(self._channel_sensor[cid])
             if stats is not None and span > stats.max_block_ns:
                 stats.max_block_ns = span  # readers widen time windows by the longest message
-            payloads, offsets, used = blocks_v2.encode_payloads(head, t[a:z], [(f, v[a:z]) for f, v in cols],
-                                                                limits, time_field, st - a)
-            self._note_storage(self._channel_sensor[cid], names, used)
-            self._add_payloads(cid, payloads, offsets, t[st[:-1]])
+            args = (head, t[a:z].copy(), [(f, v[a:z].copy()) for f, v in cols], limits, time_field, st - a)
+            self._encode(cid, blocks_v2.payload_bound(len(head), z - a, len(cols), j - i),
+                         lambda args=args: blocks_v2.encode_payloads(*args), names, t[st[:-1]])
             i = j
+
+    def _encode(self, cid: int, bound: int, encode: Callable[[], tuple], names: list[str] | None,
+                log_times: np.ndarray) -> None:
+        """Add the messages ``encode()`` returns as ``(payloads, offsets, storage counts or None)``: encoded on
+        the encoder thread while the caller goes on, their records added in order before anything else
+        reaches the MCAP writer — when those records cannot fill their chunk (``bound``: at most their
+        bytes).  A full chunk closes every chunk after the blocks held are flushed into them, so it must
+        happen exactly where a writer encoding in line would have it; then everything is added at once."""
+        group = self._channel_sensor[cid]
+        bound += len(log_times) * (RECORD_PREFIX + MESSAGE_HEAD)
+        held = sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
+        if held + bound < self._w.room(group):
+            self._encoding.append((cid, bound, self._encoder.submit(encode), names, log_times))
+            return
+        self._add_encoded()
+        self._add_result(cid, encode(), names, log_times)
+
+    def _add_encoded(self) -> None:
+        """Add the records of the messages being encoded, in the order they were written."""
+        while self._encoding:
+            cid, _, result, names, log_times = self._encoding.popleft()
+            self._add_result(cid, result.result(), names, log_times)
+
+    def _add_result(self, cid: int, result: tuple, names: list[str] | None, log_times: np.ndarray) -> None:
+        payloads, offsets, used = result
+        if names is not None:
+            self._note_storage(self._channel_sensor[cid], names, used)
+        self._add_payloads(cid, payloads, offsets, log_times)
 
     def _note_storage(self, sensor: str, names: list[str], used: np.ndarray) -> None:
         """Count, per sensor and channel, the values stored with each number of decimals (or as float64)."""
@@ -241,9 +275,10 @@ class ArchiveWriter(_AllOrNothing):
             self._write_transforms(b, t)
 
     def flush(self) -> None:
-        """Encode every block still waiting in memory (done by :meth:`close`)."""
+        """Encode every block still waiting in memory and add its records (done by :meth:`close`)."""
         for cid in list(self._stage):
             self._flush_channel(cid)
+        self._add_encoded()
 
     def _chunk_written(self) -> None:
         """A chunk is complete: hand it to the OS now, make it durable every few seconds."""
@@ -291,9 +326,11 @@ class ArchiveWriter(_AllOrNothing):
             np.asarray(b.t_ns, dtype=np.int64)
         self._stats[b.sensor].add(t, b.sensor)
         topic = topics.imu_topic(self.subject, b.sensor)
-        cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu",
-                                                       "quantum": md.enc({c: self.quantum.describe(c)
-                                                                          for c in ("acc", "gyr", "mag")})})
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu",
+                                                           "quantum": md.enc({c: self.quantum.describe(c)
+                                                                              for c in ("acc", "gyr", "mag")})})
         self._queue(cid, b)
 
     def _write_orientation(self, b: OrientationBlock) -> None:
@@ -303,12 +340,14 @@ class ArchiveWriter(_AllOrNothing):
             # A sensor without imu channels (an MVN body segment): its statistics describe its orientations.
             self._stats[b.sensor].add(np.asarray(b.t_ns, dtype=np.int64), b.sensor)
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
-        d = self.quantum.limit("orientation")
-        cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
-                                                               "quantum": self.quantum.describe("orientation"),
-                                                               "angle_error_max_rad": "" if d < 0 else
-                                                               f"{angle_error_rad(d):.3g}",
-                                                               "source": b.source})
+        cid = self._channels.get(topic)
+        if cid is None:
+            d = self.quantum.limit("orientation")
+            cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
+                                                                   "quantum": self.quantum.describe("orientation"),
+                                                                   "angle_error_max_rad": "" if d < 0 else
+                                                                   f"{angle_error_rad(d):.3g}",
+                                                                   "source": b.source})
         self._queue(cid, b)
 
     def _write_transforms(self, b: OrientationBlock, t: np.ndarray) -> None:
@@ -332,7 +371,7 @@ class ArchiveWriter(_AllOrNothing):
         payloads, offsets, times, nxt = encode_previews(t, b.q, nxt, self._tf_period, prefix)
         self._tf_next[key] = nxt
         if len(times):
-            self._add_payloads(cid, payloads, offsets, times)
+            self._encode(cid, int(offsets[-1] - offsets[0]), lambda: (payloads, offsets, None), None, times)
 
     def _write_events(self, b: EventBlock) -> None:
         topics.check_name(b.track, "event track")
@@ -367,11 +406,13 @@ class ArchiveWriter(_AllOrNothing):
     def attach(self, name: str, data: bytes, media_type: str = "application/octet-stream") -> None:
         """Attach a file verbatim (``--attach-source``); times are the recording's start, not the clock."""
         t = int(self.info.start_ns or 0)
+        self._add_encoded()
         self._w.add_attachment(create_time=t, log_time=t, name=name, media_type=media_type, data=data)
 
     def sensor_stats(self) -> dict[str, dict[str, Any]]:
         """Per sensor: what :class:`SensorStats` measured, and ``storage``: per channel, how many values were
         stored with each number of decimals (``"6"``) or as ``"float64"``."""
+        self._add_encoded()
         out = {}
         for name, st in self._stats.items():
             d = st.as_dict()
@@ -394,6 +435,7 @@ class ArchiveWriter(_AllOrNothing):
                 self._w.add_metadata(name, rec)
             self._w.finish()
             self._w = None
+            self._encoder.shutdown()
             self._f.flush()
             os.fsync(self._f.fileno())
             self._f.close()
@@ -412,6 +454,8 @@ class ArchiveWriter(_AllOrNothing):
         if self._closed:
             return
         self._closed = True
+        self._encoder.shutdown(cancel_futures=True)
+        self._encoding.clear()
         try:
             if self._w is not None:
                 self._w.abort()

@@ -177,7 +177,7 @@ def _put_float_column(out, p, field, bits, n):  # noqa: ANN001, ANN202
     return p
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  # noqa: ANN001, ANN202
     n_max = 0
     for m in range(starts.size - 1):
@@ -211,6 +211,12 @@ def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  #
     return p
 
 
+def payload_bound(head_bytes: int, n: int, n_columns: int, n_messages: int) -> int:
+    """At most the bytes of the messages :func:`encode_payloads` makes of ``n`` samples of ``n_columns``
+    columns cut into ``n_messages`` messages (a varint takes at most 10 bytes)."""
+    return n_messages * (head_bytes + (1 + n_columns) * 24) + 10 * n * (1 + n_columns)
+
+
 def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[int, NDArray[np.float64]]],
                     limits: list[int], time_field: int,
                     starts: NDArray[np.int64]) -> tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64]]:
@@ -232,7 +238,7 @@ def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[in
     if lim.size != kcols or lim.max(initial=-1) > MAX_DECIMALS:
         raise ValueError(f"one limit per column, at most {MAX_DECIMALS} decimals")
     m = int(starts.size) - 1
-    out = np.empty(m * (len(head) + (1 + kcols) * 24) + 10 * n * (1 + kcols), dtype=np.uint8)
+    out = np.empty(payload_bound(len(head), n, kcols, m), dtype=np.uint8)
     offsets = np.empty(m + 1, dtype=np.int64)
     used = np.zeros((kcols, MAX_DECIMALS + 2), dtype=np.int64)
     _encode(np.ascontiguousarray(t_ns, dtype=np.int64), vals, vals.view(np.uint64), fields, lim,

@@ -123,6 +123,11 @@ class McapWriter:
         self._write(data)
         return len(data)
 
+    def room(self, group: str) -> int:
+        """Bytes that can still go into ``group``'s chunk before it is full (and every chunk is closed)."""
+        c = self._chunks.get(group)
+        return self._chunk_size - (len(c.buf) if c is not None else 0)
+
     def _chunk(self, group: str) -> _Chunk:
         c = self._chunks.get(group)
         if c is None:
