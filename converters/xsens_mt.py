@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from itertools import chain
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -103,8 +103,7 @@ def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str) -> NDArray
     return q
 
 
-@dataclass
-class Rows:
+class Rows(NamedTuple):
     """What streaming needs of one parsed chunk: its field vectors ``(n, 3)``, each counter unwrapped
     (:class:`~toolkit.conventions.CounterUnwrapper`'s ``(unwrapped, rows to keep, step from the last kept
     row)``) and the orientation (export frame) as quaternions."""
@@ -132,8 +131,7 @@ class Export:
         self.channels = tuple(c for c in ("acc", "gyr", "mag") if set(hdr.KNOWN_GROUPS[c]) <= self.columns)
         self.vectors = [c for c in ("mag", "acc") if c in self.channels and self.orientation]
         """Field vectors the heading is detected from (with an orientation)."""
-        include = [*COUNTERS, *hdr.KNOWN_GROUPS["utc"], *hdr.KNOWN_GROUPS.get(self.orientation or "", ()),
-                   *(n for c in self.channels for n in hdr.KNOWN_GROUPS[c])]
+        include = [*COUNTERS, *(c for g in ("utc", self.orientation, *self.channels) if g for c in hdr.KNOWN_GROUPS[g])]
         self.reader = MtTableReader(h, include=include, chunk_bytes=chunk_bytes)
         self.chunks = iter(self.reader)
         self.source = SourceFile(name=path.name, sha256="", size=0)

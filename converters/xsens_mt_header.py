@@ -123,10 +123,8 @@ class MtHeader:
 
 def split_column_line(line: str) -> tuple[list[str], str]:
     """Column names and delimiter of a column line (tab, then semicolon, comma, runs of spaces)."""
-    for d in list(DELIMITERS)[:3]:
-        if d in line:
-            return [c.strip() for c in line.split(d)], d
-    return line.split(), " "
+    d = next((d for d in DELIMITERS if d in line), " ")  # the first the line has; spaces as runs of them
+    return (line.split() if d == " " else [c.strip() for c in line.split(d)]), d
 
 
 def _split_head(head: bytes) -> tuple[list[tuple[int, str]], tuple[int, str, int] | None]:
