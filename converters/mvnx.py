@@ -238,14 +238,15 @@ def _rec_date_ns(text: str) -> int | None:
     return None
 
 
-def _clock(path: Path, ms0: float, subj: dict[str, str], time0: float, options: ConvertOptions,
-           warnings: list[str]) -> tuple[str, int]:
-    """(clock source, ns of ``time = 0``): the frames' epoch ``ms``, else ``start_ns``, recDateMSecsSinceEpoch,
-    recDate (each skipped, with a warning, when it gives a start before 2000)."""
-    t0_rel = int(round(time0 * 1e6))
+def _clock(path: Path, h: MvnxHeader, first: Frame, options: ConvertOptions, warnings: list[str]) -> str:
+    """The clock source; sets ``h``'s first index and time and the ns of ``time = 0``: the frames' epoch ``ms``, else
+    ``start_ns``, recDateMSecsSinceEpoch, recDate (each skipped, with a warning, when it gives a start before 2000)."""
+    index0, h.time0_ms, ms0 = (float(_attr(path, [first], k, k == "time")[0]) for k in ("index", "time", "ms"))
+    h.index0 = None if np.isnan(index0) else int(index0)
+    subj, t0_rel = h.subject, int(round(h.time0_ms * 1e6))
     candidates: list[tuple[str, int]] = []  # (clock source, ns of time = 0), in order of preference
     if not np.isnan(ms0):
-        candidates.append(("mvnx:frame-ms", int(round((ms0 - time0) * 1e6))))
+        candidates.append(("mvnx:frame-ms", int(round((ms0 - h.time0_ms) * 1e6))))
     if options.start_ns is not None:
         candidates.append(("--start", cv.check_log_time(options.start_ns, parameter="start_ns") - t0_rel))
     if subj.get("recDateMSecsSinceEpoch"):
@@ -262,13 +263,13 @@ def _clock(path: Path, ms0: float, subj: dict[str, str], time0: float, options: 
     if not usable:
         raise ParameterError("start_ns", f"needed: {path} has no absolute time (no usable ms attribute on frames, "
                              "recDateMSecsSinceEpoch or recDate); expected the recording's start")
-    clock, epoch0 = usable[0]
+    clock, h.epoch0_ns = usable[0]
     if options.start_ns is not None and clock != "--start":
         warnings.append(f"start_ns ignored: the frames carry their own epoch time ({clock})")
     if clock.startswith("mvnx:recDate "):
         warnings.append(f"start time from recDate {subj['recDate']!r}, the recording PC's local time without a "
                         "time zone, read as UTC; set start_ns for the exact time")
-    return clock, epoch0
+    return clock
 
 
 def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list[Frame],
@@ -277,9 +278,7 @@ def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list
     acceleration source and clock."""
     warnings: list[str] = []
     subj = h.subject
-    index0, h.time0_ms, ms0 = (float(_attr(path, first[:1], k, k == "time")[0]) for k in ("index", "time", "ms"))
-    h.index0 = None if np.isnan(index0) else int(index0)
-    clock, h.epoch0_ns = _clock(path, ms0, subj, h.time0_ms, options, warnings)
+    clock = _clock(path, h, first[0], options, warnings)
 
     detected = err = mag_mag = None  # heading frame from the magnetometer rotated into MVN's global frame
     if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
