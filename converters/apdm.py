@@ -169,10 +169,6 @@ def parse_header(path: Path) -> ApdmFile:
     return read(path, lines)
 
 
-def _vec(cols: dict[str, NDArray], idx: list[int]) -> NDArray[np.float64]:
-    return np.stack([cols[f"c{i}"] for i in idx], axis=1)
-
-
 def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int, offset_ns: int | None = None) -> NDArray[np.int64]:
     """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
     epoch = f.dialect == EPOCH_DIALECT
@@ -247,8 +243,9 @@ class ApdmConverter:
 
         detected: dict[str, tuple[str, float]] = {}
         for s in (s for s in f.sensors if "quat" in s.columns and "mag" in s.columns):
+            q, m = (np.stack([head[f"c{i}"] for i in s.columns[k]], axis=1) for k in ("quat", "mag"))
             try:
-                detected[s.label] = detect_heading_frame(_vec(head, s.columns["quat"]), _vec(head, s.columns["mag"]))
+                detected[s.label] = detect_heading_frame(q, m)
             except ValueError:
                 pass
         det = {d[0] for d in detected.values()}
