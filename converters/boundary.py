@@ -23,6 +23,7 @@ A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; t
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -194,8 +195,8 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
     """
     by_name = {s.name: s for s in sensors}
     last: dict[tuple[str, str], int] = {}
-    kept: dict[str, int] = {}
-    dropped: dict[str, int] = {}
+    kept: Counter[str] = Counter()
+    dropped: Counter[str] = Counter()
     monitors: dict[str, quality.QualityMonitor] = {}
     for block in blocks:
         if isinstance(block, ImuBlock | OrientationBlock):
@@ -205,8 +206,8 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
             if n_drop:
                 block = replace(block, **{k: v[keep] for k, v in vars(block).items() if isinstance(v, np.ndarray)})
             if key[1] == "":
-                dropped[block.sensor] = dropped.get(block.sensor, 0) + n_drop
-                kept[block.sensor] = kept.get(block.sensor, 0) + int(block.t_ns.size)
+                dropped[block.sensor] += n_drop
+                kept[block.sensor] += int(block.t_ns.size)
             if block.t_ns.size == 0:
                 continue
             last[key] = int(block.t_ns[-1])

@@ -49,18 +49,6 @@ class CsvLayout:
     """How the converter describes a valid cell in error messages."""
 
 
-def _options(layout: CsvLayout, types: dict[str, str]):
-    # No invalid_row_handler: pyarrow decodes the row as strict UTF-8 before calling one, which fails (an
-    # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is an ArrowInvalid instead.
-    # One thread: the streaming reader is no faster on more (measured), and its errors then carry the row number.
-    read = pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=False)
-    parse = pacsv.ParseOptions(delimiter=layout.delimiter)
-    conv = pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
-                                include_columns=list(types), null_values=_NULLS,
-                                decimal_point=layout.decimal)
-    return read, parse, conv
-
-
 def data_offset(path: Path, data_line: int) -> int:
     """Byte offset of the start of 1-based line ``data_line`` (lines end with ``\\n``): the header lines, which
     the converter has parsed (so they are few), are read past."""
@@ -135,7 +123,14 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
     try:
         data = pa.OSFile(str(layout.path), "r")  # opened at the first data row: header lines of any length skipped
         data.seek(data_offset(layout.path, layout.data_line))
-        for batch in pacsv.open_csv(data, *_options(layout, types)):
+        # No invalid_row_handler: pyarrow decodes the row as strict UTF-8 before calling one, which fails (an
+        # unraisable UnicodeDecodeError) on non-UTF-8 input; a row of the wrong width is an ArrowInvalid instead.
+        # One thread: the streaming reader is no faster on more (measured), and its errors then carry the row number.
+        for batch in pacsv.open_csv(
+                data, pacsv.ReadOptions(column_names=layout.columns, block_size=READ_BLOCK_BYTES, use_threads=False),
+                pacsv.ParseOptions(delimiter=layout.delimiter),
+                pacsv.ConvertOptions(column_types={c: _PA_TYPES[t] for c, t in types.items()},
+                                     include_columns=list(types), null_values=_NULLS, decimal_point=layout.decimal)):
             table = pa.Table.from_batches([batch])
             pending = table if pending is None else pa.concat_tables([pending, table])
             while pending.num_rows >= per:

@@ -245,8 +245,7 @@ def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
         raise InputFormatError(path, "expected data rows after the column names, found none", line=first + 1)
     # Refuse to guess the decimal separator: mapped cells that look like decimal commas need decimal = ",".
     if m.decimal == ".":
-        refs = [r for sm in m.sensors for rs in sm.cols.values() for r in rs]
-        refs += [m.time_column] if m.time_column is not None else []
+        refs = [m.time_column, *(r for sm in m.sensors for rs in sm.cols.values() for r in rs)]  # None: not a column
         mapped = sorted({r if isinstance(r, int) else names.index(r) for r in refs if isinstance(r, int) or r in names})
         for k, ln in enumerate(lines[first:first + 50]):
             cells = _split_cells(ln, m.delimiter)
