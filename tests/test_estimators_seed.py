@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
@@ -184,6 +186,42 @@ def test_two_thread_pipeline_equals_one_pass(trial: dict[str, np.ndarray], block
     assert np.isnan(q[[3, 255, 256, 900, 1000, 1029]]).all() and np.isfinite(q[2000:]).all()
     np.testing.assert_array_equal(piped.quaternions(acc[:500], mag[:500], pipeline_block=0),
                                   one.quaternions(acc[:500], mag[:500], pipeline_block=0))
+
+
+class _Executor:
+    """Stands in for the pipeline's thread pool: runs each job at once (a second thread that always keeps
+    up) or never starts it (one that never gets a core)."""
+
+    def __init__(self, runs: bool) -> None:
+        self.runs, self.submitted = runs, 0
+
+    def get(self) -> _Executor:
+        return self
+
+    def submit(self, fn: Callable[..., None], *args: object) -> Future[None]:
+        self.submitted += 1
+        f: Future[None] = Future()
+        if self.runs:
+            f.set_running_or_notify_cancel()
+            fn(*args)
+            f.set_result(None)
+        return f
+
+
+@pytest.mark.parametrize("runs", [True, False])
+def test_pipeline_whether_or_not_the_second_thread_keeps_up(trial: dict[str, np.ndarray],
+                                                            monkeypatch: pytest.MonkeyPatch, runs: bool) -> None:
+    """A second thread that keeps up gets every block; one that never starts gets four, whose frames this
+    thread then computes itself before filtering the rest in one pass: the same quaternions either way."""
+    import toolkit.estimators.seed as seed_module
+
+    acc, mag = trial["acc"].copy(), trial["mag"].copy()
+    acc[[3, 700, 2000]] = np.nan
+    expected = SeedFilter(10).quaternions(acc, mag, pipeline_block=0)
+    pool = _Executor(runs)
+    monkeypatch.setattr(seed_module, "FRAME_POOL", pool)
+    np.testing.assert_array_equal(SeedFilter(10).quaternions(acc, mag, pipeline_block=100), expected)
+    assert pool.submitted == (34 if runs else seed_module.PIPELINE_BUFFERS)
 
 
 def test_long_call_pipelined_by_default() -> None:

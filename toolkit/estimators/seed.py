@@ -358,7 +358,8 @@ PIPELINE_BLOCK = 32_768
 PIPELINE_BUFFERS = 4
 """State buffers of :data:`PIPELINE_BLOCK` samples (7 × 8 bytes each) in flight between the two threads: the
 filter runs up to three blocks ahead of the frames, so that neither waits for the other on a busy machine."""
-_FRAME_POOL = LazyThreadPool(1, "gyrofree-seed-frames")
+FRAME_POOL = LazyThreadPool(1, "gyrofree-seed-frames")
+"""The second thread of :meth:`SeedFilter.quaternions`'s pipeline (made on first use, again in a forked child)."""
 
 
 def _second_core_free() -> bool:
@@ -432,7 +433,7 @@ class SeedFilter:
         filters block k while a second one computes the frames of earlier blocks and writes them (taking the
         output's page faults; :meth:`_pipelined`) — or 0: one thread, one pass.  ``None`` (the default)
         pipelines a call of at least ``4 ·`` :data:`PIPELINE_BLOCK` samples when a second core is free at
-        the start (the pipeline spends ~30 % more CPU time in all, moving data between the cores, so it is
+        the start (the pipeline spends ~25 % more CPU time in all, moving data between the cores, so it is
         slower where the cores are shared).  The numbers are the same either way: the same compiled
         operations on the same values."""
         a = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
@@ -463,7 +464,7 @@ class SeedFilter:
         n = m.shape[0]
         chunks = -(-block // CHUNK)
         buffers = [np.empty((chunks, 7, CHUNK)) for _ in range(PIPELINE_BUFFERS)]
-        pool = _FRAME_POOL.get()
+        pool = FRAME_POOL.get()
         jobs: deque[tuple[Future[None], tuple[NDArray[np.float64], int, NDArray[np.float64]]]] = deque()
         k0 = i = 0
         try:
