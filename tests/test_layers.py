@@ -12,7 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SOURCES = sorted(p for d in ("toolkit", "converters") for p in (ROOT / d).rglob("*.py"))
 
 BASE = {"toolkit.model", "toolkit.conventions", "toolkit.errors", "toolkit.inputs", "toolkit.progress",
-        "toolkit.safe_output", "toolkit.streams", "toolkit.limits", "toolkit.thread_pool"}
+        "toolkit.safe_output", "toolkit.streams", "toolkit.limits", "toolkit.thread_pool",
+        "toolkit.conventions_kernel"}
 """The base layer: imports nothing of gyrofree but itself."""
 LAYER = {
     "base": 0,
