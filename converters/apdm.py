@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from converters import boundary, csv_stream, units
 from converters.registry import ConvertOptions, register
-from toolkit.conventions import EARLIEST_NS, detect_heading_frame
+from toolkit.conventions import EARLIEST_NS
 from toolkit.errors import InputFormatError, UserError
 from toolkit.model import Recording, SensorInfo
 
@@ -241,13 +241,10 @@ class ApdmConverter:
         if clock == "--start":
             clock = "--start (the file's µs epoch time shifted to it)" if epoch else "--start + Time column (s)"
 
-        detected: dict[str, tuple[str, float]] = {}
-        for s in (s for s in f.sensors if "quat" in s.columns and "mag" in s.columns):
-            q, m = (np.stack([head[f"c{i}"] for i in s.columns[k]], axis=1) for k in ("quat", "mag"))
-            try:
-                detected[s.label] = detect_heading_frame(q, m)
-            except ValueError:
-                pass
+        found = {s.label: boundary.detect_heading(*(np.stack([head[f"c{i}"] for i in s.columns[k]], axis=1)
+                                                   for k in ("quat", "mag")))
+                 for s in f.sensors if "quat" in s.columns and "mag" in s.columns}
+        detected = {label: d for label, d in found.items() if d is not None}
         det = {d[0] for d in detected.values()}
         frame, _ = boundary.choose_frame(options, det.pop() if len(det) == 1 else None, DOCUMENTED_FRAME,
                                          "documented")

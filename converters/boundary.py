@@ -37,7 +37,7 @@ from converters import quality
 from converters.registry import ConvertOptions, source_file
 from toolkit import __version__
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions import GLOBAL_FRAMES, TIME_RANGE_TEXT, check_log_time, increasing_mask
+from toolkit.conventions import GLOBAL_FRAMES, TIME_RANGE_TEXT, check_log_time, detect_heading_frame, increasing_mask
 from toolkit.errors import InputFormatError, ParameterError
 from toolkit.limits import RATE_HZ
 from toolkit.model import Block, ImuBlock, OrientationBlock, Recording, RecordingInfo, SensorInfo, SourceFile
@@ -58,12 +58,9 @@ def frame_override(options: ConvertOptions) -> str | None:
 def choose_frame(options: ConvertOptions, detected: str | None, default: str, default_note: str
                  ) -> tuple[str, str]:
     """The export's global frame and how it was chosen: the override, else ``detected``, else ``default``."""
-    override = frame_override(options)
-    if override:
+    if override := frame_override(options):
         return override, "global_frame"
-    if detected:
-        return detected, "detected"
-    return default, f"assumed ({default_note})"
+    return (detected, "detected") if detected else (default, f"assumed ({default_note})")
 
 
 def start_time(options: ConvertOptions, found: tuple[int, str] | None, fallback_ns: int, fallback_clock: str,
@@ -77,6 +74,16 @@ def start_time(options: ConvertOptions, found: tuple[int, str] | None, fallback_
     if warning:
         warnings.append(warning)
     return check_log_time(fallback_ns, what), fallback_clock
+
+
+def detect_heading(q: NDArray, mag: NDArray) -> tuple[str, float] | None:
+    """The heading convention the samples show and its deviation (deg)
+    (:func:`toolkit.conventions.detect_heading_frame`), or None when they cannot show one (no sample with an
+    orientation and a field, or a field without a horizontal direction)."""
+    try:
+        return detect_heading_frame(q, mag)
+    except ValueError:
+        return None
 
 
 def check_rate(rate_hz: float | None, path: object, what: str = "sample rate", line: int | None = None
@@ -133,12 +140,10 @@ def apply_placement(sensors: list[SensorInfo], paths: list[Path], options: Conve
         warnings.append(f"{found.name} next to the inputs is for trial {mapping.trial_prefix!r}; not applied")
         return
     for s in sensors:
-        segment = mapping.segment_for(s.device_id, s.name)
-        if segment:
+        if segment := mapping.segment_for(s.device_id, s.name):
             s.placement = segment
             s.extra["placement_source"] = mapping.source
-            model = mapping.model_names.get(s.device_id.upper()) or mapping.model_names.get(s.name.upper())
-            if model:
+            if model := mapping.model_names.get(s.device_id.upper()) or mapping.model_names.get(s.name.upper()):
                 s.extra["opensense_name_in_model"] = model
     if options.placement is not None and not any(s.extra.get("placement_source") for s in sensors):
         warnings.append(f"{mapping.source} names none of the sensors {', '.join(s.name for s in sensors)}")
@@ -216,9 +221,7 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
                                                                         quality.QualityMonitor(block.sensor))
                 mon.update(block.t_ns, block.acc, block.gyr, block.mag)
         yield block
-    for name, n in dropped.items():
-        if not n:
-            continue
+    for name, n in (+dropped).items():  # the sensors that dropped rows
         where = files.get(name) or f"sensor {name}"
         total = n + kept[name]
         if n > kept[name]:

@@ -13,6 +13,7 @@ file name, comments) is withheld unless ``keep_personal_metadata``.  Details: do
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import itertools
 import re
@@ -255,8 +256,7 @@ def _clock(path: Path, h: MvnxHeader, first: Frame, options: ConvertOptions, war
         except ValueError:
             raise InputFormatError(path, f"recDateMSecsSinceEpoch={subj['recDateMSecsSinceEpoch']!r}; expected "
                                    "integer ms since the epoch") from None
-    rec_date = _rec_date_ns(subj.get("recDate", ""))
-    if rec_date is not None:
+    if (rec_date := _rec_date_ns(subj.get("recDate", ""))) is not None:
         candidates.append(("mvnx:recDate (local time of the recording PC, read as UTC)", rec_date))
     usable = [(c, e) for c, e in candidates if e + t0_rel >= cv.EARLIEST_NS]
     warnings.extend(f"{c} gives a start before 2000; not used" for c, e in candidates if (c, e) not in usable)
@@ -283,11 +283,9 @@ def _describe(path: Path, h: MvnxHeader, arrays: dict[str, NDArray], first: list
     detected = err = mag_mag = None  # heading frame from the magnetometer rotated into MVN's global frame
     if "sensorOrientation" in arrays and "sensorMagneticField" in arrays:
         m = arrays["sensorMagneticField"].reshape(-1, 3)
-        try:
+        with contextlib.suppress(ValueError):  # the field shows no heading
             detected, err = cv.detect_heading_frame(cv.quat_normalize(arrays["sensorOrientation"].reshape(-1, 4)), m)
             mag_mag = cv.robust_field_scale(m)
-        except ValueError:
-            pass
     h.frame, how = boundary.choose_frame(options, detected, "NWU", "MVN default: x = magnetic north, y = west, z = up")
     h.acc_from = next((e for e in ("sensorAcceleration", "sensorFreeAcceleration") if e in h.read), None)
     if h.acc_from == "sensorFreeAcceleration" and "sensorOrientation" not in h.read:

@@ -23,13 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import boundary
-from converters.csv_stream import is_number
+from converters.csv_stream import cut_blocks, is_number
 from converters.registry import SNIFF_BYTES, ConvertOptions, register
 from converters.runs import RunTracker
-from toolkit.conventions import detect_heading_frame, frame_to_enu, quat_conj, quat_mul, quat_rotate, robust_field_scale
+from toolkit.conventions import frame_to_enu, quat_conj, quat_mul, quat_rotate, robust_field_scale
 from toolkit.errors import InputFormatError, UserError
 from toolkit.inputs import open_input
-from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo
+from toolkit.model import Block, EventBlock, Recording, SensorInfo
 
 N_COLUMNS = 250
 RATE_HZ = 30.0
@@ -275,13 +275,9 @@ def _check_imu(imu: str, rows: NDArray[np.float64], c0: int, warnings: list[str]
         if not 0.5 <= scale <= 2.0:
             out["mag_scale"] = 1000.0 * scale
         both = okm & ok
-        if np.count_nonzero(both) >= 10:
-            qq = _orient(q[both], out["scalar_last"], out["conjugate"])
-            try:
-                frame, err = detect_heading_frame(qq, mag[both])
-                out["heading_frame_detected"], out["heading_error_deg"] = frame, round(err, 2)
-            except ValueError:
-                pass
+        if np.count_nonzero(both) >= 10 and (found := boundary.detect_heading(
+                _orient(q[both], out["scalar_last"], out["conjugate"]), mag[both])):
+            out["heading_frame_detected"], out["heading_error_deg"] = found[0], round(found[1], 2)
     return out
 
 
@@ -327,9 +323,7 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
             if good.size:
                 s.extra["first_complete_ns"] = s.extra["first_complete_ns"] or int(t[good[0]])
                 s.extra["last_complete_ns"] = int(t[good[-1]])
-            for i in range(0, t.size, per):
-                yield ImuBlock(imu, t[i:i + per], acc[i:i + per], gyr[i:i + per], mag[i:i + per])
-                yield OrientationBlock(imu, "reference", t[i:i + per], q[i:i + per])
+            yield from cut_blocks(t, per, [(imu, acc, gyr, mag, q)])
             yield from events(imu, *runs[imu].feed(lost.astype(np.int64), t))
         for track, col in LABEL_TRACKS.items():
             yield from events(track, *runs[track].feed(np.nan_to_num(rows[:, col], nan=0.0).astype(np.int64), t))

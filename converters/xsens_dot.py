@@ -151,10 +151,7 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
         f.first_stf = int(cols["SampleTimeFine"][1 if f.first_row_zero else 0])
         if "mag" not in f.groups or not ("quat" in f.groups or "euler" in f.groups):
             return None
-        try:
-            return cv.detect_heading_frame(_orientation(f, cols), np.stack([cols[c] for c in f.groups["mag"]], axis=1))
-        except ValueError:
-            return None
+        return boundary.detect_heading(_orientation(f, cols), np.stack([cols[c] for c in f.groups["mag"]], axis=1))
     raise InputFormatError(f.path, "expected data rows after the column line, found none", line=f.data_line)
 
 

@@ -155,7 +155,6 @@ class Export:
         """``q`` and the field vectors of the samples the heading is detected from (all finite), per chunk."""
         self.read_ahead()
 
-    # -- reading ---------------------------------------------------------------------------------------------
     def read_ahead(self) -> None:
         """Parse and keep the rows the decisions are made from (see the module docstring), or the whole file."""
         for chunk in self.chunks:
@@ -219,7 +218,6 @@ class Export:
     def stf_ticks_per_packet(self) -> float | None:
         return float(np.median(np.concatenate(self.ratios))) if self.n_ratios else None  # not from one row
 
-    # -- heading convention ------------------------------------------------------------------------------------
     def frame(self, options: registry.ConvertOptions, warnings: list[str]) -> dict[str, Any]:
         """The export frame to map from: what the header says, what the first rows show and how it was chosen
         (:func:`converters.boundary.choose_frame`; the default is NED when z points down, else NWU); a warning
@@ -264,7 +262,6 @@ class Export:
                             "the heading convention is uncertain")
         return out
 
-    # -- facts for the metadata --------------------------------------------------------------------------------
     def counts(self) -> dict[str, Any]:
         """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end)."""
         if (un := self.clocks.get("PacketCounter")) is None:
@@ -287,7 +284,6 @@ class Export:
                  (un.repeats, "{n} duplicated packet(s) (the PacketCounter of the row before repeated) dropped")]
         return [f"{self.path.name}: " + text.format(n=n, **self.first_event) for n, text in facts if n]
 
-    # -- streaming ---------------------------------------------------------------------------------------------
     def blocks(self, axis: TimeAxis, frame: str, block_s: float) -> Iterator[tuple[int, Block]]:
         """Blocks of this export as ``(block index on the common axis, block)``, in time order.
 
@@ -329,11 +325,6 @@ class Export:
                     yield int(w[a]), OrientationBlock(self.name, "reference", t, chans[-1])
             pending = [x[edges[done]:] for x in pending]
         self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
-
-
-# -------------------------------------------------------------------------------------------------------
-# the common time axis
-# -------------------------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -412,11 +403,6 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
         unused = set(COUNTERS) - set(e.clocks) | (set() if e.watch_utc else set(hdr.KNOWN_GROUPS["utc"]))
         e.reader.include = tuple(c for c in e.reader.include if c not in unused)  # not converted any more
     return axis
-
-
-# -------------------------------------------------------------------------------------------------------
-# the converter
-# -------------------------------------------------------------------------------------------------------
 
 
 def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo:
