@@ -163,8 +163,7 @@ def parse_header(path: Path) -> ApdmFile:
     lines = csv_stream.read_head_lines(path, 4)
     if not lines:
         raise InputFormatError(path, "file is empty; expected an APDM CSV export", line=1)
-    read = DIALECTS.get(_split(lines[0])[0])
-    if read is None:
+    if (read := DIALECTS.get(_split(lines[0])[0])) is None:
         raise InputFormatError(path, "expected an APDM export: first line 'Test Name:,...' or 'Format=7,...'", line=1)
     return read(path, lines)
 

@@ -131,8 +131,7 @@ def apply_placement(sensors: list[SensorInfo], paths: list[Path], options: Conve
                     warnings: list[str]) -> None:
     """Set the body segment of every sensor the placement mapping names (by device id or name): the
     ``placement`` file, else an OpenSense mapping beside the inputs (when it is for their trial)."""
-    found = options.placement or placement_mod.find_next_to(paths)
-    if found is None:
+    if (found := options.placement or placement_mod.find_next_to(paths)) is None:
         return
     mapping = placement_mod.read_placement(found)
     if options.placement is None and mapping.trial_prefix and not all(p.name.startswith(mapping.trial_prefix)

@@ -125,8 +125,7 @@ class BroadConverter:
             info_text = info_text.decode("utf-8", "replace")
         warnings: list[str] = []
         start_ns, clock = start_time(options, None, FALLBACK_START_NS, "fallback:broad-publication", warnings)
-        trial = _trial_description(path)
-        if trial is None:
+        if (trial := _trial_description(path)) is None:
             warnings.append("trials.json not found next to the file (or trial not listed): no description")
         sensor = SensorInfo(name=SENSOR, product="myon aktos-t", nominal_rate_hz=fs, channels=("acc", "gyr", "mag"),
                             orientation_sources=("reference",), extra={

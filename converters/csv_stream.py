@@ -103,8 +103,7 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
     (every cell must hold an integer).  ``first_line`` is the 1-based file line of the block's first row
     (exact when the data rows contain no blank lines).
     """
-    unknown = [c for c in types if c not in layout.columns]
-    if unknown:
+    if unknown := [c for c in types if c not in layout.columns]:
         raise ValueError(f"columns {unknown} are not among {layout.columns}")
     per = max(1, int(rows_per_block))
 

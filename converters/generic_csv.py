@@ -205,10 +205,8 @@ def read_mapping(path: str | Path) -> Mapping:
 
 def find_mapping(path: Path) -> Path | None:
     """A mapping that travels with a data file: ``<file>.toml`` beside it, or ``gyrofree-mapping.toml``."""
-    for cand in (path.with_name(path.name + SIDECAR_SUFFIX), path.with_name(FOLDER_MAPPING)):
-        if cand.is_file():
-            return cand
-    return None
+    return next((c for c in (path.with_name(path.name + SIDECAR_SUFFIX), path.with_name(FOLDER_MAPPING))
+                 if c.is_file()), None)
 
 
 @dataclass
@@ -235,8 +233,7 @@ def _plan(m: Mapping, path: Path) -> tuple[CsvLayout, list[str]]:
     first = m.skip_rows + (1 if m.header else 0)  # 0-based index of the first data line
     if m.header:
         names = _split_cells(lines[m.skip_rows], m.delimiter)
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
+        if dup := sorted({n for n in names if names.count(n) > 1}):
             raise InputFormatError(path, f"column names must be unique; repeated: {', '.join(dup)}", line=first)
     else:  # lines[first] exists (checked above)
         names = [f"column {i}" for i in range(len(_split_cells(lines[first], m.delimiter)))]
@@ -378,8 +375,7 @@ class GenericCsvConverter:
         paths = [Path(p) for p in paths]
         if not paths:
             raise UserError("generic-csv: no input files")
-        mpath = options.mapping or find_mapping(paths[0])
-        if mpath is None:
+        if (mpath := options.mapping or find_mapping(paths[0])) is None:
             raise ParameterError("mapping", f"needed: generic-csv reads {paths[0]} by a column mapping (a TOML file; "
                                  f"or put {paths[0].name}{SIDECAR_SUFFIX} beside the file); see docs/formats.md")
         m = read_mapping(mpath)

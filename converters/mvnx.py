@@ -201,8 +201,7 @@ def _decode(path: Path, frames: list[Frame], h: MvnxHeader) -> dict[str, NDArray
             flat = None
         if flat is None or flat.shape != (len(frames), want):
             for i, tx in enumerate(texts):
-                bad = next((tok for tok in tx.split() if not is_number(tok)), None)
-                if bad is not None:
+                if (bad := next((tok for tok in tx.split() if not is_number(tok)), None)) is not None:
                     _bad_frame(path, frames, i, f"<{name}> holds {bad[:30]!r}; expected space-separated numbers")
                 if len(tx.split()) != want:
                     _bad_frame(path, frames, i, f"<{name}> holds {len(tx.split())} numbers; expected {want} "

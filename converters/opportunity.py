@@ -75,8 +75,7 @@ def read_legend(path: Path) -> dict[str, dict[int, str]]:
     """Parse ``label_legend.txt`` (``<code>   -   <track>   -   <name>`` lines; others are headings)."""
     legend: dict[str, dict[int, str]] = {}
     for line in path.read_text(encoding="latin-1").splitlines():
-        m = _LEGEND_LINE.match(line)
-        if m:
+        if m := _LEGEND_LINE.match(line):
             legend.setdefault(m.group(2), {})[int(m.group(1))] = m.group(3)
     return legend
 
@@ -115,8 +114,7 @@ class OpportunityConverter:
             check_column_names(path.parent / "column_names.txt")
         legend_file = path.parent / "label_legend.txt"  # the dataset's documentation files, when beside the run
         legend = read_legend(legend_file) if legend_file.is_file() else builtin_legend()
-        first = next(_read_chunks(path, CHECK_ROWS), None)
-        if first is None:
+        if (first := next(_read_chunks(path, CHECK_ROWS), None)) is None:
             raise InputFormatError(path, f"no data rows; expected rows of {N_COLUMNS} space-separated numbers")
         warnings: list[str] = []
         checks = {imu: _check_imu(imu, first[1], c0, warnings) for imu, c0 in IMUS.items()}
@@ -183,8 +181,7 @@ def _raise_bad_line(path: Path, raw: list[str], first: int) -> None:
         if len(toks) != N_COLUMNS:
             raise InputFormatError(path, f"{len(toks)} columns; expected {N_COLUMNS} space-separated numbers "
                                    "(OPPORTUNITY .dat layout)", line=first + k)
-        bad = next((j for j, tok in enumerate(toks) if not is_number(tok)), None)
-        if bad is not None:
+        if (bad := next((j for j, tok in enumerate(toks) if not is_number(tok)), None)) is not None:
             raise InputFormatError(path, f"{toks[bad][:30]!r} is not a number (or NaN)", line=first + k, column=bad + 1)
     raise InputFormatError(path, f"unreadable rows; expected {N_COLUMNS} space-separated numbers", line=first)
 

@@ -85,13 +85,6 @@ class DotFile:
     rate_hz: float | None = None
 
 
-def _is_dot_head(text: str) -> bool:
-    lines = [ln.strip() for ln in text.splitlines()[:MAX_HEADER_LINES]]
-    has_cols = any(ln.startswith("PacketCounter") and "SampleTimeFine" in ln for ln in lines)
-    has_hdr = any(ln.lower().startswith("sep=") for ln in lines[:2]) or any(ln.startswith("DeviceTag:") for ln in lines)
-    return has_cols and has_hdr
-
-
 def parse_header(path: Path) -> DotFile:
     """Read the ``Key:,Value`` header and the column names of a DOT export."""
     lines = csv_stream.read_head_lines(path, MAX_HEADER_LINES)
@@ -107,7 +100,7 @@ def parse_header(path: Path) -> DotFile:
             cells = [(c.strip(), _UNIT_RE.match(c.strip())) for c in ln.split(delimiter)]
             names = [m.group("name") if m else c for c, m in cells]
             gyr = next((m.group("unit") for _, m in cells if m and m.group("name") == "Gyr_X" and m.group("unit")), "")
-            gyr = "rad/s" if gyr.strip().lower().replace(" ", "") in ("rad/s", "rads", "rad/sec") else "deg/s"
+            gyr = "rad/s" if units.norm_unit(gyr) in ("rad/s", "rads") else "deg/s"
             if "SampleTimeFine" not in names:
                 raise InputFormatError(path, "expected a SampleTimeFine column (µs timestamps)", line=i + 1)
             if delimiter != ",":
@@ -240,8 +233,7 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
         clock = "--start + SampleTimeFine (µs)"
         offsets = [options.start_ns - (min(stf) if synced else s) * 1000 for s in stf]
     else:
-        missing = [f.path.name for f in files if f.start_ns is None]
-        if missing:
+        if missing := [f.path.name for f in files if f.start_ns is None]:
             raise InputFormatError(files[0].path if len(missing) == 1 else ", ".join(missing),
                                    "expected a 'StartTime:' header line for the absolute time; give start_ns instead")
         offsets = [f.start_ns - s * 1000 for f, s in zip(files, stf, strict=True)]
@@ -296,7 +288,12 @@ class XsensDotConverter:
     description = "Xsens DOT app CSV export (sep=, line, Key:,Value header, PacketCounter,SampleTimeFine,...)"
 
     def sniff(self, path: Path, head: bytes) -> bool:
-        return _is_dot_head(head.decode("utf-8-sig", errors="replace"))
+        """A ``PacketCounter,SampleTimeFine`` column line and a ``sep=`` or ``DeviceTag:`` line in the header."""
+        lines = [ln.strip() for ln in head.decode("utf-8-sig", errors="replace").splitlines()[:MAX_HEADER_LINES]]
+        has_cols = any(ln.startswith("PacketCounter") and "SampleTimeFine" in ln for ln in lines)
+        has_hdr = (any(ln.lower().startswith("sep=") for ln in lines[:2])
+                   or any(ln.startswith("DeviceTag:") for ln in lines))
+        return has_cols and has_hdr
 
     def convert(self, paths: list[Path], options: ConvertOptions) -> Recording:
         files = [parse_header(Path(p)) for p in paths]
