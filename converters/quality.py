@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from toolkit.quality_kernel import channel_doubts
+
 ACC_LIMIT = 16 * 9.81 * 1.25
 """|a| above this (m/s², 1.25 × the ±16 g range of the widest body-worn IMUs) cannot be a real sample."""
 GYR_LIMIT = np.radians(2000.0) * 1.25
@@ -61,25 +63,14 @@ class QualityMonitor:
         self.n += int(np.size(t_ns))
 
     def _channel(self, c: ChannelDoubts, v: NDArray[np.float64]) -> None:
-        bad = ~np.all(np.isfinite(v), axis=1)
-        c.nonfinite += int(np.count_nonzero(bad))
-        edges = self.n + np.flatnonzero(np.diff(bad, prepend=False, append=False))  # runs [start, end) of bad rows
-        starts, ends = edges[0::2], edges[1::2]
-        if starts.size and starts[0] == self.n and c.open_run >= 0:  # the run the samples before ended in goes on
-            starts[0] = c.open_run
-        if bad.size:
-            c.open_run = int(starts[-1]) if bad[-1] else -1
-        if starts.size and int(np.max(ends - starts)) > c.longest_run:  # the first of the longest (an open one: so far)
-            k = int(np.argmax(ends - starts))
-            c.longest_run, c.longest_run_start = int(ends[k] - starts[k]), int(starts[k])
-        with np.errstate(invalid="ignore", over="ignore"):  # 1e300 overflows to inf: still "exceeds"
-            mag = np.linalg.norm(v, axis=1)
-            over = np.flatnonzero(np.isfinite(mag) & (mag > c.limit))  # non-finite rows are counted above
-        if over.size:
-            if c.over_first < 0:
-                c.over_first = self.n + int(over[0])
-            c.over += int(over.size)
-            c.over_max = max(c.over_max, float(np.max(mag[over])))
+        nonfinite, c.open_run, run, start, over, top, first = channel_doubts(v, c.limit, self.n, c.open_run)
+        c.nonfinite += nonfinite
+        if run > c.longest_run:  # the first of the longest (an open one: so far)
+            c.longest_run, c.longest_run_start = run, start
+        if over:
+            c.over_first = self.n + first if c.over_first < 0 else c.over_first
+            c.over += over
+            c.over_max = max(c.over_max, top)
 
     def warnings(self) -> list[str]:
         """One line per doubtful finding over everything seen so far (empty when the data look sound)."""

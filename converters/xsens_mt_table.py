@@ -117,7 +117,7 @@ class MtTableReader:
         buffer: a piece is valid until the next one is asked for."""
         line, size, held = self.header.data_line, self.chunk_bytes, 0
         buf = bytearray(2 * size)
-        with open(self.header.path, "rb") as f:
+        with open(self.header.path, "rb") as f, ThreadPoolExecutor(1) as hasher:  # hashed while it is parsed
             digest = hashlib.sha256(f.read(self.header.data_offset))
             while True:
                 if held + size > len(buf):  # a line longer than a chunk
@@ -125,8 +125,7 @@ class MtTableReader:
                 view = memoryview(buf)
                 if not (got := f.readinto(view[held:held + size])):
                     break
-                digest.update(view[held:held + got])
-                end = held + got
+                hashed, end = hasher.submit(digest.update, view[held:held + got]), held + got
                 cut = buf.rfind(b"\n", 0, end) + 1
                 if not cut and end > MAX_LINE_BYTES:
                     raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
@@ -135,6 +134,7 @@ class MtTableReader:
                     n = int(np.count_nonzero(np.frombuffer(view[:cut], dtype=np.uint8) == 10))
                     yield line, view[:cut], n
                     line += n
+                hashed.result()  # (before the buffer moves)
                 buf[:end - cut], held = buf[cut:end], end - cut
             self.sha256, self.size = digest.hexdigest(), f.tell()
             if (rest := bytes(view[:held])).strip():
