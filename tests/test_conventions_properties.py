@@ -330,3 +330,30 @@ def test_increasing_mask_keeps_each_row_later_than_every_row_before(t: list[int]
     expected = [(last is None or v > last) and all(v > u for u in t[:i]) for i, v in enumerate(t)]
     assert cv.increasing_mask(arr, last).tolist() == expected
     assert cv.increasing_mask(arr, last, keep=np.ones(arr.size, bool)).tolist() == expected
+
+
+# Any float (NaN of either sign, with payloads, ±inf, 1e300, subnormals, zeros) in rows of 1-4 columns, up
+# to 2 leading axes of up to 10 (past numpy's 8-wide vector loops, whose tails keep a different NaN).
+ANY_FLOAT = st.one_of(st.sampled_from([0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e300, -1e300,
+                                       1.7976931348623157e308, 5e-324]), st.floats(width=64))
+ANY_ROWS = st.integers(1, 4).flatmap(lambda n: hnp.arrays(
+    np.float64, hnp.array_shapes(min_dims=0, max_dims=2, max_side=10).map(lambda lead: (*lead, n)),
+    elements=ANY_FLOAT))
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).view(np.uint64)
+
+
+@settings(max_examples=600, deadline=None)
+@given(v=ANY_ROWS)
+def test_row_norm_and_quat_normalize_have_the_bits_of_np_linalg_norm(v):
+    # row_norm and quat_normalize add squares column by column for speed; they must keep exactly the bits
+    # of np.linalg.norm over the last axis (of the scaled rows for row_norm), NaN signs and payloads too.
+    with np.errstate(all="ignore"):
+        s = np.max(np.abs(v), axis=-1, keepdims=True)
+        s = np.where((s > 0) & np.isfinite(s), s, 1.0)
+        want_norm = np.linalg.norm(v / s, axis=-1) * s[..., 0]
+        want_unit = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        assert np.array_equal(_bits(cv.row_norm(v)), _bits(want_norm))
+        assert np.array_equal(_bits(cv.quat_normalize(v)), _bits(want_unit))

@@ -66,17 +66,44 @@ def scaled_rows(v: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]
     return v / s, s
 
 
+def _norms(v: NDArray[np.float64], s: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """``np.linalg.norm(v / s, axis=-1)`` bit for bit (``s`` of shape ``v.shape[:-1]``, or None for 1), but
+    summed column by column: a reduction over a last axis of 3 or 4 runs ~5x slower than whole-column
+    operations. The squares are added in column order, as numpy's reduction adds them, so every finite or
+    infinite norm has the same bits; in a row holding NaNs of both signs (or with payloads) numpy's loops
+    differ in which NaN they keep, so NaN rows are handed to ``np.linalg.norm`` itself."""
+    rows = v.reshape(-1, v.shape[-1])  # 2-D, so that a single row is not summed by numpy's scalar arithmetic
+    scale = None if s is None else np.reshape(s, -1)
+    total = np.zeros(rows.shape[0])
+    for j in range(rows.shape[1]):
+        u = rows[:, j] if scale is None else rows[:, j] / scale
+        total = u * u if j == 0 else total + u * u
+    norm = np.sqrt(total)
+    nan = np.isnan(norm)
+    if nan.any():
+        sub = rows[nan] if scale is None else rows[nan] / scale[nan, None]
+        norm[nan] = np.linalg.norm(sub, axis=-1)
+    return norm.reshape(v.shape[:-1])
+
+
 def row_norm(v: ArrayLike) -> NDArray[np.float64]:
-    """Euclidean norm along the last axis without overflow: ``‖(1e300, 1e300, 0)‖`` is 1.414e300, not inf."""
-    u, s = scaled_rows(v)
-    return np.linalg.norm(u, axis=-1) * s[..., 0]
+    """Euclidean norm along the last axis without overflow: ``‖(1e300, 1e300, 0)‖`` is 1.414e300, not inf.
+    The rows are scaled by their largest absolute component as in :func:`scaled_rows`."""
+    v = np.asarray(v, dtype=np.float64)
+    a = np.abs(v)
+    s = a[..., 0].copy()
+    for j in range(1, v.shape[-1]):
+        np.maximum(s, a[..., j], out=s)  # NaN propagates, as in np.max
+    with np.errstate(invalid="ignore"):
+        s = np.where((s > 0) & np.isfinite(s), s, 1.0)
+        return _norms(v, s) * s
 
 
 def quat_normalize(q: ArrayLike) -> NDArray[np.float64]:
     """Return ``q / ‖q‖`` along the last axis (NaN rows stay NaN; all-zero and infinite rows become NaN)."""
     q = np.asarray(q, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return q / _norms(q)[..., None]
 
 
 def quat_conj(q: ArrayLike) -> NDArray[np.float64]:

@@ -26,9 +26,14 @@ def error_quaternion(q_est: ArrayLike, q_ref: ArrayLike) -> NDArray[np.float64]:
 def error_angles(q_est: ArrayLike, q_ref: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                                NDArray[np.float64]]:
     """(total, heading, inclination) error angles in radians, each (N,)."""
-    e = error_quaternion(q_est, q_ref)
-    w = np.abs(e[..., 0])
-    z = np.abs(e[..., 3])
+    # |w| and |z| of error_quaternion(q_est, q_ref) (the Hamilton product's w and z rows with q_ref conjugated,
+    # the same bits), without forming x and y: the product over strided columns was most of the cost.
+    p = quat_normalize(q_est)
+    r = quat_normalize(q_ref)
+    pw, px, py, pz = (p[..., k] for k in range(4))
+    rw, rx, ry, rz = (r[..., k] for k in range(4))
+    w = np.abs(pw * rw + px * rx + py * ry + pz * rz)
+    z = np.abs(-(pw * rz) - px * ry + py * rx + pz * rw)
     total = 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
     heading = 2.0 * np.arctan2(z, w)
     inclination = 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0))
