@@ -53,6 +53,9 @@ from typing import Any, ClassVar
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import GRAVITY
@@ -60,6 +63,29 @@ from toolkit.estimators.base import Estimator
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
 from toolkit.thread_pool import LazyThreadPool, available_cores, spare_cores
+
+
+@intrinsic
+def _prefetch_write(typingctx: Any, flat: Any, i: Any) -> Any:  # pragma: no cover - compiled
+    """Hint that element ``i`` of the 1-D array ``flat`` will be written soon (x86 ``prefetchw``): its cache
+    line is fetched for writing while other work runs, instead of stalling the store that needs it.  No
+    effect on any value; ``i`` may lie beyond the array (a prefetch never faults: the hint is dropped)."""
+    if not (isinstance(flat, types.Array) and flat.ndim == 1 and isinstance(i, types.Integer)):
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        item = context.get_abi_sizeof(context.get_data_type(signature.args[0].dtype))
+        off = builder.mul(context.cast(builder, args[1], signature.args[1], types.intp),
+                          context.get_constant(types.intp, item))
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        addr = builder.inttoptr(builder.add(builder.ptrtoint(ary.data, cgutils.intp_t), off), i8p)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [addr, i32(1), i32(3), i32(1)])  # write, keep in every cache level, data
+        return context.get_dummy_value()
+
+    return types.void(flat, i), codegen
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -267,6 +293,16 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     # sample's own acc and mag rows are finite
     scratch = np.empty((7, CHUNK))
     qs = np.empty((4, CHUNK))  # quaternion components, one row each (so the frame pass is vectorised)
+    # the output the next chunk writes, prefetched for writing a chunk ahead (sample k's first element is
+    # element k · per of it): without this the stores to fresh lines stall the serial pass (−15 % of its time)
+    if want_q:
+        ahead, per = q_out.reshape(-1), 4
+    elif want_xp:
+        ahead, per = xp_out.reshape(-1), 7  # chunk after chunk, 7 · CHUNK elements each
+    elif want_x:
+        ahead, per = x_out.reshape(-1), 6
+    else:
+        ahead, per = scratch.reshape(-1), 0
     for c0 in range(0, n, CHUNK):
         c = min(CHUNK, n - c0)
         x = xp_out[c0 // CHUNK] if want_xp else scratch
@@ -280,6 +316,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
             for j in range(c):
                 k = numba.uint64(c0 + j)  # unsigned indices: no negative-index wraparound to compute
                 o = numba.uint64(c0 + j - w)
+                _prefetch_write(ahead, (k + CHUNK) * per)
                 sm0, sm1, sm2 = sm0 + (mag[k, 0] - mag[o, 0]), sm1 + (mag[k, 1] - mag[o, 1]), sm2 + (
                     mag[k, 2] - mag[o, 2])
                 sa0, sa1, sa2 = sa0 + (acc[k, 0] - acc[o, 0]), sa1 + (acc[k, 1] - acc[o, 1]), sa2 + (
@@ -300,6 +337,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
             _history(mag, acc, ring, ring_ok, c0 - w, c0 + c, hmag, hacc)
             for j in range(c):
                 i = w + j  # this sample's history row; row j is the one that leaves the window
+                _prefetch_write(ahead, (c0 + j + CHUNK) * per)
                 # running window sums: add the new row, drop the one W back (zeros before the window fills)
                 sm0, sm1, sm2, cm = (sm0 + (hmag[i, 0] - hmag[j, 0]), sm1 + (hmag[i, 1] - hmag[j, 1]),
                                      sm2 + (hmag[i, 2] - hmag[j, 2]), cm + (hmag[i, 3] - hmag[j, 3]))
