@@ -258,9 +258,8 @@ class ApdmConverter:
                            "units_in_file": {k: s.units.get(k, UNITS[k] + " (documented default)")
                                              for k in UNITS if k in s.columns}}
             factors = _factors(f, s, scan.magnitudes.get(s.label), extra)
-            if s.label in detected:
-                extra["heading_detected"] = {"frame": detected[s.label][0],
-                                             "deviation_deg": round(detected[s.label][1], 3)}
+            if (d := detected.get(s.label)) is not None:
+                extra["heading_detected"] = {"frame": d[0], "deviation_deg": round(d[1], 3)}
             sensors.append(SensorInfo(
                 name=boundary.sensor_name(s.label), device_id=s.device_id, product="APDM Opal",
                 nominal_rate_hz=round(observed, 6) if observed else None, placement=s.label,

@@ -49,8 +49,7 @@ def _check_stored(path: Path, dset) -> None:  # noqa: ANN001 - h5py.Dataset
     if dset.chunks is None or dset.size == 0:
         return  # contiguous: reading past the end of the file fails, and says so (see _read)
     expected = int(np.prod([-(-n // c) for n, c in zip(dset.shape, dset.chunks, strict=True)]))
-    stored = dset.id.get_num_chunks()
-    if stored < expected:
+    if (stored := dset.id.get_num_chunks()) < expected:
         raise InputFormatError(path, f"dataset {dset.name.lstrip('/')} declares {dset.shape[0]:,} rows but the file "
                                f"stores {stored:,} of its {expected:,} chunks: truncated or damaged")
 
@@ -80,8 +79,8 @@ def _trial_description(path: Path) -> dict | None:
 
 def _check_trial(path: Path, f) -> tuple[float, int, float]:  # noqa: ANN001 - h5py.File
     """``(sampling rate Hz, rows, robust |imu_mag| µT)`` of a trial whose datasets agree; else an input error."""
-    if _missing(f):
-        raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(_missing(f))}; expected datasets "
+    if missing := _missing(f):
+        raise InputFormatError(path, f"not a BROAD trial: missing {', '.join(missing)}; expected datasets "
                                f"{', '.join(SHAPES)} and attribute sampling_rate")
     try:
         fs = check_rate(float(f.attrs["sampling_rate"]), path, "attribute sampling_rate")

@@ -88,9 +88,8 @@ def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvali
     if (found := ARROW_CELL.search(msg)) and row is not None:
         col, cell = layout.columns[int(found.group(1))], found.group(2)
         kind = "an integer" if types[col] == INT else layout.what
-        hint = ""
-        if types[col] == FLOAT and layout.decimal == "." and DECIMAL_COMMA_RE.match(cell):
-            hint = " (this looks like a decimal comma; say decimal = \",\" in the mapping)"
+        hint = (" (this looks like a decimal comma; say decimal = \",\" in the mapping)"
+                if types[col] == FLOAT and layout.decimal == "." and DECIMAL_COMMA_RE.match(cell) else "")
         raise InputFormatError(layout.path, f"expected {kind}, found {cell!r}{hint}", line=line, column=col) from None
     raise InputFormatError(layout.path, f"cannot read the data rows: {msg}", line=layout.data_line) from None
 
@@ -153,8 +152,7 @@ def is_number(cell: str | bytes) -> bool:
 def read_head_lines(path: Path, max_lines: int, max_bytes: int = 1 << 20) -> list[str]:
     """The first ``max_lines`` lines of a text file (decoded as UTF-8, BOM and line ends removed)."""
     with open(path, "rb") as f:
-        data = f.read(max_bytes)
-    text = data.decode("utf-8-sig", errors="replace")
+        text = f.read(max_bytes).decode("utf-8-sig", errors="replace")
     lines = [ln.rstrip("\r") for ln in text.split("\n")]
     if lines and lines[-1] == "":
         lines.pop()

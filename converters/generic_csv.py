@@ -380,11 +380,10 @@ class GenericCsvConverter:
                                  f"or put {paths[0].name}{SIDECAR_SUFFIX} beside the file); see docs/formats.md")
         m = read_mapping(mpath)
         if m.time_column is None and m.rate_hz is None:
-            if options.rate_hz:
-                m.rate_hz = boundary.check_rate(float(options.rate_hz), m.path, "rate")
-            else:
+            if not options.rate_hz:
                 raise InputFormatError(m.path, "[time]: expected column (and unit) or rate_hz (or the rate_hz "
                                        "parameter)")
+            m.rate_hz = boundary.check_rate(float(options.rate_hz), m.path, "rate")
         override = boundary.frame_override(options)
         used: set[str] = set()
         files = [_file(m, p, used, override) for p in paths]

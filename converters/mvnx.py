@@ -376,14 +376,14 @@ def _times(path: Path, frames: list[Frame], h: MvnxHeader, facts: boundary.Facts
 def _blocks(path: Path, frames: Iterator[Frame], h: MvnxHeader, facts: boundary.Facts, block_s: float
             ) -> Iterator[Block]:
     """Blocks of ``block_s`` seconds of frames: each sensor's IMU and reference blocks, then the segments'."""
-    per = max(1, int(round(block_s * (h.rate_hz or 60.0))))
+    per = boundary.seconds_per_block(h.rate_hz, block_s, 60.0)
     q_frame = cv.frame_to_enu(np.array([1.0, 0.0, 0.0, 0.0]), h.frame)  # sensor -> ENU = q_frame ⊗ q
     up = np.array([0.0, 0.0, GRAVITY_REBUILD])  # z is up in MVN's frame, whichever way x points
     while block := list(itertools.islice(frames, per)):
         arrays = _decode(path, block, h)
         t = _times(path, block, h, facts)
         q = cv.quat_normalize(arrays["sensorOrientation"]) if "sensorOrientation" in arrays else None
-        acc = arrays.get("sensorAcceleration") if h.acc_from == "sensorAcceleration" else None
+        acc = arrays.get("sensorAcceleration")  # read only when it is the acceleration's source
         if h.acc_from == "sensorFreeAcceleration":
             acc = cv.quat_rotate(cv.quat_conj(q), arrays["sensorFreeAcceleration"] + up)
         values = (acc, arrays.get("sensorAngularVelocity"), arrays.get("sensorMagneticField"),

@@ -82,10 +82,8 @@ def read_legend(path: Path) -> dict[str, dict[int, str]]:
 
 def check_column_names(path: Path) -> None:
     """Verify that a ``column_names.txt`` describes the layout this converter reads (IMU and label columns)."""
-    names: dict[int, tuple[str, int]] = {}
-    for lineno, line in enumerate(path.read_text(encoding="latin-1").splitlines(), 1):
-        if m := _COLUMN_LINE.match(line):
-            names[int(m.group(1)) - 1] = (m.group(2), lineno)
+    lines = enumerate(path.read_text(encoding="latin-1").splitlines(), 1)
+    names = {int(m.group(1)) - 1: (m.group(2), n) for n, line in lines if (m := _COLUMN_LINE.match(line))}
     for col, want in COLUMN_NAMES.items():
         got, lineno = names.get(col, ("", None))
         if got != want:
@@ -283,7 +281,7 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
     """Each chunk's IMU and reference blocks, sensor by sensor, then the runs of missing samples and labels that
     closed in it (each ends where the next begins; the last one a period after the last row)."""
     period_ns = int(round(1e9 / RATE_HZ))
-    per = max(1, int(round(block_s * RATE_HZ)))
+    per = boundary.seconds_per_block(RATE_HZ, block_s, RATE_HZ)
     runs = {key: RunTracker(0, period_ns) for key in [*IMUS, *LABEL_TRACKS]}
     for s in sensors.values():
         s.extra.update(missing_samples=0, first_complete_ns=None, last_complete_ns=None)

@@ -35,10 +35,7 @@ class Placement:
 
     def segment_for(self, *keys: str) -> str:
         """Segment of the first key that the mapping names ('' when none does)."""
-        for k in keys:
-            if k and k.upper() in self.segments:
-                return self.segments[k.upper()]
-        return ""
+        return next((self.segments[k.upper()] for k in keys if k and k.upper() in self.segments), "")
 
 
 def read_opensense(path: Path, data: bytes) -> Placement:

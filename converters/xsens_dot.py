@@ -151,11 +151,9 @@ def _read_head(f: DotFile) -> tuple[str, float] | None:
 def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | None:
     if "quat" in f.groups:
         q = np.stack([cols[c] for c in f.groups["quat"]], axis=1)
-        zero = np.all(q == 0.0, axis=1)
-        return cv.quat_normalize(np.where(zero[:, None], np.nan, q))
-    if "euler" in f.groups:
-        e = np.radians(np.stack([cols[c] for c in f.groups["euler"]], axis=1))
-        return cv.matrix_to_quat(cv.euler_zyx_to_matrix(e[:, 0], e[:, 1], e[:, 2]))
+        return cv.quat_normalize(np.where(np.all(q == 0.0, axis=1)[:, None], np.nan, q))  # all-zero rows: none
+    if "euler" in f.groups:  # roll, pitch, yaw (deg)
+        return cv.matrix_to_quat(cv.euler_zyx_to_matrix(*np.radians([cols[c] for c in f.groups["euler"]])))
     return None
 
 
@@ -278,7 +276,7 @@ def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warn
         warnings.append(f"{f.path.name}: first data row (line {f.data_line}) is all zeros; dropped")
     if det is not None:
         extra["heading_detected"] = {"frame": det[0], "deviation_deg": round(det[1], 3)}
-    return SensorInfo(name=name, device_id=f.header.get("DeviceTag", ""), product="Xsens DOT",
+    return SensorInfo(name=name, device_id=tag, product="Xsens DOT",
                       firmware=f.header.get("FirmwareVersion", ""), nominal_rate_hz=f.rate_hz, placement=placement,
                       channels=tuple(ch), orientation_sources=("reference",) if has_q else (), extra=extra)
 
