@@ -41,8 +41,10 @@ estimator writes nothing but its (n, 4) output (the kernel's passes: :func:`_see
 and the output of the blocks already filtered on a second thread (:meth:`SeedFilter.quaternions`); the
 numbers are the same.  The filter
 state and the sliding-average ring buffer are carried across blocks, so streaming a recording block by
-block gives the same numbers as one big array.  The running window sums are re-summed from the ring every
-``W`` samples, so they do not drift over multi-day recordings.
+block gives the same numbers as one big array.  The running window sums are re-summed every ``W``
+samples, so they do not drift over multi-day recordings: a second set of sums adds each incoming row from
+zero and replaces the running sums when it holds the last ``W`` rows (the same additions in the same order
+as summing those rows afresh, without reading them again).
 """
 
 from __future__ import annotations
@@ -195,20 +197,6 @@ def _history(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.nda
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _row_sums(v: np.ndarray, k0: int, k1: int) -> tuple:  # pragma: no cover - compiled
-    """Sums of columns 0–2 of rows ``k0 … k1 − 1`` of ``v`` and of column 3 (1 per row where ``v`` has only
-    three): the window re-summed, so that the running sums cannot drift over long recordings."""
-    s0 = s1 = s2 = s3 = 0.0
-    counted = v.shape[1] > 3
-    for k in range(k0, k1):
-        s0 += v[k, 0]
-        s1 += v[k, 1]
-        s2 += v[k, 2]
-        s3 += v[k, 3] if counted else 1.0
-    return s0, s1, s2, s3
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _all_finite(mag: np.ndarray, acc: np.ndarray, k0: int, k1: int) -> bool:  # pragma: no cover - compiled
     """Whether rows ``k0 … k1 − 1`` of ``mag`` and ``acc`` are all finite."""
     ok = True
@@ -262,9 +250,11 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
 
     State, updated in place: ``ring`` (W, 6) the last W raw rows, oldest first (0 where missing, and before
     the window has filled), ``ring_ok`` (W, 2) 1.0 where the mag / acc part of those rows was finite,
-    ``ipos`` = [samples since the window sums were last re-summed] and ``st`` (18,) =
-    [window sums (6), finite counts (2), x (6), P of mag, P of acc] plus ``st[16:18]`` = 1 once the mag /
-    acc state exists.  (The three components of a vector share R and P0, hence one P per vector.)
+    ``ipos`` = [samples since the window sums were last re-summed] and ``st`` (26,) =
+    [window sums (6), finite counts (2), x (6), P of mag, P of acc], ``st[16:18]`` = 1 once the mag /
+    acc state exists, and ``st[18:26]`` the sums and counts of the rows since the last re-sum (mag, its
+    count, acc, its count), which become the window sums every W samples.  (The three components of a
+    vector share R and P0, hence one P per vector.)
 
     Each :data:`CHUNK` of samples goes through two passes: a serial one (running window sums, the noise
     ``R = | ‖z‖ − nominal |``, the Kalman recursions) and the frame and quaternion (vectorised into
@@ -284,6 +274,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     sm0, sm1, sm2, sa0, sa1, sa2, cm, ca = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
     xm0, xm1, xm2, xa0, xa1, xa2, pm, pa = st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15]
     hm, ha = st[16], st[17]
+    tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca = st[18], st[19], st[20], st[21], st[22], st[23], st[24], st[25]
     phase = ipos[0]  # samples since the last re-sum of the window
     nan = np.nan
     cm_inv = ca_inv = icm = ica = 0.0  # the count whose reciprocal icm / ica holds
@@ -317,15 +308,16 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 k = numba.uint64(c0 + j)  # unsigned indices: no negative-index wraparound to compute
                 o = numba.uint64(c0 + j - w)
                 _prefetch_write(ahead, (k + CHUNK) * per)
-                sm0, sm1, sm2 = sm0 + (mag[k, 0] - mag[o, 0]), sm1 + (mag[k, 1] - mag[o, 1]), sm2 + (
-                    mag[k, 2] - mag[o, 2])
-                sa0, sa1, sa2 = sa0 + (acc[k, 0] - acc[o, 0]), sa1 + (acc[k, 1] - acc[o, 1]), sa2 + (
-                    acc[k, 2] - acc[o, 2])
+                vm0, vm1, vm2, va0, va1, va2 = mag[k, 0], mag[k, 1], mag[k, 2], acc[k, 0], acc[k, 1], acc[k, 2]
+                sm0, sm1, sm2 = sm0 + (vm0 - mag[o, 0]), sm1 + (vm1 - mag[o, 1]), sm2 + (vm2 - mag[o, 2])
+                sa0, sa1, sa2 = sa0 + (va0 - acc[o, 0]), sa1 + (va1 - acc[o, 1]), sa2 + (va2 - acc[o, 2])
+                tm0, tm1, tm2, tcm = tm0 + vm0, tm1 + vm1, tm2 + vm2, tcm + 1.0
+                ta0, ta1, ta2, tca = ta0 + va0, ta1 + va1, ta2 + va2, tca + 1.0
                 phase += 1
                 if phase == w:
                     phase = 0
-                    sm0, sm1, sm2, cm = _row_sums(mag, c0 + j - w + 1, c0 + j + 1)
-                    sa0, sa1, sa2, ca = _row_sums(acc, c0 + j - w + 1, c0 + j + 1)
+                    sm0, sm1, sm2, cm, sa0, sa1, sa2, ca = tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca
+                    tm0 = tm1 = tm2 = tcm = ta0 = ta1 = ta2 = tca = 0.0
                 zm0, zm1, zm2, za0, za1, za2 = sm0 * icm, sm1 * icm, sm2 * icm, sa0 * ica, sa1 * ica, sa2 * ica
                 rm = abs(np.sqrt(zm0 * zm0 + zm1 * zm1 + zm2 * zm2) - field)
                 ra = abs(np.sqrt(za0 * za0 + za1 * za1 + za2 * za2) - g)
@@ -343,11 +335,13 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                                      sm2 + (hmag[i, 2] - hmag[j, 2]), cm + (hmag[i, 3] - hmag[j, 3]))
                 sa0, sa1, sa2, ca = (sa0 + (hacc[i, 0] - hacc[j, 0]), sa1 + (hacc[i, 1] - hacc[j, 1]),
                                      sa2 + (hacc[i, 2] - hacc[j, 2]), ca + (hacc[i, 3] - hacc[j, 3]))
+                tm0, tm1, tm2, tcm = tm0 + hmag[i, 0], tm1 + hmag[i, 1], tm2 + hmag[i, 2], tcm + hmag[i, 3]
+                ta0, ta1, ta2, tca = ta0 + hacc[i, 0], ta1 + hacc[i, 1], ta2 + hacc[i, 2], tca + hacc[i, 3]
                 phase += 1
                 if phase == w:
                     phase = 0
-                    sm0, sm1, sm2, cm = _row_sums(hmag, j + 1, i + 1)
-                    sa0, sa1, sa2, ca = _row_sums(hacc, j + 1, i + 1)
+                    sm0, sm1, sm2, cm, sa0, sa1, sa2, ca = tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca
+                    tm0 = tm1 = tm2 = tcm = ta0 = ta1 = ta2 = tca = 0.0
                 # the low-passed measurement (NaN where the window is empty) and its R
                 zm0 = zm1 = zm2 = za0 = za1 = za2 = nan
                 if cm > 0.0:
@@ -384,6 +378,7 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = sm0, sm1, sm2, sa0, sa1, sa2, cm, ca
     st[8], st[9], st[10], st[11], st[12], st[13], st[14], st[15] = xm0, xm1, xm2, xa0, xa1, xa2, pm, pa
     st[16], st[17] = hm, ha
+    st[18], st[19], st[20], st[21], st[22], st[23], st[24], st[25] = tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca
     ipos[0] = phase
 
 
@@ -430,7 +425,7 @@ class SeedFilter:
         self._ring = np.zeros((self.window, 6))
         self._ring_ok = np.zeros((self.window, 2))
         self._ipos = np.zeros(1, np.int64)
-        self._st = np.zeros(18)
+        self._st = np.zeros(26)
         self._st[8:14] = np.nan
         self._st[14:16] = float(p0)
 
