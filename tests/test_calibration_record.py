@@ -107,14 +107,14 @@ def test_process_reuses_a_stored_calibration_and_none_copies_it(distorted: tuple
     again = tmp_path / "again.mcap"
     rep = process(first, again, [("seed", {"mag_calibration": "on"})], mag_calibration="auto")
     assert rep.calibration == [rep.calibration[0]] and "stored mag calibration reused" in rep.calibration[0]
-    assert read_records([again])["S1"].as_dict() == stored.as_dict()
+    assert repr(read_records([again])["S1"].as_dict()) == repr(stored.as_dict())  # repr: NaN == NaN
     with Archive(again) as a:
         q_seed = a.read_orientation("S1", "seed").q
     np.testing.assert_allclose(q_seed, toolkit.estimate("seed", acc, stored.apply(None, raw), FS), atol=1e-12)
     plain = tmp_path / "plain.mcap"
     rep = process(first, plain, [("triad", {})], mag_calibration="none")
     assert rep.calibration == [] and rep.channels[0].mag_calibration == ""
-    assert read_records([plain])["S1"].as_dict() == stored.as_dict()  # copied, not applied
+    assert repr(read_records([plain])["S1"].as_dict()) == repr(stored.as_dict())  # copied, not applied
     with Archive(plain) as a:
         np.testing.assert_allclose(a.read_orientation("S1", "triad").q, toolkit.estimate("triad", acc, raw, FS),
                                    atol=1e-12)

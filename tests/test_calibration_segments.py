@@ -254,7 +254,11 @@ def test_process_auto_calibrates_each_stretch_and_stores_them(tmp_path: Path) ->
     stored = read_records([out])["S1"]
     fitted, _ = _fit(t, acc, raw)
     assert fitted.delay is not None and fitted.delay.delay_s == 0.0  # no delay here: estimated, not stored
-    assert stored.as_dict() == {**fitted.as_dict(), "delay": None}
+    assert {**stored.as_dict(), "delay": None} == {**fitted.as_dict(), "delay": None}
+    # the mag axes' misalignment is estimated and stored, not applied (toolkit.calibration.latency.APPLY_ROTATION)
+    assert stored.delay is not None and stored.delay.delay_s == 0.0 and stored.delay.rotation is None
+    np.testing.assert_allclose(stored.delay.rotation_estimate_rad, fitted.delay.rotation_estimate_rad, rtol=1e-6,
+                               atol=1e-12)  # the same sums, added in other blocks
     with open(out, "rb") as fh:  # the official reader decodes the stretches from the embedded schema
         (_, _, _, msg), = make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
             topics=["/P1/S1/calibration/mag"])

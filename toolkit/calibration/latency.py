@@ -27,6 +27,19 @@ the (linearly interpolated) field at ``t + d``; rows beyond the recording's ends
 Streaming holds back the rows whose ``t + d`` has not arrived yet (at most ``d`` of samples), so the result
 does not depend on how the recording is cut into blocks.
 
+**Misalignment** (:attr:`MagDelay.rotation_estimate_rad`).  The magnetometer's axes may be turned a little
+against the accelerometer's (two chips on one board); the hard/soft-iron fit cannot see that (its ``W`` is
+symmetric: the ellipsoid fixes it only up to a rotation), but the dip can: with the field turned by a small
+rotation vector ``θ`` the dip becomes ``dip − θ·g``, ``g = (m̂ × â) / cos(dip)`` to first order, so the
+within-chunk variance of the dip is the quadratic ``S − 2 θ·b + θᵀ G θ`` of sums that are kept per lag and
+group (``b = Σ (dip − mean)(g − mean)``, ``G = Σ (g − mean)(g − mean)ᵀ``), and its minimum, one Gauss–Newton
+step from no rotation, is ``θ = G⁻¹ b`` (at the delay's shift; the delay is then estimated once more with the
+field turned).  It counts as known when, fitted on three groups, it makes the dip more constant on the fourth
+(summed over the four: cross-validated), when ``Σ (θᵢ / seᵢ)² >`` :data:`ROTATION_CHI2` (the groups'
+spread), and when it is at most :data:`MAX_ROTATION_DEG`.  It is estimated, stored and reported; applied
+(``m_corrected = R W (m − b)``, ``R = exp([θ]×)``, before the shift) only with :data:`APPLY_ROTATION`,
+which is off: on BROAD it did not help.
+
 Memory is bounded: the estimator keeps ``2K + SMOOTH_S · fs`` rows of context and per-chunk sums.
 """
 
@@ -54,6 +67,17 @@ MIN_STATIC_S = 20.0
 ENOUGH_STATIC_S = 600.0
 """Quasi-static samples (seconds' worth) after which more change nothing that matters: :attr:`MagDelayEstimator.
 enough` tells the caller to stop feeding (a long recording costs what its first ten quasi-static minutes cost)."""
+MAX_ROTATION_DEG = 3.0
+"""Largest misalignment believed (degrees): chips on one board are aligned to a degree or two; more is not a
+misalignment but something the dip's other errors make up."""
+ROTATION_CHI2 = 14.16
+"""The rotation is applied only when ``Σ (θᵢ / seᵢ)²`` exceeds this (3 degrees of freedom: 3 σ)..."""
+APPLY_ROTATION = False
+"""Whether a misalignment that passes its tests is applied.  False (estimated, stored and reported only):
+on BROAD it passes its tests on no trial (02, 05, 07: not more constant on the chunks left out; 03: chi²
+10.5), its estimates on the one sensor's trials disagree beyond a misalignment's constancy (02 (+0.31, +0.18,
++0.13)°, 03 (−1.08, −0.29, −0.94)°, 05 (+0.25, −0.46, −0.57)°, standard errors 0.24–0.79°), and applied
+regardless it changes ``gyrofree`` on 02 / 03 / 05 by +0.13 / −0.06 / +0.24° (docs/calibration.md)."""
 EVAL_ROWS = 32_768
 """Rows buffered before they are evaluated together."""
 EVAL_RATE_HZ = 50.0
@@ -70,7 +94,8 @@ VALUE_LIMIT = 1e6
 
 @dataclass(frozen=True)
 class MagDelay:
-    """The magnetometer's delay behind the accelerometer (seconds; > 0: the field arrives late)."""
+    """The magnetometer's delay behind the accelerometer (seconds; > 0: the field arrives late), and the
+    misalignment of its axes to the accelerometer's."""
 
     delay_s: float
     """The delay applied (0 when it was not established)."""
@@ -82,6 +107,30 @@ class MagDelay:
     """Quasi-static samples used, in seconds."""
     reason: str = ""
     """Why no delay is applied ('' when one is)."""
+    rotation_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Rotation vector (radians) of the misalignment applied: the field's axes turned onto the
+    accelerometer's, ``m_aligned = R m`` with ``R = exp([rotation_rad]×)`` (0: none)."""
+    rotation_se_rad: tuple[float, float, float] = (float("nan"),) * 3  # type: ignore[assignment]
+    """Standard errors of the estimate's components (the groups' spread; NaN when there was none)."""
+    rotation_estimate_rad: tuple[float, float, float] = (float("nan"),) * 3  # type: ignore[assignment]
+    """The estimate before the tests and :data:`APPLY_ROTATION` (NaN when there was none)."""
+    rotation_reason: str = ""
+    """Why no rotation is applied ('' when one is)."""
+
+    @property
+    def rotation(self) -> NDArray[np.float64] | None:
+        """The rotation matrix ``R`` applied to the field (None: none)."""
+        return None if not any(self.rotation_rad) else rotation_matrix(np.asarray(self.rotation_rad))
+
+
+def rotation_matrix(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``exp([r]×)`` of a rotation vector ``r`` (radians), Rodrigues' formula."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle == 0.0:
+        return np.eye(3)
+    k = rotvec / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
 
 
 def _moving_mean(x: NDArray[np.float64], w: int) -> NDArray[np.float64]:
@@ -130,6 +179,8 @@ class MagDelayEstimator:
         self._open: dict[int, NDArray[np.float64]] = {}  # chunk -> [n, s1(ℓ)…, s2(ℓ)…]
         self.n = np.zeros(GROUPS)
         self.ss = np.zeros((GROUPS, nl))
+        self.sb = np.zeros((GROUPS, nl, 3))  # within-chunk Σ (dip − mean)(g − mean) per lag, g = ∂(−dip)/∂θ
+        self.sg = np.zeros((GROUPS, nl, 3, 3))  # within-chunk Σ (g − mean)(g − mean)ᵀ
         self.static = 0
         self._pending: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
         self._pending_rows = 0
@@ -181,23 +232,32 @@ class MagDelayEstimator:
             rows = rows[(rows - k >= 0) & ((rows + self._start) % self.step == 0)]
             jerk = np.linalg.norm(self._a[rows] - a_s[rows], axis=1)
             ok = (np.abs(na[rows] - self.g) < STATIC_TOL) & (jerk < STATIC_TOL) & np.all(np.isfinite(au[rows]), axis=1)
-            dips = []
+            dips, gs = [], []
             for ell in range(-k, k + 1):
-                c = np.einsum("ij,ij->i", au[rows], mu[rows + ell])
+                v = mu[rows + ell]
+                c = np.einsum("ij,ij->i", au[rows], v)
                 dips.append(np.arcsin(np.clip(-c, -1.0, 1.0)))
+                # the dip of R v for a small rotation θ: dip − θ·g, g = (v × a) / cos(dip)
+                gs.append(np.cross(v, au[rows]) / np.sqrt(np.maximum(1.0 - c * c, 1e-12))[:, None])
             d = np.stack(dips, axis=1)  # (rows, lags)
-        ok &= np.all(np.isfinite(d), axis=1)
+            gd = np.stack(gs, axis=1)  # (rows, lags, 3)
+        ok &= np.all(np.isfinite(d), axis=1) & np.all(np.isfinite(gd), axis=(1, 2))
         rows_g = rows[ok] + self._start
-        d = d[ok]
+        d, gd = d[ok], gd[ok]
         self.static += int(rows_g.size)
         chunks = rows_g // self.chunk
+        nl = 2 * k + 1
         for c in np.unique(chunks):
             sel = chunks == c
-            x = d[sel]
-            acc_ = self._open.setdefault(int(c), np.zeros(1 + 2 * x.shape[1]))
+            x, g = d[sel], gd[sel]
+            acc_ = self._open.setdefault(int(c), np.zeros(1 + nl * 17))
             acc_[0] += x.shape[0]
-            acc_[1 : 1 + x.shape[1]] += x.sum(axis=0)
-            acc_[1 + x.shape[1] :] += (x * x).sum(axis=0)
+            body = acc_[1:].reshape(nl, 17)  # per lag: Σd, Σd², Σg (3), Σdg (3), Σggᵀ (9)
+            body[:, 0] += x.sum(axis=0)
+            body[:, 1] += (x * x).sum(axis=0)
+            body[:, 2:5] += g.sum(axis=0)
+            body[:, 5:8] += np.einsum("rl,rli->li", x, g)
+            body[:, 8:] += np.einsum("rli,rlj->lij", g, g).reshape(nl, 9)
         self._next = hi + self._start
         current = self._next // self.chunk
         for c in [c for c in self._open if c < current or final]:
@@ -213,8 +273,12 @@ class MagDelayEstimator:
         if n < 2:
             return
         g = c % GROUPS
+        body = s[1:].reshape(nl, 17)
+        sd, sg = body[:, 0], body[:, 2:5]
         self.n[g] += n
-        self.ss[g] += s[1 + nl :] - s[1 : 1 + nl] ** 2 / n  # within-chunk sum of squared deviations
+        self.ss[g] += body[:, 1] - sd ** 2 / n  # within-chunk sums of squared deviations
+        self.sb[g] += body[:, 5:8] - sd[:, None] * sg / n
+        self.sg[g] += body[:, 8:].reshape(nl, 3, 3) - sg[:, :, None] * sg[:, None, :] / n
 
     def finish(self) -> MagDelay:
         self._merge_pending(final=True)
@@ -224,18 +288,80 @@ class MagDelayEstimator:
         nan = float("nan")
         if static_s < MIN_STATIC_S or np.any(self.n < 2):
             return MagDelay(0.0, nan, nan, static_s, f"mag delay: too few quasi-static samples ({static_s:.1f} s, "
-                            f"needs {MIN_STATIC_S:g} s spread over the recording); not corrected")
-        pooled = _parabola_min(self.ss.sum(axis=0) / self.n.sum())
-        groups = [_parabola_min(self.ss[g] / self.n[g]) for g in range(GROUPS)]
-        if pooled is None or any(x is None for x in groups):
+                            f"needs {MIN_STATIC_S:g} s spread over the recording); not corrected",
+                            rotation_reason="mag alignment: too few quasi-static samples; not corrected")
+        theta = np.zeros(3)
+        first = self._delay(theta)
+        if first is None:
             return MagDelay(0.0, nan, nan, static_s, f"mag delay: the dip is most constant at the end of the "
-                            f"searched range (±{MAX_DELAY_S * 1e3:g} ms); not corrected")
+                            f"searched range (±{MAX_DELAY_S * 1e3:g} ms); not corrected",
+                            rotation_reason="mag alignment: not estimated (the dip is no function of the delay "
+                            "here: the field is not undisturbed)")
+        rot = self._rotation(int(round(first[0] * self.fs)) + self.k)
+        if any(rot[0]) and not APPLY_ROTATION:
+            rot = ((0.0, 0.0, 0.0), rot[1], rot[2], f"{describe_rotation(rot[2], rot[1])}, passes its tests, "
+                   "reported only (APPLY_ROTATION); not corrected")
+        if any(rot[0]):  # with the misalignment removed, the delay once more (the two are estimated jointly)
+            again = self._delay(np.asarray(rot[0]))
+            first = again if again is not None else first
+        est, se, delay, reason = first
+        return MagDelay(delay, se, est, static_s, reason, *rot)
+
+    def _delay(self, theta: NDArray[np.float64]) -> tuple[float, float, float, str] | None:
+        """(estimate, standard error, delay applied, why not) from the dip's variance per shift with the field
+        turned by ``theta``; None when the minimum lies at the end of the range."""
+        def var(ss: NDArray[np.float64], sb: NDArray[np.float64], sg: NDArray[np.float64], n: float) \
+                -> NDArray[np.float64]:
+            return (ss - 2.0 * sb @ theta + np.einsum("i,lij,j->l", theta, sg, theta)) / n
+
+        pooled = _parabola_min(var(self.ss.sum(axis=0), self.sb.sum(axis=0), self.sg.sum(axis=0), self.n.sum()))
+        groups = [_parabola_min(var(self.ss[g], self.sb[g], self.sg[g], self.n[g])) for g in range(GROUPS)]
+        if pooled is None or any(x is None for x in groups):
+            return None
         est = (pooled - self.k) / self.fs
         se = float(np.std([(x - self.k) / self.fs for x in groups], ddof=1) / np.sqrt(GROUPS))  # type: ignore[operator]
         if not (abs(est) > SIGNIFICANCE * se and abs(est) * self.fs >= MIN_DELAY_SAMPLES):
-            return MagDelay(0.0, se, est, static_s, f"mag delay: {est * 1e3:.1f} ± {se * 1e3:.1f} ms is not "
-                            f"distinguishable from 0; not corrected")
-        return MagDelay(est, se, est, static_s)
+            return est, se, 0.0, (f"mag delay: {est * 1e3:.1f} ± {se * 1e3:.1f} ms is not distinguishable from 0; "
+                                  "not corrected")
+        return est, se, est, ""
+
+    def _rotation(self, lag: int) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                           tuple[float, float, float], str]:
+        """The misalignment at shift index ``lag``: the rotation that makes the dip most constant (one
+        Gauss–Newton step from none: ``θ = (Σ g gᵀ)⁻¹ Σ g (dip − mean)``), applied only when it is known —
+        it makes the dip more constant on each group of chunks *left out* of its fit (cross-validated), its
+        components are jointly :data:`ROTATION_CHI2` from zero in the groups' standard errors, and it is at
+        most :data:`MAX_ROTATION_DEG`."""
+        zero, nan3 = (0.0, 0.0, 0.0), (float("nan"),) * 3
+        sg, sb, ss = self.sg[:, lag], self.sb[:, lag], self.ss[:, lag]
+        try:
+            theta = np.linalg.solve(sg.sum(axis=0), sb.sum(axis=0))
+            each = np.array([np.linalg.solve(sg[g], sb[g]) for g in range(GROUPS)])
+            out = [np.linalg.solve(sg.sum(axis=0) - sg[g], sb.sum(axis=0) - sb[g]) for g in range(GROUPS)]
+        except np.linalg.LinAlgError:
+            return zero, nan3, nan3, "mag alignment: the orientations do not determine a rotation; not corrected"
+        se = each.std(axis=0, ddof=1) / np.sqrt(GROUPS)
+        cv = sum(ss[g] - 2.0 * out[g] @ sb[g] + out[g] @ sg[g] @ out[g] for g in range(GROUPS))
+        t3 = (float(theta[0]), float(theta[1]), float(theta[2]))
+        s3 = (float(se[0]), float(se[1]), float(se[2]))
+        deg = float(np.degrees(np.linalg.norm(theta)))
+        chi2 = float(np.sum((theta / se) ** 2))
+        if not cv < ss.sum():
+            why = "not more constant on the chunks left out of its fit"
+        elif not chi2 > ROTATION_CHI2:
+            why = f"not distinguishable from none (chi² {chi2:.1f}, needs {ROTATION_CHI2})"
+        elif deg > MAX_ROTATION_DEG:
+            why = f"{deg:.1f}° is more than a misalignment ({MAX_ROTATION_DEG:g}°)"
+        else:
+            return t3, s3, t3, ""
+        return zero, s3, t3, f"{describe_rotation(t3, s3)}: {why}; not corrected"
+
+
+def describe_rotation(rot: tuple[float, float, float], se: tuple[float, float, float]) -> str:
+    """``mag alignment (x, y, z) ± (…)° estimated`` of a rotation vector and its standard errors (radians)."""
+    r, s = np.degrees(rot), np.degrees(se)
+    return (f"mag alignment ({r[0]:+.2f}, {r[1]:+.2f}, {r[2]:+.2f})° ± ({s[0]:.2f}, {s[1]:.2f}, {s[2]:.2f})° "
+            "estimated")
 
 
 def _at(t: NDArray[np.int64], m: NDArray[np.float64], tq: NDArray[np.int64]) -> NDArray[np.float64]:

@@ -26,7 +26,7 @@ from toolkit.archive.codec.schemas import message_class
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, imu_topic, parse_topic
 from toolkit.archive.writer import ArchiveWriter
-from toolkit.calibration.latency import MagDelay
+from toolkit.calibration.latency import MagDelay, describe_rotation
 from toolkit.calibration.mag import MagCalibration, MagCalibrationWarning
 from toolkit.calibration.segments import (
     ChangePoint,
@@ -57,12 +57,18 @@ def to_record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Mess
     """The record of a (segmented) calibration: one stretch without time bounds is written as a plain
     :func:`to_message` record; several stretches go to ``segments`` with the top-level correction empty.
     A magnetometer delay that is corrected goes to the top level (``mag_delay_s``); none leaves those fields
-    unset, so the record is byte for byte what it was before delays were estimated."""
+    unset.  The misalignment's estimate and standard errors go there when it was estimated
+    (``mag_rotation_estimate``, ``mag_rotation_se``), the rotation corrected only when one is
+    (``mag_rotation``).  A record without either is byte for byte what it was before they existed."""
     msg = _record(sensor, cal, fitted_on)
-    if cal.delay_s:
-        assert cal.delay is not None
-        msg.mag_delay_s, msg.mag_delay_se_s, msg.mag_delay_estimate_s = (cal.delay.delay_s, cal.delay.se_s,
-                                                                        cal.delay.estimate_s)
+    d = cal.delay
+    if d is not None and d.delay_s:
+        msg.mag_delay_s, msg.mag_delay_se_s, msg.mag_delay_estimate_s = d.delay_s, d.se_s, d.estimate_s
+    if d is not None and np.all(np.isfinite(d.rotation_estimate_rad)):
+        msg.mag_rotation_estimate.extend(d.rotation_estimate_rad)
+        msg.mag_rotation_se.extend(d.rotation_se_rad)
+    if d is not None and d.rotation is not None:
+        msg.mag_rotation.extend(d.rotation_rad)
     return msg
 
 
@@ -87,9 +93,22 @@ def _record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Messag
 
 def from_record(msg: Message) -> SegmentedMagCalibration:
     """The (segmented) calibration a record holds; a record without ``segments`` is one stretch, one without
-    ``mag_delay_s`` corrects no delay."""
-    delay = (MagDelay(msg.mag_delay_s, msg.mag_delay_se_s, msg.mag_delay_estimate_s, float("nan"))
-             if msg.mag_delay_s else None)
+    ``mag_delay_s`` corrects no delay, one without ``mag_rotation`` no misalignment (every record from before
+    they existed reads so)."""
+    nan = float("nan")
+
+    def three(values: Iterable[float], default: float) -> tuple[float, float, float]:
+        v = [float(x) for x in values]
+        return (v[0], v[1], v[2]) if len(v) == 3 else (default, default, default)
+
+    rot, se, est = three(msg.mag_rotation, 0.0), three(msg.mag_rotation_se, nan), three(msg.mag_rotation_estimate, nan)
+    known = bool(np.all(np.isfinite(est)))
+    delay = None
+    if msg.mag_delay_s or any(rot) or known:
+        on = bool(msg.mag_delay_s)
+        why = "" if any(rot) or not known else f"{describe_rotation(est, se)}; not corrected"
+        delay = MagDelay(msg.mag_delay_s, msg.mag_delay_se_s if on else nan, msg.mag_delay_estimate_s if on else nan,
+                         nan, "" if on else "mag delay: not corrected", rot, se, est if known else rot, why)
     if not msg.segments:
         return with_delay(SegmentedMagCalibration.single(from_message(msg)), delay)
     segs, cps = [], []
@@ -191,12 +210,14 @@ def describe(cal: MagCalibration | SegmentedMagCalibration) -> str:
 
 
 def describe_delay(delay: MagDelay | None) -> str:
-    """``; mag delay ...`` for the note ('' when none was estimated)."""
+    """``; mag delay ...; mag alignment ...`` for the note ('' when neither was estimated)."""
     if delay is None:
         return ""
-    if delay.delay_s:
-        return f"; mag delay {delay.delay_s * 1e3:.1f} ms (± {delay.se_s * 1e3:.1f}) corrected"
-    return "; " + delay.reason
+    out = (f"; mag delay {delay.delay_s * 1e3:.1f} ms (± {delay.se_s * 1e3:.1f}) corrected" if delay.delay_s
+           else "; " + delay.reason)
+    if delay.rotation is not None:
+        return out + f"; {describe_rotation(delay.rotation_rad, delay.rotation_se_rad)}, corrected"
+    return out + ("; " + delay.rotation_reason if delay.rotation_reason else "")
 
 
 def _describe_stretches(cal: SegmentedMagCalibration) -> str:

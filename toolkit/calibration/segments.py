@@ -404,8 +404,16 @@ class SegmentedMagCalibration:
         return any(s.calibration is not None for s in self.segments)
 
     def correct(self, t_ns: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
-        """Each sample corrected by its stretch's calibration, at its own time (no delay): mag (n, 3) at
-        times ``t_ns`` (n,) ns; NaN rows stay NaN; rows of an uncalibrated stretch pass unchanged."""
+        """Each sample corrected by its stretch's calibration and turned onto the accelerometer's axes (the
+        misalignment, when one is corrected), at its own time (no delay): mag (n, 3) at times ``t_ns`` (n,)
+        ns; NaN rows stay NaN; rows of an uncalibrated stretch are only turned."""
+        m = self.stretch_corrected(t_ns, mag)
+        r = None if self.delay is None else self.delay.rotation
+        return m if r is None else m @ r.T
+
+    def stretch_corrected(self, t_ns: ArrayLike, mag: ArrayLike) -> NDArray[np.float64]:
+        """Each sample corrected by its stretch's calibration only (rows of an uncalibrated stretch pass
+        unchanged)."""
         m = np.asarray(mag, dtype=np.float64)
         if len(self.segments) == 1:
             c = self.segments[0].calibration
@@ -422,10 +430,10 @@ class SegmentedMagCalibration:
         return out
 
     def trusted(self, t_ns: ArrayLike, mag: ArrayLike, guard_s: float = GUARD_S) -> NDArray[np.float64]:
-        """:meth:`correct`, with NaN for the rows of uncalibrated stretches and within ``guard_s`` of a change
+        """:meth:`stretch_corrected`, with NaN for the rows of uncalibrated stretches and within ``guard_s`` of a change
         point: the field an undisturbed-field criterion (the delay's) may be measured on."""
         t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
-        out = np.array(self.correct(t, mag), dtype=np.float64, copy=True)
+        out = np.array(self.stretch_corrected(t, mag), dtype=np.float64, copy=True)
         bounds = np.array([s.start_ns for s in self.segments[1:]], dtype=np.int64)
         which = np.searchsorted(bounds, t, side="right")
         bad = np.array([s.calibration is None for s in self.segments])[which]
