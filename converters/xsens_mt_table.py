@@ -2,12 +2,11 @@
 
 The file is read once, in chunks of whole lines (``chunk_bytes`` at a time into one buffer, so memory does
 not grow with the file), hashed on the way (:attr:`MtTableReader.sha256`), and each chunk is parsed into
-float64 columns (only the ``include`` columns are converted; empty cells and ``NaN`` are NaN) by a compiled
-tokenizer (:func:`parse_rows`), or by pyarrow's CSV reader where a chunk holds anything but plain decimals
-(exponents, other null words, a bad row: its errors name the line).  A plain cell ``-?digits(.digits)?`` of
-at most 15 digits is ``±k / 10^d`` (its digits without the point, its decimals): two exact doubles and one
-IEEE rounding, the very double ``float()`` gives for the text.  The next chunk is read and parsed on a
-worker thread while the caller works on the current one.
+float64 columns (only the ``include`` columns are converted; empty cells and ``NaN`` are NaN) by the compiled
+tokenizer :func:`toolkit.decimal_rows.parse_rows` (the very double ``float()`` gives), or by pyarrow's CSV
+reader where a chunk holds anything but plain decimals (exponents, other null words, a bad row: its errors
+name the line).  The next chunk is read and parsed on a worker thread while the caller works on the current
+one (and hashed on another).
 
 Space-delimited exports collapse empty cells into runs of spaces, so a row has fewer values than the column
 line has names.  Export columns come in groups that are present or empty as a whole (``SampleTimeFine``; the
@@ -31,11 +30,11 @@ from typing import NoReturn
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
-from numba import njit
 from numpy.typing import NDArray
 
 from converters.csv_stream import ARROW_CELL, ARROW_ROW, ARROW_WIDTH
 from converters.xsens_mt_header import DELIMITERS, KNOWN_GROUPS, MtHeader
+from toolkit.decimal_rows import parse_rows
 from toolkit.errors import InputFormatError
 
 DEFAULT_CHUNK_BYTES = 8 << 20
@@ -47,8 +46,6 @@ _OPTIONAL_GROUPS = ("sample_time_fine", "date", "utc")
 _RUNS = re.compile(rb"[ \t]{2,}|\t")
 _TRAILING = "\x00trailing"
 """Name of the empty cell after a trailing delimiter (never converted)."""
-POW10 = np.array([10.0**k for k in range(16)])
-
 
 @dataclass
 class TableChunk:
@@ -110,12 +107,14 @@ class MtTableReader:
         self.include = self.columns if include is None else tuple(c for c in include if c in self.columns)
         self.chunk_bytes = max(int(chunk_bytes), 1024)
         self.sha256, self.size = "", 0
+        self._row_bytes = float(len(self.columns))
+        """Bytes per row the next chunk is expected to have at least (a row has a byte per cell at least)."""
 
     # -- chunking ------------------------------------------------------------------------------------------
-    def _raw_chunks(self) -> Iterator[tuple[int, memoryview, int]]:
-        """(first line number, bytes of whole lines, their number) pieces of the data section, read into one
-        buffer: a piece is valid until the next one is asked for."""
-        line, size, held = self.header.data_line, self.chunk_bytes, 0
+    def _raw_chunks(self) -> Iterator[memoryview | None]:
+        """Pieces of whole lines of the data section, read into one buffer: a piece is valid until the next one
+        is asked for; None for a line too long."""
+        size, held = self.chunk_bytes, 0
         buf = bytearray(2 * size)
         with open(self.header.path, "rb") as f, ThreadPoolExecutor(1) as hasher:  # hashed while it is parsed
             digest = hashlib.sha256(f.read(self.header.data_offset))
@@ -128,24 +127,25 @@ class MtTableReader:
                 hashed, end = hasher.submit(digest.update, view[held:held + got]), held + got
                 cut = buf.rfind(b"\n", 0, end) + 1
                 if not cut and end > MAX_LINE_BYTES:
-                    raise InputFormatError(self.header.path, f"a line longer than {MAX_LINE_BYTES >> 20} MiB: "
-                                           "not an MT Manager text export", line=line)
+                    yield None  # (refused where the line is known)
                 if cut:
-                    n = int(np.count_nonzero(np.frombuffer(view[:cut], dtype=np.uint8) == 10))
-                    yield line, view[:cut], n
-                    line += n
+                    yield view[:cut]
                 hashed.result()  # (before the buffer moves)
                 buf[:end - cut], held = buf[cut:end], end - cut
             self.sha256, self.size = digest.hexdigest(), f.tell()
             if (rest := bytes(view[:held])).strip():
-                yield line, memoryview(rest + b"\n"), 1
+                yield memoryview(rest + b"\n")
 
     def __iter__(self) -> Iterator[TableChunk]:
-        raw = self._raw_chunks()
+        raw, line = self._raw_chunks(), self.header.data_line
 
         def parse_next() -> TableChunk | None:
-            for first_line, piece, n_lines in raw:
-                chunk = self._parse(first_line, piece, n_lines)
+            nonlocal line
+            for piece in raw:
+                if piece is None:
+                    self._refuse(f"a line longer than {MAX_LINE_BYTES >> 20} MiB: not an MT Manager text export", line)
+                chunk, n_lines = self._parse(line, piece)
+                line += n_lines
                 if chunk is not None and chunk.n:
                     return chunk
             return None
@@ -157,17 +157,22 @@ class MtTableReader:
                 yield chunk
 
     # -- parsing -------------------------------------------------------------------------------------------
-    def _table(self, data: memoryview | bytes, names: tuple[str, ...], delimiter: str, n_rows: int,
-               lines: Callable[[], NDArray[np.int64]]) -> tuple[int, dict[str, NDArray[np.float64]]]:
-        """Rows and ``include`` columns of ``data`` (``n_rows`` lines of ``names`` cells): the compiled tokenizer
-        for plain decimal cells, else pyarrow (exponents, other null words; a bad row is refused with its file
-        line, ``lines()`` giving the file line of every non-blank line of ``data``)."""
+    def _table(self, data: memoryview | bytes, names: tuple[str, ...], delimiter: str,
+               lines: Callable[[], NDArray[np.int64]], n_rows: int = 0
+               ) -> tuple[int, dict[str, NDArray[np.float64]], bool]:
+        """Rows and ``include`` columns of ``data`` (lines of ``names`` cells; ``n_rows`` of them, 0: not counted),
+        and whether every line was a row: the compiled tokenizer for plain decimal cells, else pyarrow
+        (exponents, other null words, blank lines; a bad row is refused with its file line, ``lines()`` giving
+        the file line of every non-blank line)."""
         slot = {c: i for i, c in enumerate(c for c in self.include if c in names)}
-        out = np.empty((len(slot), n_rows))
-        n = parse_rows(np.frombuffer(data, dtype=np.uint8), ord(delimiter), len(names),
-                       np.array([slot.get(c, -1) for c in names]), out)
+        buf, cells = np.frombuffer(data, dtype=np.uint8), np.array([slot.get(c, -1) for c in names])
+        cap = n_rows or int(len(data) / self._row_bytes) + 64  # (rows as long as the last chunk's, with room)
+        n = parse_rows(buf, ord(delimiter), len(names), cells, out := np.empty((len(slot), cap)))
+        if n < 0 and not n_rows and (n_lines := int(np.count_nonzero(buf == 10))) > cap:  # no room: again
+            n = parse_rows(buf, ord(delimiter), len(names), cells, out := np.empty((len(slot), n_lines)))
         if n >= 0:
-            return n, {c: out[i] for c, i in slot.items()}
+            self._row_bytes = 0.9 * len(data) / max(n, 1)
+            return n, {c: out[i, :n] for c, i in slot.items()}, True
         try:  # on one thread, where pyarrow's errors carry the row number
             table = pacsv.read_csv(
                 pa.py_buffer(bytes(data)), read_options=pacsv.ReadOptions(column_names=list(names), use_threads=False,
@@ -176,7 +181,7 @@ class MtTableReader:
                                                  escape_char=False, newlines_in_values=False, ignore_empty_lines=True),
                 convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names if c != _TRAILING},
                                                      include_columns=list(slot), strings_can_be_null=True))
-            return table.num_rows, {c: np.asarray(table.column(c).to_numpy(), dtype=np.float64) for c in slot}
+            return table.num_rows, {c: np.asarray(table.column(c).to_numpy(), dtype=np.float64) for c in slot}, False
         except pa.ArrowInvalid as e:
             error = str(e)
         row = ARROW_ROW.search(error)
@@ -192,17 +197,19 @@ class MtTableReader:
     def _refuse(self, message: str, line: int, column: str | None = None) -> NoReturn:
         raise InputFormatError(self.header.path, message, line=line, column=column)
 
-    def _parse(self, first_line: int, piece: memoryview, n_lines: int) -> TableChunk | None:
+    def _parse(self, first_line: int, piece: memoryview) -> tuple[TableChunk | None, int]:
+        """The rows of ``piece`` and its number of lines."""
         if self.header.delimiter == " ":
-            return self._parse_space(first_line, bytes(piece))
+            return self._parse_space(first_line, bytes(piece)), bytes(piece).count(b"\n")
         names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
 
         def lines() -> NDArray[np.int64]:
             starts, ends = _line_bounds(piece)
             return first_line + (np.flatnonzero(ends > starts) if np.any(ends > starts) else np.zeros(1, np.int64))
 
-        n, cols = self._table(piece, names, self.header.delimiter, n_lines, lines)
-        return TableChunk(first_line, n, cols, lines() if n != n_lines else None)  # blank lines skipped: their lines
+        n, cols, every_line = self._table(piece, names, self.header.delimiter, lines)
+        n_lines = n if every_line else int(np.count_nonzero(np.frombuffer(piece, dtype=np.uint8) == 10))
+        return TableChunk(first_line, n, cols, lines() if n != n_lines else None), n_lines  # blank lines: their lines
 
     def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
         lines = [ln.strip(b" ") for ln in _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")).split(b"\n")[:-1]]
@@ -221,7 +228,7 @@ class MtTableReader:
                              "tab, comma or semicolon delimiter, or with empty cells written as NaN",
                              int(lines_no[sel[0]]))
             data = b"\n".join([lines[rows[i]] for i in sel]) + b"\n"
-            _, cols = self._table(data, names, " ", sel.size, lambda: lines_no[sel])  # noqa: B023
+            _, cols, _ = self._table(data, names, " ", lambda: lines_no[sel], sel.size)  # noqa: B023
             for name, v in cols.items():
                 out[name][sel] = v
             c = cols.get("PacketCounter", np.zeros(0))
@@ -241,58 +248,3 @@ def _line_bounds(data: bytes | memoryview) -> tuple[NDArray[np.int64], NDArray[n
     cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
     ends = ends - cr
     return starts, ends
-
-
-@njit(cache=True, nogil=True)
-def parse_rows(buf, delim, n_cells, slot_of, out):  # noqa: ANN001, ANN201
-    """Parse the rows of ``buf`` (uint8; each ends in ``\\n`` or ``\\r\\n``) into ``out[slot_of[c], row]`` (cell
-    ``c``'s slot, -1: not converted).  Returns the rows parsed, or ``-1 - offset`` of the byte it declines."""
-    n = buf.size
-    p = 0
-    row = 0
-    while p < n:
-        if buf[p] == 10 or buf[p] == 13:  # a blank line (or a bare CR)
-            return -1 - p
-        for c in range(n_cells):
-            s = slot_of[c]
-            start = p
-            if s < 0:
-                while p < n and buf[p] != delim and buf[p] != 10 and buf[p] != 13:
-                    p += 1
-            else:
-                neg = p < n and buf[p] == 45  # '-'
-                p += neg
-                k = 0
-                digits = 0
-                dec = -1  # decimals seen after a point (-1: no point)
-                while p < n:
-                    b = buf[p]
-                    if 48 <= b <= 57:
-                        k = k * 10 + (b - 48)
-                        digits += 1
-                        dec += dec >= 0
-                    elif b == 46 and dec < 0 and digits > 0:  # '.'
-                        dec = 0
-                    else:
-                        break
-                    p += 1
-                    if digits > 15:
-                        return -1 - p
-                if digits and dec != 0:
-                    v = k / POW10[max(dec, 0)]
-                    out[s, row] = -v if neg else v
-                elif p == start:  # empty, or NaN
-                    if p + 2 < n and buf[p] == 78 and buf[p + 1] == 97 and buf[p + 2] == 78:
-                        p += 3
-                    out[s, row] = np.nan
-                else:
-                    return -1 - start
-            # the cell ends here: at a delimiter before the next cell, at the line's end after the last
-            end = delim if c < n_cells - 1 else 10
-            if end == 10 and p < n and buf[p] == 13:
-                p += 1
-            if p >= n or buf[p] != end:
-                return -1 - p
-            p += 1
-        row += 1
-    return row

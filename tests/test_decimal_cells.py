@@ -1,4 +1,4 @@
-"""Property tests of the compiled decimal tokenizer (:func:`converters.xsens_mt_table.parse_rows`) against Python's
+"""Property tests of the compiled decimal tokenizer (:func:`toolkit.decimal_rows.parse_rows`) against Python's
 ``float()``: a plain decimal cell gives the very same double (bit for bit, ``-0.0`` included), ``NaN`` and
 empty cells NaN, and anything else (exponents, ``+``, words, too many digits, a wrong cell count, blank
 lines) is declined — never read as a wrong number — and then read by the general path like before."""
@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from converters.xsens_mt_header import read_header
-from converters.xsens_mt_table import MtTableReader, parse_rows
+from converters.xsens_mt_table import MtTableReader
+from toolkit.decimal_rows import parse_rows
 
 PLAIN = re.compile(r"-?[0-9]+(\.[0-9]+)?")
 
@@ -88,3 +89,22 @@ def _parses(cell: str) -> bool:
         return math.isfinite(float(cell)) and "." not in (cell[0], cell[-1]) and not cell.startswith(("-.", "+."))
     except ValueError:
         return False
+
+
+def test_a_chunk_of_shorter_rows_than_the_chunk_before(tmp_path, monkeypatch):
+    """The reader sizes a chunk's columns from the rows of the chunk before; a chunk of many more (shorter)
+    rows is parsed again with room for every line (by the tokenizer, not the general parse), same values."""
+    import converters.xsens_mt_table as table
+
+    calls = []
+    monkeypatch.setattr(table, "parse_rows", lambda *a: calls.append(a[-1].shape[1]) or parse_rows(*a))
+    monkeypatch.setattr(table.pacsv, "read_csv", None)  # (the general parse is not called)
+    path = tmp_path / "long_rows_00B42D4B.txt"
+    short, long = ["0\t1\t2"] * 300, ["-123456.123456789\t98765.4321\t0.000000001"] * 300
+    body = "".join(f"{i}\t{r}\n" for i, r in enumerate(long + short))
+    path.write_text("// Update Rate: 100.0Hz\nPacketCounter\tAcc_X\tAcc_Y\tAcc_Z\n" + body)
+    chunks = list(MtTableReader(read_header(path), chunk_bytes=1024))
+    assert sum(c.n for c in chunks) == 600 and len(calls) > len(chunks)  # a chunk was parsed twice
+    got = np.concatenate([c.columns["Acc_X"] for c in chunks])
+    np.testing.assert_array_equal(bits(got), bits(np.array([float(r.split("\t")[0]) for r in long + short])))
+    assert [c.first_line for c in chunks] == [3 + sum(c.n for c in chunks[:k]) for k in range(len(chunks))]
