@@ -250,8 +250,7 @@ def _clock(files: list[DotFile], synced: bool, options: ConvertOptions, warnings
 def _sensor_info(f: DotFile, used: set[str], det: tuple[str, float] | None, warnings: list[str]) -> SensorInfo:
     """One export's sensor: its name and placement from the file name prefix (``LFemur_20210820_...``) or the
     DeviceTag (made unique), its channels and what its header says."""
-    m = _FILE_RE.match(f.path.stem)
-    prefix = m.group("prefix") if m else ""
+    prefix = m.group("prefix") if (m := _FILE_RE.match(f.path.stem)) else ""
     tag = f.header.get("DeviceTag", "")
     placement = prefix if prefix and not re.fullmatch(r"[0-9A-Fa-f]{2}([-:][0-9A-Fa-f]{2}){5}", prefix) else ""
     base, by_tag = boundary.sensor_name(prefix or tag or f.path.stem, "dot"), boundary.sensor_name(tag, "")
