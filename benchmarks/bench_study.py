@@ -17,10 +17,11 @@ fresh copies of its inputs, each time as the command users run, in a child proce
 
 The three run ``repeats`` times, interleaved (serial, 1, 2, serial, 1, 2, ...) so that all see the same
 share of a busy machine; the median wall time counts and the spread (min-max) is reported.  CPU time is
-the command's process tree's (``wait4``: with a LocalCluster its worker processes too; a running cluster's
-workers are not its children, their CPU shows in the tasks' own figures).  Each command prints a line
-per task (wall and CPU inside the task, the worker's peak RSS) and ``N tasks in X s`` (the run after the
-cluster is up), from which the serial part is taken apart:
+the command's process tree's (``wait4``: with a LocalCluster its scheduler and worker processes too); a
+running cluster's processes are not its children, so theirs is read from ``/proc`` (psutil) before and
+after the command: the scheduler's, and the workers' (nanny and worker process), beside the tasks' own.
+Each command prints a line per task (wall and CPU inside the task, the worker's peak RSS) and ``N tasks in
+X s`` (the run after the cluster is up), from which the serial part is taken apart:
 
 * *start-up and shut-down* — the command's wall time minus its run phase (interpreter, imports, cluster);
 * *inside the tasks* — wall and CPU summed over the tasks;
@@ -134,12 +135,33 @@ def _stop(procs: list[subprocess.Popen]) -> None:
                 p.wait()
 
 
-def _one(src: Path, d: Path, args: list[str], recordings: int = RECORDINGS) -> dict[str, Any]:
-    """One ``study run`` as a child process: wall, CPU, run phase, per-task figures."""
+def _tree_cpu(procs: list[subprocess.Popen]) -> dict[str, float]:
+    """CPU seconds (user + system) so far of a running cluster's processes: the scheduler's, and the workers'
+    (each ``dask worker`` command, its nanny and its worker process)."""
+    import psutil
+
+    out = {"scheduler": 0.0, "workers": 0.0}
+    for i, p in enumerate(procs):
+        try:
+            root = psutil.Process(p.pid)
+            for q in [root, *root.children(recursive=True)]:
+                t = q.cpu_times()
+                out["scheduler" if i == 0 else "workers"] += t.user + t.system
+        except psutil.NoSuchProcess:
+            continue
+    return out
+
+
+def _one(src: Path, d: Path, args: list[str], recordings: int = RECORDINGS,
+         cluster: list[subprocess.Popen] | None = None) -> dict[str, Any]:
+    """One ``study run`` as a child process: wall, CPU, run phase, per-task figures; with ``cluster`` (the
+    running cluster's processes) their CPU time during the run too."""
     if d != src:
         _fresh(src, d)
     env = {**os.environ, "OMP_NUM_THREADS": "1"} if "--serial" in args else None  # one thread, as in a worker
+    before = _tree_cpu(cluster or [])
     r = run_child(GYROFREE + ["study", "run", str(d), "--no-dashboard", *args], env=env)
+    after = _tree_cpu(cluster or [])
     if r.returncode != 0:
         raise RuntimeError(f"study run {' '.join(args)} failed ({r.returncode}): {r.stdout[-2000:]} {r.stderr[-2000:]}")
     tasks = [m.groups() for m in map(_TASK.match, r.stdout.splitlines() + r.stderr.splitlines()) if m]
@@ -151,6 +173,8 @@ def _one(src: Path, d: Path, args: list[str], recordings: int = RECORDINGS) -> d
     outputs = _outputs(d)
     shutil.rmtree(d)
     return {"wall": r.wall, "cpu": r.cpu, "run": float(run[0][1]), "task wall": sum(float(t[3]) for t in tasks),
+            "scheduler cpu": after["scheduler"] - before["scheduler"],
+            "worker cpu": after["workers"] - before["workers"],
             "task cpu": sum(float(t[4]) for t in tasks), "rss": per, "outputs": outputs}
 
 
@@ -166,15 +190,17 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
                                            seed=3, estimators=("seed",)))
         sim_s = time.perf_counter() - t0
         variants = dict(LOCAL)
+        clusters: dict[str, list[subprocess.Popen]] = {}
         for n in (1, 2):
             address, ps = _cluster(tmp / f"cluster-{n}", n)
             procs += ps
             _one(_warm_study(src, tmp / f"warm-{n}"), tmp / f"warm-run-{n}", ["--scheduler", address], 1)
-            variants[f"running cluster, {n} worker{'s' if n > 1 else ''}"] = ["--scheduler", address]
+            name = f"running cluster, {n} worker{'s' if n > 1 else ''}"
+            variants[name], clusters[name] = ["--scheduler", address], ps
         runs: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
         for i in range(repeats):
             for name, args in variants.items():
-                runs[name].append(_one(src, tmp / f"run-{i}", args))
+                runs[name].append(_one(src, tmp / f"run-{i}", args, cluster=clusters.get(name)))
     finally:
         _stop(procs)
         shutil.rmtree(tmp, ignore_errors=True)
@@ -194,6 +220,8 @@ def run(hours: float = 1.0, repeats: int = 3) -> dict[str, Any]:
             "wall s (median)": med(name, "wall"),
             "wall s min-max": f"{min(walls):.2f}-{max(walls):.2f}",
             "CPU s (the command's processes)": med(name, "cpu"),
+            "CPU s: running scheduler": med(name, "scheduler cpu") if name in clusters else None,
+            "CPU s: running workers": med(name, "worker cpu") if name in clusters else None,
             "start-up + shut-down s": med(name, "wall") - med(name, "run"),
             "run phase s": med(name, "run"),
             "inside tasks: wall s": med(name, "task wall"),

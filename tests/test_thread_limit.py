@@ -34,6 +34,7 @@ with ArchiveWriter(out, RecordingInfo(subject="P1", start_ns=t0), [SensorInfo("S
                    chunk_size=64 * 1024) as w:
     for i in range(0, n, 500):
         w.write(ImuBlock("S1", t[i:i + 500], acc[i:i + 500], None, mag[i:i + 500]))
+    writing = {th.name.rstrip("_0123456789") for th in threading.enumerate()}  # the writer's, while it is open
 with Archive(out) as a:
     imu = a.read_imu("S1")
 assert np.array_equal(imu.t_ns, t) and np.array_equal(imu.acc, acc) and np.array_equal(imu.mag, mag)
@@ -43,7 +44,7 @@ try:
     print("no error")
 except UserError as e:
     print(e)
-print(sorted({th.name.rstrip("_0123456789") for th in threading.enumerate()}))
+print(sorted(writing | {th.name.rstrip("_0123456789") for th in threading.enumerate()}))
 """
 
 
@@ -80,6 +81,7 @@ def test_one_thread_gives_the_same_bytes_samples_and_crc_check(tmp_path: Path) -
     assert single[0] == threaded[0] and "CRC of the chunk's contents does not match" in single[0], single
     assert ast.literal_eval(single[1]) == ["MainThread"], single
     if len(os.sched_getaffinity(0)) > 1:  # the helpers exist where a second core does
-        assert any(n.startswith(("gyrofree-", "mcap-zstd")) for n in ast.literal_eval(threaded[1])), threaded
+        assert any(n.startswith(("gyrofree-", "mcap-zstd", "archive-encode")) for n in ast.literal_eval(threaded[1])), \
+            threaded
     with Archive(tmp_path / "single.mcap") as a:
         assert a.read_imu("S1").t_ns.size == 60_000 and np.isfinite(a.read_imu("S1").acc).all()

@@ -40,6 +40,7 @@ from toolkit.archive.stats import SensorStats
 from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 from toolkit.safe_output import INCOMPLETE_SUFFIX, Outputs, check_folder, check_output, incomplete_path
+from toolkit.thread_pool import available_cores
 
 __all__ = ["INCOMPLETE_SUFFIX", "ArchiveWriter", "SplitArchiveWriter", "check_output", "incomplete_path"]
 
@@ -145,7 +146,9 @@ class ArchiveWriter(_AllOrNothing):
         self._storage: dict[str, dict[str, dict[str, int]]] = {}
         self._synced_at = time.monotonic()
         self._closed = False
-        self._encoder = ThreadPoolExecutor(1, thread_name_prefix="archive-encode")
+        # At one core (OMP_NUM_THREADS=1, as in a Dask worker) the messages are encoded in line: a thread
+        # would only take the core from the caller, or from the worker next to it.
+        self._encoder = ThreadPoolExecutor(1, thread_name_prefix="archive-encode") if available_cores() > 1 else None
         self._encoding: deque[tuple[int, int, Future, list[str] | None, np.ndarray]] = deque()
         """Messages being encoded on the encoder thread: (channel, bound of their records' bytes, result, ...)."""
 
@@ -199,7 +202,7 @@ class ArchiveWriter(_AllOrNothing):
         group = self._channel_sensor[cid]
         bound += len(log_times) * (RECORD_PREFIX + MESSAGE_HEAD)
         held = sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
-        if held + bound < self._w.room(group):
+        if self._encoder is not None and held + bound < self._w.room(group):
             self._encoding.append((cid, bound, self._encoder.submit(encode), names, log_times))
             return
         self._add_encoded()
@@ -435,7 +438,8 @@ class ArchiveWriter(_AllOrNothing):
                 self._w.add_metadata(name, rec)
             self._w.finish()
             self._w = None
-            self._encoder.shutdown()
+            if self._encoder is not None:
+                self._encoder.shutdown()
             self._f.flush()
             os.fsync(self._f.fileno())
             self._f.close()
@@ -454,7 +458,8 @@ class ArchiveWriter(_AllOrNothing):
         if self._closed:
             return
         self._closed = True
-        self._encoder.shutdown(cancel_futures=True)
+        if self._encoder is not None:
+            self._encoder.shutdown(cancel_futures=True)
         self._encoding.clear()
         try:
             if self._w is not None:
