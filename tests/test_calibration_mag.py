@@ -1,5 +1,6 @@
 """Magnetometer calibration from the recording: known hard/soft-iron distortions of a hand-built rotation
-sequence are recovered to the noise level; too short / too still recordings warn and give none."""
+sequence are recovered to the noise level; too short / too still recordings warn and give none; a large norm
+gain is accepted even when the dip check misjudges, a small one is not."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS, recording
 
 from toolkit.calibration.mag import (
+    NORM_GAIN_WAIVES_DIP,
     MagCalibration,
     MagCalibrationFitter,
     MagCalibrationWarning,
@@ -135,4 +137,39 @@ def test_a_magnet_attached_half_way_is_no_single_calibration() -> None:
     assert cal is None
     # the robust fit takes the majority's (undisturbed) field as the ellipsoid: the identity, which changes
     # nothing, so the check refuses it
+    assert len(msgs) == 1 and "does not make the field more constant" in msgs[0]
+
+
+def _acc_following_the_distortion(acc: np.ndarray, m: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    """``acc`` turned, sample by sample, by the smallest rotation that takes the true field's direction to the
+    raw field's: its dip to the *raw* field is the true, constant one, so the dip check judges the raw field
+    perfectly constant and every correct fit worse (an accelerometer error that follows the distortion, as
+    linear acceleration did on BROAD 35 and 36)."""
+    x, y = m / np.linalg.norm(m, axis=1, keepdims=True), raw / np.linalg.norm(raw, axis=1, keepdims=True)
+    v, c = np.cross(x, y), np.einsum("ij,ij->i", x, y)
+    vx = np.zeros((v.shape[0], 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    vx -= vx.transpose(0, 2, 1)
+    return np.einsum("nij,nj->ni", np.eye(3) + vx + vx @ vx / (1.0 + c)[:, None, None], acc)
+
+
+def test_a_large_norm_gain_is_accepted_when_the_dip_check_misjudges() -> None:
+    noise = 0.003
+    b = np.array([0.0, 0.05, 0.2])
+    acc, raw, m = recording(30_000, np.eye(3), b, noise)
+    cal, msgs = _warned(lambda: fit_mag_calibration(_acc_following_the_distortion(acc, m, raw), raw, FS))
+    assert isinstance(cal, MagCalibration) and msgs == []
+    # the dip check says worse (the raw field's dip is the constant one here) ...
+    assert cal.dip_spread_before_deg < 0.01 < 5.0 < cal.dip_spread_after_deg
+    # ... but the norm's spread fell far below half (0.129 -> 0.002), and the fit is the exact answer
+    assert cal.norm_spread_after < NORM_GAIN_WAIVES_DIP * cal.norm_spread_before
+    np.testing.assert_allclose(cal.offset, b, atol=noise)
+    np.testing.assert_allclose(cal.soft_iron, np.eye(3), atol=2 * noise)
+
+
+def test_a_small_norm_gain_with_a_worse_dip_is_refused() -> None:
+    # a distortion at the noise level (norm spread 0.0032 -> 0.0020: not below half) cannot overrule the dip
+    acc, raw, m = recording(30_000, np.eye(3), np.array([0.0, 0.0, 0.004]), 0.003)
+    cal, msgs = _warned(lambda: fit_mag_calibration(_acc_following_the_distortion(acc, m, raw), raw, FS))
+    assert cal is None
     assert len(msgs) == 1 and "does not make the field more constant" in msgs[0]

@@ -26,7 +26,9 @@ started from a linear sphere fit; cells of a transient disturbance are outliers 
 **The check.**  An undisturbed field has a constant norm and a constant dip angle to gravity.  Over the
 cells, the robust spread (1.4826 · median absolute deviation) of the norm (relative to its median) and of
 the dip angle (quasi-static cells) is measured before and after the correction; the calibration is
-accepted only when both get smaller.  Otherwise, and when the recording is too short or too still to fit
+accepted only when both get smaller, or when the norm's spread falls below :data:`NORM_GAIN_WAIVES_DIP` of
+its raw value (a large distortion, which the norm measures directly; the dip measures the accelerometer's
+linear acceleration too).  Otherwise, and when the recording is too short or too still to fit
 (too few samples or cells, or field directions that span too little of the sphere), a
 :class:`MagCalibrationWarning` says why and no calibration is returned.
 """
@@ -68,6 +70,13 @@ MIN_SPREAD_SOFT = 0.2
 MIN_EXTENT = 0.25
 """Raw field points spread (RMS along their widest axis, relative to the median norm) above which a
 degenerate fit is not blamed on a still sensor."""
+NORM_GAIN_WAIVES_DIP = 0.5
+"""A fit that brings the norm's relative spread below this share of its raw value is accepted even when the
+dip's spread grows (the check, module docstring): a distortion that large is what the norm measures
+directly, while the dip over quasi-static cells measures the accelerometer too — in BROAD 35's and 36's
+magnet stretches (fast rotation) even the reference's exact field has a larger dip spread than the raw one
+(per sample 9.9° vs 8.3°, 9.3° vs 8.4°), and the refused fits were 3.0° and 3.5° from it against the raw
+field's 8.6° and 6.1° (docs/calibration.md)."""
 MAX_ANISOTROPY = 1.5
 """Largest ratio of the soft-iron matrix's eigenvalues believed (larger: fall back to hard iron only)."""
 COVERAGE_DIRECTIONS = 200
@@ -315,7 +324,8 @@ class MagCalibrationFitter:
         norm_after = _relative_spread(norms)
         dips = _dip_deg((ms - offset) @ soft.T, as_)
         dip_after = _robust_spread(dips)
-        if not (norm_after < norm_before and dip_after < dip_before):
+        large = norm_after < NORM_GAIN_WAIVES_DIP * norm_before
+        if not (norm_after < norm_before and (dip_after < dip_before or large)):
             self._fail(f"mag calibration: the fit does not make the field more constant (norm spread "
                        f"{norm_before:.4f} -> {norm_after:.4f}, dip spread {dip_before:.2f} -> {dip_after:.2f} deg); "
                        "left uncalibrated")
