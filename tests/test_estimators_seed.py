@@ -237,6 +237,26 @@ def test_long_call_pipelined_by_default() -> None:
                                   SeedFilter(10).quaternions(acc, mag, pipeline_block=0))
 
 
+@pytest.mark.parametrize("window", [1, 10, 37])
+def test_clean_path_gives_way_to_bad_rows(trial: dict[str, np.ndarray], window: int) -> None:
+    """The kernel's clean path (tried on every chunk whose window is finite) gives the states the history path
+    computes (``want_z`` forces it everywhere) bit for bit, whatever the bad rows of the chunk are: NaN in one
+    component, ±inf, a finite value whose square overflows, at the first and last sample of a chunk."""
+    n = 20 * 256
+    acc, mag = np.resize(trial["acc"], (n, 3)), np.resize(trial["mag"], (n, 3))
+    acc[3 * 256, 1] = np.nan
+    mag[5 * 256 - 1, 2] = np.inf
+    acc[7 * 256 + 100, 0] = -np.inf
+    acc[9 * 256 + 7] = 1e300
+    mag[11 * 256 + 30, 0] = 1e200
+    mag[13 * 256 + 3 : 13 * 256 + 60] = np.nan
+    acc[16 * 256 + 255, 2] = np.nan
+    _, x_clean = SeedFilter(window).step(acc, mag, want_z=False)
+    _, x_history = SeedFilter(window).step(acc, mag, want_z=True)
+    np.testing.assert_array_equal(x_clean, x_history)
+    assert np.isfinite(x_clean[4 * 256]).all() and np.isfinite(x_clean[-1]).all()
+
+
 def test_starts_after_leading_nan() -> None:
     acc = np.tile([0.0, 0.0, 9.81], (20, 1))
     mag = np.tile([0.0, 0.5, -0.8], (20, 1))

@@ -67,27 +67,35 @@ from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
 from toolkit.thread_pool import LazyThreadPool, available_cores, spare_cores
 
 
-@intrinsic
-def _prefetch_write(typingctx: Any, flat: Any, i: Any) -> Any:  # pragma: no cover - compiled
-    """Hint that element ``i`` of the 1-D array ``flat`` will be written soon (x86 ``prefetchw``): its cache
-    line is fetched for writing while other work runs, instead of stalling the store that needs it.  No
-    effect on any value; ``i`` may lie beyond the array (a prefetch never faults: the hint is dropped)."""
-    if not (isinstance(flat, types.Array) and flat.ndim == 1 and isinstance(i, types.Integer)):
-        return None
+def _prefetcher(write: int) -> Any:
+    """A compiled hint ``f(a, i)``: the cache line of ``a[i]`` (``i`` along the first axis, any layout) will be
+    read (``write`` 0: x86 ``prefetcht0``) or written (1: ``prefetchw``) soon, so that it is fetched while
+    other work runs instead of stalling the access that needs it.  No effect on any value; ``i`` may lie
+    beyond the array (a prefetch never faults: the hint is dropped)."""
 
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        item = context.get_abi_sizeof(context.get_data_type(signature.args[0].dtype))
-        off = builder.mul(context.cast(builder, args[1], signature.args[1], types.intp),
-                          context.get_constant(types.intp, item))
-        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
-        addr = builder.inttoptr(builder.add(builder.ptrtoint(ary.data, cgutils.intp_t), off), i8p)
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
-                                            "llvm.prefetch.p0")
-        builder.call(fn, [addr, i32(1), i32(3), i32(1)])  # write, keep in every cache level, data
-        return context.get_dummy_value()
+    @intrinsic
+    def prefetch(typingctx: Any, a: Any, i: Any) -> Any:  # pragma: no cover - compiled
+        if not (isinstance(a, types.Array) and isinstance(i, types.Integer)):
+            return None
 
-    return types.void(flat, i), codegen
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            stride = cgutils.unpack_tuple(builder, ary.strides, signature.args[0].ndim)[0]
+            off = builder.mul(context.cast(builder, args[1], signature.args[1], types.intp), stride)
+            i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+            addr = builder.inttoptr(builder.add(builder.ptrtoint(ary.data, cgutils.intp_t), off), i8p)
+            fn = builder.module.declare_intrinsic("llvm.prefetch", [i8p],
+                                                  ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]))
+            builder.call(fn, [addr, i32(write), i32(3), i32(1)])  # keep in every cache level; data
+            return context.get_dummy_value()
+
+        return types.void(a, i), codegen
+
+    return prefetch
+
+
+_prefetch_read = _prefetcher(0)
+_prefetch_write = _prefetcher(1)
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -196,16 +204,6 @@ def _history(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np.nda
             hacc[u, 0], hacc[u, 1], hacc[u, 2], hacc[u, 3] = ring[r, 3], ring[r, 4], ring[r, 5], ring_ok[r, 1]
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _all_finite(mag: np.ndarray, acc: np.ndarray, k0: int, k1: int) -> bool:  # pragma: no cover - compiled
-    """Whether rows ``k0 … k1 − 1`` of ``mag`` and ``acc`` are all finite."""
-    ok = True
-    for k in range(k0, k1):
-        ok &= (mag[k, 0] * 0.0 + mag[k, 1] * 0.0 + mag[k, 2] * 0.0
-               + acc[k, 0] * 0.0 + acc[k, 1] * 0.0 + acc[k, 2] * 0.0) == 0.0
-    return ok
-
-
 CHUNK = 256
 """Samples the kernel handles per pass (its scratch arrays stay in the L1 cache)."""
 
@@ -260,10 +258,13 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     ``R = | ‖z‖ − nominal |``, the Kalman recursions) and the frame and quaternion (vectorised into
     per-component scratch rows, then interleaved into the output).  A chunk whose rows and window are all
     finite, with both states started, is filtered straight from the input: the window's counts stay W and
-    every R exists.  Any other chunk first copies its window's rows, zeros where missing, into a history
-    (the first W rows of a block from ``ring``) and keeps the counts.  Both do the same operations on the
-    same values, so the result depends neither on which one ran nor on the chunking nor on the blocks the
-    caller feeds.
+    every R exists.  (It is tried whenever the counts say the W rows before it are finite and both states
+    have started; a row of its own that is not finite shows as an R that is not, and the chunk starts again
+    on the other path.)  Any other chunk first copies its window's rows, zeros where missing, into a
+    history (the first W rows of a block from ``ring``) and keeps the counts.  Both do the same operations
+    on the same values, so the result depends neither on which one ran nor on the chunking nor on the
+    blocks the caller feeds.  Both prefetch the output a chunk ahead for writing; the first also the input
+    two chunks ahead.
     """
     w = ring.shape[0]
     n = mag.shape[0]
@@ -297,17 +298,23 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
     for c0 in range(0, n, CHUNK):
         c = min(CHUNK, n - c0)
         x = xp_out[c0 // CHUNK] if want_xp else scratch
-        lean = (not want_z and c0 >= w and cm == w and ca == w and hm != 0.0 and ha != 0.0
-                and _all_finite(mag, acc, c0 - w, c0 + c))
-        if lean:
+        lean = False
+        if not want_z and c0 >= w and cm == w and ca == w and hm != 0.0 and ha != 0.0:
+            # the W rows before the chunk are finite (the counts say so): filter it straight from the input
+            # unless one of its own rows is not (then R is not finite at that sample: start again below)
             if cm != cm_inv:
                 cm_inv, icm = cm, 1.0 / cm
             if ca != ca_inv:
                 ca_inv, ica = ca, 1.0 / ca
+            before = (sm0, sm1, sm2, cm, sa0, sa1, sa2, ca, tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca,
+                      xm0, xm1, xm2, xa0, xa1, xa2, pm, pa, phase)
+            lean = True
             for j in range(c):
                 k = numba.uint64(c0 + j)  # unsigned indices: no negative-index wraparound to compute
                 o = numba.uint64(c0 + j - w)
                 _prefetch_write(ahead, (k + CHUNK) * per)
+                _prefetch_read(mag, k + 2 * CHUNK)  # the input two chunks ahead
+                _prefetch_read(acc, k + 2 * CHUNK)
                 vm0, vm1, vm2, va0, va1, va2 = mag[k, 0], mag[k, 1], mag[k, 2], acc[k, 0], acc[k, 1], acc[k, 2]
                 sm0, sm1, sm2 = sm0 + (vm0 - mag[o, 0]), sm1 + (vm1 - mag[o, 1]), sm2 + (vm2 - mag[o, 2])
                 sa0, sa1, sa2 = sa0 + (va0 - acc[o, 0]), sa1 + (va1 - acc[o, 1]), sa2 + (va2 - acc[o, 2])
@@ -321,11 +328,20 @@ def _seed_kernel(mag: np.ndarray, acc: np.ndarray, ring: np.ndarray, ring_ok: np
                 zm0, zm1, zm2, za0, za1, za2 = sm0 * icm, sm1 * icm, sm2 * icm, sa0 * ica, sa1 * ica, sa2 * ica
                 rm = abs(np.sqrt(zm0 * zm0 + zm1 * zm1 + zm2 * zm2) - field)
                 ra = abs(np.sqrt(za0 * za0 + za1 * za1 + za2 * za2) - g)
+                # A NaN or infinite value in this row makes its window sum, hence z and R, NaN or infinite
+                # (the rows before it are finite, so nothing else is); so R finite at every sample means
+                # finite rows, where this path computes what the history path does.
+                if not rm + ra < np.inf:
+                    lean = False
+                    break
                 xm0, xm1, xm2, pm = _kalman_update(xm0, xm1, xm2, pm, zm0, zm1, zm2, rm, q)
                 xa0, xa1, xa2, pa = _kalman_update(xa0, xa1, xa2, pa, za0, za1, za2, ra, q)
                 x[0, j], x[1, j], x[2, j], x[3, j], x[4, j], x[5, j] = xm0, xm1, xm2, xa0, xa1, xa2
                 x[6, j] = 1.0
-        else:
+            if not lean:
+                (sm0, sm1, sm2, cm, sa0, sa1, sa2, ca, tm0, tm1, tm2, tcm, ta0, ta1, ta2, tca,
+                 xm0, xm1, xm2, xa0, xa1, xa2, pm, pa, phase) = before  # the history path redoes the chunk
+        if not lean:
             _history(mag, acc, ring, ring_ok, c0 - w, c0 + c, hmag, hacc)
             for j in range(c):
                 i = w + j  # this sample's history row; row j is the one that leaves the window
