@@ -111,6 +111,29 @@ def test_values_no_quantum_fits_are_stored_as_lossless_float(values: list[float]
         assert blocks_v2.decimals_of(v, 9) >= 0
 
 
+@settings(max_examples=150, deadline=None)
+@given(limits=st.lists(st.sampled_from([blocks_v2.EXACT, 0, 3, 7, 9, 12, 15]), min_size=1, max_size=9),
+       scale=st.sampled_from([1e-9, 1.0, 1e3, 1e7, 1e12, 1e300]), steps=st.integers(1, 10**12),
+       cuts=st.lists(st.integers(1, 199), max_size=6), seed=st.integers(0, 2**32 - 1),
+       odd=st.sampled_from([None, np.nan, np.inf, -0.0, 2.0**60]))
+def test_message_bounds_bound_every_message(limits: list[int], scale: float, steps: int, cuts: list[int], seed: int,
+                                            odd: float | None) -> None:
+    """The writer defers a message to its encoder thread by :func:`blocks_v2.message_bounds`: it is never less
+    than the message's bytes (whatever the values, quanta, time steps and message cuts)."""
+    rng = np.random.default_rng(seed)
+    n = 200
+    t = 1_700_000_000 * 10**9 + np.cumsum(rng.integers(1, steps + 1, n))
+    with np.errstate(over="ignore"):  # (1e300 rounded to decimals: inf, a value like any other here)
+        cols = [(2 + c, np.round(rng.normal(size=n) * scale, int(rng.integers(0, 10)))) for c in range(len(limits))]
+    if odd is not None:
+        cols[0][1][int(rng.integers(0, n))] = odd
+    starts = np.array(sorted({0, n, *cuts}), dtype=np.int64)
+    head = wire.encode_string(1, "s")
+    payloads, offsets, _ = blocks_v2.encode_payloads(head, t, cols, limits, 1, starts)
+    bounds = blocks_v2.message_bounds(len(head), t, cols, limits, starts)
+    assert np.all(np.diff(offsets) <= bounds)
+
+
 def test_negative_zero_and_nan_keep_their_bits() -> None:
     v = np.array([1.5, -0.0, 2.25])  # exact: -0.0 has no scaled integer of its own
     got, data = _encode_decode(v, blocks_v2.EXACT)

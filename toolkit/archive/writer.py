@@ -143,7 +143,8 @@ class ArchiveWriter(_AllOrNothing):
         self._src_layout: dict[str, int] = {}
         self._tf_prefix: dict[str, bytes] = {}
         self._stage: dict[int, _Stage | None] = {}
-        self._storage: dict[str, dict[str, dict[str, int]]] = {}
+        self._storage: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
+        """Per sensor and column names: the values stored with each number of decimals (or as float64)."""
         self._synced_at = time.monotonic()
         self._closed = False
         # At one core (OMP_NUM_THREADS=1, as in a Dask worker) the messages are encoded in line: a thread
@@ -187,26 +188,47 @@ class ArchiveWriter(_AllOrNothing):
             stats = self._stats.get(self._channel_sensor[cid])
             if stats is not None and span > stats.max_block_ns:
                 stats.max_block_ns = span  # readers widen time windows by the longest message
-            args = (head, t[a:z].copy(), [(f, v[a:z].copy()) for f, v in cols], limits, time_field, st - a)
-            self._encode(cid, blocks_v2.payload_bound(len(head), z - a, len(cols), j - i),
-                         lambda args=args: blocks_v2.encode_payloads(*args), names, t[st[:-1]])
+            bound = blocks_v2.payload_bound(len(head), z - a, len(cols), j - i) + (j - i) * (RECORD_PREFIX +
+                                                                                             MESSAGE_HEAD)
+            k, held = self._deferrable(cid, j - i, bound,
+                                       lambda a=a, z=z, st=st: blocks_v2.message_bounds(
+                                           len(head), t[a:z], [(f, v[a:z]) for f, v in cols], limits, st - a))
+            for lo, hi, defer in ((i, i + k, held), (i + k, j, 0)):  # the first k on the encoder thread, the rest
+                if hi > lo:                                          # here meanwhile
+                    a, z, st = int(starts[lo]), int(starts[hi]), starts[lo : hi + 1]
+                    args = (head, t[a:z].copy(), [(f, v[a:z].copy()) for f, v in cols], limits, time_field, st - a)
+                    self._encode(cid, defer, lambda args=args: blocks_v2.encode_payloads(*args), names, t[st[:-1]])
             i = j
 
-    def _encode(self, cid: int, bound: int, encode: Callable[[], tuple], names: list[str] | None,
+    def _deferrable(self, cid: int, n: int, bound: int, bounds: Callable[[], np.ndarray]) -> tuple[int, int]:
+        """How many of the next ``n`` messages of channel ``cid`` may be encoded on the encoder thread while the
+        caller goes on, and at most their records' bytes: those whose records cannot fill their chunk.  ``bound``
+        is at most the records' bytes of all ``n``, ``bounds()`` at most each payload's, more closely (asked for
+        only when ``bound`` does not fit; none without an encoder thread).  A full chunk closes every chunk after
+        the blocks held are flushed into them, so it must happen exactly where a writer encoding in line would
+        have it."""
+        if self._encoder is None:
+            return 0, 0
+        group = self._channel_sensor[cid]
+        room = self._w.room(group) - sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
+        if bound < room:
+            return n, bound
+        each = np.cumsum(bounds() + RECORD_PREFIX + MESSAGE_HEAD)
+        k = int(np.searchsorted(each, room))  # each[k - 1] < room
+        return k, int(each[k - 1]) if k else 0
+
+    def _encode(self, cid: int, defer: int, encode: Callable[[], tuple], names: list[str] | None,
                 log_times: np.ndarray) -> None:
         """Add the messages ``encode()`` returns as ``(payloads, offsets, storage counts or None)``: encoded on
-        the encoder thread while the caller goes on, their records added in order before anything else
-        reaches the MCAP writer — when those records cannot fill their chunk (``bound``: at most their
-        bytes).  A full chunk closes every chunk after the blocks held are flushed into them, so it must
-        happen exactly where a writer encoding in line would have it; then everything is added at once."""
-        group = self._channel_sensor[cid]
-        bound += len(log_times) * (RECORD_PREFIX + MESSAGE_HEAD)
-        held = sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
-        if self._encoder is not None and held + bound < self._w.room(group):
-            self._encoding.append((cid, bound, self._encoder.submit(encode), names, log_times))
+        the encoder thread when ``defer`` (at most their records' bytes, which :meth:`_deferrable` allowed),
+        their records added in order before anything else reaches the MCAP writer; else encoded here (while
+        the encoder thread works on what it was given) and added after those."""
+        if defer and self._encoder is not None:
+            self._encoding.append((cid, defer, self._encoder.submit(encode), names, log_times))
             return
+        result = encode()
         self._add_encoded()
-        self._add_result(cid, encode(), names, log_times)
+        self._add_result(cid, result, names, log_times)
 
     def _add_encoded(self) -> None:
         """Add the records of the messages being encoded, in the order they were written."""
@@ -221,13 +243,12 @@ class ArchiveWriter(_AllOrNothing):
         self._add_payloads(cid, payloads, offsets, log_times)
 
     def _note_storage(self, sensor: str, names: list[str], used: np.ndarray) -> None:
-        """Count, per sensor and channel, the values stored with each number of decimals (or as float64)."""
-        mine = self._storage.setdefault(sensor, {})
-        for name, row in zip(names, used, strict=True):
-            hist = mine.setdefault(name, {})
-            for d in np.flatnonzero(row):
-                key = "float64" if d == blocks_v2.MAX_DECIMALS + 1 else str(int(d))
-                hist[key] = hist.get(key, 0) + int(row[d])
+        """Count, per sensor and column, the values stored with each number of decimals (or as float64)."""
+        key = (sensor, tuple(names))
+        if (counts := self._storage.get(key)) is None:
+            self._storage[key] = used.copy()
+        else:
+            counts += used
 
     def _add_payloads(self, cid: int, payloads: np.ndarray, offsets: np.ndarray, log_times: np.ndarray) -> None:
         """Frame ready message payloads of one channel as MCAP Message records (next sequence numbers)."""
@@ -374,7 +395,9 @@ class ArchiveWriter(_AllOrNothing):
         payloads, offsets, times, nxt = encode_previews(t, b.q, nxt, self._tf_period, prefix)
         self._tf_next[key] = nxt
         if len(times):
-            self._encode(cid, int(offsets[-1] - offsets[0]), lambda: (payloads, offsets, None), None, times)
+            k, held = self._deferrable(cid, len(times), int(offsets[-1] - offsets[0]) + len(times) * (
+                RECORD_PREFIX + MESSAGE_HEAD), lambda: np.diff(offsets))
+            self._encode(cid, held if k == len(times) else 0, lambda: (payloads, offsets, None), None, times)
 
     def _write_events(self, b: EventBlock) -> None:
         topics.check_name(b.track, "event track")
@@ -416,12 +439,18 @@ class ArchiveWriter(_AllOrNothing):
         """Per sensor: what :class:`SensorStats` measured, and ``storage``: per channel, how many values were
         stored with each number of decimals (``"6"``) or as ``"float64"``."""
         self._add_encoded()
+        storage: dict[str, dict[str, dict[str, int]]] = {}
+        for (sensor, names), counts in self._storage.items():
+            for name, row in zip(names, counts, strict=True):
+                hist = storage.setdefault(sensor, {}).setdefault(name, {})
+                for d in np.flatnonzero(row):
+                    key = "float64" if d == blocks_v2.MAX_DECIMALS + 1 else str(int(d))
+                    hist[key] = hist.get(key, 0) + int(row[d])
         out = {}
         for name, st in self._stats.items():
             d = st.as_dict()
-            storage = self._storage.get(name)
-            if storage:
-                d["storage"] = {ch: dict(sorted(h.items())) for ch, h in sorted(storage.items())}
+            if mine := storage.get(name):
+                d["storage"] = {ch: dict(sorted(h.items())) for ch, h in sorted(mine.items())}
             out[name] = d
         return out
 

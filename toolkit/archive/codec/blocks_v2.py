@@ -217,6 +217,21 @@ def payload_bound(head_bytes: int, n: int, n_columns: int, n_messages: int) -> i
     return n_messages * (head_bytes + (1 + n_columns) * 24) + 10 * n * (1 + n_columns)
 
 
+def message_bounds(head_bytes: int, t_ns: NDArray[np.int64], columns: list[tuple[int, NDArray[np.float64]]],
+                   limits: list[int], starts: NDArray[np.int64]) -> NDArray[np.int64]:
+    """At most the bytes of each message :func:`encode_payloads` makes of the same arguments, from the values
+    (tighter than :func:`payload_bound`): a value takes at most 8 bytes (a scaled integer is below 2^53, so a
+    residual of either predictor is below 2^55; a float64 8), fewer in a column of finite values rounded to its
+    quantum (every residual is at most 4·(max|v|·10^limit + 1)); a time after the message's first at most the
+    varint of 4× the largest step."""
+    steps = np.diff(t_ns)
+    per_sample = (int(np.max(np.abs(steps))) * 4).bit_length() // 7 + 1 if steps.size else 1
+    for (_, v), lim in zip(columns, limits, strict=True):
+        top = float(np.max(np.abs(v))) * 10.0**lim + 1.0 if lim >= 0 and v.size and np.all(np.isfinite(v)) else TWO53
+        per_sample += min(8, int(8.0 * top + 1.0).bit_length() // 7 + 1) if top < TWO53 else 8
+    return head_bytes + (1 + len(columns)) * 24 + 10 + per_sample * np.diff(starts)
+
+
 def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[int, NDArray[np.float64]]],
                     limits: list[int], time_field: int,
                     starts: NDArray[np.int64]) -> tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64]]:
