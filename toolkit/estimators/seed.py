@@ -232,6 +232,11 @@ def _frame_kernel(xp: np.ndarray, n: int, q_out: np.ndarray) -> None:  # pragma:
     another thread can run it while the kernel filters the next block."""
     qs = np.empty((4, CHUNK))
     for c0 in range(0, n, CHUNK):
+        if c0 + CHUNK < n:  # the next chunk's states (written on another core), fetched meanwhile
+            ahead = xp[c0 // CHUNK + 1]
+            for r in range(7):
+                for j in range(0, CHUNK, 8):
+                    _prefetch_read(ahead[r], j)
         _chunk_quaternions(xp[c0 // CHUNK], 0, min(CHUNK, n - c0), qs, q_out, c0)
 
 
