@@ -1,5 +1,7 @@
 """error_angles takes |w| and |z| of the error quaternion without forming it whole: the same bits as the
-angles computed from :func:`error_quaternion` (hypothesis, any floats including NaN, inf and 1e300)."""
+angles computed from :func:`error_quaternion` (hypothesis: any finite floats, ±inf, 1e300, subnormals, and
+NaN of either sign). NaNs carrying payloads are left out: nothing in gyrofree makes them, and which of two
+payloads numpy's vector loops keep differs between their bodies and tails."""
 
 from __future__ import annotations
 
@@ -13,8 +15,8 @@ from hypothesis.extra import numpy as hnp
 from toolkit.metrics.orientation_error import error_angles, error_quaternion
 
 ANY_FLOAT = st.one_of(st.sampled_from([0.0, -0.0, math.nan, -math.nan, math.inf, -math.inf, 1e300, -1e300,
-                                       5e-324, 1.0]), st.floats(width=64), st.floats(-1, 1))
-PAIRS = st.integers(0, 12).flatmap(lambda n: st.tuples(hnp.arrays(np.float64, (n, 4), elements=ANY_FLOAT),
+                                       5e-324, 1.0]), st.floats(width=64, allow_nan=False), st.floats(-1, 1))
+PAIRS = st.integers(0, 40).flatmap(lambda n: st.tuples(hnp.arrays(np.float64, (n, 4), elements=ANY_FLOAT),
                                                        hnp.arrays(np.float64, (n, 4), elements=ANY_FLOAT)))
 
 

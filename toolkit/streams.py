@@ -116,11 +116,11 @@ def _join_orientation(parts: list[OrientationBlock]) -> OrientationBlock:
                             np.concatenate([p.q for p in parts]))
 
 
-def _common(ta: NDArray[np.int64], tb: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.intp],
-                                                                    NDArray[np.intp]]:
+def _common(ta: NDArray[np.int64], tb: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.intp] | slice,
+                                                                    NDArray[np.intp] | slice]:
+    """The times both carry and where they are in each: indices, or every row (a slice) when equal."""
     if ta.size == tb.size and np.array_equal(ta, tb):  # the usual case: an estimate at every IMU sample time
-        idx = np.arange(ta.size)
-        return ta, idx, idx
+        return ta, slice(None), slice(None)  # no gather: the batch is copied once, where it is concatenated
     t, ia, ib = np.intersect1d(ta, tb, assume_unique=True, return_indices=True)
     return t.astype(np.int64), ia, ib
 
