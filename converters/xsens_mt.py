@@ -31,6 +31,7 @@ from converters import xsens_mt_header as hdr
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
+from toolkit.conventions_kernel import cells_to_quat_rows
 from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo, SourceFile
 
@@ -92,14 +93,13 @@ def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str) -> NDArray
     say which); ``euler``: Roll Pitch Yaw in degrees, ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``.  Rows with a NaN
     stay NaN; a matrix whose determinant is not 1 (within 0.05: not a rotation, e.g. all zeros) gives NaN.
     """
-    v = np.stack([columns[c] for c in hdr.KNOWN_GROUPS[kind]], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):  # NaN and all-zero rows become NaN
-        if kind == "quat":
+    v = None if kind == "mat" else np.stack([columns[c] for c in hdr.KNOWN_GROUPS[kind]], axis=1)
+    if kind == "quat":
+        with np.errstate(invalid="ignore", divide="ignore"):  # NaN and all-zero rows become NaN
             return cv.quat_normalize(v)
-        r = v.reshape(-1, 3, 3).transpose(0, 2, 1) if kind == "mat" else cv.euler_zyx_to_matrix(*np.radians(v).T)
-        det = np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2]))  # by cofactors, vectorised
-        q = cv.matrix_to_quat(r)
-    q[~(np.abs(det - 1.0) < 0.05)] = np.nan
+    r = None if v is None else cv.euler_zyx_to_matrix(*np.radians(v).T)
+    cells = tuple(columns[f"Mat[{i + 1}][{j + 1}]"] if r is None else r[:, i, j] for j in range(3) for i in range(3))
+    cells_to_quat_rows(cells, q := np.empty((cells[0].size, 4)))  # with the determinant check
     return q
 
 

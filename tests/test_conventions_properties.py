@@ -141,6 +141,29 @@ def test_matrix_to_quat_keeps_nan_rows_nan():
     assert np.all(np.isnan(q[1]))
 
 
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), odd=st.sampled_from(["none", "zeros", "nan", "scaled", "reflection"]))
+def test_cells_to_quat_rows_equals_the_stacked_numpy_path(seed, odd):
+    """The xsens-mt converter's matrix columns to quaternions without stacking: bit for bit the quaternions of
+    ``matrix_to_quat`` on the stacked matrices, NaN exactly where the cofactor determinant is not within 0.05
+    of 1 (the numpy formula it replaced)."""
+    from toolkit.conventions_kernel import cells_to_quat_rows
+
+    rng = np.random.default_rng(seed)
+    q0 = rng.normal(size=(300, 4))
+    r = cv.quat_to_matrix(q0 / np.linalg.norm(q0, axis=1, keepdims=True))
+    rows = rng.integers(0, 300, 30)
+    scaled = r[rows] * 1.01 ** rng.integers(-2, 3, (30, 1, 1))  # determinants 0.94 to 1.06: both sides of 0.05
+    r[rows] = {"none": r[rows], "zeros": 0.0, "nan": np.nan, "scaled": scaled, "reflection": -r[rows]}[odd]
+    r = np.round(r, 6)  # as printed
+    got = np.empty((300, 4))
+    cells_to_quat_rows(tuple(np.ascontiguousarray(r[:, i, j]) for j in range(3) for i in range(3)), got)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        want = cv.matrix_to_quat(r)
+        want[~(np.abs(np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2])) - 1.0) < 0.05)] = np.nan
+    assert got.view(np.int64).tolist() == want.view(np.int64).tolist()
+
+
 # -- Euler ZYX ---------------------------------------------------------------------------------------------
 
 

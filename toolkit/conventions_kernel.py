@@ -8,31 +8,55 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _quat_of(a00, a01, a02, a10, a11, a12, a20, a21, a22):  # noqa: ANN001, ANN202
+    """The unit quaternion ``(w, x, y, z)``, ``w >= 0``, of one rotation matrix by Shepperd's method (the largest
+    of ``tr``, ``a00``, ``a11``, ``a22``; NaN never the largest), renormalised."""
+    tr = a00 + a11 + a22
+    best, k = -np.inf, 0
+    for j, c in enumerate((tr, a00, a11, a22)):
+        if c > best:  # the first of equal largest, as numpy's argmax
+            best, k = c, j
+    if k == 0:
+        s = np.sqrt(1.0 + tr) * 2.0
+        w, x, y, z = 0.25 * s, (a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s
+    elif k == 1:
+        s = np.sqrt(1.0 + a00 - a11 - a22) * 2.0
+        w, x, y, z = (a21 - a12) / s, 0.25 * s, (a01 + a10) / s, (a02 + a20) / s
+    elif k == 2:
+        s = np.sqrt(1.0 + a11 - a00 - a22) * 2.0
+        w, x, y, z = (a02 - a20) / s, (a01 + a10) / s, 0.25 * s, (a12 + a21) / s
+    else:
+        s = np.sqrt(1.0 + a22 - a00 - a11) * 2.0
+        w, x, y, z = (a10 - a01) / s, (a02 + a20) / s, (a12 + a21) / s, 0.25 * s
+    n = np.sqrt(w * w + x * x + y * y + z * z)  # numpy's norm sums the four squares in this order
+    w, x, y, z = w / n, x / n, y / n, z / n
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    return w, x, y, z
+
+
 @njit(cache=True, nogil=True)
 def matrix_to_quat_rows(m, out):  # noqa: ANN001, ANN201
-    """``out[i]`` = the unit quaternion ``(w, x, y, z)``, ``w >= 0``, of the rotation matrix ``m[i]`` (n, 3, 3) by
-    Shepperd's method (the largest of ``tr``, ``m00``, ``m11``, ``m22``; NaN never the largest), renormalised."""
+    """``out[i]`` = the unit quaternion ``(w, x, y, z)``, ``w >= 0``, of the rotation matrix ``m[i]`` (n, 3, 3)
+    (:func:`_quat_of`)."""
     for i in range(m.shape[0]):
         a = m[i]
-        tr = a[0, 0] + a[1, 1] + a[2, 2]
-        best, k = -np.inf, 0
-        for j, c in enumerate((tr, a[0, 0], a[1, 1], a[2, 2])):
-            if c > best:  # the first of equal largest, as numpy's argmax
-                best, k = c, j
-        if k == 0:
-            s = np.sqrt(1.0 + tr) * 2.0
-            w, x, y, z = 0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s
-        elif k == 1:
-            s = np.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2]) * 2.0
-            w, x, y, z = (a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s
-        elif k == 2:
-            s = np.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2]) * 2.0
-            w, x, y, z = (a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _quat_of(a[0, 0], a[0, 1], a[0, 2], a[1, 0], a[1, 1], a[1, 2],
+                                                              a[2, 0], a[2, 1], a[2, 2])
+
+
+@njit(cache=True, nogil=True)
+def cells_to_quat_rows(cells, out):  # noqa: ANN001, ANN201
+    """:func:`matrix_to_quat_rows` of the matrices whose element ``(i, j)`` is ``cells[3 * j + i][row]`` (nine
+    (n,) columns, as text exports list them), without stacking them; NaN where the determinant (by cofactors)
+    is not within 0.05 of 1: not a rotation (all zeros, a NaN)."""
+    c00, c10, c20, c01, c11, c21, c02, c12, c22 = cells
+    for r in range(out.shape[0]):
+        a00, a10, a20, a01, a11, a21, a02, a12, a22 = (c00[r], c10[r], c20[r], c01[r], c11[r], c21[r], c02[r],
+                                                       c12[r], c22[r])
+        det = a00 * (a11 * a22 - a12 * a21) + a01 * (a12 * a20 - a10 * a22) + a02 * (a10 * a21 - a11 * a20)
+        if abs(det - 1.0) < 0.05:
+            out[r, 0], out[r, 1], out[r, 2], out[r, 3] = _quat_of(a00, a01, a02, a10, a11, a12, a20, a21, a22)
         else:
-            s = np.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1]) * 2.0
-            w, x, y, z = (a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s
-        n = np.sqrt(w * w + x * x + y * y + z * z)  # numpy's norm sums the four squares in this order
-        w, x, y, z = w / n, x / n, y / n, z / n
-        if w < 0.0:
-            w, x, y, z = -w, -x, -y, -z
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = w, x, y, z
+            out[r] = np.nan
