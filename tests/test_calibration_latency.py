@@ -114,11 +114,15 @@ def test_a_misalignment_is_estimated_and_reported_but_not_applied_by_default() -
     assert "mag alignment (+1.4" in describe(cal) and "reported only" in describe(cal)
 
 
-def test_no_delay_gives_none() -> None:
+def test_no_delay_gives_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(latency, "APPLY_ROTATION", True)  # no misalignment: none applied, even with it on
     acc, raw, _ = delayed(0.0)
     cal = _fit(acc, raw)
     assert cal.delay is not None and cal.delay.delay_s == 0.0
-    assert cal.delay.rotation is None and "not corrected" in cal.delay.rotation_reason
+    d = cal.delay
+    assert d.rotation is None and d.rotation_reason.endswith("; not corrected")
+    assert "reported only" not in d.rotation_reason  # refused by its own tests (here: the cross-validation)
+    assert np.degrees(np.linalg.norm(d.rotation_estimate_rad)) < 0.05
     assert abs(cal.delay.estimate_s) < 3 * cal.delay.se_s + 1e-3 and "not distinguishable from 0" in cal.delay.reason
     t = T0 + np.arange(N, dtype=np.int64) * 10_000_000
     np.testing.assert_array_equal(cal.apply(t, raw), cal.correct(t, raw))
