@@ -5,9 +5,9 @@ Data: the bundled OpenSim trial's ``00B4227B`` export (Xsens MTw, 100 Hz, tab-se
 65,536), so the file is a long real export.  Measured side by side, interleaved, best of ``repeats``:
 
 * ``gyrofree convert`` — :func:`toolkit.pipeline.convert`: parse (once, on a worker thread: the compiled
-  tokenizer of ``converters/xsens_mt_table.py``, the needed columns only), detect the heading, convert the
-  orientation, hash the source, write the archive (encoded on a worker thread, compressed on another) —
-  what the command does;
+  tokenizer ``toolkit/decimal_rows.py``, the needed columns only), detect the heading, convert the
+  orientation, hash the source (on a thread of its own), write the archive (encoded on a worker thread,
+  compressed on another) — what the command does;
 * ``converter only`` — the converter's block stream consumed without writing;
 * ``pyarrow.csv.read_csv`` — the whole file into an Arrow table, nothing else (the practical limit of a
   parse; it holds the whole file in memory, which conversion must not).
