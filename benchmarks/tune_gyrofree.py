@@ -50,7 +50,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
                         "35_disturbed_attached_magnet_4cm", "36_disturbed_attached_magnet_5cm"),
 }
 TUNED = ("qw", "qw_par", "tau_w_s", "sigma_acc", "k_lin", "tau_lin_s", "acc_gate", "sigma_mag", "mag_norm_tol",
-         "mag_gate", "mag_cut")
+         "mag_gate", "mag_cut", "lin_dip")
 FIXED = ("mag_dip_tol_deg",)
 """Parameters held at :data:`START`, not searched.  The dip tolerance: tuned on the calibrated BROAD trials it
 rises to 26°, because BROAD's magnetometer lags its accelerometer by ~5 samples and the dip measured during
@@ -59,7 +59,8 @@ synthetic data) pulls the heading 105° off, against 14° at 5°.  An undisturbe
 constant to a few degrees (BROAD's slow trials: robust spread 2–4°), so the tolerance stays at 5°."""
 START: dict[str, float] = {"qw": 1000.0, "qw_par": 0.01, "tau_w_s": 1.0, "sigma_acc": 0.05, "k_lin": 1.0,
                            "tau_lin_s": 2.0, "acc_gate": 0.0, "sigma_mag": 0.02, "mag_norm_tol": 0.05,
-                           "mag_dip_tol_deg": 5.0, "mag_gate": 3.0, "mag_cut": 3.0}
+                           "mag_dip_tol_deg": 5.0, "mag_gate": 3.0, "mag_cut": 3.0,
+                           "lin_dip": 1.0}
 """Where every search starts: round values picked by hand while the model was built (fixed here, so that
 no fold starts from a point tuned on its held-out group)."""
 ROUNDS = ((1 / 3, 3.0), (1 / math.sqrt(3), math.sqrt(3)))

@@ -116,9 +116,12 @@ def test_pure_translation_keeps_the_orientation() -> None:
     err = _deg(q[moving], q_true[moving])
     triad = _deg(acc_mag_quaternion(acc, mag)[moving], q_true[moving])
     assert np.sqrt(np.mean(triad**2)) > 25.0  # the raw frame is far off
-    # measured 1.25° with the shipped defaults (qw_par 0.052, chosen on BROAD with the calibration in the
-    # loop: rotation about the field direction is let through more freely), 0.45° with qw_par 0.0058
-    assert np.max(err) < 1.5
+    # measured with the shipped defaults (linear-acceleration level from the norm and the dip, lin_dip 1,
+    # sigma_acc 0.029): peak 0.58° at the window's start (the tail of the onset transient, while the causal
+    # level rises), 0.36° from 2 s on, rms 0.31°; the same with lin_dip 0: 2.10° throughout (a norm-only
+    # level misses the acceleration across gravity); the previous defaults (norm only, sigma_acc 0.15): 1.25°
+    assert np.max(err) < 1.0
+    assert np.max(err[int(2 * fs):]) < 0.5
 
 
 def test_a_disturbed_stretch_is_bridged_with_both_ends_known() -> None:
@@ -133,10 +136,14 @@ def test_a_disturbed_stretch_is_bridged_with_both_ends_known() -> None:
     q = estimate_array(acc, mag, fs)
     err = _deg(q[dist], q_true[dist])
     # holding the last trusted direction would be rate × 2 s = 57° off at the end of the stretch; the
-    # smoother carries the rate through from both ends (measured 36° with the shipped defaults, 14° with
-    # qw_par 0.0058: the model's rate decays towards rest over tau_w_s, so it under-turns in the middle of the
-    # stretch, and a larger qw_par lets the disturbed field turn it about the field direction)
+    # smoother carries the rate through from both ends (measured 5.2° with the shipped defaults, 36° with the
+    # previous ones (qw_par 0.052): the model's rate decays towards rest over tau_w_s, so it under-turns in the
+    # middle of the stretch, and a larger qw_par lets the disturbed field turn it about the field direction)
     assert np.max(err) < 0.75 * np.degrees(rate * 2.0)
+    # This magnet keeps the field's norm (1.05): only the dip tells it, against both verticals, so the
+    # linear-acceleration level must not read it as acceleration (measured 104.8° off with the dip term
+    # counted without that check — acc distrusted, the tilt handed to the disturbed field; 5.2° with it)
+    assert np.max(err) < 15.0
     triad = _deg(acc_mag_quaternion(acc, mag)[dist], q_true[dist])
     assert np.min(triad) > 20.0
 
@@ -191,3 +198,43 @@ def test_missing_rows_are_bridged_and_nothing_before_the_first_pose() -> None:
     assert np.all(np.isfinite(q[12:]))
     ok = np.all(np.isfinite(ref[2000:2100]), axis=1)
     assert np.max(_deg(q[2000:2100][ok], ref[:4000][2000:2100][ok])) < 15.0
+
+
+@pytest.mark.parametrize("lin_dip", [0.0, 1.0, 2.5])
+def test_linear_acceleration_level_by_hand(lin_dip: float) -> None:
+    # Sensor frame = ENU.  Node 0 still (level 0, the pose exact), node 1 with 0.3 g of linear acceleration
+    # toward north (in the plane of gravity and the field): the norm sees (sqrt(1 + 0.3²) − 1)² g², the raw
+    # acc's dip against the undisturbed field (asin(â·m̂) − dip)² rad² ≈ g² (the field's own dip against
+    # the predicted vertical is exact, so nothing is subtracted); the level is the first step of the average.
+    from toolkit.estimators import gyrofree_kernel as kern
+
+    d = np.radians(DIP)
+    a_h = 0.3 * G
+    acc = np.array([[0.0, 0.0, G], [0.0, a_h, G]])
+    mag = np.tile(_field_enu(), (2, 1))
+    prm = GyroFree(100.0, lin_dip=lin_dip).kernel_parameters(1.0, DIP)
+    st = np.zeros(9)
+    st[8] = -1.0
+    out = [np.empty((2, 4)), np.empty((2, 3)), np.empty((2, 6, 6)), np.empty((2, 6, 6))]
+    kern.forward(acc, mag, prm, st, np.zeros((6, 6)), *out)
+    na = np.hypot(a_h, G)
+    dip_a = np.arcsin((a_h * np.cos(d) + G * np.sin(d)) / na)
+    expected = prm[kern.P_EMA] * (((na - G) / G) ** 2 + lin_dip * (dip_a - d) ** 2)
+    assert st[8] == pytest.approx(expected, rel=1e-9)
+    assert (dip_a - d) ** 2 > 30 * ((na - G) / G) ** 2  # the norm alone all but misses it
+
+
+def test_a_field_off_against_both_verticals_is_no_linear_acceleration() -> None:
+    # The same node 1 with the acc still and the field turned by 10° toward the vertical (a disturbance
+    # that keeps the norm): the dip is off against the raw acc and the predicted vertical alike, so the level
+    # stays 0.
+    from toolkit.estimators import gyrofree_kernel as kern
+
+    acc = np.array([[0.0, 0.0, G], [0.0, 0.0, G]])
+    mag = np.vstack([_field_enu(), _field_enu(DIP - 10.0)])
+    prm = GyroFree(100.0, lin_dip=1.0).kernel_parameters(1.0, DIP)
+    st = np.zeros(9)
+    st[8] = -1.0
+    out = [np.empty((2, 4)), np.empty((2, 3)), np.empty((2, 6, 6)), np.empty((2, 6, 6))]
+    kern.forward(acc, mag, prm, st, np.zeros((6, 6)), *out)
+    assert st[8] == pytest.approx(0.0, abs=1e-20)

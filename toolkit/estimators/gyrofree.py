@@ -12,10 +12,14 @@ equations), so each estimate uses the samples before *and after* it:
   holds the orientation, and a changing acc is explained as linear acceleration and averaged over seconds
   instead of being followed.
 * **Robust weights.**  Acc's variance is ``sigma_acc² + k_lin · L`` with ``L`` a running average
-  (``tau_lin_s``) of the linear-acceleration power ``((‖a‖ − g)/g)²``: a level, not a per-sample rejection
-  (rejecting samples by their own norm biases the average of a zero-mean acceleration).  Mag's variance
-  grows with the distance of ``‖m‖`` from the local field (``mag_norm_tol``) and of its dip — measured
-  against the *filter's* vertical, not the raw acc — from the local dip (``mag_dip_tol_deg``).  Both
+  (``tau_lin_s``) of the linear-acceleration power seen along gravity, ``((‖a‖ − g)/g)²``, plus ``lin_dip``
+  times the part across it in the acc–field plane: the raw acc's squared dip deviation against the field
+  (radians ≈ g) beyond the field's own against the predicted vertical, counted only where ``‖m‖`` is within
+  ``mag_norm_tol`` (a field off against both verticals is a disturbance, not acceleration).  A level, not a
+  per-sample rejection (rejecting samples by their own norm biases the average of a zero-mean
+  acceleration).  Mag's variance grows with the distance of ``‖m‖`` from the local field
+  (``mag_norm_tol``) and of its dip — measured against the *filter's* vertical, not the raw acc — from the
+  local dip (``mag_dip_tol_deg``).  Both
   can also be inflated when their innovation exceeds ``acc_gate`` / ``mag_gate`` predicted standard
   deviations (0: off).
 * **Bridging.**  Across a disturbed stretch the smoother interpolates with both ends known (the backward
@@ -166,18 +170,19 @@ class GyroFree(SegmentedEstimator):
     name: ClassVar[str] = "gyrofree"
     defaults: ClassVar[dict[str, Any]] = {
         "node_rate_hz": 100.0,
-        "qw": 1000.0,
-        "qw_par": 0.0519615,
+        "qw": 1732.05,
+        "qw_par": 0.0173205,
         "tau_w_s": 1.0,
-        "sigma_acc": 0.15,
-        "k_lin": 0.57735,
-        "tau_lin_s": 6.0,
-        "acc_gate": 0.0,
+        "sigma_acc": 0.0288675,
+        "k_lin": 1.0,
+        "tau_lin_s": 0.666667,
+        "acc_gate": 4.0,
         "sigma_mag": 0.02,
-        "mag_norm_tol": 0.259808,
+        "mag_norm_tol": 0.15,
         "mag_dip_tol_deg": 5.0,
-        "mag_gate": 4.0,
+        "mag_gate": 1.5,
         "mag_cut": 0.0,
+        "lin_dip": 1.0,
         "window_s": 10.0,
         "lag_s": 10.0,
         "init_s": 10.0,
@@ -194,7 +199,7 @@ class GyroFree(SegmentedEstimator):
         self.check_parameters(
             positive=("node_rate_hz", "tau_w_s", "sigma_acc", "sigma_mag", "mag_norm_tol", "mag_dip_tol_deg",
                       "tau_lin_s", "window_s", "max_gap_s"),
-            non_negative=("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lag_s", "init_s"))
+            non_negative=("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lin_dip", "lag_s", "init_s"))
         p = self.params
         self.dec = max(1, int(math.floor(self.fs / float(p["node_rate_hz"]) + 1e-9)))
         self.dt_node = self.dec / self.fs
@@ -221,6 +226,7 @@ class GyroFree(SegmentedEstimator):
         prm[kern.P_TAUD] = math.radians(float(p["mag_dip_tol_deg"])) if math.isfinite(dip_deg) else math.inf
         prm[kern.P_CM] = float(p["mag_gate"])
         prm[kern.P_MCUT] = float(p["mag_cut"])
+        prm[kern.P_KDIP] = float(p["lin_dip"])
         prm[kern.P_G] = float(p["g"])
         prm[kern.P_FIELD] = field if math.isfinite(field) else 1.0
         prm[kern.P_DIP] = math.radians(dip_deg) if math.isfinite(dip_deg) else 0.0

@@ -47,8 +47,8 @@ from toolkit.quaternion_kernel import qexp, qlog, qmul, rotate_to_sensor
 
 # Layout of the per-node parameter vector ``prm`` (float64).
 (P_DT, P_QW, P_PHI, P_SA2, P_TAUA, P_CA, P_SM2, P_TAUM, P_TAUD, P_CM, P_G, P_FIELD, P_DIP, P_P0TH, P_P0W,
- P_QWPAR, P_KA, P_EMA, P_MCUT) = range(19)
-N_PRM = 19
+ P_QWPAR, P_KA, P_EMA, P_MCUT, P_KDIP) = range(20)
+N_PRM = 20
 AXIS_TRUST = 4.0
 """Squared tolerance units within which the measured field direction sets the axis of the process noise."""
 
@@ -269,7 +269,17 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             # linear-acceleration power: exponential average of (‖a‖ − g)² / g² (a level, not a per-sample
             # weight: weighting samples by their own norm would bias the average of a zero-mean acceleration)
             dg = (na - g) / g
-            st[8] = dg * dg if st[8] < 0.0 else st[8] + ema * (dg * dg - st[8])
+            lin = dg * dg
+            if have_m and prm[P_KDIP] > 0.0 and abs(nm - field) < prm[P_TAUM]:
+                # the component in the acc–field plane, across acc, which the norm all but misses: the raw
+                # acc's dip deviation (radians ≈ g) beyond the field's own against the predicted vertical —
+                # a field that is off against both verticals is a disturbance, not linear acceleration
+                sr = min(1.0, max(-1.0, (mx * ax + my * ay + mz * az) / (nm * na)))
+                dr = math.asin(sr) - dip
+                sf = min(1.0, max(-1.0, (mx * u0 + my * u1 + mz * u2) / nm))
+                df = math.asin(sf) - dip
+                lin += prm[P_KDIP] * max(0.0, dr * dr - df * df)
+            st[8] = lin if st[8] < 0.0 else st[8] + ema * (lin - st[8])
             _update_vector(x, p, zh, z, prm[P_SA2] * (1.0 + da * da) + ka * st[8], prm[P_CA], hrow, ph, hs)
         if have_m:
             v0, v1, v2 = rotate_to_sensor(q0, q1, q2, q3, mg0, mg1, mg2)
