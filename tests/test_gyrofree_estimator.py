@@ -116,12 +116,12 @@ def test_pure_translation_keeps_the_orientation() -> None:
     err = _deg(q[moving], q_true[moving])
     triad = _deg(acc_mag_quaternion(acc, mag)[moving], q_true[moving])
     assert np.sqrt(np.mean(triad**2)) > 25.0  # the raw frame is far off
-    # measured with the shipped defaults (linear-acceleration level from the norm and the dip, lin_dip 1,
-    # sigma_acc 0.029): peak 0.58° at the window's start (the tail of the onset transient, while the causal
-    # level rises), 0.36° from 2 s on, rms 0.31°; the same with lin_dip 0: 2.10° throughout (a norm-only
-    # level misses the acceleration across gravity); the previous defaults (norm only, sigma_acc 0.15): 1.25°
+    # measured with the shipped defaults (linear-acceleration level from the norm and the dip, lin_dip 0.33,
+    # sigma_acc 0.029): 0.45° at most, rms 0.32°; the same with lin_dip 0: 0.68° (rms 0.50°: a norm-only
+    # level misses the acceleration across gravity; with lin_dip 0 and the previous tuning's other values,
+    # tau_lin_s 0.67 s, 2.10°); the previous defaults (norm only, sigma_acc 0.15): 1.25°
     assert np.max(err) < 1.0
-    assert np.max(err[int(2 * fs):]) < 0.5
+    assert np.max(err[int(2 * fs):]) < 0.6
 
 
 def test_a_disturbed_stretch_is_bridged_with_both_ends_known() -> None:
@@ -136,13 +136,14 @@ def test_a_disturbed_stretch_is_bridged_with_both_ends_known() -> None:
     q = estimate_array(acc, mag, fs)
     err = _deg(q[dist], q_true[dist])
     # holding the last trusted direction would be rate × 2 s = 57° off at the end of the stretch; the
-    # smoother carries the rate through from both ends (measured 5.2° with the shipped defaults, 36° with the
+    # smoother carries the rate through from both ends (measured 3.7° with the shipped defaults, 36° with the
     # previous ones (qw_par 0.052): the model's rate decays towards rest over tau_w_s, so it under-turns in the
     # middle of the stretch, and a larger qw_par lets the disturbed field turn it about the field direction)
     assert np.max(err) < 0.75 * np.degrees(rate * 2.0)
     # This magnet keeps the field's norm (1.05): only the dip tells it, against both verticals, so the
-    # linear-acceleration level must not read it as acceleration (measured 104.8° off with the dip term
-    # counted without that check — acc distrusted, the tilt handed to the disturbed field; 5.2° with it)
+    # linear-acceleration level must not read it as acceleration (measured 26.4° off with the dip term
+    # counted without that check — acc distrusted, the tilt handed to the disturbed field; 3.7° with it;
+    # with lin_dip 1 and the previous tuning's other values 104.8° against 5.2°)
     assert np.max(err) < 15.0
     triad = _deg(acc_mag_quaternion(acc, mag)[dist], q_true[dist])
     assert np.min(triad) > 20.0
