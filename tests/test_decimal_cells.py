@@ -31,12 +31,14 @@ def value(cell: str) -> float:
 digits = st.text("0123456789", min_size=1, max_size=9)
 decimal = st.builds(lambda sign, a, b: f"{sign}{a}{'.' + b if b else ''}", st.sampled_from(["", "-"]), digits,
                     st.one_of(st.just(""), digits))
-odd = st.one_of(
+odd_numbers = st.one_of(
     st.builds(lambda m, e: f"{m}e{e}", decimal, st.integers(-30, 30)),  # exponents
     st.builds(lambda m: "+" + m, decimal),
-    st.sampled_from(["nan", "inf", "-inf", "N/A", "1.", ".5", "-", "1.2.3", " 1", "1 ", "--1", "0x10"]),
     st.text("0123456789", min_size=16, max_size=20),  # more digits than a double holds exactly
 )
+"""Cells the tokenizer declines that are mostly numbers all the same (``float()`` reads all but ``+-…``)."""
+odd = st.one_of(odd_numbers,
+                st.sampled_from(["nan", "inf", "-inf", "N/A", "1.", ".5", "-", "1.2.3", " 1", "1 ", "--1", "0x10"]))
 cells = st.one_of(decimal, decimal, decimal, st.sampled_from(["", "NaN", "-0", "-0.000", "007", "0.000001"]), odd)
 
 
@@ -69,9 +71,15 @@ def test_wrong_cell_count_and_blank_lines_are_declined():
         assert parse_rows(np.frombuffer(text, dtype=np.uint8), 9, 2, slot_of, np.empty((2, 3))) < 0
 
 
+def _parses(cell: str) -> bool:
+    try:
+        return math.isfinite(float(cell)) and "." not in (cell[0], cell[-1]) and not cell.startswith(("-.", "+."))
+    except ValueError:
+        return False
+
+
 @settings(max_examples=60, deadline=None)
-@given(rows=st.lists(st.lists(st.one_of(decimal, odd.filter(lambda c: re.fullmatch(r"[-+0-9.e]+", c) is not None
-                                                                     and _parses(c))),
+@given(rows=st.lists(st.lists(st.one_of(decimal, odd_numbers.filter(_parses)),
                               min_size=3, max_size=3), min_size=1, max_size=6))
 def test_reader_gives_float_values_whatever_path(tmp_path_factory, rows):
     """Through :class:`MtTableReader`: a chunk with exponents falls back to the general parse, same values."""
@@ -82,13 +90,6 @@ def test_reader_gives_float_values_whatever_path(tmp_path_factory, rows):
     for k, name in enumerate(("Acc_X", "Acc_Y", "Acc_Z")):
         got = np.concatenate([c.columns[name] for c in chunks])
         np.testing.assert_array_equal(bits(got), bits(np.array([float(r[k]) for r in rows])))
-
-
-def _parses(cell: str) -> bool:
-    try:
-        return math.isfinite(float(cell)) and "." not in (cell[0], cell[-1]) and not cell.startswith(("-.", "+."))
-    except ValueError:
-        return False
 
 
 def test_a_chunk_of_shorter_rows_than_the_chunk_before(tmp_path, monkeypatch):
