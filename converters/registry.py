@@ -65,14 +65,16 @@ def register(conv: Converter) -> Converter:
     return conv
 
 
-# Converter modules, in the order their sniffing is asked (the most specific first; generic-csv last).
-CONVERTER_MODULES = ("xsens_mt", "xsens_dot", "mvnx", "opportunity", "apdm", "broad", "generic_csv")
+# Converter modules by the format each registers, in the order their sniffing is asked (the most specific
+# first; generic-csv last).  The names as data: checking a format name (a study.toml) imports no converter.
+CONVERTER_MODULES = {"xsens-mt": "xsens_mt", "xsens-dot": "xsens_dot", "mvnx": "mvnx", "opportunity": "opportunity",
+                     "apdm": "apdm", "broad": "broad", "generic-csv": "generic_csv"}
 
 
 def converters() -> dict[str, Converter]:
     """Every registered converter by name; a module imported directly (tests, plugins) registered itself
     early, the rest are imported here (for the side effect of registering)."""
-    for mod in CONVERTER_MODULES:
+    for mod in CONVERTER_MODULES.values():
         importlib.import_module(f"converters.{mod}")
     return dict(_REGISTRY)
 
@@ -126,11 +128,16 @@ def detect(path: Path) -> Converter:
                     "Set format to force one, or format generic-csv with a mapping for other CSV files")
 
 
+def check_format(name: str) -> str:
+    """``name`` when it is a format (of :data:`CONVERTER_MODULES` or registered), without importing a converter."""
+    if name not in CONVERTER_MODULES and name not in _REGISTRY:
+        known = ", ".join(sorted({*CONVERTER_MODULES, *_REGISTRY}))
+        raise ParameterError("format", f"unknown; expected auto or one of {known}", name)
+    return name
+
+
 def get(name: str) -> Converter:
-    convs = converters()
-    if name not in convs:
-        raise ParameterError("format", f"unknown; expected auto or one of {', '.join(sorted(convs))}", name)
-    return convs[name]
+    return converters()[check_format(name)]
 
 
 def source_file(path: Path) -> SourceFile:

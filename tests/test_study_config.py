@@ -48,6 +48,25 @@ def test_good_study_is_read(study: Path) -> None:
     assert r.split == "day"
 
 
+def test_format_names_are_the_converters_own() -> None:
+    """``CONVERTER_MODULES`` names each module by the format the module itself registers."""
+    from converters import registry
+
+    found = {name: type(conv).__module__ for name, conv in registry.converters().items()}
+    assert found == {name: f"converters.{module}" for name, module in registry.CONVERTER_MODULES.items()}
+
+
+def test_reading_a_study_imports_no_converter(study: Path) -> None:
+    """The format is checked by name: the converters (and what they import) load in the tasks, not here."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from toolkit.study.config import load_study; load_study(sys.argv[1]); "
+            "print(sorted(m for m in sys.modules if m.startswith('converters.')))")
+    out = subprocess.run([sys.executable, "-c", code, str(study)], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['converters.registry']"
+
+
 @pytest.mark.parametrize(("old", "new", "key", "says"), [
     ('session = "week1"', 'session = "week1"\ncolour = "red"', "recording[0].colour", "unknown key"),
     ('[defaults]', '[defaults]\nspeed = 3', "defaults.speed", "unknown key"),
@@ -56,6 +75,7 @@ def test_good_study_is_read(study: Path) -> None:
     ('2024-03-04T08:00:00Z', '1970-01-02T00:00:00Z', "recording[0].start", "2000"),
     ('"seed:window_s=0.2"', '"seed:size=3"', "defaults.estimators", "unknown parameter"),
     ('"seed:window_s=0.2"', '"kalman9"', "defaults.estimators", "kalman9"),
+    ('format = "generic-csv"', 'format = "generic_csv"', "defaults.format", "expected auto or one of apdm, broad"),
     ('format = "generic-csv"', 'format = "xls"', "defaults.format", "xls"),
     ('mapping = "raw/mapping.toml"', 'mapping = "raw/nothing.toml"', "defaults.mapping", "no such file"),
     ('subject = "S01"', 'subject = "S 01"', "recording[0].subject", "expected a name"),

@@ -16,15 +16,20 @@ _QUIET = typer.Option(False, "--quiet", "-q", help="Print nothing but errors.")
 
 def _run(folder: Path, scheduler: str | None, workers: int | None, serial: bool, dashboard: bool,
          quiet: bool) -> None:
-    from toolkit.study.config import load_study
+    from toolkit.study.config import Study, load_study
     from toolkit.study.run import run_study
 
-    study = load_study(folder)
-    with progress("tasks", total=len(study.recordings), unit="tasks", quiet=quiet, transient=False) as bar:
+    loaded: list[Study] = []
+
+    def load() -> Study:  # called by run_study: with a LocalCluster while its workers start
+        loaded.append(load_study(folder))
+        return loaded[0]
+
+    with progress("tasks", total=None, unit="tasks", quiet=quiet, transient=False) as bar:
 
         def listener(event: str, payload: object) -> None:
             if event == "started":
-                where = payload.cluster  # type: ignore[attr-defined]
+                where, study = payload.cluster, loaded[0]  # type: ignore[attr-defined]
                 bar.log(f"study {study.name}: {len(study.recordings)} recordings on {where}")
                 if payload.dashboard:  # type: ignore[attr-defined]
                     bar.log(f"Dask dashboard: {payload.dashboard}")  # type: ignore[attr-defined]
@@ -39,7 +44,7 @@ def _run(folder: Path, scheduler: str | None, workers: int | None, serial: bool,
                     bar.log(f"{r.status} {r.label} ({r.seconds:.2f} s, {r.cpu_seconds:.2f} s CPU, "  # type: ignore[attr-defined]
                             f"peak RSS {r.peak_rss_bytes / 1e6:.0f} MB on {r.worker})")  # type: ignore[attr-defined]
 
-        summary = run_study(study, scheduler=scheduler, workers=workers, serial=serial, dashboard=dashboard,
+        summary = run_study(load, scheduler=scheduler, workers=workers, serial=serial, dashboard=dashboard,
                             listener=listener)
     for r in summary.failed:
         if r.traceback and not quiet:

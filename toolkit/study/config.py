@@ -214,7 +214,7 @@ def _options(root: Path, path: Path, where: str, table: dict[str, Any]) -> dict[
                 raise StudyConfigError(path, key, f"{v!r}: expected a format name or \"auto\"")
             if v != "auto":
                 try:
-                    converters.get(v)
+                    converters.check_format(v)  # by name: the converters (numba) load in the tasks
                 except UserError as e:
                     raise StudyConfigError(path, key, str(e)) from None
             out["format"] = v

@@ -194,39 +194,56 @@ def _dashboard(client: Any) -> str | None:
         return None
 
 
-def run_study(study: Study, *, scheduler: str | None = None, workers: int | None = None, serial: bool = False,
-              dashboard: bool = True, listener: Listener = _quiet) -> RunSummary:
+def run_study(study: Study | Callable[[], Study], *, scheduler: str | None = None, workers: int | None = None,
+              serial: bool = False, dashboard: bool = True, listener: Listener = _quiet) -> RunSummary:
     """Run the whole study: in this process (``serial``), on an existing cluster (``scheduler``, e.g.
     ``tcp://host:8786``), or on a LocalCluster of ``workers`` single-threaded processes (default: one per
-    core), with Dask's dashboard on a free port unless ``dashboard`` is False."""
+    core), with Dask's dashboard on a free port unless ``dashboard`` is False.  ``study`` may be the function
+    that loads it (:func:`~toolkit.study.config.load_study`): with a LocalCluster it is called while the
+    workers start, so that its checks (they import the estimators, numba) are not added to their start-up."""
+    if serial and scheduler:
+        raise UserError("serial: runs in this process; it cannot also use a scheduler")
+    if not scheduler and not serial:
+        return _run_local(study, workers or local_workers(), dashboard, listener)
+    study = study if isinstance(study, Study) else study()
     if serial:
-        if scheduler:
-            raise UserError("serial: runs in this process; it cannot also use a scheduler")
         return run_serial(study, listener)
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout="20s")
+    except OSError as e:
+        raise UserError(f"scheduler {scheduler}: cannot connect ({e})") from None
+    try:
+        if not client.scheduler_info().get("workers"):
+            try:
+                client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                raise UserError(f"scheduler {scheduler}: no worker joined within 60 s; start some with "
+                                f"`dask worker {scheduler}`") from None
+        return run_on_client(study, client, listener)
+    finally:
+        client.close()
+
+
+def _run_local(study: Study | Callable[[], Study], n: int, dashboard: bool, listener: Listener) -> RunSummary:
+    """:func:`run_study` on a LocalCluster of ``n`` workers, started in a thread while ``study`` loads."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import dask
     from distributed import Client, LocalCluster
 
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="20s")
-        except OSError as e:
-            raise UserError(f"scheduler {scheduler}: cannot connect ({e})") from None
-        try:
-            if not client.scheduler_info().get("workers"):
-                try:
-                    client.wait_for_workers(1, timeout=60)
-                except TimeoutError:
-                    raise UserError(f"scheduler {scheduler}: no worker joined within 60 s; start some with "
-                                    f"`dask worker {scheduler}`") from None
-            return run_on_client(study, client, listener)
-        finally:
-            client.close()
-    n = workers or local_workers()
     # The scheduler's HTTP server always listens (health checks); a free loopback port, never a fixed 8787
     # that another cluster on the machine may hold.  ``dashboard`` says whether it serves the dashboard.
     # The nanny reads ``pre-spawn-environ`` in this process; the workers get this config from the nanny.
-    with dask.config.set(WORKER_CONFIG), \
-            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                         dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": dashboard}) as cluster, \
-            Client(cluster) as client:
-        return run_on_client(study, client, listener, dashboard=dashboard, label=f"LocalCluster({n} workers)")
+    with dask.config.set(WORKER_CONFIG), ThreadPoolExecutor(1, thread_name_prefix="gyrofree-cluster") as pool:
+        starting = pool.submit(LocalCluster, n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": dashboard})
+        try:
+            loaded = study if isinstance(study, Study) else study()
+        except BaseException:
+            if starting.exception() is None:  # bad study.toml: the cluster is not needed after all
+                starting.result().close()
+            raise
+        with starting.result() as cluster, Client(cluster) as client:
+            return run_on_client(loaded, client, listener, dashboard=dashboard, label=f"LocalCluster({n} workers)")
