@@ -98,6 +98,19 @@ def _as_list(res: TaskResult | list[TaskResult]) -> list[TaskResult]:
     return res if isinstance(res, list) else [res]
 
 
+def _report(summary: RunSummary, listener: Listener, results: list[TaskResult], more: list[tuple[Any, ...]],
+            known: int) -> int:
+    """Record a finished task's ``results`` and tell ``listener``; ``more`` follow-up tasks and results beyond
+    the one counted change the known task count, which is returned (and announced when it changed)."""
+    if len(results) > 1 or more:
+        known += len(results) - 1 + len(more)
+        listener("total", known)
+    for res in results:
+        summary.results.append(res)
+        listener("result", res)
+    return known
+
+
 def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
     """Run every task in this process, in order."""
     import time
@@ -114,12 +127,7 @@ def run_serial(study: Study, listener: Listener = _quiet) -> RunSummary:
         results = _as_list(fn(*args))
         more = _follow_up(study.root, spec, results)
         queue[0:0] = [(spec, m) for m in more]
-        if len(results) > 1 or more:
-            known += len(results) - 1 + len(more)
-            listener("total", known)
-        for res in results:
-            summary.results.append(res)
-            listener("result", res)
+        known = _report(summary, listener, results, more, known)
     summary.seconds = time.perf_counter() - t0
     return summary
 
@@ -158,12 +166,7 @@ def run_on_client(study: Study, client: Any, listener: Listener = _quiet, dashbo
                                priority=1)
             specs[f2.key] = spec
             pending.add(f2)
-        if len(results) > 1 or more:
-            n += len(results) - 1 + len(more)
-            listener("total", n)
-        for res in results:
-            summary.results.append(res)
-            listener("result", res)
+        n = _report(summary, listener, results, more, n)
     summary.seconds = time.perf_counter() - t0
     return summary
 
