@@ -22,7 +22,7 @@ import toolkit
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.calibration import latency
-from toolkit.calibration.latency import FieldRealigner, MagDelayEstimator, rotation_matrix, shift_field
+from toolkit.calibration.latency import FieldRealigner, MagDelayEstimator, shift_field
 from toolkit.calibration.mag import MagCalibrationWarning
 from toolkit.calibration.record import describe, from_record, read_records, to_message, to_record, write_record
 from toolkit.calibration.segments import SegmentedMagCalibration, fit_segmented_mag_calibration, with_delay
@@ -32,6 +32,18 @@ from toolkit.processing import process
 
 T0 = 1_700_000_000 * 10**9
 N = 30_000
+
+
+def rotation_matrix(rotvec: ArrayLike) -> np.ndarray:
+    """``exp([r]×)`` of a rotation vector ``r`` (radians) by Rodrigues' formula: the oracle for the library's
+    quaternion path (``quat_to_matrix(qexp(r))``)."""
+    r = np.asarray(rotvec, dtype=np.float64)
+    angle = float(np.linalg.norm(r))
+    if angle == 0.0:
+        return np.eye(3)
+    k = r / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
 
 
 def _rot(t: np.ndarray) -> np.ndarray:
@@ -98,7 +110,8 @@ def test_a_known_misalignment_is_recovered_to_its_standard_error(monkeypatch: py
     fixed = np.linalg.norm(cal.apply(t, raw) - m, axis=1)[10:-10]
     assert np.sqrt(np.mean(fixed ** 2)) < 0.0095  # the noise, as for the delay alone
     # applied once, after the stretch's correction and before the shift: R (W (m − b))
-    turned = cal.stretch_corrected(t, raw) @ rotation_matrix(np.array(d.rotation_rad)).T
+    np.testing.assert_allclose(d.rotation, rotation_matrix(d.rotation_rad), rtol=0, atol=1e-15)  # exp([θ]x)
+    turned = cal.stretch_corrected(t, raw) @ d.rotation.T
     np.testing.assert_array_equal(cal.correct(t, raw), turned)
 
 

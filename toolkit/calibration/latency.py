@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from toolkit.conventions import GRAVITY
+from toolkit.conventions import GRAVITY, quat_to_matrix
 
 MAX_DELAY_S = 0.05
 """Largest delay searched (seconds, either sign): 14 samples at BROAD's 285.7 Hz, 5 at 100 Hz."""
@@ -120,17 +120,11 @@ class MagDelay:
     @property
     def rotation(self) -> NDArray[np.float64] | None:
         """The rotation matrix ``R`` applied to the field (None: none)."""
-        return None if not any(self.rotation_rad) else rotation_matrix(np.asarray(self.rotation_rad))
+        if not any(self.rotation_rad):
+            return None
+        from toolkit.quaternion_kernel import qexp  # compiled: loaded only when a rotation is applied
 
-
-def rotation_matrix(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``exp([r]×)`` of a rotation vector ``r`` (radians), Rodrigues' formula."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle == 0.0:
-        return np.eye(3)
-    k = rotvec / angle
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * kx @ kx
+        return quat_to_matrix(np.array(qexp(*self.rotation_rad)))
 
 
 def _moving_mean(x: NDArray[np.float64], w: int) -> NDArray[np.float64]:
