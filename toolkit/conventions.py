@@ -55,14 +55,23 @@ _TO_ENU: dict[str, NDArray[np.float64]] = {
 # ---------------------------------------------------------------------------------------------------------
 
 
+def _row_scale(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The largest absolute component of each row, ``v.shape[:-1]`` (1 for all-zero, NaN or infinite rows),
+    taken column by column (a reduction over a last axis of 3 or 4 is ~5x slower; the same values)."""
+    a = np.abs(v)
+    s = a[..., 0].copy()
+    for j in range(1, v.shape[-1]):
+        np.maximum(s, a[..., j], out=s)  # NaN propagates, as in np.max
+    with np.errstate(invalid="ignore"):
+        return np.where((s > 0) & np.isfinite(s), s, 1.0)
+
+
 def scaled_rows(v: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(v / s, s)`` with ``s`` (..., 1) the largest absolute component of each row (1 for all-zero rows):
     squares and cross products of the scaled rows cannot overflow (finite values up to 1.8e308 keep their
     direction), and NaN or infinite rows stay NaN/infinite."""
     v = np.asarray(v, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        s = np.max(np.abs(v), axis=-1, keepdims=True)
-    s = np.where((s > 0) & np.isfinite(s), s, 1.0)
+    s = _row_scale(v)[..., None]
     return v / s, s
 
 
@@ -90,12 +99,8 @@ def row_norm(v: ArrayLike) -> NDArray[np.float64]:
     """Euclidean norm along the last axis without overflow: ``‖(1e300, 1e300, 0)‖`` is 1.414e300, not inf.
     The rows are scaled by their largest absolute component as in :func:`scaled_rows`."""
     v = np.asarray(v, dtype=np.float64)
-    a = np.abs(v)
-    s = a[..., 0].copy()
-    for j in range(1, v.shape[-1]):
-        np.maximum(s, a[..., j], out=s)  # NaN propagates, as in np.max
+    s = _row_scale(v)
     with np.errstate(invalid="ignore"):
-        s = np.where((s > 0) & np.isfinite(s), s, 1.0)
         return _norms(v, s) * s
 
 
