@@ -31,7 +31,7 @@ from converters import xsens_mt_header as hdr
 from converters.xsens_mt_table import DEFAULT_CHUNK_BYTES, MtTableReader, TableChunk
 from toolkit import conventions as cv
 from toolkit.archive.topics import sanitize_name
-from toolkit.conventions_kernel import cells_to_quat_rows
+from toolkit.conventions_kernel import cells_to_quat_rows, quat_mul_left_rows
 from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, Recording, SensorInfo, SourceFile
 
@@ -86,20 +86,28 @@ def _first_utc(cols: dict[str, NDArray[np.float64]]) -> tuple[int, int] | None:
     return i, cv.datetime_ns(dt.datetime(y, mo, 1, h, mi, tzinfo=dt.UTC)) + ((d - 1) * 86400 + s) * cv.NS_PER_S + nano
 
 
-def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str) -> NDArray[np.float64]:
-    """(n, 4) unit quaternions (w, x, y, z), sensor -> the export's global frame, from the ``kind`` columns.
+def to_quaternion(columns: dict[str, NDArray[np.float64]], kind: str, to_enu: NDArray[np.float64] | None = None
+                  ) -> NDArray[np.float64]:
+    """(n, 4) unit quaternions (w, x, y, z), sensor -> the export's global frame, from the ``kind`` columns; with
+    ``to_enu`` (the quaternion export frame -> ENU, (4,)) sensor -> ENU, ``to_enu ⊗ q`` (the bits of
+    :func:`toolkit.conventions.frame_to_enu`).
 
     ``quat``: (w, x, y, z); ``mat``: ``Mat[i][j]`` is row i, column j of ``R_GS`` (the names, not the positions,
     say which); ``euler``: Roll Pitch Yaw in degrees, ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``.  Rows with a NaN
     stay NaN; a matrix whose determinant is not 1 (within 0.05: not a rotation, e.g. all zeros) gives NaN.
     """
+    left = np.empty(0) if to_enu is None or kind != "mat" else to_enu  # mat: in the same compiled pass
     v = None if kind == "mat" else np.stack([columns[c] for c in hdr.KNOWN_GROUPS[kind]], axis=1)
     if kind == "quat":
         with np.errstate(invalid="ignore", divide="ignore"):  # NaN and all-zero rows become NaN
-            return cv.quat_normalize(v)
-    r = None if v is None else cv.euler_zyx_to_matrix(*np.radians(v).T)
-    cells = tuple(columns[f"Mat[{i + 1}][{j + 1}]"] if r is None else r[:, i, j] for j in range(3) for i in range(3))
-    cells_to_quat_rows(cells, q := np.empty((cells[0].size, 4)))  # with the determinant check
+            q = cv.quat_normalize(v)
+    else:
+        r = None if v is None else cv.euler_zyx_to_matrix(*np.radians(v).T)
+        cells = tuple(columns[f"Mat[{i + 1}][{j + 1}]"] if r is None else r[:, i, j]
+                      for j in range(3) for i in range(3))
+        cells_to_quat_rows(cells, q := np.empty((cells[0].size, 4)), left)  # with the determinant check
+    if to_enu is not None and not left.size:
+        quat_mul_left_rows(to_enu, q, q)
     return q
 
 
@@ -112,6 +120,8 @@ class Rows(NamedTuple):
     ticks: dict[str, tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]]
     """The counters, and ``row`` (the row number in the file, every row kept)."""
     q: NDArray[np.float64] | None
+    enu: bool = False
+    """Whether ``q`` is sensor -> ENU already (else sensor -> the export frame)."""
 
 
 class Export:
@@ -152,6 +162,9 @@ class Export:
         self.rate_from = ""
         self.ahead: deque[Rows] = deque()
         self.heading: list[dict[str, NDArray[np.float64]]] = []
+        self.to_enu: NDArray[np.float64] | None = None
+        """The quaternion export frame -> ENU once the frame is chosen: later chunks' orientations are converted
+        straight to ENU."""
         """``q`` and the field vectors of the samples the heading is detected from (all finite), per chunk."""
         self.read_ahead()
 
@@ -209,10 +222,11 @@ class Export:
                                        "clock was taken from; expected it in the first rows (or give start_ns)",
                                        line=chunk.line(i), column="UTC_Valid")
             self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
-        q = to_quaternion(cols, self.orientation) if self.orientation else None
+        q = to_quaternion(cols, self.orientation, self.to_enu) if self.orientation else None
         vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
         row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
-        return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q)
+        return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q,
+                    self.to_enu is not None)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
@@ -284,6 +298,16 @@ class Export:
                  (un.repeats, "{n} duplicated packet(s) (the PacketCounter of the row before repeated) dropped")]
         return [f"{self.path.name}: " + text.format(n=n, **self.first_event) for n, text in facts if n]
 
+    @staticmethod
+    def _windows(new: list[NDArray], start_ns: int, block_ns: int) -> list[tuple[int, list[NDArray]]]:
+        """The rows ``new`` (t, then the other columns) cut at the block edges ``start_ns + k·block_ns``: ``(k,
+        views of the rows of block k)`` in order."""
+        if not new[0].size:
+            return []
+        w = (new[0] - start_ns) // block_ns
+        edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), w.size]
+        return [(int(w[a]), [x[a:b] for x in new]) for a, b in zip(edges[:-1], edges[1:], strict=False)]
+
     def blocks(self, axis: TimeAxis, frame: str, block_s: float) -> Iterator[tuple[int, Block]]:
         """Blocks of this export as ``(block index on the common axis, block)``, in time order.
 
@@ -295,6 +319,7 @@ class Export:
         last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
         ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
+        self.to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))  # the chunks after them: q in ENU
         for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
             if rows is not None:
                 u, keep, _ = rows.ticks[axis.base]
@@ -310,20 +335,28 @@ class Export:
                 keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
                 if rows.q is not None:
-                    new.append(cv.frame_to_enu(rows.q[keep], frame))
-                pending = new if not pending else [np.concatenate([a, b]) for a, b in zip(pending, new, strict=True)]
+                    q = rows.q[keep]
+                    if not rows.enu:  # (in place: the rows read ahead are not used again)
+                        quat_mul_left_rows(self.to_enu, q, q)
+                    new.append(q)
                 if gi.size:  # keys never decrease (pending always holds rows: the first row of a file is kept)
-                    yield int((pending[0][0] - axis.start_ns) // block_ns), gaps
-            w = (pending[0] - axis.start_ns) // block_ns
-            edges = [0, *(np.flatnonzero(np.diff(w)) + 1).tolist(), w.size]
-            done = len(edges) - (1 if rows is None else 2)  # the last window may go on in the next chunk
-            for a, b in zip(edges[:done], edges[1:done + 1], strict=True):
-                t, *chans = (x[a:b] for x in pending)
+                    first_t = pending[0][0] if pending and pending[0].size else new[0][0]
+                    yield int((first_t - axis.start_ns) // block_ns), gaps
+                windows = self._windows(new, axis.start_ns, block_ns)
+                if pending and pending[0].size:  # the last window of the chunk before: on, or one of its own
+                    if windows and windows[0][0] == (wl := int((pending[0][0] - axis.start_ns) // block_ns)):
+                        windows[0] = (wl, [np.concatenate([a, b]) for a, b in zip(pending, windows[0][1], strict=True)])
+                    else:
+                        windows.insert(0, (wl, pending))
+                pending = windows.pop()[1] if windows else pending  # the last window may go on in the next chunk
+            else:
+                windows = [(int((pending[0][0] - axis.start_ns) // block_ns), pending)] if pending and pending[0].size \
+                    else []
+            for k, (t, *chans) in windows:  # only the first window of a chunk is copied (joined to the last one's)
                 if self.channels:
-                    yield int(w[a]), ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
+                    yield k, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
-                    yield int(w[a]), OrientationBlock(self.name, "reference", t, chans[-1])
-            pending = [x[edges[done]:] for x in pending]
+                    yield k, OrientationBlock(self.name, "reference", t, chans[-1])
         self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
 
 

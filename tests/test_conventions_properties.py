@@ -142,12 +142,14 @@ def test_matrix_to_quat_keeps_nan_rows_nan():
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), odd=st.sampled_from(["none", "zeros", "nan", "scaled", "reflection"]))
-def test_cells_to_quat_rows_equals_the_stacked_numpy_path(seed, odd):
+@given(seed=st.integers(0, 2**32 - 1), odd=st.sampled_from(["none", "zeros", "nan", "scaled", "reflection"]),
+       frame=st.sampled_from(["", *cv.GLOBAL_FRAMES]))
+def test_cells_to_quat_rows_equals_the_stacked_numpy_path(seed, odd, frame):
     """The xsens-mt converter's matrix columns to quaternions without stacking: bit for bit the quaternions of
     ``matrix_to_quat`` on the stacked matrices, NaN exactly where the cofactor determinant is not within 0.05
-    of 1 (the numpy formula it replaced)."""
-    from toolkit.conventions_kernel import cells_to_quat_rows
+    of 1 (the numpy formula it replaced); with a frame, bit for bit ``frame_to_enu`` of those (the product in
+    the same pass), and ``quat_mul_left_rows`` the same bits as ``frame_to_enu``."""
+    from toolkit.conventions_kernel import cells_to_quat_rows, quat_mul_left_rows
 
     rng = np.random.default_rng(seed)
     q0 = rng.normal(size=(300, 4))
@@ -157,10 +159,16 @@ def test_cells_to_quat_rows_equals_the_stacked_numpy_path(seed, odd):
     r[rows] = {"none": r[rows], "zeros": 0.0, "nan": np.nan, "scaled": scaled, "reflection": -r[rows]}[odd]
     r = np.round(r, 6)  # as printed
     got = np.empty((300, 4))
-    cells_to_quat_rows(tuple(np.ascontiguousarray(r[:, i, j]) for j in range(3) for i in range(3)), got)
+    left = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame)) if frame else np.empty(0)
+    cells_to_quat_rows(tuple(np.ascontiguousarray(r[:, i, j]) for j in range(3) for i in range(3)), got, left)
     with np.errstate(invalid="ignore", divide="ignore"):
         want = cv.matrix_to_quat(r)
         want[~(np.abs(np.einsum("ni,ni->n", r[:, 0], np.cross(r[:, 1], r[:, 2])) - 1.0) < 0.05)] = np.nan
+    if frame:
+        rotated = np.empty_like(want)
+        quat_mul_left_rows(left, want, rotated)
+        assert rotated.view(np.int64).tolist() == cv.frame_to_enu(want, frame).view(np.int64).tolist()
+        want = cv.frame_to_enu(want, frame)  # (NaN rows too: the bits the converter wrote before)
     assert got.view(np.int64).tolist() == want.view(np.int64).tolist()
 
 
