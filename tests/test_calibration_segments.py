@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS, recording, rotations, sensor_frame
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
@@ -103,6 +103,9 @@ def test_magnet_on_and_off_found_and_each_stretch_recovered() -> None:
        direction=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
            lambda v: np.linalg.norm(v) > 0.3),
        size=st.floats(0.2, 1.5))
+# the window a change falls in holds samples of both sides: a neighbouring stretch must not split off
+# the 10 s before it to bend its ellipsoid through them (found 254.5 s here before the guard)
+@example(t1=130.375, length=134.375, direction=(-1.0, -1.0, 0.0), size=1.5)
 def test_change_points_found_within_one_window(t1: float, length: float, direction: tuple[float, float, float],
                                                size: float) -> None:
     b2 = B_HARD + size * np.asarray(direction) / np.linalg.norm(direction)

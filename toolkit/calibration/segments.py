@@ -24,7 +24,10 @@ that lowers ``SSE(i, j) − SSE(i, τ) − SSE(τ, j)`` most, when both sides la
     Δ_explained = ½ √( (SSE(i, j) − SSE(i, τ) − SSE(τ, j)) / N(i, j) ),
 
 exceeds :data:`STEP_TOL` (a step of the field's norm that rotation cannot explain); splitting goes on in
-the two halves, at most :data:`MAX_SEGMENTS` stretches in all.  Rotation alone never moves a sample off its
+the two halves, at most :data:`MAX_SEGMENTS` stretches in all.  The window a change falls in holds samples
+of both sides, so a run's end windows next to another change point are left out when its splits are searched
+and their steps measured (the guard the stretches' fits keep, :data:`GUARD_S`); otherwise a stretch beside
+a change splits off a few seconds to bend its quadric through that window.  Rotation alone never moves a sample off its
 ellipsoid, so a sensor turning in an undisturbed (or constantly distorted) field gives one stretch; a
 transient disturbance of the *surroundings* (a magnet the sensor passes) can also cause a split — each
 stretch still has to pass the fit's own checks (constant norm, constant dip to gravity).
@@ -227,7 +230,17 @@ class ChangePointDetector:
         end_ns = start_ns + self.win_ns
         min_ns = int(round(min_segment_s * 1e9))
 
-        def best_split(i: int, j: int, shortest_ns: int = min_ns) -> tuple[float, int] | None:
+        def guarded(i: int, j: int, tau: int | None = None) -> tuple[int, int]:
+            """Run (i, j) without its end windows where those ends are other change points (not the
+            recording's ends): the window a change falls in holds samples of both sides, and a stretch
+            bending its ellipsoid through them must not count as a change of its own (the guard the
+            stretches' fits keep, :data:`GUARD_S`).  Each side of ``tau``, or the run, keeps two windows."""
+            left, right = (tau, tau) if tau is not None else (i + (j - i) // 2,) * 2
+            return (i + 1 if i > 0 and left - i > 2 else i), (j - 1 if j < k and j - right > 2 else j)
+
+        def best_split(i: int, j: int, shortest_ns: int = min_ns, guard: bool = True) -> tuple[float, int] | None:
+            if guard:
+                i, j = guarded(i, j)
             taus = np.arange(i + 1, j)
             keep = (start_ns[taus] - start_ns[i] >= shortest_ns) & (end_ns[j - 1] - start_ns[taus] >= shortest_ns)
             if not keep.any():
@@ -249,6 +262,7 @@ class ChangePointDetector:
             return step, int(taus[b])
 
         def step_at(i: int, tau: int, j: int) -> float:
+            i, j = guarded(i, j, tau)
             sl, sr = self.sums[i:tau].sum(axis=0), self.sums[tau:j].sum(axis=0)
             n_l, n_r = float(self.n[i:tau].sum()), float(self.n[tau:j].sum())
             gain = max(float(_sse(sl + sr) - _sse(sl) - _sse(sr)), 0.0)
@@ -258,6 +272,7 @@ class ChangePointDetector:
             """The best 'epidemic' split of run (i, j): a middle stretch whose distortion differs from the
             one before and after it (a magnet attached, then removed) — which a single split can miss when
             the middle is short.  Searched on a grid of at most PAIR_GRID cells."""
+            i, j = guarded(i, j)
             edges = np.unique(np.linspace(i, j, min(j - i, PAIR_GRID) + 1).round().astype(np.int64))
             g = edges.size - 1
             if g < 3:
@@ -310,7 +325,7 @@ class ChangePointDetector:
                 moved = False
                 for q in range(len(taus)):
                     lo, hi = (taus[q - 1] if q else 0), (taus[q + 1] if q + 1 < len(taus) else k)
-                    best = best_split(lo, hi, 0)
+                    best = best_split(lo, hi, 0, guard=False)
                     if best is not None and best[1] != taus[q]:
                         taus[q], moved = best[1], True
                 bounds = [0, *taus, k]
