@@ -175,9 +175,12 @@ class ArchiveWriter(_AllOrNothing):
         self._w.add_message(cid, t_ns, data, t_ns, seq)
 
     def _emit_columns(self, cid: int, head: bytes, t: np.ndarray, cols: list[tuple[int, np.ndarray]],
-                      time_field: int, starts: np.ndarray, limits: list[int], names: list[str]) -> None:
+                      time_field: int, starts: np.ndarray, limits: list[int], names: list[str],
+                      owned: bool = False) -> None:
         """Write samples as the messages ``starts[i]:starts[i+1]``, encoded by the compiled kernel in
-        batches of at most :data:`BATCH_SAMPLES` samples."""
+        batches of at most :data:`BATCH_SAMPLES` samples.  ``owned``: the arrays are the writer's alone (a
+        stage's buffers handed over), so the encoder thread reads them without a copy."""
+        own = (lambda x: x) if owned else np.copy
         i = 0
         while i < starts.size - 1:
             j = int(np.searchsorted(starts, starts[i] + BATCH_SAMPLES, side="right")) - 1
@@ -196,7 +199,7 @@ class ArchiveWriter(_AllOrNothing):
             for lo, hi, defer in ((i, i + k, held), (i + k, j, 0)):  # the first k on the encoder thread, the rest
                 if hi > lo:                                          # here meanwhile
                     a, z, st = int(starts[lo]), int(starts[hi]), starts[lo : hi + 1]
-                    args = (head, t[a:z].copy(), [(f, v[a:z].copy()) for f, v in cols], limits, time_field, st - a)
+                    args = (head, own(t[a:z]), [(f, own(v[a:z])) for f, v in cols], limits, time_field, st - a)
                     self._encode(cid, defer, lambda args=args: blocks_v2.encode_payloads(*args), names, t[st[:-1]])
             i = j
 
@@ -282,12 +285,13 @@ class ArchiveWriter(_AllOrNothing):
             return
         n, ends = st.n, np.asarray(st.ends, dtype=np.int64)
         # Empty the stage first: emitting may close a chunk round, whose flush must not see these samples again.
-        # Nothing is added to the stage until this returns, so the views below stay valid.
+        # The stage takes new buffers, so its old ones go to the encoder thread as they are.
+        t, cols = st.t[:n], st.cols[:, :n]
         st.reset()
-        self._emit_columns(cid, st.head, st.t[:n], [(f, st.cols[:n, j]) for j, f in enumerate(st.fields)],
-                           st.time_field, ends, st.limits, st.names)
+        self._emit_columns(cid, st.head, t, [(f, cols[j]) for j, f in enumerate(st.fields)],
+                           st.time_field, ends, st.limits, st.names, owned=True)
         if st.kind == "orientation" and self._tf_period:
-            self._write_transforms(OrientationBlock(st.sensor, st.source, st.t[:n], st.cols[:n]), st.t[:n])
+            self._write_transforms(OrientationBlock(st.sensor, st.source, t, cols.T), t)
 
     def _emit_block(self, cid: int, b: ImuBlock | OrientationBlock) -> None:
         t = np.asarray(b.t_ns, dtype=np.int64)
@@ -538,34 +542,35 @@ class _Layout:
 
 
 class _Stage(_Layout):
-    """A channel's staging buffer: small blocks copied in until a batch is full."""
+    """A channel's staging buffer: small blocks copied in until a batch is full, column by column (``cols[j]``
+    the values of field ``fields[j]``: the rows the encoder reads)."""
 
     def __init__(self, layout: tuple, b: ImuBlock | OrientationBlock, cap: int, quantum: Quantum):
         super().__init__(b, quantum)
         self.layout, self.cap = layout, cap
         self.sensor = b.sensor
-        self.t = np.empty(cap, dtype=np.int64)
-        self.cols = np.empty((cap, len(self.fields)), dtype=np.float64)
-        self.n = 0
-        self.ends: list[int] = [0]
+        self.reset()
 
     def add(self, b: ImuBlock | OrientationBlock) -> None:
         a, n = self.n, len(b)
         self.t[a : a + n] = b.t_ns
         if self.kind == "orientation":
-            self.cols[a : a + n] = b.q
+            self.cols[:, a : a + n] = np.asarray(b.q).T
         else:
             j = 0
             for arr in (b.acc, b.gyr, b.mag):
                 if arr is not None:
-                    self.cols[a : a + n, j : j + 3] = arr
+                    self.cols[j : j + 3, a : a + n] = np.asarray(arr).T
                     j += 3
         self.ends += _pieces(self.t[a : a + n], a)
         self.n = a + n
 
     def reset(self) -> None:
+        """Empty, with new buffers (the old ones belong to what was emitted from them)."""
+        self.t = np.empty(self.cap, dtype=np.int64)
+        self.cols = np.empty((len(self.fields), self.cap), dtype=np.float64)
         self.n = 0
-        self.ends = [0]
+        self.ends: list[int] = [0]
 
 
 def _pieces(t: np.ndarray, offset: int) -> list[int]:

@@ -232,6 +232,22 @@ def message_bounds(head_bytes: int, t_ns: NDArray[np.int64], columns: list[tuple
     return head_bytes + (1 + len(columns)) * 24 + 10 + per_sample * np.diff(starts)
 
 
+def _rows_of(values: list[NDArray[np.float64]], n: int) -> NDArray[np.float64]:
+    """The columns ``values`` (each (n,)) as the rows of one (k, n) array: a view when they already are the
+    consecutive rows of one array (the writer's staged columns), else a copy."""
+    first = values[0] if values else None
+    if (first is not None and first.dtype == np.float64 and first.base is not None
+            and all(v.base is first.base and v.shape == (n,) and v.strides == (8,) for v in values)):
+        p0 = first.__array_interface__["data"][0]
+        step = values[1].__array_interface__["data"][0] - p0 if len(values) > 1 else 8 * n
+        if step >= 8 * n and all(v.__array_interface__["data"][0] == p0 + j * step for j, v in enumerate(values)):
+            return np.lib.stride_tricks.as_strided(first, (len(values), n), (step, 8), writeable=False)
+    vals = np.empty((len(values), n), dtype=np.float64)
+    for j, v in enumerate(values):
+        vals[j] = v
+    return vals
+
+
 def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[int, NDArray[np.float64]]],
                     limits: list[int], time_field: int,
                     starts: NDArray[np.int64]) -> tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64]]:
@@ -243,9 +259,7 @@ def encode_payloads(head: bytes, t_ns: NDArray[np.int64], columns: list[tuple[in
     decimals, ``used[c, MAX_DECIMALS + 1]`` those stored as float64."""
     n = int(t_ns.size)
     kcols = len(columns)
-    vals = np.empty((kcols, n), dtype=np.float64)
-    for j, (_, v) in enumerate(columns):
-        vals[j] = v
+    vals = _rows_of([v for _, v in columns], n)
     fields = np.array([time_field] + [f for f, _ in columns], dtype=np.int64)
     if fields.max() > 15:
         raise ValueError("field numbers above 15 need two-byte tags")

@@ -95,7 +95,7 @@ def encode_previews(t_ns: NDArray[np.int64], q: NDArray[np.float64], nxt: int, p
     """The previews of one orientation block: ``(payloads, offsets, times, next)``, message ``k`` being
     ``payloads[offsets[k]:offsets[k+1]]`` for the sample at ``times[k]``."""
     n = int(t_ns.size)
-    qb = np.ascontiguousarray(q, dtype=np.float64).view(np.uint64)
+    qb = np.asarray(q, dtype=np.float64).view(np.uint64)  # (any strides: a writer's stage is column by column)
     pre = np.frombuffer(prefix, dtype=np.uint8)
     out = np.empty(n * (2 + 16 + pre.size + 2 + 36), dtype=np.uint8)
     offs = np.empty(n + 1, dtype=np.int64)
