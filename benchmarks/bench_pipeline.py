@@ -10,7 +10,9 @@ Manager text would be ~4 GB of text; the text parser's own speed is in ``bench_c
 3. ``gyrofree view day-seed.mcap --rrd day.rrd`` (the overview of the whole span + the default full-rate
    window)
 
-Goals (issue 6): process → view of the day in < 60 s on 2 cores, peak RSS < 2 GB.
+Goals (issue 6): process → view of the day in < 60 s on 2 cores, peak RSS < 2 GB; (issue 11) the simulated day
+≤ 25 archive bytes per sample, a sample being one sensor's acc + gyr + mag at one instant (the samples the
+archive's sensor statistics count, gaps excluded).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ def run(hours: float = 24.0, sensors: int = 5) -> dict[str, Any]:
     }
     table: dict[str, dict[str, Any]] = {}
     sizes: dict[str, float] = {}
+    per_sample: dict[str, float] = {}
+    stored = 0
     try:
         for name, args in steps.items():
             r = run_child(GYROFREE + args)
@@ -45,6 +49,14 @@ def run(hours: float = 24.0, sensors: int = 5) -> dict[str, Any]:
         for label, p in (("archive", day), ("with estimates", est), ("rrd", rrd)):
             if p.exists():
                 sizes[label] = p.stat().st_size / 1e6
+        if day.exists():
+            from toolkit.archive.reader import Archive
+
+            with Archive(day) as a:
+                stored = sum(int(a.sensor_stats[s].get("samples") or 0) for s in a.sensor_names)
+            for label, p in (("archive", day), ("with estimates (seed at 1e-7)", est)):
+                if p.exists() and stored:
+                    per_sample[label] = p.stat().st_size / stored
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     samples = int(round(hours * 3600 * 50)) * sensors
@@ -56,11 +68,15 @@ def run(hours: float = 24.0, sensors: int = 5) -> dict[str, Any]:
         "data": f"{sensors} sensors x {hours:g} h at 50 Hz (~{samples:,} samples before gaps)",
         "steps": table,
         "file sizes MB": sizes,
+        "samples stored (gaps excluded)": stored,
+        "archive bytes per sample": per_sample,
         "process + view wall s": total,
         "goals": {
             "process + view < 60 s (wall)": "n/a" if total is None else f"{total:.0f} s: "
             f"{'met' if total < 60 else 'not met'}",
             "peak RSS < 2 GB": "n/a" if peak is None else f"{peak:.0f} MB: {'met' if peak < 2000 else 'not met'}",
+            "simulated day ≤ 25 bytes per sample": "n/a" if "archive" not in per_sample else
+            f"{per_sample['archive']:.1f}: {'met' if per_sample['archive'] <= 25 else 'not met'}",
         },
     }
 

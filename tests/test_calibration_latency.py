@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS
+from helpers.stored_estimates import assert_stored_at
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import ArrayLike
@@ -217,7 +218,7 @@ def test_the_delay_round_trips_through_the_record_and_process_applies_it(tmp_pat
     with Archive(out) as a:
         for name in ("triad", "gyrofree"):
             q = a.read_orientation("imu", name).q
-            np.testing.assert_allclose(q, toolkit.estimate(name, acc, corrected, FS), atol=1e-9)
+            assert_stored_at(q, toolkit.estimate(name, acc, corrected, FS), atol=1e-9)  # process stores 1e-7
 
 
 def test_a_record_without_a_corrected_delay_is_written_as_before(tmp_path: Path) -> None:

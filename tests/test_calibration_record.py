@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.calibration_data import B_HARD, D_SOFT, FS, recording
+from helpers.stored_estimates import assert_stored_at
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from typer.testing import CliRunner
@@ -94,8 +95,8 @@ def test_process_auto_fits_stores_and_applies(distorted: tuple[Path, np.ndarray,
     assert meta["/P1/S1/orientation/triad"]["mag_calibration"] == "/P1/S1/calibration/mag"
     assert "mag_calibration" not in meta["/P1/S1/orientation/seed"]
     # triad got the corrected field, seed (as published) the stored one
-    np.testing.assert_allclose(q_triad, toolkit.estimate("triad", acc, cal.apply(raw), FS), atol=1e-12)
-    np.testing.assert_allclose(q_seed, toolkit.estimate("seed", acc, raw, FS), atol=1e-12)
+    assert_stored_at(q_triad, toolkit.estimate("triad", acc, cal.apply(raw), FS), atol=1e-12)
+    assert_stored_at(q_seed, toolkit.estimate("seed", acc, raw, FS), atol=1e-12)
 
 
 def test_process_reuses_a_stored_calibration_and_none_copies_it(distorted: tuple[Path, np.ndarray, np.ndarray],
@@ -110,14 +111,13 @@ def test_process_reuses_a_stored_calibration_and_none_copies_it(distorted: tuple
     assert repr(read_records([again])["S1"].as_dict()) == repr(stored.as_dict())  # repr: NaN == NaN
     with Archive(again) as a:
         q_seed = a.read_orientation("S1", "seed").q
-    np.testing.assert_allclose(q_seed, toolkit.estimate("seed", acc, stored.apply(None, raw), FS), atol=1e-12)
+    assert_stored_at(q_seed, toolkit.estimate("seed", acc, stored.apply(None, raw), FS), atol=1e-12)
     plain = tmp_path / "plain.mcap"
     rep = process(first, plain, [("triad", {})], mag_calibration="none")
     assert rep.calibration == [] and rep.channels[0].mag_calibration == ""
     assert repr(read_records([plain])["S1"].as_dict()) == repr(stored.as_dict())  # copied, not applied
     with Archive(plain) as a:
-        np.testing.assert_allclose(a.read_orientation("S1", "triad").q, toolkit.estimate("triad", acc, raw, FS),
-                                   atol=1e-12)
+        assert_stored_at(a.read_orientation("S1", "triad").q, toolkit.estimate("triad", acc, raw, FS), atol=1e-12)
 
 
 def test_process_auto_fits_nothing_when_no_estimator_reads_the_calibration(
@@ -128,8 +128,7 @@ def test_process_auto_fits_nothing_when_no_estimator_reads_the_calibration(
     assert rep.calibration == [] and read_records([out]) == {}
     assert [c.mag_calibration for c in rep.channels] == [""]
     with Archive(out) as a:
-        np.testing.assert_allclose(a.read_orientation("S1", "seed").q, toolkit.estimate("seed", acc, raw, FS),
-                                   atol=1e-12)
+        assert_stored_at(a.read_orientation("S1", "seed").q, toolkit.estimate("seed", acc, raw, FS), atol=1e-12)
     # the same estimator asking for it gets it fitted and stored
     rep = process(src, tmp_path / "seed_on.mcap", [("seed", {"mag_calibration": "on"})], mag_calibration="auto")
     assert rep.channels[0].mag_calibration == "/P1/S1/calibration/mag"

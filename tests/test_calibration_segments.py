@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.calibration_data import B_HARD, D_SOFT, FIELD_ENU, FS, recording, rotations, sensor_frame
+from helpers.stored_estimates import assert_stored_at
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -270,7 +271,7 @@ def test_process_auto_calibrates_each_stretch_and_stores_them(tmp_path: Path) ->
     assert list(msg.segments[1].calibration.offset) == list(fitted.segments[1].calibration.offset)
     with Archive(out) as a:
         q = a.read_orientation("S1", "triad").q
-    np.testing.assert_allclose(q, toolkit.estimate("triad", acc, fitted.apply(t, raw), FS), atol=1e-12)
+    assert_stored_at(q, toolkit.estimate("triad", acc, fitted.apply(t, raw), FS), atol=1e-12)
 
 
 def test_an_old_one_calibration_record_reads_as_one_stretch(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpers.estimators_data import xsens_trial
 from helpers.small_archive import N, build
+from helpers.stored_estimates import assert_stored_at
 
 import toolkit
 from toolkit.estimators.seed import Seed
@@ -67,7 +68,7 @@ def test_read_gives_arrays_per_sensor(tmp_path: Path) -> None:
     np.testing.assert_array_equal(a.mag, d["mag"])
     assert b.mag is None and b.gyr is not None
     assert sorted(a.orientation) == ["reference", "seed"]
-    np.testing.assert_array_equal(a.orientation["seed"].q, toolkit.estimate("seed", a.acc, a.mag, a.fs))
+    assert_stored_at(a.orientation["seed"].q, toolkit.estimate("seed", a.acc, a.mag, a.fs))  # at process's 1e-7
     assert a.t_s[0] == 0.0 and a.t_s[-1] == pytest.approx((N - 1) * 0.01 + 0.05)
     window = toolkit.read(out, sensors=["A"], start=int(d["t"][100]), end=int(d["t"][200]))
     assert list(window) == ["A"] and window["A"].t_ns.size == 100

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from converters import broad
 from converters.registry import ConvertOptions
+from toolkit.archive.quantum import Quantum
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.cli.main import app
@@ -36,7 +37,8 @@ def processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with ArchiveWriter(raw, rec.info, rec.sensors) as w:
         w.write_all(rec.blocks)
     out = d / "processed.mcap"
-    process(raw, out, [("seed", {}), ("zerophase", {})])
+    # estimates lossless (not process's 1e-7), so the streamed measures can equal the direct ones to 1e-9
+    process(raw, out, [("seed", {}), ("zerophase", {})], quantum=Quantum())
     return out
 
 

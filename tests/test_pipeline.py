@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.stored_estimates import assert_stored_at
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -69,10 +70,9 @@ def test_named_variants_share_one_archive(small_archive, tmp_path):
     assert r.exit_code == 0, r.output
     with Archive(out) as a:
         assert {"seed", "seed_w02"} <= set(a.orientation_sources("A"))
-        np.testing.assert_array_equal(a.read_orientation("A", "seed_w02").q,
-                                      Seed(100.0, window_s=0.2).update(d["t"], d["acc"], d["mag"], None))
-        np.testing.assert_array_equal(a.read_orientation("A", "seed").q,
-                                      Seed(100.0).update(d["t"], d["acc"], d["mag"], None))
+        assert_stored_at(a.read_orientation("A", "seed_w02").q,
+                         Seed(100.0, window_s=0.2).update(d["t"], d["acc"], d["mag"], None))
+        assert_stored_at(a.read_orientation("A", "seed").q, Seed(100.0).update(d["t"], d["acc"], d["mag"], None))
         rec = {r["topic"]: r for r in a.channel_records}["/s1/A/orientation/seed_w02"]
         assert rec["estimator"] == "seed" and rec["source"] == "seed_w02" and rec["parameters"]["window_s"] == 0.2
     ev = toolkit.evaluate(out)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpers.estimators_data import xsens_trial
 from helpers.small_archive import T0, N
+from helpers.stored_estimates import assert_stored_at
 from typer.testing import CliRunner
 
 from toolkit.archive.reader import Archive
@@ -37,14 +38,14 @@ def test_defaults_add_seed_and_vqf_and_copy_everything(small_archive: tuple[Path
         np.testing.assert_array_equal(a.read_orientation("A", "reference").q, d["q_ref"])
         assert [e.label for e in a.iter_events()] == [["walk"]]
         assert [(n, data) for n, _, data in a.attachments()] == [("notes.txt", b"hello")]
-        # the estimate equals the estimator run on the arrays, aligned with the input timestamps
+        # the estimate is the estimator run on the arrays at the quantum 1e-7, aligned with the input timestamps
         seed = a.read_orientation("A", "seed")
         np.testing.assert_array_equal(seed.t_ns, d["t"])
         expect = Seed(100.0).update(d["t"], d["acc"], d["mag"], None)
-        np.testing.assert_array_equal(seed.q, expect)
+        assert_stored_at(seed.q, expect)
         assert np.isnan(seed.q[300:305]).all()
         vqf_b = a.read_orientation("B", "vqf")
-        np.testing.assert_array_equal(vqf_b.q, Vqf(100.0).update(d["t"], d["acc"], None, d["gyr"]))
+        assert_stored_at(vqf_b.q, Vqf(100.0).update(d["t"], d["acc"], None, d["gyr"]))
         recs = {r["topic"]: r for r in a.channel_records}
         assert recs["/s1/A/orientation/seed"]["estimator"] == "seed"
         assert recs["/s1/A/orientation/seed"]["parameters"]["window_s"] == 0.1
@@ -65,7 +66,7 @@ def test_rerun_replaces_channel(small_archive: tuple[Path, dict], tmp_path: Path
     with Archive(second) as a:
         seed = a.read_orientation("A", "seed")
         assert seed.t_ns.size == N  # not duplicated
-        np.testing.assert_array_equal(seed.q, Seed(100.0, window_s=0.3).update(d["t"], d["acc"], d["mag"], None))
+        assert_stored_at(seed.q, Seed(100.0, window_s=0.3).update(d["t"], d["acc"], d["mag"], None))
         recs = [r for r in a.channel_records if r.get("topic") == "/s1/A/orientation/seed"]
         assert len(recs) == 1 and recs[0]["parameters"]["window_s"] == 0.3
 
@@ -90,8 +91,8 @@ def test_cli_process(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     with Archive(out) as a:
         assert a.orientation_sources("A") == ["reference", "seed"]
-        np.testing.assert_array_equal(a.read_orientation("A", "seed").q,
-                                      Seed(100.0, window_s=0.2).update(d["t"], d["acc"], d["mag"], None))
+        assert_stored_at(a.read_orientation("A", "seed").q,
+                         Seed(100.0, window_s=0.2).update(d["t"], d["acc"], d["mag"], None))
     # the output exists now: refused without --force, accepted with it
     r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A"])
     assert r.exit_code == 2 and "--force" in r.output

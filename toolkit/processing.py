@@ -3,9 +3,10 @@
 One pass over the input in log-time order: every imu, orientation and event block, metadata record and
 attachment is copied to the output, and each sensor's imu blocks are also fed, in time order, to that
 sensor's estimators, whose quaternions are written as ``/<subject>/<sensor>/orientation/<name>`` blocks
-aligned with the input timestamps (one orientation block per input block).  The output is therefore a
-superset of the input; an estimate channel the input already has is *replaced* (its old blocks and its
-``gyrofree.channel`` record are dropped), never duplicated.
+aligned with the input timestamps (one orientation block per input block), at the estimates' quantum
+(default 1e-7: :data:`~toolkit.archive.quantum.PROCESSED`) while every copied channel keeps its values bit
+for bit.  The output is therefore a superset of the input; an estimate channel the input already has is
+*replaced* (its old blocks and its ``gyrofree.channel`` record are dropped), never duplicated.
 
 Memory does not grow with the recording: blocks are handled in batches of a bounded number of samples
 (the estimators carry their own state).  Sensors are independent, so with ``workers > 1`` a batch's sensors
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from toolkit.archive.quantum import PROCESSED, Quantum
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, orientation_topic
 from toolkit.archive.writer import ArchiveWriter
@@ -89,6 +91,10 @@ class ProcessReport:
     seconds: float = 0.0
     calibration: list[str] = field(default_factory=list)
     """What ``--mag-calibration auto`` did per sensor (reused, fitted with its quality, or why not)."""
+    quantum: str = "exact"
+    """The estimates' quantum (``1e-07``, or ``exact``: lossless float64), as their channels' metadata says."""
+    angle_error_max_rad: str = ""
+    """The worst-case angle (rad) between an estimate as stored and as computed ('' when exact)."""
 
 
 def sensor_rate(archive: Archive, sensor: SensorInfo) -> float:
@@ -270,7 +276,8 @@ def plan(archive: Archive, specs: Sequence[SpecLike] | None,
 
 def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None = None, *,
             sensors: Sequence[str] | None = None, force: bool = False, workers: int = 0,
-            on_samples: Callable[[int], None] | None = None, mag_calibration: str = "auto") -> ProcessReport:
+            on_samples: Callable[[int], None] | None = None, mag_calibration: str = "auto",
+            quantum: Quantum = PROCESSED) -> ProcessReport:
     """Copy the archive ``inputs`` to ``output`` and add the estimate channels of ``specs``.
 
     ``specs`` are estimator specs (see :func:`toolkit.estimators.registry.parse_spec`); None runs the
@@ -282,11 +289,15 @@ def process(inputs: Inputs, output: str | Path, specs: Sequence[SpecLike] | None
     (stored calibrations are copied either way).
     ``workers`` threads estimate different sensors at once (0: one per core, at most one per sensor).
     ``on_samples(n)`` is called as input samples are consumed (progress).
+    ``quantum.orientation`` is the estimates' quantum (:meth:`~toolkit.archive.quantum.Quantum.for_estimates`:
+    the copied channels stay exact; ``acc``, ``gyr`` and ``mag`` must not be set).
     """
+    quantum.for_estimates(())  # refuse a bad quantum before anything is read
     started = time.perf_counter()
     archive = Archive(inputs)
     try:
-        return _process(archive, Path(output), specs, sensors, force, workers, on_samples, started, mag_calibration)
+        return _process(archive, Path(output), specs, sensors, force, workers, on_samples, started, mag_calibration,
+                        quantum)
     finally:
         archive.close()
 
@@ -299,7 +310,8 @@ def _done(value: list[OrientationBlock]) -> Future[list[OrientationBlock]]:
 
 def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
              sensors: Sequence[str] | None, force: bool, workers: int,
-             on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "auto") -> ProcessReport:
+             on_samples: Callable[[int], None] | None, started: float, mag_calibration: str = "auto",
+             quantum: Quantum = PROCESSED) -> ProcessReport:
     if mag_calibration not in MAG_CALIBRATION_MODES:
         raise ParameterError("mag_calibration", f"expected one of {', '.join(MAG_CALIBRATION_MODES)}",
                              mag_calibration)
@@ -347,6 +359,9 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     new_topics = {c.topic for c in report.channels}
     replaced = {(c.sensor, c.source) for c in report.channels}
     report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
+    stored_at = quantum.for_estimates(source for _, source in replaced)
+    meta = quantum.orientation_metadata("")  # what every estimate channel's metadata says
+    report.quantum, report.angle_error_max_rad = meta["quantum"], meta["angle_error_max_rad"]
 
     # With more than one worker the estimation of a batch runs on threads (one task per sensor) while the
     # main thread reads and writes the next batch: a pipeline two batches deep, which uses a second core
@@ -378,7 +393,7 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
 
     try:
         with ArchiveWriter(output, archive.info, archive.sensors, force=force, inputs=archive.paths,
-                           replace_inputs=True) as writer:
+                           replace_inputs=True, quantum=stored_at) as writer:
             for rec in archive.channel_records:
                 if rec.get("topic") not in new_topics:
                     writer.add_channel_metadata(rec)

@@ -6,7 +6,9 @@ keeps the fewest decimals ``d ≤ limit`` at which every value is exact, so a va
 quantum ``10^-limit`` when one is declared, and stored as lossless float64 otherwise (``exact`` tries up to 9
 decimals).  :class:`Quantum` () — every channel exact — is what the writer does unless told otherwise;
 ``gyrofree convert`` stores orientations at 1e-7 (:data:`CONVERTED`), ``gyrofree simulate`` at
-:data:`SIMULATED`.
+:data:`SIMULATED`.  ``gyrofree process`` copies every channel of its input exactly and stores the estimates
+it adds at 1e-7 (:data:`PROCESSED`, :meth:`Quantum.for_estimates`): a quantum of its own per orientation
+source.
 
 At the quantum 1e-7 a quaternion component rounded to ``10^-d`` moves by at most
 ``10^-d / 2``, the quaternion by at most ``10^-d``, so the rotation read back is within
@@ -16,7 +18,8 @@ At the quantum 1e-7 a quaternion component rounded to ``10^-d`` moves by at most
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 
 from toolkit.archive.codec.blocks_v2 import EXACT, MAX_DECIMALS
 from toolkit.errors import ParameterError
@@ -37,24 +40,53 @@ class Quantum:
     gyr: int = EXACT
     mag: int = EXACT
     orientation: int = EXACT
+    sources: tuple[tuple[str, int], ...] = ()
+    """Orientation sources stored at a limit of their own instead of ``orientation``, as sorted
+    ``(source, decimals)`` pairs: the estimates ``process`` adds (:meth:`for_estimates`)."""
 
-    def limit(self, channel: str) -> int:
+    def limit(self, channel: str, source: str = "") -> int:
+        """The most decimals of ``channel`` (of the orientation source ``source``, when given)."""
+        if channel == "orientation" and source:
+            for name, d in self.sources:
+                if name == source:
+                    return int(d)
         return int(getattr(self, channel))
 
-    def describe(self, channel: str) -> str:
+    def describe(self, channel: str, source: str = "") -> str:
         """``exact`` or the quantum as text (``1e-06``)."""
-        d = self.limit(channel)
+        d = self.limit(channel, source)
         return "exact" if d == EXACT else f"{10.0 ** -d:g}"
+
+    def orientation_metadata(self, source: str) -> dict[str, str]:
+        """What an orientation channel's metadata says of its quantum: ``quantum`` (``1e-07`` or ``exact``) and
+        ``angle_error_max_rad``, the worst-case rotation angle its rounding implies (``2e-07``; ``""`` when
+        exact)."""
+        d = self.limit("orientation", source)
+        return {"quantum": self.describe("orientation", source),
+                "angle_error_max_rad": "" if d == EXACT else f"{angle_error_rad(d):.3g}"}
 
     def as_dict(self) -> dict[str, str]:
         return {c: self.describe(c) for c in CHANNELS}
+
+    def for_estimates(self, sources: Iterable[str]) -> Quantum:
+        """Read as ``gyrofree process``'s quantum (only ``orientation`` set: the estimates'): the writer's quantum
+        that stores every copied channel exactly — bit for bit as its input stored it, a value once rounded to
+        ``10^-d`` being exact at ``d`` decimals — and the orientation sources ``sources`` (the estimates) at
+        ``orientation``.  Raises :class:`ParameterError` (parameter ``quantum``) when ``acc``, ``gyr`` or
+        ``mag`` is set: process copies those as stored."""
+        given = [c for c in ("acc", "gyr", "mag") if self.limit(c) != EXACT]
+        if given:
+            raise ParameterError("quantum", f"process copies {', '.join(given)} exactly as the input stored "
+                                 "them; only orientation= (the quantum of the estimates it adds) can be chosen",
+                                 ",".join(f"{c}={self.describe(c)}" for c in given))
+        return replace(Quantum(), sources=tuple(sorted({s: self.orientation for s in sources}.items())))
 
     @classmethod
     def parse(cls, text: str, base: Quantum | None = None) -> Quantum:
         """``acc=1e-6,mag=1e-6,orientation=1e-7`` (or ``=exact``) over ``base`` (default: the defaults).
 
         A quantum is a power of ten from 1 to 1e-15; raises :class:`ParameterError` (parameter ``quantum``)."""
-        kw = {f.name: getattr(base or cls(), f.name) for f in fields(cls)}
+        kw = {c: getattr(base or cls(), c) for c in CHANNELS}
         for part in (p.strip() for p in text.split(",") if p.strip()):
             name, sep, value = part.partition("=")
             name, value = name.strip(), value.strip()
@@ -62,7 +94,7 @@ class Quantum:
                 raise ParameterError("quantum", f"{part!r} is not CHANNEL=VALUE with CHANNEL one of "
                                      f"{', '.join(CHANNELS)}", text)
             kw[name] = _decimals(name, value)
-        return cls(**kw)
+        return replace(base or cls(), **kw)
 
 
 def _decimals(name: str, value: str) -> int:
@@ -88,3 +120,9 @@ SIMULATED = Quantum(acc=3, gyr=4, mag=4, orientation=7)
 MEMS sensor's resolution (a 16-bit ±16 g accelerometer resolves 5e-3 m/s², ±2000 °/s gyroscope 1e-3 rad/s;
 Xsens MTw magnetometers print multiples of 1/4096), 1/20 to 1/50 of the simulator's noise (0.02, 0.005,
 0.005), so rounding adds at most 2e-4 of its variance — and the true orientation at 1e-7."""
+
+PROCESSED = Quantum(orientation=7)
+"""What ``gyrofree process`` stores the estimates it adds at unless ``--quantum orientation=...`` says otherwise:
+1e-7, a rotation within 2·asin(1e-7) ≈ 2e-7 rad (1.15e-5°) of the float64 estimate — a thousandth of the
+best estimator's error against a reference, and 8 bytes a value that zstd could not shrink become ~3.  The
+channels it copies stay exact (:meth:`Quantum.for_estimates`)."""

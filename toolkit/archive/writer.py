@@ -35,7 +35,7 @@ from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA, descriptor_set_of, f
 from toolkit.archive.codec.transforms import channel_prefix, encode_previews
 from toolkit.archive.container.mcap_writer import McapWriter
 from toolkit.archive.container.records import MESSAGE_HEAD, RECORD_PREFIX, frame_messages
-from toolkit.archive.quantum import Quantum, angle_error_rad
+from toolkit.archive.quantum import Quantum
 from toolkit.archive.stats import SensorStats
 from toolkit.errors import ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
@@ -97,7 +97,8 @@ class ArchiveWriter(_AllOrNothing):
         then only completes the file and the set renames all files together.
     quantum:
         The most decimals each channel is stored with (:class:`~toolkit.archive.quantum.Quantum`; default:
-        every channel exact — ``convert`` and ``simulate`` declare quanta).
+        every channel exact — ``convert`` and ``simulate`` declare quanta, ``process`` one per estimate
+        source).
     """
 
     def __init__(
@@ -370,11 +371,8 @@ class ArchiveWriter(_AllOrNothing):
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
         cid = self._channels.get(topic)
         if cid is None:
-            d = self.quantum.limit("orientation")
             cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
-                                                                   "quantum": self.quantum.describe("orientation"),
-                                                                   "angle_error_max_rad": "" if d < 0 else
-                                                                   f"{angle_error_rad(d):.3g}",
+                                                                   **self.quantum.orientation_metadata(b.source),
                                                                    "source": b.source})
         self._queue(cid, b)
 
@@ -532,7 +530,7 @@ class _Layout:
             self.time_field = blocks_v1.ORIENTATION_TIME_FIELD
             self.fields = [4, 5, 6, 7]
             self.names = [f"orientation/{b.source}"] * 4
-        self.limits = [quantum.limit("orientation" if n.startswith("orientation/") else n) for n in self.names]
+        self.limits = [quantum.limit(*n.split("/", 1)) for n in self.names]  # "acc", "orientation/<source>"
 
     def columns_of(self, b: ImuBlock | OrientationBlock) -> list[tuple[int, np.ndarray]]:
         if isinstance(b, OrientationBlock):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -48,6 +49,10 @@ def register(app: typer.Typer) -> None:
                                             "constant distortion (stored in the output as "
                                             "/<subject>/<sensor>/calibration/mag), and feed it to those estimators; "
                                             "none: the field as stored."),
+        quantum: str = typer.Option("", "--quantum", help="The estimates' quantum: orientation=1e-7 (the default: "
+                                    "a rotation within 2e-7 rad, 1.15e-5 degrees, of the float64 estimate), "
+                                    "another power of ten (orientation=1e-6), or orientation=exact (lossless "
+                                    "float64). Copied channels always stay exactly as the input stored them."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress or summary on stderr."),
         list_: bool = typer.Option(False, "--list", help="List the estimators, their inputs and parameters."),
     ) -> None:
@@ -66,7 +71,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter("give the output archive with -o OUT.mcap", param_hint="-o")
         rep = process(inputs, output, ProcessOptions(estimators=list(estimator or []) or None, sensors=sensor or None,
                                                      force=force, workers=workers, mag_calibration=mag_calibration,
-                                                     progress=cli_progress(quiet)))
+                                                     quantum=quantum, progress=cli_progress(quiet)))
         if quiet:
             return
         for c in rep.channels:
@@ -83,4 +88,8 @@ def register(app: typer.Typer) -> None:
             console.print(f"skipped {s}", markup=False)
         for t in rep.replaced:
             console.print(f"replaced {t}", markup=False)
+        if rep.channels:
+            bound = (f" (angle error at most {float(rep.angle_error_max_rad):.3g} rad, "
+                     f"{math.degrees(float(rep.angle_error_max_rad)):.3g} degrees)" if rep.angle_error_max_rad else "")
+            console.print(f"estimates stored at {rep.quantum}{bound}", markup=False)
         console.print(f"wrote {rep.output} in {rep.seconds:.2f} s", markup=False)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from toolkit.archive.quantum import PROCESSED, Quantum
 from toolkit.archive.reader import Archive
 from toolkit.errors import ParameterError
 from toolkit.inputs import Inputs
@@ -33,6 +34,9 @@ class ProcessOptions:
     """``auto`` (the default): calibrate each sensor's magnetometer (the stored calibration, else one fitted
     from the recording per stretch of constant distortion, and stored) for the estimators that use it;
     ``none``: the field as stored (docs/accuracy.md has the measurements behind the default)."""
+    quantum: str = ""
+    """The estimates' quantum, ``orientation=1e-6`` (a power of ten) or ``orientation=exact`` (lossless float64);
+    default :data:`toolkit.archive.quantum.PROCESSED` (1e-7).  The copied channels always stay exact."""
     progress: Progress = field(default=SILENT, repr=False)
 
     def check(self) -> None:
@@ -41,6 +45,13 @@ class ProcessOptions:
                                  self.workers)
         if self.estimators:
             check_specs(self.estimators)
+        self.stored_at()
+
+    def stored_at(self) -> Quantum:
+        """:attr:`quantum` parsed over :data:`~toolkit.archive.quantum.PROCESSED` (a ParameterError if bad)."""
+        q = Quantum.parse(self.quantum, PROCESSED)
+        q.for_estimates(())
+        return q
 
 
 def process(inputs: Inputs, output: str | Path, options: ProcessOptions | None = None) -> ProcessReport:
@@ -53,4 +64,4 @@ def process(inputs: Inputs, output: str | Path, options: ProcessOptions | None =
     with options.progress.task("processing", total=total or None, unit="samples") as task:
         return process_archive(inputs, output, options.estimators, sensors=options.sensors, force=options.force,
                                workers=options.workers, on_samples=task.advance,
-                               mag_calibration=options.mag_calibration)
+                               mag_calibration=options.mag_calibration, quantum=options.stored_at())
