@@ -24,6 +24,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
+from toolkit.view.bins_kernel import fold, row_norms
 from toolkit.view.colors import shades
 from toolkit.view.timeline import ROWS_PER_SEND, send_scalars
 
@@ -66,9 +67,21 @@ class Envelope:
         self.count = np.zeros(n_bins, np.int64)
 
     def add(self, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
-        """Fold time-ordered samples in (NaN values are ignored; samples outside the span are dropped)."""
+        """Fold time-ordered samples in (NaN values are ignored; samples outside the span are dropped): one
+        compiled loop (:func:`toolkit.view.bins_kernel.fold`), numpy's folds for a block holding a zero."""
         v = np.asarray(values, dtype=np.float64)
-        b = (np.asarray(t_ns, dtype=np.int64) - self.start) // self.interval
+        t = np.asarray(t_ns, dtype=np.int64)
+        if not fold(t, v, self.start, self.interval, self.n, self.min, self.max, self.sum, self.count):
+            self.add_numpy(t, v)
+
+    def add_norms(self, t_ns: NDArray[np.int64], rows: NDArray[np.float64]) -> None:
+        """:meth:`add` of the rows' Euclidean norms (:func:`toolkit.conventions.row_norm`'s values)."""
+        self.add(t_ns, row_norms(np.asarray(rows, dtype=np.float64)))
+
+    def add_numpy(self, t_ns: NDArray[np.int64], v: NDArray[np.float64]) -> None:
+        """:meth:`add` with numpy's folds (``reduceat`` per run of one bin, then ``.at``): for blocks holding a
+        zero, whose minimum's sign numpy's loops decide, and as the kernel's reference in the tests."""
+        b = (t_ns - self.start) // self.interval
         inside = (b >= 0) & (b < self.n) & np.isfinite(v)
         if not inside.any():
             return
@@ -112,6 +125,16 @@ class Overview:
     def end(self) -> int:
         return self.start + self.n_bins * self.interval
 
+    def part(self) -> Overview:
+        """An empty overview of the same bins, for one sensor's series (:meth:`merge` adds them back)."""
+        return Overview(self.start, self.data_end, self.interval)
+
+    def merge(self, part: Overview) -> None:
+        """Add the series of ``part`` (paths this overview does not hold yet), in their order."""
+        self.envelopes.update(part.envelopes)
+        self.counts.update(part.counts)
+        self.events.update(part.events)
+
     def envelope(self, path: str) -> Envelope:
         if path not in self.envelopes:
             self.envelopes[path] = Envelope(self.start, self.interval, self.n_bins)
@@ -119,6 +142,10 @@ class Overview:
 
     def add(self, path: str, t_ns: NDArray[np.int64], values: NDArray[np.float64]) -> None:
         self.envelope(path).add(t_ns, values)
+
+    def add_norms(self, path: str, t_ns: NDArray[np.int64], rows: NDArray[np.float64]) -> None:
+        """Fold the Euclidean norms of ``rows`` (n, k) in (:meth:`Envelope.add_norms`)."""
+        self.envelope(path).add_norms(t_ns, rows)
 
     def add_samples(self, path: str, t_ns: NDArray[np.int64], rate_hz: float) -> None:
         """Count samples for a coverage series (fraction of ``rate_hz × interval`` expected per bin)."""

@@ -15,7 +15,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Iterable
+import threading
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +27,13 @@ import rerun as rr
 from toolkit import __version__
 from toolkit.archive.metadata import iso_from_ns
 from toolkit.archive.reader import Archive
-from toolkit.conventions import row_norm
 from toolkit.errors import ParameterError, UserError
 from toolkit.metrics.orientation_error import error_angles
 from toolkit.model import ImuBlock, OrientationBlock, sample_rate_hz
 from toolkit.progress import Task
 from toolkit.safe_output import Outputs
 from toolkit.streams import Dropped, OrientationCursor, batch_imu, paired_orientations
+from toolkit.thread_pool import available_cores
 from toolkit.view.blueprint import Layout, build_blueprint
 from toolkit.view.body import BodyStream, body_mapping, log_body_legend
 from toolkit.view.colors import sensor_label, source_colors
@@ -356,35 +358,67 @@ class ViewSession:
         return int(self.archive.sensor_stats.get(sensor, {}).get("samples") or 0)
 
     def _overview_pass(self, ov: Overview, gaps: dict[str, tuple[np.ndarray, np.ndarray, int]], task: Task) -> None:
-        for s in self.sensors:
-            per = self.periods[s]
-            tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
-            dropped = Dropped()
-            for b in batch_imu(self.archive.iter_imu(s, per_chunk=True), dropped=dropped):
-                tracker.push(b.t_ns)
-                task.advance(len(b))
-                if per:
-                    ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
-                for ch in QUANTITIES:
-                    v = getattr(b, ch)
-                    if v is not None:
-                        ov.add(f"/overview/signals/{s}/{ch}_norm", b.t_ns, row_norm(v))
-            before, after = tracker.gaps()
-            gaps[s] = (before, after, per)
-            self.stats["overview_gaps"][s] = tracker.count
-            self.stats.setdefault("dropped_samples", {})[s] = dropped.samples
-            if not (self.has_reference and self.options.reference in self.sources[s]):
-                continue
+        """Every sensor's envelopes, gaps and dropped samples.  The sensors are independent, so with two cores
+        they are read on threads at once (each on its own open of the archive: a file handle is not shared
+        between threads; the decoding, decompression and folds release the GIL); their results are merged in
+        sensor order, so the overview is the same whatever the number of threads."""
+        lock = threading.Lock()
+
+        def advance(n: int) -> None:
+            with lock:
+                task.advance(n)
+
+        workers = min(available_cores(), len(self.sensors))
+        if workers < 2:
+            parts = [self._sensor_overview(self.archive, s, ov.part(), advance) for s in self.sensors]
+        else:
+            with ThreadPoolExecutor(workers, thread_name_prefix="gyrofree-overview") as pool:
+                futures = [pool.submit(self._sensor_overview_opened, s, ov.part(), advance) for s in self.sensors]
+                try:
+                    parts = [f.result() for f in futures]
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+        for s, (part, sensor_gaps, count, dropped) in zip(self.sensors, parts, strict=True):
+            ov.merge(part)
+            gaps[s] = sensor_gaps
+            self.stats["overview_gaps"][s] = count
+            self.stats.setdefault("dropped_samples", {})[s] = dropped
+
+    def _sensor_overview_opened(self, s: str, ov: Overview, advance: Callable[[int], None]) -> tuple[
+            Overview, tuple[np.ndarray, np.ndarray, int], int, int]:
+        with Archive(self.archive.paths) as archive:
+            return self._sensor_overview(archive, s, ov, advance)
+
+    def _sensor_overview(self, archive: Archive, s: str, ov: Overview, advance: Callable[[int], None]) -> tuple[
+            Overview, tuple[np.ndarray, np.ndarray, int], int, int]:
+        """One sensor's part of the overview (into ``ov``), its gaps, gap count and samples dropped."""
+        per = self.periods[s]
+        tracker = GapTracker(per, int(self.options.min_gap_event_s * 1e9))
+        dropped = Dropped()
+        for b in batch_imu(archive.iter_imu(s, per_chunk=True), dropped=dropped):
+            tracker.push(b.t_ns)
+            advance(len(b))
+            if per:
+                ov.add_samples(f"/overview/coverage/{s}", b.t_ns, 1e9 / per)
+            for ch in QUANTITIES:
+                v = getattr(b, ch)
+                if v is not None:
+                    ov.add_norms(f"/overview/signals/{s}/{ch}_norm", b.t_ns, v)
+        before, after = tracker.gaps()
+        if self.has_reference and self.options.reference in self.sources[s]:
             for e in self.estimates:
                 if e not in self.sources[s]:
                     continue
-                pairs = paired_orientations(self.archive.iter_orientation(s, e, per_chunk=True),
-                                            self.archive.iter_orientation(s, self.options.reference, per_chunk=True))
+                pairs = paired_orientations(archive.iter_orientation(s, e, per_chunk=True),
+                                            archive.iter_orientation(s, self.options.reference, per_chunk=True))
                 for t, q_est, q_ref in pairs:
-                    task.advance(t.size)
+                    advance(t.size)
                     tot, head, inc = error_angles(q_est, q_ref)
                     for part, ang in (("total", tot), ("heading", head), ("inclination", inc)):
                         ov.add(f"/overview/errors/{s}/{e}/{part}", t, np.degrees(ang))
+        return ov, (before, after, per), tracker.count, dropped.samples
 
     def _chunks(self, start: int, end: int) -> Iterable[tuple[int, int]]:
         step = max(int(self.options.chunk_s * 1e9), 1)
