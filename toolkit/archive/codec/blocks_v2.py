@@ -410,40 +410,31 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
     ``floats[row:, col]``; ``scratch`` holds at least ``n`` int64.  Returns 0 or a negative error."""
     d = 0
     order = 0
-    q = a
-    while q < b:  # first pass: decimals and order, wherever they are (read as their keys are: no _next_field)
-        key, q = _get_uvarint(buf, q, b)
-        if q < 0:
-            return ERR_MALFORMED
-        f = np.int64(key >> np.uint64(3))
-        wt = np.int64(key & np.uint64(7))
-        if f == 1 and wt == 0:
-            u, q = _get_uvarint(buf, q, b)
-            d = _unzigzag(u)
-        elif f == 2 and wt == 0:
-            u, q = _get_uvarint(buf, q, b)
-            order = np.int64(u)
-        else:
-            q = _skip(buf, q, wt, b)
-        if q < 0:
-            return ERR_MALFORMED
-    if d > 22 or d < -22 or order > 2:
-        return ERR_MALFORMED
     i = 0
     shuffled = False
+    unequal = False
     q = a
+    # One pass: decimals and order, wherever they are, are applied after every residual has been read.  A
+    # column holding more values than counted stops decoding but is still walked to its end, so that damage
+    # anywhere in it (ERR_MALFORMED) is reported before the count (ERR_UNEQUAL), as two passes did.
     while q < b:
         f, wt, s, q = _next_field(buf, q, b)
         if q < 0:
             return ERR_MALFORMED
-        if f == 3 and (wt == 2 or wt == 0):  # packed residuals, or one residual
+        if f == 1 and wt == 0:
+            d = _unzigzag(_get_uvarint(buf, s, q)[0])
+        elif f == 2 and wt == 0:
+            order = np.int64(_get_uvarint(buf, s, q)[0])
+        elif unequal:
+            continue
+        elif f == 3 and (wt == 2 or wt == 0):  # packed residuals, or one residual
             i = _varints(buf, s, q, scratch, i, n)
-            if i < 0:
-                return ERR_UNEQUAL
+            unequal = i < 0
         elif f == 4 and wt == 2:
             m = (q - s) // 8
             if i + m > n:
-                return ERR_UNEQUAL
+                unequal = True
+                continue
             for j in range(m):
                 v = np.uint64(0)
                 for byte in range(8):
@@ -451,6 +442,10 @@ def _decode_column(buf, a, b, n, ints, floats, row, col, scratch):  # noqa: ANN0
                 scratch[i + j] = np.int64(v)  # the bits, reinterpreted below
             shuffled = True
             i += m
+    if d > 22 or d < -22 or order > 2:
+        return ERR_MALFORMED
+    if unequal:
+        return ERR_UNEQUAL
     if i != n:
         return ERR_UNEQUAL
     if shuffled:
