@@ -54,8 +54,9 @@ def test_estimates_are_within_the_stated_angle_error_of_the_float64_estimate(sma
 
 
 def _two_references(path: Path) -> dict[str, np.ndarray]:
-    """Sensor ``S``: acc + mag of the real trial, a reference stored lossless (float64 quaternions no decimals
-    fit, NaN rows among them) and an ``optical`` one stored at 1e-7, as ``convert`` stores references."""
+    """Sensors ``S`` and ``T``: acc + mag of the real trial, a reference stored lossless (float64 quaternions
+    no decimals fit, NaN rows among them) and an ``optical`` one stored at 1e-7, as ``convert`` stores
+    references."""
     from helpers.estimators_data import xsens_trial
 
     x = xsens_trial()
@@ -65,22 +66,25 @@ def _two_references(path: Path) -> dict[str, np.ndarray]:
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[40:45] = np.nan
     info = RecordingInfo(subject="p", start_ns=int(t[0]), converter="test")
-    sensors = [SensorInfo("S", nominal_rate_hz=FS, channels=("acc", "mag"), orientation_sources=("reference",))]
-    with ArchiveWriter(path, info, sensors, quantum=Quantum(sources=(("optical", 7),))) as w:
+    sensors = [SensorInfo(s, nominal_rate_hz=FS, channels=("acc", "mag"), orientation_sources=("reference",))
+               for s in ("S", "T")]
+    with ArchiveWriter(path, info, sensors, quantum=Quantum(sources=(("S", "optical", 7), ("T", "optical", 7)))) as w:
         for sl in split_rows(N, t, 1.0):
-            w.write(ImuBlock("S", t[sl], acc=x["acc"][sl], mag=x["mag"][sl]))
-            w.write(OrientationBlock("S", "reference", t[sl], q[sl]))
-            w.write(OrientationBlock("S", "optical", t[sl], q[sl]))
+            for s in ("S", "T"):
+                w.write(ImuBlock(s, t[sl], acc=x["acc"][sl], mag=x["mag"][sl]))
+                w.write(OrientationBlock(s, "reference", t[sl], q[sl]))
+                w.write(OrientationBlock(s, "optical", t[sl], q[sl]))
     return {"acc": x["acc"][:N], "mag": x["mag"][:N]}
 
 
 def test_copied_channels_stay_bit_identical_through_process(tmp_path: Path) -> None:
     src = tmp_path / "in.mcap"
     d = _two_references(src)
-    first, second = tmp_path / "p1.mcap", tmp_path / "p2.mcap"
+    first, second, third = tmp_path / "p1.mcap", tmp_path / "p2.mcap", tmp_path / "p3.mcap"
     process(src, first, ["seed"])
-    process(first, second, ["triad"])  # the seed estimate, at 1e-7, is now a copied channel too
-    with Archive(src) as a, Archive(first) as b, Archive(second) as c:
+    process(first, second, ["triad"])  # the seed estimates, at 1e-7, are now copied channels too
+    process(second, third, [("seed", {"window_s": 0.3})], sensors=["S"])  # S's seed replaced, T's copied
+    with Archive(src) as a, Archive(first) as b, Archive(second) as c, Archive(third) as e:
         stored = {name: a.read_orientation("S", name).q for name in ("reference", "optical")}
         assert stored["reference"].dtype == np.float64
         assert a.sensor_stats["S"]["storage"]["orientation/reference"] == {"float64": 4 * N}
@@ -96,6 +100,18 @@ def test_copied_channels_stay_bit_identical_through_process(tmp_path: Path) -> N
         assert c.read_orientation("S", "seed").q.tobytes() == seed.tobytes()
         assert_stored_at(seed, toolkit.estimate("seed", d["acc"], d["mag"], FS))
         assert_stored_at(c.read_orientation("S", "triad").q, toolkit.estimate("triad", d["acc"], d["mag"], FS))
+        # T's seed, copied through the run that recomputed S's (same source name), is still the first run's
+        assert e.read_orientation("T", "seed").q.tobytes() == b.read_orientation("T", "seed").q.tobytes()
+        assert_stored_at(e.read_orientation("S", "seed").q,
+                         toolkit.estimate("seed", d["acc"], d["mag"], FS, window_s=0.3))
+        assert e.read_orientation("S", "optical").q.tobytes() == stored["optical"].tobytes()
+        # each copy's metadata keeps the quantum its values were first stored at
+        for out in (b, c, e):
+            assert (_meta(out, "/p/T/orientation/optical")["quantum"],
+                    float(_meta(out, "/p/T/orientation/optical")["angle_error_max_rad"])) == ("1e-07", 2e-7)
+            assert _meta(out, "/p/S/orientation/reference")["quantum"] == "exact"
+        for out in (c, e):
+            assert _meta(out, "/p/T/orientation/seed")["quantum"] == "1e-07"
 
 
 def test_quantum_option_chooses_the_estimates_quantum(small_archive, tmp_path: Path) -> None:
@@ -206,7 +222,10 @@ def test_the_quantum_option_is_accepted_exactly_when_the_rules_say(tiny: Path, t
 
 def test_process_refuses_a_quantum_for_copied_channels() -> None:
     with pytest.raises(ParameterError, match="only orientation="):
-        Quantum.parse("acc=1e-6").for_estimates(["seed"])
-    q = Quantum.parse("orientation=1e-5").for_estimates(["seed", "triad"])
-    assert [q.limit("orientation", s) for s in ("seed", "triad", "reference", "")] == [5, 5, -1, -1]
+        Quantum.parse("acc=1e-6").for_estimates([("A", "seed")])
+    q = Quantum.parse("orientation=1e-5").for_estimates([("A", "seed"), ("A", "triad")], [("B", "seed", "1e-07")])
+    assert [q.limit("orientation", "A", s) for s in ("seed", "triad", "reference", "")] == [5, 5, -1, -1]
+    assert q.limit("orientation", "B", "seed") == -1  # copied: exact, whatever its name
+    assert q.orientation_metadata("B", "seed") == {"quantum": "1e-07", "angle_error_max_rad": "2e-07"}
+    assert q.orientation_metadata("A", "seed") == {"quantum": "1e-05", "angle_error_max_rad": "2e-05"}
     assert q.limit("acc") == q.limit("gyr") == q.limit("mag") == -1

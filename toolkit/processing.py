@@ -359,8 +359,10 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
     new_topics = {c.topic for c in report.channels}
     replaced = {(c.sensor, c.source) for c in report.channels}
     report.replaced = sorted(t for t in new_topics if archive.has_channel(t))
-    stored_at = quantum.for_estimates(source for _, source in replaced)
-    meta = quantum.orientation_metadata("")  # what every estimate channel's metadata says
+    stored_at = quantum.for_estimates(replaced, [(c.sensor, c.source, c.metadata.get("quantum", ""))
+                                                 for c in archive.channels()
+                                                 if c.kind == "orientation" and (c.sensor, c.source) not in replaced])
+    meta = quantum.orientation_metadata("", "")  # what every estimate channel's metadata says
     report.quantum, report.angle_error_max_rad = meta["quantum"], meta["angle_error_max_rad"]
 
     # With more than one worker the estimation of a batch runs on threads (one task per sensor) while the

@@ -40,46 +40,61 @@ class Quantum:
     gyr: int = EXACT
     mag: int = EXACT
     orientation: int = EXACT
-    sources: tuple[tuple[str, int], ...] = ()
-    """Orientation sources stored at a limit of their own instead of ``orientation``, as sorted
-    ``(source, decimals)`` pairs: the estimates ``process`` adds (:meth:`for_estimates`)."""
+    sources: tuple[tuple[str, str, int], ...] = ()
+    """Orientation channels stored at a limit of their own instead of ``orientation``, as sorted
+    ``(sensor, source, decimals)``: the estimates ``process`` adds (:meth:`for_estimates`)."""
+    stated: tuple[tuple[str, str, int], ...] = ()
+    """Orientation channels copied from an archive that stated them at ``10^-decimals``, as sorted
+    ``(sensor, source, decimals)``: stored at their limit (exact: bit for bit as read), their metadata keeps the
+    quantum and angle error they were first stored at (:meth:`orientation_metadata`)."""
 
-    def limit(self, channel: str, source: str = "") -> int:
-        """The most decimals of ``channel`` (of the orientation source ``source``, when given)."""
-        if channel == "orientation" and source:
-            for name, d in self.sources:
-                if name == source:
+    def limit(self, channel: str, sensor: str = "", source: str = "") -> int:
+        """The most decimals of ``channel`` (for ``orientation``: of the channel ``sensor``/``source``)."""
+        if channel == "orientation":
+            for s, name, d in self.sources:
+                if (s, name) == (sensor, source):
                     return int(d)
         return int(getattr(self, channel))
 
-    def describe(self, channel: str, source: str = "") -> str:
+    def describe(self, channel: str, sensor: str = "", source: str = "") -> str:
         """``exact`` or the quantum as text (``1e-06``)."""
-        d = self.limit(channel, source)
-        return "exact" if d == EXACT else f"{10.0 ** -d:g}"
+        return _text(self.limit(channel, sensor, source))
 
-    def orientation_metadata(self, source: str) -> dict[str, str]:
+    def orientation_metadata(self, sensor: str, source: str) -> dict[str, str]:
         """What an orientation channel's metadata says of its quantum: ``quantum`` (``1e-07`` or ``exact``) and
         ``angle_error_max_rad``, the worst-case rotation angle its rounding implies (``2e-07``; ``""`` when
-        exact)."""
-        d = self.limit("orientation", source)
-        return {"quantum": self.describe("orientation", source),
-                "angle_error_max_rad": "" if d == EXACT else f"{angle_error_rad(d):.3g}"}
+        exact) — for a copied channel, what its input stated (:attr:`stated`)."""
+        d = next((d for s, name, d in self.stated if (s, name) == (sensor, source)),
+                 self.limit("orientation", sensor, source))
+        return {"quantum": _text(d), "angle_error_max_rad": "" if d == EXACT else f"{angle_error_rad(d):.3g}"}
 
     def as_dict(self) -> dict[str, str]:
         return {c: self.describe(c) for c in CHANNELS}
 
-    def for_estimates(self, sources: Iterable[str]) -> Quantum:
+    def for_estimates(self, estimates: Iterable[tuple[str, str]],
+                      copied: Iterable[tuple[str, str, str]] = ()) -> Quantum:
         """Read as ``gyrofree process``'s quantum (only ``orientation`` set: the estimates'): the writer's quantum
         that stores every copied channel exactly — bit for bit as its input stored it, a value once rounded to
-        ``10^-d`` being exact at ``d`` decimals — and the orientation sources ``sources`` (the estimates) at
-        ``orientation``.  Raises :class:`ParameterError` (parameter ``quantum``) when ``acc``, ``gyr`` or
-        ``mag`` is set: process copies those as stored."""
+        ``10^-d`` being exact at ``d`` decimals — and the orientation channels ``estimates`` (``(sensor,
+        source)``) at ``orientation``.  ``copied``: ``(sensor, source, quantum)`` of the orientation channels
+        copied, the quantum as their input's metadata states it (``1e-07``; anything else reads as exact):
+        their metadata keeps it.  Raises :class:`ParameterError` (parameter ``quantum``) when ``acc``, ``gyr``
+        or ``mag`` is set: process copies those as stored."""
         given = [c for c in ("acc", "gyr", "mag") if self.limit(c) != EXACT]
         if given:
             raise ParameterError("quantum", f"process copies {', '.join(given)} exactly as the input stored "
                                  "them; only orientation= (the quantum of the estimates it adds) can be chosen",
                                  ",".join(f"{c}={self.describe(c)}" for c in given))
-        return replace(Quantum(), sources=tuple(sorted({s: self.orientation for s in sources}.items())))
+        stated = []
+        for sensor, source, text in copied:
+            try:
+                d = _decimals("orientation", str(text))
+            except ParameterError:
+                continue  # no quantum stated (a v1 archive's channel): exact as stored
+            if d != EXACT:
+                stated.append((sensor, source, d))
+        return replace(Quantum(), sources=tuple(sorted({(s, n, self.orientation) for s, n in estimates})),
+                       stated=tuple(sorted(stated)))
 
     @classmethod
     def parse(cls, text: str, base: Quantum | None = None) -> Quantum:
@@ -95,6 +110,10 @@ class Quantum:
                                      f"{', '.join(CHANNELS)}", text)
             kw[name] = _decimals(name, value)
         return replace(base or cls(), **kw)
+
+
+def _text(decimals: int) -> str:
+    return "exact" if decimals == EXACT else f"{10.0 ** -decimals:g}"
 
 
 def _decimals(name: str, value: str) -> int:

@@ -98,7 +98,7 @@ class ArchiveWriter(_AllOrNothing):
     quantum:
         The most decimals each channel is stored with (:class:`~toolkit.archive.quantum.Quantum`; default:
         every channel exact — ``convert`` and ``simulate`` declare quanta, ``process`` one per estimate
-        source).
+        channel).
     """
 
     def __init__(
@@ -371,9 +371,9 @@ class ArchiveWriter(_AllOrNothing):
         topic = topics.orientation_topic(self.subject, b.sensor, b.source)
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._channel(topic, codec.ORIENTATION_SCHEMA, {"sensor": b.sensor, "kind": "orientation",
-                                                                   **self.quantum.orientation_metadata(b.source),
-                                                                   "source": b.source})
+            meta = {"sensor": b.sensor, "kind": "orientation", **self.quantum.orientation_metadata(b.sensor, b.source),
+                    "source": b.source}
+            cid = self._channel(topic, codec.ORIENTATION_SCHEMA, meta)
         self._queue(cid, b)
 
     def _write_transforms(self, b: OrientationBlock, t: np.ndarray) -> None:
@@ -530,7 +530,7 @@ class _Layout:
             self.time_field = blocks_v1.ORIENTATION_TIME_FIELD
             self.fields = [4, 5, 6, 7]
             self.names = [f"orientation/{b.source}"] * 4
-        self.limits = [quantum.limit(*n.split("/", 1)) for n in self.names]  # "acc", "orientation/<source>"
+        self.limits = [quantum.limit(n.split("/")[0], b.sensor, self.source) for n in self.names]
 
     def columns_of(self, b: ImuBlock | OrientationBlock) -> list[tuple[int, np.ndarray]]:
         if isinstance(b, OrientationBlock):
