@@ -229,3 +229,16 @@ def test_process_refuses_a_quantum_for_copied_channels() -> None:
     assert q.orientation_metadata("B", "seed") == {"quantum": "1e-07", "angle_error_max_rad": "2e-07"}
     assert q.orientation_metadata("A", "seed") == {"quantum": "1e-05", "angle_error_max_rad": "2e-05"}
     assert q.limit("acc") == q.limit("gyr") == q.limit("mag") == -1
+
+
+def test_the_cli_names_the_option_and_what_was_typed(small_archive, tmp_path: Path) -> None:
+    src, _ = small_archive
+    out = tmp_path / "o.mcap"
+    for text, says in (("acc=1e-3, orientation=1e-6", "only orientation="), ("orientation=3e-4", "power of ten")):
+        r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A",
+                                     "--quantum", text])
+        assert r.exit_code == 2 and "--quantum" in r.output and says in r.output, r.output
+        assert "Traceback" not in r.output and not list(tmp_path.glob("o.mcap*"))
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A",
+                                 "--quantum", "acc=1e-3"])
+    assert "'acc=1e-3'" in " ".join(r.output.split())  # as typed, not as re-formatted

@@ -50,7 +50,10 @@ class ProcessOptions:
     def stored_at(self) -> Quantum:
         """:attr:`quantum` parsed over :data:`~toolkit.archive.quantum.PROCESSED` (a ParameterError if bad)."""
         q = Quantum.parse(self.quantum, PROCESSED)
-        q.for_estimates(())
+        try:
+            q.for_estimates(())
+        except ParameterError as e:
+            raise ParameterError("quantum", e.reason, self.quantum) from None  # as typed
         return q
 
 
