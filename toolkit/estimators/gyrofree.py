@@ -29,6 +29,10 @@ equations), so each estimate uses the samples before *and after* it:
 consecutive samples (95 Hz for BROAD's 285.7 Hz, every sample at ≤ 100 Hz); the output for each sample is its
 node's smoothed state propagated by the smoothed rate to the sample's time.
 
+**Lever arm (optional, off by default).**  With ``lever_window_s`` > 0 a first pass at ``lever_node_rate_hz``
+fits, per chunk, the offset ``r`` of the sensor from the point it turns about, and the estimate runs on acc
+minus the rigid-body term ``α × r + ω × (ω × r)`` (:mod:`toolkit.estimators.gyrofree_lever`).
+
 **Streaming, bounded memory, block-size independent.**  The forward filter is a recursion over nodes and
 is carried across blocks.  The backward pass runs over fixed windows of ``window_s`` of nodes, each
 starting from the filtered state ``lag_s`` after the window's end (a fixed-lag approximation of the
@@ -54,6 +58,7 @@ from numpy.typing import NDArray
 from toolkit.conventions import GRAVITY
 from toolkit.estimators import gyrofree_kernel as kern
 from toolkit.estimators.gap_segments import SegmentedEstimator
+from toolkit.estimators.gyrofree_lever import LeverArmSmoother
 from toolkit.estimators.gyrofree_zerophase import dip_angle_deg
 from toolkit.estimators.registry import register
 
@@ -80,11 +85,15 @@ class GyroFreeSmoother:
     """The streaming core for one segment after another: nodes -> forward filter -> windowed RTS -> samples.
 
     ``prm`` is the kernel's parameter vector (:mod:`toolkit.estimators.gyrofree_kernel`), ``dec`` samples per
-    node, ``window`` / ``lag`` in nodes, ``dt_sample`` in seconds.
+    node, ``window`` / ``lag`` in nodes, ``dt_sample`` in seconds.  With ``nodes`` it returns the smoothed
+    *nodes* instead of samples: rows ``[q (4), ω (3, rad/s, sensor frame), samples in the node]``.
     """
 
-    def __init__(self, prm: NDArray[np.float64], dec: int, window: int, lag: int, dt_sample: float):
+    def __init__(self, prm: NDArray[np.float64], dec: int, window: int, lag: int, dt_sample: float,
+                 nodes: bool = False):
         self.prm, self.dec, self.window, self.lag, self.dt_sample = prm, int(dec), int(window), int(lag), dt_sample
+        self.nodes = nodes
+        self._width = 8 if nodes else 4
         cap = self.window + self.lag + 1
         self._q = np.empty((cap, 4))
         self._w = np.empty((cap, 3))
@@ -115,7 +124,7 @@ class GyroFreeSmoother:
             i += take
             if self._n == cap:
                 out.append(self._emit(self.window))
-        return np.concatenate(out) if out else np.empty((0, 4))
+        return np.concatenate(out) if out else np.empty((0, self._width))
 
     def _emit(self, k: int, last_dec: int | None = None) -> NDArray[np.float64]:
         """Smooth the buffered nodes backwards from the last one; return samples of the first ``k`` nodes."""
@@ -123,10 +132,16 @@ class GyroFreeSmoother:
         qs, ws = np.empty((n, 4)), np.empty((n, 3))
         kern.backward(self._q[:n], self._w[:n], self._p[:n], self._pp[:n], self.prm, self._first[:n], qs, ws)
         full = k if last_dec is None else k - 1
-        out = np.empty((full * self.dec + (0 if last_dec is None else last_dec), 4))
-        kern.expand(qs[:full], ws[:full], self.dec, self.dt_sample, out[:full * self.dec])
-        if last_dec is not None:
-            kern.expand(qs[full:k], ws[full:k], last_dec, self.dt_sample, out[full * self.dec:])
+        if self.nodes:
+            out = np.empty((k, 8))
+            out[:, :4], out[:, 4:7], out[:, 7] = qs[:k], ws[:k], self.dec
+            if last_dec is not None:
+                out[k - 1, 7] = last_dec
+        else:
+            out = np.empty((full * self.dec + (0 if last_dec is None else last_dec), 4))
+            kern.expand(qs[:full], ws[:full], self.dec, self.dt_sample, out[:full * self.dec])
+            if last_dec is not None:
+                kern.expand(qs[full:k], ws[full:k], last_dec, self.dt_sample, out[full * self.dec:])
         rest = slice(k, n)
         m = n - k
         self._q[:m], self._w[:m] = self._q[rest], self._w[rest]
@@ -142,7 +157,7 @@ class GyroFreeSmoother:
         used = nn * self.dec
         self._raw_a, self._raw_m = a[used:].copy(), m[used:].copy()
         if nn == 0:
-            return np.empty((0, 4))
+            return np.empty((0, self._width))
         na, nm = np.empty((nn, 3)), np.empty((nn, 3))
         kern.average_nodes(np.ascontiguousarray(a[:used]), np.ascontiguousarray(m[:used]), self.dec, na, nm)
         return self._forward(na, nm)
@@ -157,7 +172,7 @@ class GyroFreeSmoother:
             s = slice(self._n, self._n + 1)
             kern.forward(na, nm, self.prm, self._st, self._pcov, self._q[s], self._w[s], self._p[s], self._pp[s])
             self._n += 1
-        out = self._emit(self._n, last_dec=r if r else None) if self._n else np.empty((0, 4))
+        out = self._emit(self._n, last_dec=r if r else None) if self._n else np.empty((0, self._width))
         self._raw_a, self._raw_m = np.empty((0, 3)), np.empty((0, 3))
         self._reset_filter()
         return out
@@ -187,6 +202,10 @@ class GyroFree(SegmentedEstimator):
         "lag_s": 10.0,
         "init_s": 10.0,
         "max_gap_s": 0.5,
+        "lever_window_s": 0.0,
+        "lever_rate_s": 0.2,
+        "lever_node_rate_hz": 25.0,
+        "lever_ridge": 1.0,
         "g": GRAVITY,
         "field": float("nan"),
         "dip_deg": float("nan"),
@@ -199,19 +218,24 @@ class GyroFree(SegmentedEstimator):
         self.check_parameters(
             positive=("node_rate_hz", "tau_w_s", "sigma_acc", "sigma_mag", "mag_norm_tol", "mag_dip_tol_deg",
                       "tau_lin_s", "window_s", "max_gap_s"),
-            non_negative=("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lin_dip", "lag_s", "init_s"))
+            non_negative=("qw", "qw_par", "k_lin", "acc_gate", "mag_gate", "mag_cut", "lin_dip", "lag_s", "init_s",
+                          "lever_window_s", "lever_rate_s", "lever_ridge"))
+        if float(self.params["lever_window_s"]) > 0 and not float(self.params["lever_node_rate_hz"]) > 0:
+            raise ValueError(f"{self.name}: lever_node_rate_hz must be > 0, not {self.params['lever_node_rate_hz']!r}")
         p = self.params
-        self.dec = max(1, int(math.floor(self.fs / float(p["node_rate_hz"]) + 1e-9)))
+        self.dec = self._decimation(float(p["node_rate_hz"]))
         self.dt_node = self.dec / self.fs
-        self._window = max(1, int(round(float(p["window_s"]) / self.dt_node)))
-        self._lag = int(round(float(p["lag_s"]) / self.dt_node))
         self.begin(float(p["max_gap_s"]), float(p["init_s"]), float(p["field"]), float(p["dip_deg"]))
 
-    def kernel_parameters(self, field: float, dip_deg: float) -> NDArray[np.float64]:
-        """The kernel's parameter vector for a local field of magnitude ``field`` and dip ``dip_deg``."""
+    def _decimation(self, node_rate_hz: float) -> int:
+        return max(1, int(math.floor(self.fs / node_rate_hz + 1e-9)))
+
+    def kernel_parameters(self, field: float, dip_deg: float, dec: int | None = None) -> NDArray[np.float64]:
+        """The kernel's parameter vector for a local field of magnitude ``field`` and dip ``dip_deg``, nodes
+        of ``dec`` samples (default: the estimator's)."""
         p = self.params
         prm = np.zeros(kern.N_PRM)
-        dt = self.dt_node
+        dt = (self.dec if dec is None else dec) / self.fs
         prm[kern.P_DT] = dt
         prm[kern.P_QW] = float(p["qw"])
         prm[kern.P_QWPAR] = float(p["qw_par"])
@@ -234,9 +258,25 @@ class GyroFree(SegmentedEstimator):
         prm[kern.P_P0W] = 1.0
         return prm
 
-    def make_smoother(self, field: float, dip_deg: float) -> GyroFreeSmoother:
-        return GyroFreeSmoother(self.kernel_parameters(field, dip_deg), self.dec, self._window, self._lag,
-                                1.0 / self.fs)
+    def _smoother(self, field: float, dip_deg: float, dec: int, nodes: bool = False) -> GyroFreeSmoother:
+        p = self.params
+        dt_node = dec / self.fs
+        window = max(1, int(round(float(p["window_s"]) / dt_node)))
+        lag = int(round(float(p["lag_s"]) / dt_node))
+        return GyroFreeSmoother(self.kernel_parameters(field, dip_deg, dec), dec, window, lag, 1.0 / self.fs,
+                                nodes)
+
+    def make_smoother(self, field: float, dip_deg: float) -> GyroFreeSmoother | LeverArmSmoother:
+        p = self.params
+        second = self._smoother(field, dip_deg, self.dec)
+        if not float(p["lever_window_s"]) > 0:
+            return second
+        dec1 = self._decimation(float(p["lever_node_rate_hz"]))
+        first = self._smoother(field, dip_deg, dec1, nodes=True)
+        dt1 = dec1 / self.fs
+        chunk = max(1, int(round(float(p["lever_window_s"]) / dt1)))
+        half = max(1, int(round(0.5 * float(p["lever_rate_s"]) / dt1)))
+        return LeverArmSmoother(first, second, chunk, half, dec1, dt1, float(p["g"]), float(p["lever_ridge"]))
 
     def learn_field(self, acc: NDArray[np.float64], mag: NDArray[np.float64]) -> tuple[float, float]:
         """:func:`local_field` of the first samples, where ``field`` / ``dip_deg`` are not given."""

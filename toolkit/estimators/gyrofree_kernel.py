@@ -54,17 +54,22 @@ AXIS_TRUST = 4.0
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _field_deviation(mx, my, mz, nm, u0, u1, u2, ax, ay, az, na, have_a, dip, taud, field, taum):  # pragma: no cover
+def _dip_angle(mx, my, mz, nm, v0, v1, v2, nv):  # pragma: no cover - compiled
+    """``asin(m̂ · v̂)`` (radians) of the field ``m`` (norm ``nm``) against a vertical ``v`` (norm ``nv``)."""
+    return math.asin(min(1.0, max(-1.0, (mx * v0 + my * v1 + mz * v2) / (nm * nv))))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _field_deviation(nm, dip_f, dip_r, have_a, dip, taud, field, taum):  # pragma: no cover - compiled
     """Squared deviation of a field sample from the local field, in tolerance units: norm term plus the
-    *smaller* of the dip terms against the filter's vertical ``u`` (unit) and against the raw acc.  A
-    magnetic disturbance changes the dip against any vertical; fast motion only the raw acc's."""
+    *smaller* of the dip terms against the filter's vertical (``dip_f``, radians) and against the raw acc
+    (``dip_r``).  A magnetic disturbance changes the dip against any vertical; fast motion only the raw
+    acc's."""
     dn = (nm - field) / taum
-    sd = min(1.0, max(-1.0, (mx * u0 + my * u1 + mz * u2) / nm))
-    dd = (math.asin(sd) - dip) / taud
+    dd = (dip_f - dip) / taud
     dd2 = dd * dd
     if have_a:
-        sr = min(1.0, max(-1.0, (mx * ax + my * ay + mz * az) / (nm * na)))
-        dr = (math.asin(sr) - dip) / taud
+        dr = (dip_r - dip) / taud
         dd2 = min(dd2, dr * dr)
     return dn * dn + dd2
 
@@ -157,6 +162,9 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
         nm = math.sqrt(mx * mx + my * my + mz * mz) if have_m else 0.0
         have_a = have_a and na > 0.0
         have_m = have_m and nm > 0.0
+        # the field's dip against the raw acc and (once predicted) against the filter's vertical, radians
+        dip_r = _dip_angle(mx, my, mz, nm, ax, ay, az, na) if have_a and have_m else 0.0
+        dip_p = np.nan
         if st[7] == 0.0:
             # start: the TRIAD frame of the first node with both vectors (ω = 0)
             ok = have_a and have_m
@@ -238,8 +246,8 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             u0, u1, u2 = rotate_to_sensor(q0, q1, q2, q3, mg0, mg1, mg2)
             if have_m:
                 v0, v1, v2 = rotate_to_sensor(q0, q1, q2, q3, 0.0, 0.0, 1.0)
-                dev = _field_deviation(mx, my, mz, nm, v0, v1, v2, ax, ay, az, na, have_a, dip, prm[P_TAUD], field,
-                                       prm[P_TAUM])
+                dip_p = _dip_angle(mx, my, mz, nm, v0, v1, v2, 1.0)
+                dev = _field_deviation(nm, dip_p, dip_r, have_a, dip, prm[P_TAUD], field, prm[P_TAUM])
                 if dev < AXIS_TRUST:
                     u0, u1, u2 = mx / nm, my / nm, mz / nm
             hs[0, 0], hs[0, 1], hs[0, 2] = u0, u1, u2
@@ -274,10 +282,10 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
                 # the component in the acc–field plane, across acc, which the norm all but misses: the raw
                 # acc's dip deviation (radians ≈ g) beyond the field's own against the predicted vertical —
                 # a field that is off against both verticals is a disturbance, not linear acceleration
-                sr = min(1.0, max(-1.0, (mx * ax + my * ay + mz * az) / (nm * na)))
-                dr = math.asin(sr) - dip
-                sf = min(1.0, max(-1.0, (mx * u0 + my * u1 + mz * u2) / nm))
-                df = math.asin(sf) - dip
+                if not math.isfinite(dip_p):  # the first node of a segment: no prediction
+                    dip_p = _dip_angle(mx, my, mz, nm, u0, u1, u2, 1.0)
+                dr = dip_r - dip
+                df = dip_p - dip
                 lin += prm[P_KDIP] * max(0.0, dr * dr - df * df)
             st[8] = lin if st[8] < 0.0 else st[8] + ema * (lin - st[8])
             _update_vector(x, p, zh, z, prm[P_SA2] * (1.0 + da * da) + ka * st[8], prm[P_CA], hrow, ph, hs)
@@ -291,8 +299,8 @@ def forward(acc, mag, prm, st, p, q_out, w_out, p_out, pp_out):  # pragma: no co
             zh[0], zh[1], zh[2] = v0, v1, v2
             z[0], z[1], z[2] = mx / nm, my / nm, mz / nm
             nu = math.sqrt(uu0 * uu0 + uu1 * uu1 + uu2 * uu2)
-            dev = _field_deviation(mx, my, mz, nm, uu0 / nu, uu1 / nu, uu2 / nu, ax, ay, az, na, have_a, dip,
-                                   prm[P_TAUD], field, prm[P_TAUM])
+            dip_u = _dip_angle(mx, my, mz, nm, uu0 / nu, uu1 / nu, uu2 / nu, 1.0)
+            dev = _field_deviation(nm, dip_u, dip_r, have_a, dip, prm[P_TAUD], field, prm[P_TAUM])
             cut = prm[P_MCUT]
             if cut <= 0.0 or dev < cut * cut:  # beyond ``cut`` tolerances the sample is no field at all
                 fm = 1.0 + dev
