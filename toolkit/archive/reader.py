@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,10 @@ class ChannelInfo:
     metadata: dict[str, Any] = field(default_factory=dict)
 
 
+
+
+SHARED_CHUNKS = 4
+"""Chunks a file keeps loaded for readers of other channels (:meth:`_File.shared_tables`)."""
 
 
 class _File:
@@ -81,6 +85,25 @@ class _File:
         self.counts = dict(st.channel_message_counts) if st else {}
         self.version = ""
         """The file's archive_version (set once its recording record is read)."""
+        self._recent: dict[int, tuple[Any, RecordTable, Callable[[], None]]] = {}
+
+    def forget_chunks(self) -> None:
+        """Drop the chunks kept for :meth:`shared_tables`."""
+        self._recent.clear()
+
+    def shared_tables(self, cis: list[Any]) -> Iterator[tuple[Any, RecordTable, Callable[[], None]]]:
+        """:meth:`ChunkDecoder.tables` of ``cis``, keeping the last :data:`SHARED_CHUNKS` chunks loaded: readers
+        of several channels in step (an estimate and its reference, the view's cursors) share the chunks those
+        channels share, decompressed and walked once.  Memory: at most that many chunks beyond the readers'."""
+        for ci in cis:
+            key = int(ci.chunk_start_offset)
+            hit = self._recent.pop(key, None)
+            if hit is None:
+                hit = next(self.decoder.tables([ci]))
+            self._recent[key] = hit  # the most recently used last
+            while len(self._recent) > SHARED_CHUNKS:
+                del self._recent[next(iter(self._recent))]
+            yield hit
 
     def schema_of(self, cid: int) -> str:
         ch = self.summary.channels.get(cid)
@@ -209,6 +232,7 @@ class Archive:
     def close(self) -> None:
         for f in self._files:
             f.fh.close()
+            f.forget_chunks()
 
     # -- description ----------------------------------------------------------------------------------------
     @property
@@ -303,7 +327,7 @@ class Archive:
             if cid is None:
                 continue
             schema = f.schema_of(cid)
-            for _, table, confirm in f.decoder.tables(f.decoder.chunks(lo, end_ns, {cid})):
+            for _, table, confirm in f.shared_tables(f.decoder.chunks(lo, end_ns, {cid})):
                 yield f, schema, table.messages(cid), confirm
 
     def _chunks_of(self, topic: str, start_ns: int | None, end_ns: int | None) -> Iterator[
