@@ -171,7 +171,9 @@ class Export:
     def read_ahead(self) -> None:
         """Parse and keep the rows the decisions are made from (see the module docstring), or the whole file."""
         for chunk in self.chunks:
-            self.ahead.append(rows := self.observe(chunk))
+            rows = self.observe(chunk)  # held: the field vectors copied out of the chunk's table, which can go
+            rows = rows._replace(vectors={k: np.ascontiguousarray(v) for k, v in rows.vectors.items()})
+            self.ahead.append(rows)
             if self.vectors and self.samples < HEADING_SAMPLES:
                 found = np.hstack([rows.q, *(rows.vectors[v] for v in self.vectors)])  # type: ignore[list-item]
                 i = np.flatnonzero(np.all(np.isfinite(found), axis=1))[: HEADING_SAMPLES - self.samples]
@@ -223,7 +225,7 @@ class Export:
                                        line=chunk.line(i), column="UTC_Valid")
             self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
         q = to_quaternion(cols, self.orientation, self.to_enu) if self.orientation else None
-        vectors = {v: np.stack([cols[c] for c in hdr.KNOWN_GROUPS[v]], axis=1) for v in self.channels}
+        vectors = {v: chunk.stacked(hdr.KNOWN_GROUPS[v]) for v in self.channels}  # (views of the parse)
         row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
         return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q,
                     self.to_enu is not None)

@@ -56,6 +56,18 @@ class TableChunk:
     columns: dict[str, NDArray[np.float64]]
     line_of_row: NDArray[np.int64] | None = None
     """File line of every row when blank lines were skipped inside the chunk (else rows are consecutive)."""
+    table: NDArray[np.float64] | None = None
+    """The tokenizer's (columns, rows) array ``columns`` are rows of, in their order (None: another parse)."""
+
+    def stacked(self, names: tuple[str, ...] | list[str]) -> NDArray[np.float64]:
+        """The columns ``names`` side by side, (n, len(names)): a view of :attr:`table` when they are its
+        consecutive rows (no copy, strided), else stacked."""
+        if self.table is not None:
+            order = list(self.columns)
+            i = order.index(names[0])
+            if order[i : i + len(names)] == list(names):
+                return self.table[i : i + len(names), : self.n].T
+        return np.stack([self.columns[c] for c in names], axis=1)
 
     def line(self, row: int) -> int:
         if self.line_of_row is not None:
@@ -159,11 +171,11 @@ class MtTableReader:
     # -- parsing -------------------------------------------------------------------------------------------
     def _table(self, data: memoryview | bytes, names: tuple[str, ...], delimiter: str,
                lines: Callable[[], NDArray[np.int64]], n_rows: int = 0
-               ) -> tuple[int, dict[str, NDArray[np.float64]], bool]:
+               ) -> tuple[int, dict[str, NDArray[np.float64]], NDArray[np.float64] | None]:
         """Rows and ``include`` columns of ``data`` (lines of ``names`` cells; ``n_rows`` of them, 0: not counted),
-        and whether every line was a row: the compiled tokenizer for plain decimal cells, else pyarrow
-        (exponents, other null words, blank lines; a bad row is refused with its file line, ``lines()`` giving
-        the file line of every non-blank line)."""
+        and the tokenizer's array the columns are rows of when every line was a row: the compiled tokenizer for
+        plain decimal cells, else pyarrow (exponents, other null words, blank lines: None; a bad row is refused
+        with its file line, ``lines()`` giving the file line of every non-blank line)."""
         slot = {c: i for i, c in enumerate(c for c in self.include if c in names)}
         buf, cells = np.frombuffer(data, dtype=np.uint8), np.array([slot.get(c, -1) for c in names])
         cap = n_rows or int(len(data) / self._row_bytes) + 64  # (rows as long as the last chunk's, with room)
@@ -172,7 +184,7 @@ class MtTableReader:
             n = parse_rows(buf, ord(delimiter), len(names), cells, out := np.empty((len(slot), n_lines)))
         if n >= 0:
             self._row_bytes = 0.9 * len(data) / max(n, 1)
-            return n, {c: out[i, :n] for c, i in slot.items()}, True
+            return n, {c: out[i, :n] for c, i in slot.items()}, out
         try:  # on one thread, where pyarrow's errors carry the row number
             table = pacsv.read_csv(
                 pa.py_buffer(bytes(data)), read_options=pacsv.ReadOptions(column_names=list(names), use_threads=False,
@@ -181,7 +193,7 @@ class MtTableReader:
                                                  escape_char=False, newlines_in_values=False, ignore_empty_lines=True),
                 convert_options=pacsv.ConvertOptions(column_types={c: pa.float64() for c in names if c != _TRAILING},
                                                      include_columns=list(slot), strings_can_be_null=True))
-            return table.num_rows, {c: np.asarray(table.column(c).to_numpy(), dtype=np.float64) for c in slot}, False
+            return table.num_rows, {c: np.asarray(table.column(c).to_numpy(), dtype=np.float64) for c in slot}, None
         except pa.ArrowInvalid as e:
             error = str(e)
         row = ARROW_ROW.search(error)
@@ -207,9 +219,10 @@ class MtTableReader:
             starts, ends = _line_bounds(piece)
             return first_line + (np.flatnonzero(ends > starts) if np.any(ends > starts) else np.zeros(1, np.int64))
 
-        n, cols, every_line = self._table(piece, names, self.header.delimiter, lines)
-        n_lines = n if every_line else int(np.count_nonzero(np.frombuffer(piece, dtype=np.uint8) == 10))
-        return TableChunk(first_line, n, cols, lines() if n != n_lines else None), n_lines  # blank lines: their lines
+        n, cols, table = self._table(piece, names, self.header.delimiter, lines)
+        n_lines = n if table is not None else int(np.count_nonzero(np.frombuffer(piece, dtype=np.uint8) == 10))
+        return (TableChunk(first_line, n, cols, lines() if n != n_lines else None, table),  # blank lines: their lines
+                n_lines)
 
     def _parse_space(self, first_line: int, raw: bytes) -> TableChunk | None:
         lines = [ln.strip(b" ") for ln in _RUNS.sub(b" ", raw.replace(b"\r\n", b"\n")).split(b"\n")[:-1]]
