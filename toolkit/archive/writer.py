@@ -214,7 +214,9 @@ class ArchiveWriter(_AllOrNothing):
         if self._encoder is None:
             return 0, 0
         group = self._channel_sensor[cid]
-        room = self._w.room(group) - sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
+        if bound >= self._w.room(group) - self._held(group):  # the bounds of those encoded by now are too much:
+            self._add_encoded(done=True)  # their records instead (a fraction of it)
+        room = self._w.room(group) - self._held(group)
         if bound < room:
             return n, bound
         each = np.cumsum(bounds() + RECORD_PREFIX + MESSAGE_HEAD)
@@ -234,9 +236,14 @@ class ArchiveWriter(_AllOrNothing):
         self._add_encoded()
         self._add_result(cid, result, names, log_times)
 
-    def _add_encoded(self) -> None:
-        """Add the records of the messages being encoded, in the order they were written."""
-        while self._encoding:
+    def _held(self, group: str) -> int:
+        """At most the records' bytes of the messages of sensor ``group`` being encoded."""
+        return sum(b for c, b, *_ in self._encoding if self._channel_sensor[c] == group)
+
+    def _add_encoded(self, done: bool = False) -> None:
+        """Add the records of the messages being encoded, in the order they were written (``done``: only those
+        encoded by now, up to the first that is not)."""
+        while self._encoding and not (done and not self._encoding[0][2].done()):
             cid, _, result, names, log_times = self._encoding.popleft()
             self._add_result(cid, result.result(), names, log_times)
 

@@ -251,7 +251,7 @@ class McapWriter:
             if not c.index:
                 continue
             del self._chunks[group]
-            jobs.append((bytes(c.buf), (c.t_min, c.t_max, c.index)))
+            jobs.append((c.buf, (c.t_min, c.t_max, c.index)))  # (the chunk is gone: its buffer, not a copy)
             self._n_messages += sum(len(v) // 2 for v in c.index.values())
             self._t_min = c.t_min if self._t_min is None else min(self._t_min, c.t_min)
             self._t_max = max(self._t_max, c.t_max)
@@ -265,7 +265,7 @@ class McapWriter:
         self._pending = self._pool.submit(lambda: [self._compress(d) for d, _ in jobs])
         self._pending_meta = jobs
 
-    def _compress(self, data: bytes) -> tuple[bytes, int]:
+    def _compress(self, data: bytes | bytearray) -> tuple[bytes, int]:
         return zstandard.ZstdCompressor(level=self._level).compress(data), zlib.crc32(data)
 
     def _drain(self) -> None:
@@ -278,7 +278,7 @@ class McapWriter:
         for (data, meta), result in zip(jobs, results, strict=True):
             self._write_chunk(data, result, meta)
 
-    def _write_chunk(self, data: bytes, compressed: tuple[bytes, int], meta: tuple) -> None:
+    def _write_chunk(self, data: bytes | bytearray, compressed: tuple[bytes, int], meta: tuple) -> None:
         comp, crc = compressed
         t0, t1, index = meta
         start = self._pos
