@@ -8,7 +8,7 @@ decimals).  :class:`Quantum` () — every channel exact — is what the writer d
 ``gyrofree convert`` stores orientations at 1e-7 (:data:`CONVERTED`), ``gyrofree simulate`` at
 :data:`SIMULATED`.  ``gyrofree process`` copies every channel of its input exactly and stores the estimates
 it adds at 1e-7 (:data:`PROCESSED`, :meth:`Quantum.for_estimates`): a quantum of its own per orientation
-source.
+channel.
 
 At the quantum 1e-7 a quaternion component rounded to ``10^-d`` moves by at most
 ``10^-d / 2``, the quaternion by at most ``10^-d``, so the rotation read back is within
@@ -142,6 +142,7 @@ Xsens MTw magnetometers print multiples of 1/4096), 1/20 to 1/50 of the simulato
 
 PROCESSED = Quantum(orientation=7)
 """What ``gyrofree process`` stores the estimates it adds at unless ``--quantum orientation=...`` says otherwise:
-1e-7, a rotation within 2·asin(1e-7) ≈ 2e-7 rad (1.15e-5°) of the float64 estimate — a thousandth of the
-best estimator's error against a reference, and 8 bytes a value that zstd could not shrink become ~3.  The
-channels it copies stay exact (:meth:`Quantum.for_estimates`)."""
+1e-7, a rotation within 2·asin(1e-7) ≈ 2e-7 rad (1.15e-5°) of the float64 estimate — under 1e-5 of the best
+estimator's error against a reference (vqf, 2.3° RMSE on the demo) — and the ~7 bytes a lossless float64
+value took after zstd become ~3 (measured on a simulated day, docs/performance.md).  The channels it copies
+stay exact (:meth:`Quantum.for_estimates`)."""
