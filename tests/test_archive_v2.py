@@ -92,6 +92,18 @@ def test_values_with_d_decimals_round_trip_exactly_at_the_fewest_decimals(d: int
     assert blocks_v2.decimals_of(values, 9) == col.decimals
 
 
+@pytest.mark.parametrize("values", [[1e8, 1e-9], [3e7, 5e-9, 2.0], [123456789.0, 1e-9, -4.5], [2.0**52, 0.5]])
+def test_a_large_value_before_one_needing_more_decimals_reads_back_exactly(values: list[float]) -> None:
+    """The decimals a column needs are found value by value; a value before the one that needs the most may not
+    fit an exact integer at those (1e8 at 9 decimals is above 2^53): the column is then stored as float64. (It
+    used to be written with the integers left over from the column before: the sample times.)"""
+    v = np.array(values)
+    got, data = _encode_decode(v, blocks_v2.EXACT)
+    assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()
+    assert ImuMessage.FromString(data).acc_x.shuffled
+    assert blocks_v2.decimals_of(v, 9) == -1
+
+
 @settings(max_examples=80, deadline=None)
 @given(d=st.integers(0, 12), values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=200))
 def test_a_declared_quantum_bounds_the_error_by_half_a_quantum(d: int, values: list[float]) -> None:

@@ -84,23 +84,41 @@ def _get_uvarint(buf, p, end):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def decimals_of(v, limit):  # noqa: ANN001, ANN201
-    """The fewest decimals ``d ≤ limit`` at which every value of ``v`` is exact (see the module docstring), or
-    -1; also -1 for a non-finite value or ``-0.0``."""
+def _exact_scaled(v, limit, k):  # noqa: ANN001, ANN202
+    """The fewest decimals ``d ≤ limit`` at which every value of ``v`` is exact (see the module docstring), with
+    ``k[i] = round(v[i]·10^d)`` filled in, in one pass (the values before the last step up of ``d`` again at
+    the final ``d``); -1 when there is none (a non-finite value, ``-0.0``, more decimals than ``limit``, or an
+    earlier value that is 2^53 or more at the final ``d``)."""
     d = 0
+    stale = 0  # k[:stale] was scaled at a smaller d
     for i in range(v.size):
         x = v[i]
         if not np.isfinite(x) or (x == 0.0 and np.signbit(x)):
             return -1
         while True:
             s = POW10[d]
-            k = np.floor(x * s + 0.5)
-            if abs(k) < TWO53 and k / s == x:
+            r = np.floor(x * s + 0.5)
+            if abs(r) < TWO53 and r / s == x:
                 break
             d += 1
+            stale = i
             if d > limit:
                 return -1
+        k[i] = np.int64(r)
+    s = POW10[d]
+    for i in range(stale):
+        r = np.floor(v[i] * s + 0.5)
+        if abs(r) >= TWO53:
+            return -1
+        k[i] = np.int64(r)
     return d
+
+
+@njit(cache=True)
+def decimals_of(v, limit):  # noqa: ANN001, ANN201
+    """The fewest decimals ``d ≤ limit`` at which every value of ``v`` is exact (see the module docstring), or
+    -1; also -1 for a non-finite value or ``-0.0``."""
+    return _exact_scaled(v, limit, np.empty(v.size, dtype=np.int64))
 
 
 @njit(cache=True)
@@ -196,11 +214,9 @@ def _encode(t, vals, bits, fields, limits, head, starts, out, offsets, used):  #
         for c in range(vals.shape[0]):
             v = vals[c, a:b]
             lim = limits[c]
-            d = decimals_of(v, MAX_EXACT_DECIMALS if lim < 0 else lim)
+            d = _exact_scaled(v, MAX_EXACT_DECIMALS if lim < 0 else lim, k)
             if d < 0 and lim >= 0 and _scaled(v, lim, k):
                 d = lim
-            elif d >= 0:
-                _scaled(v, d, k)
             if d < 0:
                 p = _put_float_column(out, p, fields[c + 1], bits[c, a:b], n)
                 used[c, MAX_DECIMALS + 1] += n
