@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from toolkit.archive.topics import parse_topic
 from toolkit.errors import InputError, UserError
 from toolkit.inputs import archive_paths
 from toolkit.model import EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
+from toolkit.thread_pool import LazyThreadPool, available_cores
 
 
 @dataclass
@@ -46,6 +48,8 @@ class ChannelInfo:
 
 
 
+_EVENT_POOL = LazyThreadPool(1, "gyrofree-events")
+"""The thread that loads every second event chunk (:meth:`Archive._file_events`)."""
 SHARED_CHUNKS = 4
 """Chunks a file keeps loaded for readers of other channels (:meth:`_File.shared_tables`)."""
 
@@ -86,10 +90,25 @@ class _File:
         self.version = ""
         """The file's archive_version (set once its recording record is read)."""
         self._recent: dict[int, tuple[Any, RecordTable, Callable[[], None]]] = {}
+        self._ahead: ChunkDecoder | None = None
 
     def forget_chunks(self) -> None:
-        """Drop the chunks kept for :meth:`shared_tables`."""
+        """Drop the chunks kept for :meth:`shared_tables` and close the :meth:`prefetcher`'s file."""
         self._recent.clear()
+        if self._ahead is not None:
+            self._ahead.fh.close()
+            self._ahead = None
+
+    def prefetcher(self) -> ChunkDecoder:
+        """A chunk decoder of the same file on a file handle of its own, for one thread that loads chunks ahead
+        (a file position is not shared between threads); opened on first use."""
+        if self._ahead is None:
+            try:
+                fh = open(self.path, "rb")  # noqa: SIM115 - closed in forget_chunks
+            except OSError as e:
+                raise UserError(f"{self.path}: cannot open ({e.strerror})") from None
+            self._ahead = ChunkDecoder(fh, self.summary, self.path)
+        return self._ahead
 
     def shared_tables(self, cis: list[Any]) -> Iterator[tuple[Any, RecordTable, Callable[[], None]]]:
         """:meth:`ChunkDecoder.tables` of ``cis``, keeping the last :data:`SHARED_CHUNKS` chunks loaded: readers
@@ -395,13 +414,27 @@ class Archive:
     @staticmethod
     def _file_events(f: _File, cids: set[int]) -> Iterator[EventBlock]:
         """Events of some channels, chunk by chunk and in log-time order within a chunk; only the chunks that
-        hold those channels are loaded."""
+        hold those channels are loaded, two at a time when two cores are available: the second on a thread,
+        through a file handle of its own (:meth:`_File.prefetcher`).  An event is a few bytes of a chunk that is
+        mostly samples, so loading the chunks is all the work, and nothing else runs while ``iter_blocks``
+        reads the events first."""
         if not cids:
             return
-        for ci in f.decoder.chunks(None, None, cids):
-            spans = f.records(ci).messages(sorted(cids))
-            for k in np.argsort(spans.log_times, kind="stable"):
-                yield codec.decode_events(spans.data(int(k)))
+        channels = sorted(cids)
+        cis = f.decoder.chunks(None, None, cids)
+        step = 2 if len(cis) > 1 and available_cores() > 1 else 1
+        for k in range(0, len(cis), step):
+            ahead = _EVENT_POOL.get().submit(f.prefetcher().records, cis[k + 1]) if step == 2 and k + 1 < len(cis) \
+                else None
+            try:
+                table = f.records(cis[k])
+            except BaseException:
+                if ahead is not None:
+                    wait([ahead])
+                raise
+            yield from _chunk_events(table, channels)
+            if ahead is not None:
+                yield from _chunk_events(ahead.result(), channels)
 
     def read_messages(self, topic: str) -> list[tuple[int, bytes]]:
         """``(log time, message bytes)`` of every message on a topic, in file order (for channels of their own
@@ -484,6 +517,13 @@ def _confirmed(confirm: Any, decode: Any, *args: Any) -> Any:
     except UserError:
         confirm()
         raise
+
+
+def _chunk_events(table: RecordTable, channels: list[int]) -> Iterator[EventBlock]:
+    """The event messages of ``channels`` in a chunk's records, in log-time order."""
+    spans = table.messages(channels)
+    for k in np.argsort(spans.log_times, kind="stable"):
+        yield codec.decode_events(spans.data(int(k)))
 
 
 def _event_channels(f: _File, track: str | None) -> set[int]:
