@@ -401,11 +401,17 @@ def done_when(recs: list[Recording], repro: list[dict[str, Any]], cv: dict[str, 
         checks.append("attached-magnet trials within 1.5× of gyrofree on the undisturbed trials (mean of the 10 "
                       f"rotation and translation trials, slow and fast; the shared set has no undisturbed medium-speed "
                       f"combined trial): {verdict(good)} ({'; '.join(parts)})")
+    from toolkit.archive.quantum import PROCESSED, angle_error_rad
+
+    # ``process`` stores estimates at PROCESSED's quantum: a rotation within angle_error_rad of the float64
+    # estimate, which moves a matrix element by at most that angle (to first order; ×(1 + 1e-6) covers the rest)
+    tol = 1e-9 + angle_error_rad(PROCESSED.orientation) * (1.0 + 1e-6)
     for r in repro:
-        good = r["max_matrix_element_difference"] < 1e-9
+        good = r["max_matrix_element_difference"] < tol
         ok &= good
         checks.append(f"seed reproduces the independent implementation on {r['trial']}: max |ΔR| "
-                      f"{r['max_matrix_element_difference']:.1e} (needs < 1e-9): {verdict(good)}")
+                      f"{r['max_matrix_element_difference']:.1e} (needs < {tol:.1e}: 1e-9 plus the archive's "
+                      f"orientation quantum 1e-{PROCESSED.orientation}): {verdict(good)}")
     return checks, bool(ok)
 
 

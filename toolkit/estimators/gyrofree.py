@@ -198,7 +198,7 @@ class GyroFree(SegmentedEstimator):
         "mag_gate": 4.0,
         "mag_cut": 3.0,
         "lin_dip": 0.333333,
-        "window_s": 10.0,
+        "window_s": 30.0,
         "lag_s": 10.0,
         "init_s": 10.0,
         "max_gap_s": 0.5,
