@@ -225,16 +225,19 @@ class ArchiveWriter(_AllOrNothing):
 
     def _encode(self, cid: int, defer: int, encode: Callable[[], tuple], names: list[str] | None,
                 log_times: np.ndarray) -> None:
-        """Add the messages ``encode()`` returns as ``(payloads, offsets, storage counts or None)``: encoded on
-        the encoder thread when ``defer`` (at most their records' bytes, which :meth:`_deferrable` allowed),
-        their records added in order before anything else reaches the MCAP writer; else encoded here (while
-        the encoder thread works on what it was given) and added after those."""
+        """Add the messages ``encode()`` returns as ``(payloads, offsets, storage counts or None)``: encoded and
+        framed on the encoder thread when ``defer`` (at most their records' bytes, which :meth:`_deferrable`
+        allowed; their sequence numbers follow those of the channel's messages before them), their records
+        added in order before anything else reaches the MCAP writer; else encoded here (while the encoder thread
+        works on what it was given) and added after those."""
         if defer and self._encoder is not None:
-            self._encoding.append((cid, defer, self._encoder.submit(encode), names, log_times))
+            seq0 = self._seq[cid] + sum(len(e[4]) for e in self._encoding if e[0] == cid)
+            job = self._encoder.submit(lambda: _framed(encode(), cid, seq0, log_times))
+            self._encoding.append((cid, defer, job, names, log_times))
             return
         result = encode()
         self._add_encoded()
-        self._add_result(cid, result, names, log_times)
+        self._add_result(cid, _framed(result, cid, self._seq[cid], log_times), names, log_times)
 
     def _held(self, group: str) -> int:
         """At most the records' bytes of the messages of sensor ``group`` being encoded."""
@@ -248,10 +251,12 @@ class ArchiveWriter(_AllOrNothing):
             self._add_result(cid, result.result(), names, log_times)
 
     def _add_result(self, cid: int, result: tuple, names: list[str] | None, log_times: np.ndarray) -> None:
-        payloads, offsets, used = result
+        """Add the framed records :func:`_framed` made (the channel's next sequence numbers)."""
+        records, rec_offsets, used = result
         if names is not None:
             self._note_storage(self._channel_sensor[cid], names, used)
-        self._add_payloads(cid, payloads, offsets, log_times)
+        self._seq[cid] += len(rec_offsets)
+        self._w.add_records(cid, records, rec_offsets, log_times)
 
     def _note_storage(self, sensor: str, names: list[str], used: np.ndarray) -> None:
         """Count, per sensor and column, the values stored with each number of decimals (or as float64)."""
@@ -260,12 +265,6 @@ class ArchiveWriter(_AllOrNothing):
             self._storage[key] = used.copy()
         else:
             counts += used
-
-    def _add_payloads(self, cid: int, payloads: np.ndarray, offsets: np.ndarray, log_times: np.ndarray) -> None:
-        """Frame ready message payloads of one channel as MCAP Message records (next sequence numbers)."""
-        records, rec_offsets = frame_messages(payloads, offsets, cid, self._seq[cid], log_times)
-        self._seq[cid] += len(rec_offsets)
-        self._w.add_records(cid, records, rec_offsets, log_times)
 
     def _queue(self, cid: int, block: ImuBlock | OrientationBlock) -> None:
         """Stage a small block in its channel's buffer until a batch of samples is waiting (one kernel call
@@ -510,6 +509,14 @@ class ArchiveWriter(_AllOrNothing):
                 self._outputs.discard()
             else:
                 self._outputs.forget(self.path)
+
+
+def _framed(result: tuple, cid: int, seq0: int, log_times: np.ndarray) -> tuple[bytes, np.ndarray, Any]:
+    """``(records, record offsets, storage counts)`` of the encoded messages ``result`` (``(payloads, offsets,
+    counts)``) of channel ``cid`` as MCAP Message records, sequence numbers from ``seq0``."""
+    payloads, offsets, used = result
+    records, rec_offsets = frame_messages(payloads, offsets, cid, seq0, log_times)
+    return records, rec_offsets, used
 
 
 def _layout(b: ImuBlock | OrientationBlock) -> tuple:

@@ -138,7 +138,7 @@ def walk(buf: NDArray[np.uint8] | bytes) -> RecordTable:
     return RecordTable(b, ops, starts, lengths, int(end))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _frame(payloads, offsets, channel_id, seq0, log_times, out, rec_offsets):  # noqa: ANN001, ANN202
     p = 0
     for m in range(offsets.size - 1):
