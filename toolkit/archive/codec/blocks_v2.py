@@ -149,23 +149,23 @@ def _residual(k, i, order):  # noqa: ANN001, ANN202
 @njit(cache=True)
 def _put_int_column(out, p, field, k, n, d):  # noqa: ANN001, ANN202
     """One Column of the scaled integers ``k[:n]``: the predictor with the smaller sum of absolute residuals
-    (order 2 only when strictly smaller), its zigzag varints sized and written in two passes."""
+    (order 2 only when strictly smaller).  Its zigzag varints are written once, after room for the longest
+    header they could need, and moved down to the header written after them (whose lengths they give)."""
     c1 = 0.0
     c2 = 0.0
-    len1 = 0
-    len2 = 0
-    for i in range(n):
-        e1 = _residual(k, i, 1)
-        e2 = _residual(k, i, 2)
-        if i >= 2:
-            c1 += abs(e1)
-            c2 += abs(e2)
-        len1 += _uvarint_len(_zigzag(e1))
-        len2 += _uvarint_len(_zigzag(e2))
+    for i in range(2, n):
+        c1 += abs(_residual(k, i, 1))
+        c2 += abs(_residual(k, i, 2))
     order = 2 if c2 < c1 else 1
-    packed = len2 if order == 2 else len1
     zd = _zigzag(np.int64(d))
-    inner = (1 + _uvarint_len(zd) if d != 0 else 0) + 2 + 1 + varint_len(packed) + packed
+    fixed = (1 + _uvarint_len(zd) if d != 0 else 0) + 2 + 1  # decimals, order, the residuals' tag
+    top = 10 * n  # at most 10 bytes a varint
+    q0 = p + 1 + varint_len(fixed + varint_len(top) + top) + fixed + varint_len(top)
+    q = q0
+    for i in range(n):
+        q = _put_uvarint(out, q, _zigzag(_residual(k, i, order)))
+    packed = q - q0
+    inner = fixed + varint_len(packed) + packed
     out[p] = (field << 3) | 2
     p = put_varint(out, p + 1, inner)
     if d != 0:
@@ -175,9 +175,9 @@ def _put_int_column(out, p, field, k, n, d):  # noqa: ANN001, ANN202
     out[p + 1] = order
     out[p + 2] = _TAG_RESIDUAL
     p = put_varint(out, p + 3, packed)
-    for i in range(n):
-        p = _put_uvarint(out, p, _zigzag(_residual(k, i, order)))
-    return p
+    for j in range(packed):  # down (p <= q0): in order
+        out[p + j] = out[q0 + j]
+    return p + packed
 
 
 @njit(cache=True)
