@@ -20,13 +20,17 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
 
 
+def _pairs(pairs: list[tuple[float, ...]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Estimate and reference quaternions of the drawn rows, and their error quaternion (numpy)."""
+    v = np.array(pairs, dtype=np.float64)
+    with np.errstate(all="ignore"):
+        return v[:, :4], v[:, 4:], error_quaternion(v[:, :4], v[:, 4:])
+
+
 @settings(max_examples=300, deadline=None)
 @given(rows)
 def test_w_and_z_are_the_error_quaternions(pairs: list[tuple[float, ...]]) -> None:
-    v = np.array(pairs, dtype=np.float64)
-    p, r = v[:, :4], v[:, 4:]
-    with np.errstate(all="ignore"):
-        e = error_quaternion(p, r)
+    p, r, e = _pairs(pairs)
     w, z, nan = error_wz(p, r)
     ok = ~(np.isnan(p).any(axis=1) | np.isnan(r).any(axis=1))
     assert nan == (not ok.all())
@@ -37,10 +41,8 @@ def test_w_and_z_are_the_error_quaternions(pairs: list[tuple[float, ...]]) -> No
 @settings(max_examples=200, deadline=None)
 @given(rows)
 def test_angles_match_the_error_quaternion(pairs: list[tuple[float, ...]]) -> None:
-    v = np.array(pairs, dtype=np.float64)
-    p, r = v[:, :4], v[:, 4:]
+    p, r, e = _pairs(pairs)
     with np.errstate(all="ignore"):
-        e = error_quaternion(p, r)
         w, z = np.abs(e[:, 0]), np.abs(e[:, 3])
         want = (2.0 * np.arccos(np.clip(w, 0.0, 1.0)), 2.0 * np.arctan2(z, w),
                 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0)))
