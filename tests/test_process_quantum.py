@@ -242,3 +242,33 @@ def test_the_cli_names_the_option_and_what_was_typed(small_archive, tmp_path: Pa
     r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "--sensor", "A",
                                  "--quantum", "acc=1e-3"])
     assert "'acc=1e-3'" in " ".join(r.output.split())  # as typed, not as re-formatted
+
+
+def test_info_says_what_each_channel_is_stored_at(small_archive, tmp_path: Path) -> None:
+    # the quantum each channel's metadata declares, as info shows it (table) and gives it (--json): the estimate
+    # at the default 1e-7 with its bound 2·asin(1e-7) = 2.0e-7 rad, one at 1e-6 (2.0e-6 rad), the imu per field
+    import json
+
+    src, _ = small_archive
+    out = tmp_path / "q.mcap"
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(out), "-e", "seed", "-e", "triad", "--sensor", "A"])
+    assert r.exit_code == 0, r.output
+    fine = tmp_path / "q6.mcap"
+    r = CliRunner().invoke(app, ["process", str(src), "-o", str(fine), "-e", "seed", "--sensor", "A",
+                                 "--quantum", "orientation=1e-6"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["info", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    ch = {c["topic"]: c for c in json.loads(r.output)["channels"]}
+    for name in ("seed", "triad"):
+        assert (ch[f"/s1/A/orientation/{name}"]["quantum"], ch[f"/s1/A/orientation/{name}"]["angle_error_max_rad"]) \
+            == ("1e-07", "2e-07")
+    with Archive(src) as a:
+        imu = json.loads(_meta(a, "/s1/A/imu")["quantum"])
+    assert ch["/s1/A/imu"]["quantum"] == imu and set(imu) == {"acc", "gyr", "mag"}
+    assert not any("quantum" in c for c in ch.values() if c["kind"] == "transform")
+    r = CliRunner().invoke(app, ["info", str(fine)], env={"COLUMNS": "250"})
+    assert r.exit_code == 0, r.output
+    row = next(line for line in r.output.splitlines() if "/s1/A/orientation/seed" in line)
+    assert "1e-06 (≤ 2e-06 rad)" in row
+    assert "stored at" in r.output

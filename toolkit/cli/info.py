@@ -9,7 +9,7 @@ from typing import Any
 import typer
 from rich.table import Table
 
-from toolkit.archive.metadata import iso_from_ns
+from toolkit.archive.metadata import dec, iso_from_ns
 from toolkit.archive.reader import Archive
 from toolkit.cli.common import out, styled, user_errors, warn
 
@@ -53,10 +53,34 @@ def summarize(archive: Archive) -> dict[str, Any]:
         "span": {"start": iso_from_ns(archive.start_ns), "end": iso_from_ns(archive.end_ns),
                  "duration_s": (archive.end_ns - archive.start_ns) / 1e9},
         "sensors": sensors,
-        "channels": [{"topic": c.topic, "schema": c.schema, "kind": c.kind, "messages": c.messages}
-                     for c in archive.channels()],
+        "channels": [{"topic": c.topic, "schema": c.schema, "kind": c.kind, "messages": c.messages,
+                      **_quantum(c.metadata)} for c in archive.channels()],
         "derived_channels": archive.channel_records,
     }
+
+
+def _quantum(metadata: dict[str, str]) -> dict[str, Any]:
+    """What a channel's metadata says it is stored at: ``quantum`` (``"1e-07"``, ``"exact"``, or per field for an
+    imu channel) and, for an orientation, ``angle_error_max_rad`` (the worst-case rotation angle of that
+    rounding; ``""`` when exact).  Nothing for channels that state none (transforms, events, v1 archives)."""
+    if "quantum" not in metadata:
+        return {}
+    q = metadata["quantum"]
+    out: dict[str, Any] = {"quantum": dec(q) if q.startswith("{") else q}
+    if "angle_error_max_rad" in metadata:
+        out["angle_error_max_rad"] = metadata["angle_error_max_rad"]
+    return out
+
+
+def _stored_at(ch: dict[str, Any]) -> str:
+    """The channels table's ``stored at`` cell: ``acc exact, gyr exact, mag 1e-06`` or ``1e-07 (≤ 2e-07 rad)``."""
+    q = ch.get("quantum")
+    if isinstance(q, dict):
+        return ", ".join(f"{k} {v}" for k, v in q.items())
+    if q is None:
+        return ""
+    bound = ch.get("angle_error_max_rad")
+    return f"{q} (≤ {bound} rad)" if bound else str(q)
 
 
 def _pairs(d: dict[str, Any], prefix: str = "") -> str:
@@ -88,10 +112,10 @@ def _print(summary: dict[str, Any]) -> None:
                   f"{s['gap_total_s']:.3f}")
     out.print(t)
     c = Table(title="channels")
-    for col in ("topic", "schema", "messages"):
+    for col in ("topic", "schema", "messages", "stored at"):
         c.add_column(col)
     for ch in summary["channels"]:
-        c.add_row(ch["topic"], ch["schema"], str(ch["messages"]))
+        c.add_row(ch["topic"], ch["schema"], str(ch["messages"]), _stored_at(ch))
     out.print(c)
     for s in summary["sensors"]:
         if s["storage"]:
