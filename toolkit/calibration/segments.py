@@ -325,6 +325,7 @@ class ChangePointDetector:
                 moved = False
                 for q in range(len(taus)):
                     lo, hi = (taus[q - 1] if q else 0), (taus[q + 1] if q + 1 < len(taus) else k)
+                    # placed on every window: the change's own window is what decides where it falls
                     best = best_split(lo, hi, 0, guard=False)
                     if best is not None and best[1] != taus[q]:
                         taus[q], moved = best[1], True

@@ -65,8 +65,8 @@ def _quantum(metadata: dict[str, str]) -> dict[str, Any]:
     rounding; ``""`` when exact).  Nothing for channels that state none (transforms, events, v1 archives)."""
     if "quantum" not in metadata:
         return {}
-    q = metadata["quantum"]
-    out: dict[str, Any] = {"quantum": dec(q) if q.startswith("{") else q}
+    per_field = dec(metadata["quantum"])  # an imu channel's is JSON; an orientation's stays the text it is
+    out: dict[str, Any] = {"quantum": per_field if isinstance(per_field, dict) else metadata["quantum"]}
     if "angle_error_max_rad" in metadata:
         out["angle_error_max_rad"] = metadata["angle_error_max_rad"]
     return out
