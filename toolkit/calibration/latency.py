@@ -46,6 +46,7 @@ Memory is bounded: the estimator keeps ``2K + SMOOTH_S · fs`` rows of context a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,9 +119,14 @@ class MagDelay:
     """Why no rotation is applied ('' when one is)."""
 
     @property
+    def rotated(self) -> bool:
+        """Whether a misalignment is corrected (:attr:`rotation` is not None)."""
+        return any(self.rotation_rad)
+
+    @cached_property
     def rotation(self) -> NDArray[np.float64] | None:
-        """The rotation matrix ``R`` applied to the field (None: none)."""
-        if not any(self.rotation_rad):
+        """The rotation matrix ``R`` applied to the field (None: none); built once, on first use."""
+        if not self.rotated:
             return None
         from toolkit.quaternion_kernel import qexp  # compiled: loaded only when a rotation is applied
 
@@ -225,14 +231,15 @@ class MagDelayEstimator:
             rows = np.arange(lo, hi)
             rows = rows[(rows - k >= 0) & ((rows + self._start) % self.step == 0)]
             jerk = np.linalg.norm(self._a[rows] - a_s[rows], axis=1)
-            ok = (np.abs(na[rows] - self.g) < STATIC_TOL) & (jerk < STATIC_TOL) & np.all(np.isfinite(au[rows]), axis=1)
+            ar = au[rows]
+            ok = (np.abs(na[rows] - self.g) < STATIC_TOL) & (jerk < STATIC_TOL) & np.all(np.isfinite(ar), axis=1)
             dips, gs = [], []
             for ell in range(-k, k + 1):
                 v = mu[rows + ell]
-                c = np.einsum("ij,ij->i", au[rows], v)
+                c = np.einsum("ij,ij->i", ar, v)
                 dips.append(np.arcsin(np.clip(-c, -1.0, 1.0)))
                 # the dip of R v for a small rotation θ: dip − θ·g, g = (v × a) / cos(dip)
-                gs.append(np.cross(v, au[rows]) / np.sqrt(np.maximum(1.0 - c * c, 1e-12))[:, None])
+                gs.append(np.cross(v, ar) / np.sqrt(np.maximum(1.0 - c * c, 1e-12))[:, None])
             d = np.stack(dips, axis=1)  # (rows, lags)
             gd = np.stack(gs, axis=1)  # (rows, lags, 3)
         ok &= np.all(np.isfinite(d), axis=1) & np.all(np.isfinite(gd), axis=(1, 2))

@@ -67,7 +67,7 @@ def to_record(sensor: str, cal: SegmentedMagCalibration, fitted_on: str) -> Mess
     if d is not None and np.all(np.isfinite(d.rotation_estimate_rad)):
         msg.mag_rotation_estimate.extend(d.rotation_estimate_rad)
         msg.mag_rotation_se.extend(d.rotation_se_rad)
-    if d is not None and d.rotation is not None:
+    if d is not None and d.rotated:
         msg.mag_rotation.extend(d.rotation_rad)
     return msg
 
@@ -215,7 +215,7 @@ def describe_delay(delay: MagDelay | None) -> str:
         return ""
     out = (f"; mag delay {delay.delay_s * 1e3:.1f} ms (± {delay.se_s * 1e3:.1f}) corrected" if delay.delay_s
            else "; " + delay.reason)
-    if delay.rotation is not None:
+    if delay.rotated:
         return out + f"; {describe_rotation(delay.rotation_rad, delay.rotation_se_rad)}, corrected"
     return out + ("; " + delay.rotation_reason if delay.rotation_reason else "")
 
