@@ -212,7 +212,8 @@ class MtTableReader:
     def _parse(self, first_line: int, piece: memoryview) -> tuple[TableChunk | None, int]:
         """The rows of ``piece`` and its number of lines."""
         if self.header.delimiter == " ":
-            return self._parse_space(first_line, bytes(piece)), bytes(piece).count(b"\n")
+            raw = bytes(piece)
+            return self._parse_space(first_line, raw), raw.count(b"\n")
         names = self.columns + (_TRAILING,) if self.header.trailing_delimiter else self.columns
 
         def lines() -> NDArray[np.int64]:

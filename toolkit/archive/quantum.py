@@ -93,7 +93,7 @@ class Quantum:
                 continue  # no quantum stated (a v1 archive's channel): exact as stored
             if d != EXACT:
                 stated.append((sensor, source, d))
-        return replace(Quantum(), sources=tuple(sorted({(s, n, self.orientation) for s, n in estimates})),
+        return Quantum(sources=tuple(sorted({(s, n, self.orientation) for s, n in estimates})),
                        stated=tuple(sorted(stated)))
 
     @classmethod

@@ -180,7 +180,8 @@ class ArchiveWriter(_AllOrNothing):
                       owned: bool = False) -> None:
         """Write samples as the messages ``starts[i]:starts[i+1]``, encoded by the compiled kernel in
         batches of at most :data:`BATCH_SAMPLES` samples.  ``owned``: the arrays are the writer's alone (a
-        stage's buffers handed over), so the encoder thread reads them without a copy."""
+        stage's buffers handed over), so the encoder thread reads them without a copy; what is encoded here,
+        before this returns, is never copied."""
         own = (lambda x: x) if owned else np.copy
         i = 0
         while i < starts.size - 1:
@@ -200,7 +201,8 @@ class ArchiveWriter(_AllOrNothing):
             for lo, hi, defer in ((i, i + k, held), (i + k, j, 0)):  # the first k on the encoder thread, the rest
                 if hi > lo:                                          # here meanwhile
                     a, z, st = int(starts[lo]), int(starts[hi]), starts[lo : hi + 1]
-                    args = (head, own(t[a:z]), [(f, own(v[a:z])) for f, v in cols], limits, time_field, st - a)
+                    keep = own if defer else (lambda x: x)
+                    args = (head, keep(t[a:z]), [(f, keep(v[a:z])) for f, v in cols], limits, time_field, st - a)
                     self._encode(cid, defer, lambda args=args: blocks_v2.encode_payloads(*args), names, t[st[:-1]])
             i = j
 

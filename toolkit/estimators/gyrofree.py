@@ -224,7 +224,6 @@ class GyroFree(SegmentedEstimator):
             raise ValueError(f"{self.name}: lever_node_rate_hz must be > 0, not {self.params['lever_node_rate_hz']!r}")
         p = self.params
         self.dec = self._decimation(float(p["node_rate_hz"]))
-        self.dt_node = self.dec / self.fs
         self.begin(float(p["max_gap_s"]), float(p["init_s"]), float(p["field"]), float(p["dip_deg"]))
 
     def _decimation(self, node_rate_hz: float) -> int:
