@@ -426,15 +426,13 @@ class Archive:
         for k in range(0, len(cis), step):
             ahead = _EVENT_POOL.get().submit(f.prefetcher().records, cis[k + 1]) if step == 2 and k + 1 < len(cis) \
                 else None
-            try:
-                table = f.records(cis[k])
-            except BaseException:
+            try:  # the prefetch is waited for however this ends (an error, the caller stopping early)
+                yield from _chunk_events(f.records(cis[k]), channels)
+                if ahead is not None:
+                    yield from _chunk_events(ahead.result(), channels)
+            finally:
                 if ahead is not None:
                     wait([ahead])
-                raise
-            yield from _chunk_events(table, channels)
-            if ahead is not None:
-                yield from _chunk_events(ahead.result(), channels)
 
     def read_messages(self, topic: str) -> list[tuple[int, bytes]]:
         """``(log time, message bytes)`` of every message on a topic, in file order (for channels of their own
