@@ -88,3 +88,19 @@ def test_block_size_independence_over_several_chunks() -> None:
     assert np.all(np.isfinite(whole[200:]))
     for sizes in ([1, 7, 1000, 3], [333], [997, 13, 50, 1, 2]):
         np.testing.assert_array_equal(run_in_blocks(GyroFree(fs, lever_window_s=3.0), acc, mag, sizes), whole)
+
+
+def test_without_a_ridge_a_chunk_that_does_not_determine_r_keeps_it() -> None:
+    # lever_ridge 0 is accepted; a chunk with no usable rows (or no turn) gives a singular system, which must
+    # keep the previous r instead of failing inside the compiled solve
+    r = np.array([0.1, -0.2, 0.05])
+    acc = np.full((5, 3), np.nan)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (5, 1))
+    fit(acc, q, np.zeros((5, 3, 3)), 9.81, 0.0, r)
+    np.testing.assert_array_equal(r, [0.1, -0.2, 0.05])
+    acc = np.tile([0.0, 0.0, 9.81], (5, 1))
+    fit(acc, q, np.zeros((5, 3, 3)), 9.81, 0.0, r)
+    np.testing.assert_array_equal(r, [0.1, -0.2, 0.05])
+    fs, n = 100.0, 1500
+    acc, mag, _ = _readings(fs, n, R_TRUE)
+    assert np.isfinite(estimate_array(acc, mag, fs, lever_window_s=3.0, lever_ridge=0.0)[200:]).all()

@@ -113,7 +113,8 @@ def fit(acc, q, amat, g, ridge, r):  # pragma: no cover - compiled
     """Fit the lever arm ``r`` (3,, m, sensor frame) in place over a chunk.
 
     Least squares of ``acc − g R̂ᵀ e_up`` (m/s², ``R̂`` from ``q``) on ``A r`` over the rows where all are
-    finite, with a ridge ``ridge`` (rad/s²)² per row towards the ``r`` passed in (the previous chunk's).
+    finite, with a ridge ``ridge`` (rad/s²)² per row towards the ``r`` passed in (the previous chunk's); ``r``
+    is kept when the chunk does not determine it (no ridge, and no rows or no turn).
     """
     n = acc.shape[0]
     m = np.zeros((3, 3))
@@ -134,6 +135,8 @@ def fit(acc, q, amat, g, ridge, r):  # pragma: no cover - compiled
     for i in range(3):
         m[i, i] += lam
         b[i] += lam * r[i]
+    if np.linalg.det(m) == 0.0:  # no ridge and a chunk that does not turn (or has no rows): r stays
+        return
     r[:] = np.linalg.solve(m, b)
 
 
