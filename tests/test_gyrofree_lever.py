@@ -104,3 +104,38 @@ def test_without_a_ridge_a_chunk_that_does_not_determine_r_keeps_it() -> None:
     fs, n = 100.0, 1500
     acc, mag, _ = _readings(fs, n, R_TRUE)
     assert np.isfinite(estimate_array(acc, mag, fs, lever_window_s=3.0, lever_ridge=0.0)[200:]).all()
+
+
+def test_each_chunk_gets_the_rate_terms_of_the_whole_segment(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A chunk's edge nodes need context beyond it (α differences the averaged rate half nodes away, which
+    # averages the rate half nodes further): the terms a chunk is fitted and corrected with must be those of
+    # one rate_terms call over the segment's every first-pass node, bit for bit.
+    from toolkit.estimators import gyrofree_lever
+
+    fs, n = 100.0, 4000
+    acc, mag, _ = _readings(fs, n, R_TRUE)
+    est = GyroFree(fs, lever_window_s=3.0, lever_rate_s=0.4)
+    core = est.make_smoother(1.0, DIP)
+    assert isinstance(core, LeverArmSmoother) and core.half >= 2
+    nodes = np.concatenate([core.first.push(acc, mag), core.first.flush()])
+    whole = np.empty((nodes.shape[0], 3, 3))
+    rate_terms(np.ascontiguousarray(nodes[:, :4]), core.dt, core.half, 1, whole)  # nodes 0 … N − 1
+
+    seen: list[tuple[np.ndarray, int, np.ndarray]] = []
+
+    def recording(q: np.ndarray, dt: float, half: int, lo: int, out: np.ndarray) -> None:
+        rate_terms(q, dt, half, lo, out)
+        seen.append((q.copy(), lo, out.copy()))
+
+    monkeypatch.setattr(gyrofree_lever, "rate_terms", recording)
+    core = est.make_smoother(1.0, DIP)
+    for i in range(0, n, 700):
+        core.push(acc[i:i + 700], mag[i:i + 700])
+    core.flush()
+    assert len(seen) >= 5
+    for q, lo, out in seen:
+        at = np.flatnonzero(np.all(nodes[:, :4] == q[0], axis=1))
+        assert at.size == 1
+        first = int(at[0]) + lo - 1  # the node of out[0]
+        rows = [j for j in range(out.shape[0]) if 0 <= first + j < nodes.shape[0]]
+        np.testing.assert_array_equal(out[rows], whole[[first + j for j in rows]])

@@ -201,6 +201,10 @@ class LeverArmSmoother:
         self.first, self.second = first, second
         self.chunk, self.half, self.dec = int(chunk), int(half), int(dec)
         self.dt, self.g, self.ridge = float(dt_node), float(g), float(ridge)
+        self.context = 2 * self.half + 2
+        """Nodes of context a chunk's rate terms need on each side: its edge nodes' ``A`` and one node beyond
+        (:func:`rate_terms`: ``α`` differences the averaged rate ``half`` nodes away, which averages the rate
+        ``half`` nodes further, which differences the orientations one node further)."""
         self.r = np.zeros(3)
         """The lever arm (m, sensor frame) of the last chunk fitted."""
         self._reset()
@@ -217,7 +221,7 @@ class LeverArmSmoother:
         """Fit the ``m`` nodes after the history; pass the chunk fitted before on; return its quaternions."""
         h = self._hist
         nodes = self._nodes
-        ext = min(nodes.shape[0], h + m + self.half + 1)
+        ext = min(nodes.shape[0], h + m + self.context)
         amat = np.empty((m + 2, 3, 3))
         rate_terms(np.ascontiguousarray(nodes[:ext, :4]), self.dt, self.half, h, amat)
         counts = np.ascontiguousarray(nodes[h:h + m, 7])
@@ -233,7 +237,7 @@ class LeverArmSmoother:
             out = np.empty((0, 4))
         self._pending = (acc, self._mag[:ns], amat, counts, r_before, self.r.copy())
         self._acc, self._mag = self._acc[ns:], self._mag[ns:]
-        keep = max(0, h + m - (self.half + 1))  # the next chunk's history: the last half + 1 nodes
+        keep = max(0, h + m - self.context)  # the next chunk's history
         self._nodes = nodes[keep:]
         self._hist = h + m - keep
         return out
@@ -253,7 +257,7 @@ class LeverArmSmoother:
         self._acc, self._mag = _append(self._acc, acc), _append(self._mag, mag)
         self._nodes = _append(self._nodes, self.first.push(acc, mag))
         out = [np.empty((0, 4))]
-        while self._nodes.shape[0] - self._hist >= self.chunk + self.half + 1:
+        while self._nodes.shape[0] - self._hist >= self.chunk + self.context:
             out.append(self._fit(self.chunk))
         return np.concatenate(out)
 
