@@ -314,12 +314,14 @@ class Export:
         """Blocks of this export as ``(block index on the common axis, block)``, in time order.
 
         Block ``k`` holds the samples in ``[start + k·block_s, start + (k+1)·block_s)``, so blocks of different
-        sensors line up.  Also yields an :class:`EventBlock` on track ``gaps`` for every run of dropped packets.
-        Late and repeated packets are dropped.
+        sensors line up.  The runs of dropped packets whose next kept row is in block ``k`` come just before it
+        as one :class:`EventBlock` on track ``gaps`` (so the archive does not depend on the read chunks).  Late
+        and repeated packets are dropped.
         """
         block_ns = max(1, int(round(block_s * cv.NS_PER_S)))
         last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
+        held = np.zeros((0, 4), np.int64)  # gap events not yet emitted: block of the row after, start, end, packets
         ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
         self.to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))  # the chunks after them: q in ENU
         for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
@@ -331,8 +333,9 @@ class Export:
                 kept_t, kept_step = t[ckeep], cstep[ckeep]
                 gi = np.flatnonzero(kept_step > 1)
                 before = np.concatenate([[kept_t[0] if last_t is None else last_t], kept_t[:-1]])
-                gaps = EventBlock("gaps", before[gi], kept_t[gi], [f"{int(k) - 1} packets dropped"
-                                                                  for k in kept_step[gi]], self.name)
+                if gi.size:
+                    held = np.concatenate([held, np.stack([(kept_t[gi] - axis.start_ns) // block_ns, before[gi],
+                                                           kept_t[gi], kept_step[gi] - 1], axis=1)])
                 last_t = int(kept_t[-1]) if kept_t.size else last_t
                 keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
@@ -341,9 +344,6 @@ class Export:
                     if not rows.enu:  # (in place: the rows read ahead are not used again)
                         quat_mul_left_rows(self.to_enu, q, q)
                     new.append(q)
-                if gi.size:  # keys never decrease (pending always holds rows: the first row of a file is kept)
-                    first_t = pending[0][0] if pending and pending[0].size else new[0][0]
-                    yield int((first_t - axis.start_ns) // block_ns), gaps
                 windows = self._windows(new, axis.start_ns, block_ns)
                 if pending and pending[0].size:  # the last window of the chunk before: on, or one of its own
                     if windows and windows[0][0] == (wl := int((pending[0][0] - axis.start_ns) // block_ns)):
@@ -355,6 +355,10 @@ class Export:
                 windows = [(int((pending[0][0] - axis.start_ns) // block_ns), pending)] if pending and pending[0].size \
                     else []
             for k, (t, *chans) in windows:  # only the first window of a chunk is copied (joined to the last one's)
+                if held.size and (gone := held[:, 0] <= k if rows is not None else np.ones(len(held), bool)).any():
+                    yield k, EventBlock("gaps", held[gone, 1], held[gone, 2],  # (the end: every event left)
+                                        [f"{n} packets dropped" for n in held[gone, 3].tolist()], self.name)
+                    held = held[~gone]
                 if self.channels:
                     yield k, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
