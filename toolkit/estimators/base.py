@@ -13,11 +13,32 @@ sensor frame; rows may be NaN (missing samples).  ``t_ns`` is given so that esti
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from numbers import Real
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+MAX_SPAN_SAMPLES = 1_000_000
+"""The most samples (or filter nodes) one time parameter of an estimator may span (:func:`span_samples`):
+its buffers grow with the span (a gyrofree node holds ~630 bytes), so ``window_s=1e9`` must be refused, not
+tried.  At 100 Hz that is 2.8 hours."""
+
+
+def span_samples(estimator: str, key: str, seconds: float, rate_hz: float) -> int:
+    """``round(seconds · rate_hz)``: the samples (or nodes at ``rate_hz``) a time parameter ``key`` spans.
+
+    Raises ValueError naming ``key`` when ``seconds`` is not a finite number >= 0 or the span exceeds
+    :data:`MAX_SPAN_SAMPLES` (the largest accepted time, in seconds at this rate, is in the message)."""
+    if not (seconds >= 0.0 and math.isfinite(seconds)):
+        raise ValueError(f"{estimator}: {key} must be a finite number >= 0 seconds, not {seconds!r}")
+    n = seconds * rate_hz
+    if not n <= MAX_SPAN_SAMPLES:
+        raise ValueError(f"{estimator}: {key} = {seconds:g} s spans {n:.3g} samples at {rate_hz:g} Hz; "
+                         f"expected at most {MAX_SPAN_SAMPLES:,} ({MAX_SPAN_SAMPLES / rate_hz:g} s)")
+    return int(round(n))
 
 
 class Estimator(ABC):
@@ -39,6 +60,11 @@ class Estimator(ABC):
         if unknown:
             raise ValueError(f"estimator {self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                              f"it takes {', '.join(sorted(self.defaults)) or 'none'}")
+        for key, value in params.items():
+            default = self.defaults[key]
+            numeric = isinstance(default, Real) and not isinstance(default, bool)
+            if numeric and (isinstance(value, bool) or not isinstance(value, Real)):
+                raise ValueError(f"{self.name}: {key} must be a number, not {value!r}")
         self.fs = float(fs)
         self.params = {**self.defaults, **params}
 

@@ -57,10 +57,15 @@ from numpy.typing import NDArray
 
 from toolkit.conventions import GRAVITY
 from toolkit.estimators import gyrofree_kernel as kern
+from toolkit.estimators.base import MAX_SPAN_SAMPLES, span_samples
 from toolkit.estimators.gap_segments import SegmentedEstimator
 from toolkit.estimators.gyrofree_lever import LeverArmSmoother
 from toolkit.estimators.gyrofree_zerophase import dip_angle_deg
 from toolkit.estimators.registry import register
+
+MIN_GATE = 1e-6
+"""The smallest positive ``acc_gate`` / ``mag_gate`` (innovation thresholds in standard deviations): the
+kernel divides by the gate squared, which a smaller one rounds to 0."""
 
 
 def local_field(acc: NDArray[np.float64], mag: NDArray[np.float64], g: float = GRAVITY,
@@ -223,11 +228,32 @@ class GyroFree(SegmentedEstimator):
         if float(self.params["lever_window_s"]) > 0 and not float(self.params["lever_node_rate_hz"]) > 0:
             raise ValueError(f"{self.name}: lever_node_rate_hz must be > 0, not {self.params['lever_node_rate_hz']!r}")
         p = self.params
+        if not float(p["g"]) > 0:
+            raise ValueError(f"{self.name}: g must be > 0 m/s^2, not {p['g']!r}")
+        for key in ("acc_gate", "mag_gate"):  # the kernel divides by the gate squared
+            if 0.0 < float(p[key]) < MIN_GATE:
+                raise ValueError(f"{self.name}: {key} must be 0 (no gate) or at least {MIN_GATE:g}, not {p[key]!r}")
         self.dec = self._decimation(float(p["node_rate_hz"]))
+        self._check_spans()
         self.begin(float(p["max_gap_s"]), float(p["init_s"]), float(p["field"]), float(p["dip_deg"]))
 
-    def _decimation(self, node_rate_hz: float) -> int:
+    def _decimation(self, node_rate_hz: float, key: str = "node_rate_hz") -> int:
+        if not self.fs / node_rate_hz <= MAX_SPAN_SAMPLES:
+            raise ValueError(f"{self.name}: {key} = {node_rate_hz:g} Hz puts {self.fs / node_rate_hz:.3g} samples "
+                             f"in a node; expected at most {MAX_SPAN_SAMPLES:,} (>= {self.fs / MAX_SPAN_SAMPLES:g} Hz)")
         return max(1, int(math.floor(self.fs / node_rate_hz + 1e-9)))
+
+    def _check_spans(self) -> None:
+        """Refuse (ValueError) time parameters whose buffers would exceed ``MAX_SPAN_SAMPLES`` nodes."""
+        p = self.params
+        node_hz = self.fs / self.dec
+        span_samples(self.name, "window_s + lag_s", float(p["window_s"]) + float(p["lag_s"]), node_hz)
+        span_samples(self.name, "init_s", float(p["init_s"]), self.fs)
+        if float(p["lever_window_s"]) > 0:
+            lever_hz = self.fs / self._decimation(float(p["lever_node_rate_hz"]), "lever_node_rate_hz")
+            span_samples(self.name, "window_s + lag_s", float(p["window_s"]) + float(p["lag_s"]), lever_hz)
+            for key in ("lever_window_s", "lever_rate_s"):
+                span_samples(self.name, key, float(p[key]), lever_hz)
 
     def kernel_parameters(self, field: float, dip_deg: float, dec: int | None = None) -> NDArray[np.float64]:
         """The kernel's parameter vector for a local field of magnitude ``field`` and dip ``dip_deg``, nodes
@@ -239,12 +265,12 @@ class GyroFree(SegmentedEstimator):
         prm[kern.P_QW] = float(p["qw"])
         prm[kern.P_QWPAR] = float(p["qw_par"])
         prm[kern.P_PHI] = math.exp(-dt / float(p["tau_w_s"]))
-        prm[kern.P_SA2] = float(p["sigma_acc"]) ** 2
+        prm[kern.P_SA2] = float(p["sigma_acc"]) * float(p["sigma_acc"])  # not ** 2: 1e308 gives inf, not OverflowError
         prm[kern.P_TAUA] = math.inf
         prm[kern.P_CA] = float(p["acc_gate"])
         prm[kern.P_KA] = float(p["k_lin"])
         prm[kern.P_EMA] = 1.0 - math.exp(-dt / float(p["tau_lin_s"]))
-        prm[kern.P_SM2] = float(p["sigma_mag"]) ** 2
+        prm[kern.P_SM2] = float(p["sigma_mag"]) * float(p["sigma_mag"])
         prm[kern.P_TAUM] = float(p["mag_norm_tol"]) if math.isfinite(field) else math.inf
         prm[kern.P_TAUD] = math.radians(float(p["mag_dip_tol_deg"])) if math.isfinite(dip_deg) else math.inf
         prm[kern.P_CM] = float(p["mag_gate"])

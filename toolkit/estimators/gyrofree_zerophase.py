@@ -56,6 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import GRAVITY, matrix_to_quat
+from toolkit.estimators.base import span_samples
 from toolkit.estimators.gap_segments import SegmentedEstimator
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import acc_mag_matrix
@@ -209,6 +210,8 @@ class ZeroPhase(SegmentedEstimator):
         self.check_parameters(positive=("max_gap_s",), non_negative=(
             "sigma_acc_s", "sigma_mag_s", "acc_tol", "mag_tol", "dip_tol_deg", "dip_init_s", "min_weight"))
         p = self.params
+        for key in ("sigma_acc_s", "sigma_mag_s", "dip_init_s"):  # the history and the held-back samples
+            span_samples(self.name, key, float(p[key]), self.fs)
         self.begin(float(p["max_gap_s"]), float(p["dip_init_s"]), float(p["field"]), float(p["dip_deg"]))
 
     def make_smoother(self, field: float, dip0: float) -> GyroFreeSmoother:

@@ -61,7 +61,7 @@ from numba.extending import intrinsic
 from numpy.typing import ArrayLike, NDArray
 
 from toolkit.conventions import GRAVITY
-from toolkit.estimators.base import Estimator
+from toolkit.estimators.base import Estimator, span_samples
 from toolkit.estimators.registry import register
 from toolkit.estimators.triad import DEGENERATE_NORM, acc_mag_quaternion
 from toolkit.thread_pool import LazyThreadPool, available_cores, spare_cores
@@ -421,12 +421,13 @@ def _second_core_free() -> bool:
 
 
 def window_samples(window_s: float, fs: float) -> int:
-    """Sliding-average length in samples: ``max(1, round(window_s · fs))`` (round half to even)."""
+    """Sliding-average length in samples: ``max(1, round(window_s · fs))`` (round half to even), at most
+    :data:`~toolkit.estimators.base.MAX_SPAN_SAMPLES`."""
     if not (window_s >= 0.0 and np.isfinite(window_s)):
         raise ValueError(f"seed: window_s must be >= 0 seconds, not {window_s}")
     if not (fs > 0.0 and np.isfinite(fs)):
         raise ValueError(f"seed: the sample rate must be > 0 Hz, not {fs}")
-    return max(1, int(round(window_s * fs)))
+    return max(1, span_samples("seed", "window_s", window_s, fs))
 
 
 class SeedFilter:

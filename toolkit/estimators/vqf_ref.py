@@ -53,6 +53,8 @@ class Vqf(Estimator):
         super().__init__(fs, **params)
         if not (self.fs > 0 and np.isfinite(self.fs)):
             raise ValueError(f"vqf: the sample rate must be > 0 Hz, not {fs}")
+        if not float(self.params["tau_acc"]) > 0:  # VQF asserts it in C++: the process would abort
+            raise ValueError(f"vqf: tau_acc must be > 0 seconds, not {self.params['tau_acc']!r}")
         from vqf import VQF
 
         p = self.params
