@@ -76,12 +76,16 @@ def _spelt(choices: tuple[str, ...], spell: Callable[[str], str] = lambda v: v.l
     return lambda v: _ok(spell(str(v)) in choices, spell(str(v)))
 
 
+SENSOR_NAME_RE = re.compile(r"(?:[A-Za-z0-9_.-]|\{file\})+")
+"""A ``[[sensor]] name``: a topic segment, with ``{file}`` (the file's stem) as its only placeholder."""
+
+
 @dataclass
 class SensorMap:
     """One ``[[sensor]]`` table: its keys (defaults filled in) and the unit factors to gyrofree's units."""
 
     name: str = _key("sensor", "letters, digits, '_', '.', '-' (and {file})",
-                     lambda v: _ok(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.{}-]+", v) is not None, v))
+                     lambda v: _ok(isinstance(v, str) and SENSOR_NAME_RE.fullmatch(v) is not None, v))
     placement: str = _key("sensor", "text", str, "")
     device_id: str = _key("sensor", "text", str, "")
     product: str = _key("sensor", "text", str, "")

@@ -108,6 +108,9 @@ def test_mapping_errors_name_the_key(tmp_path):
         (base.replace('origin = "epoch"\n', ""), "looks like a time since 1970"),
         (base + "\n[extra]\nx = 1\n", "unknown table"),
         ("[time\n", "not valid TOML"),
+        # braces are there for {file}; any other placeholder passed the check and crashed in the writer
+        (base.replace('name = "Lower"', 'name = "{nope}"'), r"name: expected .*\{file\}.*found '\{nope\}'"),
+        (base.replace('name = "Lower"', 'name = "a{file"'), "found 'a{file'"),
     ]
     for i, (text, msg) in enumerate(cases):
         mp = _write_map(tmp_path, text, f"bad{i}.toml")
@@ -172,6 +175,11 @@ def test_cli_convert_and_unknown_file(tmp_path):
     a = Archive([out])
     assert {s.name for s in a.sensors} == {"Upper", "Lower"}
     assert a.read_imu("Lower").t_ns.size == 256
+    bad = _write_map(tmp_path, TSV_MAP.read_text(encoding="utf-8").replace('name = "Lower"', 'name = "{stem}"'))
+    r = CliRunner().invoke(app, ["convert", str(TSV), "--format", "generic-csv", "--mapping", str(bad),
+                                 "-o", str(tmp_path / "b.mcap")])
+    assert r.exit_code == 2 and "Traceback" not in r.output and "{stem}" in r.output, r.output
+    assert not list(tmp_path.glob("b.mcap*"))
     junk = tmp_path / "junk.csv"
     junk.write_text("a,b\n1,2\n", encoding="utf-8")
     r = CliRunner().invoke(app, ["convert", str(junk), "-o", str(tmp_path / "j.mcap")])
