@@ -103,6 +103,21 @@ def test_cli_refuses_clearly(processed: Path, args: list[str], message: str) -> 
     assert message in res.output
 
 
+def test_json_is_never_written_over_an_archive_or_another_file(processed: Path, tmp_path: Path) -> None:
+    # evaluate replaces its report files without --force (docs/reliability.md), so --json must name one:
+    # `--json other.mcap` replaced a recording with the JSON report, with exit status 0
+    other = tmp_path / "other.mcap"
+    other.write_bytes(processed.read_bytes())
+    before = other.read_bytes()
+    for name in (other, tmp_path / "notes.txt"):
+        res = CliRunner().invoke(app, ["evaluate", str(processed), "-e", "seed", "--json", str(name)])
+        assert res.exit_code == 2 and "expected a .json file name" in res.output, res.output
+        assert "Traceback" not in res.output
+    assert other.read_bytes() == before and not (tmp_path / "notes.txt").exists()
+    res = CliRunner().invoke(app, ["evaluate", str(processed), "-e", "seed", "--json", "-", "--quiet"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["estimates"] == ["seed"]
+
+
 def _blocks(t: np.ndarray, q: np.ndarray, cuts: list[int], source: str) -> list[OrientationBlock]:
     edges = sorted({0, t.size, *[c % (t.size + 1) for c in cuts]})
     return [OrientationBlock("s", source, t[a:b], q[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)

@@ -83,7 +83,7 @@ def register(app: typer.Typer) -> None:
         estimate: list[str] = typer.Option(None, "--estimate", "-e", help="Estimate channel(s) to score "
                                            "(repeatable); default every orientation source except the reference."),
         json_out: Path = typer.Option(None, "--json", help="Write the full results (per sensor, pooled, "
-                                      "timelines) as JSON to this file ('-' for stdout)."),
+                                      "timelines) as JSON to this .json file ('-' for stdout)."),
         plot: Path = typer.Option(None, "--plot", help="Write a PNG: per-sensor bars of deviation and correlation "
                                   "and the error over time."),
         max_lag_s: float = typer.Option(0.5, "--max-lag", min=0.0, help="Delay search range, ± seconds."),
@@ -97,6 +97,9 @@ def register(app: typer.Typer) -> None:
         """Score estimated orientations against the reference, per sensor and overall."""
         if plot is not None and plot.suffix.lower() != ".png":
             raise ParameterError("plot", "expected a .png file name", str(plot))
+        # the reports replace existing files without --force: a name of another kind (an archive) is a slip
+        if json_out is not None and str(json_out) != "-" and json_out.suffix.lower() != ".json":
+            raise ParameterError("json", "expected a .json file name (or '-' for stdout)", str(json_out))
         # The JSON and the PNG appear together or not at all; both are checked before the evaluation.
         outputs = Outputs(force=True, inputs=archive_paths(inputs))
         files = [p for p in (json_out, plot) if p is not None and str(p) != "-"]
