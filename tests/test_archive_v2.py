@@ -104,6 +104,78 @@ def test_a_large_value_before_one_needing_more_decimals_reads_back_exactly(value
     assert blocks_v2.decimals_of(v, 9) == -1
 
 
+@pytest.mark.parametrize("values", [[8994485.33245, 0.675767442], [4289610.588, 0.911993266],
+                                    [34452660.7, 0.13981026, 1.0]])
+def test_a_value_exact_at_fewer_decimals_but_not_at_the_final_ones_reads_back_exactly(values: list[float]) -> None:
+    """A value that is exact at the decimals of the values before it is scaled again at the decimals a later value
+    needs; at those it may no longer be exact (8994485.33245 at 9 decimals is 8994485332450002, just below 2^53:
+    it reads back as 8994485.332450002).  Such a column has no exact decimals: it is stored as float64.  (It used
+    to be stored at the later value's decimals, the earlier value silently changed by one unit.)"""
+    v = np.array(values)
+    got, data = _encode_decode(v, blocks_v2.EXACT)
+    assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()
+    assert ImuMessage.FromString(data).acc_x.shuffled
+    assert blocks_v2.decimals_of(v, 9) == -1
+
+
+def _fewest_exact_decimals(values: list[float], limit: int) -> int:
+    """The oracle of :func:`blocks_v2.decimals_of`, by its definition: the fewest ``d ≤ limit`` at which every value
+    is ``round(v·10^d) / 10^d`` bit for bit (a scaled integer below 2^53), or -1."""
+    if any(not math.isfinite(x) or math.copysign(1.0, x) < 0 and x == 0 for x in values):
+        return -1
+    for d in range(limit + 1):
+        s = 10.0**d
+        if all(abs(r := math.floor(x * s + 0.5)) < 2**53 and r / s == x for x in values):
+            return d
+    return -1
+
+
+def _printed(rng: np.random.Generator, n: int, most: int) -> list[float]:
+    """``n`` values as parsed from text printed with fewer than ``most`` decimals, then one printed with ``most``:
+    small ones, ones of any size below 2^53 units at ``most`` decimals, and ones in the narrow band where scaling
+    to more decimals may stop being exact (2^51 to 2^53 units at ``most`` decimals; about 1 in 20 is not exact
+    there)."""
+    out = []
+    for _ in range(n):
+        d = int(rng.integers(0, most))
+        up = 10 ** (most - d)
+        kind = int(rng.integers(0, 3))
+        if kind == 0:
+            k = int(rng.integers(-(10**7), 10**7))
+        elif kind == 1:
+            k = int(rng.integers(-(2**53) // up, 2**53 // up))
+        else:
+            k = int(rng.integers(2**51 // up, 2**53 // up)) * int(rng.choice([1, -1]))
+        out.append(float(f"{k / 10**d:.{d}f}"))
+    return [*out, float(f"{int(rng.integers(1, 10**most)) / 10**most:.{most}f}")]
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 40), most=st.integers(1, 12),
+       limit=st.sampled_from([blocks_v2.EXACT, 3, 7, 9, 12]), order=st.sampled_from(["as drawn", "reversed"]))
+def test_the_decimals_found_are_the_fewest_at_which_every_value_is_exact(seed: int, n: int, most: int, limit: int,
+                                                                          order: str) -> None:
+    """Values with 0 to 12 printed decimals and any magnitude below 2^53 units, in any order: the column's decimals
+    are those of the definition (an independent search, value by value at every ``d``), and the values read back
+    bit for bit when exact decimals exist, else as float64 (exact) or within half the declared quantum."""
+    values = _printed(np.random.default_rng(seed), n, most)
+    if order == "reversed":  # the value with the most decimals first: the others are scaled once, at its decimals
+        values = values[::-1]
+    lim = blocks_v2.MAX_EXACT_DECIMALS if limit == blocks_v2.EXACT else limit
+    want = _fewest_exact_decimals(values, lim)
+    v = np.array(values)
+    assert blocks_v2.decimals_of(v, lim) == want
+    got, data = _encode_decode(v, limit)
+    col = ImuMessage.FromString(data).acc_x
+    if want >= 0:
+        assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist()
+        assert not col.shuffled and col.decimals == want
+    elif limit == blocks_v2.EXACT:
+        assert got.view(np.uint64).tolist() == v.view(np.uint64).tolist() and col.shuffled
+    else:
+        assert np.all(np.abs(got - v) <= 0.5 * 10.0**-limit * (1 + 1e-9) + 1e-12 * np.abs(v))
+
+
 @settings(max_examples=80, deadline=None)
 @given(d=st.integers(0, 12), values=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=200))
 def test_a_declared_quantum_bounds_the_error_by_half_a_quantum(d: int, values: list[float]) -> None:

@@ -88,7 +88,8 @@ def _exact_scaled(v, limit, k):  # noqa: ANN001, ANN202
     """The fewest decimals ``d ≤ limit`` at which every value of ``v`` is exact (see the module docstring), with
     ``k[i] = round(v[i]·10^d)`` filled in, in one pass (the values before the last step up of ``d`` again at
     the final ``d``); -1 when there is none (a non-finite value, ``-0.0``, more decimals than ``limit``, or an
-    earlier value that is 2^53 or more at the final ``d``)."""
+    earlier value that is 2^53 or more, or not exact, at the final ``d``: near 2^53 units a value exact at fewer
+    decimals may not be, and then it is at no more decimals either)."""
     d = 0
     stale = 0  # k[:stale] was scaled at a smaller d
     for i in range(v.size):
@@ -108,7 +109,7 @@ def _exact_scaled(v, limit, k):  # noqa: ANN001, ANN202
     s = POW10[d]
     for i in range(stale):
         r = np.floor(v[i] * s + 0.5)
-        if abs(r) >= TWO53:
+        if abs(r) >= TWO53 or r / s != v[i]:  # exact at fewer decimals is not always exact at these
             return -1
         k[i] = np.int64(r)
     return d
