@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers.counter_oracles import unwrap_counter
+from helpers.counter_oracles import unwrap_by_loop, unwrap_counter
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -306,6 +306,49 @@ def test_counter_unwrapper_recovers_a_monotone_sequence_however_chunked(bits, st
     np.testing.assert_array_equal(got, unwrap_counter(wrapped, bits))  # the plain oracle agrees
     np.testing.assert_array_equal(keep[1:], np.diff(seq) > 0)  # repeats dropped, nothing else
     assert un.repeats == steps.count(0) and un.reboots == 0
+
+
+@st.composite
+def counter_runs(draw) -> tuple[int, int, int, int | None, np.ndarray]:
+    """``(bits, late_window, reboot_step, max_forward, raw)``: a counter stepping forward by 1, with gaps, repeats,
+    late packets (steps back within the window, also across a wrap), reboots and wraps, as the device writes it."""
+    bits, late = draw(st.sampled_from([(16, 64), (32, 10_000), (8, 4)]))
+    mod = 1 << bits
+    moves = st.one_of(st.just(1), st.integers(2, max(2, mod // 3)), st.just(0), st.integers(-late, -1),
+                      st.integers(-mod + 1, -late - 1), st.integers(mod - late, mod - 1))
+    steps = draw(st.lists(st.one_of(st.just(1), moves), min_size=0, max_size=120))
+    raw = np.cumsum([draw(st.integers(0, mod - 1)), *steps], dtype=np.int64) % mod
+    forward = draw(st.one_of(st.none(), st.integers(1, mod - 1)))
+    return bits, late, draw(st.integers(1, 100)), forward, raw
+
+
+@settings(max_examples=150, deadline=None)
+@given(counter_runs(), st.lists(st.integers(1, 120), max_size=6, unique=True))
+def test_counter_unwrapper_in_any_chunks_follows_its_rule_row_by_row(run, cuts):
+    """Late, repeated, wrapped and rebooted counters split anywhere: the same unwrapped values, kept rows, steps
+    and counts as one call, and as the documented rule applied one row at a time (a plain loop)."""
+    bits, late, reboot_step, forward, raw = run
+    edges = [0, *sorted(c for c in cuts if c < raw.size), raw.size]
+    whole = cv.CounterUnwrapper(bits, late, reboot_step, forward)
+    one = whole(raw)
+    un = cv.CounterUnwrapper(bits, late, reboot_step, forward)
+    parts, late_rows, reboot_rows = [], [], []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        parts.append(un(raw[a:b]))
+        late_rows += (un.chunk_late + a).tolist()
+        reboot_rows += (un.chunk_reboots + a).tolist()
+        if b > a:
+            assert un.before_first_row == (None if a == 0 else int(raw[a - 1]))
+    oracle = unwrap_by_loop(raw, bits, late, reboot_step, forward)
+    for k, expected in enumerate((oracle.unwrapped, oracle.keep, oracle.step)):
+        got = np.concatenate([p[k] for p in parts]) if parts else np.zeros(0)
+        np.testing.assert_array_equal(got, np.asarray(expected, dtype=got.dtype))
+        np.testing.assert_array_equal(one[k], got)
+    assert late_rows == oracle.late == whole.chunk_late.tolist()
+    assert reboot_rows == oracle.reboots == whole.chunk_reboots.tolist()
+    for u in (un, whole):
+        assert (u.late, u.reboots, u.repeats) == (len(oracle.late), len(oracle.reboots), oracle.repeats)
+        assert u.wraps == (oracle.top >> bits if raw.size else 0)
 
 
 def test_counter_unwrapper_documented_example_and_16_bit_packet_counter():

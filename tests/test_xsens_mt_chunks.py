@@ -11,16 +11,23 @@ from __future__ import annotations
 import hashlib
 import tempfile
 from contextlib import contextmanager
+from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
 from helpers.converted import write_archive
+from helpers.counter_oracles import unwrap_by_loop
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from converters import xsens_mt
 from converters.registry import ConvertOptions
-from converters.xsens_mt import XsensMtConverter
+from converters.xsens_mt import LATE_PACKETS, XsensMtConverter
+from toolkit.model import EventBlock, ImuBlock
 
 DATA = Path(__file__).parent / "data" / "xsens-mtmanager"
 SYN = DATA / "synthetic"
+EPOCH_2000 = 946_684_800_000_000_000
 
 
 def archive_sha(paths: list[Path], chunk_bytes: int | None, **options) -> str:
@@ -52,3 +59,145 @@ def test_gap_events_do_not_depend_on_the_read_chunk_size() -> None:
         whole = archive_sha([path], None, block_s=block_s)
         for chunk in (1024, 2048, 4096):
             assert archive_sha([path], chunk, block_s=block_s) == whole, (chunk, block_s)
+
+
+# -------------------------------------------------------------------------------------------------------
+# exports derived from the real trial
+# -------------------------------------------------------------------------------------------------------
+
+TRIAL = {name: DATA / f"MT_012005D6_031-000_{name}.txt" for name in ("00B421AF", "00B42263")}
+DIALECTS = ("tab", "crlf", "trailing", "space")
+
+
+@lru_cache(maxsize=4)
+def real_rows(name: str) -> tuple[tuple[str, ...], tuple[str, ...], tuple[tuple[str, ...], ...]]:
+    """Header lines, column names and the cells of every data row of a real export (plain str.split)."""
+    lines = TRIAL[name].read_text().split("\n")[:-1]
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("PacketCounter"))
+    return tuple(lines[:i]), tuple(lines[i].split("\t")), tuple(tuple(ln.split("\t")) for ln in lines[i + 1:])
+
+
+def derived_export(path: Path, name: str, ops: list[str], first: int, shift: int, reboot: int | None,
+                   dialect: str) -> list[int]:
+    """Write rows ``first``.. of a real export as ``path``, row ``i`` kept, dropped, written twice or swapped
+    with the next one (``ops[i]``), the counters moved by ``shift`` (mod 65536: a wrap) and restarting at 7 from
+    kept row ``reboot`` on, in ``dialect``; returns the PacketCounter values written."""
+    head, cols, rows = real_rows(name)
+    rows = [list(r) for r in rows[first:first + len(ops)]]
+    counters = [(int(r[0]) + shift) % 65536 for r in rows]
+    if reboot is not None:
+        counters = counters[:reboot] + [(7 + j) % 65536 for j in range(len(counters) - reboot)]
+    for r, c in zip(rows, counters, strict=True):
+        r[0] = f"{c:05d}"
+    out: list[list[str]] = []
+    swap = None
+    for r, op in zip(rows, ops, strict=True):
+        if op == "swap" and swap is None:
+            swap = r
+            continue
+        out += [r, r] if op == "twice" else [] if op == "drop" and out else [r]
+        if swap is not None:
+            out.append(swap)
+            swap = None
+    out += [swap] if swap is not None else []
+    delim, eol = (" ", "\n") if dialect == "space" else ("\t", "\r\n" if dialect == "crlf" else "\n")
+    end = delim if dialect == "trailing" else ""
+    lines = [*head, delim.join(cols) + end]
+    lines += [delim.join(c for c in r if c or dialect != "space") + end for r in out]  # space: empty cells collapse
+    path.write_bytes((eol.join(lines) + eol).encode())
+    return [int(r[0]) for r in out]
+
+
+def gap_events(paths: list[Path], chunk_bytes: int, block_s: float) -> list[tuple[int, int, str]]:
+    rec = XsensMtConverter(chunk_bytes=chunk_bytes).convert(paths, ConvertOptions(block_s=block_s))
+    return [(s, e, label) for b in rec.blocks if isinstance(b, EventBlock)
+            for s, e, label in zip(b.start_ns.tolist(), b.end_ns.tolist(), b.label, strict=True)]
+
+
+OPS = st.sampled_from(["keep"] * 12 + ["drop", "twice", "swap"])
+CHUNKS = st.integers(1024, 24_000)
+BLOCK_S = st.sampled_from([0.03, 0.25, 10.0])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=st.lists(OPS, min_size=150, max_size=400), first=st.integers(0, 2000), shift=st.integers(0, 65535),
+       reboot=st.one_of(st.none(), st.integers(120, 140)), dialect=st.sampled_from(DIALECTS), chunk=CHUNKS,
+       block_s=BLOCK_S)
+def test_a_derived_export_becomes_the_same_archive_in_any_chunks(ops, first, shift, reboot, dialect, chunk, block_s):
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead():
+        path = Path(tmp) / "trial_00B421AF.txt"
+        written = derived_export(path, "00B421AF", ops, first, shift, reboot, dialect)
+        assert archive_sha([path], chunk, block_s=block_s) == archive_sha([path], None, block_s=block_s)
+        # the gap events are those of the counter unwrapped one row at a time, at 100 Hz from the fallback start
+        by_loop = unwrap_by_loop(written, 16, LATE_PACKETS)
+        kept = [(u, s) for u, s, k in zip(by_loop.unwrapped, by_loop.step, by_loop.keep, strict=True) if k]
+        t = [EPOCH_2000 + (u - kept[0][0]) * 10_000_000 for u, _ in kept]
+        expected = [(t[i - 1], t[i], f"{s - 1} packets dropped") for i, (_, s) in enumerate(kept) if s > 1]
+        assert gap_events([path], chunk, block_s) == expected
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=st.tuples(st.lists(OPS, min_size=150, max_size=300), st.lists(OPS, min_size=150, max_size=300)),
+       firsts=st.tuples(st.integers(0, 60), st.integers(0, 60)), shift=st.integers(0, 65535), chunk=CHUNKS,
+       block_s=BLOCK_S)
+def test_two_exports_of_a_trial_become_the_same_archive_in_any_chunks(ops, firsts, shift, chunk, block_s):
+    """Two sensors of one trial starting at different counters, with their own gaps, on one axis."""
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead():
+        paths = [Path(tmp) / f"trial_{name}.txt" for name in TRIAL]
+        for path, name, o, f in zip(paths, TRIAL, ops, firsts, strict=True):
+            derived_export(path, name, o, f, shift, None, "tab")
+        assert archive_sha(paths, chunk, block_s=block_s) == archive_sha(paths, None, block_s=block_s)
+
+
+# -------------------------------------------------------------------------------------------------------
+# block windows against chunk edges: rows of one byte length, so that a chunk holds a known number of rows
+# -------------------------------------------------------------------------------------------------------
+
+ROW_BYTES = 33
+"""``00123\\t0.123000\\t0.000000\\t9.810000\\n``"""
+
+
+def fixed_width_export(path: Path, counters: list[int]) -> None:
+    """A short-header 100 Hz export of ``PacketCounter`` and ``Acc_*``, every data row :data:`ROW_BYTES` long."""
+    lines = ["// Start Time: Unknown", "// Update Rate: 100.0Hz", "PacketCounter\tAcc_X\tAcc_Y\tAcc_Z"]
+    lines += [f"{c % 65536:05d}\t{c % 1000 / 1000:.6f}\t{c % 7 / 7:.6f}\t9.810000" for c in counters]
+    path.write_text("\n".join(lines) + "\n")
+    assert all(len(ln) + 1 == ROW_BYTES for ln in lines[3:])
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rows_per_chunk=st.integers(32, 45), rows_per_block=st.integers(1, 90), chunks=st.integers(1, 6),
+       last=st.integers(0, 3), start=st.integers(0, 65535), gone=st.lists(st.integers(1, 300), max_size=3),
+       ahead=st.sampled_from([30, 100, 30_000]))
+def test_block_windows_at_chunk_edges_hold_exactly_their_samples(rows_per_chunk, rows_per_block, chunks, last, start,
+                                                                 gone, ahead):
+    """Chunks of exactly ``rows_per_chunk`` rows (the last holding ``last`` rows, 1 included), windows of
+    ``rows_per_block`` packets (``rows_per_block == rows_per_chunk``: every chunk ends on a window edge; samples
+    on the edges), whole windows or single rows missing: each block holds the samples of its window, in order,
+    and the gap events are those of the missing packets."""
+    counters = [start + i for i in range(rows_per_chunk * chunks + last)]
+    dropped = {c for g in gone for c in range(start + g, start + g + (rows_per_block if g % 2 else 1))}
+    counters = [c for c in counters if c == start or c not in dropped]
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead(ahead):
+        path = Path(tmp) / "edges_00B421AF.txt"
+        fixed_width_export(path, counters)
+        block_ns = rows_per_block * 10_000_000
+        rec = XsensMtConverter(chunk_bytes=rows_per_chunk * ROW_BYTES).convert(
+            [path], ConvertOptions(block_s=block_ns / 1e9))
+        blocks = [b for b in rec.blocks if isinstance(b, ImuBlock | EventBlock)]
+    t = [EPOCH_2000 + (c - start) * 10_000_000 for c in counters]
+    windows: dict[int, list[int]] = {}
+    for ti in t:
+        windows.setdefault((ti - EPOCH_2000) // block_ns, []).append(ti)
+    events = [(a, b, f"{(b - a) // 10_000_000 - 1} packets dropped") for a, b in zip(t[:-1], t[1:], strict=True)
+              if b - a > 10_000_000]
+    expected: list[tuple] = []
+    for k, ts in windows.items():
+        expected += [("gaps", *e) for e in events if (e[1] - EPOCH_2000) // block_ns == k]
+        expected.append(("imu", ts))
+    got = [("imu", b.t_ns.tolist()) if isinstance(b, ImuBlock) else ("gaps", *e)
+           for b in blocks for e in ([None] if isinstance(b, ImuBlock) else
+                                     zip(b.start_ns.tolist(), b.end_ns.tolist(), b.label, strict=True))]
+    assert got == expected
+    acc = np.concatenate([b.acc for b in blocks if isinstance(b, ImuBlock)])
+    np.testing.assert_array_equal(acc[:, 0], [float(f"{c % 1000 / 1000:.6f}") for c in counters])

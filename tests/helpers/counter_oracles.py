@@ -62,3 +62,53 @@ def increasing_by_loop(t: ArrayLike, last: int | None = None) -> NDArray[np.bool
         if ok:
             top = v
     return np.array(out, dtype=bool)
+
+
+@dataclass
+class StreamedCounter:
+    unwrapped: list[int]
+    keep: list[bool]
+    step: list[int]
+    """Step from the largest value kept before (1 for the first row)."""
+    late: list[int]
+    reboots: list[int]
+    """Row indices of the late packets and of the rows after a reboot."""
+    repeats: int
+    top: int
+
+
+def unwrap_by_loop(raw: ArrayLike, bits: int, late_window: int, reboot_step: int = 1,
+                   max_forward: int | None = None) -> StreamedCounter:
+    """:class:`toolkit.conventions.CounterUnwrapper`'s documented rule, one row at a time: a step ``d`` from the row
+    before is late when ``-late_window <= d < 0`` or ``d >= 2**bits - late_window`` (then taken as ``d - 2**bits``),
+    a repeat when 0, a wrap when a larger step back goes forward across the maximum by at most ``max_forward``
+    (half the range by default), else a reboot (``reboot_step`` after the row before); a row is kept when it is
+    above every row before it."""
+    mod = 1 << bits
+    forward = mod // 2 if max_forward is None else max_forward
+    out = StreamedCounter([], [], [], [], [], 0, 0)
+    top = prev_raw = prev = None
+    for i, c in enumerate(np.asarray(raw, dtype=np.int64).tolist()):
+        if prev_raw is None:
+            u = c
+        else:
+            d = c - prev_raw
+            if d >= mod - late_window:
+                out.late.append(i)
+                d -= mod
+            elif -late_window <= d < 0:
+                out.late.append(i)
+            elif d < 0 and d % mod <= forward:
+                d %= mod
+            elif d < 0:
+                out.reboots.append(i)
+                d = reboot_step
+            out.repeats += d == 0
+            u = prev + d
+        out.unwrapped.append(u)
+        out.keep.append(top is None or u > top)
+        out.step.append(1 if top is None else u - top)
+        top = u if top is None else max(top, u)
+        prev_raw, prev = c, u
+    out.top = top if top is not None else 0
+    return out
