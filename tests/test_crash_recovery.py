@@ -368,21 +368,27 @@ def test_a_full_disk_fails_cleanly_and_keeps_the_old_file(tmp_path, limit):
 
 
 @pytest.mark.slow
-def test_ctrl_c_removes_the_partial_file(tmp_path):
-    """SIGINT (Ctrl-C) is not a crash: the writer aborts, nothing is left, exit status 130 with one message."""
+@pytest.mark.parametrize(("signum", "status", "said"), [(signal.SIGINT, 130, "interrupted"),
+                                                         (signal.SIGTERM, 143, "signal 15"),
+                                                         (signal.SIGHUP, 129, "signal 1")])
+def test_ctrl_c_removes_the_partial_file(tmp_path, signum, status, said):
+    """SIGINT (Ctrl-C) is not a crash: the writer aborts, nothing is left, exit status 130 with one message.
+
+    Nor is SIGTERM (``kill``, ``timeout``, a batch scheduler) or SIGHUP (the terminal closed): they killed the
+    process on the spot, leaving ``sim.mcap.incomplete``, which then made every rerun refuse the output."""
     out = tmp_path / "sim.mcap"
     out.write_bytes(b"keep")
     proc = _start_simulation(out, "--force", text=True)
     _wait_until_written(proc, incomplete_path(out), 2 * 1024 * 1024 + 1, limit_s=300)
     if proc.poll() is not None:
         pytest.skip("the simulation finished before the interrupt")
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=120)
     if proc.returncode == 0 and out.read_bytes()[:8] == b"\x89MCAP0\r\n":
         # Seen once in a full-suite run on a loaded machine and never in 36 targeted runs: the simulation had
         # completed (a valid archive at the final path) when the signal was delivered.
         pytest.skip("the simulation completed before the interrupt was delivered")
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
+    assert proc.returncode == status, err
+    assert "Traceback" not in err and said in err
     assert out.read_bytes() == b"keep"
     assert not incomplete_path(out).exists()

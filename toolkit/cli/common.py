@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import typer
@@ -113,6 +116,39 @@ def flag_namer(flags: dict[str, str] | None = None) -> Callable[[str], str]:
     return lambda parameter: table.get(parameter, "--" + parameter.replace("_", "-"))
 
 
+class Terminated(BaseException):
+    """SIGTERM (``kill``, ``timeout``, a batch scheduler) or SIGHUP during a command.  Raised in the main
+    thread like ``KeyboardInterrupt`` (a ``BaseException``, so no ``except Exception`` takes it for an error),
+    it unwinds the same way: every writer and output set removes its temporaries."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"stopped by signal {signum}")
+        self.signum = signum
+
+
+def _terminate(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def stop_signals_unwind() -> Iterator[None]:
+    """While the block runs, SIGTERM and SIGHUP raise :class:`Terminated` instead of killing the process on
+    the spot (which left ``OUT.incomplete`` behind and made every rerun refuse ``OUT``).  A signal that is
+    ignored (``nohup``) or handled already stays so; off the main thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(sig) is signal.SIG_DFL:
+            previous[sig] = signal.signal(sig, _terminate)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def user_errors(fn: F | None = None, *, flags: dict[str, str] | None = None) -> Any:
     """The command's error boundary: the library's typed errors (:mod:`toolkit.errors`) become one message,
     with flags for parameters, and exit status 2; an OSError names its file.  Everything else is a bug and
@@ -127,7 +163,8 @@ def user_errors(fn: F | None = None, *, flags: dict[str, str] | None = None) -> 
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             limits.check_known(kwargs, own)  # every command's numeric options, before any work
-            return fn(*args, **kwargs)
+            with stop_signals_unwind():
+                return fn(*args, **kwargs)
         except typer.Exit:
             raise
         except GyrofreeError as e:
@@ -142,6 +179,8 @@ def user_errors(fn: F | None = None, *, flags: dict[str, str] | None = None) -> 
             fail(f"a read or write failed: {e.strerror or e} (is the disk full, or a file-size limit reached?)")
         except KeyboardInterrupt:
             fail("interrupted; no output was left behind", 130)
+        except Terminated as e:
+            fail(f"stopped by signal {e.signum}; no output was left behind", 128 + e.signum)
 
     return wrapper
 
