@@ -69,6 +69,10 @@ def test_view_default_output_name_of_a_glob_or_folder(trial: Path, tmp_path: Pat
     (["--start", "2020-01-01T00:00:00Z"], "holds no data"),
     (["--start", "2023-11-14T22:13:30Z", "--end", "2023-11-14T22:13:25Z"], "--end: must be after the start"),
     (["--split-rrd", "week"], "--split-rrd 'week': expected none or day"),
+    # 1e400 reads as inf: parse_size raised OverflowError (a traceback); the message named --max-rrd-bytes
+    (["--max-rrd-size", "1e400GB"], "--max-rrd-size '1e400GB': expected a size such as 500MB"),
+    (["--max-rrd-size", "infGB"], "--max-rrd-size 'infGB': expected a size"),
+    (["--max-rrd-size", "nan"], "--max-rrd-size 'nan': expected a size"),
 ])
 def test_bad_input_exits_2(trial: Path, tmp_path: Path, args: list[str], message: str) -> None:
     res = runner.invoke(app, ["view", str(trial), "--rrd", str(tmp_path / "x.rrd"), *args])

@@ -24,7 +24,8 @@ def _split_list(values: list[str] | None) -> list[str] | None:
 
 def register(app: typer.Typer) -> None:
     @app.command("view")
-    @user_errors(flags={"split": "--split-rrd", "estimates": "--estimate", "sensors": "--sensors"})
+    @user_errors(flags={"split": "--split-rrd", "estimates": "--estimate", "sensors": "--sensors",
+                        "max_rrd_bytes": "--max-rrd-size"})
     def view(
         inputs: list[Path] = typer.Argument(..., help="Archive files, folders of .mcap or globs (one recording)."),
         rrd: Path | None = typer.Option(None, "--rrd", help="Output .rrd (default: <first input>.rrd here; a "

@@ -10,6 +10,7 @@ file whose estimate exceeds ``max_rrd_bytes`` is refused with the arithmetic, be
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 BYTES_PER_ROW = {"scalar1": 36, "scalar3": 52, "scalar9": 100, "transform": 60, "body": 560}
@@ -67,6 +68,6 @@ def parse_size(text: str) -> int:
     if t and t[-1] in scale:
         mult, t = scale[t[-1]], t[:-1]
     value = float(t)
-    if value <= 0:
-        raise ValueError("a size must be positive")
+    if not (value > 0 and math.isfinite(value * mult)):  # 1e400 reads as inf: int() would overflow
+        raise ValueError("a size must be a positive, finite number of bytes")
     return int(value * mult)
