@@ -217,18 +217,19 @@ class Export:
             ok = (dcu > 0) & (ds > 0)
             self.ratios.append(ds[ok] / dcu[ok])
             self.n_ratios += int(np.count_nonzero(ok))
+        row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
+        ticks["row"] = (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))
         if self.utc is None and self.watch_utc and (found := _first_utc(cols)):
             i, abs_ns = found
             if self.base is not None:
                 raise InputFormatError(self.path, "the first valid UTC time comes after the rows the recording's "
                                        "clock was taken from; expected it in the first rows (or give start_ns)",
                                        line=chunk.line(i), column="UTC_Valid")
-            self.utc = ({k: int(u[i]) - self.first[k] for k, (u, _, _) in ticks.items()}, abs_ns)
+            # (the row number too: without counters the time axis is the row's)
+            self.utc = ({k: int(u[i]) - self.first.get(k, 0) for k, (u, _, _) in ticks.items()}, abs_ns)
         q = to_quaternion(cols, self.orientation, self.to_enu) if self.orientation else None
         vectors = {v: chunk.stacked(hdr.KNOWN_GROUPS[v]) for v in self.channels}  # (views of the parse)
-        row = self.rows - chunk.n + np.arange(chunk.n, dtype=np.int64)
-        return Rows(vectors, ticks | {"row": (row, np.ones(chunk.n, bool), np.ones(chunk.n, np.int64))}, q,
-                    self.to_enu is not None)
+        return Rows(vectors, ticks, q, self.to_enu is not None)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:

@@ -379,7 +379,8 @@ def test_rate_and_time_from_sample_time_fine(tmp_path: Path) -> None:
     np.testing.assert_array_equal(t - t[0], [0, 20_000_000, 40_000_000, 60_000_000, 80_300_000])
 
 
-def test_absolute_time_from_utc_columns(tmp_path: Path) -> None:
+@pytest.mark.parametrize("counters", [True, False])
+def test_absolute_time_from_utc_columns(tmp_path: Path, counters: bool) -> None:
     src = DATA / "MT_012005D6_031-000_00B4227B.txt"
     n = len(plain_table(src)[1])
     # valid UTC from row 2 on: 2021-03-04 05:06:07.5 + 10 ms per row; rows 0-1 invalid (flag 0)
@@ -389,8 +390,12 @@ def test_absolute_time_from_utc_columns(tmp_path: Path) -> None:
             "UTC_Valid": ["0", "0"] + ["7"] * (n - 2)}
     fill["UTC_Nano"][:2] = ["0", "0"]
     p = _with_columns(src, tmp_path / "UTC_00B4227B.txt", fill)
+    if not counters:  # no PacketCounter, no SampleTimeFine: time is the row number, row 2 still has its UTC time
+        lines = p.read_text().splitlines()
+        p.write_text("\n".join(ln if ln.startswith("//") else ln.split("\t", 2)[2] for ln in lines) + "\n")
     rec = convert(p)
     assert rec.info.clock_source == "utc-columns"
+    assert rec.sensors[0].extra["time_base"] == ("PacketCounter" if counters else "row")
     import datetime as dt
 
     row2 = dt.datetime(2021, 3, 4, 5, 6, 7, tzinfo=dt.UTC) - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
