@@ -182,3 +182,13 @@ def test_duckdb_and_polars_read_a_whole_export_as_one_table(tmp_path, two_sensor
     assert df.height == 600 and df.schema["timestamp"] == pl.Datetime("ns", "UTC")
     assert sorted(df.group_by("sensor", "source").len().rows()) == [("A", "reference", 150), ("A", "seed", 150),
                                                                      ("B", "reference", 150), ("B", "seed", 150)]
+
+
+def test_a_topic_named_twice_is_exported_once(tmp_path, archive):
+    # the second copy found the first one's temporary and refused it as "left by an earlier run"
+    out = tmp_path / "twice"
+    rows = parquet.export([archive], out, ["/s/S/imu", "/s/S/orientation/reference", "/s/S/imu"])
+    assert sorted(p.name for p in out.iterdir()) == ["s.S.imu.parquet", "s.S.orientation.reference.parquet"]
+    assert list(rows.values()) == [250, 250]
+    assert parquet.export([archive], tmp_path / "one.parquet", ["/s/S/imu", "/s/S/imu"]) == {
+        str(tmp_path / "one.parquet"): 250}

@@ -126,3 +126,11 @@ def test_sensors_without_placement_are_refused_and_nothing_is_written(tmp_path: 
     assert res.exit_code == 2 and "placement" in res.output and not (tmp_path / "x.sto").exists()
     res = runner.invoke(app, ["export", str(arch), "--format", "csv", "-o", str(tmp_path / "x.csv")])
     assert res.exit_code == 2 and "parquet, sto" in res.output
+
+
+def test_a_source_named_twice_is_exported_once(walk: Path, tmp_path: Path) -> None:
+    # the second copy found the first one's temporary and refused it as "left by an earlier run"
+    res = runner.invoke(app, ["export", str(walk), "--format", "sto", "--source", "reference", "--source",
+                              "reference", "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["subject.reference.sto"]

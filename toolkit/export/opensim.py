@@ -222,7 +222,7 @@ def export_sto(inputs: list[Path], output: Path, sources: list[str] | None = Non
         avail = a.orientation_sources()
         if not avail:
             raise UserError(f"{a.paths[0]}: holds no orientation to export")
-        chosen = sources or avail
+        chosen = list(dict.fromkeys(sources)) if sources else avail  # a source named twice: one file
         unknown = [s for s in chosen if s not in avail]
         if unknown:
             raise UserError(f"{a.paths[0]}: no orientation source {', '.join(unknown)}; it has {', '.join(avail)}")

@@ -229,7 +229,7 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
             if missing:
                 raise UserError(f"{a.paths[0]}: no exportable topic {', '.join(missing)}; it has "
                                 f"{', '.join(sorted(avail))}")
-            chosen = [avail[t] for t in topics]
+            chosen = [avail[t] for t in dict.fromkeys(topics)]  # a topic named twice is exported once
         else:
             chosen = [avail[t] for t in sorted(avail)]
         if not chosen:
