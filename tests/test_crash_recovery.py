@@ -264,6 +264,39 @@ def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path)
     assert verify_archive(fixed).ok
 
 
+def test_a_recovered_archive_reads_whole_windows_when_orientation_messages_are_the_longest(tmp_path):
+    """Time-window reads widen their start by the sensor's longest stored message (``stats.max_block_ns``); the
+    statistics a recovery writes (those of an unfinished file are lost with it) count every block channel's
+    messages, not only the imu ones: here imu messages span 0.49 s and orientation messages 1.49 s.  (The recovered
+    file said 0.49 s, and windows starting in the first second of an orientation message just after a chunk
+    boundary lost its samples.)"""
+    from toolkit.model import OrientationBlock
+
+    n = 3000
+    t = T0 + np.arange(n, dtype=np.int64) * (10**9 // RATE)
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    with ArchiveWriter(tmp_path / "a.mcap", RecordingInfo(subject="P", start_ns=T0),
+                       [SensorInfo("S", channels=("acc",), nominal_rate_hz=RATE)], chunk_size=4096) as w:
+        for i in range(0, n, 50):
+            w.write(ImuBlock("S", t[i:i + 50], np.round(rng.normal(size=(50, 3)), 4)))
+        for i in range(0, n, 150):
+            w.write(OrientationBlock("S", "reference", t[i:i + 150], q[i:i + 150]))
+    data = (tmp_path / "a.mcap").read_bytes()
+    incomplete = tmp_path / "run.mcap.incomplete"  # a killed writer's file: every chunk, no metadata
+    incomplete.write_bytes(data[: int(len(data) * 0.9)])
+    recover(incomplete, tmp_path / "r.mcap", chunk_size=4096)
+    with Archive(tmp_path / "r.mcap") as a:
+        assert a.max_block_ns == 149 * (10**9 // RATE)
+        whole = a.read_orientation("S", "reference")
+        assert len(whole) > 2000
+        for k in range(0, 2000, 7):
+            lo, hi = int(t[k]), int(t[k + 300])
+            sel = (whole.t_ns >= lo) & (whole.t_ns < hi)
+            np.testing.assert_array_equal(a.read_orientation("S", "reference", lo, hi).t_ns, whole.t_ns[sel])
+
+
 @pytest.mark.parametrize("cut", [0, 5, 8, 20, 0.5, -30, -1])
 def test_truncated_archives_are_reported_not_crashed_on(tmp_path, cut):
     good = _archive(tmp_path / "good.mcap")

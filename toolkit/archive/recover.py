@@ -63,6 +63,8 @@ class _Copier:
         self.imu: dict[str, SensorStats] = {}
         self.imu_channels: dict[str, set[str]] = {}
         self.orientation_sources: dict[str, set[str]] = {}
+        self.orientation_spans: dict[str, int] = {}
+        """Per sensor: the longest span of its orientation messages (ns)."""
         self.first_ns: int | None = None
         self.attachments = 0
 
@@ -114,6 +116,18 @@ class _Copier:
             chans.update(c for c in ("acc", "gyr", "mag") if getattr(b, c) is not None)
         elif codec.KIND.get(name) == "orientation" and parts is not None:
             self.orientation_sources.setdefault(parts.sensor, set()).add(parts.source)
+            t = codec.decode_message(name, msg.data, parts.sensor, parts.source).t_ns
+            if t.size:
+                span = int(t[-1] - t[0])
+                self.orientation_spans[parts.sensor] = max(self.orientation_spans.get(parts.sensor, 0), span)
+
+    def stats(self, sensor: str) -> dict[str, Any]:
+        """Statistics of the recovered samples of ``sensor`` (its imu channel), ``max_block_ns`` being the longest
+        message of any of its block channels: time-window reads widen their start by it."""
+        stats: dict[str, Any] = self.imu[sensor].as_dict() if sensor in self.imu else {}
+        if sensor in self.orientation_spans:
+            stats["max_block_ns"] = max(int(stats.get("max_block_ns") or 0), self.orientation_spans[sensor])
+        return stats
 
 
 def recover(path: str | Path, output: str | Path, *, force: bool = False,
@@ -193,7 +207,7 @@ def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: Rec
         elif md.is_record(name, md.SENSOR):
             sensor, stats = md.sensor_from_record(rec)
             if sensor.name in copier.imu:  # statistics of what was recovered, not of what was written
-                stats = copier.imu[sensor.name].as_dict()
+                stats = copier.stats(sensor.name)
             sensors.append((sensor, stats))
             wrote_sensor.add(sensor.name)
         elif md.is_record(name, md.CHANNEL):
@@ -219,8 +233,7 @@ def _write_metadata(w: McapWriter, rep: ScanReport, copier: _Copier, result: Rec
                 continue
             s = SensorInfo(name=name, channels=tuple(sorted(copier.imu_channels.get(name, ()))),
                            orientation_sources=tuple(sorted(copier.orientation_sources.get(name, ()))))
-            stats: dict[str, Any] = copier.imu[name].as_dict() if name in copier.imu else {}
-            sensors.append((s, stats))
+            sensors.append((s, copier.stats(name)))
     if info is not None:
         for name, rec in md.archive_records(info, sensors, channels):
             w.add_metadata(name, rec)
