@@ -46,7 +46,7 @@ HEADING_SAMPLES = 30_000
 WINDOW_ROWS = HEADING_SAMPLES
 """Rows (at least) read before the first block is streamed."""
 RATIO_SAMPLES = 100_000
-"""SampleTimeFine steps (whole chunks, from the start of a file) the ticks per packet are the median of."""
+"""SampleTimeFine steps (the first of the file, however it is chunked) the ticks per packet are the median of."""
 HEADING_WARN_DEG = 30.0
 _DEVICE_IN_NAME = re.compile(r"_([0-9A-Fa-f]{8})$")
 UTC_RANGES = {"Year": (2000, 2262), "Month": (1, 13), "Day": (1, 32), "Hour": (0, 24), "Minute": (0, 60),
@@ -233,7 +233,10 @@ class Export:
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
-        return float(np.median(np.concatenate(self.ratios))) if self.n_ratios else None  # not from one row
+        """SampleTimeFine ticks per packet: the median of the first :data:`RATIO_SAMPLES` steps (None without one)."""
+        if not self.n_ratios:
+            return None  # (not from one row)
+        return float(np.median(np.concatenate(self.ratios)[:RATIO_SAMPLES]))  # the first steps, however chunked
 
     def frame(self, options: registry.ConvertOptions, warnings: list[str]) -> dict[str, Any]:
         """The export frame to map from: what the header says, what the first rows show and how it was chosen

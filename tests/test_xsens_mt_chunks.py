@@ -201,3 +201,19 @@ def test_block_windows_at_chunk_edges_hold_exactly_their_samples(rows_per_chunk,
     assert got == expected
     acc = np.concatenate([b.acc for b in blocks if isinstance(b, ImuBlock)])
     np.testing.assert_array_equal(acc[:, 0], [float(f"{c % 1000 / 1000:.6f}") for c in counters])
+
+
+def test_the_rate_from_sample_time_fine_is_that_of_the_first_steps_in_any_chunks() -> None:
+    """No update-rate line: the rate is the median SampleTimeFine step of the first RATIO_SAMPLES steps, exactly
+    those (60 steps of 100 ticks, then 101 ticks: 100 Hz from the first 100 steps, not 99.0 Hz from the file)."""
+    head, cols, rows = real_rows("00B421AF")
+    stf = [0, *(100 * min(i, 60) + 101 * max(0, i - 60) for i in range(1, 400))]
+    lines = ["//  DeviceId: 00B421AF", "\t".join(cols)]
+    lines += ["\t".join([r[0], str(s), *r[2:]]) for r, s in zip(rows[:400], stf, strict=True)]
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead(100):
+        path = Path(tmp) / "stf_00B421AF.txt"
+        path.write_text("\n".join(lines) + "\n")
+        for chunk in (1024, 4096, None):
+            conv = XsensMtConverter() if chunk is None else XsensMtConverter(chunk_bytes=chunk)
+            s = conv.convert([path], ConvertOptions()).sensors[0]
+            assert (s.nominal_rate_hz, s.extra["sample_time_fine_ticks_per_packet"]) == (100.0, 100.0), chunk
