@@ -430,7 +430,8 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
                     offsets={n: r - low for n, r in rel.items()})
 
     utc = next((e for e in exports if e.utc is not None), None)  # UTC columns first, then the header's start
-    found = next(((t, "header") for e in exports if (t := e.header.start_ns) is not None), None)
+    found = None if utc is not None or options.start_ns is not None else next(  # (read only when it is used)
+        ((t, "header") for e in exports if (t := e.header.start_ns) is not None), None)
     if utc is not None:
         ticks, abs_ns = utc.utc  # type: ignore[misc]
         found = abs_ns - int(axis.times(utc.name, np.array([ticks.get(base, 0)], dtype=np.int64))[0]), "utc-columns"

@@ -98,12 +98,17 @@ class MtHeader:
 
     @property
     def start_ns(self) -> int | None:
-        """``// Start Time:`` as ns since the epoch (UTC when it names no zone); None when unknown or invalid."""
+        """``// Start Time:`` as ns since the epoch (UTC when it names no zone); None when unknown or not a time.
+        A time outside :data:`toolkit.conventions.TIME_RANGE_TEXT` is refused with its line."""
         text = self.text("Start Time").strip()
         try:
-            return None if text.lower() in ("unknown", "n/a") or text.isdigit() else cv.parse_time(text)
+            t = None if text.lower() in ("unknown", "n/a") or text.isdigit() else cv.parse_time(text, in_range=False)
         except GyrofreeError:
             return None
+        if t is not None and not cv.EARLIEST_NS <= t <= cv.LATEST_NS:
+            raise InputFormatError(self.path, f"Start Time {text!r}: expected a time within {cv.TIME_RANGE_TEXT} "
+                                   "(or give start_ns)", line=self.field_lines.get("Start Time"))
+        return t
 
     def metadata(self) -> dict[str, Any]:
         """Header facts for ``SensorInfo.extra`` (typed where the meaning is known)."""

@@ -406,6 +406,19 @@ def test_absolute_time_from_utc_columns(tmp_path: Path, counters: bool) -> None:
     assert convert(p, start_ns=EPOCH_2000 + 7).info.start_ns == EPOCH_2000 + 7
 
 
+@pytest.mark.parametrize("start", ["1999-12-31T23:59:59Z", "2262-04-12T00:00:00Z", "2300-05-06 07:08:09"])
+def test_a_start_time_header_outside_int64_ns_from_2000_is_refused_with_its_line(tmp_path: Path, start: str) -> None:
+    src = DATA / "MT46_01-000_00B42D4D.txt"
+    p = tmp_path / "START_00B42D4D.txt"
+    p.write_text(src.read_text().replace("// Start Time: Unknown", f"// Start Time: {start}"))
+    with pytest.raises(InputFormatError, match=rf"line 1: Start Time '{start}': expected a time within 2000-01-01"):
+        convert(p)
+    assert convert(p, start_ns=EPOCH_2000).info.clock_source == "--start"  # not read when not used
+    for text, clock in (("2021-05-06T07:08:09Z", "header"), ("Unknown", FALLBACK_CLOCK), ("Tuesday", FALLBACK_CLOCK)):
+        p.write_text(src.read_text().replace("// Start Time: Unknown", f"// Start Time: {text}"))
+        assert convert(p).info.clock_source == clock
+
+
 def test_start_option_sets_the_clock() -> None:
     rec = convert(DATA / "MT46_01-000_00B42D4D.txt", start_ns=1_600_000_000_000_000_000)
     assert rec.info.clock_source == "--start" and rec.info.start_ns == 1_600_000_000_000_000_000

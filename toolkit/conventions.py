@@ -305,27 +305,32 @@ def check_log_time(t_ns: int, what: str = "time", parameter: str | None = None) 
     raise GyrofreeError(f"{what} {t} ns {problem}{hint}; accepted are {TIME_RANGE_TEXT}")
 
 
-def parse_time(text: str | int | dt.datetime | None, parameter: str = "start_ns") -> int | None:
+def parse_time(text: str | int | dt.datetime | None, parameter: str = "start_ns", in_range: bool = True
+               ) -> int | None:
     """ISO 8601 (``2024-01-31T08:00:00Z``, ``2024-01-31 08:00:00.5+01:00``; a naive time is UTC), an aware or
     naive :class:`datetime.datetime`, or ns since the epoch (int or digits) -> int ns since the epoch (UTC);
     None or ``""`` -> None.  Exact to the nanosecond (no float on the way).  Text that is none of these and
-    times outside :data:`TIME_RANGE_TEXT` raise :class:`~toolkit.errors.ParameterError` of ``parameter``."""
+    times outside :data:`TIME_RANGE_TEXT` raise :class:`~toolkit.errors.ParameterError` of ``parameter``
+    (``in_range=False``: the time is returned unchecked, for a caller that says itself what is wrong with it)."""
+    def done(t: int) -> int:
+        return check_log_time(t, parameter=parameter) if in_range else t
+
     if text is None or (isinstance(text, str) and text == ""):
         return None
     if isinstance(text, bool):
         raise ParameterError(parameter, "expected ISO 8601 or ns since the epoch", text)
     if isinstance(text, (int, np.integer)):
-        return check_log_time(int(text), parameter=parameter)
+        return done(int(text))
     if isinstance(text, dt.datetime):
         d, frac_ns = text.replace(microsecond=0), text.microsecond * 1000
     else:
         s = str(text).strip()
         if s.lstrip("-").isdigit():
-            return check_log_time(int(s), parameter=parameter)
+            return done(int(s))
         d, frac_ns = _parse_iso(s, text, parameter)
     if d.tzinfo is None:
         d = d.replace(tzinfo=dt.UTC)
-    return check_log_time(datetime_ns(d) + frac_ns, parameter=parameter)
+    return done(datetime_ns(d) + frac_ns)
 
 
 def datetime_ns(d: dt.datetime) -> int:
