@@ -376,7 +376,8 @@ class TimeAxis:
 
     base: str
     """``SampleTimeFine``, ``PacketCounter`` or ``row`` (no counter at all)."""
-    rate_hz: float | None
+    rates: dict[str, float]
+    """Each file's update rate (Hz): the same for all but on SampleTimeFine, which times every sample itself."""
     tick_ns: float
     start_ns: int
     clock_source: str
@@ -426,7 +427,7 @@ def build_axis(exports: list[Export], options: registry.ConvertOptions, warnings
     # of one trial start close together)
     rel = {n: (f - firsts[exports[0].name] + half) % (2 * half) - half for n, f in firsts.items()}
     low = min(rel.values())
-    axis = TimeAxis(base=base, rate_hz=rate, tick_ns=float(tick_ns), start_ns=0, clock_source="",
+    axis = TimeAxis(base=base, rates=rates, tick_ns=float(tick_ns), start_ns=0, clock_source="",  # type: ignore[arg-type]
                     offsets={n: r - low for n, r in rel.items()})
 
     utc = next((e for e in exports if e.utc is not None), None)  # UTC columns first, then the header's start
@@ -458,8 +459,8 @@ def _sensor_info(e: Export, axis: TimeAxis, frame: dict[str, Any]) -> SensorInfo
     optional = {"sample_time_fine_ticks_per_packet": e.stf_ticks_per_packet, "device_id_note": e.id_note}
     extra.update({k: v for k, v in optional.items() if v})  # the facts this export has
     return SensorInfo(name=e.name, device_id=e.device_id, product=e.header.text("ProductCode"),
-                      firmware=e.header.text("Firmware Version"), nominal_rate_hz=axis.rate_hz, channels=e.channels,
-                      orientation_sources=("reference",) if e.orientation else (), extra=extra)
+                      firmware=e.header.text("Firmware Version"), nominal_rate_hz=axis.rates[e.name],
+                      channels=e.channels, orientation_sources=("reference",) if e.orientation else (), extra=extra)
 
 
 class XsensMtConverter:

@@ -379,6 +379,22 @@ def test_rate_and_time_from_sample_time_fine(tmp_path: Path) -> None:
     np.testing.assert_array_equal(t - t[0], [0, 20_000_000, 40_000_000, 60_000_000, 80_300_000])
 
 
+def test_sensors_of_different_rates_on_sample_time_fine_keep_their_own_rate(tmp_path: Path) -> None:
+    # SampleTimeFine times every sample, so a 100 Hz and a 50 Hz sensor share one axis; each keeps its rate
+    paths = []
+    for name, ticks in (("00B42D4D", 100), ("00B42D4E", 200)):
+        src = DATA / f"MT46_01-000_{name}.txt"
+        p = tmp_path / f"RATES_{name}.txt"
+        _with_columns(src, p, {"SampleTimeFine": [str(5000 + ticks * i) for i in range(5)]})
+        p.write_text(p.read_text().replace("Update Rate: 100.0Hz", f"Update Rate: {1e4 / ticks:.1f}Hz"))
+        paths.append(p)
+    rec = convert(paths)
+    assert [s.nominal_rate_hz for s in rec.sensors] == [100.0, 50.0]
+    assert [s.extra["sample_time_fine_ticks_per_packet"] for s in rec.sensors] == [100.0, 200.0]
+    t = collect(rec)[("imu", "00B42D4E")]["t"]
+    np.testing.assert_array_equal(np.diff(t), [20_000_000] * 4)
+
+
 @pytest.mark.parametrize("counters", [True, False])
 def test_absolute_time_from_utc_columns(tmp_path: Path, counters: bool) -> None:
     src = DATA / "MT_012005D6_031-000_00B4227B.txt"
