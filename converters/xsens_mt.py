@@ -350,7 +350,8 @@ class Export:
                     new.append(q)
                 windows = self._windows(new, axis.start_ns, block_ns)
                 if pending and pending[0].size:  # the last window of the chunk before: on, or one of its own
-                    if windows and windows[0][0] == (wl := int((pending[0][0] - axis.start_ns) // block_ns)):
+                    wl = int((pending[0][0] - axis.start_ns) // block_ns)
+                    if windows and windows[0][0] == wl:  # (no windows: every row of the chunk was dropped)
                         windows[0] = (wl, [np.concatenate([a, b]) for a, b in zip(pending, windows[0][1], strict=True)])
                     else:
                         windows.insert(0, (wl, pending))

@@ -217,3 +217,19 @@ def test_the_rate_from_sample_time_fine_is_that_of_the_first_steps_in_any_chunks
             conv = XsensMtConverter() if chunk is None else XsensMtConverter(chunk_bytes=chunk)
             s = conv.convert([path], ConvertOptions()).sensors[0]
             assert (s.nominal_rate_hz, s.extra["sample_time_fine_ticks_per_packet"]) == (100.0, 100.0), chunk
+
+
+def test_a_chunk_whose_rows_are_all_dropped_streams_on() -> None:
+    """A stuck PacketCounter (one packet repeated over whole chunks, from the second on) drops every row of those
+    chunks: the blocks go on after them as in one chunk (it was an UnboundLocalError)."""
+    counters = [*range(1000, 1010), *[1009] * 80, *range(1010, 1150)]
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead(30):
+        path = Path(tmp) / "stuck_00B421AF.txt"
+        fixed_width_export(path, counters)
+        whole = archive_sha([path], None, block_s=0.25)
+        for rows_per_chunk in (32, 40):
+            assert archive_sha([path], rows_per_chunk * ROW_BYTES, block_s=0.25) == whole
+        rec = XsensMtConverter(chunk_bytes=32 * ROW_BYTES).convert([path], ConvertOptions(block_s=0.25))
+        t = np.concatenate([b.t_ns for b in rec.blocks if isinstance(b, ImuBlock)])
+    np.testing.assert_array_equal(t, EPOCH_2000 + np.arange(150) * 10_000_000)
+    assert rec.sensors[0].extra["repeated_packets"] == 80
