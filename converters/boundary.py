@@ -223,16 +223,22 @@ def guarded(blocks: Iterable[Block], sensors: list[SensorInfo], warnings: list[s
     for name, n in (+dropped).items():  # the sensors that dropped rows
         where = files.get(name) or f"sensor {name}"
         total = n + kept[name]
-        if n > kept[name]:
-            raise InputFormatError(where, f"{n} of {total} rows of sensor {name} do not come later than the rows "
-                                   "before them (time repeats or goes back); expected increasing time. Is the file "
-                                   "sorted by time?")
+        check_time_order(where, name, n, kept[name])
         warnings.append(f"{Path(where).name}: {n} of {total} rows of sensor {name} dropped: their time does not come "
                         "later than the rows before them (repeated or going back; never reordered)")
         if name in by_name:
             by_name[name].extra["dropped_non_increasing_time_rows"] = n
     for mon in monitors.values():
         warnings.extend(mon.warnings())
+
+
+def check_time_order(where: object, sensor: str, dropped: int, kept: int) -> None:
+    """Refuse a sensor's stream that dropped more rows than it kept because their time (or counter) did not come
+    later than the rows before them: a reversed or unsorted file, not a few late rows (an InputFormatError)."""
+    if dropped > kept:
+        raise InputFormatError(where, f"{dropped} of {dropped + kept} rows of sensor {sensor} do not come later than "
+                               "the rows before them (time repeats or goes back); expected increasing time. Is the "
+                               "file sorted by time?")
 
 
 def seconds_per_block(rate_hz: float | None, block_s: float, default_hz: float) -> int:

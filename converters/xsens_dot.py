@@ -168,7 +168,7 @@ def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_bloc
     time = cv.CounterUnwrapper(TIME_BITS, LATE_US, reboot_step=period_us, max_forward=MAX_WRAP_GAP_US)
     counter = cv.CounterUnwrapper(COUNTER_BITS, LATE_PACKETS)
     last_pc: int | None = None
-    gaps = missing = dropped = 0
+    gaps = missing = dropped = kept = 0
     first: dict[str, dict[str, int]] = {}  # the first reboot / late / repeat: its line, the value before and there
     types = {"SampleTimeFine": INT, **{c: FLOAT for cols in f.groups.values() for c in cols}}
     if "PacketCounter" in f.names:
@@ -189,6 +189,7 @@ def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_bloc
             if rows.size and what not in first:
                 first[what] = {"line": line + int(rows[0]), "a": int(prev[rows[0]]), "b": int(raw[rows[0]])}
         dropped += int(np.count_nonzero(~keep))
+        kept += int(np.count_nonzero(keep))
         if "PacketCounter" in types:  # gaps between the kept rows' unwrapped counters
             pc = counter(cols["PacketCounter"])[0][keep]
             d = np.diff(pc, prepend=pc[:1] if last_pc is None else last_pc)
@@ -205,6 +206,7 @@ def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_bloc
             acc = np.einsum("nji,nj->ni", cv.quat_to_matrix(q_src), free + cv.GRAVITY * up_src)
         q = None if q_src is None else cv.frame_to_enu(q_src, frame)
         yield from cut_blocks(np.int64(offset_ns) + u[keep] * 1000, per_block, [(name, acc, gyr, mag, q)])
+    boundary.check_time_order(f.path, sensor.name, dropped, kept)  # (a reversed file: its rows are all late)
     sensor.extra.update(packet_gaps=gaps, missing_packets=missing, dropped_non_increasing_time_rows=dropped,
                         sample_time_fine_wraps=time.wraps, sample_time_fine_reboots=time.reboots, late_rows=time.late,
                         repeated_rows=time.repeats)

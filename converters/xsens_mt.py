@@ -326,6 +326,7 @@ class Export:
         last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
         held = np.zeros((0, 4), np.int64)  # gap events not yet emitted: block of the row after, start, end, packets
+        kept = dropped = 0  # rows kept and dropped on the time axis (late and repeated packets)
         ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
         self.to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))  # the chunks after them: q in ENU
         for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
@@ -341,7 +342,9 @@ class Export:
                     held = np.concatenate([held, np.stack([(kept_t[gi] - axis.start_ns) // block_ns, before[gi],
                                                            kept_t[gi], kept_step[gi] - 1], axis=1)])
                 last_t = int(kept_t[-1]) if kept_t.size else last_t
-                keep = slice(None) if keep.all() else keep  # type: ignore[assignment]  # no copies when none drop
+                kept += (n_kept := int(np.count_nonzero(keep)))
+                dropped += keep.size - n_kept
+                keep = slice(None) if n_kept == keep.size else keep  # type: ignore[assignment]  # no copies: none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
                 if rows.q is not None:
                     q = rows.q[keep]
@@ -368,6 +371,7 @@ class Export:
                     yield k, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
                     yield k, OrientationBlock(self.name, "reference", t, chans[-1])
+        boundary.check_time_order(self.path, self.name, dropped, kept)  # (a reversed file: its packets are all late)
         self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
 
 

@@ -330,3 +330,21 @@ def test_wrap_reboot_swapped_and_repeated_rows_whatever_the_chunks(tmp_path, mon
     assert "reboot" in w and "line 18: 2113376 -> 500" in w
     assert "late or swapped" in w and "line 15: 80002 -> 63335" in w
     assert "1 duplicated row(s)" in w and "first at line 12" in w
+
+
+def test_a_reversed_export_is_refused_not_cut_to_its_first_row(tmp_path):
+    """Every row of a reversed export steps back by one period (a late row): more rows dropped than kept is an
+    unsorted file, refused as the boundary refuses one (docs/formats.md, time order), not one sample and a warning."""
+    src = DATA / "Pelvis_20210820_202113_836.csv"
+    lines = src.read_text(encoding="utf-8").splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter")) + 1
+    n = len(lines) - head
+    p = tmp_path / "Pelvis_20210820_202113_836.csv"
+    p.write_text("\n".join(lines[:head] + lines[head:][::-1]) + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError, match=rf"{n - 1} of {n} rows of sensor Pelvis do not come later"):
+        list(CONV.convert([p], ConvertOptions()).blocks)
+    swapped = lines[:head] + lines[head:head + 2][::-1] + lines[head + 2:]  # one late row: dropped, warned about
+    p.write_text("\n".join(swapped) + "\n", encoding="utf-8")
+    rec = CONV.convert([p], ConvertOptions())
+    assert sum(len(b) for b in rec.blocks if isinstance(b, ImuBlock)) == n - 1
+    assert rec.sensors[0].extra["late_rows"] == 1

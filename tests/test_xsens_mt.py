@@ -435,6 +435,22 @@ def test_a_start_time_header_outside_int64_ns_from_2000_is_refused_with_its_line
         assert convert(p).info.clock_source == clock
 
 
+def test_a_reversed_export_is_refused_not_cut_to_its_first_row(tmp_path: Path) -> None:
+    # every packet of a reversed export is one back (a late packet): more rows dropped than kept is refused as the
+    # boundary refuses an unsorted file (docs/formats.md, time order), however the file is chunked
+    from converters.xsens_mt import XsensMtConverter
+
+    src = DATA / "MT_012005D6_031-000_00B421AF.txt"
+    lines = src.read_text().splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter")) + 1
+    n = len(lines) - head
+    p = tmp_path / "REV_00B421AF.txt"
+    p.write_text("\n".join(lines[:head] + lines[head:][::-1]) + "\n")
+    for conv in (CONVERTER, XsensMtConverter(chunk_bytes=4096)):
+        with pytest.raises(InputFormatError, match=rf"{n - 1} of {n} rows of sensor 00B421AF do not come later"):
+            collect(conv.convert([p], ConvertOptions()))
+
+
 def test_start_option_sets_the_clock() -> None:
     rec = convert(DATA / "MT46_01-000_00B42D4D.txt", start_ns=1_600_000_000_000_000_000)
     assert rec.info.clock_source == "--start" and rec.info.start_ns == 1_600_000_000_000_000_000
