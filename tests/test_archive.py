@@ -172,6 +172,36 @@ def test_unknown_sensor_and_unsorted_times_are_refused(tmp_path: Path) -> None:
             w.write(ImuBlock("S1", t[::-1].copy(), acc, None, mag))
 
 
+@pytest.mark.parametrize("kind", ["imu", "orientation"])
+@pytest.mark.parametrize("back", [0, 1, 10**9])
+def test_a_block_not_after_its_channels_last_sample_is_refused(tmp_path: Path, kind: str, back: int) -> None:
+    """Sample times increase strictly along a channel, from block to block too: time-window reads rely on it.  A
+    block starting at (back 0) or before its channel's last sample is refused, naming the topic, and the writer
+    goes on (it used to be written, and a window then held 50 of its 100 samples).  Another channel's times are
+    its own."""
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=200, drop=None)
+
+    def block(sl: slice) -> ImuBlock | OrientationBlock:
+        if kind == "imu":
+            return ImuBlock("S1", t[sl], acc[sl], None, mag[sl])
+        return OrientationBlock("S1", "reference", t[sl], q[sl])
+
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        w.write(block(slice(100, 200)))
+        w.write(ImuBlock("S1", t[:100], acc[:100], None, mag[:100]) if kind == "orientation"
+                else OrientationBlock("S1", "reference", t[:100], q[:100]))
+        late = np.searchsorted(t, t[199] - back)
+        with pytest.raises(ValueError, match=f"/P01/S1/{'imu' if kind == 'imu' else 'orientation/reference'}.*"
+                                             "increase strictly"):
+            w.write(block(slice(late, 200)) if back else block(slice(199, 200)))
+        if kind == "orientation":
+            with pytest.raises(ValueError, match="increase strictly"):
+                w.write(OrientationBlock("S1", "reference", t[::-1][:50] + 10**10, q[:50]))
+    with Archive(tmp_path / "a.mcap") as a:
+        got = a.read_imu("S1") if kind == "imu" else a.read_orientation("S1", "reference")
+        np.testing.assert_array_equal(got.t_ns, t[100:])
+
+
 def test_day_split_has_no_gap_or_duplicate_at_the_seam(tmp_path: Path) -> None:
     info, sensors, _, _, _, _ = _recording(tmp_path, n=10)
     day = 86_400 * 10**9

@@ -53,7 +53,8 @@ class SensorStats:
         self.max_block_ns = 0
 
     def add(self, t: np.ndarray, sensor: str = "") -> None:
-        """Account for the block with times ``t``; refuses times that do not increase strictly."""
+        """Account for the block with times ``t``; refuses times that do not increase strictly within it (the
+        archive writer checks them from block to block)."""
         if t.size == 0:
             return
         if self.nominal:

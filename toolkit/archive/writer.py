@@ -144,6 +144,8 @@ class ArchiveWriter(_AllOrNothing):
         self._src_layout: dict[str, int] = {}
         self._tf_prefix: dict[str, bytes] = {}
         self._stage: dict[int, _Stage | None] = {}
+        self._last_ns: dict[str, int] = {}
+        """Per block topic: the time of its last sample written (the next block must start after it)."""
         self._storage: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
         """Per sensor and column names: the values stored with each number of decimals (or as float64)."""
         self._synced_at = time.monotonic()
@@ -361,8 +363,10 @@ class ArchiveWriter(_AllOrNothing):
         self._sensor(b.sensor)
         t = b.t_ns if isinstance(b.t_ns, np.ndarray) and b.t_ns.dtype == np.int64 else \
             np.asarray(b.t_ns, dtype=np.int64)
-        self._stats[b.sensor].add(t, b.sensor)
         topic = topics.imu_topic(self.subject, b.sensor)
+        self._check_after_last(topic, t)
+        self._stats[b.sensor].add(t, b.sensor)  # (refuses times that do not increase within the block)
+        self._last_ns[topic] = int(t[-1])
         cid = self._channels.get(topic)
         if cid is None:
             cid = self._channel(topic, codec.IMU_SCHEMA, {"sensor": b.sensor, "kind": "imu",
@@ -373,16 +377,29 @@ class ArchiveWriter(_AllOrNothing):
     def _write_orientation(self, b: OrientationBlock) -> None:
         s = self._sensor(b.sensor)
         topics.check_name(b.source, "orientation source")
+        topic = topics.orientation_topic(self.subject, b.sensor, b.source)
+        t = np.asarray(b.t_ns, dtype=np.int64)
+        self._check_after_last(topic, t)
+        if t.size > 1 and np.min(np.diff(t)) <= 0:
+            raise ValueError(f"{topic}: sample times must increase strictly within a block")
+        self._last_ns[topic] = int(t[-1])
         if not s.channels and b.source == (s.orientation_sources[0] if s.orientation_sources else "reference"):
             # A sensor without imu channels (an MVN body segment): its statistics describe its orientations.
-            self._stats[b.sensor].add(np.asarray(b.t_ns, dtype=np.int64), b.sensor)
-        topic = topics.orientation_topic(self.subject, b.sensor, b.source)
+            self._stats[b.sensor].add(t, b.sensor)
         cid = self._channels.get(topic)
         if cid is None:
             meta = {"sensor": b.sensor, "kind": "orientation", **self.quantum.orientation_metadata(b.sensor, b.source),
                     "source": b.source}
             cid = self._channel(topic, codec.ORIENTATION_SCHEMA, meta)
         self._queue(cid, b)
+
+    def _check_after_last(self, topic: str, t: np.ndarray) -> None:
+        """Refuse a block of ``topic`` that does not start after the channel's last sample: sample times increase
+        strictly along a channel (time-window reads rely on it), from block to block too."""
+        last = self._last_ns.get(topic)
+        if last is not None and int(t[0]) <= last:
+            raise ValueError(f"{topic}: sample times must increase strictly: a block starts at {int(t[0])} ns, not "
+                             f"after the previous block's last sample at {last} ns")
 
     def _write_transforms(self, b: OrientationBlock, t: np.ndarray) -> None:
         key = (b.sensor, b.source)
