@@ -181,19 +181,19 @@ def test_a_block_not_after_its_channels_last_sample_is_refused(tmp_path: Path, k
     its own."""
     info, sensors, t, acc, mag, q = _recording(tmp_path, n=200, drop=None)
 
-    def block(sl: slice) -> ImuBlock | OrientationBlock:
+    def block(sl: slice, times: np.ndarray | None = None) -> ImuBlock | OrientationBlock:
+        times = t[sl] if times is None else times
         if kind == "imu":
-            return ImuBlock("S1", t[sl], acc[sl], None, mag[sl])
-        return OrientationBlock("S1", "reference", t[sl], q[sl])
+            return ImuBlock("S1", times, acc[sl], None, mag[sl])
+        return OrientationBlock("S1", "reference", times, q[sl])
 
     with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
         w.write(block(slice(100, 200)))
         w.write(ImuBlock("S1", t[:100], acc[:100], None, mag[:100]) if kind == "orientation"
                 else OrientationBlock("S1", "reference", t[:100], q[:100]))
-        late = np.searchsorted(t, t[199] - back)
         with pytest.raises(ValueError, match=f"/P01/S1/{'imu' if kind == 'imu' else 'orientation/reference'}.*"
                                              "increase strictly"):
-            w.write(block(slice(late, 200)) if back else block(slice(199, 200)))
+            w.write(block(slice(150, 200), t[150:200] - t[150] + t[199] - back))  # starts `back` ns before the last
         if kind == "orientation":
             with pytest.raises(ValueError, match="increase strictly"):
                 w.write(OrientationBlock("S1", "reference", t[::-1][:50] + 10**10, q[:50]))
