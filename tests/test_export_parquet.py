@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import os
 from pathlib import Path
 
 import numpy as np
@@ -192,3 +193,13 @@ def test_a_topic_named_twice_is_exported_once(tmp_path, archive):
     assert list(rows.values()) == [250, 250]
     assert parquet.export([archive], tmp_path / "one.parquet", ["/s/S/imu", "/s/S/imu"]) == {
         str(tmp_path / "one.parquet"): 250}
+
+
+def test_an_output_name_that_is_not_utf8_is_refused_not_a_traceback(tmp_path, archive):
+    # a Latin-1 name (b"\xfc" = ü) reaches Python as a surrogate; pyarrow raised UnicodeEncodeError
+    folder = tmp_path / os.fsdecode(b"M\xfcller")
+    with pytest.raises(UserError, match="not valid UTF-8"):
+        parquet.export([archive], folder)
+    with pytest.raises(UserError, match="not valid UTF-8"):
+        parquet.export([archive], tmp_path / os.fsdecode(b"M\xfcller.parquet"), ["/s/S/imu"])
+    assert sorted(tmp_path.iterdir()) == [archive]

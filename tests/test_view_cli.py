@@ -3,6 +3,7 @@ walking example, cropped, 8 MTw sensors with OpenSense's placement mapping)."""
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -79,6 +80,14 @@ def test_bad_input_exits_2(trial: Path, tmp_path: Path, args: list[str], message
     assert res.exit_code == 2, res.output
     assert message in " ".join(res.output.split())
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_an_rrd_name_that_is_not_utf8_is_refused(trial: Path, tmp_path: Path) -> None:
+    # Rerun takes the path as UTF-8 text: a Latin-1 name (b"\xfc" = ü) raised UnicodeEncodeError (exit 1)
+    rrd = tmp_path / os.fsdecode(b"M\xfcller.rrd")
+    res = runner.invoke(app, ["view", str(trial), "--rrd", str(rrd), "--estimate", "seed", "--no-overview"])
+    assert res.exit_code == 2 and "not valid UTF-8" in res.output, res.output
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_missing_input_and_existing_output(trial: Path, tmp_path: Path) -> None:

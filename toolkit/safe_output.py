@@ -136,8 +136,13 @@ class Outputs:
     one of them.
     """
 
-    def __init__(self, *, force: bool = False, inputs: Iterable[str | Path] = (), replace_inputs: bool = False):
+    def __init__(self, *, force: bool = False, inputs: Iterable[str | Path] = (), replace_inputs: bool = False,
+                 text_names: bool = False):
         self.force = force
+        self.text_names = text_names
+        """The outputs' names go to a library that takes them as UTF-8 text (pyarrow, Rerun): a name holding
+        bytes of another encoding (``M\xfcller.rrd`` from a Latin-1 disk) is refused up front, not met there
+        as a UnicodeEncodeError."""
         self.inputs = [Path(p) for p in inputs]
         self.replace_inputs = replace_inputs
         self._pending: list[tuple[Path, Path]] = []  # (temporary, final)
@@ -155,6 +160,12 @@ class Outputs:
     def check(self, path: str | Path) -> Path:
         """Refuse ``path`` now (before any work) if it may not be written; returns it as a ``Path``."""
         path = Path(path)
+        if self.text_names:
+            try:
+                os.fspath(path).encode("utf-8")
+            except UnicodeEncodeError:
+                raise UserError(f"{path}: the name is not valid UTF-8 text (bytes of another encoding), which this "
+                                f"output's writer needs; choose another name ({_NOTHING})") from None
         check_output(path, self.force, inputs=self.inputs, replace_inputs=self.replace_inputs)
         if any(_same_file(path, final) for _, final in self._pending):
             raise UserError(f"{path}: named twice as an output of this command ({_NOTHING})")

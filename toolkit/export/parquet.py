@@ -200,7 +200,7 @@ def _write_topic(archive: Archive, channel: ChannelInfo, tmp: Path, path: Path,
 def export_topic(archive: Archive, channel: ChannelInfo, path: Path,
                  start_ns: int | None = None, end_ns: int | None = None, *, force: bool = False) -> int:
     """Write one topic to ``path`` (via a temporary name); returns the number of rows."""
-    with Outputs(force=force, inputs=archive.paths) as outputs:
+    with Outputs(force=force, inputs=archive.paths, text_names=True) as outputs:
         return _write_topic(archive, channel, outputs.reserve(path), path, start_ns, end_ns)
 
 
@@ -250,7 +250,7 @@ def export(inputs: list[Path], output: Path, topics: list[str] | None = None, *,
                 raise UserError(f"{output}: cannot create the folder ({e.strerror or e})") from e
             targets = [(c, output / topic_file_name(c.topic)) for c in chosen]
         written: dict[str, int] = {}
-        outputs = Outputs(force=force, inputs=a.paths)
+        outputs = Outputs(force=force, inputs=a.paths, text_names=True)
         try:
             for _, p in targets:
                 outputs.check(p)

@@ -254,7 +254,7 @@ class ViewSession:
     def write(self, rrd_path: Path) -> list[Path]:
         windows = self.windows()
         paths = [rrd_path] if self.options.split == "none" else [day_rrd_name(rrd_path, w[0]) for w in windows]
-        outputs = Outputs(force=self.options.force, inputs=self.archive.paths)
+        outputs = Outputs(force=self.options.force, inputs=self.archive.paths, text_names=True)
         for p in paths:
             outputs.check(p)
         self.stats["files"] = {}
