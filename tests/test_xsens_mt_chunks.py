@@ -78,17 +78,21 @@ def real_rows(name: str) -> tuple[tuple[str, ...], tuple[str, ...], tuple[tuple[
 
 
 def derived_export(path: Path, name: str, ops: list[str], first: int, shift: int, reboot: int | None,
-                   dialect: str) -> list[int]:
+                   dialect: str, stf0: int | None = None) -> list[int]:
     """Write rows ``first``.. of a real export as ``path``, row ``i`` kept, dropped, written twice or swapped
     with the next one (``ops[i]``), the counters moved by ``shift`` (mod 65536: a wrap) and restarting at 7 from
-    kept row ``reboot`` on, in ``dialect``; returns the PacketCounter values written."""
+    kept row ``reboot`` on, in ``dialect``; with ``stf0``, SampleTimeFine filled (``stf0`` + 100 ticks a packet,
+    wrapping its 32 bits; it goes on through the PacketCounter's reboot); returns the PacketCounter and
+    SampleTimeFine cells written."""
     head, cols, rows = real_rows(name)
     rows = [list(r) for r in rows[first:first + len(ops)]]
     counters = [(int(r[0]) + shift) % 65536 for r in rows]
     if reboot is not None:
         counters = counters[:reboot] + [(7 + j) % 65536 for j in range(len(counters) - reboot)]
-    for r, c in zip(rows, counters, strict=True):
+    for i, (r, c) in enumerate(zip(rows, counters, strict=True)):
         r[0] = f"{c:05d}"
+        if stf0 is not None:  # (the real rows are consecutive packets)
+            r[1] = str((stf0 + 100 * i) % 2**32)
     out: list[list[str]] = []
     swap = None
     for r, op in zip(rows, ops, strict=True):
@@ -105,7 +109,7 @@ def derived_export(path: Path, name: str, ops: list[str], first: int, shift: int
     lines = [*head, delim.join(cols) + end]
     lines += [delim.join(c for c in r if c or dialect != "space") + end for r in out]  # space: empty cells collapse
     path.write_bytes((eol.join(lines) + eol).encode())
-    return [int(r[0]) for r in out]
+    return [(int(r[0]), r[1]) for r in out]
 
 
 def gap_events(paths: list[Path], chunk_bytes: int, block_s: float) -> list[tuple[int, int, str]]:
@@ -122,18 +126,24 @@ BLOCK_S = st.sampled_from([0.03, 0.25, 10.0])
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ops=st.lists(OPS, min_size=150, max_size=400), first=st.integers(0, 2000), shift=st.integers(0, 65535),
        reboot=st.one_of(st.none(), st.integers(120, 140)), dialect=st.sampled_from(DIALECTS), chunk=CHUNKS,
-       block_s=BLOCK_S)
-def test_a_derived_export_becomes_the_same_archive_in_any_chunks(ops, first, shift, reboot, dialect, chunk, block_s):
+       block_s=BLOCK_S, stf0=st.one_of(st.none(), st.integers(0, 2**32 - 1)))
+def test_a_derived_export_becomes_the_same_archive_in_any_chunks(ops, first, shift, reboot, dialect, chunk, block_s,
+                                                                 stf0):
     with tempfile.TemporaryDirectory() as tmp, few_rows_ahead():
         path = Path(tmp) / "trial_00B421AF.txt"
-        written = derived_export(path, "00B421AF", ops, first, shift, reboot, dialect)
+        written = derived_export(path, "00B421AF", ops, first, shift, reboot, dialect, stf0)
         assert archive_sha([path], chunk, block_s=block_s) == archive_sha([path], None, block_s=block_s)
-        # the gap events are those of the counter unwrapped one row at a time, at 100 Hz from the fallback start
-        by_loop = unwrap_by_loop(written, 16, LATE_PACKETS)
-        kept = [(u, s) for u, s, k in zip(by_loop.unwrapped, by_loop.step, by_loop.keep, strict=True) if k]
-        t = [EPOCH_2000 + (u - kept[0][0]) * 10_000_000 for u, _ in kept]
+        # the gap events are those of the counter unwrapped one row at a time, timed at 100 Hz from the fallback
+        # start (or by SampleTimeFine, 10 kHz ticks, unwrapped the same way)
+        by_loop = unwrap_by_loop([c for c, _ in written], 16, LATE_PACKETS)
+        ticks, tick_ns = (by_loop.unwrapped, 10_000_000) if stf0 is None else (
+            unwrap_by_loop([int(v) for _, v in written], 32, 10_000).unwrapped, 100_000)
+        kept = [(u, s) for u, s, k in zip(ticks, by_loop.step, by_loop.keep, strict=True) if k]
+        t = [EPOCH_2000 + (u - ticks[0]) * tick_ns for u, _ in kept]
         expected = [(t[i - 1], t[i], f"{s - 1} packets dropped") for i, (_, s) in enumerate(kept) if s > 1]
         assert gap_events([path], chunk, block_s) == expected
+        base = XsensMtConverter().convert([path], ConvertOptions()).sensors[0].extra["time_base"]
+        assert base == ("PacketCounter" if stf0 is None else "SampleTimeFine")
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
