@@ -202,6 +202,26 @@ def test_a_block_not_after_its_channels_last_sample_is_refused(tmp_path: Path, k
         np.testing.assert_array_equal(got.t_ns, t[100:])
 
 
+@pytest.mark.parametrize(("field", "shape"), [("acc", (1, 3)), ("acc", (5,)), ("mag", (5, 1)), ("mag", (4, 3)),
+                                              ("q", (1, 4)), ("q", (5, 3)), ("t_ns", (5, 1))])
+def test_a_block_whose_arrays_do_not_have_one_row_per_sample_is_refused(tmp_path: Path, field: str,
+                                                                        shape: tuple[int, ...]) -> None:
+    """A channel is ``(n, 3)`` (orientation ``(n, 4)``) for ``n`` sample times; one row, a flat ``(n,)`` array or
+    a column used to be broadcast over every sample and axis, silently.  Now it is refused, naming the array."""
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=5, drop=None)
+    arrays = {"t_ns": t, "acc": acc, "mag": mag, "q": q}
+    arrays[field] = np.ones(shape, dtype=np.int64 if field == "t_ns" else np.float64)
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        with pytest.raises(ValueError, match=f"{field} .*{shape}.*5"):
+            if field == "q":
+                w.write(OrientationBlock("S1", "reference", arrays["t_ns"], arrays["q"]))
+            else:
+                w.write(ImuBlock("S1", arrays["t_ns"], arrays["acc"], None, arrays["mag"]))
+        w.write(ImuBlock("S1", t, acc, None, mag))
+    with Archive(tmp_path / "a.mcap") as a:
+        np.testing.assert_array_equal(a.read_imu("S1").acc, acc)
+
+
 def test_day_split_has_no_gap_or_duplicate_at_the_seam(tmp_path: Path) -> None:
     info, sensors, _, _, _, _ = _recording(tmp_path, n=10)
     day = 86_400 * 10**9

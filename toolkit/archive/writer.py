@@ -338,6 +338,8 @@ class ArchiveWriter(_AllOrNothing):
         if len(block) == 0:
             return
         try:
+            if isinstance(block, ImuBlock | OrientationBlock):
+                _check_rows(block)
             if isinstance(block, ImuBlock):
                 self._write_imu(block)
             elif isinstance(block, OrientationBlock):
@@ -536,6 +538,20 @@ def _framed(result: tuple, cid: int, seq0: int, log_times: np.ndarray) -> tuple[
     payloads, offsets, used = result
     records, rec_offsets = frame_messages(payloads, offsets, cid, seq0, log_times)
     return records, rec_offsets, used
+
+
+def _check_rows(b: ImuBlock | OrientationBlock) -> None:
+    """Refuse a block whose arrays are not one row per sample time: ``t_ns`` (n,), each channel (n, 3), ``q``
+    (n, 4) (numpy would broadcast one row, or a flat array, over every sample and axis)."""
+    n = len(b)
+    shapes = [("t_ns", np.shape(b.t_ns), (n,))]
+    if isinstance(b, ImuBlock):
+        shapes += [(ch, np.shape(a), (n, 3)) for ch in ("acc", "gyr", "mag") if (a := getattr(b, ch)) is not None]
+    else:
+        shapes.append(("q", np.shape(b.q), (n, 4)))
+    for name, got, want in shapes:
+        if got != want:
+            raise ValueError(f"sensor {b.sensor}: {name} has shape {got}, expected {want} for {n} sample times")
 
 
 def _layout(b: ImuBlock | OrientationBlock) -> tuple:
