@@ -149,7 +149,7 @@ class Export:
         self.clocks = {c: cv.CounterUnwrapper(*COUNTERS[c]) for c in COUNTERS if c in self.columns}
         """The counters present (SampleTimeFine only while every row so far has it)."""
         self.first: dict[str, int] = {}
-        self.rows = self.gaps = self.dropped_packets = self.n_ratios = self.samples = 0
+        self.rows = self.gaps = self.dropped_packets = self.n_ratios = self.samples = self.dropped_rows = 0
         self.first_event: dict[str, str] = {}
         """Where the first ``reboot`` / ``late`` packet is: ``first at line L: counter before -> counter there``."""
         self.ratios: list[NDArray[np.float64]] = []
@@ -283,11 +283,13 @@ class Export:
         return out
 
     def counts(self) -> dict[str, Any]:
-        """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end)."""
+        """The counter facts of ``SensorInfo.extra`` (final once the file has been read to its end); the rows
+        dropped (late and repeated packets, and rows after a late one that are not later either) when there are."""
+        dropped = {"dropped_non_increasing_time_rows": self.dropped_rows} if self.dropped_rows else {}
         if (un := self.clocks.get("PacketCounter")) is None:
-            return {"rows": self.rows}
+            return {"rows": self.rows, **dropped}
         top, first = un.top or 0, self.first.get("PacketCounter", 0)
-        return {"rows": self.rows, "packet_counter_first": self.first.get("PacketCounter"),
+        return {"rows": self.rows, **dropped, "packet_counter_first": self.first.get("PacketCounter"),
                 "packet_counter_last": top % (1 << un.bits), "packet_counter_wraps": un.wraps,
                 "packets_expected": top - first + 1, "gaps": self.gaps, "dropped_packets": self.dropped_packets,
                 "repeated_packets": un.repeats, "late_packets": un.late, "counter_reboots": un.reboots}
@@ -326,7 +328,7 @@ class Export:
         last_t, first = None, self.first.get(axis.base, 0)
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
         held = np.zeros((0, 4), np.int64)  # gap events not yet emitted: block of the row after, start, end, packets
-        kept = dropped = 0  # rows kept and dropped on the time axis (late and repeated packets)
+        kept = 0  # rows kept on the time axis (and self.dropped_rows: late and repeated packets)
         ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
         self.to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))  # the chunks after them: q in ENU
         for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
@@ -343,7 +345,7 @@ class Export:
                                                            kept_t[gi], kept_step[gi] - 1], axis=1)])
                 last_t = int(kept_t[-1]) if kept_t.size else last_t
                 kept += (n_kept := int(np.count_nonzero(keep)))
-                dropped += keep.size - n_kept
+                self.dropped_rows += keep.size - n_kept
                 keep = slice(None) if n_kept == keep.size else keep  # type: ignore[assignment]  # no copies: none drop
                 new = [t[keep], *(rows.vectors[c][keep] for c in self.channels)]
                 if rows.q is not None:
@@ -371,7 +373,7 @@ class Export:
                     yield k, ImuBlock(self.name, t, **dict(zip(self.channels, chans, strict=False)))
                 if self.orientation:
                     yield k, OrientationBlock(self.name, "reference", t, chans[-1])
-        boundary.check_time_order(self.path, self.name, dropped, kept)  # (a reversed file: its packets are all late)
+        boundary.check_time_order(self.path, self.name, self.dropped_rows, kept)  # (a reversed file: all late)
         self.source.sha256, self.source.size = self.reader.sha256, self.reader.size
 
 

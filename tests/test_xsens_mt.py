@@ -467,6 +467,16 @@ def test_repeated_packets_are_dropped_and_counted(tmp_path: Path) -> None:
     rec = convert(p)
     assert rec.sensors[0].extra["repeated_packets"] == 1
     assert len(collect(rec)[("imu", "00B42D4D")]["t"]) == 5
+    assert rec.sensors[0].extra["dropped_non_increasing_time_rows"] == 1
+    # 04097 04100 04101 04098 04099: one step back (a late packet), and the row after it is not later either:
+    # both dropped and counted, though the counter went back once
+    lines = src.read_text().splitlines()
+    lines[5:] = [lines[5], lines[8], lines[9], lines[6], lines[7]]
+    p.write_text("\n".join(lines) + "\n")
+    rec = convert(p)
+    assert len(collect(rec)[("imu", "00B42D4D")]["t"]) == 3
+    assert (rec.sensors[0].extra["late_packets"], rec.sensors[0].extra["dropped_non_increasing_time_rows"]) == (1, 2)
+    assert "dropped_non_increasing_time_rows" not in convert(src).sensors[0].extra  # none dropped
 
 
 def _in_chunks(c: np.ndarray, cuts: list[int], late: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray, object]:
