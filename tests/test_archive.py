@@ -222,6 +222,20 @@ def test_a_block_whose_arrays_do_not_have_one_row_per_sample_is_refused(tmp_path
         np.testing.assert_array_equal(a.read_imu("S1").acc, acc)
 
 
+@pytest.mark.parametrize("lengths", [(3, 2, 3), (3, 3, 2), (2, 3, 3)])
+def test_an_event_block_of_unequal_lengths_is_refused(tmp_path: Path, lengths: tuple[int, int, int]) -> None:
+    """An EventBlock's ``start_ns``, ``end_ns`` and ``label`` hold one element per event; unequal ones used to
+    be stored as they were (and read back unequal)."""
+    info, sensors, *_ = _recording(tmp_path, n=5)
+    a, b, c = lengths
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        with pytest.raises(ValueError, match=f"event track labels.*{a} start.*{b} end.*{c} label"):
+            w.write(EventBlock("labels", T0 + np.arange(a), T0 + 1 + np.arange(b), ["x"] * c, "S1"))
+        w.write(EventBlock("labels", T0 + np.arange(2), T0 + 1 + np.arange(2), ["x", "y"], "S1"))
+    with Archive(tmp_path / "a.mcap") as r:
+        assert [e.label for e in r.iter_events("labels")] == [["x", "y"]]
+
+
 def test_day_split_has_no_gap_or_duplicate_at_the_seam(tmp_path: Path) -> None:
     info, sensors, _, _, _, _ = _recording(tmp_path, n=10)
     day = 86_400 * 10**9

@@ -430,6 +430,9 @@ class ArchiveWriter(_AllOrNothing):
 
     def _write_events(self, b: EventBlock) -> None:
         topics.check_name(b.track, "event track")
+        if not len(b.start_ns) == len(b.end_ns) == len(b.label):
+            raise ValueError(f"event track {b.track}: {len(b.start_ns)} start times, {len(b.end_ns)} end times and "
+                             f"{len(b.label)} labels; expected one of each per event")
         topic = topics.events_topic(self.subject, b.track, b.sensor)
         cid = self._channel(topic, codec.EVENT_SCHEMA, {"sensor": b.sensor, "kind": "events", "track": b.track})
         self._emit(cid, int(np.min(b.start_ns)), codec.encode_events(b))
