@@ -122,6 +122,8 @@ class Rows(NamedTuple):
     q: NDArray[np.float64] | None
     enu: bool = False
     """Whether ``q`` is sensor -> ENU already (else sensor -> the export frame)."""
+    stf_reboots: NDArray[np.int64] | None = None
+    """Rows where SampleTimeFine restarted (a reboot: unwrapped one tick after the row before)."""
 
 
 class Export:
@@ -229,7 +231,8 @@ class Export:
             self.utc = ({k: int(u[i]) - self.first.get(k, 0) for k, (u, _, _) in ticks.items()}, abs_ns)
         q = to_quaternion(cols, self.orientation, self.to_enu) if self.orientation else None
         vectors = {v: chunk.stacked(hdr.KNOWN_GROUPS[v]) for v in self.channels}  # (views of the parse)
-        return Rows(vectors, ticks, q, self.to_enu is not None)
+        stf = self.clocks["SampleTimeFine"].chunk_reboots.copy() if "SampleTimeFine" in ticks else None
+        return Rows(vectors, ticks, q, self.to_enu is not None, stf)
 
     @property
     def stf_ticks_per_packet(self) -> float | None:
@@ -329,11 +332,18 @@ class Export:
         pending: list[NDArray] = []  # t, then the channels and q of the rows not yet emitted
         held = np.zeros((0, 4), np.int64)  # gap events not yet emitted: block of the row after, start, end, packets
         kept = 0  # rows kept on the time axis (and self.dropped_rows: late and repeated packets)
+        # after a SampleTimeFine reboot the samples go on one packet later, not the tick the unwrapper steps
+        restarts, late_by = 0, round(1e4 / axis.rates[self.name]) - 1 if axis.base == "SampleTimeFine" else 0
         ahead = (self.ahead.popleft() for _ in range(len(self.ahead)))  # the rows read ahead, released as they go
         self.to_enu = cv.matrix_to_quat(cv.frame_matrix_to_enu(frame))  # the chunks after them: q in ENU
         for rows in chain(ahead, map(self.observe, self.chunks), [None]):  # None: the end, the last block goes out
             if rows is not None:
                 u, keep, _ = rows.ticks[axis.base]
+                if late_by and (restarts or (rows.stf_reboots is not None and rows.stf_reboots.size)):
+                    n = np.zeros(u.size, np.int64)
+                    n[rows.stf_reboots if rows.stf_reboots is not None else []] = 1
+                    n = restarts + np.cumsum(n)
+                    u, restarts = u + n * late_by, int(n[-1])
                 t = axis.times(self.name, u - first)
                 # a gap event spans the kept rows around each run of drops (rows without a counter have none)
                 _, ckeep, cstep = rows.ticks.get("PacketCounter", rows.ticks["row"])

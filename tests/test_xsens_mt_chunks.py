@@ -243,3 +243,23 @@ def test_a_chunk_whose_rows_are_all_dropped_streams_on() -> None:
         t = np.concatenate([b.t_ns for b in rec.blocks if isinstance(b, ImuBlock)])
     np.testing.assert_array_equal(t, EPOCH_2000 + np.arange(150) * 10_000_000)
     assert rec.sensors[0].extra["repeated_packets"] == 80
+
+
+def test_after_a_sample_time_fine_reboot_the_samples_go_on_one_packet_later() -> None:
+    """PacketCounter and SampleTimeFine both restart (a sensor reboot) at row 150: on the SampleTimeFine axis the
+    row after it comes one packet (10 ms at 100 Hz) after the row before, as the warning says (it came one 0.1 ms
+    tick later), whether the reboot is among the rows read ahead or streamed after them."""
+    head, cols, rows = real_rows("00B421AF")
+    cells = [(5000 + i, 3_000_000 + 100 * i) if i < 150 else (10 + i - 150, 700 + 100 * (i - 150)) for i in range(400)]
+    lines = [*head, "\t".join(cols)]
+    lines += ["\t".join([f"{pc:05d}", str(stf), *r[2:]]) for r, (pc, stf) in zip(rows, cells, strict=False)]
+    with tempfile.TemporaryDirectory() as tmp, few_rows_ahead(100):
+        path = Path(tmp) / "reboot_00B421AF.txt"
+        path.write_text("\n".join(lines) + "\n")
+        for chunk in (2048, None):
+            conv = XsensMtConverter() if chunk is None else XsensMtConverter(chunk_bytes=chunk)
+            rec = conv.convert([path], ConvertOptions(block_s=0.25))
+            t = np.concatenate([b.t_ns for b in rec.blocks if isinstance(b, ImuBlock)])
+            assert rec.sensors[0].extra["time_base"] == "SampleTimeFine"
+            np.testing.assert_array_equal(t, EPOCH_2000 + np.arange(400) * 10_000_000)
+        assert archive_sha([path], 2048, block_s=0.25) == archive_sha([path], None, block_s=0.25)
