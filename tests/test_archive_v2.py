@@ -346,6 +346,29 @@ def test_upgrade_keeps_every_sample_exactly(tmp_path: Path) -> None:
     assert upgrade(out, tmp_path / "again.mcap").exists()  # v2 -> v2 is allowed too
 
 
+def test_upgrade_keeps_the_messages_of_channels_that_hold_no_blocks(tmp_path: Path) -> None:
+    """A typed record written with ``write_message`` (a sensor's magnetometer calibration, or any other message
+    class) is copied by ``upgrade`` with its log time, sensor and channel metadata: v2 -> v2 (a split recording
+    made one file) used to drop it, silently."""
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from toolkit.archive.topics import calibration_topic
+
+    p = tmp_path / "c.mcap"
+    topic = calibration_topic("P", "S1", "mag")
+    with ArchiveWriter(p, RecordingInfo(subject="P", start_ns=T0), [SensorInfo("S1")]) as w:
+        w.write(ImuBlock("S1", T0 + np.arange(10), np.zeros((10, 3))))
+        w.write_message(topic, Timestamp(seconds=5, nanos=7), T0 + 3, sensor="S1", metadata={"fitted_on": "all"})
+        w.write(EventBlock("gaps", np.array([T0]), np.array([T0 + 1]), ["x"], "S1"))
+    upgrade(p, tmp_path / "u.mcap")
+    with Archive(tmp_path / "u.mcap") as a:
+        assert a.read_messages(topic) == [(T0 + 3, Timestamp(seconds=5, nanos=7).SerializeToString())]
+        ch = next(c for c in a.channels() if c.topic == topic)
+        assert ch.schema == "google.protobuf.Timestamp" and ch.sensor == "S1" and ch.metadata["fitted_on"] == "all"
+        assert ch.metadata["kind"] == "calibration" and ch.metadata["sensor"] == "S1"
+        assert [c.topic for c in a.channels()] == ["/P/S1/calibration/mag", "/P/S1/events/gaps", "/P/S1/imu"]
+
+
 # -- metadata checksums -------------------------------------------------------------------------------------------
 
 

@@ -2,7 +2,9 @@
 
 Every sample is kept exactly: the upgrade writes with every channel :data:`exact
 <toolkit.archive.codec.blocks_v2.EXACT>` (values with few decimals as scaled integers, the others as
-lossless float64), orientations included.  Events, derived-channel records and attachments are copied;
+lossless float64), orientations included.  Events, derived-channel records, attachments and the messages of
+channels that hold no blocks (a sensor's magnetometer calibration, any record written with
+``ArchiveWriter.write_message``: decoded by the schema embedded in the file and written again) are copied;
 the FrameTransform previews are regenerated (they are derived from the orientations).
 """
 
@@ -11,7 +13,12 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from toolkit.archive.codec.blocks import KIND
 from toolkit.archive.codec.blocks_v2 import EXACT
+from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA
 from toolkit.archive.quantum import Quantum
 from toolkit.archive.reader import Archive
 from toolkit.archive.writer import ArchiveWriter
@@ -32,4 +39,24 @@ def upgrade(inputs: str | Path | Iterable[str | Path], output: str | Path, *, fo
                 w.attach(name, data, media_type)
             for block in a.iter_blocks(per_chunk=True):
                 w.write(block)
+            for path in a.paths:
+                _copy_records(path, w)
     return Path(output)
+
+
+def _copy_records(path: Path, w: ArchiveWriter) -> None:
+    """Write again every message of the file ``path`` on a channel that holds no blocks, events or previews,
+    decoded by its embedded schema, with its log time, sensor and channel metadata."""
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        if summary is None:
+            return
+        wanted = [ch.topic for ch in summary.channels.values()
+                  if (sc := summary.schemas.get(ch.schema_id)) is not None and sc.encoding == "protobuf"
+                  and sc.name not in KIND and sc.name != TRANSFORM_SCHEMA]
+        if not wanted:
+            return
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=wanted, log_time_order=False):
+            meta = {k: v for k, v in channel.metadata.items() if k not in ("sensor", "kind")}
+            w.write_message(channel.topic, decoded, message.log_time, channel.metadata.get("sensor", ""), meta)
