@@ -209,6 +209,30 @@ def _archive(path: Path, blocks: int = 40, attach: bytes | None = None, sources:
     return path
 
 
+def test_a_flipped_byte_in_the_summary_is_refused_by_readers_and_recovered(tmp_path):
+    """The summary (channel topics, schemas, chunk index) is what the reader trusts; it carries a CRC in the
+    footer that only ``info --verify`` checked: a flipped topic letter ('/imu' -> '/iMu') was read as is and
+    ``process`` wrote its output from it with exit status 0."""
+    good = _archive(tmp_path / "good.mcap", blocks=8)
+    data = bytearray(good.read_bytes())
+    summary_start = int.from_bytes(data[-8 - 20:-8 - 12], "little")  # the footer's summary_start
+    at = data.index(b"/dmg/S0/imu", summary_start) + len("/dmg/S0/i")
+    data[at] ^= 0x20
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(UserError, match="summary section .* is damaged"):
+        Archive([bad])
+    for cmd in (["info", str(bad)], ["process", str(bad), "-o", str(tmp_path / "p.mcap"), "-e", "triad"],
+                ["export", str(bad), "-o", str(tmp_path / "x")]):
+        res = CliRunner().invoke(app, cmd)
+        assert res.exit_code == 2 and "summary section" in res.output and "--recover" in res.output, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap", "good.mcap"]
+    assert not verify_archive(bad).ok
+    recover(bad, tmp_path / "rescued.mcap")
+    with Archive([tmp_path / "rescued.mcap"]) as a, Archive([good]) as b:
+        np.testing.assert_array_equal(a.read_imu("S0").acc, b.read_imu("S0").acc)
+
+
 def test_a_flipped_byte_inside_a_chunk_is_found_and_the_rest_recovered(tmp_path):
     from toolkit.archive.codec import blocks as codec
 

@@ -25,6 +25,7 @@ from toolkit.archive import topics
 from toolkit.archive.codec import blocks as codec
 from toolkit.archive.container.chunks import ChunkDecoder
 from toolkit.archive.container.records import MessageSpans, RecordTable
+from toolkit.archive.container.scan import summary_crc_matches
 from toolkit.archive.topics import parse_topic
 from toolkit.errors import InputError, UserError
 from toolkit.inputs import archive_paths
@@ -69,6 +70,11 @@ class _File:
                 raise UserError(
                     f"{path}: MCAP file has no summary (truncated or still being written); "
                     "`gyrofree doctor` can recover its complete chunks"
+                )
+            if summary_crc_matches(self.fh) is False:  # the summary (topics, schemas, index) is trusted below
+                raise UserError(
+                    f"{path}: the summary section (channels, schemas, chunk index, statistics) is damaged (its CRC "
+                    f"does not match); `gyrofree doctor {path} --recover NEW.mcap` rebuilds it from the chunks"
                 )
             self.metadata = list(self.reader.iter_metadata())
         except UserError:

@@ -225,15 +225,7 @@ def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channe
                 rep.footer = True
                 if footer.summary_crc:
                     covered_from = summary_crc_start if summary_crc_start is not None else start
-                    fh.seek(covered_from)
-                    crc = 0
-                    todo = start + _PREFIX.size + 16 - covered_from
-                    while todo > 0:
-                        piece = fh.read(min(todo, 1 << 20))
-                        if not piece:
-                            break
-                        crc = zlib.crc32(piece, crc)
-                        todo -= len(piece)
+                    crc = _crc32_range(fh, covered_from, start + _PREFIX.size + 16 - covered_from)
                     fh.seek(r.pos)
                     rep.summary_crc = "ok" if crc == footer.summary_crc else "bad"
                     if rep.summary_crc == "bad":
@@ -265,6 +257,46 @@ def scan(path: str | Path, on_chunk: Callable[[ChunkReport, list[Schema | Channe
                 summary_crc_start = r.pos
             rep.readable_until = r.pos
     return rep
+
+
+def _crc32_range(fh: BinaryIO, start: int, n: int) -> int:
+    """CRC32 of the ``n`` bytes of ``fh`` from ``start`` (fewer at the end of the file), read in 1 MiB pieces."""
+    fh.seek(start)
+    crc = 0
+    while n > 0:
+        piece = fh.read(min(n, 1 << 20))
+        if not piece:
+            break
+        crc = zlib.crc32(piece, crc)
+        n -= len(piece)
+    return crc
+
+
+_FOOTER = struct.Struct("<BQQQI")
+"""A Footer record: opcode, length (20), summary_start, summary_offset_start, summary_crc."""
+
+
+def summary_crc_matches(fh: BinaryIO) -> bool | None:
+    """Whether the footer's summary CRC matches the summary section (channels, schemas, index, statistics):
+    the check :func:`scan` makes, for a reader that trusts the summary.  ``None`` when the file ends in no
+    footer, or its footer gives no summary or no CRC (0).  Reads the summary once; keeps ``fh``'s position."""
+    here = fh.tell()
+    try:
+        end = fh.seek(0, io.SEEK_END)
+        at = end - len(MAGIC) - _FOOTER.size
+        if at < len(MAGIC):
+            return None
+        fh.seek(at)
+        raw = fh.read(_FOOTER.size)
+        if len(raw) < _FOOTER.size:
+            return None
+        op, length, summary_start, _, crc = _FOOTER.unpack(raw)
+        if op != Opcode.FOOTER or length != _FOOTER.size - _PREFIX.size or not crc or not 0 < summary_start <= at:
+            return None
+        # the CRC covers the summary section and the footer up to (not including) summary_crc
+        return _crc32_range(fh, summary_start, at + _FOOTER.size - 4 - summary_start) == crc
+    finally:
+        fh.seek(here)
 
 
 class _Damage(Exception):
