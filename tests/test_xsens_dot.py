@@ -348,3 +348,43 @@ def test_a_reversed_export_is_refused_not_cut_to_its_first_row(tmp_path):
     rec = CONV.convert([p], ConvertOptions())
     assert sum(len(b) for b in rec.blocks if isinstance(b, ImuBlock)) == n - 1
     assert rec.sensors[0].extra["late_rows"] == 1
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ops=st.lists(st.sampled_from(["keep"] * 12 + ["drop", "twice", "swap"]), min_size=20, max_size=380),
+       shift=st.integers(0, 2**32 - 1), reboot=st.one_of(st.none(), st.integers(5, 300)),
+       process=st.sampled_from([1, 7, 64, 65536]), block_s=st.sampled_from([0.05, 1.0, 10.0]))
+def test_a_derived_real_export_is_timed_by_the_documented_rule_row_by_row(tmp_path, monkeypatch, ops, shift, reboot,
+                                                                          process, block_s):
+    """Rows of the real Pelvis export dropped, doubled or swapped, SampleTimeFine moved to wrap its 32 bits and
+    restarting after a reboot (PacketCounter too), converted in chunks of any size: the times, kept rows and
+    counts are those of the rule (wrap within 60 s, late within 1 s, reboot one period on) applied one row at
+    a time."""
+    from helpers.converted import apply_row_ops
+    from helpers.counter_oracles import unwrap_by_loop
+
+    monkeypatch.setattr(csv_stream, "PROCESS_ROWS", process)
+    src = DATA / "Pelvis_20210820_202113_836.csv"
+    lines = src.read_text(encoding="utf-8").splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter")) + 1
+    rows = [ln.split(",") for ln in lines[head:head + len(ops)]]
+    for i, r in enumerate(rows):
+        r[0], r[1] = (str(int(r[0])), str((int(r[1]) + shift) % 2**32)) if reboot is None or i < reboot else (
+            str(1 + i - reboot), str(500 + 16_667 * (i - reboot)))
+    out = apply_row_ops(rows, ops)
+    p = tmp_path / "Pelvis_20210820_202113_836.csv"
+    p.write_text("\n".join(lines[:head] + [",".join(r) for r in out]) + "\n", encoding="utf-8")
+    rec = CONV.convert([p], ConvertOptions(block_s=block_s))
+    t = np.concatenate([b.t_ns for b in rec.blocks if isinstance(b, ImuBlock)])
+    stf = unwrap_by_loop([int(r[1]) for r in out], 32, 1_000_000, 16_667, 60_000_000)
+    kept = np.flatnonzero(stf.keep)
+    u = np.array(stf.unwrapped)[kept]
+    np.testing.assert_array_equal(t, _utc_ns(2021, 8, 20, 20, 21, 13, 835000, offset_h=8) + (u - u[0]) * 1000)
+    pc = np.array(unwrap_by_loop([int(r[0]) for r in out], 32, 64).unwrapped)[kept]
+    steps = np.diff(pc)
+    ex = rec.sensors[0].extra
+    assert (ex["sample_time_fine_reboots"], ex["late_rows"], ex["repeated_rows"]) == (
+        len(stf.reboots), len(stf.late), stf.repeats)
+    assert ex["dropped_non_increasing_time_rows"] == len(out) - kept.size
+    assert (ex["packet_gaps"], ex["missing_packets"]) == (int(np.sum(steps > 1)), int(np.sum(steps[steps > 1] - 1)))
+    assert ex["sample_time_fine_wraps"] == stf.top >> 32

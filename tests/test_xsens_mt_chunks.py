@@ -15,7 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from helpers.converted import write_archive
+from helpers.converted import apply_row_ops, write_archive
 from helpers.counter_oracles import unwrap_by_loop
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -93,17 +93,7 @@ def derived_export(path: Path, name: str, ops: list[str], first: int, shift: int
         r[0] = f"{c:05d}"
         if stf0 is not None:  # (the real rows are consecutive packets)
             r[1] = str((stf0 + 100 * i) % 2**32)
-    out: list[list[str]] = []
-    swap = None
-    for r, op in zip(rows, ops, strict=True):
-        if op == "swap" and swap is None:
-            swap = r
-            continue
-        out += [r, r] if op == "twice" else [] if op == "drop" and out else [r]
-        if swap is not None:
-            out.append(swap)
-            swap = None
-    out += [swap] if swap is not None else []
+    out = apply_row_ops(rows, ops)
     delim, eol = (" ", "\n") if dialect == "space" else ("\t", "\r\n" if dialect == "crlf" else "\n")
     end = delim if dialect == "trailing" else ""
     lines = [*head, delim.join(cols) + end]

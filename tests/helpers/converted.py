@@ -62,3 +62,18 @@ def triad_enu(acc: np.ndarray, mag: np.ndarray) -> Rotation:
     east /= np.linalg.norm(east, axis=1, keepdims=True)
     north = np.cross(up, east)
     return Rotation.from_matrix(np.stack([east, north, up], axis=1))
+
+
+def apply_row_ops(rows: list, ops: list[str]) -> list:
+    """``rows`` as a device or an export may garble them: row ``i`` kept (``"keep"``), dropped (``"drop"``, never
+    the first row written), written twice (``"twice"``) or swapped with the row after it (``"swap"``)."""
+    out: list = []
+    swap = None
+    for r, op in zip(rows, ops, strict=False):
+        if op == "swap" and swap is None:
+            swap = r
+            continue
+        out += [r, r] if op == "twice" else [] if op == "drop" and out else [r]
+        if swap is not None:
+            out, swap = [*out, swap], None
+    return out + ([swap] if swap is not None else [])
