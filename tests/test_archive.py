@@ -138,6 +138,20 @@ def test_time_window_reads_trim_exactly(tmp_path: Path) -> None:
         np.testing.assert_array_equal(o.t_ns, t[sel])
 
 
+def test_an_empty_window_has_the_columns_of_the_sensor(tmp_path: Path) -> None:
+    """A window without samples (before the first, after the last, between two) reads as the sensor's channels
+    with no rows, wherever it lies: a window that selected no chunk used to give None for every channel (which
+    says the sensor does not carry it), one inside a chunk empty arrays."""
+    info, sensors, t, acc, mag, q = _recording(tmp_path)
+    p = _write(tmp_path / "a.mcap", info, sensors, t, acc, mag, q)
+    with Archive(p) as a:
+        for lo, hi in [(int(t[0]) - 10**10, int(t[0]) - 10**9), (int(t[-1]) + 1, int(t[-1]) + 10**9),
+                       (int(t[500]) + 1, int(t[501])), (int(t[7]), int(t[7]))]:
+            w = a.read_imu("S1", lo, hi)
+            assert len(w) == 0 and w.gyr is None, (lo, hi)
+            assert w.acc.shape == w.mag.shape == (0, 3), (lo, hi)
+
+
 def test_existing_output_is_kept_without_force(tmp_path: Path) -> None:
     info, sensors, t, acc, mag, q = _recording(tmp_path, n=50)
     target = tmp_path / "a.mcap"

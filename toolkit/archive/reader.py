@@ -502,6 +502,9 @@ class Archive:
             else 0
         t, arrays = self._read_channel(topics.imu_topic(self.subject, sensor), "imu", start_ns, end_ns,
                                        total or 1 << 16)
+        if not t.size:  # no sample says which channels are stored (a window may select no chunk): the sensor does
+            declared = self.sensor(sensor).channels
+            arrays = [np.empty((0, 3)) if ch in declared else None for ch in ("acc", "gyr", "mag")]
         return ImuBlock(sensor, t, *arrays)
 
     def read_orientation(self, sensor: str, source: str, start_ns: int | None = None,
