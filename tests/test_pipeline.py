@@ -5,6 +5,7 @@ from __future__ import annotations
 import calendar
 import datetime as dt
 import inspect
+import os
 from pathlib import Path
 
 import numpy as np
@@ -161,6 +162,19 @@ def test_inputs_expand_one_way(tmp_path):
         archive_paths(str(tmp_path / "z*.mcap"))
     with pytest.raises(InputError, match="no such file or folder"):
         archive_paths(tmp_path / "missing.mcap")
+
+
+def test_a_pipe_named_as_input_is_refused_not_read_twice_or_waited_on(tmp_path):
+    # a named FIFO blocked convert and info forever; `convert <(zcat x.txt.gz)` (a pipe, /dev/fd/N) was read
+    # once to detect the format and then converted from the middle: "line 1: expected the column header line"
+    fifo = tmp_path / "live.txt"
+    os.mkfifo(fifo)
+    for expand in (expand_inputs, archive_paths):
+        with pytest.raises(InputError, match="is a pipe"):
+            expand([fifo])
+    r = runner.invoke(app, ["convert", str(fifo), "-o", str(tmp_path / "o.mcap")])
+    assert r.exit_code == 2 and "save it to a file first" in r.output, r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["live.txt"]
 
 
 def test_a_recording_and_its_processed_copy_are_not_read_together(tmp_path):

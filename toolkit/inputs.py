@@ -10,6 +10,7 @@ in a folder (notes, scripts, legends) is skipped.
 from __future__ import annotations
 
 import glob
+import stat
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +82,10 @@ def expand_inputs(inputs: Inputs, fits: Callable[[Path], bool] = recording_file,
                 raise InputError(p, f"folder holds no {what}")
             found += [InputFile(x, False) for x in inside]
         elif p.exists():
+            if stat.S_ISFIFO(p.stat().st_mode) or stat.S_ISSOCK(p.stat().st_mode):
+                # opening a FIFO waits for a writer; a pipe (`<(zcat x.gz)`) cannot be read twice
+                raise InputError(p, "is a pipe, not a file: gyrofree reads an input more than once and seeks in "
+                                 "it (a pipe can be read once, a FIFO waits for a writer); save it to a file first")
             found.append(InputFile(p, True))
         elif any(c in str(item) for c in "*?["):
             matched = sorted(Path(x) for x in glob.glob(str(item)) if Path(x).is_file())
