@@ -9,7 +9,7 @@ the column and what was expected.  :class:`RobustMagnitude` is the block-by-bloc
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -289,6 +289,25 @@ def cut_blocks(t_ns: NDArray[np.int64], rows_per_block: int,
                 yield ImuBlock(name, t, *(None if a is None else a[sl] for a in (acc, gyr, mag)))
             if q is not None:
                 yield OrientationBlock(sensor=name, source=source, t_ns=t, q=q[sl])
+
+
+def even_blocks(chunks: Iterable[tuple[NDArray[np.int64], tuple[str, NDArray | None, NDArray | None, NDArray | None,
+                                                                 NDArray | None]]],
+                rows_per_block: int) -> Iterator[Block]:
+    """:func:`cut_blocks` of one sensor's chunks ``(t_ns, (name, acc, gyr, mag, q))`` of any lengths (a chunk that
+    dropped rows is shorter): every block but the last holds ``rows_per_block`` samples, wherever chunks end."""
+    per = max(1, int(rows_per_block))
+    held: tuple[NDArray[np.int64], list[NDArray | None]] | None = None  # the rows not yet in a block
+    name = ""
+    for t, (name, *cols) in chunks:
+        if held is not None:
+            t = np.concatenate([held[0], t])
+            cols = [None if c is None else np.concatenate([h, c]) for h, c in zip(held[1], cols, strict=True)]
+        n = t.shape[0] // per * per
+        yield from cut_blocks(t[:n], per, [(name, *(None if c is None else c[:n] for c in cols))])  # type: ignore[list-item]
+        held = (t[n:], [None if c is None else c[n:] for c in cols]) if n < t.shape[0] else None
+    if held is not None:
+        yield from cut_blocks(held[0], per, [(name, *held[1])])  # type: ignore[list-item]
 
 
 @dataclass

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from converters import boundary, csv_stream, units
-from converters.csv_stream import FLOAT, INT, CsvLayout, SensorColumns, cut_blocks, process_rows, stream_columns
+from converters.csv_stream import FLOAT, INT, CsvLayout, SensorColumns, even_blocks, process_rows, stream_columns
 from converters.registry import ConvertOptions, register
 from toolkit import conventions as cv
 from toolkit.errors import InputFormatError, UserError
@@ -159,7 +159,14 @@ def _orientation(f: DotFile, cols: dict[str, NDArray]) -> NDArray[np.float64] | 
 
 def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_block: int, warnings: list[str]
             ) -> Iterator[Block]:
-    """One export's blocks, ``offset_ns`` being the ns of SampleTimeFine 0 on its unwrapped axis.  Wraps, reboots,
+    """One export's blocks of ``per_block`` samples (the last may be shorter, wherever rows were dropped)."""
+    return even_blocks(_chunks(f, sensor, offset_ns, frame, per_block, warnings), per_block)
+
+
+def _chunks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_block: int, warnings: list[str]
+            ) -> Iterator[tuple[NDArray[np.int64], tuple]]:
+    """One export's chunks ``(t_ns, (name, acc, gyr, mag, q))`` of the rows kept, ``offset_ns`` being the ns of
+    SampleTimeFine 0 on its unwrapped axis.  Wraps, reboots,
     late and repeated rows are told apart; late and repeated rows are dropped (counted, warned about), never
     reordered.  When the export ends, its counts go into ``sensor.extra`` and its doubts into ``warnings``, each
     with its first row (line, value before -> there)."""
@@ -205,7 +212,7 @@ def _blocks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_bloc
             free = np.stack([sel[c] for c in f.groups["free_acc"]], axis=1)
             acc = np.einsum("nji,nj->ni", cv.quat_to_matrix(q_src), free + cv.GRAVITY * up_src)
         q = None if q_src is None else cv.frame_to_enu(q_src, frame)
-        yield from cut_blocks(np.int64(offset_ns) + u[keep] * 1000, per_block, [(name, acc, gyr, mag, q)])
+        yield np.int64(offset_ns) + u[keep] * 1000, (name, acc, gyr, mag, q)
     boundary.check_time_order(f.path, sensor.name, dropped, kept)  # (a reversed file: its rows are all late)
     sensor.extra.update(packet_gaps=gaps, missing_packets=missing, dropped_non_increasing_time_rows=dropped,
                         sample_time_fine_wraps=time.wraps, sample_time_fine_reboots=time.reboots, late_rows=time.late,

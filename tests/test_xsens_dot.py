@@ -388,3 +388,22 @@ def test_a_derived_real_export_is_timed_by_the_documented_rule_row_by_row(tmp_pa
     assert ex["dropped_non_increasing_time_rows"] == len(out) - kept.size
     assert (ex["packet_gaps"], ex["missing_packets"]) == (int(np.sum(steps > 1)), int(np.sum(steps[steps > 1] - 1)))
     assert ex["sample_time_fine_wraps"] == stf.top >> 32
+
+
+@pytest.mark.parametrize("process", [1, 7, 100])
+def test_blocks_do_not_depend_on_the_compute_chunk_when_rows_are_dropped(tmp_path, monkeypatch, process):
+    """Duplicated rows are dropped inside a compute chunk: the blocks still hold one second each, wherever the
+    chunks end, so the archive is the same whatever PROCESS_ROWS is (a short block ended every chunk)."""
+    import hashlib
+
+    from helpers.converted import write_archive
+
+    src = Path(__file__).parent / "data" / "bad" / "dot-duplicated-rows_20210820_202113_836.csv"
+    digests = []
+    for rows in (65536, process):
+        monkeypatch.setattr(csv_stream, "PROCESS_ROWS", rows)
+        out = write_archive(CONV.convert([src], ConvertOptions(block_s=1.0)), tmp_path / f"{rows}.mcap")
+        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
+        blocks = [b for b in CONV.convert([src], ConvertOptions(block_s=1.0)).blocks if isinstance(b, ImuBlock)]
+        assert [len(b) for b in blocks[:-1]] == [60] * (len(blocks) - 1)
+    assert digests[0] == digests[1]
