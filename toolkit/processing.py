@@ -411,10 +411,11 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
                 writer.attach(name, data, media_type)
             batch: dict[str, list[ImuBlock]] = {}
             held = blocks_held = 0
+            source = ", ".join(map(str, archive.paths))
             for block in archive.iter_blocks(per_chunk=True):
                 if isinstance(block, OrientationBlock) and (block.sensor, block.source) in replaced:
                     continue
-                writer.write(block)
+                writer.write_copied(block, source)
                 report.copied_blocks += 1
                 if isinstance(block, ImuBlock):
                     if on_samples is not None:

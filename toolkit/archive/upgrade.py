@@ -37,8 +37,9 @@ def upgrade(inputs: str | Path | Iterable[str | Path], output: str | Path, *, fo
                 w.add_channel_metadata(rec)
             for name, media_type, data in a.attachments():
                 w.attach(name, data, media_type)
+            source = ", ".join(map(str, a.paths))
             for block in a.iter_blocks(per_chunk=True):
-                w.write(block)
+                w.write_copied(block, source)
             for path in a.paths:
                 _copy_records(path, w)
     return Path(output)

@@ -37,7 +37,7 @@ from toolkit.archive.container.mcap_writer import McapWriter
 from toolkit.archive.container.records import MESSAGE_HEAD, RECORD_PREFIX, frame_messages
 from toolkit.archive.quantum import Quantum
 from toolkit.archive.stats import SensorStats
-from toolkit.errors import ParameterError, UserError
+from toolkit.errors import InputFormatError, ParameterError, UserError
 from toolkit.model import Block, EventBlock, ImuBlock, OrientationBlock, RecordingInfo, SensorInfo
 from toolkit.safe_output import INCOMPLETE_SUFFIX, Outputs, check_folder, check_output, incomplete_path
 from toolkit.thread_pool import available_cores
@@ -350,6 +350,15 @@ class ArchiveWriter(_AllOrNothing):
                 raise TypeError(f"not a block: {type(block).__name__}")
         except OSError as e:
             raise self._io_failed(e) from None
+
+    def write_copied(self, block: Block, source: object) -> None:
+        """Write a block read from the archive ``source`` (``process``, ``upgrade``).  What :meth:`write` refuses
+        as no valid block (times that do not increase along a channel, rows that do not match) cannot be copied:
+        it is the source's damage, an :class:`~toolkit.errors.InputFormatError` naming it, not a bug."""
+        try:
+            self.write(block)
+        except ValueError as e:
+            raise InputFormatError(source, f"cannot be copied, it holds a block no archive may hold: {e}") from None
 
     def _io_failed(self, e: OSError) -> UserError:
         """A write failed (disk full, file too large, device gone): drop the partial file, say so."""
