@@ -125,6 +125,27 @@ def test_one_failing_recording_does_not_stop_the_others(study: Path, tmp_path: P
     assert r.exit_code == 0 and "left out (run incomplete): S01/sim" in r.output
 
 
+@pytest.mark.parametrize("damage", [b"", b"{{{", b'{"recording": "S01/sim", "subj', b"[1, 2]"])
+def test_a_damaged_results_file_is_named_and_a_rerun_repairs_it(study: Path, tmp_path: Path, damage: bytes) -> None:
+    # catalog and report crashed with JSONDecodeError / TypeError (exit 1) on an emptied or cut results file
+    root = copy_study_inputs(study, tmp_path / "s")
+    import shutil
+
+    for d in ("archive", "processed", "results", "state"):
+        shutil.copytree(study / d, root / d)
+    res = root / "results" / "S02" / f"{NAMES[1]}.json"
+    res.write_bytes(damage)
+    for cmd in ("catalog", "report"):
+        r = CliRunner().invoke(app, ["study", cmd, str(root)])
+        assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+        flat = "".join(r.output.split())
+        assert f"S02/{NAMES[1]}.json" in flat and "studyrun" in flat, r.output
+    assert not (root / "catalog.parquet").exists() and not (root / "report").exists()
+    summary = run_study(load_study(root), serial=True)
+    assert summary.ok and json.loads(res.read_text())["recording"] == "S02/sim"
+    assert CliRunner().invoke(app, ["study", "catalog", str(root)]).exit_code == 0
+
+
 def test_catalog_in_duckdb_and_polars(study: Path) -> None:
     r = CliRunner().invoke(app, ["study", "catalog", str(study)])
     assert r.exit_code == 0, r.output

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from toolkit.conventions import NS_PER_S
-from toolkit.errors import UserError
+from toolkit.errors import InputFormatError, UserError
 from toolkit.study import manifest as mf
 from toolkit.study.config import RecordingSpec, Study
 from toolkit.study.tasks import convert_manifest_path, day_manifest_path, output_name
@@ -51,6 +51,21 @@ class RecordingResults:
     spec: RecordingSpec
     days: list[dict[str, Any]]
     """The result documents; each has ``archive`` and ``processed`` with ``path`` and ``sha256``."""
+
+
+def _read_results(path: Path, root: Path) -> dict[str, Any]:
+    """One day's results document; an InputFormatError naming the file (line and column when it is not
+    JSON) when it is damaged: ``study run`` writes it again (its manifest no longer matches)."""
+    again = f"`gyrofree study run {root}` writes it again"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise InputFormatError(path, f"not UTF-8 text ({e.reason}); {again}") from None
+    except json.JSONDecodeError as e:
+        raise InputFormatError(path, f"not valid JSON ({e.msg}); {again}", line=e.lineno, column=e.colno) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("processed"), dict):
+        raise InputFormatError(path, f"expected a JSON object with a recording day's results; {again}")
+    return doc
 
 
 def load_results(study: Study) -> tuple[list[RecordingResults], list[str]]:
@@ -70,7 +85,7 @@ def load_results(study: Study) -> tuple[list[RecordingResults], list[str]]:
             if not man or not res.is_file():
                 days = None
                 break
-            doc = json.loads(res.read_text(encoding="utf-8"))
+            doc = _read_results(res, study.root)
             doc["archive"] = a
             doc["processed"] = next((o for o in man["outputs"] if o["path"].endswith(".mcap")), doc["processed"])
             days.append(doc)
