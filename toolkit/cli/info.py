@@ -38,6 +38,9 @@ def summarize(archive: Archive) -> dict[str, Any]:
             "gap_total_s": st.get("gap_total_s", 0.0),
             "storage": st.get("storage", {}),
         })
+    # from the first sample to the last: the files' message times end at the last message's first sample
+    ends = [st[k] for st in archive.sensor_stats.values() for k in ("first_ns", "last_ns") if st.get(k) is not None]
+    start, end = min([archive.start_ns, *ends]), max([archive.end_ns, *ends])
     return {
         "files": [{"path": str(p), "bytes": p.stat().st_size} for p in archive.paths],
         "archive_version": archive.version,
@@ -50,8 +53,7 @@ def summarize(archive: Archive) -> dict[str, Any]:
         "converter": f"{info.converter} {info.converter_version}".strip(),
         "sources": [s.__dict__ for s in info.sources],
         "warnings": info.warnings,
-        "span": {"start": iso_from_ns(archive.start_ns), "end": iso_from_ns(archive.end_ns),
-                 "duration_s": (archive.end_ns - archive.start_ns) / 1e9},
+        "span": {"start": iso_from_ns(start), "end": iso_from_ns(end), "duration_s": (end - start) / 1e9},
         "sensors": sensors,
         "channels": [{"topic": c.topic, "schema": c.schema, "kind": c.kind, "messages": c.messages,
                       **_quantum(c.metadata)} for c in archive.channels()],
