@@ -11,6 +11,7 @@ streaming pass).  Shared policy: :mod:`converters.boundary`; details: docs/forma
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -168,10 +169,11 @@ def parse_header(path: Path) -> ApdmFile:
     return read(path, lines)
 
 
-def _time_ns(f: ApdmFile, t: NDArray[np.float64], line: int, offset_ns: int | None = None) -> NDArray[np.int64]:
+def _time_ns(f: ApdmFile, t: NDArray[np.float64], line_of: Callable[[int], int],
+             offset_ns: int | None = None) -> NDArray[np.int64]:
     """The time column in int64 ns: µs (Format=7; rounded to whole µs first, exact below 2^53 µs) or s."""
     epoch = f.dialect == EPOCH_DIALECT
-    return boundary.time_to_ns(np.rint(t) if epoch else t, 1000.0 if epoch else 1e9, f.path, line, 1, offset_ns)
+    return boundary.time_to_ns(np.rint(t) if epoch else t, 1000.0 if epoch else 1e9, f.path, line_of, 1, offset_ns)
 
 
 def _factors(f: ApdmFile, s: ApdmSensor, magnitude: csv_stream.RobustMagnitude | None, extra: dict
@@ -231,7 +233,7 @@ class ApdmConverter:
         if f.header_rate_hz and observed and abs(observed - f.header_rate_hz) > 0.01 * f.header_rate_hz:
             warnings.append(f"header says {f.header_rate_hz} Hz but the time column steps at {observed:.3f} Hz; "
                             "the time column is used")
-        first_raw = int(_time_ns(f, np.array([float(scan.first_time)]), f.data_line)[0])
+        first_raw = int(_time_ns(f, np.array([float(scan.first_time)]), csv_stream.RowLines(f.layout(), 0))[0])
         start_ns, clock = boundary.start_time(
             options, (first_raw, "Time column (µs since the Unix epoch)") if epoch else None, EARLIEST_NS,
             "assumed 2000-01-01T00:00:00Z + Time column (s): the file has no absolute time; set start_ns to set it",
@@ -270,8 +272,8 @@ class ApdmConverter:
         if len({s.name for s in sensors}) != len(sensors):
             raise InputFormatError(f.path, "two sensors have the same label after sanitising; rename them", line=1)
         per = boundary.seconds_per_block(observed, options.block_s, 128.0)
-        blocks = csv_stream.column_blocks(f.layout(), {"c0": csv_stream.FLOAT}, lambda cols, line, _: _time_ns(
-            f, cols["c0"], line, start_ns - first_raw), columns, per)
+        blocks = csv_stream.column_blocks(f.layout(), {"c0": csv_stream.FLOAT}, lambda cols, lines, _: _time_ns(
+            f, cols["c0"], lines, start_ns - first_raw), columns, per)
         return boundary.build(boundary.Facts(
             NAME, [f.path], sensors, blocks, {s.name: f.path for s in sensors}, int(start_ns), clock,
             {"header": None, "documented": "x = magnetic north, z up (NWU)",

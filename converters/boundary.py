@@ -24,7 +24,7 @@ A format's ``convert`` ends in :func:`build`, handing over its :class:`Facts`; t
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -96,11 +96,12 @@ def check_rate(rate_hz: float | None, path: object, what: str = "sample rate", l
     return float(rate_hz)
 
 
-def time_to_ns(values: NDArray, factor: float, path: object, first_line: int, column: object = None,
+def time_to_ns(values: NDArray, factor: float, path: object, line_of: Callable[[int], int], column: object = None,
                offset_ns: int | None = None) -> NDArray[np.int64]:
     """Time values in a unit of ``factor`` ns (+ ``offset_ns``) -> int64 ns, exact for large epoch values (whole
     and fractional parts apart).  Refuses empty cells and values that int64 ns cannot hold and, with
-    ``offset_ns``, results past int64 ns; the message names the line."""
+    ``offset_ns``, results past int64 ns; the message names the line (``line_of(i)``: the file line of value
+    ``i``)."""
     v = np.asarray(values)
     with np.errstate(invalid="ignore", over="ignore"):
         approx = v.astype(np.float64) * factor
@@ -112,7 +113,7 @@ def time_to_ns(values: NDArray, factor: float, path: object, first_line: int, co
         found = "an empty cell" if np.isnan(approx[i]) else repr(v[i].item())
         raise InputFormatError(path, f"expected a time within {TIME_RANGE_TEXT} (int64 nanoseconds), found "
                                f"{found}" + ("" if offset_ns is None else " (relative to the start)"),
-                               line=first_line + i, column=column)
+                               line=line_of(i), column=column)
     if v.dtype.kind == "i":
         t = v.astype(np.int64) * np.int64(round(factor))
     else:

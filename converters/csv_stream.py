@@ -71,6 +71,20 @@ def _line_of_row(layout: CsvLayout, row: int) -> int:
     return line  # the last line
 
 
+@dataclass(frozen=True)
+class RowLines:
+    """The file lines of one block of data rows: ``lines(i)`` is the 1-based line of the block's row ``i``.
+    pyarrow skips blank lines without counting them, so a call counts them again from the file (only a
+    message about a row pays for it)."""
+
+    layout: CsvLayout
+    first_row: int
+    """0-based data row of the block's row 0."""
+
+    def __call__(self, i: int) -> int:
+        return _line_of_row(self.layout, self.first_row + int(i) + 1)
+
+
 ARROW_ROW = re.compile(r"Row #(\d+)")
 ARROW_WIDTH = re.compile(r"Expected \d+ columns, got (\d+)")
 ARROW_CELL = re.compile(r"In CSV column #(\d+): .*invalid value '(.*)'$", re.DOTALL)
@@ -95,12 +109,12 @@ def _raise_located(layout: CsvLayout, types: dict[str, str], err: pa.ArrowInvali
 
 
 def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
-                   ) -> Iterator[tuple[int, dict[str, NDArray]]]:
-    """Yield ``(first_line, {column: array})`` blocks of ``rows_per_block`` data rows (the last may be shorter).
+                   ) -> Iterator[tuple[RowLines, dict[str, NDArray]]]:
+    """Yield ``(lines, {column: array})`` blocks of ``rows_per_block`` data rows (the last may be shorter).
 
     ``types`` maps the wanted column names to ``"float64"`` (empty/NaN cells become NaN) or ``"int64"``
-    (every cell must hold an integer).  ``first_line`` is the 1-based file line of the block's first row
-    (exact when the data rows contain no blank lines).
+    (every cell must hold an integer).  ``lines(i)`` is the 1-based file line of the block's row ``i``
+    (:class:`RowLines`: exact also after blank lines).
     """
     if unknown := [c for c in types if c not in layout.columns]:
         raise ValueError(f"columns {unknown} are not among {layout.columns}")
@@ -132,12 +146,12 @@ def stream_columns(layout: CsvLayout, types: dict[str, str], rows_per_block: int
             table = pa.Table.from_batches([batch])
             pending = table if pending is None else pa.concat_tables([pending, table])
             while pending.num_rows >= per:
-                yield layout.data_line + done, arrays(pending.slice(0, per), done)
+                yield RowLines(layout, done), arrays(pending.slice(0, per), done)
                 pending, done = pending.slice(per), done + per
     except pa.ArrowInvalid as e:
         _raise_located(layout, types, e)
     if pending is not None and pending.num_rows:
-        yield layout.data_line + done, arrays(pending, done)
+        yield RowLines(layout, done), arrays(pending, done)
 
 
 def is_number(cell: str | bytes) -> bool:
@@ -337,16 +351,16 @@ class SensorColumns:
 
 
 def column_blocks(layout: CsvLayout, time_types: dict[str, str],
-                  time_ns: Callable[[dict[str, NDArray], int, int], NDArray[np.int64]],
+                  time_ns: Callable[[dict[str, NDArray], RowLines, int], NDArray[np.int64]],
                   sensors: list[SensorColumns], rows_per_block: int) -> Iterator[Block]:
     """The archive blocks of every sensor of a delimited file, streamed in one pass.
 
-    ``time_types`` are the columns the time axis is read from; ``time_ns(columns, first_line, first_row)`` turns
-    each chunk (its 1-based file line and 0-based row) into int64 ns since the epoch.
+    ``time_types`` are the columns the time axis is read from; ``time_ns(columns, lines, first_row)`` turns
+    each chunk (its rows' file lines, :class:`RowLines`, and its 0-based first row) into int64 ns since the epoch.
     """
     types = time_types | {c: FLOAT for s in sensors for cs in s.columns.values() for c in cs if c not in time_types}
     row = 0
-    for line, cols in stream_columns(layout, types, process_rows(rows_per_block)):
-        t = time_ns(cols, line, row)
+    for lines, cols in stream_columns(layout, types, process_rows(rows_per_block)):
+        t = time_ns(cols, lines, row)
         row += t.shape[0]
         yield from cut_blocks(t, rows_per_block, [s.vectors(cols) for s in sensors])

@@ -332,8 +332,8 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
     first_ns = 0
     if f.time_col:  # the file has a data row (_plan): its time was read
         factor = units.factor("time", m.time_unit)
-        first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path, f.layout.data_line,
-                                           f.time_col)[0])
+        first_ns = int(boundary.time_to_ns(np.array([scan.first_time]), factor, f.path,
+                                           csv_stream.RowLines(f.layout, 0), f.time_col)[0])
         rate = csv_stream.rate_from_steps(scan.steps, 1e9 / factor)
         for _, si, _ in f.sensors if rate else []:
             si.nominal_rate_hz = round(rate, 6)
@@ -354,14 +354,15 @@ def _first_pass(m: Mapping, f: _File, options: ConvertOptions, warnings: list[st
     return check_log_time(first_ns + f.offset_ns, f"{f.path.name}: start time"), clock
 
 
-def _time_axis(m: Mapping, f: _File) -> tuple[dict[str, str], Callable[[dict[str, NDArray], int, int], NDArray]]:
+def _time_axis(m: Mapping, f: _File) -> tuple[dict[str, str], Callable[[dict[str, NDArray], csv_stream.RowLines, int],
+                                                                          NDArray]]:
     """The columns one file's time is read from, and the function giving a chunk's int64 ns."""
     factor, step = units.factor("time", m.time_unit), 1e9 / (m.rate_hz or 1.0)
 
-    def from_column(cols: dict[str, NDArray], line: int, _: int) -> NDArray[np.int64]:
-        return boundary.time_to_ns(cols[f.time_col], factor, f.path, line, f.time_col, f.offset_ns)
+    def from_column(cols: dict[str, NDArray], lines: csv_stream.RowLines, _: int) -> NDArray[np.int64]:
+        return boundary.time_to_ns(cols[f.time_col], factor, f.path, lines, f.time_col, f.offset_ns)
 
-    def from_rate(cols: dict[str, NDArray], _: int, row: int) -> NDArray[np.int64]:
+    def from_rate(cols: dict[str, NDArray], _: csv_stream.RowLines, row: int) -> NDArray[np.int64]:
         i = np.arange(row, row + len(next(iter(cols.values()))), dtype=np.int64)
         return np.int64(f.offset_ns) + np.rint(i * step).astype(np.int64)
 

@@ -306,7 +306,7 @@ def _blocks(path: Path, start_ns: int, frame: str, sensors: dict[str, SensorInfo
                                    line=first_line + k, column=1)
         ms_first = float(ms[0]) if ms_first is None else ms_first
         last_ms = float(ms[-1])
-        t = boundary.time_to_ns(ms - ms_first, 1e6, path, first_line, 1, start_ns)
+        t = boundary.time_to_ns(ms - ms_first, 1e6, path, lambda i, line=first_line: line + i, 1, start_ns)
         for imu, c0 in IMUS.items():
             s = sensors[imu]
             acc, gyr, mag, q = _imu_columns(rows, c0)

@@ -182,19 +182,19 @@ def _chunks(f: DotFile, sensor: SensorInfo, offset_ns: int, frame: str, per_bloc
         types["PacketCounter"] = INT
     vectors = SensorColumns(sensor.name, {k: list(f.groups[k]) for k in ("acc", "gyr", "mag") if k in f.groups},
                             {"gyr": units.factor("gyr", f.gyr_unit)})
-    for line, cols in stream_columns(_layout(f), types, process_rows(per_block)):
+    for lines, cols in stream_columns(_layout(f), types, process_rows(per_block)):
         raw = cols["SampleTimeFine"]
         bad = np.flatnonzero((raw < 0) | (raw >= np.int64(1) << TIME_BITS))
         if bad.size:
             raise InputFormatError(f.path, f"SampleTimeFine {int(raw[bad[0]])} is not a 32-bit µs count",
-                                   line=line + int(bad[0]), column="SampleTimeFine")
+                                   line=lines(bad[0]), column="SampleTimeFine")
         u, keep, _ = time(raw)
         before = time.before_first_row  # None before the first chunk: -1 is no SampleTimeFine
         prev = np.concatenate([[-1 if before is None else before], raw[:-1]])
         for what, rows in (("reboot", time.chunk_reboots), ("late", time.chunk_late),
                            ("repeat", np.flatnonzero(raw == prev))):
             if rows.size and what not in first:
-                first[what] = {"line": line + int(rows[0]), "a": int(prev[rows[0]]), "b": int(raw[rows[0]])}
+                first[what] = {"line": lines(rows[0]), "a": int(prev[rows[0]]), "b": int(raw[rows[0]])}
         dropped += int(np.count_nonzero(~keep))
         kept += int(np.count_nonzero(keep))
         if "PacketCounter" in types:  # gaps between the kept rows' unwrapped counters

@@ -83,13 +83,13 @@ def test_time_values_become_exact_ns_or_are_refused_with_their_line(values, fact
     v = np.array(values)
     bad = [i for i, x in enumerate(values) if not (np.isfinite(x) and abs(x) <= 1e6)]
     if not bad:
-        got = boundary.time_to_ns(v, factor, "f.csv", 5, "t", offset)
+        got = boundary.time_to_ns(v, factor, "f.csv", lambda i: 5 + i, "t", offset)
         # by hand: whole and fractional parts apart, so no float rounding of the large offset
         want = [int(np.floor(x)) * int(factor) + int(np.rint((x - np.floor(x)) * factor)) + offset for x in values]
         assert got.tolist() == want
         return
     with pytest.raises(InputFormatError) as e:
-        boundary.time_to_ns(v, factor, "f.csv", 5, "t", offset)
+        boundary.time_to_ns(v, factor, "f.csv", lambda i: 5 + i, "t", offset)
     assert f"f.csv, line {5 + bad[0]}, column t" in str(e.value)
     assert "2000-01-01T00:00:00Z to 2262-04-11" in str(e.value)
 
@@ -112,6 +112,15 @@ def test_generic_time_column_outside_int64_ns_is_refused_with_file_and_line(tmp_
     with pytest.raises(InputFormatError) as e:
         _drain(GenericCsvConverter().convert([data], ConvertOptions(mapping=m)))
     assert f"{data}, line 4" in str(e.value) and "2262-04-11" in str(e.value)
+
+
+def test_generic_bad_time_after_blank_lines_names_its_own_line(tmp_path):
+    # pyarrow skips blank lines without counting them: the line is counted again from the file
+    data, m = _generic(tmp_path, [])
+    data.write_text("t,ax,ay,az\n0,0,0,9.81\n\n0.01,0,0,9.81\n\n\n1e300,0,0,9.81\n0.03,0,0,9.81\n")
+    with pytest.raises(InputFormatError) as e:
+        _drain(GenericCsvConverter().convert([data], ConvertOptions(mapping=m)))
+    assert e.value.line == 7 and e.value.column == "t", str(e.value)
 
 
 # -- rows whose time does not increase ----------------------------------------------------------------------

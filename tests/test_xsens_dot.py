@@ -187,6 +187,19 @@ def test_bad_cell_names_line_and_column(tmp_path):
     assert "0.4x" in str(e.value)
 
 
+def test_bad_sample_time_after_a_blank_line_names_its_own_line(tmp_path):
+    lines = SYNTH.read_text(encoding="utf-8").splitlines()
+    row = lines[16].split(",")
+    row[1] = "-5"  # not a 32-bit µs count
+    lines[16] = ",".join(row)
+    lines.insert(14, "")  # a blank line among the data rows: the bad row is on file line 18
+    bad = tmp_path / "Wrist_20240131_080000_250.csv"
+    bad.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with pytest.raises(InputFormatError, match="SampleTimeFine -5") as e:
+        list(CONV.convert([bad], ConvertOptions()).blocks)
+    assert e.value.line == 18 and e.value.column == "SampleTimeFine"
+
+
 def test_missing_columns_and_short_rows(tmp_path):
     text = SYNTH.read_text(encoding="utf-8").replace("Acc_Y,", "", 1)
     p = tmp_path / "a.csv"
