@@ -297,13 +297,15 @@ class Export:
                 "packets_expected": top - first + 1, "gaps": self.gaps, "dropped_packets": self.dropped_packets,
                 "repeated_packets": un.repeats, "late_packets": un.late, "counter_reboots": un.reboots}
 
-    def counter_warnings(self) -> list[str]:
-        """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated."""
+    def counter_warnings(self, base: str) -> list[str]:
+        """Warnings about a PacketCounter that rebooted, went back (late packets) or repeated; ``base`` the time
+        axis (on SampleTimeFine the samples keep their own times across a PacketCounter reboot)."""
         if (un := self.clocks.get("PacketCounter")) is None:
             return []
+        after = ("the samples keep their SampleTimeFine times" if base == "SampleTimeFine" else
+                 "the time in between is unknown, so the samples after it continue one packet later")
         facts = [(un.reboots, "PacketCounter jumps backwards {n} time(s) ({reboot}), which looks like a sensor reboot; "
-                  "the time in between is unknown, so the samples after it continue one packet later (check the "
-                  "recording there)"),
+                  f"{after} (check the recording there)"),
                  (un.late, f"PacketCounter goes backwards {{n}} time(s) by at most {LATE_PACKETS} packets ({{late}}): "
                   "late or swapped packets, dropped (never reordered)"),
                  (un.repeats, "{n} duplicated packet(s) (the PacketCounter of the row before repeated) dropped")]
@@ -523,7 +525,7 @@ class XsensMtConverter:
             yield from (block for _, block in heapq.merge(*streams, key=lambda item: item[0]))
             for e, s in zip(exports, sensors, strict=True):  # the counts are final once the files are read
                 s.extra.update(e.counts())
-                warnings.extend(e.counter_warnings())
+                warnings.extend(e.counter_warnings(axis.base))
 
         # --attach-source is done by `gyrofree convert` itself (streaming the files), not by holding them here.
         return boundary.build(boundary.Facts(

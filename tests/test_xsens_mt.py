@@ -850,7 +850,19 @@ def test_counter_reboot_is_not_taken_for_a_wrap(tmp_path: Path) -> None:
     s = rec.sensors[0]
     assert s.extra["counter_reboots"] == 1 and s.extra["packet_counter_wraps"] == 0 and s.extra["gaps"] == 0
     (w,) = [w for w in rec.info.warnings if "reboot" in w]
-    assert "line 37: 3629 -> 10" in w
+    assert "line 37: 3629 -> 10" in w and "continue one packet later" in w
+
+
+def test_a_packet_counter_reboot_on_sample_time_fine_keeps_the_times(tmp_path: Path) -> None:
+    # the axis is SampleTimeFine: a PacketCounter restart shifts nothing, and the warning says so
+    src = DATA / "MT46_01-000_00B42D4D.txt"
+    p = _with_columns(src, tmp_path / "STF_00B42D4D.txt", {"SampleTimeFine": [str(5000 + 200 * i) for i in range(5)],
+                                                            "PacketCounter": ["3600", "3601", "3602", "10", "11"]})
+    rec = convert(p)
+    t = collect(rec)[("imu", rec.sensors[0].name)]["t"]
+    np.testing.assert_array_equal(np.diff(t), [20_000_000] * 4)
+    (w,) = [w for w in rec.info.warnings if "reboot" in w]
+    assert "keep their SampleTimeFine times" in w and "one packet later" not in w
 
 
 def test_swapped_rows_are_dropped_not_taken_for_wraps(tmp_path: Path) -> None:
