@@ -172,3 +172,26 @@ def test_channels_inferred_when_metadata_is_empty(tmp_path: Path) -> None:
     assert [(c.sensor, c.estimator, c.inputs) for c in rep.channels] == [("X", "vqf", ["gyr", "acc"])]
     r = CliRunner().invoke(app, ["process", str(src), "-o", str(tmp_path / "no.mcap"), "-e", "triad"])
     assert r.exit_code == 2 and "sensor X has no mag (it has acc, gyr)" in r.output
+
+
+
+def test_process_keeps_the_typed_records_it_does_not_write(small_archive: tuple[Path, dict], tmp_path: Path) -> None:
+    """A record written with ``write_message`` on a topic ``process`` does not write itself is copied, through
+    two runs (it was dropped)."""
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    src, _ = small_archive
+    with Archive(src) as a:
+        info, sensors, blocks = a.info, a.sensors, list(a.iter_blocks(per_chunk=True))
+    marked = tmp_path / "marked.mcap"
+    topic = f"/{info.subject}/A/notes/annotation"
+    with ArchiveWriter(marked, info, sensors) as w:
+        for b in blocks:
+            w.write(b)
+        w.write_message(topic, Timestamp(seconds=5, nanos=7), T0 + 3, sensor="A", metadata={"by": "a rater"})
+    process(marked, tmp_path / "out.mcap", ["seed"], sensors=["A"])
+    process(tmp_path / "out.mcap", tmp_path / "again.mcap", ["seed"], sensors=["A"])
+    with Archive(tmp_path / "again.mcap") as a:
+        assert a.read_messages(topic) == [(T0 + 3, Timestamp(seconds=5, nanos=7).SerializeToString())]
+        ch = next(c for c in a.channels() if c.topic == topic)
+        assert ch.metadata["by"] == "a rater" and ch.metadata["sensor"] == "A"

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from toolkit.archive.quantum import PROCESSED, Quantum
 from toolkit.archive.reader import Archive
 from toolkit.archive.topics import calibration_topic, orientation_topic
+from toolkit.archive.typed_messages import copy_typed_messages
 from toolkit.archive.writer import ArchiveWriter
 from toolkit.calibration import record as calibration_record
 from toolkit.calibration.segments import SegmentedMagCalibration
@@ -407,6 +408,8 @@ def _process(archive: Archive, output: Path, specs: Sequence[SpecLike] | None,
                                                     if rep.mag_calibration else {})))
             for name, cal in records.items():
                 calibration_record.write_record(writer, subject, name, cal)
+            for path in archive.paths:  # the other typed records (those of an earlier process, any write_message)
+                copy_typed_messages(path, writer, skip={calibration_topic(subject, name) for name in records})
             for name, media_type, data in archive.attachments():
                 writer.attach(name, data, media_type)
             batch: dict[str, list[ImuBlock]] = {}

@@ -13,14 +13,10 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
-
-from toolkit.archive.codec.blocks import KIND
 from toolkit.archive.codec.blocks_v2 import EXACT
-from toolkit.archive.codec.schemas import TRANSFORM_SCHEMA
 from toolkit.archive.quantum import Quantum
 from toolkit.archive.reader import Archive
+from toolkit.archive.typed_messages import copy_typed_messages
 from toolkit.archive.writer import ArchiveWriter
 
 LOSSLESS = Quantum(acc=EXACT, gyr=EXACT, mag=EXACT, orientation=EXACT)
@@ -41,23 +37,5 @@ def upgrade(inputs: str | Path | Iterable[str | Path], output: str | Path, *, fo
             for block in a.iter_blocks(per_chunk=True):
                 w.write_copied(block, source)
             for path in a.paths:
-                _copy_records(path, w)
+                copy_typed_messages(path, w)
     return Path(output)
-
-
-def _copy_records(path: Path, w: ArchiveWriter) -> None:
-    """Write again every message of the file ``path`` on a channel that holds no blocks, events or previews,
-    decoded by its embedded schema, with its log time, sensor and channel metadata."""
-    with open(path, "rb") as fh:
-        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        summary = reader.get_summary()
-        if summary is None:
-            return
-        wanted = [ch.topic for ch in summary.channels.values()
-                  if (sc := summary.schemas.get(ch.schema_id)) is not None and sc.encoding == "protobuf"
-                  and sc.name not in KIND and sc.name != TRANSFORM_SCHEMA]
-        if not wanted:
-            return
-        for _, channel, message, decoded in reader.iter_decoded_messages(topics=wanted, log_time_order=False):
-            meta = {k: v for k, v in channel.metadata.items() if k not in ("sensor", "kind")}
-            w.write_message(channel.topic, decoded, message.log_time, channel.metadata.get("sensor", ""), meta)
