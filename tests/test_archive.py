@@ -236,6 +236,21 @@ def test_a_block_whose_arrays_do_not_have_one_row_per_sample_is_refused(tmp_path
         np.testing.assert_array_equal(a.read_imu("S1").acc, acc)
 
 
+@pytest.mark.parametrize("kind", ["imu", "orientation"])
+def test_a_block_with_float_sample_times_is_refused(tmp_path: Path, kind: str) -> None:
+    """Sample times are integer ns: a float64 holds an epoch time only to 256 ns, so a cast moved the samples
+    silently (T0 + 1 ns read back as T0).  A float ``t_ns`` is refused, and the writer goes on."""
+    info, sensors, t, acc, mag, q = _recording(tmp_path, n=5, drop=None)
+    tf = (t + 1).astype(np.float64)
+    assert int(tf[0]) != t[0] + 1  # the cast moves the time
+    with ArchiveWriter(tmp_path / "a.mcap", info, sensors) as w:
+        with pytest.raises(ValueError, match="t_ns must be integer nanoseconds"):
+            w.write(ImuBlock("S1", tf, acc, None, mag) if kind == "imu" else OrientationBlock("S1", "reference", tf, q))
+        w.write(ImuBlock("S1", t, acc, None, mag))
+    with Archive(tmp_path / "a.mcap") as a:
+        np.testing.assert_array_equal(a.read_imu("S1").t_ns, t)
+
+
 @pytest.mark.parametrize("lengths", [(3, 2, 3), (3, 3, 2), (2, 3, 3)])
 def test_an_event_block_of_unequal_lengths_is_refused(tmp_path: Path, lengths: tuple[int, int, int]) -> None:
     """An EventBlock's ``start_ns``, ``end_ns`` and ``label`` hold one element per event; unequal ones used to

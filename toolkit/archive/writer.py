@@ -553,8 +553,8 @@ def _framed(result: tuple, cid: int, seq0: int, log_times: np.ndarray) -> tuple[
 
 
 def _check_rows(b: ImuBlock | OrientationBlock) -> None:
-    """Refuse a block whose arrays are not one row per sample time: ``t_ns`` (n,), each channel (n, 3), ``q``
-    (n, 4) (numpy would broadcast one row, or a flat array, over every sample and axis)."""
+    """Refuse a block whose arrays are not one row per sample time: ``t_ns`` (n,) integer ns, each channel (n, 3),
+    ``q`` (n, 4) (numpy would broadcast one row, or a flat array, over every sample and axis)."""
     n = len(b)
     shapes = [("t_ns", np.shape(b.t_ns), (n,))]
     if isinstance(b, ImuBlock):
@@ -564,6 +564,9 @@ def _check_rows(b: ImuBlock | OrientationBlock) -> None:
     for name, got, want in shapes:
         if got != want:
             raise ValueError(f"sensor {b.sensor}: {name} has shape {got}, expected {want} for {n} sample times")
+    kind = np.asarray(b.t_ns).dtype.kind
+    if kind not in "iu":  # a float64 holds epoch ns only to 256 ns: casting would move the samples silently
+        raise ValueError(f"sensor {b.sensor}: t_ns must be integer nanoseconds (int64), not {np.asarray(b.t_ns).dtype}")
 
 
 def _layout(b: ImuBlock | OrientationBlock) -> tuple:
