@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from converters import csv_stream
-from converters.csv_stream import FLOAT, INT, CsvLayout, stream_columns
+from converters.csv_stream import FLOAT, INT, CsvLayout, RowLines, stream_columns
 from toolkit.errors import InputFormatError
 
 COLUMNS = ["n", "a", "b", "c"]
@@ -25,7 +25,7 @@ def _rows(n: int) -> list[bytes]:
     return [f"{i},{i * 0.5},{-i * 0.25},{i * 1e-3}".encode() for i in range(n)]
 
 
-def _read(path: Path) -> list[tuple[int, dict]]:
+def _read(path: Path) -> list[tuple[RowLines, dict]]:
     return list(stream_columns(CsvLayout(path=path, data_line=3, columns=COLUMNS), TYPES, rows_per_block=7))
 
 
@@ -41,7 +41,19 @@ def test_clean_rows_stream_exactly(tmp_path):
     p = tmp_path / "x.csv"
     p.write_bytes(HEADER + b"\n".join(_rows(20)) + b"\n")
     blocks = _read(p)
-    assert [line for line, _ in blocks] == [3, 10, 17]
+    assert [lines(0) for lines, _ in blocks] == [3, 10, 17]
+    assert [lines(6) for lines, _ in blocks[:2]] == [9, 16]
+
+
+def test_block_lines_count_the_blank_lines_pyarrow_skips(tmp_path):
+    p = tmp_path / "x.csv"
+    rows = _rows(20)
+    p.write_bytes(HEADER + b"\n".join(rows[:2] + [b""] + rows[2:9] + [b"", b""] + rows[9:]) + b"\n")
+    blocks = _read(p)
+    # data rows 0-1 on lines 3-4, a blank line, rows 2-8 on lines 6-12, two blank lines, rows 9-19 on 15-25
+    assert [lines(0) for lines, _ in blocks] == [3, 11, 20]
+    assert [blocks[0][0](i) for i in range(7)] == [3, 4, 6, 7, 8, 9, 10]
+    np.testing.assert_array_equal(np.concatenate([b["n"] for _, b in blocks]), np.arange(20))
     np.testing.assert_array_equal(np.concatenate([b["n"] for _, b in blocks]), np.arange(20))
     np.testing.assert_array_equal(np.concatenate([b["b"] for _, b in blocks]), -np.arange(20) * 0.25)
 
