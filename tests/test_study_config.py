@@ -75,6 +75,8 @@ def test_reading_a_study_imports_no_converter(study: Path) -> None:
     ('2024-03-04T08:00:00Z', '1970-01-02T00:00:00Z', "recording[0].start", "2000"),
     ('"seed:window_s=0.2"', '"seed:size=3"', "defaults.estimators", "unknown parameter"),
     ('"seed:window_s=0.2"', '"kalman9"', "defaults.estimators", "kalman9"),
+    ('"seed:window_s=0.2"', '"seed:window_s=1e9"', "defaults.estimators", "window_s"),
+    ('"seed:window_s=0.2"', '"vqf:tau_acc=-1"', "defaults.estimators", "tau_acc"),
     ('format = "generic-csv"', 'format = "generic_csv"', "defaults.format", "expected auto or one of apdm, broad"),
     ('format = "generic-csv"', 'format = "xls"', "defaults.format", "xls"),
     ('mapping = "raw/mapping.toml"', 'mapping = "raw/nothing.toml"', "defaults.mapping", "no such file"),

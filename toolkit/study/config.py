@@ -195,6 +195,10 @@ def _estimators(path: Path, key: str, value: Any) -> tuple[tuple[str, tuple[tupl
             parsed = registry.parse_spec(spec)
         except ParameterError as e:
             raise StudyConfigError(path, key, f"{spec!r}: {e.reason}") from None
+        try:  # the values themselves, at a nominal 1 Hz (a span too long at a recording's own rate shows per task)
+            parsed.cls(1.0, **parsed.params)
+        except ValueError as e:
+            raise StudyConfigError(path, key, f"{spec!r}: {e}") from None
         params = dict(parsed.params)
         if parsed.name != parsed.estimator:
             params[registry.NAME_KEY] = parsed.name
