@@ -203,3 +203,15 @@ def test_an_output_name_that_is_not_utf8_is_refused_not_a_traceback(tmp_path, ar
     with pytest.raises(UserError, match="not valid UTF-8"):
         parquet.export([archive], tmp_path / os.fsdecode(b"M\xfcller.parquet"), ["/s/S/imu"])
     assert sorted(tmp_path.iterdir()) == [archive]
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "sto"])
+def test_a_window_ending_before_it_starts_is_refused(tmp_path, archive, fmt):
+    # it exported nothing with exit 0, where view and toolkit.api.read refuse it
+    from toolkit.errors import ParameterError
+    from toolkit.pipeline import ExportOptions, export
+
+    with pytest.raises(ParameterError, match="must be after the start") as e:
+        export([archive], tmp_path / f"out.{fmt}", ExportOptions(format=fmt, start_ns=T0 + 10**9, end_ns=T0))
+    assert e.value.parameter == "end_ns"
+    assert sorted(tmp_path.iterdir()) == [archive]

@@ -43,6 +43,8 @@ class ExportOptions:
             raise ParameterError("format", f"expected one of {', '.join(FORMATS)}", self.format)
         if self.ground not in GROUNDS:
             raise ParameterError("ground", f"expected one of {', '.join(GROUNDS)}", self.ground)
+        if self.start_ns is not None and self.end_ns is not None and self.end_ns <= self.start_ns:
+            raise ParameterError("end_ns", "must be after the start (the window is [start, end))", self.end_ns)
 
 
 @dataclass
