@@ -36,6 +36,8 @@ REFUSED = [
     ("zerophase:dip_init_s=1e308", "dip_init_s"),  # OverflowError
     ("vqf:tau_acc=0", "tau_acc"),  # vqf.cpp: Assertion `tau > 0' failed (SIGABRT, exit 134)
     ("vqf:tau_acc=-1", "tau_acc"),
+    ("vqf:use_mag=abc", "use_mag must be true or false"),  # taken as truthy text: mag used, silently
+    ("vqf:use_mag=0", "use_mag must be true or false"),
 ]
 
 

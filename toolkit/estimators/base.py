@@ -65,6 +65,8 @@ class Estimator(ABC):
             numeric = isinstance(default, Real) and not isinstance(default, bool)
             if numeric and (isinstance(value, bool) or not isinstance(value, Real)):
                 raise ValueError(f"{self.name}: {key} must be a number, not {value!r}")
+            if isinstance(default, bool) and not isinstance(value, bool):
+                raise ValueError(f"{self.name}: {key} must be true or false, not {value!r}")
         self.fs = float(fs)
         self.params = {**self.defaults, **params}
 
