@@ -74,6 +74,10 @@ def test_view_default_output_name_of_a_glob_or_folder(trial: Path, tmp_path: Pat
     (["--max-rrd-size", "1e400GB"], "--max-rrd-size '1e400GB': expected a size such as 500MB"),
     (["--max-rrd-size", "infGB"], "--max-rrd-size 'infGB': expected a size"),
     (["--max-rrd-size", "nan"], "--max-rrd-size 'nan': expected a size"),
+    # were taken: a negative or NaN full-rate limit, a reference that is not there (no error timelines, silently)
+    (["--full-rate-max", "-1"], "--full-rate-max -1 s is outside the accepted range"),
+    (["--full-rate-max", "nan"], "--full-rate-max nan s is outside the accepted range"),
+    (["--reference", "nope"], "no orientation source nope to compare the estimates with"),
 ])
 def test_bad_input_exits_2(trial: Path, tmp_path: Path, args: list[str], message: str) -> None:
     res = runner.invoke(app, ["view", str(trial), "--rrd", str(tmp_path / "x.rrd"), *args])

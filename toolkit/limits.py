@@ -59,6 +59,8 @@ SENSORS = Range(1, 256, integer=True)
 WORKERS = Range(0, 1024, integer=True)
 WINDOW_S = Range(0.0, float(int(TIME_SPAN_S)), "s", lo_open=True, note="the span int64 nanoseconds hold")
 """Time windows (view's full-rate window, overview bins): positive and within what int64 ns hold."""
+FULL_RATE_MAX_S = Range(0.0, float(int(TIME_SPAN_S)), "s", note="the span int64 nanoseconds hold")
+"""view's longest full-rate window (0: every window in envelopes)."""
 MAX_LAG_S = Range(0.0, 60.0, "s")
 DIP_DEG = Range(-90.0, 90.0, "degrees")
 SEED = Range(0, 2**64 - 1, integer=True)
@@ -71,6 +73,7 @@ BY_PARAMETER: dict[str, Range] = {
     "days": DAYS, "subjects": SUBJECTS,
     "workers": WORKERS,
     "window": WINDOW_S, "window_s": WINDOW_S, "overview_interval": WINDOW_S, "overview_interval_s": WINDOW_S,
+    "full_rate_max": FULL_RATE_MAX_S, "full_rate_max_s": FULL_RATE_MAX_S,
     "max_lag_s": MAX_LAG_S,
     "dip": DIP_DEG, "dip_deg": DIP_DEG,
     "seed": SEED,

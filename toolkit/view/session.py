@@ -129,6 +129,9 @@ class ViewSession:
         else:
             self.estimates = [x for x in all_sources if x != ref]
         self.has_reference = ref in all_sources
+        if not self.has_reference and ref != ViewOptions.reference:  # a reference named must be there
+            raise UserError(f"{archive.paths[0]}: no orientation source {ref} to compare the estimates with; the "
+                            f"archive has {', '.join(all_sources) or 'none'}")
         self.periods = {s: self._period(s) for s in self.sensors}
         self.mapping = body_mapping({s: self.info[s].placement for s in self.sensors})
         self.colors = source_colors(self.source_order, ref)
