@@ -36,6 +36,9 @@ REFUSED = [
     ("zerophase:dip_init_s=1e308", "dip_init_s"),  # OverflowError
     ("vqf:tau_acc=0", "tau_acc"),  # vqf.cpp: Assertion `tau > 0' failed (SIGABRT, exit 134)
     ("vqf:tau_acc=-1", "tau_acc"),
+    ("gyrofree:dip_deg=1e308", "dip_deg must be from -90 to 90"),  # accepted: the field model made of it
+    ("gyrofree:field=-1", "field must be a magnitude > 0"),
+    ("zerophase:dip_deg=-91", "dip_deg must be from -90 to 90"),
     ("vqf:use_mag=abc", "use_mag must be true or false"),  # taken as truthy text: mag used, silently
     ("vqf:use_mag=0", "use_mag must be true or false"),
 ]

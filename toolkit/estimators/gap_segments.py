@@ -78,6 +78,10 @@ class SegmentedEstimator(Estimator):
         self._max_gap_ns = float(max_gap_s) * 1e9
         self._init_n = max(1, int(round(float(init_s) * self.fs)))
         self.field0, self.dip0 = float(field), float(dip_deg)
+        if not (math.isnan(self.field0) or 0.0 < self.field0 < math.inf):  # NaN: learned
+            raise ValueError(f"{self.name}: field must be a magnitude > 0 (normalised; NaN: learned), not {field!r}")
+        if not (math.isnan(self.dip0) or -90.0 <= self.dip0 <= 90.0):
+            raise ValueError(f"{self.name}: dip_deg must be from -90 to 90 degrees (NaN: learned), not {dip_deg!r}")
         if math.isfinite(self.field0) and math.isfinite(self.dip0):
             self._start(self.field0, self.dip0)
 
