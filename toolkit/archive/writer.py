@@ -564,9 +564,9 @@ def _check_rows(b: ImuBlock | OrientationBlock) -> None:
     for name, got, want in shapes:
         if got != want:
             raise ValueError(f"sensor {b.sensor}: {name} has shape {got}, expected {want} for {n} sample times")
-    kind = np.asarray(b.t_ns).dtype.kind
-    if kind not in "iu":  # a float64 holds epoch ns only to 256 ns: casting would move the samples silently
-        raise ValueError(f"sensor {b.sensor}: t_ns must be integer nanoseconds (int64), not {np.asarray(b.t_ns).dtype}")
+    dtype = np.asarray(b.t_ns).dtype
+    if dtype.kind not in "iu":  # a float64 holds epoch ns only to 256 ns: casting would move the samples silently
+        raise ValueError(f"sensor {b.sensor}: t_ns must be integer nanoseconds (int64), not {dtype}")
 
 
 def _layout(b: ImuBlock | OrientationBlock) -> tuple:
